@@ -1,0 +1,49 @@
+# Micro-EDOARD HIL bench. Two commands for a new user: `make demo` and `make test`.
+# Both create .venv and install what they need (Debian packages only for the vcan micro-VM).
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+export PYTHONUNBUFFERED := 1
+
+.PHONY: demo test venv test-unit test-bus-udp test-vcan clean help
+
+help:
+	@echo "make demo   - create .venv, install, run the main job (closed loop, Rerun view, summary)"
+	@echo "make test   - install what the tests need and run them: unit, bus over udp_multicast, bus over real vcan"
+	@echo "make test-unit | test-bus-udp | test-vcan - one part of make test"
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m bench.demo
+
+test: $(STAMP)
+	@start=$$(date +%s); \
+	$(MAKE) --no-print-directory test-unit && \
+	$(MAKE) --no-print-directory test-bus-udp && \
+	host_end=$$(date +%s) && echo "== host part took $$((host_end - start)) s" && \
+	$(MAKE) --no-print-directory test-vcan && \
+	end=$$(date +%s) && echo "== vcan part took $$((end - host_end)) s; make test took $$((end - start)) s"
+
+test-unit: $(STAMP)
+	@echo "== unit and physics tests (host)"
+	$(BIN)/python -m pytest -q -m "not bus and not vm" hil_tests
+
+test-bus-udp: $(STAMP)
+	@echo "== bus tests over udp_multicast (host)"
+	EDT_TEST_BUS=udp_multicast $(BIN)/python -m pytest -q -m "bus" hil_tests
+
+test-vcan: $(STAMP)
+	@echo "== bus tests over real SocketCAN vcan0"
+	bash tools/vcan_vm/test_vcan.sh
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

@@ -1,0 +1,5 @@
+"""Micro-EDOARD HIL bench: the plant simulator, orchestration and visualisation.
+
+The flight software lives in :mod:`firmware_sim` and never imports this package; the two
+meet only on the CAN bus, through the frames defined in :mod:`protocols`.
+"""

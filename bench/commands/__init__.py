@@ -1,0 +1,1 @@
+"""One module per ``edt-bench`` subcommand; each exposes ``add_arguments`` and ``run``."""

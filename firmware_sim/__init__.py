@@ -1,0 +1,4 @@
+"""The flight software: libration EKF and tether-current switch control law.
+
+It knows only what the bus tells it: this package must never import :mod:`bench`.
+"""
