@@ -36,3 +36,6 @@ ALT_START_M = 650e3
 ALT_END_M = 200e3
 INCLINATION_RAD = math.radians(65.0)
 F107_DEFAULT = 150.0
+
+# Default epoch of a run (IGRF-14 is valid 2025-2030; the ionosphere grid is built for this day).
+EPOCH_DEFAULT_ISO = "2027-03-21T00:00:00"
