@@ -1,0 +1,107 @@
+"""Pacer (bench.loop.pacing) and switch unit (bench.loop.switch_unit) with simulated time."""
+import time
+
+import pytest
+
+from bench.errors import BenchError
+from bench.loop.pacing import Pacer, parse_speed, speed_label
+from bench.loop.switch_unit import SwitchUnit
+
+
+class FakeClock:
+    """A monotonic clock that advances only when slept on (plus a fixed oversleep)."""
+
+    def __init__(self, oversleep_ns=0):
+        self.now = 1_000_000_000
+        self.oversleep_ns = oversleep_ns
+        self.sleeps = []
+
+    def clock(self):
+        self.now += 1000  # each read costs 1 µs: the spin loop must terminate
+        return self.now
+
+    def sleep(self, s):
+        self.sleeps.append(s)
+        self.now += int(s * 1e9) + self.oversleep_ns
+
+
+def test_parse_speed():
+    assert parse_speed("lockstep") is None
+    assert parse_speed("1") == 1.0
+    assert parse_speed("20x") == 20.0
+    assert parse_speed(5) == 5.0
+    for bad in ("0", "-3", "fast", "nan", "inf"):
+        with pytest.raises(BenchError, match="--speed"):
+            parse_speed(bad)
+    assert speed_label(None) == "lockstep" and speed_label(2.0) == "2"
+
+
+def test_deadlines_are_absolute_not_accumulated():
+    c = FakeClock(oversleep_ns=200_000)  # every sleep wakes 200 µs late
+    p = Pacer(period_s=1.0, speed=10.0, spin_ns=0, clock_ns=c.clock, sleep_s=c.sleep)
+    t0 = p.start()
+    for k in range(1, 50):
+        p.wait(k)
+    # 0.1 s period at 10x: cycle 49 due at t0 + 4.9 s exactly; the oversleep does not add up
+    # (sleep(period) would be 49 x 200 µs = 9.8 ms late by now).
+    assert p.deadline_ns(49) == t0 + 49 * 100_000_000
+    assert max(p.lateness_ns) <= 200_000 + 2000  # one oversleep + two clock reads
+    assert p.overruns == 0
+
+
+def test_spin_removes_oversleep():
+    c = FakeClock(oversleep_ns=150_000)
+    p = Pacer(period_s=1.0, speed=1.0, spin_ns=300_000, clock_ns=c.clock, sleep_s=c.sleep)
+    p.start()
+    for k in range(1, 10):
+        p.wait(k)
+    # Sleep ends 300 - 150 = 150 µs early, then the spin reaches the deadline within one
+    # clock read (1 µs in this fake).
+    assert max(p.lateness_ns) <= 1000
+
+
+def test_overrun_counted_and_no_catchup_sleep():
+    c = FakeClock()
+    p = Pacer(period_s=1.0, speed=1.0, spin_ns=0, clock_ns=c.clock, sleep_s=c.sleep)
+    p.start()
+    c.now += 2_500_000_000  # work of cycle 0 took 2.5 s
+    late = p.wait(1)
+    assert p.overruns == 1 and late >= 1_500_000_000
+    n_sleeps = len(c.sleeps)
+    p.wait(3)  # back on schedule: cycle 3 is due 0.5 s later
+    assert p.overruns == 1 and len(c.sleeps) == n_sleeps + 1
+
+
+def test_real_clock_lateness_small():
+    p = Pacer(period_s=1.0, speed=100.0)  # 10 ms period
+    p.start()
+    for k in range(1, 21):
+        p.wait(k)
+    # Generous CI bound: 20 ms ± 0 (a loaded 2-core host can be descheduled for a few ms);
+    # bench/perf/loop_latency.py holds the real figure.
+    assert max(p.lateness_ns) < 20_000_000
+
+
+def test_switch_watchdog_falls_back_after_3_s_sim():
+    u = SwitchUnit(watchdog_s=3.0, default_closed=True)
+    u.tick(0.0)
+    u.command(False, 0.01)
+    for t in (1.0, 2.0, 3.0):
+        assert u.tick(t).watchdog is False and u.closed is False
+    s = u.tick(3.01)  # 3.0 s since the last command at 0.01 s
+    assert s.watchdog is True and s.closed is True and u.watchdog_trips == 1
+    s = u.command(False, 3.5)  # the next valid command applies at once and clears it
+    assert s.watchdog is False and s.closed is False
+    assert u.tick(6.4).watchdog is False and u.tick(6.5).watchdog is True
+    assert u.watchdog_trips == 2
+
+
+def test_switch_watchdog_from_start_and_default_open():
+    u = SwitchUnit(watchdog_s=2.0, default_closed=False)
+    assert u.closed is False
+    u.tick(10.0)  # timer starts at the first tick
+    u.command(True, 10.5)
+    assert u.closed is True
+    assert u.tick(12.5).watchdog is True and u.closed is False
+    with pytest.raises(BenchError, match="watchdog_s"):
+        SwitchUnit(watchdog_s=0)
