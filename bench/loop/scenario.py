@@ -1,0 +1,340 @@
+"""Scenarios: small TOML files that set up one closed-loop run.
+
+One precedence, documented in ``docs/operator.md``:
+**CLI flag > environment variable > scenario TOML > built-in defaults** (:data:`SCHEMA`).
+
+Every key is declared once in :data:`SCHEMA` with its type, range, default and unit, so
+validation errors point at the line of the offending key
+(``error: my.toml line 12: environment.f107 must be in 60..300 (got -5)``) and unknown keys
+are rejected with a suggestion (``did you mean 'f107'?``).
+"""
+from __future__ import annotations
+
+import difflib
+import json
+import os
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from bench.errors import BenchError
+from bench.loop.pacing import parse_speed, speed_label
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+DEFAULT_SCENARIO = SCENARIO_DIR / "default.toml"
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scenario key: type, default, allowed range or choices, unit/help text."""
+
+    type: type | tuple
+    default: Any
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple | None = None
+    help: str = ""
+
+
+# section -> key -> Key. The default scenario (bench/scenarios/default.toml) is the paper's
+# configuration at 650 km (Sec. II optimized system, Sec. IV orbit, Sec. V thresholds).
+SCHEMA: dict[str, dict[str, Key]] = {
+    "orbit": {
+        "altitude_km": Key(float, 650.0, 150.0, 2000.0, help="initial circular altitude [km]"),
+        "inclination_deg": Key(float, 65.0, 0.0, 180.0, help="inclination [deg]"),
+        "raan_deg": Key(float, 0.0, -360.0, 360.0, help="right ascension of the node [deg]"),
+        "arg_lat_deg": Key(float, 0.0, -360.0, 360.0, help="initial argument of latitude [deg]"),
+        "epoch": Key(str, "2027-03-21T00:00:00", help="UTC epoch, ISO 8601"),
+    },
+    "libration": {
+        "alpha_deg": Key(float, 2.0, -90.0, 90.0, help="initial in-plane angle [deg]"),
+        "beta_deg": Key(float, 5.0, -90.0, 90.0, help="initial out-of-plane angle [deg]"),
+        "alpha_rate_deg_s": Key(float, 0.0, -1.0, 1.0, help="initial in-plane rate [deg/s]"),
+        "beta_rate_deg_s": Key(float, 0.0, -1.0, 1.0, help="initial out-of-plane rate [deg/s]"),
+    },
+    "environment": {
+        "f107": Key(float, 150.0, 60.0, 300.0, help="solar flux F10.7 [sfu]"),
+        "ionosphere": Key(str, "pyiri", choices=("pyiri", "constant"),
+                          help="electron density model"),
+        "ne_scale": Key(float, 1.0, 0.0, 100.0, help="factor on n_e"),
+        "ne_constant_m3": Key(float, 5e11, 0.0, 1e14,
+                              help="n_e of the 'constant' model [m^-3] (paper: 5e11)"),
+        "igrf_degree": Key(int, 10, 1, 13, help="IGRF degree/order"),
+    },
+    "system": {
+        "configuration": Key(str, "optimized", choices=("optimized", "basic"),
+                             help="paper Sec. II configuration"),
+        "strands": Key(int, 2, 1, 2, help="copper strands"),
+        "cathode_drop_v": Key(float, 0.0, 0.0, 100.0, help="hollow-cathode voltage drop [V]"),
+    },
+    "sensors": {
+        "tam_noise_nt": Key(float, 50.0, 0.0, 10000.0, help="TAM white noise, 1 sigma [nT]"),
+        "tam_bias_nt": Key(float, 0.0, -10000.0, 10000.0, help="TAM bias, every axis [nT]"),
+        "current_noise_a": Key(float, 0.0, 0.0, 1.0, help="ammeter noise, 1 sigma [A]"),
+        "seed": Key(int, 1, 0, 2**32 - 1, help="sensor noise RNG seed"),
+    },
+    "control": {
+        "mode": Key(str, "passive", choices=("passive", "active", "open"),
+                    help="flight-software switch law"),
+        "v_tilde_threshold": Key(float, 0.1, 0.0, 10.0, help="open when V~ above this (Sec. V)"),
+        "power_threshold_w": Key(float, 0.0, -1e3, 1e3, help="... and ED power above this [W]"),
+    },
+    "switch": {
+        "watchdog_s": Key(float, 3.0, 0.5, 3600.0,
+                          help="sim time without a command before fallback [s]"),
+        "default_closed": Key(bool, True, help="fallback state of the switch (true = closed)"),
+    },
+    "run": {
+        "duration_s": Key(float, 600.0, 1.0, 1e8, help="simulated duration [s]"),
+        "speed": Key((str, int, float), "lockstep",
+                     help="'lockstep', 1 (real time) or N (N x, paced)"),
+        "step_s": Key(float, 1.0, 0.1, 10.0, help="sample period of the loop [s sim]"),
+        "deadline_ms": Key(float, 100.0, 1.0, 10000.0,
+                           help="command later than this after TAM emission = deadline miss [ms]"),
+        "lockstep_timeout_s": Key(float, 2.0, 0.01, 60.0,
+                                  help="wall wait for the command of one lock-step step [s]"),
+        "startup_timeout_s": Key(float, 60.0, 1.0, 600.0,
+                                 help="wall wait for edt-fsw's first answer [s]"),
+    },
+    "faults": {
+        "drop_tam_tether_at_s": Key(float, -1.0, -1.0, 1e8,
+                                    help="stop sending TAM_TETHER at this sim time (-1 = never)"),
+        "drop_tam_tether_for_s": Key(float, 0.0, 0.0, 1e8, help="... for this long [s]"),
+        "corrupt_crc_frame": Key(str, "", choices=("", "TAM_SC", "TAM_TETHER", "EDT_HK",
+                                                   "SIM_TIME"),
+                                 help="frame whose CRC is corrupted ('' = none)"),
+        "corrupt_crc_at_s": Key(float, -1.0, -1.0, 1e8, help="first corrupted at this sim time"),
+        "corrupt_crc_count": Key(int, 0, 0, 10**6, help="number of corrupted frames"),
+        "kill_fsw_at_s": Key(float, -1.0, -1.0, 1e8,
+                             help="SIGKILL edt-fsw at this sim time (-1 = never)"),
+        "pause_fsw_at_s": Key(float, -1.0, -1.0, 1e8, help="SIGSTOP edt-fsw at this sim time"),
+        "pause_fsw_for_s": Key(float, 0.0, 0.0, 1e8, help="... for this much wall time [s]"),
+    },
+}
+
+# Environment variables (the layer between CLI flags and the scenario file).
+ENV_VARS: dict[str, tuple[str, str]] = {
+    "EDT_SPEED": ("run", "speed"),
+    "EDT_DURATION_S": ("run", "duration_s"),
+    "EDT_CONTROL_MODE": ("control", "mode"),
+    "EDT_SEED": ("sensors", "seed"),
+}
+
+
+def _key_line(text: str, section: str, key: str | None) -> int | None:
+    """Line number (1-based) of ``key`` in ``[section]`` of a TOML text (or of the header)."""
+    current = None
+    for n, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        m = re.match(r"^\[\s*([A-Za-z0-9_.-]+)\s*\]", line)
+        if m:
+            current = m.group(1)
+            if key is None and current == section:
+                return n
+            continue
+        if current == section and key is not None and re.match(
+                rf"^{re.escape(key)}\s*=", line):
+            return n
+    return None
+
+
+def _where(source: str, text: str | None, section: str, key: str | None) -> str:
+    line = _key_line(text, section, key) if text else None
+    return f"{source} line {line}" if line else source
+
+
+_KIND = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+
+
+def _coerce(section: str, name: str, spec: Key, value: Any, where: str) -> Any:
+    label = f"{section}.{name}"
+    types = spec.type if isinstance(spec.type, tuple) else (spec.type,)
+    if spec.type is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    kind = " or ".join(_KIND[t] for t in types)
+    if isinstance(value, bool) and bool not in types:
+        raise BenchError(f"{where}: {label} must be {kind} (got {value!r})")
+    if not isinstance(value, types):
+        raise BenchError(f"{where}: {label} must be {kind} (got {value!r})")
+    if isinstance(value, float) and value != value:
+        raise BenchError(f"{where}: {label} must be a number (got nan)")
+    if spec.choices is not None and value not in spec.choices:
+        raise BenchError(f"{where}: {label} must be one of "
+                         f"{', '.join(repr(c) for c in spec.choices)} (got {value!r})")
+    if (spec.lo is not None and isinstance(value, (int, float)) and not isinstance(value, bool)
+            and not (spec.lo <= value <= spec.hi)):
+        raise BenchError(f"{where}: {label} must be in {spec.lo:g}..{spec.hi:g} "
+                         f"(got {value:g})")
+    if section == "run" and name == "speed":
+        try:
+            value = speed_label(parse_speed(value))
+        except BenchError as exc:
+            raise BenchError(f"{where}: run.speed: {exc}") from None
+    if section == "orbit" and name == "epoch":
+        from datetime import datetime
+        try:
+            datetime.fromisoformat(value)
+        except ValueError:
+            raise BenchError(f"{where}: orbit.epoch must be ISO 8601 like "
+                             f"2027-03-21T00:00:00 (got {value!r})") from None
+    return value
+
+
+def defaults() -> dict[str, dict[str, Any]]:
+    """The built-in defaults of every key."""
+    return {s: {k: spec.default for k, spec in keys.items()} for s, keys in SCHEMA.items()}
+
+
+def validate(data: dict, source: str = "scenario", text: str | None = None) -> dict:
+    """Check a parsed scenario (dict of tables) against :data:`SCHEMA`; return it coerced.
+
+    Raises
+    ------
+    BenchError
+        Naming the file, the line and the key, with the allowed range or a suggestion.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for section, table in data.items():
+        if section not in SCHEMA:
+            hint = difflib.get_close_matches(section, SCHEMA, n=1)
+            sugg = f"; did you mean [{hint[0]}]?" if hint else ""
+            raise BenchError(f"{_where(source, text, section, None)}: unknown table "
+                             f"[{section}]{sugg} (tables: {', '.join(SCHEMA)})")
+        if not isinstance(table, dict):
+            raise BenchError(f"{source}: {section} must be a table [{section}]")
+        out[section] = {}
+        for name, value in table.items():
+            where = _where(source, text, section, name)
+            if name not in SCHEMA[section]:
+                hint = difflib.get_close_matches(name, SCHEMA[section], n=1)
+                sugg = f"; did you mean {hint[0]!r}?" if hint else ""
+                raise BenchError(f"{where}: unknown key {section}.{name}{sugg} "
+                                 f"(keys: {', '.join(SCHEMA[section])})")
+            out[section][name] = _coerce(section, name, SCHEMA[section][name], value, where)
+    return out
+
+
+def load_file(path: str | Path) -> dict:
+    """Read and validate one scenario file (only the keys it sets)."""
+    p = Path(path)
+    if not p.is_file():
+        alt = SCENARIO_DIR / p.name
+        alt2 = SCENARIO_DIR / f"{p.name}.toml"
+        for cand in (alt, alt2):
+            if cand.is_file():
+                p = cand
+                break
+        else:
+            have = ", ".join(sorted(f.stem for f in SCENARIO_DIR.glob("*.toml")))
+            raise BenchError(f"scenario file {path} not found (built-in scenarios: {have})")
+    text = p.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise BenchError(f"{p}: not valid TOML: {exc}") from None
+    return validate(data, source=str(p), text=text)
+
+
+def _merge(base: dict, layer: dict) -> dict:
+    out = {s: dict(v) for s, v in base.items()}
+    for s, table in layer.items():
+        out.setdefault(s, {}).update(table)
+    return out
+
+
+def env_layer(environ: dict | None = None) -> dict:
+    """The environment-variable layer (:data:`ENV_VARS`), validated."""
+    environ = os.environ if environ is None else environ
+    layer: dict[str, dict[str, Any]] = {}
+    for var, (section, name) in ENV_VARS.items():
+        if var in environ and environ[var] != "":
+            spec = SCHEMA[section][name]
+            raw = environ[var]
+            value: Any = raw
+            if spec.type is float:
+                try:
+                    value = float(raw)
+                except ValueError:
+                    raise BenchError(f"environment {var}={raw!r}: {section}.{name} must be a "
+                                     f"number") from None
+            elif spec.type is int:
+                try:
+                    value = int(raw)
+                except ValueError:
+                    raise BenchError(f"environment {var}={raw!r}: {section}.{name} must be an "
+                                     f"integer") from None
+            layer.setdefault(section, {})[name] = _coerce(section, name, spec, value,
+                                                          f"environment {var}")
+    return layer
+
+
+def resolve(scenario: str | Path | None = None, cli: dict | None = None,
+            environ: dict | None = None) -> dict:
+    """Resolve the run configuration: CLI > environment > scenario > defaults.
+
+    Parameters
+    ----------
+    scenario : path or None
+        Scenario file; None means ``bench/scenarios/default.toml``.
+    cli : dict
+        ``{"section.key": value}`` for flags the user gave (None values are ignored).
+    environ : dict
+        Environment (default ``os.environ``).
+
+    Returns
+    -------
+    dict
+        ``{section: {key: value}}`` with every key of :data:`SCHEMA`, plus
+        ``_meta = {"scenario": path, "sources": {"section.key": "cli"|"env"|"scenario"|"default"}}``.
+    """
+    path = Path(scenario) if scenario is not None else DEFAULT_SCENARIO
+    file_layer = load_file(path)
+    env = env_layer(environ)
+    cli_layer: dict[str, dict[str, Any]] = {}
+    for dotted, value in (cli or {}).items():
+        if value is None:
+            continue
+        section, name = dotted.split(".", 1)
+        cli_layer.setdefault(section, {})[name] = _coerce(
+            section, name, SCHEMA[section][name], value, "command line")
+    cfg = defaults()
+    sources = {f"{s}.{k}": "default" for s in cfg for k in cfg[s]}
+    for label, layer in (("scenario", file_layer), ("env", env), ("cli", cli_layer)):
+        cfg = _merge(cfg, layer)
+        for s, table in layer.items():
+            for k in table:
+                sources[f"{s}.{k}"] = label
+    _cross_check(cfg, str(path))
+    cfg["_meta"] = {"scenario": str(path.resolve() if path.is_file() else path),
+                    "sources": sources}
+    return cfg
+
+
+def _cross_check(cfg: dict, source: str) -> None:
+    f = cfg["faults"]
+    if f["corrupt_crc_count"] > 0 and not f["corrupt_crc_frame"]:
+        raise BenchError(f"{source}: faults.corrupt_crc_count > 0 needs faults.corrupt_crc_frame "
+                         f"(one of TAM_SC, TAM_TETHER, EDT_HK, SIM_TIME)")
+    if cfg["run"]["step_s"] > cfg["switch"]["watchdog_s"]:
+        raise BenchError(f"{source}: switch.watchdog_s ({cfg['switch']['watchdog_s']:g} s) must "
+                         f"be at least run.step_s ({cfg['run']['step_s']:g} s)")
+
+
+def dump_json(cfg: dict, path: str | Path) -> None:
+    """Write the resolved configuration (the run folder's ``config.json``)."""
+    Path(path).write_text(json.dumps(cfg, indent=2, sort_keys=False) + "\n")
+
+
+def load_resolved(path: str | Path) -> dict:
+    """Read a ``config.json`` written by :func:`dump_json` (the plant process's input)."""
+    try:
+        cfg = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise BenchError(f"cannot read the resolved configuration {path}: {exc}") from None
+    meta = cfg.pop("_meta", None)
+    out = _merge(defaults(), validate(cfg, source=str(path)))
+    if meta is not None:
+        out["_meta"] = meta
+    return out
