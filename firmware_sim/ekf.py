@@ -1,0 +1,160 @@
+"""The paper's information-form EKF of the tether libration (Sec. V, Eqs. 19-27, 32-33).
+
+Measurement (Eqs. 19-26): the tether TAM reads ``z_k = b_tet`` (tether axes); the predicted
+measurement is ``h_k = R^TS(alpha, beta) b_sat`` built from the spacecraft TAM reading (orbital
+axes, Earth-pointing bus).  The effective noise ``n_k = v_tet - R^TS v_sat`` has covariance
+``R_k = R_TAM,tet + R^TS R_TAM,sat R^TS^T`` (Eq. 27, = 2 R_TAM for isotropic, equal TAMs).
+``H_k = dh/dx`` is analytic (only the angle columns are non-zero).
+
+Propagation (Eqs. 32-33): the state by RK4 of :func:`firmware_sim.model.f` between samples at a
+configurable step (paper: 0.005 s), with the field (spacecraft TAM) and current of the start of
+the interval held; the covariance with ``Phi ~ I + F Delta_t`` (paper) or, as an option, the
+product of the per-substep transition matrices along the RK4 trajectory.
+
+Information form: ``Y = P^-1``; ``Y+ = Y- + H^T R^-1 H``; ``x+ = x- + (Y+)^-1 H^T R^-1 nu``;
+time update ``Y-_{k+1} = (Phi (Y+)^-1 Phi^T + Q)^-1``.  Self-initialising: ``Y0- = 1e-8 I``,
+``x0 = 0`` (Sec. V, "Implementation Issues").  The magnetic field is in tesla throughout.
+
+All functions are ``numba.njit`` (the hot path of the 1 Hz cycle and of the Monte Carlo).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from firmware_sim.model import jacobian_f, rk4_step
+
+PHI_PAPER = 0      # Eq. 33: Phi = I + F(x_k) Delta_t
+PHI_SUBSTEP = 1    # option: product of (I + F(x_i) dt) over the RK4 substeps
+
+
+@njit(cache=True)
+def rts(alpha, beta):
+    """Rotation matrix R^TS from spacecraft (= orbital) axes to tether axes (Eq. 20)."""
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    sb, cb = np.sin(beta), np.cos(beta)
+    R = np.empty((3, 3))
+    R[0, 0] = ca * cb
+    R[0, 1] = sa * cb
+    R[0, 2] = -sb
+    R[1, 0] = -sa
+    R[1, 1] = ca
+    R[1, 2] = 0.0
+    R[2, 0] = ca * sb
+    R[2, 1] = sa * sb
+    R[2, 2] = cb
+    return R
+
+
+@njit(cache=True)
+def h_meas(x, b_sat_t):
+    """Predicted tether-TAM reading ``h = R^TS(alpha, beta) b_sat`` (Eq. 25)."""
+    return rts(x[0], x[1]) @ b_sat_t
+
+
+@njit(cache=True)
+def jacobian_h(x, b_sat_t):
+    """Analytic ``H = dh/dx`` (3 x 4); the rate columns are zero."""
+    sa, ca = np.sin(x[0]), np.cos(x[0])
+    sb, cb = np.sin(x[1]), np.cos(x[1])
+    dRa = np.zeros((3, 3))
+    dRa[0, 0] = -sa * cb
+    dRa[0, 1] = ca * cb
+    dRa[1, 0] = -ca
+    dRa[1, 1] = -sa
+    dRa[2, 0] = -sa * sb
+    dRa[2, 1] = ca * sb
+    dRb = np.zeros((3, 3))
+    dRb[0, 0] = -ca * sb
+    dRb[0, 1] = -sa * sb
+    dRb[0, 2] = -cb
+    dRb[2, 0] = ca * cb
+    dRb[2, 1] = sa * cb
+    dRb[2, 2] = -sb
+    H = np.zeros((3, 4))
+    H[:, 0] = dRa @ b_sat_t
+    H[:, 1] = dRb @ b_sat_t
+    return H
+
+
+@njit(cache=True)
+def effective_noise_cov(x, r_tam_sc_t2, r_tam_tet_t2):
+    """Eq. 27: ``R_k = R_TAM,tet + R^TS R_TAM,sat R^TS^T`` from the diagonal TAM variances."""
+    R = rts(x[0], x[1])
+    Rn = R @ np.diag(r_tam_sc_t2) @ R.T
+    for i in range(3):
+        Rn[i, i] += r_tam_tet_t2[i]
+    return Rn
+
+
+@njit(cache=True)
+def predict(x, Y, p, b_orb_t, interval_s, step_s, q_diag, phi_mode):
+    """Time update over one sample interval.
+
+    Parameters
+    ----------
+    x, Y : (4,), (4, 4)
+        Updated state and information matrix at t_k.
+    p : (5,)
+        Model parameters (:mod:`firmware_sim.model`), current included.
+    b_orb_t : (3,)
+        Field in orbital axes held over the interval (spacecraft TAM at t_k), T.
+    interval_s, step_s : float
+        Sample interval and nominal RK4 step; the step is shortened so that an integer number
+        of steps spans the interval.
+    q_diag : (4,)
+        Diagonal of Q (discrete, per sample; paper: 1e-12).
+    phi_mode : int
+        :data:`PHI_PAPER` or :data:`PHI_SUBSTEP`.
+
+    Returns
+    -------
+    x_pred, Y_pred
+    """
+    n = int(interval_s / step_s + 0.5)
+    if n < 1:
+        n = 1
+    h = interval_s / n
+    eye = np.eye(4)
+    if phi_mode == PHI_PAPER:
+        Phi = eye + jacobian_f(x, p, b_orb_t) * interval_s   # Eq. 33
+        y = x.copy()
+        for _ in range(n):
+            y = rk4_step(y, p, b_orb_t, h)
+    else:
+        Phi = eye.copy()
+        y = x.copy()
+        for _ in range(n):
+            Phi = (eye + jacobian_f(y, p, b_orb_t) * h) @ Phi
+            y = rk4_step(y, p, b_orb_t, h)
+    P = np.linalg.inv(Y)
+    P = Phi @ P @ Phi.T
+    for i in range(4):
+        P[i, i] += q_diag[i]
+    P = 0.5 * (P + P.T)
+    Yp = np.linalg.inv(P)
+    return y, 0.5 * (Yp + Yp.T)
+
+
+@njit(cache=True)
+def update(x, Y, z_t, b_sat_t, r_tam_sc_t2, r_tam_tet_t2, innov_out):
+    """Measurement update in information form; returns ``(x+, Y+, NIS)``.
+
+    ``innov_out`` (3,) receives the innovation ``nu = z - h(x-)`` (T).  NIS is
+    ``nu^T S^-1 nu`` with ``S = H P- H^T + R_k``; chi-square with 3 degrees of freedom for a
+    consistent filter.
+    """
+    H = jacobian_h(x, b_sat_t)
+    Rn = effective_noise_cov(x, r_tam_sc_t2, r_tam_tet_t2)
+    Rinv = np.linalg.inv(Rn)
+    nu = z_t - h_meas(x, b_sat_t)
+    for i in range(3):
+        innov_out[i] = nu[i]
+    Pm = np.linalg.inv(Y)
+    S = H @ Pm @ H.T + Rn
+    nis = nu @ np.linalg.solve(S, nu)
+    HtRinv = H.T @ Rinv
+    Yu = Y + HtRinv @ H
+    Yu = 0.5 * (Yu + Yu.T)
+    dx = np.linalg.solve(Yu, HtRinv @ nu)
+    return x + dx, Yu, nis
