@@ -1,0 +1,156 @@
+"""The plant's sensors: the two three-axis magnetometers (TAMs) and the tether ammeter.
+
+TAM model (paper Eqs. 21–23, extended with the usual error terms)::
+
+    b̃ = (1 + s) ⊙ b + bias + v,   v ~ N(0, σ² I)          (σ = 50 nT 1σ default, Sec. V)
+
+then quantised to the protocol LSB (2 nT, ``TAM_SC``/``TAM_TETHER`` in ``protocols/edt.dbc``)
+and clipped at the protocol range ±65 534 nT, which sets ``status = SATURATED``. A
+self-test failure can be injected (``status = SELFTEST_FAIL``; the reading is still
+produced so a receiver can be tested on it).
+
+- Spacecraft TAM: body axes = orbital axes (the spacecraft is Earth-pointing), b_sat = b_orb.
+- Tether TAM: on the two-axis joint at the lower tether end, tether axes,
+  b_tet = R^TS(α, β) b_orb (Eqs. 19–20).
+- Both sit at the spacecraft (the bottom of the tether, C_M below the system's centre of mass);
+  the simulator evaluates the field there for them.
+- Ammeter: cathode current I(0) + N(0, σ_I²), quantised to 0.05 mA (``EDT_HK.CURRENT``),
+  clipped to [0, 3276.75 mA].
+
+Randomness comes only from the ``numpy.random.Generator`` handed in (seeded by the caller),
+so a run is reproducible. The TAM noise of the two instruments is independent (Eq. 24).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.errors import BenchError
+from bench.plant.libration import r_ts
+
+# EDT status enums of protocols/edt.dbc (VAL_ 257/258 STATUS, VAL_ 272 CATHODE)
+STATUS_VALID = 0
+STATUS_SATURATED = 1
+STATUS_SELFTEST_FAIL = 2
+CATHODE_OFF = 0
+CATHODE_NOMINAL = 1
+CATHODE_FAULT = 2
+
+
+@dataclass
+class SensorConfig:
+    """Sensor error model; all fields in the units their names carry.
+
+    ``*_bias_nt`` and ``*_scale_err`` are per-axis (3,) in the instrument's own axes.
+    """
+
+    tam_sigma_nt: float = 50.0             # paper Sec. V / Table 1: 50 nT 1σ, both TAMs
+    tam_lsb_nt: float = 2.0                # protocol LSB (edt.dbc BX/BY/BZ scale)
+    tam_range_nt: float = 65534.0          # protocol range (int16 × 2 nT, symmetric)
+    tam_sc_bias_nt: tuple = (0.0, 0.0, 0.0)
+    tam_tet_bias_nt: tuple = (0.0, 0.0, 0.0)
+    tam_sc_scale_err: tuple = (0.0, 0.0, 0.0)
+    tam_tet_scale_err: tuple = (0.0, 0.0, 0.0)
+    tam_sc_selftest_fail: bool = False
+    tam_tet_selftest_fail: bool = False
+    current_sigma_a: float = 0.01e-3       # 10 µA 1σ: small against the 0.05 mA LSB
+    current_lsb_a: float = 0.05e-3         # edt.dbc EDT_HK.CURRENT scale
+    current_range_a: float = 3.27675       # uint16 × 0.05 mA
+    cathode_fault: bool = False
+
+    def validate(self) -> None:
+        """Raise :class:`BenchError` for a value no instrument can have."""
+        for name in ("tam_sigma_nt", "current_sigma_a"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val < 0:
+                raise BenchError(f"sensors: {name} must be a finite value >= 0 (got {val!r})")
+        for name in ("tam_lsb_nt", "tam_range_nt", "current_lsb_a", "current_range_a"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val <= 0:
+                raise BenchError(f"sensors: {name} must be a finite value > 0 (got {val!r})")
+        for name in ("tam_sc_bias_nt", "tam_tet_bias_nt", "tam_sc_scale_err",
+                     "tam_tet_scale_err"):
+            val = np.asarray(getattr(self, name), dtype=float)
+            if val.shape != (3,) or not np.all(np.isfinite(val)):
+                raise BenchError(f"sensors: {name} must be three finite numbers (got "
+                                 f"{getattr(self, name)!r})")
+
+
+def quantise(x, lsb):
+    """Round to the nearest multiple of ``lsb`` (what the int16/uint16 codec transmits)."""
+    return np.round(np.asarray(x, dtype=float) / lsb) * lsb
+
+
+def tam_reading(b_nt, rng, sigma_nt=50.0, bias_nt=(0.0, 0.0, 0.0),
+                scale_err=(0.0, 0.0, 0.0), lsb_nt=2.0, range_nt=65534.0,
+                selftest_fail=False):
+    """One TAM sample (Eqs. 21–23): ``(reading_nt (3,), status)``.
+
+    Parameters
+    ----------
+    b_nt : array_like (3,)
+        True field in the instrument axes (nT).
+    rng : numpy.random.Generator
+        Noise source (seeded by the caller).
+    """
+    b = np.asarray(b_nt, dtype=float)
+    if b.shape != (3,) or not np.all(np.isfinite(b)):
+        raise BenchError(f"tam_reading: the true field must be three finite numbers in nT "
+                         f"(got {b_nt!r})")
+    raw = (1.0 + np.asarray(scale_err)) * b + np.asarray(bias_nt) + rng.normal(0.0, sigma_nt, 3)
+    q = quantise(raw, lsb_nt)
+    status = STATUS_VALID
+    if np.any(np.abs(q) > range_nt):
+        q = np.clip(q, -range_nt, range_nt)
+        status = STATUS_SATURATED
+    if selftest_fail:
+        status = STATUS_SELFTEST_FAIL
+    return q, status
+
+
+def b_tether_nt(b_orb_nt, alpha_rad, beta_rad):
+    """Field in tether axes, b_tet = R^TS(α, β) b_orb (Eqs. 19–20)."""
+    return r_ts(float(alpha_rad), float(beta_rad)) @ np.asarray(b_orb_nt, dtype=float)
+
+
+class Sensors:
+    """The two TAMs and the ammeter with one seeded generator.
+
+    Examples
+    --------
+    >>> s = Sensors(SensorConfig(), np.random.default_rng(7))
+    >>> b_sc, status = s.tam_sc(b_orb_nt)
+    >>> b_tet, status = s.tam_tet(b_orb_nt, alpha_rad, beta_rad)
+    >>> i_a = s.ammeter(i_cathode_a)
+    """
+
+    def __init__(self, config: SensorConfig | None = None,
+                 rng: np.random.Generator | None = None):
+        self.config = config or SensorConfig()
+        self.config.validate()
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+
+    def tam_sc(self, b_orb_nt):
+        """Spacecraft TAM: orbital (= body) axes."""
+        c = self.config
+        return tam_reading(b_orb_nt, self.rng, c.tam_sigma_nt, c.tam_sc_bias_nt,
+                           c.tam_sc_scale_err, c.tam_lsb_nt, c.tam_range_nt,
+                           c.tam_sc_selftest_fail)
+
+    def tam_tet(self, b_orb_nt, alpha_rad, beta_rad):
+        """Tether TAM: tether axes through R^TS(α, β)."""
+        c = self.config
+        return tam_reading(b_tether_nt(b_orb_nt, alpha_rad, beta_rad), self.rng,
+                           c.tam_sigma_nt, c.tam_tet_bias_nt, c.tam_tet_scale_err,
+                           c.tam_lsb_nt, c.tam_range_nt, c.tam_tet_selftest_fail)
+
+    def ammeter(self, current_a):
+        """Measured cathode current (A): noise, 0.05 mA quantisation, [0, range] clip."""
+        c = self.config
+        x = float(current_a) + self.rng.normal(0.0, c.current_sigma_a)
+        return float(np.clip(quantise(x, c.current_lsb_a), 0.0, c.current_range_a))
+
+    def cathode_status(self):
+        """``CATHODE_FAULT`` when injected, else ``CATHODE_NOMINAL`` (the cathode stays lit)."""
+        return CATHODE_FAULT if self.config.cathode_fault else CATHODE_NOMINAL
