@@ -1,0 +1,217 @@
+"""The receive path: decode, check the rolling counter, count every reject, never raise.
+
+``Receiver.feed(msg)`` returns a :class:`~protocols.codec.Frame` only for a frame that passed
+every check; anything else is counted under one reason (see
+:data:`protocols.codec.REJECT_REASONS`) and the frame name, and ``None`` comes back. A rejected
+frame is never returned, so it can never be used as a measurement.
+
+Counter policy (see :mod:`protocols.e2e` for the table): the first frame of an ID is accepted;
+delta 1 is accepted; a gap of 2..max_delta is accepted and counted in ``gaps`` and
+``lost_frames`` (the data is fresh and CRC-checked; dropping it would only add to the loss); a
+repeat (delta 0) is rejected as ``counter_repeat``; a larger delta is rejected as
+``counter_jump`` (a late, out-of-order frame or a gap too long to tell apart). After a
+``counter_jump`` the receiver re-synchronises when the next frame follows the rejected one
+(counted in ``resyncs``), so a sender that restarts costs exactly one frame.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from typing import Callable
+
+import can
+
+from protocols.codec import COUNTER_REASONS, REJECT_REASONS, Codec, Frame, FrameError
+from protocols.e2e import CounterCheck, check_counter
+
+#: Distinct unknown IDs remembered in ``stats()["unknown_ids"]`` (the rest go under "other").
+MAX_UNKNOWN_IDS = 32
+
+
+class _CounterState:
+    __slots__ = ("last", "candidate")
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        self.candidate: int | None = None
+
+
+class Receiver:
+    """Stateful, exception-free receive path for the bench bus.
+
+    Parameters
+    ----------
+    codec : Codec, optional
+        The codec to decode with (a fresh one by default).
+    max_delta : int, optional
+        Largest counter gap still accepted; default half the counter circle minus one
+        (7 for the 4-bit counters, 127 for the 8-bit one).
+    logger : logging.Logger, optional
+        Where reject lines go (level WARNING). None: not logged, only counted.
+    log_interval_s : float
+        At most one reject line per reason per this many seconds; the line after a quiet
+        period says how many were suppressed.
+    clock : callable
+        Monotonic clock for the log rate limit (injected for tests).
+
+    Attributes
+    ----------
+    rejects : dict[str, int]
+        Rejected frames per reason (every reason present, zeros included).
+    rejects_by_frame : dict[str, dict[str, int]]
+        Rejected frames per frame name (``"?"`` for IDs not in the DBC) and reason.
+    accepted : dict[str, int]
+        Accepted frames per frame name.
+    gaps, lost_frames : dict[str, int]
+        Accepted frames that followed a counter gap, and the frames the gaps imply were lost.
+    resyncs : dict[str, int]
+        Counter re-synchronisations after a ``counter_jump``.
+    recent : collections.deque
+        The last 20 reject lines (for summaries), independent of the log rate limit.
+    """
+
+    def __init__(self, codec: Codec | None = None, *, max_delta: int | None = None,
+                 logger: logging.Logger | None = None, log_interval_s: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.codec = codec if codec is not None else Codec()
+        self.max_delta = max_delta
+        self.logger = logger
+        self.log_interval_s = float(log_interval_s)
+        self._clock = clock
+        self.rejects: dict[str, int] = dict.fromkeys(REJECT_REASONS, 0)
+        self.rejects_by_frame: dict[str, dict[str, int]] = {}
+        self.accepted: dict[str, int] = dict.fromkeys(self.codec.names, 0)
+        self.gaps: dict[str, int] = dict.fromkeys(self.codec.names, 0)
+        self.lost_frames: dict[str, int] = dict.fromkeys(self.codec.names, 0)
+        self.resyncs: dict[str, int] = dict.fromkeys(self.codec.names, 0)
+        self.unknown_ids: dict[str, int] = {}
+        self.recent: deque[str] = deque(maxlen=20)
+        self._counters = {name: _CounterState() for name in self.codec.names}
+        self._bits = {name: self.codec.spec(name).counter_bits for name in self.codec.names}
+        self._last_log: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    # -- the receive path ---------------------------------------------------------------
+    def feed(self, msg: can.Message | None) -> Frame | None:
+        """Check one message; return the frame if accepted, else None (never raises).
+
+        ``None`` in (a ``bus.recv`` timeout) gives ``None`` out and counts nothing, so a loop
+        can read ``frame = rx.feed(bus.recv(timeout))``.
+        """
+        if msg is None:
+            return None
+        try:
+            frame = self.codec.decode(msg)
+        except FrameError as exc:
+            name = exc.frame_name or self._id_label(msg)
+            self._reject(exc.reason, name, exc.detail)
+            return None
+        except Exception as exc:  # noqa: BLE001 - the receive loop must survive any input
+            self._reject("decode_error", self._id_label(msg), f"{type(exc).__name__}: {exc}")
+            return None
+        try:
+            return self._check_counter(frame)
+        except Exception as exc:  # noqa: BLE001
+            self._reject("decode_error", frame.name, f"{type(exc).__name__}: {exc}")
+            return None
+
+    def _check_counter(self, frame: Frame) -> Frame | None:
+        state = self._counters[frame.name]
+        bits = self._bits[frame.name]
+        outcome, delta = check_counter(state.last, frame.counter, bits, self.max_delta)
+        if outcome is CounterCheck.REPEAT:
+            self._reject("counter_repeat", frame.name, f"counter {frame.counter} again")
+            return None
+        if outcome is CounterCheck.JUMP:
+            if state.candidate is not None and \
+                    check_counter(state.candidate, frame.counter, bits)[0] is CounterCheck.OK:
+                self.resyncs[frame.name] += 1
+            else:
+                state.candidate = frame.counter
+                self._reject("counter_jump", frame.name,
+                             f"counter {state.last} -> {frame.counter} (delta {delta})")
+                return None
+        elif outcome is CounterCheck.GAP:
+            self.gaps[frame.name] += 1
+            self.lost_frames[frame.name] += delta - 1
+        state.last = frame.counter
+        state.candidate = None
+        self.accepted[frame.name] += 1
+        return frame
+
+    def forget(self, name: str | None = None) -> None:
+        """Drop the counter history (of one frame, or all): the next frame counts as first.
+
+        Call it when a sender is known to restart, e.g. a new run.
+        """
+        for key in ([name] if name else list(self._counters)):
+            self._counters[key] = _CounterState()
+
+    # -- bookkeeping ----------------------------------------------------------------------
+    @staticmethod
+    def _id_label(msg) -> str:
+        try:
+            if msg.is_error_frame:
+                return "error_frame"
+            return f"0x{msg.arbitration_id:08X}x" if msg.is_extended_id else \
+                f"0x{msg.arbitration_id:03X}"
+        except Exception:  # noqa: BLE001 - not even a can.Message
+            return "?"
+
+    def _reject(self, reason: str, name: str, detail: str) -> None:
+        self.rejects[reason] = self.rejects.get(reason, 0) + 1
+        key = name if name in self.accepted else "?"
+        per = self.rejects_by_frame.setdefault(key, {})
+        per[reason] = per.get(reason, 0) + 1
+        if key == "?" and reason in ("unknown_id", "extended_id"):
+            if name in self.unknown_ids or len(self.unknown_ids) < MAX_UNKNOWN_IDS:
+                self.unknown_ids[name] = self.unknown_ids.get(name, 0) + 1
+            else:
+                self.unknown_ids["other"] = self.unknown_ids.get("other", 0) + 1
+        line = f"rejected {name}: {reason} ({detail})" if detail else f"rejected {name}: {reason}"
+        self.recent.append(line)
+        if self.logger is not None:
+            self._log_reject(reason, line)
+
+    def _log_reject(self, reason: str, line: str) -> None:
+        """Log one short line per reject, at most one per reason per ``log_interval_s``."""
+        now = self._clock()
+        last = self._last_log.get(reason)
+        if last is not None and now - last < self.log_interval_s:
+            self._suppressed[reason] = self._suppressed.get(reason, 0) + 1
+            return
+        self._last_log[reason] = now
+        suppressed = self._suppressed.pop(reason, 0)
+        if suppressed:
+            line = f"{line} [+{suppressed} more {reason} suppressed]"
+        self.logger.warning("%s", line)
+
+    @property
+    def accepted_total(self) -> int:
+        return sum(self.accepted.values())
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejects.values())
+
+    def stats(self) -> dict:
+        """A JSON-able summary: accepted, rejects per reason and per frame, counter health."""
+        return {
+            "accepted_total": self.accepted_total,
+            "rejected_total": self.rejected_total,
+            "accepted": dict(self.accepted),
+            "rejects": dict(self.rejects),
+            "rejects_by_frame": {k: dict(v) for k, v in self.rejects_by_frame.items()},
+            "counter": {
+                "gaps": dict(self.gaps),
+                "lost_frames": dict(self.lost_frames),
+                "resyncs": dict(self.resyncs),
+                "repeats": self.rejects["counter_repeat"],
+                "jumps": self.rejects["counter_jump"],
+            },
+            "unknown_ids": dict(self.unknown_ids),
+        }
+
+
+__all__ = ["Receiver", "COUNTER_REASONS", "REJECT_REASONS"]
