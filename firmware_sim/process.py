@@ -1,0 +1,303 @@
+"""``edt-fsw``: the flight software as its own process on the bench CAN bus.
+
+It knows only what the bus tells it.  Per plant step k the plant sends TAM_SC, TAM_TETHER,
+EDT_HK and then SIM_TIME; on each SIM_TIME frame this process runs one cycle
+(:class:`firmware_sim.cycle.FlightSoftware`) on the measurements that arrived since the
+previous SIM_TIME (a frame that did not arrive, was rejected by the protocol layer, or carries
+a STATUS other than VALID counts as missing: predict only) and answers with EDT_SWITCH_CMD
+(STEP = k; sent every cycle, it doubles as the heartbeat), then FSW_STATE_ANG, FSW_STATE_RATE
+and FSW_HEALTH.
+
+Each cycle is timestamped (``time.perf_counter_ns``) at receive of SIM_TIME, compute done and
+send; per-stage p50/p99/max are written on exit (SIGINT/SIGTERM, ``--max-cycles``,
+``--exit-after-idle``) and on SIGUSR1, as JSON to ``--stats-file`` and one line on stderr.
+
+Exit codes: 0 clean exit, 2 bad configuration or bus that cannot be opened, 3 the bus died
+(``--max-bus-errors`` consecutive receive errors).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import time
+
+from firmware_sim.config import FSWConfig, ConfigError, load_config
+from firmware_sim.control import REASON_NAMES
+from firmware_sim.cycle import FlightSoftware
+from firmware_sim.latency import LatencyStats
+
+EPILOG = """\
+configuration precedence: command-line flag > environment EDT_FSW_<FIELD> (e.g.
+EDT_FSW_MODE=open) > [fsw] table of --config FILE.toml > defaults (paper Sec. V).
+
+examples:
+  edt-fsw                                   default bus, active law, runs until SIGINT/SIGTERM
+  edt-fsw -i udp_multicast --mode passive --stats-file runs/fsw_stats.json
+  edt-fsw --config scenario.toml --v-tilde-threshold 0.2 --exit-after-idle 10
+  kill -USR1 <pid>                          print and write the latency report now
+"""
+
+STATUS_VALID = 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from protocols.bus import add_bus_arguments
+
+    d = FSWConfig()
+    ap = argparse.ArgumentParser(
+        prog="edt-fsw",
+        description="Micro-EDOARD flight software: libration EKF (paper Sec. V, information "
+        "form, two TAMs) and the tether-current switch law, one cycle per SIM_TIME frame on "
+        "the bench CAN bus.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(ap)
+    ap.add_argument("--config", metavar="FILE.toml", help="TOML file with an [fsw] table")
+    ap.add_argument("--mode", choices=("passive", "active", "open"),
+                    help=f"switch mode: passive = always closed, active = the Sec. V law, "
+                    f"open = always open (default {d.mode})")
+    ap.add_argument("--v-tilde-threshold", type=float, metavar="V",
+                    help=f"open only when Vtilde (Eq. 18'') exceeds V (default {d.v_tilde_threshold})")
+    ap.add_argument("--power-threshold-w", type=float, metavar="W",
+                    help=f"... and the ED power M_ED.omega exceeds W watts (default {d.power_threshold_w})")
+    ap.add_argument("--step-s", type=float, metavar="S",
+                    help=f"RK4 step of the state propagation, s (default {d.step_s})")
+    ap.add_argument("--orbit-alt-m", type=float, metavar="M",
+                    help=f"circular-orbit altitude for omega0, m (default {d.orbit_alt_m:g})")
+    ap.add_argument("--phi", choices=("paper", "substep"),
+                    help="covariance transition: paper = I + F dt (Eq. 33), substep = product "
+                    "over the RK4 substeps (default paper)")
+    ap.add_argument("--safe-state", choices=("closed", "open"),
+                    help="switch state while the estimator is unhealthy (default closed)")
+    ap.add_argument("--stats-file", metavar="FILE.json",
+                    help="write the latency report (JSON) here on exit and on SIGUSR1")
+    ap.add_argument("--exit-after-idle", type=float, default=0.0, metavar="S",
+                    help="exit cleanly when no frame arrived for S seconds (default 0 = never)")
+    ap.add_argument("--max-cycles", type=int, default=0, metavar="N",
+                    help="exit cleanly after N cycles (default 0 = no limit)")
+    ap.add_argument("--max-bus-errors", type=int, default=50, metavar="N",
+                    help="give up (exit 3) after N consecutive bus receive errors (default 50)")
+    ap.add_argument("--rerun", default="off", metavar="MODE",
+                    help="Rerun telemetry of the FSW (firmware_sim.rerun_log): off (default), "
+                    "or a mode that module accepts, e.g. connect / save")
+    ap.add_argument("--rerun-recording-id", metavar="ID",
+                    help="join the run's shared Rerun recording with this id")
+    ap.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    return ap
+
+
+def resolve_config(args: argparse.Namespace, env=None) -> FSWConfig:
+    """CLI flags > environment > TOML > defaults."""
+    overrides = {
+        "mode": args.mode, "v_tilde_threshold": args.v_tilde_threshold,
+        "power_threshold_w": args.power_threshold_w, "step_s": args.step_s,
+        "orbit_alt_m": args.orbit_alt_m, "phi": args.phi,
+        "safe_closed": None if args.safe_state is None else args.safe_state == "closed",
+    }
+    return load_config(args.config, env=env, overrides=overrides)
+
+
+def _finite(v: float, default: float = 0.0) -> float:
+    return float(v) if v is not None and math.isfinite(v) else default
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class FswNode:
+    """The I/O shell around :class:`FlightSoftware`: frames in, frames out, timestamps."""
+
+    def __init__(self, fsw: FlightSoftware, codec, bus, telemetry=None,
+                 clock_ns=time.perf_counter_ns):
+        self.fsw = fsw
+        self.codec = codec
+        self.bus = bus
+        self.telemetry = telemetry
+        self.clock_ns = clock_ns
+        self.stats = LatencyStats()
+        self.cycles = 0
+        self.send_errors = 0
+        self.status_rejects = 0
+        self._pending: dict[str, object] = {}
+
+    def on_frame(self, frame, t_recv_ns: int) -> bool:
+        """Take one decoded frame; returns True when it completed a cycle."""
+        name = frame.name
+        s = frame.signals
+        if name in ("TAM_SC", "TAM_TETHER"):
+            if int(s.get("STATUS", STATUS_VALID)) != STATUS_VALID:
+                self.status_rejects += 1
+                self._pending.pop(name, None)
+                return False
+            self._pending[name] = (float(s["BX"]), float(s["BY"]), float(s["BZ"]))
+        elif name == "EDT_HK":
+            self._pending[name] = float(s["CURRENT"]) * 1e-3      # mA -> A (cathode current)
+        elif name == "SIM_TIME":
+            self._run_cycle(float(s["SIM_TIME_MS"]) * 1e-3, int(s["STEP"]), t_recv_ns)
+            return True
+        return False
+
+    def _send(self, name: str, **signals) -> None:
+        import can
+        try:
+            self.bus.send(self.codec.encode(name, saturate=True, **signals))
+        except (can.CanError, OSError):
+            self.send_errors += 1
+
+    def _run_cycle(self, t_s: float, step: int, t_recv_ns: int) -> None:
+        p = self._pending
+        r = self.fsw.cycle(t_s, p.get("TAM_SC"), p.get("TAM_TETHER"), p.get("EDT_HK"))
+        self._pending = {}
+        t_done = self.clock_ns()
+        self._send("EDT_SWITCH_CMD", SWITCH_CMD=int(r.switch_closed), REASON=int(r.reason),
+                   STEP=step)
+        t_cmd = self.clock_ns()
+        x = r.x_hat
+        self._send("FSW_STATE_ANG", ALPHA=_wrap_pi(_finite(x[0])), BETA=_wrap_pi(_finite(x[1])))
+        self._send("FSW_STATE_RATE", ALPHA_RATE=_finite(x[2]), BETA_RATE=_finite(x[3]))
+        self._send("FSW_HEALTH", V_TILDE=_finite(r.v_tilde), NIS=_finite(r.nis),
+                   DIVERGED=int(r.diverged), RESETS=min(r.resets, 7),
+                   TAM_SC_MISSING=int(r.tam_sc_missing), TAM_TET_MISSING=int(r.tam_tet_missing),
+                   STEP=step)
+        t_sent = self.clock_ns()
+        self.cycles += 1
+        st = self.stats
+        st.record("compute", t_done - t_recv_ns)
+        st.record("send_cmd", t_cmd - t_recv_ns)
+        st.record("send", t_sent - t_done)
+        st.record("total", t_sent - t_recv_ns)
+        if self.telemetry:
+            self.telemetry.log_cycle(t_s, step, r)
+
+    def report(self, receiver=None) -> dict:
+        rep = {"cycles": self.cycles, "latency": self.stats.summary(),
+               "send_errors": self.send_errors, "status_rejects": self.status_rejects,
+               "filter_resets": self.fsw.resets, "time_faults": self.fsw.time_faults}
+        if receiver is not None:
+            rep["receiver"] = receiver.stats()
+        return rep
+
+
+def _start_telemetry(args):
+    if not args.rerun or args.rerun == "off":
+        return None
+    try:
+        from firmware_sim import rerun_log
+    except ImportError as exc:
+        print(f"edt-fsw: warning: Rerun telemetry unavailable ({exc}); continuing without",
+              file=sys.stderr)
+        return None
+    return rerun_log.start(args.rerun, args.rerun_recording_id)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _main(args)
+    except ConfigError as exc:
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _main(args) -> int:
+    import can
+    from protocols.bus import open_bus
+    from protocols.codec import Codec
+    from protocols.receiver import Receiver
+
+    cfg = resolve_config(args)
+    fsw = FlightSoftware(cfg)
+    codec = Codec()
+    receiver = Receiver(codec)
+    try:
+        bus, why = open_bus(args)
+    except Exception as exc:  # noqa: BLE001 - any backend failure is "cannot open"
+        if args.debug:
+            raise
+        print(f"error: cannot open the CAN bus: {exc}", file=sys.stderr)
+        return 2
+    print(f"edt-fsw: bus {getattr(bus, 'channel_info', bus)} ({why}); mode {cfg.mode}, "
+          f"Vtilde_th {cfg.v_tilde_threshold}, P_th {cfg.power_threshold_w} W, "
+          f"step {cfg.step_s} s, omega0 {cfg.omega0:.6e} rad/s, pid {os.getpid()}",
+          file=sys.stderr, flush=True)
+    telemetry = _start_telemetry(args)
+    node = FswNode(fsw, codec, bus, telemetry)
+
+    flags = {"stop": False, "report": False}
+    signal.signal(signal.SIGINT, lambda *_: flags.__setitem__("stop", True))
+    signal.signal(signal.SIGTERM, lambda *_: flags.__setitem__("stop", True))
+    if hasattr(signal, "SIGUSR1"):
+        signal.signal(signal.SIGUSR1, lambda *_: flags.__setitem__("report", True))
+
+    def write_report(final: bool) -> None:
+        rep = node.report(receiver)
+        rep["final"] = final
+        rep["config"] = cfg.as_dict()
+        if args.stats_file:
+            tmp = args.stats_file + ".tmp"
+            with open(tmp, "w") as fh:
+                json.dump(rep, fh, indent=1)
+            os.replace(tmp, args.stats_file)
+        rejects = sum(receiver.rejects.values()) if hasattr(receiver, "rejects") else 0
+        print(f"edt-fsw: {node.cycles} cycles, {rejects} frames rejected, "
+              f"{node.send_errors} send errors, {fsw.resets} filter resets; "
+              f"{LatencyStats.human(rep['latency'])}", file=sys.stderr, flush=True)
+
+    rc = 0
+    bus_errors = 0
+    last_frame = time.monotonic()
+    try:
+        while not flags["stop"]:
+            if flags["report"]:
+                flags["report"] = False
+                write_report(final=False)
+            try:
+                msg = bus.recv(timeout=0.05)
+                bus_errors = 0
+            except (can.CanError, OSError) as exc:
+                bus_errors += 1
+                if bus_errors >= args.max_bus_errors:
+                    print(f"error: the CAN bus failed {bus_errors} times in a row ({exc}); "
+                          "giving up", file=sys.stderr)
+                    rc = 3
+                    break
+                time.sleep(0.01)
+                continue
+            now = time.monotonic()
+            if msg is None:
+                if args.exit_after_idle > 0 and now - last_frame > args.exit_after_idle:
+                    print(f"edt-fsw: no frame for {args.exit_after_idle:g} s, exiting",
+                          file=sys.stderr)
+                    break
+                continue
+            t_recv = time.perf_counter_ns()
+            last_frame = now
+            frame = receiver.feed(msg)
+            if frame is None:
+                continue
+            if node.on_frame(frame, t_recv) and args.max_cycles and node.cycles >= args.max_cycles:
+                break
+    finally:
+        write_report(final=True)
+        if telemetry:
+            try:
+                telemetry.close()
+            except Exception as exc:  # noqa: BLE001 - telemetry must not mask the exit
+                print(f"edt-fsw: warning: telemetry close failed: {exc}", file=sys.stderr)
+        try:
+            bus.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+    return rc
+
+
+__all__ = ["main", "build_parser", "resolve_config", "FswNode", "REASON_NAMES"]
+
+if __name__ == "__main__":
+    sys.exit(main())
