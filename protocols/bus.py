@@ -1,0 +1,248 @@
+"""Which CAN bus the bench uses, and opening it with a one-line reason.
+
+python-can's conventions throughout: ``-i/--interface``, ``-c/--channel`` (and the rest of
+:func:`can.cli.add_bus_arguments`), the environment variables ``CAN_INTERFACE`` /
+``CAN_CHANNEL`` / ``CAN_BITRATE`` / ``CAN_CONFIG``, and python-can's configuration (the
+``can.rc`` dict and the files ``~/can.conf``, ``/etc/can.conf``, ``~/.can``, ``~/.canrc`` read by
+:func:`can.util.load_file_config`).
+
+Precedence, highest first (the first level naming an interface decides it; the channel and
+other options come from that level or a higher one, so a stray CAN_CHANNEL cannot pair with
+another level's interface)::
+
+    1. command-line flags (-i, -c, --bus-kwargs ...) or keyword arguments to open_bus
+    2. environment: CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE, CAN_CONFIG (JSON)
+    3. python-can configuration: the can.rc dict, then its config files
+    4. default: socketcan on vcan0 when /sys/class/net/vcan0 exists, else udp_multicast on
+       python-can's default group (IPv6 where the host has it, else the IPv4 group). A channel
+       given without any interface picks udp_multicast if it is an IP address, else socketcan.
+
+(python-can's own ``load_config`` ranks ``can.rc`` above the environment; the bench ranks the
+environment higher so that ``CAN_INTERFACE=... make test`` always wins over a stray file.)
+
+``udp_multicast`` cannot receive its own messages (python-can refuses
+``receive_own_messages=True``), so the bench never asks for it there.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any, Mapping
+
+import can
+import can.cli
+import can.util
+
+DEFAULT_SOCKETCAN_CHANNEL = "vcan0"
+DEFAULT_VIRTUAL_CHANNEL = "edt-bench"
+SYS_CLASS_NET = Path("/sys/class/net")
+
+#: Keys of a namespace from :func:`can.cli.add_bus_arguments` that go to ``can.Bus``.
+_NAMESPACE_KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing",
+                   "can_filters")
+
+BUS_HELP = ("Default: socketcan on vcan0 if /sys/class/net/vcan0 exists, else udp_multicast on "
+            "python-can's default group. Precedence: flags > CAN_INTERFACE/CAN_CHANNEL env > "
+            "can.rc / ~/.canrc > default. Example: -i udp_multicast -c 239.74.163.2 "
+            "--bus-kwargs port=43113")
+
+
+class BusOpenError(RuntimeError):
+    """The bus could not be opened; the message says what to do about it."""
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser, *, prefix: str | None = None) -> None:
+    """Add python-can's bus options (``-i``, ``-c``, ``-b``, ``--bus-kwargs`` ...) to ``parser``.
+
+    The group's description states the bench's default and the precedence.
+    """
+    title = f"bus arguments ({prefix})" if prefix else "bus arguments"
+    can.cli.add_bus_arguments(parser, prefix=prefix, group_title=title)
+    for group in parser._action_groups:  # python-can creates the group; give it a description
+        if group.title == title:
+            group.description = BUS_HELP
+
+
+def ipv6_available() -> bool:
+    """True when the host has IPv6 (then udp_multicast uses python-can's IPv6 default group)."""
+    return Path("/proc/net/if_inet6").exists()
+
+
+def default_udp_group() -> str:
+    from can.interfaces.udp_multicast import UdpMulticastBus
+
+    return UdpMulticastBus.DEFAULT_GROUP_IPv6 if ipv6_available() else \
+        UdpMulticastBus.DEFAULT_GROUP_IPv4
+
+
+def _looks_like_ip(channel: str) -> bool:
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(channel)
+    except ValueError:
+        return False
+    return True
+
+
+def interface_exists(channel: str, sys_class_net: Path = SYS_CLASS_NET) -> bool:
+    """True when a network interface ``channel`` (e.g. vcan0) exists on this host."""
+    return (Path(sys_class_net) / channel).exists()
+
+
+def default_channel(interface: str) -> str | None:
+    """The channel used when only the interface is known."""
+    if interface == "socketcan":
+        return DEFAULT_SOCKETCAN_CHANNEL
+    if interface == "udp_multicast":
+        return default_udp_group()
+    if interface == "virtual":
+        return DEFAULT_VIRTUAL_CHANNEL
+    return None
+
+
+def _from_namespace(args: argparse.Namespace | Mapping[str, Any] | None) -> dict[str, Any]:
+    if args is None:
+        return {}
+    raw = dict(args) if isinstance(args, Mapping) else vars(args)
+    config: dict[str, Any] = {}
+    for key in _NAMESPACE_KEYS:
+        if raw.get(key) is not None:
+            config[key] = raw[key]
+    config.update(raw.get("bus_kwargs") or {})
+    if isinstance(args, Mapping):  # keyword arguments: everything else goes to can.Bus too
+        config.update({k: v for k, v in raw.items()
+                       if k not in _NAMESPACE_KEYS and k != "bus_kwargs" and v is not None})
+    if "bustype" in config:
+        config.setdefault("interface", config.pop("bustype"))
+    return config
+
+
+def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = None, *,
+                       environ: Mapping[str, str] | None = None,
+                       file_config: Mapping[str, Any] | None = None,
+                       sys_class_net: Path = SYS_CLASS_NET) -> tuple[dict[str, Any], str]:
+    """Resolve the bus configuration by the documented precedence, without opening it.
+
+    Parameters
+    ----------
+    args : argparse.Namespace or mapping, optional
+        Parsed flags of :func:`add_bus_arguments`, or ``can.Bus`` keyword arguments.
+    environ, file_config, sys_class_net
+        Injected for tests; default the process environment, python-can's ``can.rc`` plus
+        its config files, and ``/sys/class/net``.
+
+    Returns
+    -------
+    (dict, str)
+        ``can.Bus`` keyword arguments, and a one-line reason naming the bus and its source.
+    """
+    flags = _from_namespace(args)
+    if environ is None:
+        env_cfg = can.util.load_environment_config()
+    else:
+        env_cfg = json.loads(environ.get("CAN_CONFIG", "{}") or "{}")
+        for key, var in (("interface", "CAN_INTERFACE"), ("channel", "CAN_CHANNEL"),
+                         ("bitrate", "CAN_BITRATE")):
+            if environ.get(var):
+                env_cfg[key] = environ[var]
+    if file_config is None:
+        file_cfg = dict(can.util.load_file_config())
+        file_cfg.update({k: v for k, v in dict(can.rc).items() if v is not None})
+    else:
+        file_cfg = dict(file_config)
+    for cfg in (env_cfg, file_cfg):
+        if "bustype" in cfg:
+            cfg.setdefault("interface", cfg.pop("bustype"))
+
+    levels = [("from the command line", flags), ("from CAN_INTERFACE/CAN_CONFIG", env_cfg),
+              ("from python-can's can.rc / config files", file_cfg)]
+    config: dict[str, Any] = {}
+    source = None
+    level_of_interface = len(levels)
+    for i, (name, cfg) in enumerate(levels):
+        if cfg.get("interface"):
+            config["interface"] = str(cfg["interface"])
+            source, level_of_interface = name, i
+            break
+    lone_channel = next((cfg["channel"] for _n, cfg in levels if cfg.get("channel")), None)
+    if source is None and lone_channel is not None:
+        # A channel without an interface: a multicast address means udp_multicast, a name
+        # (vcan1, can0) means socketcan.
+        config["interface"] = "udp_multicast" if _looks_like_ip(str(lone_channel)) \
+            else "socketcan"
+        source = f"default: channel {lone_channel!r} given without an interface"
+    elif source is None:
+        if interface_exists(DEFAULT_SOCKETCAN_CHANNEL, sys_class_net):
+            config["interface"] = "socketcan"
+            source = f"default: {DEFAULT_SOCKETCAN_CHANNEL} exists"
+        else:
+            config["interface"] = "udp_multicast"
+            source = (f"default: no {DEFAULT_SOCKETCAN_CHANNEL} on this host "
+                      f"({Path(sys_class_net) / DEFAULT_SOCKETCAN_CHANNEL} missing)")
+    # Other keys (channel, bitrate, port ...) from the interface's level or higher ones.
+    for _name, cfg in reversed(levels[:level_of_interface + 1]):
+        for key, value in cfg.items():
+            if key != "interface" and value is not None:
+                config[key] = can.util.cast_from_string(value) if isinstance(value, str) \
+                    and key != "channel" else value
+    interface = config["interface"]
+    if interface not in can.VALID_INTERFACES:
+        raise BusOpenError(f"unknown CAN interface {interface!r} (from {source}); python-can "
+                           f"knows: {', '.join(sorted(can.VALID_INTERFACES))}")
+    if not config.get("channel"):
+        chan = default_channel(interface)
+        if chan is not None:
+            config["channel"] = chan
+    if interface == "udp_multicast":
+        config["receive_own_messages"] = False
+    where = config.get("channel")
+    extra = f" port {config['port']}" if "port" in config else ""
+    why = f"bus: {interface} on {where}{extra} ({source})"
+    return config, why
+
+
+def open_bus(args: argparse.Namespace | Mapping[str, Any] | None = None, **kwargs: Any
+             ) -> tuple[can.BusABC, str]:
+    """Open the bench bus; return it with a one-line human reason for the choice.
+
+    Parameters
+    ----------
+    args : argparse.Namespace or mapping, optional
+        Flags from :func:`add_bus_arguments`, or ``can.Bus`` keyword arguments.
+    **kwargs
+        Extra ``can.Bus`` keyword arguments (override ``args``).
+
+    Raises
+    ------
+    BusOpenError
+        With an actionable message (e.g. how to create vcan0, or which option to change).
+    """
+    if kwargs:
+        args = {**_from_namespace(args), **kwargs}
+    config, why = resolve_bus_config(args)
+    interface, channel = config["interface"], config.get("channel")
+    if interface == "socketcan" and channel and not interface_exists(str(channel)):
+        raise BusOpenError(
+            f"socketcan interface {channel!r} does not exist on this host ({why}). Create it "
+            f"with 'sudo modprobe vcan && sudo ip link add dev {channel} type vcan && "
+            f"sudo ip link set up {channel}', or choose another bus, e.g. -i udp_multicast")
+    try:
+        bus = can.Bus(**config)
+    except ImportError as exc:
+        raise BusOpenError(f"cannot open {interface} bus: {exc}; for udp_multicast install "
+                           f"python-can[multicast] (msgpack)") from exc
+    except Exception as exc:  # noqa: BLE001 - backends raise anything; turn it into advice
+        raise BusOpenError(f"cannot open {interface} bus on {channel!r}: "
+                           f"{type(exc).__name__}: {exc} ({why})") from exc
+    return bus, why
+
+
+def config_to_json(config: Mapping[str, Any]) -> str:
+    """Serialise a resolved bus config for a child process (raises BusOpenError if it can't)."""
+    try:
+        return json.dumps(dict(config))
+    except TypeError as exc:
+        raise BusOpenError(f"this bus configuration cannot be passed to a second process "
+                           f"({exc}); use plain -i/-c/--bus-kwargs options") from exc
