@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from firmware_sim.model import jacobian_f, rk4_step
+from firmware_sim.model import jacobian_f, rk4_propagate, rk4_step
 
 PHI_PAPER = 0      # Eq. 33: Phi = I + F(x_k) Delta_t
 PHI_SUBSTEP = 1    # option: product of (I + F(x_i) dt) over the RK4 substeps
@@ -118,9 +118,7 @@ def predict(x, Y, p, b_orb_t, interval_s, step_s, q_diag, phi_mode):
     eye = np.eye(4)
     if phi_mode == PHI_PAPER:
         Phi = eye + jacobian_f(x, p, b_orb_t) * interval_s   # Eq. 33
-        y = x.copy()
-        for _ in range(n):
-            y = rk4_step(y, p, b_orb_t, h)
+        y = rk4_propagate(x, p, b_orb_t, h, n)
     else:
         Phi = eye.copy()
         y = x.copy()

@@ -148,20 +148,51 @@ def ed_torque_orb(x, p, b_orb_t):
     return p[P_DED] * np.cross(tau, fvec)
 
 
+@njit(cache=True, inline="always")
+def _f4(a, b, ad, bd, w0, k_ed, br, bt, bh):
+    """Scalar form of :func:`f` (no allocation; the RK4 hot loop)."""
+    sa, ca = np.sin(a), np.cos(a)
+    sb, cb = np.sin(b), np.cos(b)
+    tb = sb / cb
+    w = ad + w0
+    add = 2.0 * w * bd * tb - 3.0 * w0 * w0 * sa * ca - k_ed * ((br * ca + bt * sa) * tb + bh)
+    bdd = -(w * w + 3.0 * w0 * w0 * ca * ca) * sb * cb + k_ed * (br * sa - bt * ca)
+    return ad, bd, add, bdd
+
+
 @njit(cache=True)
 def rk4_step(x, p, b_orb_t, dt_s):
     """One classical RK4 step of :func:`f` with the field and current held constant."""
-    k1 = f(x, p, b_orb_t)
-    k2 = f(x + 0.5 * dt_s * k1, p, b_orb_t)
-    k3 = f(x + 0.5 * dt_s * k2, p, b_orb_t)
-    k4 = f(x + dt_s * k3, p, b_orb_t)
-    return x + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return rk4_propagate(x, p, b_orb_t, dt_s, 1)
 
 
 @njit(cache=True)
 def rk4_propagate(x, p, b_orb_t, dt_s, n_steps):
-    """Propagate ``x`` over ``n_steps`` RK4 steps of ``dt_s`` (the paper: 0.005 s, Sec. V)."""
-    y = x.copy()
+    """Propagate ``x`` over ``n_steps`` RK4 steps of ``dt_s`` (the paper: 0.005 s, Sec. V).
+
+    The field and the current are held constant over the interval (the spacecraft TAM reading
+    and the HK current of the interval's start).
+    """
+    w0 = p[P_OMEGA0]
+    k_ed = p[P_DED] * p[P_L] * p[P_IM] / p[P_J]
+    br, bt, bh = b_orb_t[0], b_orb_t[1], b_orb_t[2]
+    a, b, ad, bd = x[0], x[1], x[2], x[3]
+    h = dt_s
     for _ in range(n_steps):
-        y = rk4_step(y, p, b_orb_t, dt_s)
-    return y
+        k1a, k1b, k1c, k1d = _f4(a, b, ad, bd, w0, k_ed, br, bt, bh)
+        k2a, k2b, k2c, k2d = _f4(a + 0.5 * h * k1a, b + 0.5 * h * k1b, ad + 0.5 * h * k1c,
+                                 bd + 0.5 * h * k1d, w0, k_ed, br, bt, bh)
+        k3a, k3b, k3c, k3d = _f4(a + 0.5 * h * k2a, b + 0.5 * h * k2b, ad + 0.5 * h * k2c,
+                                 bd + 0.5 * h * k2d, w0, k_ed, br, bt, bh)
+        k4a, k4b, k4c, k4d = _f4(a + h * k3a, b + h * k3b, ad + h * k3c, bd + h * k3d,
+                                 w0, k_ed, br, bt, bh)
+        a += h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
+        b += h / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
+        ad += h / 6.0 * (k1c + 2.0 * k2c + 2.0 * k3c + k4c)
+        bd += h / 6.0 * (k1d + 2.0 * k2d + 2.0 * k3d + k4d)
+    out = np.empty(4)
+    out[0] = a
+    out[1] = b
+    out[2] = ad
+    out[3] = bd
+    return out
