@@ -1,0 +1,211 @@
+"""Codec: golden vectors, round trips of every frame, encode errors, DBC sanity."""
+from __future__ import annotations
+
+import math
+
+import can
+import cantools
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from protocols.codec import DBC_PATH, Codec, FrameError
+
+DB = cantools.database.load_file(str(DBC_PATH))
+
+# The frames of docs/architecture.md ("CAN frames"): ID, counter bits, payload signals.
+CONTRACT = {
+    "EDT_SWITCH_CMD": (0x040, 8, {"SWITCH_CMD", "REASON", "STEP"}),
+    "SIM_TIME": (0x080, 4, {"SIM_TIME_MS", "STEP"}),
+    "TAM_SC": (0x101, 4, {"BX", "BY", "BZ", "STATUS"}),
+    "TAM_TETHER": (0x102, 4, {"BX", "BY", "BZ", "STATUS"}),
+    "EDT_HK": (0x110, 4, {"CURRENT", "SWITCH_STATE", "WATCHDOG", "CATHODE", "DEPLOYED_LEN"}),
+    "FSW_STATE_ANG": (0x200, 4, {"ALPHA", "BETA"}),
+    "FSW_STATE_RATE": (0x201, 4, {"ALPHA_RATE", "BETA_RATE"}),
+    "FSW_HEALTH": (0x202, 4, {"V_TILDE", "NIS", "DIVERGED", "RESETS", "TAM_SC_MISSING",
+                              "TAM_TET_MISSING", "STEP"}),
+}
+ENUMS = {
+    ("EDT_SWITCH_CMD", "REASON"): {0: "MODE", 1: "LYAPUNOV_LOW", 2: "POWER_NEGATIVE",
+                                   3: "POWER_POSITIVE", 4: "WATCHDOG", 5: "GROUND"},
+    ("TAM_SC", "STATUS"): {0: "VALID", 1: "SATURATED", 2: "SELFTEST_FAIL"},
+    ("TAM_TETHER", "STATUS"): {0: "VALID", 1: "SATURATED", 2: "SELFTEST_FAIL"},
+    ("EDT_HK", "CATHODE"): {0: "OFF", 1: "NOMINAL", 2: "FAULT"},
+}
+# Scale (LSB) of the contract per signal, where it states one.
+SCALES = {"BX": 2, "BY": 2, "BZ": 2, "CURRENT": 0.05, "DEPLOYED_LEN": 0.1, "ALPHA": 1e-6,
+          "BETA": 1e-6, "ALPHA_RATE": 1e-8, "BETA_RATE": 1e-8, "V_TILDE": 2e-4, "NIS": 0.05,
+          "SIM_TIME_MS": 1}
+
+
+# ---------------------------------------------------------------------------- DBC sanity
+def test_dbc_has_exactly_the_contract_frames():
+    assert {m.name: m.frame_id for m in DB.messages} == {k: v[0] for k, v in CONTRACT.items()}
+
+
+@pytest.mark.parametrize("name", CONTRACT)
+def test_dbc_frame_layout(name):
+    msg = DB.get_message_by_name(name)
+    frame_id, counter_bits, payload = CONTRACT[name]
+    assert msg.length == 8 and not msg.is_extended_frame and not msg.is_fd
+    assert msg.cycle_time == 1000
+    assert {s.name for s in msg.signals} == payload | {"COUNTER", "CRC"}
+    occupied = 0
+    for sig in msg.signals:
+        assert sig.byte_order == "little_endian"
+        mask = ((1 << sig.length) - 1) << sig.start
+        assert mask < 1 << 64, f"{sig.name} runs past byte 7"
+        assert occupied & mask == 0, f"{sig.name} overlaps another signal"
+        occupied |= mask
+        if sig.name in SCALES:
+            assert sig.scale == SCALES[sig.name]
+    crc = msg.get_signal_by_name("CRC")
+    assert (crc.start, crc.length, crc.is_signed) == (56, 8, False)  # the last byte
+    assert msg.get_signal_by_name("COUNTER").length == counter_bits
+
+
+def test_switch_command_wins_arbitration():
+    ids = {m.name: m.frame_id for m in DB.messages}
+    assert min(ids, key=ids.get) == "EDT_SWITCH_CMD"
+
+
+def test_dbc_value_tables():
+    for (frame, sig), table in ENUMS.items():
+        assert dict(DB.get_message_by_name(frame).get_signal_by_name(sig).choices) == table
+
+
+def test_tam_resolution_and_range_meet_the_issue():
+    # Issue 2: <= 5 nT per LSB, >= +-65 000 nT per axis; current <= 0.1 mA, >= 0..2 A.
+    for name in ("TAM_SC", "TAM_TETHER"):
+        for axis in ("BX", "BY", "BZ"):
+            s = DB.get_message_by_name(name).get_signal_by_name(axis)
+            assert s.scale <= 5 and s.minimum <= -65000 and s.maximum >= 65000
+    cur = DB.get_message_by_name("EDT_HK").get_signal_by_name("CURRENT")
+    assert cur.unit == "mA" and cur.scale <= 0.1 and cur.minimum <= 0 and cur.maximum >= 2000
+
+
+# ---------------------------------------------------------------------------- golden vectors
+# Bytes worked out by hand from the DBC layout (Intel order, start bits as in edt.dbc); the CRC
+# byte by the bitwise reference of test_protocol_e2e over (ID low, ID high, bytes 0..6).
+GOLDEN = [
+    # TAM_SC: BX 1000 nT -> raw 500 = 0x01F4; BY -2 nT -> raw -1; BZ 65534 nT -> raw 0x7FFF;
+    # byte 6 = STATUS 1 (bits 48-49) | COUNTER 3 << 4 (bits 52-55) = 0x31.
+    ("TAM_SC", dict(BX=1000, BY=-2, BZ=65534, STATUS=1, COUNTER=3),
+     0x101, "F4 01 FF FF FF 7F 31 58"),
+    # EDT_HK: CURRENT 65 mA -> raw 1300 = 0x0514; byte 2 = SWITCH_STATE 1 | CATHODE 1 << 2 |
+    # low nibble of DEPLOYED_LEN raw 10000 = 0x2710 (0) << 4; byte 3 = 0x71, byte 4 = 0x02;
+    # COUNTER 9 -> byte 6 = 0x90.
+    ("EDT_HK", dict(CURRENT=65.0, SWITCH_STATE=1, WATCHDOG=0, CATHODE=1, DEPLOYED_LEN=1000.0,
+                    COUNTER=9), 0x110, "14 05 05 71 02 00 90 FF"),
+    # EDT_SWITCH_CMD: byte 0 = SWITCH_CMD 1 | REASON 2 << 1 = 0x05; STEP 0x1234; COUNTER 200.
+    ("EDT_SWITCH_CMD", dict(SWITCH_CMD=1, REASON=2, STEP=0x1234, COUNTER=200),
+     0x040, "05 34 12 00 00 00 C8 EE"),
+    # SIM_TIME: SIM_TIME_MS 0x123456789 in bits 0-35; STEP 0xBEEF in bits 36-51; COUNTER 0xA.
+    ("SIM_TIME", dict(SIM_TIME_MS=0x123456789, STEP=0xBEEF, COUNTER=10),
+     0x080, "89 67 45 23 F1 EE AB 75"),
+    # FSW_STATE_ANG: ALPHA 0.5 rad -> 500000 = 0x07A120; BETA -0.1 rad -> -100000 = 0xFE7960
+    # (24-bit two's complement); COUNTER 5 -> byte 6 = 0x50.
+    ("FSW_STATE_ANG", dict(ALPHA=0.5, BETA=-0.1, COUNTER=5), 0x200, "20 A1 07 60 79 FE 50 AE"),
+]
+
+
+@pytest.mark.parametrize("name, values, frame_id, hex_bytes", GOLDEN, ids=[g[0] for g in GOLDEN])
+def test_golden_encode(name, values, frame_id, hex_bytes):
+    msg = Codec().encode(name, **values)
+    assert msg.arbitration_id == frame_id and not msg.is_extended_id and msg.dlc == 8
+    assert bytes(msg.data) == bytes.fromhex(hex_bytes)
+
+
+@pytest.mark.parametrize("name, values, frame_id, hex_bytes", GOLDEN, ids=[g[0] for g in GOLDEN])
+def test_golden_decode(name, values, frame_id, hex_bytes):
+    msg = can.Message(arbitration_id=frame_id, is_extended_id=False,
+                      data=bytes.fromhex(hex_bytes))
+    frame = Codec().decode(msg)
+    assert frame.name == name and frame.counter == values["COUNTER"]
+    expected = {k: v for k, v in values.items() if k != "COUNTER"}
+    assert frame.signals == pytest.approx(expected, rel=1e-12)
+
+
+# ---------------------------------------------------------------------------- round trips
+def _value_strategy(sig):
+    if sig.choices:
+        return st.sampled_from(sorted(int(k) for k in sig.choices))
+    if sig.scale == 1 and sig.offset == 0:
+        return st.integers(int(sig.minimum), int(sig.maximum))
+    return st.floats(sig.minimum, sig.maximum, allow_nan=False, allow_infinity=False)
+
+
+def _frame_strategy(msg):
+    payload = {s.name: _value_strategy(s) for s in msg.signals if s.name not in ("COUNTER", "CRC")}
+    counter = msg.get_signal_by_name("COUNTER")
+    payload["COUNTER"] = st.integers(0, (1 << counter.length) - 1)
+    return st.fixed_dictionaries(payload)
+
+
+@pytest.mark.parametrize("name", CONTRACT)
+def test_round_trip_within_one_lsb(name):
+    msg_def = DB.get_message_by_name(name)
+    codec = Codec()
+    lsb = {s.name: s.scale for s in msg_def.signals}
+
+    @settings(max_examples=150, deadline=None)
+    @given(_frame_strategy(msg_def))
+    def check(values):
+        frame = codec.decode(codec.encode(name, **values))
+        assert frame.name == name and frame.counter == values["COUNTER"]
+        for key, value in values.items():
+            if key == "COUNTER":
+                continue
+            # Round-to-nearest packing errs by at most half an LSB (the issue asks <= 1 LSB);
+            # 1e-9 LSB absorbs the binary representation of decimal scales like 0.05.
+            assert abs(frame.signals[key] - value) <= lsb[key] * (0.5 + 1e-9), key
+
+    check()
+
+
+def test_tx_counter_rolls_per_frame():
+    codec = Codec()
+    sc = [codec.decode(codec.encode("TAM_SC", BX=0, BY=0, BZ=0, STATUS=0)).counter
+          for _ in range(18)]
+    tet = codec.decode(codec.encode("TAM_TETHER", BX=0, BY=0, BZ=0, STATUS=0)).counter
+    assert sc == [i % 16 for i in range(18)] and tet == 0
+    cmd = [codec.decode(codec.encode("EDT_SWITCH_CMD", SWITCH_CMD=0, REASON=0, STEP=0)).counter
+           for _ in range(257)]
+    assert cmd[255] == 255 and cmd[256] == 0
+
+
+def test_explicit_counter_sets_the_sequence():
+    codec = Codec()
+    codec.encode("TAM_SC", BX=0, BY=0, BZ=0, STATUS=0, COUNTER=7)
+    assert codec.next_counter("TAM_SC") == 8
+
+
+def test_step_wraps_modulo_2_16_and_labels_encode():
+    codec = Codec()
+    f = codec.decode(codec.encode("EDT_SWITCH_CMD", SWITCH_CMD="CLOSED", REASON="WATCHDOG",
+                                  STEP=70000))
+    assert f.signals == {"SWITCH_CMD": 1, "REASON": 4, "STEP": 70000 - 65536}
+    assert codec.choices("EDT_SWITCH_CMD", "REASON")[4] == "WATCHDOG"
+
+
+# ---------------------------------------------------------------------------- encode errors
+@pytest.mark.parametrize("name, values, reason, text", [
+    ("NO_SUCH", {}, "unknown_frame", "no frame"),
+    ("FSW_STATE_ANG", dict(ALPHA=0.1), "missing_signal", "BETA"),
+    ("FSW_STATE_ANG", dict(ALPHA=0.1, BETA=0, GAMMA=1), "unknown_signal", "GAMMA"),
+    ("FSW_STATE_ANG", dict(ALPHA=4.0, BETA=0), "out_of_range", "ALPHA"),
+    ("FSW_STATE_ANG", dict(ALPHA=math.nan, BETA=0), "out_of_range", "NaN"),
+    ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS=3), "out_of_range", "STATUS = 3"),
+    ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS="BROKEN"), "out_of_range", "label"),
+    ("TAM_SC", dict(BX="x", BY=0, BZ=0, STATUS=0), "out_of_range", "BX"),
+    ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS=0, COUNTER=16), "out_of_range", "COUNTER"),
+])
+def test_encode_errors_are_frame_errors(name, values, reason, text):
+    with pytest.raises(FrameError, match=text) as info:
+        Codec().encode(name, **values)
+    assert info.value.reason == reason
+
+
+def test_saturate_clips_to_the_dbc_range():
+    codec = Codec()
+    f = codec.decode(codec.encode("TAM_SC", BX=1e6, BY=-1e6, BZ=0, STATUS=1, saturate=True))
+    assert (f.signals["BX"], f.signals["BY"]) == (65534, -65536)
