@@ -114,6 +114,22 @@ class SystemParams:
         p.validate()
         return p
 
+    @classmethod
+    def from_masses(cls, name, m_s_kg, m_b_kg, copper_length_m, kevlar_length_m, n_strands,
+                    wire_radius_m=C.WIRE_RADIUS_M, cathode_drop_v=0.0):
+        """Point end masses + uniform copper/Kevlar segments, via ``design.TetherSystem``."""
+        try:
+            s = TetherSystem(m_spacecraft_kg=float(m_s_kg), m_ballast_kg=float(m_b_kg),
+                             copper_length_m=float(copper_length_m),
+                             n_strands=int(n_strands), wire_radius_m=float(wire_radius_m),
+                             kevlar_length_m=float(kevlar_length_m),
+                             cathode_drop_v=float(cathode_drop_v))
+        except ValueError as exc:
+            raise BenchError(f"tether system: {exc}") from None
+        p = cls.from_system(s)
+        p.name = str(name)
+        return p
+
     def validate(self):
         for k in ("mass_kg", "j_kg_m2", "copper_length_m", "total_length_m", "wire_radius_m",
                   "c_m_m", "sigma_s_m"):
