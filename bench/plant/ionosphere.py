@@ -350,6 +350,8 @@ class Ionosphere:
               resolution: GridResolution | None = None, cache_dir: str | Path | None = None,
               progress: bool = True, log: Callable[[str], None] | None = None) -> "Ionosphere":
         """The PyIRI daily grid for (day, F10.7), loaded from or built into the cache."""
+        if not (math.isfinite(ne_scale) and ne_scale >= 0.0):
+            raise BenchError(f"ionosphere: ne_scale must be a finite value >= 0 (got {ne_scale!r})")
         d = load_grid(day, f107, cache_dir=cache_dir, resolution=resolution,
                       progress=progress, log=log)
         info = {"model": "pyiri", "date": str(d["date"]), "f107": float(d["f107"]),
