@@ -129,6 +129,93 @@ def _panel(a, eps, phi_a, lo, hi):
 
 
 @numba.njit(cache=True)
+def _panel_slope(a, eps, phi_a, lo, hi):
+    """Gauss-Legendre sums of g dphi and dphi / S^3 over t in [lo, hi] (phi = phi_A t^4)."""
+    g_sum = 0.0
+    d_sum = 0.0
+    h = hi - lo
+    for k in range(_GL_N):
+        t = lo + h * _GL_T[k]
+        t3 = t * t * t
+        t6 = t3 * t3
+        s2 = eps + a * t6
+        s = math.sqrt(s2)
+        w = h * _GL_WT[k] * 4.0 * phi_a * t3
+        g_sum += w * a * (1.0 - t6) / (s * (1.0 + s))
+        d_sum += w / (s2 * s)
+    return g_sum, d_sum
+
+
+@numba.njit(cache=True)
+def _length_and_slope(theta, c):
+    """xi(phi_A) = l and its derivative d l / d theta (for the safeguarded Newton step).
+
+    dl/dtheta = d phi_A/dtheta + c sin/cos^2 + sin cos int_0^{phi_A} dphi / S^3, since g = 0
+    at phi = phi_A and d(1/S)/dtheta = sin cos / S^3 at fixed phi.
+    """
+    sn = math.sin(theta)
+    co = math.cos(theta)
+    if sn <= 0.0:
+        return c, math.inf
+    a = sn * sn
+    eps = co * co
+    phi_a = sn ** (4.0 / 3.0)
+    t_s = (co / sn) ** (1.0 / 3.0)
+    if t_s >= 1.0:
+        g_pos, d_int = _panel_slope(a, eps, phi_a, 0.0, 1.0)
+    else:
+        g_pos, d_int = _panel_slope(a, eps, phi_a, 0.0, t_s)
+        lo = t_s
+        for _ in range(_MAX_PANELS):
+            hi = min(2.0 * lo, 1.0)
+            if 1.0 - hi < 0.25 * (hi - lo):
+                hi = 1.0
+            g, d = _panel_slope(a, eps, phi_a, lo, hi)
+            g_pos += g
+            d_int += d
+            lo = hi
+            if lo >= 1.0:
+                break
+    length = phi_a + c / co + g_pos
+    slope = (4.0 / 3.0) * phi_a / sn * co + c * sn / eps + sn * co * d_int
+    return length, slope
+
+
+@numba.njit(cache=True)
+def _newton_bracketed(l, c, lo, hi):
+    """Root of xi(theta) = l in [lo, hi]: Newton steps, bisection when a step leaves the
+    bracket (Numerical Recipes' rtsafe). xi is increasing in theta, xi(lo) < l <= xi(hi)."""
+    # Initial guess: for l - c < 1.2 the short-tether relation l - c ~ phi_A + 0.3 phi_A^{5/2};
+    # above, the saturation asymptote 4 - l ~ 3.45 (1 - i(0))^{1/3} (both good to a few %).
+    d = l - c
+    if d < 1.2:
+        phi0 = d / (1.0 + 0.3 * d ** 1.5)
+        x = math.asin(math.sqrt(min(phi0 ** 1.5, 1.0)))
+    else:
+        x = math.acos(min(1.0, max(1e-9, ((4.0 - min(d, 4.0)) / 3.45) ** 3)))
+    if not (lo < x < hi):
+        x = 0.5 * (lo + hi)
+    f_tol = 8.0 * 2.220446049250313e-16 * l
+    for _ in range(_MAX_BRENT_ITER):
+        f, df = _length_and_slope(x, c)
+        f -= l
+        if abs(f) <= f_tol:
+            return x
+        if f < 0.0:
+            lo = x
+        else:
+            hi = x
+        step = f / df if df > 0.0 else math.inf
+        x_new = x - step
+        if not (lo < x_new < hi):
+            x_new = 0.5 * (lo + hi)
+        if abs(x_new - x) <= 4.0 * 2.220446049250313e-16 * abs(x_new) or hi - lo <= 1e-300:
+            return x_new
+        x = x_new
+    return x
+
+
+@numba.njit(cache=True)
 def _positive_part(sin_t, cos_t, t_end):
     """Integrals of g and phi*g over phi in [0, phi_A t_end^4]; panels graded towards t = 0.
 
@@ -245,13 +332,8 @@ def _solve_theta(l, c):
     th_hi = math.asin(math.sqrt(min(1.0, (l - c) ** 1.5)))
     if c > 0.0:
         th_hi = min(th_hi, math.acos(min(1.0, c / l)))
-    f_hi = _length_of(th_hi, c) - l
-    if f_hi <= 0.0:
-        if c == 0.0 and th_hi >= 0.5 * math.pi - 1e-12:
-            return _SATURATED, 0.5 * math.pi  # l within ~1e-5 of 4: the saturated limit
-        return _GENERAL, th_hi
-    f_lo = c - l
-    return _GENERAL, _brent(l, c, 0.0, th_hi, f_lo, f_hi)
+    # xi(th_hi) >= l by the two bounds above (and xi(pi/2) = 4 - 1.3e-5 > L_SATURATED).
+    return _GENERAL, _newton_bracketed(l, c, 0.0, th_hi)
 
 
 @numba.njit(cache=True)
