@@ -72,7 +72,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "sensors": {
         "tam_noise_nt": Key(float, 50.0, 0.0, 10000.0, help="TAM white noise, 1 sigma [nT]"),
         "tam_bias_nt": Key(float, 0.0, -10000.0, 10000.0, help="TAM bias, every axis [nT]"),
-        "current_noise_a": Key(float, 0.0, 0.0, 1.0, help="ammeter noise, 1 sigma [A]"),
+        "current_noise_a": Key(float, 1e-5, 0.0, 1.0, help="ammeter noise, 1 sigma [A]"),
         "seed": Key(int, 1, 0, 2**32 - 1, help="sensor noise RNG seed"),
     },
     "control": {
@@ -333,8 +333,7 @@ def load_resolved(path: str | Path) -> dict:
         cfg = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise BenchError(f"cannot read the resolved configuration {path}: {exc}") from None
-    meta = cfg.pop("_meta", None)
+    extra = {k: cfg.pop(k) for k in list(cfg) if k.startswith("_")}  # _meta, _bus, _rerun
     out = _merge(defaults(), validate(cfg, source=str(path)))
-    if meta is not None:
-        out["_meta"] = meta
+    out.update(extra)
     return out

@@ -1,0 +1,134 @@
+"""The plant as its own process on the bench bus (normally started by ``edt-bench run``).
+
+Integrates the truth (orbit, field, ionosphere, bare-tether current, libration), sends TAM_SC,
+TAM_TETHER, EDT_HK and SIM_TIME once per step of simulation time (1 Hz), applies EDT_SWITCH_CMD
+the moment it arrives (switch watchdog: default closed after 3 s of sim time without a
+command), and stores the flight software's estimate (FSW_STATE_*, FSW_HEALTH) beside the truth.
+It waits for edt-fsw to answer step 0 before it starts (start-up handshake).
+
+Output in --out: truth.npz (per step), plant_stats.json.
+Exit codes: 0 done, 2 bad input, 4 edt-fsw never answered, 130 interrupted.
+
+examples:
+  edt-fsw -i udp_multicast --mode active &
+  edt-bench plant -i udp_multicast --scenario active --duration 120 --out /tmp/p --json
+  edt-bench plant --config runs/<ts>/config.json --out runs/<ts>   (what edt-bench run does)
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+HELP = "the plant as a bus process: sensors out at 1 Hz sim time, switch commands in"
+
+
+def add_arguments(parser) -> None:
+    from protocols.bus import BUS_HELP, add_bus_arguments
+
+    add_bus_arguments(parser)
+    parser.epilog = BUS_HELP
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--config", metavar="CONFIG.json",
+                     help="resolved configuration written by 'edt-bench run' (config.json)")
+    src.add_argument("--scenario", metavar="FILE.toml",
+                     help="scenario file or built-in name (default: bench/scenarios/default.toml)")
+    parser.add_argument("--speed", metavar="lockstep|N",
+                        help="'lockstep' (wait for each command), 1 (real time) or N (N x "
+                        "real time, paced); overrides the scenario (default lockstep)")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="simulated duration [s] (default from the scenario: 600)")
+    parser.add_argument("--out", metavar="DIR", default=".",
+                        help="where truth.npz and plant_stats.json go (default: .)")
+    parser.add_argument("--rerun", default="off", metavar="MODE",
+                        help="Rerun telemetry of the plant: off (default), save:FILE.rrd, "
+                        "connect[:URL], spawn")
+    parser.add_argument("--rerun-recording-id", metavar="ID",
+                        help="shared recording id (edt-bench run passes one to both processes)")
+    parser.add_argument("--json", action="store_true",
+                        help="print plant_stats as one JSON object on stdout")
+
+
+def _warm_up(plant, step_s: float) -> None:
+    """Run one step on a throw-away copy, so numba's JIT/cache load happens before the loop
+    (a first ``step`` can take seconds; the copy keeps the real plant's state and RNG)."""
+    import copy
+    twin = copy.deepcopy(plant)
+    twin.truth()
+    twin.measure()
+    twin.set_switch(False)
+    twin.step(step_s / 3.0)
+    twin.set_switch(True)
+    twin.step(step_s)
+
+
+def run(args) -> int:
+    from bench.errors import BenchError
+    from bench.loop import scenario as sc
+    from bench.loop.plant_factory import build_plant
+    from bench.loop.plant_process import (PlantLoop, install_signal_handlers,
+                                          settings_from_config)
+    from protocols.bus import open_bus
+    from protocols.codec import Codec
+    from protocols.receiver import Receiver
+
+    if args.config:
+        cfg = sc.load_resolved(args.config)
+        if args.speed is not None or args.duration is not None:
+            cli = {"run.speed": args.speed, "run.duration_s": args.duration}
+            for dotted, v in cli.items():
+                if v is not None:
+                    s, k = dotted.split(".")
+                    cfg[s][k] = sc._coerce(s, k, sc.SCHEMA[s][k], v, "command line")
+    else:
+        cfg = sc.resolve(args.scenario, cli={"run.speed": args.speed,
+                                             "run.duration_s": args.duration})
+    settings = settings_from_config(cfg)
+    out = Path(args.out)
+    t0 = time.monotonic()
+    print(f"plant: building the plant ({cfg['environment']['ionosphere']} ionosphere, "
+          f"IGRF degree {cfg['environment']['igrf_degree']})", file=sys.stderr, flush=True)
+    plant = build_plant(cfg)
+    _warm_up(plant, settings.step_s)
+    try:
+        bus, why = open_bus(args)
+    except Exception as exc:  # noqa: BLE001
+        raise BenchError(f"plant: {exc}") from None
+    print(f"plant: {why}; {settings.n_steps} steps of {settings.step_s:g} s, speed "
+          f"{cfg['run']['speed']}; ready after {time.monotonic() - t0:.1f} s",
+          file=sys.stderr, flush=True)
+    telemetry = None
+    if args.rerun and args.rerun != "off":
+        from bench.loop.rerun_view import PlantTelemetry
+        telemetry = PlantTelemetry.start(args.rerun, args.rerun_recording_id, cfg)
+    codec = Codec()
+    loop = PlantLoop(plant, bus, codec, Receiver(codec), settings, telemetry=telemetry)
+    install_signal_handlers(loop)
+    t_loop = time.monotonic()
+    try:
+        loop.run()
+    finally:
+        loop_wall = time.monotonic() - t_loop
+        try:
+            bus.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+        if telemetry is not None:
+            telemetry.close()
+        stats = loop.stats()
+        stats["loop_wall_s"] = loop_wall
+        loop.write(out)
+        (out / "plant_stats.json").write_text(json.dumps(
+            {**json.loads((out / "plant_stats.json").read_text()), "loop_wall_s": loop_wall,
+             "telemetry_drops": getattr(telemetry, "dropped", 0)}, indent=2))
+    print(f"plant: {loop.steps_done} steps in {loop_wall:.1f} s wall, "
+          f"{loop.deadline_misses} deadline misses, {loop.lockstep_timeouts} lock-step "
+          f"timeouts, watchdog trips {loop.switch.watchdog_trips}", file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps(json.loads((out / "plant_stats.json").read_text())))
+    if loop.startup_error:
+        return 4
+    if loop.stop_requested and loop.steps_done < settings.n_steps:
+        return 130
+    return 0

@@ -1,0 +1,110 @@
+"""The closed loop: the plant and edt-fsw as two processes on one CAN bus, supervised.
+
+Starts edt-fsw, the plant (edt-bench plant) and a passive recorder on the chosen bus, waits
+for the run to end, and prints the summary. Everything goes to a run folder
+(runs/<UTC timestamp>/, or $EDT_RUNS_DIR/<timestamp>, or --out): config.json (the resolved
+configuration), bus.log (candump format), truth.npz, the processes' stats and logs,
+summary.json and the Rerun recording.
+
+Time modes (--speed): lockstep = the plant waits for the command of step k before step k+1
+(deterministic, as fast as the loop allows); 1 = real time (1 Hz); N = N x real time, paced.
+Configuration precedence: CLI flag > environment (EDT_SPEED, EDT_DURATION_S, EDT_CONTROL_MODE,
+EDT_SEED) > scenario TOML > built-in defaults. See docs/operator.md.
+
+examples:
+  edt-bench run --speed lockstep --duration 600 --json
+  edt-bench run --scenario active --rerun save:/tmp/active.rrd
+  edt-bench run --speed 1 --duration 30 -i udp_multicast -c 239.74.163.2 --json
+  edt-bench run --scenario watchdog --json       (fault injection: edt-fsw killed at t = 20 s)
+
+Exit codes: 0 the run completed, 1 a process crashed or the run hung (the summary says which,
+with the last lines of its log), 2 bad input, 130 interrupted (the summary is still written).
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+HELP = "closed loop: plant <-> CAN <-> edt-fsw, recorded, with the Rerun view and a summary"
+
+
+def add_arguments(parser) -> None:
+    from protocols.bus import BUS_HELP, add_bus_arguments
+
+    add_bus_arguments(parser)
+    parser.epilog = BUS_HELP
+    parser.add_argument("--scenario", metavar="FILE.toml",
+                        help="scenario file, or the name of a built-in one in bench/scenarios "
+                        "(default, active, demo, watchdog, sensor_faults); default: default")
+    parser.add_argument("--speed", metavar="lockstep|N",
+                        help="lockstep (default), 1 = real time, N = N x real time (paced)")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="simulated duration in seconds (default 600)")
+    parser.add_argument("--control", choices=("passive", "active", "open"),
+                        help="flight-software switch mode (default passive; scenario "
+                        "[control] mode)")
+    parser.add_argument("--seed", type=int, help="sensor-noise seed (default 1)")
+    parser.add_argument("--rerun", metavar="MODE",
+                        help="live view: spawn (viewer on this desktop), serve (web viewer for "
+                        "a remote operator; prints the URL), save[:FILE.rrd], off. Default: "
+                        "spawn with a display, else save into the run folder (run.rrd)")
+    parser.add_argument("--mavlink", default="off", metavar="URL",
+                        help="ground link: HEARTBEAT + NAMED_VALUE_FLOAT telemetry over MAVLink, "
+                        "e.g. udpout:127.0.0.1:14550 (default off)")
+    parser.add_argument("--out", metavar="DIR",
+                        help="run folder (default runs/<UTC timestamp>, or under $EDT_RUNS_DIR)")
+    parser.add_argument("--json", action="store_true",
+                        help="print the summary as one JSON object on stdout (logs on stderr)")
+
+
+def _human(s: dict) -> str:
+    def f(v, fmt="{:.3g}"):
+        return "n/a" if v is None else fmt.format(v)
+    lat, late = s.get("latency_ms", {}), s.get("lateness_ms", {})
+    ee = s.get("estimate_error", {})
+    lines = [
+        f"run folder        {s.get('run_folder')}",
+        f"bus               {s.get('bus', {}).get('why')}",
+        f"sim / wall        {f(s.get('sim_time_s'))} s / {f(s.get('wall_s'))} s "
+        f"(speed {s.get('speed')})",
+        f"max |alpha|, |beta|  {f(s.get('max_abs_alpha_deg'))} deg, "
+        f"{f(s.get('max_abs_beta_deg'))} deg",
+        "estimate error    " + ", ".join(
+            f"{k} {f((ee.get(k) or {}).get('mean'))} ± {f((ee.get(k) or {}).get('sigma'))}"
+            for k in ("alpha", "beta", "alpha_rate", "beta_rate")) + " (deg, deg/s)",
+        f"switch open       {f(s.get('switch_open_fraction'))} of the time; watchdog trips "
+        f"{s.get('watchdog_trips')}",
+        f"altitude lost     {f(s.get('altitude_lost_m'))} m",
+        f"latency ms        p50 {f(lat.get('p50'))} p99 {f(lat.get('p99'))} "
+        f"max {f(lat.get('max'))}; lateness p99 {f(late.get('p99'))}; "
+        f"deadline misses {s.get('deadline_misses')}",
+    ]
+    if s.get("crash"):
+        c = s["crash"]
+        lines.append(f"CRASH             {c['process']} exit code {c['exit_code']}:\n"
+                     f"{c.get('stderr_tail', '')}")
+    if s.get("rerun") and s["rerun"].get("open_with"):
+        lines.append(f"Rerun             {s['rerun']['open_with']}")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from bench.loop import scenario as sc
+    from bench.loop.supervisor import Supervisor, runs_dir
+
+    cfg = sc.resolve(args.scenario, cli={"run.speed": args.speed,
+                                         "run.duration_s": args.duration,
+                                         "control.mode": args.control,
+                                         "sensors.seed": args.seed})
+    out = runs_dir(args.out)
+    import os
+    rerun_mode = args.rerun or os.environ.get("EDT_RERUN") or None
+    sup = Supervisor(cfg, args, out, rerun_mode=rerun_mode, mavlink=args.mavlink)
+    summary = sup.run()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(_human(summary))
+    if summary.get("interrupted"):
+        return 130
+    return 0 if summary.get("ok") else 1

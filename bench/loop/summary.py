@@ -1,0 +1,186 @@
+"""The JSON summary of one closed-loop run (pure: arrays and dicts in, dict out).
+
+Inputs are what the processes leave in the run folder: ``truth.npz`` and ``plant_stats.json``
+from the plant, ``fsw_stats.json`` from ``edt-fsw`` (its own schema; copied under ``fsw``), and
+the recorder's counts. Latency and lateness distributions go through an HDR histogram
+(hdrhistogram, 1 µs .. 1 h, 3 significant digits), so p50/p99/max are the same figures a
+long run would report.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from hdrh.histogram import HdrHistogram
+
+FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH")
+PLANT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")
+# Estimate error of a step is taken only after the filter has converged; the paper's Table 1
+# statistics are over whole 1000 s runs, the EKF converges within ~100 samples from x0 = 0.
+CONVERGENCE_SKIP_S = 100.0
+
+
+def percentiles_ms(values_ns) -> dict[str, float | int | None]:
+    """p50/p99/max [ms] of nanosecond samples through an HDR histogram (µs resolution)."""
+    v = np.asarray([x for x in np.ravel(values_ns) if x is not None and x >= 0], dtype=np.int64)
+    if v.size == 0:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    h = HdrHistogram(1, 3_600_000_000, 3)  # µs
+    for us in np.maximum(v // 1000, 1):
+        h.record_value(int(us))
+    return {"p50": h.get_value_at_percentile(50.0) / 1000.0,
+            "p99": h.get_value_at_percentile(99.0) / 1000.0,
+            "max": float(v.max()) / 1e6, "n": int(v.size)}
+
+
+def _wrap_pi(x):
+    return (np.asarray(x) + np.pi) % (2 * np.pi) - np.pi
+
+
+def estimate_errors(truth: dict, skip_s: float = CONVERGENCE_SKIP_S) -> dict:
+    """Mean and 1-sigma of (FSW estimate - truth) per state, in deg and deg/s.
+
+    Steps without an estimate (NaN) are skipped; so are the first ``skip_s`` seconds while the
+    filter converges from x0 = 0 (fewer steps than that: all steps are used).
+    """
+    t = np.asarray(truth.get("t_s", []), float)
+    out: dict[str, Any] = {}
+    pairs = (("alpha", "alpha_rad", "est_alpha_rad", "deg"),
+             ("beta", "beta_rad", "est_beta_rad", "deg"),
+             ("alpha_rate", "alpha_rate_rad_s", "est_alpha_rate_rad_s", "deg/s"),
+             ("beta_rate", "beta_rate_rad_s", "est_beta_rate_rad_s", "deg/s"))
+    use = t >= (skip_s if t.size and t[-1] > 2 * skip_s else -1.0)
+    for name, tkey, ekey, unit in pairs:
+        if tkey not in truth or ekey not in truth:
+            out[name] = {"mean": None, "sigma": None, "n": 0, "unit": unit}
+            continue
+        err = np.asarray(truth[ekey], float) - np.asarray(truth[tkey], float)
+        if unit == "deg":
+            err = _wrap_pi(err)
+        err = np.degrees(err[use[: err.size]] if use.size >= err.size else err)
+        err = err[np.isfinite(err)]
+        out[name] = {"mean": float(err.mean()) if err.size else None,
+                     "sigma": float(err.std(ddof=1)) if err.size > 1 else None,
+                     "n": int(err.size), "unit": unit}
+    out["skip_s"] = skip_s
+    return out
+
+
+def counters_continuous(receiver_stats: dict) -> bool | None:
+    """True when a receiver saw no counter jump/repeat and no gap (None if unknown)."""
+    if not receiver_stats:
+        return None
+    rej = receiver_stats.get("rejects", {})
+    gaps = sum((receiver_stats.get("counter", {}).get("gaps") or {}).values())
+    return not (rej.get("counter_jump", 0) or rej.get("counter_repeat", 0) or gaps)
+
+
+def _accepted(rx: dict) -> dict:
+    """Accepted frames per name from ``protocols.receiver.Receiver.stats()``."""
+    return dict((rx or {}).get("accepted", {}))
+
+
+def _rejected(rx: dict) -> dict:
+    """Rejected frames per name (all reasons) from ``Receiver.stats()``."""
+    return {name: sum(v.values()) for name, v in (rx or {}).get("rejects_by_frame", {}).items()}
+
+
+def frame_table(plant_stats: dict, fsw_stats: dict, recorder: dict) -> dict:
+    """``frames[name] = {sent, received, rejected, recorded}``.
+
+    ``sent`` by the producer (the plant's send counts; for the FSW's four frames, one each per
+    completed cycle less its send errors), ``received`` (accepted) and ``rejected`` by the
+    consumer's receiver (edt-fsw's for plant frames, the plant's for FSW frames), and
+    ``recorded`` by the passive recorder, an independent third receiver on the bus. Without an
+    FSW stats file the plant frames' ``received``/``rejected`` come from the recorder.
+    """
+    fsw_stats = fsw_stats or {}
+    fsw_rx = fsw_stats.get("receiver")
+    rec_acc = _accepted(recorder)
+    rec_rej = _rejected(recorder)
+    out = {}
+    for name in PLANT_FRAMES:
+        acc = _accepted(fsw_rx) if fsw_rx else rec_acc
+        rej = _rejected(fsw_rx) if fsw_rx else rec_rej
+        out[name] = {"sent": plant_stats.get("sent", {}).get(name, 0),
+                     "received": acc.get(name, 0), "rejected": rej.get(name, 0),
+                     "recorded": rec_acc.get(name, 0),
+                     "by": "edt-fsw" if fsw_rx else "recorder"}
+    cycles = fsw_stats.get("cycles")
+    errs = fsw_stats.get("send_errors", 0) or 0
+    acc, rej = _accepted(plant_stats.get("receiver")), _rejected(plant_stats.get("receiver"))
+    for name in FSW_FRAMES:
+        out[name] = {"sent": (cycles - errs if name != "EDT_SWITCH_CMD" else cycles)
+                     if cycles is not None else None,
+                     "received": acc.get(name, 0), "rejected": rej.get(name, 0),
+                     "recorded": rec_acc.get(name, 0), "by": "plant"}
+    return out
+
+
+def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict,
+          meta: dict) -> dict:
+    """Assemble the summary (see docs/operator.md, "Summary fields")."""
+    tr = truth
+    steps = int(plant_stats.get("steps_done", 0))
+    def col(name):
+        a = np.asarray(tr.get(name, []), float)
+        return a[:steps] if a.ndim == 1 else a
+    alpha, beta = col("alpha_rad"), col("beta_rad")
+    switch = np.asarray(tr.get("switch_closed", []))[:steps]
+    alt = col("alt_m")
+    final = plant_stats.get("final_truth", {}) or {}
+    alt_end = final.get("alt_m", alt[-1] if alt.size else None)
+    lat_ns = np.asarray(tr.get("latency_ns", []))[:steps]
+    late_ns = np.asarray(tr.get("lateness_ns", []))[:steps]
+    plant_rx = plant_stats.get("receiver", {})
+    fsw_rx = (fsw_stats or {}).get("receiver", {})
+    rejects = {"plant": plant_rx.get("rejects", {}), "edt_fsw": fsw_rx.get("rejects", {}),
+               "recorder": recorder.get("rejects", {})}
+    summary = {
+        "sim_time_s": float(plant_stats.get("sim_time_s", 0.0)),
+        "wall_s": meta.get("wall_s"),
+        "speed": plant_stats.get("speed"),
+        "sim_per_wall": (plant_stats.get("sim_time_s", 0.0) / meta["loop_wall_s"]
+                         if meta.get("loop_wall_s") else None),
+        "steps": steps,
+        "frames": frame_table(plant_stats, fsw_stats or {}, recorder),
+        "rejected_by_reason": {k: {r: n for r, n in v.items() if n} for k, v in rejects.items()},
+        "max_abs_alpha_deg": float(np.degrees(np.nanmax(np.abs(_wrap_pi(alpha)))))
+        if alpha.size else None,
+        "max_abs_beta_deg": float(np.degrees(np.nanmax(np.abs(beta)))) if beta.size else None,
+        "estimate_error": estimate_errors({k: np.asarray(v)[:steps] for k, v in tr.items()
+                                           if np.ndim(v) == 1}),
+        "switch_open_fraction": float(np.mean(switch == 0)) if switch.size else None,
+        "altitude_lost_m": float(alt[0] - alt_end) if alt.size and alt_end is not None else None,
+        "latency_ms": percentiles_ms(lat_ns[lat_ns >= 0]),
+        "lateness_ms": percentiles_ms(late_ns[late_ns >= 0]),
+        "deadline_misses": int(plant_stats.get("deadline_misses", 0)),
+        "deadline_ms": meta.get("deadline_ms"),
+        "overruns": int(plant_stats.get("overruns", 0)),
+        "lockstep_timeouts": int(plant_stats.get("lockstep_timeouts", 0)),
+        "watchdog_trips": int(plant_stats.get("watchdog_trips", 0)),
+        "watchdog_steps": int(np.sum(np.asarray(tr.get("watchdog", []))[:steps] == 1)),
+        "counters_continuous": {"plant_rx": counters_continuous(plant_rx),
+                                "fsw_rx": counters_continuous(fsw_rx),
+                                "recorder": recorder.get("counters_continuous")},
+        "faults_injected": plant_stats.get("faults", {}),
+        "fsw_stage_latency_us": (fsw_stats or {}).get("latency"),
+        "fsw_cycles": (fsw_stats or {}).get("cycles"),
+        "telemetry_drops": {"plant": plant_stats.get("telemetry_drops", 0),
+                            "fsw": (fsw_stats or {}).get("telemetry_drops")},
+    }
+    summary.update({k: v for k, v in meta.items() if k not in summary})
+    return _clean(summary)
+
+
+def _clean(obj):
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

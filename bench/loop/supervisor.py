@@ -1,0 +1,324 @@
+"""``edt-bench run``: start the plant and ``edt-fsw`` as processes on one bus and supervise them.
+
+The run folder (``runs/<UTC timestamp>/``, ``EDT_RUNS_DIR`` or ``--out`` elsewhere) gets:
+
+=====================  ===================================================================
+``config.json``        the resolved configuration (scenario + env + flags, with sources)
+``fsw.toml``           the ``[fsw]`` table handed to ``edt-fsw --config``
+``bus.log``            every frame on the bus, candump ``-L`` format (passive recorder)
+``truth.npz``          per step: truth, the FSW's estimate, command times, latency, lateness
+``plant_stats.json``   frames sent, plant receiver stats, misses, watchdog, faults
+``fsw_stats.json``     edt-fsw's own report (per-stage latency, its receiver stats)
+``plant.stderr``,      each process's log
+``fsw.stderr``
+``summary.json``       what ``--json`` prints
+``*.rrd``              Rerun parts and the merged recording (``--rerun save``)
+=====================  ===================================================================
+
+Supervision: both processes are polled every 50 ms. A crash of either is reported with its
+exit code and the last lines of its stderr, the other is stopped, and the summary is still
+written; Ctrl-C stops both (SIGINT, then SIGKILL after 10 s) and still writes the summary. A
+hard wall-time limit (from the duration, the speed and the timeouts) ends a run that hangs.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from bench.errors import BenchError
+from bench.loop import summary as summary_mod
+from bench.loop.pacing import parse_speed
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+POLL_S = 0.05
+STOP_GRACE_S = 10.0
+
+
+def runs_dir(out: str | None = None, environ=None) -> Path:
+    """The run folder: ``--out`` if given, else ``$EDT_RUNS_DIR/<ts>`` or ``runs/<ts>``."""
+    environ = os.environ if environ is None else environ
+    if out:
+        return Path(out)
+    base = Path(environ.get("EDT_RUNS_DIR") or (PROJECT_ROOT / "runs"))
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"
+    return base / stamp
+
+
+def fsw_table(cfg: dict) -> str:
+    """The ``[fsw]`` table for ``edt-fsw --config`` (firmware_sim.config.FSWConfig fields)."""
+    c, s, o = cfg["control"], cfg["sensors"], cfg["orbit"]
+    lines = ["# written by edt-bench run from the resolved scenario", "[fsw]",
+             f'mode = "{c["mode"]}"',
+             f"v_tilde_threshold = {float(c['v_tilde_threshold'])!r}",
+             f"power_threshold_w = {float(c['power_threshold_w'])!r}",
+             f"orbit_alt_m = {float(o['altitude_km']) * 1e3!r}",
+             f"sigma_tam_sc_nt = {max(float(s['tam_noise_nt']), 1.0)!r}",
+             f"sigma_tam_tet_nt = {max(float(s['tam_noise_nt']), 1.0)!r}"]
+    return "\n".join(lines) + "\n"
+
+
+def _tail(path: Path, n: int = 12) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    return "\n".join(lines[-n:])
+
+
+def wall_limit_s(cfg: dict) -> float:
+    """A generous upper bound of the run's wall time; beyond it the run is declared hung."""
+    run = cfg["run"]
+    n = run["duration_s"] / run["step_s"]
+    speed = parse_speed(run["speed"])
+    startup = run["startup_timeout_s"] + 30.0  # + process start-up (imports, numba cache)
+    if speed is None:
+        # Lock-step: normally a few ms per step; the bound allows every step to time out.
+        per_step = run["lockstep_timeout_s"] + 0.3
+        return startup + n * per_step
+    return startup + 1.5 * run["duration_s"] / speed + 30.0
+
+
+class Supervisor:
+    """Runs one closed-loop session (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : dict
+        Resolved configuration (bench.loop.scenario.resolve).
+    bus_args : argparse.Namespace or dict
+        The bus flags (protocols.bus), resolved once here and handed to both children.
+    out_dir : Path
+        The run folder.
+    rerun_mode : str
+        ``off``, ``save:FILE.rrd``, ``spawn`` or ``serve`` (bench.loop.rerun_view).
+    log : callable
+        Progress sink (stderr).
+    """
+
+    def __init__(self, cfg: dict, bus_args, out_dir: Path, rerun_mode: str = "off",
+                 mavlink: str = "off", log=None, python: str = sys.executable):
+        self.cfg = cfg
+        self.bus_args = bus_args
+        self.out = Path(out_dir)
+        self.rerun_mode = rerun_mode
+        self.mavlink_url = mavlink
+        self.log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+        self.python = python
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.events: list[str] = []
+        self.interrupted = False
+        self.fsw_killed_by_fault = False
+
+    # ---- set-up -----------------------------------------------------------------------------
+    def _prepare(self):
+        from protocols.bus import config_to_json, resolve_bus_config
+
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise BenchError(f"cannot create the run folder {self.out}: {exc}") from None
+        try:
+            bus_cfg, why = resolve_bus_config(self.bus_args)
+        except Exception as exc:  # noqa: BLE001 - BusOpenError and friends
+            raise BenchError(str(exc)) from None
+        self.bus_cfg, self.bus_why = bus_cfg, why
+        self.child_env = dict(os.environ)
+        self.child_env["CAN_INTERFACE"] = str(bus_cfg["interface"])
+        if bus_cfg.get("channel") is not None:
+            self.child_env["CAN_CHANNEL"] = str(bus_cfg["channel"])
+        self.child_env["CAN_CONFIG"] = config_to_json(
+            {k: v for k, v in bus_cfg.items() if k not in ("interface", "channel")})
+        self.child_env["PYTHONUNBUFFERED"] = "1"
+        self.recording_id = str(uuid.uuid4())
+        resolved = dict(self.cfg)
+        resolved["_bus"] = {"config": bus_cfg, "why": why}
+        resolved["_rerun"] = {"mode": self.rerun_mode, "recording_id": self.recording_id}
+        (self.out / "config.json").write_text(json.dumps(resolved, indent=2, default=str) + "\n")
+        (self.out / "fsw.toml").write_text(fsw_table(self.cfg))
+
+    def _start_children(self, rerun_child: dict):
+        fsw_cmd = [self.python, "-m", "firmware_sim.process",
+                   "--config", str(self.out / "fsw.toml"),
+                   "--stats-file", str(self.out / "fsw_stats.json"),
+                   # An orphan safety net only: a live plant sends frames every step.
+                   "--exit-after-idle", f"{self.cfg['run']['startup_timeout_s'] + 120:g}"]
+        if rerun_child.get("fsw", "off") != "off":
+            fsw_cmd += ["--rerun", rerun_child["fsw"], "--rerun-recording-id", self.recording_id]
+        plant_cmd = [self.python, "-m", "bench.cli", "plant", "--config",
+                     str(self.out / "config.json"), "--out", str(self.out),
+                     "--rerun", rerun_child.get("plant", "off"),
+                     "--rerun-recording-id", self.recording_id]
+        for name, cmd in (("fsw", fsw_cmd), ("plant", plant_cmd)):
+            err = open(self.out / f"{name}.stderr", "wb")
+            try:
+                self.procs[name] = subprocess.Popen(
+                    cmd, stdout=err, stderr=subprocess.STDOUT, env=self.child_env,
+                    cwd=str(PROJECT_ROOT), start_new_session=True)
+            except OSError as exc:
+                raise BenchError(f"cannot start {name} ({' '.join(cmd)}): {exc}") from None
+            finally:
+                err.close()
+        (self.out / "commands.txt").write_text(
+            "\n".join(" ".join(c) for c in (fsw_cmd, plant_cmd)) + "\n")
+
+    # ---- supervision ------------------------------------------------------------------------
+    def _stop(self, name: str, sig=signal.SIGINT) -> int | None:
+        p = self.procs.get(name)
+        if p is None:
+            return None
+        if p.poll() is None:
+            try:
+                p.send_signal(sig)
+                p.wait(timeout=STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                self.events.append(f"{name} did not stop within {STOP_GRACE_S:g} s: killed")
+                p.kill()
+                p.wait(timeout=5)
+            except ProcessLookupError:
+                pass
+        return p.returncode
+
+    def _faults(self, recorder, state: dict) -> None:
+        f = self.cfg["faults"]
+        t = recorder.sim_time_s if recorder is not None else -1.0
+        fsw = self.procs.get("fsw")
+        if fsw is None or fsw.poll() is not None:
+            return
+        if f["kill_fsw_at_s"] >= 0 and t >= f["kill_fsw_at_s"] and not state.get("killed"):
+            fsw.kill()
+            state["killed"] = True
+            self.fsw_killed_by_fault = True
+            self.events.append(f"fault: edt-fsw killed (SIGKILL) at sim t = {t:g} s")
+        if f["pause_fsw_at_s"] >= 0 and t >= f["pause_fsw_at_s"] and not state.get("paused"):
+            fsw.send_signal(signal.SIGSTOP)
+            state["paused"] = time.monotonic()
+            self.events.append(f"fault: edt-fsw paused (SIGSTOP) at sim t = {t:g} s")
+        if state.get("paused") and not state.get("resumed") and \
+                time.monotonic() - state["paused"] >= f["pause_fsw_for_s"]:
+            fsw.send_signal(signal.SIGCONT)
+            state["resumed"] = True
+            self.events.append(f"fault: edt-fsw resumed (SIGCONT) after "
+                               f"{f['pause_fsw_for_s']:g} s wall")
+
+    def run(self) -> dict:
+        """Run the session; return the summary (also written to ``summary.json``)."""
+        from bench.loop import rerun_view
+        from bench.loop.recorder import Recorder
+        from protocols.bus import open_bus
+
+        self._prepare()
+        self.log(f"edt-bench run: {self.bus_why}")
+        self.log(f"edt-bench run: run folder {self.out}")
+        view = rerun_view.SupervisorView(self.rerun_mode, self.recording_id, self.out,
+                                         log=self.log)
+        rerun_child = view.start()
+        mav = None
+        if self.mavlink_url and self.mavlink_url != "off":
+            from bench.loop.mavlink_link import MavlinkLink
+            mav = MavlinkLink(self.mavlink_url, log=self.log)
+        try:
+            rec_bus, _ = open_bus(dict(self.bus_cfg))
+        except Exception as exc:  # noqa: BLE001
+            raise BenchError(f"recorder: {exc}") from None
+        chan = str(self.bus_cfg.get("channel")) if self.bus_cfg["interface"] == "socketcan" \
+            else "udp0"
+        recorder = Recorder(rec_bus, self.out / "bus.log", channel=chan, mavlink=mav).start()
+        t_start = time.monotonic()
+        limit = wall_limit_s(self.cfg)
+        crash = None
+        fault_state: dict = {}
+        last_progress = t_start
+        rcs: dict[str, int | None] = {}
+        try:
+            self._start_children(rerun_child)
+            while True:
+                time.sleep(POLL_S)
+                self._faults(recorder, fault_state)
+                prc = self.procs["plant"].poll()
+                frc = self.procs["fsw"].poll()
+                if prc is not None:
+                    rcs["plant"] = prc
+                    if prc != 0:
+                        crash = {"process": "plant", "exit_code": prc,
+                                 "stderr_tail": _tail(self.out / "plant.stderr")}
+                    break
+                if frc is not None and not self.fsw_killed_by_fault:
+                    rcs["fsw"] = frc
+                    crash = {"process": "edt-fsw", "exit_code": frc,
+                             "stderr_tail": _tail(self.out / "fsw.stderr")}
+                    self.log(f"edt-bench run: edt-fsw exited with code {frc}; stopping the plant")
+                    rcs["plant"] = self._stop("plant")
+                    break
+                now = time.monotonic()
+                if now - t_start > limit:
+                    crash = {"process": "supervisor", "exit_code": None,
+                             "stderr_tail": f"wall-time limit {limit:.0f} s exceeded (hung?)"}
+                    self.events.append(crash["stderr_tail"])
+                    break
+                if now - last_progress >= 5.0:
+                    last_progress = now
+                    self.log(f"edt-bench run: sim t = {max(recorder.sim_time_s, 0):.0f} s of "
+                             f"{self.cfg['run']['duration_s']:g} s, wall {now - t_start:.0f} s")
+        except KeyboardInterrupt:
+            self.interrupted = True
+            self.log("edt-bench run: interrupted; stopping both processes")
+        finally:
+            rcs["plant"] = self._stop("plant") if rcs.get("plant") is None else rcs["plant"]
+            if "fsw" not in rcs:
+                rcs["fsw"] = self._stop("fsw", signal.SIGTERM)
+            wall_s = time.monotonic() - t_start
+            rec_stats = recorder.stop()
+            if mav is not None:
+                mav.close()
+        rrd = view.finish()
+        summary = self._summarise(rec_stats, wall_s, rcs, crash, rrd)
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return summary
+
+    # ---- results ----------------------------------------------------------------------------
+    def _summarise(self, rec_stats, wall_s, rcs, crash, rrd) -> dict:
+        def load_json(name):
+            try:
+                return json.loads((self.out / name).read_text())
+            except (OSError, json.JSONDecodeError):
+                return None
+        plant_stats = load_json("plant_stats.json") or {}
+        fsw_stats = load_json("fsw_stats.json")
+        truth = {}
+        try:
+            with np.load(self.out / "truth.npz") as z:
+                truth = {k: z[k] for k in z.files}
+        except (OSError, ValueError):
+            pass
+        meta = {
+            "wall_s": round(wall_s, 3),
+            "loop_wall_s": plant_stats.get("loop_wall_s"),
+            "deadline_ms": self.cfg["run"]["deadline_ms"],
+            "bus": {"interface": self.bus_cfg.get("interface"),
+                    "channel": self.bus_cfg.get("channel"), "why": self.bus_why},
+            "run_folder": str(self.out),
+            "bus_log": str(self.out / "bus.log"),
+            "scenario": self.cfg.get("_meta", {}).get("scenario"),
+            "control_mode": self.cfg["control"]["mode"],
+            "exit_codes": rcs,
+            "crash": crash,
+            "interrupted": self.interrupted,
+            "events": self.events,
+            "rerun": rrd,
+            "startup_error": plant_stats.get("startup_error"),
+            "recorder": {"frames_logged": rec_stats.get("frames_logged"),
+                         "error": rec_stats.get("error")},
+        }
+        out = summary_mod.build(truth, plant_stats, fsw_stats, rec_stats, meta)
+        out["ok"] = bool(crash is None and not self.interrupted and
+                         out["steps"] == plant_stats.get("steps_planned", -1))
+        return out
