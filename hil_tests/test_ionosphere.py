@@ -199,3 +199,22 @@ def test_eci_lookup_goes_through_gmst_and_geodetic(tiny):
 def test_bad_input_is_an_actionable_error(kwargs, match, tmp_path):
     with pytest.raises(BenchError, match=match):
         Ionosphere.pyiri(cache_dir=tmp_path, progress=False, **kwargs)
+
+
+def test_cli_builds_then_shows_one_json_object(tmp_path, capsys):
+    from bench.cli import main
+
+    tiny = ["--ut-step-h", "6", "--lat-step-deg", "30", "--lon-step-deg", "90",
+            "--alt-step-km", "130", "--cache-dir", str(tmp_path)]
+    assert main(["ionosphere", "--date", "2026-01-01", "--info", "--json", *tiny]) == 1
+    capsys.readouterr()
+    assert main(["ionosphere", "--date", "2026-01-01", "--f107", "150", "--json", *tiny]) == 0
+    import json
+    first = json.loads(capsys.readouterr().out)
+    assert first["built_now"] and first["shape_ut_lat_lon_alt"] == [4, 7, 4, 6]
+    assert main(["ionosphere", "--date", "2026-01-01", "--info", "--json", *tiny]) == 0
+    second = json.loads(capsys.readouterr().out)
+    assert not second["built_now"] and second["ne_m3"] == first["ne_m3"]
+    assert set(second["ne_m3"]) == {"350km", "650km"}
+    assert main(["ionosphere", "--date", "2026-02-30", "--json", *tiny]) == 2
+    assert "error: --date" in capsys.readouterr().err
