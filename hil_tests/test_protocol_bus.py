@@ -1,0 +1,97 @@
+"""Bus selection: the documented precedence, the default, and errors a person can act on."""
+from __future__ import annotations
+
+import argparse
+
+import can
+import pytest
+
+from protocols.bus import (BusOpenError, add_bus_arguments, default_udp_group, open_bus,
+                           resolve_bus_config)
+
+
+@pytest.fixture
+def parser():
+    p = argparse.ArgumentParser()
+    add_bus_arguments(p)
+    return p
+
+
+@pytest.fixture
+def no_vcan(tmp_path):
+    return tmp_path  # an empty /sys/class/net stand-in
+
+
+@pytest.fixture
+def with_vcan(tmp_path):
+    (tmp_path / "vcan0").mkdir()
+    return tmp_path
+
+
+def resolve(args, env=None, files=None, net=None):
+    return resolve_bus_config(args, environ=env or {}, file_config=files or {},
+                              sys_class_net=net)
+
+
+def test_default_without_vcan_is_udp_multicast(parser, no_vcan):
+    cfg, why = resolve(parser.parse_args([]), net=no_vcan)
+    assert cfg == {"interface": "udp_multicast", "channel": default_udp_group(),
+                   "receive_own_messages": False}
+    assert "udp_multicast" in why and "vcan0" in why and why.count("\n") == 0
+
+
+def test_default_with_vcan_is_socketcan(parser, with_vcan):
+    cfg, why = resolve(parser.parse_args([]), net=with_vcan)
+    assert (cfg["interface"], cfg["channel"]) == ("socketcan", "vcan0")
+    assert "vcan0 exists" in why
+
+
+def test_flag_beats_env_beats_file_beats_default(parser, with_vcan):
+    env = {"CAN_INTERFACE": "virtual", "CAN_CHANNEL": "from-env"}
+    files = {"interface": "udp_multicast", "channel": "239.1.2.3"}
+    cfg, why = resolve(parser.parse_args(["-i", "virtual", "-c", "flag"]), env, files, with_vcan)
+    assert (cfg["interface"], cfg["channel"]) == ("virtual", "flag") and "command line" in why
+    cfg, why = resolve(parser.parse_args([]), env, files, with_vcan)
+    assert (cfg["interface"], cfg["channel"]) == ("virtual", "from-env") and "CAN_INTERFACE" in why
+    cfg, why = resolve(parser.parse_args([]), {}, files, with_vcan)
+    assert (cfg["interface"], cfg["channel"]) == ("udp_multicast", "239.1.2.3")
+    assert "can.rc" in why
+
+
+def test_lower_level_channel_does_not_pair_with_higher_interface(parser, no_vcan):
+    cfg, _ = resolve(parser.parse_args(["-i", "virtual"]), {"CAN_CHANNEL": "vcan7"}, None, no_vcan)
+    assert cfg["channel"] == "edt-bench"   # virtual's default, not the env's socketcan name
+
+
+def test_lone_channel_picks_the_interface(parser, no_vcan):
+    assert resolve(parser.parse_args(["-c", "vcan1"]), net=no_vcan)[0]["interface"] == "socketcan"
+    assert resolve(parser.parse_args(["-c", "239.9.9.9"]), net=no_vcan)[0]["interface"] == \
+        "udp_multicast"
+
+
+def test_bus_kwargs_pass_through(parser, no_vcan):
+    cfg, why = resolve(parser.parse_args(["-i", "udp_multicast", "-c", "239.1.1.1",
+                                          "--bus-kwargs", "port=45001"]), net=no_vcan)
+    assert cfg["port"] == 45001 and "port 45001" in why
+
+
+def test_unknown_interface_is_a_clear_error(no_vcan):
+    with pytest.raises(BusOpenError, match="unknown CAN interface 'nope'.*python-can knows"):
+        resolve({"interface": "nope"}, net=no_vcan)
+
+
+def test_missing_socketcan_channel_says_how_to_create_it():
+    with pytest.raises(BusOpenError, match="ip link add dev vcan-missing type vcan"):
+        open_bus({"interface": "socketcan", "channel": "vcan-missing"})
+
+
+def test_open_virtual_bus_round_trip():
+    a, why = open_bus({"interface": "virtual", "channel": "test-protocol-bus"})
+    b, _ = open_bus({"interface": "virtual", "channel": "test-protocol-bus"})
+    try:
+        a.send(can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes(8)))
+        assert b.recv(1.0).arbitration_id == 0x101
+        assert "virtual on test-protocol-bus" in why
+    finally:
+        a.shutdown()
+        b.shutdown()

@@ -1,0 +1,236 @@
+"""Generate ``docs/protocol.md`` from ``protocols/edt.dbc`` (the DBC is the source of truth).
+
+Usage::
+
+    python -m protocols.docgen > docs/protocol.md
+
+A test (``hil_tests/test_protocol_docs.py``) fails when the committed file differs from what
+this module produces, so the docs cannot drift from the DBC.
+"""
+from __future__ import annotations
+
+import sys
+
+from protocols.codec import CRC_SIGNAL, COUNTER_SIGNAL, REASON_TEXT, REJECT_REASONS, Codec
+from protocols.e2e import (AUTOSAR_CRC8_VECTORS, CRC8_INIT, CRC8_POLY, CRC8_XOROUT,
+                           crc8_sae_j1850, default_max_delta)
+
+# A worked example frame per the docs (values chosen to be easy to follow by hand).
+EXAMPLE = ("TAM_SC", {"BX": 1000, "BY": -2, "BZ": 65534, "STATUS": 1, "COUNTER": 3})
+
+
+def _num(x: float) -> str:
+    """A DBC number as written: integers without a decimal point, others to 10 digits."""
+    if float(x).is_integer():
+        return str(int(x))
+    return f"{x:.10g}"
+
+
+def _type(sig) -> str:
+    base = "int" if sig.is_signed else "uint"
+    return f"{base}{sig.length}"
+
+
+def _bytes_span(sig) -> str:
+    first, last = sig.start, sig.start + sig.length - 1
+    return f"{first // 8}.{first % 8} – {last // 8}.{last % 8}"
+
+
+def _values(sig) -> str:
+    if not sig.choices:
+        return ""
+    return ", ".join(f"{int(k)} {v}" for k, v in sig.choices.items())
+
+
+def _bit_map(message) -> list[str]:
+    """Rows ``| byte | bits 7..0 |`` naming which signal bits sit where (Intel order)."""
+    owner: list[tuple[str, int] | None] = [None] * 64
+    for sig in message.signals:
+        for i in range(sig.length):
+            owner[sig.start + i] = (sig.name, i)
+    rows = ["| byte | bits 7 → 0 |", "|---:|---|"]
+    for byte in range(8):
+        parts = []
+        bit = 7
+        while bit >= 0:
+            cur = owner[byte * 8 + bit]
+            hi = bit
+            while bit - 1 >= 0 and ((owner[byte * 8 + bit - 1] is None and cur is None) or (
+                    cur is not None and owner[byte * 8 + bit - 1] is not None
+                    and owner[byte * 8 + bit - 1][0] == cur[0])):
+                bit -= 1
+            lo = bit
+            span = f"{hi}" if hi == lo else f"{hi}..{lo}"
+            if cur is None:
+                parts.append(f"{span}: unused (0)")
+            else:
+                top = owner[byte * 8 + hi][1]
+                low = owner[byte * 8 + lo][1]
+                field = f"[{top}]" if top == low else f"[{top}:{low}]"
+                parts.append(f"{span}: `{cur[0]}{field}`")
+            bit -= 1
+        rows.append(f"| {byte} | " + " · ".join(parts) + " |")
+    return rows
+
+
+def _frame_section(codec: Codec, message) -> list[str]:
+    spec = codec.spec(message.name)
+    cycle = f"{message.cycle_time} ms" if message.cycle_time else "event"
+    lines = [f"### 0x{message.frame_id:03X} `{message.name}`", ""]
+    if message.comment:
+        lines += [message.comment, ""]
+    lines += [
+        f"ID 0x{message.frame_id:03X} ({message.frame_id}), standard; DLC {message.length}; "
+        f"cycle {cycle}; sender {', '.join(message.senders) or '—'}; "
+        f"counter {spec.counter_bits} bit.",
+        "",
+        "| signal | start bit | byte.bit span | type | scale | offset | unit | range | values "
+        "| description |",
+        "|---|---:|---|---|---:|---:|---|---|---|---|",
+    ]
+    for sig in message.signals:
+        rng = f"{_num(sig.minimum)} … {_num(sig.maximum)}" if sig.minimum is not None else ""
+        lines.append(
+            f"| `{sig.name}` | {sig.start} | {_bytes_span(sig)} | {_type(sig)} | "
+            f"{_num(sig.scale)} | {_num(sig.offset)} | {sig.unit or ''} | {rng} | "
+            f"{_values(sig)} | {(sig.comment or '').replace('|', '/')} |")
+    lines += [""] + _bit_map(message) + [""]
+    return lines
+
+
+def generate(codec: Codec | None = None) -> str:
+    """Return the full text of ``docs/protocol.md``."""
+    codec = codec if codec is not None else Codec()
+    db = codec.db
+    out: list[str] = [
+        "# The bench CAN protocol",
+        "",
+        "<!-- Generated from protocols/edt.dbc by `python -m protocols.docgen > "
+        "docs/protocol.md`. Do not edit by hand: hil_tests/test_protocol_docs.py fails when "
+        "this file and the DBC disagree. -->",
+        "",
+        "The single source of truth is `protocols/edt.dbc`; `protocols.codec.Codec` encodes and "
+        "decodes with cantools and adds the end-to-end counter and CRC; "
+        "`protocols.receiver.Receiver` is the receive path that checks and counts.",
+        "",
+        "## Conventions",
+        "",
+        "- Classical CAN, standard 11-bit IDs, 8 data bytes in every frame.",
+        "- Signals are little-endian (Intel). *Start bit* counts from bit 0 = least significant "
+        "bit of byte 0 up to bit 63 = most significant bit of byte 7; a signal occupies start "
+        "bit … start bit + length − 1. *byte.bit* = start bit // 8 . start bit % 8.",
+        "- Physical value = raw × scale + offset, in the unit shown. Encoders round to the "
+        "nearest raw value; `STEP` signals carry the low 16 bits of a step number.",
+        "- Every frame ends with `COUNTER` and `CRC` (byte 7). Unused bits are sent as 0 and "
+        "are covered by the CRC.",
+        "- Lower ID wins arbitration: `EDT_SWITCH_CMD` has the lowest ID on the bus.",
+        "",
+        "## Frames",
+        "",
+        "| ID | name | sender | cycle | counter | payload signals | description |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in sorted(db.messages, key=lambda m: m.frame_id):
+        payload = ", ".join(f"`{s.name}`" for s in m.signals
+                            if s.name not in (COUNTER_SIGNAL, CRC_SIGNAL))
+        out.append(f"| 0x{m.frame_id:03X} | `{m.name}` | {', '.join(m.senders)} | "
+                   f"{m.cycle_time} ms | {codec.spec(m.name).counter_bits} bit | {payload} | "
+                   f"{m.comment or ''} |")
+    out += ["", "## Frame layouts", ""]
+    for m in sorted(db.messages, key=lambda m: m.frame_id):
+        out += _frame_section(codec, m)
+
+    name, values = EXAMPLE
+    example_codec = Codec()
+    msg = example_codec.encode(name, **values)
+    fid = msg.arbitration_id
+    crc_input = bytes([fid & 0xFF, fid >> 8]) + bytes(msg.data[:7])
+    args = ", ".join(f"{k}={v}" for k, v in values.items())
+    out += [
+        "## End-to-end protection (E2E)",
+        "",
+        "In the style of AUTOSAR E2E profile 1 with Data ID mode \"both bytes\":",
+        "",
+        "| item | value |",
+        "|---|---|",
+        "| CRC | CRC-8 SAE-J1850 (reveng `CRC-8/SAE-J1850`, AUTOSAR `Crc_CalculateCRC8`) |",
+        f"| polynomial | 0x{CRC8_POLY:02X} (x⁸ + x⁴ + x³ + x² + 1), MSB first, no reflection |",
+        f"| initial value | 0x{CRC8_INIT:02X} |",
+        f"| final XOR | 0x{CRC8_XOROUT:02X} |",
+        f"| check value | CRC(\"123456789\") = 0x{crc8_sae_j1850(b'123456789'):02X} |",
+        "| CRC input | ID low byte, ID high byte (the 11-bit ID as Data ID), then data bytes 0..6 |",
+        "| CRC position | byte 7 (bits 56..63) |",
+        "| counter | rolling, +1 per transmitted frame of that ID, wraps to 0: 4 bit (0..15), "
+        "8 bit (0..255) in `EDT_SWITCH_CMD` |",
+        "",
+        "AUTOSAR CRC library test vectors for this CRC (the unit tests check each):",
+        "",
+        "| input bytes | CRC |",
+        "|---|---|",
+    ]
+    for data, crc in AUTOSAR_CRC8_VECTORS:
+        out.append(f"| `{data.hex(' ').upper()}` | 0x{crc:02X} |")
+    out += [
+        "",
+        f"Worked example: `Codec().encode(\"{name}\", {args})` gives ID 0x{fid:03X} and data "
+        f"`{bytes(msg.data).hex(' ').upper()}`; the CRC input is "
+        f"`{crc_input.hex(' ').upper()}`.",
+        "",
+        "### Receiver counter check",
+        "",
+        "delta = (received counter − last accepted counter) mod 2^bits; the tolerated gap is "
+        f"{default_max_delta(4)} for 4-bit and {default_max_delta(8)} for 8-bit counters "
+        "(half the circle minus one; `Receiver(max_delta=...)` changes it).",
+        "",
+        "| delta | meaning | action |",
+        "|---|---|---|",
+        "| first frame of an ID | no history | accept |",
+        "| 1 | the next frame | accept |",
+        "| 2 … max | delta − 1 frames lost | accept; count in `gaps` and `lost_frames` |",
+        "| 0 | the same frame again | reject: `counter_repeat` |",
+        "| > max | late / out of order, or a gap too long to tell | reject: `counter_jump`; "
+        "the next frame that follows the rejected one re-synchronises (`resyncs`) |",
+        "",
+        "## Reject reasons",
+        "",
+        "A rejected frame is never returned by `Receiver.feed`, so it is never used as a "
+        "measurement. Decode-time checks run in this order; the first failing one names the "
+        "reason.",
+        "",
+        "| reason | the frame is |",
+        "|---|---|",
+    ]
+    for reason in REJECT_REASONS:
+        out.append(f"| `{reason}` | {REASON_TEXT[reason]} |")
+    out += [
+        "",
+        "## Bus selection",
+        "",
+        "`protocols.bus.add_bus_arguments` adds python-can's options (`-i/--interface`, "
+        "`-c/--channel`, `-b/--bitrate`, `--bus-kwargs KEY=VALUE`); `open_bus` resolves them "
+        "with this precedence and prints one line saying which bus and why:",
+        "",
+        "1. command-line flags (or keyword arguments);",
+        "2. environment: `CAN_INTERFACE`, `CAN_CHANNEL`, `CAN_BITRATE`, `CAN_CONFIG` (JSON);",
+        "3. python-can configuration: the `can.rc` dict, then `~/can.conf`, `/etc/can.conf`, "
+        "`~/.can`, `~/.canrc`;",
+        "4. default: `socketcan` on `vcan0` when `/sys/class/net/vcan0` exists, otherwise "
+        "`udp_multicast` on python-can's default group, port 43113: "
+        "`ff15:7079:7468:6f6e:6465:6d6f:6d63:6173` where the host has IPv6, else "
+        "`239.74.163.2`. A channel given without an interface means `udp_multicast` if it is "
+        "an IP address, else `socketcan`.",
+        "",
+        "`udp_multicast` gives no delivery or ordering guarantee and a bus object never hears "
+        "its own frames.",
+        "",
+    ]
+    return "\n".join(out)
+
+
+def main() -> int:
+    sys.stdout.write(generate())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
