@@ -222,7 +222,7 @@ def _main(args) -> int:
             raise
         print(f"error: cannot open the CAN bus: {exc}", file=sys.stderr)
         return 2
-    print(f"edt-fsw: bus {getattr(bus, 'channel_info', bus)} ({why}); mode {cfg.mode}, "
+    print(f"edt-fsw: {why}; mode {cfg.mode}, "
           f"Vtilde_th {cfg.v_tilde_threshold}, P_th {cfg.power_threshold_w} W, "
           f"step {cfg.step_s} s, omega0 {cfg.omega0:.6e} rad/s, pid {os.getpid()}",
           file=sys.stderr, flush=True)

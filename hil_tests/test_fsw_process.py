@@ -1,0 +1,209 @@
+"""edt-fsw as a process on the test bus: frames in, commands and state out, clean exits.
+
+The test plays the plant: per step k it sends TAM_SC, TAM_TETHER, EDT_HK, SIM_TIME (encoded
+with protocols.codec) for a known tether libration (the flight model from alpha = 2 deg,
+beta = 5 deg) in a synthetic rotating field, and reads EDT_SWITCH_CMD / FSW_STATE_* back.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from firmware_sim import ekf, model
+from firmware_sim.config import FSWConfig
+from protocols.codec import Codec
+from protocols.receiver import Receiver
+
+ROOT = Path(__file__).resolve().parents[1]
+W0 = FSWConfig().omega0
+
+
+def _cli_bus_args(cfg: dict) -> list[str]:
+    args = ["-i", cfg["interface"], "-c", str(cfg["channel"])]
+    if "port" in cfg:
+        args += ["--bus-kwargs", f"port={cfg['port']}"]
+    return args
+
+
+class FswProc:
+    def __init__(self, bus_config, tmp_path, *extra):
+        self.stats = tmp_path / "stats.json"
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        for k in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG"):
+            env.pop(k, None)
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "firmware_sim.process", *_cli_bus_args(bus_config),
+             "--stats-file", str(self.stats), "--exit-after-idle", "30", *extra],
+            cwd=ROOT, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+        self.lines: list[str] = []
+        self.ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.p.stderr:
+            self.lines.append(line)
+            if line.startswith("edt-fsw: bus:"):
+                self.ready.set()
+
+    def stop(self, sig=signal.SIGTERM, timeout=20):
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        try:
+            return self.p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            raise
+
+
+def field_orb_t(t_s):
+    u = 0.7 + W0 * t_s
+    i = math.radians(65)
+    return 2.5e-5 * np.array([-2 * math.sin(i) * math.sin(u), math.sin(i) * math.cos(u),
+                              -math.cos(i)])
+
+
+@pytest.mark.bus
+def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_path):
+    proc = FswProc(bus_config, tmp_path)
+    codec = Codec()
+    rx = Receiver(codec)
+    try:
+        assert proc.ready.wait(60), "edt-fsw did not start:\n" + "".join(proc.lines)
+        bus = can.Bus(**bus_config)
+        time.sleep(0.3)        # udp_multicast: let the group joins settle (no handshake exists)
+        cfg = FSWConfig()
+        p = model.make_params(W0, cfg.inertia_kg_m2, cfg.d_ed_m, 1000.0, 0.0)
+        x = np.array([math.radians(2), math.radians(5), 0.0, 0.0])
+        rng = np.random.default_rng(0)
+        answers, states = {}, {}
+        n_steps = 80
+        for k in range(n_steps):
+            b = field_orb_t(k)
+            sc = b * 1e9 + rng.normal(0, 50, 3)
+            tet = ekf.rts(x[0], x[1]) @ b * 1e9 + rng.normal(0, 50, 3)
+            tet_msg = codec.encode("TAM_TETHER", BX=tet[0], BY=tet[1], BZ=tet[2], STATUS="VALID")
+            if k == 40:
+                tet_msg.data[7] ^= 0x5A            # corrupt the CRC: rejected, predict only
+            bus.send(codec.encode("TAM_SC", BX=sc[0], BY=sc[1], BZ=sc[2], STATUS="VALID"))
+            bus.send(tet_msg)
+            bus.send(codec.encode("EDT_HK", CURRENT=0.0, SWITCH_STATE=1, WATCHDOG=0,
+                                  CATHODE="NOMINAL", DEPLOYED_LEN=2400.0))
+            bus.send(codec.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k))
+            deadline = time.monotonic() + (60 if k == 0 else 5)   # first cycle loads numba
+            while k not in answers and time.monotonic() < deadline:
+                f = rx.feed(bus.recv(timeout=0.2))
+                if f is None:
+                    continue
+                if f.name == "EDT_SWITCH_CMD":
+                    answers[f.signals["STEP"]] = f.signals
+                elif f.name == "FSW_STATE_ANG":
+                    states[k] = (f.signals["ALPHA"], f.signals["BETA"])
+                elif f.name == "FSW_HEALTH":
+                    states.setdefault(("h", f.signals["STEP"]), f.signals)
+            assert k in answers, f"no EDT_SWITCH_CMD for step {k}:\n" + "".join(proc.lines)
+            x = model.rk4_propagate(x, p, b, 0.005, 200)
+        # let the last state frames arrive
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            f = rx.feed(bus.recv(timeout=0.1))
+            if f is not None and f.name == "FSW_STATE_ANG":
+                states[n_steps - 1] = (f.signals["ALPHA"], f.signals["BETA"])
+        proc.p.send_signal(signal.SIGUSR1)
+        t_end = time.monotonic() + 10
+        while not proc.stats.exists() and time.monotonic() < t_end:
+            time.sleep(0.1)
+        mid = json.loads(proc.stats.read_text())
+        assert mid["final"] is False and mid["cycles"] == n_steps
+        rc = proc.stop()
+        bus.shutdown()
+    finally:
+        if proc.p.poll() is None:
+            proc.p.kill()
+    assert rc == 0, "".join(proc.lines)
+    # every command answers its own step; warm-up (10 updates) is WATCHDOG, closed
+    assert sorted(answers) == list(range(n_steps))
+    assert all(answers[k]["REASON"] == 4 and answers[k]["SWITCH_CMD"] == 1 for k in range(5))
+    assert all(answers[k]["REASON"] != 4 for k in range(60, n_steps))
+    # estimate of the last step against the truth before the last propagation: the filter
+    # converges in < 60 samples on this case (test_ekf); 0.3 deg covers the 1e-6 rad wire LSB,
+    # the 2 nT TAM LSB and the 50 nT noise (~0.1 deg per sample before filtering)
+    alpha, beta = states[n_steps - 1]
+    # the truth at the last sampled step
+    x_t = np.array([math.radians(2), math.radians(5), 0.0, 0.0])
+    for k in range(n_steps - 1):
+        x_t = model.rk4_propagate(x_t, p, field_orb_t(k), 0.005, 200)
+    assert abs(math.degrees(alpha - x_t[0])) < 0.3
+    assert abs(math.degrees(beta - x_t[1])) < 0.3
+    final = json.loads(proc.stats.read_text())
+    assert final["final"] is True and final["cycles"] == n_steps
+    assert final["receiver"]["rejects"]["bad_crc"] >= 1
+    lat = final["latency"]
+    assert lat["compute"]["count"] == n_steps
+    # generous bound on a shared 2-core machine (the real figure: bench/perf/fsw_cycle.py)
+    assert lat["compute"]["p50_us"] < 20_000
+    assert any("cycles" in line and "p99" in line for line in proc.lines)
+
+
+@pytest.mark.bus
+def test_edt_fsw_exits_cleanly_when_idle(bus_config, tmp_path):
+    proc = FswProc(bus_config, tmp_path, "--exit-after-idle", "1.5")
+    try:
+        assert proc.ready.wait(60), "".join(proc.lines)
+        rc = proc.p.wait(30)
+    finally:
+        if proc.p.poll() is None:
+            proc.p.kill()
+    assert rc == 0
+    rep = json.loads(proc.stats.read_text())
+    assert rep["cycles"] == 0 and rep["final"] is True
+
+
+def test_bad_config_is_an_error_message_not_a_traceback(tmp_path):
+    toml = tmp_path / "bad.toml"
+    toml.write_text('[fsw]\nmode = "sometimes"\n')
+    out = subprocess.run([sys.executable, "-m", "firmware_sim.process", "-i", "virtual",
+                          "--config", str(toml)], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 2
+    assert out.stderr.startswith("error: ") and "mode must be passive" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_node_cycle_on_a_virtual_bus():
+    """The I/O shell in-process (no subprocess): frames -> one cycle -> four frames out."""
+    from firmware_sim.cycle import FlightSoftware
+    from firmware_sim.process import FswNode
+    chan = f"fsw-node-{os.getpid()}"
+    a = can.Bus(interface="virtual", channel=chan)
+    b = can.Bus(interface="virtual", channel=chan)
+    codec = Codec()
+    node = FswNode(FlightSoftware(), codec, a)
+    rx_in, rx_out = Receiver(codec), Receiver(Codec())
+    for m in (codec.encode("TAM_SC", BX=20000, BY=1000, BZ=-20000, STATUS="VALID"),
+              codec.encode("TAM_TETHER", BX=20000, BY=1000, BZ=-20000, STATUS="SATURATED"),
+              codec.encode("EDT_HK", CURRENT=80.0, SWITCH_STATE=1, WATCHDOG=0, CATHODE=1,
+                           DEPLOYED_LEN=2400.0),
+              codec.encode("SIM_TIME", SIM_TIME_MS=70000, STEP=70001)):
+        node.on_frame(rx_in.feed(m), time.perf_counter_ns())
+    got = {}
+    while (m := b.recv(timeout=0.2)) is not None:
+        f = rx_out.feed(m)
+        got[f.name] = f.signals
+    a.shutdown()
+    b.shutdown()
+    assert set(got) == {"EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH"}
+    assert got["EDT_SWITCH_CMD"]["STEP"] == 70001 % 65536
+    assert got["EDT_SWITCH_CMD"]["REASON"] == 4           # no update yet: WATCHDOG
+    assert node.status_rejects == 1                        # the SATURATED tether TAM
+    assert node.fsw.updates == 0 and node.fsw._i_m_a == pytest.approx(0.08 * 0.6)
