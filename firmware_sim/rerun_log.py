@@ -38,7 +38,11 @@ from typing import Any, Callable
 
 APP_ID = "micro-edoard-bench"
 DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
-QUEUE_SIZE = 1024
+QUEUE_SIZE = 4096
+# The worker wakes at most this often and logs everything queued since as one batch of
+# columns (``send_columns``): a per-sample ``log`` call holds the GIL long enough to add
+# milliseconds to the control loop (measured: lock-step p50 latency 1.5 -> 4.6 ms).
+BATCH_PERIOD_S = 0.2
 
 
 def parse_mode(mode: str | None) -> tuple[str, str | None]:
@@ -76,7 +80,8 @@ class TelemetryWorker:
     recording_id : str or None
         Shared recording id (None: a fresh one).
     handler : callable
-        ``handler(rec, item)`` turns one queued item into Rerun calls on ``rec``.
+        ``handler(rec, items)`` turns a batch (list) of queued items into Rerun calls on
+        ``rec``.
     """
 
     def __init__(self, mode: str, recording_id: str | None, handler: Callable[[Any, Any], None],
@@ -110,18 +115,32 @@ class TelemetryWorker:
             return False
 
     def _run(self) -> None:
-        while True:
+        done = False
+        while not done:
+            batch = []
             item = self.q.get()
-            if item is None:
-                return
-            try:
-                self.handler(self.rec, item)
-                self.logged += 1
-            except Exception as exc:  # noqa: BLE001 - telemetry must never stop the process
-                self.errors += 1
-                self.last_error = f"{type(exc).__name__}: {exc}"
-                if self.errors <= 3:
-                    print(f"rerun telemetry: {self.last_error}", file=sys.stderr, flush=True)
+            t_first = time.monotonic()
+            while True:
+                if item is None:
+                    done = True
+                    break
+                batch.append(item)
+                try:
+                    item = self.q.get_nowait()
+                except queue.Empty:
+                    break
+            if batch:
+                try:
+                    self.handler(self.rec, batch)
+                    self.logged += len(batch)
+                except Exception as exc:  # noqa: BLE001 - telemetry must never stop the process
+                    self.errors += 1
+                    self.last_error = f"{type(exc).__name__}: {exc}"
+                    if self.errors <= 3:
+                        print(f"rerun telemetry: {self.last_error}", file=sys.stderr,
+                              flush=True)
+            if not done:
+                time.sleep(max(0.0, BATCH_PERIOD_S - (time.monotonic() - t_first)))
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Drain the queue, flush the sink and stop the thread (bounded wait)."""
@@ -146,24 +165,32 @@ def set_times(rec, t_s: float, wall_ns: int) -> None:
     rec.set_time("wall_time", timestamp=wall_ns * 1e-9)
 
 
-def _log_fsw(rec, item) -> None:
+def send_scalars(rec, path: str, t_s, wall_ns, steps, values) -> None:
+    """One entity's batch of scalar samples on the three timelines (NaNs left out)."""
+    import numpy as np
     import rerun as rr
 
-    t_s, wall_ns, step, x, v_tilde, nis, closed, reason, diverged = item
-    set_times(rec, t_s, wall_ns)
-    rec.set_time("step", sequence=int(step))
+    v = np.asarray(values, dtype=float)
+    ok = np.isfinite(v)
+    if not ok.any():
+        return
+    rec.send_columns(path, indexes=[rr.TimeColumn("sim_time", duration=np.asarray(t_s)[ok]),
+                                    rr.TimeColumn("wall_time",
+                                                  timestamp=np.asarray(wall_ns)[ok] * 1e-9),
+                                    rr.TimeColumn("step", sequence=np.asarray(steps)[ok])],
+                     columns=rr.Scalars.columns(scalars=v[ok]))
+
+
+def _log_fsw(rec, items) -> None:
+    cols = list(zip(*items))
+    t_s, wall_ns, steps, x = cols[0], cols[1], cols[2], cols[3]
     deg = 180.0 / math.pi
-    for name, value in (("alpha_deg", x[0] * deg), ("beta_deg", x[1] * deg),
-                        ("alpha_rate_deg_s", x[2] * deg), ("beta_rate_deg_s", x[3] * deg)):
-        if math.isfinite(value):
-            rec.log(f"fsw/estimate/{name}", rr.Scalars(value))
-    if math.isfinite(v_tilde):
-        rec.log("fsw/v_tilde", rr.Scalars(v_tilde))
-    if math.isfinite(nis):
-        rec.log("fsw/nis", rr.Scalars(nis))
-    rec.log("fsw/switch_cmd", rr.Scalars(float(closed)))
-    rec.log("fsw/reason", rr.Scalars(float(reason)))
-    rec.log("fsw/diverged", rr.Scalars(float(diverged)))
+    for i, name in enumerate(("alpha_deg", "beta_deg", "alpha_rate_deg_s", "beta_rate_deg_s")):
+        send_scalars(rec, f"fsw/estimate/{name}", t_s, wall_ns, steps,
+                     [xi[i] * deg for xi in x])
+    for j, name in ((4, "v_tilde"), (5, "nis"), (6, "switch_cmd"), (7, "reason"),
+                    (8, "diverged")):
+        send_scalars(rec, f"fsw/{name}", t_s, wall_ns, steps, cols[j])
 
 
 class RerunTelemetry:

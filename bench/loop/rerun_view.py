@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import BenchError
-from firmware_sim.rerun_log import APP_ID, TelemetryWorker, set_times
+from firmware_sim.rerun_log import APP_ID, TelemetryWorker, send_scalars, set_times
 
 R_EARTH_KM = 6378.137
 TETHER_SCALE = 200.0         # the 2.4 km tether is drawn 200 x longer (480 km) in the 3D view
@@ -105,7 +105,7 @@ class _PlantHandler:
         self.track: list[list[float]] = []
         self.static_done = False
 
-    def __call__(self, rec, row: dict) -> None:
+    def __call__(self, rec, rows: list) -> None:
         import rerun as rr
 
         if not self.static_done:
@@ -113,55 +113,75 @@ class _PlantHandler:
                                                    colors=[[40, 90, 160]],
                                                    fill_mode="solid"), static=True)
             self.static_done = True
-        k = int(row.get("step", 0))
-        set_times(rec, row.get("t_s", 0.0), time.time_ns())
-        rec.set_time("step", sequence=k)
+        nan = float("nan")
+        t_s = [r.get("t_s", nan) for r in rows]
+        wall = [r.get("_wall_ns", 0) for r in rows]
+        steps = [int(r.get("step", 0)) for r in rows]
         deg = 180.0 / math.pi
 
-        def scalar(path, value, scale=1.0):
-            if value is not None and np.isfinite(value):
-                rec.log(path, rr.Scalars(float(value) * scale))
+        def col(key, scale=1.0, fn=None):
+            out = []
+            for r in rows:
+                v = fn(r) if fn else r.get(key)
+                out.append(nan if v is None else float(v) * scale)
+            return out
 
-        scalar("plant/truth/alpha_deg", row.get("alpha_rad"), deg)
-        scalar("plant/truth/beta_deg", row.get("beta_rad"), deg)
-        scalar("plant/truth/v_tilde", row.get("v_tilde"))
-        scalar("plant/v_tilde_threshold", self.v_th)
-        for st in ("alpha", "beta"):
-            e, t = row.get(f"est_{st}_rad"), row.get(f"{st}_rad")
-            if e is not None and t is not None and np.isfinite(e):
-                scalar(f"plant/error/{st}_deg", (e - t + math.pi) % (2 * math.pi) - math.pi, deg)
-            e, t = row.get(f"est_{st}_rate_rad_s"), row.get(f"{st}_rate_rad_s")
-            if e is not None and t is not None and np.isfinite(e):
-                scalar(f"plant/error/{st}_rate_deg_s", e - t, deg)
-        scalar("plant/electro/current_ma", row.get("current_a"), 1e3)
-        scalar("plant/electro/switch_closed", row.get("switch_closed"))
-        scalar("plant/electro/watchdog", row.get("watchdog"))
-        scalar("plant/orbit/alt_km", row.get("alt_m"), 1e-3)
-        scalar("plant/env/n_e_1e11_m3", row.get("n_e_m3"), 1e-11)
-        b = row.get("b_orb_nt")
-        if b is not None:
-            scalar("plant/env/b_abs_ut", float(np.linalg.norm(b)), 1e-3)
-        lat = row.get("latency_ns")
-        if lat is not None and lat >= 0:
-            scalar("plant/timing/latency_ms", lat, 1e-6)
-        late = row.get("lateness_ns")
-        if late is not None and late >= 0:
-            scalar("plant/timing/lateness_ms", late, 1e-6)
+        def err(r, st, rate):
+            sfx = "_rate_rad_s" if rate else "_rad"
+            e, t = r.get(f"est_{st}{sfx}"), r.get(f"{st}{sfx}")
+            if e is None or t is None:
+                return None
+            d = e - t
+            return d if rate else (d + math.pi) % (2 * math.pi) - math.pi
+
+        def pos(key):
+            return lambda r: r[key] if r.get(key) is not None and r[key] >= 0 else None
+
+        series = {
+            "plant/truth/alpha_deg": col("alpha_rad", deg),
+            "plant/truth/beta_deg": col("beta_rad", deg),
+            "plant/truth/v_tilde": col("v_tilde"),
+            "plant/v_tilde_threshold": [self.v_th] * len(rows),
+            "plant/error/alpha_deg": col(None, deg, lambda r: err(r, "alpha", False)),
+            "plant/error/beta_deg": col(None, deg, lambda r: err(r, "beta", False)),
+            "plant/error/alpha_rate_deg_s": col(None, deg, lambda r: err(r, "alpha", True)),
+            "plant/error/beta_rate_deg_s": col(None, deg, lambda r: err(r, "beta", True)),
+            "plant/electro/current_ma": col("current_a", 1e3),
+            "plant/electro/switch_closed": col("switch_closed"),
+            "plant/electro/watchdog": col("watchdog"),
+            "plant/orbit/alt_km": col("alt_m", 1e-3),
+            "plant/env/n_e_1e11_m3": col("n_e_m3", 1e-11),
+            "plant/env/b_abs_ut": col(None, 1e-3, lambda r: float(np.linalg.norm(r["b_orb_nt"]))
+                                      if r.get("b_orb_nt") is not None else None),
+            "plant/timing/latency_ms": col(None, 1e-6, pos("latency_ns")),
+            "plant/timing/lateness_ms": col(None, 1e-6, pos("lateness_ns")),
+        }
+        for path, values in series.items():
+            send_scalars(rec, path, t_s, wall, steps, values)
+        for r in rows:
+            if r.get("r_eci_m") is not None and int(r.get("step", 0)) % TRACK_EVERY == 0:
+                self.track.append((np.asarray(r["r_eci_m"], float) * 1e-3).tolist())
+        del self.track[:-TRACK_MAX]
+        self._log_scene(rec, rows[-1])
+
+    def _log_scene(self, rec, row: dict) -> None:
+        """The 3D scene at the batch's last step (the live view refreshes ~5 times a second)."""
+        import rerun as rr
+
         r, v, u = row.get("r_eci_m"), row.get("v_eci_m_s"), row.get("u_eci")
         if r is None or v is None:
             return
+        set_times(rec, row.get("t_s", 0.0), row.get("_wall_ns", time.time_ns()))
+        rec.set_time("step", sequence=int(row.get("step", 0)))
         r_km = np.asarray(r, float) * 1e-3
         rec.log("world/spacecraft", rr.Points3D([r_km], radii=[60.0], colors=[[255, 200, 0]]))
-        if k % TRACK_EVERY == 0:
-            self.track.append(r_km.tolist())
-            del self.track[:-TRACK_MAX]
-            if len(self.track) > 1:
-                rec.log("world/track", rr.LineStrips3D([self.track], colors=[[200, 200, 200]]))
+        if len(self.track) > 1:
+            rec.log("world/track", rr.LineStrips3D([self.track], colors=[[200, 200, 200]]))
         if u is not None:
-            length_km = 2.4 * TETHER_SCALE
             rec.log("world/tether", rr.Arrows3D(origins=[r_km],
-                                                vectors=[np.asarray(u) * length_km],
+                                                vectors=[np.asarray(u) * 2.4 * TETHER_SCALE],
                                                 colors=[[255, 120, 0]]))
+        b = row.get("b_orb_nt")
         if b is not None:
             b_eci = _orbital_rows(r, v).T @ np.asarray(b, float)
             rec.log("world/b", rr.Arrows3D(origins=[r_km], vectors=[b_eci * B_SCALE_KM_PER_NT],
@@ -192,6 +212,7 @@ class PlantTelemetry:
         return self.worker.dropped
 
     def log_step(self, row: dict) -> None:
+        row["_wall_ns"] = time.time_ns()
         self.worker.submit(row)
 
     def close(self) -> None:
