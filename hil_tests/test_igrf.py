@@ -208,3 +208,9 @@ def test_geodetic_at_the_poles():
 def test_bad_input_is_an_actionable_error(kwargs, match):
     with pytest.raises(BenchError, match=match):
         igrf.IGRF(**kwargs)
+
+
+def test_njit_nmax_beyond_the_arrays_is_cut_not_read_past():
+    f = igrf.IGRF(datetime(2027, 3, 21), nmax=10)
+    r = np.array([3.0e6, -4.0e6, 4.5e6])
+    np.testing.assert_array_equal(igrf.b_ecef_nt(r, f.g, f.h, 40), igrf.b_ecef_nt(r, f.g, f.h, 10))

@@ -112,12 +112,33 @@ def coefficients(epoch: datetime, nmax: int = 10) -> tuple[np.ndarray, np.ndarra
             np.ascontiguousarray(h[: nmax + 1, : nmax + 1]))
 
 
+def _recursion_tables(nmax: int):
+    """Constant factors of the Schmidt recursion, so the compiled loop only multiplies/adds."""
+    k_nn = np.zeros(nmax + 1)
+    a_nm = np.zeros((nmax + 1, nmax + 1))
+    b_nm = np.zeros((nmax + 1, nmax + 1))
+    for n in range(2, nmax + 1):
+        k_nn[n] = math.sqrt((2.0 * n - 1.0) / (2.0 * n))
+    for n in range(1, nmax + 1):
+        for m in range(n):
+            den = math.sqrt(n * n - m * m)
+            a_nm[n, m] = (2.0 * n - 1.0) / den
+            if n >= 2:
+                b_nm[n, m] = math.sqrt((n - 1.0) ** 2 - m * m) / den
+    return k_nn, a_nm, b_nm
+
+
+# module-level arrays are frozen into the compiled code as constants
+_K_NN, _A_NM, _B_NM = _recursion_tables(NMAX_FILE)
+
+
 @numba.njit(cache=True)
 def _schmidt_legendre(cos_t, sin_t, nmax, p, dp):
     """Schmidt semi-normalised P_n^m(cos θ) and dP_n^m/dθ into p, dp [n, m].
 
     P_0^0 = 1, P_1^1 = sin θ, P_n^n = √((2n−1)/2n) sin θ P_{n−1}^{n−1} (n ≥ 2),
-    P_n^m = [(2n−1) cos θ P_{n−1}^m − √((n−1)² − m²) P_{n−2}^m] / √(n² − m²)  (n > m).
+    P_n^m = [(2n−1) cos θ P_{n−1}^m − √((n−1)² − m²) P_{n−2}^m] / √(n² − m²)  (n > m)
+    (the square-root factors are precomputed in ``_K_NN``, ``_A_NM``, ``_B_NM``).
     """
     p[0, 0] = 1.0
     dp[0, 0] = 0.0
@@ -126,20 +147,19 @@ def _schmidt_legendre(cos_t, sin_t, nmax, p, dp):
             p[1, 1] = sin_t
             dp[1, 1] = cos_t
         else:
-            k = math.sqrt((2.0 * n - 1.0) / (2.0 * n))
+            k = _K_NN[n]
             p[n, n] = k * sin_t * p[n - 1, n - 1]
             dp[n, n] = k * (sin_t * dp[n - 1, n - 1] + cos_t * p[n - 1, n - 1])
         for m in range(0, n):
-            a = (2.0 * n - 1.0)
-            den = math.sqrt(n * n - m * m)
+            a = _A_NM[n, m]
             pn = a * cos_t * p[n - 1, m]
             dpn = a * (cos_t * dp[n - 1, m] - sin_t * p[n - 1, m])
-            if n >= 2:
-                b = math.sqrt((n - 1.0) * (n - 1.0) - m * m)
+            if n >= 2 and m <= n - 2:
+                b = _B_NM[n, m]
                 pn -= b * p[n - 2, m]
                 dpn -= b * dp[n - 2, m]
-            p[n, m] = pn / den
-            dp[n, m] = dpn / den
+            p[n, m] = pn
+            dp[n, m] = dpn
 
 
 @numba.njit(cache=True)
@@ -147,8 +167,11 @@ def b_ecef_nt(r_ecef_m, g, h, nmax):
     """Main field (nT), (3,) ECEF Cartesian, at the ECEF position ``r_ecef_m`` (m).
 
     ``g``, ``h``: Schmidt semi-normalised Gauss coefficients (nT) indexed [n, m], at least
-    (nmax+1, nmax+1) (from :class:`IGRF` or :func:`coefficients`).
+    (nmax+1, nmax+1) (from :class:`IGRF` or :func:`coefficients`); a larger ``nmax`` is cut
+    to what the arrays hold. Cost ≈ 0.5-1 µs at nmax = 10 (``bench/perf/igrf_speed.py``).
     """
+    # never read past the coefficient arrays or the recursion tables
+    nmax = min(nmax, g.shape[0] - 1, h.shape[0] - 1, NMAX_FILE)
     x = r_ecef_m[0]
     y = r_ecef_m[1]
     z = r_ecef_m[2]
@@ -160,8 +183,8 @@ def b_ecef_nt(r_ecef_m, g, h, nmax):
         theta = 1e-10 if theta < 1.0 else math.pi - 1e-10
     ct = math.cos(theta)
     st = math.sin(theta)
-    p = np.zeros((nmax + 1, nmax + 1))
-    dp = np.zeros((nmax + 1, nmax + 1))
+    p = np.empty((nmax + 1, nmax + 1))
+    dp = np.empty((nmax + 1, nmax + 1))
     _schmidt_legendre(ct, st, nmax, p, dp)
     # cos mφ, sin mφ by the angle-addition recursion
     cm = np.empty(nmax + 1)
