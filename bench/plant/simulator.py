@@ -543,6 +543,7 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
     acc = np.zeros(19)
     r0 = float(np.linalg.norm(y[0:3]))
     acc[2] = 2.0 * math.pi * math.sqrt(r0 ** 3 / C.MU_EARTH_M3_S2)
+    acc[18] = r0                      # the first block's Δ(a^{5/2}) starts at the initial radius
     a_start = r0
     a_end = C.R_EARTH_M + alt_end_m
     chunk = max(1, int(round(0.25 * 86400.0 / dt_s)))
@@ -628,6 +629,7 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
     acc = np.zeros(19)
     r0 = float(np.linalg.norm(plant.y[0:3]))
     acc[2] = 2.0 * math.pi * math.sqrt(r0 ** 3 / C.MU_EARTH_M3_S2)
+    acc[18] = r0                      # the first block's Δ(a^{5/2}) starts at the initial radius
     a_start = r0
     a_end = C.R_EARTH_M + alt_end_m
     n_max = int(max_days * 86400.0)
