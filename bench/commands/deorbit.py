@@ -1,0 +1,253 @@
+"""The passive deorbit of the paper's Sec. IV: 650 -> 200 km with libration (Figs. 4-5).
+
+Integrates orbit (two-body + J2 + ED force), tether libration (rigid dumbbell, gravity-gradient
+and ED torques, not orbit-averaged), IGRF-14 order 10, the ionosphere (PyIRI daily grid for the
+epoch's day and F10.7, cached in .cache/ionosphere/, or a constant n_e) and the exact OML
+bare-tether current, with fixed-step RK4 (default 20 s). It stops when the altitude averaged
+over one orbit (|r| - R_E) reaches the end altitude.
+
+Reported (--json, one object on stdout): deorbit_days, max_abs_alpha_deg, max_abs_beta_deg,
+mean_current_mA (time mean of the along-tether mean current I_m), mean_cathode_current_mA,
+harmonic_mean_current_mA and eq12_days_with_harmonic_current (Eq. 12 with that current: the
+constant-current estimate the paper uses), inclination_drift_deg, fraction_em_nonpositive
+(time with no current because E_m <= 0), wall_s, sim_real_ratio, and the resolved config.
+Progress goes to stderr.
+
+examples:
+  edt-bench deorbit --json                               F10.7 = 150, PyIRI, 2 strands
+  edt-bench deorbit --f107 78 --out runs/deorbit78       Figs. 4-5 + series in runs/deorbit78
+  edt-bench deorbit --ionosphere constant --ne-scale 1   the paper's n_e = 5e11 m^-3
+  edt-bench deorbit --strands 1 --cathode-drop-v 20 --json
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from datetime import datetime
+from pathlib import Path
+
+from bench.errors import BenchError
+
+HELP = "passive deorbit 650 -> 200 km with libration (paper Sec. IV, Figs. 4-5)"
+
+
+def add_arguments(parser) -> None:
+    from bench.plant.constants import EPOCH_DEFAULT_ISO, F107_DEFAULT
+
+    env = parser.add_argument_group("environment")
+    env.add_argument("--f107", type=float, default=F107_DEFAULT, metavar="SFU",
+                     help=f"solar flux F10.7 (sfu, 50..350; default {F107_DEFAULT:g}; the paper "
+                     "also uses 78 and 200)")
+    env.add_argument("--ionosphere", choices=("pyiri", "constant"), default="pyiri",
+                     help="n_e model: PyIRI daily grid for the epoch's day (cached; default) or "
+                     "a constant (--ne-constant-m3)")
+    env.add_argument("--ne-scale", type=float, default=1.0, metavar="X",
+                     help="multiply n_e by X (sensitivity runs; default 1)")
+    env.add_argument("--ne-constant-m3", type=float, default=5e11, metavar="NE",
+                     help="n_e of --ionosphere constant, m^-3 (default 5e11, the paper's)")
+    env.add_argument("--epoch", default=EPOCH_DEFAULT_ISO, metavar="ISO",
+                     help=f"UTC start, e.g. 2027-03-21T00:00:00 (default {EPOCH_DEFAULT_ISO})")
+    env.add_argument("--igrf-degree", type=int, default=10, metavar="N",
+                     help="IGRF truncation degree 1..13 (default 10, the paper's)")
+    sysg = parser.add_argument_group("tether system (optimized: 1 km Cu + 1.4 km Kevlar)")
+    sysg.add_argument("--strands", type=int, choices=(1, 2), default=2,
+                      help="copper strands (default 2, the optimized configuration)")
+    sysg.add_argument("--cathode-drop-v", type=float, default=0.0, metavar="V",
+                      help="hollow-cathode voltage drop, V (default 0: ideal cathode)")
+    run = parser.add_argument_group("run")
+    run.add_argument("--control", choices=("passive", "active"), default="passive",
+                     help="passive: current always on (Sec. IV); active: the Sec. V switch "
+                     "law (arrives with the flight-software issue)")
+    run.add_argument("--alt-start-km", type=float, default=650.0, metavar="KM",
+                     help="initial circular altitude above R_E (default 650)")
+    run.add_argument("--alt-end-km", type=float, default=200.0, metavar="KM",
+                     help="stop when the one-orbit mean altitude reaches this (default 200)")
+    run.add_argument("--inclination-deg", type=float, default=65.0, metavar="DEG",
+                     help="inclination (default 65)")
+    run.add_argument("--dt-s", type=float, default=20.0, metavar="S",
+                     help="RK4 step, 0 < dt <= 60 s (default 20; converged, see "
+                     "hil_tests/test_simulator.py)")
+    run.add_argument("--decimate-s", type=float, default=60.0, metavar="S",
+                     help="interval of the stored series (default 60 s)")
+    run.add_argument("--max-days", type=float, default=400.0, metavar="D",
+                     help="give up after D simulated days (default 400)")
+    out = parser.add_argument_group("output")
+    out.add_argument("--json", action="store_true",
+                     help="print one JSON object on stdout (progress stays on stderr)")
+    out.add_argument("--out", metavar="DIR",
+                     help="write fig4_altitude.png, fig5_libration.png, series.npz, "
+                     "series.csv, config.json and summary.json to DIR")
+    out.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def _check(args) -> datetime:
+    try:
+        epoch = datetime.fromisoformat(args.epoch)
+    except ValueError:
+        raise BenchError(f"--epoch must be ISO 8601, e.g. 2027-03-21T00:00:00 "
+                         f"(got {args.epoch!r})") from None
+    if not (50.0 <= args.f107 <= 350.0):
+        raise BenchError(f"--f107 must be in 50..350 sfu (got {args.f107:g})")
+    if not (math.isfinite(args.ne_scale) and args.ne_scale > 0):
+        raise BenchError(f"--ne-scale must be > 0 (got {args.ne_scale:g})")
+    if not (math.isfinite(args.ne_constant_m3) and args.ne_constant_m3 > 0):
+        raise BenchError(f"--ne-constant-m3 must be > 0 m^-3 (got {args.ne_constant_m3:g})")
+    if not (math.isfinite(args.dt_s) and 0 < args.dt_s <= 60.0):
+        raise BenchError(f"--dt-s must be in (0, 60] s: the libration periods are ~50 min and "
+                         f"20 s is converged (got {args.dt_s:g})")
+    if not (math.isfinite(args.cathode_drop_v) and args.cathode_drop_v >= 0):
+        raise BenchError(f"--cathode-drop-v must be >= 0 V (got {args.cathode_drop_v:g})")
+    if not (1 <= args.igrf_degree <= 13):
+        raise BenchError(f"--igrf-degree must be 1..13 (got {args.igrf_degree})")
+    if not (100.0 <= args.alt_end_km < args.alt_start_km <= 2000.0):
+        raise BenchError(f"need 100 <= --alt-end-km < --alt-start-km <= 2000 (got "
+                         f"{args.alt_end_km:g} and {args.alt_start_km:g})")
+    if not (0.0 <= args.inclination_deg < 90.0):
+        raise BenchError(f"--inclination-deg must be in [0, 90) for a deorbit with the cathode "
+                         f"at the bottom (got {args.inclination_deg:g})")
+    return epoch
+
+
+def make_active_controller(args):
+    """The Sec. V controller for ``--control active`` (the flight-software engineer wires it):
+    an object with ``step(t_s, tam_sc_nt, tam_tet_nt, current_a) -> bool`` (closed)."""
+    raise BenchError("--control active arrives with the flight-software issue (the EKF + "
+                     "switch law controller is not wired into the deorbit yet); use "
+                     "--control passive")
+
+
+class _Progress:
+    """A tqdm bar on stderr driven by run_deorbit's progress callback."""
+
+    def __init__(self, enabled):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+            self.bar = tqdm(total=1000, file=sys.stderr, unit="‰", leave=False,
+                            bar_format="{l_bar}{bar}| {elapsed} {postfix}")
+            self.bar.set_description("deorbit")
+
+    def __call__(self, frac, info):
+        if self.bar is None:
+            return
+        self.bar.n = int(frac * 1000)
+        self.bar.set_postfix_str(f"day {info['day']:.1f}, {info['alt_km']:.0f} km")
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _plots(out_dir: Path, series, summary, config):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    days = series["t_s"] / 86400.0
+    scale = "" if config["ne_scale"] == 1 else f" x{config['ne_scale']:g}"
+    title = (f"F10.7 = {config['f107']:g}, {config['ionosphere']}{scale}, "
+             f"{config['strands']} strand(s)")
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(days, series["alt_m"] / 1e3, lw=1)
+    ax.set_xlabel("time (days)")
+    ax.set_ylabel("altitude |r| - R_E (km)")
+    ax.set_title(f"Fig. 4: altitude vs time ({title}); "
+                 f"{summary['deorbit_days'] or float('nan'):.1f} days", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig4_altitude.png", dpi=120)
+    plt.close(fig)
+    fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    axs[0].plot(days, np.degrees(series["alpha_rad"]), lw=0.5)
+    axs[0].set_ylabel("alpha (deg)")
+    axs[1].plot(days, np.degrees(series["beta_rad"]), lw=0.5, color="C1")
+    axs[1].set_ylabel("beta (deg)")
+    axs[1].set_xlabel("time (days)")
+    axs[0].set_title(f"Fig. 5: libration angles, uncontrolled ({title})", fontsize=9)
+    for a in axs:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig5_libration.png", dpi=120)
+    plt.close(fig)
+
+
+def _write_out(out_dir: Path, result, config):
+    import numpy as np
+
+    from bench.plant.simulator import OUT_COLS
+
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BenchError(f"--out {out_dir}: cannot create the folder ({exc.strerror})") from None
+    s = result.series
+    np.savez_compressed(out_dir / "series.npz", **s)
+    arr = np.column_stack([s[k] for k in OUT_COLS]) if len(s["t_s"]) else np.zeros((0, len(OUT_COLS)))
+    np.savetxt(out_dir / "series.csv", arr, delimiter=",", header=",".join(OUT_COLS),
+               comments="", fmt="%.9g")
+    (out_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2,
+                                                     default=float) + "\n")
+    _plots(out_dir, s, result.summary, config)
+
+
+def run(args) -> int:
+    epoch = _check(args)
+    from bench.plant import simulator as S
+
+    config = {
+        "f107": args.f107, "ionosphere": args.ionosphere, "ne_scale": args.ne_scale,
+        "ne_constant_m3": args.ne_constant_m3 if args.ionosphere == "constant" else None,
+        "epoch": epoch.isoformat(), "igrf_degree": args.igrf_degree,
+        "strands": args.strands, "cathode_drop_v": args.cathode_drop_v,
+        "control": args.control, "alt_start_km": args.alt_start_km,
+        "alt_end_km": args.alt_end_km, "inclination_deg": args.inclination_deg,
+        "dt_s": args.dt_s if args.control == "passive" else 1.0,
+        "decimate_s": args.decimate_s, "max_days": args.max_days,
+        "configuration": "optimized (1 km Cu x strands + 1.4 km Kevlar)",
+    }
+    controller = make_active_controller(args) if args.control == "active" else None
+    env = S.Environment.build(epoch=epoch, f107=args.f107, ionosphere=args.ionosphere,
+                              ne_scale=args.ne_scale, ne_m3=args.ne_constant_m3,
+                              nmax=args.igrf_degree, progress=not args.no_progress)
+    system = S.SystemParams.from_system(None, n_strands=args.strands,
+                                        cathode_drop_v=args.cathode_drop_v)
+    init = S.InitialState(alt_m=args.alt_start_km * 1e3,
+                          inc_rad=math.radians(args.inclination_deg))
+    bar = _Progress(not args.no_progress)
+    try:
+        result = S.run_deorbit(system, env, init, dt_s=args.dt_s,
+                               alt_end_m=args.alt_end_km * 1e3, decimate_s=args.decimate_s,
+                               max_days=args.max_days, progress=bar, controller=controller)
+    finally:
+        bar.close()
+    summary = dict(result.summary)
+    summary["config"] = config
+    if args.out:
+        _write_out(Path(args.out), result, config)
+        summary["out_dir"] = str(Path(args.out))
+    if args.json:
+        print(json.dumps(summary, default=float))
+    else:
+        d = summary["deorbit_days"]
+        print(f"deorbit {args.alt_start_km:g} -> {args.alt_end_km:g} km: "
+              + (f"{d:.1f} days" if d is not None else
+                 f"not reached in {summary['simulated_days']:.0f} days"))
+        print(f"  libration  max |alpha| {summary['max_abs_alpha_deg']:.2f} deg, "
+              f"max |beta| {summary['max_abs_beta_deg']:.2f} deg, max V~ "
+              f"{summary['max_v_tilde']:.3f}")
+        print(f"  current    mean I_m {summary['mean_current_mA']:.1f} mA, mean I(0) "
+              f"{summary['mean_cathode_current_mA']:.1f} mA, E_m <= 0 "
+              f"{100 * summary['fraction_em_nonpositive']:.1f} % of the time")
+        if summary["eq12_days_with_harmonic_current"]:
+            print(f"  Eq. 12     {summary['eq12_days_with_harmonic_current']:.1f} days with the "
+                  f"harmonic-mean current {summary['harmonic_mean_current_mA']:.1f} mA")
+        print(f"  orbit      inclination {summary['inclination_start_deg']:.2f} -> "
+              f"{summary['inclination_end_deg']:.2f} deg")
+        print(f"  wall       {summary['wall_s']:.1f} s ({summary['sim_real_ratio']:.3g}x real "
+              "time)")
+        if args.out:
+            print(f"  wrote      {args.out}/fig4_altitude.png, fig5_libration.png, series.*")
+    return 0 if summary["reached"] else 1
