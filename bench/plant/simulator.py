@@ -220,8 +220,9 @@ def _ne(ion, r, t, gmst0, ut0_h):
 
 
 @numba.njit(cache=True)
-def _electro(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion):
-    """(e_m, n_e, i_cathode, i_mean, c_ed) at the start of a step (current held over it)."""
+def _electro_b(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion):
+    """((e_m, n_e, i_cathode, i_mean, c_ed), B_eci_t) at the start of a step (the current is
+    held over the step; B is reused by the first RK4 stage)."""
     r = y[0:3]
     v = y[3:6]
     u = y[6:9]
@@ -245,11 +246,18 @@ def _electro(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion):
             out[2] = i_c
             out[3] = i_m
             out[4] = c_ed
-    return out
+    return out, b
 
 
 @numba.njit(cache=True)
-def _deriv(t, y, i_m, d_ed, p, g, h, nmax, gmst0):
+def _electro(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion):
+    """(e_m, n_e, i_cathode, i_mean, c_ed) at the start of a step."""
+    return _electro_b(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion)[0]
+
+
+@numba.njit(cache=True)
+def _deriv_b(y, i_m, d_ed, p, b):
+    """ẏ with the field ``b`` (ECI, T) at r given."""
     r = y[0:3]
     u = y[6:9]
     w = y[9:12]
@@ -257,7 +265,6 @@ def _deriv(t, y, i_m, d_ed, p, g, h, nmax, gmst0):
     acc = accel_m_s2(r)
     m_ext = np.zeros(3)
     if i_m != 0.0:
-        b = _b_eci_t(r, t, g, h, nmax, gmst0)
         f = ed_force_n(i_m, p[P_LCU], u, b)
         acc += f / p[P_MASS]
         m_ext = ed_torque_n_m(d_ed, u, f)
@@ -272,8 +279,19 @@ def _deriv(t, y, i_m, d_ed, p, g, h, nmax, gmst0):
 
 
 @numba.njit(cache=True)
-def _rk4(t, y, dt, i_m, d_ed, p, g, h, nmax, gmst0):
-    k1 = _deriv(t, y, i_m, d_ed, p, g, h, nmax, gmst0)
+def _deriv(t, y, i_m, d_ed, p, g, h, nmax, gmst0):
+    """ẏ; the field is evaluated only when a current flows."""
+    if i_m != 0.0:
+        b = _b_eci_t(y[0:3], t, g, h, nmax, gmst0)
+    else:
+        b = np.zeros(3)
+    return _deriv_b(y, i_m, d_ed, p, b)
+
+
+@numba.njit(cache=True)
+def _rk4(t, y, dt, i_m, d_ed, p, g, h, nmax, gmst0, b0):
+    """One RK4 step with the current held; ``b0`` is the field at (t, r) for stage 1."""
+    k1 = _deriv_b(y, i_m, d_ed, p, b0)
     k2 = _deriv(t + 0.5 * dt, y + 0.5 * dt * k1, i_m, d_ed, p, g, h, nmax, gmst0)
     k3 = _deriv(t + 0.5 * dt, y + 0.5 * dt * k2, i_m, d_ed, p, g, h, nmax, gmst0)
     k4 = _deriv(t + dt, y + dt * k3, i_m, d_ed, p, g, h, nmax, gmst0)
@@ -290,8 +308,8 @@ def advance(t, y, dt_total, n_sub, closed, p, g, h, nmax, gmst0, ut0_h, ion):
     dt = dt_total / n_sub
     el = np.zeros(N_EL)
     for _ in range(n_sub):
-        el = _electro(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion)
-        y = _rk4(t, y, dt, el[3], el[4] - p[P_CM], p, g, h, nmax, gmst0)
+        el, b0 = _electro_b(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion)
+        y = _rk4(t, y, dt, el[3], el[4] - p[P_CM], p, g, h, nmax, gmst0, b0)
         t += dt
     return t, y, el
 
@@ -310,7 +328,7 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
     Returns (t, y, n_out).
     """
     for _ in range(n_steps):
-        el = _electro(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion)
+        el, b0 = _electro_b(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion)
         rn = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
         alt = rn - C.R_EARTH_M
         # statistics over this step (left-point rule, consistent with the held current)
@@ -345,7 +363,7 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
             o[10] = el[1]
             o[11] = 1.0 if closed else 0.0
             n_out += 1
-        y = _rk4(t, y, dt, el[3], el[4] - p[P_CM], p, g, h, nmax, gmst0)
+        y = _rk4(t, y, dt, el[3], el[4] - p[P_CM], p, g, h, nmax, gmst0, b0)
         t += dt
         acc[12] += 1.0
         if t - acc[0] >= acc[2]:  # one-orbit block complete
