@@ -196,6 +196,7 @@ def test_step_wraps_modulo_2_16_and_labels_encode():
     ("FSW_STATE_ANG", dict(ALPHA=math.nan, BETA=0), "out_of_range", "NaN"),
     ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS=3), "out_of_range", "STATUS = 3"),
     ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS="BROKEN"), "out_of_range", "label"),
+    ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS=1.5), "out_of_range", "label"),
     ("TAM_SC", dict(BX="x", BY=0, BZ=0, STATUS=0), "out_of_range", "BX"),
     ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS=0, COUNTER=16), "out_of_range", "COUNTER"),
 ])

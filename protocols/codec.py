@@ -113,6 +113,15 @@ class SignalSpec:
     scale: float
     choices: frozenset[int] | None
     labels: dict[str, int] = field(default_factory=dict)
+    wraps: bool = False
+    # Decode-time limits: the DBC range widened by half an LSB (the DBC prints decimals).
+    lo: float = 0.0
+    hi: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.wraps = self.name in WRAPPING_SIGNALS
+        self.lo = self.minimum - 0.5 * self.scale
+        self.hi = self.maximum + 0.5 * self.scale
 
 
 @dataclass(slots=True)
@@ -267,7 +276,13 @@ class Codec:
             except KeyError:
                 missing = [s.name for s in spec.signals if s.name not in signals]
                 raise FrameError("missing_signal", f"missing {', '.join(missing)}", name) from None
-            values[sig.name] = self._physical(name, sig, value, saturate)
+            kind = type(value)
+            # Fast path: a plain number inside the range (NaN fails the comparison).
+            if (kind is float or kind is int) and sig.minimum <= value <= sig.maximum \
+                    and not sig.wraps and (sig.choices is None or value in sig.choices):
+                values[sig.name] = value
+            else:
+                values[sig.name] = self._physical(name, sig, value, saturate)
         if counter is None:
             counter = self._tx[name].next()
         else:
@@ -314,7 +329,7 @@ class Codec:
                 raise FrameError("out_of_range", f"{sig.name} = {value!r} outside "
                                  f"[{sig.minimum:g}, {sig.maximum:g}] (pass saturate=True to clip)",
                                  name)
-        if sig.choices is not None and round(number) not in sig.choices:
+        if sig.choices is not None and (number != round(number) or round(number) not in sig.choices):
             raise FrameError("out_of_range", f"{sig.name} = {value!r} has no label; labels: "
                              f"{', '.join(f'{v} {k}' for k, v in sig.labels.items())}", name)
         return number
@@ -349,9 +364,7 @@ class Codec:
         del values[CRC_SIGNAL]
         for sig in spec.signals:
             value = values[sig.name]
-            # Half an LSB of slack: the DBC limits are printed decimals, the raw value is exact.
-            slack = 0.5 * sig.scale
-            if value < sig.minimum - slack or value > sig.maximum + slack:
+            if value < sig.lo or value > sig.hi:
                 raise FrameError("out_of_range", f"{sig.name} = {value:g} outside "
                                  f"[{sig.minimum:g}, {sig.maximum:g}]", spec.name)
             if sig.choices is not None and value not in sig.choices:
