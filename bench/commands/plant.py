@@ -132,3 +132,8 @@ def run(args) -> int:
     if loop.stop_requested and loop.steps_done < settings.n_steps:
         return 130
     return 0
+
+
+if __name__ == "__main__":
+    from bench.loop.standalone import main as _main
+    sys.exit(_main(sys.modules[__name__], "edt-bench plant"))

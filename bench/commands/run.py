@@ -108,3 +108,8 @@ def run(args) -> int:
     if summary.get("interrupted"):
         return 130
     return 0 if summary.get("ok") else 1
+
+
+if __name__ == "__main__":
+    from bench.loop.standalone import main as _main
+    sys.exit(_main(sys.modules[__name__], "edt-bench run"))

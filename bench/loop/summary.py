@@ -67,6 +67,23 @@ def estimate_errors(truth: dict, skip_s: float = CONVERGENCE_SKIP_S) -> dict:
     return out
 
 
+def energy_sma_m(r_eci_m, v_eci_m_s) -> float:
+    """Semi-major axis [m] from the specific orbital energy including the J2 potential.
+
+    E = v^2/2 + U_J2(r) is conserved by two-body + J2 gravity (axisymmetric), so
+    a_E = -mu / (2E) changes only through non-conservative forces (here the ED force).
+    The geometric altitude is no measure of decay over less than an orbit: J2 makes a
+    "circular" orbit breathe radially by kilometres.
+    """
+    from bench.plant.constants import MU_EARTH_M3_S2
+    from bench.plant.orbit import potential_j_kg
+
+    r = np.asarray(r_eci_m, float)
+    v = np.asarray(v_eci_m_s, float)
+    e = 0.5 * float(v @ v) + float(potential_j_kg(r, True))
+    return -MU_EARTH_M3_S2 / (2.0 * e)
+
+
 def counters_continuous(receiver_stats: dict) -> bool | None:
     """True when a receiver saw no counter jump/repeat and no gap (None if unknown)."""
     if not receiver_stats:
@@ -130,7 +147,11 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
     switch = np.asarray(tr.get("switch_closed", []))[:steps]
     alt = col("alt_m")
     final = plant_stats.get("final_truth", {}) or {}
-    alt_end = final.get("alt_m", alt[-1] if alt.size else None)
+    altitude_lost = None
+    r0, v0 = tr.get("r_eci_m"), tr.get("v_eci_m_s")
+    if r0 is not None and v0 is not None and len(r0) and final.get("r_eci_m") is not None:
+        altitude_lost = energy_sma_m(r0[0], v0[0]) - energy_sma_m(final["r_eci_m"],
+                                                                  final["v_eci_m_s"])
     lat_ns = np.asarray(tr.get("latency_ns", []))[:steps]
     late_ns = np.asarray(tr.get("lateness_ns", []))[:steps]
     plant_rx = plant_stats.get("receiver", {})
@@ -152,7 +173,10 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
         "estimate_error": estimate_errors({k: np.asarray(v)[:steps] for k, v in tr.items()
                                            if np.ndim(v) == 1}),
         "switch_open_fraction": float(np.mean(switch == 0)) if switch.size else None,
-        "altitude_lost_m": float(alt[0] - alt_end) if alt.size and alt_end is not None else None,
+        "altitude_lost_m": altitude_lost,
+        "altitude_start_km": float(alt[0] / 1e3) if alt.size else None,
+        "altitude_end_km": (final.get("alt_m") / 1e3) if final.get("alt_m") is not None
+        else None,
         "latency_ms": percentiles_ms(lat_ns[lat_ns >= 0]),
         "lateness_ms": percentiles_ms(late_ns[late_ns >= 0]),
         "deadline_misses": int(plant_stats.get("deadline_misses", 0)),

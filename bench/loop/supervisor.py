@@ -153,7 +153,7 @@ class Supervisor:
                    "--exit-after-idle", f"{self.cfg['run']['startup_timeout_s'] + 120:g}"]
         if rerun_child.get("fsw", "off") != "off":
             fsw_cmd += ["--rerun", rerun_child["fsw"], "--rerun-recording-id", self.recording_id]
-        plant_cmd = [self.python, "-m", "bench.cli", "plant", "--config",
+        plant_cmd = [self.python, "-m", "bench.commands.plant", "--config",
                      str(self.out / "config.json"), "--out", str(self.out),
                      "--rerun", rerun_child.get("plant", "off"),
                      "--rerun-recording-id", self.recording_id]

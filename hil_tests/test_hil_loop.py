@@ -1,0 +1,274 @@
+"""HIL: the closed loop for real — edt-bench run starts the plant and edt-fsw as processes on
+the test bus (udp_multicast on the host, real vcan0 in the micro-VM) and the tests assert on
+its JSON summary, its run folder, and the candump log decoded independently with cantools.
+
+Every run uses the ``constant`` ionosphere so that a clean clone never builds the PyIRI grid
+inside a test (the grid is exercised by the ionosphere tests and the demo).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+IN_VM = os.environ.get("EDT_IN_VM") == "1"
+# Process start-up (imports, numba cache load, the handshake) is ~5 s on the host and several
+# times that inside the TCG micro-VM; every run below gets this much on top of its own budget.
+STARTUP_BUDGET_S = 240.0 if IN_VM else 90.0
+
+pytestmark = pytest.mark.bus
+
+
+def bus_flags(bus_config: dict) -> list[str]:
+    """The -i/-c/--bus-kwargs flags that put edt-bench run on the fixture's bus."""
+    flags = ["-i", bus_config["interface"], "-c", str(bus_config["channel"])]
+    extra = [f"{k}={v}" for k, v in bus_config.items()
+             if k not in ("interface", "channel", "receive_own_messages")]
+    if extra:
+        flags += ["--bus-kwargs", *extra]
+    return flags
+
+
+def write_scenario(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
+    p = tmp_path / name
+    p.write_text('[environment]\nionosphere = "constant"\n' + body)
+    return p
+
+
+def run_loop(tmp_path, bus_config, scenario: Path, *extra, timeout_s: float):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(scenario),
+           "--out", str(out), "--json", "--rerun", "off", *extra, *bus_flags(bus_config)]
+    if "--rerun" in extra:
+        cmd.remove("off")
+        cmd.remove("--rerun")
+    t0 = time.monotonic()
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT,
+                         timeout=timeout_s + STARTUP_BUDGET_S)
+    wall = time.monotonic() - t0
+    lines = [ln for ln in res.stdout.splitlines() if ln.strip()]
+    assert len(lines) == 1, f"--json must print exactly one line; got:\n{res.stdout}\n" \
+                            f"stderr:\n{res.stderr[-3000:]}"
+    summary = json.loads(lines[0])
+    return res, summary, out, wall
+
+
+def decode_candump(log_path: Path) -> dict[str, list[int]]:
+    """Counters per frame name from the recorder's candump log, decoded with cantools only
+    (an independent reading of the bus: python-can's LogReader + the DBC, no bench code)."""
+    db = cantools.database.load_file(ROOT / "protocols" / "edt.dbc")
+    counters: dict[str, list[int]] = {}
+    for msg in can.LogReader(str(log_path)):
+        m = db.get_message_by_frame_id(msg.arbitration_id)
+        sig = m.decode(bytes(msg.data), decode_choices=False)
+        counters.setdefault(m.name, []).append(int(sig["COUNTER"]))
+    return counters
+
+
+def assert_counters_continuous(counters: list[int], bits: int, name: str) -> None:
+    d = np.diff(np.asarray(counters)) % (1 << bits)
+    assert np.all(d == 1), f"{name}: counter steps {sorted(set(d.tolist()))} (expected only 1)"
+
+
+def assert_frames_clean(summary: dict) -> None:
+    for name, f in summary["frames"].items():
+        assert f["rejected"] == 0, f"{name} rejected: {summary['rejected_by_reason']}"
+        assert f["sent"] == f["received"], f"{name}: sent {f['sent']} received {f['received']}"
+        assert f["recorded"] == f["sent"], f"{name}: recorder saw {f['recorded']} of {f['sent']}"
+    assert all(v is not False for v in summary["counters_continuous"].values()), \
+        summary["counters_continuous"]
+
+
+def test_lockstep_passive_600s(tmp_path, bus_config):
+    """600 s of the paper's passive configuration in lock-step: bounded libration, estimate
+    errors in band, every frame delivered, counters continuous, throughput."""
+    sc = write_scenario(tmp_path, '[control]\nmode = "passive"\n[run]\nduration_s = 600\n'
+                        'speed = "lockstep"\n')
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=600 if IN_VM else 120)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert s["ok"] and s["steps"] == 600 and s["sim_time_s"] == 600.0
+    assert s["frames"]["TAM_SC"]["sent"] >= 600 and s["frames"]["EDT_SWITCH_CMD"]["sent"] >= 600
+    assert_frames_clean(s)
+    assert s["lockstep_timeouts"] == 0 and s["watchdog_trips"] == 0
+    assert s["switch_open_fraction"] == 0.0  # passive: always closed
+    # Initial alpha = 2 deg, beta = 5 deg, rates 0: the conserved V~ (current small) keeps the
+    # amplitudes at their initial values; 0.5 deg covers the ED torque over 600 s.
+    assert s["max_abs_alpha_deg"] <= 2.5 and s["max_abs_beta_deg"] <= 5.5
+    ee = s["estimate_error"]
+    # Paper Table 1 (1000 s runs, 50 nT): 1-sigma 0.027 deg (alpha), 0.047 deg (beta),
+    # 0.0085 / 0.0065 deg/s. One run after the first 100 s: a band ~5x wider, since a single
+    # run's statistics scatter and the first minutes still carry the convergence transient.
+    for st, mean_max, sig_max in (("alpha", 0.15, 0.15), ("beta", 0.3, 0.3),
+                                  ("alpha_rate", 0.01, 0.04), ("beta_rate", 0.01, 0.04)):
+        assert ee[st]["n"] >= 450, ee[st]
+        assert abs(ee[st]["mean"]) < mean_max and ee[st]["sigma"] < sig_max, (st, ee[st])
+    # The orbit decays under ED drag: altitude_lost_m is the drop of the energy semi-major axis
+    # (J2 included). Independent check: the work of the ED force, dE = integral F.v / M dt
+    # (trapezoid over the 1 s samples), and da = 2 a^2 / mu dE. 5 %: the trapezoid on 1 s
+    # samples of a smooth F.v plus the last step's work (not sampled) stay far inside it.
+    truth = np.load(out / "truth.npz")
+    from bench.plant.constants import MU_EARTH_M3_S2
+    from bench.plant.simulator import SystemParams
+    mass = SystemParams.from_system(None, n_strands=2).mass_kg
+    power = np.einsum("ij,ij->i", truth["f_ed_n"], truth["v_eci_m_s"]) / mass
+    d_energy = np.trapezoid(power, truth["t_s"]) + power[-1] * 1.0
+    a = np.linalg.norm(truth["r_eci_m"][0])
+    expected_loss = -2 * a * a / MU_EARTH_M3_S2 * d_energy
+    assert expected_loss > 0
+    assert abs(s["altitude_lost_m"] - expected_loss) < 0.05 * expected_loss, \
+        (s["altitude_lost_m"], expected_loss)
+    # Independent reading of the bus: the candump log decoded with cantools alone.
+    counters = decode_candump(out / "bus.log")
+    for name, bits in (("TAM_SC", 4), ("TAM_TETHER", 4), ("EDT_HK", 4), ("SIM_TIME", 4),
+                       ("EDT_SWITCH_CMD", 8), ("FSW_HEALTH", 4)):
+        assert len(counters[name]) == s["frames"][name]["sent"]
+        assert_counters_continuous(counters[name], bits, name)
+    assert np.all(truth["cmd_rx_ns"] > 0)  # every step got its command
+    if not IN_VM:
+        # CI budget: >= 20x real time for the loop itself (600 s sim in <= 30 s of loop wall),
+        # on a 2-core host shared with other jobs. bench/perf/loop_latency.py measures the
+        # real figure (target >= 200x).
+        assert s["sim_per_wall"] >= 20.0, s["sim_per_wall"]
+
+
+def test_lockstep_active_with_rerun(tmp_path, bus_config):
+    """The Sec. V switch law in the loop, from a large libration; Rerun saved and merged."""
+    sc = write_scenario(tmp_path, '[control]\nmode = "active"\n[libration]\nalpha_deg = 10.0\n'
+                        'beta_deg = 15.0\n[run]\nduration_s = 600\nspeed = "lockstep"\n')
+    rrd = tmp_path / "active.rrd"
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, "--rerun", f"save:{rrd}",
+                                 timeout_s=600 if IN_VM else 180)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert s["ok"] and s["steps"] == 600
+    assert_frames_clean(s)
+    assert s["lockstep_timeouts"] == 0 and s["watchdog_trips"] == 0
+    # The law acted (V~ > 0.1 at these amplitudes) but did not keep the switch open for good.
+    assert 0.0 < s["switch_open_fraction"] < 1.0, s["switch_open_fraction"]
+    # Bounded libration: no growth beyond the initial amplitudes (+1 deg for ED torque).
+    assert s["max_abs_alpha_deg"] <= 11.0 and s["max_abs_beta_deg"] <= 16.0
+    ee = s["estimate_error"]
+    for st, lim in (("alpha", 0.5), ("beta", 1.0)):  # wider band than passive: larger angles
+        assert abs(ee[st]["mean"]) < lim and ee[st]["sigma"] < lim, (st, ee[st])
+    truth = np.load(out / "truth.npz")
+    # The switch state the plant applied follows the commands: where a command of step k was
+    # applied, the state recorded at step k+1 equals it (no watchdog in this run).
+    closed_cmd = truth["cmd_closed"][:-1]
+    assert np.array_equal(truth["switch_closed"][1:], closed_cmd)
+    # The merged recording holds both processes' entities (Rerun's own reader).
+    assert s["rerun"]["file"] == str(rrd) and rrd.stat().st_size > 0
+    from rerun.chunk import RrdReader
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(rrd).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    for ent in ("/plant/truth/alpha_deg", "/fsw/estimate/alpha_deg", "/plant/error/beta_deg",
+                "/plant/electro/current_ma", "/fsw/switch_cmd"):
+        # one sample per step; the FSW's also carries the start-up handshake repeats
+        assert 600 <= rows.get(ent, 0) <= 610, (ent, rows.get(ent))
+    assert rows.get("/world/earth", 0) >= 1 and rows.get("/world/tether", 0) >= 1
+
+
+@pytest.mark.slow
+def test_realtime_30s_timing(tmp_path, bus_config):
+    """30 s at --speed 1: timing within the CI budget (host only; the VM checks behaviour)."""
+    sc = write_scenario(tmp_path, '[run]\nduration_s = 30\nspeed = 1\n')
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=60)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert s["ok"] and s["steps"] == 30
+    assert_frames_clean(s)
+    loop_wall = s["loop_wall_s"]
+    # Paced at 1 Hz: 30 steps take 30 s of wall ± 1 s (the last step's wait and the handshake).
+    assert abs(loop_wall - 30.0) < 1.0 + (5.0 if IN_VM else 0.0), loop_wall
+    if IN_VM:
+        pytest.skip("real-time timing figures are not representative under TCG emulation "
+                    "(EDT_IN_VM=1); the paced run itself was checked above")
+    # CI budget on a shared 2-core host: end-to-end p99 20 ± 0 ms (target 5 ms, measured by
+    # bench/perf/loop_latency.py), emission lateness p99 <= 10 ms (target 1 ms), at most one
+    # deadline miss (> 100 ms) in 29 timed cycles.
+    assert s["latency_ms"]["p99"] <= 20.0, s["latency_ms"]
+    assert s["lateness_ms"]["p99"] <= 10.0, s["lateness_ms"]
+    assert s["deadline_misses"] <= 1 and s["overruns"] == 0
+
+
+def test_watchdog_after_fsw_killed(tmp_path, bus_config):
+    """Kill edt-fsw mid-run: 3 s of sim time after its last command the switch unit falls back
+    to its default (closed) and reports WATCHDOG = 1 in EDT_HK; the run still completes."""
+    sc = write_scenario(tmp_path, '[control]\nmode = "open"\n[faults]\nkill_fsw_at_s = 20.0\n'
+                        '[switch]\nwatchdog_s = 3.0\ndefault_closed = true\n'
+                        '[run]\nduration_s = 40\nspeed = "lockstep"\nlockstep_timeout_s = 0.5\n')
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert s["steps"] == 40 and s["crash"] is None
+    assert s["exit_codes"]["fsw"] == -signal.SIGKILL
+    assert any("killed" in e for e in s["events"])
+    assert s["watchdog_trips"] == 1
+    tr = np.load(out / "truth.npz")
+    got = np.flatnonzero(tr["cmd_rx_ns"] > 0)
+    k_last = int(got.max())
+    assert 20 <= k_last < 36, k_last  # killed once the recorder saw t >= 20 s
+    wd = tr["watchdog"]
+    # Sim-time rule: last command applied at t = k_last; fallback at t >= k_last + 3 s.
+    assert np.all(wd[: k_last + 3] == 0) and np.all(wd[k_last + 3:] == 1)
+    assert np.all(tr["switch_closed"][1: k_last + 1] == 0)  # "open" mode while alive
+    assert np.all(tr["switch_closed"][k_last + 3:] == 1)    # the default state after it
+    # EDT_HK on the bus carried the flag (decoded from the candump log with cantools).
+    db = cantools.database.load_file(ROOT / "protocols" / "edt.dbc")
+    hk = [db.decode_message(m.arbitration_id, bytes(m.data))
+          for m in can.LogReader(str(out / "bus.log")) if m.arbitration_id == 0x110]
+    flags = [int(h["WATCHDOG"]) for h in hk]
+    assert flags[-1] == 1 and flags.count(1) == 40 - (k_last + 3)
+
+
+def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
+    """edt-fsw exits at start (bad configuration): the run reports it with the exit code and
+    its last stderr lines, stops the plant and still prints a summary — within a bound."""
+    sc = write_scenario(tmp_path, '[run]\nduration_s = 600\n')
+    env_bad = dict(os.environ, EDT_FSW_MODE="bogus")
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(sc), "--out", str(out),
+           "--json", "--rerun", "off", *bus_flags(bus_config)]
+    t0 = time.monotonic()
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env_bad,
+                         timeout=STARTUP_BUDGET_S)
+    assert res.returncode == 1
+    s = json.loads(res.stdout)
+    assert s["crash"]["process"] == "edt-fsw" and s["crash"]["exit_code"] == 2
+    assert "bogus" in s["crash"]["stderr_tail"] or "mode" in s["crash"]["stderr_tail"]
+    assert (out / "summary.json").exists()
+    assert time.monotonic() - t0 < STARTUP_BUDGET_S
+
+
+def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config):
+    """SIGINT to edt-bench run: both processes stop cleanly and the summary is still written."""
+    sc = write_scenario(tmp_path, '[run]\nduration_s = 3600\nspeed = 1\n')
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(sc), "--out", str(out),
+           "--json", "--rerun", "off", *bus_flags(bus_config)]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         cwd=ROOT)
+    deadline = time.monotonic() + STARTUP_BUDGET_S
+    stderr_path = out / "plant.stderr"
+    while time.monotonic() < deadline:  # wait until the loop runs (the handshake is done)
+        if stderr_path.exists() and "answered" in stderr_path.read_text() or \
+                (out / "plant.stderr").exists() and (out / "truth.npz").exists():
+            break
+        if stderr_path.exists() and "ready after" in stderr_path.read_text():
+            time.sleep(3.0)
+            break
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr[-2000:]
+    s = json.loads(stdout)
+    assert s["interrupted"] is True and (out / "summary.json").exists()
+    assert s["exit_codes"]["plant"] in (0, 130) and s["exit_codes"]["fsw"] == 0
+    assert s["steps"] >= 1 and (out / "truth.npz").exists()
