@@ -172,9 +172,9 @@ class Receiver:
         line = f"rejected {name}: {reason} ({detail})" if detail else f"rejected {name}: {reason}"
         self.recent.append(line)
         if self.logger is not None:
-            self._log_reject(reason, line)
+            self.log_reject(reason, line)
 
-    def _log_reject(self, reason: str, line: str) -> None:
+    def log_reject(self, reason: str, line: str) -> None:
         """Log one short line per reject, at most one per reason per ``log_interval_s``."""
         now = self._clock()
         last = self._last_log.get(reason)
