@@ -173,6 +173,8 @@ def test_propagate_ends_exactly_at_t_span():
     (lambda: orbit.propagate(np.ones(3) * 7e6, np.zeros(3), -1.0, 1.0), "t_span_s"),
     (lambda: orbit.propagate(np.zeros(3), np.zeros(3), 100.0, 1.0), "finite"),
     (lambda: orbit.elements(np.ones(3), np.ones(2)), r"\(3,\)"),
+    (lambda: orbit.propagate(np.array([7e6, 0, 0]), np.array([0, 7.5e3, 0]), 100.0, 10.0,
+                             accel_extra=lambda t, r, v: np.zeros(2)), "accel_extra"),
 ])
 def test_bad_input_is_an_actionable_error(call, match):
     with pytest.raises(BenchError, match=match):

@@ -239,6 +239,10 @@ def propagate(r_eci_m, v_eci_m_s, t_span_s: float, dt_s: float,
         return t, rs, vs
 
     grav = accel_m_s2 if j2 else accel_two_body_m_s2
+    probe = np.asarray(accel_extra(0.0, r0, v0), dtype=float)
+    if probe.shape != (3,) or not np.all(np.isfinite(probe)):
+        raise BenchError("propagate: accel_extra(t, r, v) must return a finite (3,) ECI "
+                         f"acceleration in m/s^2 (got shape {probe.shape}: {probe})")
 
     def f(t, r, v):
         return v, grav(r) + np.asarray(accel_extra(t, r, v), dtype=float)
