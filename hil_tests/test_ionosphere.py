@@ -218,3 +218,25 @@ def test_cli_builds_then_shows_one_json_object(tmp_path, capsys):
     assert set(second["ne_m3"]) == {"350km", "650km"}
     assert main(["ionosphere", "--date", "2026-02-30", "--json", *tiny]) == 2
     assert "error: --date" in capsys.readouterr().err
+
+
+def test_grid_matches_the_committed_pyiri_table(tiny, tmp_path):
+    """Nodes of the tiny grid against PyIRI values committed in hil_tests/data/pyiri_reference.csv
+    (make_pyiri_reference.py). 1e-9 relative: the file keeps 11 significant digits. A failure
+    after a PyIRI upgrade means the model changed: check the notes' figures, then regenerate."""
+    import csv
+    from pathlib import Path
+
+    path = Path(__file__).with_name("data") / "pyiri_reference.csv"
+    with open(path) as fh:
+        header = fh.readline()
+        rows = list(csv.DictReader(fh))
+    assert len(rows) > 100
+    grids = {150.0: tiny[0],
+             78.0: Ionosphere.pyiri(DAY, 78.0, resolution=TINY, cache_dir=tmp_path,
+                                    progress=False)}
+    for row in rows:
+        ion = grids[float(row["f107"])]
+        got = ion.ne_m3(float(row["ut_h"]), float(row["lat_deg"]), float(row["lon_deg"]),
+                        float(row["alt_km"]))
+        assert got == pytest.approx(float(row["ne_m3"]), rel=1e-9), (header.strip(), row)
