@@ -185,9 +185,11 @@ def _kinematics(states):
     rx = states[:, 2] - states[:, 0]
     ry = states[:, 3] - states[:, 1]
     rho = np.hypot(rx, ry)
+    dvx = states[:, 6] - states[:, 4]
+    dvy = states[:, 7] - states[:, 5]
     with np.errstate(invalid="ignore", divide="ignore"):
-        rho_dot = np.where(rho > 0, (rx * (states[:, 6] - states[:, 4])
-                                     + ry * (states[:, 7] - states[:, 5])) / rho, 0.0)
+        # at zero separation the rate is the relative speed (the ejection instant)
+        rho_dot = np.where(rho > 0, (rx * dvx + ry * dvy) / rho, np.hypot(dvx, dvy))
     return rho, rho_dot, np.arctan2(ry, rx)
 
 
