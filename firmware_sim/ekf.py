@@ -28,6 +28,86 @@ PHI_PAPER = 0      # Eq. 33: Phi = I + F(x_k) Delta_t
 PHI_SUBSTEP = 1    # option: product of (I + F(x_i) dt) over the RK4 substeps
 
 
+# Small dense linear algebra written out: numba's np.linalg / @ on 4x4 arrays go through
+# LAPACK/BLAS with microseconds of call overhead each, more than the arithmetic.
+@njit(cache=True, inline="always")
+def _mm(A, B):
+    n, m, q = A.shape[0], A.shape[1], B.shape[1]
+    C = np.zeros((n, q))
+    for i in range(n):
+        for k in range(m):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(q):
+                    C[i, j] += a * B[k, j]
+    return C
+
+
+@njit(cache=True, inline="always")
+def _mv(A, v):
+    n, m = A.shape
+    out = np.zeros(n)
+    for i in range(n):
+        s = 0.0
+        for k in range(m):
+            s += A[i, k] * v[k]
+        out[i] = s
+    return out
+
+
+@njit(cache=True)
+def _cholesky(A):
+    """Lower-triangular L with L L^T = A (A symmetric positive definite); NaN if it is not."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            L[:, :] = np.nan
+            return L
+        L[j, j] = np.sqrt(s)
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / L[j, j]
+    return L
+
+
+@njit(cache=True)
+def _chol_solve(L, b):
+    n = L.shape[0]
+    y = np.zeros(n)
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    x = np.zeros(n)
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+    return x
+
+
+@njit(cache=True)
+def inv_spd(A):
+    """Inverse of a symmetric positive-definite matrix by Cholesky (symmetric result)."""
+    n = A.shape[0]
+    L = _cholesky(A)
+    out = np.empty((n, n))
+    e = np.zeros(n)
+    for j in range(n):
+        e[:] = 0.0
+        e[j] = 1.0
+        out[:, j] = _chol_solve(L, e)
+    return 0.5 * (out + out.T)
+
+
 @njit(cache=True)
 def rts(alpha, beta):
     """Rotation matrix R^TS from spacecraft (= orbital) axes to tether axes (Eq. 20)."""
@@ -49,7 +129,7 @@ def rts(alpha, beta):
 @njit(cache=True)
 def h_meas(x, b_sat_t):
     """Predicted tether-TAM reading ``h = R^TS(alpha, beta) b_sat`` (Eq. 25)."""
-    return rts(x[0], x[1]) @ b_sat_t
+    return _mv(rts(x[0], x[1]), b_sat_t)
 
 
 @njit(cache=True)
@@ -72,8 +152,8 @@ def jacobian_h(x, b_sat_t):
     dRb[2, 1] = sa * cb
     dRb[2, 2] = -sb
     H = np.zeros((3, 4))
-    H[:, 0] = dRa @ b_sat_t
-    H[:, 1] = dRb @ b_sat_t
+    H[:, 0] = _mv(dRa, b_sat_t)
+    H[:, 1] = _mv(dRb, b_sat_t)
     return H
 
 
@@ -81,8 +161,13 @@ def jacobian_h(x, b_sat_t):
 def effective_noise_cov(x, r_tam_sc_t2, r_tam_tet_t2):
     """Eq. 27: ``R_k = R_TAM,tet + R^TS R_TAM,sat R^TS^T`` from the diagonal TAM variances."""
     R = rts(x[0], x[1])
-    Rn = R @ np.diag(r_tam_sc_t2) @ R.T
+    Rn = np.zeros((3, 3))
     for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += R[i, k] * r_tam_sc_t2[k] * R[j, k]
+            Rn[i, j] = s
         Rn[i, i] += r_tam_tet_t2[i]
     return Rn
 
@@ -123,15 +208,12 @@ def predict(x, Y, p, b_orb_t, interval_s, step_s, q_diag, phi_mode):
         Phi = eye.copy()
         y = x.copy()
         for _ in range(n):
-            Phi = (eye + jacobian_f(y, p, b_orb_t) * h) @ Phi
+            Phi = _mm(eye + jacobian_f(y, p, b_orb_t) * h, Phi)
             y = rk4_step(y, p, b_orb_t, h)
-    P = np.linalg.inv(Y)
-    P = Phi @ P @ Phi.T
+    P = _mm(_mm(Phi, inv_spd(Y)), Phi.T)
     for i in range(4):
         P[i, i] += q_diag[i]
-    P = 0.5 * (P + P.T)
-    Yp = np.linalg.inv(P)
-    return y, 0.5 * (Yp + Yp.T)
+    return y, inv_spd(0.5 * (P + P.T))
 
 
 @njit(cache=True)
@@ -144,15 +226,15 @@ def update(x, Y, z_t, b_sat_t, r_tam_sc_t2, r_tam_tet_t2, innov_out):
     """
     H = jacobian_h(x, b_sat_t)
     Rn = effective_noise_cov(x, r_tam_sc_t2, r_tam_tet_t2)
-    Rinv = np.linalg.inv(Rn)
+    Rinv = inv_spd(Rn)
     nu = z_t - h_meas(x, b_sat_t)
     for i in range(3):
         innov_out[i] = nu[i]
-    Pm = np.linalg.inv(Y)
-    S = H @ Pm @ H.T + Rn
-    nis = nu @ np.linalg.solve(S, nu)
-    HtRinv = H.T @ Rinv
-    Yu = Y + HtRinv @ H
+    S = _mm(_mm(H, inv_spd(Y)), H.T) + Rn
+    s_nu = _chol_solve(_cholesky(0.5 * (S + S.T)), nu)
+    nis = nu[0] * s_nu[0] + nu[1] * s_nu[1] + nu[2] * s_nu[2]
+    HtRinv = _mm(H.T, Rinv)
+    Yu = Y + _mm(HtRinv, H)
     Yu = 0.5 * (Yu + Yu.T)
-    dx = np.linalg.solve(Yu, HtRinv @ nu)
+    dx = _chol_solve(_cholesky(Yu), _mv(HtRinv, nu))
     return x + dx, Yu, nis

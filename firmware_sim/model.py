@@ -149,15 +149,28 @@ def ed_torque_orb(x, p, b_orb_t):
 
 
 @njit(cache=True, inline="always")
-def _f4(a, b, ad, bd, w0, k_ed, br, bt, bh):
-    """Scalar form of :func:`f` (no allocation; the RK4 hot loop)."""
-    sa, ca = np.sin(a), np.cos(a)
-    sb, cb = np.sin(b), np.cos(b)
+def _f4(sa, ca, sb, cb, ad, bd, w0, k_ed, br, bt, bh):
+    """Scalar form of :func:`f` from the sines and cosines (no allocation; the RK4 hot loop)."""
     tb = sb / cb
     w = ad + w0
     add = 2.0 * w * bd * tb - 3.0 * w0 * w0 * sa * ca - k_ed * ((br * ca + bt * sa) * tb + bh)
     bdd = -(w * w + 3.0 * w0 * w0 * ca * ca) * sb * cb + k_ed * (br * sa - bt * ca)
-    return ad, bd, add, bdd
+    return add, bdd
+
+
+@njit(cache=True, inline="always")
+def _shift(s, c, d):
+    """sin and cos of (x + d) from s = sin x, c = cos x: angle addition with the Taylor series
+    of sin d, cos d to 5th/6th order (exact to rounding for |d| < 1e-2, the RK4 stage
+    increments are ~1e-5 rad); larger d uses the library sin and cos."""
+    if abs(d) < 1e-2:
+        d2 = d * d
+        sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
+        cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0))
+    else:
+        sd = np.sin(d)
+        cd = np.cos(d)
+    return s * cd + c * sd, c * cd - s * sd
 
 
 @njit(cache=True)
@@ -171,21 +184,33 @@ def rk4_propagate(x, p, b_orb_t, dt_s, n_steps):
     """Propagate ``x`` over ``n_steps`` RK4 steps of ``dt_s`` (the paper: 0.005 s, Sec. V).
 
     The field and the current are held constant over the interval (the spacecraft TAM reading
-    and the HK current of the interval's start).
+    and the HK current of the interval's start).  Trigonometric functions are evaluated once
+    per step; the stages shift them by angle addition (:func:`_shift`), which is exact to
+    rounding and saves three quarters of the sin/cos calls of the hot loop.
     """
     w0 = p[P_OMEGA0]
     k_ed = p[P_DED] * p[P_L] * p[P_IM] / p[P_J]
     br, bt, bh = b_orb_t[0], b_orb_t[1], b_orb_t[2]
     a, b, ad, bd = x[0], x[1], x[2], x[3]
     h = dt_s
+    hh = 0.5 * h
     for _ in range(n_steps):
-        k1a, k1b, k1c, k1d = _f4(a, b, ad, bd, w0, k_ed, br, bt, bh)
-        k2a, k2b, k2c, k2d = _f4(a + 0.5 * h * k1a, b + 0.5 * h * k1b, ad + 0.5 * h * k1c,
-                                 bd + 0.5 * h * k1d, w0, k_ed, br, bt, bh)
-        k3a, k3b, k3c, k3d = _f4(a + 0.5 * h * k2a, b + 0.5 * h * k2b, ad + 0.5 * h * k2c,
-                                 bd + 0.5 * h * k2d, w0, k_ed, br, bt, bh)
-        k4a, k4b, k4c, k4d = _f4(a + h * k3a, b + h * k3b, ad + h * k3c, bd + h * k3d,
-                                 w0, k_ed, br, bt, bh)
+        sa, ca = np.sin(a), np.cos(a)
+        sb, cb = np.sin(b), np.cos(b)
+        k1a, k1b = ad, bd
+        k1c, k1d = _f4(sa, ca, sb, cb, ad, bd, w0, k_ed, br, bt, bh)
+        sa2, ca2 = _shift(sa, ca, hh * k1a)
+        sb2, cb2 = _shift(sb, cb, hh * k1b)
+        k2a, k2b = ad + hh * k1c, bd + hh * k1d
+        k2c, k2d = _f4(sa2, ca2, sb2, cb2, k2a, k2b, w0, k_ed, br, bt, bh)
+        sa3, ca3 = _shift(sa, ca, hh * k2a)
+        sb3, cb3 = _shift(sb, cb, hh * k2b)
+        k3a, k3b = ad + hh * k2c, bd + hh * k2d
+        k3c, k3d = _f4(sa3, ca3, sb3, cb3, k3a, k3b, w0, k_ed, br, bt, bh)
+        sa4, ca4 = _shift(sa, ca, h * k3a)
+        sb4, cb4 = _shift(sb, cb, h * k3b)
+        k4a, k4b = ad + h * k3c, bd + h * k3d
+        k4c, k4d = _f4(sa4, ca4, sb4, cb4, k4a, k4b, w0, k_ed, br, bt, bh)
         a += h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
         b += h / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
         ad += h / 6.0 * (k1c + 2.0 * k2c + 2.0 * k3c + k4c)
