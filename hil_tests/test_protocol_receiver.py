@@ -212,6 +212,7 @@ def _random_frames(n: int, seed: int):
     names = codec.names
     known = sorted(KNOWN_IDS)
     last_valid = None
+    pool: list[can.Message] = []
     for _ in range(n):
         kind = rng.random()
         if kind < 0.05:          # noise under a bench ID with a correct CRC: range checks
@@ -229,18 +230,26 @@ def _random_frames(n: int, seed: int):
                               is_error_frame=rng.random() < 0.01, dlc=dlc,
                               data=rng.randbytes(dlc))
             continue
-        # a valid frame of a random kind, with random in-range values
-        name = rng.choice(names)
-        values = {}
-        for sig in codec.spec(name).signals:
-            if sig.choices:
-                values[sig.name] = rng.choice(sorted(sig.choices))
+        if kind < 0.55 or not pool:
+            # a fresh valid frame of a random kind, random in-range values, the codec's
+            # rolling counter (continuity varies with the mix)
+            name = rng.choice(names)
+            values = {}
+            for sig in codec.spec(name).signals:
+                if sig.choices:
+                    values[sig.name] = rng.choice(sorted(sig.choices))
+                else:
+                    values[sig.name] = rng.uniform(sig.minimum, sig.maximum)
+            msg = codec.encode(name, **values)
+            if len(pool) < 512:
+                pool.append(msg)
             else:
-                values[sig.name] = rng.uniform(sig.minimum, sig.maximum)
-        msg = codec.encode(name, **values)
-        if kind < 0.55:
-            yield msg                                  # valid (counter continuity varies)
-        elif kind < 0.75:                             # 1..3 flipped bits anywhere
+                pool[rng.randrange(512)] = msg
+            last_valid = msg
+            yield msg
+            continue
+        msg = rng.choice(pool)   # mutations start from an earlier valid frame
+        if kind < 0.75:                               # 1..3 flipped bits anywhere
             data = bytearray(msg.data)
             for _ in range(rng.randint(1, 3)):
                 bit = rng.randrange(64)
@@ -254,11 +263,10 @@ def _random_frames(n: int, seed: int):
         elif kind < 0.89:                             # moved to another ID (incl. unknown)
             fid = rng.choice(known + [rng.getrandbits(11)])
             yield can.Message(arbitration_id=fid, is_extended_id=False, data=msg.data)
-        elif kind < 0.95 and last_valid is not None:  # replay of an earlier valid frame
+        elif kind < 0.95:                             # replay of the last valid frame
             yield last_valid
-        else:
+        else:                                         # an old frame again: repeat or stale
             yield msg
-        last_valid = msg
 
 
 def test_oracle_crc_matches_bitwise():
