@@ -102,3 +102,18 @@ def bus_config(bench_bus) -> dict:
                 "receive_own_messages": False}
     return {"interface": "socketcan", "channel": _socketcan_channel(),
             "receive_own_messages": False}
+
+
+def bus_config_to_cli(config: dict) -> list[str]:
+    """python-can command-line options (``-i``, ``-c``, ``--bus-kwargs``) for a bus config."""
+    argv = ["-i", config["interface"], "-c", str(config["channel"])]
+    extra = [f"{k}={v}" for k, v in config.items()
+             if k not in ("interface", "channel", "receive_own_messages")]
+    return argv + (["--bus-kwargs", *extra] if extra else [])
+
+
+@pytest.fixture
+def bus_cli_args(bus_config) -> list[str]:
+    """The same bus as ``bus_config`` as CLI options for ``edt-bench``/``edt-fsw`` subprocesses
+    (flags outrank CAN_* environment variables, so the subprocess lands on this test's bus)."""
+    return bus_config_to_cli(bus_config)

@@ -23,22 +23,14 @@ N_CYCLES = 200
 RATE_HZ = 100.0
 
 
-def bus_argv(config: dict) -> list[str]:
-    """The bus_config fixture's dict as python-can command-line options."""
-    argv = ["-i", config["interface"], "-c", str(config["channel"])]
-    extra = [f"{k}={v}" for k, v in config.items()
-             if k not in ("interface", "channel", "receive_own_messages")]
-    return argv + (["--bus-kwargs", *extra] if extra else [])
-
-
-def run_demo(config: dict, *extra: str, timeout: float = 90.0) -> tuple[int, dict, str]:
-    cmd = [sys.executable, "-m", "bench.cli", "stream-demo", "--json", *extra, *bus_argv(config)]
+def run_demo(bus_args: list[str], *extra: str, timeout: float = 90.0) -> tuple[int, dict, str]:
+    cmd = [sys.executable, "-m", "bench.cli", "stream-demo", "--json", *extra, *bus_args]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     return proc.returncode, json.loads(proc.stdout), proc.stderr
 
 
-def test_stream_demo_loses_nothing_and_counters_are_continuous(bus_config):
-    rc, out, err = run_demo(bus_config, "--rate", str(RATE_HZ), "--count", str(N_CYCLES))
+def test_stream_demo_loses_nothing_and_counters_are_continuous(bus_cli_args):
+    rc, out, err = run_demo(bus_cli_args, "--rate", str(RATE_HZ), "--count", str(N_CYCLES))
     assert out["sent"] == {"TAM_SC": N_CYCLES, "TAM_TETHER": N_CYCLES}, err
     assert out["received"] == out["sent"], err
     assert out["rejected"] == 0 and out["value_mismatches"] == 0, err
@@ -50,9 +42,9 @@ def test_stream_demo_loses_nothing_and_counters_are_continuous(bus_config):
     assert 0 <= out["latency_ms"]["p50"] < 1000.0 / RATE_HZ * 10
 
 
-def test_dead_decoder_is_reported_not_hung(bus_config):
+def test_dead_decoder_is_reported_not_hung(bus_cli_args):
     t0 = time.monotonic()
-    rc, out, err = run_demo(bus_config, "--rate", str(RATE_HZ), "--count", str(N_CYCLES),
+    rc, out, err = run_demo(bus_cli_args, "--rate", str(RATE_HZ), "--count", str(N_CYCLES),
                             "--decoder-exit-after", "10")
     assert rc == 1 and not out["ok"]
     assert "decoder process" in out["error"] and "exited with code 3" in out["error"]
