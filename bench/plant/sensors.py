@@ -22,6 +22,7 @@ so a run is reproducible. The TAM noise of the two instruments is independent (E
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,20 +94,34 @@ def tam_reading(b_nt, rng, sigma_nt=50.0, bias_nt=(0.0, 0.0, 0.0),
         True field in the instrument axes (nT).
     rng : numpy.random.Generator
         Noise source (seeded by the caller).
+
+    Scalar arithmetic on the three axes: this runs once per TAM per 1 Hz cycle inside the
+    real-time loop, where numpy's per-call overhead on 3-vectors would dominate.
     """
-    b = np.asarray(b_nt, dtype=float)
-    if b.shape != (3,) or not np.all(np.isfinite(b)):
+    try:
+        b0, b1, b2 = (float(b_nt[0]), float(b_nt[1]), float(b_nt[2]))
+        if len(b_nt) != 3:
+            raise IndexError
+    except (TypeError, IndexError, ValueError):
+        raise BenchError(f"tam_reading: the true field must be three numbers in nT "
+                         f"(got {b_nt!r})") from None
+    if not (math.isfinite(b0) and math.isfinite(b1) and math.isfinite(b2)):
         raise BenchError(f"tam_reading: the true field must be three finite numbers in nT "
                          f"(got {b_nt!r})")
-    raw = (1.0 + np.asarray(scale_err)) * b + np.asarray(bias_nt) + rng.normal(0.0, sigma_nt, 3)
-    q = quantise(raw, lsb_nt)
+    noise = rng.normal(0.0, sigma_nt, 3).tolist()
+    out = np.empty(3)
     status = STATUS_VALID
-    if np.any(np.abs(q) > range_nt):
-        q = np.clip(q, -range_nt, range_nt)
-        status = STATUS_SATURATED
+    for k, bk in enumerate((b0, b1, b2)):
+        x = (1.0 + scale_err[k]) * bk + bias_nt[k] + noise[k]
+        q = round(x / lsb_nt) * lsb_nt
+        if q > range_nt:
+            q, status = range_nt, STATUS_SATURATED
+        elif q < -range_nt:
+            q, status = -range_nt, STATUS_SATURATED
+        out[k] = q
     if selftest_fail:
         status = STATUS_SELFTEST_FAIL
-    return q, status
+    return out, status
 
 
 def b_tether_nt(b_orb_nt, alpha_rad, beta_rad):
@@ -145,11 +160,19 @@ class Sensors:
                            c.tam_sigma_nt, c.tam_tet_bias_nt, c.tam_tet_scale_err,
                            c.tam_lsb_nt, c.tam_range_nt, c.tam_tet_selftest_fail)
 
+    def tam_tet_axes(self, b_tet_nt):
+        """Tether TAM from the true field already in tether axes."""
+        c = self.config
+        return tam_reading(b_tet_nt, self.rng, c.tam_sigma_nt, c.tam_tet_bias_nt,
+                           c.tam_tet_scale_err, c.tam_lsb_nt, c.tam_range_nt,
+                           c.tam_tet_selftest_fail)
+
     def ammeter(self, current_a):
         """Measured cathode current (A): noise, 0.05 mA quantisation, [0, range] clip."""
         c = self.config
-        x = float(current_a) + self.rng.normal(0.0, c.current_sigma_a)
-        return float(np.clip(quantise(x, c.current_lsb_a), 0.0, c.current_range_a))
+        x = float(current_a) + float(self.rng.normal(0.0, c.current_sigma_a))
+        q = round(x / c.current_lsb_a) * c.current_lsb_a
+        return min(max(q, 0.0), c.current_range_a)
 
     def cathode_status(self):
         """``CATHODE_FAULT`` when injected, else ``CATHODE_NOMINAL`` (the cathode stays lit)."""

@@ -42,9 +42,9 @@ from bench.plant.frames import ecef_to_geodetic, eci_to_ecef, gmst_rad, ut_hours
 from bench.plant.design import TetherSystem, deorbit_days_eq12, eq12_coefficient_dipole
 from bench.plant.igrf import IGRF, b_eci_nt
 from bench.plant.ionosphere import Ionosphere, ne_at_eci_m3
-from bench.plant.libration import (angles_from_state, ed_force_n, ed_torque_n_m,
-                                   gravity_torque_n_m, mean_motion_rad_s, project,
-                                   state_from_angles, v_tilde, ed_power_normalised)
+from bench.plant.libration import (angles_from_state, ed_force_n, ed_power_normalised,
+                                   ed_torque_n_m, gravity_torque_n_m, mean_motion_rad_s,
+                                   project, r_ts, state_from_angles, v_tilde)
 from bench.plant.orbit import accel_m_s2, circular_state, orbital_frame
 from bench.plant.sensors import SensorConfig, Sensors
 
@@ -391,6 +391,53 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
     return t, y, n_out
 
 
+@numba.njit(cache=True)
+def _truth_core(t, y, el, p, g, h, nmax, gmst0):
+    """Derived truth in one compiled call: [alt, α, β, α̇, β̇, Ṽ, ω0, ED power, lat, lon,
+    alt_geodetic, b_orb(3) nT at the CoM, f_ed(3) N, d_ed]."""
+    r = y[0:3]
+    v = y[3:6]
+    u = y[6:9]
+    w = y[9:12]
+    out = np.empty(19)
+    a, b, ad, bd = angles_from_state(r, v, u, w)
+    w0 = mean_motion_rad_s(r)
+    b_eci = _b_eci_t(r, t, g, h, nmax, gmst0)
+    f = ed_force_n(el[3], p[P_LCU], u, b_eci)
+    d_ed = el[4] - p[P_CM]
+    m_ed = ed_torque_n_m(d_ed, u, f)
+    lat, lon, alt_gd = ecef_to_geodetic(eci_to_ecef(r, gmst_rad(t, gmst0)))
+    b_orb = orbital_frame(r, v) @ (b_eci * 1e9)
+    out[0] = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) - C.R_EARTH_M
+    out[1] = a
+    out[2] = b
+    out[3] = ad
+    out[4] = bd
+    out[5] = v_tilde(a, b, ad, bd, w0)
+    out[6] = w0
+    out[7] = ed_power_normalised(r, v, w, m_ed, p[P_J])
+    out[8] = math.degrees(lat)
+    out[9] = math.degrees(lon)
+    out[10] = alt_gd
+    out[11:14] = b_orb
+    out[14:17] = f
+    out[17] = d_ed
+    out[18] = 0.0
+    return out
+
+
+@numba.njit(cache=True)
+def _sensor_geometry(t, y, p, g, h, nmax, gmst0):
+    """True field (nT) at the spacecraft (r − C_M u, where both TAMs sit) in orbital axes
+    and in tether axes (R^TS b_orb, Eqs. 19–20)."""
+    r = y[0:3]
+    u = y[6:9]
+    r_sc = r - p[P_CM] * u
+    b_orb = orbital_frame(r, y[3:6]) @ b_eci_nt(r_sc, t, gmst0, g, h, nmax)
+    a, b, _, _ = angles_from_state(r, y[3:6], u, y[9:12])
+    return b_orb, r_ts(a, b) @ b_orb
+
+
 # ----------------------------------------------------------------------------- Plant
 class Plant:
     """The plant of the closed loop: one call of :meth:`step` per control cycle (1 Hz).
@@ -448,57 +495,47 @@ class Plant:
         self._el = _electro(self.t_s, self.y, self.switch_closed, self._p, *self._k)
 
     # -- outputs
-    def _b_orb_nt(self, r):
-        f = self.env.field
-        b = b_eci_nt(r, self.t_s, f.gmst0_rad, f.g, f.h, f.nmax)
-        return orbital_frame(self.y[0:3], self.y[3:6]) @ b
-
     def angles(self):
         """(α, β, α̇, β̇) in rad, rad/s relative to the orbital frame."""
         y = self.y
         return angles_from_state(y[0:3], y[3:6], y[6:9], y[9:12])
 
     def truth(self) -> dict:
-        """The true plant state and its derived quantities (SI, ECI vectors as lists)."""
+        """The true plant state and its derived quantities (SI, ECI vectors as lists).
+
+        ``b_orb_nt`` is the field at the centre of mass in orbital axes; ``current_a`` the
+        cathode current I(0), ``i_mean_a`` the along-tether mean I_m (both as held over the
+        coming step); ``ed_power_norm`` = 2 M_ED·ω_rel/(J ω0²) (dṼ/dt due to the ED torque).
+        """
         y = self.y
-        r, v, u = y[0:3], y[3:6], y[6:9]
-        a, b, ad, bd = self.angles()
-        w0 = mean_motion_rad_s(r)
-        theta = gmst_rad(self.t_s, self.env.field.gmst0_rad)
-        lat, lon, alt_gd = ecef_to_geodetic(eci_to_ecef(r, theta))
-        e_m, n_e, i_c, i_m, c_ed = self._el
-        b_eci = b_eci_nt(r, self.t_s, self.env.field.gmst0_rad, self.env.field.g,
-                         self.env.field.h, self.env.field.nmax) * 1e-9
-        f_ed = ed_force_n(i_m, self.system.copper_length_m, u, b_eci)
-        d_ed = c_ed - self.system.c_m_m
-        m_ed = ed_torque_n_m(d_ed, u, f_ed)
+        x = _truth_core(self.t_s, y, self._el, self._p, *self._k[:4])
+        e_m, n_e, i_c, i_m, _ = self._el
         return {
             "t_s": self.t_s,
-            "alt_m": float(np.linalg.norm(r) - C.R_EARTH_M),
-            "alt_geodetic_m": float(alt_gd),
-            "alpha_rad": a, "beta_rad": b, "alpha_rate_rad_s": ad, "beta_rate_rad_s": bd,
-            "v_tilde": v_tilde(a, b, ad, bd, w0),
-            "omega0_rad_s": w0,
-            "ed_power_norm": ed_power_normalised(r, v, y[9:12], m_ed, self.system.j_kg_m2),
+            "alt_m": float(x[0]), "alt_geodetic_m": float(x[10]),
+            "alpha_rad": float(x[1]), "beta_rad": float(x[2]),
+            "alpha_rate_rad_s": float(x[3]), "beta_rate_rad_s": float(x[4]),
+            "v_tilde": float(x[5]), "omega0_rad_s": float(x[6]),
+            "ed_power_norm": float(x[7]),
             "current_a": float(i_c), "i_mean_a": float(i_m), "e_m_v_m": float(e_m),
             "n_e_m3": float(n_e),
-            "b_orb_nt": (orbital_frame(r, v) @ (b_eci * 1e9)).tolist(),
-            "f_ed_n": f_ed.tolist(),
-            "r_eci_m": r.tolist(), "v_eci_m_s": v.tolist(), "u_eci": u.tolist(),
-            "w_eci_rad_s": y[9:12].tolist(),
-            "lat_deg": math.degrees(lat), "lon_deg": math.degrees(lon),
+            "b_orb_nt": x[11:14].tolist(), "f_ed_n": x[14:17].tolist(),
+            "r_eci_m": y[0:3].tolist(), "v_eci_m_s": y[3:6].tolist(),
+            "u_eci": y[6:9].tolist(), "w_eci_rad_s": y[9:12].tolist(),
+            "lat_deg": float(x[8]), "lon_deg": float(x[9]),
             "switch_closed": self.switch_closed,
-            "d_ed_m": float(d_ed),
+            "d_ed_m": float(x[17]),
         }
 
     def measure(self) -> dict:
-        """Sensor readings (nT, A) at the current time, with the protocol's LSBs and status."""
-        y = self.y
-        r_sc = y[0:3] - self.system.c_m_m * y[6:9]      # the TAMs sit at the spacecraft
-        b_orb = self._b_orb_nt(r_sc)
-        a, b, _, _ = self.angles()
+        """Sensor readings (nT, A) at the current time, with the protocol's LSBs and status.
+
+        Both TAMs see the field at the spacecraft (r − C_M u); the spacecraft TAM in orbital
+        axes, the tether TAM in tether axes.
+        """
+        b_orb, b_tet = _sensor_geometry(self.t_s, self.y, self._p, *self._k[:4])
         tam_sc, st_sc = self.sensors.tam_sc(b_orb)
-        tam_tet, st_tet = self.sensors.tam_tet(b_orb, a, b)
+        tam_tet, st_tet = self.sensors.tam_tet_axes(b_tet)
         return {
             "tam_sc_nt": tam_sc.tolist(), "tam_tet_nt": tam_tet.tolist(),
             "tam_sc_status": int(st_sc), "tam_tet_status": int(st_tet),
