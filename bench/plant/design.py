@@ -276,7 +276,7 @@ def deorbit_days_eq12(mass_kg, length_m, current_a, inclination_rad, a1_m, a2_m,
         If the current, length or cos(i) is not positive (the tether would not deorbit).
     """
     cos_i = math.cos(inclination_rad)
-    if not (current_a > 0 and length_m > 0 and cos_i > 0 and mass_kg > 0):
+    if not (current_a > 0 and length_m > 0 and cos_i > 1e-9 and mass_kg > 0):
         raise ValueError("Eq. 12 needs M > 0, L > 0, I > 0 and |i| < 90 deg "
                          f"(got M={mass_kg}, L={length_m}, I={current_a}, "
                          f"i={math.degrees(inclination_rad):.1f} deg)")
