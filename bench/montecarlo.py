@@ -56,8 +56,9 @@ PAPER_TABLE1 = {  # deg, deg/s (paper Table 1)
     "alpha_rate": {"mean_error": 3.44e-5, "sigma_error": 8.49e-3},
     "beta_rate": {"mean_error": 3.19e-5, "sigma_error": 6.54e-3},
 }
-# converged: |angle error| < 0.1 deg and |rate error| < 0.01 deg/s from then on
-CONV_ANGLE_RAD = math.radians(0.1)
+# converged: |angle error| < 0.3 deg and |rate error| < 0.01 deg/s from then on (about 6-10
+# and 30 times the steady 1-sigma errors, so noise alone practically never leaves the band)
+CONV_ANGLE_RAD = math.radians(0.3)
 CONV_RATE_RAD_S = math.radians(0.01)
 
 
@@ -306,7 +307,7 @@ def statistics(truth: np.ndarray, est: np.ndarray, nis: np.ndarray, skip_s: floa
         "p95": float(np.percentile(finite, 95)) if finite.size else None,
         "max": float(finite.max()) if finite.size else None,
         "unconverged_runs": int(np.sum(~np.isfinite(conv))),
-        "criterion": "errors stay < 0.1 deg and < 0.01 deg/s from then on",
+        "criterion": "errors stay < 0.3 deg and < 0.01 deg/s from then on",
     }
     nis_late = nis[:, k0:]
     out["nis_mean"] = float(np.nanmean(nis_late))
@@ -391,3 +392,54 @@ def compare_table(result: dict) -> str:
         lines.append(f"{name:11s} {r['mean_error']:11.2e} {p['mean_error']:10.2e} "
                      f"{r['sigma_error']:11.2e} {p['sigma_error']:10.2e}  {unit}")
     return "\n".join(lines)
+
+
+def plot_typical_run(cfg: MonteCarloConfig, out_dir, seed: int = 0) -> list:
+    """Figs. 7-10 for the paper's typical run (alpha = 2 deg, beta = 5 deg, rates 0): angles,
+    angle errors, rates, rate errors vs time; one PNG each in ``out_dir``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from pathlib import Path
+
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BenchError(f"montecarlo: cannot create the plot folder {out_dir}: {exc}") from None
+    one = MonteCarloConfig(**{**asdict(cfg), "runs": 1, "fsw": cfg.fsw})
+    out = simulate_runs(one, [0], parallel=False, inputs=[paper_typical_run_inputs(one, seed)])
+    t = np.arange(one.n_samples)
+    truth, est = np.degrees(out["truth"][0]), np.degrees(out["est"][0])
+    err = est - truth
+    figs = [
+        ("fig07_angles.png", "Fig. 7: libration angles", [0, 1], truth, est, "deg"),
+        ("fig08_angle_errors.png", "Fig. 8: angle estimation errors", [0, 1], err, None, "deg"),
+        ("fig09_rates.png", "Fig. 9: libration rates", [2, 3], truth, est, "deg/s"),
+        ("fig10_rate_errors.png", "Fig. 10: rate estimation errors", [2, 3], err, None, "deg/s"),
+    ]
+    labels = ["alpha", "beta", "alpha rate", "beta rate"]
+    files = []
+    for name, title, cols, a, b, unit in figs:
+        fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        for ax, j in zip(axes, cols):
+            if b is None:
+                ax.plot(t, a[:, j], lw=0.8)
+                lim = 5 * np.std(a[int(one.skip_s):, j]) if one.n_samples > one.skip_s else 1
+                ax.set_ylim(-lim, lim)
+                ax.set_ylabel(f"{labels[j]} error, {unit}")
+            else:
+                ax.plot(t, a[:, j], label="truth (plant)", lw=1.2)
+                ax.plot(t, b[:, j], "--", label="EKF estimate", lw=1.0)
+                ax.set_ylabel(f"{labels[j]}, {unit}")
+                ax.legend(loc="best", fontsize=8)
+            ax.grid(alpha=0.3)
+        axes[-1].set_xlabel("time, s")
+        fig.suptitle(f"{title} (alpha0 = 2 deg, beta0 = 5 deg, rates 0; TAMs 50 nT at 1 Hz)",
+                     fontsize=9)
+        fig.tight_layout()
+        path = out_dir / name
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files.append(path)
+    return files

@@ -1,0 +1,127 @@
+"""Paper Table 1: Monte Carlo study of the libration EKF (Sec. V, "EKF Performance").
+
+Each run puts the system at a random position on the 650 km, 65 deg circular orbit with random
+initial libration angles and rates (amplitudes <= 30 deg, enforced through Vtilde), integrates
+the TRUTH with the bench's plant (gravity gradient, ED torque with the OML current, IGRF
+order 10, J2 orbit), samples both TAMs at 1 Hz with 50 nT (1 sigma) white noise, and runs the
+flight software's EKF (firmware_sim, the same compiled code as edt-fsw) from x0 = 0 with the
+paper's tuning (RK4 at 0.005 s, Q = 1e-12 I, (P0-)^-1 = 1e-8 I).  The statistics pool the
+errors of all runs at every sample after --skip seconds (docs/estimator.md compares them with
+Table 1).  Run i always uses SeedSequence(seed).spawn(runs)[i]: results do not depend on the
+local/Dask partition.
+
+examples:
+  edt-bench montecarlo --runs 300 --duration 1000 --seed 1 --json     the paper's study
+  edt-bench montecarlo --runs 20 --duration 300                        a quick look (table)
+  edt-bench montecarlo --runs 0 --plot runs/ekf                        Figs. 7-10 only
+  edt-bench montecarlo --runs 300 --scheduler tcp://10.0.0.5:8786     on a Dask cluster
+  edt-bench montecarlo --runs 300 --workers 2                          on a local Dask cluster
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+from bench.errors import BenchError
+
+HELP = "paper Table 1: EKF Monte Carlo (300 runs x 1000 s, TAMs at 1 Hz, 50 nT), Figs. 7-10"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--runs", type=int, default=300, metavar="N",
+                        help="number of runs (default 300; 0 with --plot: figures only)")
+    parser.add_argument("--duration", type=float, default=1000.0, metavar="S",
+                        help="simulated time per run, s (default 1000)")
+    parser.add_argument("--seed", type=int, default=1, help="campaign seed (default 1)")
+    parser.add_argument("--skip", type=float, default=100.0, metavar="S",
+                        help="statistics use the samples with t >= S seconds (default 100: "
+                        "after the filter's self-initialisation)")
+    parser.add_argument("--amp-max-deg", type=float, default=30.0, metavar="DEG",
+                        help="libration amplitude bound of the initial states, deg (default 30)")
+    parser.add_argument("--sigma-nt", type=float, default=50.0, metavar="NT",
+                        help="TAM white noise, 1 sigma per axis, nT (default 50)")
+    parser.add_argument("--step-s", type=float, default=0.005, metavar="S",
+                        help="the EKF's RK4 propagation step, s (default 0.005, the paper's)")
+    parser.add_argument("--truth-step-s", type=float, default=1.0, metavar="S",
+                        help="RK4 step of the plant truth, s (default 1.0; must divide 1 s; "
+                        "libration and orbit periods are ~3000 and ~5900 s)")
+    parser.add_argument("--phi", choices=("paper", "substep"), default="paper",
+                        help="EKF covariance transition: paper = I + F dt (Eq. 33), substep = "
+                        "product over the RK4 substeps")
+    parser.add_argument("--ne-m3", type=float, default=5e11, metavar="M3",
+                        help="constant electron density of the truth's OML current, m^-3 "
+                        "(default 5e11, the paper's Sec. II value)")
+    parser.add_argument("--plot", metavar="DIR",
+                        help="write Figs. 7-10 (one run: alpha = 2 deg, beta = 5 deg, rates 0) "
+                        "as PNG files into DIR")
+    parser.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                        help="run the chunks of runs on this Dask scheduler (default: local)")
+    parser.add_argument("--workers", type=int, default=0, metavar="N",
+                        help="run on a local Dask cluster of N thread workers (default 0: no "
+                        "Dask, numba threads over the runs)")
+    parser.add_argument("--chunk-runs", type=int, default=0, metavar="N",
+                        help="runs per Dask task (default: runs / (4 x workers))")
+    parser.add_argument("--json", action="store_true",
+                        help="print exactly one JSON object on stdout")
+
+
+def _config(args):
+    from bench.montecarlo import MonteCarloConfig
+    from firmware_sim.config import ConfigError, FSWConfig
+
+    try:
+        fsw = FSWConfig(step_s=args.step_s, phi=args.phi).validate("montecarlo")
+    except ConfigError as exc:
+        raise BenchError(str(exc)) from None
+    return MonteCarloConfig(runs=max(args.runs, 1), duration_s=args.duration, seed=args.seed,
+                            amp_max_deg=args.amp_max_deg, sigma_tam_nt=args.sigma_nt,
+                            skip_s=args.skip, truth_step_s=args.truth_step_s,
+                            ne_m3=args.ne_m3, fsw=fsw).validate()
+
+
+def run(args) -> int:
+    from bench import montecarlo as mc
+
+    if args.runs < 0 or (args.runs == 0 and not args.plot):
+        raise BenchError("--runs must be >= 1 (or 0 together with --plot)")
+    if args.workers < 0:
+        raise BenchError(f"--workers must be >= 0 (got {args.workers})")
+    cfg = _config(args)
+
+    def log(msg):
+        print(msg, file=sys.stderr, flush=True)
+
+    result = {}
+    if args.runs > 0:
+        log(f"montecarlo: {cfg.runs} runs x {cfg.duration_s:g} s, EKF step {cfg.fsw.step_s} s "
+            f"(first call compiles numba kernels: up to ~1-2 min, cached in __pycache__)")
+        result = mc.run_campaign(cfg, scheduler=args.scheduler, workers=args.workers or None,
+                                 chunk_runs=args.chunk_runs or None, log=log)
+    if args.plot:
+        files = mc.plot_typical_run(cfg, Path(args.plot))
+        result["plots"] = [str(f) for f in files]
+        log("montecarlo: wrote " + ", ".join(result["plots"]))
+    if args.json:
+        print(json.dumps(result, allow_nan=False, default=_jsonable))
+    else:
+        if args.runs > 0:
+            print(mc.compare_table(result))
+            c = result["convergence"]
+            print(f"runs {result['runs']}, wall {result['wall_s']:.1f} s ({result['executed']}); "
+                  f"convergence (errors < 0.3 deg, 0.01 deg/s for good): median {c['median']} s, "
+                  f"p95 {c['p95']} s, max {c['max']} s, unconverged {c['unconverged_runs']}; "
+                  f"mean NIS {result['nis_mean']:.2f} (3 if consistent)")
+            print(result["statistics"])
+        for f in result.get("plots", []):
+            print(f"wrote {f}")
+    return 0
+
+
+def _jsonable(o):
+    if hasattr(o, "item"):
+        return o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)
