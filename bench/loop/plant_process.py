@@ -53,6 +53,7 @@ EST_FIELDS = ("est_alpha_rad", "est_beta_rad", "est_alpha_rate_rad_s", "est_beta
 SENT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")
 DEGRADED_WAIT_S = 0.05  # lock-step wait once the FSW has missed 3 steps in a row
 SYNC_REPEAT_S = 0.5
+RECV_MARGIN_NS = 5_000_000  # stop receiving 5 ms before a paced deadline (see run())
 
 
 @dataclass
@@ -366,9 +367,11 @@ class PlantLoop:
                 0.1 * dt_int
             self.rows.set("integrate_ns", k, dt_int, int)
             if self.pacer is not None:
-                # Keep receiving (FSW_STATE frames, late commands) until just before the next
-                # deadline; the margin is this step's measured cost of sampling and sending.
-                nxt = self.pacer.deadline_ns(k + 1) - 2_000_000
+                # Keep receiving (FSW_STATE frames, late commands) until shortly before the
+                # next deadline: a blocking recv can return a few ms after its timeout on a
+                # loaded host, which would make the next emission late.
+                margin = min(RECV_MARGIN_NS, self.pacer.period_ns // 10)
+                nxt = self.pacer.deadline_ns(k + 1) - margin
                 self._recv_until(nxt, lambda: False, k)
             self.steps_done = k + 1
             self._latency_bookkeeping(k)

@@ -41,6 +41,7 @@ TETHER_SCALE = 200.0         # the 2.4 km tether is drawn 200 x longer (480 km) 
 B_SCALE_KM_PER_NT = 0.02     # 50 000 nT -> a 1000 km arrow
 F_SCALE_KM_PER_N = 1.0e6     # 1 mN -> a 1000 km arrow
 TRACK_EVERY = 10             # orbit-track point every 10 steps ...
+GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"   # rr.spawn / serve_grpc default port
 TRACK_MAX = 1200             # ... the last 1200 of them (~3.3 h, two orbits at 650 km)
 
 ENTITIES = ("plant/truth/alpha_deg", "plant/truth/beta_deg", "plant/error/alpha_deg",
@@ -254,41 +255,50 @@ class SupervisorView:
         self.save_to: Path | None = None
         self.url: str | None = None
 
-    def start(self) -> dict:
-        """Set up the sink; return the ``--rerun`` mode for each child (``plant``, ``fsw``)."""
+    def child_modes(self) -> dict:
+        """The ``--rerun`` mode of each child (``plant``, ``fsw``); cheap, no Rerun import."""
         kind, _, arg = self.mode.partition(":")
         kind = kind.lower()
         if kind == "off":
             return {"plant": "off", "fsw": "off"}
-        import rerun as rr
-
         if kind == "save":
             self.save_to = Path(arg) if arg else self.run_dir / "run.rrd"
             if not self.save_to.is_absolute():
                 self.save_to = Path.cwd() / self.save_to
-            self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
-            self.rec.save(str(self.run_dir / "bench.rrd"), default_blueprint=blueprint())
-            self._log_static()
             return {"plant": f"save:{self.run_dir / 'plant.rrd'}",
                     "fsw": f"save:{self.run_dir / 'fsw.rrd'}"}
-        if kind == "spawn":
-            self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
-            self.rec.spawn(default_blueprint=blueprint())
-            self._log_static()
-            url = "rerun+http://127.0.0.1:9876/proxy"
-            self.log(f"edt-bench run: Rerun viewer spawned; streaming to {url}")
-            return {"plant": f"connect:{url}", "fsw": f"connect:{url}"}
-        if kind == "serve":
-            self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
-            url = self.rec.serve_grpc(default_blueprint=blueprint())
-            rr.serve_web_viewer(connect_to=url, open_browser=False)
-            self.url = url
-            self._log_static()
-            self.log(f"edt-bench run: Rerun web viewer at http://localhost:9090/?url={url} "
-                     f"(gRPC {url}); open it in a browser, or 'rerun --connect {url}'")
+        if kind in ("spawn", "serve"):
+            url = GRPC_URL
             return {"plant": f"connect:{url}", "fsw": f"connect:{url}"}
         raise BenchError(f"--rerun must be spawn, serve, save[:FILE.rrd] or off (got "
                          f"{self.mode!r})")
+
+    def start(self) -> dict:
+        """Open the supervisor's own sink (viewer, server or bench.rrd) with the blueprint.
+
+        In ``spawn``/``serve`` mode call this before starting the children (they connect to
+        it); in ``save`` mode it can run while they start.
+        """
+        modes = self.child_modes()
+        kind = self.mode.partition(":")[0].lower()
+        if kind == "off":
+            return modes
+        import rerun as rr
+
+        self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
+        if kind == "save":
+            self.rec.save(str(self.run_dir / "bench.rrd"), default_blueprint=blueprint())
+        elif kind == "spawn":
+            self.rec.spawn(default_blueprint=blueprint())
+            self.log(f"edt-bench run: Rerun viewer spawned; streaming to {GRPC_URL}")
+        elif kind == "serve":
+            url = self.rec.serve_grpc(default_blueprint=blueprint())
+            rr.serve_web_viewer(connect_to=url, open_browser=False)
+            self.url = url
+            self.log(f"edt-bench run: Rerun web viewer at http://localhost:9090/?url={url} "
+                     f"(gRPC {url}); open it in a browser, or 'rerun --connect {url}'")
+        self._log_static()
+        return modes
 
     def _log_static(self) -> None:
         import rerun as rr

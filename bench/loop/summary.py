@@ -75,12 +75,16 @@ def energy_sma_m(r_eci_m, v_eci_m_s) -> float:
     The geometric altitude is no measure of decay over less than an orbit: J2 makes a
     "circular" orbit breathe radially by kilometres.
     """
-    from bench.plant.constants import MU_EARTH_M3_S2
-    from bench.plant.orbit import potential_j_kg
+    from bench.plant.constants import J2, MU_EARTH_M3_S2, R_EARTH_M
 
     r = np.asarray(r_eci_m, float)
     v = np.asarray(v_eci_m_s, float)
-    e = 0.5 * float(v @ v) + float(potential_j_kg(r, True))
+    r2 = float(r @ r)
+    # U = -mu/r [1 - J2/2 (R/r)^2 (3 z^2/r^2 - 1)], the potential of bench.plant.orbit's
+    # accel_m_s2 (same as orbit.potential_j_kg; numpy here so the summary needs no numba).
+    u = -MU_EARTH_M3_S2 / math.sqrt(r2) * (1.0 - 0.5 * J2 * R_EARTH_M ** 2 / r2
+                                           * (3.0 * r[2] ** 2 / r2 - 1.0))
+    e = 0.5 * float(v @ v) + u
     return -MU_EARTH_M3_S2 / (2.0 * e)
 
 

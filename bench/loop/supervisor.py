@@ -220,7 +220,9 @@ class Supervisor:
         self.log(f"edt-bench run: run folder {self.out}")
         view = rerun_view.SupervisorView(self.rerun_mode, self.recording_id, self.out,
                                          log=self.log)
-        rerun_child = view.start()
+        rerun_child = view.child_modes()
+        if view.mode.partition(":")[0] in ("spawn", "serve"):
+            view.start()  # the children connect to it: it must be up first
         mav = None
         if self.mavlink_url and self.mavlink_url != "off":
             from bench.loop.mavlink_link import MavlinkLink
@@ -240,6 +242,8 @@ class Supervisor:
         rcs: dict[str, int | None] = {}
         try:
             self._start_children(rerun_child)
+            if view.rec is None:
+                view.start()  # save mode: bench.rrd with the blueprint, while children start
             while True:
                 time.sleep(POLL_S)
                 self._faults(recorder, fault_state)

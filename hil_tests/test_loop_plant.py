@@ -1,0 +1,235 @@
+"""PlantLoop (bench.loop.plant_process) in one process: python-can's virtual bus, a fake plant
+and a scripted fake flight software in a thread. Checks the machinery (lock-step, paced
+application of commands at their arrival time, watchdog by sim time, faults, handshake)
+independently of the real plant and FSW."""
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from bench.loop.plant_process import Faults, LoopSettings, PlantLoop
+from protocols.codec import Codec
+from protocols.receiver import Receiver
+
+
+class FakePlant:
+    """Records every call; truth/measure carry the time so frames can be traced."""
+
+    def __init__(self):
+        self.t_s = 0.0
+        self.closed = True
+        self.calls = []
+
+    def set_switch(self, closed):
+        self.closed = bool(closed)
+        self.calls.append(("switch", self.t_s, self.closed))
+
+    def step(self, dt_s):
+        self.calls.append(("step", self.t_s, dt_s))
+        self.t_s += dt_s
+
+    def truth(self):
+        return {"t_s": self.t_s, "alt_m": 650e3 - self.t_s, "alpha_rad": 0.01 * self.t_s,
+                "beta_rad": 0.0, "alpha_rate_rad_s": 0.01, "beta_rate_rad_s": 0.0,
+                "switch_closed": self.closed, "r_eci_m": [7.0e6, 0.0, 0.0],
+                "v_eci_m_s": [0.0, 7.5e3, 0.0]}
+
+    def measure(self):
+        return {"tam_sc_nt": [self.t_s, 2.0, 4.0], "tam_tet_nt": [6.0, 8.0, 10.0],
+                "tam_sc_status": 0, "tam_tet_status": 0, "current_a": 0.05,
+                "deployed_length_m": 2400.0, "cathode_status": 1}
+
+
+class FakeFsw(threading.Thread):
+    """Answers each SIM_TIME like edt-fsw: EDT_SWITCH_CMD (STEP = k), STATE_ANG/RATE, HEALTH.
+
+    ``closed(k)`` is the command for step k; it stops answering from ``stop_at`` on and starts
+    listening only after ``start_delay_s``; ``delay_s`` is a reply delay (wall).
+    """
+
+    def __init__(self, bus_kwargs, closed=lambda k: k % 2 == 0, stop_at=None, delay_s=0.0,
+                 start_delay_s=0.0):
+        super().__init__(daemon=True)
+        self.bus = can.Bus(**bus_kwargs)
+        self.codec = Codec()
+        self.rx = Receiver(self.codec)
+        self.closed, self.stop_at, self.delay_s = closed, stop_at, delay_s
+        self.start_delay_s = start_delay_s
+        self.seen = {"TAM_SC": [], "TAM_TETHER": [], "SIM_TIME": []}
+        self.pending = {}
+        self.halt = threading.Event()
+
+    def run(self):
+        time.sleep(self.start_delay_s)
+        while not self.halt.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is None:
+                continue
+            f = self.rx.feed(msg)
+            if f is None:
+                continue
+            if f.name in ("TAM_SC", "TAM_TETHER"):
+                self.pending[f.name] = f.signals
+            if f.name != "SIM_TIME":
+                continue
+            k = int(f.signals["STEP"])
+            for name in ("TAM_SC", "TAM_TETHER"):
+                self.seen[name].append((k, self.pending.pop(name, None)))
+            self.seen["SIM_TIME"].append(k)
+            if self.stop_at is not None and k >= self.stop_at:
+                continue
+            if self.delay_s:
+                time.sleep(self.delay_s)
+            self.bus.send(self.codec.encode("EDT_SWITCH_CMD", SWITCH_CMD=int(self.closed(k)),
+                                            REASON=0, STEP=k))
+            self.bus.send(self.codec.encode("FSW_STATE_ANG", ALPHA=1e-3 * k, BETA=-1e-3 * k))
+            self.bus.send(self.codec.encode("FSW_STATE_RATE", ALPHA_RATE=1e-5, BETA_RATE=0.0))
+            self.bus.send(self.codec.encode("FSW_HEALTH", V_TILDE=0.05, NIS=1.0, DIVERGED=0,
+                                            RESETS=0, TAM_SC_MISSING=0, TAM_TET_MISSING=0,
+                                            STEP=k))
+
+    def close(self):
+        self.halt.set()
+        self.join(timeout=2)
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def vbus():
+    return {"interface": "virtual", "channel": f"loop-{uuid.uuid4()}",
+            "receive_own_messages": False}
+
+
+def make_loop(vbus, **kw):
+    bus = can.Bus(**vbus)
+    codec = Codec()
+    plant = FakePlant()
+    loop = PlantLoop(plant, bus, codec, Receiver(codec), LoopSettings(**kw),
+                     log=lambda m: None)
+    return loop, plant, bus
+
+
+def test_lockstep_every_step_answered_and_applied(vbus):
+    fsw = FakeFsw(vbus)
+    fsw.start()
+    loop, plant, bus = make_loop(vbus, duration_s=40, speed=None, lockstep_timeout_s=2.0,
+                                 startup_timeout_s=10)
+    try:
+        loop.run()
+    finally:
+        fsw.close()
+        bus.shutdown()
+    a = loop.arrays()
+    assert loop.steps_done == 40 and loop.lockstep_timeouts == 0
+    assert np.all(a["cmd_rx_ns"] > 0) and np.all(a["cmd_apply_ns"] >= a["cmd_rx_ns"])
+    # The estimate stored beside the truth of step k is the one the FSW sent for step k.
+    assert np.allclose(a["est_alpha_rad"], 1e-3 * np.arange(40), atol=1e-6)  # 1 LSB = 1e-6
+    assert np.allclose(a["est_v_tilde"], 0.05, atol=2e-4)
+    # Lock-step: command k is applied at t_k, so the state at step k+1 is command k.
+    assert np.array_equal(a["switch_closed"][1:], a["cmd_closed"][:-1])
+    assert np.array_equal(a["cmd_closed"], (np.arange(40) % 2 == 0).astype(int))
+    assert np.all(a["watchdog"] == 0)
+    # Integration covers the run exactly: 40 s in steps of 1 s.
+    steps = [c[2] for c in plant.calls if c[0] == "step"]
+    assert sum(steps) == pytest.approx(40.0) and len(steps) == 40
+    # Frames carried the plant's measurement of their own step (TAM_SC BX = t_k).
+    bx = [sig["BX"] for k, sig in fsw.seen["TAM_SC"][-39:]]
+    assert np.allclose(bx, np.arange(1, 40), atol=1.0)  # 2 nT LSB
+    assert loop.sent["SIM_TIME"] >= 40 and loop.deadline_misses == 0
+
+
+def test_lockstep_watchdog_when_fsw_goes_silent(vbus):
+    fsw = FakeFsw(vbus, closed=lambda k: False, stop_at=10)
+    fsw.start()
+    loop, plant, bus = make_loop(vbus, duration_s=25, speed=None, lockstep_timeout_s=0.3,
+                                 startup_timeout_s=10, watchdog_s=3.0, default_closed=True)
+    t0 = time.monotonic()
+    try:
+        loop.run()
+    finally:
+        fsw.close()
+        bus.shutdown()
+    wall = time.monotonic() - t0
+    a = loop.arrays()
+    assert loop.steps_done == 25
+    # Last command: step 9 at t = 9 s; fallback at t >= 12 s (3 s of sim time).
+    assert np.all(a["watchdog"][:12] == 0) and np.all(a["watchdog"][12:] == 1)
+    assert np.all(a["switch_closed"][1:12] == 0) and np.all(a["switch_closed"][12:] == 1)
+    assert loop.switch.watchdog_trips == 1 and loop.lockstep_timeouts == 15
+    # Bounded wall wait: 3 full timeouts, then 50 ms per step (12 more) plus the answered
+    # steps; 3 x 0.3 + 12 x 0.05 = 1.5 s, budget 1.5 s ± 2 s for a loaded host.
+    assert wall < 3.5
+    assert loop.deadline_misses == 15
+
+
+def test_paced_command_applied_at_its_arrival_sim_time(vbus):
+    # 10 x real time: a step is 100 ms wall; the FSW answers 20 ms after SIM_TIME, which is
+    # 0.2 s of simulation time: the plant integrates to that instant, then switches.
+    fsw = FakeFsw(vbus, closed=lambda k: k % 2 == 1, delay_s=0.02)
+    fsw.start()
+    loop, plant, bus = make_loop(vbus, duration_s=12, speed=10.0, startup_timeout_s=10)
+    try:
+        loop.run()
+    finally:
+        fsw.close()
+        bus.shutdown()
+    a = loop.arrays()
+    # An overrun = the loop reached a deadline already past. On a 2-core host shared with
+    # other jobs a wake-up can be ms late; budget: at most 3 of the 11 paced deadlines.
+    assert loop.steps_done == 12 and loop.pacer.overruns <= 3
+    lat_ms = a["latency_ns"][1:] / 1e6
+    assert np.all(lat_ms >= 20.0)  # the FSW's 20 ms reply delay
+    # Switch calls at sim times t_k + (arrival - deadline_k) x 10; the arrival lags the
+    # deadline by the 20 ms delay plus emission/bus time, so 0.2 s .. 0.6 s into the step
+    # (0.6: a 40 ms scheduling hiccup on a loaded 2-core host).
+    sw = [(t, c) for kind, t, c in plant.calls if kind == "switch"]
+    frac = [t % 1.0 for t, _ in sw[2:]]
+    assert all(0.19 <= f <= 0.6 for f in frac), frac
+    total = sum(c[2] for c in plant.calls if c[0] == "step")
+    assert total == pytest.approx(12.0)
+    # Lateness: the pacer's absolute deadlines; CI budget p99 10 ± 0 ms on a shared host.
+    assert np.percentile(a["lateness_ns"], 99) < 10e6
+
+
+def test_faults_drop_and_corrupt(vbus):
+    fsw = FakeFsw(vbus)
+    fsw.start()
+    faults = Faults(drop_tam_tether_at_s=5.0, drop_tam_tether_for_s=3.0,
+                    corrupt_crc_frame="TAM_SC", corrupt_crc_at_s=10.0, corrupt_crc_count=2)
+    loop, plant, bus = make_loop(vbus, duration_s=15, speed=None, startup_timeout_s=10,
+                                 faults=faults)
+    try:
+        loop.run()
+    finally:
+        fsw.close()
+        bus.shutdown()
+    assert faults.dropped == 3 and faults.corrupted == 2
+    missing_tet = [k for k, sig in fsw.seen["TAM_TETHER"] if sig is None]
+    assert missing_tet == [5, 6, 7]
+    missing_sc = [k for k, sig in fsw.seen["TAM_SC"] if sig is None]
+    assert missing_sc == [10, 11] and fsw.rx.rejects["bad_crc"] == 2
+    assert loop.steps_done == 15
+
+
+def test_handshake_waits_for_late_fsw_and_times_out_without(vbus):
+    fsw = FakeFsw(vbus, start_delay_s=1.2)
+    fsw.start()
+    loop, plant, bus = make_loop(vbus, duration_s=3, speed=None, startup_timeout_s=10)
+    try:
+        loop.run()
+    finally:
+        fsw.close()
+        bus.shutdown()
+    assert loop.steps_done == 3 and loop.sent["SIM_TIME"] >= 5  # step 0 repeated ~every 0.5 s
+    assert 1.0 <= loop.sync_wall_s < 3.0
+    loop, plant, bus = make_loop(vbus, duration_s=3, speed=None, startup_timeout_s=1.0)
+    try:
+        loop.run()
+    finally:
+        bus.shutdown()
+    assert loop.steps_done == 0 and "did not answer step 0 within 1 s" in loop.startup_error
