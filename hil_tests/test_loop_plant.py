@@ -187,8 +187,11 @@ def test_paced_command_applied_at_its_arrival_sim_time(vbus):
     # Switch calls at sim times t_k + (arrival - deadline_k) x 10; the arrival lags the
     # deadline by the 20 ms delay plus emission/bus time, so 0.2 s .. 0.6 s into the step
     # (0.6: a 40 ms scheduling hiccup on a loaded 2-core host).
-    sw = [(t, c) for kind, t, c in plant.calls if kind == "switch"]
-    frac = [t % 1.0 for t, _ in sw[2:]]
+    # The switch unit's own per-step set_switch calls fall on whole seconds; the commands of
+    # steps 1..11 must each land once inside their step (step 0's is the handshake, at t = 0).
+    inside = [t for kind, t, c in plant.calls if kind == "switch" and t % 1.0 > 1e-9]
+    assert [int(t) for t in inside] == list(range(1, 12)), inside
+    frac = [t % 1.0 for t in inside]
     assert all(0.19 <= f <= 0.6 for f in frac), frac
     total = sum(c[2] for c in plant.calls if c[0] == "step")
     assert total == pytest.approx(12.0)
