@@ -187,6 +187,30 @@ def test_exact_solution_agrees_with_solve_bvp(l, phi_c):
     assert np.max(np.abs(inv - (1 - pa ** 1.5))) < 1e-6
 
 
+@pytest.mark.parametrize("l", [1e-6, 0.01, 0.3, 1.0, 2.0, 3.5, 20.0])
+@pytest.mark.parametrize("c", [0.0, 0.05, 1.0])
+def test_root_and_mean_current_by_independent_quadrature(l, c):
+    # xi(phi_A) = int_{-c}^{phi_A} dphi / S must return l, and int (1/S - 1) dphi = l I_m/I*,
+    # with S^2 = 1 - phi_A^{3/2} + max(phi, 0)^{3/2}: scipy's adaptive quad (not our
+    # Gauss-Legendre panels), with the kink at phi = 0 given as a break point.
+    i0, im, _, pa = oml.solve_nondimensional(l, -c)
+    if c == 0.0 and l >= oml.L_SATURATED:
+        pytest.skip("saturated: phi_A = 1 and xi(phi) has a flat segment (tested above)")
+    if im == 0.0:
+        assert l <= c
+        return
+    a = pa ** 1.5
+    inv_s = lambda p: 1.0 / math.sqrt(1.0 - a + max(p, 0.0) ** 1.5)  # noqa: E731
+    pts = [0.0] if c > 0 else None
+    length = quad(inv_s, -c, pa, points=pts, epsabs=0, epsrel=1e-12, limit=200)[0]
+    # 1/S - 1 written as (1 - S^2) / (S (1 + S)) so that tiny l does not cancel
+    g = lambda p: (a - max(p, 0.0) ** 1.5) * inv_s(p) / (1.0 + 1.0 / inv_s(p))  # noqa: E731
+    gamma = quad(g, -c, pa, points=pts, epsabs=1e-300, epsrel=1e-10, limit=200)[0]
+    # quad at epsrel 1e-12 / 1e-10; the solver's own tolerance is ~1e-15 relative
+    assert length == pytest.approx(l, rel=1e-9)
+    assert gamma / l == pytest.approx(im, rel=1e-8)
+
+
 @pytest.mark.parametrize("l,phi_c", [(0.44, 0.0), (2.0, 0.0), (1.2, -0.2)])
 def test_shooting_from_the_cathode_lands_on_i_l_zero(l, phi_c):
     # Shoot Eq. 2 from xi = 0 with the solver's i(0) and phi_C (solve_ivp, DOP853): the
@@ -254,10 +278,11 @@ def test_zero_density_or_length_gives_zero():
         assert oml.solve_current(*args, WIRE_RADIUS_M, SIGMA_CU_S_M, 2.0, 0.0)[:3] == (0, 0, 0)
 
 
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 @pytest.mark.parametrize("pos", range(7))
-def test_nan_input_gives_zeros_and_flag(pos):
+def test_nan_input_gives_zeros_and_flag(pos, bad):
     args = [E_PAPER, NE_PAPER, 1000.0, WIRE_RADIUS_M, SIGMA_CU_S_M, 2.0, 0.0]
-    args[pos] = math.nan
+    args[pos] = bad
     i0, im, ced, flag = oml.solve_current(*args)
     assert (i0, im, ced) == (0.0, 0.0, 0.0) and math.isnan(flag)
 

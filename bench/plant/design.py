@@ -8,6 +8,7 @@ tether are measured from the cathode. SI units throughout (m, kg, A, s).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, replace
 
 from bench.plant import oml
@@ -79,13 +80,13 @@ class TetherSystem:
         for name in ("m_spacecraft_kg", "m_ballast_kg", "copper_length_m", "wire_radius_m",
                      "copper_density_kg_m3", "sigma_s_m"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (isinstance(v, numbers.Real) and math.isfinite(v) and v > 0):
                 raise ValueError(f"TetherSystem.{name} must be a finite number > 0 (got {v!r})")
         for name in ("kevlar_length_m", "kevlar_linear_density_kg_m", "cathode_drop_v"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            if not (isinstance(v, numbers.Real) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"TetherSystem.{name} must be a finite number >= 0 (got {v!r})")
-        if not (isinstance(self.n_strands, int) and self.n_strands >= 1):
+        if not (isinstance(self.n_strands, numbers.Integral) and self.n_strands >= 1):
             raise ValueError(f"TetherSystem.n_strands must be an integer >= 1 "
                              f"(got {self.n_strands!r})")
 

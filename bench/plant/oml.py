@@ -245,73 +245,6 @@ def _positive_part(sin_t, cos_t, t_end):
     return g_sum, m_sum
 
 
-@numba.njit(cache=True)
-def _length_of(theta, c):
-    """xi(phi_A) = l as a function of theta (phi_A^(3/2) = sin^2 theta), cathode drop c."""
-    s = math.sin(theta)
-    co = math.cos(theta)
-    g_pos, _ = _positive_part(s, co, 1.0)
-    return s ** (4.0 / 3.0) + c / co + g_pos
-
-
-@numba.njit(cache=True)
-def _brent(l, c, xa, xb, fa, fb):
-    """Brent's root of _length_of(theta, c) - l on [xa, xb] (scipy's brentq algorithm)."""
-    rtol = 4.0 * 2.220446049250313e-16
-    xtol = 1e-300
-    xpre = xa
-    xcur = xb
-    fpre = fa
-    fcur = fb
-    xblk = 0.0
-    fblk = 0.0
-    spre = 0.0
-    scur = 0.0
-    for _ in range(_MAX_BRENT_ITER):
-        if fpre != 0.0 and fcur != 0.0 and ((fpre > 0.0) != (fcur > 0.0)):
-            xblk = xpre
-            fblk = fpre
-            spre = xcur - xpre
-            scur = spre
-        if abs(fblk) < abs(fcur):
-            xpre = xcur
-            xcur = xblk
-            xblk = xpre
-            fpre = fcur
-            fcur = fblk
-            fblk = fpre
-        delta = 0.5 * (xtol + rtol * abs(xcur))
-        sbis = 0.5 * (xblk - xcur)
-        if fcur == 0.0 or abs(sbis) < delta:
-            return xcur
-        if abs(spre) > delta and abs(fcur) < abs(fpre):
-            if xpre == xblk:
-                stry = -fcur * (xcur - xpre) / (fcur - fpre)
-            else:
-                dpre = (fpre - fcur) / (xpre - xcur)
-                dblk = (fblk - fcur) / (xblk - xcur)
-                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
-            if 2.0 * abs(stry) < min(abs(spre), 3.0 * abs(sbis) - delta):
-                spre = scur
-                scur = stry
-            else:
-                spre = sbis
-                scur = sbis
-        else:
-            spre = sbis
-            scur = sbis
-        xpre = xcur
-        fpre = fcur
-        if abs(scur) > delta:
-            xcur += scur
-        elif sbis > 0.0:
-            xcur += delta
-        else:
-            xcur -= delta
-        fcur = _length_of(xcur, c) - l
-    return xcur
-
-
 # Cases returned by _solve_theta
 _NO_CURRENT = 0
 _SHORT = 1
@@ -404,15 +337,15 @@ def solve_current(e_m_v_m, n_e_m3, length_m, r_w_m, sigma_s_m, n_strands, cathod
         Cathode current I(0) and mean current I_m = (1/L) int I dx, both summed over the
         strands (A); the ED-force application point C_ED measured from the cathode (Eq. 9/10,
         m); and the nondimensional top bias phi_A. With no current all are 0 (c_ed_m = 0: the
-        force is zero, its point immaterial). NaN in any input gives zeros and phi_a = NaN
-        (the flag).
+        force is zero, its point immaterial). NaN or +-inf in any input gives zeros and
+        phi_a = NaN (the flag).
     """
-    if (math.isnan(e_m_v_m) or math.isnan(n_e_m3) or math.isnan(length_m)
-            or math.isnan(r_w_m) or math.isnan(sigma_s_m) or math.isnan(n_strands)
-            or math.isnan(cathode_drop_v)):
+    if not (math.isfinite(e_m_v_m) and math.isfinite(n_e_m3) and math.isfinite(length_m)
+            and math.isfinite(r_w_m) and math.isfinite(sigma_s_m) and math.isfinite(n_strands)
+            and math.isfinite(cathode_drop_v)):
         return 0.0, 0.0, 0.0, math.nan
     if not (e_m_v_m > 0.0 and n_e_m3 > 0.0 and length_m > 0.0 and n_strands > 0.0
-            and r_w_m > 0.0 and sigma_s_m > 0.0) or math.isinf(length_m):
+            and r_w_m > 0.0 and sigma_s_m > 0.0):
         return 0.0, 0.0, 0.0, 0.0
     l_star, i_star = characteristic_scales(e_m_v_m, n_e_m3, r_w_m, sigma_s_m)
     l = length_m / l_star
