@@ -6,6 +6,7 @@ figure includes the Brent iterations of realistic cases, not one cached easy poi
 """
 from __future__ import annotations
 
+import os
 import time
 
 import numba
@@ -34,9 +35,12 @@ def main(n_calls: int = 200_000) -> None:
     _loop(e_m[:10], n_e[:10], drop[:10])
     t_compile = time.perf_counter() - t0
     t0 = time.perf_counter()
+    c0 = time.process_time()
     _loop(e_m, n_e, drop)
     dt = time.perf_counter() - t0
-    print(f"oml.solve_current: {1e6 * dt / n_calls:.2f} us/call over {n_calls} calls "
+    dc = time.process_time() - c0
+    print(f"oml.solve_current: {1e6 * dt / n_calls:.2f} us/call wall, "
+          f"{1e6 * dc / n_calls:.2f} us/call CPU over {n_calls} calls "
           f"(random LEO inputs, 2 strands, half with a 10 V cathode drop); "
           f"first call incl. compile/cache load {t_compile:.2f} s")
     for l in (0.44, 1.5, 3.0):
@@ -44,10 +48,12 @@ def main(n_calls: int = 200_000) -> None:
         l_star, _ = oml.characteristic_scales(e, 5e11, WIRE_RADIUS_M, SIGMA_CU_S_M)
         n = 5e11 * (l_star * l / COPPER_LENGTH_M) ** 1.5
         k = 50_000
-        t0 = time.perf_counter()
+        c0 = time.process_time()
         _loop(np.full(k, e), np.full(k, n), np.zeros(k))
-        print(f"  l = {l:4.2f}: {1e6 * (time.perf_counter() - t0) / k:.2f} us/call")
+        print(f"  l = {l:4.2f}: {1e6 * (time.process_time() - c0) / k:.2f} us/call CPU")
 
 
 if __name__ == "__main__":
+    print(f"(load average {os.getloadavg()[0]:.1f}: on a shared machine wall time per call is "
+          "inflated by contention; CPU time is the cost)")
     main()
