@@ -160,10 +160,12 @@ def test_system_current_uses_strands():
     assert o.current(0.06, 5e11)[1] == pytest.approx(2 * b.current(0.06, 5e11)[1], rel=1e-15)
 
 
-def test_design_cli_json(capsys):
+def test_design_cli_json(capsys, tmp_path):
     from bench.cli import main
 
-    assert main(["design", "--json"]) == 0
+    png = tmp_path / "oml.png"
+    assert main(["design", "--json", "--plot", str(png)]) == 0
+    assert png.stat().st_size > 10_000
     out = json.loads(capsys.readouterr().out)
     for key in ("total_length_km", "kevlar_length_km", "copper_mass_kg", "c_m_over_L",
                 "c_ed_over_L", "eq12_deorbit_days_basic", "l", "L_star_km", "I_star_a",
@@ -179,3 +181,19 @@ def test_design_cli_bad_input(capsys):
 
     assert main(["design", "--ne-m3", "-1"]) == 2
     assert "error: --ne-m3 must be > 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+@pytest.mark.parametrize("target", [None, 0.36, 0.40])
+def test_balanced_length_puts_c_m_on_the_target(n, target):
+    # generalised Eq. 14' (any strand count, any C_ED target): substituting the root back as
+    # the Kevlar length must give C_M = target (the general C_M is itself checked above
+    # against Eq. 13 and a discretised tether).
+    from dataclasses import replace
+
+    s = TetherSystem(n_strands=n)
+    c_ed = None if target is None else target * s.copper_length_m
+    lp = s.balanced_total_length_m(c_ed)
+    b = replace(s, kevlar_length_m=lp - s.copper_length_m)
+    want = (5.0 / 14.0 if target is None else target) * s.copper_length_m
+    assert b.c_m_m == pytest.approx(want, rel=1e-12)

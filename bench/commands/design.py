@@ -14,6 +14,7 @@ examples:
   edt-bench design --config basic --json   basic configuration, one JSON object
   edt-bench design --kevlar eq14p          Kevlar length from the Eq. 14' root (2.47 km)
   edt-bench design --cathode-drop-v 10     with a 10 V hollow-cathode drop
+  edt-bench design --plot oml.png          current and bias profiles along the tether
 """
 from __future__ import annotations
 
@@ -47,6 +48,9 @@ def add_arguments(parser) -> None:
                         "realistic 4e10 is always shown too")
     parser.add_argument("--cathode-drop-v", type=float, default=0.0, metavar="V",
                         help="hollow-cathode voltage drop, V (default 0: ideal, as the paper)")
+    parser.add_argument("--plot", metavar="FILE.png",
+                        help="write the current profile I(x) (exact and Eq. 4) and the bias "
+                        "profile at both densities as one PNG")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object on stdout")
 
@@ -72,6 +76,8 @@ def _electrodynamics(system, e_m_v_m, n_e_m3, b_t):
         "I_cathode_exact_a": i_cath,
         "c_ed_exact_over_L": c_ed / L if i_mean > 0 else None,
         "phi_a": phi_a,
+        "total_length_balanced_exact_km": (
+            system.balanced_total_length_m(c_ed) / 1e3 if i_mean > 0 else None),
         "F_ED_short_mN": 1e3 * n * im_s * i_star * L * b_t,
         "F_ED_exact_mN": 1e3 * i_mean * L * b_t,
     }
@@ -188,6 +194,8 @@ def _table(out: dict) -> str:
         d = out["eq12_deorbit_days_this_config"][key]
         rows.append(("Eq. 12 this config, exact I_m", "-" if d is None else f"{d:.1f}",
                      "days"))
+        bl = ed["total_length_balanced_exact_km"]
+        rows.append(("L' putting C_M on exact C_ED", "-" if bl is None else f"{bl:.3f}", "km"))
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     c = out["conditions"]
@@ -196,11 +204,64 @@ def _table(out: dict) -> str:
     return "\n".join([head] + [f"{a:<{w0}}  {b:>{w1}}  {u}" for a, b, u in rows])
 
 
+def _plot(path, args, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from bench.plant import oml
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 7.5), sharex=True)
+    drop = args.cathode_drop_v
+    for key, color in (("paper_ne", "C0"), ("realistic_ne", "C1")):
+        ed = out[key]
+        l = ed["l"]
+        l_star_m = ed["L_star_km"] * 1e3
+        phi_c = -drop / (args.e_m_v_km * 1e-3 * l_star_m)
+        xi, i, phi = oml.current_profile(l, phi_c)
+        n = out["n_strands"]
+        x_km = xi * l_star_m / 1e3
+        lab = f"n_e = {ed['n_e_m3']:.2g} m^-3 (l = {l:.3f})"
+        ax1.plot(x_km, 1e3 * n * ed["I_star_a"] * i, color=color, label=lab + ", exact")
+        xs = np.linspace(0, l, 200)
+        ax1.plot(xs * l_star_m / 1e3, 1e3 * n * ed["I_star_a"] * oml.short_tether_current(xs, l),
+                 color=color, ls="--", label="Eq. 4 (short tether)")
+        ax2.plot(x_km, phi * args.e_m_v_km * l_star_m / 1e3, color=color, label=lab)
+        if ed["c_ed_exact_over_L"] is not None:
+            ax1.axvline(ed["c_ed_exact_over_L"] * out["copper_length_km"], color=color, lw=0.8,
+                        ls=":")
+    ax1.axvline(out["c_m_over_L"] * out["copper_length_km"], color="k", lw=0.8,
+                label="C_M (dotted: C_ED)")
+    ax1.set_ylabel(f"current I(x) [mA], {out['n_strands']} strand(s)")
+    ax1.set_title(f"bare-tether OML current, E_m = {args.e_m_v_km:g} V/km, "
+                  f"cathode drop {drop:g} V")
+    ax2.set_ylabel("bias Phi(x) [V]")
+    ax2.set_xlabel("x from the cathode [km]")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as exc:
+        raise BenchError(f"cannot write --plot {path}: {exc}") from None
+    finally:
+        plt.close(fig)
+
+
 def run(args) -> int:
+    import sys
+
     try:
         out = compute(args)
     except ValueError as exc:
         raise BenchError(str(exc)) from None
+    if args.plot:
+        _plot(args.plot, args, out)
+        out["plot"] = args.plot
+        print(f"wrote {args.plot}", file=sys.stderr)
     if args.json:
         print(json.dumps(out))
     else:

@@ -110,9 +110,7 @@ class TetherSystem:
         if kevlar == "paper":
             return base
         if kevlar == "eq14p":
-            lp = kevlar_length_eq14p(base.m_spacecraft_kg, base.m_ballast_kg,
-                                     base.kevlar_linear_density_kg_m, base.strand_mass,
-                                     base.copper_length_m)
+            lp = base.balanced_total_length_m()
             return replace(base, kevlar_length_m=lp - base.copper_length_m)
         raise ValueError(f"kevlar must be 'paper' or 'eq14p' (got {kevlar!r})")
 
@@ -185,6 +183,12 @@ class TetherSystem:
         """Arm of the ED force about C_M in the short-tether limit, C_ED - C_M (m)."""
         return self.c_ed_short_m - self.c_m_m
 
+    def balanced_total_length_m(self, c_ed_m: float | None = None) -> float:
+        """L' (Eq. 14' generalised) that puts this system's C_M on ``c_ed_m`` (default 5/14 L)."""
+        return kevlar_length_eq14p(self.m_spacecraft_kg, self.m_ballast_kg,
+                                   self.kevlar_linear_density_kg_m, self.strand_mass,
+                                   self.copper_length_m, c_ed_m, self.n_strands)
+
     def current(self, e_m_v_m: float, n_e_m3: float):
         """Exact OML current of this tether: (i_cathode_a, i_mean_a, c_ed_m, phi_a)."""
         return oml.solve_current(float(e_m_v_m), float(n_e_m3), self.copper_length_m,
@@ -209,12 +213,13 @@ class TetherSystem:
         }
 
 
-def kevlar_length_eq14p(m_s_kg, m_b_kg, lambda_k_kg_m, m_c_kg, length_m, c_ed_m=None):
+def kevlar_length_eq14p(m_s_kg, m_b_kg, lambda_k_kg_m, m_c_kg, length_m, c_ed_m=None,
+                        n_strands=2):
     """Total tether length L' that puts C_M on C_ED: the positive root of Eq. 14'.
 
-    (lambda_k/2) L'^2 + [m_b - k lambda_k L] L' + L[-k M' + m_c - (lambda_k/2 - k lambda_k) L]
-    = 0 with k = C_ED / L (5/14 in the paper, where lambda_k/2 - 5/14 lambda_k = lambda_k/7)
-    and M' = m_s + 2 m_c + m_b (double strand, m_c per strand).
+    (lambda_k/2) L'^2 + [m_b - k lambda_k L] L' + L[-k M' + n m_c/2 - (1/2 - k) lambda_k L]
+    = 0 with k = C_ED / L (5/14 in the paper, where (1/2 - 5/14) lambda_k = lambda_k/7) and
+    M' = m_s + n m_c + m_b. With n = 2 (the paper's double strand) n m_c/2 = m_c as printed.
 
     Parameters
     ----------
@@ -223,11 +228,13 @@ def kevlar_length_eq14p(m_s_kg, m_b_kg, lambda_k_kg_m, m_c_kg, length_m, c_ed_m=
     lambda_k_kg_m : float
         Kevlar linear density, kg/m.
     m_c_kg : float
-        Mass of one copper strand (two strands).
+        Mass of one copper strand.
     length_m : float
         Copper length L.
     c_ed_m : float, optional
         Target C_ED; default the short-tether 5/14 L (Eq. 14).
+    n_strands : int
+        Number of copper strands (2 in Eq. 14').
 
     Returns
     -------
@@ -236,10 +243,10 @@ def kevlar_length_eq14p(m_s_kg, m_b_kg, lambda_k_kg_m, m_c_kg, length_m, c_ed_m=
     """
     L = float(length_m)
     k = oml.C_ED_SHORT_OVER_L if c_ed_m is None else float(c_ed_m) / L
-    m_prime = m_s_kg + 2.0 * m_c_kg + m_b_kg
+    m_prime = m_s_kg + n_strands * m_c_kg + m_b_kg
     qa = 0.5 * lambda_k_kg_m
     qb = m_b_kg - k * lambda_k_kg_m * L
-    qc = L * (-k * m_prime + m_c_kg - (0.5 - k) * lambda_k_kg_m * L)
+    qc = L * (-k * m_prime + 0.5 * n_strands * m_c_kg - (0.5 - k) * lambda_k_kg_m * L)
     if qa == 0.0:
         if qb <= 0.0:
             raise ValueError("no positive Eq. 14' root: with no Kevlar mass the ballast must "
