@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python -m bench.perf.oml_speed``. The inputs sweep the LEO range the
 deorbit sees (E_m 5..250 V/km, n_e 1e9..3e12 m^-3, ideal cathode and a 10 V drop), so the
-figure includes the Brent iterations of realistic cases, not one cached easy point.
+figure includes the root iterations of realistic cases, not one cached easy point.
 """
 from __future__ import annotations
 

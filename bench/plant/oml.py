@@ -22,7 +22,8 @@ Exact solution (no quadrature of the ODE): d/dxi[(1 - i)^2 - phi^(3/2)] = 0, so 
 and xi(phi) = int_{phi_C}^{phi} dpsi / S(psi). The two-point problem is the ONE equation
 xi(phi_A) = l in phi_A. We parametrise phi_A^(3/2) = sin^2(theta), so 1 - phi_A^(3/2) =
 cos^2(theta) and i(0) = 1 - cos(theta) keep full relative precision at both ends (l -> 0 and
-i(0) -> 1), and solve it with Brent's bracketed method. Writing g = 1/S - 1 >= 0:
+i(0) -> 1), and solve it by Newton's method safeguarded by bisection inside a bracket.
+Writing g = 1/S - 1 >= 0:
 
     l           = (phi_A - phi_C) + Gamma,          Gamma = int g dphi
     int i dxi   = Gamma                             (because dphi/dxi = 1 - i)
@@ -71,7 +72,7 @@ L_SATURATED = 4.0 - 1e-3
 C_ED_SHORT_OVER_L = 5.0 / 14.0
 
 _MAX_PANELS = 80
-_MAX_BRENT_ITER = 100
+_MAX_ROOT_ITER = 100
 
 
 @numba.njit(cache=True)
@@ -196,7 +197,7 @@ def _newton_bracketed(l, c, lo, hi):
     if not (lo < x < hi):
         x = 0.5 * (lo + hi)
     f_tol = 8.0 * 2.220446049250313e-16 * l
-    for _ in range(_MAX_BRENT_ITER):
+    for _ in range(_MAX_ROOT_ITER):
         f, df = _length_and_slope(x, c)
         f -= l
         if abs(f) <= f_tol:
