@@ -1,0 +1,82 @@
+#!/usr/bin/env bash
+# The bus tests on a real SocketCAN vcan0, with candump recording it as an independent peer.
+#
+# Usage: bus_run.sh OUT_DIR [--setup-vcan]
+#
+# Runs the same way natively (host with vcan) and inside the micro-VM (as its --exec command).
+# Everything it writes goes to OUT_DIR, because inside the VM the checkout may be read-only
+# and vng may lose stdout:
+#   stage             the stage reached last (vcan-setup, candump, bus-tests, recording, done)
+#   bus_tests.rc/.log  `pytest -m bus` on vcan0
+#   recording.rc/.log  `pytest -m vm` (the candump recording check)
+#   candump.log       `candump -L vcan0` for the whole bus-test run
+#   windows.json      wall-clock window of every bus test (to split the recording by test)
+#   timings.txt       seconds per stage, as measured here
+#   rc                0 when every stage passed, else the first failing stage's code
+set -uo pipefail
+OUT=${1:?usage: bus_run.sh OUT_DIR [--setup-vcan]}
+SETUP=${2:-}
+ROOT=$(cd "$(dirname "$0")/../.." && pwd)
+PY=$ROOT/.venv/bin/python
+CHANNEL=${EDT_TEST_CHANNEL:-vcan0}
+mkdir -p "$OUT"
+: > "$OUT/timings.txt"
+now() { date +%s.%N; }
+stage() { echo "$1" > "$OUT/stage"; }
+finish() { echo "$1" > "$OUT/rc"; sync; exit "$1"; }
+t_start=$(now)
+lap() { echo "$1 $(awk -v a="$2" -v b="$(now)" 'BEGIN {printf "%.1f", b - a}')" >> "$OUT/timings.txt"; }
+
+if [ "$SETUP" = --setup-vcan ]; then
+    stage vcan-setup
+    t=$(now)
+    { modprobe vcan && { ip link show "$CHANNEL" >/dev/null 2>&1 || ip link add dev "$CHANNEL" type vcan; } \
+        && ip link set up "$CHANNEL"; } > "$OUT/vcan_setup.log" 2>&1 || finish 10
+    lap vcan_setup_s "$t"
+fi
+ip -details link show "$CHANNEL" >> "$OUT/vcan_setup.log" 2>&1 || finish 10
+grep -q vcan "$OUT/vcan_setup.log" || { echo "$CHANNEL is not a vcan device" >> "$OUT/vcan_setup.log"; finish 10; }
+
+# Nothing of the run may need the checkout to be writable (9p snapshot in the VM):
+# bytecode is read but not written, pytest's cache is off, the rest points into OUT.
+export PYTHONDONTWRITEBYTECODE=1
+export TMPDIR="$OUT/tmp" EDT_RUNS_DIR="$OUT/runs" MPLCONFIGDIR="$OUT/tmp/mpl"
+export HYPOTHESIS_STORAGE_DIRECTORY="$OUT/tmp/hypothesis"
+export XDG_CACHE_HOME="$OUT/tmp/xdg-cache"
+export NUMBA_CACHE_DIR=${NUMBA_CACHE_DIR:-$OUT/tmp/numba}
+mkdir -p "$TMPDIR" "$EDT_RUNS_DIR" "$MPLCONFIGDIR" "$NUMBA_CACHE_DIR"
+export EDT_TEST_BUS=socketcan EDT_TEST_CHANNEL="$CHANNEL"
+export EDT_CANDUMP_WINDOWS="$OUT/windows.json"
+# The window plugin lives beside this script; pytest loads it with -p.
+export PYTHONPATH="$ROOT/tools/vcan_vm${PYTHONPATH:+:$PYTHONPATH}"
+cd "$ROOT"
+
+stage candump
+command -v candump >/dev/null || { echo "candump not found (Debian package can-utils)" > "$OUT/candump.err"; finish 11; }
+candump -L "$CHANNEL" > "$OUT/candump.log" 2> "$OUT/candump.err" &
+candump_pid=$!
+sleep 0.5
+kill -0 "$candump_pid" 2>/dev/null || finish 11
+
+stage bus-tests
+t=$(now)
+"$PY" -m pytest -q -p no:cacheprovider -p candump_windows -m bus hil_tests \
+    > "$OUT/bus_tests.log" 2>&1
+bus_rc=$?
+echo "$bus_rc" > "$OUT/bus_tests.rc"
+lap bus_tests_s "$t"
+sleep 0.3  # let candump write the last frames before it stops
+kill -INT "$candump_pid" 2>/dev/null; wait "$candump_pid" 2>/dev/null
+
+stage recording
+t=$(now)
+EDT_CANDUMP_LOG="$OUT/candump.log" "$PY" -m pytest -q -p no:cacheprovider -m vm hil_tests \
+    > "$OUT/recording.log" 2>&1
+rec_rc=$?
+echo "$rec_rc" > "$OUT/recording.rc"
+lap recording_s "$t"
+lap total_s "$t_start"
+stage done
+[ "$bus_rc" = 0 ] || finish 20
+[ "$rec_rc" = 0 ] || finish 30
+finish 0
