@@ -135,8 +135,8 @@ def paper_typical_run_inputs(cfg: MonteCarloConfig, seed: int = 0):
 # ----------------------------------------------------------------------------- compiled kernel
 @njit(cache=True, nogil=True)
 def _one_run(y0, n_samples, truth_nsub, pp, g, h, nmax, gmst0, ut0_h, ion,
-             fp, step_s, q_diag, r_sc, r_tet, phi_mode, p0_inv, nis_bound, reset_cycles,
-             im_ratio, noise_sc_nt, noise_tet_nt, out_truth, out_est, out_nis, out_meas):
+             fp, step_s, q_diag, r_sc, r_tet, phi_mode, n_iter, p0_inv, nis_bound,
+             reset_cycles, im_ratio, noise_sc_nt, noise_tet_nt, out_truth, out_est, out_nis, out_meas):
     """One run: plant truth + TAMs + the FSW EKF, as FlightSoftware.cycle drives it."""
     y = y0.copy()
     t = 0.0
@@ -170,7 +170,7 @@ def _one_run(y0, n_samples, truth_nsub, pp, g, h, nmax, gmst0, ut0_h, ion,
         if k > 0:
             fp[model.P_IM] = i_m_hold
             x, Y = ekf.predict(x, Y, fp, b_hold, 1.0, step_s, q_diag, phi_mode)
-        xn, Yn, nis = ekf.update(x, Y, tet, sc, r_sc, r_tet, innov)
+        xn, Yn, nis = ekf.update(x, Y, tet, sc, r_sc, r_tet, innov, n_iter)
         if np.all(np.isfinite(xn)) and np.all(np.isfinite(Yn)):
             x = xn
             Y = Yn
@@ -195,24 +195,24 @@ def _one_run(y0, n_samples, truth_nsub, pp, g, h, nmax, gmst0, ut0_h, ion,
 
 @njit(cache=True, parallel=True)
 def _runs_parallel(y0s, n_samples, truth_nsub, pp, g, h, nmax, gmst0, ut0_h, ion, fp,
-                   step_s, q_diag, r_sc, r_tet, phi_mode, p0_inv, nis_bound, reset_cycles,
-                   im_ratio, noise, out_truth, out_est, out_nis, out_meas):
+                   step_s, q_diag, r_sc, r_tet, phi_mode, n_iter, p0_inv, nis_bound,
+                   reset_cycles, im_ratio, noise, out_truth, out_est, out_nis, out_meas):
     for i in prange(y0s.shape[0]):
         _one_run(y0s[i], n_samples, truth_nsub, pp, g, h, nmax, gmst0, ut0_h, ion, fp.copy(),
-                 step_s, q_diag, r_sc, r_tet, phi_mode, p0_inv, nis_bound, reset_cycles,
-                 im_ratio, noise[i, 0], noise[i, 1], out_truth[i], out_est[i], out_nis[i],
-                 out_meas[i])
+                 step_s, q_diag, r_sc, r_tet, phi_mode, n_iter, p0_inv, nis_bound,
+                 reset_cycles, im_ratio, noise[i, 0], noise[i, 1], out_truth[i], out_est[i],
+                 out_nis[i], out_meas[i])
 
 
 @njit(cache=True, nogil=True)
 def _runs_serial(y0s, n_samples, truth_nsub, pp, g, h, nmax, gmst0, ut0_h, ion, fp,
-                 step_s, q_diag, r_sc, r_tet, phi_mode, p0_inv, nis_bound, reset_cycles,
-                 im_ratio, noise, out_truth, out_est, out_nis, out_meas):
+                 step_s, q_diag, r_sc, r_tet, phi_mode, n_iter, p0_inv, nis_bound,
+                 reset_cycles, im_ratio, noise, out_truth, out_est, out_nis, out_meas):
     for i in range(y0s.shape[0]):
         _one_run(y0s[i], n_samples, truth_nsub, pp, g, h, nmax, gmst0, ut0_h, ion, fp.copy(),
-                 step_s, q_diag, r_sc, r_tet, phi_mode, p0_inv, nis_bound, reset_cycles,
-                 im_ratio, noise[i, 0], noise[i, 1], out_truth[i], out_est[i], out_nis[i],
-                 out_meas[i])
+                 step_s, q_diag, r_sc, r_tet, phi_mode, n_iter, p0_inv, nis_bound,
+                 reset_cycles, im_ratio, noise[i, 0], noise[i, 1], out_truth[i], out_est[i],
+                 out_nis[i], out_meas[i])
 
 
 # ----------------------------------------------------------------------------- Python side
@@ -260,7 +260,8 @@ def simulate_runs(cfg: MonteCarloConfig, run_indices, parallel: bool = True,
     f = cfg.fsw
     kernel = _runs_parallel if parallel else _runs_serial
     kernel(y0s, n, s.truth_nsub, s.pp, g, h, nmax, gmst0, ut0_h, ion, s.fp, f.step_s, s.q,
-           s.r_sc, s.r_tet, s.phi, f.p0_inv, f.nis_bound, f.reset_cycles, f.im_over_icathode,
+           s.r_sc, s.r_tet, s.phi, f.update_iterations, f.p0_inv, f.nis_bound, f.reset_cycles,
+           f.im_over_icathode,
            noise, truth, est, nis, meas)
     return {"run_index": np.array(idx), "truth": truth, "est": est, "nis": nis, "meas": meas,
             "y0": y0s}
@@ -340,7 +341,8 @@ def run_campaign(cfg: MonteCarloConfig, scheduler: str | None = None, workers: i
               "paper_table1": PAPER_TABLE1,
               "config": {**{k: v for k, v in asdict(cfg).items() if k != "fsw"},
                          "fsw_step_s": cfg.fsw.step_s, "fsw_q": cfg.fsw.q,
-                         "fsw_p0_inv": cfg.fsw.p0_inv, "fsw_phi": cfg.fsw.phi}}
+                         "fsw_p0_inv": cfg.fsw.p0_inv, "fsw_phi": cfg.fsw.phi,
+                         "fsw_update_iterations": cfg.fsw.update_iterations}}
     return result
 
 

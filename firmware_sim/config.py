@@ -64,6 +64,7 @@ class FSWConfig:
     p0_inv: float = 1e-8                   # (P0-)^-1 = p0_inv I
     step_s: float = 0.005                  # RK4 step of the state propagation
     phi: str = "paper"                     # "paper" (Eq. 33) or "substep"
+    update_iterations: int = 1             # 1 = the paper's EKF; > 1 = iterated EKF (option)
     # health
     nis_bound: float = 16.27               # chi-square, 3 dof, 99.9 %
     diverge_cycles: int = 5                # NIS above the bound this many updates in a row -> diverged
@@ -101,7 +102,8 @@ class FSWConfig:
             bad("step_s", "must be in (0, 1] s")
         if not 100e3 <= self.orbit_alt_m <= 5000e3 and self.omega0_rad_s <= 0:
             bad("orbit_alt_m", "must be 100e3..5000e3 m")
-        for name in ("diverge_cycles", "reset_cycles", "silent_cycles", "warmup_cycles"):
+        for name in ("diverge_cycles", "reset_cycles", "silent_cycles", "warmup_cycles",
+                     "update_iterations"):
             if int(getattr(self, name)) < 1:
                 bad(name, "must be an integer >= 1")
         return self

@@ -133,7 +133,7 @@ class FlightSoftware:
         updated = False
         if b_sc is not None and b_tet is not None:
             x_new, y_new, nis = ekf.update(self.x, self.Y, b_tet, b_sc, self._r_sc,
-                                           self._r_tet, self._innov)
+                                           self._r_tet, self._innov, c.update_iterations)
             if np.all(np.isfinite(x_new)) and np.all(np.isfinite(y_new)):
                 self.x, self.Y = x_new, y_new
                 updated = True

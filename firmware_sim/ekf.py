@@ -217,12 +217,18 @@ def predict(x, Y, p, b_orb_t, interval_s, step_s, q_diag, phi_mode):
 
 
 @njit(cache=True)
-def update(x, Y, z_t, b_sat_t, r_tam_sc_t2, r_tam_tet_t2, innov_out):
+def update(x, Y, z_t, b_sat_t, r_tam_sc_t2, r_tam_tet_t2, innov_out, n_iter=1):
     """Measurement update in information form; returns ``(x+, Y+, NIS)``.
 
+    ``n_iter = 1`` is the paper's EKF update (one linearisation at the prediction).  ``n_iter
+    > 1`` is the iterated EKF ("then better" option): the measurement is re-linearised at the
+    new estimate, ``x_{i+1} = x- + (Y_i)^-1 H_i^T R^-1 (z - h(x_i) - H_i (x- - x_i))`` with
+    ``Y_i = Y- + H_i^T R^-1 H_i`` -- Gauss-Newton on the MAP cost, which matters on the first
+    samples after x0 = 0 when the true angles are tens of degrees away.
+
     ``innov_out`` (3,) receives the innovation ``nu = z - h(x-)`` (T).  NIS is
-    ``nu^T S^-1 nu`` with ``S = H P- H^T + R_k``; chi-square with 3 degrees of freedom for a
-    consistent filter.
+    ``nu^T S^-1 nu`` with ``S = H P- H^T + R_k`` at the prediction; chi-square with 3 degrees
+    of freedom for a consistent filter.
     """
     H = jacobian_h(x, b_sat_t)
     Rn = effective_noise_cov(x, r_tam_sc_t2, r_tam_tet_t2)
@@ -236,5 +242,18 @@ def update(x, Y, z_t, b_sat_t, r_tam_sc_t2, r_tam_tet_t2, innov_out):
     HtRinv = _mm(H.T, Rinv)
     Yu = Y + _mm(HtRinv, H)
     Yu = 0.5 * (Yu + Yu.T)
-    dx = _chol_solve(_cholesky(Yu), _mv(HtRinv, nu))
-    return x + dx, Yu, nis
+    xi = x + _chol_solve(_cholesky(Yu), _mv(HtRinv, nu))
+    for _ in range(n_iter - 1):
+        Hi = jacobian_h(xi, b_sat_t)
+        HtRinv = _mm(Hi.T, Rinv)
+        Yu = Y + _mm(HtRinv, Hi)
+        Yu = 0.5 * (Yu + Yu.T)
+        r = z_t - h_meas(xi, b_sat_t) - _mv(Hi, x - xi)
+        x_new = x + _chol_solve(_cholesky(Yu), _mv(HtRinv, r))
+        step = 0.0
+        for j in range(2):
+            step = max(step, abs(x_new[j] - xi[j]))
+        xi = x_new
+        if step < 1e-12:
+            break
+    return xi, Yu, nis

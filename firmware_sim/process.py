@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--phi", choices=("paper", "substep"),
                     help="covariance transition: paper = I + F dt (Eq. 33), substep = product "
                     "over the RK4 substeps (default paper)")
+    ap.add_argument("--update-iterations", type=int, metavar="N",
+                    help="measurement update: 1 = the paper's EKF (default), N > 1 = iterated "
+                    "EKF with up to N re-linearisations (converges from larger initial angles)")
     ap.add_argument("--safe-state", choices=("closed", "open"),
                     help="switch state while the estimator is unhealthy (default closed)")
     ap.add_argument("--stats-file", metavar="FILE.json",
@@ -95,6 +98,7 @@ def resolve_config(args: argparse.Namespace, env=None) -> FSWConfig:
         "mode": args.mode, "v_tilde_threshold": args.v_tilde_threshold,
         "power_threshold_w": args.power_threshold_w, "step_s": args.step_s,
         "orbit_alt_m": args.orbit_alt_m, "phi": args.phi,
+        "update_iterations": args.update_iterations,
         "safe_closed": None if args.safe_state is None else args.safe_state == "closed",
     }
     return load_config(args.config, env=env, overrides=overrides)

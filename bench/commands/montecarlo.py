@@ -50,6 +50,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--phi", choices=("paper", "substep"), default="paper",
                         help="EKF covariance transition: paper = I + F dt (Eq. 33), substep = "
                         "product over the RK4 substeps")
+    parser.add_argument("--update-iterations", type=int, default=1, metavar="N",
+                        help="EKF measurement update: 1 = the paper's (default), N > 1 = "
+                        "iterated EKF (better from large initial angles; docs/estimator.md)")
     parser.add_argument("--ne-m3", type=float, default=5e11, metavar="M3",
                         help="constant electron density of the truth's OML current, m^-3 "
                         "(default 5e11, the paper's Sec. II value)")
@@ -72,7 +75,8 @@ def _config(args):
     from firmware_sim.config import ConfigError, FSWConfig
 
     try:
-        fsw = FSWConfig(step_s=args.step_s, phi=args.phi).validate("montecarlo")
+        fsw = FSWConfig(step_s=args.step_s, phi=args.phi,
+                        update_iterations=args.update_iterations).validate("montecarlo")
     except ConfigError as exc:
         raise BenchError(str(exc)) from None
     return MonteCarloConfig(runs=max(args.runs, 1), duration_s=args.duration, seed=args.seed,
