@@ -124,6 +124,51 @@ def test_documented_difference_from_the_paper(paper_runs):
         assert 0.5 < r.final_rate_m_s < 0.6
 
 
+def _reference_deploy_time_s(v0, c=dep.FRICTION_KG_S, length=2400.0):
+    """Second integrator: scipy DOP853 on the same CW equations, the tether taut throughout
+    (rho' > 0 in these runs: the minimum rate is > 2 cm/s), the friction switched on by an
+    event at rho = 100 m and the end found by an event at rho = L."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(t, y, fric):
+        xs, ys, xb, yb, vxs, vys, vxb, vyb = y
+        rx, ry = xb - xs, yb - ys
+        rho = math.hypot(rx, ry)
+        ux, uy = rx / rho, ry / rho
+        tension = fric * max(ux * (vxb - vxs) + uy * (vyb - vys), 0.0)
+        w = W0
+        return [vxs, vys, vxb, vyb,
+                3 * w * w * xs + 2 * w * vys + tension * ux / M_S,
+                -2 * w * vxs + tension * uy / M_S,
+                3 * w * w * xb + 2 * w * vyb - tension * ux / M_B,
+                -2 * w * vxb - tension * uy / M_B]
+
+    def reach(target):
+        ev = lambda t, y, fric: math.hypot(y[2] - y[0], y[3] - y[1]) - target  # noqa: E731
+        ev.terminal = True
+        return ev
+
+    m = M_S + M_B
+    y0 = [0, 0, 0, 0, -v0 * M_B / m, 0, v0 * M_S / m, 0]
+    # start a hair after ejection so that rho > 0 in the RHS (free flight: exact straight
+    # line along r for 1 ms, error ~ w^2 (1 ms)^2 ~ 1e-12)
+    tau = 1e-3
+    y0 = [y0[0] + y0[4] * tau, 0, y0[2] + y0[6] * tau, 0, y0[4], 0, y0[6], 0]
+    a = solve_ivp(rhs, (tau, 1e5), y0, args=(0.0,), events=reach(dep.FREE_LENGTH_M),
+                  method="DOP853", rtol=1e-11, atol=1e-9)
+    b = solve_ivp(rhs, (a.t_events[0][0], 1e5), a.y_events[0][0], args=(c,),
+                  events=reach(length), method="DOP853", rtol=1e-11, atol=1e-9)
+    return b.t_events[0][0]
+
+
+@pytest.mark.parametrize("v0", [1.5, 3.0])
+def test_against_a_second_integrator(paper_runs, v0):
+    # RK4 at 0.25 s with the friction switch inside a step vs DOP853 with event-located
+    # switch: the step-size study below shows RK4's error is ~0.03 %; allow 0.1 %.
+    assert paper_runs[v0].deploy_time_s == pytest.approx(_reference_deploy_time_s(v0),
+                                                         rel=1e-3)
+
+
 def test_step_size_convergence():
     a = dep.simulate_deployment(2.0, dt_s=0.25).deploy_time_s
     b = dep.simulate_deployment(2.0, dt_s=0.125).deploy_time_s
