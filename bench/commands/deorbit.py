@@ -10,7 +10,8 @@ Reported (--json, one object on stdout): deorbit_days, max_abs_alpha_deg, max_ab
 mean_current_mA (time mean of the along-tether mean current I_m), mean_cathode_current_mA,
 harmonic_mean_current_mA and eq12_days_with_harmonic_current (Eq. 12 with that current: the
 constant-current estimate the paper uses), inclination_drift_deg, fraction_em_nonpositive
-(time with no current because E_m <= 0), wall_s, sim_real_ratio, and the resolved config.
+(time with no current because E_m <= 0), first_below_end_days (first perigee pass below
+the end altitude) and eccentricity_end, wall_s, sim_real_ratio, and the resolved config.
 Progress goes to stderr.
 
 examples:
@@ -58,7 +59,10 @@ def add_arguments(parser) -> None:
     run = parser.add_argument_group("run")
     run.add_argument("--control", choices=("passive", "active"), default="passive",
                      help="passive: current always on (Sec. IV); active: the Sec. V switch "
-                     "law (arrives with the flight-software issue)")
+                     "law of the flight software (EKF on the simulated TAMs, 1 s steps)")
+    run.add_argument("--fsw-step-s", type=float, default=0.1, metavar="S",
+                     help="with --control active: the EKF's RK4 propagation step, s (default "
+                     "0.1; the paper's 0.005 s is 200 substeps per 1 s cycle)")
     run.add_argument("--alt-start-km", type=float, default=650.0, metavar="KM",
                      help="initial circular altitude above R_E (default 650)")
     run.add_argument("--alt-end-km", type=float, default=200.0, metavar="KM",
@@ -110,11 +114,14 @@ def _check(args) -> datetime:
 
 
 def make_active_controller(args):
-    """The Sec. V controller for ``--control active`` (the flight-software engineer wires it):
-    an object with ``step(t_s, tam_sc_nt, tam_tet_nt, current_a) -> bool`` (closed)."""
-    raise BenchError("--control active arrives with the flight-software issue (the EKF + "
-                     "switch law controller is not wired into the deorbit yet); use "
-                     "--control passive")
+    """The Sec. V controller for ``--control active``: bench.fsw_adapter.FswController, an
+    object with ``step(t_s, tam_sc_nt, tam_tet_nt, current_a) -> bool`` (closed)."""
+    from bench.fsw_adapter import FswController
+
+    if not (math.isfinite(args.fsw_step_s) and 0 < args.fsw_step_s <= 1.0):
+        raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.fsw_step_s:g})")
+    return FswController(step_s=args.fsw_step_s,
+                         orbit_alt_m=args.alt_start_km * 1e3)
 
 
 class _Progress:
@@ -224,6 +231,8 @@ def run(args) -> int:
     finally:
         bar.close()
     summary = dict(result.summary)
+    if controller is not None:
+        summary.update(controller.summary())
     summary["config"] = config
     if args.out:
         _write_out(Path(args.out), result, config)
@@ -235,6 +244,10 @@ def run(args) -> int:
         print(f"deorbit {args.alt_start_km:g} -> {args.alt_end_km:g} km: "
               + (f"{d:.1f} days" if d is not None else
                  f"not reached in {summary['simulated_days']:.0f} days"))
+        if summary.get("first_below_end_days") is not None:
+            print(f"  perigee    first below {args.alt_end_km:g} km on day "
+                  f"{summary['first_below_end_days']:.1f}; final eccentricity "
+                  f"{summary['eccentricity_end']:.4f}")
         print(f"  libration  max |alpha| {summary['max_abs_alpha_deg']:.2f} deg, "
               f"max |beta| {summary['max_abs_beta_deg']:.2f} deg, max V~ "
               f"{summary['max_v_tilde']:.3f}")

@@ -324,7 +324,8 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
     4 previous block mid t, 5 last block mean alt, 6 last block mid t, 7 ∫I_cathode dt,
     8 ∫I_m dt, 9 time with E_m ≤ 0, 10 max|α|, 11 max|β|, 12 step counter, 13 stopped flag,
     14 max Ṽ, 15 block ∫I_m dt, 16 Σ Δ(a^{5/2}) / Ī_block (harmonic mean), 17 Σ Δ(a^{5/2}),
-    18 previous block mean radius (for Δ a^{5/2}).
+    18 previous block mean radius (for Δ a^{5/2}), 19 first time the instantaneous altitude
+    was ≤ ``alt_end_m`` (the first perigee pass below it; 0 if none yet).
     Returns (t, y, n_out).
     """
     for _ in range(n_steps):
@@ -338,6 +339,8 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
         acc[15] += el[3] * dt
         if el[0] <= 0.0:
             acc[9] += dt
+        if alt <= alt_end_m and acc[19] == 0.0:
+            acc[19] = t
         k = int(acc[12])
         need_angles = (k % dec_every == 0)
         a_, b_, ad_, bd_ = angles_from_state(y[0:3], y[3:6], y[6:9], y[9:12])
@@ -595,7 +598,7 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
     dec_every = max(1, int(round(decimate_s / dt_s)))
     n_max = int(max_days * 86400.0 / dt_s) + 1
     out = np.zeros((n_max // dec_every + 2, N_OUT))
-    acc = np.zeros(19)
+    acc = np.zeros(20)
     r0 = float(np.linalg.norm(y[0:3]))
     acc[2] = 2.0 * math.pi * math.sqrt(r0 ** 3 / C.MU_EARTH_M3_S2)
     acc[18] = r0                      # the first block's Δ(a^{5/2}) starts at the initial radius
@@ -652,6 +655,8 @@ def _summary(sysp, env, init, alt_end_m, t, y, acc, wall, dt_s, steps, series):
         "alt_start_km": init.alt_m / 1e3, "alt_end_km": alt_end_m / 1e3,
         "stop_rule": "one-orbit mean of |r| - R_E <= alt_end (time interpolated between "
                      "block mid-times)",
+        "first_below_end_days": acc[19] / 86400.0 if acc[19] > 0 else None,
+        "eccentricity_end": float(el1.e),
         "max_abs_alpha_deg": math.degrees(acc[10]),
         "max_abs_beta_deg": math.degrees(acc[11]),
         "max_v_tilde": acc[14],
@@ -681,7 +686,7 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
     plant = Plant(sysp, env, init, sensors, seed)
     dec_every = max(1, int(round(decimate_s)))
     rows = []
-    acc = np.zeros(19)
+    acc = np.zeros(20)
     r0 = float(np.linalg.norm(plant.y[0:3]))
     acc[2] = 2.0 * math.pi * math.sqrt(r0 ** 3 / C.MU_EARTH_M3_S2)
     acc[18] = r0                      # the first block's Δ(a^{5/2}) starts at the initial radius
@@ -705,6 +710,8 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
         acc[8] += i_m
         acc[15] += i_m
         acc[9] += 1.0 if e_m <= 0 else 0.0
+        if alt <= alt_end_m and acc[19] == 0.0:
+            acc[19] = plant.t_s
         a_, b_, ad_, bd_ = plant.angles()
         acc[10] = max(acc[10], abs(a_))
         acc[11] = max(acc[11], abs(b_))
