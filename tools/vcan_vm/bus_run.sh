@@ -58,9 +58,19 @@ candump_pid=$!
 sleep 0.5
 kill -0 "$candump_pid" 2>/dev/null || finish 11
 
+# Collect only the modules that carry bus tests: under TCG every import costs seconds, and
+# collecting all of hil_tests imports the whole bench. EDT_VCAN_TEST_PATHS overrides.
+if [ -n "${EDT_VCAN_TEST_PATHS:-}" ]; then
+    read -r -a paths <<< "$EDT_VCAN_TEST_PATHS"
+else
+    mapfile -t paths < <(grep -l -E 'pytest\.mark\.bus|mark\.bus\b' hil_tests/test_*.py)
+    [ ${#paths[@]} -gt 0 ] || paths=(hil_tests)
+fi
+echo "${paths[*]}" > "$OUT/bus_test_paths.txt"
+
 stage bus-tests
 t=$(now)
-"$PY" -m pytest -q -p no:cacheprovider -p candump_windows -m bus hil_tests \
+"$PY" -m pytest -q -p no:cacheprovider -p candump_windows -m bus "${paths[@]}" \
     > "$OUT/bus_tests.log" 2>&1
 bus_rc=$?
 echo "$bus_rc" > "$OUT/bus_tests.rc"
@@ -70,7 +80,8 @@ kill -INT "$candump_pid" 2>/dev/null; wait "$candump_pid" 2>/dev/null
 
 stage recording
 t=$(now)
-EDT_CANDUMP_LOG="$OUT/candump.log" "$PY" -m pytest -q -p no:cacheprovider -m vm hil_tests \
+EDT_CANDUMP_LOG="$OUT/candump.log" "$PY" -m pytest -q -s -p no:cacheprovider -m vm \
+    hil_tests/test_vcan_recording.py \
     > "$OUT/recording.log" 2>&1
 rec_rc=$?
 echo "$rec_rc" > "$OUT/recording.rc"

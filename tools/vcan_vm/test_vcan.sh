@@ -116,7 +116,7 @@ echo "== vcan: micro-VM (kernel $KVER, TCG)"
 RW=$CACHE/rw
 OUT=$RW/out
 rm -rf "$OUT"; mkdir -p "$OUT" "$RW/numba" "$RUN_DIR"
-inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
+inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
 t_vm=$(date +%s.%N)
 PATH="$ROOT/.venv/bin:$PATH" timeout -k 10 "${EDT_VCAN_VM_TIMEOUT:-900}" "$VNG" --run "$VMLINUZ" --disable-kvm \
     --memory "${EDT_VCAN_VM_MEMORY:-2G}" --cpus "${EDT_VCAN_VM_CPUS:-2}" --verbose \
