@@ -7,8 +7,10 @@ continuous.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import threading
 import time
 
 import can
@@ -21,11 +23,17 @@ pytestmark = pytest.mark.bus
 
 N_CYCLES = 200
 RATE_HZ = 100.0
+# Inside the vcan micro-VM (TCG emulation) Python starts several times slower than on the host:
+# the budgets below are for start-up, not for the stream (2 s at 100 Hz).
+IN_VM = os.environ.get("EDT_IN_VM") == "1"
+BUDGET_S = 300.0 if IN_VM else 90.0
 
 
-def run_demo(bus_args: list[str], *extra: str, timeout: float = 90.0) -> tuple[int, dict, str]:
-    cmd = [sys.executable, "-m", "bench.cli", "stream-demo", "--json", *extra, *bus_args]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+def run_demo(bus_args: list[str], *extra: str) -> tuple[int, dict, str]:
+    # The command's own entry point: `edt-bench` would also import every other command.
+    cmd = [sys.executable, "-m", "bench.commands.stream_demo", "--json",
+           "--startup-timeout", str(BUDGET_S / 2), *extra, *bus_args]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=BUDGET_S)
     return proc.returncode, json.loads(proc.stdout), proc.stderr
 
 
@@ -50,7 +58,7 @@ def test_dead_decoder_is_reported_not_hung(bus_cli_args):
     assert "decoder process" in out["error"] and "exited with code 3" in out["error"]
     assert "error: " in err
     assert out["sent"]["TAM_SC"] < N_CYCLES                # it stopped sending
-    assert time.monotonic() - t0 < 60.0                    # and did not hang
+    assert time.monotonic() - t0 < BUDGET_S                # and did not hang
 
 
 def test_second_process_decodes_what_this_one_streams(bus_config):
@@ -60,6 +68,8 @@ def test_second_process_decodes_what_this_one_streams(bus_config):
            f"--expect=TAM_SC={N_CYCLES}", f"--expect=TAM_TETHER={N_CYCLES}"]
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
+    watchdog = threading.Timer(BUDGET_S, proc.kill)  # a hung decoder fails, never hangs
+    watchdog.start()
     try:
         ready = json.loads(proc.stdout.readline() or "{}")
         assert ready.get("event") == "ready", proc.stderr.read()
@@ -77,8 +87,9 @@ def test_second_process_decodes_what_this_one_streams(bus_config):
                     sent.append((name, b))
         finally:
             bus.shutdown()
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=BUDGET_S)
     finally:
+        watchdog.cancel()
         if proc.poll() is None:
             proc.kill()
     events = [json.loads(line) for line in out.splitlines()]
