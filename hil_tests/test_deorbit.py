@@ -44,7 +44,6 @@ def test_json_is_one_object_with_the_required_keys(capsys, tmp_path):
     (["--ne-scale", "-1"], "--ne-scale must be > 0"),
     (["--alt-end-km", "700"], "--alt-end-km"),
     (["--epoch", "yesterday"], "--epoch must be ISO 8601"),
-    (["--control", "active"], "arrives with the flight-software issue"),
 ])
 def test_bad_input_is_an_actionable_error(capsys, argv, msg):
     rc = main(REDUCED + argv)

@@ -644,10 +644,11 @@ def _summary(sysp, env, init, alt_end_m, t, y, acc, wall, dt_s, steps, series):
     a1m = C.R_EARTH_M + init.alt_m
     a2m = C.R_EARTH_M + alt_end_m
     eq12 = {}
-    for key, coef in (("paper", 5e-10), ("dipole", eq12_coefficient_dipole())):
-        if i_harm > 0 and math.cos(inc) > 0:
-            eq12[key] = deorbit_days_eq12(sysp.mass_kg, sysp.copper_length_m, i_harm, inc,
-                                          a1m, a2m, coeff=coef)
+    for key, cur in (("harmonic", i_harm), ("time_mean", i_mean_time)):
+        for cname, coef in (("paper", 5e-10), ("dipole", eq12_coefficient_dipole())):
+            if cur > 0 and math.cos(inc) > 0:
+                eq12[key, cname] = deorbit_days_eq12(sysp.mass_kg, sysp.copper_length_m, cur,
+                                                     inc, a1m, a2m, coeff=coef)
     return {
         "reached": reached,
         "deorbit_days": t_end / 86400.0 if reached else None,
@@ -663,8 +664,9 @@ def _summary(sysp, env, init, alt_end_m, t, y, acc, wall, dt_s, steps, series):
         "mean_current_mA": i_mean_time * 1e3,
         "mean_cathode_current_mA": acc[7] / t_sim * 1e3,
         "harmonic_mean_current_mA": i_harm * 1e3,
-        "eq12_days_with_harmonic_current": eq12.get("paper"),
-        "eq12_days_dipole_coefficient": eq12.get("dipole"),
+        "eq12_days_with_harmonic_current": eq12.get(("harmonic", "paper")),
+        "eq12_days_with_time_mean_current": eq12.get(("time_mean", "paper")),
+        "eq12_days_dipole_coefficient": eq12.get(("time_mean", "dipole")),
         "fraction_em_nonpositive": acc[9] / t_sim,
         "inclination_start_deg": math.degrees(el0.inc_rad),
         "inclination_end_deg": math.degrees(el1.inc_rad),
