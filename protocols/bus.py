@@ -70,6 +70,7 @@ def ipv6_available() -> bool:
 
 
 def default_udp_group() -> str:
+    """python-can's default multicast group: IPv6 where the host has IPv6, else IPv4."""
     from can.interfaces.udp_multicast import UdpMulticastBus
 
     return UdpMulticastBus.DEFAULT_GROUP_IPv6 if ipv6_available() else \

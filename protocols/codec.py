@@ -144,7 +144,7 @@ def load_database(dbc_path: str | Path | None = None):
     try:
         return cantools.database.load_file(str(path), strict=True)
     except FileNotFoundError:
-        raise FrameError("unknown_frame", f"DBC file not found: {path}") from None
+        raise FrameError("dbc_not_found", f"DBC file not found: {path}") from None
 
 
 def _build_spec(message) -> FrameSpec:
