@@ -305,3 +305,29 @@ def test_tiny_length_is_finite_and_short_tether():
 def test_profile_rejects_bad_input():
     with pytest.raises(ValueError, match="l > 0"):
         oml.current_profile(0.0)
+
+
+# ---------------------------------------------------------------- properties (hypothesis)
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=300, deadline=None)
+@given(e_m=st.floats(1e-4, 0.5), log_ne=st.floats(8.0, 13.5), length=st.floats(1.0, 2e4),
+       drop=st.floats(0.0, 100.0), n=st.integers(1, 3))
+def test_physical_bounds_hold_everywhere(e_m, log_ne, length, drop, n):
+    # For any input: 0 <= I_m <= I(0) <= n I*; C_ED in [L/3, L/2] when current flows; the
+    # ohmic drop and the cathode drop only reduce the collection below Eq. 4's (phi <= xi
+    # everywhere since dphi/dxi = 1 - i <= 1 and phi(0) <= 0), so I(0) and I_m stay below
+    # the short-tether values; more cathode drop, less current.
+    ne = 10.0 ** log_ne
+    i0, im, ced, pa = oml.solve_current(e_m, ne, length, WIRE_RADIUS_M, SIGMA_CU_S_M, n, drop)
+    l_star, i_star = oml.characteristic_scales(e_m, ne, WIRE_RADIUS_M, SIGMA_CU_S_M)
+    s0, sm, _ = oml.short_tether(length / l_star)
+    assert 0.0 <= im <= i0 <= n * i_star * (1 + 1e-12)
+    assert i0 <= n * i_star * s0 * (1 + 1e-12) and im <= n * i_star * sm * (1 + 1e-12)
+    if im > 0:
+        assert length / 3 * (1 - 1e-12) <= ced <= length / 2 * (1 + 1e-12)
+        assert pa <= 1.0
+    more = oml.solve_current(e_m, ne, length, WIRE_RADIUS_M, SIGMA_CU_S_M, n, drop + 5.0)
+    assert more[1] <= im

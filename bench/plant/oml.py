@@ -64,14 +64,13 @@ L_SHORT_LIMIT = 1e-8
 
 #: Ideal cathode: from this l on the saturated solution (exact for l >= 4) is used. Below 4,
 #: 4 - l ~ 3.45 eps^(1/6) with eps = (1 - i(0))^2, so at 4 - l = 1e-3 the exact solution has
-#: 1 - i(0) ~ 2e-11 and its I_m, C_ED differ from the saturated forms by < 1e-9, while
-#: theta = pi/2 - O(eps^(1/2)) could no longer be resolved in double precision.
+#: 1 - i(0) ~ 2e-11 and its I_m, C_ED differ from the saturated forms by < 1e-9.
 L_SATURATED = 4.0 - 1e-3
 
 #: C_ED / L of the short-tether limit (Eq. 10).
 C_ED_SHORT_OVER_L = 5.0 / 14.0
 
-_MAX_PANELS = 80
+_MAX_PANELS = 160   # t_s >= (1e-104)^(1/3): <= 116 panels
 _MAX_ROOT_ITER = 100
 
 
@@ -148,16 +147,16 @@ def _panel_slope(a, eps, phi_a, lo, hi):
 
 
 @numba.njit(cache=True)
-def _length_and_slope(theta, c):
-    """xi(phi_A) = l and its derivative d l / d theta (for the safeguarded Newton step).
+def _length_and_slope(sn, co, c):
+    """xi(phi_A) = l and its derivative d l / d theta, given sin and cos of theta.
 
     dl/dtheta = d phi_A/dtheta + c sin/cos^2 + sin cos int_0^{phi_A} dphi / S^3, since g = 0
     at phi = phi_A and d(1/S)/dtheta = sin cos / S^3 at fixed phi.
     """
-    sn = math.sin(theta)
-    co = math.cos(theta)
     if sn <= 0.0:
         return c, math.inf
+    if co <= 0.0:  # theta = pi/2: saturated (only reached with c = 0)
+        return (4.0 if c == 0.0 else math.inf), math.inf
     a = sn * sn
     eps = co * co
     phi_a = sn ** (4.0 / 3.0)
@@ -183,23 +182,27 @@ def _length_and_slope(theta, c):
 
 
 @numba.njit(cache=True)
-def _newton_bracketed(l, c, lo, hi):
-    """Root of xi(theta) = l in [lo, hi]: Newton steps, bisection when a step leaves the
-    bracket (Numerical Recipes' rtsafe). xi is increasing in theta, xi(lo) < l <= xi(hi)."""
-    # Initial guess: for l - c < 1.2 the short-tether relation l - c ~ phi_A + 0.3 phi_A^{5/2};
-    # above, the saturation asymptote 4 - l ~ 3.45 (1 - i(0))^{1/3} (both good to a few %).
-    d = l - c
-    if d < 1.2:
-        phi0 = d / (1.0 + 0.3 * d ** 1.5)
-        x = math.asin(math.sqrt(min(phi0 ** 1.5, 1.0)))
-    else:
-        x = math.acos(min(1.0, max(1e-9, ((4.0 - min(d, 4.0)) / 3.45) ** 3)))
+def _sincos(x, upper):
+    """(sin theta, cos theta) for the root variable x: theta = x, or psi = pi/2 - theta = x
+    in the upper half (then cos theta = sin psi keeps its relative precision as i(0) -> 1)."""
+    if upper:
+        return math.cos(x), math.sin(x)
+    return math.sin(x), math.cos(x)
+
+
+@numba.njit(cache=True)
+def _newton_bracketed(l, c, lo, hi, x, upper):
+    """Root of xi = l for x in [lo, hi]: Newton steps, bisection when a step leaves the
+    bracket (Numerical Recipes' rtsafe). x = theta (upper False, xi increasing in x) or
+    x = pi/2 - theta (upper True, xi decreasing in x); xi - l changes sign on [lo, hi]."""
     if not (lo < x < hi):
         x = 0.5 * (lo + hi)
     f_tol = 8.0 * 2.220446049250313e-16 * l
+    sign = -1.0 if upper else 1.0
     for _ in range(_MAX_ROOT_ITER):
-        f, df = _length_and_slope(x, c)
-        f -= l
+        sn, co = _sincos(x, upper)
+        f, df = _length_and_slope(sn, co, c)
+        f = sign * (f - l)           # increasing in x in both cases
         if abs(f) <= f_tol:
             return x
         if f < 0.0:
@@ -246,28 +249,51 @@ def _positive_part(sin_t, cos_t, t_end):
     return g_sum, m_sum
 
 
-# Cases returned by _solve_theta
+# Cases returned by _solve
 _NO_CURRENT = 0
 _SHORT = 1
 _GENERAL = 2
 _SATURATED = 3
 
+#: Cathode bias |phi_C| below which the ideal-cathode solution is used: the outputs differ by
+#: O(|phi_C|) relative, and 1 - i(0) ~ |phi_C| / l stays far above double underflow.
+PHI_C_NEGLIGIBLE = 1e-100
+
 
 @numba.njit(cache=True)
-def _solve_theta(l, c):
-    """Classify and solve xi(phi_A) = l. Returns (case, theta)."""
+def _solve(l, c):
+    """Classify and solve xi(phi_A) = l. Returns (case, sin theta, cos theta)."""
     if not (l > c):
-        return _NO_CURRENT, 0.0
+        return _NO_CURRENT, 0.0, 1.0
     if c == 0.0 and l < L_SHORT_LIMIT:
-        return _SHORT, 0.0
+        return _SHORT, 0.0, 1.0
     if c == 0.0 and l >= L_SATURATED:
-        return _SATURATED, 0.5 * math.pi
-    # Bracket: phi_A <= l - c (since l >= phi_A - phi_C) and, with c > 0, l >= c / cos(theta).
-    th_hi = math.asin(math.sqrt(min(1.0, (l - c) ** 1.5)))
+        return _SATURATED, 1.0, 0.0
+    quarter = 0.25 * math.pi
+    r2 = math.sqrt(0.5)
+    f_mid, _ = _length_and_slope(r2, r2, c)   # xi at theta = pi/4, i(0) = 1 - 1/sqrt(2)
+    # Bounds: phi_A <= l - c (since l >= phi_A - phi_C) and, with c > 0, l >= c / cos(theta).
+    p15 = min(1.0, (l - c) ** 1.5)
+    d = l - c
+    if f_mid >= l:
+        # lower half, x = theta in (0, min(pi/4, theta_max)]; guess from the short-tether
+        # relation l - c ~ phi_A + 0.3 phi_A^{5/2}
+        hi = min(quarter, math.asin(math.sqrt(p15)))
+        phi0 = d / (1.0 + 0.3 * d ** 1.5)
+        x0 = math.asin(math.sqrt(min(phi0 ** 1.5, 1.0)))
+        th = _newton_bracketed(l, c, 0.0, hi, x0, False)
+        return _GENERAL, math.sin(th), math.cos(th)
+    # upper half, x = psi = pi/2 - theta in [psi_min, pi/4); guess from the saturation
+    # asymptote 4 - l ~ 3.45 (1 - i(0))^{1/3}, or cos(theta) ~ c / (l - 4) beyond l = 4
+    lo = math.acos(math.sqrt(p15))
     if c > 0.0:
-        th_hi = min(th_hi, math.acos(min(1.0, c / l)))
-    # xi(th_hi) >= l by the two bounds above (and xi(pi/2) = 4 - 1.3e-5 > L_SATURATED).
-    return _GENERAL, _newton_bracketed(l, c, 0.0, th_hi)
+        lo = max(lo, math.asin(min(1.0, c / l)))
+    q0 = ((4.0 - min(d, 4.0)) / 3.45) ** 3
+    if c > 0.0 and l > 4.0:
+        q0 = max(q0, c / (l - 4.0 + 3.45 * q0 ** (1.0 / 3.0)))
+    x0 = math.asin(min(q0, r2))
+    psi = _newton_bracketed(l, c, lo, quarter, x0, True)
+    return _GENERAL, math.cos(psi), math.sin(psi)
 
 
 @numba.njit(cache=True)
@@ -287,8 +313,8 @@ def solve_nondimensional(l, phi_c):
         i(0), (1/l) int_0^l i dxi, C_ED / L and phi(l). With no current (l <= -phi_c, or
         l <= 0) the first three are 0 and phi_a = phi_c + l.
     """
-    c = -phi_c if phi_c < 0.0 else 0.0
-    case, theta = _solve_theta(l, c)
+    c = -phi_c if phi_c < -PHI_C_NEGLIGIBLE else 0.0
+    case, s, co = _solve(l, c)
     if case == _NO_CURRENT:
         return 0.0, 0.0, 0.0, l - c
     if case == _SHORT:
@@ -298,15 +324,13 @@ def solve_nondimensional(l, phi_c):
         gamma = l - 1.0
         moment = 0.5 * gamma * gamma + 0.3
         return 1.0, gamma / l, moment / (l * gamma), 1.0
-    s = math.sin(theta)
-    co = math.cos(theta)
     g_pos, m_pos = _positive_part(s, co, 1.0)
-    half = math.sin(0.5 * theta)
-    g0 = 2.0 * half * half / co            # 1/S - 1 on the negative-bias segment
+    # i(0) = 1 - cos(theta), written s^2 / (1 + cos) to keep precision as l -> 0
+    i0 = s * s / (1.0 + co)
+    g0 = i0 / co                           # 1/S - 1 on the negative-bias segment
     gamma = g_pos + c * g0
     moment_g = m_pos - 0.5 * c * c * g0
     moment = 0.5 * gamma * gamma + c * gamma + moment_g
-    i0 = 2.0 * half * half                 # 1 - cos(theta)
     return i0, gamma / l, moment / (l * gamma), s ** (4.0 / 3.0)
 
 
@@ -377,9 +401,7 @@ def short_tether_current(xi, l):
 
 
 @numba.njit(cache=True)
-def _profile_positive(theta, t_nodes):
-    s = math.sin(theta)
-    co = math.cos(theta)
+def _profile_positive(s, co, t_nodes):
     n = t_nodes.shape[0]
     xi_inc = np.empty(n)
     cur = np.empty(n)
@@ -415,11 +437,11 @@ def current_profile(l, phi_c=0.0, n_points=201):
     (xi, i, phi) : tuple of numpy arrays, xi increasing from 0 to l.
     """
     l = float(l)
-    c = max(0.0, -float(phi_c))
+    c = -float(phi_c) if phi_c < -PHI_C_NEGLIGIBLE else 0.0
     if not (l > 0.0) or n_points < 2:
         raise ValueError(f"current_profile needs l > 0 and n_points >= 2 (got l={l}, "
                          f"n_points={n_points})")
-    case, theta = _solve_theta(l, c)
+    case, sn, co = _solve(l, c)
     if case == _NO_CURRENT:
         xi = np.linspace(0.0, l, n_points)
         return xi, np.zeros_like(xi), -c + xi
@@ -433,10 +455,9 @@ def current_profile(l, phi_c=0.0, n_points=201):
         return xi, 1.0 - phi ** 0.75, phi
     # phi = phi_A t^4 with phi uniform in [0, phi_A]
     t = np.linspace(0.0, 1.0, n_points) ** 0.25
-    xi_inc, cur, phi = _profile_positive(theta, t)
-    co = math.cos(theta)
+    xi_inc, cur, phi = _profile_positive(sn, co, t)
     xi_c = c / co                      # length of the negative-bias segment
-    i0 = 1.0 - co
+    i0 = sn * sn / (1.0 + co)
     if c > 0.0:
         xi = np.concatenate(([0.0], xi_c + xi_inc))
         cur = np.concatenate(([i0], cur))
