@@ -704,9 +704,9 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
                                       m["current_a"]))
         if closed != plant.switch_closed:
             plant.set_switch(closed)
-        tr = plant.truth() if k % dec_every == 0 else None
         e_m, n_e, i_c, i_m, _ = plant._el
-        alt = float(np.linalg.norm(plant.y[0:3]) - C.R_EARTH_M)
+        y = plant.y
+        alt = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2]) - C.R_EARTH_M
         acc[1] += alt
         acc[7] += i_c
         acc[8] += i_m
@@ -714,13 +714,16 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
         acc[9] += 1.0 if e_m <= 0 else 0.0
         if alt <= alt_end_m and acc[19] == 0.0:
             acc[19] = plant.t_s
-        a_, b_, ad_, bd_ = plant.angles()
-        acc[10] = max(acc[10], abs(a_))
-        acc[11] = max(acc[11], abs(b_))
-        acc[14] = max(acc[14], v_tilde(a_, b_, ad_, bd_, mean_motion_rad_s(plant.y[0:3])))
-        if tr is not None:
-            rows.append([tr["t_s"], tr["alt_m"], a_, b_, ad_, bd_, tr["v_tilde"], i_c, i_m,
-                         e_m, n_e, 1.0 if plant.switch_closed else 0.0])
+        if k % dec_every == 0:
+            # libration statistics from the decimated samples only (the Python loop's cost;
+            # a 60 s sample of a ~3000 s libration misses a peak by < 0.2 %)
+            a_, b_, ad_, bd_ = plant.angles()
+            vt = v_tilde(a_, b_, ad_, bd_, mean_motion_rad_s(y[0:3]))
+            acc[10] = max(acc[10], abs(a_))
+            acc[11] = max(acc[11], abs(b_))
+            acc[14] = max(acc[14], vt)
+            rows.append([plant.t_s, alt, a_, b_, ad_, bd_, vt, i_c, i_m, e_m, n_e,
+                         1.0 if plant.switch_closed else 0.0])
         plant.step(1.0)
         k += 1
         acc[12] = k
