@@ -22,10 +22,11 @@ Each run (paper: 300 runs x 1000 s):
   :func:`firmware_sim.ekf.update`) driven exactly as :class:`firmware_sim.cycle.FlightSoftware`
   drives it (tested sample by sample in test_montecarlo.py), from x0 = 0, (P0-)^-1 = 1e-8 I.
 
-Statistics: estimation errors e_k = x_hat_k - x_k (the updated estimate at sample k against the
-truth at t_k), pooled over all runs and over the samples t_k >= ``skip_s`` (default 100 s,
-after the self-initialisation transient); ``mean_error`` and ``sigma_error`` are the pooled
-mean and standard deviation.  Runs are independent: run i uses
+Statistics (:func:`statistics`): estimation errors e_k = x_hat_k - x_k (the updated estimate at
+sample k against the truth at t_k; angle errors wrapped to +-180 deg), pooled over runs; the
+headline pool takes each run from max(``skip_s``, its own convergence time), a second pool
+(``all_after_skip``) every run from ``skip_s`` (default 100 s); ``mean_error`` and
+``sigma_error`` are the pooled mean and standard deviation.  Runs are independent: run i uses
 ``numpy.random.SeedSequence(seed).spawn(runs)[i]``, so results do not depend on how runs are
 split into chunks (locally or on a Dask cluster).
 """
@@ -275,8 +276,18 @@ def _chunk_task(cfg_dict: dict, run_indices: list[int]) -> dict:
     return {k: out[k] for k in ("run_index", "truth", "est", "nis")}
 
 
+def angle_errors(truth: np.ndarray, est: np.ndarray) -> np.ndarray:
+    """x_hat - x with the angle errors wrapped to (-pi, pi]: alpha and alpha + 2 pi are the
+    same tether direction (an estimate that spun round during its transient is not 360 deg
+    wrong)."""
+    err = est - truth
+    err[..., :2] = (err[..., :2] + math.pi) % (2 * math.pi) - math.pi
+    return err
+
+
 def convergence_time_s(err: np.ndarray) -> np.ndarray:
-    """Per run: first sample time after which all errors stay within the converged band."""
+    """Per run: first sample time after which all errors stay within the converged band
+    (NaN if the run never settles)."""
     ok = ((np.abs(err[..., 0]) < CONV_ANGLE_RAD) & (np.abs(err[..., 1]) < CONV_ANGLE_RAD)
           & (np.abs(err[..., 2]) < CONV_RATE_RAD_S) & (np.abs(err[..., 3]) < CONV_RATE_RAD_S))
     n = ok.shape[1]
@@ -290,29 +301,49 @@ def convergence_time_s(err: np.ndarray) -> np.ndarray:
     return out
 
 
-def statistics(truth: np.ndarray, est: np.ndarray, nis: np.ndarray, skip_s: float) -> dict:
-    """Pooled error statistics over runs and samples t >= skip_s (deg, deg/s)."""
-    err = est - truth
-    k0 = int(math.ceil(skip_s))
-    pooled = err[:, k0:, :].reshape(-1, 4)
+def _pool_stats(pooled_rad: np.ndarray) -> dict:
     out = {}
     for j, name in enumerate(STATES):
-        e = np.degrees(pooled[:, j])
+        e = np.degrees(pooled_rad[:, j])
+        if e.size == 0:
+            out[name] = {"mean_error": None, "sigma_error": None, "rms_error": None,
+                         "max_abs_error": None}
+            continue
         out[name] = {"mean_error": float(e.mean()), "sigma_error": float(e.std()),
                      "rms_error": float(np.sqrt(np.mean(e * e))),
                      "max_abs_error": float(np.abs(e).max())}
+    return out
+
+
+def statistics(truth: np.ndarray, est: np.ndarray, nis: np.ndarray, skip_s: float) -> dict:
+    """Error statistics (deg, deg/s), two pools:
+
+    - ``converged`` (the headline, comparable with Table 1): of each run, the samples with
+      t >= max(skip_s, that run's convergence time); runs that never settle are left out and
+      counted in ``convergence.unconverged_runs``;
+    - ``all_after_skip``: every run, every sample with t >= skip_s (transients included).
+    """
+    err = angle_errors(truth, est)
+    k0 = int(math.ceil(skip_s))
     conv = convergence_time_s(err)
+    parts = [err[i, max(k0, int(conv[i])):, :] for i in range(err.shape[0])
+             if np.isfinite(conv[i])]
+    pooled_conv = np.concatenate(parts) if parts else np.zeros((0, 4))
+    out = {"converged": _pool_stats(pooled_conv),
+           "all_after_skip": _pool_stats(err[:, k0:, :].reshape(-1, 4))}
     finite = conv[np.isfinite(conv)]
     out["convergence_s"] = {
         "median": float(np.median(finite)) if finite.size else None,
         "p95": float(np.percentile(finite, 95)) if finite.size else None,
         "max": float(finite.max()) if finite.size else None,
+        "runs_converged_by_skip": int(np.sum(conv <= skip_s)),
         "unconverged_runs": int(np.sum(~np.isfinite(conv))),
         "criterion": "errors stay < 0.3 deg and < 0.01 deg/s from then on",
     }
-    nis_late = nis[:, k0:]
-    out["nis_mean"] = float(np.nanmean(nis_late))
-    out["samples_per_state"] = int(pooled.shape[0])
+    out["nis_mean"] = float(np.nanmean(nis[:, k0:]))
+    out["nis_median"] = float(np.nanmedian(nis[:, k0:]))
+    out["samples_converged"] = int(pooled_conv.shape[0])
+    out["samples_all_after_skip"] = int(err[:, k0:, :].shape[0] * err[:, k0:, :].shape[1])
     return out
 
 
@@ -330,14 +361,21 @@ def run_campaign(cfg: MonteCarloConfig, scheduler: str | None = None, workers: i
         truth, est, nis, where = _on_dask(cfg, runs, scheduler, workers, chunk_runs, log)
     wall = time.perf_counter() - t0
     stats = statistics(truth, est, nis, cfg.skip_s)
-    conv = stats.pop("convergence_s")
+    conv = stats["convergence_s"]
     result = {"runs": cfg.runs, "duration_s": cfg.duration_s, "seed": cfg.seed,
-              **{k: stats[k] for k in STATES},
+              **stats["converged"],
               "convergence_s": conv["p95"], "convergence": conv,
-              "nis_mean": stats["nis_mean"], "wall_s": wall, "executed": where,
-              "statistics": (f"errors x_hat - x at every 1 Hz sample with t >= {cfg.skip_s:g} s, "
-                             f"pooled over all runs ({stats['samples_per_state']} samples per "
-                             "state); mean and 1-sigma of the pool"),
+              "all_after_skip": stats["all_after_skip"],
+              "nis_mean": stats["nis_mean"], "nis_median": stats["nis_median"],
+              "wall_s": wall, "executed": where,
+              "statistics": (
+                  "alpha/beta/alpha_rate/beta_rate: errors x_hat - x (angles wrapped to "
+                  "+-180 deg) of the updated estimate at each 1 Hz sample, pooled over the runs, "
+                  f"from t = max({cfg.skip_s:g} s, the run's own convergence time) "
+                  f"({stats['samples_converged']} samples per state; runs that never converge "
+                  "are excluded and counted); mean and 1-sigma of the pool. all_after_skip: "
+                  f"every run from t = {cfg.skip_s:g} s ({stats['samples_all_after_skip']} "
+                  "samples). convergence_s: 95th percentile of the per-run convergence time."),
               "paper_table1": PAPER_TABLE1,
               "config": {**{k: v for k, v in asdict(cfg).items() if k != "fsw"},
                          "fsw_step_s": cfg.fsw.step_s, "fsw_q": cfg.fsw.q,
@@ -391,8 +429,11 @@ def compare_table(result: dict) -> str:
     for name in STATES:
         unit = "deg" if "rate" not in name else "deg/s"
         r, p = result[name], PAPER_TABLE1[name]
-        lines.append(f"{name:11s} {r['mean_error']:11.2e} {p['mean_error']:10.2e} "
-                     f"{r['sigma_error']:11.2e} {p['sigma_error']:10.2e}  {unit}")
+
+        def fmt(v):
+            return f"{v:11.2e}" if v is not None else f"{'-':>11s}"
+        lines.append(f"{name:11s} {fmt(r['mean_error'])} {p['mean_error']:10.2e} "
+                     f"{fmt(r['sigma_error'])} {p['sigma_error']:10.2e}  {unit}")
     return "\n".join(lines)
 
 

@@ -115,8 +115,12 @@ def run(args) -> int:
             c = result["convergence"]
             print(f"runs {result['runs']}, wall {result['wall_s']:.1f} s ({result['executed']}); "
                   f"convergence (errors < 0.3 deg, 0.01 deg/s for good): median {c['median']} s, "
-                  f"p95 {c['p95']} s, max {c['max']} s, unconverged {c['unconverged_runs']}; "
-                  f"mean NIS {result['nis_mean']:.2f} (3 if consistent)")
+                  f"p95 {c['p95']} s, max {c['max']} s, by --skip {c['runs_converged_by_skip']}, "
+                  f"never {c['unconverged_runs']}; NIS mean {result['nis_mean']:.2f}, median "
+                  f"{result['nis_median']:.2f} (3 and 2.37 if consistent)")
+            a = result["all_after_skip"]
+            print("all runs from --skip: 1-sigma " + ", ".join(
+                f"{k} {a[k]['sigma_error']:.2e}" for k in mc.STATES))
             print(result["statistics"])
         for f in result.get("plots", []):
             print(f"wrote {f}")
