@@ -109,7 +109,9 @@ def run(args) -> int:
     try:
         loop.run()
     finally:
-        loop_wall = time.monotonic() - t_loop
+        # The loop's own wall time: the start-up handshake (waiting for edt-fsw) excluded.
+        sync = loop.sync_wall_s if loop.sync_wall_s == loop.sync_wall_s else 0.0
+        loop_wall = time.monotonic() - t_loop - sync
         try:
             bus.shutdown()
         except Exception:  # noqa: BLE001
