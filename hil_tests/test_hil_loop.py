@@ -24,7 +24,10 @@ ROOT = Path(__file__).resolve().parents[1]
 IN_VM = os.environ.get("EDT_IN_VM") == "1"
 # Process start-up (imports, numba cache load, the handshake) is ~5 s on the host and several
 # times that inside the TCG micro-VM; every run below gets this much on top of its own budget.
-STARTUP_BUDGET_S = 240.0 if IN_VM else 90.0
+STARTUP_BUDGET_S = 600.0 if IN_VM else 90.0
+# In the VM numba compiles the plant and EKF kernels afresh (NUMBA_CACHE_DIR is per run), so
+# the plant's wait for edt-fsw's first answer gets the same allowance.
+CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_BUDGET_S:g}")
 
 pytestmark = pytest.mark.bus
 
@@ -53,8 +56,8 @@ def run_loop(tmp_path, bus_config, scenario: Path, *extra, timeout_s: float):
         cmd.remove("off")
         cmd.remove("--rerun")
     t0 = time.monotonic()
-    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT,
-                         timeout=timeout_s + STARTUP_BUDGET_S)
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=CHILD_ENV,
+                         timeout=timeout_s + 2 * STARTUP_BUDGET_S)
     wall = time.monotonic() - t0
     lines = [ln for ln in res.stdout.splitlines() if ln.strip()]
     assert len(lines) == 1, f"--json must print exactly one line; got:\n{res.stdout}\n" \
@@ -240,7 +243,7 @@ def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
     """edt-fsw exits at start (bad configuration): the run reports it with the exit code and
     its last stderr lines, stops the plant and still prints a summary — within a bound."""
     sc = write_scenario(tmp_path, '[run]\nduration_s = 600\n')
-    env_bad = dict(os.environ, EDT_FSW_MODE="bogus")
+    env_bad = dict(CHILD_ENV, EDT_FSW_MODE="bogus")
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(sc), "--out", str(out),
            "--json", "--rerun", "off", *bus_flags(bus_config)]
@@ -262,7 +265,7 @@ def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config):
     cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(sc), "--out", str(out),
            "--json", "--rerun", "off", *bus_flags(bus_config)]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         cwd=ROOT)
+                         cwd=ROOT, env=CHILD_ENV)
     deadline = time.monotonic() + STARTUP_BUDGET_S
     stderr_path = out / "plant.stderr"
     while time.monotonic() < deadline:  # wait until the loop runs (the handshake is done)

@@ -120,6 +120,7 @@ ENV_VARS: dict[str, tuple[str, str]] = {
     "EDT_DURATION_S": ("run", "duration_s"),
     "EDT_CONTROL_MODE": ("control", "mode"),
     "EDT_SEED": ("sensors", "seed"),
+    "EDT_STARTUP_TIMEOUT_S": ("run", "startup_timeout_s"),
 }
 
 
