@@ -105,6 +105,16 @@ def run(args) -> int:
         print(json.dumps(summary))
     else:
         print(_human(summary))
+    if summary.get("rerun") and summary["rerun"].get("url"):
+        # serve: keep the recording available to the remote operator after the run.
+        import time
+        print(f"edt-bench run: still serving the recording at {summary['rerun']['url']}; "
+              f"Ctrl-C to stop", file=sys.stderr, flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
     if summary.get("interrupted"):
         return 130
     return 0 if summary.get("ok") else 1

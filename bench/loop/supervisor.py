@@ -220,6 +220,7 @@ class Supervisor:
         self.log(f"edt-bench run: run folder {self.out}")
         view = rerun_view.SupervisorView(self.rerun_mode, self.recording_id, self.out,
                                          log=self.log)
+        self.view = view  # serve mode: the gRPC/web server lives as long as this object
         rerun_child = view.child_modes()
         if view.mode.partition(":")[0] in ("spawn", "serve"):
             view.start()  # the children connect to it: it must be up first
