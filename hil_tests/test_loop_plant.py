@@ -55,7 +55,8 @@ class FakeFsw(threading.Thread):
     def __init__(self, bus_kwargs, closed=lambda k: k % 2 == 0, stop_at=None, delay_s=0.0,
                  start_delay_s=0.0):
         super().__init__(daemon=True)
-        self.bus = can.Bus(**bus_kwargs)
+        self.bus_kwargs = bus_kwargs
+        self.bus = None if start_delay_s else can.Bus(**bus_kwargs)
         self.codec = Codec()
         self.rx = Receiver(self.codec)
         self.closed, self.stop_at, self.delay_s = closed, stop_at, delay_s
@@ -66,6 +67,8 @@ class FakeFsw(threading.Thread):
 
     def run(self):
         time.sleep(self.start_delay_s)
+        if self.bus is None:  # a late FSW hears nothing sent before it joined the bus
+            self.bus = can.Bus(**self.bus_kwargs)
         while not self.halt.is_set():
             msg = self.bus.recv(timeout=0.05)
             if msg is None:
@@ -96,7 +99,8 @@ class FakeFsw(threading.Thread):
     def close(self):
         self.halt.set()
         self.join(timeout=2)
-        self.bus.shutdown()
+        if self.bus is not None:
+            self.bus.shutdown()
 
 
 @pytest.fixture
@@ -228,8 +232,9 @@ def test_handshake_waits_for_late_fsw_and_times_out_without(vbus):
     finally:
         fsw.close()
         bus.shutdown()
-    assert loop.steps_done == 3 and loop.sent["SIM_TIME"] >= 5  # step 0 repeated ~every 0.5 s
-    assert 1.0 <= loop.sync_wall_s < 3.0
+    # FSW listening from 1.2 s: step 0 sent at 0, 0.5, 1.5 (back-off 0.5, 1 s), answered at 1.5
+    assert loop.steps_done == 3 and loop.sent["SIM_TIME"] == 3 + 2
+    assert 1.4 <= loop.sync_wall_s < 3.0
     loop, plant, bus = make_loop(vbus, duration_s=3, speed=None, startup_timeout_s=1.0)
     try:
         loop.run()

@@ -19,8 +19,9 @@ FSW costs little wall time while the switch watchdog counts simulation steps. **
 command is applied at the simulation time that corresponds to its arrival (the plant is
 integrated up to that instant first), so "the moment it arrives" holds in simulation time too.
 
-Before step 0 the plant repeats the step-0 frames every 0.5 s until ``edt-fsw`` answers
-(start-up handshake, bounded by ``startup_timeout_s``); the pacer's origin is that answer.
+Before step 0 the plant repeats the step-0 frames (after 0.5, 1, 2, then every 4 s) until
+``edt-fsw`` answers (start-up handshake, bounded by ``startup_timeout_s``); the pacer's origin
+is that answer.
 
 Per cycle it records emit time, command receive and apply times (``time.monotonic_ns``, the
 same clock in every process of the host), end-to-end latency (``TAM_SC`` emitted -> command
@@ -306,11 +307,15 @@ class PlantLoop:
         t_start = self.clock_ns()
         limit = t_start + int(self.s.startup_timeout_s * 1e9)
         tries = 0
+        repeat_s = SYNC_REPEAT_S
         while not self.stop_requested:
             tries += 1
             emit_ns = self._emit(0)
             self.rows.set("emit_ns", 0, emit_ns, int)
-            nxt = min(self.clock_ns() + int(SYNC_REPEAT_S * 1e9), limit)
+            # Back off (0.5, 1, 2, 4 s): an FSW that is up but still compiling its first cycle
+            # would otherwise run one cycle per repeat of step 0.
+            nxt = min(self.clock_ns() + int(repeat_s * 1e9), limit)
+            repeat_s = min(2 * repeat_s, 4.0)
             if self._recv_until(nxt, lambda: self.cmd_seen_step >= 0, 0):
                 self.sync_wall_s = (self.clock_ns() - t_start) / 1e9
                 if tries > 1:
