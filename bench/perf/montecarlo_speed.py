@@ -57,7 +57,7 @@ def main(argv=None) -> int:
 
     cfg = mc.MonteCarloConfig(runs=args.runs, duration_s=args.duration)
     t0 = time.perf_counter()
-    mc.run_campaign(mc.MonteCarloConfig(runs=2, duration_s=5.0))
+    mc.run_campaign(mc.MonteCarloConfig(runs=2, duration_s=5.0, skip_s=1.0))
     warm_s = time.perf_counter() - t0
     res = mc.run_campaign(cfg)
     wall = res["wall_s"]
