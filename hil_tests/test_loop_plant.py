@@ -195,8 +195,13 @@ def test_paced_command_applied_at_its_arrival_sim_time(vbus):
     # steps 1..11 must each land once inside their step (step 0's is the handshake, at t = 0).
     inside = [t for kind, t, c in plant.calls if kind == "switch" and t % 1.0 > 1e-9]
     assert [int(t) for t in inside] == list(range(1, 12)), inside
-    frac = [t % 1.0 for t in inside]
-    assert all(0.19 <= f <= 0.6 for f in frac), frac
+    frac = np.array([t % 1.0 for t in inside])
+    # ... at the simulation time of their arrival: (receive time - deadline_k) x speed. The
+    # plant reads the clock again after decoding, so allow 5 ms wall = 0.05 s sim.
+    expect = np.array([(a["cmd_rx_ns"][k] - loop.pacer.deadline_ns(k)) * 10 / 1e9
+                       for k in range(1, 12)])
+    assert np.all(np.abs(frac - expect) < 0.05), (frac, expect)
+    assert np.all(frac >= 0.2 - 1e-3)  # never before the FSW's 20 ms reply delay
     total = sum(c[2] for c in plant.calls if c[0] == "step")
     assert total == pytest.approx(12.0)
     # Lateness: the pacer's absolute deadlines; CI budget p99 10 ± 0 ms on a shared host.
