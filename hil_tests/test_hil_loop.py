@@ -137,6 +137,11 @@ def test_lockstep_passive_600s(tmp_path, bus_config):
         assert len(counters[name]) == s["frames"][name]["sent"]
         assert_counters_continuous(counters[name], bits, name)
     assert np.all(truth["cmd_rx_ns"] > 0)  # every step got its command
+    # The plant's receiver took only the FSW's frames (its own, looped back by
+    # udp_multicast, are skipped before the receiver).
+    plant_stats = json.loads((out / "plant_stats.json").read_text())
+    assert not any(plant_stats["receiver"]["accepted"].get(n, 0)
+                   for n in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"))
     if not IN_VM:
         # CI budget: >= 20x real time for the loop itself (600 s sim in <= 30 s of loop wall),
         # on a 2-core host shared with other jobs. bench/perf/loop_latency.py measures the
@@ -237,6 +242,32 @@ def test_watchdog_after_fsw_killed(tmp_path, bus_config):
           for m in can.LogReader(str(out / "bus.log")) if m.arbitration_id == 0x110]
     flags = [int(h["WATCHDOG"]) for h in hk]
     assert flags[-1] == 1 and flags.count(1) == 40 - (k_last + 3)
+
+
+def test_sensor_faults_rejected_and_survived(tmp_path, bus_config):
+    """TAM_TETHER silent for 20 s and 4 TAM_SC frames with a bad CRC: every receiver rejects
+    exactly those under bad_crc, the FSW flags the missing TAM and keeps estimating."""
+    sc = write_scenario(tmp_path, '[faults]\ndrop_tam_tether_at_s = 40.0\n'
+                        'drop_tam_tether_for_s = 20.0\ncorrupt_crc_frame = "TAM_SC"\n'
+                        'corrupt_crc_at_s = 80.0\ncorrupt_crc_count = 4\n'
+                        '[run]\nduration_s = 150\nspeed = "lockstep"\n')
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=300 if IN_VM else 90)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert s["ok"] and s["faults_injected"] == {"dropped": 20, "corrupted": 4}
+    for who in ("edt_fsw", "recorder"):
+        assert s["rejected_by_reason"][who] == {"bad_crc": 4}, s["rejected_by_reason"]
+    assert s["rejected_by_reason"]["plant"] == {}
+    f = s["frames"]
+    assert f["TAM_SC"]["received"] == f["TAM_SC"]["sent"] - 4 and f["TAM_SC"]["rejected"] == 4
+    assert f["TAM_TETHER"]["sent"] == f["TAM_TETHER"]["received"] == f["SIM_TIME"]["sent"] - 20
+    tr = np.load(out / "truth.npz")
+    # FSW_HEALTH.TAM_TET_MISSING: the FSW flags a TAM silent for `silent_cycles` (3) cycles;
+    # it must be set inside the gap and clear again once the frames return.
+    miss = tr["fsw_tam_tet_missing"]
+    assert miss[45:60].all() and not miss[65:].any() and not miss[5:40].any()
+    assert np.all(tr["cmd_rx_ns"] > 0) and s["lockstep_timeouts"] == 0
+    e = s["estimate_error"]
+    assert abs(e["alpha"]["mean"]) < 0.3 and abs(e["beta"]["mean"]) < 0.5, e
 
 
 def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):

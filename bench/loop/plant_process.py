@@ -155,6 +155,8 @@ class PlantLoop:
         self.switch = SwitchUnit(settings.watchdog_s, settings.default_closed)
         self.rows = _Rows(settings.n_steps)
         self.sent = {name: 0 for name in SENT_FRAMES}
+        self.own_ids = frozenset(codec.frame_id(name) for name in SENT_FRAMES)
+        self.own_frames_seen = 0
         self.send_errors = 0
         self.stop_requested = False
         self.steps_done = 0
@@ -227,6 +229,11 @@ class PlantLoop:
 
     def _handle(self, msg, k: int) -> None:
         rx_ns = self.clock_ns()
+        if msg.arbitration_id in self.own_ids:
+            # udp_multicast loops a sender's datagrams back to its own socket (python-can
+            # leaves IP_MULTICAST_LOOP on); the plant's own frames are not its input.
+            self.own_frames_seen += 1
+            return
         frame = self.receiver.feed(msg)
         if frame is None:
             return
@@ -448,6 +455,7 @@ class PlantLoop:
             "speed": "lockstep" if self.s.speed is None else self.s.speed,
             "sent": dict(self.sent),
             "send_errors": self.send_errors,
+            "own_frames_looped_back": self.own_frames_seen,
             "receiver": _jsonable(rx),
             "deadline_misses": self.deadline_misses,
             "overruns": self.pacer.overruns if self.pacer else 0,
