@@ -63,6 +63,9 @@ def add_arguments(parser) -> None:
     run.add_argument("--fsw-step-s", type=float, default=0.1, metavar="S",
                      help="with --control active: the EKF's RK4 propagation step, s (default "
                      "0.1; the paper's 0.005 s is 200 substeps per 1 s cycle)")
+    run.add_argument("--v-tilde-threshold", type=float, default=0.1, metavar="V",
+                     help="with --control active: open the circuit only when the estimated "
+                     "Vtilde (Eq. 18'') exceeds V and the ED power is positive (default 0.1)")
     run.add_argument("--alt-start-km", type=float, default=650.0, metavar="KM",
                      help="initial circular altitude above R_E (default 650)")
     run.add_argument("--alt-end-km", type=float, default=200.0, metavar="KM",
@@ -120,8 +123,8 @@ def make_active_controller(args):
 
     if not (math.isfinite(args.fsw_step_s) and 0 < args.fsw_step_s <= 1.0):
         raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.fsw_step_s:g})")
-    return FswController(step_s=args.fsw_step_s,
-                         orbit_alt_m=args.alt_start_km * 1e3)
+    return FswController(step_s=args.fsw_step_s, orbit_alt_m=args.alt_start_km * 1e3,
+                         v_tilde_threshold=args.v_tilde_threshold)
 
 
 class _Progress:
