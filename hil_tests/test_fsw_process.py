@@ -207,3 +207,43 @@ def test_node_cycle_on_a_virtual_bus():
     assert got["EDT_SWITCH_CMD"]["REASON"] == 4           # no update yet: WATCHDOG
     assert node.status_rejects == 1                        # the SATURATED tether TAM
     assert node.fsw.updates == 0 and node.fsw._i_m_a == pytest.approx(0.08 * 0.6)
+
+
+class _DeadBus:
+    """A bus whose receive always fails (cable pulled, interface down)."""
+
+    channel_info = "dead"
+
+    def __init__(self):
+        self.sent = 0
+
+    def recv(self, timeout=None):
+        raise can.CanOperationError("interface down")
+
+    def send(self, msg):
+        raise can.CanOperationError("interface down")
+
+    def shutdown(self):
+        pass
+
+
+def test_dead_bus_exits_3_with_a_message(monkeypatch, tmp_path, capsys):
+    import protocols.bus
+    from firmware_sim import process
+    monkeypatch.setattr(protocols.bus, "open_bus", lambda args: (_DeadBus(), "bus: fake"))
+    rc = process.main(["-i", "virtual", "--max-bus-errors", "3",
+                       "--stats-file", str(tmp_path / "s.json")])
+    err = capsys.readouterr().err
+    assert rc == 3
+    assert "error: the CAN bus failed 3 times in a row" in err
+    assert json.loads((tmp_path / "s.json").read_text())["final"] is True
+
+
+def test_send_errors_are_counted_not_fatal():
+    from firmware_sim.cycle import FlightSoftware
+    from firmware_sim.process import FswNode
+    codec = Codec()
+    node = FswNode(FlightSoftware(), codec, _DeadBus())
+    node.on_frame(Receiver(codec).feed(codec.encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)),
+                  time.perf_counter_ns())
+    assert node.cycles == 1 and node.send_errors == 4
