@@ -126,7 +126,9 @@ class FswNode:
         self.cycles = 0
         self.send_errors = 0
         self.status_rejects = 0
+        self.duplicates = 0
         self._pending: dict[str, object] = {}
+        self._last: tuple | None = None      # (t_s, step, CycleResult) of the last cycle
 
     def on_frame(self, frame, t_recv_ns: int) -> bool:
         """Take one decoded frame; returns True when it completed a cycle."""
@@ -154,7 +156,14 @@ class FswNode:
 
     def _run_cycle(self, t_s: float, step: int, t_recv_ns: int) -> None:
         p = self._pending
-        r = self.fsw.cycle(t_s, p.get("TAM_SC"), p.get("TAM_TETHER"), p.get("EDT_HK"))
+        if self._last is not None and self._last[0] == t_s and self._last[1] == step:
+            # the same SIM_TIME again (the plant's start-up handshake re-sends step 0): answer
+            # it again, but do not feed the same sample to the filter twice
+            r = self._last[2]
+            self.duplicates += 1
+        else:
+            r = self.fsw.cycle(t_s, p.get("TAM_SC"), p.get("TAM_TETHER"), p.get("EDT_HK"))
+            self._last = (t_s, step, r)
         self._pending = {}
         t_done = self.clock_ns()
         self._send("EDT_SWITCH_CMD", SWITCH_CMD=int(r.switch_closed), REASON=int(r.reason),
@@ -180,6 +189,7 @@ class FswNode:
     def report(self, receiver=None) -> dict:
         rep = {"cycles": self.cycles, "latency": self.stats.summary(),
                "send_errors": self.send_errors, "status_rejects": self.status_rejects,
+               "duplicate_sim_time": self.duplicates,
                "filter_resets": self.fsw.resets, "time_faults": self.fsw.time_faults}
         if receiver is not None:
             rep["receiver"] = receiver.stats()

@@ -247,3 +247,28 @@ def test_send_errors_are_counted_not_fatal():
     node.on_frame(Receiver(codec).feed(codec.encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)),
                   time.perf_counter_ns())
     assert node.cycles == 1 and node.send_errors == 4
+
+
+def test_repeated_sim_time_is_answered_without_a_second_update():
+    """The plant re-sends SIM_TIME(STEP = 0) until edt-fsw answers: each copy gets an answer,
+    the filter sees the sample once."""
+    from firmware_sim.cycle import FlightSoftware
+    from firmware_sim.process import FswNode
+    chan = f"fsw-dup-{os.getpid()}"
+    a, b = can.Bus(interface="virtual", channel=chan), can.Bus(interface="virtual", channel=chan)
+    codec = Codec()
+    node = FswNode(FlightSoftware(), codec, a)
+    rx = Receiver(codec)
+    for _ in range(3):
+        for m in (codec.encode("TAM_SC", BX=20000, BY=1000, BZ=-20000, STATUS="VALID"),
+                  codec.encode("TAM_TETHER", BX=20000, BY=1000, BZ=-20000, STATUS="VALID"),
+                  codec.encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)):
+            node.on_frame(rx.feed(m), time.perf_counter_ns())
+    cmds = []
+    while (m := b.recv(timeout=0.2)) is not None:
+        if m.arbitration_id == codec.frame_id("EDT_SWITCH_CMD"):
+            cmds.append(m)
+    a.shutdown()
+    b.shutdown()
+    assert len(cmds) == 3 and node.duplicates == 2
+    assert node.fsw.updates == 1 and node.fsw.time_faults == 0
