@@ -210,7 +210,7 @@ def test_reduced_deorbit_end_to_end(env):
     # 650 → 630 km with n_e 10x the paper's (1-2 orbits would be too short for the one-orbit
     # stop rule; this is ~ a third of a day): the pipeline, the stop rule and the summary.
     fast = S.Environment.build(ionosphere="constant", ne_m3=5e12)
-    res = S.run_deorbit(environment=fast, alt_end_m=630e3)
+    res = S.run_deorbit(environment=fast, alt_end_m=630e3, clock=time.perf_counter)
     s = res.summary
     assert s["reached"]
     # stop rule: the one-orbit mean crossed 630 km between the last two block mid-times

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 from datetime import datetime
 from pathlib import Path
 
@@ -230,7 +231,8 @@ def run(args) -> int:
     try:
         result = S.run_deorbit(system, env, init, dt_s=args.dt_s,
                                alt_end_m=args.alt_end_km * 1e3, decimate_s=args.decimate_s,
-                               max_days=args.max_days, progress=bar, controller=controller)
+                               max_days=args.max_days, progress=bar, controller=controller,
+                               clock=time.perf_counter)
     finally:
         bar.close()
     summary = dict(result.summary)

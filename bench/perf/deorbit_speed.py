@@ -117,11 +117,11 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()[0]
 
     # warm-up: loads (or compiles) every kernel; a 650 -> 640 km run
-    S.run_deorbit(environment=env, dt_s=args.dt_s, alt_end_m=640e3)
+    S.run_deorbit(environment=env, dt_s=args.dt_s, alt_end_m=640e3, clock=time.perf_counter)
     walls = []
     res = None
     for _ in range(max(1, args.repeats)):
-        res = S.run_deorbit(environment=env, dt_s=args.dt_s)
+        res = S.run_deorbit(environment=env, dt_s=args.dt_s, clock=time.perf_counter)
         walls.append(res.summary["wall_s"])
     s = res.summary
     steps = s["steps"]

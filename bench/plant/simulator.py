@@ -29,7 +29,6 @@ mid-times of the last two one-orbit blocks). Altitudes in this module are ``|r| 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime
 
@@ -557,9 +556,13 @@ class DeorbitResult:
     series: dict = field(repr=False)
 
 
+def _no_clock():
+    return 0.0
+
+
 def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_m=C.ALT_END_M,
                 decimate_s=60.0, max_days=400.0, progress=None, controller=None,
-                sensors=None, seed=0):
+                sensors=None, seed=0, clock=None):
     """The passive deorbit with libration (not orbit-averaged) until the one-orbit mean
     altitude reaches ``alt_end_m``.
 
@@ -578,7 +581,11 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
     controller : object with ``step(t_s, tam_sc_nt, tam_tet_nt, current_a) -> bool``
         Active control hook: the plant steps at 1 s and each step asks the controller
         whether the circuit is closed, giving it the sensor readings (sensors.py).
+    clock : callable() -> float seconds, or None
+        Injected wall clock (e.g. ``time.perf_counter``) for ``wall_s`` and the speed
+        figures; the plant core reads no clock itself (None: those figures are None).
     """
+    clock = clock if clock is not None else _no_clock
     sysp = SystemParams.from_system(system)
     env = environment if environment is not None else Environment.build()
     init = initial if initial is not None else InitialState()
@@ -590,7 +597,7 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
                          f"altitude {init.alt_m / 1e3:g} km (got {alt_end_m / 1e3:g} km)")
     if controller is not None:
         return _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress,
-                               controller, sensors, seed)
+                               controller, sensors, seed, clock)
     p = sysp.vector()
     kargs = env.kernel_args()
     y = init.vector()
@@ -606,7 +613,7 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
     a_end = C.R_EARTH_M + alt_end_m
     chunk = max(1, int(round(0.25 * 86400.0 / dt_s)))
     n_out = 0
-    wall0 = time.perf_counter()
+    wall0 = clock()
     steps = 0
     while steps < n_max and acc[13] == 0.0:
         n = min(chunk, n_max - steps)
@@ -619,8 +626,8 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
             a_now = C.R_EARTH_M + (acc[5] if acc[5] != 0.0 else init.alt_m)
             frac = (a_start ** 2.5 - a_now ** 2.5) / (a_start ** 2.5 - a_end ** 2.5)
             progress(min(1.0, max(0.0, frac)), {"day": t / 86400.0, "alt_km": acc[5] / 1e3,
-                                                "wall_s": time.perf_counter() - wall0})
-    wall = time.perf_counter() - wall0
+                                                "wall_s": clock() - wall0})
+    wall = clock() - wall0
     series = {k: out[:n_out, i].copy() for i, k in enumerate(OUT_COLS)}
     return DeorbitResult(_summary(sysp, env, init, alt_end_m, t, y, acc, wall, dt_s, steps,
                                   series), series)
@@ -672,7 +679,7 @@ def _summary(sysp, env, init, alt_end_m, t, y, acc, wall, dt_s, steps, series):
         "inclination_end_deg": math.degrees(el1.inc_rad),
         "inclination_drift_deg": math.degrees(el1.inc_rad - el0.inc_rad),
         "dt_s": dt_s, "steps": steps,
-        "wall_s": wall,
+        "wall_s": wall if wall > 0 else None,
         "sim_real_ratio": t / wall if wall > 0 else None,
         "steps_per_s": steps / wall if wall > 0 else None,
         "system": asdict(sysp),
@@ -680,7 +687,7 @@ def _summary(sysp, env, init, alt_end_m, t, y, acc, wall, dt_s, steps, series):
 
 
 def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, controller,
-                    sensors, seed):
+                    sensors, seed, clock):
     """Active-control deorbit: 1 s steps, the controller decides the switch every step.
 
     Python-level loop (the controller is Python); the stop rule is the same one-orbit mean.
@@ -695,7 +702,7 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
     a_start = r0
     a_end = C.R_EARTH_M + alt_end_m
     n_max = int(max_days * 86400.0)
-    wall0 = time.perf_counter()
+    wall0 = clock()
     k = 0
     report_every = 21600
     while k < n_max:
@@ -750,8 +757,8 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
             a_now = C.R_EARTH_M + (acc[5] if acc[5] != 0.0 else init.alt_m)
             frac = (a_start ** 2.5 - a_now ** 2.5) / (a_start ** 2.5 - a_end ** 2.5)
             progress(min(1.0, max(0.0, frac)), {"day": t / 86400.0, "alt_km": acc[5] / 1e3,
-                                                "wall_s": time.perf_counter() - wall0})
-    wall = time.perf_counter() - wall0
+                                                "wall_s": clock() - wall0})
+    wall = clock() - wall0
     arr = np.array(rows) if rows else np.zeros((0, N_OUT))
     series = {name: arr[:, i].copy() for i, name in enumerate(OUT_COLS)}
     return DeorbitResult(_summary(sysp, env, init, alt_end_m, plant.t_s, plant.y, acc, wall,
