@@ -37,3 +37,21 @@ def test_help_teaches(capsys):
         main(["stream-demo", "--help"])
     text = capsys.readouterr().out
     assert "SYNTHETIC" in text and "--rate" in text and "examples:" in text and "vcan0" in text
+
+
+def test_in_flight_matching_survives_a_lag_beyond_the_counter_wrap():
+    from bench.commands.stream_demo import InFlight
+
+    fl = InFlight(["TAM_SC"])
+    for i in range(40):                     # 40 sends, counters 0..15, 0..15, 0..7
+        fl.sent("TAM_SC", i % 16, float(i), (i,))
+    # The decoder, 2.5 wraps behind, sees the first frame (counter 0): it is send 0, not 16/32.
+    assert fl.match("TAM_SC", 0) == (0.0, (0,))
+    # Frames 1 and 2 were lost; counter 3 is send 3.
+    assert fl.match("TAM_SC", 3) == (3.0, (3,))
+    assert fl.match("TAM_SC", 4) == (4.0, (4,))
+    fl.sent("TAM_SC", 8, 40.0, (40,))
+    fl.unsend("TAM_SC")                      # a failed send is not in flight
+    for i in range(5, 40):
+        assert fl.match("TAM_SC", i % 16) == (float(i), (i,))
+    assert fl.match("TAM_SC", 8) == (None, None)

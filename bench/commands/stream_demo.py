@@ -65,6 +65,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
 
 
+class InFlight:
+    """Sent frames not yet seen by the decoder, per frame name, in sending order.
+
+    The bus keeps the order of one ID's frames, so a received frame belongs to the oldest
+    unmatched send with its counter, and the sends before it were lost. This holds however far
+    the decoder lags, even beyond a counter wrap (16 frames), where a lookup by counter alone
+    would pair a frame with a newer send.
+    """
+
+    def __init__(self, names) -> None:
+        self._q: dict[str, deque] = {n: deque() for n in names}
+
+    def sent(self, name: str, counter: int, t_s: float, values) -> None:
+        self._q[name].append((counter, t_s, values))
+
+    def unsend(self, name: str) -> None:
+        """Forget the last send (it failed)."""
+        self._q[name].pop()
+
+    def match(self, name: str, counter: int):
+        """(send time, values) of the received frame, or (None, None) if none matches."""
+        q = self._q[name]
+        while q and q[0][0] != counter:
+            q.popleft()
+        return q.popleft()[1:] if q else (None, None)
+
+
 class _Decoder:
     """The decoding peer process and the threads reading its output."""
 
@@ -155,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     sent = dict.fromkeys(FRAMES, 0)
     received = dict.fromkeys(FRAMES, 0)
     send_errors = 0
-    sent_values: dict[tuple[str, int], tuple[float, tuple]] = {}
+    in_flight = InFlight(FRAMES)
     latencies_ms: list[float] = []
     mismatches = 0
     rejects: list[str] = []
@@ -170,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
             name, ctr = ev["name"], ev["counter"]
             received[name] += 1
             counters_seen[name].append(ctr)
-            t_sent, values = sent_values.get((name, ctr), (None, None))
+            t_sent, values = in_flight.match(name, ctr)
             lat = ""
             if t_sent is not None:
                 latencies_ms.append((ev["t_rx_s"] - t_sent) * 1e3)
@@ -224,11 +251,12 @@ def run(args: argparse.Namespace) -> int:
             for name, b in zip(FRAMES, (sc, tet)):
                 counter = codec.next_counter(name)
                 msg = codec.encode(name, BX=b[0], BY=b[1], BZ=b[2], STATUS="VALID")
-                sent_values[(name, counter)] = (time.time(), b)
                 try:
+                    in_flight.sent(name, counter, time.time(), b)
                     bus.send(msg)
                     sent[name] += 1
                 except Exception as exc:  # noqa: BLE001 - a full buffer must not end the demo
+                    in_flight.unsend(name)
                     send_errors += 1
                     say(f"  send {name} failed: {exc}")
         decoder.close_input()
