@@ -11,8 +11,9 @@ One cycle ``k`` (simulation time ``t_k = k * step_s``):
    ``FSW_STATE_ANG``/``FSW_STATE_RATE``/``FSW_HEALTH`` are stored beside the truth of their step;
 4. the plant is integrated to ``t_{k+1}``.
 
-Time modes: **lock-step** (``speed=None``) waits in step 3 until the command of step ``k`` (and
-its ``FSW_HEALTH``) has arrived, at most ``lockstep_timeout_s`` of wall time; after three
+Time modes: **lock-step** (``speed=None``) waits in step 3 until the command of step ``k`` has
+arrived (its FSW_STATE/FSW_HEALTH frames are picked up during the next step's wait), at most
+``lockstep_timeout_s`` of wall time; after three
 timeouts in a row the wait shrinks to 50 ms until the flight software answers again, so a dead
 FSW costs little wall time while the switch watchdog counts simulation steps. **Paced**
 (``speed=N``): step 2 starts at absolute deadlines (:class:`bench.loop.pacing.Pacer`); a
@@ -387,8 +388,16 @@ class PlantLoop:
                 self._recv_until(nxt, lambda: False, k)
             self.steps_done = k + 1
             self._latency_bookkeeping(k)
+            if self.telemetry is not None and k > 0:
+                # Row k-1 is complete now: its estimate frames arrived before command k.
+                self.telemetry.log_step(self._row_dict(k - 1))
+        if self.steps_done:
+            last = self.steps_done - 1
+            # The last step's estimate frames follow its command: collect them (<= 0.2 s).
+            self._recv_until(self.clock_ns() + int(0.2e9),
+                             lambda: self.health_seen_step >= last, last)
             if self.telemetry is not None:
-                self.telemetry.log_step(self._row_dict(k))
+                self.telemetry.log_step(self._row_dict(last))
         self.t_s = self.steps_done * s.step_s
         self.final_truth = {k: (np.asarray(v).tolist() if np.ndim(v) else float(v))
                             for k, v in self.plant.truth().items()
@@ -402,10 +411,10 @@ class PlantLoop:
             limit = self.clock_ns() + int(wait_s * 1e9)
             got = self._recv_until(limit, lambda: self.cmd_seen_step >= k, k)
             if got:
+                # No wait for FSW_STATE_*/FSW_HEALTH(k): they follow command k on the bus and
+                # arrive while the plant integrates (in-order delivery on one bus), so they are
+                # stored in row k during the next step's receive (pipelined with the FSW).
                 self.consecutive_timeouts = 0
-                # The estimate of step k follows its command: wait briefly for FSW_HEALTH(k).
-                grace = min(self.clock_ns() + int(0.2e9), limit + int(0.2e9))
-                self._recv_until(grace, lambda: self.health_seen_step >= k, k)
             else:
                 self.lockstep_timeouts += 1
                 self.consecutive_timeouts += 1
