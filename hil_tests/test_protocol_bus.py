@@ -95,3 +95,13 @@ def test_open_virtual_bus_round_trip():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_listen_reports_an_unopenable_bus_and_exits_2():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "protocols.listen", "-i", "socketcan", "-c",
+                          "vcan-missing"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.startswith("error: socketcan interface 'vcan-missing' does not exist")
