@@ -196,6 +196,15 @@ class FswNode:
         return rep
 
 
+def warm_up(cfg: FSWConfig) -> None:
+    """Load (or compile) the numba kernels before the first SIM_TIME: the first call of each
+    compiled function costs ~1-3 s (cache load), which must not land on a control cycle."""
+    scratch = FlightSoftware(cfg)
+    b = (20000.0, 1000.0, -20000.0)
+    scratch.cycle(0.0, b, b, 0.05)
+    scratch.cycle(1.0, b, b, 0.05)
+
+
 def _start_telemetry(args):
     if not args.rerun or args.rerun == "off":
         return None
@@ -226,6 +235,7 @@ def _main(args) -> int:
     from protocols.receiver import Receiver
 
     cfg = resolve_config(args)
+    warm_up(cfg)
     fsw = FlightSoftware(cfg)
     codec = Codec()
     receiver = Receiver(codec)
