@@ -12,7 +12,7 @@
 #   EDT_TEST_CHANNEL       vcan interface name (default vcan0)
 #   EDT_VCAN_KERNEL_DIR    an unpacked kernel (boot/vmlinuz-*, lib/modules/*) instead of Debian's
 #   EDT_VCAN_CACHE         cache folder (default .cache/vcan-vm)
-#   EDT_VCAN_VM_TIMEOUT    seconds before the VM is killed (default 900)
+#   EDT_VCAN_VM_TIMEOUT    seconds before the VM is killed (default 1500)
 #   EDT_VCAN_VM_CPUS / EDT_VCAN_VM_MEMORY   guest size (default 2 / 2G)
 set -uo pipefail
 HERE=$(cd "$(dirname "$0")" && pwd)
@@ -99,6 +99,16 @@ fi
 VNG=$ROOT/.venv/bin/vng
 [ -x "$VNG" ] || { log "error: vcan VM boot: $VNG missing; 'make venv' installs virtme-ng ('.[test]')"; exit 1; }
 
+# One VM at a time per cache: two would halve each other's CPU on a small machine, and the
+# kernel unpack must not race. A second run waits (and says so) instead of failing.
+mkdir -p "$CACHE"
+exec 9> "$CACHE/vm.lock"
+if ! flock -n 9; then
+    echo "-- another vcan VM run holds $CACHE/vm.lock; waiting up to ${EDT_VCAN_LOCK_WAIT:-1800} s"
+    flock -w "${EDT_VCAN_LOCK_WAIT:-1800}" 9 \
+        || { log "error: vcan VM boot: $CACHE/vm.lock still held after ${EDT_VCAN_LOCK_WAIT:-1800} s (another make test-vcan?)"; exit 1; }
+fi
+
 if [ -n "${EDT_VCAN_KERNEL_DIR:-}" ]; then
     KDIR=$EDT_VCAN_KERNEL_DIR
     kernel_usable "$KDIR" || { log "error: vcan kernel fetch: EDT_VCAN_KERNEL_DIR=$KDIR has no boot/vmlinuz-* with vcan.ko and can-raw.ko"; exit 1; }
@@ -111,33 +121,39 @@ VMLINUZ=$(ls "$KDIR"/boot/vmlinuz-* | sort -V | tail -1)
 KVER=${VMLINUZ##*/vmlinuz-}
 echo "== vcan: micro-VM (kernel $KVER, TCG)"
 
-# One writable folder is shared into the guest: out/ (fresh each run) and the guest's numba
-# cache (kept between runs, so only the first run compiles under TCG).
+# One writable folder is shared into the guest: out-<run>/ (this run's results, copied to
+# runs/ and removed afterwards) and the guest's numba cache (kept between runs, so only the
+# first run compiles under TCG).
 RW=$CACHE/rw
-OUT=$RW/out
+OUT=$RW/out-$STAMP-$$
 rm -rf "$OUT"; mkdir -p "$OUT" "$RW/numba" "$RUN_DIR"
-inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
+t=$(date +%s.%N)
+bash "$HERE/prewarm.sh" "$RW/numba"
+prewarm_s=$(secs "$t")
+echo "-- host numba pre-warm took $prewarm_s s"
+inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
 t_vm=$(date +%s.%N)
-PATH="$ROOT/.venv/bin:$PATH" timeout -k 10 "${EDT_VCAN_VM_TIMEOUT:-900}" "$VNG" --run "$VMLINUZ" --disable-kvm \
+PATH="$ROOT/.venv/bin:$PATH" timeout -k 10 "${EDT_VCAN_VM_TIMEOUT:-1500}" "$VNG" --run "$VMLINUZ" --disable-kvm \
     --memory "${EDT_VCAN_VM_MEMORY:-2G}" --cpus "${EDT_VCAN_VM_CPUS:-2}" --verbose \
     --rwdir "$RW" --exec "$inner" < /dev/null > "$RUN_DIR/vng.log" 2>&1
 vng_rc=$?
 vm_s=$(secs "$t_vm")
 cp -r "$OUT"/. "$RUN_DIR"/ 2>/dev/null
 rm -rf "$RUN_DIR/tmp"
+OUT=$RUN_DIR
 
 if [ ! -s "$OUT/started" ]; then
     echo "---- last lines of vng.log (full log: $RUN_DIR/vng.log)"; tail -40 "$RUN_DIR/vng.log"
-    [ "$vng_rc" = 124 ] && log "error: vcan VM boot: the VM did not start the tests within ${EDT_VCAN_VM_TIMEOUT:-900} s (killed)" \
+    [ "$vng_rc" = 124 ] && log "error: vcan VM boot: the VM did not start the tests within ${EDT_VCAN_VM_TIMEOUT:-1500} s (killed)" \
         || log "error: vcan VM boot: the VM never ran the test command (vng exit $vng_rc; see vng.log)"
     exit 1
 fi
 read -r started_s uptime_s < "$OUT/started"
 boot_s=$(awk -v a="$t_vm" -v b="$started_s" 'BEGIN {printf "%.1f", b - a}')
 report_run "$RUN_DIR"
-echo "== vcan: micro-VM (kernel $KVER, TCG): boot to test command ${boot_s} s (guest uptime ${uptime_s} s), VM total ${vm_s} s, make test-vcan $(secs "$t0") s"
+echo "== vcan: micro-VM (kernel $KVER, TCG): host pre-warm ${prewarm_s} s, VM boot to test command ${boot_s} s (guest uptime ${uptime_s} s), VM total ${vm_s} s, make test-vcan $(secs "$t0") s"
 if [ "$vng_rc" = 124 ]; then
-    log "error: vcan tests: the VM was killed after ${EDT_VCAN_VM_TIMEOUT:-900} s in stage '$(cat "$OUT/stage" 2>/dev/null)'"
+    log "error: vcan tests: the VM was killed after ${EDT_VCAN_VM_TIMEOUT:-1500} s in stage '$(cat "$OUT/stage" 2>/dev/null)'"
     exit 1
 fi
 stage_failure "$OUT" || exit 1
