@@ -164,10 +164,17 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
     assert 0.0 < s["switch_open_fraction"] < 1.0, s["switch_open_fraction"]
     # Bounded libration: no growth beyond the initial amplitudes (+1 deg for ED torque).
     assert s["max_abs_alpha_deg"] <= 11.0 and s["max_abs_beta_deg"] <= 16.0
-    ee = s["estimate_error"]
-    for st, lim in (("alpha", 0.5), ("beta", 1.0)):  # wider band than passive: larger angles
-        assert abs(ee[st]["mean"]) < lim and ee[st]["sigma"] < lim, (st, ee[st])
     truth = np.load(out / "truth.npz")
+    # Estimate errors over the last 300 s: from x0 = 0 at alpha 10 deg / beta 15 deg the EKF
+    # needs ~200 s and several resets to converge (edt-fsw's behaviour, seen in FSW_HEALTH);
+    # once converged, the estimate the loop carries back must match the truth: |mean| and
+    # sigma below 0.1 deg (alpha) and 0.3 deg (beta), ~3-6x the paper's Table 1 sigmas.
+    late = truth["t_s"] >= 300.0
+    for st, lim in (("alpha", 0.1), ("beta", 0.3)):
+        err = np.degrees(truth[f"est_{st}_rad"][late] - truth[f"{st}_rad"][late])
+        assert np.isfinite(err).all() and abs(err.mean()) < lim and err.std() < lim, \
+            (st, err.mean(), err.std())
+    assert truth["est_diverged"][late].max() == 0
     # The switch state the plant applied follows the commands: where a command of step k was
     # applied, the state recorded at step k+1 equals it (no watchdog in this run).
     closed_cmd = truth["cmd_closed"][:-1]
