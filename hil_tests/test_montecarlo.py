@@ -97,3 +97,20 @@ def test_bad_configuration_is_a_bench_error():
         mc.MonteCarloConfig(truth_step_s=0.3).validate()
     with pytest.raises(BenchError, match="--runs"):
         mc.MonteCarloConfig(runs=0).validate()
+
+
+def test_cli_json_is_exactly_one_object(capsys, tmp_path):
+    import json
+
+    from bench.cli import main
+    rc = main(["montecarlo", "--runs", "2", "--duration", "30", "--skip", "5", "--json",
+               "--plot", str(tmp_path)])
+    out = capsys.readouterr()
+    assert rc == 0
+    res = json.loads(out.out)          # exactly one JSON document on stdout
+    assert set(mc.STATES) <= set(res) and res["runs"] == 2
+    assert {"mean_error", "sigma_error"} <= set(res["alpha"])
+    assert "wall_s" in res and "convergence_s" in res
+    assert len(res["plots"]) == 4
+    assert (tmp_path / "fig08_angle_errors.png").stat().st_size > 1000
+    assert "montecarlo:" in out.err

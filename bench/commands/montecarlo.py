@@ -108,7 +108,7 @@ def run(args) -> int:
         result["plots"] = [str(f) for f in files]
         log("montecarlo: wrote " + ", ".join(result["plots"]))
     if args.json:
-        print(json.dumps(result, allow_nan=False, default=_jsonable))
+        print(json.dumps(_clean(result), allow_nan=False, default=_jsonable))
     else:
         if args.runs > 0:
             print(mc.compare_table(result))
@@ -125,6 +125,17 @@ def run(args) -> int:
         for f in result.get("plots", []):
             print(f"wrote {f}")
     return 0
+
+
+def _clean(o):
+    """NaN/inf -> None (JSON has no NaN), recursively."""
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
 
 
 def _jsonable(o):
