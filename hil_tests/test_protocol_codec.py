@@ -174,9 +174,13 @@ def test_tx_counter_rolls_per_frame():
 
 
 def test_explicit_counter_sets_the_sequence():
+    import numpy as np
+
     codec = Codec()
     codec.encode("TAM_SC", BX=0, BY=0, BZ=0, STATUS=0, COUNTER=7)
     assert codec.next_counter("TAM_SC") == 8
+    msg = codec.encode("TAM_SC", BX=np.float64(2.0), BY=0, BZ=0, STATUS=0, COUNTER=np.int64(15))
+    assert codec.decode(msg).counter == 15 and codec.next_counter("TAM_SC") == 0
 
 
 def test_step_wraps_modulo_2_16_and_labels_encode():
@@ -199,6 +203,8 @@ def test_step_wraps_modulo_2_16_and_labels_encode():
     ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS=1.5), "out_of_range", "label"),
     ("TAM_SC", dict(BX="x", BY=0, BZ=0, STATUS=0), "out_of_range", "BX"),
     ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS=0, COUNTER=16), "out_of_range", "COUNTER"),
+    ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS=0, COUNTER=5.0), "out_of_range", "COUNTER"),
+    ("TAM_SC", dict(BX=0, BY=0, BZ=0, STATUS=0, COUNTER=True), "out_of_range", "COUNTER"),
 ])
 def test_encode_errors_are_frame_errors(name, values, reason, text):
     with pytest.raises(FrameError, match=text) as info:

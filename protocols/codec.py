@@ -19,6 +19,7 @@ Example
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -287,9 +288,14 @@ class Codec:
             counter = self._tx[name].next()
         else:
             modulus = 1 << spec.counter_bits
-            if not isinstance(counter, int) or not 0 <= counter < modulus:
-                raise FrameError("out_of_range", f"COUNTER = {counter!r} outside 0..{modulus - 1}",
-                                 name)
+            given = counter
+            try:  # int or numpy integer; not a float, bool or string
+                counter = None if isinstance(given, bool) else operator.index(given)
+            except TypeError:
+                counter = None
+            if counter is None or not 0 <= counter < modulus:
+                raise FrameError("out_of_range", f"COUNTER = {given!r} is not an integer in "
+                                 f"0..{modulus - 1}", name)
             self._tx[name].set(counter)
         values[COUNTER_SIGNAL] = counter
         values[CRC_SIGNAL] = 0
