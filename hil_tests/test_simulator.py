@@ -231,3 +231,19 @@ def test_reduced_deorbit_end_to_end(env):
               "eq12_days_with_harmonic_current", "inclination_drift_deg",
               "fraction_em_nonpositive"):
         assert k in s and s[k] is not None and np.isfinite(s[k])
+
+
+class _AlwaysClosed:
+    def step(self, t_s, tam_sc_nt, tam_tet_nt, current_a):
+        return True
+
+
+def test_always_closed_controller_reproduces_the_compiled_passive_loop(env):
+    # The Python hook path (Plant at 1 s) and the njit passive loop at dt = 1 s do the same
+    # arithmetic; they may differ only by compiler reordering (~1e-12 relative).
+    kw = dict(environment=env, max_days=1200 / 86400.0, decimate_s=10.0)
+    a = S.run_deorbit(controller=_AlwaysClosed(), **kw).series
+    b = S.run_deorbit(dt_s=1.0, **kw).series
+    assert len(a["t_s"]) == len(b["t_s"]) == 120
+    for k in ("t_s", "alt_m", "alpha_rad", "beta_rad", "current_a", "e_m_v_m"):
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-9, atol=1e-12, err_msg=k)

@@ -314,6 +314,59 @@ def advance(t, y, dt_total, n_sub, closed, p, g, h, nmax, gmst0, ut0_h, ion):
 
 
 @numba.njit(cache=True)
+def _accumulate(acc, t, dt, alt, el, alt_end_m):
+    """Per-step integrals of the run statistics (left-point rule, like the held current);
+    the layout of ``acc`` is documented in :func:`_deorbit_chunk`."""
+    acc[1] += alt * dt
+    acc[7] += el[2] * dt
+    acc[8] += el[3] * dt
+    acc[15] += el[3] * dt
+    if el[0] <= 0.0:
+        acc[9] += dt
+    if alt <= alt_end_m and acc[19] == 0.0:
+        acc[19] = t
+
+
+@numba.njit(cache=True)
+def _block_end(acc, t, alt_end_m):
+    """Close the one-orbit block if it is complete; True when its mean altitude ≤ the end."""
+    if t - acc[0] < acc[2]:
+        return False
+    blen = t - acc[0]
+    mean_alt = acc[1] / blen
+    i_blk = acc[15] / blen
+    a_blk = C.R_EARTH_M + mean_alt
+    if acc[18] > 0.0:
+        da = acc[18] ** 2.5 - a_blk ** 2.5
+        if i_blk > 0.0 and da > 0.0:
+            acc[16] += da / i_blk
+            acc[17] += da
+    acc[18] = a_blk
+    acc[3] = acc[5]
+    acc[4] = acc[6]
+    acc[5] = mean_alt
+    acc[6] = acc[0] + 0.5 * blen
+    acc[0] = t
+    acc[1] = 0.0
+    acc[15] = 0.0
+    acc[2] = 2.0 * math.pi * math.sqrt(a_blk ** 3 / C.MU_EARTH_M3_S2)
+    if mean_alt <= alt_end_m:
+        acc[13] = 1.0
+        return True
+    return False
+
+
+@numba.njit(cache=True)
+def _track_libration(acc, a_, b_, vt):
+    if abs(a_) > acc[10]:
+        acc[10] = abs(a_)
+    if abs(b_) > acc[11]:
+        acc[11] = abs(b_)
+    if vt > acc[14]:
+        acc[14] = vt
+
+
+@numba.njit(cache=True)
 def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nmax, gmst0,
                    ut0_h, ion, acc, out, n_out):
     """Up to ``n_steps`` passive steps; stops at the end of the first one-orbit block whose
@@ -331,25 +384,12 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
         el, b0 = _electro_b(t, y, closed, p, g, h, nmax, gmst0, ut0_h, ion)
         rn = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
         alt = rn - C.R_EARTH_M
-        # statistics over this step (left-point rule, consistent with the held current)
-        acc[1] += alt * dt
-        acc[7] += el[2] * dt
-        acc[8] += el[3] * dt
-        acc[15] += el[3] * dt
-        if el[0] <= 0.0:
-            acc[9] += dt
-        if alt <= alt_end_m and acc[19] == 0.0:
-            acc[19] = t
+        _accumulate(acc, t, dt, alt, el, alt_end_m)
         k = int(acc[12])
         need_angles = (k % dec_every == 0)
         a_, b_, ad_, bd_ = angles_from_state(y[0:3], y[3:6], y[6:9], y[9:12])
-        if abs(a_) > acc[10]:
-            acc[10] = abs(a_)
-        if abs(b_) > acc[11]:
-            acc[11] = abs(b_)
         vt = v_tilde(a_, b_, ad_, bd_, mean_motion_rad_s(y[0:3]))
-        if vt > acc[14]:
-            acc[14] = vt
+        _track_libration(acc, a_, b_, vt)
         if need_angles and n_out < out.shape[0]:
             o = out[n_out]
             o[0] = t
@@ -368,28 +408,8 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
         y = _rk4(t, y, dt, el[3], el[4] - p[P_CM], p, g, h, nmax, gmst0, b0)
         t += dt
         acc[12] += 1.0
-        if t - acc[0] >= acc[2]:  # one-orbit block complete
-            blen = t - acc[0]
-            mean_alt = acc[1] / blen
-            i_blk = acc[15] / blen
-            a_blk = C.R_EARTH_M + mean_alt
-            if acc[18] > 0.0:
-                da = acc[18] ** 2.5 - a_blk ** 2.5
-                if i_blk > 0.0 and da > 0.0:
-                    acc[16] += da / i_blk
-                    acc[17] += da
-            acc[18] = a_blk
-            acc[3] = acc[5]
-            acc[4] = acc[6]
-            acc[5] = mean_alt
-            acc[6] = acc[0] + 0.5 * blen
-            acc[0] = t
-            acc[1] = 0.0
-            acc[15] = 0.0
-            acc[2] = 2.0 * math.pi * math.sqrt(a_blk ** 3 / C.MU_EARTH_M3_S2)
-            if mean_alt <= alt_end_m:
-                acc[13] = 1.0
-                break
+        if _block_end(acc, t, alt_end_m):
+            break
     return t, y, n_out
 
 
@@ -492,7 +512,7 @@ class Plant:
         n = max(1, int(math.ceil(dt_s / self.max_substep_s - 1e-9)))
         self.t_s, self.y, _ = advance(self.t_s, self.y, float(dt_s), n, self.switch_closed,
                                       self._p, *self._k)
-        if not np.all(np.isfinite(self.y)):
+        if not math.isfinite(self.y.sum()):       # NaN or ±inf anywhere (cheap check)
             raise BenchError(f"Plant.step: the state became non-finite at t = {self.t_s} s")
         self._el = _electro(self.t_s, self.y, self.switch_closed, self._p, *self._k)
 
@@ -603,7 +623,7 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
     y = init.vector()
     t = 0.0
     dec_every = max(1, int(round(decimate_s / dt_s)))
-    n_max = int(max_days * 86400.0 / dt_s) + 1
+    n_max = int(math.ceil(max_days * 86400.0 / dt_s - 1e-9))
     out = np.zeros((n_max // dec_every + 2, N_OUT))
     acc = np.zeros(20)
     r0 = float(np.linalg.norm(y[0:3]))
@@ -701,7 +721,7 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
     acc[18] = r0                      # the first block's Δ(a^{5/2}) starts at the initial radius
     a_start = r0
     a_end = C.R_EARTH_M + alt_end_m
-    n_max = int(max_days * 86400.0)
+    n_max = int(math.ceil(max_days * 86400.0 - 1e-9))
     wall0 = clock()
     k = 0
     report_every = 21600
@@ -714,49 +734,24 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
         e_m, n_e, i_c, i_m, _ = plant._el
         y = plant.y
         alt = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2]) - C.R_EARTH_M
-        acc[1] += alt
-        acc[7] += i_c
-        acc[8] += i_m
-        acc[15] += i_m
-        acc[9] += 1.0 if e_m <= 0 else 0.0
-        if alt <= alt_end_m and acc[19] == 0.0:
-            acc[19] = plant.t_s
+        _accumulate(acc, plant.t_s, 1.0, alt, plant._el, alt_end_m)
         if k % dec_every == 0:
             # libration statistics from the decimated samples only (the Python loop's cost;
             # a 60 s sample of a ~3000 s libration misses a peak by < 0.2 %)
             a_, b_, ad_, bd_ = plant.angles()
             vt = v_tilde(a_, b_, ad_, bd_, mean_motion_rad_s(y[0:3]))
-            acc[10] = max(acc[10], abs(a_))
-            acc[11] = max(acc[11], abs(b_))
-            acc[14] = max(acc[14], vt)
+            _track_libration(acc, a_, b_, vt)
             rows.append([plant.t_s, alt, a_, b_, ad_, bd_, vt, i_c, i_m, e_m, n_e,
                          1.0 if plant.switch_closed else 0.0])
         plant.step(1.0)
         k += 1
         acc[12] = k
-        t = plant.t_s
-        if t - acc[0] >= acc[2]:
-            blen = t - acc[0]
-            mean_alt = acc[1] / blen
-            i_blk = acc[15] / blen
-            a_blk = C.R_EARTH_M + mean_alt
-            if acc[18] > 0.0:
-                da = acc[18] ** 2.5 - a_blk ** 2.5
-                if i_blk > 0 and da > 0:
-                    acc[16] += da / i_blk
-                    acc[17] += da
-            acc[18] = a_blk
-            acc[3], acc[4] = acc[5], acc[6]
-            acc[5], acc[6] = mean_alt, acc[0] + 0.5 * blen
-            acc[0], acc[1], acc[15] = t, 0.0, 0.0
-            acc[2] = 2.0 * math.pi * math.sqrt(a_blk ** 3 / C.MU_EARTH_M3_S2)
-            if mean_alt <= alt_end_m:
-                acc[13] = 1.0
-                break
+        if _block_end(acc, plant.t_s, alt_end_m):
+            break
         if progress is not None and k % report_every == 0:
             a_now = C.R_EARTH_M + (acc[5] if acc[5] != 0.0 else init.alt_m)
             frac = (a_start ** 2.5 - a_now ** 2.5) / (a_start ** 2.5 - a_end ** 2.5)
-            progress(min(1.0, max(0.0, frac)), {"day": t / 86400.0, "alt_km": acc[5] / 1e3,
+            progress(min(1.0, max(0.0, frac)), {"day": plant.t_s / 86400.0, "alt_km": acc[5] / 1e3,
                                                 "wall_s": clock() - wall0})
     wall = clock() - wall0
     arr = np.array(rows) if rows else np.zeros((0, N_OUT))
