@@ -8,8 +8,9 @@ over one orbit (|r| - R_E) reaches the end altitude.
 
 Reported (--json, one object on stdout): deorbit_days, max_abs_alpha_deg, max_abs_beta_deg,
 mean_current_mA (time mean of the along-tether mean current I_m), mean_cathode_current_mA,
-harmonic_mean_current_mA and eq12_days_with_harmonic_current (Eq. 12 with that current: the
-constant-current estimate the paper uses), inclination_drift_deg, fraction_em_nonpositive
+harmonic_mean_current_mA (per one-orbit block, weighted by the decay of a^{5/2}) with
+eq12_days_with_harmonic_current and eq12_days_with_time_mean_current (Eq. 12, the paper's
+constant-current estimate, with those currents), inclination_drift_deg, fraction_em_nonpositive
 (time with no current because E_m <= 0), first_below_end_days (first perigee pass below
 the end altitude) and eccentricity_end, wall_s, sim_real_ratio, and the resolved config.
 Progress goes to stderr.
