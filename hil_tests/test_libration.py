@@ -133,11 +133,11 @@ def test_v_tilde_conserved_without_current():
     rows = integrate_inertial(x0, 4 * T_ORB_S, 20.0)
     v = v_series(rows)
     # RK4 truncation: per-step error ~ (ω dt)^5 with ω ≈ 2 ω0 → 4 orbits × 290 steps ×
-    # (0.043)^5 ≈ 5e-5 relative as a worst case; measured drift is far smaller (~1e-8) because
-    # the error is largely periodic. 1e-6 keeps a 100× margin over the measured drift and is
-    # still 1e5 below the printed-Eq.-31 drift (0.41..0.68, physics notes §2).
+    # (0.043)^5 ≈ 5e-5 relative as a worst case; the measured drift is smaller (5.5e-8 at
+    # 20 s, 1.7e-6 at 40 s: the 2^5 of a fifth-order local error). 1e-6 leaves an 18× margin
+    # and is still 1e5 below the printed-Eq.-31 drift (0.41..0.68, physics notes §2).
     assert np.ptp(v) < 1e-6, np.ptp(v)
-    # and the drift shrinks with the step (order ≥ 3 on halving 40 → 20 s)
+    # and the drift shrinks with the step: order ≥ 3 on halving 40 → 20 s (measured 30×)
     v40 = v_series(integrate_inertial(x0, 4 * T_ORB_S, 40.0))
     assert np.ptp(v40) > 8 * np.ptp(v)
 
