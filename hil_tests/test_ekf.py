@@ -164,14 +164,13 @@ def test_silent_tam_flags_and_watchdog_then_recovers():
     assert np.all(np.abs(np.degrees(r.x_hat - truth.x)[:2]) < 0.2)
 
 
-@pytest.mark.parametrize("bad", [[np.nan, 1.0, 2.0], [1.0, 2.0], "garbage-free", [np.inf] * 3])
+@pytest.mark.parametrize("bad", [[np.nan, 1.0, 2.0], [1.0, 2.0], None, [np.inf] * 3,
+                                 [[1.0, 2.0, 3.0]] * 2])
 def test_malformed_measurement_is_treated_as_missing(bad):
     truth = Truth(5)
     _, _, _, fsw = _run(truth, 50)
     x_before = fsw.x.copy()
     t, sc, _, i = truth.sample()
-    if isinstance(bad, str):
-        bad = None
     r = fsw.cycle(t, sc, bad, i)
     assert not r.updated
     assert np.all(np.isfinite(r.x_hat)) and not np.allclose(r.x_hat, 0)
