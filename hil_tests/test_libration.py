@@ -212,9 +212,9 @@ def test_v_tilde_rate_equals_normalised_ed_power():
         u, w = lb.project(u, w)
         t += dt
     powers = np.array(powers)
-    assert np.abs(powers).max() > 1e-4          # the torque does work (~1e-4..1e-3 1/s)
-    # central difference error ~ V''' dt²/6 ≈ (2ω0)³·V·dt²/6 ≈ 1e-9 1/s; 1e-3 relative to the
-    # power scale is ample and catches any wrong factor (2, J, ω0) or sign.
+    assert np.abs(powers).max() > 1e-4          # the torque does work (max 1.4e-4 1/s)
+    # central difference error ~ V''' dt²/6 ≈ (2ω0)³·V·dt²/6 ≈ 1e-9 1/s (measured 9e-11);
+    # 1e-3 of the power scale is ample and catches any wrong factor (2, J, ω0) or sign.
     np.testing.assert_allclose(dvdt, powers, atol=1e-3 * np.abs(powers).max())
 
 

@@ -73,9 +73,10 @@ def test_orbital_energy_change_equals_ed_work(env):
     de = energy() - e0
     assert work < 0 and de < 0                         # a drag
     # RK4 energy error without ED at 10 s is ~1e-9 relative of E (2.9e7 J/kg) ≈ 0.03 J/kg;
-    # the trapezoid on a ~smooth power and the held current (current from the step start,
-    # field per stage) give < 1 % of the work (≈ −400 J/kg here); 2 % tolerance.
-    assert de == pytest.approx(work, rel=0.02)
+    # the trapezoid on a smooth power and the held current (current from the step start,
+    # field per stage) differ at first order in dt: measured 1.1e-4 of the work (−974 J/kg
+    # here); tolerance 1e-3, which still fails for any missing factor in F/M or a lost stage.
+    assert de == pytest.approx(work, rel=1e-3)
 
 
 def test_em_sign_and_force_consistency(env):
