@@ -271,8 +271,14 @@ class Supervisor:
                     break
                 if now - last_progress >= 5.0:
                     last_progress = now
-                    self.log(f"edt-bench run: sim t = {max(recorder.sim_time_s, 0):.0f} s of "
-                             f"{self.cfg['run']['duration_s']:g} s, wall {now - t_start:.0f} s")
+                    if recorder.sim_time_s < 0:
+                        self.log(f"edt-bench run: starting the plant and edt-fsw (wall "
+                                 f"{now - t_start:.0f} s; a first run compiles the numba "
+                                 f"kernels)")
+                    else:
+                        self.log(f"edt-bench run: sim t = {recorder.sim_time_s:.0f} s of "
+                                 f"{self.cfg['run']['duration_s']:g} s, wall "
+                                 f"{now - t_start:.0f} s")
         except KeyboardInterrupt:
             self.interrupted = True
             self.log("edt-bench run: interrupted; stopping both processes")
