@@ -44,7 +44,7 @@ from numba import njit, prange
 from bench.errors import BenchError
 from bench.plant import constants as C
 from bench.plant.igrf import b_eci_nt
-from bench.plant.libration import angles_from_state, mean_motion_rad_s, orbital_axes, r_ts
+from bench.plant.libration import angles_from_state, orbital_axes, r_ts
 from bench.plant.libration import v_tilde as v_tilde_truth
 from bench.plant.simulator import (P_CM, Environment, InitialState, SystemParams, advance)
 from firmware_sim import ekf, model
