@@ -71,6 +71,8 @@ class FSWConfig:
     reset_cycles: int = 10                 # ... this many -> reset the filter
     silent_cycles: int = 3                 # a TAM silent this many cycles -> flagged
     warmup_cycles: int = 10                # updates after (re)initialisation before the law acts
+    rate_sigma_max_rad_s: float = 5e-5     # ... and until both rate 1-sigma (from P) are below
+                                           # this: the Vtilde error (sigma/w0)^2 ~ 2e-3 << 0.1
     max_gap_s: float = 600.0               # longer gaps between cycles reinitialise the filter
     # control (Sec. V)
     mode: str = "active"
@@ -94,7 +96,8 @@ class FSWConfig:
         if self.phi not in ("paper", "substep"):
             bad("phi", "must be 'paper' or 'substep'")
         for name in ("inertia_kg_m2", "conductive_length_m", "sigma_tam_sc_nt",
-                     "sigma_tam_tet_nt", "q", "p0_inv", "step_s", "nis_bound", "max_gap_s"):
+                     "sigma_tam_tet_nt", "q", "p0_inv", "step_s", "nis_bound", "max_gap_s",
+                     "rate_sigma_max_rad_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 bad(name, "must be a positive number")

@@ -13,6 +13,8 @@ Per cycle at time ``t_s``:
 2. update when both TAM readings are present and finite (else predict only);
 3. health: NIS above ``nis_bound`` for ``diverge_cycles`` updates in a row -> diverged; for
    ``reset_cycles`` -> filter reset (counted); a TAM silent ``silent_cycles`` cycles -> flagged;
+   healthy = at least ``warmup_cycles`` updates, rate 1-sigma <= ``rate_sigma_max_rad_s``, not
+   diverged, no TAM flagged (else the law gives WATCHDOG);
 4. the switch law (:func:`firmware_sim.control.switch_law`) on the estimate.
 """
 from __future__ import annotations
@@ -88,6 +90,12 @@ class FlightSoftware:
         self._high_nis = 0
         self.diverged = False
 
+    def rate_sigma_rad_s(self) -> float:
+        """Largest 1-sigma of the two rate estimates, from the information matrix (rad/s)."""
+        P = ekf.inv_spd(self.Y)
+        v = max(P[2, 2], P[3, 3])
+        return math.sqrt(v) if v >= 0 else float("inf")
+
     def reset(self) -> None:
         """Reinitialise the estimate (x0 = 0, Y0 = p0_inv I) and count it."""
         self.resets += 1
@@ -154,7 +162,8 @@ class FlightSoftware:
         sc_missing = self._sc_silent >= c.silent_cycles
         tet_missing = self._tet_silent >= c.silent_cycles
         healthy = (self.updates >= c.warmup_cycles and not self.diverged
-                   and not sc_missing and not tet_missing)
+                   and not sc_missing and not tet_missing
+                   and self.rate_sigma_rad_s() <= c.rate_sigma_max_rad_s)
         vt = float(model.v_tilde(self.x, self.p[model.P_OMEGA0]))
         self.p[model.P_IM] = self._i_m_power_a
         power = float(model.ed_power_w(self.x, self.p, self._b_hold_t))

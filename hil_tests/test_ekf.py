@@ -210,3 +210,20 @@ def test_substep_phi_option_agrees_with_paper_phi():
     f2 = FlightSoftware(FSWConfig(phi="substep"))
     e2, _, _, _ = _run(Truth(8), 300, f2)
     assert np.abs(np.degrees(e1[200:] - e2[200:])).max() < 0.01
+
+
+def test_watchdog_until_the_rates_are_known():
+    """The law acts only once the rate 1-sigma (from P) is below rate_sigma_max_rad_s: with
+    10 updates alone the rate 1-sigma is still ~2e-4 rad/s, an Vtilde error of ~0.05, half the
+    0.1 threshold."""
+    truth = Truth(3)
+    fsw = FlightSoftware(CFG)
+    seen = []
+    for _ in range(120):
+        r = fsw.cycle(*truth.sample())
+        seen.append((r.reason == REASON_WATCHDOG, fsw.rate_sigma_rad_s()))
+        truth.advance()
+    first_ok = next(k for k, (wd, _) in enumerate(seen) if not wd)
+    assert first_ok >= CFG.warmup_cycles
+    assert seen[first_ok][1] <= CFG.rate_sigma_max_rad_s < seen[first_ok - 1][1]
+    assert not any(wd for wd, _ in seen[first_ok:])
