@@ -36,6 +36,9 @@ EXPECTED_FAULTS: dict[str, frozenset[str]] = {
     # frame k = 40 of TAM_TETHER has its CRC byte flipped to test the FSW's reject path.
     "hil_tests/test_fsw_process.py::test_edt_fsw_answers_every_step_and_estimates_the_attitude":
         frozenset({"bad_crc"}),
+    # the scenario's [faults] flips the CRC byte of 4 TAM_SC frames (dropped TAM_TETHER frames
+    # are never encoded, so their counter stays continuous).
+    "hil_tests/test_hil_loop.py::test_sensor_faults_rejected_and_survived": frozenset({"bad_crc"}),
 }
 
 OUTSIDE = "(between tests)"

@@ -23,7 +23,7 @@ mkdir -p "$OUT"
 : > "$OUT/timings.txt"
 now() { date +%s.%N; }
 stage() { echo "$1" > "$OUT/stage"; }
-finish() { echo "$1" > "$OUT/rc"; sync; exit "$1"; }
+finish() { echo "$1" > "$OUT/rc"; [ -n "${SCRATCH:-}" ] && rm -rf "$SCRATCH"; sync; exit "$1"; }
 t_start=$(now)
 lap() { echo "$1 $(awk -v a="$2" -v b="$(now)" 'BEGIN {printf "%.1f", b - a}')" >> "$OUT/timings.txt"; }
 
@@ -38,13 +38,18 @@ ip -details link show "$CHANNEL" >> "$OUT/vcan_setup.log" 2>&1 || finish 10
 grep -q vcan "$OUT/vcan_setup.log" || { echo "$CHANNEL is not a vcan device" >> "$OUT/vcan_setup.log"; finish 10; }
 
 # Nothing of the run may need the checkout to be writable (9p snapshot in the VM):
-# bytecode is read but not written, pytest's cache is off, the rest points into OUT.
+# bytecode is read but not written, pytest's cache is off, the rest points elsewhere.
+# TMPDIR must NOT be on the 9p share: pytest's capture files are unlinked-while-open temp
+# files, and 9p fails ftruncate on those (FileNotFoundError at every test's setup). In the
+# guest /tmp is a tmpfs overlay; what should outlive the VM (run folders, pytest's tmp_path
+# with the HIL runs' logs) goes to OUT.
+SCRATCH=$(mktemp -d "/tmp/edt-vcan.XXXXXX")
 export PYTHONDONTWRITEBYTECODE=1
-export TMPDIR="$OUT/tmp" EDT_RUNS_DIR="$OUT/runs" MPLCONFIGDIR="$OUT/tmp/mpl"
-export HYPOTHESIS_STORAGE_DIRECTORY="$OUT/tmp/hypothesis"
-export XDG_CACHE_HOME="$OUT/tmp/xdg-cache"
-export NUMBA_CACHE_DIR=${NUMBA_CACHE_DIR:-$OUT/tmp/numba}
-mkdir -p "$TMPDIR" "$EDT_RUNS_DIR" "$MPLCONFIGDIR" "$NUMBA_CACHE_DIR"
+export TMPDIR="$SCRATCH" EDT_RUNS_DIR="$OUT/runs" MPLCONFIGDIR="$SCRATCH/mpl"
+export HYPOTHESIS_STORAGE_DIRECTORY="$SCRATCH/hypothesis"
+export XDG_CACHE_HOME="$SCRATCH/xdg-cache"
+export NUMBA_CACHE_DIR=${NUMBA_CACHE_DIR:-$SCRATCH/numba}
+mkdir -p "$EDT_RUNS_DIR" "$MPLCONFIGDIR" "$NUMBA_CACHE_DIR"
 export EDT_TEST_BUS=socketcan EDT_TEST_CHANNEL="$CHANNEL"
 export EDT_CANDUMP_WINDOWS="$OUT/windows.json"
 # The window plugin lives beside this script; pytest loads it with -p.
@@ -70,7 +75,8 @@ echo "${paths[*]}" > "$OUT/bus_test_paths.txt"
 
 stage bus-tests
 t=$(now)
-"$PY" -m pytest -q -p no:cacheprovider -p candump_windows -m bus "${paths[@]}" \
+"$PY" -m pytest -q -p no:cacheprovider -p candump_windows --basetemp="$OUT/pytest-tmp" \
+    -m bus "${paths[@]}" \
     > "$OUT/bus_tests.log" 2>&1
 bus_rc=$?
 echo "$bus_rc" > "$OUT/bus_tests.rc"

@@ -139,7 +139,6 @@ PATH="$ROOT/.venv/bin:$PATH" timeout -k 10 "${EDT_VCAN_VM_TIMEOUT:-1500}" "$VNG"
 vng_rc=$?
 vm_s=$(secs "$t_vm")
 cp -r "$OUT"/. "$RUN_DIR"/ 2>/dev/null
-rm -rf "$RUN_DIR/tmp"
 OUT=$RUN_DIR
 
 if [ ! -s "$OUT/started" ]; then
