@@ -248,3 +248,17 @@ def test_always_closed_controller_reproduces_the_compiled_passive_loop(env):
     assert len(a["t_s"]) == len(b["t_s"]) == 120
     for k in ("t_s", "alt_m", "alpha_rad", "beta_rad", "current_a", "e_m_v_m"):
         np.testing.assert_allclose(a[k], b[k], rtol=1e-9, atol=1e-12, err_msg=k)
+
+
+def test_tumbling_is_flagged():
+    # A Ṽ above 3 from the start (α = 90°, in the horizontal plane, with a rate) must be
+    # reported as a tumble at t = 0, and a spin of 20 ω0 is not resolved by 20-s steps.
+    env = S.Environment.build(ionosphere="constant", ne_m3=5e11)
+    w0 = math.sqrt(C.MU_EARTH_M3_S2 / (C.R_EARTH_M + 650e3) ** 3)
+    init = S.InitialState(alpha_rad=math.pi / 2, alpha_rate_rad_s=20 * w0)
+    s = S.run_deorbit(environment=env, initial=init, max_days=0.05).summary
+    assert s["tumble_day"] == 0.0
+    assert s["max_v_tilde"] > 3
+    assert s["step_resolves_libration"] is False
+    quiet = S.run_deorbit(environment=env, max_days=0.05).summary
+    assert quiet["tumble_day"] is None and quiet["step_resolves_libration"] is True

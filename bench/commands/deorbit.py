@@ -240,6 +240,14 @@ def run(args) -> int:
     if controller is not None:
         summary.update(controller.summary())
     summary["config"] = config
+    if summary.get("tumble_day") is not None:
+        print(f"warning: V~ reached 3 on day {summary['tumble_day']:.1f}: the tether can tumble "
+              "(paper Sec. V)", file=sys.stderr)
+    if not summary.get("step_resolves_libration", True):
+        print(f"warning: the fastest tether rotation (max V~ {summary['max_v_tilde']:.3g}) is "
+              f"not resolved by the {config['dt_s']:g} s step: the rigid-rod result after that "
+              "is not converged (use a smaller --dt-s or treat the run as failed)",
+              file=sys.stderr)
     if args.out:
         _write_out(Path(args.out), result, config)
         summary["out_dir"] = str(Path(args.out))

@@ -357,13 +357,15 @@ def _block_end(acc, t, alt_end_m):
 
 
 @numba.njit(cache=True)
-def _track_libration(acc, a_, b_, vt):
+def _track_libration(acc, t, a_, b_, vt):
     if abs(a_) > acc[10]:
         acc[10] = abs(a_)
     if abs(b_) > acc[11]:
         acc[11] = abs(b_)
     if vt > acc[14]:
         acc[14] = vt
+    if vt >= 3.0 and acc[20] < 0.0:       # Ṽ = 3: the energy at which the tether can tumble
+        acc[20] = t
 
 
 @numba.njit(cache=True)
@@ -377,7 +379,8 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
     8 ∫I_m dt, 9 time with E_m ≤ 0, 10 max|α|, 11 max|β|, 12 step counter, 13 stopped flag,
     14 max Ṽ, 15 block ∫I_m dt, 16 Σ Δ(a^{5/2}) / Ī_block (harmonic mean), 17 Σ Δ(a^{5/2}),
     18 previous block mean radius (for Δ a^{5/2}), 19 first time the instantaneous altitude
-    was ≤ ``alt_end_m`` (the first perigee pass below it; 0 if none yet).
+    was ≤ ``alt_end_m`` (the first perigee pass below it; 0 if none yet), 20 first time
+    Ṽ ≥ 3 (tumbling possible; −1 if never).
     Returns (t, y, n_out).
     """
     for _ in range(n_steps):
@@ -389,7 +392,7 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
         need_angles = (k % dec_every == 0)
         a_, b_, ad_, bd_ = angles_from_state(y[0:3], y[3:6], y[6:9], y[9:12])
         vt = v_tilde(a_, b_, ad_, bd_, mean_motion_rad_s(y[0:3]))
-        _track_libration(acc, a_, b_, vt)
+        _track_libration(acc, t, a_, b_, vt)
         if need_angles and n_out < out.shape[0]:
             o = out[n_out]
             o[0] = t
@@ -625,10 +628,11 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
     dec_every = max(1, int(round(decimate_s / dt_s)))
     n_max = int(math.ceil(max_days * 86400.0 / dt_s - 1e-9))
     out = np.zeros((n_max // dec_every + 2, N_OUT))
-    acc = np.zeros(20)
+    acc = np.zeros(21)
     r0 = float(np.linalg.norm(y[0:3]))
     acc[2] = 2.0 * math.pi * math.sqrt(r0 ** 3 / C.MU_EARTH_M3_S2)
     acc[18] = r0                      # the first block's Δ(a^{5/2}) starts at the initial radius
+    acc[20] = -1.0                    # no Ṽ ≥ 3 yet
     a_start = r0
     a_end = C.R_EARTH_M + alt_end_m
     chunk = max(1, int(round(0.25 * 86400.0 / dt_s)))
@@ -685,6 +689,11 @@ def _summary(sysp, env, init, alt_end_m, t, y, acc, wall, dt_s, steps, series):
                      "block mid-times)",
         "first_below_end_days": acc[19] / 86400.0 if acc[19] > 0 else None,
         "eccentricity_end": float(el1.e),
+        "tumble_day": acc[20] / 86400.0 if acc[20] >= 0 else None,
+        # the fastest relative rotation, √Ṽ ω0, must be resolved by the step: beyond
+        # 0.1 rad per step (≈ 60 steps per turn) RK4 and the held current are not converged
+        "step_resolves_libration": bool(math.sqrt(max(acc[14], 0.0))
+                                        * math.sqrt(C.MU_EARTH_M3_S2 / a2m ** 3) * dt_s < 0.1),
         "max_abs_alpha_deg": math.degrees(acc[10]),
         "max_abs_beta_deg": math.degrees(acc[11]),
         "max_v_tilde": acc[14],
@@ -715,10 +724,11 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
     plant = Plant(sysp, env, init, sensors, seed)
     dec_every = max(1, int(round(decimate_s)))
     rows = []
-    acc = np.zeros(20)
+    acc = np.zeros(21)
     r0 = float(np.linalg.norm(plant.y[0:3]))
     acc[2] = 2.0 * math.pi * math.sqrt(r0 ** 3 / C.MU_EARTH_M3_S2)
     acc[18] = r0                      # the first block's Δ(a^{5/2}) starts at the initial radius
+    acc[20] = -1.0                    # no Ṽ ≥ 3 yet
     a_start = r0
     a_end = C.R_EARTH_M + alt_end_m
     n_max = int(math.ceil(max_days * 86400.0 - 1e-9))
@@ -740,7 +750,7 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
             # a 60 s sample of a ~3000 s libration misses a peak by < 0.2 %)
             a_, b_, ad_, bd_ = plant.angles()
             vt = v_tilde(a_, b_, ad_, bd_, mean_motion_rad_s(y[0:3]))
-            _track_libration(acc, a_, b_, vt)
+            _track_libration(acc, plant.t_s, a_, b_, vt)
             rows.append([plant.t_s, alt, a_, b_, ad_, bd_, vt, i_c, i_m, e_m, n_e,
                          1.0 if plant.switch_closed else 0.0])
         plant.step(1.0)
