@@ -14,16 +14,25 @@ import sys
 
 from bench.errors import BenchError
 
-# name -> module; the order is the order in --help.
-COMMANDS: dict[str, str] = {
-    "design": "bench.commands.design",
-    "deploy": "bench.commands.deploy",
-    "deorbit": "bench.commands.deorbit",
-    "montecarlo": "bench.commands.montecarlo",
-    "plant": "bench.commands.plant",
-    "run": "bench.commands.run",
-    "stream-demo": "bench.commands.stream_demo",
-    "ionosphere": "bench.commands.ionosphere",
+# name -> (module, one-line help); the order is the order in --help. The help text lives here
+# so that `edt-bench --help` imports no command module (they pull in numba and the plant).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "design": ("bench.commands.design",
+               "paper Sec. II: C_M, C_ED, Kevlar length (Eq. 14'), Eq. 12, OML current and force"),
+    "deploy": ("bench.commands.deploy",
+               "paper Sec. III: passive deployment time and rate (Eq. 15, Figs. 2-3)"),
+    "deorbit": ("bench.commands.deorbit",
+                "paper Sec. IV: deorbit 650 -> 200 km with libration (Figs. 4-5), passive or active"),
+    "montecarlo": ("bench.commands.montecarlo",
+                   "paper Table 1: EKF Monte Carlo (300 runs x 1000 s, TAMs at 1 Hz, 50 nT)"),
+    "plant": ("bench.commands.plant",
+              "the plant as a bus process: sensors out at 1 Hz sim time, switch commands in"),
+    "run": ("bench.commands.run",
+            "closed loop: plant <-> CAN <-> edt-fsw, recorded, Rerun view, JSON summary"),
+    "stream-demo": ("bench.commands.stream_demo",
+                    "plant-less TAM frame stream (synthetic field) decoded by a second process"),
+    "ionosphere": ("bench.commands.ionosphere",
+                   "build or show the cached PyIRI n_e grid (date, F10.7)"),
 }
 
 EPILOG = """\
@@ -39,10 +48,26 @@ Run 'edt-bench COMMAND --help' for the options of one command.
 
 
 def _load(name: str):
-    return importlib.import_module(COMMANDS[name])
+    return importlib.import_module(COMMANDS[name][0])
 
 
-def build_parser(load_all: bool = True) -> argparse.ArgumentParser:
+def _chosen_command(argv: list[str]) -> str | None:
+    """The first argument that names a command (options before it are global ones)."""
+    for arg in argv:
+        if arg in COMMANDS:
+            return arg
+        if not arg.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; only the module of the command named in ``argv`` is imported.
+
+    With ``argv=None`` every command module is loaded (used by tests that check every
+    ``--help``).
+    """
+    chosen = None if argv is None else _chosen_command(argv)
     parser = argparse.ArgumentParser(
         prog="edt-bench",
         description="Micro-EDOARD hardware-in-the-loop bench: plant simulator, analyses of the "
@@ -52,14 +77,9 @@ def build_parser(load_all: bool = True) -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
-        try:
-            mod = _load(name) if load_all else None
-        except ModuleNotFoundError as exc:
-            if exc.name and exc.name.startswith("bench.commands"):
-                continue  # command not built yet in this checkout
-            raise
-        help_text = getattr(mod, "HELP", None) if mod else None
+    for name, (_module, help_text) in COMMANDS.items():
+        load = argv is None or name == chosen
+        mod = _load(name) if load else None
         p = sub.add_parser(
             name,
             help=help_text,
@@ -75,13 +95,17 @@ def build_parser(load_all: bool = True) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help()
         return 2
     try:
         return int(args._module.run(args) or 0)
+    except BrokenPipeError:
+        # stdout closed early (e.g. piped into `head`): not an error of the command.
+        sys.stderr.close()
+        return 141
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
