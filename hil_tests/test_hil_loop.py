@@ -296,8 +296,10 @@ def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
     assert time.monotonic() - t0 < STARTUP_BUDGET_S
 
 
-def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config):
-    """SIGINT to edt-bench run: both processes stop cleanly and the summary is still written."""
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config, sig):
+    """SIGINT (Ctrl-C) or SIGTERM to edt-bench run: both processes stop cleanly, none is left
+    behind, and the summary is still written."""
     sc = write_scenario(tmp_path, '[run]\nduration_s = 3600\nspeed = 1\n')
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(sc), "--out", str(out),
@@ -314,10 +316,13 @@ def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config):
             time.sleep(3.0)
             break
         time.sleep(0.2)
-    p.send_signal(signal.SIGINT)
+    p.send_signal(sig)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 130, stderr[-2000:]
     s = json.loads(stdout)
     assert s["interrupted"] is True and (out / "summary.json").exists()
     assert s["exit_codes"]["plant"] in (0, 130) and s["exit_codes"]["fsw"] == 0
     assert s["steps"] >= 1 and (out / "truth.npz").exists()
+    # No child left running: nothing still refers to this run folder.
+    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout
+    assert left.strip() == "", f"processes left behind: {left}"

@@ -17,7 +17,8 @@ The run folder (``runs/<UTC timestamp>/``, ``EDT_RUNS_DIR`` or ``--out`` elsewhe
 
 Supervision: both processes are polled every 50 ms. A crash of either is reported with its
 exit code and the last lines of its stderr, the other is stopped, and the summary is still
-written; Ctrl-C stops both (SIGINT, then SIGKILL after 10 s) and still writes the summary. A
+written; Ctrl-C or SIGTERM stops both (SIGINT, then SIGKILL after 10 s) and still writes the
+summary. A
 hard wall-time limit (from the duration, the speed and the timeouts) ends a run that hangs.
 """
 from __future__ import annotations
@@ -85,6 +86,10 @@ def wall_limit_s(cfg: dict) -> float:
         per_step = run["lockstep_timeout_s"] + 0.3
         return startup + n * per_step
     return startup + 1.5 * run["duration_s"] / speed + 30.0
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 class Supervisor:
@@ -237,6 +242,9 @@ class Supervisor:
         recorder = Recorder(rec_bus, self.out / "bus.log", channel=chan, mavlink=mav).start()
         t_start = time.monotonic()
         limit = wall_limit_s(self.cfg)
+        # SIGTERM (a CI timeout, kill PID) stops the run like Ctrl-C: the children live in
+        # their own sessions and would otherwise be orphaned.
+        prev_term = signal.signal(signal.SIGTERM, _raise_interrupt)
         crash = None
         fault_state: dict = {}
         last_progress = t_start
@@ -283,6 +291,7 @@ class Supervisor:
             self.interrupted = True
             self.log("edt-bench run: interrupted; stopping both processes")
         finally:
+            signal.signal(signal.SIGTERM, prev_term)
             rcs["plant"] = self._stop("plant") if rcs.get("plant") is None else rcs["plant"]
             if "fsw" not in rcs:
                 rcs["fsw"] = self._stop("fsw", signal.SIGTERM)

@@ -66,9 +66,18 @@ def pct_ms(values_ns) -> dict:
             "max": float(v.max()), "n": int(v.size)}
 
 
-def run_bench(args_extra: list[str], out: Path) -> dict:
+def unique_bus() -> list[str]:
+    """A udp_multicast group and port of this run alone (others' runs would cross-talk on
+    python-can's default group)."""
+    rng = np.random.default_rng()
+    g = rng.integers(0, 1 << 16)
+    return ["-i", "udp_multicast", "-c", f"239.193.{g >> 8}.{g & 0xFF}", "--bus-kwargs",
+            f"port={int(rng.integers(40000, 60000))}"]
+
+
+def run_bench(args_extra: list[str], out: Path, bus: list[str]) -> dict:
     cmd = [sys.executable, "-m", "bench.commands.run", "--json", "--rerun", "off",
-           "--out", str(out), *args_extra]
+           "--out", str(out), *args_extra, *bus]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if res.returncode != 0:
         print(res.stderr[-3000:], file=sys.stderr)
@@ -143,7 +152,11 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="default", help="scenario (default: default)")
     ap.add_argument("--recv", action="store_true", help="also compare receive designs")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    ap.add_argument("--bus", nargs=argparse.REMAINDER, default=None,
+                    help="bus flags for edt-bench run, e.g. --bus -i socketcan -c vcan0 "
+                    "(default: udp_multicast on a random group and port of this run)")
     args = ap.parse_args(argv)
+    bus = args.bus if args.bus else unique_bus()
     tmp = Path(tempfile.mkdtemp(prefix="loop_latency_"))
     seconds = args.minutes * 60.0
     print(f"loop_latency: {args.minutes:g} min real time (+ the same minutes of a plain "
@@ -156,10 +169,10 @@ def main(argv=None) -> int:
     # it shares the host, not the GIL of the loop under test.
     t_noise.start()
     rt = run_bench(["--scenario", args.scenario, "--speed", "1", "--duration", f"{seconds:g}"],
-                   tmp / "realtime")
+                   tmp / "realtime", bus)
     t_noise.join()
     ls = run_bench(["--scenario", args.scenario, "--speed", "lockstep", "--duration",
-                    f"{args.lockstep_s:g}"], tmp / "lockstep")
+                    f"{args.lockstep_s:g}"], tmp / "lockstep", bus)
     figures = {
         "realtime": {"sim_time_s": rt["sim_time_s"], "latency_ms": rt["latency_ms"],
                      "lateness_ms": rt["lateness_ms"], "deadline_misses": rt["deadline_misses"],
