@@ -5,9 +5,10 @@ initial libration angles and rates (amplitudes <= 30 deg, enforced through Vtild
 the TRUTH with the bench's plant (gravity gradient, ED torque with the OML current, IGRF
 order 10, J2 orbit), samples both TAMs at 1 Hz with 50 nT (1 sigma) white noise, and runs the
 flight software's EKF (firmware_sim, the same compiled code as edt-fsw) from x0 = 0 with the
-paper's tuning (RK4 at 0.005 s, Q = 1e-12 I, (P0-)^-1 = 1e-8 I).  The statistics pool the
-errors of all runs at every sample after --skip seconds (docs/estimator.md compares them with
-Table 1).  Run i always uses SeedSequence(seed).spawn(runs)[i]: results do not depend on the
+paper's tuning (RK4 at 0.005 s, Q = 1e-12 I, (P0-)^-1 = 1e-8 I).  The headline statistics
+pool the errors (angles wrapped to +-180 deg) of every run from t = max(--skip, that run's own
+convergence time); "all_after_skip" pools every run from --skip (docs/estimator.md compares
+both with Table 1).  Run i always uses SeedSequence(seed).spawn(runs)[i]: results do not depend on the
 local/Dask partition.
 
 examples:
