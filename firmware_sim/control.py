@@ -8,10 +8,21 @@ diverged, not yet converged, a TAM silent) gives the configured safe state with 
 a ground override wins over everything.
 
 Reason codes are those of ``EDT_SWITCH_CMD.REASON`` (docs/architecture.md).
+
+The law itself is :func:`law`, compiled (numba) on integer codes, so that the Python cycle
+(:class:`firmware_sim.cycle.FlightSoftware`, i.e. ``edt-fsw``) and the compiled offline deorbit
+(``bench.active_deorbit``) run the same code; :func:`switch_law` is its keyword/string face.
 """
 from __future__ import annotations
 
+from numba import njit
+
 MODES = ("passive", "active", "open")
+MODE_PASSIVE = 0
+MODE_ACTIVE = 1
+MODE_OPEN = 2
+MODE_CODES = {"passive": MODE_PASSIVE, "active": MODE_ACTIVE, "open": MODE_OPEN}
+GROUND_NONE = -1          # ground override codes for :func:`law`: none, open (0), closed (1)
 
 REASON_MODE = 0
 REASON_LYAPUNOV_LOW = 1
@@ -28,6 +39,29 @@ REASON_NAMES = {
     REASON_WATCHDOG: "WATCHDOG",
     REASON_GROUND: "GROUND",
 }
+
+
+@njit(cache=True)
+def law(mode_code, v_tilde, ed_power_w, healthy, v_tilde_threshold, power_threshold_w,
+        safe_closed, ground_code):
+    """The Sec. V law on codes: ``(closed, reason)``; see :func:`switch_law` for the meaning.
+
+    ``mode_code`` is one of MODE_PASSIVE/ACTIVE/OPEN (an unknown code acts as ``active``: the
+    callers validate the mode), ``ground_code`` GROUND_NONE, 0 (open) or 1 (closed).
+    """
+    if ground_code >= 0:
+        return ground_code == 1, REASON_GROUND
+    if mode_code == MODE_PASSIVE:
+        return True, REASON_MODE
+    if mode_code == MODE_OPEN:
+        return False, REASON_MODE
+    if not healthy:
+        return safe_closed, REASON_WATCHDOG
+    if not v_tilde > v_tilde_threshold:       # also closed for a NaN estimate
+        return True, REASON_LYAPUNOV_LOW
+    if ed_power_w > power_threshold_w:
+        return False, REASON_POWER_POSITIVE
+    return True, REASON_POWER_NEGATIVE
 
 
 def switch_law(mode: str, v_tilde: float, ed_power_w: float, healthy: bool, *,
@@ -55,18 +89,11 @@ def switch_law(mode: str, v_tilde: float, ed_power_w: float, healthy: bool, *,
     -------
     (closed, reason) : (bool, int)
     """
-    if ground_closed is not None:
-        return bool(ground_closed), REASON_GROUND
-    if mode == "passive":
-        return True, REASON_MODE
-    if mode == "open":
-        return False, REASON_MODE
-    if mode != "active":
+    code = MODE_CODES.get(mode)
+    if code is None and ground_closed is None:
         raise ValueError(f"mode must be one of {MODES} (got {mode!r})")
-    if not healthy:
-        return bool(safe_closed), REASON_WATCHDOG
-    if not v_tilde > v_tilde_threshold:
-        return True, REASON_LYAPUNOV_LOW
-    if ed_power_w > power_threshold_w:
-        return False, REASON_POWER_POSITIVE
-    return True, REASON_POWER_NEGATIVE
+    ground = GROUND_NONE if ground_closed is None else int(bool(ground_closed))
+    closed, reason = law(MODE_ACTIVE if code is None else code, float(v_tilde),
+                         float(ed_power_w), bool(healthy), float(v_tilde_threshold),
+                         float(power_threshold_w), bool(safe_closed), ground)
+    return bool(closed), int(reason)

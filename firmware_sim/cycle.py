@@ -15,7 +15,13 @@ Per cycle at time ``t_s``:
    ``reset_cycles`` -> filter reset (counted); a TAM silent ``silent_cycles`` cycles -> flagged;
    healthy = at least ``warmup_cycles`` updates, rate 1-sigma <= ``rate_sigma_max_rad_s``, not
    diverged, no TAM flagged (else the law gives WATCHDOG);
-4. the switch law (:func:`firmware_sim.control.switch_law`) on the estimate.
+4. the switch law (:func:`firmware_sim.control.law`) on the estimate.
+
+Steps 2-4 are the compiled functions :func:`update_step` (update + NIS bookkeeping) and
+:func:`decide` (health, Vtilde, ED power, law): the Python cycle here (and so ``edt-fsw``) and
+the compiled offline deorbit (``bench.active_deorbit``) call the same two functions, with
+:func:`firmware_sim.ekf.predict` before them; only the bookkeeping of the state (attributes
+here, arrays there) is written twice.
 """
 from __future__ import annotations
 
@@ -24,10 +30,63 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from numba import njit
+
 from firmware_sim import control, ekf, model
 from firmware_sim.config import FSWConfig
 
 NT = 1e-9
+
+
+@njit(cache=True)
+def rate_sigma(Y):
+    """Largest 1-sigma of the two rate estimates from the information matrix (rad/s)."""
+    P = ekf.inv_spd(Y)
+    v = max(P[2, 2], P[3, 3])
+    return math.sqrt(v) if v >= 0 else math.inf       # NaN (Y not SPD) -> inf: unhealthy
+
+
+@njit(cache=True)
+def update_step(x, Y, b_tet_t, b_sc_t, r_sc, r_tet, innov, n_iter, high_nis, nis_bound,
+                diverge_cycles, reset_cycles):
+    """Measurement update and the NIS health bookkeeping of one cycle (step 2-3).
+
+    Returns ``(x, Y, nis, updated, high_nis, diverged, reset)``: ``updated`` when the update
+    gave a finite estimate (then ``high_nis`` counts the consecutive updates with NIS above
+    ``nis_bound`` and ``diverged`` is ``high_nis >= diverge_cycles``); ``reset`` asks the
+    caller to reinitialise the filter (``high_nis >= reset_cycles``, or a non-finite update,
+    which leaves x and Y unchanged).
+    """
+    x_new, y_new, nis = ekf.update(x, Y, b_tet_t, b_sc_t, r_sc, r_tet, innov, n_iter)
+    if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(y_new))):
+        return x, Y, nis, False, high_nis, False, True
+    high_nis = high_nis + 1 if nis > nis_bound else 0
+    return (x_new, y_new, nis, True, high_nis, high_nis >= diverge_cycles,
+            high_nis >= reset_cycles)
+
+
+@njit(cache=True)
+def decide(x, Y, p, b_hold_t, i_m_power_a, updates, diverged, sc_missing, tet_missing,
+           warmup_cycles, rate_sigma_max_rad_s, mode_code, v_tilde_threshold,
+           power_threshold_w, safe_closed, ground_code):
+    """Health, Vtilde, ED power and the switch law of one cycle (steps 3-4).
+
+    healthy = at least ``warmup_cycles`` updates, not diverged, no TAM flagged and the rate
+    1-sigma (:func:`rate_sigma`) <= ``rate_sigma_max_rad_s``.  Vtilde is Eq. 18'' (corrected)
+    at the estimate with the configured w0; the power ``M_ED . omega_rel`` uses the field held
+    from the spacecraft TAM and ``i_m_power_a`` (the last flowing current, so that the sign
+    is known while the circuit is open); ``p[P_IM]`` is set to it.
+
+    Returns ``(closed, reason, v_tilde, ed_power_w, healthy)``.
+    """
+    healthy = (updates >= warmup_cycles and not diverged and not sc_missing
+               and not tet_missing and rate_sigma(Y) <= rate_sigma_max_rad_s)
+    vt = model.v_tilde(x, p[model.P_OMEGA0])
+    p[model.P_IM] = i_m_power_a
+    power = model.ed_power_w(x, p, b_hold_t)
+    closed, reason = control.law(mode_code, vt, power, healthy, v_tilde_threshold,
+                                 power_threshold_w, safe_closed, ground_code)
+    return closed, reason, vt, power, healthy
 
 
 @dataclass(slots=True)
@@ -70,6 +129,7 @@ class FlightSoftware:
         self._r_sc = np.full(3, (c.sigma_tam_sc_nt * NT) ** 2)
         self._r_tet = np.full(3, (c.sigma_tam_tet_nt * NT) ** 2)
         self._phi = ekf.PHI_PAPER if c.phi == "paper" else ekf.PHI_SUBSTEP
+        self._mode_code = control.MODE_CODES[c.mode]
         self.ground_closed: bool | None = None
         self.resets = 0
         self.cycles = 0
@@ -92,9 +152,7 @@ class FlightSoftware:
 
     def rate_sigma_rad_s(self) -> float:
         """Largest 1-sigma of the two rate estimates, from the information matrix (rad/s)."""
-        P = ekf.inv_spd(self.Y)
-        v = max(P[2, 2], P[3, 3])
-        return math.sqrt(v) if v >= 0 else float("inf")
+        return float(rate_sigma(self.Y))
 
     def reset(self) -> None:
         """Reinitialise the estimate (x0 = 0, Y0 = p0_inv I) and count it."""
@@ -140,17 +198,15 @@ class FlightSoftware:
         nis = float("nan")
         updated = False
         if b_sc is not None and b_tet is not None:
-            x_new, y_new, nis = ekf.update(self.x, self.Y, b_tet, b_sc, self._r_sc,
-                                           self._r_tet, self._innov, c.update_iterations)
-            if np.all(np.isfinite(x_new)) and np.all(np.isfinite(y_new)):
+            x_new, y_new, nis, updated, self._high_nis, diverged, do_reset = update_step(
+                self.x, self.Y, b_tet, b_sc, self._r_sc, self._r_tet, self._innov,
+                c.update_iterations, self._high_nis, c.nis_bound, c.diverge_cycles,
+                c.reset_cycles)
+            if updated:
                 self.x, self.Y = x_new, y_new
-                updated = True
                 self.updates += 1
-                self._high_nis = self._high_nis + 1 if nis > c.nis_bound else 0
-                self.diverged = self._high_nis >= c.diverge_cycles
-                if self._high_nis >= c.reset_cycles:
-                    self.reset()
-            else:
+                self.diverged = diverged
+            if do_reset:
                 self.reset()
         if b_sc is not None:
             self._b_hold_t = b_sc
@@ -161,16 +217,14 @@ class FlightSoftware:
 
         sc_missing = self._sc_silent >= c.silent_cycles
         tet_missing = self._tet_silent >= c.silent_cycles
-        healthy = (self.updates >= c.warmup_cycles and not self.diverged
-                   and not sc_missing and not tet_missing
-                   and self.rate_sigma_rad_s() <= c.rate_sigma_max_rad_s)
-        vt = float(model.v_tilde(self.x, self.p[model.P_OMEGA0]))
-        self.p[model.P_IM] = self._i_m_power_a
-        power = float(model.ed_power_w(self.x, self.p, self._b_hold_t))
-        closed, reason = control.switch_law(
-            c.mode, vt, power, healthy, v_tilde_threshold=c.v_tilde_threshold,
-            power_threshold_w=c.power_threshold_w, safe_closed=c.safe_closed,
-            ground_closed=self.ground_closed)
+        ground = (control.GROUND_NONE if self.ground_closed is None
+                  else int(bool(self.ground_closed)))
+        closed, reason, vt, power, healthy = decide(
+            self.x, self.Y, self.p, self._b_hold_t, self._i_m_power_a, self.updates,
+            self.diverged, sc_missing, tet_missing, c.warmup_cycles, c.rate_sigma_max_rad_s,
+            self._mode_code, c.v_tilde_threshold, c.power_threshold_w, c.safe_closed, ground)
+        closed, reason, vt, power = bool(closed), int(reason), float(vt), float(power)
+        healthy, updated, nis = bool(healthy), bool(updated), float(nis)
         return CycleResult(closed, reason, self.x.copy(), vt, power, nis, self.diverged,
                            self.resets, sc_missing, tet_missing, updated, healthy,
                            self._innov / NT if updated else None)
