@@ -15,11 +15,20 @@ constant-current estimate, with those currents), inclination_drift_deg, fraction
 the end altitude) and eccentricity_end, wall_s, sim_real_ratio, and the resolved config.
 Progress goes to stderr.
 
+--control active closes the loop offline: the flight software's EKF on the simulated TAMs
+(never the truth) and its Sec. V switch law decide the circuit every 1 s. The default engine
+(compiled, bench/active_deorbit.py) runs plant, sensors, EKF and law in numba chunks (the same
+firmware_sim functions edt-fsw calls; about 3-10 min for 650 -> 200 km on this machine);
+--active-engine python steps the Plant object from Python and calls FlightSoftware.cycle
+(hours for a full run; for cross-checks). The JSON adds switch_open_fraction, fsw_reasons
+(cycle counts by reason code), fsw_filter_resets, fsw_step_s and engine.
+
 examples:
   edt-bench deorbit --json                               F10.7 = 150, PyIRI, 2 strands
   edt-bench deorbit --f107 78 --out runs/deorbit78       Figs. 4-5 + series in runs/deorbit78
   edt-bench deorbit --ionosphere constant --ne-scale 1   the paper's n_e = 5e11 m^-3
   edt-bench deorbit --strands 1 --cathode-drop-v 20 --json
+  edt-bench deorbit --control active --v-tilde-threshold 0.005 --json   the law acting
 """
 from __future__ import annotations
 
@@ -68,6 +77,16 @@ def add_arguments(parser) -> None:
     run.add_argument("--v-tilde-threshold", type=float, default=0.1, metavar="V",
                      help="with --control active: open the circuit only when the estimated "
                      "Vtilde (Eq. 18'') exceeds V and the ED power is positive (default 0.1)")
+    run.add_argument("--active-engine", choices=("compiled", "python"), default="compiled",
+                     help="with --control active: compiled (default; numba chunks, the plant's "
+                     "field held over each 1 s RK4 step) or python (the Plant object and "
+                     "FlightSoftware.cycle from Python, ~100x slower; cross-checks)")
+    run.add_argument("--field-per-stage", action="store_true",
+                     help="with the compiled engine: re-evaluate the field at every RK4 stage "
+                     "as the python engine does (~1.3x slower)")
+    run.add_argument("--seed", type=int, default=0, metavar="N",
+                     help="with --control active: sensor-noise seed, numpy default_rng(N); both "
+                     "engines draw the same stream (default 0)")
     run.add_argument("--alt-start-km", type=float, default=650.0, metavar="KM",
                      help="initial circular altitude above R_E (default 650)")
     run.add_argument("--alt-end-km", type=float, default=200.0, metavar="KM",
@@ -127,6 +146,22 @@ def make_active_controller(args):
         raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.fsw_step_s:g})")
     return FswController(step_s=args.fsw_step_s, orbit_alt_m=args.alt_start_km * 1e3,
                          v_tilde_threshold=args.v_tilde_threshold)
+
+
+def _run_compiled_active(args, S, system, env, init, bar):
+    """``--control active --active-engine compiled``: bench.active_deorbit."""
+    from bench.active_deorbit import fsw_config, run_active_deorbit
+
+    if not (math.isfinite(args.fsw_step_s) and 0 < args.fsw_step_s <= 1.0):
+        raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.fsw_step_s:g})")
+    if args.seed < 0:
+        raise BenchError(f"--seed must be >= 0 (got {args.seed})")
+    cfg = fsw_config(step_s=args.fsw_step_s, orbit_alt_m=args.alt_start_km * 1e3,
+                     v_tilde_threshold=args.v_tilde_threshold)
+    return run_active_deorbit(system, env, init, cfg, seed=args.seed,
+                              alt_end_m=args.alt_end_km * 1e3, decimate_s=args.decimate_s,
+                              max_days=args.max_days, progress=bar, clock=time.perf_counter,
+                              field_per_stage=args.field_per_stage)
 
 
 class _Progress:
@@ -220,7 +255,13 @@ def run(args) -> int:
         "decimate_s": args.decimate_s, "max_days": args.max_days,
         "configuration": "optimized (1 km Cu x strands + 1.4 km Kevlar)",
     }
-    controller = make_active_controller(args) if args.control == "active" else None
+    compiled = args.control == "active" and args.active_engine == "compiled"
+    if args.control == "active":
+        config.update({"active_engine": args.active_engine, "fsw_step_s": args.fsw_step_s,
+                       "v_tilde_threshold": args.v_tilde_threshold, "seed": args.seed,
+                       "field_per_stage": bool(args.field_per_stage and compiled)})
+    controller = (make_active_controller(args) if args.control == "active" and not compiled
+                  else None)
     env = S.Environment.build(epoch=epoch, f107=args.f107, ionosphere=args.ionosphere,
                               ne_scale=args.ne_scale, ne_m3=args.ne_constant_m3,
                               nmax=args.igrf_degree, progress=not args.no_progress)
@@ -230,15 +271,19 @@ def run(args) -> int:
                           inc_rad=math.radians(args.inclination_deg))
     bar = _Progress(not args.no_progress)
     try:
-        result = S.run_deorbit(system, env, init, dt_s=args.dt_s,
-                               alt_end_m=args.alt_end_km * 1e3, decimate_s=args.decimate_s,
-                               max_days=args.max_days, progress=bar, controller=controller,
-                               clock=time.perf_counter)
+        if compiled:
+            result = _run_compiled_active(args, S, system, env, init, bar)
+        else:
+            result = S.run_deorbit(system, env, init, dt_s=args.dt_s,
+                                   alt_end_m=args.alt_end_km * 1e3, decimate_s=args.decimate_s,
+                                   max_days=args.max_days, progress=bar, controller=controller,
+                                   seed=args.seed, clock=time.perf_counter)
     finally:
         bar.close()
     summary = dict(result.summary)
     if controller is not None:
         summary.update(controller.summary())
+        summary["engine"] = "python"
     summary["config"] = config
     if summary.get("tumble_day") is not None:
         print(f"warning: V~ reached 3 on day {summary['tumble_day']:.1f}: the tether can tumble "
@@ -271,6 +316,10 @@ def run(args) -> int:
         if summary["eq12_days_with_harmonic_current"]:
             print(f"  Eq. 12     {summary['eq12_days_with_harmonic_current']:.1f} days with the "
                   f"harmonic-mean current {summary['harmonic_mean_current_mA']:.1f} mA")
+        if args.control == "active":
+            print(f"  control    switch open {100 * summary['switch_open_fraction']:.2f} % of "
+                  f"{summary['fsw_cycles']} cycles, {summary['fsw_filter_resets']} filter "
+                  f"resets, reasons {summary['fsw_reasons']} ({summary['engine']} engine)")
         print(f"  orbit      inclination {summary['inclination_start_deg']:.2f} -> "
               f"{summary['inclination_end_deg']:.2f} deg")
         print(f"  wall       {summary['wall_s']:.1f} s ({summary['sim_real_ratio']:.3g}x real "
