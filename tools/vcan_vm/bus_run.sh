@@ -27,6 +27,24 @@ finish() { echo "$1" > "$OUT/rc"; [ -n "${SCRATCH:-}" ] && rm -rf "$SCRATCH"; sy
 t_start=$(now)
 lap() { echo "$1 $(awk -v a="$2" -v b="$(now)" 'BEGIN {printf "%.1f", b - a}')" >> "$OUT/timings.txt"; }
 
+if [ "$SETUP" = --setup-vcan ] && [ -n "${EDT_VM_PY_BASE:-}" ]; then
+    # Guest only: the venv and base Python from the block images of pyimage.sh (vda, vdb in
+    # --disk order), mounted over the same paths. Not fatal: without them 9p serves the files.
+    stage py-images
+    t=$(now)
+    if { modprobe virtio_blk; modprobe ext4; } > "$OUT/py_images.log" 2>&1 \
+        && for i in 1 2 3 4 5 6 7 8 9 10; do [ -b /dev/vdb ] && break; sleep 0.5; done \
+        && mkdir -p /tmp/edt-img/venv /tmp/edt-img/base \
+        && mount -o ro /dev/vda /tmp/edt-img/venv && mount -o ro /dev/vdb /tmp/edt-img/base \
+        && mount --bind /tmp/edt-img/venv "$ROOT/.venv" \
+        && mount --bind /tmp/edt-img/base "$EDT_VM_PY_BASE" >> "$OUT/py_images.log" 2>&1; then
+        echo "venv and $EDT_VM_PY_BASE from block images" >> "$OUT/py_images.log"
+    else
+        echo "block images not mounted; python runs from 9p (slower)" >> "$OUT/py_images.log"
+    fi
+    lap py_images_s "$t"
+fi
+
 if [ "$SETUP" = --setup-vcan ]; then
     stage vcan-setup
     t=$(now)
@@ -58,7 +76,9 @@ cd "$ROOT"
 
 stage candump
 command -v candump >/dev/null || { echo "candump not found (Debian package can-utils)" > "$OUT/candump.err"; finish 11; }
-candump -L "$CHANNEL" > "$OUT/candump.log" 2> "$OUT/candump.err" &
+# candump writes to local scratch (fully buffered stdio, no 9p round trip per line) and the
+# file is copied to OUT once candump has stopped and flushed.
+candump -L "$CHANNEL" > "$SCRATCH/candump.log" 2> "$OUT/candump.err" &
 candump_pid=$!
 sleep 0.5
 kill -0 "$candump_pid" 2>/dev/null || finish 11
@@ -75,6 +95,9 @@ echo "${paths[*]}" > "$OUT/bus_test_paths.txt"
 
 stage bus-tests
 t=$(now)
+# A guest-side limit below the VM's own timeout, so a hung test still leaves the logs and the
+# recording (the VM being killed would lose both).
+timeout -k 10 "${EDT_VCAN_TESTS_TIMEOUT:-100000}" \
 "$PY" -m pytest -q -p no:cacheprovider -p candump_windows --basetemp="$OUT/pytest-tmp" \
     -m bus "${paths[@]}" \
     > "$OUT/bus_tests.log" 2>&1
@@ -83,6 +106,7 @@ echo "$bus_rc" > "$OUT/bus_tests.rc"
 lap bus_tests_s "$t"
 sleep 0.3  # let candump write the last frames before it stops
 kill -INT "$candump_pid" 2>/dev/null; wait "$candump_pid" 2>/dev/null
+cp "$SCRATCH/candump.log" "$OUT/candump.log"
 
 stage recording
 t=$(now)

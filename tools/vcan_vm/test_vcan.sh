@@ -63,7 +63,11 @@ stage_failure() {  # stage_failure DIR: name the failing stage from the run's rc
         0) return 0 ;;
         10) log "error: vcan setup: modprobe vcan / ip link add $CHANNEL failed (vcan_setup.log)" ;;
         11) log "error: vcan candump: candump could not record $CHANNEL (candump.err)" ;;
-        20) log "error: vcan tests: bus tests failed on $CHANNEL (bus_tests.log, rc $(cat "$1/bus_tests.rc"))" ;;
+        20) if [ "$(cat "$1/bus_tests.rc")" = 124 ]; then
+                log "error: vcan tests: bus tests stopped at the guest's limit of ${EDT_VCAN_VM_TIMEOUT:-1500} - 240 s (bus_tests.log; raise EDT_VCAN_VM_TIMEOUT)"
+            else
+                log "error: vcan tests: bus tests failed on $CHANNEL (bus_tests.log, rc $(cat "$1/bus_tests.rc"))"
+            fi ;;
         30) log "error: vcan tests: the candump recording check failed (recording.log, rc $(cat "$1/recording.rc"))" ;;
         *) log "error: vcan tests: the run stopped in stage '$stage' without an exit code" ;;
     esac
@@ -127,18 +131,31 @@ echo "== vcan: micro-VM (kernel $KVER, TCG)"
 RW=$CACHE/rw
 OUT=$RW/out-$STAMP-$$
 rm -rf "$OUT"; mkdir -p "$OUT" "$RW/numba" "$RUN_DIR"
+GUEST_OUT=$OUT
+# Even when interrupted: keep what the guest wrote in runs/, leave no out-* behind.
+trap 'cp -r "$GUEST_OUT"/. "$RUN_DIR"/ 2>/dev/null; rm -rf "$GUEST_OUT"' EXIT
 t=$(date +%s.%N)
 bash "$HERE/prewarm.sh" "$RW/numba"
 prewarm_s=$(secs "$t")
 echo "-- host numba pre-warm took $prewarm_s s"
-inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
+t=$(date +%s.%N)
+disks=()
+if read -r venv_img base_img py_base < <(bash "$HERE/pyimage.sh" "$CACHE/img"); then
+    disks=(--disk "$venv_img" --disk "$base_img")
+    echo "-- python images ready in $(secs "$t") s"
+else
+    py_base=""
+    echo "warning: vcan: no python images; the guest reads python over 9p (slower)"
+fi
+vm_timeout=${EDT_VCAN_VM_TIMEOUT:-1500}
+inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 EDT_VM_PY_BASE=$py_base EDT_VCAN_TESTS_TIMEOUT=$((vm_timeout - 240)) NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
 t_vm=$(date +%s.%N)
-PATH="$ROOT/.venv/bin:$PATH" timeout -k 10 "${EDT_VCAN_VM_TIMEOUT:-1500}" "$VNG" --run "$VMLINUZ" --disable-kvm \
+PATH="$ROOT/.venv/bin:$PATH" timeout -k 10 "$vm_timeout" "$VNG" --run "$VMLINUZ" --disable-kvm \
     --memory "${EDT_VCAN_VM_MEMORY:-2G}" --cpus "${EDT_VCAN_VM_CPUS:-2}" --verbose \
-    --rwdir "$RW" --exec "$inner" < /dev/null > "$RUN_DIR/vng.log" 2>&1
+    --rwdir "$RW" "${disks[@]}" --exec "$inner" < /dev/null > "$RUN_DIR/vng.log" 2>&1
 vng_rc=$?
 vm_s=$(secs "$t_vm")
-cp -r "$OUT"/. "$RUN_DIR"/ 2>/dev/null
+cp -r "$GUEST_OUT"/. "$RUN_DIR"/ 2>/dev/null
 OUT=$RUN_DIR
 
 if [ ! -s "$OUT/started" ]; then
