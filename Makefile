@@ -35,11 +35,11 @@ test: $(STAMP)
 
 test-unit: $(STAMP)
 	@echo "== unit and physics tests (host)"
-	$(BIN)/python -m pytest -q -m "not bus and not vm" hil_tests
+	$(BIN)/python -m pytest -q --durations=10 -m "not bus and not vm" hil_tests
 
 test-bus-udp: $(STAMP)
 	@echo "== bus tests over udp_multicast (host)"
-	EDT_TEST_BUS=udp_multicast $(BIN)/python -m pytest -q -m "bus" hil_tests
+	EDT_TEST_BUS=udp_multicast $(BIN)/python -m pytest -q --durations=10 -m "bus" hil_tests
 
 test-vcan: $(STAMP)
 	@echo "== bus tests over real SocketCAN vcan0"
