@@ -95,6 +95,8 @@ def run(args) -> int:
         bus, why = open_bus(args)
     except Exception as exc:  # noqa: BLE001
         raise BenchError(f"plant: {exc}") from None
+    from bench.loop.recorder import enlarge_rcvbuf
+    enlarge_rcvbuf(bus)  # a descheduled plant must not lose the FSW's frames
     print(f"plant: {why}; {settings.n_steps} steps of {settings.step_s:g} s, speed "
           f"{cfg['run']['speed']}; ready after {time.monotonic() - t0:.1f} s",
           file=sys.stderr, flush=True)

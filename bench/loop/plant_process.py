@@ -172,6 +172,7 @@ class PlantLoop:
         self.deadline_misses = 0
         self.pacer: Pacer | None = None
         self.sync_wall_s = float("nan")
+        self.sync_sends = 0  # step-0 sends of the handshake (those before edt-fsw listened are lost to it)
         self.integrate_ns_ewma = 0.0
         self.plant.set_switch(self.switch.closed)
         self.final_truth: dict[str, Any] = {}
@@ -326,6 +327,7 @@ class PlantLoop:
             repeat_s = min(2 * repeat_s, 4.0)
             if self._recv_until(nxt, lambda: self.cmd_seen_step >= 0, 0):
                 self.sync_wall_s = (self.clock_ns() - t_start) / 1e9
+                self.sync_sends = tries
                 if tries > 1:
                     self.log(f"plant: edt-fsw answered after {self.sync_wall_s:.1f} s "
                              f"({tries} step-0 sends)")
@@ -473,6 +475,7 @@ class PlantLoop:
             "switch_commands": self.switch.commands,
             "faults": {"dropped": self.s.faults.dropped, "corrupted": self.s.faults.corrupted},
             "sync_wall_s": self.sync_wall_s,
+            "sync_sends": self.sync_sends,
             "startup_error": self.startup_error,
             "stopped_early": self.stop_requested and self.steps_done < self.s.n_steps,
             "final_truth": self.final_truth,

@@ -9,11 +9,41 @@ supervisor how far the run is (progress, fault injection at a simulation time).
 """
 from __future__ import annotations
 
+import socket
 import threading
 import time
 from pathlib import Path
 
 import can
+
+RCVBUF_BYTES = 4 * 1024 * 1024
+
+
+def enlarge_rcvbuf(bus, size: int = RCVBUF_BYTES) -> int | None:
+    """Ask the kernel for a larger receive buffer on the bus's socket; returns what it gave.
+
+    A passive reader that is descheduled for a moment on a loaded host must not lose frames:
+    the default buffer (~200 kB, a few hundred datagrams with their kernel overhead) fills
+    in ~0.2 s of lock-step traffic. Capped by ``net.core.rmem_max``; None if the bus has no
+    socket (virtual bus).
+    """
+    try:
+        fd = bus.fileno()
+    except (AttributeError, NotImplementedError, OSError):
+        return None
+    if not isinstance(fd, int) or fd < 0:
+        return None
+    try:
+        dup = socket.socket(fileno=socket.dup(fd))
+    except OSError:
+        return None
+    try:
+        dup.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+        return dup.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    except OSError:
+        return None
+    finally:
+        dup.close()
 
 
 class Recorder:
@@ -34,6 +64,7 @@ class Recorder:
         from protocols.receiver import Receiver
 
         self.bus = bus
+        self.rcvbuf_bytes = enlarge_rcvbuf(bus)
         self.log_path = Path(log_path)
         self.writer = can.CanutilsLogWriter(self.log_path, channel=channel)
         self.receiver = Receiver(Codec())
@@ -88,6 +119,7 @@ class Recorder:
     def stats(self) -> dict:
         st = self.receiver.stats()
         st["frames_logged"] = self.frames
+        st["rcvbuf_bytes"] = self.rcvbuf_bytes
         st["log"] = str(self.log_path)
         st["error"] = self.error
         rej = st.get("rejects", {})

@@ -186,6 +186,7 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
         "deadline_misses": int(plant_stats.get("deadline_misses", 0)),
         "deadline_ms": meta.get("deadline_ms"),
         "overruns": int(plant_stats.get("overruns", 0)),
+        "handshake_sends": int(plant_stats.get("sync_sends", 0)),
         "lockstep_timeouts": int(plant_stats.get("lockstep_timeouts", 0)),
         "watchdog_trips": int(plant_stats.get("watchdog_trips", 0)),
         "watchdog_steps": int(np.sum(np.asarray(tr.get("watchdog", []))[:steps] == 1)),
