@@ -79,6 +79,15 @@ def _rk4_held(y, dt, i_m, d_ed, p, b0):
     return yn
 
 
+@numba.njit(cache=True, inline="always")
+def _mv3(M, v):
+    """M @ v for a 3 x 3 matrix written out (numba's @ goes through BLAS: ~1 us a call)."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = M[i, 0] * v[0] + M[i, 1] * v[1] + M[i, 2] * v[2]
+    return out
+
+
 @numba.njit(cache=True)
 def _tam(b_nt, z, sigma, lsb, rng_nt, bias, scale):
     """One TAM reading (sensors.tam_reading without the status): nT."""
@@ -106,8 +115,8 @@ def _active_chunk(t, y, n_steps, dec_every, alt_end_m, field_per_stage, pp, g, h
         u = y[6:9]
         a_, b_, ad_, bd_ = angles_from_state(r, v, u, y[9:12])
         # 1. sensors (simulator._sensor_geometry + sensors.py)
-        b_orb = orbital_frame(r, v) @ b_eci_nt(r - c_m * u, t, gmst0, g, h, nmax)
-        b_tet = r_ts(a_, b_, ) @ b_orb
+        b_orb = _mv3(orbital_frame(r, v), b_eci_nt(r - c_m * u, t, gmst0, g, h, nmax))
+        b_tet = _mv3(r_ts(a_, b_), b_orb)
         z = noise[k]
         sc_nt = _tam(b_orb, z[0:3], sens[S_SIG], sens[S_LSB], sens[S_RANGE], sens[6:9],
                      sens[12:15])
