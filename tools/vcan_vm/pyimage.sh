@@ -28,7 +28,7 @@ else
         name=${pair%%:*}; src=${pair#*:}
         size_mb=$(( $(du -sm "$src" | cut -f1) * 13 / 10 + 200 ))
         rm -f "$IMG_DIR/$name.img.new"
-        mke2fs -q -t ext4 -O ^has_journal -L "edt-$name" -d "$src" -F "$IMG_DIR/$name.img.new" "${size_mb}M" \
+        mke2fs -q -t ext4 -O ^has_journal -L "edt-$name" -d "$src" -F "$IMG_DIR/$name.img.new" "${size_mb}M" >&2 \
             || { echo "error: vcan pyimage: mke2fs of $src failed (disk full?)" >&2; rm -f "$IMG_DIR/$name.img.new"; exit 1; }
         mv "$IMG_DIR/$name.img.new" "$IMG_DIR/$name.img"
     done
