@@ -18,7 +18,8 @@ Progress goes to stderr.
 --control active closes the loop offline: the flight software's EKF on the simulated TAMs
 (never the truth) and its Sec. V switch law decide the circuit every 1 s. The default engine
 (compiled, bench/active_deorbit.py) runs plant, sensors, EKF and law in numba chunks (the same
-firmware_sim functions edt-fsw calls; about 3-10 min for 650 -> 200 km on this machine);
+firmware_sim functions edt-fsw calls; ~3 min of CPU for 650 -> 200 km, the wall time
+grows with the machine's load);
 --active-engine python steps the Plant object from Python and calls FlightSoftware.cycle
 (hours for a full run; for cross-checks). The JSON adds switch_open_fraction, fsw_reasons
 (cycle counts by reason code), fsw_filter_resets, fsw_step_s and engine.
@@ -152,10 +153,6 @@ def _run_compiled_active(args, S, system, env, init, bar):
     """``--control active --active-engine compiled``: bench.active_deorbit."""
     from bench.active_deorbit import fsw_config, run_active_deorbit
 
-    if not (math.isfinite(args.fsw_step_s) and 0 < args.fsw_step_s <= 1.0):
-        raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.fsw_step_s:g})")
-    if args.seed < 0:
-        raise BenchError(f"--seed must be >= 0 (got {args.seed})")
     cfg = fsw_config(step_s=args.fsw_step_s, orbit_alt_m=args.alt_start_km * 1e3,
                      v_tilde_threshold=args.v_tilde_threshold)
     return run_active_deorbit(system, env, init, cfg, seed=args.seed,
@@ -257,6 +254,10 @@ def run(args) -> int:
     }
     compiled = args.control == "active" and args.active_engine == "compiled"
     if args.control == "active":
+        if not (math.isfinite(args.fsw_step_s) and 0 < args.fsw_step_s <= 1.0):
+            raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.fsw_step_s:g})")
+        if args.seed < 0:
+            raise BenchError(f"--seed must be >= 0 (got {args.seed})")
         config.update({"active_engine": args.active_engine, "fsw_step_s": args.fsw_step_s,
                        "v_tilde_threshold": args.v_tilde_threshold, "seed": args.seed,
                        "field_per_stage": bool(args.field_per_stage and compiled)})
