@@ -209,7 +209,9 @@ def _plots(out_dir: Path, series, summary, config):
     axs[1].plot(days, np.degrees(series["beta_rad"]), lw=0.5, color="C1")
     axs[1].set_ylabel("beta (deg)")
     axs[1].set_xlabel("time (days)")
-    axs[0].set_title(f"Fig. 5: libration angles, uncontrolled ({title})", fontsize=9)
+    what = ("Fig. 5: libration angles, uncontrolled" if config["control"] == "passive" else
+            f"Fig. 11: libration angles, controlled (V~_th = {config['v_tilde_threshold']:g})")
+    axs[0].set_title(f"{what} ({title})", fontsize=9)
     for a in axs:
         a.grid(alpha=0.3)
     fig.tight_layout()
