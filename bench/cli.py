@@ -100,8 +100,18 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "command", None):
         parser.print_help()
         return 2
+    return run_module(args._module, args)
+
+
+def run_module(module, args) -> int:
+    """Run ``module.run(args)`` the way every bench entry point does.
+
+    ``error: ...`` and exit 2 for a :class:`BenchError`, exit 1 with a one-line message for
+    anything else, 130 on Ctrl-C, 141 on a closed stdout; the traceback only under ``--debug``.
+    """
+    debug = getattr(args, "debug", False)
     try:
-        return int(args._module.run(args) or 0)
+        return int(module.run(args) or 0)
     except BrokenPipeError:
         # stdout closed early (e.g. piped into `head`): not an error of the command.
         sys.stderr.close()
@@ -110,17 +120,16 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     except BenchError as exc:
-        if args.debug:
+        if debug:
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - last-resort handler of a CLI
-        if args.debug:
+        if debug:
             raise
         print(f"error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
               file=sys.stderr)
         return 1
-
 
 if __name__ == "__main__":
     sys.exit(main())

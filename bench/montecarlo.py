@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit, prange
 
 from bench.errors import BenchError
+from bench.plots import save_figure
 from bench.plant import constants as C
 from bench.plant.igrf import b_eci_nt
 from bench.plant.libration import angles_from_state, orbital_axes, r_ts
@@ -482,7 +483,6 @@ def plot_typical_run(cfg: MonteCarloConfig, out_dir, seed: int = 0) -> list:
                      fontsize=9)
         fig.tight_layout()
         path = out_dir / name
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        save_figure(fig, path, dpi=110)
         files.append(path)
     return files

@@ -41,6 +41,7 @@ from datetime import datetime
 from pathlib import Path
 
 from bench.errors import BenchError
+from bench.plots import save_figure
 
 HELP = "passive deorbit 650 -> 200 km with libration (paper Sec. IV, Figs. 4-5)"
 
@@ -201,8 +202,7 @@ def _plots(out_dir: Path, series, summary, config):
                  f"{summary['deorbit_days'] or float('nan'):.1f} days", fontsize=9)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out_dir / "fig4_altitude.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out_dir / "fig4_altitude.png")
     fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     axs[0].plot(days, np.degrees(series["alpha_rad"]), lw=0.5)
     axs[0].set_ylabel("alpha (deg)")
@@ -215,8 +215,7 @@ def _plots(out_dir: Path, series, summary, config):
     for a in axs:
         a.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out_dir / "fig5_libration.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out_dir / "fig5_libration.png")
 
 
 def _write_out(out_dir: Path, result, config):

@@ -25,6 +25,7 @@ import math
 import sys
 
 from bench.errors import BenchError
+from bench.plots import save_figure
 
 HELP = "paper Sec. III: passive deployment time and rate (Eq. 15, Figs. 2-3)"
 
@@ -95,12 +96,7 @@ def _plot(path, results):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=120)
-    except OSError as exc:
-        raise BenchError(f"cannot write --plot {path}: {exc}") from None
-    finally:
-        plt.close(fig)
+    save_figure(fig, path)
 
 
 def run(args) -> int:

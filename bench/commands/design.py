@@ -22,6 +22,7 @@ import json
 import math
 
 from bench.errors import BenchError
+from bench.plots import save_figure
 
 HELP = "paper Sec. II: C_M, C_ED, Kevlar length (Eq. 14'), Eq. 12, OML current and force"
 
@@ -243,12 +244,7 @@ def _plot(path, args, out):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=120)
-    except OSError as exc:
-        raise BenchError(f"cannot write --plot {path}: {exc}") from None
-    finally:
-        plt.close(fig)
+    save_figure(fig, path)
 
 
 def run(args) -> int:

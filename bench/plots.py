@@ -1,0 +1,19 @@
+"""Writing the bench's figures (matplotlib, headless)."""
+from __future__ import annotations
+
+from bench.errors import BenchError
+
+
+def save_figure(fig, path, dpi: int = 120) -> None:
+    """Save ``fig`` as ``path`` (PNG by its suffix) and close it.
+
+    A path that cannot be written is a :class:`BenchError` naming it, not a traceback.
+    """
+    import matplotlib.pyplot as plt
+
+    try:
+        fig.savefig(path, dpi=dpi)
+    except OSError as exc:
+        raise BenchError(f"cannot write the figure {path}: {exc}") from None
+    finally:
+        plt.close(fig)
