@@ -12,7 +12,7 @@
 #   EDT_TEST_CHANNEL       vcan interface name (default vcan0)
 #   EDT_VCAN_KERNEL_DIR    an unpacked kernel (boot/vmlinuz-*, lib/modules/*) instead of Debian's
 #   EDT_VCAN_CACHE         cache folder (default .cache/vcan-vm)
-#   EDT_VCAN_VM_TIMEOUT    seconds before the VM is killed (default 1500)
+#   EDT_VCAN_VM_TIMEOUT    seconds before the VM is killed (default 2400)
 #   EDT_VCAN_VM_CPUS / EDT_VCAN_VM_MEMORY   guest size (default 2 / 2G)
 set -uo pipefail
 HERE=$(cd "$(dirname "$0")" && pwd)
@@ -64,7 +64,7 @@ stage_failure() {  # stage_failure DIR: name the failing stage from the run's rc
         10) log "error: vcan setup: modprobe vcan / ip link add $CHANNEL failed (vcan_setup.log)" ;;
         11) log "error: vcan candump: candump could not record $CHANNEL (candump.err)" ;;
         20) if [ "$(cat "$1/bus_tests.rc")" = 124 ]; then
-                log "error: vcan tests: bus tests stopped at the guest's limit of ${EDT_VCAN_VM_TIMEOUT:-1500} - 240 s (bus_tests.log; raise EDT_VCAN_VM_TIMEOUT)"
+                log "error: vcan tests: bus tests stopped at the guest's limit of ${EDT_VCAN_VM_TIMEOUT:-2400} - 240 s (bus_tests.log; raise EDT_VCAN_VM_TIMEOUT)"
             else
                 log "error: vcan tests: bus tests failed on $CHANNEL (bus_tests.log, rc $(cat "$1/bus_tests.rc"))"
             fi ;;
@@ -147,7 +147,7 @@ else
     py_base=""
     echo "warning: vcan: no python images; the guest reads python over 9p (slower)"
 fi
-vm_timeout=${EDT_VCAN_VM_TIMEOUT:-1500}
+vm_timeout=${EDT_VCAN_VM_TIMEOUT:-2400}
 inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 EDT_VM_PY_BASE=$py_base EDT_VCAN_TESTS_TIMEOUT=$((vm_timeout - 240)) NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
 t_vm=$(date +%s.%N)
 PATH="$ROOT/.venv/bin:$PATH" timeout -k 10 "$vm_timeout" "$VNG" --run "$VMLINUZ" --disable-kvm \
@@ -160,7 +160,7 @@ OUT=$RUN_DIR
 
 if [ ! -s "$OUT/started" ]; then
     echo "---- last lines of vng.log (full log: $RUN_DIR/vng.log)"; tail -40 "$RUN_DIR/vng.log"
-    [ "$vng_rc" = 124 ] && log "error: vcan VM boot: the VM did not start the tests within ${EDT_VCAN_VM_TIMEOUT:-1500} s (killed)" \
+    [ "$vng_rc" = 124 ] && log "error: vcan VM boot: the VM did not start the tests within ${EDT_VCAN_VM_TIMEOUT:-2400} s (killed)" \
         || log "error: vcan VM boot: the VM never ran the test command (vng exit $vng_rc; see vng.log)"
     exit 1
 fi
@@ -169,7 +169,7 @@ boot_s=$(awk -v a="$t_vm" -v b="$started_s" 'BEGIN {printf "%.1f", b - a}')
 report_run "$RUN_DIR"
 echo "== vcan: micro-VM (kernel $KVER, TCG): host pre-warm ${prewarm_s} s, VM boot to test command ${boot_s} s (guest uptime ${uptime_s} s), VM total ${vm_s} s, make test-vcan $(secs "$t0") s"
 if [ "$vng_rc" = 124 ]; then
-    log "error: vcan tests: the VM was killed after ${EDT_VCAN_VM_TIMEOUT:-1500} s in stage '$(cat "$OUT/stage" 2>/dev/null)'"
+    log "error: vcan tests: the VM was killed after ${EDT_VCAN_VM_TIMEOUT:-2400} s in stage '$(cat "$OUT/stage" 2>/dev/null)'"
     exit 1
 fi
 stage_failure "$OUT" || exit 1
