@@ -66,8 +66,9 @@ export PYTHONDONTWRITEBYTECODE=1
 export TMPDIR="$SCRATCH" EDT_RUNS_DIR="$OUT/runs" MPLCONFIGDIR="$SCRATCH/mpl"
 export HYPOTHESIS_STORAGE_DIRECTORY="$SCRATCH/hypothesis"
 export XDG_CACHE_HOME="$SCRATCH/xdg-cache"
-export NUMBA_CACHE_DIR=${NUMBA_CACHE_DIR:-$SCRATCH/numba}
-mkdir -p "$EDT_RUNS_DIR" "$MPLCONFIGDIR" "$NUMBA_CACHE_DIR"
+# NUMBA_CACHE_DIR: the VM route passes the pre-warmed cache; natively numba's own default
+# (the checkout's __pycache__, warm from the earlier test stages) is the right one.
+mkdir -p "$EDT_RUNS_DIR" "$MPLCONFIGDIR"
 export EDT_TEST_BUS=socketcan EDT_TEST_CHANNEL="$CHANNEL"
 export EDT_CANDUMP_WINDOWS="$OUT/windows.json"
 # The window plugin lives beside this script; pytest loads it with -p.
