@@ -48,7 +48,21 @@ def pytest_report_header(config):
     return f"bench bus: {kind}{where} (EDT_TEST_BUS; tests marked 'bus' need udp_multicast or socketcan)"
 
 
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "not_in_vm(reason): skipped inside the vcan micro-VM (EDT_IN_VM=1), where "
+        "every Python process takes 30-60 s to start under TCG; the reason says why the test "
+        "adds nothing bus-specific there (it runs on udp_multicast on the host, and on a native "
+        "vcan0)")
+
+
 def pytest_collection_modifyitems(config, items):
+    if os.environ.get("EDT_IN_VM") == "1":
+        for item in items:
+            mark = item.get_closest_marker("not_in_vm")
+            if mark is not None:
+                why = mark.kwargs.get("reason") or (mark.args[0] if mark.args else "")
+                item.add_marker(pytest.mark.skip(reason=f"not in the vcan micro-VM: {why}"))
     if bench_bus_kind() != "virtual":
         return
     skip = pytest.mark.skip(reason="needs a bus between processes: run with "

@@ -27,6 +27,11 @@ from protocols.receiver import Receiver
 
 ROOT = Path(__file__).resolve().parents[1]
 W0 = FSWConfig().omega0
+# edt-fsw start-up (Python + numpy + numba + cache load): ~1 s on the host, 30-120 s inside the
+# vcan micro-VM (TCG emulation); generous so a loaded CI host does not fail it either.
+IN_VM = os.environ.get("EDT_IN_VM") == "1"
+STARTUP_S = 400.0 if IN_VM else 60.0
+STEP_S = 60.0 if IN_VM else 5.0
 
 
 def _cli_bus_args(cfg: dict) -> list[str]:
@@ -79,7 +84,7 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
     codec = Codec()
     rx = Receiver(codec)
     try:
-        assert proc.ready.wait(60), "edt-fsw did not start:\n" + "".join(proc.lines)
+        assert proc.ready.wait(STARTUP_S), "edt-fsw did not start:\n" + "".join(proc.lines)
         bus = can.Bus(**bus_config)
         time.sleep(0.3)        # udp_multicast: let the group joins settle (no handshake exists)
         cfg = FSWConfig()
@@ -100,7 +105,7 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
             bus.send(codec.encode("EDT_HK", CURRENT=0.0, SWITCH_STATE=1, WATCHDOG=0,
                                   CATHODE="NOMINAL", DEPLOYED_LEN=2400.0))
             bus.send(codec.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k))
-            deadline = time.monotonic() + (60 if k == 0 else 5)   # first cycle loads numba
+            deadline = time.monotonic() + (STARTUP_S if k == 0 else STEP_S)   # 1st cycle: numba
             while k not in answers and time.monotonic() < deadline:
                 f = rx.feed(bus.recv(timeout=0.2))
                 if f is None:
@@ -156,10 +161,11 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
 
 
 @pytest.mark.bus
+@pytest.mark.not_in_vm(reason="the idle exit is bus-independent; runs on udp_multicast and native vcan")
 def test_edt_fsw_exits_cleanly_when_idle(bus_config, tmp_path):
     proc = FswProc(bus_config, tmp_path, "--exit-after-idle", "1.5")
     try:
-        assert proc.ready.wait(60), "".join(proc.lines)
+        assert proc.ready.wait(STARTUP_S), "".join(proc.lines)
         rc = proc.p.wait(30)
     finally:
         if proc.p.poll() is None:

@@ -160,7 +160,10 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
     sc = write_scenario(tmp_path, '[control]\nmode = "active"\n[libration]\nalpha_deg = 10.0\n'
                         'beta_deg = 15.0\n[run]\nduration_s = 600\nspeed = "lockstep"\n')
     rrd = tmp_path / "active.rrd"
-    res, s, out, wall = run_loop(tmp_path, bus_config, sc, "--rerun", f"save:{rrd}",
+    # In the micro-VM Rerun stays off: the recording is bus-independent and checked on the host;
+    # importing rerun in two more processes under TCG costs minutes.
+    rerun_args = ["--rerun", "off"] if IN_VM else ["--rerun", f"save:{rrd}"]
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, *rerun_args,
                                  timeout_s=600 if IN_VM else 180)
     assert res.returncode == 0, res.stderr[-3000:]
     assert s["ok"] and s["steps"] == 600
@@ -185,6 +188,8 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
     # applied, the state recorded at step k+1 equals it (no watchdog in this run).
     closed_cmd = truth["cmd_closed"][:-1]
     assert np.array_equal(truth["switch_closed"][1:], closed_cmd)
+    if IN_VM:
+        return
     # The merged recording holds both processes' entities (Rerun's own reader).
     assert s["rerun"]["file"] == str(rrd) and rrd.stat().st_size > 0
     from rerun.chunk import RrdReader
@@ -241,6 +246,7 @@ def test_realtime_30s_timing(tmp_path, bus_config):
         assert s["lateness_ms"]["max"] <= 100.0, (s["lateness_ms"], noise)
 
 
+@pytest.mark.not_in_vm(reason="the switch-unit watchdog is bus-independent (sim-time rule); runs on udp_multicast and native vcan")
 def test_watchdog_after_fsw_killed(tmp_path, bus_config):
     """Kill edt-fsw mid-run: 3 s of sim time after its last command the switch unit falls back
     to its default (closed) and reports WATCHDOG = 1 in EDT_HK; the run still completes."""
@@ -270,6 +276,7 @@ def test_watchdog_after_fsw_killed(tmp_path, bus_config):
     assert flags[-1] == 1 and flags.count(1) == 40 - (k_last + 3)
 
 
+@pytest.mark.not_in_vm(reason="the faults are injected by the plant, the same on any bus; the frames on vcan0 are checked by the lock-step runs and the candump recording")
 def test_sensor_faults_rejected_and_survived(tmp_path, bus_config):
     """TAM_TETHER silent for 20 s and 4 TAM_SC frames with a bad CRC: every receiver rejects
     exactly those under bad_crc, the FSW flags the missing TAM and keeps estimating."""
@@ -299,6 +306,7 @@ def test_sensor_faults_rejected_and_survived(tmp_path, bus_config):
     assert abs(e["alpha"]["mean"]) < 0.3 and abs(e["beta"]["mean"]) < 0.5, e
 
 
+@pytest.mark.not_in_vm(reason="process supervision is bus-independent; runs on udp_multicast and native vcan")
 def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
     """edt-fsw exits at start (bad configuration): the run reports it with the exit code and
     its last stderr lines, stops the plant and still prints a summary — within a bound."""
@@ -318,6 +326,7 @@ def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
     assert time.monotonic() - t0 < STARTUP_BUDGET_S
 
 
+@pytest.mark.not_in_vm(reason="process supervision is bus-independent; runs on udp_multicast and native vcan")
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config, sig):
     """SIGINT (Ctrl-C) or SIGTERM to edt-bench run: both processes stop cleanly, none is left
