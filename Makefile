@@ -25,6 +25,12 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python -m bench.demo
 
+# The tests compile numba code for a generic x86-64 CPU into the cache the vcan micro-VM reads:
+# the guest's emulated CPU differs from the host's, and numba keys its cache on the CPU, so with
+# the host's own CPU name every kernel would be compiled again under TCG (minutes each).
+test test-unit test-bus-udp test-vcan: export NUMBA_CPU_NAME := generic
+test test-unit test-bus-udp test-vcan: export NUMBA_CACHE_DIR := $(CURDIR)/.cache/vcan-vm/rw/numba
+
 test: $(STAMP)
 	@start=$$(date +%s); \
 	$(MAKE) --no-print-directory test-unit && \
@@ -46,4 +52,5 @@ test-vcan: $(STAMP)
 	bash tools/vcan_vm/test_vcan.sh
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
+	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis .cache/vcan-vm/rw/numba
+	find bench firmware_sim protocols -name "*.nbi" -o -name "*.nbc" | xargs -r rm -f
