@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 from bench.errors import BenchError
@@ -110,6 +111,10 @@ def run_module(module, args) -> int:
     anything else, 130 on Ctrl-C, 141 on a closed stdout; the traceback only under ``--debug``.
     """
     debug = getattr(args, "debug", False)
+    # A process started in the background of a non-interactive shell inherits SIGINT as
+    # ignored, and Python then never raises KeyboardInterrupt. The bench's processes are
+    # stopped with SIGINT (Ctrl-C, and the supervisor's first stop signal), so restore it.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return int(module.run(args) or 0)
     except BrokenPipeError:

@@ -252,7 +252,11 @@ def test_watchdog_after_fsw_killed(tmp_path, bus_config):
     to its default (closed) and reports WATCHDOG = 1 in EDT_HK; the run still completes."""
     sc = write_scenario(tmp_path, '[control]\nmode = "open"\n[faults]\nkill_fsw_at_s = 20.0\n'
                         '[switch]\nwatchdog_s = 3.0\ndefault_closed = true\n'
-                        '[run]\nduration_s = 40\nspeed = "lockstep"\nlockstep_timeout_s = 0.5\n')
+                        '[run]\nduration_s = 40\nspeed = 4\n')
+    # Paced at 4x (0.25 s a step), not lock-step: the supervisor kills edt-fsw when its
+    # recorder sees t >= 20 s, and a lock-step run (hundreds of steps a second) could be past
+    # step 36 before the supervisor's next poll. The watchdog counts sim time either way; 3 s
+    # of sim time is 0.75 s of wall, long beside a loaded host's stalls of a few 100 ms.
     res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120)
     assert res.returncode == 0, res.stderr[-3000:]
     assert s["steps"] == 40 and s["crash"] is None
@@ -264,16 +268,21 @@ def test_watchdog_after_fsw_killed(tmp_path, bus_config):
     k_last = int(got.max())
     assert 20 <= k_last < 36, k_last  # killed once the recorder saw t >= 20 s
     wd = tr["watchdog"]
-    # Sim-time rule: last command applied at t = k_last; fallback at t >= k_last + 3 s.
-    assert np.all(wd[: k_last + 3] == 0) and np.all(wd[k_last + 3:] == 1)
+    # Sim-time rule: fallback once 3 s of sim time have passed since the last command was
+    # applied. Paced, that command arrives a few ms after t = k_last (while step k_last runs),
+    # so the 3 s are complete at step k_last + 4; in lock-step it is applied at t = k_last
+    # exactly and the fallback comes at k_last + 3. Either way: once, and for good.
+    k_trip = int(np.flatnonzero(wd == 1).min())
+    assert k_trip in (k_last + 3, k_last + 4), (k_last, k_trip)
+    assert np.all(wd[:k_trip] == 0) and np.all(wd[k_trip:] == 1)
     assert np.all(tr["switch_closed"][1: k_last + 1] == 0)  # "open" mode while alive
-    assert np.all(tr["switch_closed"][k_last + 3:] == 1)    # the default state after it
+    assert np.all(tr["switch_closed"][k_trip:] == 1)        # the default state after it
     # EDT_HK on the bus carried the flag (decoded from the candump log with cantools).
     db = cantools.database.load_file(ROOT / "protocols" / "edt.dbc")
     hk = [db.decode_message(m.arbitration_id, bytes(m.data))
           for m in can.LogReader(str(out / "bus.log")) if m.arbitration_id == 0x110]
     flags = [int(h["WATCHDOG"]) for h in hk]
-    assert flags[-1] == 1 and flags.count(1) == 40 - (k_last + 3)
+    assert flags[-1] == 1 and flags.count(1) == 40 - k_trip
 
 
 @pytest.mark.not_in_vm(reason="the faults are injected by the plant, the same on any bus; the frames on vcan0 are checked by the lock-step runs and the candump recording")

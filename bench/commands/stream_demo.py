@@ -331,22 +331,9 @@ class _PeerDied(Exception):
 def main(argv: list[str] | None = None) -> int:
     """``python -m bench.commands.stream_demo``: the command without loading every other
     ``edt-bench`` command (and numba with them); tests and slow machines use this."""
-    parser = argparse.ArgumentParser(prog="python -m bench.commands.stream_demo",
-                                     description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except BenchError as exc:
-        if args.debug:
-            raise
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    from bench.loop.standalone import main as standalone_main
+
+    return standalone_main(sys.modules[__name__], "python -m bench.commands.stream_demo", argv)
 
 
 if __name__ == "__main__":
