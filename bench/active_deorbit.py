@@ -47,7 +47,8 @@ from bench.plant.libration import r_ts
 from bench.plant.sensors import SensorConfig
 from bench.plant.simulator import (N_OUT, OUT_COLS, P_CM, DeorbitResult, Environment,
                                    InitialState, SystemParams, _accumulate, _block_end,
-                                   _deriv_b, _electro_b, _rk4, _summary, _track_libration)
+                                   _deriv_b, _electro_b, _rk4, _store_row, _summary,
+                                   _track_libration)
 from firmware_sim import control, cycle, ekf, model
 from firmware_sim.config import ConfigError, FSWConfig
 
@@ -172,19 +173,7 @@ def _active_chunk(t, y, n_steps, dec_every, alt_end_m, field_per_stage, pp, g, h
         vt = v_tilde(a_, b_, ad_, bd_, mean_motion_rad_s(r))
         _track_libration(acc, t, a_, b_, vt)
         if int(acc[12]) % dec_every == 0 and n_out < out.shape[0]:
-            o = out[n_out]
-            o[0] = t
-            o[1] = alt
-            o[2] = a_
-            o[3] = b_
-            o[4] = ad_
-            o[5] = bd_
-            o[6] = vt
-            o[7] = el[2]
-            o[8] = el[3]
-            o[9] = el[0]
-            o[10] = el[1]
-            o[11] = 1.0 if closed else 0.0
+            _store_row(out[n_out], t, alt, a_, b_, ad_, bd_, vt, el, closed)
             ox = out_x[n_out]
             ox[0] = vt_est
             ox[1] = reason

@@ -357,6 +357,23 @@ def _block_end(acc, t, alt_end_m):
 
 
 @numba.njit(cache=True)
+def _store_row(o, t, alt, a_, b_, ad_, bd_, vt, el, closed):
+    """One row of the decimated series, in the order of OUT_COLS."""
+    o[0] = t
+    o[1] = alt
+    o[2] = a_
+    o[3] = b_
+    o[4] = ad_
+    o[5] = bd_
+    o[6] = vt
+    o[7] = el[2]
+    o[8] = el[3]
+    o[9] = el[0]
+    o[10] = el[1]
+    o[11] = 1.0 if closed else 0.0
+
+
+@numba.njit(cache=True)
 def _track_libration(acc, t, a_, b_, vt):
     if abs(a_) > acc[10]:
         acc[10] = abs(a_)
@@ -394,19 +411,7 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
         vt = v_tilde(a_, b_, ad_, bd_, mean_motion_rad_s(y[0:3]))
         _track_libration(acc, t, a_, b_, vt)
         if need_angles and n_out < out.shape[0]:
-            o = out[n_out]
-            o[0] = t
-            o[1] = alt
-            o[2] = a_
-            o[3] = b_
-            o[4] = ad_
-            o[5] = bd_
-            o[6] = vt
-            o[7] = el[2]
-            o[8] = el[3]
-            o[9] = el[0]
-            o[10] = el[1]
-            o[11] = 1.0 if closed else 0.0
+            _store_row(out[n_out], t, alt, a_, b_, ad_, bd_, vt, el, closed)
             n_out += 1
         y = _rk4(t, y, dt, el[3], el[4] - p[P_CM], p, g, h, nmax, gmst0, b0)
         t += dt
