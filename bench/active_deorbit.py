@@ -47,8 +47,8 @@ from bench.plant.libration import r_ts
 from bench.plant.sensors import SensorConfig
 from bench.plant.simulator import (N_OUT, OUT_COLS, P_CM, DeorbitResult, Environment,
                                    InitialState, SystemParams, _accumulate, _block_end,
-                                   _deriv_b, _electro_b, _rk4, _store_row, _summary,
-                                   _track_libration)
+                                   _deriv_b, _electro_b, _report_progress, _rk4, _store_row,
+                                   _summary, _track_libration)
 from firmware_sim import control, cycle, ekf, model
 from firmware_sim.config import ConfigError, FSWConfig
 
@@ -314,10 +314,7 @@ def run_active_deorbit(system=None, environment=None, initial=None, config=None,
             raise BenchError(f"active deorbit: the plant state became non-finite at day "
                              f"{t / 86400:.2f}")
         if progress is not None:
-            a_now = C.R_EARTH_M + (acc[5] if acc[5] != 0.0 else init.alt_m)
-            frac = (a_start ** 2.5 - a_now ** 2.5) / (a_start ** 2.5 - a_end ** 2.5)
-            progress(min(1.0, max(0.0, frac)), {"day": t / 86400.0, "alt_km": acc[5] / 1e3,
-                                                "wall_s": clock() - wall0})
+            _report_progress(progress, acc, init, a_start, a_end, t, clock() - wall0)
     wall = clock() - wall0
     series = {k: out[:n_out, i].copy() for i, k in enumerate(OUT_COLS)}
     series.update({k: out_x[:n_out, i].copy() for i, k in enumerate(EXTRA_COLS)})

@@ -588,6 +588,14 @@ def _no_clock():
     return 0.0
 
 
+def _report_progress(progress, acc, init, a_start, a_end, t_s, wall_s):
+    """Call ``progress(fraction, info)``; the fraction is in a^{5/2} (Eq. 12's time scale)."""
+    a_now = C.R_EARTH_M + (acc[5] if acc[5] != 0.0 else init.alt_m)
+    frac = (a_start ** 2.5 - a_now ** 2.5) / (a_start ** 2.5 - a_end ** 2.5)
+    progress(min(1.0, max(0.0, frac)), {"day": t_s / 86400.0, "alt_km": acc[5] / 1e3,
+                                        "wall_s": wall_s})
+
+
 def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_m=C.ALT_END_M,
                 decimate_s=60.0, max_days=400.0, progress=None, controller=None,
                 sensors=None, seed=0, clock=None):
@@ -652,10 +660,7 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
         if not np.all(np.isfinite(y)):
             raise BenchError(f"run_deorbit: the state became non-finite at day {t / 86400:.2f}")
         if progress is not None:
-            a_now = C.R_EARTH_M + (acc[5] if acc[5] != 0.0 else init.alt_m)
-            frac = (a_start ** 2.5 - a_now ** 2.5) / (a_start ** 2.5 - a_end ** 2.5)
-            progress(min(1.0, max(0.0, frac)), {"day": t / 86400.0, "alt_km": acc[5] / 1e3,
-                                                "wall_s": clock() - wall0})
+            _report_progress(progress, acc, init, a_start, a_end, t, clock() - wall0)
     wall = clock() - wall0
     series = {k: out[:n_out, i].copy() for i, k in enumerate(OUT_COLS)}
     return DeorbitResult(_summary(sysp, env, init, alt_end_m, t, y, acc, wall, dt_s, steps,
@@ -764,10 +769,7 @@ def _run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, 
         if _block_end(acc, plant.t_s, alt_end_m):
             break
         if progress is not None and k % report_every == 0:
-            a_now = C.R_EARTH_M + (acc[5] if acc[5] != 0.0 else init.alt_m)
-            frac = (a_start ** 2.5 - a_now ** 2.5) / (a_start ** 2.5 - a_end ** 2.5)
-            progress(min(1.0, max(0.0, frac)), {"day": plant.t_s / 86400.0, "alt_km": acc[5] / 1e3,
-                                                "wall_s": clock() - wall0})
+            _report_progress(progress, acc, init, a_start, a_end, plant.t_s, clock() - wall0)
     wall = clock() - wall0
     arr = np.array(rows) if rows else np.zeros((0, N_OUT))
     series = {name: arr[:, i].copy() for i, name in enumerate(OUT_COLS)}
