@@ -40,15 +40,15 @@ import numpy as np
 
 from bench.errors import BenchError
 from bench.plant import constants as C
+from bench.plant.deorbit_stats import (ST_STEPS, ST_STOPPED, DeorbitResult, accumulate,
+                                       close_block, deorbit_summary, new_series, new_stats,
+                                       report_progress, series_dict, store_row,
+                                       track_libration)
+from bench.plant.kernels import (electrodynamics, rk4_held_current, sensor_field_nt,
+                                 state_derivative)
 from bench.plant.libration import angles_from_state, mean_motion_rad_s, project, v_tilde
-from bench.plant.orbit import orbital_frame
-from bench.plant.igrf import b_eci_nt
-from bench.plant.libration import r_ts
+from bench.plant.parameters import P_CM, Environment, InitialState, SystemParams
 from bench.plant.sensors import SensorConfig
-from bench.plant.simulator import (N_OUT, OUT_COLS, P_CM, DeorbitResult, Environment,
-                                   InitialState, SystemParams, _accumulate, _block_end,
-                                   _deriv_b, _electro_b, _report_progress, _rk4, _store_row,
-                                   _summary, _track_libration)
 from firmware_sim import control, cycle, ekf, model
 from firmware_sim.config import ConfigError, FSWConfig
 
@@ -69,24 +69,15 @@ S_SIG, S_LSB, S_RANGE, S_ISIG, S_ILSB, S_IRANGE = range(6)       # then 4 x 3 bi
 @numba.njit(cache=True)
 def _rk4_held(y, dt, i_m, d_ed, p, b0):
     """RK4 with the field ``b0`` (ECI, T) held over the four stages (see the module doc)."""
-    k1 = _deriv_b(y, i_m, d_ed, p, b0)
-    k2 = _deriv_b(y + 0.5 * dt * k1, i_m, d_ed, p, b0)
-    k3 = _deriv_b(y + 0.5 * dt * k2, i_m, d_ed, p, b0)
-    k4 = _deriv_b(y + dt * k3, i_m, d_ed, p, b0)
+    k1 = state_derivative(y, i_m, d_ed, p, b0)
+    k2 = state_derivative(y + 0.5 * dt * k1, i_m, d_ed, p, b0)
+    k3 = state_derivative(y + 0.5 * dt * k2, i_m, d_ed, p, b0)
+    k4 = state_derivative(y + dt * k3, i_m, d_ed, p, b0)
     yn = y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     u, w = project(yn[6:9], yn[9:12])
     yn[6:9] = u
     yn[9:12] = w
     return yn
-
-
-@numba.njit(cache=True, inline="always")
-def _mv3(M, v):
-    """M @ v for a 3 x 3 matrix written out (numba's @ goes through BLAS: ~1 us a call)."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = M[i, 0] * v[0] + M[i, 1] * v[1] + M[i, 2] * v[2]
-    return out
 
 
 @numba.njit(cache=True)
@@ -105,19 +96,18 @@ def _active_chunk(t, y, n_steps, dec_every, alt_end_m, field_per_stage, pp, g, h
                   ut0_h, ion, noise, sens, x, Y, fp, b_hold, fst, ist, reasons, q_diag, r_sc,
                   r_tet, innov, fcfg, icfg, acc, out, out_x, n_out):
     """Up to ``n_steps`` one-second steps of the closed loop; ``acc`` as in
-    ``simulator._deorbit_chunk``; the FSW state (x, Y, b_hold, fst, ist, reasons) is updated
-    in place.  Returns (t, y, n_out)."""
+    ``bench.plant.deorbit_stats`` (``ST_*``); the FSW state (x, Y, b_hold, fst, ist, reasons)
+    is updated in place.  Returns (t, y, n_out)."""
     c_m = pp[P_CM]
     for k in range(n_steps):
         closed_prev = ist[I_CLOSED] == 1
-        el, b0 = _electro_b(t, y, closed_prev, pp, g, h, nmax, gmst0, ut0_h, ion)
+        el, b0 = electrodynamics(t, y, closed_prev, pp, g, h, nmax, gmst0, ut0_h, ion)
         r = y[0:3]
         v = y[3:6]
         u = y[6:9]
         a_, b_, ad_, bd_ = angles_from_state(r, v, u, y[9:12])
-        # 1. sensors (simulator._sensor_geometry + sensors.py)
-        b_orb = _mv3(orbital_frame(r, v), b_eci_nt(r - c_m * u, t, gmst0, g, h, nmax))
-        b_tet = _mv3(r_ts(a_, b_), b_orb)
+        # 1. sensors (kernels.sensor_field_nt + sensors.py)
+        b_orb, b_tet = sensor_field_nt(t, y, a_, b_, c_m, g, h, nmax, gmst0)
         z = noise[k]
         sc_nt = _tam(b_orb, z[0:3], sens[S_SIG], sens[S_LSB], sens[S_RANGE], sens[6:9],
                      sens[12:15])
@@ -165,15 +155,15 @@ def _active_chunk(t, y, n_steps, dec_every, alt_end_m, field_per_stage, pp, g, h
         # 3. the switch acts from this step on
         if closed != closed_prev:
             ist[I_CLOSED] = 1 if closed else 0
-            el, b0 = _electro_b(t, y, closed, pp, g, h, nmax, gmst0, ut0_h, ion)
+            el, b0 = electrodynamics(t, y, closed, pp, g, h, nmax, gmst0, ut0_h, ion)
         # 4. statistics
         rn = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
         alt = rn - C.R_EARTH_M
-        _accumulate(acc, t, 1.0, alt, el, alt_end_m)
+        accumulate(acc, t, 1.0, alt, el, alt_end_m)
         vt = v_tilde(a_, b_, ad_, bd_, mean_motion_rad_s(r))
-        _track_libration(acc, t, a_, b_, vt)
-        if int(acc[12]) % dec_every == 0 and n_out < out.shape[0]:
-            _store_row(out[n_out], t, alt, a_, b_, ad_, bd_, vt, el, closed)
+        track_libration(acc, t, a_, b_, vt)
+        if int(acc[ST_STEPS]) % dec_every == 0 and n_out < out.shape[0]:
+            store_row(out[n_out], t, alt, a_, b_, ad_, bd_, vt, el, closed)
             ox = out_x[n_out]
             ox[0] = vt_est
             ox[1] = reason
@@ -182,12 +172,12 @@ def _active_chunk(t, y, n_steps, dec_every, alt_end_m, field_per_stage, pp, g, h
             n_out += 1
         # 5. the plant over the next second
         if field_per_stage:
-            y = _rk4(t, y, 1.0, el[3], el[4] - c_m, pp, g, h, nmax, gmst0, b0)
+            y = rk4_held_current(t, y, 1.0, el[3], el[4] - c_m, pp, g, h, nmax, gmst0, b0)
         else:
             y = _rk4_held(y, 1.0, el[3], el[4] - c_m, pp, b0)
         t += 1.0
-        acc[12] += 1.0
-        if _block_end(acc, t, alt_end_m):
+        acc[ST_STEPS] += 1.0
+        if close_block(acc, t, alt_end_m):
             break
     return t, y, n_out
 
@@ -291,34 +281,31 @@ def run_active_deorbit(system=None, environment=None, initial=None, config=None,
     # run statistics (as run_deorbit)
     dec_every = max(1, int(round(decimate_s)))
     n_max = int(math.ceil(max_days * 86400.0 - 1e-9))
-    out = np.zeros((n_max // dec_every + 2, N_OUT))
+    out = new_series(n_max, dec_every)
     out_x = np.zeros((out.shape[0], len(EXTRA_COLS)))
-    acc = np.zeros(21)
     r0 = float(np.linalg.norm(y[0:3]))
-    acc[2] = 2.0 * math.pi * math.sqrt(r0 ** 3 / C.MU_EARTH_M3_S2)
-    acc[18] = r0
-    acc[20] = -1.0
+    acc = new_stats(r0)
     a_start, a_end = r0, C.R_EARTH_M + alt_end_m
     n_out = 0
     steps = 0
     wall0 = clock()
-    while steps < n_max and acc[13] == 0.0:
+    while steps < n_max and acc[ST_STOPPED] == 0.0:
         n = min(CHUNK_S, n_max - steps)
         noise = rng.standard_normal((n, 7))
         t, y, n_out = _active_chunk(t, y, n, dec_every, alt_end_m, bool(field_per_stage), pp,
                                     *kargs, noise, sens, x, Y, fp, b_hold, fst, ist, reasons,
                                     q_diag, r_sc, r_tet, innov, fcfg, icfg, acc, out, out_x,
                                     n_out)
-        steps = int(acc[12])
+        steps = int(acc[ST_STEPS])
         if not np.all(np.isfinite(y)):
             raise BenchError(f"active deorbit: the plant state became non-finite at day "
                              f"{t / 86400:.2f}")
         if progress is not None:
-            _report_progress(progress, acc, init, a_start, a_end, t, clock() - wall0)
+            report_progress(progress, acc, init, a_start, a_end, t, clock() - wall0)
     wall = clock() - wall0
-    series = {k: out[:n_out, i].copy() for i, k in enumerate(OUT_COLS)}
-    series.update({k: out_x[:n_out, i].copy() for i, k in enumerate(EXTRA_COLS)})
-    summary = _summary(sysp, env, init, alt_end_m, t, y, acc, wall, 1.0, steps, series)
+    series = series_dict(out, n_out)
+    series.update(series_dict(out_x, n_out, EXTRA_COLS))
+    summary = deorbit_summary(sysp, init, alt_end_m, t, y, acc, wall, 1.0, steps)
     cycles = int(ist[I_CYCLES])
     summary.update({
         "switch_open_fraction": ist[I_OPEN] / cycles if cycles else 0.0,
