@@ -44,10 +44,10 @@ from numba import njit, prange
 from bench.errors import BenchError
 from bench.plots import save_figure
 from bench.plant import constants as C
-from bench.plant.igrf import b_eci_nt
-from bench.plant.libration import angles_from_state, orbital_axes, r_ts
+from bench.plant.kernels import advance, sensor_field_nt
+from bench.plant.libration import angles_from_state
 from bench.plant.libration import v_tilde as v_tilde_truth
-from bench.plant.simulator import (P_CM, Environment, InitialState, SystemParams, advance)
+from bench.plant.parameters import P_CM, Environment, InitialState, SystemParams
 from firmware_sim import ekf, model
 from firmware_sim.config import FSWConfig
 
@@ -160,11 +160,9 @@ def _one_run(y0, n_samples, truth_nsub, pp, g, h, nmax, gmst0, ut0_h, ion,
         out_truth[k, 1] = b
         out_truth[k, 2] = ad
         out_truth[k, 3] = bd
-        rot = orbital_axes(r, v)
-        b_orb = rot @ (b_eci_nt(r - c_m * u, t, gmst0, g, h, nmax) * 1e-9)
-        b_tet = r_ts(a, b) @ b_orb
-        sc = b_orb + noise_sc_nt[k] * 1e-9
-        tet = b_tet + noise_tet_nt[k] * 1e-9
+        b_orb_nt, b_tet_nt = sensor_field_nt(t, y, a, b, c_m, g, h, nmax, gmst0)
+        sc = (b_orb_nt + noise_sc_nt[k]) * 1e-9
+        tet = (b_tet_nt + noise_tet_nt[k]) * 1e-9
         out_meas[k, 0:3] = sc * 1e9
         out_meas[k, 3:6] = tet * 1e9
         out_meas[k, 6] = current_a
