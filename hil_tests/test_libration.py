@@ -20,6 +20,7 @@ from scipy.integrate import solve_ivp
 
 from bench.plant import libration as lb
 from bench.plant.constants import MU_EARTH_M3_S2, R_EARTH_M
+from bench.plant.orbit import orbital_frame
 
 R_M = R_EARTH_M + 650e3
 N0 = math.sqrt(MU_EARTH_M3_S2 / R_M ** 3)          # ω0, rad/s
@@ -46,7 +47,7 @@ def rates(t_s, u, w, ed):
     r, v = kepler(t_s)
     m = np.zeros(3)
     if ed:
-        b_eci = lb.orbital_axes(r, v).T @ B_ORB_T
+        b_eci = orbital_frame(r, v).T @ B_ORB_T
         m = lb.ed_torque_n_m(D_ED_M, u, lb.ed_force_n(I_A, L_M, u, b_eci))
     return lb.attitude_rates(r, u, w, J_KG_M2, m)
 
@@ -96,7 +97,7 @@ def test_round_trip_angles_state():
         back = lb.angles_from_state(r, v, u, w)
         np.testing.assert_allclose(back, x, rtol=0, atol=1e-12)
         # the tether direction in orbital axes is the first row of R^TS (Eq. 20)
-        tau = lb.orbital_axes(r, v) @ u
+        tau = orbital_frame(r, v) @ u
         np.testing.assert_allclose(tau, lb.r_ts(x[0], x[1])[0], atol=1e-15)
 
 
@@ -200,7 +201,7 @@ def test_v_tilde_rate_equals_normalised_ed_power():
     for k in range(len(rows) - 1):
         if k >= 1:
             r, vv = kepler(t)
-            b_eci = lb.orbital_axes(r, vv).T @ B_ORB_T
+            b_eci = orbital_frame(r, vv).T @ B_ORB_T
             m = lb.ed_torque_n_m(D_ED_M, u, lb.ed_force_n(I_A, L_M, u, b_eci))
             powers.append(lb.ed_power_normalised(r, vv, w, m, J_KG_M2))
         k1 = rates(t, u, w, True)

@@ -4,6 +4,8 @@ Sources: WGS-84 / EGM-96 for the Earth; the paper (Sec. II) for the Micro-EDOARD
 """
 import math
 
+TWO_PI = 2.0 * math.pi            # one turn (rad); τ is the tether's unit vector here
+
 # Earth (WGS-84 / EGM-96)
 MU_EARTH_M3_S2 = 3.986004418e14
 R_EARTH_M = 6378137.0            # equatorial radius, also the IGRF/J2 reference radius

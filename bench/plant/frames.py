@@ -20,9 +20,8 @@ from datetime import datetime, timezone
 import numba
 import numpy as np
 
-from bench.plant.constants import OMEGA_EARTH_RAD_S, R_EARTH_M, WGS84_F
+from bench.plant.constants import OMEGA_EARTH_RAD_S, R_EARTH_M, TWO_PI, WGS84_F
 
-TWO_PI = 2.0 * math.pi
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)          # first eccentricity squared
 WGS84_B_M = R_EARTH_M * (1.0 - WGS84_F)       # polar semi-axis
 _J2000 = datetime(2000, 1, 1, 12, 0, 0, tzinfo=timezone.utc)

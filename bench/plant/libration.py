@@ -24,7 +24,7 @@ changes the state by that truncation error only.
 
 Angles
 ------
-Relative to the orbital frame (r̂, ϑ̂, ĥ) (rows of ``orbital_axes``), the tether direction is
+Relative to the orbital frame (r̂, ϑ̂, ĥ) (rows of ``orbit.orbital_frame``), the tether direction is
 τ_orb = (cα cβ, sα cβ, −sβ) (first row of R^TS, Eq. 20), so α = atan2(τ_ϑ, τ_r),
 β = −asin(τ_h). The frame rotates at Ω = (r × v)/r² (the ĥ rate); its small rotation about r̂
 caused by out-of-plane accelerations (J2: ~1e-6 rad/s, ED force: ~1e-9 rad/s) is neglected in
@@ -50,6 +50,7 @@ import numba
 import numpy as np
 
 from bench.plant.constants import MU_EARTH_M3_S2
+from bench.plant.orbit import orbital_frame
 
 
 @numba.njit(cache=True)
@@ -64,22 +65,6 @@ def _cross(a, b):
 @numba.njit(cache=True)
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-@numba.njit(cache=True)
-def orbital_axes(r_eci_m, v_eci_m_s):
-    """Rows (r̂, ϑ̂, ĥ) of the orbital frame in ECI, so ``x_orb = R @ x_eci`` (contract)."""
-    rn = math.sqrt(_dot(r_eci_m, r_eci_m))
-    h = _cross(r_eci_m, v_eci_m_s)
-    hn = math.sqrt(_dot(h, h))
-    out = np.empty((3, 3))
-    for k in range(3):
-        out[0, k] = r_eci_m[k] / rn
-        out[2, k] = h[k] / hn
-    t = _cross(out[2], out[0])
-    for k in range(3):
-        out[1, k] = t[k]
-    return out
 
 
 @numba.njit(cache=True)
@@ -165,7 +150,7 @@ def angles_from_state(r_eci_m, v_eci_m_s, u_eci, w_eci):
     Ω = (r × v)/r². β̇ = −τ̇_h / cos β and α̇ = (τ_r τ̇_ϑ − τ_ϑ τ̇_r)/cos²β are singular only at
     β = ±90° (the tether along the orbit normal), where α is undefined anyway.
     """
-    rot = orbital_axes(r_eci_m, v_eci_m_s)
+    rot = orbital_frame(r_eci_m, v_eci_m_s)
     om = frame_rate_rad_s(r_eci_m, v_eci_m_s)
     tau = rot @ u_eci
     tdot = rot @ _cross(w_eci - om, u_eci)
@@ -187,7 +172,7 @@ def state_from_angles(r_eci_m, v_eci_m_s, alpha_rad, beta_rad, alpha_rate_rad_s,
     ω_rel = α̇ cβ k + β̇ j (orbital axes), w = Rᵀ ω_rel + Ω, then the component along u
     (a spin about the rod axis, which carries no inertia) is removed.
     """
-    rot = orbital_axes(r_eci_m, v_eci_m_s)
+    rot = orbital_frame(r_eci_m, v_eci_m_s)
     rts = r_ts(alpha_rad, beta_rad)
     cb = math.cos(beta_rad)
     w_rel_orb = np.empty(3)

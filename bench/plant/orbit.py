@@ -21,9 +21,7 @@ import numba
 import numpy as np
 
 from bench.errors import BenchError
-from bench.plant.constants import J2, MU_EARTH_M3_S2, R_EARTH_M
-
-TWO_PI = 2.0 * math.pi
+from bench.plant.constants import J2, MU_EARTH_M3_S2, R_EARTH_M, TWO_PI
 
 
 @numba.njit(cache=True)
