@@ -35,7 +35,6 @@ FRAMES = ("TAM_SC", "TAM_TETHER")
 FIELD_NT = 30000.0          # |B| of the synthetic field [nT]
 PERIOD_CYCLES = 60.0        # one turn per 60 cycles
 TETHER_TILT_RAD = math.radians(20.0)
-LSB_NT = 2.0                # TAM_* BX/BY/BZ scale in edt.dbc
 
 
 def synthetic_field_nt(cycle: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -143,18 +142,109 @@ class _Decoder:
             self.proc.wait()
 
 
-def run(args: argparse.Namespace) -> int:
-    from protocols.bus import BusOpenError, open_bus, resolve_bus_config
-    from protocols.codec import Codec
+class _Tally:
+    """What was sent and what the decoder reported, frame by frame."""
 
-    if not args.rate > 0 or not math.isfinite(args.rate):
-        raise BenchError(f"--rate must be a positive number of cycles per second (got {args.rate})")
-    if args.count < 1:
-        raise BenchError(f"--count must be at least 1 (got {args.count})")
-    out = sys.stderr if args.json else sys.stdout
+    def __init__(self, codec, say) -> None:
+        from bench.wire_format import tam_lsb_nt
 
-    def say(text: str) -> None:
-        print(text, file=out, flush=True)
+        self.codec = codec
+        self.say = say
+        # The codec rounds to the TAM LSB: a decoded value is within half of it of the sent one.
+        self.tolerance_nt = tam_lsb_nt(codec) / 2 + 1e-9
+        self.sent = dict.fromkeys(FRAMES, 0)
+        self.received = dict.fromkeys(FRAMES, 0)
+        self.send_errors = 0
+        self.in_flight = InFlight(FRAMES)
+        self.latencies_ms: list[float] = []
+        self.mismatches = 0
+        self.rejects: list[str] = []
+        self.counters_seen: dict[str, list[int]] = {n: [] for n in FRAMES}
+        self.summary: dict | None = None
+
+    def send_cycle(self, bus, cycle: int) -> None:
+        """Encode and send this cycle's TAM_SC and TAM_TETHER (a failed send is counted)."""
+        sc, tet = synthetic_field_nt(cycle)
+        for name, b in zip(FRAMES, (sc, tet)):
+            counter = self.codec.next_counter(name)
+            msg = self.codec.encode(name, BX=b[0], BY=b[1], BZ=b[2], STATUS="VALID")
+            try:
+                self.in_flight.sent(name, counter, time.time(), b)
+                bus.send(msg)
+                self.sent[name] += 1
+            except Exception as exc:  # noqa: BLE001 - a full buffer must not end the demo
+                self.in_flight.unsend(name)
+                self.send_errors += 1
+                self.say(f"  send {name} failed: {exc}")
+
+    def handle(self, ev: dict) -> None:
+        """One event line of the decoder: a frame, a reject or its summary."""
+        kind = ev.get("event")
+        if kind == "frame" and ev.get("name") in self.received:
+            self._frame(ev)
+        elif kind == "reject":
+            self.rejects.append(ev.get("line", "?"))
+            self.say(f"  reject: {self.rejects[-1]}")
+        elif kind == "summary":
+            self.summary = ev.get("stats")
+
+    def _frame(self, ev: dict) -> None:
+        name, ctr = ev["name"], ev["counter"]
+        self.received[name] += 1
+        self.counters_seen[name].append(ctr)
+        t_sent, values = self.in_flight.match(name, ctr)
+        lat = ""
+        if t_sent is not None:
+            self.latencies_ms.append((ev["t_rx_s"] - t_sent) * 1e3)
+            lat = f"  latency {self.latencies_ms[-1]:6.2f} ms"
+            got = tuple(ev["signals"][k] for k in ("BX", "BY", "BZ"))
+            if any(abs(g - v) > self.tolerance_nt for g, v in zip(got, values)):
+                self.mismatches += 1
+        seq = self.counters_seen[name]
+        cont = "ok" if len(seq) < 2 or (seq[-1] - seq[-2]) % 16 == 1 else "GAP"
+        self.say(f"  {name:<10} ctr {ctr:2d}  sent {self.sent[name]:4d}  received "
+                 f"{self.received[name]:4d}  rejected {len(self.rejects):3d}  counter {cont}{lat}")
+
+    def result(self, args, config: dict, why: str, error: str | None, duration_s: float) -> dict:
+        """The JSON summary of the run; ``ok`` when nothing was lost, rejected or altered."""
+        lost = {n: self.sent[n] - self.received[n] for n in FRAMES}
+        counter = (self.summary or {}).get("counter", {})
+        continuous = bool(self.summary) and all(
+            counter.get("gaps", {}).get(n, 1) == 0 for n in FRAMES) and \
+            counter.get("repeats", 1) == 0 and counter.get("jumps", 1) == 0
+        lat_sorted = sorted(self.latencies_ms)
+        result = {
+            "what": "plant-less TAM frame stream; SYNTHETIC rotating field, not the plant",
+            "bus": why,
+            "interface": config["interface"],
+            "channel": config.get("channel"),
+            "rate_hz": args.rate,
+            "count": args.count,
+            "sent": self.sent,
+            "received": self.received,
+            "lost": lost,
+            "send_errors": self.send_errors,
+            "rejected": len(self.rejects),
+            "rejects": (self.summary or {}).get("rejects", {}),
+            "value_mismatches": self.mismatches,
+            "counter_continuous": continuous,
+            "counter": counter,
+            "latency_ms": {
+                "n": len(lat_sorted),
+                "p50": round(lat_sorted[len(lat_sorted) // 2], 3) if lat_sorted else None,
+                "max": round(lat_sorted[-1], 3) if lat_sorted else None,
+            },
+            "duration_s": round(duration_s, 3),
+            "error": error,
+        }
+        result["ok"] = error is None and not any(lost.values()) and not self.rejects and \
+            continuous and self.mismatches == 0 and self.send_errors == 0
+        return result
+
+
+def _bus_config(args) -> tuple[dict, str]:
+    """The resolved bus configuration, refused if the decoder process cannot share it."""
+    from protocols.bus import BusOpenError, resolve_bus_config
 
     try:
         config, why = resolve_bus_config(args)
@@ -168,6 +258,81 @@ def run(args: argparse.Namespace) -> int:
     except TypeError:
         raise BenchError("this bus configuration cannot be handed to the decoder process; "
                          "use plain -i/-c/--bus-kwargs options") from None
+    return config, why
+
+
+def _wait_ready(decoder: _Decoder, timeout_s: float, say) -> None:
+    """Until the decoder reports that it has opened the bus (BenchError if it cannot)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            ev = decoder.events.get(timeout=0.1)
+        except queue.Empty:
+            ev = None
+        if ev and ev.get("event") == "ready":
+            say(f"stream-demo: decoder ready (pid {decoder.proc.pid})")
+            return
+        if decoder.died() or (ev and ev.get("event") == "eof"):
+            time.sleep(0.2)  # let stderr drain into the tail
+            raise BenchError(f"{decoder.died() or 'decoder closed its output'} before it "
+                             "opened the bus")
+        if time.monotonic() > deadline:
+            raise BenchError(f"decoder process did not open the bus within "
+                             f"{timeout_s:g} s (see --startup-timeout)")
+
+
+def _stream(decoder: _Decoder, bus, tally: _Tally, count: int, period_s: float) -> None:
+    """Send ``count`` cycles at absolute deadlines, handling decoder events in between."""
+    t0 = time.monotonic()
+    for cycle in range(count):
+        target = t0 + cycle * period_s
+        while True:
+            dead = decoder.died()
+            if dead:
+                raise _PeerDied(dead)
+            try:
+                tally.handle(decoder.events.get(
+                    timeout=max(0.0, min(0.05, target - time.monotonic()))))
+            except queue.Empty:
+                pass
+            if time.monotonic() >= target:
+                break
+        tally.send_cycle(bus, cycle)
+
+
+def _drain(decoder: _Decoder, tally: _Tally, period_s: float) -> str | None:
+    """Close the decoder's input and read its last frames and summary; an error or None."""
+    decoder.close_input()
+    end = time.monotonic() + max(5.0, 5 * period_s)
+    while tally.summary is None and time.monotonic() < end:
+        try:
+            ev = decoder.events.get(timeout=0.1)
+        except queue.Empty:
+            if decoder.died() and decoder.events.empty():
+                break
+            continue
+        if ev.get("event") == "eof":
+            break
+        tally.handle(ev)
+    if tally.summary is None:
+        return f"{decoder.died() or 'decoder gave no summary'}: no summary from the decoder"
+    return None
+
+
+def run(args: argparse.Namespace) -> int:
+    from protocols.bus import BusOpenError, open_bus
+    from protocols.codec import Codec
+
+    if not args.rate > 0 or not math.isfinite(args.rate):
+        raise BenchError(f"--rate must be a positive number of cycles per second (got {args.rate})")
+    if args.count < 1:
+        raise BenchError(f"--count must be at least 1 (got {args.count})")
+    out = sys.stderr if args.json else sys.stdout
+
+    def say(text: str) -> None:
+        print(text, file=out, flush=True)
+
+    config, why = _bus_config(args)
     say(f"stream-demo: {why}")
     say("stream-demo: SYNTHETIC rotating field (not the plant): "
         f"{FIELD_NT:.0f} nT, one turn per {PERIOD_CYCLES:.0f} cycles")
@@ -178,147 +343,26 @@ def run(args: argparse.Namespace) -> int:
     period_s = 1.0 / args.rate
     decoder = _Decoder(config, args.count, drain_s=max(1.0, 3.0 * period_s),
                        exit_after=args.decoder_exit_after)
-    codec = Codec()
-    sent = dict.fromkeys(FRAMES, 0)
-    received = dict.fromkeys(FRAMES, 0)
-    send_errors = 0
-    in_flight = InFlight(FRAMES)
-    latencies_ms: list[float] = []
-    mismatches = 0
-    rejects: list[str] = []
-    counters_seen: dict[str, list[int]] = {n: [] for n in FRAMES}
-    summary: dict | None = None
+    tally = _Tally(Codec(), say)
     error: str | None = None
-
-    def handle(ev: dict) -> None:
-        nonlocal mismatches, summary
-        kind = ev.get("event")
-        if kind == "frame" and ev.get("name") in received:
-            name, ctr = ev["name"], ev["counter"]
-            received[name] += 1
-            counters_seen[name].append(ctr)
-            t_sent, values = in_flight.match(name, ctr)
-            lat = ""
-            if t_sent is not None:
-                latencies_ms.append((ev["t_rx_s"] - t_sent) * 1e3)
-                lat = f"  latency {latencies_ms[-1]:6.2f} ms"
-                got = tuple(ev["signals"][k] for k in ("BX", "BY", "BZ"))
-                # The codec rounds to the 2 nT LSB: decoded is within 1 nT of what was sent.
-                if any(abs(g - v) > LSB_NT / 2 + 1e-9 for g, v in zip(got, values)):
-                    mismatches += 1
-            seq = counters_seen[name]
-            cont = "ok" if len(seq) < 2 or (seq[-1] - seq[-2]) % 16 == 1 else "GAP"
-            say(f"  {name:<10} ctr {ctr:2d}  sent {sent[name]:4d}  received "
-                f"{received[name]:4d}  rejected {len(rejects):3d}  counter {cont}{lat}")
-        elif kind == "reject":
-            rejects.append(ev.get("line", "?"))
-            say(f"  reject: {rejects[-1]}")
-        elif kind == "summary":
-            summary = ev.get("stats")
-
     t_start = time.monotonic()
     try:
-        deadline = time.monotonic() + args.startup_timeout
-        while True:
-            try:
-                ev = decoder.events.get(timeout=0.1)
-            except queue.Empty:
-                ev = None
-            if ev and ev.get("event") == "ready":
-                say(f"stream-demo: decoder ready (pid {decoder.proc.pid})")
-                break
-            if decoder.died() or (ev and ev.get("event") == "eof"):
-                time.sleep(0.2)  # let stderr drain into the tail
-                raise BenchError(f"{decoder.died() or 'decoder closed its output'} before it "
-                                 "opened the bus")
-            if time.monotonic() > deadline:
-                raise BenchError(f"decoder process did not open the bus within "
-                                 f"{args.startup_timeout:g} s (see --startup-timeout)")
-        t0 = time.monotonic()
-        for cycle in range(args.count):
-            target = t0 + cycle * period_s
-            while True:
-                dead = decoder.died()
-                if dead:
-                    raise _PeerDied(dead)
-                try:
-                    handle(decoder.events.get(timeout=max(0.0, min(0.05, target - time.monotonic()))))
-                except queue.Empty:
-                    pass
-                if time.monotonic() >= target:
-                    break
-            sc, tet = synthetic_field_nt(cycle)
-            for name, b in zip(FRAMES, (sc, tet)):
-                counter = codec.next_counter(name)
-                msg = codec.encode(name, BX=b[0], BY=b[1], BZ=b[2], STATUS="VALID")
-                try:
-                    in_flight.sent(name, counter, time.time(), b)
-                    bus.send(msg)
-                    sent[name] += 1
-                except Exception as exc:  # noqa: BLE001 - a full buffer must not end the demo
-                    in_flight.unsend(name)
-                    send_errors += 1
-                    say(f"  send {name} failed: {exc}")
-        decoder.close_input()
-        end = time.monotonic() + max(5.0, 5 * period_s)
-        while summary is None and time.monotonic() < end:
-            try:
-                ev = decoder.events.get(timeout=0.1)
-            except queue.Empty:
-                if decoder.died() and decoder.events.empty():
-                    break
-                continue
-            if ev.get("event") == "eof":
-                break
-            handle(ev)
-        if summary is None:
-            error = decoder.died() or "decoder gave no summary"
-            error = f"{error}: no summary from the decoder"
+        _wait_ready(decoder, args.startup_timeout, say)
+        _stream(decoder, bus, tally, args.count, period_s)
+        error = _drain(decoder, tally, period_s)
     except _PeerDied as exc:
-        error = (f"the {exc} while streaming (after {sum(received.values())} frames "
+        error = (f"the {exc} while streaming (after {sum(tally.received.values())} frames "
                  f"received); sending stopped")
     finally:
         decoder.stop()
         bus.shutdown()
-
-    lost = {n: sent[n] - received[n] for n in FRAMES}
-    counter = (summary or {}).get("counter", {})
-    continuous = bool(summary) and all(
-        counter.get("gaps", {}).get(n, 1) == 0 for n in FRAMES) and \
-        counter.get("repeats", 1) == 0 and counter.get("jumps", 1) == 0
-    lat_sorted = sorted(latencies_ms)
-    result = {
-        "what": "plant-less TAM frame stream; SYNTHETIC rotating field, not the plant",
-        "bus": why,
-        "interface": config["interface"],
-        "channel": config.get("channel"),
-        "rate_hz": args.rate,
-        "count": args.count,
-        "sent": sent,
-        "received": received,
-        "lost": lost,
-        "send_errors": send_errors,
-        "rejected": len(rejects),
-        "rejects": (summary or {}).get("rejects", {}),
-        "value_mismatches": mismatches,
-        "counter_continuous": continuous,
-        "counter": counter,
-        "latency_ms": {
-            "n": len(lat_sorted),
-            "p50": round(lat_sorted[len(lat_sorted) // 2], 3) if lat_sorted else None,
-            "max": round(lat_sorted[-1], 3) if lat_sorted else None,
-        },
-        "duration_s": round(time.monotonic() - t_start, 3),
-        "error": error,
-    }
-    result["ok"] = error is None and not any(lost.values()) and not rejects and \
-        continuous and mismatches == 0 and send_errors == 0
+    result = tally.result(args, config, why, error, time.monotonic() - t_start)
     if args.json:
         print(json.dumps(result))
     verdict = "all frames arrived, counters continuous" if result["ok"] else "PROBLEMS"
-    say(f"stream-demo: sent {sent}, received {received}, rejected {len(rejects)}, "
-        f"latency p50 {result['latency_ms']['p50']} ms max {result['latency_ms']['max']} ms: "
-        f"{verdict}")
+    say(f"stream-demo: sent {tally.sent}, received {tally.received}, rejected "
+        f"{len(tally.rejects)}, latency p50 {result['latency_ms']['p50']} ms max "
+        f"{result['latency_ms']['max']} ms: {verdict}")
     if error:
         print(f"error: {error}", file=sys.stderr)
     return 0 if result["ok"] else 1
