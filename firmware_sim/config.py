@@ -1,6 +1,6 @@
 """Configuration of the flight software: one dataclass, one precedence.
 
-Precedence (STYLE.md habit 7): command-line flag > environment variable ``EDT_FSW_<FIELD>``
+Precedence (the bench's one order, docs/operator.md): command-line flag > environment variable ``EDT_FSW_<FIELD>``
 (upper case, e.g. ``EDT_FSW_MODE=open``) > the ``[fsw]`` table of a TOML file > defaults.
 
 Defaults are the paper's optimized configuration (Sec. II): 1 km double-strand bare copper

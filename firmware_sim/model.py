@@ -8,7 +8,7 @@ first row of R^TS (Eq. 20)::
     tau = (ca cb, sa cb, -sb),   j = (-sa, ca, 0),   k = (ca sb, sa sb, cb)
 
 This model is written from the paper, independently of the plant (which integrates the tether
-in inertial axes).  Derivation (``design/`` has none; it is short enough to keep here):
+in inertial axes).  Derivation (short enough to keep here):
 
 Lagrangian in the orbiting frame, rod of inertia J about any axis normal to tau::
 

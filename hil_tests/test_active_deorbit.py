@@ -94,13 +94,13 @@ def test_same_noise_stream_with_noise_on(env, init):
 def test_field_held_over_the_step(env, init, python_quiet):
     """Default engine: B evaluated once per 1 s step for the dynamics.
 
-    Measured on this arc (2 h version): altitude 2 cm, angles 5e-7 rad, one cycle of 7200
-    with a different reason.  Bounds: angles 1e-5 rad (50x below the EKF's ~5e-4 rad 1-sigma
-    angle error, so no decision can hinge on it except at a power zero crossing), altitude
-    1 m (the held field changes the ED force by <= 0.3 %, ~7e-7 m/s^2; even as a secular
-    error over 1 h that is <= 5 m, and it alternates around the orbit), decisions: <= 1 % of
-    the cycles and of the 60 s switch samples differ (a toggle moves by a step where the
-    estimated power crosses zero).
+    Measured on this 1 h arc (3600 cycles, quiet sensors): altitude 8 mm, angles 2e-7 rad,
+    the same reason in every cycle.  Bounds: angles 1e-5 rad (50x below the EKF's ~5e-4 rad
+    1-sigma angle error, so no decision can hinge on it except at a power zero crossing),
+    altitude 1 m (the held field changes the ED force by <= 0.3 %, ~7e-7 m/s^2; even as a
+    secular error over 1 h that is <= 5 m, and it alternates around the orbit), decisions:
+    <= 1 % of the cycles and of the 60 s switch samples differ (a toggle moves by a step where
+    the estimated power crosses zero).
     """
     py, py_sum = python_quiet
     c = _compiled(env, init)
