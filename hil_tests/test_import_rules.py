@@ -1,4 +1,17 @@
-"""firmware_sim knows only what the bus tells it: it never imports bench (docs/architecture.md)."""
+"""The import rules of docs/architecture.md, each checked statically and by a clean import.
+
+- ``firmware_sim`` knows only what the bus tells it: it never imports ``bench``;
+- ``protocols`` is the bottom layer: it imports neither ``bench`` nor ``firmware_sim``;
+- ``bench.plant`` is a pure core: besides itself and ``bench.errors`` it imports only the
+  numerical and date/dataclass modules of :data:`PLANT_ALLOWED` (so no bus, clock, file,
+  logger or Rerun module, and not the bus format's codec), and calls no clock, file or print,
+  except the two documented exceptions of :data:`PLANT_EXCEPTIONS` (the ionosphere cache and
+  ppigrf's coefficient file).
+
+Each rule is checked on the source (every ``import``, ``from ... import`` and
+``importlib.import_module("...")``, including those inside functions) and again by importing
+every module of the package in a fresh interpreter and looking at ``sys.modules``.
+"""
 import ast
 import pathlib
 import subprocess
@@ -7,50 +20,95 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-FSW = ROOT / "firmware_sim"
-FORBIDDEN = ("bench",)
+
+#: What bench.plant may import (top-level names; bench.plant.* and bench.errors besides).
+PLANT_ALLOWED = {"__future__", "math", "numbers", "dataclasses", "datetime", "functools",
+                 "collections", "typing", "numba", "numpy"}
+#: The documented exceptions: module -> (extra imports, calls it may make).
+PLANT_EXCEPTIONS = {
+    # builds the PyIRI grid with a progress bar and a timing, caches it as .npz
+    "ionosphere.py": ({"os", "sys", "time", "zipfile", "pathlib", "importlib", "PyIRI", "tqdm"},
+                      {"open", "print", "np.load", "np.savez_compressed", "time.perf_counter"}),
+    # reads ppigrf's bundled coefficient file once
+    "igrf.py": ({"pathlib", "ppigrf"}, {"open"}),
+}
+#: Calls that read a clock, touch a file or print (by their dotted name in the source).
+PLANT_FORBIDDEN_CALLS = {"open", "print", "input", "datetime.now", "datetime.utcnow",
+                         "datetime.today", "date.today", "time.time", "time.perf_counter",
+                         "time.monotonic", "time.sleep", "np.load", "np.save", "np.savez",
+                         "np.savez_compressed", "np.loadtxt", "np.savetxt", "np.fromfile"}
+#: Loaded by importing bench.plant would mean a bus, Rerun or higher-room module inside it.
+PLANT_NEVER_LOADED = ("can", "cantools", "rerun", "pymavlink", "protocols", "firmware_sim",
+                      "bench.loop", "bench.commands", "bench.studies", "telemetry")
 
 
-def _fsw_modules():
-    return sorted("firmware_sim." + p.relative_to(FSW).with_suffix("").as_posix().replace("/", ".")
-                  for p in FSW.rglob("*.py") if p.name != "__init__.py")
+def _modules(package: str) -> list[str]:
+    base = ROOT / package.replace(".", "/")
+    return sorted(package + "." + p.relative_to(base).with_suffix("").as_posix().replace("/", ".")
+                  for p in base.rglob("*.py") if p.name != "__init__.py")
 
 
-def test_static_scan_has_no_bench_import():
-    offenders = []
-    for path in FSW.rglob("*.py"):
-        tree = ast.parse(path.read_text(), filename=str(path))
-        for node in ast.walk(tree):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom):
-                names = [node.module or ""] if node.level == 0 else []
-            elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", ""))
-                  in ("import_module", "__import__") and node.args
-                  and isinstance(node.args[0], ast.Constant)):
-                names = [str(node.args[0].value)]
-            for n in names:
-                if n.split(".")[0] in FORBIDDEN:
-                    offenders.append(f"{path.relative_to(ROOT)}:{node.lineno}: {n}")
+def _imports(path: pathlib.Path):
+    """(line, dotted name) of every absolute import in the file, wherever it stands."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield node.lineno, a.name
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            yield node.lineno, node.module or ""
+        elif (isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant)
+              and getattr(node.func, "attr", getattr(node.func, "id", ""))
+              in ("import_module", "__import__")):
+            yield node.lineno, str(node.args[0].value)
+
+
+def _dotted(node) -> str:
+    if isinstance(node, ast.Name):
+        return node.id
+    if isinstance(node, ast.Attribute):
+        inner = _dotted(node.value)
+        return f"{inner}.{node.attr}" if inner else ""
+    return ""
+
+
+def _calls(path: pathlib.Path):
+    """(line, dotted name) of every call whose callee is a plain dotted name."""
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Call):
+            name = _dotted(node.func)
+            if name:
+                yield node.lineno, name
+
+
+def _loaded_after_importing(package: str) -> set[str]:
+    """Module names in sys.modules after importing every module of ``package`` afresh."""
+    code = ("import importlib, sys\n"
+            f"for m in {_modules(package)!r}:\n"
+            "    importlib.import_module(m)\n"
+            "print(' '.join(sorted(sys.modules)))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return set(out.stdout.split())
+
+
+def _hits(loaded: set[str], roots) -> list[str]:
+    return sorted(m for m in loaded for r in roots if m == r or m.startswith(r + "."))
+
+
+# -- firmware_sim never imports bench ---------------------------------------------------
+def test_firmware_sim_source_has_no_bench_import():
+    offenders = [f"{p.relative_to(ROOT)}:{line}: {name}"
+                 for p in (ROOT / "firmware_sim").rglob("*.py") for line, name in _imports(p)
+                 if name.split(".")[0] == "bench"]
     assert not offenders, "firmware_sim must not import bench:\n" + "\n".join(offenders)
 
 
 def test_importing_every_fsw_module_loads_no_bench_module():
-    mods = _fsw_modules()
+    mods = _modules("firmware_sim")
     assert "firmware_sim.process" in mods and "firmware_sim.cycle" in mods
-    code = ("import importlib, sys\n"
-            f"for m in {mods!r}:\n"
-            "    try:\n"
-            "        importlib.import_module(m)\n"
-            "    except ImportError as e:\n"
-            "        if 'bench' in str(e): raise\n"
-            "bad = sorted(m for m in sys.modules if m == 'bench' or m.startswith('bench.'))\n"
-            "print(','.join(bad))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         cwd=ROOT, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "", f"bench modules loaded: {out.stdout.strip()}"
+    assert _hits(_loaded_after_importing("firmware_sim"), ["bench"]) == []
 
 
 @pytest.mark.parametrize("argv", [["--help"]])
@@ -67,3 +125,72 @@ def test_edt_fsw_help_loads_no_bench(argv):
                          cwd=ROOT, timeout=120)
     assert "BENCH=" in out.stdout, out.stderr
     assert out.stdout.strip().endswith("BENCH="), out.stdout
+
+
+# -- protocols is the bottom layer -------------------------------------------------------
+def test_protocols_source_imports_neither_bench_nor_firmware_sim():
+    offenders = [f"{p.relative_to(ROOT)}:{line}: {name}"
+                 for p in (ROOT / "protocols").rglob("*.py") for line, name in _imports(p)
+                 if name.split(".")[0] in ("bench", "firmware_sim")]
+    assert not offenders, "protocols must import neither bench nor firmware_sim:\n" + \
+        "\n".join(offenders)
+
+
+def test_importing_every_protocols_module_loads_neither_bench_nor_firmware_sim():
+    assert _hits(_loaded_after_importing("protocols"), ["bench", "firmware_sim"]) == []
+
+
+# -- bench.plant is a pure core ----------------------------------------------------------
+def _plant_files():
+    files = sorted((ROOT / "bench" / "plant").glob("*.py"))
+    assert {"kernels.py", "plant.py", "sensors.py", "ionosphere.py", "igrf.py"} <= \
+        {p.name for p in files}
+    return files
+
+
+def test_plant_imports_only_numerics_and_itself():
+    offenders = []
+    for p in _plant_files():
+        extra = PLANT_EXCEPTIONS.get(p.name, (set(), set()))[0]
+        for line, name in _imports(p):
+            if name.startswith("bench."):
+                ok = name.startswith("bench.plant") or name == "bench.errors"
+            else:
+                ok = name.split(".")[0] in PLANT_ALLOWED | extra
+            if not ok:
+                offenders.append(f"bench/plant/{p.name}:{line}: {name}")
+    assert not offenders, ("bench.plant imports no bus, clock, file, logger, Rerun or "
+                           "higher-room module (docs/architecture.md):\n" + "\n".join(offenders))
+
+
+def test_plant_reads_no_clock_touches_no_file_prints_nothing():
+    offenders = []
+    for p in _plant_files():
+        allowed = PLANT_EXCEPTIONS.get(p.name, (set(), set()))[1]
+        offenders += [f"bench/plant/{p.name}:{line}: {name}()" for line, name in _calls(p)
+                      if name in PLANT_FORBIDDEN_CALLS and name not in allowed]
+    assert not offenders, "bench.plant is a pure core:\n" + "\n".join(offenders)
+
+
+def test_the_exceptions_are_still_needed():
+    # An exception that its module no longer uses is a stale word in the rules: drop it.
+    for name, (imports, calls) in PLANT_EXCEPTIONS.items():
+        path = ROOT / "bench" / "plant" / name
+        used_imports = {n.split(".")[0] for _, n in _imports(path)}
+        used_calls = {n for _, n in _calls(path)}
+        assert imports <= used_imports, (name, imports - used_imports)
+        assert calls <= used_calls, (name, calls - used_calls)
+
+
+def test_importing_every_plant_module_loads_no_bus_rerun_or_higher_room():
+    assert _hits(_loaded_after_importing("bench.plant"), PLANT_NEVER_LOADED) == []
+
+
+def test_the_rule_checker_sees_a_violation(tmp_path):
+    # The scanners must catch what they are meant to: an import inside a function, a
+    # dynamic import and a clock call.
+    bad = tmp_path / "bad.py"
+    bad.write_text("def f():\n    import can\n    import importlib\n"
+                   "    importlib.import_module('rerun')\n    return time.monotonic()\n")
+    assert [n for _, n in _imports(bad)] == ["can", "importlib", "rerun"]
+    assert "time.monotonic" in {n for _, n in _calls(bad)}
