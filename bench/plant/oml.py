@@ -52,11 +52,7 @@ import numba
 import numpy as np
 
 from bench.plant.constants import E_CHARGE_C, M_ELECTRON_KG
-
-_GL_N = 16
-_x, _w = np.polynomial.legendre.leggauss(_GL_N)
-_GL_T = 0.5 * (_x + 1.0)      # nodes on [0, 1]
-_GL_WT = 0.5 * _w             # weights on [0, 1]
+from bench.plant.oml_quadrature import length_and_slope, newton_bracketed, positive_part
 
 #: Below this nondimensional length (ideal cathode) the short-tether closed form of Eq. 4 is
 #: used: its relative error is O(l^{3/2}) ~ 1e-12, smaller than the root's round-off there.
@@ -69,9 +65,6 @@ L_SATURATED = 4.0 - 1e-3
 
 #: C_ED / L of the short-tether limit (Eq. 10).
 C_ED_SHORT_OVER_L = 5.0 / 14.0
-
-_MAX_PANELS = 160   # t_s >= (1e-104)^(1/3): <= 116 panels
-_MAX_ROOT_ITER = 100
 
 
 @numba.njit(cache=True)
@@ -109,146 +102,6 @@ def characteristic_scales(e_m_v_m, n_e_m3, r_w_m, sigma_s_m):
     return l_star, i_star
 
 
-@numba.njit(cache=True)
-def _panel(a, eps, phi_a, lo, hi):
-    """Gauss-Legendre sums of g dphi and phi g dphi over t in [lo, hi] (phi = phi_A t^4)."""
-    g_sum = 0.0
-    m_sum = 0.0
-    h = hi - lo
-    for k in range(_GL_N):
-        t = lo + h * _GL_T[k]
-        t3 = t * t * t
-        t6 = t3 * t3
-        s = math.sqrt(eps + a * t6)
-        # g = 1/S - 1 = (1 - S^2) / (S (1 + S)), free of cancellation when S -> 1.
-        g = a * (1.0 - t6) / (s * (1.0 + s))
-        w = h * _GL_WT[k] * 4.0 * phi_a * t3 * g
-        g_sum += w
-        m_sum += w * phi_a * t3 * t
-    return g_sum, m_sum
-
-
-@numba.njit(cache=True)
-def _panel_slope(a, eps, phi_a, lo, hi):
-    """Gauss-Legendre sums of g dphi and dphi / S^3 over t in [lo, hi] (phi = phi_A t^4)."""
-    g_sum = 0.0
-    d_sum = 0.0
-    h = hi - lo
-    for k in range(_GL_N):
-        t = lo + h * _GL_T[k]
-        t3 = t * t * t
-        t6 = t3 * t3
-        s2 = eps + a * t6
-        s = math.sqrt(s2)
-        w = h * _GL_WT[k] * 4.0 * phi_a * t3
-        g_sum += w * a * (1.0 - t6) / (s * (1.0 + s))
-        d_sum += w / (s2 * s)
-    return g_sum, d_sum
-
-
-@numba.njit(cache=True)
-def _length_and_slope(sn, co, c):
-    """xi(phi_A) = l and its derivative d l / d theta, given sin and cos of theta.
-
-    dl/dtheta = d phi_A/dtheta + c sin/cos^2 + sin cos int_0^{phi_A} dphi / S^3, since g = 0
-    at phi = phi_A and d(1/S)/dtheta = sin cos / S^3 at fixed phi.
-    """
-    if sn <= 0.0:
-        return c, math.inf
-    if co <= 0.0:  # theta = pi/2: saturated (only reached with c = 0)
-        return (4.0 if c == 0.0 else math.inf), math.inf
-    a = sn * sn
-    eps = co * co
-    phi_a = sn ** (4.0 / 3.0)
-    t_s = (co / sn) ** (1.0 / 3.0)
-    if t_s >= 1.0:
-        g_pos, d_int = _panel_slope(a, eps, phi_a, 0.0, 1.0)
-    else:
-        g_pos, d_int = _panel_slope(a, eps, phi_a, 0.0, t_s)
-        lo = t_s
-        for _ in range(_MAX_PANELS):
-            hi = min(2.0 * lo, 1.0)
-            if 1.0 - hi < 0.25 * (hi - lo):
-                hi = 1.0
-            g, d = _panel_slope(a, eps, phi_a, lo, hi)
-            g_pos += g
-            d_int += d
-            lo = hi
-            if lo >= 1.0:
-                break
-    length = phi_a + c / co + g_pos
-    slope = (4.0 / 3.0) * phi_a / sn * co + c * sn / eps + sn * co * d_int
-    return length, slope
-
-
-@numba.njit(cache=True)
-def _sincos(x, upper):
-    """(sin theta, cos theta) for the root variable x: theta = x, or psi = pi/2 - theta = x
-    in the upper half (then cos theta = sin psi keeps its relative precision as i(0) -> 1)."""
-    if upper:
-        return math.cos(x), math.sin(x)
-    return math.sin(x), math.cos(x)
-
-
-@numba.njit(cache=True)
-def _newton_bracketed(l, c, lo, hi, x, upper):
-    """Root of xi = l for x in [lo, hi]: Newton steps, bisection when a step leaves the
-    bracket (Numerical Recipes' rtsafe). x = theta (upper False, xi increasing in x) or
-    x = pi/2 - theta (upper True, xi decreasing in x); xi - l changes sign on [lo, hi]."""
-    if not (lo < x < hi):
-        x = 0.5 * (lo + hi)
-    f_tol = 8.0 * 2.220446049250313e-16 * l
-    sign = -1.0 if upper else 1.0
-    for _ in range(_MAX_ROOT_ITER):
-        sn, co = _sincos(x, upper)
-        f, df = _length_and_slope(sn, co, c)
-        f = sign * (f - l)           # increasing in x in both cases
-        if abs(f) <= f_tol:
-            return x
-        if f < 0.0:
-            lo = x
-        else:
-            hi = x
-        step = f / df if df > 0.0 else math.inf
-        x_new = x - step
-        if not (lo < x_new < hi):
-            x_new = 0.5 * (lo + hi)
-        if abs(x_new - x) <= 4.0 * 2.220446049250313e-16 * abs(x_new) or hi - lo <= 1e-300:
-            return x_new
-        x = x_new
-    return x
-
-
-@numba.njit(cache=True)
-def _positive_part(sin_t, cos_t, t_end):
-    """Integrals of g and phi*g over phi in [0, phi_A t_end^4]; panels graded towards t = 0.
-
-    S^2 = cos^2 + sin^2 t^6 has its branch points at |t| = t_s = (cos/sin)^(1/3); on a panel
-    of width ~ its distance from them Gauss-Legendre (16 nodes) converges to ~1e-14.
-    """
-    if sin_t <= 0.0 or t_end <= 0.0:
-        return 0.0, 0.0
-    a = sin_t * sin_t
-    eps = cos_t * cos_t
-    phi_a = sin_t ** (4.0 / 3.0)
-    t_s = (cos_t / sin_t) ** (1.0 / 3.0)
-    if t_s >= 1.0 or t_end <= t_s:
-        return _panel(a, eps, phi_a, 0.0, t_end)
-    g_sum, m_sum = _panel(a, eps, phi_a, 0.0, t_s)
-    lo = t_s
-    for _ in range(_MAX_PANELS):
-        hi = min(2.0 * lo, t_end)
-        if t_end - hi < 0.25 * (hi - lo):  # avoid a sliver panel at the end
-            hi = t_end
-        g, m = _panel(a, eps, phi_a, lo, hi)
-        g_sum += g
-        m_sum += m
-        lo = hi
-        if lo >= t_end:
-            break
-    return g_sum, m_sum
-
-
 # Cases returned by _solve
 _NO_CURRENT = 0
 _SHORT = 1
@@ -271,7 +124,7 @@ def _solve(l, c):
         return _SATURATED, 1.0, 0.0
     quarter = 0.25 * math.pi
     r2 = math.sqrt(0.5)
-    f_mid, _ = _length_and_slope(r2, r2, c)   # xi at theta = pi/4, i(0) = 1 - 1/sqrt(2)
+    f_mid, _ = length_and_slope(r2, r2, c)   # xi at theta = pi/4, i(0) = 1 - 1/sqrt(2)
     # Bounds: phi_A <= l - c (since l >= phi_A - phi_C) and, with c > 0, l >= c / cos(theta).
     p15 = min(1.0, (l - c) ** 1.5)
     d = l - c
@@ -281,7 +134,7 @@ def _solve(l, c):
         hi = min(quarter, math.asin(math.sqrt(p15)))
         phi0 = d / (1.0 + 0.3 * d ** 1.5)
         x0 = math.asin(math.sqrt(min(phi0 ** 1.5, 1.0)))
-        th = _newton_bracketed(l, c, 0.0, hi, x0, False)
+        th = newton_bracketed(l, c, 0.0, hi, x0, False)
         return _GENERAL, math.sin(th), math.cos(th)
     # upper half, x = psi = pi/2 - theta in [psi_min, pi/4); guess from the saturation
     # asymptote 4 - l ~ 3.45 (1 - i(0))^{1/3}, or cos(theta) ~ c / (l - 4) beyond l = 4
@@ -292,7 +145,7 @@ def _solve(l, c):
     if c > 0.0 and l > 4.0:
         q0 = max(q0, c / (l - 4.0 + 3.45 * q0 ** (1.0 / 3.0)))
     x0 = math.asin(min(q0, r2))
-    psi = _newton_bracketed(l, c, lo, quarter, x0, True)
+    psi = newton_bracketed(l, c, lo, quarter, x0, True)
     return _GENERAL, math.cos(psi), math.sin(psi)
 
 
@@ -324,7 +177,7 @@ def solve_nondimensional(l, phi_c):
         gamma = l - 1.0
         moment = 0.5 * gamma * gamma + 0.3
         return 1.0, gamma / l, moment / (l * gamma), 1.0
-    g_pos, m_pos = _positive_part(s, co, 1.0)
+    g_pos, m_pos = positive_part(s, co, 1.0)
     # i(0) = 1 - cos(theta), written s^2 / (1 + cos) to keep precision as l -> 0
     i0 = s * s / (1.0 + co)
     g0 = i0 / co                           # 1/S - 1 on the negative-bias segment
@@ -410,7 +263,7 @@ def _profile_positive(s, co, t_nodes):
     phi_a = s ** (4.0 / 3.0)
     for j in range(n):
         t = t_nodes[j]
-        g, _ = _positive_part(s, co, t)
+        g, _ = positive_part(s, co, t)
         t6 = t ** 6
         phi[j] = phi_a * t * t * t * t
         xi_inc[j] = phi[j] + g
