@@ -84,9 +84,11 @@ def _electrodynamics(system, e_m_v_m, n_e_m3, b_t):
     }
 
 
-def compute(args) -> dict:
+def _system(args):
+    """The TetherSystem of ``--config``/``--kevlar``/``--cathode-drop-v`` (checked inputs)."""
+    from dataclasses import replace
+
     from bench.plant import design
-    from bench.plant.constants import INCLINATION_RAD
 
     for name in ("e_m_v_km", "b_ut", "ne_m3"):
         v = getattr(args, name)
@@ -98,22 +100,19 @@ def compute(args) -> dict:
         system = design.TetherSystem.basic()
     else:
         system = design.TetherSystem.optimized(args.kevlar)
-    from dataclasses import replace
-    system = replace(system, cathode_drop_v=args.cathode_drop_v)
+    return replace(system, cathode_drop_v=args.cathode_drop_v)
 
-    e_m = args.e_m_v_km * 1e-3
-    b_t = args.b_ut * 1e-6
+
+def _eq12_figures(system, paper_ed, real_ed) -> dict:
+    """Eq. 12's deorbit days: the paper's basic system (two coefficients) and this one."""
+    from bench.plant import design
+    from bench.plant.constants import INCLINATION_RAD
+
     q = EQ12_BASIC
     re = q["r_earth_km"] * 1e3
     a1, a2 = re + q["alt1_km"] * 1e3, re + q["alt2_km"] * 1e3
     inc = math.radians(q["inclination_deg"])
-    days_basic = design.deorbit_days_eq12(q["mass_kg"], q["length_m"], q["current_a"], inc,
-                                          a1, a2)
     coeff_dip = design.eq12_coefficient_dipole()
-    days_basic_dip = design.deorbit_days_eq12(q["mass_kg"], q["length_m"], q["current_a"],
-                                              inc, a1, a2, coeff=coeff_dip)
-    paper_ed = _electrodynamics(system, e_m, args.ne_m3, b_t)
-    real_ed = _electrodynamics(system, e_m, NE_REALISTIC_M3, b_t)
     eq12_system = {}
     for key, ed in (("paper_ne", paper_ed), ("realistic_ne", real_ed)):
         im = ed["I_m_exact_a"]
@@ -121,40 +120,48 @@ def compute(args) -> dict:
                                                      system.copper_length_m, im,
                                                      INCLINATION_RAD, a1, a2)
                             if im > 0 else None)
+    return {
+        "eq12_deorbit_days_basic": design.deorbit_days_eq12(
+            q["mass_kg"], q["length_m"], q["current_a"], inc, a1, a2),
+        "eq12_deorbit_days_basic_dipole_coeff": design.deorbit_days_eq12(
+            q["mass_kg"], q["length_m"], q["current_a"], inc, a1, a2, coeff=coeff_dip),
+        "eq12_coefficient_paper": design.EQ12_COEFF_PAPER,
+        "eq12_coefficient_dipole": coeff_dip,
+        "eq12_inputs_basic": q,
+        "eq12_deorbit_days_this_config": eq12_system,
+    }
+
+
+def compute(args) -> dict:
+    from bench.plant import design
+
+    system = _system(args)
+    e_m = args.e_m_v_km * 1e-3
+    b_t = args.b_ut * 1e-6
+    paper_ed = _electrodynamics(system, e_m, args.ne_m3, b_t)
+    real_ed = _electrodynamics(system, e_m, NE_REALISTIC_M3, b_t)
     lp_paper = design.kevlar_length_eq14p(25.0, 3.5, 0.4e-3, design.paper_strand_mass_kg(),
                                           1000.0)
-    s = system.summary()
-    out = {
+    return {
         "config": args.config,
         "kevlar_choice": args.kevlar if args.config == "optimized" else None,
-        **s,
+        **system.summary(),
         "c_m_m": system.c_m_m,
         "c_ed_short_m": system.c_ed_short_m,
         "kevlar_length_eq14p_km": lp_paper / 1e3 - 1.0,
         "total_length_eq14p_km": lp_paper / 1e3,
         "total_length_eq14p_paper_printed_km": 2.4,
-        "eq12_deorbit_days_basic": days_basic,
-        "eq12_deorbit_days_basic_dipole_coeff": days_basic_dip,
-        "eq12_coefficient_paper": design.EQ12_COEFF_PAPER,
-        "eq12_coefficient_dipole": coeff_dip,
-        "eq12_inputs_basic": q,
-        "eq12_deorbit_days_this_config": eq12_system,
+        **_eq12_figures(system, paper_ed, real_ed),
         "conditions": {"e_m_v_km": args.e_m_v_km, "b_ut": args.b_ut,
                        "cathode_drop_v": args.cathode_drop_v},
         "paper_ne": paper_ed,
         "realistic_ne": real_ed,
         # flat copies of the paper-condition figures
-        "l": paper_ed["l"],
-        "L_star_km": paper_ed["L_star_km"],
-        "I_star_a": paper_ed["I_star_a"],
-        "I_m_short_a": paper_ed["I_m_short_a"],
-        "I_m_exact_a": paper_ed["I_m_exact_a"],
-        "F_ED_short_mN": paper_ed["F_ED_short_mN"],
-        "F_ED_exact_mN": paper_ed["F_ED_exact_mN"],
+        **{k: paper_ed[k] for k in ("l", "L_star_km", "I_star_a", "I_m_short_a", "I_m_exact_a",
+                                    "F_ED_short_mN", "F_ED_exact_mN")},
         "paper_values": {"l": 0.2, "I_m_a": 0.065, "F_ED_mN": 0.85, "c_m_over_L_basic": 0.15,
                          "total_length_eq14p_km": 2.4, "eq12_deorbit_months_basic": 4},
     }
-    return out
 
 
 def _table(out: dict) -> str:

@@ -97,6 +97,77 @@ def _timed(fn, *args):
     return time.perf_counter() - t0
 
 
+def _full_deorbits(env, dt_s, repeats):
+    """One warm-up (loads or compiles every kernel: a 650 -> 640 km run), then ``repeats``
+    timed full deorbits; returns (walls_s, the last result)."""
+    S.run_deorbit(environment=env, dt_s=dt_s, alt_end_m=640e3, clock=time.perf_counter)
+    walls, res = [], None
+    for _ in range(max(1, repeats)):
+        res = S.run_deorbit(environment=env, dt_s=dt_s, clock=time.perf_counter)
+        walls.append(res.summary["wall_s"])
+    return walls, res
+
+
+def _kernel_times_s(env, summary):
+    """Each kernel alone in a compiled loop over the number of calls the deorbit made."""
+    steps = summary["steps"]
+    m = 2000
+    rng = np.random.default_rng(1)
+    rs = np.array([circular_state(rng.uniform(200e3, 650e3), math.radians(65), 0.0,
+                                  rng.uniform(0, 2 * math.pi))[0] for _ in range(m)])
+    ts = rng.uniform(0, 1e7, m)
+    f = env.field
+    sysp = S.SystemParams(**summary["system"])
+    pv = sysp.vector()
+    e_m = rng.uniform(0.01, 0.15, m)
+    n_e = 10 ** rng.uniform(10, 12, m)
+    n_oml = int(round(steps * (1 - summary["fraction_em_nonpositive"])))
+    y0 = S.InitialState(alpha_rad=0.02, beta_rad=0.1).vector()
+    b = np.array([1e-5, -2e-5, 2.5e-5])
+    return {
+        "igrf (4 per step)": _timed(_loop_igrf, rs, ts, f.g, f.h, f.nmax, f.gmst0_rad, 4 * steps),
+        "ionosphere (1 per step)": _timed(_loop_ne, rs, ts, f.gmst0_rad, 0.0,
+                                          env.ionosphere.params, steps),
+        "oml (1 per step with E_m > 0)": _timed(_loop_oml, e_m, n_e, sysp.copper_length_m,
+                                                sysp.wire_radius_m, sysp.sigma_s_m,
+                                                float(sysp.n_strands), n_oml),
+        "rk4 arithmetic (gravity+J2, torques)": _timed(_loop_rk4_no_field, y0, pv, b, steps),
+        "libration statistics": _timed(_loop_stats, y0, steps),
+    }
+
+
+def _plant_costs_us(env):
+    """The closed loop's costs: Plant.step(1 s), and truth() + measure(), in us per call."""
+    plant = S.Plant(environment=env)
+    plant.step(1.0)
+    t0 = time.perf_counter()
+    for _ in range(2000):
+        plant.step(1.0)
+    step_us = (time.perf_counter() - t0) / 2000 * 1e6
+    t0 = time.perf_counter()
+    for _ in range(500):
+        plant.truth()
+        plant.measure()
+    return step_us, (time.perf_counter() - t0) / 500 * 1e6
+
+
+def _print_report(out, f107, dt_s):
+    print(f"passive deorbit 650 -> 200 km, F10.7 = {f107:g}, dt = {dt_s:g} s: "
+          f"{out['deorbit_days']:.1f} days, {out['steps']} RK4 steps")
+    print(f"  wall       min {out['wall_s_min']:.1f} s, median {out['wall_s_median']:.1f} s over "
+          f"{out['repeats']} run(s)  (load average {out['loadavg_1min_start']:.1f} -> "
+          f"{out['loadavg_1min_end']:.1f} on {out['cpus']} CPUs)")
+    print(f"  sim/real   {out['sim_real_ratio']:.3g}x;  {out['steps_per_s']:.0f} steps/s, "
+          f"{out['us_per_step']:.1f} us/step")
+    print(f"  loop plant Plant.step(1 s) {out['plant_step_1s_us']:.1f} us; truth()+measure() "
+          f"{out['plant_truth_plus_measure_us']:.1f} us")
+    print("  where the time goes (each kernel alone, same number of calls):")
+    parts = out["kernel_s"]
+    for k, v in out["share_of_wall"].items():
+        extra = f"  ({parts[k]:.2f} s)" if k in parts else ""
+        print(f"    {k:40s} {100 * v:5.1f} %{extra}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=1, help="timed full deorbits (default 1)")
@@ -116,63 +187,18 @@ def main(argv=None) -> int:
         return 2
     env = S.Environment.build(epoch=epoch, f107=args.f107, progress=False)
     load0 = os.getloadavg()[0]
-
-    # warm-up: loads (or compiles) every kernel; a 650 -> 640 km run
-    S.run_deorbit(environment=env, dt_s=args.dt_s, alt_end_m=640e3, clock=time.perf_counter)
-    walls = []
-    res = None
-    for _ in range(max(1, args.repeats)):
-        res = S.run_deorbit(environment=env, dt_s=args.dt_s, clock=time.perf_counter)
-        walls.append(res.summary["wall_s"])
+    walls, res = _full_deorbits(env, args.dt_s, args.repeats)
     s = res.summary
-    steps = s["steps"]
     wall_min = min(walls)
-
-    # kernels in isolation, each over the number of calls the deorbit made
-    m = 2000
-    rng = np.random.default_rng(1)
-    rs = np.array([circular_state(rng.uniform(200e3, 650e3), math.radians(65), 0.0,
-                                  rng.uniform(0, 2 * math.pi))[0] for _ in range(m)])
-    ts = rng.uniform(0, 1e7, m)
-    f = env.field
-    p = res.summary["system"]
-    sysp = S.SystemParams(**p)
-    pv = sysp.vector()
-    e_m = rng.uniform(0.01, 0.15, m)
-    n_e = 10 ** rng.uniform(10, 12, m)
-    n_oml = int(round(steps * (1 - s["fraction_em_nonpositive"])))
-    y0 = S.InitialState(alpha_rad=0.02, beta_rad=0.1).vector()
-    b = np.array([1e-5, -2e-5, 2.5e-5])
-    parts = {
-        "igrf (4 per step)": _timed(_loop_igrf, rs, ts, f.g, f.h, f.nmax, f.gmst0_rad, 4 * steps),
-        "ionosphere (1 per step)": _timed(_loop_ne, rs, ts, f.gmst0_rad, 0.0,
-                                          env.ionosphere.params, steps),
-        "oml (1 per step with E_m > 0)": _timed(_loop_oml, e_m, n_e, sysp.copper_length_m,
-                                                sysp.wire_radius_m, sysp.sigma_s_m,
-                                                float(sysp.n_strands), n_oml),
-        "rk4 arithmetic (gravity+J2, torques)": _timed(_loop_rk4_no_field, y0, pv, b, steps),
-        "libration statistics": _timed(_loop_stats, y0, steps),
-    }
-    # the closed loop's plant step (1 s)
-    plant = S.Plant(environment=env)
-    plant.step(1.0)
-    t0 = time.perf_counter()
-    for _ in range(2000):
-        plant.step(1.0)
-    plant_step_us = (time.perf_counter() - t0) / 2000 * 1e6
-    t0 = time.perf_counter()
-    for _ in range(500):
-        plant.truth()
-        plant.measure()
-    truth_measure_us = (time.perf_counter() - t0) / 500 * 1e6
-
+    parts = _kernel_times_s(env, s)
+    plant_step_us, truth_measure_us = _plant_costs_us(env)
     out = {
-        "deorbit_days": s["deorbit_days"], "dt_s": args.dt_s, "steps": steps,
+        "deorbit_days": s["deorbit_days"], "dt_s": args.dt_s, "steps": s["steps"],
         "wall_s_min": wall_min, "wall_s_median": statistics.median(walls),
         "repeats": len(walls),
         "sim_real_ratio": s["simulated_days"] * 86400.0 / wall_min,
-        "steps_per_s": steps / wall_min,
-        "us_per_step": wall_min / steps * 1e6,
+        "steps_per_s": s["steps"] / wall_min,
+        "us_per_step": wall_min / s["steps"] * 1e6,
         "plant_step_1s_us": plant_step_us,
         "plant_truth_plus_measure_us": truth_measure_us,
         "share_of_wall": {k: v / wall_min for k, v in parts.items()},
@@ -184,20 +210,8 @@ def main(argv=None) -> int:
         0.0, 1.0 - sum(out["share_of_wall"].values()))
     if args.json:
         print(json.dumps(out))
-        return 0
-    print(f"passive deorbit 650 -> 200 km, F10.7 = {args.f107:g}, dt = {args.dt_s:g} s: "
-          f"{s['deorbit_days']:.1f} days, {steps} RK4 steps")
-    print(f"  wall       min {wall_min:.1f} s, median {out['wall_s_median']:.1f} s over "
-          f"{len(walls)} run(s)  (load average {load0:.1f} -> {out['loadavg_1min_end']:.1f} "
-          f"on {out['cpus']} CPUs)")
-    print(f"  sim/real   {out['sim_real_ratio']:.3g}x;  {out['steps_per_s']:.0f} steps/s, "
-          f"{out['us_per_step']:.1f} us/step")
-    print(f"  loop plant Plant.step(1 s) {plant_step_us:.1f} us; truth()+measure() "
-          f"{truth_measure_us:.1f} us")
-    print("  where the time goes (each kernel alone, same number of calls):")
-    for k, v in out["share_of_wall"].items():
-        extra = f"  ({parts[k]:.2f} s)" if k in parts else ""
-        print(f"    {k:40s} {100 * v:5.1f} %{extra}")
+    else:
+        _print_report(out, args.f107, args.dt_s)
     return 0
 
 

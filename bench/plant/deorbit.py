@@ -36,6 +36,8 @@ def check_run(where, init, alt_end_m, **positive):
                          f"altitude {init.alt_m / 1e3:g} km (got {alt_end_m / 1e3:g} km)")
 
 
+# 12 keyword parameters with defaults: the passive run's knobs and the Python hook's, one
+# entry point for both (the CLI and the tests name what they set).
 def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_m=C.ALT_END_M,
                 decimate_s=60.0, max_days=400.0, progress=None, controller=None,
                 sensors=None, seed=0, clock=None):

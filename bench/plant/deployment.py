@@ -203,6 +203,20 @@ def jacobi_energy_j(states, m_s_kg, m_b_kg, omega0_rad_s):
     return e
 
 
+def _check_inputs(positive: dict, non_negative: dict) -> None:
+    """ValueError naming the first input that is not a finite number in its range."""
+    for name, val in positive.items():
+        if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+            raise ValueError(f"{name} must be a finite number > 0 (got {val!r})")
+    for name, val in non_negative.items():
+        if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0 (got {val!r})")
+    dt_s = positive["dt_s"]
+    if dt_s > 10.0:
+        raise ValueError(f"dt_s = {dt_s} s is too coarse for the ~60 s friction time scale; "
+                         "use <= 10 s (default 0.25 s)")
+
+
 def simulate_deployment(v0_m_s: float = 2.0, altitude_m: float = ALTITUDE_M,
                         length_m: float = FULL_LENGTH_M, m_s_kg: float = M_SPACECRAFT_KG,
                         m_b_kg: float = M_BALLAST_KG, friction_kg_s: float = FRICTION_KG_S,
@@ -232,18 +246,11 @@ def simulate_deployment(v0_m_s: float = 2.0, altitude_m: float = ALTITUDE_M,
     record_every_s : float
         Spacing of the recorded time series.
     """
-    checks = {"v0_m_s": v0_m_s, "length_m": length_m, "m_s_kg": m_s_kg, "m_b_kg": m_b_kg,
-              "dt_s": dt_s, "t_max_s": t_max_s, "record_every_s": record_every_s}
-    for name, val in checks.items():
-        if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
-            raise ValueError(f"{name} must be a finite number > 0 (got {val!r})")
-    for name, val in {"friction_kg_s": friction_kg_s, "free_length_m": free_length_m,
-                      "altitude_m": altitude_m}.items():
-        if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0 (got {val!r})")
-    if dt_s > 10.0:
-        raise ValueError(f"dt_s = {dt_s} s is too coarse for the ~60 s friction time scale; "
-                         "use <= 10 s (default 0.25 s)")
+    _check_inputs(positive={"v0_m_s": v0_m_s, "length_m": length_m, "m_s_kg": m_s_kg,
+                            "m_b_kg": m_b_kg, "dt_s": dt_s, "t_max_s": t_max_s,
+                            "record_every_s": record_every_s},
+                  non_negative={"friction_kg_s": friction_kg_s, "free_length_m": free_length_m,
+                                "altitude_m": altitude_m})
     w = mean_motion_rad_s(altitude_m)
     m_tot = m_s_kg + m_b_kg
     s0 = np.zeros(9)

@@ -91,6 +91,8 @@ class GridResolution:
 
 
 # --------------------------------------------------------------------------- njit core
+# The njit functions take the twelve fields of Ionosphere.params flattened (16 arguments with
+# the point): numba compiles no Python objects (kernels.electron_density_m3 unpacks the tuple).
 
 @numba.njit(cache=True)
 def ne_m3(mode, ne_const_m3, ne_scale, log_ne, ut0_h, dut_h, lat0_deg, dlat_deg,

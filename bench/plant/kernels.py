@@ -25,7 +25,8 @@ a − R_E of Eq. 12) unless named ``*_geodetic_*``.
 
 Every kernel takes the parameter vector ``p`` (:meth:`parameters.SystemParams.vector`) and the
 field/ionosphere arguments ``g, h, nmax, gmst0_rad, ut_epoch_h, ion``
-(:meth:`parameters.Environment.kernel_args`).
+(:meth:`parameters.Environment.kernel_args`) as separate arguments: numba compiles no Python
+objects, so a kernel's argument list (up to 12) is that pack plus its own few inputs.
 """
 from __future__ import annotations
 

@@ -236,6 +236,11 @@ def propagate(r_eci_m, v_eci_m_s, t_span_s: float, dt_s: float,
             t = np.append(t, t_span_s)
         return t, rs, vs
 
+    return _propagate_with_extra(r0, v0, dt_s, n_full, rest, accel_extra, j2)
+
+
+def _propagate_with_extra(r0, v0, dt_s, n_full, rest, accel_extra, j2):
+    """The Python RK4 loop of :func:`propagate` with a perturbing acceleration."""
     grav = accel_m_s2 if j2 else accel_two_body_m_s2
     probe = np.asarray(accel_extra(0.0, r0, v0), dtype=float)
     if probe.shape != (3,) or not np.all(np.isfinite(probe)):
