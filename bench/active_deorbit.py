@@ -49,6 +49,7 @@ from bench.plant.kernels import (electrodynamics, rk4_held_current, sensor_field
 from bench.plant.libration import angles_from_state, mean_motion_rad_s, project, v_tilde
 from bench.plant.parameters import P_CM, Environment, InitialState, SystemParams
 from bench.plant.sensors import SensorConfig
+from bench.wire_format import sensor_config
 from firmware_sim import control, cycle, ekf, model
 from firmware_sim.config import ConfigError, FSWConfig
 
@@ -199,8 +200,12 @@ def _sensor_vector(s: SensorConfig) -> np.ndarray:
     if s.tam_sc_selftest_fail or s.tam_tet_selftest_fail or s.cathode_fault:
         raise BenchError("active deorbit (compiled): injected sensor faults are not modelled "
                          "here; use --active-engine python (the FSW ignores the status)")
-    return np.concatenate([[s.tam_sigma_nt, s.tam_lsb_nt, s.tam_range_nt, s.current_sigma_a,
-                            s.current_lsb_a, s.current_range_a],
+    f = s.reading
+    if f is None:
+        raise BenchError("active deorbit (compiled): the sensors need the bus's reading format "
+                         "(bench.wire_format.sensor_config)")
+    return np.concatenate([[s.tam_sigma_nt, f.tam_lsb_nt, f.tam_range_nt, s.current_sigma_a,
+                            f.current_lsb_a, f.current_range_a],
                            np.asarray(s.tam_sc_bias_nt, float), np.asarray(s.tam_tet_bias_nt, float),
                            np.asarray(s.tam_sc_scale_err, float),
                            np.asarray(s.tam_tet_scale_err, float)])
@@ -219,7 +224,8 @@ def run_active_deorbit(system=None, environment=None, initial=None, config=None,
         The flight software's configuration (None -> :func:`fsw_config`: EKF step 0.1 s, the
         paper's thresholds, mode ``active``; ``mode="passive"`` keeps the circuit closed).
     sensors : SensorConfig or None
-        Sensor error model (None -> defaults: 50 nT TAMs, 2 nT LSB).
+        Sensor error model with the bus's reading format (None -> ``sensor_config()``: 50 nT
+        TAMs, the DBC's 2 nT / 0.05 mA LSBs and ranges).
     seed : int
         Sensor noise seed (module doc: the same stream as the Python path's).
     alt_end_m, decimate_s, max_days, progress, clock
@@ -244,7 +250,7 @@ def run_active_deorbit(system=None, environment=None, initial=None, config=None,
         cfg.validate("active control")
     except ConfigError as exc:
         raise BenchError(str(exc)) from None
-    sens = _sensor_vector(sensors if sensors is not None else SensorConfig())
+    sens = _sensor_vector(sensors if sensors is not None else sensor_config())
     for name, val in (("decimate_s", decimate_s), ("max_days", max_days)):
         if not (math.isfinite(val) and val > 0):
             raise BenchError(f"active deorbit: {name} must be a finite value > 0 (got {val!r})")

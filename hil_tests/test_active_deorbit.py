@@ -26,10 +26,11 @@ from bench.errors import BenchError
 from bench.fsw_adapter import FswController
 from bench.plant import simulator as S
 from bench.plant.sensors import SensorConfig
+from bench.wire_format import sensor_config
 
 ARC_DAYS = 1.0 / 24.0            # 3600 one-second cycles
 V_TH = 0.01
-QUIET = SensorConfig(tam_sigma_nt=0.0, current_sigma_a=0.0)   # deterministic readings (LSB kept)
+QUIET = sensor_config(tam_sigma_nt=0.0, current_sigma_a=0.0)  # deterministic readings (LSB kept)
 SERIES = ("alt_m", "alpha_rad", "beta_rad", "alpha_rate_rad_s", "beta_rate_rad_s", "v_tilde",
           "current_a", "switch_closed")
 
@@ -80,7 +81,8 @@ def test_same_noise_stream_with_noise_on(env, init):
     """50 nT TAM noise, seed 3: both engines draw default_rng(3) in the same order."""
     days = 1200.0 / 86400.0
     ctl = FswController(step_s=0.1, v_tilde_threshold=V_TH)
-    py = S.run_deorbit(None, env, init, controller=ctl, seed=3, max_days=days)
+    py = S.run_deorbit(None, env, init, controller=ctl, sensors=sensor_config(), seed=3,
+                       max_days=days)
     c = run_active_deorbit(None, env, init, fsw_config(step_s=0.1, v_tilde_threshold=V_TH),
                            seed=3, max_days=days, field_per_stage=True)
     assert c.summary["fsw_reasons"] == ctl.summary()["fsw_reasons"]

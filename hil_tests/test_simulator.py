@@ -16,6 +16,7 @@ from bench.plant import constants as C
 from bench.plant import simulator as S
 from bench.plant.libration import r_ts
 from bench.plant.orbit import potential_j_kg
+from bench.wire_format import sensor_config
 
 
 @pytest.fixture(scope="module")
@@ -191,7 +192,7 @@ class _OpenEveryOtherMinute:
 def test_controller_hook(env):
     ctl = _OpenEveryOtherMinute()
     res = S.run_deorbit(environment=env, controller=ctl, max_days=600 / 86400.0,
-                        decimate_s=10.0)
+                        decimate_s=10.0, sensors=sensor_config())
     assert len(ctl.calls) == 600                       # once per 1 s step
     ts = np.array([c[0] for c in ctl.calls])
     np.testing.assert_allclose(np.diff(ts), 1.0)

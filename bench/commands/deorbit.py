@@ -276,10 +276,13 @@ def run(args) -> int:
         if compiled:
             result = _run_compiled_active(args, S, system, env, init, bar)
         else:
+            from bench.wire_format import sensor_config
+
             result = S.run_deorbit(system, env, init, dt_s=args.dt_s,
                                    alt_end_m=args.alt_end_km * 1e3, decimate_s=args.decimate_s,
                                    max_days=args.max_days, progress=bar, controller=controller,
-                                   seed=args.seed, clock=time.perf_counter)
+                                   sensors=sensor_config(), seed=args.seed,
+                                   clock=time.perf_counter)
     finally:
         bar.close()
     summary = dict(result.summary)

@@ -14,8 +14,8 @@ def build_plant(cfg: dict, progress: bool = True):
     (bench.plant.ionosphere); the first run of a new date takes tens of seconds.
     """
     from bench.plant import constants as C
-    from bench.plant.sensors import SensorConfig
     from bench.plant.simulator import Environment, InitialState, Plant, SystemParams
+    from bench.wire_format import sensor_config
 
     o, lib, env, sysc, sen = (cfg["orbit"], cfg["libration"], cfg["environment"],
                               cfg["system"], cfg["sensors"])
@@ -37,9 +37,9 @@ def build_plant(cfg: dict, progress: bool = True):
         alpha_rate_rad_s=math.radians(lib["alpha_rate_deg_s"]),
         beta_rate_rad_s=math.radians(lib["beta_rate_deg_s"]))
     b = float(sen["tam_bias_nt"])
-    sensors = SensorConfig(tam_sigma_nt=float(sen["tam_noise_nt"]),
-                           tam_sc_bias_nt=(b, b, b), tam_tet_bias_nt=(b, b, b),
-                           current_sigma_a=float(sen["current_noise_a"]))
+    sensors = sensor_config(tam_sigma_nt=float(sen["tam_noise_nt"]),
+                            tam_sc_bias_nt=(b, b, b), tam_tet_bias_nt=(b, b, b),
+                            current_sigma_a=float(sen["current_noise_a"]))
     try:
         sensors.validate()
     except BenchError as exc:

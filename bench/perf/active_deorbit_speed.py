@@ -39,6 +39,7 @@ def main(argv=None) -> int:
     from bench.errors import BenchError
     from bench.fsw_adapter import FswController
     from bench.plant import simulator as S
+    from bench.wire_format import sensor_config
 
     try:
         env = S.Environment.build(f107=150.0, progress=False)
@@ -62,7 +63,7 @@ def main(argv=None) -> int:
     m = args.python_steps
     ctl = FswController(step_s=0.1, v_tilde_threshold=0.01)
     _, wall, cpu = _timed(lambda: S.run_deorbit(None, env, init, controller=ctl,
-                                                max_days=m / 86400))
+                                                sensors=sensor_config(), max_days=m / 86400))
     out["python_hook"] = {"steps": m, "wall_s": wall, "cpu_s": cpu, "steps_per_wall_s": m / wall,
                           "steps_per_cpu_s": m / cpu,
                           "full_run_cpu_h": FULL_RUN_STEPS / (m / cpu) / 3600}

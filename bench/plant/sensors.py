@@ -4,9 +4,7 @@ TAM model (paper Eqs. 21–23, extended with the usual error terms)::
 
     b̃ = (1 + s) ⊙ b + bias + v,   v ~ N(0, σ² I)          (σ = 50 nT 1σ default, Sec. V)
 
-then quantised to the protocol LSB (2 nT, ``TAM_SC``/``TAM_TETHER`` in ``protocols/edt.dbc``)
-and clipped at the protocol range ±65 534 nT, which sets ``status = SATURATED``. A
-self-test failure can be injected (``status = SELFTEST_FAIL``; the reading is still
+A self-test failure can be injected (``status = SELFTEST_FAIL``; the reading is still
 produced so a receiver can be tested on it).
 
 - Spacecraft TAM: body axes = orbital axes (the spacecraft is Earth-pointing), b_sat = b_orb.
@@ -14,8 +12,15 @@ produced so a receiver can be tested on it).
   b_tet = R^TS(α, β) b_orb (Eqs. 19–20).
 - Both sit at the spacecraft (the bottom of the tether, C_M below the system's centre of mass);
   the simulator evaluates the field there for them.
-- Ammeter: cathode current I(0) + N(0, σ_I²), quantised to 0.05 mA (``EDT_HK.CURRENT``),
-  clipped to [0, 3276.75 mA].
+- Ammeter: cathode current I(0) + N(0, σ_I²).
+
+Resolution and range (:class:`ReadingFormat`): the bench's instruments deliver their readings
+as the bus frames carry them, quantised to the frames' LSB and clipped to their range (a
+clipped TAM axis sets ``status = SATURATED``; the ammeter reads 0..range). Those numbers are
+the DBC's (``protocols/edt.dbc``: TAM_SC/TAM_TETHER BX/BY/BZ, EDT_HK.CURRENT), which this pure
+core does not read: the shell passes them in (``bench.wire_format.sensor_config()``). With no
+format (``SensorConfig.reading = None``) the readings are the model's, unquantised and
+unclipped.
 
 Randomness comes only from the ``numpy.random.Generator`` handed in (seeded by the caller),
 so a run is reproducible. The TAM noise of the two instruments is independent (Eq. 24).
@@ -39,26 +44,41 @@ CATHODE_NOMINAL = 1
 CATHODE_FAULT = 2
 
 
+@dataclass(frozen=True)
+class ReadingFormat:
+    """Resolution and range of the readings: the bus frames' (handed in by the shell)."""
+
+    tam_lsb_nt: float           # TAM field LSB (nT)
+    tam_range_nt: float         # TAM field range, symmetric ±range (nT)
+    current_lsb_a: float        # ammeter LSB (A)
+    current_range_a: float      # ammeter range 0..range (A)
+
+    def validate(self) -> None:
+        """Raise :class:`BenchError` for a resolution or range no frame can have."""
+        for name in ("tam_lsb_nt", "tam_range_nt", "current_lsb_a", "current_range_a"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val <= 0:
+                raise BenchError(f"sensors: {name} must be a finite value > 0 (got {val!r})")
+
+
 @dataclass
 class SensorConfig:
     """Sensor error model; all fields in the units their names carry.
 
-    ``*_bias_nt`` and ``*_scale_err`` are per-axis (3,) in the instrument's own axes.
+    ``*_bias_nt`` and ``*_scale_err`` are per-axis (3,) in the instrument's own axes;
+    ``reading`` the resolution and range of the readings (None: unquantised, unclipped).
     """
 
     tam_sigma_nt: float = 50.0             # paper Sec. V / Table 1: 50 nT 1σ, both TAMs
-    tam_lsb_nt: float = 2.0                # protocol LSB (edt.dbc BX/BY/BZ scale)
-    tam_range_nt: float = 65534.0          # protocol range (int16 × 2 nT, symmetric)
     tam_sc_bias_nt: tuple = (0.0, 0.0, 0.0)
     tam_tet_bias_nt: tuple = (0.0, 0.0, 0.0)
     tam_sc_scale_err: tuple = (0.0, 0.0, 0.0)
     tam_tet_scale_err: tuple = (0.0, 0.0, 0.0)
     tam_sc_selftest_fail: bool = False
     tam_tet_selftest_fail: bool = False
-    current_sigma_a: float = 0.01e-3       # 10 µA 1σ: small against the 0.05 mA LSB
-    current_lsb_a: float = 0.05e-3         # edt.dbc EDT_HK.CURRENT scale
-    current_range_a: float = 3.27675       # uint16 × 0.05 mA
+    current_sigma_a: float = 0.01e-3       # 10 µA 1σ: small against the bus's 0.05 mA LSB
     cathode_fault: bool = False
+    reading: ReadingFormat | None = None
 
     def validate(self) -> None:
         """Raise :class:`BenchError` for a value no instrument can have."""
@@ -66,16 +86,14 @@ class SensorConfig:
             val = getattr(self, name)
             if not np.isfinite(val) or val < 0:
                 raise BenchError(f"sensors: {name} must be a finite value >= 0 (got {val!r})")
-        for name in ("tam_lsb_nt", "tam_range_nt", "current_lsb_a", "current_range_a"):
-            val = getattr(self, name)
-            if not np.isfinite(val) or val <= 0:
-                raise BenchError(f"sensors: {name} must be a finite value > 0 (got {val!r})")
         for name in ("tam_sc_bias_nt", "tam_tet_bias_nt", "tam_sc_scale_err",
                      "tam_tet_scale_err"):
             val = np.asarray(getattr(self, name), dtype=float)
             if val.shape != (3,) or not np.all(np.isfinite(val)):
                 raise BenchError(f"sensors: {name} must be three finite numbers (got "
                                  f"{getattr(self, name)!r})")
+        if self.reading is not None:
+            self.reading.validate()
 
 
 def quantise(x, lsb):
@@ -84,7 +102,7 @@ def quantise(x, lsb):
 
 
 def tam_reading(b_nt, rng, sigma_nt=50.0, bias_nt=(0.0, 0.0, 0.0),
-                scale_err=(0.0, 0.0, 0.0), lsb_nt=2.0, range_nt=65534.0,
+                scale_err=(0.0, 0.0, 0.0), lsb_nt=None, range_nt=None,
                 selftest_fail=False):
     """One TAM sample (Eqs. 21–23): ``(reading_nt (3,), status)``.
 
@@ -94,6 +112,9 @@ def tam_reading(b_nt, rng, sigma_nt=50.0, bias_nt=(0.0, 0.0, 0.0),
         True field in the instrument axes (nT).
     rng : numpy.random.Generator
         Noise source (seeded by the caller).
+    lsb_nt, range_nt : float or None
+        Quantisation step and symmetric range of the reading (:class:`ReadingFormat`);
+        None: not quantised, not clipped.
 
     Scalar arithmetic on the three axes: this runs once per TAM per 1 Hz cycle inside the
     real-time loop, where numpy's per-call overhead on 3-vectors would dominate.
@@ -112,12 +133,14 @@ def tam_reading(b_nt, rng, sigma_nt=50.0, bias_nt=(0.0, 0.0, 0.0),
     out = np.empty(3)
     status = STATUS_VALID
     for k, bk in enumerate((b0, b1, b2)):
-        x = (1.0 + scale_err[k]) * bk + bias_nt[k] + noise[k]
-        q = round(x / lsb_nt) * lsb_nt
-        if q > range_nt:
-            q, status = range_nt, STATUS_SATURATED
-        elif q < -range_nt:
-            q, status = -range_nt, STATUS_SATURATED
+        q = (1.0 + scale_err[k]) * bk + bias_nt[k] + noise[k]
+        if lsb_nt is not None:
+            q = round(q / lsb_nt) * lsb_nt
+        if range_nt is not None:
+            if q > range_nt:
+                q, status = range_nt, STATUS_SATURATED
+            elif q < -range_nt:
+                q, status = -range_nt, STATUS_SATURATED
         out[k] = q
     if selftest_fail:
         status = STATUS_SELFTEST_FAIL
@@ -134,7 +157,7 @@ class Sensors:
 
     Examples
     --------
-    >>> s = Sensors(SensorConfig(), np.random.default_rng(7))
+    >>> s = Sensors(SensorConfig(reading=fmt), np.random.default_rng(7))
     >>> b_sc, status = s.tam_sc(b_orb_nt)
     >>> b_tet, status = s.tam_tet(b_orb_nt, alpha_rad, beta_rad)
     >>> i_a = s.ammeter(i_cathode_a)
@@ -146,33 +169,37 @@ class Sensors:
         self.config.validate()
         self.rng = rng if rng is not None else np.random.default_rng(0)
 
+    def _tam(self, b_nt, bias_nt, scale_err, selftest_fail):
+        c = self.config
+        fmt = c.reading
+        return tam_reading(b_nt, self.rng, c.tam_sigma_nt, bias_nt, scale_err,
+                           fmt.tam_lsb_nt if fmt else None, fmt.tam_range_nt if fmt else None,
+                           selftest_fail)
+
     def tam_sc(self, b_orb_nt):
         """Spacecraft TAM: orbital (= body) axes."""
         c = self.config
-        return tam_reading(b_orb_nt, self.rng, c.tam_sigma_nt, c.tam_sc_bias_nt,
-                           c.tam_sc_scale_err, c.tam_lsb_nt, c.tam_range_nt,
-                           c.tam_sc_selftest_fail)
+        return self._tam(b_orb_nt, c.tam_sc_bias_nt, c.tam_sc_scale_err, c.tam_sc_selftest_fail)
 
     def tam_tet(self, b_orb_nt, alpha_rad, beta_rad):
         """Tether TAM: tether axes through R^TS(α, β)."""
-        c = self.config
-        return tam_reading(b_tether_nt(b_orb_nt, alpha_rad, beta_rad), self.rng,
-                           c.tam_sigma_nt, c.tam_tet_bias_nt, c.tam_tet_scale_err,
-                           c.tam_lsb_nt, c.tam_range_nt, c.tam_tet_selftest_fail)
+        return self.tam_tet_axes(b_tether_nt(b_orb_nt, alpha_rad, beta_rad))
 
     def tam_tet_axes(self, b_tet_nt):
         """Tether TAM from the true field already in tether axes."""
         c = self.config
-        return tam_reading(b_tet_nt, self.rng, c.tam_sigma_nt, c.tam_tet_bias_nt,
-                           c.tam_tet_scale_err, c.tam_lsb_nt, c.tam_range_nt,
-                           c.tam_tet_selftest_fail)
+        return self._tam(b_tet_nt, c.tam_tet_bias_nt, c.tam_tet_scale_err,
+                         c.tam_tet_selftest_fail)
 
     def ammeter(self, current_a):
-        """Measured cathode current (A): noise, 0.05 mA quantisation, [0, range] clip."""
+        """Measured cathode current (A): noise, then the format's quantisation and 0..range."""
         c = self.config
         x = float(current_a) + float(self.rng.normal(0.0, c.current_sigma_a))
-        q = round(x / c.current_lsb_a) * c.current_lsb_a
-        return min(max(q, 0.0), c.current_range_a)
+        fmt = c.reading
+        if fmt is None:
+            return x
+        q = round(x / fmt.current_lsb_a) * fmt.current_lsb_a
+        return min(max(q, 0.0), fmt.current_range_a)
 
     def cathode_status(self):
         """``CATHODE_FAULT`` when injected, else ``CATHODE_NOMINAL`` (the cathode stays lit)."""
