@@ -4,193 +4,79 @@ The FSW process makes one call at start and one per cycle::
 
     telemetry = rerun_log.start(args.rerun, args.rerun_recording_id)   # None when "off"
     telemetry.log_cycle(t_s, step, result)      # never blocks; drops (and counts) when full
-    telemetry.close()                           # at exit: flushes the sink
+    telemetry.close()                           # at exit: flushes the sinks
 
-``log_cycle`` only puts a small tuple on a bounded queue; a daemon thread turns it into Rerun
-calls. When the queue is full the sample is dropped and ``telemetry.dropped`` counts it, so a
-slow viewer or disk never delays a switch command.
+The plumbing (modes, bounded queue, batching into columns) is :mod:`telemetry.rerun_stream`,
+shared with the plant; this module only says what the FSW logs. Modes: ``off``,
+``save:FILE.rrd``, ``connect[:URL]``, ``spawn`` (a viewer of its own, bound to 127.0.0.1), or
+several joined by commas (``edt-bench run`` passes ``connect:URL,save:fsw.rrd`` when it
+streams).
 
-Modes (the ``--rerun`` value; ``edt-bench run`` picks them):
+Entities (all under ``/fsw``), the FSW's own view of its cycle:
 
-- ``off``: nothing.
-- ``save:FILE.rrd``: this process writes its own part of the recording to ``FILE.rrd``. Two
-  processes cannot write one file, so each saves its part under the *same* recording id and
-  ``edt-bench run`` merges the parts with ``rerun rrd merge`` into one recording.
-- ``connect`` or ``connect:URL``: stream to a running viewer or gRPC proxy (default
-  ``rerun+http://127.0.0.1:9876/proxy``); the viewer merges both processes' streams because
-  they share the application and recording id.
-- ``spawn``: start a local viewer (for running ``edt-fsw`` alone) and stream to it.
+- ``estimate/{alpha,beta}_deg``, ``estimate/{alpha,beta}_rate_deg_s``: the estimate, *only
+  while it is valid* (``converged`` when the cycle result has it, else ``healthy``); NaN
+  otherwise, so the plot has a gap instead of a diverged value.
+- ``v_tilde``, ``ed_power_w`` (functions of the estimate: gated like it), ``nis``,
+  ``switch_cmd``, ``reason``, ``resets``.
+- ``health/{valid,diverged,tam_sc_missing,tam_tet_missing}``: states drawn as lanes of one
+  timeline: the value is the lane's height (3, 2, 1, 0) while the state holds, NaN (a gap)
+  while it does not.
 
-Entities (all under ``/fsw``): ``estimate/{alpha,beta}_deg``, ``estimate/{alpha,beta}_rate_deg_s``,
-``v_tilde``, ``nis``, ``switch_cmd``, ``reason``, ``diverged``; timelines ``sim_time`` (duration)
-and ``wall_time`` (timestamp), the same as the plant's.
-
-This module may import rerun and protocols, never bench.
+Timelines ``sim_time``, ``wall_time`` and ``step``, the same as the plant's.
+This module may import telemetry, rerun and protocols, never bench.
 """
 from __future__ import annotations
 
 import math
-import queue
-import sys
-import threading
 import time
-from typing import Any, Callable
 
-APP_ID = "micro-edoard-bench"
-DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
-QUEUE_SIZE = 4096
-# The worker wakes at most this often and logs everything queued since as one batch of
-# columns (``send_columns``): a per-sample ``log`` call holds the GIL long enough to add
-# milliseconds to the control loop (measured: lock-step p50 latency 1.5 -> 4.6 ms).
-BATCH_PERIOD_S = 0.2
+from telemetry.rerun_stream import QUEUE_SIZE, TelemetryWorker, Times, parse_mode, send_scalars
 
-
-def parse_mode(mode: str | None) -> tuple[str, str | None]:
-    """``'save:x.rrd'`` -> ``('save', 'x.rrd')``; ``'connect'`` -> ``('connect', DEFAULT)``.
-
-    Raises
-    ------
-    ValueError
-        For a mode this module does not know (the message lists the valid ones).
-    """
-    m = (mode or "off").strip()
-    kind, _, arg = m.partition(":")
-    kind = kind.lower()
-    if kind == "off":
-        return "off", None
-    if kind == "save":
-        if not arg:
-            raise ValueError("--rerun save needs a file: save:FILE.rrd")
-        return "save", arg
-    if kind == "connect":
-        return "connect", arg or DEFAULT_GRPC_URL
-    if kind == "spawn":
-        return "spawn", None
-    raise ValueError(f"unknown Rerun mode {mode!r}: use off, save:FILE.rrd, connect[:URL] "
-                     f"or spawn")
+DEG = 180.0 / math.pi
+ESTIMATE_NAMES = ("alpha_deg", "beta_deg", "alpha_rate_deg_s", "beta_rate_deg_s")
+SCALARS = ("v_tilde", "ed_power_w", "nis", "switch_cmd", "reason", "resets")
+GATED = ("v_tilde", "ed_power_w")   # functions of the estimate: shown only while it is valid
+HEALTH = ("valid", "diverged", "tam_sc_missing", "tam_tet_missing")
+LANE = {"valid": 3.0, "diverged": 2.0, "tam_sc_missing": 1.0, "tam_tet_missing": 0.0}
 
 
-class TelemetryWorker:
-    """A Rerun recording stream fed by one background thread through a bounded queue.
-
-    Parameters
-    ----------
-    mode : str
-        See :func:`parse_mode`.
-    recording_id : str or None
-        Shared recording id (None: a fresh one).
-    handler : callable
-        ``handler(rec, items)`` turns a batch (list) of queued items into Rerun calls on
-        ``rec``.
-    """
-
-    def __init__(self, mode: str, recording_id: str | None, handler: Callable[[Any, Any], None],
-                 app_id: str = APP_ID, queue_size: int = QUEUE_SIZE, blueprint=None):
-        import rerun as rr
-
-        self.kind, self.arg = parse_mode(mode)
-        self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
-        if self.kind == "save":
-            self.rec.save(self.arg, default_blueprint=blueprint)
-        elif self.kind == "connect":
-            self.rec.connect_grpc(self.arg, default_blueprint=blueprint)
-        elif self.kind == "spawn":
-            self.rec.spawn(default_blueprint=blueprint)
-        self.handler = handler
-        self.q: queue.Queue = queue.Queue(maxsize=queue_size)
-        self.dropped = 0
-        self.logged = 0
-        self.errors = 0
-        self.last_error: str | None = None
-        self._thread = threading.Thread(target=self._run, name="rerun-telemetry", daemon=True)
-        self._thread.start()
-
-    def submit(self, item) -> bool:
-        """Queue one item; never blocks. False (and a counted drop) when the queue is full."""
-        try:
-            self.q.put_nowait(item)
-            return True
-        except queue.Full:
-            self.dropped += 1
-            return False
-
-    def _run(self) -> None:
-        done = False
-        while not done:
-            batch = []
-            item = self.q.get()
-            t_first = time.monotonic()
-            while True:
-                if item is None:
-                    done = True
-                    break
-                batch.append(item)
-                try:
-                    item = self.q.get_nowait()
-                except queue.Empty:
-                    break
-            if batch:
-                try:
-                    self.handler(self.rec, batch)
-                    self.logged += len(batch)
-                except Exception as exc:  # noqa: BLE001 - telemetry must never stop the process
-                    self.errors += 1
-                    self.last_error = f"{type(exc).__name__}: {exc}"
-                    if self.errors <= 3:
-                        print(f"rerun telemetry: {self.last_error}", file=sys.stderr,
-                              flush=True)
-            if not done:
-                time.sleep(max(0.0, BATCH_PERIOD_S - (time.monotonic() - t_first)))
-
-    def close(self, timeout_s: float = 10.0) -> None:
-        """Drain the queue, flush the sink and stop the thread (bounded wait)."""
-        try:
-            self.q.put(None, timeout=timeout_s)
-        except queue.Full:
-            pass
-        self._thread.join(timeout=timeout_s)
-        try:
-            self.rec.flush(timeout_sec=timeout_s)
-        except Exception:  # noqa: BLE001
-            pass
-        try:
-            self.rec.disconnect()
-        except Exception:  # noqa: BLE001
-            pass
+def estimate_valid(result) -> bool:
+    """Is the estimate usable? ``converged`` when the FSW reports it, else ``healthy``."""
+    conv = getattr(result, "converged", None)
+    if conv is not None:
+        return bool(conv)
+    return bool(getattr(result, "healthy", False)) and not bool(getattr(result, "diverged",
+                                                                         False))
 
 
-def set_times(rec, t_s: float, wall_ns: int) -> None:
-    """The two timelines every bench process logs on."""
-    rec.set_time("sim_time", duration=float(t_s))
-    rec.set_time("wall_time", timestamp=wall_ns * 1e-9)
-
-
-def send_scalars(rec, path: str, t_s, wall_ns, steps, values) -> None:
-    """One entity's batch of scalar samples on the three timelines (NaNs left out)."""
-    import numpy as np
-    import rerun as rr
-
-    v = np.asarray(values, dtype=float)
-    ok = np.isfinite(v)
-    if not ok.any():
-        return
-    rec.send_columns(path, indexes=[rr.TimeColumn("sim_time", duration=np.asarray(t_s)[ok]),
-                                    rr.TimeColumn("wall_time",
-                                                  timestamp=np.asarray(wall_ns)[ok] * 1e-9),
-                                    rr.TimeColumn("step", sequence=np.asarray(steps)[ok])],
-                     columns=rr.Scalars.columns(scalars=v[ok]))
+def _sample(t_s: float, step: int, result) -> tuple:
+    x = [float(v) for v in getattr(result, "x_hat", (math.nan,) * 4)]
+    g = lambda name, default=math.nan: float(getattr(result, name, default))  # noqa: E731
+    return (float(t_s), time.time_ns(), int(step), x,
+            (g("v_tilde"), g("ed_power"), g("nis"),
+             float(bool(getattr(result, "switch_closed", True))), g("reason", -1), g("resets")),
+            (float(estimate_valid(result)), float(bool(getattr(result, "diverged", False))),
+             float(bool(getattr(result, "tam_sc_missing", False))),
+             float(bool(getattr(result, "tam_tet_missing", False)))))
 
 
 def _log_fsw(rec, items) -> None:
-    cols = list(zip(*items))
-    t_s, wall_ns, steps, x = cols[0], cols[1], cols[2], cols[3]
-    deg = 180.0 / math.pi
-    for i, name in enumerate(("alpha_deg", "beta_deg", "alpha_rate_deg_s", "beta_rate_deg_s")):
-        send_scalars(rec, f"fsw/estimate/{name}", t_s, wall_ns, steps,
-                     [xi[i] * deg for xi in x])
-    for j, name in ((4, "v_tilde"), (5, "nis"), (6, "switch_cmd"), (7, "reason"),
-                    (8, "diverged")):
-        send_scalars(rec, f"fsw/{name}", t_s, wall_ns, steps, cols[j])
+    t_s, wall_ns, steps, xs, scalars, health = zip(*items)
+    times = Times(t_s, wall_ns, steps)
+    valid = [h[0] > 0.5 for h in health]
+    for i, name in enumerate(ESTIMATE_NAMES):
+        send_scalars(rec, f"fsw/estimate/{name}", times,
+                     [x[i] * DEG if ok else math.nan for x, ok in zip(xs, valid)],
+                     keep_nan=True)
+    for i, name in enumerate(SCALARS):
+        gated = name in GATED
+        send_scalars(rec, f"fsw/{name}", times,
+                     [s[i] if ok or not gated else math.nan for s, ok in zip(scalars, valid)],
+                     keep_nan=gated)
+    for i, name in enumerate(HEALTH):
+        send_scalars(rec, f"fsw/health/{name}", times,
+                     [LANE[name] if h[i] > 0.5 else math.nan for h in health], keep_nan=True)
 
 
 class RerunTelemetry:
@@ -205,14 +91,8 @@ class RerunTelemetry:
         return self.worker.dropped
 
     def log_cycle(self, t_s: float, step: int, result) -> None:
-        """Queue one cycle (``firmware_sim.cycle`` result: x_hat, v_tilde, nis, ...)."""
-        x = [float(v) for v in getattr(result, "x_hat", (math.nan,) * 4)]
-        self.worker.submit((float(t_s), time.time_ns(), int(step), x,
-                            float(getattr(result, "v_tilde", math.nan)),
-                            float(getattr(result, "nis", math.nan)),
-                            int(bool(getattr(result, "switch_closed", True))),
-                            int(getattr(result, "reason", -1)),
-                            int(bool(getattr(result, "diverged", False)))))
+        """Queue one cycle (``firmware_sim.cycle.CycleResult``: x_hat, v_tilde, nis, ...)."""
+        self.worker.submit(_sample(t_s, step, result))
 
     def close(self) -> None:
         self.worker.close()
@@ -226,7 +106,6 @@ def start(mode: str | None, recording_id: str | None = None) -> RerunTelemetry |
     ValueError
         For an unknown mode (edt-fsw reports it and exits 2).
     """
-    kind, _ = parse_mode(mode)
-    if kind == "off":
+    if not parse_mode(mode):
         return None
     return RerunTelemetry(mode, recording_id)

@@ -196,12 +196,15 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
     rows: dict[str, int] = {}
     for chunk in RrdReader(rrd).stream():
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
-    for ent in ("/plant/truth/alpha_deg", "/fsw/estimate/alpha_deg", "/plant/error/beta_deg",
-                "/plant/electro/current_ma", "/fsw/switch_cmd"):
-        # one sample per step (>= 98 %: a step whose estimate frames miss the 0.2 s lock-step
-        # grace on a loaded host has no error sample); the FSW also logs handshake repeats
-        assert 588 <= rows.get(ent, 0) <= 610, (ent, rows.get(ent))
-    assert rows.get("/world/earth", 0) >= 1 and rows.get("/world/tether", 0) >= 1
+    for ent in ("/plant/truth/alpha_deg", "/plant/electro/current_ma", "/fsw/switch_cmd",
+                "/fsw/reason"):
+        # one sample per step; the FSW also logs handshake repeats
+        assert 600 <= rows.get(ent, 0) <= 610, (ent, rows.get(ent))
+    for ent in ("/fsw/estimate/alpha_deg", "/plant/error/beta_deg"):
+        # shown only while the estimate is valid: at least the converged last 300 s (>= 98 %:
+        # a step whose estimate frames miss the lock-step grace has no error sample)
+        assert rows.get(ent, 0) >= 294, (ent, rows.get(ent))
+    assert rows.get("/scene/tether_true", 0) >= 600 and rows.get("/scene/axes", 0) >= 1
 
 
 @pytest.mark.slow

@@ -43,4 +43,4 @@ def test_bad_rerun_mode(capsys, tmp_path):
     rc = main(run_cmd, "edt-bench run", ["--scenario", str(p), "--rerun", "tv", "--out",
                                          str(tmp_path / "r"), "-i", "virtual", "-c", "x"])
     err = capsys.readouterr().err
-    assert rc == 2 and "--rerun must be spawn, serve, save[:FILE.rrd] or off" in err, err
+    assert rc == 2 and "--rerun must be spawn, serve[:ADDR], save[:FILE.rrd] or off" in err, err

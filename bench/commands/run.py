@@ -45,9 +45,10 @@ def add_arguments(parser) -> None:
                         "[control] mode)")
     parser.add_argument("--seed", type=int, help="sensor-noise seed (default 1)")
     parser.add_argument("--rerun", metavar="MODE",
-                        help="live view: spawn (viewer on this desktop), serve (web viewer for "
-                        "a remote operator; prints the URL), save[:FILE.rrd], off. Default: "
-                        "spawn with a display, else save into the run folder (run.rrd)")
+                        help="live view: spawn (viewer on this desktop), serve[:ADDR] (web "
+                        "viewer, bound to 127.0.0.1 unless ADDR is given; prints the URL), "
+                        "save[:FILE.rrd], off. Every mode but off saves run.rrd in the run "
+                        "folder. Default: spawn with a display, else save")
     parser.add_argument("--mavlink", default="off", metavar="URL",
                         help="ground link: HEARTBEAT + NAMED_VALUE_FLOAT telemetry over MAVLink, "
                         "e.g. udpout:127.0.0.1:14550 (default off)")
@@ -105,16 +106,8 @@ def run(args) -> int:
         print(json.dumps(summary))
     else:
         print(_human(summary))
-    if summary.get("rerun") and summary["rerun"].get("url"):
-        # serve: keep the recording available to the remote operator after the run.
-        import time
-        print(f"edt-bench run: still serving the recording at {summary['rerun']['url']}; "
-              f"Ctrl-C to stop", file=sys.stderr, flush=True)
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
+    if not summary.get("interrupted"):
+        sup.view.serve_until_interrupted()  # serve: the operator may still be watching
     if summary.get("interrupted"):
         return 130
     return 0 if summary.get("ok") else 1

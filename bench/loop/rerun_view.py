@@ -1,197 +1,192 @@
-"""The live view of a closed-loop run in Rerun 0.41: the plant's telemetry, the default
-blueprint, and how the supervisor joins two processes into one recording.
+"""The plant's Rerun telemetry: what the bench sees of the loop, step by step.
 
-One recording, two writers: the plant process and ``edt-fsw`` each open a
-``RecordingStream`` with the same application id (``micro-edoard-bench``) and the same
-recording id (a UUID the supervisor passes to both). Per ``--rerun`` mode:
+The plant process calls ``PlantTelemetry.log_step(row)`` once per step with the per-step
+record of the loop (``bench.loop.plant_process``; only its keys are used here: truth, the
+flight software's frames as received, switch, timing). ``log_step`` never waits: the row goes
+on the bounded queue of a :class:`telemetry.rerun_stream.TelemetryWorker`, whose thread sends
+each batch as columns (one chunk per entity and batch).
 
-- ``spawn``: the supervisor starts the native viewer (``rr.spawn``, gRPC on port 9876) and
-  sends the blueprint; both processes ``connect_grpc`` to it; the viewer shows one recording.
-- ``serve``: the supervisor hosts a gRPC proxy (``rr.serve_grpc``) and the web viewer
-  (``rr.serve_web_viewer``) and prints the URL for a remote operator; both processes connect
-  to the proxy.
-- ``save:FILE.rrd``: a file cannot have two writers, so each process saves its own part
-  (``plant.rrd``, ``fsw.rrd`` in the run folder), the supervisor saves the blueprint and the
-  static scene (``bench.rrd``), and at the end merges the three with
-  ``rerun rrd merge -o FILE.rrd`` (the CLI shipped with rerun-sdk). Open it with
-  ``rerun FILE.rrd``.
-- ``off``: nothing. With no ``$DISPLAY``/``$WAYLAND_DISPLAY`` the default is ``save`` into
-  the run folder (``run.rrd``), otherwise ``spawn``.
+Entities (what the dashboard of :mod:`bench.loop.dashboard` plots):
 
-The plant logs from a thread fed by a bounded queue (:class:`firmware_sim.rerun_log.
-TelemetryWorker`): the control loop never waits on Rerun; drops are counted in the summary.
+- ``plant/truth/{alpha_deg,beta_deg,v_tilde}``, ``plant/{v_tilde,power}_threshold*``
+- ``plant/error/{alpha_deg,beta_deg}`` and ``.../{alpha,beta}_rate_deg_s``: estimate (as
+  received on the bus) minus truth, only while the estimate is valid (FSW_HEALTH CONVERGED
+  when the row has it, else not DIVERGED); NaN otherwise, so the plot shows a gap.
+- ``plant/electro/current_ma``; ``plant/switch/{applied,commanded,watchdog}`` (0/1);
+  ``plant/reason/<LABEL>``: one lane per REASON value of the DBC (labels from the codec), at
+  height = the value while that reason is the one received, else a gap.
+- ``plant/orbit/alt_km``, ``plant/env/{n_e_1e11_m3,b_abs_ut}``,
+  ``plant/timing/{latency_ms,lateness_ms}``.
+- ``scene/*``: the spacecraft at the origin of its orbital frame (x = r̂ zenith, y = ϑ̂ along
+  track, z = ĥ orbit normal), the true tether direction τ = (cos β cos α, cos β sin α,
+  −sin β) (Eq. 20, first row of R^TS), the estimated one while valid, the unit field
+  direction b̂ and the F_ED direction, and the true tether tip as a point (the dashboard
+  shows the tips of the last 10 minutes as a trail), all per step.
+
+Timelines: ``sim_time`` (duration), ``wall_time`` (timestamp), ``step`` (sequence).
 """
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from bench.errors import BenchError
-from firmware_sim.rerun_log import APP_ID, TelemetryWorker, send_scalars, set_times
+from telemetry.rerun_stream import TelemetryWorker, Times, send_scalars
 
-R_EARTH_KM = 6378.137
-TETHER_SCALE = 200.0         # the 2.4 km tether is drawn 200 x longer (480 km) in the 3D view
-B_SCALE_KM_PER_NT = 0.02     # 50 000 nT -> a 1000 km arrow
-F_SCALE_KM_PER_N = 1.0e6     # 1 mN -> a 1000 km arrow
-TRACK_EVERY = 10             # orbit-track point every 10 steps ...
-GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"   # rr.spawn / serve_grpc default port
-TRACK_MAX = 1200             # ... the last 1200 of them (~3.3 h, two orbits at 650 km)
-
-ENTITIES = ("plant/truth/alpha_deg", "plant/truth/beta_deg", "plant/error/alpha_deg",
-            "plant/error/beta_deg", "plant/truth/v_tilde", "plant/v_tilde_threshold",
-            "plant/electro/current_ma", "plant/electro/switch_closed", "plant/orbit/alt_km",
-            "plant/env/n_e_1e11_m3", "plant/env/b_abs_ut", "plant/timing/latency_ms",
-            "plant/timing/lateness_ms", "world/earth", "world/track", "world/spacecraft",
-            "world/tether", "world/b", "world/f_ed")
+DEG = 180.0 / math.pi
+TETHER_LEN = 1.0        # the scene is in tether lengths (the spacecraft is a point)
 
 
-def default_mode(environ=None) -> str:
-    """``spawn`` with a display, else ``save`` (into the run folder)."""
-    environ = os.environ if environ is None else environ
-    return "spawn" if environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY") else "save"
+def reason_labels() -> dict[int, str]:
+    """REASON value -> label of EDT_SWITCH_CMD, from the DBC (through the codec)."""
+    from protocols.codec import Codec
+
+    return dict(sorted(Codec().choices("EDT_SWITCH_CMD", "REASON").items()))
 
 
-def blueprint():
-    """The operator's default layout (see docs/operator.md, "The Rerun view")."""
-    import rerun.blueprint as rrb
-
-    ts = rrb.TimeSeriesView
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                ts(name="α true vs estimated [deg]",
-                   contents=["plant/truth/alpha_deg", "fsw/estimate/alpha_deg"]),
-                ts(name="β true vs estimated [deg]",
-                   contents=["plant/truth/beta_deg", "fsw/estimate/beta_deg"]),
-                ts(name="estimation error (FSW − truth) [deg, deg/s]",
-                   contents=["plant/error/**"]),
-                ts(name="Ṽ (true, estimated) and threshold",
-                   contents=["plant/truth/v_tilde", "fsw/v_tilde", "plant/v_tilde_threshold"]),
-            ),
-            rrb.Vertical(
-                ts(name="tether current [mA] and switch (1 = closed)",
-                   contents=["plant/electro/**", "fsw/switch_cmd"]),
-                ts(name="altitude [km]", contents=["plant/orbit/alt_km"]),
-                ts(name="n_e [1e11 m⁻³] and |B| [µT]", contents=["plant/env/**"]),
-                ts(name="loop latency and lateness [ms]", contents=["plant/timing/**"]),
-            ),
-            rrb.Spatial3DView(name="Earth, orbit, tether ×200, B and F_ED (ECI, km)",
-                              origin="world"),
-            column_shares=[2, 2, 3],
-        ),
-        rrb.TimePanel(timeline="sim_time"),
-        collapse_panels=False,
-    )
+def tether_dir(alpha_rad, beta_rad) -> np.ndarray:
+    """τ in the orbital frame (r̂, ϑ̂, ĥ) from the libration angles (Eq. 20), shape (n, 3)."""
+    a = np.asarray(alpha_rad, float)
+    b = np.asarray(beta_rad, float)
+    return np.stack([np.cos(b) * np.cos(a), np.cos(b) * np.sin(a), -np.sin(b)], axis=-1)
 
 
-def _orbital_rows(r, v):
-    r = np.asarray(r, float)
-    v = np.asarray(v, float)
-    rh = r / np.linalg.norm(r)
-    h = np.cross(r, v)
-    hh = h / np.linalg.norm(h)
-    return np.vstack([rh, np.cross(hh, rh), hh])
+def orbital_rows(r_eci_m, v_eci_m_s) -> np.ndarray:
+    """Rows (r̂, ϑ̂, ĥ) of the orbital frame in ECI for a batch, shape (n, 3, 3)."""
+    r = np.asarray(r_eci_m, float)
+    h = np.cross(r, np.asarray(v_eci_m_s, float))
+    rh = r / np.linalg.norm(r, axis=-1, keepdims=True)
+    hh = h / np.linalg.norm(h, axis=-1, keepdims=True)
+    return np.stack([rh, np.cross(hh, rh), hh], axis=-2)
+
+
+def _col(rows, key, scale=1.0) -> np.ndarray:
+    out = np.full(len(rows), np.nan)
+    for i, r in enumerate(rows):
+        v = r.get(key)
+        if v is not None:
+            try:
+                out[i] = float(v) * scale
+            except (TypeError, ValueError):
+                pass
+    return out
+
+
+def _vec(rows, key) -> np.ndarray:
+    out = np.full((len(rows), 3), np.nan)
+    for i, r in enumerate(rows):
+        v = r.get(key)
+        if v is not None and np.size(v) == 3:
+            out[i] = np.asarray(v, float)
+    return out
+
+
+def estimate_valid(rows) -> np.ndarray:
+    """Per row: the estimate is valid (CONVERGED = 1 if the row has it, else DIVERGED = 0)."""
+    conv = _col(rows, "est_converged")
+    div = _col(rows, "est_diverged")
+    return np.where(np.isfinite(conv), conv > 0.5, np.isfinite(div) & (div < 0.5))
+
+
+def _wrap_pi(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 class _PlantHandler:
-    def __init__(self, v_tilde_threshold: float):
+    """Turns a batch of step rows into columns (see the module docstring)."""
+
+    def __init__(self, v_tilde_threshold: float, power_threshold_w: float):
         self.v_th = float(v_tilde_threshold)
-        self.track: list[list[float]] = []
+        self.p_th = float(power_threshold_w)
+        self.labels = reason_labels()
         self.static_done = False
 
+    def _static(self, rec) -> None:
+        import rerun as rr
+
+        rec.log("scene/axes", rr.Arrows3D(
+            vectors=[[1.3, 0, 0], [0, 1.3, 0], [0, 0, 1.3]], colors=[[150, 150, 150]] * 3,
+            radii=0.006), static=True)
+        self.static_done = True
+
     def __call__(self, rec, rows: list) -> None:
-        import rerun as rr
-
         if not self.static_done:
-            rec.log("world/earth", rr.Ellipsoids3D(half_sizes=[[R_EARTH_KM] * 3],
-                                                   colors=[[40, 90, 160]],
-                                                   fill_mode="solid"), static=True)
-            self.static_done = True
-        nan = float("nan")
-        t_s = [r.get("t_s", nan) for r in rows]
-        wall = [r.get("_wall_ns", 0) for r in rows]
-        steps = [int(r.get("step", 0)) for r in rows]
-        deg = 180.0 / math.pi
+            self._static(rec)
+        times = Times(_col(rows, "t_s"), [r.get("_wall_ns", 0) for r in rows],
+                      [int(r.get("step", 0)) for r in rows])
+        for path, values, keep_nan in self._series(rows):
+            send_scalars(rec, path, times, values, keep_nan=keep_nan)
+        self._scene(rec, rows, times)
 
-        def col(key, scale=1.0, fn=None):
-            out = []
-            for r in rows:
-                v = fn(r) if fn else r.get(key)
-                out.append(nan if v is None else float(v) * scale)
-            return out
+    def _series(self, rows):
+        valid = estimate_valid(rows)
+        yield "plant/truth/alpha_deg", _col(rows, "alpha_rad", DEG), False
+        yield "plant/truth/beta_deg", _col(rows, "beta_rad", DEG), False
+        yield "plant/truth/v_tilde", _col(rows, "v_tilde"), False
+        yield "plant/v_tilde_threshold", np.full(len(rows), self.v_th), False
+        yield "plant/power_threshold_w", np.full(len(rows), self.p_th), False
+        for st in ("alpha", "beta"):
+            e = _wrap_pi(_col(rows, f"est_{st}_rad") - _col(rows, f"{st}_rad")) * DEG
+            yield f"plant/error/{st}_deg", np.where(valid, e, np.nan), True
+            e = (_col(rows, f"est_{st}_rate_rad_s") - _col(rows, f"{st}_rate_rad_s")) * DEG
+            yield f"plant/error/{st}_rate_deg_s", np.where(valid, e, np.nan), True
+        yield "plant/electro/current_ma", _col(rows, "current_a", 1e3), False
+        yield "plant/switch/applied", _col(rows, "switch_closed"), False
+        cmd = _col(rows, "cmd_closed")
+        yield "plant/switch/commanded", np.where(cmd >= 0, cmd, np.nan), True
+        yield "plant/switch/watchdog", _col(rows, "watchdog"), False
+        reason = _col(rows, "cmd_reason")
+        for code, label in self.labels.items():
+            yield f"plant/reason/{label}", np.where(reason == code, float(code), np.nan), True
+        yield "plant/orbit/alt_km", _col(rows, "alt_m", 1e-3), False
+        yield "plant/env/n_e_1e11_m3", _col(rows, "n_e_m3", 1e-11), False
+        yield "plant/env/b_abs_ut", np.linalg.norm(_vec(rows, "b_orb_nt"), axis=1) * 1e-3, False
+        for key in ("latency", "lateness"):
+            ns = _col(rows, f"{key}_ns")
+            yield f"plant/timing/{key}_ms", np.where(ns >= 0, ns * 1e-6, np.nan), False
 
-        def err(r, st, rate):
-            sfx = "_rate_rad_s" if rate else "_rad"
-            e, t = r.get(f"est_{st}{sfx}"), r.get(f"{st}{sfx}")
-            if e is None or t is None:
-                return None
-            d = e - t
-            return d if rate else (d + math.pi) % (2 * math.pi) - math.pi
-
-        def pos(key):
-            return lambda r: r[key] if r.get(key) is not None and r[key] >= 0 else None
-
-        series = {
-            "plant/truth/alpha_deg": col("alpha_rad", deg),
-            "plant/truth/beta_deg": col("beta_rad", deg),
-            "plant/truth/v_tilde": col("v_tilde"),
-            "plant/v_tilde_threshold": [self.v_th] * len(rows),
-            "plant/error/alpha_deg": col(None, deg, lambda r: err(r, "alpha", False)),
-            "plant/error/beta_deg": col(None, deg, lambda r: err(r, "beta", False)),
-            "plant/error/alpha_rate_deg_s": col(None, deg, lambda r: err(r, "alpha", True)),
-            "plant/error/beta_rate_deg_s": col(None, deg, lambda r: err(r, "beta", True)),
-            "plant/electro/current_ma": col("current_a", 1e3),
-            "plant/electro/switch_closed": col("switch_closed"),
-            "plant/electro/watchdog": col("watchdog"),
-            "plant/orbit/alt_km": col("alt_m", 1e-3),
-            "plant/env/n_e_1e11_m3": col("n_e_m3", 1e-11),
-            "plant/env/b_abs_ut": col(None, 1e-3, lambda r: float(np.linalg.norm(r["b_orb_nt"]))
-                                      if r.get("b_orb_nt") is not None else None),
-            "plant/timing/latency_ms": col(None, 1e-6, pos("latency_ns")),
-            "plant/timing/lateness_ms": col(None, 1e-6, pos("lateness_ns")),
-        }
-        for path, values in series.items():
-            send_scalars(rec, path, t_s, wall, steps, values)
-        for r in rows:
-            if r.get("r_eci_m") is not None and int(r.get("step", 0)) % TRACK_EVERY == 0:
-                self.track.append((np.asarray(r["r_eci_m"], float) * 1e-3).tolist())
-        del self.track[:-TRACK_MAX]
-        self._log_scene(rec, rows[-1])
-
-    def _log_scene(self, rec, row: dict) -> None:
-        """The 3D scene at the batch's last step (the live view refreshes ~5 times a second)."""
+    def _scene(self, rec, rows, times: Times) -> None:
         import rerun as rr
 
-        r, v, u = row.get("r_eci_m"), row.get("v_eci_m_s"), row.get("u_eci")
-        if r is None or v is None:
+        alpha, beta = _col(rows, "alpha_rad"), _col(rows, "beta_rad")
+        ok = np.isfinite(alpha) & np.isfinite(beta)
+        if not ok.any():
             return
-        set_times(rec, row.get("t_s", 0.0), row.get("_wall_ns", time.time_ns()))
-        rec.set_time("step", sequence=int(row.get("step", 0)))
-        r_km = np.asarray(r, float) * 1e-3
-        rec.log("world/spacecraft", rr.Points3D([r_km], radii=[60.0], colors=[[255, 200, 0]]))
-        if len(self.track) > 1:
-            rec.log("world/track", rr.LineStrips3D([self.track], colors=[[200, 200, 200]]))
-        if u is not None:
-            rec.log("world/tether", rr.Arrows3D(origins=[r_km],
-                                                vectors=[np.asarray(u) * 2.4 * TETHER_SCALE],
-                                                colors=[[255, 120, 0]]))
-        b = row.get("b_orb_nt")
-        if b is not None:
-            b_eci = _orbital_rows(r, v).T @ np.asarray(b, float)
-            rec.log("world/b", rr.Arrows3D(origins=[r_km], vectors=[b_eci * B_SCALE_KM_PER_NT],
-                                           colors=[[80, 220, 80]]))
-        f = row.get("f_ed_n")
-        if f is not None:
-            rec.log("world/f_ed", rr.Arrows3D(origins=[r_km],
-                                              vectors=[np.asarray(f) * F_SCALE_KM_PER_N],
-                                              colors=[[230, 60, 60]]))
+        tau = tether_dir(alpha, beta) * TETHER_LEN
+        rec.send_columns("scene/tether_true", indexes=times.columns(ok),
+                         columns=rr.Arrows3D.columns(vectors=tau[ok]))
+        ea, eb = _col(rows, "est_alpha_rad"), _col(rows, "est_beta_rad")
+        est_ok = estimate_valid(rows) & np.isfinite(ea) & np.isfinite(eb)
+        if est_ok.any():
+            rec.send_columns("scene/tether_est", indexes=times.columns(est_ok),
+                             columns=rr.Arrows3D.columns(vectors=tether_dir(ea, eb)[est_ok]))
+        b = _vec(rows, "b_orb_nt")
+        bn = np.linalg.norm(b, axis=1, keepdims=True)
+        b_ok = ok & np.isfinite(bn[:, 0]) & (bn[:, 0] > 0)
+        if b_ok.any():
+            rec.send_columns("scene/b_dir", indexes=times.columns(b_ok),
+                             columns=rr.Arrows3D.columns(vectors=0.8 * (b / bn)[b_ok]))
+        self._force(rec, rows, times, ok)
+        rec.send_columns("scene/tip", indexes=times.columns(ok),
+                         columns=rr.Points3D.columns(positions=tau[ok]))
+
+    @staticmethod
+    def _force(rec, rows, times: Times, ok) -> None:
+        """F_ED (ECI in the row) as a direction in the orbital frame; absent when no current."""
+        import rerun as rr
+
+        f, r, v = _vec(rows, "f_ed_n"), _vec(rows, "r_eci_m"), _vec(rows, "v_eci_m_s")
+        fn = np.linalg.norm(f, axis=1)
+        f_ok = ok & np.isfinite(fn) & (fn > 0) & np.all(np.isfinite(r), axis=1) & \
+            np.all(np.isfinite(v), axis=1)
+        if not f_ok.any():
+            return
+        f_orb = np.einsum("nij,nj->ni", orbital_rows(r[f_ok], v[f_ok]), f[f_ok])
+        f_orb /= np.linalg.norm(f_orb, axis=1, keepdims=True)
+        rec.send_columns("scene/f_ed_dir", indexes=times.columns(f_ok),
+                         columns=rr.Arrows3D.columns(vectors=0.6 * f_orb))
 
 
 class PlantTelemetry:
@@ -203,9 +198,10 @@ class PlantTelemetry:
     @classmethod
     def start(cls, mode: str, recording_id: str | None, cfg: dict) -> "PlantTelemetry":
         try:
-            handler = _PlantHandler(cfg["control"]["v_tilde_threshold"])
+            c = cfg["control"]
+            handler = _PlantHandler(c["v_tilde_threshold"], c.get("power_threshold_w", 0.0))
             return cls(TelemetryWorker(mode, recording_id, handler))
-        except ValueError as exc:
+        except (ValueError, RuntimeError) as exc:
             raise BenchError(str(exc)) from None
 
     @property
@@ -218,118 +214,3 @@ class PlantTelemetry:
 
     def close(self) -> None:
         self.worker.close()
-
-
-def rerun_cli() -> str | None:
-    """The ``rerun`` executable next to this Python (rerun-sdk installs it), or on PATH."""
-    cand = Path(sys.executable).with_name("rerun")
-    if cand.exists():
-        return str(cand)
-    return shutil.which("rerun")
-
-
-def merge_rrd(parts: list[Path], out: Path) -> None:
-    """``rerun rrd merge -o OUT parts...`` (raises BenchError with the CLI's message)."""
-    exe = rerun_cli()
-    if exe is None:
-        raise BenchError("cannot merge the Rerun parts: the 'rerun' CLI (rerun-sdk) is not "
-                         "installed")
-    have = [str(p) for p in parts if Path(p).exists() and Path(p).stat().st_size > 0]
-    if not have:
-        raise BenchError("no Rerun parts were written (did the processes start?)")
-    res = subprocess.run([exe, "rrd", "merge", "-o", str(out), *have], capture_output=True,
-                         text=True, timeout=120)
-    if res.returncode != 0:
-        raise BenchError(f"rerun rrd merge failed ({res.returncode}): {res.stderr.strip()[-400:]}")
-
-
-class SupervisorView:
-    """The supervisor's side of the live view: sinks, blueprint, merge (see module doc)."""
-
-    def __init__(self, mode: str | None, recording_id: str, run_dir: Path, log=None):
-        self.mode = (mode or default_mode()).strip()
-        self.recording_id = recording_id
-        self.run_dir = Path(run_dir)
-        self.log = log or (lambda m: print(m, file=sys.stderr, flush=True))
-        self.rec = None
-        self.save_to: Path | None = None
-        self.url: str | None = None
-
-    def child_modes(self) -> dict:
-        """The ``--rerun`` mode of each child (``plant``, ``fsw``); cheap, no Rerun import."""
-        kind, _, arg = self.mode.partition(":")
-        kind = kind.lower()
-        if kind == "off":
-            return {"plant": "off", "fsw": "off"}
-        if kind == "save":
-            self.save_to = Path(arg) if arg else self.run_dir / "run.rrd"
-            if not self.save_to.is_absolute():
-                self.save_to = Path.cwd() / self.save_to
-            return {"plant": f"save:{self.run_dir / 'plant.rrd'}",
-                    "fsw": f"save:{self.run_dir / 'fsw.rrd'}"}
-        if kind in ("spawn", "serve"):
-            url = GRPC_URL
-            return {"plant": f"connect:{url}", "fsw": f"connect:{url}"}
-        raise BenchError(f"--rerun must be spawn, serve, save[:FILE.rrd] or off (got "
-                         f"{self.mode!r})")
-
-    def start(self) -> dict:
-        """Open the supervisor's own sink (viewer, server or bench.rrd) with the blueprint.
-
-        In ``spawn``/``serve`` mode call this before starting the children (they connect to
-        it); in ``save`` mode it can run while they start.
-        """
-        modes = self.child_modes()
-        kind = self.mode.partition(":")[0].lower()
-        if kind == "off":
-            return modes
-        import rerun as rr
-
-        self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id)
-        if kind == "save":
-            self.rec.save(str(self.run_dir / "bench.rrd"), default_blueprint=blueprint())
-        elif kind == "spawn":
-            self.rec.spawn(default_blueprint=blueprint())
-            self.log(f"edt-bench run: Rerun viewer spawned; streaming to {GRPC_URL}")
-        elif kind == "serve":
-            url = self.rec.serve_grpc(default_blueprint=blueprint())
-            rr.serve_web_viewer(connect_to=url, open_browser=False)
-            self.url = url
-            self.log(f"edt-bench run: Rerun web viewer at http://localhost:9090/?url={url} "
-                     f"(gRPC {url}); open it in a browser, or 'rerun --connect {url}'")
-        self._log_static()
-        return modes
-
-    def _log_static(self) -> None:
-        import rerun as rr
-        self.rec.log("world/earth", rr.Ellipsoids3D(half_sizes=[[R_EARTH_KM] * 3],
-                                                    colors=[[40, 90, 160]], fill_mode="solid"),
-                     static=True)
-
-    def finish(self) -> dict | None:
-        """Flush; in save mode merge the parts. Returns what the summary should say."""
-        if self.rec is None:
-            return None
-        info = {"mode": self.mode, "recording_id": self.recording_id}
-        try:
-            self.rec.flush(timeout_sec=10.0)
-        except Exception:  # noqa: BLE001
-            pass
-        if self.save_to is not None:
-            try:
-                self.rec.disconnect()
-            except Exception:  # noqa: BLE001
-                pass
-            parts = [self.run_dir / n for n in ("bench.rrd", "plant.rrd", "fsw.rrd")]
-            try:
-                merge_rrd(parts, self.save_to)
-                info["file"] = str(self.save_to)
-                info["open_with"] = f"rerun {self.save_to}"
-                self.log(f"edt-bench run: Rerun recording saved to {self.save_to}; open it "
-                         f"with: rerun {self.save_to}")
-            except BenchError as exc:
-                info["error"] = str(exc)
-                self.log(f"edt-bench run: warning: {exc}")
-        if self.url:
-            info["url"] = self.url
-        return info

@@ -104,7 +104,7 @@ class Supervisor:
     out_dir : Path
         The run folder.
     rerun_mode : str
-        ``off``, ``save:FILE.rrd``, ``spawn`` or ``serve`` (bench.loop.rerun_view).
+        ``off``, ``save[:FILE.rrd]``, ``spawn`` or ``serve[:ADDR]`` (bench.loop.rerun_session).
     log : callable
         Progress sink (stderr).
     """
@@ -216,19 +216,17 @@ class Supervisor:
 
     def run(self) -> dict:
         """Run the session; return the summary (also written to ``summary.json``)."""
-        from bench.loop import rerun_view
         from bench.loop.recorder import Recorder
+        from bench.loop.rerun_session import SupervisorView
         from protocols.bus import open_bus
 
         self._prepare()
         self.log(f"edt-bench run: {self.bus_why}")
         self.log(f"edt-bench run: run folder {self.out}")
-        view = rerun_view.SupervisorView(self.rerun_mode, self.recording_id, self.out,
-                                         log=self.log)
-        self.view = view  # serve mode: the gRPC/web server lives as long as this object
-        rerun_child = view.child_modes()
-        if view.mode.partition(":")[0] in ("spawn", "serve"):
-            view.start()  # the children connect to it: it must be up first
+        # The Rerun server/viewer child (spawn, serve) must be up before the children connect.
+        self.view = view = SupervisorView(self.rerun_mode, self.recording_id, self.out,
+                                          log=self.log)
+        rerun_child = view.start()
         mav = None
         if self.mavlink_url and self.mavlink_url != "off":
             from bench.loop.mavlink_link import MavlinkLink
@@ -240,6 +238,7 @@ class Supervisor:
         chan = str(self.bus_cfg.get("channel")) if self.bus_cfg["interface"] == "socketcan" \
             else "udp0"
         recorder = Recorder(rec_bus, self.out / "bus.log", channel=chan, mavlink=mav).start()
+        view.watch(recorder)  # bus-health series for the dashboard
         t_start = time.monotonic()
         limit = wall_limit_s(self.cfg)
         # SIGTERM (a CI timeout, kill PID) stops the run like Ctrl-C: the children live in
@@ -251,8 +250,6 @@ class Supervisor:
         rcs: dict[str, int | None] = {}
         try:
             self._start_children(rerun_child)
-            if view.rec is None:
-                view.start()  # save mode: bench.rrd with the blueprint, while children start
             while True:
                 time.sleep(POLL_S)
                 self._faults(recorder, fault_state)
@@ -299,7 +296,7 @@ class Supervisor:
             rec_stats = recorder.stop()
             if mav is not None:
                 mav.close()
-        rrd = view.finish()
+        rrd = view.finish(interrupted=self.interrupted)
         summary = self._summarise(rec_stats, wall_s, rcs, crash, rrd)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return summary
