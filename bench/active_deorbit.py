@@ -44,9 +44,9 @@ from bench.plant.deorbit_stats import (ST_STEPS, ST_STOPPED, DeorbitResult, accu
                                        close_block, deorbit_summary, new_series, new_stats,
                                        report_progress, series_dict, store_row,
                                        track_libration)
-from bench.plant.kernels import (electrodynamics, rk4_held_current, sensor_field_nt,
-                                 state_derivative)
-from bench.plant.libration import angles_from_state, mean_motion_rad_s, project, v_tilde
+from bench.plant.kernels import (electrodynamics, rk4_field_held, rk4_held_current,
+                                 sensor_field_nt)
+from bench.plant.libration import angles_from_state, mean_motion_rad_s, v_tilde
 from bench.plant.parameters import P_CM, Environment, InitialState, SystemParams
 from bench.plant.sensors import SensorConfig
 from bench.wire_format import sensor_config
@@ -65,20 +65,6 @@ C_STEP, C_NIS, C_RATE_SIG, C_VTH, C_PTH, C_P0INV, C_IM_RATIO = range(7)
 K_NITER, K_DIVERGE, K_RESET, K_WARMUP, K_MODE, K_SAFE, K_PHI = range(7)
 # sensor configuration array
 S_SIG, S_LSB, S_RANGE, S_ISIG, S_ILSB, S_IRANGE = range(6)       # then 4 x 3 bias/scale
-
-
-@numba.njit(cache=True)
-def _rk4_held(y, dt, i_m, d_ed, p, b0):
-    """RK4 with the field ``b0`` (ECI, T) held over the four stages (see the module doc)."""
-    k1 = state_derivative(y, i_m, d_ed, p, b0)
-    k2 = state_derivative(y + 0.5 * dt * k1, i_m, d_ed, p, b0)
-    k3 = state_derivative(y + 0.5 * dt * k2, i_m, d_ed, p, b0)
-    k4 = state_derivative(y + dt * k3, i_m, d_ed, p, b0)
-    yn = y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    u, w = project(yn[6:9], yn[9:12])
-    yn[6:9] = u
-    yn[9:12] = w
-    return yn
 
 
 @numba.njit(cache=True)
@@ -175,7 +161,7 @@ def _active_chunk(t, y, n_steps, dec_every, alt_end_m, field_per_stage, pp, g, h
         if field_per_stage:
             y = rk4_held_current(t, y, 1.0, el[3], el[4] - c_m, pp, g, h, nmax, gmst0, b0)
         else:
-            y = _rk4_held(y, 1.0, el[3], el[4] - c_m, pp, b0)
+            y = rk4_field_held(y, 1.0, el[3], el[4] - c_m, pp, b0)
         t += 1.0
         acc[ST_STEPS] += 1.0
         if close_block(acc, t, alt_end_m):

@@ -29,9 +29,9 @@ import numba
 import numpy as np
 
 from bench.plant import simulator as S
-from bench.plant.kernels import electron_density_m3, state_derivative
+from bench.plant.kernels import electron_density_m3, rk4_field_held
 from bench.plant.igrf import b_eci_nt
-from bench.plant.libration import angles_from_state, mean_motion_rad_s, project, v_tilde
+from bench.plant.libration import angles_from_state, mean_motion_rad_s, v_tilde
 from bench.plant.oml import solve_current
 from bench.plant.orbit import circular_state
 
@@ -65,19 +65,10 @@ def _loop_oml(e_m, n_e, length, r_w, sigma, n_str, n):
 
 @numba.njit(cache=True)
 def _loop_rk4_no_field(y0, p, b, n):
-    # the RK4 of kernels.rk4_held_current with a fixed field: the integrator's own arithmetic
+    # kernels.rk4_held_current's arithmetic with a fixed field: the integrator's own cost
     y = y0.copy()
-    dt = 20.0
     for _ in range(n):
-        k1 = state_derivative(y, 0.07, 9.0, p, b)
-        k2 = state_derivative(y + 0.5 * dt * k1, 0.07, 9.0, p, b)
-        k3 = state_derivative(y + 0.5 * dt * k2, 0.07, 9.0, p, b)
-        k4 = state_derivative(y + dt * k3, 0.07, 9.0, p, b)
-        yn = y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        u, w = project(yn[6:9], yn[9:12])
-        yn[6:9] = u
-        yn[9:12] = w
-        y = yn
+        y = rk4_field_held(y, 20.0, 0.07, 9.0, p, b)
     return y[0]
 
 

@@ -139,6 +139,16 @@ def _derivative_at(t, y, i_mean_a, d_ed_m, p, g, h, nmax, gmst0_rad):
 
 
 @numba.njit(cache=True)
+def _rk4_combine(y, dt, k1, k2, k3, k4):
+    """y + dt/6 (k1 + 2 k2 + 2 k3 + k4), then |u| = 1 and w ⊥ u restored (libration.project)."""
+    yn = y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    u, w = project(yn[6:9], yn[9:12])
+    yn[6:9] = u
+    yn[9:12] = w
+    return yn
+
+
+@numba.njit(cache=True)
 def rk4_held_current(t, y, dt, i_mean_a, d_ed_m, p, g, h, nmax, gmst0_rad, b0):
     """One RK4 step with the current held; ``b0`` is the field at (t, r) for stage 1."""
     k1 = state_derivative(y, i_mean_a, d_ed_m, p, b0)
@@ -147,11 +157,19 @@ def rk4_held_current(t, y, dt, i_mean_a, d_ed_m, p, g, h, nmax, gmst0_rad, b0):
     k3 = _derivative_at(t + 0.5 * dt, y + 0.5 * dt * k2, i_mean_a, d_ed_m, p, g, h, nmax,
                         gmst0_rad)
     k4 = _derivative_at(t + dt, y + dt * k3, i_mean_a, d_ed_m, p, g, h, nmax, gmst0_rad)
-    yn = y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    u, w = project(yn[6:9], yn[9:12])
-    yn[6:9] = u
-    yn[9:12] = w
-    return yn
+    return _rk4_combine(y, dt, k1, k2, k3, k4)
+
+
+@numba.njit(cache=True)
+def rk4_field_held(y, dt, i_mean_a, d_ed_m, p, b_eci_t):
+    """One RK4 step with the current and the field ``b_eci_t`` (ECI, T) held over all four
+    stages: one IGRF evaluation per step instead of four (the compiled active deorbit's
+    default; its module doc bounds the error)."""
+    k1 = state_derivative(y, i_mean_a, d_ed_m, p, b_eci_t)
+    k2 = state_derivative(y + 0.5 * dt * k1, i_mean_a, d_ed_m, p, b_eci_t)
+    k3 = state_derivative(y + 0.5 * dt * k2, i_mean_a, d_ed_m, p, b_eci_t)
+    k4 = state_derivative(y + dt * k3, i_mean_a, d_ed_m, p, b_eci_t)
+    return _rk4_combine(y, dt, k1, k2, k3, k4)
 
 
 @numba.njit(cache=True)
