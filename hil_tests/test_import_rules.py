@@ -1,7 +1,9 @@
 """The import rules of docs/architecture.md, each checked statically and by a clean import.
 
-- ``firmware_sim`` knows only what the bus tells it: it never imports ``bench``;
-- ``protocols`` is the bottom layer: it imports neither ``bench`` nor ``firmware_sim``;
+- the rooms of the tree import each other only downwards (:data:`ROOMS`): ``protocols`` at the
+  bottom imports no other room; ``telemetry`` (the shared Rerun channel) at most
+  ``protocols``; ``firmware_sim`` knows only what the bus tells it: ``protocols`` and
+  ``telemetry``, never ``bench``;
 - ``bench.plant`` is a pure core: besides itself and ``bench.errors`` it imports only the
   numerical and date/dataclass modules of :data:`PLANT_ALLOWED` (so no bus, clock, file,
   logger or Rerun module, and not the bus format's codec), and calls no clock, file or print,
@@ -20,6 +22,11 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+#: Room -> the other rooms (top-level project packages) it may import.
+ROOMS = {"protocols": set(), "telemetry": {"protocols"},
+         "firmware_sim": {"protocols", "telemetry"},
+         "bench": {"protocols", "telemetry", "firmware_sim"}}
 
 #: What bench.plant may import (top-level names; bench.plant.* and bench.errors besides).
 PLANT_ALLOWED = {"__future__", "math", "numbers", "dataclasses", "datetime", "functools",
@@ -97,18 +104,25 @@ def _hits(loaded: set[str], roots) -> list[str]:
     return sorted(m for m in loaded for r in roots if m == r or m.startswith(r + "."))
 
 
-# -- firmware_sim never imports bench ---------------------------------------------------
-def test_firmware_sim_source_has_no_bench_import():
+# -- the rooms import downwards only ----------------------------------------------------
+@pytest.mark.parametrize("room", sorted(ROOMS))
+def test_room_source_imports_only_the_rooms_below(room):
+    forbidden = set(ROOMS) - ROOMS[room] - {room}
     offenders = [f"{p.relative_to(ROOT)}:{line}: {name}"
-                 for p in (ROOT / "firmware_sim").rglob("*.py") for line, name in _imports(p)
-                 if name.split(".")[0] == "bench"]
-    assert not offenders, "firmware_sim must not import bench:\n" + "\n".join(offenders)
+                 for p in (ROOT / room).rglob("*.py") for line, name in _imports(p)
+                 if name.split(".")[0] in forbidden]
+    assert not offenders, (f"{room} may import {sorted(ROOMS[room]) or 'no other room'}:\n"
+                           + "\n".join(offenders))
 
 
-def test_importing_every_fsw_module_loads_no_bench_module():
+@pytest.mark.parametrize("room", ["protocols", "telemetry", "firmware_sim"])
+def test_importing_a_room_loads_no_room_above_it(room):
+    assert _hits(_loaded_after_importing(room), set(ROOMS) - ROOMS[room] - {room}) == []
+
+
+def test_the_fsw_room_is_what_it_was_checked_on():
     mods = _modules("firmware_sim")
     assert "firmware_sim.process" in mods and "firmware_sim.cycle" in mods
-    assert _hits(_loaded_after_importing("firmware_sim"), ["bench"]) == []
 
 
 @pytest.mark.parametrize("argv", [["--help"]])
@@ -125,19 +139,6 @@ def test_edt_fsw_help_loads_no_bench(argv):
                          cwd=ROOT, timeout=120)
     assert "BENCH=" in out.stdout, out.stderr
     assert out.stdout.strip().endswith("BENCH="), out.stdout
-
-
-# -- protocols is the bottom layer -------------------------------------------------------
-def test_protocols_source_imports_neither_bench_nor_firmware_sim():
-    offenders = [f"{p.relative_to(ROOT)}:{line}: {name}"
-                 for p in (ROOT / "protocols").rglob("*.py") for line, name in _imports(p)
-                 if name.split(".")[0] in ("bench", "firmware_sim")]
-    assert not offenders, "protocols must import neither bench nor firmware_sim:\n" + \
-        "\n".join(offenders)
-
-
-def test_importing_every_protocols_module_loads_neither_bench_nor_firmware_sim():
-    assert _hits(_loaded_after_importing("protocols"), ["bench", "firmware_sim"]) == []
 
 
 # -- bench.plant is a pure core ----------------------------------------------------------
