@@ -11,7 +11,7 @@ export PYTHONUNBUFFERED := 1
 
 help:
 	@echo "make demo   - create .venv, install, run the main job (closed loop, Rerun view, summary)"
-	@echo "make test   - install what the tests need and run them: unit, bus over udp_multicast, bus over real vcan"
+	@echo "make test   - install what the tests need and run them: unit, bus over udp_host (host-only), bus over real vcan"
 	@echo "make test-unit | test-bus-udp | test-vcan - one part of make test"
 
 $(STAMP): pyproject.toml
@@ -43,9 +43,11 @@ test-unit: $(STAMP)
 	@echo "== unit and physics tests (host)"
 	$(BIN)/python -m pytest -q --durations=10 -m "not bus and not vm" hil_tests
 
+# The bus tests run in a network namespace of their own (loopback only) where the machine
+# allows it (root): nothing a test does can reach a network (tools/netns_run.sh).
 test-bus-udp: $(STAMP)
-	@echo "== bus tests over udp_multicast (host)"
-	EDT_TEST_BUS=udp_multicast $(BIN)/python -m pytest -q --durations=10 -m "bus" hil_tests
+	@echo "== bus tests over udp_host (host-only multicast on loopback)"
+	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q --durations=10 -m "bus" hil_tests
 
 test-vcan: $(STAMP)
 	@echo "== bus tests over real SocketCAN vcan0"

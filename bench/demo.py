@@ -1,8 +1,8 @@
 """``make demo``: the closed loop, accelerated, with the Rerun view, ending with the summary.
 
 Runs ``edt-bench run --scenario demo``: the plant and edt-fsw as two processes on the bench
-bus (vcan0 if present, else udp_multicast), 3000 s of simulated time at 60x real time (about
-a minute), the Sec. V switch law acting on a large initial libration (alpha 15 deg, beta
+bus (vcan0 if present, else the host-only udp_host), 3000 s of simulated time at 60x real time
+(about a minute), the Sec. V switch law acting on a large initial libration (alpha 15 deg, beta
 20 deg), the constant ionosphere so a first run needs no PyIRI grid build. The Rerun view is
 spawned on a desktop; with no display it is saved into the run folder and the command says
 how to open it (``rerun runs/<ts>/run.rrd``). Extra arguments go to ``edt-bench run``

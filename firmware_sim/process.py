@@ -36,7 +36,7 @@ EDT_FSW_MODE=open) > [fsw] table of --config FILE.toml > defaults (paper Sec. V)
 
 examples:
   edt-fsw                                   default bus, active law, runs until SIGINT/SIGTERM
-  edt-fsw -i udp_multicast --mode passive --stats-file runs/fsw_stats.json
+  edt-fsw -i udp_host --mode passive --stats-file runs/fsw_stats.json
   edt-fsw --config scenario.toml --v-tilde-threshold 0.2 --exit-after-idle 10
   kill -USR1 <pid>                          print and write the latency report now
 """

@@ -3,16 +3,16 @@
 ``EDT_TEST_BUS`` chooses the bus for every test through one fixture, :func:`bus_config`:
 
 * ``virtual`` (default): python-can's in-process bus; for unit tests.
-* ``udp_multicast``: real datagrams between processes on this host. Each test gets its own
-  multicast group *and* port: python-can binds the socket to ``("", port)``, and Linux delivers
-  every group joined on a port to every socket bound there (``IP_MULTICAST_ALL``), so a unique
-  group alone would not isolate parallel runs or leftovers.
+* ``udp_host``: real datagrams between processes on this host (:mod:`protocols.udp_host`:
+  multicast on loopback, hop limit 0, nothing leaves the host). Each test gets its own group
+  in 239.255.0.0/16 *and* its own port, so parallel runs and leftovers never cross-talk.
 * ``socketcan``: channel ``EDT_TEST_CHANNEL`` (default ``vcan0``); must exist, or the session
   fails loudly (it was asked for explicitly).
 
 Tests that need a real inter-process bus carry ``@pytest.mark.bus``; under ``virtual`` they are
-skipped with the reason. ``make test`` runs them with ``EDT_TEST_BUS=udp_multicast`` on the host
-and with ``socketcan`` in the vcan micro-VM.
+skipped with the reason. ``make test`` runs them with ``EDT_TEST_BUS=udp_host`` on the host (inside a
+network namespace of their own where the Makefile can make one) and with ``socketcan`` in the
+vcan micro-VM.
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-BUS_KINDS = ("virtual", "udp_multicast", "socketcan")
+BUS_KINDS = ("virtual", "udp_host", "socketcan")
 _SEQ = itertools.count()
 # One random base per session (pytest-xdist workers each draw their own): group and port both
 # derive from it plus a per-test sequence number.
@@ -33,6 +33,10 @@ _BASE = random.SystemRandom().randrange(1 << 20)
 def bench_bus_kind() -> str:
     """The bus kind named by ``EDT_TEST_BUS`` (default ``virtual``); raises on a bad value."""
     kind = os.environ.get("EDT_TEST_BUS", "virtual").strip() or "virtual"
+    if kind == "udp_multicast":
+        raise pytest.UsageError("EDT_TEST_BUS=udp_multicast: the tests no longer use python-can's "
+                                "udp_multicast (its frames leave the host); use "
+                                "EDT_TEST_BUS=udp_host")
     if kind not in BUS_KINDS:
         raise pytest.UsageError(f"EDT_TEST_BUS={kind!r}: use one of {', '.join(BUS_KINDS)}")
     return kind
@@ -45,14 +49,14 @@ def _socketcan_channel() -> str:
 def pytest_report_header(config):
     kind = bench_bus_kind()
     where = f" channel {_socketcan_channel()}" if kind == "socketcan" else ""
-    return f"bench bus: {kind}{where} (EDT_TEST_BUS; tests marked 'bus' need udp_multicast or socketcan)"
+    return f"bench bus: {kind}{where} (EDT_TEST_BUS; tests marked 'bus' need udp_host or socketcan)"
 
 
 def pytest_configure(config):
     config.addinivalue_line(
         "markers", "not_in_vm(reason): skipped inside the vcan micro-VM (EDT_IN_VM=1), where "
         "every Python process takes 30-60 s to start under TCG; the reason says why the test "
-        "adds nothing bus-specific there (it runs on udp_multicast on the host, and on a native "
+        "adds nothing bus-specific there (it runs on udp_host on the host, and on a native "
         "vcan0)")
 
 
@@ -66,9 +70,10 @@ def pytest_collection_modifyitems(config, items):
     if bench_bus_kind() != "virtual":
         return
     skip = pytest.mark.skip(reason="needs a bus between processes: run with "
-                            "EDT_TEST_BUS=udp_multicast or EDT_TEST_BUS=socketcan")
+                            "EDT_TEST_BUS=udp_host or EDT_TEST_BUS=socketcan")
     for item in items:
-        if "bus" in item.keywords:
+        if item.get_closest_marker("bus") is not None:  # a marker, not a keyword: a
+            # checkout in a folder named "bus" must not match
             item.add_marker(skip)
 
 
@@ -81,14 +86,15 @@ def bench_bus() -> str:
         if not (Path("/sys/class/net") / channel).exists():
             pytest.fail(f"EDT_TEST_BUS=socketcan but /sys/class/net/{channel} does not exist; "
                         f"create it (sudo modprobe vcan; sudo ip link add dev {channel} type "
-                        f"vcan; sudo ip link set up {channel}) or use EDT_TEST_BUS=udp_multicast",
+                        f"vcan; sudo ip link set up {channel}) or use EDT_TEST_BUS=udp_host",
                         pytrace=False)
-    elif kind == "udp_multicast":
-        try:
-            import msgpack  # noqa: F401  (python-can's udp_multicast packs frames with it)
-        except ImportError:
-            pytest.fail("EDT_TEST_BUS=udp_multicast needs msgpack: pip install "
-                        "'python-can[multicast]'", pytrace=False)
+    elif kind == "udp_host":
+        import can
+
+        if "udp_host" not in can.VALID_INTERFACES:
+            pytest.fail("EDT_TEST_BUS=udp_host but python-can does not know the interface: "
+                        "the bench's can.interface entry point is not installed (make venv)",
+                        pytrace=False)
     print(f"\n[bench bus: {kind}]")
     return kind
 
@@ -105,14 +111,16 @@ def bus_config(bench_bus) -> dict:
     if bench_bus == "virtual":
         return {"interface": "virtual", "channel": f"edt-test-{os.getpid()}-{n}",
                 "receive_own_messages": False}
-    if bench_bus == "udp_multicast":
-        k = (_BASE + n) % (1 << 18)
-        # 239.192.0.0/14 is the IPv4 organisation-local scope (RFC 2365): 18 bits of group.
-        group = f"239.{192 + (k >> 16)}.{(k >> 8) & 0xFF}.{k & 0xFF}"
+    if bench_bus == "udp_host":
+        from protocols.udp_host import DEFAULT_PORT
+
+        k = (_BASE + n) % (1 << 16)
+        # 239.255.0.0/16 is the IPv4 Local Scope (RFC 2365): 16 bits of group per test.
+        group = f"239.255.{k >> 8}.{k & 0xFF}"
         port = 40000 + (_BASE + n * 7919) % 20000  # 40000..59999
-        if port == 43113:  # python-can's default port, where other runs' default group lives
+        if port == DEFAULT_PORT:  # where a hand-started bench on the default group lives
             port += 1
-        return {"interface": "udp_multicast", "channel": group, "port": port,
+        return {"interface": "udp_host", "channel": group, "port": port,
                 "receive_own_messages": False}
     return {"interface": "socketcan", "channel": _socketcan_channel(),
             "receive_own_messages": False}

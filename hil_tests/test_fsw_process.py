@@ -86,7 +86,7 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
     try:
         assert proc.ready.wait(STARTUP_S), "edt-fsw did not start:\n" + "".join(proc.lines)
         bus = can.Bus(**bus_config)
-        time.sleep(0.3)        # udp_multicast: let the group joins settle (no handshake exists)
+        time.sleep(0.3)        # udp_host: let the group joins settle (no handshake exists)
         cfg = FSWConfig()
         p = model.make_params(W0, cfg.inertia_kg_m2, cfg.d_ed_m, 1000.0, 0.0)
         x = np.array([math.radians(2), math.radians(5), 0.0, 0.0])
@@ -161,7 +161,7 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
 
 
 @pytest.mark.bus
-@pytest.mark.not_in_vm(reason="the idle exit is bus-independent; runs on udp_multicast and native vcan")
+@pytest.mark.not_in_vm(reason="the idle exit is bus-independent; runs on udp_host and native vcan")
 def test_edt_fsw_exits_cleanly_when_idle(bus_config, tmp_path):
     proc = FswProc(bus_config, tmp_path, "--exit-after-idle", "1.5")
     try:

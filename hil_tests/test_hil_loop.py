@@ -1,5 +1,5 @@
 """HIL: the closed loop for real — edt-bench run starts the plant and edt-fsw as processes on
-the test bus (udp_multicast on the host, real vcan0 in the micro-VM) and the tests assert on
+the test bus (udp_host on the host, real vcan0 in the micro-VM) and the tests assert on
 its JSON summary, its run folder, and the candump log decoded independently with cantools.
 
 Every run uses the ``constant`` ionosphere so that a clean clone never builds the PyIRI grid
@@ -143,8 +143,8 @@ def test_lockstep_passive_600s(tmp_path, bus_config):
         assert len(counters[name]) == s["frames"][name]["sent"]
         assert_counters_continuous(counters[name], bits, name)
     assert np.all(truth["cmd_rx_ns"] > 0)  # every step got its command
-    # The plant's receiver took only the FSW's frames (its own, looped back by
-    # udp_multicast, are skipped before the receiver).
+    # The plant's receiver took only the FSW's frames (a frame under its own IDs is skipped
+    # before the receiver).
     plant_stats = json.loads((out / "plant_stats.json").read_text())
     assert not any(plant_stats["receiver"]["accepted"].get(n, 0)
                    for n in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"))
@@ -249,7 +249,7 @@ def test_realtime_30s_timing(tmp_path, bus_config):
         assert s["lateness_ms"]["max"] <= 100.0, (s["lateness_ms"], noise)
 
 
-@pytest.mark.not_in_vm(reason="the switch-unit watchdog is bus-independent (sim-time rule); runs on udp_multicast and native vcan")
+@pytest.mark.not_in_vm(reason="the switch-unit watchdog is bus-independent (sim-time rule); runs on udp_host and native vcan")
 def test_watchdog_after_fsw_killed(tmp_path, bus_config):
     """Kill edt-fsw mid-run: 3 s of sim time after its last command the switch unit falls back
     to its default (closed) and reports WATCHDOG = 1 in EDT_HK; the run still completes."""
@@ -318,7 +318,7 @@ def test_sensor_faults_rejected_and_survived(tmp_path, bus_config):
     assert abs(e["alpha"]["mean"]) < 0.3 and abs(e["beta"]["mean"]) < 0.5, e
 
 
-@pytest.mark.not_in_vm(reason="process supervision is bus-independent; runs on udp_multicast and native vcan")
+@pytest.mark.not_in_vm(reason="process supervision is bus-independent; runs on udp_host and native vcan")
 def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
     """edt-fsw exits at start (bad configuration): the run reports it with the exit code and
     its last stderr lines, stops the plant and still prints a summary — within a bound."""
@@ -338,7 +338,7 @@ def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
     assert time.monotonic() - t0 < STARTUP_BUDGET_S
 
 
-@pytest.mark.not_in_vm(reason="process supervision is bus-independent; runs on udp_multicast and native vcan")
+@pytest.mark.not_in_vm(reason="process supervision is bus-independent; runs on udp_host and native vcan")
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config, sig):
     """SIGINT (Ctrl-C) or SIGTERM to edt-bench run: both processes stop cleanly, none is left

@@ -6,8 +6,8 @@ import argparse
 import can
 import pytest
 
-from protocols.bus import (BusOpenError, add_bus_arguments, default_udp_group, open_bus,
-                           resolve_bus_config)
+from protocols.bus import BusOpenError, add_bus_arguments, open_bus, resolve_bus_config
+from protocols.udp_host import DEFAULT_GROUP
 
 
 @pytest.fixture
@@ -33,11 +33,12 @@ def resolve(args, env=None, files=None, net=None):
                               sys_class_net=net)
 
 
-def test_default_without_vcan_is_udp_multicast(parser, no_vcan):
+def test_default_without_vcan_is_the_host_only_udp_host(parser, no_vcan):
     cfg, why = resolve(parser.parse_args([]), net=no_vcan)
-    assert cfg == {"interface": "udp_multicast", "channel": default_udp_group(),
+    assert cfg == {"interface": "udp_host", "channel": DEFAULT_GROUP,
                    "receive_own_messages": False}
-    assert "udp_multicast" in why and "vcan0" in why and why.count("\n") == 0
+    assert "udp_host" in why and "vcan0" in why and "host-only" in why
+    assert why.count("\n") == 0
 
 
 def test_default_with_vcan_is_socketcan(parser, with_vcan):
@@ -48,13 +49,13 @@ def test_default_with_vcan_is_socketcan(parser, with_vcan):
 
 def test_flag_beats_env_beats_file_beats_default(parser, with_vcan):
     env = {"CAN_INTERFACE": "virtual", "CAN_CHANNEL": "from-env"}
-    files = {"interface": "udp_multicast", "channel": "239.1.2.3"}
+    files = {"interface": "udp_host", "channel": "239.1.2.3"}
     cfg, why = resolve(parser.parse_args(["-i", "virtual", "-c", "flag"]), env, files, with_vcan)
     assert (cfg["interface"], cfg["channel"]) == ("virtual", "flag") and "command line" in why
     cfg, why = resolve(parser.parse_args([]), env, files, with_vcan)
     assert (cfg["interface"], cfg["channel"]) == ("virtual", "from-env") and "CAN_INTERFACE" in why
     cfg, why = resolve(parser.parse_args([]), {}, files, with_vcan)
-    assert (cfg["interface"], cfg["channel"]) == ("udp_multicast", "239.1.2.3")
+    assert (cfg["interface"], cfg["channel"]) == ("udp_host", "239.1.2.3")
     assert "can.rc" in why
 
 
@@ -66,13 +67,34 @@ def test_lower_level_channel_does_not_pair_with_higher_interface(parser, no_vcan
 def test_lone_channel_picks_the_interface(parser, no_vcan):
     assert resolve(parser.parse_args(["-c", "vcan1"]), net=no_vcan)[0]["interface"] == "socketcan"
     assert resolve(parser.parse_args(["-c", "239.9.9.9"]), net=no_vcan)[0]["interface"] == \
-        "udp_multicast"
+        "udp_host"
 
 
 def test_bus_kwargs_pass_through(parser, no_vcan):
-    cfg, why = resolve(parser.parse_args(["-i", "udp_multicast", "-c", "239.1.1.1",
+    cfg, why = resolve(parser.parse_args(["-i", "udp_host", "-c", "239.1.1.1",
                                           "--bus-kwargs", "port=45001"]), net=no_vcan)
     assert cfg["port"] == 45001 and "port 45001" in why
+
+
+def test_spanning_hosts_is_an_opt_in_that_says_so(parser, no_vcan):
+    """python-can's udp_multicast leaves the host: refused unless scope=lan says so; udp_host
+    with scope=lan is allowed and its why-line says that it spans hosts."""
+    with pytest.raises(BusOpenError, match="leave this host.*-i udp_host"):
+        resolve(parser.parse_args(["-i", "udp_multicast", "-c", "239.1.1.1"]), net=no_vcan)
+    with pytest.raises(BusOpenError, match="udp_multicast"):
+        resolve(parser.parse_args([]), {"CAN_INTERFACE": "udp_multicast"}, None, no_vcan)
+    cfg, why = resolve(parser.parse_args(["-i", "udp_multicast", "-c", "239.1.1.1",
+                                          "--bus-kwargs", "scope=lan"]), net=no_vcan)
+    assert cfg["interface"] == "udp_multicast" and "SPANS HOSTS" in why
+    cfg, why = resolve(parser.parse_args(["-i", "udp_host", "--bus-kwargs", "scope=lan",
+                                          "hop_limit=2"]), net=no_vcan)
+    assert cfg["scope"] == "lan" and "SPANS HOSTS" in why and "hop limit 2" in why
+
+
+def test_udp_host_refuses_a_hop_limit_without_the_opt_in():
+    with pytest.raises(BusOpenError, match="scope=lan hop_limit=1"):
+        open_bus({"interface": "udp_host", "channel": "239.255.1.2", "port": 45999,
+                  "hop_limit": 1})
 
 
 def test_unknown_interface_is_a_clear_error(no_vcan):

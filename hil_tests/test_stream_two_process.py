@@ -1,6 +1,6 @@
 """Two processes on a real bus: one streams TAM frames accelerated, the other decodes them.
 
-Runs once per bus through the ``bus_config`` fixture (EDT_TEST_BUS=udp_multicast on the host,
+Runs once per bus through the ``bus_config`` fixture (EDT_TEST_BUS=udp_host on the host,
 socketcan in the vcan micro-VM). On a quiet bus no frame may be lost and the counters must be
 continuous.
 """
@@ -46,7 +46,7 @@ def test_stream_demo_loses_nothing_and_counters_are_continuous(bus_cli_args):
     assert out["ok"] and rc == 0, err
     assert "SYNTHETIC" in out["what"]
     # Both processes read one host clock; the latency is real and far below a cycle
-    # (measured ~0.5 ms on udp_multicast; the bound only guards against nonsense).
+    # (measured ~0.5 ms on udp_host; the bound only guards against nonsense).
     assert 0 <= out["latency_ms"]["p50"] < 1000.0 / RATE_HZ * 10
 
 

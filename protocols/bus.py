@@ -13,15 +13,18 @@ another level's interface)::
     1. command-line flags (-i, -c, --bus-kwargs ...) or keyword arguments to open_bus
     2. environment: CAN_INTERFACE, CAN_CHANNEL, CAN_BITRATE, CAN_CONFIG (JSON)
     3. python-can configuration: the can.rc dict, then its config files
-    4. default: socketcan on vcan0 when /sys/class/net/vcan0 exists, else udp_multicast on
-       python-can's default group (IPv6 where the host has it, else the IPv4 group). A channel
-       given without any interface picks udp_multicast if it is an IP address, else socketcan.
+    4. default: socketcan on vcan0 when /sys/class/net/vcan0 exists, else udp_host
+       (protocols.udp_host: host-only multicast on loopback, group 239.255.69.84 port 43190).
+       A channel given without any interface picks udp_host if it is an IP address, else
+       socketcan.
 
 (python-can's own ``load_config`` ranks ``can.rc`` above the environment; the bench ranks the
 environment higher so that ``CAN_INTERFACE=... make test`` always wins over a stray file.)
 
-``udp_multicast`` cannot receive its own messages (python-can refuses
-``receive_own_messages=True``), so the bench never asks for it there.
+No frame leaves the host unless the operator says so: ``udp_host`` is host-only unless opened
+with ``scope=lan``, and python-can's ``udp_multicast`` (its receive socket binds the wildcard
+address and its groups are routed onto the LAN) is refused unless ``scope=lan`` is given too.
+Every ``why`` line names the bus's scope (:func:`bus_scope`).
 """
 from __future__ import annotations
 
@@ -42,10 +45,14 @@ SYS_CLASS_NET = Path("/sys/class/net")
 _NAMESPACE_KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing",
                    "can_filters")
 
-BUS_HELP = ("Default: socketcan on vcan0 if /sys/class/net/vcan0 exists, else udp_multicast on "
-            "python-can's default group. Precedence: flags > CAN_INTERFACE/CAN_CHANNEL env > "
-            "can.rc / ~/.canrc > default. Example: -i udp_multicast -c 239.74.163.2 "
-            "--bus-kwargs port=43113")
+BUS_HELP = ("Default: socketcan on vcan0 if /sys/class/net/vcan0 exists, else udp_host "
+            "(host-only multicast on loopback, 239.255.69.84 port 43190). Precedence: flags > "
+            "CAN_INTERFACE/CAN_CHANNEL env > can.rc / ~/.canrc > default. Example: -i udp_host "
+            "-c 239.255.10.20 --bus-kwargs port=45000. Spanning hosts is an opt-in: "
+            "--bus-kwargs scope=lan [hop_limit=1]")
+
+#: The opt-in that lets a UDP bus leave the host (``--bus-kwargs scope=lan``).
+SPAN_HOSTS_KEY, SPAN_HOSTS_VALUE = "scope", "lan"
 
 
 class BusOpenError(RuntimeError):
@@ -62,19 +69,6 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, prefix: str | None = N
     for group in parser._action_groups:  # python-can creates the group; give it a description
         if group.title == title:
             group.description = BUS_HELP
-
-
-def ipv6_available() -> bool:
-    """True when the host has IPv6 (then udp_multicast uses python-can's IPv6 default group)."""
-    return Path("/proc/net/if_inet6").exists()
-
-
-def default_udp_group() -> str:
-    """python-can's default multicast group: IPv6 where the host has IPv6, else IPv4."""
-    from can.interfaces.udp_multicast import UdpMulticastBus
-
-    return UdpMulticastBus.DEFAULT_GROUP_IPv6 if ipv6_available() else \
-        UdpMulticastBus.DEFAULT_GROUP_IPv4
 
 
 def _looks_like_ip(channel: str) -> bool:
@@ -96,8 +90,9 @@ def default_channel(interface: str) -> str | None:
     """The channel used when only the interface is known."""
     if interface == "socketcan":
         return DEFAULT_SOCKETCAN_CHANNEL
-    if interface == "udp_multicast":
-        return default_udp_group()
+    if interface == "udp_host":
+        from protocols.udp_host import DEFAULT_GROUP
+        return DEFAULT_GROUP
     if interface == "virtual":
         return DEFAULT_VIRTUAL_CHANNEL
     return None
@@ -171,7 +166,7 @@ def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = Non
     if source is None and lone_channel is not None:
         # A channel without an interface: a multicast address means udp_multicast, a name
         # (vcan1, can0) means socketcan.
-        config["interface"] = "udp_multicast" if _looks_like_ip(str(lone_channel)) \
+        config["interface"] = "udp_host" if _looks_like_ip(str(lone_channel)) \
             else "socketcan"
         source = f"default: channel {lone_channel!r} given without an interface"
     elif source is None:
@@ -179,7 +174,7 @@ def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = Non
             config["interface"] = "socketcan"
             source = f"default: {DEFAULT_SOCKETCAN_CHANNEL} exists"
         else:
-            config["interface"] = "udp_multicast"
+            config["interface"] = "udp_host"
             source = (f"default: no {DEFAULT_SOCKETCAN_CHANNEL} on this host "
                       f"({Path(sys_class_net) / DEFAULT_SOCKETCAN_CHANNEL} missing)")
     # Other keys (channel, bitrate, port ...) from the interface's level or higher ones.
@@ -189,6 +184,10 @@ def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = Non
                 config[key] = can.util.cast_from_string(value) if isinstance(value, str) \
                     and key != "channel" else value
     interface = config["interface"]
+    if interface == "udp_host" and interface not in can.VALID_INTERFACES:
+        raise BusOpenError("python-can does not know the bench's udp_host interface: the "
+                           "package's can.interface entry point is not installed; run 'make "
+                           "venv' (or pip install -e .) in the checkout")
     if interface not in can.VALID_INTERFACES:
         raise BusOpenError(f"unknown CAN interface {interface!r} (from {source}); python-can "
                            f"knows: {', '.join(sorted(can.VALID_INTERFACES))}")
@@ -197,11 +196,43 @@ def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = Non
         if chan is not None:
             config["channel"] = chan
     if interface == "udp_multicast":
+        _check_udp_multicast_opt_in(config, source)
+    if interface in ("udp_multicast", "udp_host"):
         config["receive_own_messages"] = False
     where = config.get("channel")
     extra = f" port {config['port']}" if "port" in config else ""
-    why = f"bus: {interface} on {where}{extra} ({source})"
+    why = f"bus: {interface} on {where}{extra}, {bus_scope(config)} ({source})"
     return config, why
+
+
+def _check_udp_multicast_opt_in(config: dict[str, Any], source: str) -> None:
+    """python-can's udp_multicast always spans hosts: allowed only with ``scope=lan``."""
+    if config.get(SPAN_HOSTS_KEY) == SPAN_HOSTS_VALUE and config.get("channel"):
+        return
+    raise BusOpenError(
+        f"udp_multicast (from {source}) is python-can's multicast bus: its frames leave this "
+        f"host and it reads datagrams from any host (wildcard bind). Use -i udp_host (host-only, "
+        f"the default without vcan0), or, to span hosts on purpose, -i udp_multicast -c GROUP "
+        f"--bus-kwargs {SPAN_HOSTS_KEY}={SPAN_HOSTS_VALUE} (or -i udp_host --bus-kwargs "
+        f"{SPAN_HOSTS_KEY}={SPAN_HOSTS_VALUE})")
+
+
+def bus_scope(config: Mapping[str, Any]) -> str:
+    """Where the frames of a resolved bus configuration can go, in a few words."""
+    interface = config.get("interface")
+    if interface == "udp_host":
+        if config.get(SPAN_HOSTS_KEY, "host") == SPAN_HOSTS_VALUE:
+            return (f"SPANS HOSTS (scope=lan, hop limit {config.get('hop_limit', 1)}): frames "
+                    f"leave this host and any host of the network can send to this bench")
+        return "host-only (loopback, hop limit 0, datagrams from other hosts refused)"
+    if interface == "udp_multicast":
+        return (f"SPANS HOSTS (python-can udp_multicast, hop limit {config.get('hop_limit', 1)}):"
+                f" frames leave this host and any host can send to this bench")
+    if interface == "virtual":
+        return "in-process only"
+    if interface == "socketcan":
+        return "the CAN device's own reach (vcan: this host's kernel only)"
+    return "scope as the interface defines it"
 
 
 def open_bus(args: argparse.Namespace | Mapping[str, Any] | None = None, **kwargs: Any
@@ -229,6 +260,8 @@ def open_bus(args: argparse.Namespace | Mapping[str, Any] | None = None, **kwarg
             f"socketcan interface {channel!r} does not exist on this host ({why}). Create it "
             f"with 'sudo modprobe vcan && sudo ip link add dev {channel} type vcan && "
             f"sudo ip link set up {channel}', or choose another bus, e.g. -i udp_multicast")
+    if interface == "udp_multicast":
+        config.pop(SPAN_HOSTS_KEY, None)  # the bench's opt-in word, not python-can's
     try:
         bus = can.Bus(**config)
     except ImportError as exc:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 
+from protocols import udp_host
 from protocols.codec import CRC_SIGNAL, COUNTER_SIGNAL, REASON_TEXT, REJECT_REASONS, Codec
 from protocols.e2e import (AUTOSAR_CRC8_VECTORS, CRC8_INIT, CRC8_POLY, CRC8_XOROUT,
                            crc8_sae_j1850, default_max_delta)
@@ -215,13 +216,20 @@ def generate(codec: Codec | None = None) -> str:
         "3. python-can configuration: the `can.rc` dict, then `~/can.conf`, `/etc/can.conf`, "
         "`~/.can`, `~/.canrc`;",
         "4. default: `socketcan` on `vcan0` when `/sys/class/net/vcan0` exists, otherwise "
-        "`udp_multicast` on python-can's default group, port 43113: "
-        "`ff15:7079:7468:6f6e:6465:6d6f:6d63:6173` where the host has IPv6, else "
-        "`239.74.163.2`. A channel given without an interface means `udp_multicast` if it is "
-        "an IP address, else `socketcan`.",
+        f"`udp_host` on group `{udp_host.DEFAULT_GROUP}`, port {udp_host.DEFAULT_PORT}. A channel "
+        "given without an interface means `udp_host` if it is an IP address, else `socketcan`.",
         "",
-        "`udp_multicast` gives no delivery or ordering guarantee and a bus object never hears "
-        "its own frames.",
+        "`udp_host` (`protocols/udp_host.py`, registered with python-can as the `can.interface` "
+        "entry point `udp_host`) is host-only: IPv4 multicast sent on loopback with hop limit 0, "
+        "received on a socket bound to the group (not the wildcard address) that joined it on "
+        "loopback only and drops any datagram that did not arrive on loopback. Spanning hosts "
+        "is an explicit opt-in, `--bus-kwargs scope=lan [hop_limit=N]`, and every process "
+        "prints the scope in its bus line. python-can's own `udp_multicast` (wildcard bind, "
+        "groups routed onto the LAN) is refused unless `scope=lan` is given with it.",
+        "",
+        "`udp_host` gives no delivery or ordering guarantee; like SocketCAN, a bus object never "
+        "hears its own frames (it recognises its own datagrams by their source address), so a "
+        "node that receives a frame under one of its own IDs knows another node sent it.",
         "",
     ]
     return "\n".join(out)

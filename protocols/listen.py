@@ -3,7 +3,7 @@
 Used as the second process of ``edt-bench stream-demo`` and the two-process tests, and handy
 by hand::
 
-    python -m protocols.listen -i udp_multicast            # until Ctrl-C or stdin closes
+    python -m protocols.listen -i udp_host                 # until Ctrl-C or stdin closes
     python -m protocols.listen --bus-json '{"interface": "socketcan", "channel": "vcan0"}' \\
         --expect TAM_SC=200 --expect TAM_TETHER=200
 

@@ -1,4 +1,4 @@
-# CI for forks: the same `make test` as .ci/run (unit tests, bus tests over udp_multicast,
+# CI for forks: the same `make test` as .ci/run (unit tests, bus tests over udp_host,
 # bus tests over real SocketCAN vcan0). On a runner whose kernel has vcan the vcan stage runs
 # natively; otherwise tools/vcan_vm/test_vcan.sh boots a Debian kernel with vcan in a micro-VM
 # (QEMU TCG via virtme-ng). See docs/ci.md.

@@ -10,8 +10,8 @@ Output in --out: truth.npz (per step), plant_stats.json.
 Exit codes: 0 done, 2 bad input, 4 edt-fsw never answered, 130 interrupted.
 
 examples:
-  edt-fsw -i udp_multicast --mode active &
-  edt-bench plant -i udp_multicast --scenario active --duration 120 --out /tmp/p --json
+  edt-fsw -i udp_host --mode active &
+  edt-bench plant -i udp_host --scenario active --duration 120 --out /tmp/p --json
   edt-bench plant --config runs/<ts>/config.json --out runs/<ts>   (what edt-bench run does)
 """
 from __future__ import annotations

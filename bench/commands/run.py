@@ -14,7 +14,7 @@ EDT_SEED) > scenario TOML > built-in defaults. See docs/operator.md.
 examples:
   edt-bench run --speed lockstep --duration 600 --json
   edt-bench run --scenario active --rerun save:/tmp/active.rrd
-  edt-bench run --speed 1 --duration 30 -i udp_multicast -c 239.74.163.2 --json
+  edt-bench run --speed 1 --duration 30 -i udp_host -c 239.255.10.20 --json
   edt-bench run --scenario watchdog --json       (fault injection: edt-fsw killed at t = 20 s)
 
 Exit codes: 0 the run completed, 1 a process crashed or the run hung (the summary says which,

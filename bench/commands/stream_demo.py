@@ -13,7 +13,7 @@ seeing it rotated by 20 degrees about z. Its only job is to exercise the bus and
 examples:
   edt-bench stream-demo                          10 cycles at 1 Hz (the flight rate)
   edt-bench stream-demo --rate 100 --count 200   accelerated, 400 frames
-  edt-bench stream-demo --json -i udp_multicast  one JSON object on stdout
+  edt-bench stream-demo --json -i udp_host       one JSON object on stdout
 """
 from __future__ import annotations
 
@@ -252,7 +252,7 @@ def _bus_config(args) -> tuple[dict, str]:
         raise BenchError(str(exc)) from None
     if config["interface"] == "virtual":
         raise BenchError("the virtual interface cannot reach a second process; use "
-                         "-i udp_multicast or -i socketcan (vcan0)")
+                         "-i udp_host or -i socketcan (vcan0)")
     try:
         json.dumps(config)
     except TypeError:

@@ -232,8 +232,8 @@ class PlantLoop:
     def _handle(self, msg, k: int) -> None:
         rx_ns = self.clock_ns()
         if msg.arbitration_id in self.own_ids:
-            # udp_multicast loops a sender's datagrams back to its own socket (python-can
-            # leaves IP_MULTICAST_LOOP on); the plant's own frames are not its input.
+            # A bus object never hears its own frames (udp_host, SocketCAN): a frame under
+            # one of the plant's IDs came from another node; it is not the plant's input.
             self.own_frames_seen += 1
             return
         frame = self.receiver.feed(msg)

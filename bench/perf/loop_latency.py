@@ -67,11 +67,11 @@ def pct_ms(values_ns) -> dict:
 
 
 def unique_bus() -> list[str]:
-    """A udp_multicast group and port of this run alone (others' runs would cross-talk on
-    python-can's default group)."""
+    """A host-only udp_host group and port of this run alone (others' runs would cross-talk on
+    the default group)."""
     rng = np.random.default_rng()
     g = rng.integers(0, 1 << 16)
-    return ["-i", "udp_multicast", "-c", f"239.193.{g >> 8}.{g & 0xFF}", "--bus-kwargs",
+    return ["-i", "udp_host", "-c", f"239.255.{g >> 8}.{g & 0xFF}", "--bus-kwargs",
             f"port={int(rng.integers(40000, 60000))}"]
 
 
@@ -104,8 +104,8 @@ def recv_compare(n: int = 500) -> dict:
     import multiprocessing as mp
     out = {}
     for mode in ("main-thread recv", "recv thread + queue"):
-        group = f"239.192.{np.random.randint(0, 255)}.{np.random.randint(1, 255)}"
-        kw = {"interface": "udp_multicast", "channel": group,
+        group = f"239.255.{np.random.randint(0, 255)}.{np.random.randint(1, 255)}"
+        kw = {"interface": "udp_host", "channel": group,
               "port": int(np.random.randint(40000, 60000)), "receive_own_messages": False}
         p = mp.get_context("spawn").Process(target=_echo, args=(kw, n))
         p.start()
@@ -154,7 +154,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--bus", nargs=argparse.REMAINDER, default=None,
                     help="bus flags for edt-bench run, e.g. --bus -i socketcan -c vcan0 "
-                    "(default: udp_multicast on a random group and port of this run)")
+                    "(default: udp_host on a random group and port of this run)")
     args = ap.parse_args(argv)
     bus = args.bus if args.bus else unique_bus()
     tmp = Path(tempfile.mkdtemp(prefix="loop_latency_"))
@@ -207,7 +207,7 @@ def main(argv=None) -> int:
     print(f"lock-step: {ls['sim_time_s']:g} s simulated in {ls['loop_wall_s']:.2f} s of loop "
           f"wall = {ls['sim_per_wall']:.0f}x real time (target >= 200x, stretch 1000x)")
     if args.recv:
-        print("receive design, frame ping-pong RTT between two processes (udp_multicast):")
+        print("receive design, frame ping-pong RTT between two processes (udp_host):")
         for name, d in figures["recv_rtt_ms"].items():
             print(row(name, d))
     print(f"host load average (1 min) at the end: {figures['load_avg_1min']:.2f}")

@@ -9,7 +9,7 @@
 # sees this filesystem) and on the CPU name and features (different: TCG is not the host CPU).
 # With NUMBA_CPU_NAME=generic on both sides the keys are equal, so the guest loads what the
 # host compiled here. The warm-up is two short lock-step closed loops (active and passive
-# control, constant ionosphere as in the HIL tests) over udp_multicast on this host.
+# control, constant ionosphere as in the HIL tests) over udp_host (host-only) on this host.
 # A stamp of the source files' mtimes and sizes skips the warm-up when nothing changed.
 set -uo pipefail
 CACHE_DIR=${1:?usage: prewarm.sh NUMBA_CACHE_DIR}
@@ -25,13 +25,13 @@ fi
 work=$(mktemp -d "${TMPDIR:-/tmp}/edt-prewarm.XXXXXX")
 trap 'rm -rf "$work"' EXIT
 printf '[environment]\nionosphere = "constant"\n' > "$work/scenario.toml"
-# A group/port of our own in the organisation-local scope (RFC 2365), away from other runs.
-group="239.$((192 + RANDOM % 4)).$((RANDOM % 256)).$((RANDOM % 254 + 1))"
+# A group/port of our own in the IPv4 Local Scope (RFC 2365), away from other runs.
+group="239.255.$((RANDOM % 256)).$((RANDOM % 254 + 1))"
 port=$((40000 + RANDOM % 20000))
 for control in active passive; do
     if ! NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR="$CACHE_DIR" timeout 600 "$PY" -m bench.commands.run \
             --scenario "$work/scenario.toml" --speed lockstep --duration 5 --control "$control" \
-            --rerun off --json -i udp_multicast -c "$group" --bus-kwargs "port=$port" \
+            --rerun off --json -i udp_host -c "$group" --bus-kwargs "port=$port" \
             --out "$work/run-$control" > "$work/$control.json" 2> "$work/$control.err"; then
         # Not fatal: the guest then compiles for itself (slowly); the bus tests say what broke.
         echo "warning: vcan prewarm: the $control warm-up loop failed; last lines:" >&2

@@ -88,7 +88,7 @@ fi
 # ---- micro-VM route ------------------------------------------------------------------------
 if [ "${EDT_SKIP_VCAN_VM:-0}" = 1 ]; then
     echo "== vcan: micro-VM SKIPPED because EDT_SKIP_VCAN_VM=1 ($native_why);"
-    echo "   the bus tests ran over udp_multicast only, not over real SocketCAN"
+    echo "   the bus tests ran over udp_host only, not over real SocketCAN"
     exit 0
 fi
 echo "== vcan: no native vcan: $native_why; taking the micro-VM route"
