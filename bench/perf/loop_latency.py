@@ -142,7 +142,7 @@ def recv_compare(n: int = 500) -> dict:
     return out
 
 
-def main(argv=None) -> int:
+def _parse(argv):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=10.0,
@@ -155,7 +155,11 @@ def main(argv=None) -> int:
     ap.add_argument("--bus", nargs=argparse.REMAINDER, default=None,
                     help="bus flags for edt-bench run, e.g. --bus -i socketcan -c vcan0 "
                     "(default: udp_host on a random group and port of this run)")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def _measure(args) -> tuple[dict, dict, dict]:
+    """The real-time run beside the noise loop, then the lock-step run: (figures, rt, ls)."""
     bus = args.bus if args.bus else unique_bus()
     tmp = Path(tempfile.mkdtemp(prefix="loop_latency_"))
     seconds = args.minutes * 60.0
@@ -185,16 +189,18 @@ def main(argv=None) -> int:
     }
     if args.recv:
         figures["recv_rtt_ms"] = recv_compare()
-    if args.json:
-        print(json.dumps(figures))
-        return 0
+    return figures, rt, ls
 
-    def row(name, d):
-        return (f"  {name:<34} p50 {d['p50']:8.3f}  p99 {d['p99']:8.3f}  max {d['max']:8.3f} ms"
-                f"  (n={d['n']})") if d and d.get("n") else f"  {name:<34} n/a"
+
+def _row(name, d):
+    return (f"  {name:<34} p50 {d['p50']:8.3f}  p99 {d['p99']:8.3f}  max {d['max']:8.3f} ms"
+            f"  (n={d['n']})") if d and d.get("n") else f"  {name:<34} n/a"
+
+
+def _print_report(figures: dict, rt: dict, ls: dict) -> None:
     print(f"real time, {rt['sim_time_s']:g} s at --speed 1 ({rt['bus']['why']}):")
-    print(row("end-to-end TAM -> command applied", rt["latency_ms"]))
-    print(row("emission lateness", rt["lateness_ms"]))
+    print(_row("end-to-end TAM -> command applied", rt["latency_ms"]))
+    print(_row("emission lateness", rt["lateness_ms"]))
     print(f"  deadline misses (> {rt['deadline_ms']:g} ms) {rt['deadline_misses']}, "
           f"overruns {rt['overruns']}")
     for stage, d in (rt.get("fsw_stage_latency_us") or {}).items():
@@ -202,15 +208,24 @@ def main(argv=None) -> int:
             print(f"  edt-fsw {stage:<26} p50 {d['p50_us'] / 1e3:8.3f}  p99 "
                   f"{d['p99_us'] / 1e3:8.3f}  max {d['max_us'] / 1e3:8.3f} ms")
     print("scheduling noise of this host (plain absolute-deadline loop, same minutes):")
-    for name, d in noise_result.items():
-        print(row(f"lateness, {name}", d))
+    for name, d in figures["scheduling_noise_ms"].items():
+        print(_row(f"lateness, {name}", d))
     print(f"lock-step: {ls['sim_time_s']:g} s simulated in {ls['loop_wall_s']:.2f} s of loop "
           f"wall = {ls['sim_per_wall']:.0f}x real time (target >= 200x, stretch 1000x)")
-    if args.recv:
+    if "recv_rtt_ms" in figures:
         print("receive design, frame ping-pong RTT between two processes (udp_host):")
         for name, d in figures["recv_rtt_ms"].items():
-            print(row(name, d))
+            print(_row(name, d))
     print(f"host load average (1 min) at the end: {figures['load_avg_1min']:.2f}")
+
+
+def main(argv=None) -> int:
+    args = _parse(argv)
+    figures, rt, ls = _measure(args)
+    if args.json:
+        print(json.dumps(figures))
+    else:
+        _print_report(figures, rt, ls)
     return 0
 
 
