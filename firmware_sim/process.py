@@ -18,10 +18,8 @@ Exit codes: 0 clean exit, 2 bad configuration or bus that cannot be opened, 3 th
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import signal
 import sys
 import time
 
@@ -29,6 +27,7 @@ from firmware_sim.config import FSWConfig, ConfigError, load_config
 from firmware_sim.control import REASON_NAMES
 from firmware_sim.cycle import FlightSoftware
 from firmware_sim.latency import LatencyStats
+from firmware_sim.shell import serve
 
 EPILOG = """\
 configuration precedence: command-line flag > environment EDT_FSW_<FIELD> (e.g.
@@ -229,7 +228,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    import can
     from protocols.bus import open_bus
     from protocols.codec import Codec
     from protocols.receiver import Receiver
@@ -252,73 +250,7 @@ def _main(args) -> int:
           file=sys.stderr, flush=True)
     telemetry = _start_telemetry(args)
     node = FswNode(fsw, codec, bus, telemetry)
-
-    flags = {"stop": False, "report": False}
-    signal.signal(signal.SIGINT, lambda *_: flags.__setitem__("stop", True))
-    signal.signal(signal.SIGTERM, lambda *_: flags.__setitem__("stop", True))
-    if hasattr(signal, "SIGUSR1"):
-        signal.signal(signal.SIGUSR1, lambda *_: flags.__setitem__("report", True))
-
-    def write_report(final: bool) -> None:
-        rep = node.report(receiver)
-        rep["final"] = final
-        rep["config"] = cfg.as_dict()
-        if args.stats_file:
-            tmp = args.stats_file + ".tmp"
-            with open(tmp, "w") as fh:
-                json.dump(rep, fh, indent=1)
-            os.replace(tmp, args.stats_file)
-        rejects = sum(receiver.rejects.values()) if hasattr(receiver, "rejects") else 0
-        print(f"edt-fsw: {node.cycles} cycles, {rejects} frames rejected, "
-              f"{node.send_errors} send errors, {fsw.resets} filter resets; "
-              f"{LatencyStats.human(rep['latency'])}", file=sys.stderr, flush=True)
-
-    rc = 0
-    bus_errors = 0
-    last_frame = time.monotonic()
-    try:
-        while not flags["stop"]:
-            if flags["report"]:
-                flags["report"] = False
-                write_report(final=False)
-            try:
-                msg = bus.recv(timeout=0.05)
-                bus_errors = 0
-            except (can.CanError, OSError) as exc:
-                bus_errors += 1
-                if bus_errors >= args.max_bus_errors:
-                    print(f"error: the CAN bus failed {bus_errors} times in a row ({exc}); "
-                          "giving up", file=sys.stderr)
-                    rc = 3
-                    break
-                time.sleep(0.01)
-                continue
-            now = time.monotonic()
-            if msg is None:
-                if args.exit_after_idle > 0 and now - last_frame > args.exit_after_idle:
-                    print(f"edt-fsw: no frame for {args.exit_after_idle:g} s, exiting",
-                          file=sys.stderr)
-                    break
-                continue
-            t_recv = time.perf_counter_ns()
-            last_frame = now
-            frame = receiver.feed(msg)
-            if frame is None:
-                continue
-            if node.on_frame(frame, t_recv) and args.max_cycles and node.cycles >= args.max_cycles:
-                break
-    finally:
-        write_report(final=True)
-        if telemetry:
-            try:
-                telemetry.close()
-            except Exception as exc:  # noqa: BLE001 - telemetry must not mask the exit
-                print(f"edt-fsw: warning: telemetry close failed: {exc}", file=sys.stderr)
-        try:
-            bus.shutdown()
-        except Exception:  # noqa: BLE001
-            pass
-    return rc
+    return serve(node, receiver, bus, args, cfg, telemetry)
 
 
 __all__ = ["main", "build_parser", "resolve_config", "FswNode", "REASON_NAMES"]

@@ -134,56 +134,15 @@ def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = Non
     (dict, str)
         ``can.Bus`` keyword arguments, and a one-line reason naming the bus and its source.
     """
-    flags = _from_namespace(args)
-    if environ is None:
-        env_cfg = can.util.load_environment_config()
-    else:
-        env_cfg = json.loads(environ.get("CAN_CONFIG", "{}") or "{}")
-        for key, var in (("interface", "CAN_INTERFACE"), ("channel", "CAN_CHANNEL"),
-                         ("bitrate", "CAN_BITRATE")):
-            if environ.get(var):
-                env_cfg[key] = environ[var]
-    if file_config is None:
-        file_cfg = dict(can.util.load_file_config())
-        file_cfg.update({k: v for k, v in dict(can.rc).items() if v is not None})
-    else:
-        file_cfg = dict(file_config)
-    for cfg in (env_cfg, file_cfg):
-        if "bustype" in cfg:
-            cfg.setdefault("interface", cfg.pop("bustype"))
-
-    levels = [("from the command line", flags), ("from CAN_INTERFACE/CAN_CONFIG", env_cfg),
-              ("from python-can's can.rc / config files", file_cfg)]
-    config: dict[str, Any] = {}
-    source = None
-    level_of_interface = len(levels)
-    for i, (name, cfg) in enumerate(levels):
-        if cfg.get("interface"):
-            config["interface"] = str(cfg["interface"])
-            source, level_of_interface = name, i
-            break
-    lone_channel = next((cfg["channel"] for _n, cfg in levels if cfg.get("channel")), None)
-    if source is None and lone_channel is not None:
-        # A channel without an interface: a multicast address means udp_multicast, a name
-        # (vcan1, can0) means socketcan.
-        config["interface"] = "udp_host" if _looks_like_ip(str(lone_channel)) \
-            else "socketcan"
-        source = f"default: channel {lone_channel!r} given without an interface"
-    elif source is None:
-        if interface_exists(DEFAULT_SOCKETCAN_CHANNEL, sys_class_net):
-            config["interface"] = "socketcan"
-            source = f"default: {DEFAULT_SOCKETCAN_CHANNEL} exists"
-        else:
-            config["interface"] = "udp_host"
-            source = (f"default: no {DEFAULT_SOCKETCAN_CHANNEL} on this host "
-                      f"({Path(sys_class_net) / DEFAULT_SOCKETCAN_CHANNEL} missing)")
+    levels = _levels(args, environ, file_config)
+    interface, source, level = _choose_interface(levels, sys_class_net)
+    config: dict[str, Any] = {"interface": interface}
     # Other keys (channel, bitrate, port ...) from the interface's level or higher ones.
-    for _name, cfg in reversed(levels[:level_of_interface + 1]):
+    for _name, cfg in reversed(levels[:level + 1]):
         for key, value in cfg.items():
             if key != "interface" and value is not None:
                 config[key] = can.util.cast_from_string(value) if isinstance(value, str) \
                     and key != "channel" else value
-    interface = config["interface"]
     if interface == "udp_host" and interface not in can.VALID_INTERFACES:
         raise BusOpenError("python-can does not know the bench's udp_host interface: the "
                            "package's can.interface entry point is not installed; run 'make "
@@ -203,6 +162,47 @@ def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = Non
     extra = f" port {config['port']}" if "port" in config else ""
     why = f"bus: {interface} on {where}{extra}, {bus_scope(config)} ({source})"
     return config, why
+
+
+def _levels(args, environ, file_config) -> list[tuple[str, dict[str, Any]]]:
+    """The three configured levels, highest first: (where from, options)."""
+    flags = _from_namespace(args)
+    if environ is None:
+        env_cfg = can.util.load_environment_config()
+    else:
+        env_cfg = json.loads(environ.get("CAN_CONFIG", "{}") or "{}")
+        for key, var in (("interface", "CAN_INTERFACE"), ("channel", "CAN_CHANNEL"),
+                         ("bitrate", "CAN_BITRATE")):
+            if environ.get(var):
+                env_cfg[key] = environ[var]
+    if file_config is None:
+        file_cfg = dict(can.util.load_file_config())
+        file_cfg.update({k: v for k, v in dict(can.rc).items() if v is not None})
+    else:
+        file_cfg = dict(file_config)
+    for cfg in (env_cfg, file_cfg):
+        if "bustype" in cfg:
+            cfg.setdefault("interface", cfg.pop("bustype"))
+    return [("from the command line", flags), ("from CAN_INTERFACE/CAN_CONFIG", env_cfg),
+            ("from python-can's can.rc / config files", file_cfg)]
+
+
+def _choose_interface(levels, sys_class_net: Path) -> tuple[str, str, int]:
+    """(interface, where it came from, the index of its level; the last one for defaults)."""
+    for i, (name, cfg) in enumerate(levels):
+        if cfg.get("interface"):
+            return str(cfg["interface"]), name, i
+    last = len(levels) - 1
+    lone_channel = next((cfg["channel"] for _n, cfg in levels if cfg.get("channel")), None)
+    if lone_channel is not None:
+        # A channel without an interface: an IP (multicast) address means udp_host, a name
+        # (vcan1, can0) means socketcan.
+        interface = "udp_host" if _looks_like_ip(str(lone_channel)) else "socketcan"
+        return interface, f"default: channel {lone_channel!r} given without an interface", last
+    if interface_exists(DEFAULT_SOCKETCAN_CHANNEL, sys_class_net):
+        return "socketcan", f"default: {DEFAULT_SOCKETCAN_CHANNEL} exists", last
+    return "udp_host", (f"default: no {DEFAULT_SOCKETCAN_CHANNEL} on this host "
+                        f"({Path(sys_class_net) / DEFAULT_SOCKETCAN_CHANNEL} missing)"), last
 
 
 def _check_udp_multicast_opt_in(config: dict[str, Any], source: str) -> None:

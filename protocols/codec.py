@@ -34,7 +34,7 @@ DBC_PATH = Path(__file__).with_name("edt.dbc")
 
 COUNTER_SIGNAL = "COUNTER"
 CRC_SIGNAL = "CRC"
-#: Signals carrying the low 16 bits of a step number; encode takes them modulo 2**16.
+#: Signals carrying the low bits of a step number; encode takes them modulo 2**bits.
 WRAPPING_SIGNALS = frozenset({"STEP"})
 
 #: Why a received frame was rejected (decode-time reasons first, then the receiver's).
@@ -114,6 +114,7 @@ class SignalSpec:
     scale: float
     choices: frozenset[int] | None
     labels: dict[str, int] = field(default_factory=dict)
+    bits: int = 0
     wraps: bool = False
     # Decode-time limits: the DBC range widened by half an LSB (the DBC prints decimals).
     lo: float = 0.0
@@ -162,7 +163,7 @@ def _build_spec(message) -> FrameSpec:
         choices = frozenset(int(k) for k in sig.choices) if sig.choices else None
         labels = {str(v): int(k) for k, v in sig.choices.items()} if sig.choices else {}
         signals.append(SignalSpec(sig.name, float(sig.minimum), float(sig.maximum),
-                                  float(sig.scale), choices, labels))
+                                  float(sig.scale), choices, labels, sig.length))
     if not counter_bits:
         raise ValueError(f"{message.name}: every bench frame needs a COUNTER signal")
     cycle = message.cycle_time
@@ -231,6 +232,17 @@ class Codec:
                 return {v: k for k, v in sig.labels.items()}
         raise FrameError("unknown_signal", f"{name} has no signal {signal!r}", name)
 
+    def signal(self, name: str, signal: str) -> SignalSpec:
+        """The :class:`SignalSpec` of one payload signal (raises FrameError if unknown)."""
+        for sig in self.spec(name).signals:
+            if sig.name == signal:
+                return sig
+        raise FrameError("unknown_signal", f"{name} has no signal {signal!r}", name)
+
+    def signal_modulus(self, name: str, signal: str) -> int:
+        """2**bits of a signal: the period of a wrapping one such as ``STEP``."""
+        return 1 << self.signal(name, signal).bits
+
     def next_counter(self, name: str) -> int:
         """The counter the next :meth:`encode` of ``name`` will use."""
         self.spec(name)
@@ -251,7 +263,7 @@ class Codec:
             Stored in the message (s); the bus backend may overwrite it.
         **signals
             Every payload signal of the frame, in DBC units; enums as int or label string.
-            ``STEP`` signals are taken modulo 2**16. ``COUNTER`` is optional: without it the
+            ``STEP`` signals are taken modulo 2**bits. ``COUNTER`` is optional: without it the
             codec's rolling counter for this frame is used and advanced.
 
         Returns
@@ -317,7 +329,7 @@ class Codec:
             value = int(value)
         if sig.name in WRAPPING_SIGNALS:
             try:
-                return int(value) % 65536
+                return int(value) % (1 << sig.bits)
             except (TypeError, ValueError, OverflowError):
                 raise FrameError("out_of_range", f"{sig.name} = {value!r} is not an integer",
                                  name) from None

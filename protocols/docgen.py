@@ -102,8 +102,16 @@ def _frame_section(codec: Codec, message) -> list[str]:
 def generate(codec: Codec | None = None) -> str:
     """Return the full text of ``docs/protocol.md``."""
     codec = codec if codec is not None else Codec()
-    db = codec.db
-    out: list[str] = [
+    messages = sorted(codec.db.messages, key=lambda m: m.frame_id)
+    out = _intro() + _frame_table(codec, messages) + ["", "## Frame layouts", ""]
+    for m in messages:
+        out += _frame_section(codec, m)
+    out += _e2e_section() + _counter_section() + _reasons_section() + _bus_section()
+    return "\n".join(out)
+
+
+def _intro() -> list[str]:
+    return [
         "# The bench CAN protocol",
         "",
         "<!-- Generated from protocols/edt.dbc by `python -m protocols.docgen > "
@@ -126,28 +134,29 @@ def generate(codec: Codec | None = None) -> str:
         "are covered by the CRC.",
         "- Lower ID wins arbitration: `EDT_SWITCH_CMD` has the lowest ID on the bus.",
         "",
-        "## Frames",
-        "",
-        "| ID | name | sender | cycle | counter | payload signals | description |",
-        "|---|---|---|---|---|---|---|",
     ]
-    for m in sorted(db.messages, key=lambda m: m.frame_id):
+
+
+def _frame_table(codec: Codec, messages) -> list[str]:
+    out = ["## Frames", "",
+           "| ID | name | sender | cycle | counter | payload signals | description |",
+           "|---|---|---|---|---|---|---|"]
+    for m in messages:
         payload = ", ".join(f"`{s.name}`" for s in m.signals
                             if s.name not in (COUNTER_SIGNAL, CRC_SIGNAL))
         out.append(f"| 0x{m.frame_id:03X} | `{m.name}` | {', '.join(m.senders)} | "
                    f"{m.cycle_time} ms | {codec.spec(m.name).counter_bits} bit | {payload} | "
                    f"{m.comment or ''} |")
-    out += ["", "## Frame layouts", ""]
-    for m in sorted(db.messages, key=lambda m: m.frame_id):
-        out += _frame_section(codec, m)
+    return out
 
+
+def _e2e_section() -> list[str]:
     name, values = EXAMPLE
-    example_codec = Codec()
-    msg = example_codec.encode(name, **values)
+    msg = Codec().encode(name, **values)
     fid = msg.arbitration_id
     crc_input = bytes([fid & 0xFF, fid >> 8]) + bytes(msg.data[:7])
     args = ", ".join(f"{k}={v}" for k, v in values.items())
-    out += [
+    out = [
         "## End-to-end protection (E2E)",
         "",
         "In the style of AUTOSAR E2E profile 1 with Data ID mode \"both bytes\":",
@@ -169,14 +178,18 @@ def generate(codec: Codec | None = None) -> str:
         "| input bytes | CRC |",
         "|---|---|",
     ]
-    for data, crc in AUTOSAR_CRC8_VECTORS:
-        out.append(f"| `{data.hex(' ').upper()}` | 0x{crc:02X} |")
-    out += [
+    out += [f"| `{data.hex(' ').upper()}` | 0x{crc:02X} |" for data, crc in AUTOSAR_CRC8_VECTORS]
+    return out + [
         "",
         f"Worked example: `Codec().encode(\"{name}\", {args})` gives ID 0x{fid:03X} and data "
         f"`{bytes(msg.data).hex(' ').upper()}`; the CRC input is "
         f"`{crc_input.hex(' ').upper()}`.",
         "",
+    ]
+
+
+def _counter_section() -> list[str]:
+    return [
         "### Receiver counter check",
         "",
         "delta = (received counter − last accepted counter) mod 2^bits; the tolerated gap is "
@@ -192,6 +205,11 @@ def generate(codec: Codec | None = None) -> str:
         "| > max | late / out of order, or a gap too long to tell | reject: `counter_jump`; "
         "the next frame that follows the rejected one re-synchronises (`resyncs`) |",
         "",
+    ]
+
+
+def _reasons_section() -> list[str]:
+    out = [
         "## Reject reasons",
         "",
         "A rejected frame is never returned by `Receiver.feed`, so it is never used as a "
@@ -201,10 +219,11 @@ def generate(codec: Codec | None = None) -> str:
         "| reason | the frame is |",
         "|---|---|",
     ]
-    for reason in REJECT_REASONS:
-        out.append(f"| `{reason}` | {REASON_TEXT[reason]} |")
-    out += [
-        "",
+    return out + [f"| `{reason}` | {REASON_TEXT[reason]} |" for reason in REJECT_REASONS] + [""]
+
+
+def _bus_section() -> list[str]:
+    return [
         "## Bus selection",
         "",
         "`protocols.bus.add_bus_arguments` adds python-can's options (`-i/--interface`, "
@@ -232,7 +251,6 @@ def generate(codec: Codec | None = None) -> str:
         "node that receives a frame under one of its own IDs knows another node sent it.",
         "",
     ]
-    return "\n".join(out)
 
 
 def main() -> int:

@@ -64,26 +64,12 @@ def _warm_up(plant, step_s: float) -> None:
 
 
 def run(args) -> int:
-    from bench.errors import BenchError
-    from bench.loop import scenario as sc
     from bench.loop.plant_factory import build_plant
-    from bench.loop.plant_process import (PlantLoop, install_signal_handlers,
-                                          settings_from_config)
-    from protocols.bus import open_bus
+    from bench.loop.plant_process import PlantLoop, install_signal_handlers, settings_from_config
     from protocols.codec import Codec
     from protocols.receiver import Receiver
 
-    if args.config:
-        cfg = sc.load_resolved(args.config)
-        if args.speed is not None or args.duration is not None:
-            cli = {"run.speed": args.speed, "run.duration_s": args.duration}
-            for dotted, v in cli.items():
-                if v is not None:
-                    s, k = dotted.split(".")
-                    cfg[s][k] = sc._coerce(s, k, sc.SCHEMA[s][k], v, "command line")
-    else:
-        cfg = sc.resolve(args.scenario, cli={"run.speed": args.speed,
-                                             "run.duration_s": args.duration})
+    cfg = _load_config(args)
     settings = settings_from_config(cfg)
     out = Path(args.out)
     t0 = time.monotonic()
@@ -91,12 +77,7 @@ def run(args) -> int:
           f"IGRF degree {cfg['environment']['igrf_degree']})", file=sys.stderr, flush=True)
     plant = build_plant(cfg)
     _warm_up(plant, settings.step_s)
-    try:
-        bus, why = open_bus(args)
-    except Exception as exc:  # noqa: BLE001
-        raise BenchError(f"plant: {exc}") from None
-    from bench.loop.recorder import enlarge_rcvbuf
-    enlarge_rcvbuf(bus)  # a descheduled plant must not lose the FSW's frames
+    bus, why = _open_bus(args)
     print(f"plant: {why}; {settings.n_steps} steps of {settings.step_s:g} s, speed "
           f"{cfg['run']['speed']}; ready after {time.monotonic() - t0:.1f} s",
           file=sys.stderr, flush=True)
@@ -114,28 +95,69 @@ def run(args) -> int:
         # The loop's own wall time: the start-up handshake (waiting for edt-fsw) excluded.
         sync = loop.sync_wall_s if loop.sync_wall_s == loop.sync_wall_s else 0.0
         loop_wall = time.monotonic() - t_loop - sync
-        try:
-            bus.shutdown()
-        except Exception:  # noqa: BLE001
-            pass
-        if telemetry is not None:
-            telemetry.close()
-        stats = loop.stats()
-        stats["loop_wall_s"] = loop_wall
-        loop.write(out)
-        (out / "plant_stats.json").write_text(json.dumps(
-            {**json.loads((out / "plant_stats.json").read_text()), "loop_wall_s": loop_wall,
-             "telemetry_drops": getattr(telemetry, "dropped", 0)}, indent=2))
+        _close(bus, telemetry)
+        stats = _write(loop, out, loop_wall, telemetry)
     print(f"plant: {loop.steps_done} steps in {loop_wall:.1f} s wall, "
           f"{loop.deadline_misses} deadline misses, {loop.lockstep_timeouts} lock-step "
           f"timeouts, watchdog trips {loop.switch.watchdog_trips}", file=sys.stderr, flush=True)
     if args.json:
-        print(json.dumps(json.loads((out / "plant_stats.json").read_text())))
+        print(json.dumps(stats))
     if loop.startup_error:
         return 4
     if loop.stop_requested and loop.steps_done < settings.n_steps:
         return 130
     return 0
+
+
+def _load_config(args) -> dict:
+    """The resolved configuration: ``--config`` (edt-bench run's) with the speed/duration
+    flags applied, or ``--scenario`` resolved here."""
+    from bench.loop import scenario as sc
+
+    if not args.config:
+        return sc.resolve(args.scenario, cli={"run.speed": args.speed,
+                                              "run.duration_s": args.duration})
+    cfg = sc.load_resolved(args.config)
+    for dotted, v in {"run.speed": args.speed, "run.duration_s": args.duration}.items():
+        if v is not None:
+            s, k = dotted.split(".")
+            cfg[s][k] = sc._coerce(s, k, sc.SCHEMA[s][k], v, "command line")
+    return cfg
+
+
+def _open_bus(args):
+    """(bus, why): the bench bus with a large receive buffer (a descheduled plant must not
+    lose the FSW's frames) and the one-line reason for it."""
+    from bench.errors import BenchError
+    from bench.loop.recorder import enlarge_rcvbuf
+    from protocols.bus import open_bus
+
+    try:
+        bus, why = open_bus(args)
+    except Exception as exc:  # noqa: BLE001
+        raise BenchError(f"plant: {exc}") from None
+    enlarge_rcvbuf(bus)
+    return bus, why
+
+
+def _close(bus, telemetry) -> None:
+    try:
+        bus.shutdown()
+    except Exception:  # noqa: BLE001
+        pass
+    if telemetry is not None:
+        telemetry.close()
+
+
+def _write(loop, out: Path, loop_wall_s: float, telemetry) -> dict:
+    """``truth.npz`` and ``plant_stats.json`` (with the loop's wall time); returns the stats."""
+    from bench.loop.plant_records import jsonable, write_outputs
+
+    stats = loop.stats()
+    stats["loop_wall_s"] = loop_wall_s
+    stats["telemetry_drops"] = getattr(telemetry, "dropped", 0)
+    write_outputs(out, loop.arrays(), stats)
+    return jsonable(stats)
 
 
 if __name__ == "__main__":

@@ -119,3 +119,95 @@ class Pacer:
         late = now - deadline
         self.lateness_ns.append(late)
         return late
+
+
+# Lock-step wait once the flight software has missed 3 steps in a row [s].
+DEGRADED_WAIT_S = 0.05
+# A paced run stops receiving this long before the next deadline (a blocking recv can return
+# a few ms after its timeout on a loaded host, which would make the next emission late) [ns].
+RECV_MARGIN_NS = 5_000_000
+
+
+@dataclass
+class StepTiming:
+    """When the plant loop waits for the flight software, in either time mode.
+
+    Lock-step (``speed=None``): the wait for the command of step k is bounded by
+    ``lockstep_timeout_s`` of wall time; after three timeouts in a row it shrinks to
+    :data:`DEGRADED_WAIT_S` until the flight software answers again. Paced (``speed=N``):
+    step k starts at the :class:`Pacer`'s deadline k; the wait for its command ends early
+    enough to integrate the rest of the step (3x the integration time's running average, at
+    least 5 ms) before deadline k+1, and receiving continues until :data:`RECV_MARGIN_NS`
+    before it.
+
+    Parameters
+    ----------
+    step_s : float
+        Simulation time per step [s].
+    speed : float or None
+        Simulation seconds per wall second; None = lock-step.
+    lockstep_timeout_s : float
+        Lock-step wait for one command [s wall].
+    clock_ns : callable
+        Monotonic clock [ns].
+    """
+
+    step_s: float
+    speed: float | None
+    lockstep_timeout_s: float
+    clock_ns: Callable[[], int] = time.monotonic_ns
+    pacer: Pacer | None = None
+    lockstep_timeouts: int = 0
+    consecutive_timeouts: int = 0
+    integrate_ns_ewma: float = 0.0
+
+    def start(self, origin_ns: int) -> None:
+        """Paced: step 0 was emitted at ``origin_ns`` (the handshake's answer)."""
+        if self.speed is not None:
+            self.pacer = Pacer(period_s=self.step_s, speed=self.speed, clock_ns=self.clock_ns)
+            self.pacer.start(origin_ns)
+
+    def wait_step(self, k: int) -> int:
+        """Block until step ``k`` is due (paced); its lateness [ns], 0 in lock-step."""
+        return self.pacer.wait(k) if self.pacer is not None else 0
+
+    def command_deadline_ns(self, k: int) -> int:
+        """Until when to wait for the command of step ``k`` [ns, monotonic]."""
+        if self.pacer is None:
+            wait_s = self.lockstep_timeout_s if self.consecutive_timeouts < 3 else \
+                min(self.lockstep_timeout_s, DEGRADED_WAIT_S)
+            return self.clock_ns() + int(wait_s * 1e9)
+        margin_ns = max(5_000_000, int(3 * self.integrate_ns_ewma))
+        return self.pacer.deadline_ns(k + 1) - margin_ns
+
+    def command_wait_ended(self, answered: bool) -> None:
+        """Count a lock-step timeout (a paced step never waits past its cut-off)."""
+        if self.pacer is not None:
+            return
+        if answered:
+            self.consecutive_timeouts = 0
+        else:
+            self.lockstep_timeouts += 1
+            self.consecutive_timeouts += 1
+
+    def integrated(self, k: int, dt_ns: int) -> None:
+        """The plant took ``dt_ns`` to integrate step ``k`` (running average for the cut-off)."""
+        self.integrate_ns_ewma = dt_ns if k == 0 else 0.9 * self.integrate_ns_ewma + 0.1 * dt_ns
+
+    def receive_until_ns(self, k: int) -> int | None:
+        """Paced: keep receiving after step ``k``'s integration until this time; lock-step None."""
+        if self.pacer is None:
+            return None
+        return self.pacer.deadline_ns(k + 1) - min(RECV_MARGIN_NS, self.pacer.period_ns // 10)
+
+    def sim_time_of(self, rx_ns: int, k: int) -> float:
+        """Simulation time [s] of wall time ``rx_ns`` during step ``k`` (paced; clamped to the
+        step); lock-step: the step's start."""
+        if self.pacer is None:
+            return k * self.step_s
+        dt = (rx_ns - self.pacer.deadline_ns(k)) * 1e-9 * self.pacer.speed
+        return k * self.step_s + min(max(dt, 0.0), self.step_s)
+
+    @property
+    def overruns(self) -> int:
+        return self.pacer.overruns if self.pacer is not None else 0

@@ -41,6 +41,7 @@ from bench.loop.pacing import parse_speed
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 POLL_S = 0.05
+PROGRESS_S = 5.0
 STOP_GRACE_S = 10.0
 
 
@@ -122,6 +123,9 @@ class Supervisor:
         self.events: list[str] = []
         self.interrupted = False
         self.fsw_killed_by_fault = False
+        self.rcs: dict[str, int | None] = {}   # exit codes of the children
+        self.crash: dict | None = None          # what ended the run abnormally
+        self.t_start = time.monotonic()
 
     # ---- set-up -----------------------------------------------------------------------------
     def _prepare(self):
@@ -216,9 +220,7 @@ class Supervisor:
 
     def run(self) -> dict:
         """Run the session; return the summary (also written to ``summary.json``)."""
-        from bench.loop.recorder import Recorder
         from bench.loop.rerun_session import SupervisorView
-        from protocols.bus import open_bus
 
         self._prepare()
         self.log(f"edt-bench run: {self.bus_why}")
@@ -227,79 +229,104 @@ class Supervisor:
         self.view = view = SupervisorView(self.rerun_mode, self.recording_id, self.out,
                                           log=self.log)
         rerun_child = view.start()
-        mav = None
-        if self.mavlink_url and self.mavlink_url != "off":
-            from bench.loop.mavlink_link import MavlinkLink
-            mav = MavlinkLink(self.mavlink_url, log=self.log)
+        mav = self._open_mavlink()
+        recorder = self._start_recorder(mav)
+        view.watch(recorder)  # bus-health series for the dashboard
+        self.t_start = time.monotonic()
+        # SIGTERM (a CI timeout, kill PID) stops the run like Ctrl-C: the children live in
+        # their own sessions and would otherwise be orphaned.
+        prev_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            self._start_children(rerun_child)
+            self._supervise(recorder)
+        except KeyboardInterrupt:
+            self.interrupted = True
+            self.log("edt-bench run: interrupted; stopping both processes")
+        finally:
+            signal.signal(signal.SIGTERM, prev_term)
+            self._stop_children()
+            wall_s = time.monotonic() - self.t_start
+            rec_stats = recorder.stop()
+            if mav is not None:
+                mav.close()
+        rrd = view.finish(interrupted=self.interrupted)
+        summary = self._summarise(rec_stats, wall_s, self.rcs, self.crash, rrd)
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return summary
+
+    def _open_mavlink(self):
+        if not self.mavlink_url or self.mavlink_url == "off":
+            return None
+        from bench.loop.mavlink_link import MavlinkLink
+        return MavlinkLink(self.mavlink_url, log=self.log)
+
+    def _start_recorder(self, mav):
+        """The passive recorder on a bus connection of its own, started before the children."""
+        from bench.loop.recorder import Recorder
+        from protocols.bus import open_bus
+
         try:
             rec_bus, _ = open_bus(dict(self.bus_cfg))
         except Exception as exc:  # noqa: BLE001
             raise BenchError(f"recorder: {exc}") from None
         chan = str(self.bus_cfg.get("channel")) if self.bus_cfg["interface"] == "socketcan" \
             else "udp0"
-        recorder = Recorder(rec_bus, self.out / "bus.log", channel=chan, mavlink=mav).start()
-        view.watch(recorder)  # bus-health series for the dashboard
-        t_start = time.monotonic()
+        return Recorder(rec_bus, self.out / "bus.log", channel=chan, mavlink=mav).start()
+
+    def _supervise(self, recorder) -> None:
+        """Poll until the plant ends, edt-fsw crashes or the wall-time limit passes; sets
+        ``self.rcs`` and ``self.crash``."""
         limit = wall_limit_s(self.cfg)
-        # SIGTERM (a CI timeout, kill PID) stops the run like Ctrl-C: the children live in
-        # their own sessions and would otherwise be orphaned.
-        prev_term = signal.signal(signal.SIGTERM, _raise_interrupt)
-        crash = None
         fault_state: dict = {}
-        last_progress = t_start
-        rcs: dict[str, int | None] = {}
-        try:
-            self._start_children(rerun_child)
-            while True:
-                time.sleep(POLL_S)
-                self._faults(recorder, fault_state)
-                prc = self.procs["plant"].poll()
-                frc = self.procs["fsw"].poll()
-                if prc is not None:
-                    rcs["plant"] = prc
-                    if prc != 0:
-                        crash = {"process": "plant", "exit_code": prc,
-                                 "stderr_tail": _tail(self.out / "plant.stderr")}
-                    break
-                if frc is not None and not self.fsw_killed_by_fault:
-                    rcs["fsw"] = frc
-                    crash = {"process": "edt-fsw", "exit_code": frc,
-                             "stderr_tail": _tail(self.out / "fsw.stderr")}
-                    self.log(f"edt-bench run: edt-fsw exited with code {frc}; stopping the plant")
-                    rcs["plant"] = self._stop("plant")
-                    break
-                now = time.monotonic()
-                if now - t_start > limit:
-                    crash = {"process": "supervisor", "exit_code": None,
-                             "stderr_tail": f"wall-time limit {limit:.0f} s exceeded (hung?)"}
-                    self.events.append(crash["stderr_tail"])
-                    break
-                if now - last_progress >= 5.0:
-                    last_progress = now
-                    if recorder.sim_time_s < 0:
-                        self.log(f"edt-bench run: starting the plant and edt-fsw (wall "
-                                 f"{now - t_start:.0f} s; a first run compiles the numba "
-                                 f"kernels)")
-                    else:
-                        self.log(f"edt-bench run: sim t = {recorder.sim_time_s:.0f} s of "
-                                 f"{self.cfg['run']['duration_s']:g} s, wall "
-                                 f"{now - t_start:.0f} s")
-        except KeyboardInterrupt:
-            self.interrupted = True
-            self.log("edt-bench run: interrupted; stopping both processes")
-        finally:
-            signal.signal(signal.SIGTERM, prev_term)
-            rcs["plant"] = self._stop("plant") if rcs.get("plant") is None else rcs["plant"]
-            if "fsw" not in rcs:
-                rcs["fsw"] = self._stop("fsw", signal.SIGTERM)
-            wall_s = time.monotonic() - t_start
-            rec_stats = recorder.stop()
-            if mav is not None:
-                mav.close()
-        rrd = view.finish(interrupted=self.interrupted)
-        summary = self._summarise(rec_stats, wall_s, rcs, crash, rrd)
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        return summary
+        last_progress = self.t_start
+        while True:
+            time.sleep(POLL_S)
+            self._faults(recorder, fault_state)
+            if self._children_ended():
+                return
+            now = time.monotonic()
+            if now - self.t_start > limit:
+                self.crash = {"process": "supervisor", "exit_code": None,
+                              "stderr_tail": f"wall-time limit {limit:.0f} s exceeded (hung?)"}
+                self.events.append(self.crash["stderr_tail"])
+                return
+            if now - last_progress >= PROGRESS_S:
+                last_progress = now
+                self._progress(recorder, now - self.t_start)
+
+    def _children_ended(self) -> bool:
+        """True when the plant has exited, or edt-fsw did (not by a fault): the run is over."""
+        prc = self.procs["plant"].poll()
+        frc = self.procs["fsw"].poll()
+        if prc is not None:
+            self.rcs["plant"] = prc
+            if prc != 0:
+                self.crash = {"process": "plant", "exit_code": prc,
+                              "stderr_tail": _tail(self.out / "plant.stderr")}
+            return True
+        if frc is not None and not self.fsw_killed_by_fault:
+            self.rcs["fsw"] = frc
+            self.crash = {"process": "edt-fsw", "exit_code": frc,
+                          "stderr_tail": _tail(self.out / "fsw.stderr")}
+            self.log(f"edt-bench run: edt-fsw exited with code {frc}; stopping the plant")
+            self.rcs["plant"] = self._stop("plant")
+            return True
+        return False
+
+    def _progress(self, recorder, wall_s: float) -> None:
+        if recorder.sim_time_s < 0:
+            self.log(f"edt-bench run: starting the plant and edt-fsw (wall {wall_s:.0f} s; a "
+                     f"first run compiles the numba kernels)")
+        else:
+            self.log(f"edt-bench run: sim t = {recorder.sim_time_s:.0f} s of "
+                     f"{self.cfg['run']['duration_s']:g} s, wall {wall_s:.0f} s")
+
+    def _stop_children(self) -> None:
+        """Stop whatever still runs (the plant first, SIGINT; edt-fsw with SIGTERM)."""
+        if self.rcs.get("plant") is None:
+            self.rcs["plant"] = self._stop("plant")
+        if "fsw" not in self.rcs:
+            self.rcs["fsw"] = self._stop("fsw", signal.SIGTERM)
 
     # ---- results ----------------------------------------------------------------------------
     def _summarise(self, rec_stats, wall_s, rcs, crash, rrd) -> dict:

@@ -1,0 +1,123 @@
+"""The plant process's bus I/O: the frames of a step out, the flight software's frames in.
+
+Sending: the four frames of step ``k`` (``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``, ``SIM_TIME``
+with ``STEP = k``, in that order) are encoded from the plant's measurement with the codec,
+which clips every value to its DBC range (``saturate=True``: the DBC, not this module, knows
+the ranges and LSBs), and pass the fault hooks (:mod:`bench.loop.plant_faults`) on their way
+to the bus. A send that fails (a full socket buffer) is counted, never fatal.
+
+Receiving happens in the loop's own thread (a blocking ``bus.recv`` with a timeout: no hand-off
+between threads, so a command is applied the moment the kernel hands it over; see
+``bench/perf/loop_latency.py``). A frame under one of the plant's own IDs is not its input: a
+bus object never hears its own frames (udp_host, SocketCAN), so another node sent it.
+"""
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+import numpy as np
+
+from bench.loop.plant_faults import SendChain
+
+SENT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")
+#: Longest single blocking receive [s]: the loop checks its stop flag at least this often.
+RECV_SLICE_S = 0.25
+
+
+class PlantBus:
+    """Frames out through the fault hooks, frames in through the receiver.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The bench bus.
+    codec, receiver :
+        ``protocols.codec.Codec`` and ``protocols.receiver.Receiver``.
+    hooks : SendChain
+        The fault hooks of the transmit path.
+    clock_ns : callable
+        Monotonic clock [ns].
+    log : callable
+        Where the first few send errors are reported.
+    """
+
+    def __init__(self, bus, codec, receiver, hooks: SendChain, clock_ns: Callable[[], int],
+                 log: Callable[[str], None] | None = None):
+        self.bus = bus
+        self.codec = codec
+        self.receiver = receiver
+        self.hooks = hooks
+        self.clock_ns = clock_ns
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.sent = {name: 0 for name in SENT_FRAMES}
+        self.send_errors = 0
+        self.own_ids = frozenset(codec.frame_id(name) for name in SENT_FRAMES)
+        self.own_frames_seen = 0
+
+    # ---- sending ---------------------------------------------------------------------------
+    def send(self, name: str, t_s: float, **signals) -> int | None:
+        """Encode and send one frame (through the hooks); the time it left [ns], or None."""
+        if self.hooks.silent(name, t_s):
+            return None
+        msg = self.codec.encode(name, saturate=True, **signals)
+        first_ns = None
+        for out_name, out_msg in self.hooks.transmit(name, msg, t_s):
+            t_ns = self._put(out_name, out_msg)
+            if out_name == name and first_ns is None:
+                first_ns = t_ns
+        return first_ns
+
+    def _put(self, name: str, msg) -> int | None:
+        t_ns = self.clock_ns()
+        try:
+            self.bus.send(msg)
+        except Exception as exc:  # noqa: BLE001 - a full socket buffer must not stop the plant
+            self.send_errors += 1
+            if self.send_errors <= 3:
+                self.log(f"plant: send {name} failed: {exc}")
+            return None
+        self.sent[name] = self.sent.get(name, 0) + 1
+        return t_ns
+
+    def emit_step(self, k: int, t_s: float, m: dict, closed: bool, watchdog: bool) -> int:
+        """Send the four frames of step ``k`` from measurement ``m`` (``Plant.measure()``);
+        returns the TAM_SC emit time [ns] (the clock after it, if it was not sent)."""
+        for name, msg in self.hooks.release(t_s):
+            self._put(name, msg)
+        sc = np.asarray(m["tam_sc_nt"], float)
+        tet = np.asarray(m["tam_tet_nt"], float)
+        t_emit = self.send("TAM_SC", t_s, BX=sc[0], BY=sc[1], BZ=sc[2],
+                           STATUS=int(m.get("tam_sc_status", 0)))
+        t_emit_fallback = self.clock_ns()
+        self.send("TAM_TETHER", t_s, BX=tet[0], BY=tet[1], BZ=tet[2],
+                  STATUS=int(m.get("tam_tet_status", 0)))
+        self.send("EDT_HK", t_s, CURRENT=float(m.get("current_a", 0.0)) * 1e3,  # A -> mA
+                  SWITCH_STATE=int(closed), WATCHDOG=int(watchdog),
+                  CATHODE=int(m.get("cathode_status", 1)),
+                  DEPLOYED_LEN=float(m.get("deployed_length_m", 0.0)))
+        self.send("SIM_TIME", t_s, SIM_TIME_MS=int(round(t_s * 1000.0)), STEP=k)  # s -> ms
+        return t_emit if t_emit is not None else t_emit_fallback
+
+    # ---- receiving -------------------------------------------------------------------------
+    def accept(self, msg):
+        """The frame of ``msg`` if the plant should act on it, else None (counted)."""
+        if msg.arbitration_id in self.own_ids:
+            # Not the plant's input: a bus object never hears its own frames (udp_host,
+            # SocketCAN), so another node sent this one.
+            self.own_frames_seen += 1
+            return None
+        return self.receiver.feed(msg)
+
+    def recv_until(self, deadline_ns: int, done: Callable[[], bool],
+                   handle: Callable[[object, int], None], stop: Callable[[], bool]) -> bool:
+        """Receive until ``done()`` or the deadline [ns]; each message goes to
+        ``handle(msg, rx_ns)``. True when done, False at the deadline or on ``stop()``."""
+        while not done():
+            remaining = (deadline_ns - self.clock_ns()) / 1e9
+            if remaining <= 0 or stop():
+                return False
+            msg = self.bus.recv(timeout=min(remaining, RECV_SLICE_S))
+            if msg is not None:
+                handle(msg, self.clock_ns())
+        return True

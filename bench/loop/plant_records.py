@@ -1,0 +1,175 @@
+"""The plant loop's bookkeeping and outputs: one row per step, ``truth.npz``, ``plant_stats.json``.
+
+Per step ``k`` the row holds the truth (:data:`TRUTH_SCALARS`, :data:`TRUTH_VECTORS`), the
+switch state, the flight software's estimate as it came back over the bus (``est_*``, only
+from frames that passed every check), the command's receive/apply times, the end-to-end
+latency and the emission lateness. Columns are allocated on first use (NaN or -1 = nothing
+received).
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+# Truth scalars stored per step (bench.plant.simulator.Plant.truth() keys).
+TRUTH_SCALARS = ("t_s", "alt_m", "alpha_rad", "beta_rad", "alpha_rate_rad_s",
+                 "beta_rate_rad_s", "v_tilde", "current_a", "i_mean_a", "e_m_v_m", "n_e_m3",
+                 "lat_deg", "lon_deg", "d_ed_m")
+TRUTH_VECTORS = ("b_orb_nt", "f_ed_n", "r_eci_m", "v_eci_m_s", "u_eci")
+EST_FIELDS = ("est_alpha_rad", "est_beta_rad", "est_alpha_rate_rad_s", "est_beta_rate_rad_s",
+              "est_v_tilde", "est_nis", "est_diverged", "est_resets")
+#: Row columns per FSW estimate frame: (column, signal, dtype).
+ESTIMATE_COLUMNS = {
+    "FSW_STATE_ANG": (("est_alpha_rad", "ALPHA", float), ("est_beta_rad", "BETA", float)),
+    "FSW_STATE_RATE": (("est_alpha_rate_rad_s", "ALPHA_RATE", float),
+                       ("est_beta_rate_rad_s", "BETA_RATE", float)),
+    "FSW_HEALTH": (("est_v_tilde", "V_TILDE", float), ("est_nis", "NIS", float),
+                   ("est_diverged", "DIVERGED", float), ("est_resets", "RESETS", float),
+                   ("fsw_tam_sc_missing", "TAM_SC_MISSING", int),
+                   ("fsw_tam_tet_missing", "TAM_TET_MISSING", int)),
+}
+
+
+class Columns:
+    """Column store of per-step records, pre-allocated (NaN / -1 = not received)."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.f: dict[str, np.ndarray] = {}
+        self.i: dict[str, np.ndarray] = {}
+
+    def set(self, name: str, k: int, value, dtype=float) -> None:
+        store = self.f if dtype is float else self.i
+        arr = store.get(name)
+        if arr is None:
+            shape = (self.n,) + np.shape(value)
+            arr = np.full(shape, np.nan) if dtype is float else np.full(shape, -1, np.int64)
+            store[name] = arr
+        arr[k] = value
+
+    def get(self, name: str, k: int, default=None):
+        arr = self.f.get(name, self.i.get(name))
+        return default if arr is None else arr[k]
+
+    def clear(self, name: str, k: int) -> None:
+        """Back to "not received" (NaN / -1)."""
+        if name in self.f:
+            self.f[name][k] = np.nan
+        elif name in self.i:
+            self.i[name][k] = -1
+
+    def arrays(self, upto: int) -> dict[str, np.ndarray]:
+        out = {k: v[:upto] for k, v in self.f.items()}
+        out.update({k: v[:upto] for k, v in self.i.items()})
+        return out
+
+
+class StepRecords:
+    """What the plant loop keeps per step, and the counts derived from it.
+
+    Parameters
+    ----------
+    n_steps : int
+        Rows to allocate.
+    deadline_ms : float
+        End-to-end budget (TAM_SC emitted -> command applied); a step over it, or without a
+        command, is a deadline miss.
+    """
+
+    def __init__(self, n_steps: int, deadline_ms: float):
+        self.rows = Columns(n_steps)
+        self.deadline_ms = deadline_ms
+        self.deadline_misses = 0
+
+    @property
+    def n(self) -> int:
+        return self.rows.n
+
+    def truth(self, k: int, truth: dict, switch_closed: bool) -> None:
+        """Store the truth of step ``k`` (``Plant.truth()``) and the applied switch state."""
+        for name in TRUTH_SCALARS:
+            if name in truth:
+                self.rows.set(name, k, float(truth[name]))
+        for name in TRUTH_VECTORS:
+            if name in truth:
+                self.rows.set(name, k, np.asarray(truth[name], float))
+        self.rows.set("switch_closed", k, int(bool(truth.get("switch_closed", switch_closed))),
+                      int)
+
+    def command(self, step: int, rx_ns: int, apply_ns: int, closed: bool, reason: int) -> None:
+        """The command of ``step`` as received and applied."""
+        self.rows.set("cmd_rx_ns", step, rx_ns, int)
+        self.rows.set("cmd_apply_ns", step, apply_ns, int)
+        self.rows.set("cmd_closed", step, int(closed), int)
+        self.rows.set("cmd_reason", step, int(reason), int)
+
+    def estimate(self, name: str, step: int, signals: dict) -> None:
+        """The columns of one FSW estimate frame (:data:`ESTIMATE_COLUMNS`) in row ``step``."""
+        for column, signal, dtype in ESTIMATE_COLUMNS[name]:
+            value = signals.get(signal, 0)
+            self.rows.set(column, step, float(value) if dtype is float else int(value), dtype)
+
+    def forget_estimate(self, name: str, step: int) -> None:
+        """Clear the columns of one estimate frame in row ``step`` (its value is not trusted)."""
+        for column, _signal, _dtype in ESTIMATE_COLUMNS[name]:
+            self.rows.clear(column, step)
+
+    def latency(self, k: int) -> None:
+        """End-to-end latency of step ``k`` and its deadline miss (step 0 is the handshake)."""
+        if k == 0:
+            return  # step 0 is the start-up handshake (sync_wall_s), not a timed loop cycle
+        emit = self.rows.i["emit_ns"][k]
+        apply_arr = self.rows.i.get("cmd_apply_ns")
+        apply = apply_arr[k] if apply_arr is not None else -1
+        if apply >= 0:
+            lat = apply - emit
+            self.rows.set("latency_ns", k, lat, int)
+            if lat > self.deadline_ms * 1e6:
+                self.deadline_misses += 1
+        else:
+            self.deadline_misses += 1
+
+    def row(self, k: int) -> dict:
+        """Row ``k`` as a dict (for the Rerun telemetry)."""
+        row = {name: arr[k] for name, arr in self.rows.f.items()}
+        row.update({name: arr[k] for name, arr in self.rows.i.items()})
+        row["step"] = k
+        return row
+
+    def arrays(self, steps_done: int) -> dict[str, np.ndarray]:
+        """The ``truth.npz`` columns of the steps done (the handshake's step 0 at least)."""
+        upto = max(steps_done, 1 if self.rows.i.get("emit_ns") is not None else 0)
+        out = self.rows.arrays(upto)
+        out["step"] = np.arange(upto)
+        return out
+
+
+def final_truth(truth: dict) -> dict:
+    """The plant's last truth as JSON-able numbers and lists."""
+    return {k: (np.asarray(v).tolist() if np.ndim(v) else float(v)) for k, v in truth.items()
+            if isinstance(v, (int, float, bool, np.ndarray, list, np.generic))}
+
+
+def write_outputs(out_dir: Path, arrays: dict, stats: dict) -> None:
+    """``truth.npz`` and ``plant_stats.json`` into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out_dir / "truth.npz", **arrays)
+    (out_dir / "plant_stats.json").write_text(json.dumps(jsonable(stats), indent=2))
+
+
+def jsonable(obj):
+    """``obj`` with numpy values as Python ones and non-finite floats as None."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj

@@ -1,0 +1,115 @@
+"""The I/O shell of ``edt-fsw``: the receive loop, the signals, the report file.
+
+:func:`serve` runs until SIGINT/SIGTERM, ``--max-cycles``, ``--exit-after-idle`` or a bus that
+keeps failing; every received message goes through the protocol receiver
+(:class:`protocols.receiver.Receiver`) and only accepted frames reach the node
+(:class:`firmware_sim.process.FswNode`). SIGUSR1 writes the report at once.
+
+Exit codes: 0 clean exit, 3 the bus died (``--max-bus-errors`` consecutive receive errors).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+
+from firmware_sim.latency import LatencyStats
+
+#: Receive slice [s]: how often the loop looks at its flags while the bus is quiet.
+RECV_TIMEOUT_S = 0.05
+#: Pause after a failed receive [s], so that a dead bus does not spin the CPU.
+BUS_ERROR_PAUSE_S = 0.01
+EXIT_BUS_DIED = 3
+
+
+class Flags:
+    """What the signal handlers ask of the loop."""
+
+    def __init__(self) -> None:
+        self.stop = False
+        self.report = False
+
+    def install(self) -> "Flags":
+        """SIGINT/SIGTERM: stop; SIGUSR1: write the report now."""
+        signal.signal(signal.SIGINT, lambda *_: setattr(self, "stop", True))
+        signal.signal(signal.SIGTERM, lambda *_: setattr(self, "stop", True))
+        if hasattr(signal, "SIGUSR1"):
+            signal.signal(signal.SIGUSR1, lambda *_: setattr(self, "report", True))
+        return self
+
+
+def write_report(node, receiver, cfg, stats_file: str | None, final: bool) -> None:
+    """The node's report as JSON in ``stats_file`` (atomically) and one line on stderr."""
+    rep = node.report(receiver)
+    rep["final"] = final
+    rep["config"] = cfg.as_dict()
+    if stats_file:
+        tmp = stats_file + ".tmp"
+        with open(tmp, "w") as fh:
+            json.dump(rep, fh, indent=1)
+        os.replace(tmp, stats_file)
+    rejects = sum(receiver.rejects.values()) if hasattr(receiver, "rejects") else 0
+    print(f"edt-fsw: {node.cycles} cycles, {rejects} frames rejected, "
+          f"{node.send_errors} send errors, {node.fsw.resets} filter resets; "
+          f"{LatencyStats.human(rep['latency'])}", file=sys.stderr, flush=True)
+
+
+def serve(node, receiver, bus, args, cfg, telemetry=None) -> int:
+    """Run the receive loop; on the way out write the final report and close everything.
+
+    ``args`` carries ``stats_file``, ``exit_after_idle``, ``max_cycles``, ``max_bus_errors``.
+    """
+    flags = Flags().install()
+    try:
+        return _loop(node, receiver, bus, args, flags,
+                     lambda: write_report(node, receiver, cfg, args.stats_file, final=False))
+    finally:
+        write_report(node, receiver, cfg, args.stats_file, final=True)
+        if telemetry:
+            try:
+                telemetry.close()
+            except Exception as exc:  # noqa: BLE001 - telemetry must not mask the exit
+                print(f"edt-fsw: warning: telemetry close failed: {exc}", file=sys.stderr)
+        try:
+            bus.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+def _loop(node, receiver, bus, args, flags: Flags, report) -> int:
+    import can
+
+    bus_errors = 0
+    last_frame = time.monotonic()
+    while not flags.stop:
+        if flags.report:
+            flags.report = False
+            report()
+        try:
+            msg = bus.recv(timeout=RECV_TIMEOUT_S)
+            bus_errors = 0
+        except (can.CanError, OSError) as exc:
+            bus_errors += 1
+            if bus_errors >= args.max_bus_errors:
+                print(f"error: the CAN bus failed {bus_errors} times in a row ({exc}); "
+                      "giving up", file=sys.stderr)
+                return EXIT_BUS_DIED
+            time.sleep(BUS_ERROR_PAUSE_S)
+            continue
+        now = time.monotonic()
+        if msg is None:
+            if args.exit_after_idle > 0 and now - last_frame > args.exit_after_idle:
+                print(f"edt-fsw: no frame for {args.exit_after_idle:g} s, exiting",
+                      file=sys.stderr)
+                return 0
+            continue
+        t_recv = time.perf_counter_ns()
+        last_frame = now
+        frame = receiver.feed(msg)
+        if frame is None:
+            continue
+        if node.on_frame(frame, t_recv) and args.max_cycles and node.cycles >= args.max_cycles:
+            return 0
+    return 0
