@@ -19,11 +19,12 @@ Entities (all under ``/fsw``), the FSW's own view of its cycle:
   otherwise, so the plot has a gap instead of a diverged value.
 - ``v_tilde``, ``ed_power_w`` (functions of the estimate: gated like it), ``nis``,
   ``switch_cmd``, ``reason``, ``resets``.
-- ``health/{valid,diverged,tam_sc_missing,tam_tet_missing}``: states drawn as lanes of one
-  timeline: the value is the lane's height (3, 2, 1, 0) while the state holds, NaN (a gap)
-  while it does not.
+- ``health`` [valid, diverged, TAM_SC missing, TAM_TETHER missing]: states drawn as lanes of
+  one timeline: each series is the lane's height (3, 2, 1, 0) while its state holds, NaN (a
+  gap) while it does not.
 
-Timelines ``sim_time``, ``wall_time`` and ``step``, the same as the plant's.
+Names and colours are logged once as static ``SeriesLines`` (:data:`STYLES`).
+Timelines ``sim_time`` and ``wall_time``, the same as the plant's.
 This module may import telemetry, rerun and protocols, never bench.
 """
 from __future__ import annotations
@@ -31,7 +32,9 @@ from __future__ import annotations
 import math
 import time
 
-from telemetry.rerun_stream import QUEUE_SIZE, TelemetryWorker, Times, parse_mode, send_scalars
+from telemetry.rerun_stream import (ESTIMATE, GREEN, LIMIT, PINK, QUEUE_SIZE, YELLOW,
+                                    TelemetryWorker, Times, parse_mode, send_scalars,
+                                    send_styles, style)
 
 DEG = 180.0 / math.pi
 ESTIMATE_NAMES = ("alpha_deg", "beta_deg", "alpha_rate_deg_s", "beta_rate_deg_s")
@@ -39,6 +42,15 @@ SCALARS = ("v_tilde", "ed_power_w", "nis", "switch_cmd", "reason", "resets")
 GATED = ("v_tilde", "ed_power_w")   # functions of the estimate: shown only while it is valid
 HEALTH = ("valid", "diverged", "tam_sc_missing", "tam_tet_missing")
 LANE = {"valid": 3.0, "diverged": 2.0, "tam_sc_missing": 1.0, "tam_tet_missing": 0.0}
+STYLES = {
+    **{f"fsw/estimate/{n}": style(("estimated", ESTIMATE, 3.0)) for n in ESTIMATE_NAMES},
+    "fsw/v_tilde": style(("estimated", ESTIMATE, 1.5)),
+    "fsw/ed_power_w": style(("P_ED", GREEN, 1.5)),
+    "fsw/nis": style(("NIS", YELLOW, 1.5)),
+    "fsw/health": style(("3 estimate valid", GREEN, 3.0), ("2 diverged", LIMIT, 3.0),
+                        ("1 TAM_SC missing", YELLOW, 3.0), ("0 TAM_TETHER missing", PINK, 3.0),
+                        step=True),
+}
 
 
 def estimate_valid(result) -> bool:
@@ -61,6 +73,19 @@ def _sample(t_s: float, step: int, result) -> tuple:
              float(bool(getattr(result, "tam_tet_missing", False)))))
 
 
+class _FswHandler:
+    """Turns a batch of queued cycles into columns; the styles go out with the first batch."""
+
+    def __init__(self):
+        self.styled = False
+
+    def __call__(self, rec, items) -> None:
+        if not self.styled:
+            send_styles(rec, STYLES)
+            self.styled = True
+        _log_fsw(rec, items)
+
+
 def _log_fsw(rec, items) -> None:
     t_s, wall_ns, steps, xs, scalars, health = zip(*items)
     times = Times(t_s, wall_ns, steps)
@@ -74,9 +99,9 @@ def _log_fsw(rec, items) -> None:
         send_scalars(rec, f"fsw/{name}", times,
                      [s[i] if ok or not gated else math.nan for s, ok in zip(scalars, valid)],
                      keep_nan=gated)
-    for i, name in enumerate(HEALTH):
-        send_scalars(rec, f"fsw/health/{name}", times,
-                     [LANE[name] if h[i] > 0.5 else math.nan for h in health], keep_nan=True)
+    lanes = [[LANE[name] if h[i] > 0.5 else math.nan for i, name in enumerate(HEALTH)]
+             for h in health]
+    send_scalars(rec, "fsw/health", times, lanes, keep_nan=True)
 
 
 class RerunTelemetry:
@@ -84,7 +109,8 @@ class RerunTelemetry:
 
     def __init__(self, mode: str, recording_id: str | None = None,
                  queue_size: int = QUEUE_SIZE):
-        self.worker = TelemetryWorker(mode, recording_id, _log_fsw, queue_size=queue_size)
+        self.worker = TelemetryWorker(mode, recording_id, _FswHandler(),
+                                      queue_size=queue_size)
 
     @property
     def dropped(self) -> int:

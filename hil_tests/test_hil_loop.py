@@ -200,7 +200,7 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
                 "/fsw/reason"):
         # one sample per step; the FSW also logs handshake repeats
         assert 600 <= rows.get(ent, 0) <= 610, (ent, rows.get(ent))
-    for ent in ("/fsw/estimate/alpha_deg", "/plant/error/beta_deg"):
+    for ent in ("/fsw/estimate/alpha_deg", "/plant/error/angles_deg"):
         # shown only while the estimate is valid: at least the converged last 300 s (>= 98 %:
         # a step whose estimate frames miss the lock-step grace has no error sample)
         assert rows.get(ent, 0) >= 294, (ent, rows.get(ent))

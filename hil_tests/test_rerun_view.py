@@ -77,20 +77,24 @@ def _row(k, converged=True):
 
 
 def _read(path):
-    """Entity path -> list of scalar values (NaN kept), and row counts, from an .rrd file."""
+    """From an .rrd file: entity -> temporal row count, entity -> array of its scalars (one
+    row per sample, NaN kept), entity -> static columns (name -> values)."""
     from rerun.chunk import RrdReader
 
-    rows, values = {}, {}
+    rows, values, static = {}, {}, {}
     for chunk in RrdReader(path).stream():
         ent = chunk.entity_path
-        rows[ent] = rows.get(ent, 0) + chunk.num_rows
         batch = chunk.to_record_batch()
-        cols = [c for c in batch.column_names if c.endswith("Scalars:scalars")]
-        for c in cols:
+        if chunk.is_static:
+            for c in batch.column_names:
+                static.setdefault(ent, {})[c.rsplit(":", 1)[-1]] = batch.column(c).to_pylist()
+            continue
+        rows[ent] = rows.get(ent, 0) + chunk.num_rows
+        for c in (c for c in batch.column_names if c.endswith("Scalars:scalars")):
             for cell in batch.column(c).to_pylist():
                 if cell is not None:
-                    values.setdefault(ent, []).extend(np.asarray(cell, float).ravel())
-    return rows, values
+                    values.setdefault(ent, []).append(np.asarray(cell, float).ravel())
+    return rows, {k: np.squeeze(np.array(v)) for k, v in values.items()}, static
 
 
 def test_plant_telemetry_saved_and_read_back(tmp_path):
@@ -102,24 +106,35 @@ def test_plant_telemetry_saved_and_read_back(tmp_path):
         tel.log_step(_row(k, converged=k >= 100))
     tel.close()
     assert tel.dropped == 0
-    rows, values = _read(path)
+    rows, values, static = _read(path)
     for ent in ("/plant/truth/alpha_deg", "/plant/truth/beta_deg", "/plant/truth/v_tilde",
-                "/plant/v_tilde_threshold", "/plant/electro/current_ma", "/plant/switch/applied",
-                "/plant/switch/commanded", "/plant/switch/watchdog", "/plant/orbit/alt_km",
-                "/plant/env/n_e_1e11_m3", "/plant/env/b_abs_ut", "/plant/timing/latency_ms",
-                "/scene/tether_true", "/scene/tip", "/scene/b_dir", "/scene/f_ed_dir"):
+                "/plant/v_tilde_threshold", "/plant/electro/current_ma", "/plant/switch",
+                "/plant/watchdog", "/plant/orbit/alt_km", "/plant/env/n_e_1e11_m3",
+                "/plant/env/b_abs_ut", "/plant/timing", "/plant/error/angles_deg",
+                "/plant/reason", "/scene/tether_true", "/scene/tip", "/scene/b_dir",
+                "/scene/f_ed_dir"):
         assert rows.get(ent) == n, (ent, rows.get(ent))
-    assert rows.get("/scene/axes", 0) == 1
-    # The error is estimate − truth in degrees, (0.011 − 0.01) rad, and only while the
+    assert "/scene/axes" in static
+    # The error is estimate − truth in degrees, (0.011 − 0.01) rad for α, and only while the
     # estimate is valid (CONVERGED): NaN for the first 100 steps, so the plot has a gap.
-    err = np.asarray(values["/plant/error/alpha_deg"])
-    assert np.isnan(err[:100]).all()
-    assert err[100:] == pytest.approx(math.degrees(0.001), rel=1e-9)
-    # The reason lanes: the label of the received REASON (1 in _row) at its own height.
+    err = values["/plant/error/angles_deg"]
+    assert err.shape == (n, 2) and np.isnan(err[:100]).all()
+    assert err[100:, 0] == pytest.approx(math.degrees(0.001), rel=1e-9)
+    assert err[100:, 1] == pytest.approx(math.degrees(-0.001), rel=1e-9)
+    # Several series in one entity: [applied, commanded] of the switch, [latency, lateness].
+    assert np.all(values["/plant/switch"] == 1.0)
+    assert values["/plant/timing"][0] == pytest.approx([1.5, 0.02])
+    # The reason lanes: one series per REASON label, the received one (1) at its height.
     labels = rerun_view.reason_labels()
-    lane = np.asarray(values[f"/plant/reason/{labels[1]}"])
-    assert np.all(lane == 1.0)
-    assert f"/plant/reason/{labels[0]}" not in values  # never the reason: nothing drawn
+    lanes = values["/plant/reason"]
+    assert lanes.shape == (n, len(labels))
+    col = list(labels).index(1)
+    assert np.all(lanes[:, col] == 1.0)
+    assert np.isnan(np.delete(lanes, col, axis=1)).all()
+    # Names and colours travel with the data, once (static SeriesLines).
+    names = static["/plant/reason"]["names"][0]
+    assert names == [f"{code} {label}" for code, label in labels.items()]
+    assert static["/plant/switch"]["interpolation_mode"][0] is not None
 
 
 def test_reason_labels_come_from_the_dbc():
@@ -127,9 +142,10 @@ def test_reason_labels_come_from_the_dbc():
 
     sig = load_database().get_message_by_name("EDT_SWITCH_CMD").get_signal_by_name("REASON")
     assert rerun_view.reason_labels() == {int(k): str(v) for k, v in sig.choices.items()}
+    lanes = rerun_view.plant_styles(rerun_view.reason_labels())["plant/reason"]
+    assert [n.split(" ", 1)[1] for n in lanes.names] == list(rerun_view.reason_labels().values())
     panel = next(p for p in dashboard.all_panels() if p.key == "reason")
-    assert [s.path.rsplit("/", 1)[1] for s in panel.series] == \
-        list(rerun_view.reason_labels().values())
+    assert panel.y_range[1] == max(rerun_view.reason_labels()) + 0.5  # every lane on the axis
 
 
 def test_tether_direction_matches_the_plant_attitude():
@@ -160,15 +176,19 @@ def test_fsw_telemetry_shows_the_estimate_only_while_valid(tmp_path):
     for k in range(40):
         tel.log_cycle(float(k), k, _result(k, valid=k >= 10))
     tel.close()
-    rows, values = _read(path)
-    est = np.asarray(values["/fsw/estimate/alpha_deg"])
+    rows, values, static = _read(path)
+    est = values["/fsw/estimate/alpha_deg"]
     assert np.isnan(est[:10]).all() and est[10:] == pytest.approx(math.degrees(0.1))
     assert np.isnan(values["/fsw/v_tilde"][:10]).all()
     assert len(values["/fsw/nis"]) == 40  # not a function of the estimate: always shown
     # Health lanes: value = the lane's height while the state holds, a gap otherwise.
-    valid = np.asarray(values["/fsw/health/valid"])
+    health = values["/fsw/health"]
+    assert health.shape == (40, len(rerun_log.HEALTH))
+    valid = health[:, rerun_log.HEALTH.index("valid")]
     assert np.isnan(valid[:10]).all() and np.all(valid[10:] == rerun_log.LANE["valid"])
-    assert np.nansum(values["/fsw/health/tam_tet_missing"]) == 0.0  # lane 0
+    tet = health[:, rerun_log.HEALTH.index("tam_tet_missing")]
+    assert np.all(tet[::2] == 0.0) and np.isnan(tet[1::2]).all()  # lane 0, every other cycle
+    assert set(static) >= {f"/{p}" for p in rerun_log.STYLES}
 
 
 def test_fsw_validity_falls_back_to_healthy():
@@ -192,24 +212,26 @@ def test_bus_counters_fall_back_to_the_recorder_receiver():
                                               "lost_frames": {"TAM_SC": 3}})
     assert bus_counters(rec2) == {"bus/integrity/foreign_frames": 2.0,
                                   "bus/integrity/bad_mac": 1.0, "bus/lost/lost_frames/TAM_SC": 3.0}
+    from bench.loop.rerun_session import _series_order
+    assert _series_order(bus_counters(rec2)) == {"bus/integrity": ["foreign_frames", "bad_mac"],
+                                                  "bus/lost": ["lost_frames/TAM_SC"]}
 
 
 def test_dashboard_panels_point_at_logged_entities():
-    """Every series of the dashboard is an entity the plant, the FSW or the supervisor logs."""
-    plant = {f"plant/{e}" for e in (
-        "truth/alpha_deg", "truth/beta_deg", "truth/v_tilde", "v_tilde_threshold",
-        "power_threshold_w", "error/alpha_deg", "error/beta_deg", "error/alpha_rate_deg_s",
-        "error/beta_rate_deg_s", "electro/current_ma", "switch/applied", "switch/commanded",
-        "switch/watchdog", "orbit/alt_km", "timing/latency_ms", "timing/lateness_ms")}
-    plant |= {f"plant/reason/{label}" for label in rerun_view.reason_labels().values()}
-    scene = {f"scene/{e}" for e in ("tether_true", "tether_est", "b_dir", "f_ed_dir", "tip")}
-    fsw = {f"fsw/estimate/{n}" for n in rerun_log.ESTIMATE_NAMES}
-    fsw |= {f"fsw/{n}" for n in rerun_log.SCALARS}
-    fsw |= {f"fsw/health/{n}" for n in rerun_log.HEALTH}
+    """Every entity of the dashboard is one the plant, the FSW or the supervisor logs, and
+    every styled one has a colour per series."""
+    plant = set(rerun_view.plant_styles(rerun_view.reason_labels()))
+    plant |= {"plant/env/n_e_1e11_m3", "plant/env/b_abs_ut"}
+    scene = {p for p, _, _ in rerun_view.SCENE_STYLE} | {"scene/tip", "scene/axes"}
+    fsw = set(rerun_log.STYLES) | {f"fsw/{n}" for n in rerun_log.SCALARS}
     known = plant | scene | fsw | {"bus/integrity", "bus/lost"}
     panels = dashboard.all_panels()
     assert len({p.key for p in panels}) == len(panels)
     for p in panels:
-        for s in p.series:
-            assert s.path in known, (p.key, s.path)
+        for e in p.entities:
+            assert e in known, (p.key, e)
+        if not any(e.startswith("bus/") for e in p.entities):
+            assert dashboard.colors(p), p.key
+    st = dashboard.styles()
+    assert all(len(s.names) == len(s.colors) == len(s.widths) for s in st.values())
     dashboard.blueprint()  # builds with the SDK's own validation

@@ -133,11 +133,13 @@ class RerunServer:
         Leave the child running when this process dies (the native viewer is the operator's
         window); otherwise it gets SIGTERM when we die, even by SIGKILL (``setpriv
         --pdeathsig``, where util-linux has it).
+    inputs : sequence of str
+        Recordings (``.rrd`` paths) the server loads and serves besides what SDKs send.
     """
 
     def __init__(self, kind: str, bind: str = LOCAL, grpc_port: int = DEFAULT_GRPC_PORT,
                  web_port: int = DEFAULT_WEB_PORT, log_path: Path | None = None,
-                 detach: bool = False, environ=None):
+                 detach: bool = False, environ=None, inputs=()):
         if kind not in ("web", "viewer"):
             raise ValueError(f"RerunServer kind must be 'web' or 'viewer' (got {kind!r})")
         self.kind = kind
@@ -145,6 +147,7 @@ class RerunServer:
         self.preferred = (int(grpc_port), int(web_port))
         self.log_path = Path(log_path) if log_path else None
         self.detach = detach
+        self.inputs = [str(p) for p in inputs]
         self.env = rerun_env(environ)
         self.proc: subprocess.Popen | None = None
         self.grpc_port: int | None = None
@@ -180,6 +183,7 @@ class RerunServer:
             cmd += ["--serve-web", "--web-viewer-port", str(self.web_port)]
         else:
             cmd += ["--expect-data-soon"]
+        cmd += self.inputs
         if not self.detach and shutil.which("setpriv"):
             cmd = ["setpriv", "--pdeathsig", "TERM", "--", *cmd]
         return cmd

@@ -16,8 +16,10 @@ on a free port, :class:`telemetry.rerun_server.RerunServer`, and stream to it); 
 once joined by commas, e.g. ``connect:URL,save:part.rrd`` (stream live *and* keep a part of
 the recording).
 
-Timelines, the same in every process: ``sim_time`` (duration, s), ``wall_time`` (timestamp)
-and ``step`` (sequence).
+Timelines, the same in every process: ``sim_time`` (duration, s) and ``wall_time``
+(timestamp). Not ``step`` (it is ``sim_time / step_s``) nor the SDK's automatic ``log_time``
+and ``log_tick``: every timeline is indexed for every chunk, and the web viewer loads the
+same recording faster with fewer of them.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ import queue
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -87,7 +90,7 @@ def open_stream(mode: str, recording_id: str | None, app_id: str = APP_ID, bluep
     import rerun as rr
 
     sinks = parse_mode(mode)
-    rec = rr.RecordingStream(app_id, recording_id=recording_id)
+    rec = recording_stream(app_id, recording_id)
     viewer = None
     targets = []
     for kind, arg in sinks:
@@ -186,7 +189,8 @@ class TelemetryWorker:
 
 
 class Times:
-    """The three timelines of a batch of samples (``t_s`` s, ``wall_ns`` ns, ``step``)."""
+    """The timelines of a batch of samples (``t_s`` s, ``wall_ns`` ns); ``steps`` are kept
+    for the writers (e.g. to thin a series), not logged."""
 
     def __init__(self, t_s, wall_ns, steps):
         self.t_s = np.asarray(t_s, dtype=float)
@@ -201,30 +205,89 @@ class Times:
 
         m = slice(None) if mask is None else mask
         return [rr.TimeColumn("sim_time", duration=self.t_s[m]),
-                rr.TimeColumn("wall_time", timestamp=self.wall_ns[m] * 1e-9),
-                rr.TimeColumn("step", sequence=self.steps[m])]
+                rr.TimeColumn("wall_time", timestamp=self.wall_ns[m] * 1e-9)]
 
 
 def send_scalars(rec, path: str, times: Times, values, keep_nan: bool = False) -> None:
-    """One entity's batch of scalars on the three timelines.
+    """One entity's batch of scalars on the timelines of ``times``.
 
-    Non-finite samples are left out, unless ``keep_nan``: then NaN is sent and the plot
-    breaks its line there (an estimate that is not valid shows as a gap).
+    ``values`` has one value per sample, or a row of ``k`` values per sample: ``k`` series in
+    one entity (one chunk per batch for all of them), named and coloured by the entity's
+    :class:`Style`. Samples with no finite value are left out; NaN inside a row is sent
+    (that series has a gap there), and with ``keep_nan`` all-NaN samples are sent too (an
+    estimate that is not valid shows as a gap instead of a line drawn across it).
     """
     import rerun as rr
 
     v = np.asarray(values, dtype=float)
-    ok = np.isfinite(v)
+    ok = np.isfinite(v) if v.ndim == 1 else np.isfinite(v).any(axis=1)
     if not ok.any():
         return
-    mask = None if keep_nan else ok
-    rec.send_columns(path, indexes=times.columns(mask),
-                     columns=rr.Scalars.columns(scalars=v if keep_nan else v[ok]))
+    rows = np.ones(len(v), bool) if keep_nan else ok
+    sel = v[rows]
+    cols = rr.Scalars.columns(scalars=sel.ravel())
+    if v.ndim == 2:
+        cols = cols.partition([v.shape[1]] * len(sel))
+    rec.send_columns(path, indexes=times.columns(rows), columns=cols)
 
 
-def set_times(rec, t_s: float, wall_ns: int, step: int | None = None) -> None:
-    """Set the timelines for the next ``rec.log`` calls (static scenes, single samples)."""
+# The bench's colours (RGB), one meaning each, shared by every writer and the dashboard.
+TRUTH = (80, 200, 255)
+ESTIMATE = (255, 150, 40)
+LIMIT = (240, 60, 80)
+GREEN = (110, 220, 90)
+VIOLET = (190, 120, 255)
+YELLOW = (250, 220, 60)
+PINK = (255, 105, 200)
+TEAL = (60, 220, 190)
+LANE_COLORS = (GREEN, YELLOW, PINK, VIOLET, LIMIT, TRUTH, ESTIMATE, TEAL)
+
+
+@dataclass(frozen=True)
+class Style:
+    """How an entity's series are drawn: one name, colour and width [ui points] per series;
+    ``step`` for states (a step line that holds the value until the next sample)."""
+
+    names: tuple
+    colors: tuple
+    widths: tuple
+    step: bool = False
+
+
+def style(*series, step: bool = False) -> Style:
+    """``style(("true", TRUTH, 1.5), ...)`` -> :class:`Style`."""
+    names, colors, widths = zip(*series)
+    return Style(tuple(names), tuple(colors), tuple(widths), step)
+
+
+def send_styles(rec, styles: dict) -> None:
+    """Log each entity's :class:`Style` once, as static ``SeriesLines`` data.
+
+    In the data rather than in the blueprint: a blueprint override is several blueprint
+    entities per series (the dashboard's blueprint had 234 chunks with them, 77 without),
+    here it is one static row per entity, and the names and colours stay with the data
+    whatever layout opens it.
+    """
+    import rerun as rr
+
+    for path, st in styles.items():
+        rec.log(path, rr.SeriesLines(names=list(st.names), colors=list(st.colors),
+                                     widths=list(st.widths),
+                                     interpolation_mode="StepAfter" if st.step else "Linear"),
+                static=True)
+
+
+def set_times(rec, t_s: float, wall_ns: int) -> None:
+    """Set the timelines for the next ``rec.log`` calls (single samples)."""
     rec.set_time("sim_time", duration=float(t_s))
     rec.set_time("wall_time", timestamp=wall_ns * 1e-9)
-    if step is not None:
-        rec.set_time("step", sequence=int(step))
+
+
+def recording_stream(app_id: str, recording_id: str | None, **kw):
+    """``rr.RecordingStream`` without the automatic ``log_time``/``log_tick`` timelines."""
+    import rerun as rr
+
+    rec = rr.RecordingStream(app_id, recording_id=recording_id, **kw)
+    rec.set_log_time_enabled(False)
+    rec.set_log_tick_enabled(False)
+    return rec

@@ -23,134 +23,97 @@ timelines with a fixed axis; estimates appear only while valid (gaps otherwise, 
 last ``RECENT_S`` of simulated time before the time cursor (which follows the data live and
 sits at the end of a loaded recording); the bottom row shows the whole run.
 
-:data:`PANELS` is the layout as data: the browser test (hil_tests/test_browser_view.py)
-reads it to find each panel on a screenshot and the colours that must be there.
+:func:`layout` is the layout as data: the browser test (hil_tests/test_browser_view.py)
+reads it to find each panel on a screenshot, and :func:`colors` for the colours that must be
+there.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 RECENT_S = 600.0
-
-TRUTH = (80, 200, 255)
-ESTIMATE = (255, 150, 40)
-LIMIT = (240, 60, 80)
-GREEN = (110, 220, 90)
-VIOLET = (190, 120, 255)
-YELLOW = (250, 220, 60)
-PINK = (255, 105, 200)
-REASON_COLORS = (GREEN, YELLOW, PINK, VIOLET, LIMIT, TRUTH, ESTIMATE, (200, 200, 200))
-
-
-@dataclass(frozen=True)
-class Series:
-    """One line of a panel: entity path, legend name, colour, width [ui points]."""
-
-    path: str
-    name: str
-    color: tuple
-    width: float = 1.5
+COLUMN_HEADS = ("Is the estimate converged and right?  (last 10 min)",
+                "What is the law doing, and why?  (last 10 min)",
+                "Is the bus healthy, is the loop on time?  (last 10 min)")
+UPPER_SHARE = 4.0
+SCENE_SHARE = 2.0
+# The 3D camera (orbital frame, tether lengths): a three-quarter view from the orbit-normal
+# side, zenith up, so α (in-plane) tilts the tether sideways and β (out of plane) in depth.
+SCENE_EYE = [0.9, -1.1, 2.2]
+SCENE_TARGET = [0.45, 0.0, 0.0]
 
 
 @dataclass(frozen=True)
 class Panel:
-    """One view: title, series, y-axis range (None = automatic), step lines, time window."""
+    """One view: key, title, entities, y-axis range (None = automatic), time window, kind.
+
+    The series' names and colours are not here: each writer logs them with its data
+    (:func:`bench.loop.rerun_view.plant_styles`, :data:`firmware_sim.rerun_log.STYLES`), which
+    costs the viewer far less to load than blueprint overrides; :func:`colors` looks them up.
+    """
 
     key: str
     title: str
-    series: tuple
+    entities: tuple
     y_range: tuple | None = None
-    step: bool = False
     whole_run: bool = False
     kind: str = "time_series"
-    extra: dict = field(default_factory=dict)
 
 
 def _estimate_column() -> tuple:
-    sl = Series
     return (
         Panel("alpha", "α: true, estimated [deg]",
-              (sl("plant/truth/alpha_deg", "true", TRUTH),
-               sl("fsw/estimate/alpha_deg", "estimated", ESTIMATE))),
+              ("plant/truth/alpha_deg", "fsw/estimate/alpha_deg")),
         Panel("beta", "β: true, estimated [deg]",
-              (sl("plant/truth/beta_deg", "true", TRUTH),
-               sl("fsw/estimate/beta_deg", "estimated", ESTIMATE))),
-        Panel("err_angle", "estimate − truth: angles [deg]",
-              (sl("plant/error/alpha_deg", "α", GREEN), sl("plant/error/beta_deg", "β", VIOLET))),
-        Panel("err_rate", "estimate − truth: rates [deg/s]",
-              (sl("plant/error/alpha_rate_deg_s", "α̇", GREEN),
-               sl("plant/error/beta_rate_deg_s", "β̇", VIOLET))),
-        Panel("nis", "NIS (99.9 % bound 16.3; axis clipped at 25)",
-              (sl("fsw/nis", "NIS", YELLOW),), y_range=(0.0, 25.0)),
-        Panel("health", "filter health (lane shown while true)",
-              (sl("fsw/health/valid", "3 estimate valid", GREEN, 3.0),
-               sl("fsw/health/diverged", "2 diverged", LIMIT, 3.0),
-               sl("fsw/health/tam_sc_missing", "1 TAM_SC missing", YELLOW, 3.0),
-               sl("fsw/health/tam_tet_missing", "0 TAM_TETHER missing", PINK, 3.0)),
-              y_range=(-0.5, 3.5), step=True),
+              ("plant/truth/beta_deg", "fsw/estimate/beta_deg")),
+        Panel("err_angle", "estimate − truth: angles [deg]", ("plant/error/angles_deg",)),
+        Panel("err_rate", "estimate − truth: rates [deg/s]", ("plant/error/rates_deg_s",)),
+        Panel("nis", "NIS (99.9 % bound 16.3; axis clipped at 25)", ("fsw/nis",),
+              y_range=(0.0, 25.0)),
+        Panel("health", "filter health (lane shown while true)", ("fsw/health",),
+              y_range=(-0.5, 3.5)),
     )
 
 
 def _law_column(reason_labels: dict[int, str]) -> tuple:
-    sl = Series
     top = max(reason_labels, default=0)
-    reasons = tuple(sl(f"plant/reason/{label}", f"{code} {label}",
-                       REASON_COLORS[code % len(REASON_COLORS)], 3.0)
-                    for code, label in sorted(reason_labels.items()))
     return (
         Panel("v_tilde", "Ṽ: true, estimated, threshold",
-              (sl("plant/truth/v_tilde", "true", TRUTH), sl("fsw/v_tilde", "estimated", ESTIMATE),
-               sl("plant/v_tilde_threshold", "threshold", LIMIT))),
+              ("plant/truth/v_tilde", "fsw/v_tilde", "plant/v_tilde_threshold")),
         Panel("power", "ED power, FSW's estimate [W]",
-              (sl("fsw/ed_power_w", "P_ED", GREEN), sl("plant/power_threshold_w", "threshold",
-                                                       LIMIT))),
-        Panel("current", "tether current [mA]", (sl("plant/electro/current_ma", "I", YELLOW),)),
-        Panel("switch", "switch: 1 closed, 0 open",
-              (sl("plant/switch/applied", "applied (EDT_HK)", TRUTH, 4.0),
-               sl("plant/switch/commanded", "commanded", ESTIMATE, 1.5)),
-              y_range=(-0.15, 1.15), step=True),
-        Panel("reason", "reason of the command (EDT_SWITCH_CMD.REASON)", reasons,
-              y_range=(-0.5, top + 0.5), step=True),
-        Panel("watchdog", "switch watchdog: 1 tripped",
-              (sl("plant/switch/watchdog", "watchdog", LIMIT, 2.5),),
-              y_range=(-0.15, 1.15), step=True),
+              ("fsw/ed_power_w", "plant/power_threshold_w")),
+        Panel("current", "tether current [mA]", ("plant/electro/current_ma",)),
+        Panel("switch", "switch: 1 closed, 0 open", ("plant/switch",), y_range=(-0.15, 1.15)),
+        Panel("reason", "reason of the command (EDT_SWITCH_CMD.REASON)", ("plant/reason",),
+              y_range=(-0.5, top + 0.5)),
+        Panel("watchdog", "switch watchdog: 1 tripped", ("plant/watchdog",),
+              y_range=(-0.15, 1.15)),
     )
 
 
 def _bus_column() -> tuple:
-    sl = Series
     return (
         Panel("scene", "tether, orbital frame (x zenith, y along track, z normal)",
-              (sl("scene/tether_true", "true", TRUTH), sl("scene/tether_est", "estimated",
-                                                          ESTIMATE),
-               sl("scene/b_dir", "B", GREEN), sl("scene/f_ed_dir", "F_ED", PINK),
-               sl("scene/tip", "tip, last 10 min", VIOLET)),
-              kind="spatial3d"),
-        Panel("integrity", "bus integrity: rejected frames (count)",
-              (sl("bus/integrity", "", LIMIT),)),
-        Panel("lost", "lost frames per frame name (count)", (sl("bus/lost", "", YELLOW),)),
-        Panel("timing", "loop: latency, lateness [ms]",
-              (sl("plant/timing/latency_ms", "TAM_SC → command applied", TRUTH),
-               sl("plant/timing/lateness_ms", "emission lateness", ESTIMATE))),
+              ("scene/tether_true", "scene/tether_est", "scene/b_dir", "scene/f_ed_dir",
+               "scene/tip", "scene/axes"), kind="spatial3d"),
+        Panel("integrity", "bus integrity: rejected frames (count)", ("bus/integrity",)),
+        Panel("lost", "lost frames per frame name (count)", ("bus/lost",)),
+        Panel("timing", "loop: latency, lateness [ms]", ("plant/timing",)),
     )
 
 
 def _whole_run_row() -> tuple:
-    sl = Series
     return (
         Panel("run_v_tilde", "whole run: Ṽ true, threshold",
-              (sl("plant/truth/v_tilde", "true", TRUTH),
-               sl("plant/v_tilde_threshold", "threshold", LIMIT)), whole_run=True),
-        Panel("run_alt", "whole run: altitude [km]",
-              (sl("plant/orbit/alt_km", "altitude", GREEN),), whole_run=True),
-        Panel("run_err", "whole run: estimate − truth [deg]",
-              (sl("plant/error/alpha_deg", "α", GREEN), sl("plant/error/beta_deg", "β", VIOLET)),
+              ("plant/truth/v_tilde", "plant/v_tilde_threshold"), whole_run=True),
+        Panel("run_alt", "whole run: altitude [km]", ("plant/orbit/alt_km",), whole_run=True),
+        Panel("run_err", "whole run: estimate − truth [deg]", ("plant/error/angles_deg",),
               whole_run=True),
     )
 
 
 def layout(reason_labels: dict[int, str] | None = None) -> dict:
-    """The dashboard as data: ``columns`` (list of panel tuples) and ``bottom`` (a row).
+    """The dashboard as data: ``columns`` (three tuples of panels) and ``bottom`` (a row).
 
     Shares: the three upper columns are equal; inside a column every panel has the same
     height except the 3D scene (``SCENE_SHARE``); the upper block is ``UPPER_SHARE`` times
@@ -163,70 +126,71 @@ def layout(reason_labels: dict[int, str] | None = None) -> dict:
             "bottom": _whole_run_row()}
 
 
-COLUMN_HEADS = ("Is the estimate converged and right?  (last 10 min)",
-                "What is the law doing, and why?  (last 10 min)",
-                "Is the bus healthy, is the loop on time?  (last 10 min)")
-UPPER_SHARE = 4.0
-SCENE_SHARE = 2.0
-# The 3D camera (orbital frame, tether lengths): a three-quarter view from the orbit-normal
-# side, zenith up, so α (in-plane) tilts the tether sideways and β (out of plane) in depth.
-SCENE_EYE = [0.9, -1.1, 2.2]
-SCENE_TARGET = [0.45, 0.0, 0.0]
+def all_panels(reason_labels: dict[int, str] | None = None) -> list[Panel]:
+    lay = layout(reason_labels)
+    return [p for col in lay["columns"] for p in col] + list(lay["bottom"])
 
 
 def panel_share(panel: Panel) -> float:
     return SCENE_SHARE if panel.kind == "spatial3d" else 1.0
 
 
-def _time_series(panel: Panel):
+def styles(reason_labels: dict[int, str] | None = None) -> dict:
+    """Entity path -> Style of every styled series (plant and FSW; the bus's are dynamic)."""
+    from bench.loop.rerun_view import SCENE_STYLE, plant_styles, reason_labels as labels_of
+    from firmware_sim.rerun_log import STYLES
+    from telemetry.rerun_stream import style
+
+    out = dict(plant_styles(reason_labels if reason_labels is not None else labels_of()))
+    out.update(STYLES)
+    out.update({path: style(("", color, radius)) for path, color, radius in SCENE_STYLE})
+    return out
+
+
+def colors(panel: Panel, reason_labels: dict[int, str] | None = None) -> list[tuple]:
+    """The colours a panel's data is drawn in; empty for the bus counters, which are styled
+    at run time (the lane colours in turn) and, all at 0 on a healthy bus, overlap into a
+    blend of them."""
+    st = styles(reason_labels)
+    return [c for e in panel.entities if e in st for c in st[e].colors]
+
+
+def _window(panel: Panel):
     import rerun as rr
     import rerun.blueprint as rrb
 
-    overrides = {}
-    for s in panel.series:
-        if s.path.startswith("bus/"):
-            continue  # counters: one line per counter, named by their entity (many, unknown)
-        overrides[s.path] = rr.SeriesLines(colors=[s.color], names=[s.name], widths=[s.width],
-                                           interpolation_mode="StepAfter" if panel.step
-                                           else "Linear")
-    contents = [s.path if not s.path.startswith("bus/") else f"{s.path}/**"
-                for s in panel.series]
-    kw = {}
-    if panel.y_range is not None:
-        kw["axis_y"] = rrb.ScalarAxis(range=panel.y_range, zoom_lock=False)
     if panel.whole_run:
         start, end = rrb.TimeRangeBoundary.infinite(), rrb.TimeRangeBoundary.infinite()
     else:
         start = rrb.TimeRangeBoundary.cursor_relative(seconds=-RECENT_S)
         end = rrb.TimeRangeBoundary.cursor_relative()
-    kw["time_ranges"] = [rrb.VisibleTimeRange("sim_time", start=start, end=end)]
-    kw["axis_x"] = rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end))
-    legend = rrb.PlotLegend("LeftTop", visible=len(panel.series) > 1 or
-                            panel.series[0].path.startswith("bus/"))
-    return rrb.TimeSeriesView(name=panel.title, origin="/", contents=contents,
-                              overrides=overrides, plot_legend=legend, **kw)
+    return rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end))
+
+
+def _time_series(panel: Panel):
+    import rerun.blueprint as rrb
+
+    kw = {}
+    if panel.y_range is not None:
+        kw["axis_y"] = rrb.ScalarAxis(range=panel.y_range, zoom_lock=False)
+    # Only the properties that differ from Rerun's defaults: every property is a blueprint
+    # chunk, and the web viewer ingests blueprint chunks slowly (see rerun_stream.send_styles).
+    return rrb.TimeSeriesView(name=panel.title, origin="/", contents=list(panel.entities),
+                              axis_x=_window(panel), **kw)
 
 
 def _scene(panel: Panel):
-    import rerun as rr
     import rerun.blueprint as rrb
 
-    overrides = {"scene/tip": [rr.Points3D.from_fields(colors=[VIOLET], radii=[0.012]),
-                               rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
-                                   "sim_time",
-                                   start=rrb.TimeRangeBoundary.cursor_relative(seconds=-RECENT_S),
-                                   end=rrb.TimeRangeBoundary.cursor_relative())])]}
-    radii = {"scene/tether_true": 0.02, "scene/tether_est": 0.012, "scene/b_dir": 0.01,
-             "scene/f_ed_dir": 0.01}
-    for s in panel.series:
-        if s.path in radii:
-            overrides[s.path] = rr.Arrows3D.from_fields(colors=[s.color], radii=[radii[s.path]],
-                                                        labels=[s.name], show_labels=False)
+    trail = rrb.VisibleTimeRanges([rrb.VisibleTimeRange(
+        "sim_time", start=rrb.TimeRangeBoundary.cursor_relative(seconds=-RECENT_S),
+        end=rrb.TimeRangeBoundary.cursor_relative())])
     return rrb.Spatial3DView(
-        name=panel.title, origin="/scene", contents=["/scene/**"], overrides=overrides,
+        name=panel.title, origin="/scene", contents=["/scene/**"],
+        overrides={"scene/tip": [trail]},
         eye_controls=rrb.EyeControls3D(position=SCENE_EYE, look_target=SCENE_TARGET,
                                        eye_up=[1, 0, 0]),
-        line_grid=False, background=rrb.Background(color=[20, 22, 28]))
+        line_grid=False)
 
 
 def view_of(panel: Panel):
@@ -250,8 +214,3 @@ def blueprint(reason_labels: dict[int, str] | None = None):
         rrb.SelectionPanel(state="collapsed"),
         auto_views=False,
     )
-
-
-def all_panels(reason_labels: dict[int, str] | None = None) -> list[Panel]:
-    lay = layout(reason_labels)
-    return [p for col in lay["columns"] for p in col] + list(lay["bottom"])

@@ -21,7 +21,8 @@ loads in seconds; the parts are removed when that worked. Ctrl-C during the run 
 server or viewer with everything else; a server is also stopped if the supervisor dies
 (``setpriv --pdeathsig``, and at interpreter exit).
 
-The bus-health series come from the supervisor's passive recorder, sampled every 0.25 s of wall time:
+The bus-health series come from the supervisor's passive recorder, sampled every 0.25 s of
+wall time, as two entities of several series each (``bus/integrity``, ``bus/lost``):
 ``Recorder.integrity()`` when the recorder has it (per-run integrity counters; every number
 in its dict becomes a series, ``lost`` ones under ``bus/lost``), else the recorder
 receiver's rejects per reason (``bus/integrity/<reason>``) and lost frames per frame name
@@ -39,7 +40,7 @@ from pathlib import Path
 from bench.errors import BenchError
 from telemetry.rerun_server import LOCAL, RerunServer, RerunServerError, is_loopback, \
     optimize_rrd
-from telemetry.rerun_stream import APP_ID
+from telemetry.rerun_stream import APP_ID, LANE_COLORS, recording_stream, send_styles, style
 
 PARTS = ("bench.rrd", "plant.rrd", "fsw.rrd")
 BUS_SAMPLE_S = 0.25
@@ -76,6 +77,15 @@ def bus_counters(recorder) -> dict[str, float]:
     lost = st.get("counter", {}).get("lost_frames", {})
     for name in Codec().names:
         out[f"bus/lost/{name}"] = float(lost.get(name, 0))
+    return out
+
+
+def _series_order(counters: dict[str, float]) -> dict[str, list[str]]:
+    """``bus/integrity/bad_crc`` ... -> ``{"bus/integrity": ["bad_crc", ...], ...}``."""
+    out: dict[str, list[str]] = {}
+    for path in counters:
+        top = "/".join(path.split("/")[:2])
+        out.setdefault(top, []).append(path[len(top) + 1:])
     return out
 
 
@@ -153,8 +163,8 @@ class SupervisorView:
 
         from bench.loop.dashboard import blueprint
 
-        self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id,
-                                      batcher_config=rr.ChunkBatcherConfig(flush_tick=2.0))
+        self.rec = recording_stream(APP_ID, self.recording_id,
+                                    batcher_config=rr.ChunkBatcherConfig(flush_tick=2.0))
         sinks = [rr.FileSink(str(self.run_dir / "bench.rrd"))]
         if self.server is not None:
             sinks.insert(0, rr.GrpcSink(self.server.grpc_url))
@@ -173,19 +183,25 @@ class SupervisorView:
     def _watch(self, recorder) -> None:
         import rerun as rr
 
+        order: dict[str, list[str]] = {}  # entity -> series names, fixed by the first sample
         while not self._watch_stop.wait(BUS_SAMPLE_S):
             t_s = getattr(recorder, "sim_time_s", -1.0)
             if t_s is None or t_s < 0:
                 continue
             try:
                 counters = bus_counters(recorder)
-            except RuntimeError:  # a dict changed size under us: next second
+            except RuntimeError:  # a dict changed size under us: next sample
                 continue
+            if not order:
+                order = _series_order(counters)
+                send_styles(self.rec, {e: style(*[(n, LANE_COLORS[i % len(LANE_COLORS)], 1.5)
+                                                  for i, n in enumerate(names)])
+                                       for e, names in order.items()})
             self.rec.set_time("sim_time", duration=float(t_s))
             self.rec.set_time("wall_time", timestamp=time.time())
-            self.rec.set_time("step", sequence=max(0, int(getattr(recorder, "last_step", 0))))
-            for path, value in counters.items():
-                self.rec.log(path, rr.Scalars(value))
+            for entity, names in order.items():
+                self.rec.log(entity, rr.Scalars([counters.get(f"{entity}/{n}", 0.0)
+                                                 for n in names]))
 
     # ---- the end ---------------------------------------------------------------------------
     def finish(self, interrupted: bool = False) -> dict | None:

@@ -6,24 +6,26 @@ flight software's frames as received, switch, timing). ``log_step`` never waits:
 on the bounded queue of a :class:`telemetry.rerun_stream.TelemetryWorker`, whose thread sends
 each batch as columns (one chunk per entity and batch).
 
-Entities (what the dashboard of :mod:`bench.loop.dashboard` plots):
+Entities (what the dashboard of :mod:`bench.loop.dashboard` plots), each with its names and
+colours logged once as static ``SeriesLines`` (:func:`plant_styles`); an entity with several
+series holds them as the instances of one ``Scalars`` (one chunk per batch for all):
 
 - ``plant/truth/{alpha_deg,beta_deg,v_tilde}``, ``plant/{v_tilde,power}_threshold*``
-- ``plant/error/{alpha_deg,beta_deg}`` and ``.../{alpha,beta}_rate_deg_s``: estimate (as
+- ``plant/error/angles_deg`` [α, β] and ``plant/error/rates_deg_s`` [α̇, β̇]: estimate (as
   received on the bus) minus truth, only while the estimate is valid (FSW_HEALTH CONVERGED
   when the row has it, else not DIVERGED); NaN otherwise, so the plot shows a gap.
-- ``plant/electro/current_ma``; ``plant/switch/{applied,commanded,watchdog}`` (0/1);
-  ``plant/reason/<LABEL>``: one lane per REASON value of the DBC (labels from the codec), at
+- ``plant/electro/current_ma``; ``plant/switch`` [applied, commanded] and ``plant/watchdog``
+  (0/1); ``plant/reason``: one lane per REASON value of the DBC (labels from the codec), at
   height = the value while that reason is the one received, else a gap.
-- ``plant/orbit/alt_km``, ``plant/env/{n_e_1e11_m3,b_abs_ut}``,
-  ``plant/timing/{latency_ms,lateness_ms}``.
+- ``plant/orbit/alt_km``, ``plant/env/{n_e_1e11_m3,b_abs_ut}``, ``plant/timing`` [latency,
+  lateness] in ms.
 - ``scene/*``: the spacecraft at the origin of its orbital frame (x = r̂ zenith, y = ϑ̂ along
   track, z = ĥ orbit normal), the true tether direction τ = (cos β cos α, cos β sin α,
   −sin β) (Eq. 20, first row of R^TS), the estimated one while valid, the unit field
   direction b̂ and the F_ED direction, and the true tether tip as a point (the dashboard
   shows the tips of the last 10 minutes as a trail), all per step.
 
-Timelines: ``sim_time`` (duration), ``wall_time`` (timestamp), ``step`` (sequence).
+Timelines: ``sim_time`` (duration) and ``wall_time`` (timestamp).
 """
 from __future__ import annotations
 
@@ -33,10 +35,14 @@ import time
 import numpy as np
 
 from bench.errors import BenchError
-from telemetry.rerun_stream import TelemetryWorker, Times, send_scalars
+from telemetry.rerun_stream import (ESTIMATE, GREEN, LANE_COLORS, LIMIT, PINK, TRUTH, VIOLET,
+                                    YELLOW, TelemetryWorker, Times, send_scalars, send_styles,
+                                    style)
 
 DEG = 180.0 / math.pi
 TETHER_LEN = 1.0        # the scene is in tether lengths (the spacecraft is a point)
+SCENE_STYLE = (("scene/tether_true", TRUTH, 0.02), ("scene/tether_est", ESTIMATE, 0.012),
+               ("scene/b_dir", GREEN, 0.01), ("scene/f_ed_dir", PINK, 0.01))
 
 
 def reason_labels() -> dict[int, str]:
@@ -94,6 +100,29 @@ def _wrap_pi(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def plant_styles(labels: dict[int, str]) -> dict:
+    """Entity path -> :class:`telemetry.rerun_stream.Style` of every series the plant logs."""
+    lanes = [(f"{code} {label}", LANE_COLORS[code % len(LANE_COLORS)], 3.0)
+             for code, label in labels.items()]
+    return {
+        "plant/truth/alpha_deg": style(("true", TRUTH, 1.5)),
+        "plant/truth/beta_deg": style(("true", TRUTH, 1.5)),
+        "plant/truth/v_tilde": style(("true", TRUTH, 1.5)),
+        "plant/v_tilde_threshold": style(("threshold", LIMIT, 1.5)),
+        "plant/power_threshold_w": style(("threshold", LIMIT, 1.5)),
+        "plant/error/angles_deg": style(("α", GREEN, 1.5), ("β", VIOLET, 1.5)),
+        "plant/error/rates_deg_s": style(("α̇", GREEN, 1.5), ("β̇", VIOLET, 1.5)),
+        "plant/electro/current_ma": style(("I", YELLOW, 1.5)),
+        "plant/switch": style(("applied (EDT_HK)", TRUTH, 4.0), ("commanded", ESTIMATE, 1.5),
+                              step=True),
+        "plant/watchdog": style(("watchdog", LIMIT, 2.5), step=True),
+        "plant/reason": style(*lanes, step=True),
+        "plant/orbit/alt_km": style(("altitude", GREEN, 1.5)),
+        "plant/timing": style(("TAM_SC → command applied", TRUTH, 1.5),
+                              ("emission lateness", ESTIMATE, 1.5)),
+    }
+
+
 class _PlantHandler:
     """Turns a batch of step rows into columns (see the module docstring)."""
 
@@ -106,9 +135,14 @@ class _PlantHandler:
     def _static(self, rec) -> None:
         import rerun as rr
 
+        send_styles(rec, plant_styles(self.labels))
         rec.log("scene/axes", rr.Arrows3D(
             vectors=[[1.3, 0, 0], [0, 1.3, 0], [0, 0, 1.3]], colors=[[150, 150, 150]] * 3,
             radii=0.006), static=True)
+        for path, color, radius in SCENE_STYLE:
+            rec.log(path, rr.Arrows3D.from_fields(colors=[color], radii=[radius]), static=True)
+        rec.log("scene/tip", rr.Points3D.from_fields(colors=[VIOLET], radii=[0.012]),
+                static=True)
         self.static_done = True
 
     def __call__(self, rec, rows: list) -> None:
@@ -121,31 +155,32 @@ class _PlantHandler:
         self._scene(rec, rows, times)
 
     def _series(self, rows):
-        valid = estimate_valid(rows)
+        valid = estimate_valid(rows)[:, None]
+        n = len(rows)
         yield "plant/truth/alpha_deg", _col(rows, "alpha_rad", DEG), False
         yield "plant/truth/beta_deg", _col(rows, "beta_rad", DEG), False
         yield "plant/truth/v_tilde", _col(rows, "v_tilde"), False
-        yield "plant/v_tilde_threshold", np.full(len(rows), self.v_th), False
-        yield "plant/power_threshold_w", np.full(len(rows), self.p_th), False
-        for st in ("alpha", "beta"):
-            e = _wrap_pi(_col(rows, f"est_{st}_rad") - _col(rows, f"{st}_rad")) * DEG
-            yield f"plant/error/{st}_deg", np.where(valid, e, np.nan), True
-            e = (_col(rows, f"est_{st}_rate_rad_s") - _col(rows, f"{st}_rate_rad_s")) * DEG
-            yield f"plant/error/{st}_rate_deg_s", np.where(valid, e, np.nan), True
+        yield "plant/v_tilde_threshold", np.full(n, self.v_th), False
+        yield "plant/power_threshold_w", np.full(n, self.p_th), False
+        ang = np.stack([_wrap_pi(_col(rows, f"est_{st}_rad") - _col(rows, f"{st}_rad")) * DEG
+                        for st in ("alpha", "beta")], axis=1)
+        yield "plant/error/angles_deg", np.where(valid, ang, np.nan), True
+        rate = np.stack([(_col(rows, f"est_{st}_rate_rad_s") - _col(rows, f"{st}_rate_rad_s"))
+                         * DEG for st in ("alpha", "beta")], axis=1)
+        yield "plant/error/rates_deg_s", np.where(valid, rate, np.nan), True
         yield "plant/electro/current_ma", _col(rows, "current_a", 1e3), False
-        yield "plant/switch/applied", _col(rows, "switch_closed"), False
         cmd = _col(rows, "cmd_closed")
-        yield "plant/switch/commanded", np.where(cmd >= 0, cmd, np.nan), True
-        yield "plant/switch/watchdog", _col(rows, "watchdog"), False
-        reason = _col(rows, "cmd_reason")
-        for code, label in self.labels.items():
-            yield f"plant/reason/{label}", np.where(reason == code, float(code), np.nan), True
+        yield "plant/switch", np.stack([_col(rows, "switch_closed"),
+                                        np.where(cmd >= 0, cmd, np.nan)], axis=1), False
+        yield "plant/watchdog", _col(rows, "watchdog"), False
+        reason = _col(rows, "cmd_reason")[:, None]
+        codes = np.array(list(self.labels), float)[None, :]
+        yield "plant/reason", np.where(reason == codes, codes, np.nan), True
         yield "plant/orbit/alt_km", _col(rows, "alt_m", 1e-3), False
         yield "plant/env/n_e_1e11_m3", _col(rows, "n_e_m3", 1e-11), False
         yield "plant/env/b_abs_ut", np.linalg.norm(_vec(rows, "b_orb_nt"), axis=1) * 1e-3, False
-        for key in ("latency", "lateness"):
-            ns = _col(rows, f"{key}_ns")
-            yield f"plant/timing/{key}_ms", np.where(ns >= 0, ns * 1e-6, np.nan), False
+        ns = np.stack([_col(rows, "latency_ns"), _col(rows, "lateness_ns")], axis=1)
+        yield "plant/timing", np.where(ns >= 0, ns * 1e-6, np.nan), False
 
     def _scene(self, rec, rows, times: Times) -> None:
         import rerun as rr

@@ -1,0 +1,209 @@
+"""The Rerun web viewer in headless Chromium: open it on 127.0.0.1, block and count every
+request to another host, find the dashboard's panels on a screenshot and tell whether each
+shows data. Used by the browser test (hil_tests/test_browser_view.py) and the load-time
+benchmark (bench/perf/rerun_load.py).
+
+The browser is Debian's ``chromium`` driven by Playwright (``executable_path``: Playwright
+downloads no browser). As root Chromium needs ``--no-sandbox``; the background-networking
+flags stop its own calls home (update checks, component downloads), which a closed network
+refuses anyway. WebGL runs on SwiftShader (CPU), so every frame is slow: the timings below
+are this host's, not a desktop's.
+
+Panels are found from the screen, not assumed: Rerun draws a 1-pixel separator line of one
+grey between the top bar and the viewport and between the viewport and the time panel;
+between those the dashboard's layout (:func:`bench.loop.dashboard.layout`) fixes where each
+panel is, by its shares. A panel *shows data* when enough pixels of its own series' colours
+(those its writers log, :func:`bench.loop.dashboard.colors`) lie inside its data area (the
+plot, right of its legend); a panel whose series are coloured at run time (the bus
+counters) must show enough saturated pixels there instead.
+"""
+from __future__ import annotations
+
+import collections
+import io
+import time
+from dataclasses import dataclass
+from urllib.parse import urlparse
+
+import numpy as np
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--disable-default-apps", "--no-default-browser-check"]
+LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1", "[::1]"}
+VIEWPORT = {"width": 1600, "height": 1000}
+# Measured on Rerun 0.41's web viewer (dark theme): header height and title bars in pixels.
+COLUMN_TAB_PX = 26       # the one-tab container heading each upper column
+TITLE_PX = 26            # a view's title bar
+AXIS_PX = 20             # the time-axis labels under a plot
+MARGIN_PX = 6
+COLOR_TOL = 40.0         # RGB distance accepted as "the series colour" (anti-aliasing)
+MIN_DATA_PX = 120        # a line across the data area is several hundred pixels
+LEGEND_FRACTION = 0.4    # the legend sits in the plot's top left, within 40 % of its width
+
+
+@dataclass
+class Rect:
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+
+    def inner(self, top: int, bottom: int, side: int = MARGIN_PX) -> "Rect":
+        return Rect(self.x0 + side, self.y0 + top, self.x1 - side, self.y1 - bottom)
+
+    def crop(self, img: np.ndarray) -> np.ndarray:
+        return img[self.y0:self.y1, self.x0:self.x1]
+
+
+class Browser:
+    """Headless Chromium; every request to a non-local host is aborted and counted by host.
+
+    Use as a context manager; :meth:`page` opens a fresh page (dark colour scheme).
+    """
+
+    def __init__(self, executable: str = CHROMIUM):
+        self.executable = executable
+        self.blocked: collections.Counter = collections.Counter()
+        self.blocked_urls: collections.Counter = collections.Counter()
+
+    def __enter__(self) -> "Browser":
+        from playwright.sync_api import sync_playwright
+
+        self._pw = sync_playwright().start()
+        self.browser = self._pw.chromium.launch(executable_path=self.executable, headless=True,
+                                                args=CHROMIUM_ARGS)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self.browser.close()
+        finally:
+            self._pw.stop()
+
+    def _route(self, route) -> None:
+        url = route.request.url
+        host = urlparse(url).hostname or ""
+        if host in LOCAL_HOSTS or url.startswith(("data:", "blob:")):
+            route.continue_()
+            return
+        self.blocked[host] += 1
+        self.blocked_urls[url.split("?")[0]] += 1
+        route.abort()
+
+    def page(self, viewport: dict | None = None):
+        page = self.browser.new_page(viewport=viewport or VIEWPORT, color_scheme="dark")
+        page.route("**/*", self._route)
+        return page
+
+
+def start_app(page, web_url: str, timeout_s: float = 180.0) -> float:
+    """Open the viewer page and wait until its app runs (``window._handle``); seconds taken."""
+    t0 = time.monotonic()
+    page.goto(web_url)
+    page.wait_for_function("window._handle !== undefined", timeout=timeout_s * 1000)
+    return time.monotonic() - t0
+
+
+def screenshot(page) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(np.int16)
+
+
+def viewport_rows(img: np.ndarray) -> tuple[int, int]:
+    """(top, bottom) of the viewport: the first and last full-width separator lines."""
+    h, w, _ = img.shape
+    sep = []
+    for y in range(h):
+        row = img[y, int(0.02 * w):int(0.98 * w)]
+        if np.all(np.abs(row - row[0]).max(axis=1) <= 2) and 30 <= row[0].mean() <= 90:
+            sep.append(y)
+    if len(sep) < 2:
+        raise ValueError("no viewport separators on the screenshot (is the viewer showing the "
+                         "dashboard?)")
+    top = next(y for y in sep if y > 10)
+    bottom = max(y for y in sep if y > h * 0.6)
+    return top + 1, bottom
+
+
+def panel_rects(img: np.ndarray, lay: dict, upper_share: float, share_of) -> dict[str, Rect]:
+    """Each panel's plot area on the screenshot (key -> Rect), from the layout's shares."""
+    h, w, _ = img.shape
+    top, bottom = viewport_rows(img)
+    split = top + (bottom - top) * upper_share / (upper_share + 1.0)
+    out: dict[str, Rect] = {}
+    ncol = len(lay["columns"])
+    for c, col in enumerate(lay["columns"]):
+        x0, x1 = w * c / ncol, w * (c + 1) / ncol
+        y = top + COLUMN_TAB_PX
+        total = sum(share_of(p) for p in col)
+        for p in col:
+            dy = (split - top - COLUMN_TAB_PX) * share_of(p) / total
+            out[p.key] = _data_area(Rect(int(x0), int(y), int(x1), int(y + dy)), p)
+            y += dy
+    nb = len(lay["bottom"])
+    for i, p in enumerate(lay["bottom"]):
+        out[p.key] = _data_area(Rect(int(w * i / nb), int(split), int(w * (i + 1) / nb),
+                                     int(bottom)), p)
+    return out
+
+
+def _data_area(panel_rect: Rect, panel) -> Rect:
+    """Where a panel's data is drawn: below its title, above its time axis, and for a plot
+    right of its legend (top left, up to ~40 % of the width: its coloured dots must not
+    count as data)."""
+    r = panel_rect.inner(TITLE_PX, AXIS_PX)
+    if getattr(panel, "kind", "time_series") == "time_series":
+        r = Rect(r.x0 + int(LEGEND_FRACTION * (r.x1 - r.x0)), r.y0, r.x1, r.y1)
+    return r
+
+
+def color_pixels(region: np.ndarray, colors) -> int:
+    """Pixels of ``region`` within COLOR_TOL of any of ``colors``."""
+    if not colors:
+        return 0
+    d = np.min([np.sqrt(((region - np.asarray(c)) ** 2).sum(axis=2)) for c in colors], axis=0)
+    return int((d <= COLOR_TOL).sum())
+
+
+def saturated_pixels(region: np.ndarray) -> int:
+    """Pixels with a clear hue (max − min channel > 60): data, not text or grid."""
+    return int(((region.max(axis=2) - region.min(axis=2)) > 60).sum())
+
+
+def panel_data(img: np.ndarray, rects: dict[str, Rect], colors_of: dict[str, list]) -> dict:
+    """key -> pixel count of the panel's data (its colours; any hue if it has none)."""
+    out = {}
+    for key, rect in rects.items():
+        region = rect.crop(img)
+        cols = colors_of.get(key) or []
+        out[key] = color_pixels(region, cols) if cols else saturated_pixels(region)
+    return out
+
+
+def wait_for_data(page, lay: dict, colors_of: dict, upper_share: float, share_of,
+                  timeout_s: float = 120.0, stable: bool = False):
+    """Screenshot until every panel shows data (and, with ``stable``, the screen stops
+    changing). Returns ``(img, counts, t_done)``; ``t_done`` is the ``time.monotonic()`` of
+    the first screenshot of the final state. Raises TimeoutError with the last counts."""
+    deadline = time.monotonic() + timeout_s
+    prev = None
+    counts: dict = {}
+    while time.monotonic() < deadline:
+        t = time.monotonic()
+        img = screenshot(page)
+        try:
+            counts = panel_data(img, panel_rects(img, lay, upper_share, share_of), colors_of)
+        except ValueError:
+            counts = {}
+        ok = bool(counts) and all(v >= MIN_DATA_PX for v in counts.values())
+        if ok and not stable:
+            return img, counts, t
+        if ok and prev is not None and prev[0].shape == img.shape and \
+                np.array_equal(prev[0], img):
+            return img, counts, prev[1]
+        prev = (img, t) if ok else None
+    missing = {k: v for k, v in counts.items() if v < MIN_DATA_PX}
+    raise TimeoutError(f"panels without data after {timeout_s:g} s: {missing or counts}")
