@@ -7,12 +7,12 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export PYTHONUNBUFFERED := 1
 
-.PHONY: demo test venv test-unit test-bus-udp test-vcan clean help
+.PHONY: demo test venv test-unit test-bus-udp test-browser test-vcan clean help
 
 help:
 	@echo "make demo   - create .venv, install, run the main job (closed loop, Rerun view, summary)"
 	@echo "make test   - install what the tests need and run them: unit, bus over udp_host (host-only), bus over real vcan"
-	@echo "make test-unit | test-bus-udp | test-vcan - one part of make test"
+	@echo "make test-unit | test-bus-udp | test-browser | test-vcan - one part of make test"
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -28,13 +28,14 @@ demo: $(STAMP)
 # The tests compile numba code for a generic x86-64 CPU into the cache the vcan micro-VM reads:
 # the guest's emulated CPU differs from the host's, and numba keys its cache on the CPU, so with
 # the host's own CPU name every kernel would be compiled again under TCG (minutes each).
-test test-unit test-bus-udp test-vcan: export NUMBA_CPU_NAME := generic
-test test-unit test-bus-udp test-vcan: export NUMBA_CACHE_DIR := $(CURDIR)/.cache/vcan-vm/rw/numba
+test test-unit test-bus-udp test-browser test-vcan: export NUMBA_CPU_NAME := generic
+test test-unit test-bus-udp test-browser test-vcan: export NUMBA_CACHE_DIR := $(CURDIR)/.cache/vcan-vm/rw/numba
 
 test: $(STAMP)
 	@start=$$(date +%s); \
 	$(MAKE) --no-print-directory test-unit && \
 	$(MAKE) --no-print-directory test-bus-udp && \
+	$(MAKE) --no-print-directory test-browser && \
 	host_end=$$(date +%s) && echo "== host part took $$((host_end - start)) s" && \
 	$(MAKE) --no-print-directory test-vcan && \
 	end=$$(date +%s) && echo "== vcan part took $$((end - host_end)) s; make test took $$((end - start)) s"
@@ -47,7 +48,14 @@ test-unit: $(STAMP)
 # allows it (root): nothing a test does can reach a network (tools/netns_run.sh).
 test-bus-udp: $(STAMP)
 	@echo "== bus tests over udp_host (host-only multicast on loopback)"
-	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q --durations=10 -m "bus" hil_tests
+	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q --durations=10 -m "bus and not browser" hil_tests
+
+# The dashboard in a real browser: Debian's chromium (installed here if missing) driven by
+# Playwright (a test extra) on the web viewer of a short run's recording, on 127.0.0.1.
+test-browser: $(STAMP)
+	@echo "== the dashboard in headless Chromium"
+	bash tools/ensure_chromium.sh
+	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q --durations=5 -m "browser" hil_tests
 
 test-vcan: $(STAMP)
 	@echo "== bus tests over real SocketCAN vcan0"

@@ -19,9 +19,9 @@ Entities (all under ``/fsw``), the FSW's own view of its cycle:
   otherwise, so the plot has a gap instead of a diverged value.
 - ``v_tilde``, ``ed_power_w`` (functions of the estimate: gated like it), ``nis``,
   ``switch_cmd``, ``reason``, ``resets``.
-- ``health`` [valid, diverged, TAM_SC missing, TAM_TETHER missing]: states drawn as lanes of
-  one timeline: each series is the lane's height (3, 2, 1, 0) while its state holds, NaN (a
-  gap) while it does not.
+- ``health/{valid,diverged,tam_sc_missing,tam_tet_missing}``: states drawn as lanes of one
+  timeline: each is the lane's height (3, 2, 1, 0) while its state holds, NaN (a gap) while
+  it does not, and appears once its state first holds (:class:`telemetry.rerun_stream.Lanes`).
 
 Names and colours are logged once as static ``SeriesLines`` (:data:`STYLES`).
 Timelines ``sim_time`` and ``wall_time``, the same as the plant's.
@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 
-from telemetry.rerun_stream import (ESTIMATE, GREEN, LIMIT, PINK, QUEUE_SIZE, YELLOW,
+from telemetry.rerun_stream import (ESTIMATE, GREEN, LIMIT, PINK, QUEUE_SIZE, YELLOW, Lanes,
                                     TelemetryWorker, Times, parse_mode, send_scalars,
                                     send_styles, style)
 
@@ -47,9 +47,11 @@ STYLES = {
     "fsw/v_tilde": style(("estimated", ESTIMATE, 1.5)),
     "fsw/ed_power_w": style(("P_ED", GREEN, 1.5)),
     "fsw/nis": style(("NIS", YELLOW, 1.5)),
-    "fsw/health": style(("3 estimate valid", GREEN, 3.0), ("2 diverged", LIMIT, 3.0),
-                        ("1 TAM_SC missing", YELLOW, 3.0), ("0 TAM_TETHER missing", PINK, 3.0),
-                        step=True),
+    **{f"fsw/health/{name}": style((label, color, 3.0), step=True)
+       for name, label, color in (("valid", "3 estimate valid", GREEN),
+                                  ("diverged", "2 diverged", LIMIT),
+                                  ("tam_sc_missing", "1 TAM_SC missing", YELLOW),
+                                  ("tam_tet_missing", "0 TAM_TETHER missing", PINK))},
 }
 
 
@@ -78,15 +80,16 @@ class _FswHandler:
 
     def __init__(self):
         self.styled = False
+        self.lanes = Lanes()
 
     def __call__(self, rec, items) -> None:
         if not self.styled:
             send_styles(rec, STYLES)
             self.styled = True
-        _log_fsw(rec, items)
+        _log_fsw(rec, items, self.lanes)
 
 
-def _log_fsw(rec, items) -> None:
+def _log_fsw(rec, items, lanes: Lanes) -> None:
     t_s, wall_ns, steps, xs, scalars, health = zip(*items)
     times = Times(t_s, wall_ns, steps)
     valid = [h[0] > 0.5 for h in health]
@@ -99,9 +102,9 @@ def _log_fsw(rec, items) -> None:
         send_scalars(rec, f"fsw/{name}", times,
                      [s[i] if ok or not gated else math.nan for s, ok in zip(scalars, valid)],
                      keep_nan=gated)
-    lanes = [[LANE[name] if h[i] > 0.5 else math.nan for i, name in enumerate(HEALTH)]
-             for h in health]
-    send_scalars(rec, "fsw/health", times, lanes, keep_nan=True)
+    for i, name in enumerate(HEALTH):
+        lanes.send(rec, f"fsw/health/{name}", times,
+                   [LANE[name] if h[i] > 0.5 else math.nan for h in health])
 
 
 class RerunTelemetry:

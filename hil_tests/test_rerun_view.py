@@ -111,7 +111,7 @@ def test_plant_telemetry_saved_and_read_back(tmp_path):
                 "/plant/v_tilde_threshold", "/plant/electro/current_ma", "/plant/switch",
                 "/plant/watchdog", "/plant/orbit/alt_km", "/plant/env/n_e_1e11_m3",
                 "/plant/env/b_abs_ut", "/plant/timing", "/plant/error/angles_deg",
-                "/plant/reason", "/scene/tether_true", "/scene/tip", "/scene/b_dir",
+                "/scene/tether_true", "/scene/tip", "/scene/b_dir",
                 "/scene/f_ed_dir"):
         assert rows.get(ent) == n, (ent, rows.get(ent))
     assert "/scene/axes" in static
@@ -124,16 +124,13 @@ def test_plant_telemetry_saved_and_read_back(tmp_path):
     # Several series in one entity: [applied, commanded] of the switch, [latency, lateness].
     assert np.all(values["/plant/switch"] == 1.0)
     assert values["/plant/timing"][0] == pytest.approx([1.5, 0.02])
-    # The reason lanes: one series per REASON label, the received one (1) at its height.
+    # The reason lanes: an entity per REASON label, the received one (1) at its height; the
+    # others never occurred, so they have no data (and take no legend line).
     labels = rerun_view.reason_labels()
-    lanes = values["/plant/reason"]
-    assert lanes.shape == (n, len(labels))
-    col = list(labels).index(1)
-    assert np.all(lanes[:, col] == 1.0)
-    assert np.isnan(np.delete(lanes, col, axis=1)).all()
+    assert np.all(values[f"/plant/reason/{labels[1]}"] == 1.0)
+    assert not any(f"/plant/reason/{lab}" in rows for c, lab in labels.items() if c != 1)
     # Names and colours travel with the data, once (static SeriesLines).
-    names = static["/plant/reason"]["names"][0]
-    assert names == [f"{code} {label}" for code, label in labels.items()]
+    assert static[f"/plant/reason/{labels[1]}"]["names"][0] == [f"1 {labels[1]}"]
     assert static["/plant/switch"]["interpolation_mode"][0] is not None
 
 
@@ -142,8 +139,9 @@ def test_reason_labels_come_from_the_dbc():
 
     sig = load_database().get_message_by_name("EDT_SWITCH_CMD").get_signal_by_name("REASON")
     assert rerun_view.reason_labels() == {int(k): str(v) for k, v in sig.choices.items()}
-    lanes = rerun_view.plant_styles(rerun_view.reason_labels())["plant/reason"]
-    assert [n.split(" ", 1)[1] for n in lanes.names] == list(rerun_view.reason_labels().values())
+    st = rerun_view.plant_styles(rerun_view.reason_labels())
+    lanes = [st[f"plant/reason/{lab}"].names[0] for lab in rerun_view.reason_labels().values()]
+    assert lanes == [f"{c} {lab}" for c, lab in rerun_view.reason_labels().items()]
     panel = next(p for p in dashboard.all_panels() if p.key == "reason")
     assert panel.y_range[1] == max(rerun_view.reason_labels()) + 0.5  # every lane on the axis
 
@@ -181,13 +179,13 @@ def test_fsw_telemetry_shows_the_estimate_only_while_valid(tmp_path):
     assert np.isnan(est[:10]).all() and est[10:] == pytest.approx(math.degrees(0.1))
     assert np.isnan(values["/fsw/v_tilde"][:10]).all()
     assert len(values["/fsw/nis"]) == 40  # not a function of the estimate: always shown
-    # Health lanes: value = the lane's height while the state holds, a gap otherwise.
-    health = values["/fsw/health"]
-    assert health.shape == (40, len(rerun_log.HEALTH))
-    valid = health[:, rerun_log.HEALTH.index("valid")]
+    # Health lanes: value = the lane's height while the state holds, a gap otherwise; a lane
+    # whose state never held has no data.
+    valid = values["/fsw/health/valid"]
     assert np.isnan(valid[:10]).all() and np.all(valid[10:] == rerun_log.LANE["valid"])
-    tet = health[:, rerun_log.HEALTH.index("tam_tet_missing")]
+    tet = values["/fsw/health/tam_tet_missing"]
     assert np.all(tet[::2] == 0.0) and np.isnan(tet[1::2]).all()  # lane 0, every other cycle
+    assert "/fsw/health/tam_sc_missing" not in rows
     assert set(static) >= {f"/{p}" for p in rerun_log.STYLES}
 
 
@@ -212,9 +210,7 @@ def test_bus_counters_fall_back_to_the_recorder_receiver():
                                               "lost_frames": {"TAM_SC": 3}})
     assert bus_counters(rec2) == {"bus/integrity/foreign_frames": 2.0,
                                   "bus/integrity/bad_mac": 1.0, "bus/lost/lost_frames/TAM_SC": 3.0}
-    from bench.loop.rerun_session import _series_order
-    assert _series_order(bus_counters(rec2)) == {"bus/integrity": ["foreign_frames", "bad_mac"],
-                                                  "bus/lost": ["lost_frames/TAM_SC"]}
+
 
 
 def test_dashboard_panels_point_at_logged_entities():
@@ -224,7 +220,8 @@ def test_dashboard_panels_point_at_logged_entities():
     plant |= {"plant/env/n_e_1e11_m3", "plant/env/b_abs_ut"}
     scene = {p for p, _, _ in rerun_view.SCENE_STYLE} | {"scene/tip", "scene/axes"}
     fsw = set(rerun_log.STYLES) | {f"fsw/{n}" for n in rerun_log.SCALARS}
-    known = plant | scene | fsw | {"bus/integrity", "bus/lost"}
+    assert {f"fsw/health/{n}" for n in rerun_log.HEALTH} <= fsw
+    known = plant | scene | fsw | {"bus/integrity/**", "bus/lost/**"}
     panels = dashboard.all_panels()
     assert len({p.key for p in panels}) == len(panels)
     for p in panels:
@@ -235,3 +232,16 @@ def test_dashboard_panels_point_at_logged_entities():
     st = dashboard.styles()
     assert all(len(s.names) == len(s.colors) == len(s.widths) for s in st.values())
     dashboard.blueprint()  # builds with the SDK's own validation
+
+
+def test_plant_validity_without_converged_follows_the_law():
+    """Before FSW_HEALTH has CONVERGED: valid = not DIVERGED and the law's REASON is not its
+    answer to an unusable estimate (WATCHDOG, or ACQUIRING where the DBC has it)."""
+    labels = rerun_view.reason_labels()
+    code = {v: k for k, v in labels.items()}
+    rows = [{"est_diverged": 0.0, "cmd_reason": code["WATCHDOG"]},
+            {"est_diverged": 0.0, "cmd_reason": code["POWER_POSITIVE"]},
+            {"est_diverged": 1.0, "cmd_reason": code["POWER_POSITIVE"]},
+            {"est_diverged": 0.0, "cmd_reason": code["POWER_POSITIVE"], "est_converged": 0.0},
+            {"est_diverged": 0.0, "cmd_reason": code["WATCHDOG"], "est_converged": 1.0}]
+    assert rerun_view.estimate_valid(rows, labels).tolist() == [False, True, False, False, True]

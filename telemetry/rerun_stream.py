@@ -231,6 +231,27 @@ def send_scalars(rec, path: str, times: Times, values, keep_nan: bool = False) -
     rec.send_columns(path, indexes=times.columns(rows), columns=cols)
 
 
+class Lanes:
+    """State lanes as entities of their own that appear once their state first holds.
+
+    A plot's legend lists only the entities with data in its window, so a lane that never
+    held there takes no legend line. Once an entity has started it is sent with every batch,
+    NaN included: a step line must see the sample where its state ended, or it would hold
+    the last value across the batches left out.
+    """
+
+    def __init__(self):
+        self.started: set[str] = set()
+
+    def send(self, rec, path: str, times: Times, values) -> None:
+        v = np.asarray(values, dtype=float)
+        if path not in self.started:
+            if not np.isfinite(v).any():
+                return
+            self.started.add(path)
+        send_scalars(rec, path, times, v, keep_nan=True)
+
+
 # The bench's colours (RGB), one meaning each, shared by every writer and the dashboard.
 TRUTH = (80, 200, 255)
 ESTIMATE = (255, 150, 40)

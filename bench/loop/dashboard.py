@@ -70,7 +70,9 @@ def _estimate_column() -> tuple:
         Panel("err_rate", "estimate − truth: rates [deg/s]", ("plant/error/rates_deg_s",)),
         Panel("nis", "NIS (99.9 % bound 16.3; axis clipped at 25)", ("fsw/nis",),
               y_range=(0.0, 25.0)),
-        Panel("health", "filter health (lane shown while true)", ("fsw/health",),
+        Panel("health", "filter health (lane shown while true)",
+              tuple(f"fsw/health/{n}" for n in ("valid", "diverged", "tam_sc_missing",
+                                                 "tam_tet_missing")),
               y_range=(-0.5, 3.5)),
     )
 
@@ -84,7 +86,8 @@ def _law_column(reason_labels: dict[int, str]) -> tuple:
               ("fsw/ed_power_w", "plant/power_threshold_w")),
         Panel("current", "tether current [mA]", ("plant/electro/current_ma",)),
         Panel("switch", "switch: 1 closed, 0 open", ("plant/switch",), y_range=(-0.15, 1.15)),
-        Panel("reason", "reason of the command (EDT_SWITCH_CMD.REASON)", ("plant/reason",),
+        Panel("reason", "reason of the command (EDT_SWITCH_CMD.REASON)",
+              tuple(f"plant/reason/{label}" for _, label in sorted(reason_labels.items())),
               y_range=(-0.5, top + 0.5)),
         Panel("watchdog", "switch watchdog: 1 tripped", ("plant/watchdog",),
               y_range=(-0.15, 1.15)),
@@ -96,8 +99,8 @@ def _bus_column() -> tuple:
         Panel("scene", "tether, orbital frame (x zenith, y along track, z normal)",
               ("scene/tether_true", "scene/tether_est", "scene/b_dir", "scene/f_ed_dir",
                "scene/tip", "scene/axes"), kind="spatial3d"),
-        Panel("integrity", "bus integrity: rejected frames (count)", ("bus/integrity",)),
-        Panel("lost", "lost frames per frame name (count)", ("bus/lost",)),
+        Panel("integrity", "bus integrity: rejected frames (count)", ("bus/integrity/**",)),
+        Panel("lost", "lost frames per frame name (count)", ("bus/lost/**",)),
         Panel("timing", "loop: latency, lateness [ms]", ("plant/timing",)),
     )
 
@@ -155,28 +158,30 @@ def colors(panel: Panel, reason_labels: dict[int, str] | None = None) -> list[tu
     return [c for e in panel.entities if e in st for c in st[e].colors]
 
 
-def _window(panel: Panel):
+def _window(panel: Panel) -> dict:
+    """The x axis (and, for the recent window, the data queried: the legend then lists
+    only what has data in the window)."""
     import rerun as rr
     import rerun.blueprint as rrb
 
     if panel.whole_run:
         start, end = rrb.TimeRangeBoundary.infinite(), rrb.TimeRangeBoundary.infinite()
-    else:
-        start = rrb.TimeRangeBoundary.cursor_relative(seconds=-RECENT_S)
-        end = rrb.TimeRangeBoundary.cursor_relative()
-    return rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end))
+        return {"axis_x": rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end))}
+    start = rrb.TimeRangeBoundary.cursor_relative(seconds=-RECENT_S)
+    end = rrb.TimeRangeBoundary.cursor_relative()
+    return {"axis_x": rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end)),
+            "time_ranges": [rrb.VisibleTimeRange("sim_time", start=start, end=end)]}
 
 
 def _time_series(panel: Panel):
     import rerun.blueprint as rrb
 
-    kw = {}
+    kw = _window(panel)
     if panel.y_range is not None:
         kw["axis_y"] = rrb.ScalarAxis(range=panel.y_range, zoom_lock=False)
-    # Only the properties that differ from Rerun's defaults: every property is a blueprint
-    # chunk, and the web viewer ingests blueprint chunks slowly (see rerun_stream.send_styles).
+    # Only the properties that differ from Rerun's defaults (each is a blueprint entity).
     return rrb.TimeSeriesView(name=panel.title, origin="/", contents=list(panel.entities),
-                              axis_x=_window(panel), **kw)
+                              **kw)
 
 
 def _scene(panel: Panel):

@@ -21,12 +21,14 @@ loads in seconds; the parts are removed when that worked. Ctrl-C during the run 
 server or viewer with everything else; a server is also stopped if the supervisor dies
 (``setpriv --pdeathsig``, and at interpreter exit).
 
-The bus-health series come from the supervisor's passive recorder, sampled every 0.25 s of
-wall time, as two entities of several series each (``bus/integrity``, ``bus/lost``):
-``Recorder.integrity()`` when the recorder has it (per-run integrity counters; every number
-in its dict becomes a series, ``lost`` ones under ``bus/lost``), else the recorder
+The bus-health series come from the supervisor's passive recorder, polled at 50 Hz and
+logged when a counter changes or every 5 s of simulation (cumulative counts, drawn as
+steps): ``Recorder.integrity()`` when the recorder has it (per-run integrity counters; every
+number in its dict is a counter, ``lost`` ones under ``bus/lost``), else the recorder
 receiver's rejects per reason (``bus/integrity/<reason>``) and lost frames per frame name
-(``bus/lost/<frame>``).
+(``bus/lost/<frame>``). ``bus/integrity/total`` and
+``bus/lost/total`` are always drawn (a flat 0 is the healthy bus); a counter of its own
+appears once it is non-zero, so the legend names what went wrong.
 """
 from __future__ import annotations
 
@@ -40,10 +42,16 @@ from pathlib import Path
 from bench.errors import BenchError
 from telemetry.rerun_server import LOCAL, RerunServer, RerunServerError, is_loopback, \
     optimize_rrd
-from telemetry.rerun_stream import APP_ID, LANE_COLORS, recording_stream, send_styles, style
+from telemetry.rerun_stream import (APP_ID, LANE_COLORS, LIMIT, YELLOW, recording_stream,
+                                    send_styles, style)
 
 PARTS = ("bench.rrd", "plant.rrd", "fsw.rrd")
-BUS_SAMPLE_S = 0.25
+# The recorder's counters are polled every BUS_POLL_S of wall time and logged when one changed
+# (at the recorder's simulation time then: within BUS_POLL_S x speed of the event, 10 s of
+# simulation at lock-step's ~500x) or BUS_EVERY_SIM_S of simulation passed.
+BUS_POLL_S = 0.02
+BUS_EVERY_SIM_S = 5.0
+BUS_TOTALS = (("bus/integrity", "reasons", LIMIT), ("bus/lost", "frames", YELLOW))
 MODES_HELP = "spawn, serve[:ADDR], save[:FILE.rrd] or off"
 
 
@@ -77,15 +85,6 @@ def bus_counters(recorder) -> dict[str, float]:
     lost = st.get("counter", {}).get("lost_frames", {})
     for name in Codec().names:
         out[f"bus/lost/{name}"] = float(lost.get(name, 0))
-    return out
-
-
-def _series_order(counters: dict[str, float]) -> dict[str, list[str]]:
-    """``bus/integrity/bad_crc`` ... -> ``{"bus/integrity": ["bad_crc", ...], ...}``."""
-    out: dict[str, list[str]] = {}
-    for path in counters:
-        top = "/".join(path.split("/")[:2])
-        out.setdefault(top, []).append(path[len(top) + 1:])
     return out
 
 
@@ -173,7 +172,7 @@ class SupervisorView:
 
     # ---- during the run --------------------------------------------------------------------
     def watch(self, recorder) -> None:
-        """Log the recorder's bus-health counters every ``BUS_SAMPLE_S`` until :meth:`finish`."""
+        """Log the recorder's bus-health counters (see ``BUS_POLL_S``) until :meth:`finish`."""
         if self.rec is None or recorder is None:
             return
         self._watcher = threading.Thread(target=self._watch, args=(recorder,),
@@ -183,25 +182,34 @@ class SupervisorView:
     def _watch(self, recorder) -> None:
         import rerun as rr
 
-        order: dict[str, list[str]] = {}  # entity -> series names, fixed by the first sample
-        while not self._watch_stop.wait(BUS_SAMPLE_S):
+        shown: set[str] = set()  # detail series appear once non-zero, then stay
+        send_styles(self.rec, {f"{g}/total": style((f"all {what}", color, 2.0), step=True)
+                               for g, what, color in BUS_TOTALS})
+        last: tuple = (None, -1e9)  # (counters, sim time) of the last sample logged
+        while not self._watch_stop.wait(BUS_POLL_S):
             t_s = getattr(recorder, "sim_time_s", -1.0)
             if t_s is None or t_s < 0:
                 continue
             try:
                 counters = bus_counters(recorder)
-            except RuntimeError:  # a dict changed size under us: next sample
+            except RuntimeError:  # a dict changed size under us: next poll
                 continue
-            if not order:
-                order = _series_order(counters)
-                send_styles(self.rec, {e: style(*[(n, LANE_COLORS[i % len(LANE_COLORS)], 1.5)
-                                                  for i, n in enumerate(names)])
-                                       for e, names in order.items()})
+            if counters == last[0] and t_s - last[1] < BUS_EVERY_SIM_S:
+                continue
+            last = (counters, t_s)
             self.rec.set_time("sim_time", duration=float(t_s))
             self.rec.set_time("wall_time", timestamp=time.time())
-            for entity, names in order.items():
-                self.rec.log(entity, rr.Scalars([counters.get(f"{entity}/{n}", 0.0)
-                                                 for n in names]))
+            for group, _, _ in BUS_TOTALS:
+                mine = {k: v for k, v in counters.items() if k.startswith(group + "/")}
+                self.rec.log(f"{group}/total", rr.Scalars(sum(mine.values())))
+                for i, (path, value) in enumerate(sorted(mine.items())):
+                    if value > 0 and path not in shown:
+                        shown.add(path)
+                        send_styles(self.rec, {path: style(
+                            (path.rsplit("/", 1)[1], LANE_COLORS[i % len(LANE_COLORS)], 1.5),
+                            step=True)})
+                    if path in shown:
+                        self.rec.log(path, rr.Scalars(value))
 
     # ---- the end ---------------------------------------------------------------------------
     def finish(self, interrupted: bool = False) -> dict | None:

@@ -12,11 +12,12 @@ series holds them as the instances of one ``Scalars`` (one chunk per batch for a
 
 - ``plant/truth/{alpha_deg,beta_deg,v_tilde}``, ``plant/{v_tilde,power}_threshold*``
 - ``plant/error/angles_deg`` [α, β] and ``plant/error/rates_deg_s`` [α̇, β̇]: estimate (as
-  received on the bus) minus truth, only while the estimate is valid (FSW_HEALTH CONVERGED
-  when the row has it, else not DIVERGED); NaN otherwise, so the plot shows a gap.
+  received on the bus) minus truth, only while the estimate is valid
+  (:func:`estimate_valid`); NaN otherwise, so the plot shows a gap.
 - ``plant/electro/current_ma``; ``plant/switch`` [applied, commanded] and ``plant/watchdog``
-  (0/1); ``plant/reason``: one lane per REASON value of the DBC (labels from the codec), at
-  height = the value while that reason is the one received, else a gap.
+  (0/1); ``plant/reason/<LABEL>``: one lane per REASON value of the DBC (labels from the
+  codec), at height = the value while that reason is the one received, else a gap; a lane
+  appears once its reason first occurs (:class:`telemetry.rerun_stream.Lanes`).
 - ``plant/orbit/alt_km``, ``plant/env/{n_e_1e11_m3,b_abs_ut}``, ``plant/timing`` [latency,
   lateness] in ms.
 - ``scene/*``: the spacecraft at the origin of its orbital frame (x = r̂ zenith, y = ϑ̂ along
@@ -36,8 +37,8 @@ import numpy as np
 
 from bench.errors import BenchError
 from telemetry.rerun_stream import (ESTIMATE, GREEN, LANE_COLORS, LIMIT, PINK, TRUTH, VIOLET,
-                                    YELLOW, TelemetryWorker, Times, send_scalars, send_styles,
-                                    style)
+                                    YELLOW, Lanes, TelemetryWorker, Times, send_scalars,
+                                    send_styles, style)
 
 DEG = 180.0 / math.pi
 TETHER_LEN = 1.0        # the scene is in tether lengths (the spacecraft is a point)
@@ -89,11 +90,24 @@ def _vec(rows, key) -> np.ndarray:
     return out
 
 
-def estimate_valid(rows) -> np.ndarray:
-    """Per row: the estimate is valid (CONVERGED = 1 if the row has it, else DIVERGED = 0)."""
+# REASON labels that mean "the estimate is not usable": the law's answer to an unhealthy
+# filter (WATCHDOG) and to one still converging (ACQUIRING, where the DBC has it).
+NOT_VALID_REASONS = ("WATCHDOG", "ACQUIRING")
+
+
+def estimate_valid(rows, labels: dict[int, str] | None = None) -> np.ndarray:
+    """Per row: is the estimate received with it valid?
+
+    FSW_HEALTH CONVERGED = 1 when the row has it; else not DIVERGED and the command's REASON
+    is not one of :data:`NOT_VALID_REASONS` (the flight software's own verdict on its filter,
+    as the law states it).
+    """
     conv = _col(rows, "est_converged")
     div = _col(rows, "est_diverged")
-    return np.where(np.isfinite(conv), conv > 0.5, np.isfinite(div) & (div < 0.5))
+    labels = reason_labels() if labels is None else labels
+    bad = [code for code, label in labels.items() if label in NOT_VALID_REASONS]
+    fallback = np.isfinite(div) & (div < 0.5) & ~np.isin(_col(rows, "cmd_reason"), bad)
+    return np.where(np.isfinite(conv), conv > 0.5, fallback)
 
 
 def _wrap_pi(a):
@@ -102,9 +116,12 @@ def _wrap_pi(a):
 
 def plant_styles(labels: dict[int, str]) -> dict:
     """Entity path -> :class:`telemetry.rerun_stream.Style` of every series the plant logs."""
-    lanes = [(f"{code} {label}", LANE_COLORS[code % len(LANE_COLORS)], 3.0)
-             for code, label in labels.items()]
+    lanes = {f"plant/reason/{label}": style((f"{code} {label}",
+                                             LANE_COLORS[code % len(LANE_COLORS)], 3.0),
+                                            step=True)
+             for code, label in labels.items()}
     return {
+        **lanes,
         "plant/truth/alpha_deg": style(("true", TRUTH, 1.5)),
         "plant/truth/beta_deg": style(("true", TRUTH, 1.5)),
         "plant/truth/v_tilde": style(("true", TRUTH, 1.5)),
@@ -116,7 +133,6 @@ def plant_styles(labels: dict[int, str]) -> dict:
         "plant/switch": style(("applied (EDT_HK)", TRUTH, 4.0), ("commanded", ESTIMATE, 1.5),
                               step=True),
         "plant/watchdog": style(("watchdog", LIMIT, 2.5), step=True),
-        "plant/reason": style(*lanes, step=True),
         "plant/orbit/alt_km": style(("altitude", GREEN, 1.5)),
         "plant/timing": style(("TAM_SC → command applied", TRUTH, 1.5),
                               ("emission lateness", ESTIMATE, 1.5)),
@@ -130,6 +146,7 @@ class _PlantHandler:
         self.v_th = float(v_tilde_threshold)
         self.p_th = float(power_threshold_w)
         self.labels = reason_labels()
+        self.lanes = Lanes()
         self.static_done = False
 
     def _static(self, rec) -> None:
@@ -152,10 +169,14 @@ class _PlantHandler:
                       [int(r.get("step", 0)) for r in rows])
         for path, values, keep_nan in self._series(rows):
             send_scalars(rec, path, times, values, keep_nan=keep_nan)
+        reason = _col(rows, "cmd_reason")
+        for code, label in self.labels.items():
+            self.lanes.send(rec, f"plant/reason/{label}", times,
+                            np.where(reason == code, float(code), np.nan))
         self._scene(rec, rows, times)
 
     def _series(self, rows):
-        valid = estimate_valid(rows)[:, None]
+        valid = estimate_valid(rows, self.labels)[:, None]
         n = len(rows)
         yield "plant/truth/alpha_deg", _col(rows, "alpha_rad", DEG), False
         yield "plant/truth/beta_deg", _col(rows, "beta_rad", DEG), False
@@ -173,9 +194,6 @@ class _PlantHandler:
         yield "plant/switch", np.stack([_col(rows, "switch_closed"),
                                         np.where(cmd >= 0, cmd, np.nan)], axis=1), False
         yield "plant/watchdog", _col(rows, "watchdog"), False
-        reason = _col(rows, "cmd_reason")[:, None]
-        codes = np.array(list(self.labels), float)[None, :]
-        yield "plant/reason", np.where(reason == codes, codes, np.nan), True
         yield "plant/orbit/alt_km", _col(rows, "alt_m", 1e-3), False
         yield "plant/env/n_e_1e11_m3", _col(rows, "n_e_m3", 1e-11), False
         yield "plant/env/b_abs_ut", np.linalg.norm(_vec(rows, "b_orb_nt"), axis=1) * 1e-3, False
@@ -193,7 +211,7 @@ class _PlantHandler:
         rec.send_columns("scene/tether_true", indexes=times.columns(ok),
                          columns=rr.Arrows3D.columns(vectors=tau[ok]))
         ea, eb = _col(rows, "est_alpha_rad"), _col(rows, "est_beta_rad")
-        est_ok = estimate_valid(rows) & np.isfinite(ea) & np.isfinite(eb)
+        est_ok = estimate_valid(rows, self.labels) & np.isfinite(ea) & np.isfinite(eb)
         if est_ok.any():
             rec.send_columns("scene/tether_est", indexes=times.columns(est_ok),
                              columns=rr.Arrows3D.columns(vectors=tether_dir(ea, eb)[est_ok]))

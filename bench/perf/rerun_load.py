@@ -38,10 +38,12 @@ def rrd_stats(path: Path) -> dict:
 
     out = subprocess.run([rerun_exe(), "rrd", "stats", str(path)], capture_output=True,
                          text=True, env=rerun_env(), timeout=300).stdout
-    low = re.search(r"theoretical lower bound:\s+([\d ]+) chunks", out)
-    eff = re.search(r"effective:\s+([\d ]+) chunks", out)
-    total = re.search(r"^num_chunks = ([\d ]+)", out, re.M)
-    num = (lambda m: int(m.group(1).replace(" ", "")) if m else None)  # noqa: E731
+    # Rerun groups thousands with a thin space (U+2009): "1 230 chunks".
+    digits = r"(\d[\d\s]*)"
+    low = re.search(rf"theoretical lower bound:\s+{digits} chunks", out)
+    eff = re.search(rf"effective:\s+{digits} chunks", out)
+    total = re.search(rf"^num_chunks = {digits}", out, re.M)
+    num = (lambda m: int(re.sub(r"\D", "", m.group(1))) if m else None)  # noqa: E731
     res = {"lower_bound": num(low), "effective": num(eff), "all_stores": num(total)}
     if res["lower_bound"] and res["effective"]:
         res["ratio"] = res["effective"] / res["lower_bound"]
@@ -168,9 +170,10 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="rerun_load_") as tmp:
         rrd = args.rrd or make_run(args.duration, Path(tmp) / "run")
         st = rrd_stats(rrd)
+        ratio = st.get("ratio", float("nan"))
         print(f"recording {rrd} ({rrd.stat().st_size / 1e6:.1f} MB): {st['effective']} chunks "
-              f"against a lower bound of {st['lower_bound']} ({st.get('ratio', float('nan')):.2f}x;"
-              f" target <= 2x); {st['all_stores']} chunks with the blueprint")
+              f"against a lower bound of {st['lower_bound']} ({ratio:.2f}x; target <= 2x); "
+              f"{st['all_stores']} chunks with the blueprint")
         print(f"uptime: {os.getloadavg()}", flush=True)
         runs = load_times(rrd, args.repeats, not args.any_layout)
         print(_summary("web viewer, this recording", runs), flush=True)

@@ -36,7 +36,8 @@ VIEWPORT = {"width": 1600, "height": 1000}
 # Measured on Rerun 0.41's web viewer (dark theme): header height and title bars in pixels.
 COLUMN_TAB_PX = 26       # the one-tab container heading each upper column
 TITLE_PX = 26            # a view's title bar
-AXIS_PX = 20             # the time-axis labels under a plot
+AXIS_PX = 14             # the time-axis labels under a plot (its bottom edge, where a line at
+                         # the axis minimum is drawn, stays inside the data area)
 MARGIN_PX = 6
 COLOR_TOL = 40.0         # RGB distance accepted as "the series colour" (anti-aliasing)
 MIN_DATA_PX = 120        # a line across the data area is several hundred pixels

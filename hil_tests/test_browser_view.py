@@ -1,0 +1,125 @@
+"""The dashboard in a real browser: a short closed-loop run's recording, served by the run's
+kind of Rerun server on 127.0.0.1 and opened by the web viewer in headless Chromium (Debian's
+package, driven by Playwright), must show data in every panel, with every request to another
+host blocked and counted.
+
+The run is short but eventful (bench/perf/web_viewer.py explains how panels are found and
+what counts as data): the Sec. V law from a large libration, TAM_TETHER silent for 30 s and
+five TAM_SC frames with a bad CRC, so the filter-health lanes and the bus-integrity counters
+have something to show. ``EDT_SCREENSHOT_DIR=docs/img`` keeps the screenshot for
+docs/operator.md.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = "/usr/bin/chromium"
+# What the web viewer page of rerun-sdk 0.41 fetches from outside (docs/operator.md, "What
+# Rerun contacts outside this machine"); a new host fails the test so the docs stay true.
+DOCUMENTED_HOSTS = {"fonts.googleapis.com", "fonts.gstatic.com", "api.github.com",
+                    "app.rerun.io", "tel.rerun.io"}
+SCENARIO = """
+[environment]
+ionosphere = "constant"
+[control]
+mode = "active"
+[libration]
+alpha_deg = 15.0
+beta_deg = 20.0
+[faults]
+drop_tam_tether_at_s = 850.0
+drop_tam_tether_for_s = 30.0
+corrupt_crc_frame = "TAM_SC"
+corrupt_crc_at_s = 1000.0
+corrupt_crc_count = 5
+[run]
+duration_s = 1200.0
+speed = "lockstep"
+"""
+
+pytestmark = [
+    pytest.mark.bus, pytest.mark.browser,
+    pytest.mark.not_in_vm(reason="no browser in the micro-VM; the recording is bus-independent"),
+    pytest.mark.skipif(not os.path.exists(CHROMIUM),
+                       reason=f"needs Debian's chromium at {CHROMIUM} (make test-browser "
+                       "installs it)"),
+    pytest.mark.skipif(importlib.util.find_spec("playwright") is None,
+                       reason="needs playwright (pip install -e '.[test]')"),
+]
+
+
+def _record(tmp: Path, bus_config: dict) -> tuple[Path, dict]:
+    from conftest import bus_config_to_cli
+
+    sc = tmp / "s.toml"
+    sc.write_text(SCENARIO)
+    cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(sc), "--out",
+           str(tmp / "run"), "--json", "--rerun", "save", *bus_config_to_cli(bus_config)]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300,
+                         env=dict(os.environ, EDT_STARTUP_TIMEOUT_S="90"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    summary = json.loads(res.stdout)
+    return Path(summary["rerun"]["file"]), summary
+
+
+def test_every_panel_shows_data_in_headless_chromium(tmp_path, bus_config):
+    from bench.loop import dashboard as db
+    from bench.perf import web_viewer as wv
+    from telemetry.rerun_server import RerunServer
+
+    rrd, summary = _record(tmp_path, bus_config)
+    assert summary["faults_injected"], summary.get("faults_injected")
+    srv = RerunServer("web", grpc_port=0, web_port=0, inputs=[rrd],
+                      log_path=tmp_path / "rerun.log").start()
+    try:
+        assert srv.web_url.startswith("http://127.0.0.1:")
+        with wv.Browser() as browser:
+            page = browser.page()
+            wv.start_app(page, srv.web_url)
+            lay = db.layout()
+            colors = {p.key: db.colors(p) for p in db.all_panels()}
+            # Budget 180 ± 0 s for SwiftShader to ingest and draw (~15-30 s here, loaded).
+            try:
+                img, counts, _ = wv.wait_for_data(page, lay, colors, db.UPPER_SHARE,
+                                                  db.panel_share, timeout_s=180, stable=True)
+            finally:
+                page.screenshot(path=str(tmp_path / "dashboard.png"))
+            blocked = dict(browser.blocked)
+    finally:
+        srv.stop()
+    assert set(counts) == {p.key for p in db.all_panels()}
+    assert all(v >= wv.MIN_DATA_PX for v in counts.values()), counts
+    # Every request to another host was aborted (the route lets only 127.0.0.1 through) and
+    # counted; the page tries the documented ones on every load.
+    assert blocked and set(blocked) <= DOCUMENTED_HOSTS, blocked
+    print(f"blocked requests by host: {blocked}; data pixels per panel: {counts}")
+    keep = os.environ.get("EDT_SCREENSHOT_DIR")
+    if keep:
+        _keep(Path(keep), tmp_path / "dashboard.png", img)
+
+
+def _keep(where: Path, shot: Path, img) -> None:
+    """The screenshot and one crop per upper column (full resolution) for docs/operator.md."""
+    from PIL import Image
+
+    from bench.loop.dashboard import UPPER_SHARE
+    from bench.perf.web_viewer import viewport_rows
+
+    where.mkdir(parents=True, exist_ok=True)
+    shutil.copy(shot, where / "dashboard.png")
+    top, bottom = viewport_rows(img)
+    split = int(top + (bottom - top) * UPPER_SHARE / (UPPER_SHARE + 1.0))
+    im = Image.open(shot)
+    w = im.size[0]
+    for i, name in enumerate(("estimate", "law", "bus")):
+        im.crop((i * w // 3, top, (i + 1) * w // 3, split)).save(
+            where / f"dashboard-{name}.png", optimize=True)
