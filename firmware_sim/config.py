@@ -1,12 +1,15 @@
 """Configuration of the flight software: one dataclass, one precedence.
 
-Precedence (the bench's one order, docs/operator.md): command-line flag > environment variable ``EDT_FSW_<FIELD>``
+Precedence (the bench's one order, docs/operator.md): command-line flag > environment variable
+``EDT_FSW_<FIELD>``
 (upper case, e.g. ``EDT_FSW_MODE=open``) > the ``[fsw]`` table of a TOML file > defaults.
 
 Defaults are the paper's optimized configuration (Sec. II): 1 km double-strand bare copper
 (5 kg) + 1.4 km Kevlar (0.56 kg), m_s = 25 kg, m_b = 3.5 kg, circular 650 km orbit; the EKF of
 Sec. V (TAMs 50 nT 1-sigma, Q = 1e-12 I, (P0-)^-1 = 1e-8 I, RK4 at 0.005 s) and the control
-thresholds Vtilde_th = 0.1, P_th = 0.
+thresholds Vtilde_th = 0.1, P_th = 0.  The default cold start is the robust one
+(``estimator = "robust"``, :mod:`firmware_sim.acquisition`); ``estimator = "paper"`` is the
+paper's self-initialising filter (x0 = 0, diffuse prior), kept selectable.
 """
 from __future__ import annotations
 
@@ -65,6 +68,13 @@ class FSWConfig:
     step_s: float = 0.005                  # RK4 step of the state propagation
     phi: str = "paper"                     # "paper" (Eq. 33) or "substep"
     update_iterations: int = 1             # 1 = the paper's EKF; > 1 = iterated EKF (option)
+    # cold start (firmware_sim.acquisition, firmware_sim.step)
+    estimator: str = "robust"              # "robust" (branch hypotheses) or "paper" (x0 = 0)
+    angle_prior_rad: float = 0.3           # prior 1-sigma of a seeded hypothesis' angles
+    rate_prior_over_omega0: float = 1.7320508075688772   # ... of its rates, in w0: sqrt(3)
+                                           # (Vtilde < 3: a tether that does not tumble)
+    prune_gate: float = 25.0               # drop a hypothesis whose -2 log L exceeds the best's
+    merge_rad: float = 1e-3                # two hypotheses closer than this are one
     # health
     nis_bound: float = 16.27               # chi-square, 3 dof, 99.9 %
     diverge_cycles: int = 5                # NIS above the bound this many updates in a row -> diverged
@@ -73,6 +83,11 @@ class FSWConfig:
     warmup_cycles: int = 10                # updates after (re)initialisation before the law acts
     rate_sigma_max_rad_s: float = 5e-5     # ... and until both rate 1-sigma (from P) are below
                                            # this: the Vtilde error (sigma/w0)^2 ~ 2e-3 << 0.1
+    angle_sigma_max_rad: float = 1.75e-3   # ... and both angle 1-sigma below this (0.1 deg)
+    converged_exit_factor: float = 2.0     # once converged, until a 1-sigma exceeds this x the
+                                           # bounds above (hysteresis)
+    rate_valid_max_rad_s: float = 0.08     # an estimate is valid only inside what the bus
+    v_tilde_valid_max: float = 13.0        # carries (FSW_STATE_RATE, FSW_HEALTH.V_TILDE)
     max_gap_s: float = 600.0               # longer gaps between cycles reinitialise the filter
     # control (Sec. V)
     mode: str = "active"
@@ -81,11 +96,16 @@ class FSWConfig:
     safe_closed: bool = True               # WATCHDOG state: closed = passive deorbit
 
     @property
-    def omega0(self) -> float:
-        """Orbit rate w0 (rad/s): the configured one, or sqrt(mu / a^3) at ``orbit_alt_m``."""
+    def omega0_resolved_rad_s(self) -> float:
+        """Orbit rate w0 (rad/s): ``omega0_rad_s``, or sqrt(mu / a^3) at ``orbit_alt_m`` if 0."""
         if self.omega0_rad_s > 0:
             return self.omega0_rad_s
         return math.sqrt(MU_EARTH_M3_S2 / (R_EARTH_M + self.orbit_alt_m) ** 3)
+
+    @property
+    def rate_prior_resolved_rad_s(self) -> float:
+        """Prior 1-sigma of a seeded hypothesis' rates (rad/s)."""
+        return self.rate_prior_over_omega0 * self.omega0_resolved_rad_s
 
     def validate(self, source: str = "configuration") -> "FSWConfig":
         """Raise :class:`ConfigError` naming the field when a value cannot work."""
@@ -95,12 +115,18 @@ class FSWConfig:
             bad("mode", "must be passive, active or open")
         if self.phi not in ("paper", "substep"):
             bad("phi", "must be 'paper' or 'substep'")
+        if self.estimator not in ("robust", "paper"):
+            bad("estimator", "must be 'robust' or 'paper'")
         for name in ("inertia_kg_m2", "conductive_length_m", "sigma_tam_sc_nt",
                      "sigma_tam_tet_nt", "q", "p0_inv", "step_s", "nis_bound", "max_gap_s",
-                     "rate_sigma_max_rad_s"):
+                     "rate_sigma_max_rad_s", "angle_sigma_max_rad", "angle_prior_rad",
+                     "rate_prior_over_omega0", "prune_gate", "merge_rad",
+                     "rate_valid_max_rad_s", "v_tilde_valid_max", "converged_exit_factor"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 bad(name, "must be a positive number")
+        if self.converged_exit_factor < 1.0:
+            bad("converged_exit_factor", "must be >= 1 (the exit bound is the looser one)")
         if not 0 < self.step_s <= 1.0:
             bad("step_s", "must be in (0, 1] s")
         if not 100e3 <= self.orbit_alt_m <= 5000e3 and self.omega0_rad_s <= 0:
@@ -113,7 +139,7 @@ class FSWConfig:
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
-        d["omega0_resolved_rad_s"] = self.omega0
+        d["omega0_resolved_rad_s"] = self.omega0_resolved_rad_s
         return d
 
 

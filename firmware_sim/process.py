@@ -3,10 +3,11 @@
 It knows only what the bus tells it.  Per plant step k the plant sends TAM_SC, TAM_TETHER,
 EDT_HK and then SIM_TIME; on each SIM_TIME frame this process runs one cycle
 (:class:`firmware_sim.cycle.FlightSoftware`) on the measurements that arrived since the
-previous SIM_TIME (a frame that did not arrive, was rejected by the protocol layer, or carries
-a STATUS other than VALID counts as missing: predict only) and answers with EDT_SWITCH_CMD
-(STEP = k; sent every cycle, it doubles as the heartbeat), then FSW_STATE_ANG, FSW_STATE_RATE
-and FSW_HEALTH.
+previous SIM_TIME (a frame that did not arrive or was rejected by the protocol layer is absent;
+the step itself treats a STATUS other than VALID as missing) and answers with EDT_SWITCH_CMD
+(STEP = k; sent every cycle, it doubles as the heartbeat), then -- only while the estimate has
+converged -- FSW_STATE_ANG and FSW_STATE_RATE, then FSW_HEALTH (CONVERGED says whether the
+estimate and V_TILDE are valid; V_TILDE is 0 while not).
 
 Each cycle is timestamped (``time.perf_counter_ns``) at receive of SIM_TIME, compute done and
 send; per-stage p50/p99/max are written on exit (SIGINT/SIGTERM, ``--max-cycles``,
@@ -72,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--update-iterations", type=int, metavar="N",
                     help="measurement update: 1 = the paper's EKF (default), N > 1 = iterated "
                     "EKF with up to N re-linearisations (converges from larger initial angles)")
+    ap.add_argument("--estimator", choices=("robust", "paper"),
+                    help="cold start: robust = branch hypotheses selected by likelihood "
+                    "(default), paper = the paper's x0 = 0, (P0-)^-1 = 1e-8 I (Sec. V)")
     ap.add_argument("--safe-state", choices=("closed", "open"),
                     help="switch state while the estimator is unhealthy (default closed)")
     ap.add_argument("--stats-file", metavar="FILE.json",
@@ -97,7 +101,7 @@ def resolve_config(args: argparse.Namespace, env=None) -> FSWConfig:
         "mode": args.mode, "v_tilde_threshold": args.v_tilde_threshold,
         "power_threshold_w": args.power_threshold_w, "step_s": args.step_s,
         "orbit_alt_m": args.orbit_alt_m, "phi": args.phi,
-        "update_iterations": args.update_iterations,
+        "update_iterations": args.update_iterations, "estimator": args.estimator,
         "safe_closed": None if args.safe_state is None else args.safe_state == "closed",
     }
     return load_config(args.config, env=env, overrides=overrides)
@@ -134,15 +138,15 @@ class FswNode:
         name = frame.name
         s = frame.signals
         if name in ("TAM_SC", "TAM_TETHER"):
-            if int(s.get("STATUS", STATUS_VALID)) != STATUS_VALID:
+            status = int(s.get("STATUS", STATUS_VALID))
+            if status != STATUS_VALID:
                 self.status_rejects += 1
-                self._pending.pop(name, None)
-                return False
-            self._pending[name] = (float(s["BX"]), float(s["BY"]), float(s["BZ"]))
+            self._pending[name] = ((float(s["BX"]), float(s["BY"]), float(s["BZ"])), status)
         elif name == "EDT_HK":
-            self._pending[name] = float(s["CURRENT"]) * 1e-3      # mA -> A (cathode current)
+            self._pending[name] = float(s["CURRENT"])              # mA (cathode current)
         elif name == "SIM_TIME":
-            self._run_cycle(float(s["SIM_TIME_MS"]) * 1e-3, int(s["STEP"]), t_recv_ns)
+            # ms / 1000 is exact for whole seconds (ms * 1e-3 is not): offline runs step t = k
+            self._run_cycle(float(s["SIM_TIME_MS"]) / 1000.0, int(s["STEP"]), t_recv_ns)
             return True
         return False
 
@@ -161,7 +165,9 @@ class FswNode:
             r = self._last[2]
             self.duplicates += 1
         else:
-            r = self.fsw.cycle(t_s, p.get("TAM_SC"), p.get("TAM_TETHER"), p.get("EDT_HK"))
+            sc, sc_status = p.get("TAM_SC", (None, STATUS_VALID))
+            tet, tet_status = p.get("TAM_TETHER", (None, STATUS_VALID))
+            r = self.fsw.cycle(t_s, sc, tet, p.get("EDT_HK"), sc_status, tet_status)
             self._last = (t_s, step, r)
         self._pending = {}
         t_done = self.clock_ns()
@@ -169,12 +175,13 @@ class FswNode:
                    STEP=step)
         t_cmd = self.clock_ns()
         x = r.x_hat
-        self._send("FSW_STATE_ANG", ALPHA=_wrap_pi(_finite(x[0])), BETA=_wrap_pi(_finite(x[1])))
-        self._send("FSW_STATE_RATE", ALPHA_RATE=_finite(x[2]), BETA_RATE=_finite(x[3]))
-        self._send("FSW_HEALTH", V_TILDE=_finite(r.v_tilde), NIS=_finite(r.nis),
-                   DIVERGED=int(r.diverged), RESETS=min(r.resets, 7),
+        if r.converged:           # the step's domain check keeps these inside the DBC ranges
+            self._send("FSW_STATE_ANG", ALPHA=_wrap_pi(x[0]), BETA=_wrap_pi(x[1]))
+            self._send("FSW_STATE_RATE", ALPHA_RATE=x[2], BETA_RATE=x[3])
+        self._send("FSW_HEALTH", V_TILDE=r.v_tilde if r.converged else 0.0,
+                   NIS=_finite(r.nis), DIVERGED=int(r.diverged), RESETS=min(r.resets, 7),
                    TAM_SC_MISSING=int(r.tam_sc_missing), TAM_TET_MISSING=int(r.tam_tet_missing),
-                   STEP=step)
+                   CONVERGED=int(r.converged), STEP=step)
         t_sent = self.clock_ns()
         self.cycles += 1
         st = self.stats
@@ -200,8 +207,8 @@ def warm_up(cfg: FSWConfig) -> None:
     compiled function costs ~1-3 s (cache load), which must not land on a control cycle."""
     scratch = FlightSoftware(cfg)
     b = (20000.0, 1000.0, -20000.0)
-    scratch.cycle(0.0, b, b, 0.05)
-    scratch.cycle(1.0, b, b, 0.05)
+    scratch.cycle(0.0, b, b, 50.0)
+    scratch.cycle(1.0, b, b, 50.0)
 
 
 def _start_telemetry(args):
@@ -246,7 +253,8 @@ def _main(args) -> int:
         return 2
     print(f"edt-fsw: {why}; mode {cfg.mode}, "
           f"Vtilde_th {cfg.v_tilde_threshold}, P_th {cfg.power_threshold_w} W, "
-          f"step {cfg.step_s} s, omega0 {cfg.omega0:.6e} rad/s, pid {os.getpid()}",
+          f"step {cfg.step_s} s, estimator {cfg.estimator}, "
+          f"omega0 {cfg.omega0_resolved_rad_s:.6e} rad/s, pid {os.getpid()}",
           file=sys.stderr, flush=True)
     telemetry = _start_telemetry(args)
     node = FswNode(fsw, codec, bus, telemetry)

@@ -1,4 +1,4 @@
-"""The compiled active deorbit (bench/active_deorbit.py) against the Python-hook path.
+"""The compiled active deorbit (bench/studies/active_deorbit.py) against the Python-hook path.
 
 The reference is ``run_deorbit(..., controller=FswController(...))``: the Plant object stepped
 from Python and ``FlightSoftware.cycle`` (the code ``edt-fsw`` runs) deciding the switch.  The
@@ -21,9 +21,9 @@ import math
 import numpy as np
 import pytest
 
-from bench.active_deorbit import fsw_config, run_active_deorbit
+from bench.studies.active_deorbit import fsw_config, run_active_deorbit
 from bench.errors import BenchError
-from bench.fsw_adapter import FswController
+from bench.studies.fsw_adapter import FswController
 from bench.plant import simulator as S
 from bench.plant.sensors import SensorConfig
 from bench.wire_format import sensor_config
@@ -143,11 +143,24 @@ def test_bad_input_is_a_bench_error(env, init):
         fsw_config(mode="auto")
     with pytest.raises(BenchError, match="end altitude"):
         run_active_deorbit(None, env, init, alt_end_m=700e3, max_days=0.01)
-    with pytest.raises(BenchError, match="sensor faults"):
-        run_active_deorbit(None, env, init, sensors=SensorConfig(cathode_fault=True),
-                           max_days=0.01)
     with pytest.raises(BenchError, match="max_days"):
         run_active_deorbit(None, env, init, max_days=float("nan"))
+
+
+def test_a_failed_tam_is_missing_in_both_engines(env, init):
+    """An injected tether-TAM self-test failure: its STATUS is not VALID, so the FSW's step
+    never updates -- ACQUIRING for the first silent_cycles - 1 cycles, then WATCHDOG (TAM
+    missing) -- in the compiled engine exactly as in the Python-hook one."""
+    sens = SensorConfig(tam_tet_selftest_fail=True)
+    days = 60 / 86400
+    ctl = FswController(step_s=0.1, v_tilde_threshold=V_TH)
+    S.run_deorbit(None, env, init, controller=ctl, sensors=sens, max_days=days)
+    c = run_active_deorbit(None, env, init, fsw_config(step_s=0.1, v_tilde_threshold=V_TH),
+                           sensors=sens, max_days=days)
+    n_silent = fsw_config().silent_cycles
+    expected = {"ACQUIRING": n_silent - 1, "WATCHDOG": 60 - (n_silent - 1)}
+    assert ctl.summary()["fsw_reasons"] == expected
+    assert c.summary["fsw_reasons"] == expected
 
 
 def test_cli_json_keys(capsys):

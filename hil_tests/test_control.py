@@ -40,6 +40,18 @@ def test_thresholds_and_safe_state_are_configurable():
         False, c.REASON_WATCHDOG)
 
 
+def test_acquiring_holds_the_safe_state_and_a_fault_wins():
+    """Not converged yet -> the safe state with reason ACQUIRING; a fault (healthy False)
+    is WATCHDOG even while acquiring; passive/open/ground modes are not affected."""
+    assert c.switch_law("active", 0.5, 1e-3, True, acquiring=True) == (True, c.REASON_ACQUIRING)
+    assert c.switch_law("active", 0.5, 1e-3, True, acquiring=True, safe_closed=False) == (
+        False, c.REASON_ACQUIRING)
+    assert c.switch_law("active", 0.5, 1e-3, False, acquiring=True) == (True, c.REASON_WATCHDOG)
+    assert c.switch_law("open", 0.5, 1e-3, True, acquiring=True) == (False, c.REASON_MODE)
+    assert c.switch_law("active", 0.5, 1e-3, True, acquiring=True, ground_closed=False) == (
+        False, c.REASON_GROUND)
+
+
 def test_unknown_mode_is_an_error():
     with pytest.raises(ValueError, match="mode must be one of"):
         c.switch_law("auto", 0.0, 0.0, True)
@@ -50,7 +62,7 @@ def test_power_sign_on_hand_built_states():
     at alpha = 0 with b along -theta it pushes beta positive, so a beta swinging positive gains
     energy (power > 0, open) and one swinging back loses it (power < 0, closed)."""
     cfg = FSWConfig()
-    p = model.make_params(cfg.omega0, cfg.inertia_kg_m2, 9.0, 1000.0, 0.05)
+    p = model.make_params(cfg.omega0_resolved_rad_s, cfg.inertia_kg_m2, 9.0, 1000.0, 0.05)
     b = np.array([0.0, -3e-5, 0.0])
     x_out = np.array([0.0, 0.1, 0.0, +1e-3])
     x_back = np.array([0.0, 0.1, 0.0, -1e-3])
@@ -61,7 +73,7 @@ def test_power_sign_on_hand_built_states():
 def test_cycle_uses_a_reference_current_for_the_power_sign_when_open():
     """When the switch is open no current flows, but the law needs the sign of the power the
     current WOULD have: the cycle uses the last non-zero I_m (or current_ref_a)."""
-    fsw = FlightSoftware(FSWConfig(warmup_cycles=1))
+    fsw = FlightSoftware(FSWConfig(warmup_cycles=1, estimator="paper"))
     b = np.array([0.0, -30000.0, 0.0])
     r1 = fsw.cycle(0.0, b, b, 0.0)
     assert r1.ed_power == 0.0 or math.isfinite(r1.ed_power)

@@ -1,5 +1,9 @@
 """The paper's EKF (firmware_sim.ekf via firmware_sim.cycle): Jacobians, consistency, faults.
 
+``CFG`` is the paper's estimator (x0 = 0, diffuse prior): these tests are about the filter's
+equations and health logic; the robust cold start has its own tests (test_fsw_step.py) and
+shares the consistency test below.
+
 The synthetic truth here integrates the flight model (RK4 at 0.005 s) in a rotating dipole-like
 field of 25 uT on a 65 deg orbit, with the TAMs' 50 nT white noise (paper Sec. V).  The model
 itself is checked against closed forms in test_fsw_model.py and against the plant's inertial
@@ -13,11 +17,11 @@ from scipy.stats import chi2
 
 from firmware_sim import ekf, model
 from firmware_sim.config import FSWConfig
-from firmware_sim.control import REASON_WATCHDOG
+from firmware_sim.control import REASON_ACQUIRING, REASON_WATCHDOG
 from firmware_sim.cycle import FlightSoftware
 
-CFG = FSWConfig()
-W0 = CFG.omega0
+CFG = FSWConfig(estimator="paper")
+W0 = CFG.omega0_resolved_rad_s
 SIGMA_NT = 50.0
 
 
@@ -46,7 +50,7 @@ class Truth:
         b = field_orb_t(self.k, self.u0)
         sc = b * 1e9 + self.rng.normal(0, SIGMA_NT, 3)
         tet = ekf.rts(self.x[0], self.x[1]) @ b * 1e9 + self.rng.normal(0, SIGMA_NT, 3)
-        return float(self.k), sc, tet, 0.04 / 0.6
+        return float(self.k), sc, tet, 0.04 / 0.6 * 1e3          # EDT_HK current, mA
 
     def advance(self):
         b = field_orb_t(self.k, self.u0)
@@ -109,16 +113,20 @@ def test_converges_from_zero_within_stated_samples(seed):
     assert fsw.resets == 0
 
 
-def test_nees_and_nis_within_chi2_bounds():
+@pytest.mark.parametrize("estimator", ["paper", "robust"])
+def test_nees_and_nis_within_chi2_bounds(estimator):
     """40 runs of a small libration (+-5 deg) whose truth carries process noise of exactly the
     filter's Q = 1e-12 I, so the filter is matched: the run-averaged NEES at fixed times is
-    chi2(4 N)/N and the NIS chi2(3 N)/N.  Bounds are two-sided 99.9 % (fixed seeds)."""
+    chi2(4 N)/N and the NIS chi2(3 N)/N.  Bounds are two-sided 99.9 % (fixed seeds).  The
+    robust start's priors (angles 0.3 rad, rates sqrt(3) w0 about a branch) cover this truth,
+    so it must be as consistent as the paper's diffuse start."""
     n_runs, n = 40, 260
     nees = np.empty((n_runs, n))
     nis = np.empty((n_runs, n))
+    cfg = FSWConfig(estimator=estimator)
     for s in range(n_runs):
         _, nis[s], nees[s], _ = _run(Truth(100 + s, amp_rad=math.radians(5), rate_frac=0.0,
-                                           q=CFG.q), n)
+                                           q=CFG.q), n, FlightSoftware(cfg))
     lo4, hi4 = chi2.ppf([0.0005, 0.9995], 4 * n_runs) / n_runs
     lo3, hi3 = chi2.ppf([0.0005, 0.9995], 3 * n_runs) / n_runs
     for k in (150, 200, 259):
@@ -212,18 +220,27 @@ def test_substep_phi_option_agrees_with_paper_phi():
     assert np.abs(np.degrees(e1[200:] - e2[200:])).max() < 0.01
 
 
-def test_watchdog_until_the_rates_are_known():
-    """The law acts only once the rate 1-sigma (from P) is below rate_sigma_max_rad_s: with
-    10 updates alone the rate 1-sigma is still ~2e-4 rad/s, an Vtilde error of ~0.05, half the
-    0.1 threshold."""
+@pytest.mark.parametrize("estimator", ["paper", "robust"])
+def test_acquiring_until_the_rates_and_angles_are_known(estimator):
+    """The law acts only once the estimate has converged: its own rate and angle 1-sigma
+    (from P) below rate_sigma_max_rad_s and angle_sigma_max_rad.  With 10 updates alone the
+    rate 1-sigma is still ~2e-4 rad/s, an Vtilde error of ~0.05, half the 0.1 threshold.
+    Until then the reason is ACQUIRING (not WATCHDOG: nothing is faulty) and the switch holds
+    its safe state (closed)."""
     truth = Truth(3)
-    fsw = FlightSoftware(CFG)
+    cfg = FSWConfig(estimator=estimator)
+    fsw = FlightSoftware(cfg)
     seen = []
     for _ in range(120):
         r = fsw.cycle(*truth.sample())
-        seen.append((r.reason == REASON_WATCHDOG, fsw.rate_sigma_rad_s()))
+        sigma = (fsw.rate_sigma_rad_s(), float(fsw.state["angle_sigma_rad"][0]))
+        seen.append((r.reason == REASON_ACQUIRING, r.converged, r.switch_closed, sigma))
         truth.advance()
-    first_ok = next(k for k, (wd, _) in enumerate(seen) if not wd)
-    assert first_ok >= CFG.warmup_cycles
-    assert seen[first_ok][1] <= CFG.rate_sigma_max_rad_s < seen[first_ok - 1][1]
-    assert not any(wd for wd, _ in seen[first_ok:])
+    first_ok = next(k for k, s in enumerate(seen) if not s[0])
+    assert first_ok >= cfg.warmup_cycles
+    assert all(s[1] is False and s[2] is True for s in seen[:first_ok])
+    rate_ok, angle_ok = seen[first_ok][3]
+    assert rate_ok <= cfg.rate_sigma_max_rad_s and angle_ok <= cfg.angle_sigma_max_rad
+    before = seen[first_ok - 1][3]
+    assert before[0] > cfg.rate_sigma_max_rad_s or before[1] > cfg.angle_sigma_max_rad
+    assert all(s[1] and not s[0] for s in seen[first_ok:])

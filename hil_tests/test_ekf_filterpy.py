@@ -22,7 +22,7 @@ from hil_tests.test_ekf import Truth  # noqa: E402
 
 @pytest.mark.parametrize("p0_inv", [1.0, 1e-8])
 def test_information_form_equals_filterpy_covariance_form(p0_inv):
-    cfg = FSWConfig(p0_inv=p0_inv)
+    cfg = FSWConfig(p0_inv=p0_inv, estimator="paper")
     truth = Truth(21)
     fsw = FlightSoftware(cfg)
     f = filterpy_kalman.ExtendedKalmanFilter(dim_x=4, dim_z=3)
@@ -37,7 +37,7 @@ def test_information_form_equals_filterpy_covariance_form(p0_inv):
         t, sc, tet, i = truth.sample()
         r = fsw.cycle(t, sc, tet, i)
         if k > 0:   # time update by hand: RK4 for the state, Eq. 33 for P
-            p[model.P_IM] = i_prev * cfg.im_over_icathode
+            p[model.P_IM] = i_prev * 1e-3 * cfg.im_over_icathode      # mA -> A
             Phi = np.eye(4) + model.jacobian_f(f.x, p, b_prev)
             f.x = model.rk4_propagate(f.x, p, b_prev, cfg.step_s, 200)
             f.P = Phi @ f.P @ Phi.T + np.eye(4) * cfg.q

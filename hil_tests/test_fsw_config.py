@@ -11,7 +11,7 @@ def test_defaults_are_the_papers():
     assert (c.q, c.p0_inv, c.step_s, c.sigma_tam_sc_nt) == (1e-12, 1e-8, 0.005, 50.0)
     assert (c.v_tilde_threshold, c.power_threshold_w, c.mode) == (0.1, 0.0, "active")
     # circular 650 km: w0 = sqrt(mu/a^3), period ~ 97.7 min
-    assert 2 * math.pi / c.omega0 / 60 == pytest.approx(97.7, abs=0.1)
+    assert 2 * math.pi / c.omega0_resolved_rad_s / 60 == pytest.approx(97.7, abs=0.1)
 
 
 def test_precedence(tmp_path):

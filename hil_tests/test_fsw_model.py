@@ -8,7 +8,7 @@ from scipy.integrate import solve_ivp
 from firmware_sim import model
 from firmware_sim.config import FSWConfig, dumbbell_defaults
 
-W0 = FSWConfig().omega0
+W0 = FSWConfig().omega0_resolved_rad_s
 J = 1.94e7
 
 

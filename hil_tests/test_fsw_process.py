@@ -26,7 +26,7 @@ from protocols.codec import Codec
 from protocols.receiver import Receiver
 
 ROOT = Path(__file__).resolve().parents[1]
-W0 = FSWConfig().omega0
+W0 = FSWConfig().omega0_resolved_rad_s
 # edt-fsw start-up (Python + numpy + numba + cache load): ~1 s on the host, 30-120 s inside the
 # vcan micro-VM (TCG emulation); generous so a loaded CI host does not fail it either.
 IN_VM = os.environ.get("EDT_IN_VM") == "1"
@@ -78,6 +78,18 @@ def field_orb_t(t_s):
                               -math.cos(i)])
 
 
+def _take(f, answers, states, health):
+    """File one received frame by the step it answers (the FSW sends EDT_SWITCH_CMD, then the
+    estimate frames, then FSW_HEALTH of the same step)."""
+    if f.name == "EDT_SWITCH_CMD":
+        answers[f.signals["STEP"]] = f.signals
+        states["last"] = f.signals["STEP"]
+    elif f.name == "FSW_STATE_ANG":
+        states[states["last"]] = (f.signals["ALPHA"], f.signals["BETA"])
+    elif f.name == "FSW_HEALTH":
+        health[f.signals["STEP"]] = f.signals
+
+
 @pytest.mark.bus
 def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_path):
     proc = FswProc(bus_config, tmp_path)
@@ -91,7 +103,7 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
         p = model.make_params(W0, cfg.inertia_kg_m2, cfg.d_ed_m, 1000.0, 0.0)
         x = np.array([math.radians(2), math.radians(5), 0.0, 0.0])
         rng = np.random.default_rng(0)
-        answers, states = {}, {}
+        answers, states, health = {}, {}, {}
         n_steps = 80
         for k in range(n_steps):
             b = field_orb_t(k)
@@ -110,20 +122,15 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
                 f = rx.feed(bus.recv(timeout=0.2))
                 if f is None:
                     continue
-                if f.name == "EDT_SWITCH_CMD":
-                    answers[f.signals["STEP"]] = f.signals
-                elif f.name == "FSW_STATE_ANG":
-                    states[k] = (f.signals["ALPHA"], f.signals["BETA"])
-                elif f.name == "FSW_HEALTH":
-                    states.setdefault(("h", f.signals["STEP"]), f.signals)
+                _take(f, answers, states, health)
             assert k in answers, f"no EDT_SWITCH_CMD for step {k}:\n" + "".join(proc.lines)
             x = model.rk4_propagate(x, p, b, 0.005, 200)
         # let the last state frames arrive
         t_end = time.monotonic() + 1.0
         while time.monotonic() < t_end:
             f = rx.feed(bus.recv(timeout=0.1))
-            if f is not None and f.name == "FSW_STATE_ANG":
-                states[n_steps - 1] = (f.signals["ALPHA"], f.signals["BETA"])
+            if f is not None:
+                _take(f, answers, states, health)
         proc.p.send_signal(signal.SIGUSR1)
         t_end = time.monotonic() + 10
         while not proc.stats.exists() and time.monotonic() < t_end:
@@ -136,10 +143,18 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
         if proc.p.poll() is None:
             proc.p.kill()
     assert rc == 0, "".join(proc.lines)
-    # every command answers its own step; warm-up (10 updates) is WATCHDOG, closed
+    # every command answers its own step; until the estimate converged (~30 samples on this
+    # case, test_fsw_step.py) the law holds its safe state, closed, with reason ACQUIRING and
+    # no estimate goes out: FSW_STATE_ANG only with CONVERGED = 1 in the same step's health
     assert sorted(answers) == list(range(n_steps))
-    assert all(answers[k]["REASON"] == 4 and answers[k]["SWITCH_CMD"] == 1 for k in range(5))
-    assert all(answers[k]["REASON"] != 4 for k in range(60, n_steps))
+    assert all(answers[k]["REASON"] == 6 and answers[k]["SWITCH_CMD"] == 1 for k in range(5))
+    assert all(answers[k]["REASON"] not in (4, 6) for k in range(60, n_steps))
+    assert all(health[k]["CONVERGED"] == 0 and health[k]["V_TILDE"] == 0 for k in range(5))
+    assert all(health[k]["CONVERGED"] == 1 for k in range(60, n_steps))
+    assert sorted(health) == list(range(n_steps))
+    states.pop("last")
+    for k, h in health.items():
+        assert (k in states) == (h["CONVERGED"] == 1), k
     # estimate of the last step against the truth before the last propagation: the filter
     # converges in < 60 samples on this case (test_ekf); 0.3 deg covers the 1e-6 rad wire LSB,
     # the 2 nT TAM LSB and the 50 nT noise (~0.1 deg per sample before filtering)
@@ -187,7 +202,7 @@ def test_bad_config_is_an_error_message_not_a_traceback(tmp_path):
 
 
 def test_node_cycle_on_a_virtual_bus():
-    """The I/O shell in-process (no subprocess): frames -> one cycle -> four frames out."""
+    """The I/O shell in-process (no subprocess): frames -> one cycle -> the frames out."""
     from firmware_sim.cycle import FlightSoftware
     from firmware_sim.process import FswNode
     chan = f"fsw-node-{os.getpid()}"
@@ -208,11 +223,14 @@ def test_node_cycle_on_a_virtual_bus():
         got[f.name] = f.signals
     a.shutdown()
     b.shutdown()
-    assert set(got) == {"EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH"}
+    # not converged: the command and the health only, no estimate
+    assert set(got) == {"EDT_SWITCH_CMD", "FSW_HEALTH"}
     assert got["EDT_SWITCH_CMD"]["STEP"] == 70001 % 65536
-    assert got["EDT_SWITCH_CMD"]["REASON"] == 4           # no update yet: WATCHDOG
+    assert got["EDT_SWITCH_CMD"]["REASON"] == 6           # no update yet: ACQUIRING
+    assert got["FSW_HEALTH"]["CONVERGED"] == 0
     assert node.status_rejects == 1                        # the SATURATED tether TAM
-    assert node.fsw.updates == 0 and node.fsw._i_m_a == pytest.approx(0.08 * 0.6)
+    assert node.fsw.updates == 0
+    assert node.fsw.state["i_m_a"][0] == pytest.approx(0.08 * 0.6)
 
 
 class _DeadBus:
@@ -252,7 +270,7 @@ def test_send_errors_are_counted_not_fatal():
     node = FswNode(FlightSoftware(), codec, _DeadBus())
     node.on_frame(Receiver(codec).feed(codec.encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)),
                   time.perf_counter_ns())
-    assert node.cycles == 1 and node.send_errors == 4
+    assert node.cycles == 1 and node.send_errors == 2      # command + health (not converged)
 
 
 def test_repeated_sim_time_is_answered_without_a_second_update():

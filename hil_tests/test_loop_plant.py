@@ -94,7 +94,7 @@ class FakeFsw(threading.Thread):
             self.bus.send(self.codec.encode("FSW_STATE_RATE", ALPHA_RATE=1e-5, BETA_RATE=0.0))
             self.bus.send(self.codec.encode("FSW_HEALTH", V_TILDE=0.05, NIS=1.0, DIVERGED=0,
                                             RESETS=0, TAM_SC_MISSING=0, TAM_TET_MISSING=0,
-                                            STEP=k))
+                                            CONVERGED=1, STEP=k))
 
     def close(self):
         self.halt.set()

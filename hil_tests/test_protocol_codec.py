@@ -22,11 +22,12 @@ CONTRACT = {
     "FSW_STATE_ANG": (0x200, 4, {"ALPHA", "BETA"}),
     "FSW_STATE_RATE": (0x201, 4, {"ALPHA_RATE", "BETA_RATE"}),
     "FSW_HEALTH": (0x202, 4, {"V_TILDE", "NIS", "DIVERGED", "RESETS", "TAM_SC_MISSING",
-                              "TAM_TET_MISSING", "STEP"}),
+                              "TAM_TET_MISSING", "CONVERGED", "STEP"}),
 }
 ENUMS = {
     ("EDT_SWITCH_CMD", "REASON"): {0: "MODE", 1: "LYAPUNOV_LOW", 2: "POWER_NEGATIVE",
-                                   3: "POWER_POSITIVE", 4: "WATCHDOG", 5: "GROUND"},
+                                   3: "POWER_POSITIVE", 4: "WATCHDOG", 5: "GROUND",
+                                   6: "ACQUIRING"},
     ("TAM_SC", "STATUS"): {0: "VALID", 1: "SATURATED", 2: "SELFTEST_FAIL"},
     ("TAM_TETHER", "STATUS"): {0: "VALID", 1: "SATURATED", 2: "SELFTEST_FAIL"},
     ("EDT_HK", "CATHODE"): {0: "OFF", 1: "NOMINAL", 2: "FAULT"},

@@ -184,7 +184,7 @@ class _OpenEveryOtherMinute:
     def __init__(self):
         self.calls = []
 
-    def step(self, t_s, tam_sc_nt, tam_tet_nt, current_a):
+    def step(self, t_s, tam_sc_nt, tam_tet_nt, current_a, *_status):
         self.calls.append((t_s, np.array(tam_sc_nt), np.array(tam_tet_nt), current_a))
         return int(t_s // 60) % 2 == 0
 
@@ -236,7 +236,7 @@ def test_reduced_deorbit_end_to_end(env):
 
 
 class _AlwaysClosed:
-    def step(self, t_s, tam_sc_nt, tam_tet_nt, current_a):
+    def step(self, t_s, tam_sc_nt, tam_tet_nt, current_a, *_status):
         return True
 
 

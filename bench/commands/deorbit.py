@@ -17,9 +17,9 @@ Progress goes to stderr.
 
 --control active closes the loop offline: the flight software's EKF on the simulated TAMs
 (never the truth) and its Sec. V switch law decide the circuit every 1 s. The default engine
-(compiled, bench/active_deorbit.py) runs plant, sensors, EKF and law in numba chunks (the same
-firmware_sim functions edt-fsw calls; ~3 min of CPU for 650 -> 200 km, the wall time
-grows with the machine's load);
+(compiled, bench/studies/active_deorbit.py) runs plant, sensors and the FSW step in numba
+chunks (the same firmware_sim step edt-fsw runs; ~3 min of CPU for 650 -> 200 km, the wall
+time grows with the machine's load);
 --active-engine python steps the Plant object from Python and calls FlightSoftware.cycle
 (hours for a full run; for cross-checks). The JSON adds switch_open_fraction, fsw_reasons
 (cycle counts by reason code), fsw_filter_resets, fsw_step_s and engine.
@@ -79,6 +79,9 @@ def add_arguments(parser) -> None:
     run.add_argument("--v-tilde-threshold", type=float, default=0.1, metavar="V",
                      help="with --control active: open the circuit only when the estimated "
                      "Vtilde (Eq. 18'') exceeds V and the ED power is positive (default 0.1)")
+    run.add_argument("--estimator", choices=("robust", "paper"), default="robust",
+                     help="with --control active: the FSW's cold start (default robust; paper "
+                     "= x0 = 0, (P0-)^-1 = 1e-8 I)")
     run.add_argument("--active-engine", choices=("compiled", "python"), default="compiled",
                      help="with --control active: compiled (default; numba chunks, the plant's "
                      "field held over each 1 s RK4 step) or python (the Plant object and "
@@ -139,27 +142,16 @@ def _check(args) -> datetime:
     return epoch
 
 
-def make_active_controller(args):
-    """The Sec. V controller for ``--control active``: bench.fsw_adapter.FswController, an
-    object with ``step(t_s, tam_sc_nt, tam_tet_nt, current_a) -> bool`` (closed)."""
-    from bench.fsw_adapter import FswController
+def _fsw_config(args):
+    """The flight software's configuration of ``--control active`` (BenchError if bad)."""
+    from bench.studies.active_deorbit import fsw_config
 
     if not (math.isfinite(args.fsw_step_s) and 0 < args.fsw_step_s <= 1.0):
         raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.fsw_step_s:g})")
-    return FswController(step_s=args.fsw_step_s, orbit_alt_m=args.alt_start_km * 1e3,
-                         v_tilde_threshold=args.v_tilde_threshold)
-
-
-def _run_compiled_active(args, S, system, env, init, bar):
-    """``--control active --active-engine compiled``: bench.active_deorbit."""
-    from bench.active_deorbit import fsw_config, run_active_deorbit
-
-    cfg = fsw_config(step_s=args.fsw_step_s, orbit_alt_m=args.alt_start_km * 1e3,
-                     v_tilde_threshold=args.v_tilde_threshold)
-    return run_active_deorbit(system, env, init, cfg, seed=args.seed,
-                              alt_end_m=args.alt_end_km * 1e3, decimate_s=args.decimate_s,
-                              max_days=args.max_days, progress=bar, clock=time.perf_counter,
-                              field_per_stage=args.field_per_stage)
+    if args.seed < 0:
+        raise BenchError(f"--seed must be >= 0 (got {args.seed})")
+    return fsw_config(step_s=args.fsw_step_s, orbit_alt_m=args.alt_start_km * 1e3,
+                      v_tilde_threshold=args.v_tilde_threshold, estimator=args.estimator)
 
 
 class _Progress:
@@ -221,7 +213,7 @@ def _plots(out_dir: Path, series, summary, config):
 def _write_out(out_dir: Path, result, config):
     import numpy as np
 
-    from bench.plant.simulator import OUT_COLS
+    from bench.plant.deorbit_stats import OUT_COLS
 
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -238,10 +230,8 @@ def _write_out(out_dir: Path, result, config):
     _plots(out_dir, s, result.summary, config)
 
 
-def run(args) -> int:
-    epoch = _check(args)
-    from bench.plant import simulator as S
-
+def _config(args, epoch, engine) -> dict:
+    """The resolved configuration written into the JSON and ``--out DIR/config.json``."""
     config = {
         "f107": args.f107, "ionosphere": args.ionosphere, "ne_scale": args.ne_scale,
         "ne_constant_m3": args.ne_constant_m3 if args.ionosphere == "constant" else None,
@@ -253,43 +243,28 @@ def run(args) -> int:
         "decimate_s": args.decimate_s, "max_days": args.max_days,
         "configuration": "optimized (1 km Cu x strands + 1.4 km Kevlar)",
     }
-    compiled = args.control == "active" and args.active_engine == "compiled"
     if args.control == "active":
-        if not (math.isfinite(args.fsw_step_s) and 0 < args.fsw_step_s <= 1.0):
-            raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.fsw_step_s:g})")
-        if args.seed < 0:
-            raise BenchError(f"--seed must be >= 0 (got {args.seed})")
-        config.update({"active_engine": args.active_engine, "fsw_step_s": args.fsw_step_s,
+        config.update({"active_engine": engine, "fsw_step_s": args.fsw_step_s,
+                       "fsw_estimator": args.estimator,
                        "v_tilde_threshold": args.v_tilde_threshold, "seed": args.seed,
-                       "field_per_stage": bool(args.field_per_stage and compiled)})
-    controller = (make_active_controller(args) if args.control == "active" and not compiled
-                  else None)
-    env = S.Environment.build(epoch=epoch, f107=args.f107, ionosphere=args.ionosphere,
-                              ne_scale=args.ne_scale, ne_m3=args.ne_constant_m3,
-                              nmax=args.igrf_degree, progress=not args.no_progress)
-    system = S.SystemParams.from_system(None, n_strands=args.strands,
-                                        cathode_drop_v=args.cathode_drop_v)
-    init = S.InitialState(alt_m=args.alt_start_km * 1e3,
-                          inc_rad=math.radians(args.inclination_deg))
-    bar = _Progress(not args.no_progress)
-    try:
-        if compiled:
-            result = _run_compiled_active(args, S, system, env, init, bar)
-        else:
-            from bench.wire_format import sensor_config
+                       "field_per_stage": bool(args.field_per_stage and engine == "compiled")})
+    return config
 
-            result = S.run_deorbit(system, env, init, dt_s=args.dt_s,
-                                   alt_end_m=args.alt_end_km * 1e3, decimate_s=args.decimate_s,
-                                   max_days=args.max_days, progress=bar, controller=controller,
-                                   sensors=sensor_config(), seed=args.seed,
-                                   clock=time.perf_counter)
-    finally:
-        bar.close()
-    summary = dict(result.summary)
-    if controller is not None:
-        summary.update(controller.summary())
-        summary["engine"] = "python"
-    summary["config"] = config
+
+def _setup(args, epoch):
+    """(system, environment, initial state) of the run."""
+    from bench.plant.parameters import Environment, InitialState, SystemParams
+
+    env = Environment.build(epoch=epoch, f107=args.f107, ionosphere=args.ionosphere,
+                            ne_scale=args.ne_scale, ne_m3=args.ne_constant_m3,
+                            nmax=args.igrf_degree, progress=not args.no_progress)
+    system = SystemParams.from_system(None, n_strands=args.strands,
+                                      cathode_drop_v=args.cathode_drop_v)
+    init = InitialState(alt_m=args.alt_start_km * 1e3, inc_rad=math.radians(args.inclination_deg))
+    return system, env, init
+
+
+def _warn(summary, config) -> None:
     if summary.get("tumble_day") is not None:
         print(f"warning: V~ reached 3 on day {summary['tumble_day']:.1f}: the tether can tumble "
               "(paper Sec. V)", file=sys.stderr)
@@ -298,37 +273,63 @@ def run(args) -> int:
               f"not resolved by the {config['dt_s']:g} s step: the rigid-rod result after that "
               "is not converged (use a smaller --dt-s or treat the run as failed)",
               file=sys.stderr)
+
+
+def run(args) -> int:
+    from bench.studies.deorbit import run_deorbit
+
+    epoch = _check(args)
+    engine = "passive" if args.control == "passive" else args.active_engine
+    config = _config(args, epoch, engine)
+    fsw = _fsw_config(args) if args.control == "active" else None
+    system, env, init = _setup(args, epoch)
+    bar = _Progress(not args.no_progress)
+    try:
+        result = run_deorbit(engine, system, env, init, fsw=fsw, seed=args.seed,
+                             dt_s=args.dt_s, alt_end_m=args.alt_end_km * 1e3,
+                             decimate_s=args.decimate_s, max_days=args.max_days, progress=bar,
+                             clock=time.perf_counter,
+                             field_per_stage=args.field_per_stage and engine == "compiled")
+    finally:
+        bar.close()
+    summary = dict(result.summary)
+    summary["config"] = config
+    _warn(summary, config)
     if args.out:
         _write_out(Path(args.out), result, config)
         summary["out_dir"] = str(Path(args.out))
     if args.json:
         print(json.dumps(summary, default=float))
     else:
-        d = summary["deorbit_days"]
-        print(f"deorbit {args.alt_start_km:g} -> {args.alt_end_km:g} km: "
-              + (f"{d:.1f} days" if d is not None else
-                 f"not reached in {summary['simulated_days']:.0f} days"))
-        if summary.get("first_below_end_days") is not None:
-            print(f"  perigee    first below {args.alt_end_km:g} km on day "
-                  f"{summary['first_below_end_days']:.1f}; final eccentricity "
-                  f"{summary['eccentricity_end']:.4f}")
-        print(f"  libration  max |alpha| {summary['max_abs_alpha_deg']:.2f} deg, "
-              f"max |beta| {summary['max_abs_beta_deg']:.2f} deg, max V~ "
-              f"{summary['max_v_tilde']:.3f}")
-        print(f"  current    mean I_m {summary['mean_current_mA']:.1f} mA, mean I(0) "
-              f"{summary['mean_cathode_current_mA']:.1f} mA, E_m <= 0 "
-              f"{100 * summary['fraction_em_nonpositive']:.1f} % of the time")
-        if summary["eq12_days_with_harmonic_current"]:
-            print(f"  Eq. 12     {summary['eq12_days_with_harmonic_current']:.1f} days with the "
-                  f"harmonic-mean current {summary['harmonic_mean_current_mA']:.1f} mA")
-        if args.control == "active":
-            print(f"  control    switch open {100 * summary['switch_open_fraction']:.2f} % of "
-                  f"{summary['fsw_cycles']} cycles, {summary['fsw_filter_resets']} filter "
-                  f"resets, reasons {summary['fsw_reasons']} ({summary['engine']} engine)")
-        print(f"  orbit      inclination {summary['inclination_start_deg']:.2f} -> "
-              f"{summary['inclination_end_deg']:.2f} deg")
-        print(f"  wall       {summary['wall_s']:.1f} s ({summary['sim_real_ratio']:.3g}x real "
-              "time)")
-        if args.out:
-            print(f"  wrote      {args.out}/fig4_altitude.png, fig5_libration.png, series.*")
+        _print_text(summary, args)
     return 0 if summary["reached"] else 1
+
+
+def _print_text(summary, args) -> None:
+    d = summary["deorbit_days"]
+    print(f"deorbit {args.alt_start_km:g} -> {args.alt_end_km:g} km: "
+          + (f"{d:.1f} days" if d is not None else
+             f"not reached in {summary['simulated_days']:.0f} days"))
+    if summary.get("first_below_end_days") is not None:
+        print(f"  perigee    first below {args.alt_end_km:g} km on day "
+              f"{summary['first_below_end_days']:.1f}; final eccentricity "
+              f"{summary['eccentricity_end']:.4f}")
+    print(f"  libration  max |alpha| {summary['max_abs_alpha_deg']:.2f} deg, "
+          f"max |beta| {summary['max_abs_beta_deg']:.2f} deg, max V~ "
+          f"{summary['max_v_tilde']:.3f}")
+    print(f"  current    mean I_m {summary['mean_current_mA']:.1f} mA, mean I(0) "
+          f"{summary['mean_cathode_current_mA']:.1f} mA, E_m <= 0 "
+          f"{100 * summary['fraction_em_nonpositive']:.1f} % of the time")
+    if summary["eq12_days_with_harmonic_current"]:
+        print(f"  Eq. 12     {summary['eq12_days_with_harmonic_current']:.1f} days with the "
+              f"harmonic-mean current {summary['harmonic_mean_current_mA']:.1f} mA")
+    if args.control == "active":
+        print(f"  control    switch open {100 * summary['switch_open_fraction']:.2f} % of "
+              f"{summary['fsw_cycles']} cycles, {summary['fsw_filter_resets']} filter "
+              f"resets, reasons {summary['fsw_reasons']} ({summary['engine']} engine)")
+    print(f"  orbit      inclination {summary['inclination_start_deg']:.2f} -> "
+          f"{summary['inclination_end_deg']:.2f} deg")
+    print(f"  wall       {summary['wall_s']:.1f} s ({summary['sim_real_ratio']:.3g}x real "
+          "time)")
+    if args.out:
+        print(f"  wrote      {args.out}/fig4_altitude.png, fig5_libration.png, series.*")

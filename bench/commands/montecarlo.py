@@ -13,6 +13,7 @@ local/Dask partition.
 
 examples:
   edt-bench montecarlo --runs 300 --duration 1000 --seed 1 --json     the paper's study
+  edt-bench montecarlo --estimator paper --json                        ... with the paper's start
   edt-bench montecarlo --runs 20 --duration 300                        a quick look (table)
   edt-bench montecarlo --runs 0 --plot runs/ekf                        Figs. 7-10 only
   edt-bench montecarlo --runs 300 --scheduler tcp://10.0.0.5:8786     on a Dask cluster
@@ -42,7 +43,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--amp-max-deg", type=float, default=30.0, metavar="DEG",
                         help="libration amplitude bound of the initial states, deg (default 30)")
     parser.add_argument("--sigma-nt", type=float, default=50.0, metavar="NT",
-                        help="TAM white noise, 1 sigma per axis, nT (default 50)")
+                        help="TAM white noise, 1 sigma per axis, nT, of the truth and of the "
+                        "FSW's noise model (default 50)")
     parser.add_argument("--step-s", type=float, default=0.005, metavar="S",
                         help="the EKF's RK4 propagation step, s (default 0.005, the paper's)")
     parser.add_argument("--truth-step-s", type=float, default=1.0, metavar="S",
@@ -51,6 +53,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--phi", choices=("paper", "substep"), default="paper",
                         help="EKF covariance transition: paper = I + F dt (Eq. 33), substep = "
                         "product over the RK4 substeps")
+    parser.add_argument("--estimator", choices=("robust", "paper"), default="robust",
+                        help="cold start of the FSW: robust = branch hypotheses with likelihood "
+                        "selection (default), paper = x0 = 0, (P0-)^-1 = 1e-8 I (Sec. V)")
+    parser.add_argument("--q", type=float, default=1e-12, metavar="Q",
+                        help="EKF process noise, Q = q I per sample (default 1e-12, the paper's)")
     parser.add_argument("--update-iterations", type=int, default=1, metavar="N",
                         help="EKF measurement update: 1 = the paper's (default), N > 1 = "
                         "iterated EKF (better from large initial angles; docs/estimator.md)")
@@ -72,12 +79,13 @@ def add_arguments(parser) -> None:
 
 
 def _config(args):
-    from bench.montecarlo import MonteCarloConfig
+    from bench.studies.montecarlo import MonteCarloConfig
     from firmware_sim.config import ConfigError, FSWConfig
 
     try:
-        fsw = FSWConfig(step_s=args.step_s, phi=args.phi,
-                        update_iterations=args.update_iterations).validate("montecarlo")
+        fsw = FSWConfig(step_s=args.step_s, phi=args.phi, estimator=args.estimator, q=args.q,
+                        update_iterations=args.update_iterations, sigma_tam_sc_nt=args.sigma_nt,
+                        sigma_tam_tet_nt=args.sigma_nt).validate("montecarlo")
     except ConfigError as exc:
         raise BenchError(str(exc)) from None
     return MonteCarloConfig(runs=max(args.runs, 1), duration_s=args.duration, seed=args.seed,
@@ -87,7 +95,8 @@ def _config(args):
 
 
 def run(args) -> int:
-    from bench import montecarlo as mc
+    from bench.studies import montecarlo as mc
+    from bench.studies.mc_plots import plot_typical_run
 
     if args.runs < 0 or (args.runs == 0 and not args.plot):
         raise BenchError("--runs must be >= 1 (or 0 together with --plot)")
@@ -100,32 +109,43 @@ def run(args) -> int:
 
     result = {}
     if args.runs > 0:
-        log(f"montecarlo: {cfg.runs} runs x {cfg.duration_s:g} s, EKF step {cfg.fsw.step_s} s "
+        log(f"montecarlo: {cfg.runs} runs x {cfg.duration_s:g} s, {cfg.fsw.estimator} "
+            f"estimator, EKF step {cfg.fsw.step_s} s "
             f"(first call compiles numba kernels: up to ~1-2 min, cached in __pycache__)")
         result = mc.run_campaign(cfg, scheduler=args.scheduler, workers=args.workers or None,
                                  chunk_runs=args.chunk_runs or None, log=log)
     if args.plot:
-        files = mc.plot_typical_run(cfg, Path(args.plot))
+        files = plot_typical_run(cfg, Path(args.plot))
         result["plots"] = [str(f) for f in files]
         log("montecarlo: wrote " + ", ".join(result["plots"]))
     if args.json:
         print(json.dumps(_clean(result), allow_nan=False, default=_jsonable))
     else:
         if args.runs > 0:
-            print(mc.compare_table(result))
-            c = result["convergence"]
-            print(f"runs {result['runs']}, wall {result['wall_s']:.1f} s ({result['executed']}); "
-                  f"convergence (errors < 0.3 deg, 0.01 deg/s for good): median {c['median']} s, "
-                  f"p95 {c['p95']} s, max {c['max']} s, by --skip {c['runs_converged_by_skip']}, "
-                  f"never {c['unconverged_runs']}; NIS mean {result['nis_mean']:.2f}, median "
-                  f"{result['nis_median']:.2f} (3 and 2.37 if consistent)")
-            a = result["all_after_skip"]
-            print("all runs from --skip: 1-sigma " + ", ".join(
-                f"{k} {a[k]['sigma_error']:.2e}" for k in mc.STATES))
-            print(result["statistics"])
+            _print_text(result, mc)
         for f in result.get("plots", []):
             print(f"wrote {f}")
     return 0
+
+
+def _print_text(result, mc) -> None:
+    print(mc.compare_table(result))
+    c, d, b = result["convergence"], result["declared_convergence"], result["crlb_reference"]
+    print(f"runs {result['runs']} ({result['estimator']} estimator), wall {result['wall_s']:.1f} s "
+          f"({result['executed']}); NIS mean {result['nis_mean']:.2f}, median "
+          f"{result['nis_median']:.2f} (3 and 2.37 if consistent)")
+    print(f"convergence (truth: errors < 0.3 deg, 0.01 deg/s for good): median {c['median']} s, "
+          f"p95 {c['p95']} s, max {c['max']} s, within 20 s {c['within_20_s']}, within 60 s "
+          f"{c['within_60_s']}, never {c['unconverged_runs']}")
+    print(f"declared (FSW CONVERGED): median {d['median']} s, p95 {d['p95']} s, max {d['max']} s, "
+          f"within 60 s {d['within_60_s']}, never {d['never']}; raised while the truth was "
+          f"outside the band: {d['false_samples']} samples in {d['false_runs']} runs")
+    print(f"Cramer-Rao floor of the truth criterion: median {b['median']} s, p95 {b['p95']} s, "
+          f"max {b['max']} s, beyond 60 s in {b['beyond_60_s']} runs")
+    s = result["converged_subset"]
+    print("selected with the truth (converged_subset, secondary): 1-sigma " + ", ".join(
+        f"{k} {s[k]['sigma_error']:.2e}" for k in mc.STATES))
+    print(result["statistics"])
 
 
 def _clean(o):

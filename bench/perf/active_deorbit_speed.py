@@ -1,4 +1,4 @@
-"""Speed of the compiled active deorbit (bench/active_deorbit.py) against the Python-hook path.
+"""Speed of the compiled active deorbit (bench/studies/active_deorbit.py) against the Python-hook path.
 
 Usage::
 
@@ -35,10 +35,10 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
-    from bench.active_deorbit import fsw_config, run_active_deorbit
     from bench.errors import BenchError
-    from bench.fsw_adapter import FswController
     from bench.plant import simulator as S
+    from bench.studies.active_deorbit import fsw_config, run_active_deorbit
+    from bench.studies.fsw_adapter import FswController
     from bench.wire_format import sensor_config
 
     try:

@@ -28,21 +28,22 @@ def main(argv=None) -> int:
     cfg = FSWConfig(step_s=args.step_s)
     t0 = time.perf_counter()
     warm = FlightSoftware(cfg)
-    warm.cycle(0.0, [2e4, 1e3, -2e4], [2e4, 1e3, -2e4], 0.05)
-    warm.cycle(1.0, [2e4, 1e3, -2e4], [2e4, 1e3, -2e4], 0.05)
+    warm.cycle(0.0, [2e4, 1e3, -2e4], [2e4, 1e3, -2e4], 50.0)
+    warm.cycle(1.0, [2e4, 1e3, -2e4], [2e4, 1e3, -2e4], 50.0)
     load_s = time.perf_counter() - t0
     fsw = FlightSoftware(cfg)
     rng = np.random.default_rng(1)
     x = np.array([math.radians(2), math.radians(5), 0.0, 0.0])
-    p = model.make_params(cfg.omega0, cfg.inertia_kg_m2, cfg.d_ed_m, cfg.conductive_length_m, 0.04)
+    p = model.make_params(cfg.omega0_resolved_rad_s, cfg.inertia_kg_m2, cfg.d_ed_m,
+                          cfg.conductive_length_m, 0.04)
     dt_ns = []
     for k in range(args.cycles):
-        u = cfg.omega0 * k
+        u = cfg.omega0_resolved_rad_s * k
         b = 2.5e-5 * np.array([-2 * 0.9 * math.sin(u), 0.9 * math.cos(u), -0.42])
         sc = b * 1e9 + rng.normal(0, 50, 3)
         tet = ekf.rts(x[0], x[1]) @ b * 1e9 + rng.normal(0, 50, 3)
         t = time.perf_counter_ns()
-        fsw.cycle(float(k), sc, tet, 0.066)
+        fsw.cycle(float(k), sc, tet, 66.0)         # EDT_HK current, mA
         dt_ns.append(time.perf_counter_ns() - t)
         x = model.rk4_propagate(x, p, b, 0.005, 200)
     us = np.array(dt_ns) / 1e3

@@ -1,6 +1,6 @@
 """Wall time of the Table 1 Monte Carlo and its ratio to a straightforward per-run loop.
 
-- compiled: :func:`bench.montecarlo.run_campaign` (numba prange over runs; plant truth and
+- compiled: :func:`bench.studies.montecarlo.run_campaign` (numba prange over runs; plant truth and
   EKF in one kernel), the full campaign (default 300 runs x 1000 s, EKF RK4 at 0.005 s);
   measured after a warm-up call so compile/cache-load time is printed apart;
 - straightforward: a Python loop per run and per second over the bench's objects --
@@ -22,30 +22,33 @@ import numpy as np
 
 def straightforward_loop(cfg, n_runs: int, duration_s: float) -> float:
     """Wall seconds of the per-run Python loop for ``n_runs`` runs of ``duration_s``."""
-    from bench import montecarlo as mc
+    from bench.studies import montecarlo as mc
     from bench.plant.libration import r_ts
+    from bench.plant.parameters import SystemParams
     from bench.plant.simulator import Plant
     from firmware_sim.cycle import FlightSoftware
 
     setup = mc._Setup(cfg)
+    sysp = SystemParams.from_system(None)
     children = np.random.SeedSequence(cfg.seed).spawn(cfg.runs)
-    w0 = cfg.fsw.omega0
+    w0 = cfg.fsw.omega0_resolved_rad_s
     t0 = time.perf_counter()
     for i in range(n_runs):
         init, noise = mc.run_inputs(cfg, children[i], w0)
-        plant = Plant(setup.sysp, setup.env, init, None, seed=i)
+        plant = Plant(sysp, setup.env, init, None, seed=i)
         fsw = FlightSoftware(cfg.fsw)
         for k in range(int(duration_s) + 1):
             tr = plant.truth()
             b_orb = np.array(tr["b_orb_nt"])
             b_tet = r_ts(tr["alpha_rad"], tr["beta_rad"]) @ b_orb
-            fsw.cycle(float(k), b_orb + noise[0, k], b_tet + noise[1, k], tr["current_a"])
+            fsw.cycle(float(k), b_orb + noise[0, k], b_tet + noise[1, k],
+                      tr["current_a"] * 1e3)
             plant.step(1.0)
     return time.perf_counter() - t0
 
 
 def main(argv=None) -> int:
-    from bench import montecarlo as mc
+    from bench.studies import montecarlo as mc
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=300)

@@ -25,7 +25,8 @@ REPORT_EVERY_STEPS = 21600          # progress every 0.25 day, like the compiled
 def run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, controller,
                    sensors, seed, clock):
     """Active-control deorbit: 1 s steps, ``controller.step(t_s, tam_sc_nt, tam_tet_nt,
-    current_a) -> bool`` decides the switch every step (arguments as ``run_deorbit``)."""
+    current_a, tam_sc_status, tam_tet_status) -> bool`` decides the switch every step
+    (arguments as ``run_deorbit``)."""
     plant = Plant(sysp, env, init, sensors, seed)
     dec_every = max(1, int(round(decimate_s)))
     n_max = int(math.ceil(max_days * 86400.0 - 1e-9))
@@ -39,7 +40,7 @@ def run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, c
     while k < n_max:
         m = plant.measure()
         closed = bool(controller.step(plant.t_s, m["tam_sc_nt"], m["tam_tet_nt"],
-                                      m["current_a"]))
+                                      m["current_a"], m["tam_sc_status"], m["tam_tet_status"]))
         if closed != plant.switch_closed:
             plant.set_switch(closed)
         el = plant.electrodynamics

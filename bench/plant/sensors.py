@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from bench.errors import BenchError
 from bench.plant.libration import r_ts
@@ -116,8 +117,8 @@ def tam_reading(b_nt, rng, sigma_nt=50.0, bias_nt=(0.0, 0.0, 0.0),
         Quantisation step and symmetric range of the reading (:class:`ReadingFormat`);
         None: not quantised, not clipped.
 
-    Scalar arithmetic on the three axes: this runs once per TAM per 1 Hz cycle inside the
-    real-time loop, where numpy's per-call overhead on 3-vectors would dominate.
+    The arithmetic is :func:`tam_quantise` (compiled, shared with the offline closed loop;
+    ~6 us a call from Python against ~4 us for the former scalar Python loop).
     """
     try:
         b0, b1, b2 = (float(b_nt[0]), float(b_nt[1]), float(b_nt[2]))
@@ -129,22 +130,51 @@ def tam_reading(b_nt, rng, sigma_nt=50.0, bias_nt=(0.0, 0.0, 0.0),
     if not (math.isfinite(b0) and math.isfinite(b1) and math.isfinite(b2)):
         raise BenchError(f"tam_reading: the true field must be three finite numbers in nT "
                          f"(got {b_nt!r})")
-    noise = rng.normal(0.0, sigma_nt, 3).tolist()
+    noise = rng.normal(0.0, sigma_nt, 3)
+    return tam_quantise(np.array((b0, b1, b2)), noise, np.asarray(bias_nt, dtype=float),
+                        np.asarray(scale_err, dtype=float),
+                        0.0 if lsb_nt is None else float(lsb_nt),
+                        0.0 if range_nt is None else float(range_nt), bool(selftest_fail))
+
+
+@njit(cache=True)
+def tam_quantise(b_nt, noise_nt, bias_nt, scale_err, lsb_nt, range_nt, selftest_fail):
+    """The TAM arithmetic of :func:`tam_reading` on a drawn noise: ``(reading_nt, status)``.
+
+    ``(1 + s) b + bias + v`` per axis, rounded half to even to ``lsb_nt`` and clipped at
+    ``range_nt`` (``SATURATED``) when they are > 0 (0: not quantised, not clipped);
+    ``SELFTEST_FAIL`` when injected.  Compiled so that the offline closed loop
+    (``bench.studies.active_kernels``) runs this same code.
+    """
     out = np.empty(3)
     status = STATUS_VALID
-    for k, bk in enumerate((b0, b1, b2)):
-        q = (1.0 + scale_err[k]) * bk + bias_nt[k] + noise[k]
-        if lsb_nt is not None:
-            q = round(q / lsb_nt) * lsb_nt
-        if range_nt is not None:
+    for k in range(3):
+        q = (1.0 + scale_err[k]) * b_nt[k] + bias_nt[k] + noise_nt[k]
+        if lsb_nt > 0.0:
+            q = np.rint(q / lsb_nt) * lsb_nt
+        if range_nt > 0.0:
             if q > range_nt:
-                q, status = range_nt, STATUS_SATURATED
+                q = range_nt
+                status = STATUS_SATURATED
             elif q < -range_nt:
-                q, status = -range_nt, STATUS_SATURATED
+                q = -range_nt
+                status = STATUS_SATURATED
         out[k] = q
     if selftest_fail:
         status = STATUS_SELFTEST_FAIL
     return out, status
+
+
+@njit(cache=True)
+def ammeter_quantise(current_a, noise_a, lsb_a, range_a):
+    """The ammeter arithmetic of :meth:`Sensors.ammeter` on a drawn noise (A): quantised to
+    ``lsb_a`` and clipped to 0..``range_a`` when they are > 0."""
+    x = current_a + noise_a
+    if lsb_a > 0.0:
+        x = np.rint(x / lsb_a) * lsb_a
+    if range_a > 0.0:
+        x = min(max(x, 0.0), range_a)
+    return x
 
 
 def b_tether_nt(b_orb_nt, alpha_rad, beta_rad):
@@ -194,12 +224,11 @@ class Sensors:
     def ammeter(self, current_a):
         """Measured cathode current (A): noise, then the format's quantisation and 0..range."""
         c = self.config
-        x = float(current_a) + float(self.rng.normal(0.0, c.current_sigma_a))
+        noise_a = float(self.rng.normal(0.0, c.current_sigma_a))
         fmt = c.reading
-        if fmt is None:
-            return x
-        q = round(x / fmt.current_lsb_a) * fmt.current_lsb_a
-        return min(max(q, 0.0), fmt.current_range_a)
+        return float(ammeter_quantise(float(current_a), noise_a,
+                                      fmt.current_lsb_a if fmt else 0.0,
+                                      fmt.current_range_a if fmt else 0.0))
 
     def cathode_status(self):
         """``CATHODE_FAULT`` when injected, else ``CATHODE_NOMINAL`` (the cathode stays lit)."""
