@@ -81,11 +81,15 @@ class FSWConfig:
     reset_cycles: int = 10                 # ... this many -> reset the filter
     silent_cycles: int = 3                 # a TAM silent this many cycles -> flagged
     warmup_cycles: int = 10                # updates after (re)initialisation before the law acts
-    rate_sigma_max_rad_s: float = 5e-5     # ... and until both rate 1-sigma (from P) are below
-                                           # this: the Vtilde error (sigma/w0)^2 ~ 2e-3 << 0.1
-    angle_sigma_max_rad: float = 1.75e-3   # ... and both angle 1-sigma below this (0.1 deg)
+    # converged (the estimate is valid; until then the law gives ACQUIRING): the filter's own
+    # 1-sigma inside the Monte Carlo's converged band (0.3 deg, 0.01 deg/s) and Vtilde known
+    # to a third of the paper's threshold -- the largest Vtilde error seen while converged
+    # over the Table 1 campaign is then 0.097, below the threshold itself (docs/estimator.md)
+    angle_sigma_max_rad: float = 5.236e-3  # 0.3 deg
+    rate_sigma_max_rad_s: float = 1.745e-4  # 0.01 deg/s
+    v_tilde_sigma_max: float = 0.03        # model.v_tilde_sigma
     converged_exit_factor: float = 2.0     # once converged, until a 1-sigma exceeds this x the
-                                           # bounds above (hysteresis)
+                                           # bounds above (hysteresis: observability dips)
     rate_valid_max_rad_s: float = 0.08     # an estimate is valid only inside what the bus
     v_tilde_valid_max: float = 13.0        # carries (FSW_STATE_RATE, FSW_HEALTH.V_TILDE)
     max_gap_s: float = 600.0               # longer gaps between cycles reinitialise the filter
@@ -121,7 +125,8 @@ class FSWConfig:
                      "sigma_tam_tet_nt", "q", "p0_inv", "step_s", "nis_bound", "max_gap_s",
                      "rate_sigma_max_rad_s", "angle_sigma_max_rad", "angle_prior_rad",
                      "rate_prior_over_omega0", "prune_gate", "merge_rad",
-                     "rate_valid_max_rad_s", "v_tilde_valid_max", "converged_exit_factor"):
+                     "rate_valid_max_rad_s", "v_tilde_valid_max", "converged_exit_factor",
+                     "v_tilde_sigma_max"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 bad(name, "must be a positive number")

@@ -123,6 +123,28 @@ def v_tilde(x, omega0_rad_s):
 
 
 @njit(cache=True)
+def v_tilde_sigma(x, P, omega0_rad_s):
+    """1-sigma of Vtilde from the state covariance ``P``: the linear part ``sqrt(g^T P g)``
+    (g the gradient of :func:`v_tilde`) plus the mean bias of the quadratic rate terms,
+    ``(P_33 cb^2 + P_44) / w0^2`` (the rates enter Vtilde squared)."""
+    sa, ca = np.sin(x[0]), np.cos(x[0])
+    sb, cb = np.sin(x[1]), np.cos(x[1])
+    w2 = omega0_rad_s * omega0_rad_s
+    g = np.empty(4)
+    g[0] = 6.0 * sa * ca * cb * cb
+    g[1] = 2.0 * sb * cb * (3.0 * ca * ca + 1.0 - x[2] * x[2] / w2)
+    g[2] = 2.0 * x[2] * cb * cb / w2
+    g[3] = 2.0 * x[3] / w2
+    v = 0.0
+    for i in range(4):
+        for j in range(4):
+            v += g[i] * P[i, j] * g[j]
+    if not v >= 0.0:                       # NaN (P not a covariance): unknown
+        return np.inf
+    return np.sqrt(v) + (P[2, 2] * cb * cb + P[3, 3]) / w2
+
+
+@njit(cache=True)
 def ed_power_w(x, p, b_orb_t):
     """Mechanical power of the ED torque, ``M_ED . omega_rel`` (W), with I_m = ``p[P_IM]``.
 

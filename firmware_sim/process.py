@@ -128,6 +128,7 @@ class FswNode:
         self.stats = LatencyStats()
         self.cycles = 0
         self.send_errors = 0
+        self.sent: dict[str, int] = {}       # frames handed to the bus, by name
         self.status_rejects = 0
         self.duplicates = 0
         self._pending: dict[str, object] = {}
@@ -154,6 +155,7 @@ class FswNode:
         import can
         try:
             self.bus.send(self.codec.encode(name, saturate=True, **signals))
+            self.sent[name] = self.sent.get(name, 0) + 1
         except (can.CanError, OSError):
             self.send_errors += 1
 
@@ -194,7 +196,8 @@ class FswNode:
 
     def report(self, receiver=None) -> dict:
         rep = {"cycles": self.cycles, "latency": self.stats.summary(),
-               "send_errors": self.send_errors, "status_rejects": self.status_rejects,
+               "send_errors": self.send_errors, "sent": dict(self.sent),
+               "status_rejects": self.status_rejects,
                "duplicate_sim_time": self.duplicates,
                "filter_resets": self.fsw.resets, "time_faults": self.fsw.time_faults}
         if receiver is not None:

@@ -62,7 +62,7 @@ CONFIG_DTYPE = np.dtype([
     ("nis_bound", np.float64), ("diverge_cycles", np.int64), ("reset_cycles", np.int64),
     ("silent_cycles", np.int64), ("warmup_cycles", np.int64),
     ("angle_sigma_max_rad", np.float64), ("rate_sigma_max_rad_s", np.float64),
-    ("converged_exit_factor", np.float64),
+    ("v_tilde_sigma_max", np.float64), ("converged_exit_factor", np.float64),
     ("rate_valid_max_rad_s", np.float64), ("v_tilde_valid_max", np.float64),
     ("max_gap_s", np.float64),
     ("mode_code", np.int64), ("v_tilde_threshold", np.float64),
@@ -87,6 +87,7 @@ STATE_DTYPE = np.dtype([
     ("sc_missing", np.bool_), ("tet_missing", np.bool_), ("closed", np.bool_),
     ("reason", np.int64), ("v_tilde", np.float64), ("ed_power_w", np.float64),
     ("angle_sigma_rad", np.float64), ("rate_sigma_rad_s", np.float64),
+    ("v_tilde_sigma", np.float64),
 ], align=True)
 
 
@@ -102,7 +103,7 @@ def make_config(c) -> np.ndarray:
     r["q"][0] = c.q
     for name in ("p0_inv", "step_s", "nis_bound", "diverge_cycles", "reset_cycles",
                  "silent_cycles", "warmup_cycles", "angle_sigma_max_rad",
-                 "converged_exit_factor",
+                 "converged_exit_factor", "v_tilde_sigma_max",
                  "rate_sigma_max_rad_s", "rate_valid_max_rad_s", "v_tilde_valid_max",
                  "max_gap_s", "v_tilde_threshold", "power_threshold_w", "safe_closed",
                  "prune_gate", "merge_rad", "angle_prior_rad"):
@@ -155,6 +156,7 @@ def init_state(st, cfg):
     s.ed_power_w = 0.0
     s.angle_sigma_rad = np.inf
     s.rate_sigma_rad_s = np.inf
+    s.v_tilde_sigma = np.inf
 
 
 def new_state(cfg: np.ndarray) -> np.ndarray:
@@ -311,10 +313,12 @@ def _finite3(v):
 @njit(cache=True)
 def _decide(s, c, ground_code):
     """Step 4: the estimate, converged / healthy, Vtilde, ED power and the law."""
+    p = c.p.copy()
     if s.phase == PHASE_EMPTY:
         s.x[:] = 0.0                             # the paper's x0; never reported as valid
         s.angle_sigma_rad = np.inf
         s.rate_sigma_rad_s = np.inf
+        s.v_tilde_sigma = np.inf
     else:
         b = s.best
         s.x[:] = s.hx[b]
@@ -323,8 +327,8 @@ def _decide(s, c, ground_code):
         vr = max(P[2, 2], P[3, 3])
         s.angle_sigma_rad = math.sqrt(va) if va >= 0 else np.inf   # NaN (not SPD) -> inf
         s.rate_sigma_rad_s = math.sqrt(vr) if vr >= 0 else np.inf
+        s.v_tilde_sigma = model.v_tilde_sigma(s.x.copy(), P, p[model.P_OMEGA0])
     x = s.x.copy()
-    p = c.p.copy()
     p[model.P_IM] = s.i_m_power_a
     s.v_tilde = model.v_tilde(x, p[model.P_OMEGA0])
     s.ed_power_w = model.ed_power_w(x, p, s.b_hold_t.copy())
@@ -338,7 +342,8 @@ def _decide(s, c, ground_code):
     s.converged = (s.phase == PHASE_LOCKED and s.hupdates[s.best] >= c.warmup_cycles
                    and not s.diverged and in_range
                    and s.angle_sigma_rad <= f * c.angle_sigma_max_rad
-                   and s.rate_sigma_rad_s <= f * c.rate_sigma_max_rad_s)
+                   and s.rate_sigma_rad_s <= f * c.rate_sigma_max_rad_s
+                   and s.v_tilde_sigma <= f * c.v_tilde_sigma_max)
     s.sc_missing = s.sc_silent >= c.silent_cycles
     s.tet_missing = s.tet_silent >= c.silent_cycles
     fault = s.diverged or s.sc_missing or s.tet_missing

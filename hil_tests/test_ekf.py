@@ -222,8 +222,8 @@ def test_substep_phi_option_agrees_with_paper_phi():
 
 @pytest.mark.parametrize("estimator", ["paper", "robust"])
 def test_acquiring_until_the_rates_and_angles_are_known(estimator):
-    """The law acts only once the estimate has converged: its own rate and angle 1-sigma
-    (from P) below rate_sigma_max_rad_s and angle_sigma_max_rad.  With 10 updates alone the
+    """The law acts only once the estimate has converged: its own rate, angle and Vtilde
+    1-sigma (from P) below rate_sigma_max_rad_s, angle_sigma_max_rad and v_tilde_sigma_max.  With 10 updates alone the
     rate 1-sigma is still ~2e-4 rad/s, an Vtilde error of ~0.05, half the 0.1 threshold.
     Until then the reason is ACQUIRING (not WATCHDOG: nothing is faulty) and the switch holds
     its safe state (closed)."""
@@ -233,14 +233,14 @@ def test_acquiring_until_the_rates_and_angles_are_known(estimator):
     seen = []
     for _ in range(120):
         r = fsw.cycle(*truth.sample())
-        sigma = (fsw.rate_sigma_rad_s(), float(fsw.state["angle_sigma_rad"][0]))
+        sigma = (fsw.rate_sigma_rad_s(), float(fsw.state["angle_sigma_rad"][0]),
+                 float(fsw.state["v_tilde_sigma"][0]))
         seen.append((r.reason == REASON_ACQUIRING, r.converged, r.switch_closed, sigma))
         truth.advance()
     first_ok = next(k for k, s in enumerate(seen) if not s[0])
     assert first_ok >= cfg.warmup_cycles
     assert all(s[1] is False and s[2] is True for s in seen[:first_ok])
-    rate_ok, angle_ok = seen[first_ok][3]
-    assert rate_ok <= cfg.rate_sigma_max_rad_s and angle_ok <= cfg.angle_sigma_max_rad
-    before = seen[first_ok - 1][3]
-    assert before[0] > cfg.rate_sigma_max_rad_s or before[1] > cfg.angle_sigma_max_rad
+    bounds = (cfg.rate_sigma_max_rad_s, cfg.angle_sigma_max_rad, cfg.v_tilde_sigma_max)
+    assert all(v <= b for v, b in zip(seen[first_ok][3], bounds))
+    assert any(v > b for v, b in zip(seen[first_ok - 1][3], bounds))
     assert all(s[1] and not s[0] for s in seen[first_ok:])

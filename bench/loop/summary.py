@@ -110,8 +110,9 @@ def _rejected(rx: dict) -> dict:
 def frame_table(plant_stats: dict, fsw_stats: dict, recorder: dict) -> dict:
     """``frames[name] = {sent, received, rejected, recorded}``.
 
-    ``sent`` by the producer (the plant's send counts; for the FSW's four frames, one each per
-    completed cycle less its send errors), ``received`` (accepted) and ``rejected`` by the
+    ``sent`` by the producer (the plant's send counts; edt-fsw's own per-frame counts -- the
+    estimate frames go out only while its estimate has converged -- or, from an older stats
+    file, one each per completed cycle less its send errors), ``received`` (accepted) and ``rejected`` by the
     consumer's receiver (edt-fsw's for plant frames, the plant's for FSW frames), and
     ``recorded`` by the passive recorder, an independent third receiver on the bus. Without an
     FSW stats file the plant frames' ``received``/``rejected`` come from the recorder.
@@ -131,9 +132,14 @@ def frame_table(plant_stats: dict, fsw_stats: dict, recorder: dict) -> dict:
     cycles = fsw_stats.get("cycles")
     errs = fsw_stats.get("send_errors", 0) or 0
     acc, rej = _accepted(plant_stats.get("receiver")), _rejected(plant_stats.get("receiver"))
+    fsw_sent = fsw_stats.get("sent")
     for name in FSW_FRAMES:
-        out[name] = {"sent": (cycles - errs if name != "EDT_SWITCH_CMD" else cycles)
-                     if cycles is not None else None,
+        if fsw_sent is not None:
+            sent = fsw_sent.get(name, 0)
+        else:
+            sent = ((cycles - errs if name != "EDT_SWITCH_CMD" else cycles)
+                    if cycles is not None else None)
+        out[name] = {"sent": sent,
                      "received": acc.get(name, 0), "rejected": rej.get(name, 0),
                      "recorded": rec_acc.get(name, 0), "by": "plant"}
     return out
