@@ -25,7 +25,6 @@ from bench.studies.active_deorbit import fsw_config, run_active_deorbit
 from bench.errors import BenchError
 from bench.studies.fsw_adapter import FswController
 from bench.plant import simulator as S
-from bench.plant.sensors import SensorConfig
 from bench.wire_format import sensor_config
 
 ARC_DAYS = 1.0 / 24.0            # 3600 one-second cycles
@@ -151,7 +150,7 @@ def test_a_failed_tam_is_missing_in_both_engines(env, init):
     """An injected tether-TAM self-test failure: its STATUS is not VALID, so the FSW's step
     never updates -- ACQUIRING for the first silent_cycles - 1 cycles, then WATCHDOG (TAM
     missing) -- in the compiled engine exactly as in the Python-hook one."""
-    sens = SensorConfig(tam_tet_selftest_fail=True)
+    sens = sensor_config(tam_tet_selftest_fail=True)
     days = 60 / 86400
     ctl = FswController(step_s=0.1, v_tilde_threshold=V_TH)
     S.run_deorbit(None, env, init, controller=ctl, sensors=sens, max_days=days)

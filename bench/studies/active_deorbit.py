@@ -29,6 +29,7 @@ from bench.plant.deorbit_stats import (ST_STEPS, ST_STOPPED, DeorbitResult, deor
 from bench.plant.parameters import Environment, InitialState, SystemParams
 from bench.plant.sensors import SensorConfig
 from bench.studies import active_kernels as K
+from bench.wire_format import sensor_config, signal_spec
 from firmware_sim import control, step
 from firmware_sim.config import ConfigError, FSWConfig
 
@@ -56,16 +57,20 @@ def current_lsb_ma() -> float:
     """EDT_HK.CURRENT's LSB (mA) from the DBC: the resolution the FSW receives."""
     from protocols.codec import Codec
 
-    return next(s.scale for s in Codec().spec("EDT_HK").signals if s.name == "CURRENT")
+    return signal_spec(Codec(), "EDT_HK", "CURRENT").scale
 
 
 def sensor_vector(s: SensorConfig) -> np.ndarray:
-    """The sensor model as the compiled loop's vector (:data:`active_kernels.S_SIG` ...)."""
+    """The sensor model as the compiled loop's vector (:data:`active_kernels.S_SIG` ...);
+    without a reading format (``s.reading`` None) the LSBs and ranges are 0: not quantised,
+    not clipped (:func:`bench.plant.sensors.tam_quantise`)."""
     s.validate()
+    f = s.reading
     v = np.zeros(K.N_SENS)
-    v[[K.S_SIG, K.S_LSB, K.S_RANGE, K.S_ISIG, K.S_ILSB, K.S_IRANGE]] = (
-        s.tam_sigma_nt, s.tam_lsb_nt, s.tam_range_nt, s.current_sigma_a, s.current_lsb_a,
-        s.current_range_a)
+    v[[K.S_SIG, K.S_ISIG]] = s.tam_sigma_nt, s.current_sigma_a
+    if f is not None:
+        v[[K.S_LSB, K.S_RANGE, K.S_ILSB, K.S_IRANGE]] = (f.tam_lsb_nt, f.tam_range_nt,
+                                                         f.current_lsb_a, f.current_range_a)
     v[K.S_ILSB_MA] = current_lsb_ma()
     v[K.S_SC_FAIL] = float(s.tam_sc_selftest_fail)
     v[K.S_TET_FAIL] = float(s.tam_tet_selftest_fail)
@@ -83,7 +88,7 @@ def _checked(init, config, sensors, seed, alt_end_m, decimate_s, max_days):
         cfg.validate("active control")
     except ConfigError as exc:
         raise BenchError(str(exc)) from None
-    sens = sensor_vector(sensors if sensors is not None else SensorConfig())
+    sens = sensor_vector(sensors if sensors is not None else sensor_config())
     check_run("active deorbit", init, alt_end_m, decimate_s=decimate_s, max_days=max_days)
     try:
         rng = np.random.default_rng(int(seed))
@@ -109,6 +114,26 @@ def _fsw_summary(cfg: FSWConfig, loop, st) -> dict:
     }
 
 
+def _run_chunks(y, n_max, run, plant, fsw, sensors, outputs, report):
+    """The compiled chunks until the end altitude or ``n_max`` steps: (t, y, n_out, steps).
+
+    run = (decimate_every, alt_end_m, field_per_stage); sensors = (sensor vector, rng): each
+    chunk draws its own standard normals (module doc, seed rule); ``report(t)`` after each."""
+    stats = outputs[0]
+    sens, rng = sensors
+    t, n_out, steps = 0.0, 0, 0
+    while steps < n_max and stats[ST_STOPPED] == 0.0:
+        n = min(CHUNK_S, n_max - steps)
+        t, y, n_out = K.active_chunk(t, y, n_out, (n, *run), plant, fsw,
+                                     (sens, rng.standard_normal((n, 7))), outputs)
+        steps = int(stats[ST_STEPS])
+        if not np.all(np.isfinite(y)):
+            raise BenchError(f"active deorbit: the plant state became non-finite at day "
+                             f"{t / 86400:.2f}")
+        report(t)
+    return t, y, n_out, steps
+
+
 # 13 parameters: run_deorbit's (system .. clock) plus the engine's three options.
 def run_active_deorbit(system=None, environment=None, initial=None, config=None,
                        sensors=None, seed=0, alt_end_m=C.ALT_END_M, decimate_s=60.0,
@@ -124,7 +149,8 @@ def run_active_deorbit(system=None, environment=None, initial=None, config=None,
         The flight software's configuration (None -> :func:`fsw_config`: EKF step 0.1 s, the
         paper's thresholds, mode ``active``; ``mode="passive"`` keeps the circuit closed).
     sensors : SensorConfig or None
-        Sensor error model (None -> defaults: 50 nT TAMs, 2 nT LSB).
+        Sensor error model with the bus's reading format (None ->
+        ``bench.wire_format.sensor_config()``: 50 nT TAMs, the DBC's LSBs and ranges).
     seed : int
         Sensor noise seed (module doc: the same stream as the Python path's).
     alt_end_m, decimate_s, max_days, progress, clock
@@ -160,21 +186,15 @@ def run_active_deorbit(system=None, environment=None, initial=None, config=None,
     out = new_series(n_max, dec_every)
     outputs = (stats, out, np.zeros((out.shape[0], len(K.EXTRA_COLS))),
                np.zeros((max(0, int(trace_steps)), len(K.TRACE_COLS))))
-    plant = (sysp.vector(), env.kernel_args())
-    t, n_out, steps = 0.0, 0, 0
     wall0 = clock()
-    while steps < n_max and stats[ST_STOPPED] == 0.0:
-        n = min(CHUNK_S, n_max - steps)
-        run = (n, dec_every, float(alt_end_m), bool(field_per_stage))
-        t, y, n_out = K.active_chunk(t, y, n_out, run, plant, (st, fsw_cfg, loop),
-                                     (sens, rng.standard_normal((n, 7))), outputs)
-        steps = int(stats[ST_STEPS])
-        if not np.all(np.isfinite(y)):
-            raise BenchError(f"active deorbit: the plant state became non-finite at day "
-                             f"{t / 86400:.2f}")
+
+    def report(t_s):
         if progress is not None:
-            report_progress(progress, stats, init, r0, C.R_EARTH_M + alt_end_m, t,
+            report_progress(progress, stats, init, r0, C.R_EARTH_M + alt_end_m, t_s,
                             clock() - wall0)
+    t, y, n_out, steps = _run_chunks(
+        y, n_max, (dec_every, float(alt_end_m), bool(field_per_stage)),
+        (sysp.vector(), env.kernel_args()), (st, fsw_cfg, loop), (sens, rng), outputs, report)
     series = series_dict(out, n_out)
     series.update(series_dict(outputs[2], n_out, K.EXTRA_COLS))
     summary = deorbit_summary(sysp, init, alt_end_m, t, y, stats, clock() - wall0, 1.0, steps)

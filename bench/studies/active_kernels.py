@@ -17,8 +17,9 @@ tested bit for bit in hil_tests/test_active_deorbit.py):
    for the dynamics per step instead of four): over 1 s the spacecraft moves 7.5 km, B changes
    by ~3 * 7.5 / 6900 ~ 0.3 % in magnitude along the track -- the held field is a first-order
    error of ~0.15 % in the average of the ED force over the step, which alternates in sign
-   around the orbit; the measured effect on a 2 h arc is in the test and docs/estimator.md.
-   True re-evaluates B at each stage exactly as the plant does.
+   around the orbit; the measured effect on a 2 h arc is in the test and docs/estimator.md
+   (:func:`bench.plant.kernels.rk4_field_held`).  True re-evaluates B at each stage exactly as
+   the plant does.
 
 The chunk's arguments are grouped in tuples (run, plant, fsw, sensors, outputs) so that the
 compiled signature stays readable; their layouts are documented at :func:`active_chunk`.
@@ -33,9 +34,9 @@ import numpy as np
 from bench.plant import constants as C
 from bench.plant.deorbit_stats import (ST_STEPS, accumulate, close_block, store_row,
                                        track_libration)
-from bench.plant.kernels import (electrodynamics, rk4_held_current, sensor_field_nt,
-                                 state_derivative)
-from bench.plant.libration import angles_from_state, mean_motion_rad_s, project, v_tilde
+from bench.plant.kernels import (electrodynamics, rk4_field_held, rk4_held_current,
+                                 sensor_field_nt)
+from bench.plant.libration import angles_from_state, mean_motion_rad_s, v_tilde
 from bench.plant.parameters import P_CM
 from bench.plant.sensors import ammeter_quantise, tam_quantise
 from firmware_sim import control, step
@@ -59,23 +60,9 @@ TRACE_COLS = ("t_s", "sc_x_nt", "sc_y_nt", "sc_z_nt", "sc_status", "tet_x_nt", "
 @numba.njit(cache=True)
 def current_reading_ma(current_a, lsb_ma):
     """The ammeter reading (A) as the FSW decodes it from EDT_HK.CURRENT: whole LSBs of
-    ``lsb_ma`` (the DBC's scale), so that the offline paths hand the step the same number the
-    bus would."""
+    ``lsb_ma`` (the DBC's scale, in mA), so that the offline paths hand the step the same
+    number the bus would (for a reading already on the bus's grid this is exact)."""
     return np.rint(current_a * 1e3 / lsb_ma) * lsb_ma
-
-
-@numba.njit(cache=True)
-def rk4_held_field(y, dt, i_m, d_ed, p, b0):
-    """RK4 with the field ``b0`` (ECI, T) held over the four stages (module doc, step 5)."""
-    k1 = state_derivative(y, i_m, d_ed, p, b0)
-    k2 = state_derivative(y + 0.5 * dt * k1, i_m, d_ed, p, b0)
-    k3 = state_derivative(y + 0.5 * dt * k2, i_m, d_ed, p, b0)
-    k4 = state_derivative(y + dt * k3, i_m, d_ed, p, b0)
-    yn = y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    u, w = project(yn[6:9], yn[9:12])
-    yn[6:9] = u
-    yn[9:12] = w
-    return yn
 
 
 @numba.njit(cache=True)
@@ -109,9 +96,11 @@ def _trace(row, t, sc_nt, sc_status, tet_nt, tet_status, current_ma, s):
 
 
 @numba.njit(cache=True)
-def _record(outputs, n_out, t, alt, a, b, ad, bd, vt, el, s):
-    """Step 4's decimated row: the plant's columns and :data:`EXTRA_COLS`."""
+def _record(outputs, n_out, t, alt, lib, el, s):
+    """Step 4's decimated row: the plant's columns (``lib`` = alpha, beta, their rates and
+    Vtilde of the truth) and :data:`EXTRA_COLS` from the FSW's state ``s``."""
     stats, out, out_x, _trace_rows = outputs
+    a, b, ad, bd, vt = lib
     store_row(out[n_out], t, alt, a, b, ad, bd, vt, el, s.closed)
     ox = out_x[n_out]
     ox[0] = s.v_tilde
@@ -163,12 +152,12 @@ def active_chunk(t, y, n_out, run, plant, fsw, sensors, outputs):
         vt = v_tilde(a, b, ad, bd, mean_motion_rad_s(r))
         track_libration(stats, t, a, b, vt)
         if steps_done % dec_every == 0 and n_out < out.shape[0]:
-            _record(outputs, n_out, t, alt, a, b, ad, bd, vt, el, s)
+            _record(outputs, n_out, t, alt, (a, b, ad, bd, vt), el, s)
             n_out += 1
         if field_per_stage:                      # 5. the plant over the next second
             y = rk4_held_current(t, y, 1.0, el[3], el[4] - c_m, p, g, h, nmax, gmst0_rad, b0)
         else:
-            y = rk4_held_field(y, 1.0, el[3], el[4] - c_m, p, b0)
+            y = rk4_field_held(y, 1.0, el[3], el[4] - c_m, p, b0)
         t += 1.0
         stats[ST_STEPS] += 1.0
         if close_block(stats, t, alt_end_m):

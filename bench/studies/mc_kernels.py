@@ -32,14 +32,16 @@ N_FLAGS = 3
 
 
 @njit(cache=True, nogil=True)
-def truth_run(y0, n_samples, truth_nsub, pp, g, h, nmax, gmst0_rad, ut0_h, ion, noise_sc_nt,
-              noise_tet_nt, out_truth, out_meas):
+def truth_run(y0, n_samples, truth_nsub, pp, env, noise_nt, out_truth, out_meas):
     """One run's truth (alpha, beta and their rates from the plant) and its 1 Hz readings.
 
-    TAMs: the field at the spacecraft (r - C_M u) in orbital and tether axes plus the white
-    noise ``noise_*_nt`` (no quantisation: the paper's Monte Carlo); ammeter: the plant's
-    cathode current of the step before the sample.
+    ``env`` = ``Environment.kernel_args()``.  TAMs: the field at the spacecraft (r - C_M u) in
+    orbital and tether axes plus the white noise ``noise_nt[0]`` / ``noise_nt[1]`` (no
+    quantisation: the paper's Monte Carlo); ammeter: the plant's cathode current of the step
+    before the sample.
     """
+    g, h, nmax, gmst0_rad, ut0_h, ion = env
+    noise_sc_nt, noise_tet_nt = noise_nt[0], noise_nt[1]
     y = y0.copy()
     t = 0.0
     c_m = pp[P_CM]
@@ -78,32 +80,36 @@ def fsw_over_inputs(st, cfg, meas, out_est, out_nis, out_flags):
 
 
 @njit(cache=True, nogil=True)
-def _one_run(y0, n_samples, truth_nsub, pp, env, cfg, st0, noise, out_truth, out_est, out_nis,
-             out_meas, out_flags):
-    g, h, nmax, gmst0_rad, ut0_h, ion = env
-    truth_run(y0, n_samples, truth_nsub, pp, g, h, nmax, gmst0_rad, ut0_h, ion, noise[0],
-              noise[1], out_truth, out_meas)
+def _one_run(y0, n_samples, truth_nsub, pp, env, fsw, noise, outs):
+    """The truth, then the FSW over its readings; fsw = (config, power-on state), outs =
+    (truth, est, nis, meas, flags) of this run."""
+    cfg, st0 = fsw
+    out_truth, out_est, out_nis, out_meas, out_flags = outs
+    truth_run(y0, n_samples, truth_nsub, pp, env, noise, out_truth, out_meas)
     fsw_over_inputs(st0.copy(), cfg, out_meas, out_est, out_nis, out_flags)
 
 
-# 18 parameters: a numba parallel loop cannot take the environment tuple, so its six arrays
-# and scalars (Environment.kernel_args()) are passed one by one.
+# 18 parameters: a numba parallel loop cannot take tuples, so the environment's six arrays and
+# scalars (Environment.kernel_args()), the FSW records and the five outputs come one by one.
 @njit(cache=True, parallel=True)
 def runs_parallel(y0s, n_samples, truth_nsub, pp, g, h, nmax, gmst0_rad, ut0_h, ion, cfg, st0,
                   noise, out_truth, out_est, out_nis, out_meas, out_flags):
     """Every run of ``y0s`` on the numba thread pool."""
     for i in prange(y0s.shape[0]):
-        _one_run(y0s[i], n_samples, truth_nsub, pp, (g, h, nmax, gmst0_rad, ut0_h, ion), cfg,
-                 st0, noise[i], out_truth[i], out_est[i], out_nis[i], out_meas[i], out_flags[i])
+        _one_run(y0s[i], n_samples, truth_nsub, pp, (g, h, nmax, gmst0_rad, ut0_h, ion),
+                 (cfg, st0), noise[i], (out_truth[i], out_est[i], out_nis[i], out_meas[i],
+                                        out_flags[i]))
 
 
+# 18 parameters: the same signature as runs_parallel (the two are interchangeable).
 @njit(cache=True, nogil=True)
 def runs_serial(y0s, n_samples, truth_nsub, pp, g, h, nmax, gmst0_rad, ut0_h, ion, cfg, st0,
                 noise, out_truth, out_est, out_nis, out_meas, out_flags):
     """As :func:`runs_parallel`, one run after the other (a Dask task; releases the GIL)."""
     for i in range(y0s.shape[0]):
-        _one_run(y0s[i], n_samples, truth_nsub, pp, (g, h, nmax, gmst0_rad, ut0_h, ion), cfg,
-                 st0, noise[i], out_truth[i], out_est[i], out_nis[i], out_meas[i], out_flags[i])
+        _one_run(y0s[i], n_samples, truth_nsub, pp, (g, h, nmax, gmst0_rad, ut0_h, ion),
+                 (cfg, st0), noise[i], (out_truth[i], out_est[i], out_nis[i], out_meas[i],
+                                        out_flags[i]))
 
 
 @njit(cache=True, parallel=True)
