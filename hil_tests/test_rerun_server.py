@@ -115,3 +115,25 @@ def test_server_dies_with_its_parent_even_on_sigkill():
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+def test_serve_on_a_named_address_warns(monkeypatch, tmp_path):
+    """serve:ADDR listens where the operator says, and says what that exposes. (Nothing is
+    started: a test must not open a listener beyond loopback.)"""
+    from bench.loop.rerun_session import SupervisorView
+
+    def fake_start(self):
+        self.grpc_port, self.web_port = 9876, 9090
+        return self
+
+    monkeypatch.setattr(RerunServer, "start", fake_start)
+    lines = []
+    view = SupervisorView("serve:0.0.0.0", "rid", tmp_path, log=lines.append)
+    view._start_server()
+    assert view.server.bind == "0.0.0.0" and view.server.exposed
+    assert view.server.grpc_url == "rerun+http://127.0.0.1:9876/proxy"  # local clients
+    assert any("warning" in m and "0.0.0.0" in m and "no authentication" in m for m in lines)
+    quiet = []
+    SupervisorView("serve", "rid", tmp_path, log=quiet.append)._start_server()
+    assert not any("warning" in m for m in quiet)
+    assert "connect:rerun+http://127.0.0.1:9876/proxy,save:" in view.child_modes()["plant"]

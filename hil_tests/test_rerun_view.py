@@ -206,10 +206,17 @@ def test_bus_counters_fall_back_to_the_recorder_receiver():
     assert {f"bus/integrity/{r}" for r in REJECT_REASONS} <= set(out)
     assert {f"bus/lost/{n}" for n in Codec().names} <= set(out)
     assert set(out.values()) == {0.0}
-    rec2 = SimpleNamespace(integrity=lambda: {"foreign_frames": 2, "bad_mac": 1,
-                                              "lost_frames": {"TAM_SC": 3}})
+    # The recorder's integrity counters (bus_integrity's keys, per frame with a total): a
+    # counter per key, the lost frames per frame name; per-observer copies and flags left out.
+    rec2 = SimpleNamespace(integrity=lambda: {
+        "foreign_frames": {"TAM_SC": 2, "EDT_HK": 0, "total": 2},
+        "bad_mac": {"EDT_SWITCH_CMD": 1, "total": 1},
+        "lost_frames": {"TAM_SC": 3, "SIM_TIME": 0, "total": 3},
+        "by_observer": {"recorder": {"bad_mac": {"EDT_SWITCH_CMD": 1, "total": 1}}},
+        "clean": False, "os_drops": 0})
     assert bus_counters(rec2) == {"bus/integrity/foreign_frames": 2.0,
-                                  "bus/integrity/bad_mac": 1.0, "bus/lost/lost_frames/TAM_SC": 3.0}
+                                  "bus/integrity/bad_mac": 1.0, "bus/integrity/os_drops": 0.0,
+                                  "bus/lost/TAM_SC": 3.0, "bus/lost/SIM_TIME": 0.0}
 
 
 

@@ -23,8 +23,9 @@ server or viewer with everything else; a server is also stopped if the superviso
 
 The bus-health series come from the supervisor's passive recorder, polled at 50 Hz and
 logged when a counter changes or every 5 s of simulation (cumulative counts, drawn as
-steps): ``Recorder.integrity()`` when the recorder has it (per-run integrity counters; every
-number in its dict is a counter, ``lost`` ones under ``bus/lost``), else the recorder
+steps): ``Recorder.integrity()`` when the recorder has it (per-run integrity counters: each
+key's total under ``bus/integrity``, the lost frames per frame name under ``bus/lost``), else
+the recorder
 receiver's rejects per reason (``bus/integrity/<reason>``) and lost frames per frame name
 (``bus/lost/<frame>``). ``bus/integrity/total`` and
 ``bus/lost/total`` are always drawn (a flat 0 is the healthy bus); a counter of its own
@@ -61,22 +62,34 @@ def default_mode(environ=None) -> str:
     return "spawn" if environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY") else "save"
 
 
-def _flatten(prefix: str, data, out: dict) -> None:
-    if isinstance(data, dict):
-        for k, v in data.items():
-            _flatten(f"{prefix}/{k}" if prefix else str(k), v, out)
-    elif isinstance(data, (int, float)) and not isinstance(data, bool):
-        out[prefix] = float(data)
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _from_integrity(data: dict) -> dict[str, float]:
+    """``Recorder.integrity()`` (keys like ``bad_mac``, each ``{frame: n, ..., "total": n}``)
+    -> one counter per key (its total) under ``bus/integrity``, and the lost frames per
+    frame name under ``bus/lost``; per-observer copies and verdict flags are left out."""
+    out: dict[str, float] = {}
+    for key, val in data.items():
+        if _number(val):
+            out[f"bus/integrity/{key}"] = float(val)
+        elif isinstance(val, dict) and key != "by_observer":
+            per_frame = {k: float(v) for k, v in val.items() if k != "total" and _number(v)}
+            if "lost" in key:
+                out.update({f"bus/lost/{k}": v for k, v in per_frame.items()})
+            else:
+                total = val.get("total")
+                out[f"bus/integrity/{key}"] = float(total) if _number(total) else \
+                    sum(per_frame.values())
+    return out
 
 
 def bus_counters(recorder) -> dict[str, float]:
     """Entity path -> cumulative count, from the recorder (see the module docstring)."""
     fn = getattr(recorder, "integrity", None)
     if callable(fn):
-        flat: dict[str, float] = {}
-        _flatten("", fn(), flat)
-        return {(f"bus/lost/{k}" if "lost" in k else f"bus/integrity/{k}"): v
-                for k, v in flat.items()}
+        return _from_integrity(fn())
     from protocols.codec import Codec
     from protocols.receiver import REJECT_REASONS
 
