@@ -151,7 +151,7 @@ def tam_quantise(b_nt, noise_nt, bias_nt, scale_err, lsb_nt, range_nt, selftest_
     for k in range(3):
         q = (1.0 + scale_err[k]) * b_nt[k] + bias_nt[k] + noise_nt[k]
         if lsb_nt > 0.0:
-            q = np.rint(q / lsb_nt) * lsb_nt
+            q = np.rint(q / lsb_nt) * lsb_nt + 0.0      # + 0.0: a reading of -0.0 reads 0.0
         if range_nt > 0.0:
             if q > range_nt:
                 q = range_nt
@@ -174,7 +174,7 @@ def ammeter_quantise(current_a, noise_a, lsb_a, range_a):
         x = np.rint(x / lsb_a) * lsb_a
     if range_a > 0.0:
         x = min(max(x, 0.0), range_a)
-    return x
+    return x + 0.0              # np.rint(-0.2) is -0.0 (Python's round gave 0): read 0.0
 
 
 def b_tether_nt(b_orb_nt, alpha_rad, beta_rad):
