@@ -95,7 +95,7 @@ def test_same_noise_stream_with_noise_on(env, init):
 def test_field_held_over_the_step(env, init, python_quiet):
     """Default engine: B evaluated once per 1 s step for the dynamics.
 
-    Measured on this 1 h arc (3600 cycles, quiet sensors): altitude 8 mm, angles 2e-7 rad,
+    Measured on this 1 h arc (3600 cycles, quiet sensors): altitude 4 mm, angles 2e-7 rad,
     the same reason in every cycle.  Bounds: angles 1e-5 rad (50x below the EKF's ~5e-4 rad
     1-sigma angle error, so no decision can hinge on it except at a power zero crossing),
     altitude 1 m (the held field changes the ED force by <= 0.3 %, ~7e-7 m/s^2; even as a

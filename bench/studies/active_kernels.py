@@ -17,8 +17,8 @@ tested bit for bit in hil_tests/test_active_deorbit.py):
    for the dynamics per step instead of four): over 1 s the spacecraft moves 7.5 km, B changes
    by ~3 * 7.5 / 6900 ~ 0.3 % in magnitude along the track -- the held field is a first-order
    error of ~0.15 % in the average of the ED force over the step, which alternates in sign
-   around the orbit; the measured effect on a 2 h arc is in the test and docs/estimator.md
-   (:func:`bench.plant.kernels.rk4_field_held`).  True re-evaluates B at each stage exactly as
+   around the orbit; the measured effect is in the test (a 1 h arc) and docs/estimator.md
+   (a 2 h arc) (:func:`bench.plant.kernels.rk4_field_held`).  True re-evaluates B at each stage exactly as
    the plant does.
 
 The chunk's arguments are grouped in tuples (run, plant, fsw, sensors, outputs) so that the
