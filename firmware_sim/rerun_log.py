@@ -98,10 +98,12 @@ def _log_fsw(rec, items, lanes: Lanes) -> None:
                      [x[i] * DEG if ok else math.nan for x, ok in zip(xs, valid)],
                      keep_nan=True)
     for i, name in enumerate(SCALARS):
+        # NaN kept: a gap where there is no value (NIS of a cycle without an update, a gated
+        # value), not a line drawn across it
         gated = name in GATED
         send_scalars(rec, f"fsw/{name}", times,
                      [s[i] if ok or not gated else math.nan for s, ok in zip(scalars, valid)],
-                     keep_nan=gated)
+                     keep_nan=True)
     for i, name in enumerate(HEALTH):
         lanes.send(rec, f"fsw/health/{name}", times,
                    [LANE[name] if h[i] > 0.5 else math.nan for h in health])

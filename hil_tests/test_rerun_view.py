@@ -242,13 +242,20 @@ def test_dashboard_panels_point_at_logged_entities():
 
 
 def test_plant_validity_without_converged_follows_the_law():
-    """Before FSW_HEALTH has CONVERGED: valid = not DIVERGED and the law's REASON is not its
-    answer to an unusable estimate (WATCHDOG, or ACQUIRING where the DBC has it)."""
+    """Without CONVERGED in the row: on a bus whose FSW_HEALTH has CONVERGED the estimate
+    arrives only while converged (valid = it arrived, not DIVERGED); on an older bus, not
+    DIVERGED and the law's REASON is not its answer to an unusable estimate (WATCHDOG,
+    ACQUIRING)."""
     labels = rerun_view.reason_labels()
     code = {v: k for k, v in labels.items()}
-    rows = [{"est_diverged": 0.0, "cmd_reason": code["WATCHDOG"]},
-            {"est_diverged": 0.0, "cmd_reason": code["POWER_POSITIVE"]},
-            {"est_diverged": 1.0, "cmd_reason": code["POWER_POSITIVE"]},
+    nan = float("nan")
+    rows = [{"est_diverged": 0.0, "cmd_reason": code["WATCHDOG"], "est_alpha_rad": 0.1},
+            {"est_diverged": 0.0, "cmd_reason": code["POWER_POSITIVE"], "est_alpha_rad": 0.1},
+            {"est_diverged": 1.0, "cmd_reason": code["POWER_POSITIVE"], "est_alpha_rad": 0.1},
+            {"est_diverged": 0.0, "cmd_reason": code["POWER_POSITIVE"], "est_alpha_rad": nan},
             {"est_diverged": 0.0, "cmd_reason": code["POWER_POSITIVE"], "est_converged": 0.0},
             {"est_diverged": 0.0, "cmd_reason": code["WATCHDOG"], "est_converged": 1.0}]
-    assert rerun_view.estimate_valid(rows, labels).tolist() == [False, True, False, False, True]
+    assert rerun_view.estimate_valid(rows, labels, converged_on_bus=False).tolist() == \
+        [False, True, False, True, False, True]
+    assert rerun_view.estimate_valid(rows, labels, converged_on_bus=True).tolist() == \
+        [True, True, False, False, False, True]

@@ -95,18 +95,34 @@ def _vec(rows, key) -> np.ndarray:
 NOT_VALID_REASONS = ("WATCHDOG", "ACQUIRING")
 
 
-def estimate_valid(rows, labels: dict[int, str] | None = None) -> np.ndarray:
+def dbc_has_converged() -> bool:
+    """Does FSW_HEALTH carry CONVERGED (and the FSW send FSW_STATE_* only while converged)?"""
+    from protocols.codec import Codec
+
+    return any(sig.name == "CONVERGED" for sig in Codec().spec("FSW_HEALTH").signals)
+
+
+def estimate_valid(rows, labels: dict[int, str] | None = None,
+                   converged_on_bus: bool | None = None) -> np.ndarray:
     """Per row: is the estimate received with it valid?
 
-    FSW_HEALTH CONVERGED = 1 when the row has it; else not DIVERGED and the command's REASON
-    is not one of :data:`NOT_VALID_REASONS` (the flight software's own verdict on its filter,
-    as the law states it).
+    The row's ``est_converged`` (FSW_HEALTH CONVERGED) when it has one. Else, on a bus whose
+    FSW_HEALTH has CONVERGED, the flight software sends its estimate only while converged:
+    valid = an estimate arrived and DIVERGED = 0. On an older bus: DIVERGED = 0 and the
+    command's REASON is not one of :data:`NOT_VALID_REASONS` (the law's own verdict on an
+    unusable estimate).
     """
     conv = _col(rows, "est_converged")
     div = _col(rows, "est_diverged")
-    labels = reason_labels() if labels is None else labels
-    bad = [code for code, label in labels.items() if label in NOT_VALID_REASONS]
-    fallback = np.isfinite(div) & (div < 0.5) & ~np.isin(_col(rows, "cmd_reason"), bad)
+    ok = np.isfinite(div) & (div < 0.5)
+    if converged_on_bus is None:
+        converged_on_bus = dbc_has_converged()
+    if converged_on_bus:
+        fallback = ok & np.isfinite(_col(rows, "est_alpha_rad"))
+    else:
+        labels = reason_labels() if labels is None else labels
+        bad = [code for code, label in labels.items() if label in NOT_VALID_REASONS]
+        fallback = ok & ~np.isin(_col(rows, "cmd_reason"), bad)
     return np.where(np.isfinite(conv), conv > 0.5, fallback)
 
 
@@ -146,6 +162,7 @@ class _PlantHandler:
         self.v_th = float(v_tilde_threshold)
         self.p_th = float(power_threshold_w)
         self.labels = reason_labels()
+        self.converged_on_bus = dbc_has_converged()
         self.lanes = Lanes()
         self.static_done = False
 
@@ -176,7 +193,7 @@ class _PlantHandler:
         self._scene(rec, rows, times)
 
     def _series(self, rows):
-        valid = estimate_valid(rows, self.labels)[:, None]
+        valid = estimate_valid(rows, self.labels, self.converged_on_bus)[:, None]
         n = len(rows)
         yield "plant/truth/alpha_deg", _col(rows, "alpha_rad", DEG), False
         yield "plant/truth/beta_deg", _col(rows, "beta_rad", DEG), False
@@ -198,7 +215,7 @@ class _PlantHandler:
         yield "plant/env/n_e_1e11_m3", _col(rows, "n_e_m3", 1e-11), False
         yield "plant/env/b_abs_ut", np.linalg.norm(_vec(rows, "b_orb_nt"), axis=1) * 1e-3, False
         ns = np.stack([_col(rows, "latency_ns"), _col(rows, "lateness_ns")], axis=1)
-        yield "plant/timing", np.where(ns >= 0, ns * 1e-6, np.nan), False
+        yield "plant/timing", np.where(ns >= 0, ns * 1e-6, np.nan), True  # a miss: a gap
 
     def _scene(self, rec, rows, times: Times) -> None:
         import rerun as rr
@@ -211,7 +228,8 @@ class _PlantHandler:
         rec.send_columns("scene/tether_true", indexes=times.columns(ok),
                          columns=rr.Arrows3D.columns(vectors=tau[ok]))
         ea, eb = _col(rows, "est_alpha_rad"), _col(rows, "est_beta_rad")
-        est_ok = estimate_valid(rows, self.labels) & np.isfinite(ea) & np.isfinite(eb)
+        est_ok = estimate_valid(rows, self.labels, self.converged_on_bus) & np.isfinite(ea) & \
+            np.isfinite(eb)
         if est_ok.any():
             rec.send_columns("scene/tether_est", indexes=times.columns(est_ok),
                              columns=rr.Arrows3D.columns(vectors=tether_dir(ea, eb)[est_ok]))
