@@ -180,11 +180,11 @@ def test_params_work_from_njit_code_for_both_modes(tiny):
 def test_eci_lookup_goes_through_gmst_and_geodetic(tiny):
     """ne_at_eci_m3 at an ECI point built from known geodetic coordinates and GMST."""
     ion, _ = tiny
-    gmst0, ut0_h, t_s = 1.234, 5.5, 4000.0
+    gmst0_rad, ut0_h, t_s = 1.234, 5.5, 4000.0
     lat, lon, alt = math.radians(40.0), math.radians(-100.0), 520e3
     r_ecef = frames.geodetic_to_ecef(lat, lon, alt)
-    r_eci = frames.ecef_to_eci(r_ecef, frames.gmst_rad(t_s, gmst0))
-    got = ne_at_eci_m3(*ion.params, r_eci, t_s, gmst0, ut0_h)
+    r_eci = frames.ecef_to_eci(r_ecef, frames.gmst_rad(t_s, gmst0_rad))
+    got = ne_at_eci_m3(*ion.params, r_eci, t_s, gmst0_rad, ut0_h)
     assert got == pytest.approx(ion.ne_m3(ut0_h + t_s / 3600.0, 40.0, -100.0, 520.0), rel=1e-9)
 
 

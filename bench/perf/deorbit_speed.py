@@ -37,20 +37,20 @@ from bench.plant.orbit import circular_state
 
 
 @numba.njit(cache=True)
-def _loop_igrf(rs, ts, g, h, nmax, gmst0, n):
+def _loop_igrf(rs, ts, g, h, nmax, gmst0_rad, n):
     acc = 0.0
     m = rs.shape[0]
     for k in range(n):
-        acc += b_eci_nt(rs[k % m], ts[k % m], gmst0, g, h, nmax)[0]
+        acc += b_eci_nt(rs[k % m], ts[k % m], gmst0_rad, g, h, nmax)[0]
     return acc
 
 
 @numba.njit(cache=True)
-def _loop_ne(rs, ts, gmst0, ut0, ion, n):
+def _loop_ne(rs, ts, gmst0_rad, ut0, ion, n):
     acc = 0.0
     m = rs.shape[0]
     for k in range(n):
-        acc += electron_density_m3(ion, rs[k % m], ts[k % m], gmst0, ut0)
+        acc += electron_density_m3(ion, rs[k % m], ts[k % m], gmst0_rad, ut0)
     return acc
 
 

@@ -24,18 +24,18 @@ from bench.plant import igrf, ionosphere, orbit
 
 
 @numba.njit(cache=True)
-def _field_loop(r, t, gmst0, g, h, nmax):
+def _field_loop(r, t, gmst0_rad, g, h, nmax):
     acc = 0.0
     for k in range(r.shape[0]):
-        acc += igrf.b_eci_nt(r[k], t[k], gmst0, g, h, nmax)[2]
+        acc += igrf.b_eci_nt(r[k], t[k], gmst0_rad, g, h, nmax)[2]
     return acc
 
 
 @numba.njit(cache=True)
-def _ne_loop(params, r, t, gmst0):
+def _ne_loop(params, r, t, gmst0_rad):
     acc = 0.0
     for k in range(r.shape[0]):
-        acc += ionosphere.ne_at_eci_m3(*params, r[k], t[k], gmst0, 0.0)
+        acc += ionosphere.ne_at_eci_m3(*params, r[k], t[k], gmst0_rad, 0.0)
     return acc
 
 
