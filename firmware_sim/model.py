@@ -51,14 +51,14 @@ N_PARAMS = 5
 
 
 def make_params(omega0_rad_s: float, inertia_kg_m2: float, d_ed_m: float,
-                length_m: float, current_mean_a: float = 0.0) -> np.ndarray:
+                length_m: float, i_mean_a: float = 0.0) -> np.ndarray:
     """Pack the model parameters into the vector ``p`` used by the compiled functions."""
     p = np.zeros(N_PARAMS)
     p[P_OMEGA0] = omega0_rad_s
     p[P_J] = inertia_kg_m2
     p[P_DED] = d_ed_m
     p[P_L] = length_m
-    p[P_IM] = current_mean_a
+    p[P_IM] = i_mean_a
     return p
 
 

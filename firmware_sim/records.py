@@ -27,7 +27,7 @@ PHASE_LOCKED = 2           # one hypothesis: the filter tracks
 CONFIG_DTYPE = np.dtype([
     ("p", np.float64, (model.N_PARAMS,)),   # flight model (model.make_params; P_IM set per step)
     ("im_over_icathode", np.float64),
-    ("i_m_power_init_a", np.float64),        # I_m for the power sign before any current flowed
+    ("i_mean_power_init_a", np.float64),     # I_m for the power sign before any current flowed
     ("r_sc_t2", np.float64, (3,)), ("r_tet_t2", np.float64, (3,)),
     ("q", np.float64, (4,)), ("p0_inv", np.float64), ("step_s", np.float64),
     ("phi_mode", np.int64), ("n_iter", np.int64), ("estimator", np.int64),
@@ -54,7 +54,7 @@ STATE_DTYPE = np.dtype([
     ("diverged", np.bool_), ("resets", np.int64), ("branch_checks", np.int64),
     ("cycles", np.int64), ("time_faults", np.int64),
     ("sc_silent", np.int64), ("tet_silent", np.int64),
-    ("b_hold_t", np.float64, (3,)), ("i_m_a", np.float64), ("i_m_power_a", np.float64),
+    ("b_hold_t", np.float64, (3,)), ("i_mean_a", np.float64), ("i_mean_power_a", np.float64),
     # outputs of the last step
     ("x", np.float64, (4,)), ("innov_t", np.float64, (3,)), ("nis", np.float64),
     ("updated", np.bool_), ("converged", np.bool_), ("healthy", np.bool_),
@@ -71,7 +71,7 @@ def make_config(c) -> np.ndarray:
     r["p"][0] = model.make_params(c.omega0_resolved_rad_s, c.inertia_kg_m2, c.d_ed_m,
                                   c.conductive_length_m)
     r["im_over_icathode"] = c.im_over_icathode
-    r["i_m_power_init_a"] = c.current_ref_a * c.im_over_icathode
+    r["i_mean_power_init_a"] = c.current_ref_a * c.im_over_icathode
     r["r_sc_t2"][0] = (c.sigma_tam_sc_nt * NT) ** 2
     r["r_tet_t2"][0] = (c.sigma_tam_tet_nt * NT) ** 2
     r["q"][0] = c.q
@@ -114,8 +114,8 @@ def init_state(st, cfg):
     s.sc_silent = 0
     s.tet_silent = 0
     s.b_hold_t[:] = 0.0
-    s.i_m_a = 0.0
-    s.i_m_power_a = c.i_m_power_init_a
+    s.i_mean_a = 0.0
+    s.i_mean_power_a = c.i_mean_power_init_a
     s.x[:] = 0.0
     s.innov_t[:] = 0.0
     s.nis = np.nan

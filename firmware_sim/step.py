@@ -114,7 +114,7 @@ def _seed(s, c, b_sc, b_tet):
 @njit(cache=True)
 def _predict_all(s, c, interval_s):
     p = c.p.copy()
-    p[model.P_IM] = s.i_m_a
+    p[model.P_IM] = s.i_mean_a
     b_hold = s.b_hold_t.copy()
     for i in range(NH):
         if s.halive[i]:
@@ -210,7 +210,7 @@ def _decide(s, c, ground_code):
         s.rate_sigma_rad_s = math.sqrt(vr) if vr >= 0 else np.inf
         s.v_tilde_sigma = model.v_tilde_sigma(s.x.copy(), P, p[model.P_OMEGA0])
     x = s.x.copy()
-    p[model.P_IM] = s.i_m_power_a
+    p[model.P_IM] = s.i_mean_power_a
     s.v_tilde = model.v_tilde(x, p[model.P_OMEGA0])
     s.ed_power_w = model.ed_power_w(x, p, s.b_hold_t.copy())
     in_range = (acquisition.in_joint_range(acquisition.wrap_pi(x[0]),
@@ -290,7 +290,7 @@ def fsw_step(st, cfg, t_s, sc_nt, sc_status, tet_nt, tet_status, current_ma, gro
     if sc_ok:
         s.b_hold_t[:] = b_sc
     if math.isfinite(current_ma):
-        s.i_m_a = max(current_ma * 1e-3, 0.0) * c.im_over_icathode
-        if s.i_m_a > 1e-6:
-            s.i_m_power_a = s.i_m_a
+        s.i_mean_a = max(current_ma * 1e-3, 0.0) * c.im_over_icathode
+        if s.i_mean_a > 1e-6:
+            s.i_mean_power_a = s.i_mean_a
     _decide(s, c, ground_code)

@@ -230,7 +230,7 @@ def test_node_cycle_on_a_virtual_bus():
     assert got["FSW_HEALTH"]["CONVERGED"] == 0
     assert node.status_rejects == 1                        # the SATURATED tether TAM
     assert node.fsw.updates == 0
-    assert node.fsw.state["i_m_a"][0] == pytest.approx(0.08 * 0.6)
+    assert node.fsw.state["i_mean_a"][0] == pytest.approx(0.08 * 0.6)
 
 
 class _DeadBus:

@@ -1,4 +1,4 @@
-"""The coupled plant's compiled kernels: orbit + libration + field + ionosphere + bare-tether current.
+"""The coupled plant's compiled kernels: orbit, libration, field, ionosphere, bare-tether current.
 
 State (ECI, SI) ``y = [r(3), v(3), u(3), w(3)]``: centre-of-mass position and velocity, tether
 unit vector u (spacecraft → ballast, the paper's τ) and its inertial angular velocity w ⊥ u::
@@ -96,12 +96,12 @@ def electrodynamics(t, y, closed, p, g, h, nmax, gmst0_rad, ut_epoch_h, ion):
     el[EL_N_E] = n_e
     el[EL_C_ED] = 5.0 / 14.0 * p[P_LCU]           # short-tether limit (Eq. 4) when no current
     if closed and e_m > 0.0 and n_e > 0.0:
-        i_c, i_m, c_ed, _phi = solve_current(e_m, n_e, p[P_LCU], p[P_RW], p[P_SIGMA],
-                                             p[P_NSTR], p[P_VDROP])
-        if math.isfinite(i_m) and i_m > 0.0:
-            el[EL_I_CATHODE] = i_c
-            el[EL_I_MEAN] = i_m
-            el[EL_C_ED] = c_ed
+        i_cathode_a, i_mean_a, c_ed_m, _phi = solve_current(e_m, n_e, p[P_LCU], p[P_RW],
+                                                            p[P_SIGMA], p[P_NSTR], p[P_VDROP])
+        if math.isfinite(i_mean_a) and i_mean_a > 0.0:
+            el[EL_I_CATHODE] = i_cathode_a
+            el[EL_I_MEAN] = i_mean_a
+            el[EL_C_ED] = c_ed_m
     return el, b
 
 
