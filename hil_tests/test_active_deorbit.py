@@ -131,7 +131,7 @@ def test_passive_mode_reproduces_the_passive_run(env, init, field_per_stage):
     if not field_per_stage:
         assert np.max(np.abs(c.series["alt_m"] - pas.series["alt_m"])) < 1.0
         assert np.max(np.abs(c.series["beta_rad"] - pas.series["beta_rad"])) < 1e-5
-    for k in ("max_abs_alpha_deg", "max_abs_beta_deg", "mean_current_mA"):
+    for k in ("max_abs_alpha_deg", "max_abs_beta_deg", "mean_current_ma"):
         # the passive loop tracks the same per-step maxima; held field: 1e-5 relative
         # (angles 1e-5 rad of ~0.17 rad -> < 1e-4 relative; current follows E_m ~ B)
         assert c.summary[k] == pytest.approx(pas.summary[k], rel=0 if field_per_stage else 1e-4)

@@ -21,8 +21,8 @@ def test_json_is_one_object_with_the_required_keys(capsys, tmp_path):
     out, err = capsys.readouterr()
     assert rc == 0
     s = json.loads(out)                         # exactly one JSON document on stdout
-    for k in ("deorbit_days", "max_abs_alpha_deg", "max_abs_beta_deg", "mean_current_mA",
-              "wall_s", "sim_real_ratio", "harmonic_mean_current_mA",
+    for k in ("deorbit_days", "max_abs_alpha_deg", "max_abs_beta_deg", "mean_current_ma",
+              "wall_s", "sim_real_ratio", "harmonic_mean_current_ma",
               "eq12_days_with_harmonic_current", "inclination_drift_deg",
               "fraction_em_nonpositive", "config"):
         assert k in s, k

@@ -226,10 +226,10 @@ def test_reduced_deorbit_end_to_end(env):
     assert alt[last].mean() <= 630e3 + 500.0
     assert alt[prev].mean() > 630e3 - 500.0
     assert 0 <= s["fraction_em_nonpositive"] < 0.5     # ~4 % over a full deorbit
-    assert s["mean_cathode_current_mA"] > s["mean_current_mA"] > 0
+    assert s["mean_cathode_current_ma"] > s["mean_current_ma"] > 0
     assert s["max_abs_beta_deg"] < 90
-    for k in ("deorbit_days", "max_abs_alpha_deg", "max_abs_beta_deg", "mean_current_mA",
-              "wall_s", "sim_real_ratio", "harmonic_mean_current_mA",
+    for k in ("deorbit_days", "max_abs_alpha_deg", "max_abs_beta_deg", "mean_current_ma",
+              "wall_s", "sim_real_ratio", "harmonic_mean_current_ma",
               "eq12_days_with_harmonic_current", "inclination_drift_deg",
               "fraction_em_nonpositive"):
         assert k in s and s[k] is not None and np.isfinite(s[k])

@@ -7,8 +7,8 @@ bare-tether current, with fixed-step RK4 (default 20 s). It stops when the altit
 over one orbit (|r| - R_E) reaches the end altitude.
 
 Reported (--json, one object on stdout): deorbit_days, max_abs_alpha_deg, max_abs_beta_deg,
-mean_current_mA (time mean of the along-tether mean current I_m), mean_cathode_current_mA,
-harmonic_mean_current_mA (per one-orbit block, weighted by the decay of a^{5/2}) with
+mean_current_ma (time mean of the along-tether mean current I_m), mean_cathode_current_ma,
+harmonic_mean_current_ma (per one-orbit block, weighted by the decay of a^{5/2}) with
 eq12_days_with_harmonic_current and eq12_days_with_time_mean_current (Eq. 12, the paper's
 constant-current estimate, with those currents), inclination_drift_deg, fraction_em_nonpositive
 (time with no current because E_m <= 0), first_below_end_days (first perigee pass below
@@ -317,12 +317,12 @@ def _print_text(summary, args) -> None:
     print(f"  libration  max |alpha| {summary['max_abs_alpha_deg']:.2f} deg, "
           f"max |beta| {summary['max_abs_beta_deg']:.2f} deg, max V~ "
           f"{summary['max_v_tilde']:.3f}")
-    print(f"  current    mean I_m {summary['mean_current_mA']:.1f} mA, mean I(0) "
-          f"{summary['mean_cathode_current_mA']:.1f} mA, E_m <= 0 "
+    print(f"  current    mean I_m {summary['mean_current_ma']:.1f} mA, mean I(0) "
+          f"{summary['mean_cathode_current_ma']:.1f} mA, E_m <= 0 "
           f"{100 * summary['fraction_em_nonpositive']:.1f} % of the time")
     if summary["eq12_days_with_harmonic_current"]:
         print(f"  Eq. 12     {summary['eq12_days_with_harmonic_current']:.1f} days with the "
-              f"harmonic-mean current {summary['harmonic_mean_current_mA']:.1f} mA")
+              f"harmonic-mean current {summary['harmonic_mean_current_ma']:.1f} mA")
     if args.control == "active":
         print(f"  control    switch open {100 * summary['switch_open_fraction']:.2f} % of "
               f"{summary['fsw_cycles']} cycles, {summary['fsw_filter_resets']} filter "
