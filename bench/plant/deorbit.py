@@ -130,11 +130,11 @@ def _deorbit_chunk(t, y, dt, n_steps, dec_every, closed, alt_end_m, p, g, h, nma
         accumulate(stats, t, dt, alt, el, alt_end_m)
         k = int(stats[ST_STEPS])
         need_angles = (k % dec_every == 0)
-        a, b, ad, bd = angles_from_state(y[0:3], y[3:6], y[6:9], y[9:12])
-        vt = v_tilde(a, b, ad, bd, mean_motion_rad_s(y[0:3]))
-        track_libration(stats, t, a, b, vt)
+        alpha, beta, alpha_rate, beta_rate = angles_from_state(y[0:3], y[3:6], y[6:9], y[9:12])
+        vt = v_tilde(alpha, beta, alpha_rate, beta_rate, mean_motion_rad_s(y[0:3]))
+        track_libration(stats, t, alpha, beta, vt)
         if need_angles and n_out < out.shape[0]:
-            store_row(out[n_out], t, alt, a, b, ad, bd, vt, el, closed)
+            store_row(out[n_out], t, alt, alpha, beta, alpha_rate, beta_rate, vt, el, closed)
             n_out += 1
         y = rk4_held_current(t, y, dt, el[EL_I_MEAN], el[EL_C_ED] - p[P_CM], p, g, h, nmax,
                              gmst0_rad, b0)

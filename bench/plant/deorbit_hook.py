@@ -50,10 +50,11 @@ def run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress, c
         if k % dec_every == 0:
             # libration statistics from the decimated samples only (the Python loop's cost;
             # a 60 s sample of a ~3000 s libration misses a peak by < 0.2 %)
-            a, b, ad, bd = plant.angles()
-            vt = v_tilde(a, b, ad, bd, mean_motion_rad_s(y[0:3]))
-            track_libration(stats, plant.t_s, a, b, vt)
-            store_row(out[n_out], plant.t_s, alt, a, b, ad, bd, vt, el, plant.switch_closed)
+            alpha, beta, alpha_rate, beta_rate = plant.angles()
+            vt = v_tilde(alpha, beta, alpha_rate, beta_rate, mean_motion_rad_s(y[0:3]))
+            track_libration(stats, plant.t_s, alpha, beta, vt)
+            store_row(out[n_out], plant.t_s, alt, alpha, beta, alpha_rate, beta_rate, vt, el,
+                      plant.switch_closed)
             n_out += 1
         plant.step(1.0)
         k += 1

@@ -192,7 +192,7 @@ def truth_core(t, y, el, p, g, h, nmax, gmst0_rad):
     v = y[3:6]
     u = y[6:9]
     w = y[9:12]
-    a, b, ad, bd = angles_from_state(r, v, u, w)
+    alpha, beta, alpha_rate, beta_rate = angles_from_state(r, v, u, w)
     w0 = mean_motion_rad_s(r)
     b_eci = _b_eci_t(r, t, g, h, nmax, gmst0_rad)
     f = ed_force_n(el[EL_I_MEAN], p[P_LCU], u, b_eci)
@@ -201,7 +201,8 @@ def truth_core(t, y, el, p, g, h, nmax, gmst0_rad):
     lat, lon, alt_gd = ecef_to_geodetic(eci_to_ecef(r, gmst_rad(t, gmst0_rad)))
     b_orb = orbital_frame(r, v) @ (b_eci * 1e9)
     alt = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) - C.R_EARTH_M
-    return TruthRecord(alt, a, b, ad, bd, v_tilde(a, b, ad, bd, w0), w0,
+    return TruthRecord(alt, alpha, beta, alpha_rate, beta_rate,
+                       v_tilde(alpha, beta, alpha_rate, beta_rate, w0), w0,
                        ed_power_normalised(r, v, w, m_ed, p[P_J]), math.degrees(lat),
                        math.degrees(lon), alt_gd, b_orb, f, d_ed)
 

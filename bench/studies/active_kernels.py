@@ -18,8 +18,8 @@ tested bit for bit in hil_tests/test_active_deorbit.py):
    by ~3 * 7.5 / 6900 ~ 0.3 % in magnitude along the track -- the held field is a first-order
    error of ~0.15 % in the average of the ED force over the step, which alternates in sign
    around the orbit; the measured effect is in the test (a 1 h arc) and docs/estimator.md
-   (a 2 h arc) (:func:`bench.plant.kernels.rk4_field_held`).  True re-evaluates B at each stage exactly as
-   the plant does.
+   (a 2 h arc) (:func:`bench.plant.kernels.rk4_field_held`).  True re-evaluates B at each
+   stage exactly as the plant does.
 
 The chunk's arguments are grouped in tuples (run, plant, fsw, sensors, outputs) so that the
 compiled signature stays readable; their layouts are documented at :func:`active_chunk`.
@@ -100,8 +100,8 @@ def _record(outputs, n_out, t, alt, lib, el, s):
     """Step 4's decimated row: the plant's columns (``lib`` = alpha, beta, their rates and
     Vtilde of the truth) and :data:`EXTRA_COLS` from the FSW's state ``s``."""
     stats, out, out_x, _trace_rows = outputs
-    a, b, ad, bd, vt = lib
-    store_row(out[n_out], t, alt, a, b, ad, bd, vt, el, s.closed)
+    alpha, beta, alpha_rate, beta_rate, vt = lib
+    store_row(out[n_out], t, alt, alpha, beta, alpha_rate, beta_rate, vt, el, s.closed)
     ox = out_x[n_out]
     ox[0] = s.v_tilde
     ox[1] = s.reason
@@ -133,8 +133,8 @@ def active_chunk(t, y, n_out, run, plant, fsw, sensors, outputs):
         closed_prev = loop[L_CLOSED] == 1
         el, b0 = electrodynamics(t, y, closed_prev, p, g, h, nmax, gmst0_rad, ut0_h, ion)
         r = y[0:3]
-        a, b, ad, bd = angles_from_state(r, y[3:6], y[6:9], y[9:12])
-        sc_nt, sc_status, tet_nt, tet_status, cur_ma = sense(t, y, a, b, c_m, env, sens,
+        alpha, beta, alpha_rate, beta_rate = angles_from_state(r, y[3:6], y[6:9], y[9:12])
+        sc_nt, sc_status, tet_nt, tet_status, cur_ma = sense(t, y, alpha, beta, c_m, env, sens,
                                                              noise[k], el[2])
         step.fsw_step(st, cfg, t, sc_nt, sc_status, tet_nt, tet_status, cur_ma,
                       control.GROUND_NONE)
@@ -149,10 +149,10 @@ def active_chunk(t, y, n_out, run, plant, fsw, sensors, outputs):
             el, b0 = electrodynamics(t, y, s.closed, p, g, h, nmax, gmst0_rad, ut0_h, ion)
         alt = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) - C.R_EARTH_M
         accumulate(stats, t, 1.0, alt, el, alt_end_m)
-        vt = v_tilde(a, b, ad, bd, mean_motion_rad_s(r))
-        track_libration(stats, t, a, b, vt)
+        vt = v_tilde(alpha, beta, alpha_rate, beta_rate, mean_motion_rad_s(r))
+        track_libration(stats, t, alpha, beta, vt)
         if steps_done % dec_every == 0 and n_out < out.shape[0]:
-            _record(outputs, n_out, t, alt, (a, b, ad, bd, vt), el, s)
+            _record(outputs, n_out, t, alt, (alpha, beta, alpha_rate, beta_rate, vt), el, s)
             n_out += 1
         if field_per_stage:                      # 5. the plant over the next second
             y = rk4_held_current(t, y, 1.0, el[3], el[4] - c_m, p, g, h, nmax, gmst0_rad, b0)

@@ -47,12 +47,12 @@ def truth_run(y0, n_samples, truth_nsub, pp, env, noise_nt, out_truth, out_meas)
     c_m = pp[P_CM]
     current_a = 0.0
     for k in range(n_samples):
-        a, b, ad, bd = angles_from_state(y[0:3], y[3:6], y[6:9], y[9:12])
-        out_truth[k, 0] = a
-        out_truth[k, 1] = b
-        out_truth[k, 2] = ad
-        out_truth[k, 3] = bd
-        b_orb_nt, b_tet_nt = sensor_field_nt(t, y, a, b, c_m, g, h, nmax, gmst0_rad)
+        alpha, beta, alpha_rate, beta_rate = angles_from_state(y[0:3], y[3:6], y[6:9], y[9:12])
+        out_truth[k, 0] = alpha
+        out_truth[k, 1] = beta
+        out_truth[k, 2] = alpha_rate
+        out_truth[k, 3] = beta_rate
+        b_orb_nt, b_tet_nt = sensor_field_nt(t, y, alpha, beta, c_m, g, h, nmax, gmst0_rad)
         out_meas[k, M_SC] = b_orb_nt + noise_sc_nt[k]
         out_meas[k, M_TET] = b_tet_nt + noise_tet_nt[k]
         out_meas[k, M_CURRENT_MA] = current_a * 1e3
