@@ -32,7 +32,7 @@ N_FLAGS = 3
 
 
 @njit(cache=True, nogil=True)
-def truth_run(y0, n_samples, truth_nsub, pp, env, noise_nt, out_truth, out_meas):
+def truth_run(y0, n_samples, truth_nsub, plant_p, env, noise_nt, out_truth, out_meas):
     """One run's truth (alpha, beta and their rates from the plant) and its 1 Hz readings.
 
     ``env`` = ``Environment.kernel_args()``.  TAMs: the field at the spacecraft (r - C_M u) in
@@ -44,7 +44,7 @@ def truth_run(y0, n_samples, truth_nsub, pp, env, noise_nt, out_truth, out_meas)
     noise_sc_nt, noise_tet_nt = noise_nt[0], noise_nt[1]
     y = y0.copy()
     t = 0.0
-    c_m = pp[P_CM]
+    c_m = plant_p[P_CM]
     current_a = 0.0
     for k in range(n_samples):
         alpha, beta, alpha_rate, beta_rate = angles_from_state(y[0:3], y[3:6], y[6:9], y[9:12])
@@ -57,7 +57,7 @@ def truth_run(y0, n_samples, truth_nsub, pp, env, noise_nt, out_truth, out_meas)
         out_meas[k, M_TET] = b_tet_nt + noise_tet_nt[k]
         out_meas[k, M_CURRENT_MA] = current_a * 1e3
         if k + 1 < n_samples:
-            t, y, el = advance(t, y, 1.0, truth_nsub, True, pp, g, h, nmax, gmst0_rad, ut0_h,
+            t, y, el = advance(t, y, 1.0, truth_nsub, True, plant_p, g, h, nmax, gmst0_rad, ut0_h,
                                ion)
             current_a = el[2]
 
@@ -80,34 +80,34 @@ def fsw_over_inputs(st, cfg, meas, out_est, out_nis, out_flags):
 
 
 @njit(cache=True, nogil=True)
-def _one_run(y0, n_samples, truth_nsub, pp, env, fsw, noise, outs):
+def _one_run(y0, n_samples, truth_nsub, plant_p, env, fsw, noise, outs):
     """The truth, then the FSW over its readings; fsw = (config, power-on state), outs =
     (truth, est, nis, meas, flags) of this run."""
     cfg, st0 = fsw
     out_truth, out_est, out_nis, out_meas, out_flags = outs
-    truth_run(y0, n_samples, truth_nsub, pp, env, noise, out_truth, out_meas)
+    truth_run(y0, n_samples, truth_nsub, plant_p, env, noise, out_truth, out_meas)
     fsw_over_inputs(st0.copy(), cfg, out_meas, out_est, out_nis, out_flags)
 
 
 # 18 parameters: a numba parallel loop cannot take tuples, so the environment's six arrays and
 # scalars (Environment.kernel_args()), the FSW records and the five outputs come one by one.
 @njit(cache=True, parallel=True)
-def runs_parallel(y0s, n_samples, truth_nsub, pp, g, h, nmax, gmst0_rad, ut0_h, ion, cfg, st0,
-                  noise, out_truth, out_est, out_nis, out_meas, out_flags):
+def runs_parallel(y0s, n_samples, truth_nsub, plant_p, g, h, nmax, gmst0_rad, ut0_h, ion, cfg,
+                  st0, noise, out_truth, out_est, out_nis, out_meas, out_flags):
     """Every run of ``y0s`` on the numba thread pool."""
     for i in prange(y0s.shape[0]):
-        _one_run(y0s[i], n_samples, truth_nsub, pp, (g, h, nmax, gmst0_rad, ut0_h, ion),
+        _one_run(y0s[i], n_samples, truth_nsub, plant_p, (g, h, nmax, gmst0_rad, ut0_h, ion),
                  (cfg, st0), noise[i], (out_truth[i], out_est[i], out_nis[i], out_meas[i],
                                         out_flags[i]))
 
 
 # 18 parameters: the same signature as runs_parallel (the two are interchangeable).
 @njit(cache=True, nogil=True)
-def runs_serial(y0s, n_samples, truth_nsub, pp, g, h, nmax, gmst0_rad, ut0_h, ion, cfg, st0,
-                noise, out_truth, out_est, out_nis, out_meas, out_flags):
+def runs_serial(y0s, n_samples, truth_nsub, plant_p, g, h, nmax, gmst0_rad, ut0_h, ion, cfg,
+                st0, noise, out_truth, out_est, out_nis, out_meas, out_flags):
     """As :func:`runs_parallel`, one run after the other (a Dask task; releases the GIL)."""
     for i in range(y0s.shape[0]):
-        _one_run(y0s[i], n_samples, truth_nsub, pp, (g, h, nmax, gmst0_rad, ut0_h, ion),
+        _one_run(y0s[i], n_samples, truth_nsub, plant_p, (g, h, nmax, gmst0_rad, ut0_h, ion),
                  (cfg, st0), noise[i], (out_truth[i], out_est[i], out_nis[i], out_meas[i],
                                         out_flags[i]))
 

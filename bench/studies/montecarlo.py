@@ -123,7 +123,7 @@ class _Setup:
         epoch = datetime.fromisoformat(cfg.epoch_iso)
         self.env = Environment.build(epoch=epoch, ionosphere="constant", ne_m3=cfg.ne_m3,
                                      nmax=10, progress=False)
-        self.pp = SystemParams.from_system(None).vector()
+        self.plant_p = SystemParams.from_system(None).vector()
         self.fsw_cfg = step.make_config(cfg.fsw)
         self.fsw_state = step.new_state(self.fsw_cfg)
         self.truth_nsub = int(round(1.0 / cfg.truth_step_s))
@@ -154,7 +154,7 @@ def simulate_runs(cfg: MonteCarloConfig, run_indices, parallel: bool = True,
     meas = np.zeros((m, n, K.N_MEAS))
     flags = np.zeros((m, n, K.N_FLAGS), dtype=np.int64)
     kernel = K.runs_parallel if parallel else K.runs_serial
-    kernel(y0s, n, s.truth_nsub, s.pp, *s.env.kernel_args(), s.fsw_cfg, s.fsw_state, noise,
+    kernel(y0s, n, s.truth_nsub, s.plant_p, *s.env.kernel_args(), s.fsw_cfg, s.fsw_state, noise,
            truth, est, nis, meas, flags)
     return {"run_index": np.array(idx), "truth": truth, "est": est, "nis": nis, "meas": meas,
             "converged": flags[..., K.F_CONVERGED].astype(bool),
