@@ -17,3 +17,14 @@ def save_figure(fig, path, dpi: int = 120) -> None:
         raise BenchError(f"cannot write the figure {path}: {exc}") from None
     finally:
         plt.close(fig)
+
+
+def finish_figure(fig, axes, path, legend_fontsize=None, dpi: int = 120) -> None:
+    """The bench's figure finish: a light grid on every axis (and its legend in
+    ``legend_fontsize`` if given), a tight layout, then :func:`save_figure`."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        if legend_fontsize is not None:
+            ax.legend(fontsize=legend_fontsize)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=dpi)

@@ -41,7 +41,7 @@ from datetime import datetime
 from pathlib import Path
 
 from bench.errors import BenchError
-from bench.plots import save_figure
+from bench.plots import finish_figure
 
 HELP = "passive deorbit 650 -> 200 km with libration (paper Sec. IV, Figs. 4-5)"
 
@@ -192,9 +192,7 @@ def _plots(out_dir: Path, series, summary, config):
     ax.set_ylabel("altitude |r| - R_E (km)")
     ax.set_title(f"Fig. 4: altitude vs time ({title}); "
                  f"{summary['deorbit_days'] or float('nan'):.1f} days", fontsize=9)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    save_figure(fig, out_dir / "fig4_altitude.png")
+    finish_figure(fig, (ax,), out_dir / "fig4_altitude.png")
     fig, axs = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     axs[0].plot(days, np.degrees(series["alpha_rad"]), lw=0.5)
     axs[0].set_ylabel("alpha (deg)")
@@ -204,10 +202,7 @@ def _plots(out_dir: Path, series, summary, config):
     what = ("Fig. 5: libration angles, uncontrolled" if config["control"] == "passive" else
             f"Fig. 11: libration angles, controlled (V~_th = {config['v_tilde_threshold']:g})")
     axs[0].set_title(f"{what} ({title})", fontsize=9)
-    for a in axs:
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    save_figure(fig, out_dir / "fig5_libration.png")
+    finish_figure(fig, axs, out_dir / "fig5_libration.png")
 
 
 def _write_out(out_dir: Path, result, config):

@@ -25,7 +25,7 @@ import math
 import sys
 
 from bench.errors import BenchError
-from bench.plots import save_figure
+from bench.plots import finish_figure
 
 HELP = "paper Sec. III: passive deployment time and rate (Eq. 15, Figs. 2-3)"
 
@@ -92,11 +92,7 @@ def _plot(path, results):
     ax2.set_xlabel("time since ejection [min]")
     ax2.set_title("Fig. 3: deployment rate vs time")
     ax2.axhline(0.5, color="k", lw=0.8, ls="--", label="0.5 m/s limit")
-    for ax in (ax1, ax2):
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
+    finish_figure(fig, (ax1, ax2), path, legend_fontsize=8)
 
 
 def run(args) -> int:

@@ -22,7 +22,7 @@ import json
 import math
 
 from bench.errors import BenchError
-from bench.plots import save_figure
+from bench.plots import finish_figure
 
 HELP = "paper Sec. II: C_M, C_ED, Kevlar length (Eq. 14'), Eq. 12, OML current and force"
 
@@ -247,11 +247,7 @@ def _plot(path, args, out):
                   f"cathode drop {drop:g} V")
     ax2.set_ylabel("bias Phi(x) [V]")
     ax2.set_xlabel("x from the cathode [km]")
-    for ax in (ax1, ax2):
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, path)
+    finish_figure(fig, (ax1, ax2), path, legend_fontsize=7)
 
 
 def run(args) -> int:
