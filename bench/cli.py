@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
               "the plant as a bus process: sensors out at 1 Hz sim time, switch commands in"),
     "run": ("bench.commands.run",
             "closed loop: plant <-> CAN <-> edt-fsw, recorded, Rerun view, JSON summary"),
+    "inject": ("bench.commands.inject",
+               "put garbage, spoofed, replayed or babbling frames on the bench bus (prints JSON)"),
     "stream-demo": ("bench.commands.stream_demo",
                     "plant-less TAM frame stream (synthetic field) decoded by a second process"),
     "ionosphere": ("bench.commands.ionosphere",

@@ -13,8 +13,13 @@ Each cycle is timestamped (``time.perf_counter_ns``) at receive of SIM_TIME, com
 send; per-stage p50/p99/max are written on exit (SIGINT/SIGTERM, ``--max-cycles``,
 ``--exit-after-idle``) and on SIGUSR1, as JSON to ``--stats-file`` and one line on stderr.
 
-Exit codes: 0 clean exit, 2 bad configuration or bus that cannot be opened, 3 the bus died
-(``--max-bus-errors`` consecutive receive errors).
+The receive path and its plausibility checks are the shell's (:mod:`firmware_sim.shell`):
+frames under this process's own IDs are foreign, a ``SIM_TIME`` that is not the plant's next
+step is never adopted, a measurement twice in one step is not used. ``EDT_SWITCH_CMD`` is
+authenticated (truncated HMAC, :mod:`protocols.secoc`) with the run's key: ``--key-file``.
+
+Exit codes: 0 clean exit, 2 bad configuration, no key or bus that cannot be opened, 3 the bus
+died (``--max-bus-errors`` consecutive receive errors).
 """
 from __future__ import annotations
 
@@ -28,20 +33,22 @@ from firmware_sim.config import FSWConfig, ConfigError, load_config
 from firmware_sim.control import REASON_NAMES
 from firmware_sim.cycle import FlightSoftware
 from firmware_sim.latency import LatencyStats
-from firmware_sim.shell import serve
+from firmware_sim.shell import FswGuard, serve
 
 EPILOG = """\
 configuration precedence: command-line flag > environment EDT_FSW_<FIELD> (e.g.
 EDT_FSW_MODE=open) > [fsw] table of --config FILE.toml > defaults (paper Sec. V).
 
 examples:
-  edt-fsw                                   default bus, active law, runs until SIGINT/SIGTERM
-  edt-fsw -i udp_host --mode passive --stats-file runs/fsw_stats.json
+  edt-fsw --key-file run.key                default bus, active law, until SIGINT/SIGTERM
+  edt-fsw -i udp_host --mode passive --key-file run.key --stats-file runs/fsw_stats.json
   edt-fsw --config scenario.toml --v-tilde-threshold 0.2 --exit-after-idle 10
   kill -USR1 <pid>                          print and write the latency report now
 """
 
 STATUS_VALID = 0
+#: The frames this process produces (the DBC's transmitter FSW); others sending them are foreign.
+FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,6 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default), paper = the paper's x0 = 0, (P0-)^-1 = 1e-8 I (Sec. V)")
     ap.add_argument("--safe-state", choices=("closed", "open"),
                     help="switch state while the estimator is unhealthy (default closed)")
+    ap.add_argument("--key-file", metavar="FILE",
+                    help="the run's key for the authenticated EDT_SWITCH_CMD (mode 0600; "
+                    "default $EDT_KEY_FILE; make one with python -m protocols.secoc new-key FILE)")
+    ap.add_argument("--sim-period-s", type=float, metavar="S",
+                    help="the plant's step in simulation time, for the SIM_TIME plausibility "
+                    "check (default: the DBC's SIM_TIME cycle, 1 s)")
     ap.add_argument("--stats-file", metavar="FILE.json",
                     help="write the latency report (JSON) here on exit and on SIGUSR1")
     ap.add_argument("--exit-after-idle", type=float, default=0.0, metavar="S",
@@ -132,6 +145,7 @@ class FswNode:
         self.status_rejects = 0
         self.duplicates = 0
         self._pending: dict[str, object] = {}
+        self._cycle_step = 0
         self._last: tuple | None = None      # (t_s, step, CycleResult) of the last cycle
 
     def on_frame(self, frame, t_recv_ns: int) -> bool:
@@ -153,6 +167,12 @@ class FswNode:
 
     def _send(self, name: str, **signals) -> None:
         import can
+        # A frame with a STEP the caller leaves out (FSW_STATE_*) belongs to the cycle's step:
+        # the one the cycle's EDT_SWITCH_CMD carried.
+        if "STEP" in signals:
+            self._cycle_step = signals["STEP"]
+        elif "STEP" in self.codec.spec(name).payload_names:
+            signals["STEP"] = self._cycle_step
         try:
             self.bus.send(self.codec.encode(name, saturate=True, **signals))
             self.sent[name] = self.sent.get(name, 0) + 1
@@ -238,15 +258,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from protocols.bus import open_bus
+    from protocols.bus import enlarge_rcvbuf, open_bus, os_drops
     from protocols.codec import Codec
     from protocols.receiver import Receiver
 
     cfg = resolve_config(args)
+    key = _load_key(args)
+    if key is None:
+        return 2
     warm_up(cfg)
     fsw = FlightSoftware(cfg)
-    codec = Codec()
-    receiver = Receiver(codec)
+    codec = Codec(key=key)
     try:
         bus, why = open_bus(args)
     except Exception as exc:  # noqa: BLE001 - any backend failure is "cannot open"
@@ -254,6 +276,10 @@ def _main(args) -> int:
             raise
         print(f"error: cannot open the CAN bus: {exc}", file=sys.stderr)
         return 2
+    guard = FswGuard(1000.0 * (args.sim_period_s or codec.spec("SIM_TIME").cycle_time_s),
+                     drops=lambda: os_drops(bus))
+    receiver = Receiver(codec, produces=FSW_FRAMES, check=guard.check)
+    enlarge_rcvbuf(bus)  # a descheduled edt-fsw must not lose the plant's frames
     print(f"edt-fsw: {why}; mode {cfg.mode}, "
           f"Vtilde_th {cfg.v_tilde_threshold}, P_th {cfg.power_threshold_w} W, "
           f"step {cfg.step_s} s, estimator {cfg.estimator}, "
@@ -261,7 +287,24 @@ def _main(args) -> int:
           file=sys.stderr, flush=True)
     telemetry = _start_telemetry(args)
     node = FswNode(fsw, codec, bus, telemetry)
-    return serve(node, receiver, bus, args, cfg, telemetry)
+    return serve(node, receiver, guard, bus, args, cfg, telemetry)
+
+
+def _load_key(args) -> bytes | None:
+    """The run's key (``--key-file``, else ``$EDT_KEY_FILE``); None after printing why not."""
+    from protocols.secoc import KeyFileError, load_key_file
+
+    path = args.key_file or os.environ.get("EDT_KEY_FILE")
+    if not path:
+        print("error: edt-fsw needs the run's key: EDT_SWITCH_CMD is authenticated; pass "
+              "--key-file FILE (edt-bench run makes one per run; by hand: python -m "
+              "protocols.secoc new-key FILE)", file=sys.stderr)
+        return None
+    try:
+        return load_key_file(path)
+    except KeyFileError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return None
 
 
 __all__ = ["main", "build_parser", "resolve_config", "FswNode", "REASON_NAMES"]

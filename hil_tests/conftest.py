@@ -139,3 +139,21 @@ def bus_cli_args(bus_config) -> list[str]:
     """The same bus as ``bus_config`` as CLI options for ``edt-bench``/``edt-fsw`` subprocesses
     (flags outrank CAN_* environment variables, so the subprocess lands on this test's bus)."""
     return bus_config_to_cli(bus_config)
+
+
+@pytest.fixture
+def run_key() -> bytes:
+    """A fresh key for the authenticated frames (what edt-bench run makes per run)."""
+    from protocols.secoc import new_key
+
+    return new_key()
+
+
+@pytest.fixture
+def key_file(tmp_path, run_key) -> Path:
+    """``run_key`` in a 0600 key file, for hand-started edt-fsw / edt-bench plant."""
+    from protocols.secoc import write_key_file
+
+    path = tmp_path / "run.key"
+    write_key_file(path, run_key)
+    return path

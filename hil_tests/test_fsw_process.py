@@ -42,14 +42,15 @@ def _cli_bus_args(cfg: dict) -> list[str]:
 
 
 class FswProc:
-    def __init__(self, bus_config, tmp_path, *extra):
+    def __init__(self, bus_config, tmp_path, key_file, *extra):
         self.stats = tmp_path / "stats.json"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         for k in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG"):
             env.pop(k, None)
         self.p = subprocess.Popen(
             [sys.executable, "-m", "firmware_sim.process", *_cli_bus_args(bus_config),
-             "--stats-file", str(self.stats), "--exit-after-idle", "30", *extra],
+             "--key-file", str(key_file), "--stats-file", str(self.stats),
+             "--exit-after-idle", "30", *extra],
             cwd=ROOT, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
         self.lines: list[str] = []
         self.ready = threading.Event()
@@ -91,10 +92,11 @@ def _take(f, answers, states, health):
 
 
 @pytest.mark.bus
-def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_path):
-    proc = FswProc(bus_config, tmp_path)
-    codec = Codec()
-    rx = Receiver(codec)
+def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_path, key_file,
+                                                              run_key):
+    proc = FswProc(bus_config, tmp_path, key_file)
+    codec = Codec(key=run_key)
+    rx = Receiver(codec)   # the commands' MACs are checked with STEP = k as freshness
     try:
         assert proc.ready.wait(STARTUP_S), "edt-fsw did not start:\n" + "".join(proc.lines)
         bus = can.Bus(**bus_config)
@@ -177,8 +179,8 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
 
 @pytest.mark.bus
 @pytest.mark.not_in_vm(reason="the idle exit is bus-independent; runs on udp_host and native vcan")
-def test_edt_fsw_exits_cleanly_when_idle(bus_config, tmp_path):
-    proc = FswProc(bus_config, tmp_path, "--exit-after-idle", "1.5")
+def test_edt_fsw_exits_cleanly_when_idle(bus_config, tmp_path, key_file):
+    proc = FswProc(bus_config, tmp_path, key_file, "--exit-after-idle", "1.5")
     try:
         assert proc.ready.wait(STARTUP_S), "".join(proc.lines)
         rc = proc.p.wait(30)
@@ -190,33 +192,37 @@ def test_edt_fsw_exits_cleanly_when_idle(bus_config, tmp_path):
     assert rep["cycles"] == 0 and rep["final"] is True
 
 
-def test_bad_config_is_an_error_message_not_a_traceback(tmp_path):
+def test_bad_config_is_an_error_message_not_a_traceback(tmp_path, key_file):
     toml = tmp_path / "bad.toml"
     toml.write_text('[fsw]\nmode = "sometimes"\n')
     out = subprocess.run([sys.executable, "-m", "firmware_sim.process", "-i", "virtual",
-                          "--config", str(toml)], cwd=ROOT, capture_output=True, text=True,
-                         timeout=120)
+                          "--key-file", str(key_file), "--config", str(toml)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert out.stderr.startswith("error: ") and "mode must be passive" in out.stderr
     assert "Traceback" not in out.stderr
 
 
-def test_node_cycle_on_a_virtual_bus():
-    """The I/O shell in-process (no subprocess): frames -> one cycle -> the frames out."""
+def test_node_cycle_on_a_virtual_bus(run_key):
+    """The node in-process (no subprocess): frames -> one cycle -> the frames out; the
+    command's MAC is made with the full step it answers (70001 > 2**16) as freshness."""
     from firmware_sim.cycle import FlightSoftware
     from firmware_sim.process import FswNode
+    from firmware_sim.shell import FswGuard, deliver
     chan = f"fsw-node-{os.getpid()}"
     a = can.Bus(interface="virtual", channel=chan)
     b = can.Bus(interface="virtual", channel=chan)
-    codec = Codec()
+    codec = Codec(key=run_key)
     node = FswNode(FlightSoftware(), codec, a)
-    rx_in, rx_out = Receiver(codec), Receiver(Codec())
+    guard = FswGuard(1000.0)
+    rx_in = Receiver(codec, check=guard.check)
+    rx_out = Receiver(Codec(key=run_key), freshness=lambda f: 70001)
     for m in (codec.encode("TAM_SC", BX=20000, BY=1000, BZ=-20000, STATUS="VALID"),
               codec.encode("TAM_TETHER", BX=20000, BY=1000, BZ=-20000, STATUS="SATURATED"),
               codec.encode("EDT_HK", CURRENT=80.0, SWITCH_STATE=1, WATCHDOG=0, CATHODE=1,
                            DEPLOYED_LEN=2400.0),
-              codec.encode("SIM_TIME", SIM_TIME_MS=70000, STEP=70001)):
-        node.on_frame(rx_in.feed(m), time.perf_counter_ns())
+              codec.encode("SIM_TIME", SIM_TIME_MS=70001000, STEP=70001)):
+        deliver(node, guard, rx_in.feed(m), time.perf_counter_ns())
     got = {}
     while (m := b.recv(timeout=0.2)) is not None:
         f = rx_out.feed(m)
@@ -225,12 +231,29 @@ def test_node_cycle_on_a_virtual_bus():
     b.shutdown()
     # not converged: the command and the health only, no estimate
     assert set(got) == {"EDT_SWITCH_CMD", "FSW_HEALTH"}
+    assert rx_out.rejects["bad_mac"] == 0
     assert got["EDT_SWITCH_CMD"]["STEP"] == 70001 % 65536
     assert got["EDT_SWITCH_CMD"]["REASON"] == 6           # no update yet: ACQUIRING
     assert got["FSW_HEALTH"]["CONVERGED"] == 0
     assert node.status_rejects == 1                        # the SATURATED tether TAM
     assert node.fsw.updates == 0
     assert node.fsw.state["i_mean_a"][0] == pytest.approx(0.08 * 0.6)
+
+
+@pytest.mark.parametrize("mode, text", [(None, "needs the run's key"),
+                                         (0o644, "can be read by others"),
+                                         ("short", "must hold 64 hex digits")])
+def test_edt_fsw_refuses_to_run_without_a_usable_key(tmp_path, mode, text):
+    args = [sys.executable, "-m", "firmware_sim.process", "-i", "virtual"]
+    if mode is not None:
+        key = tmp_path / "k"
+        key.write_text("abcd\n" if mode == "short" else "00" * 32 + "\n")
+        key.chmod(0o600 if mode == "short" else mode)
+        args += ["--key-file", str(key)]
+    env = {k: v for k, v in os.environ.items() if k != "EDT_KEY_FILE"}
+    out = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=120, env=env)
+    assert out.returncode == 2 and out.stderr.startswith("error: ") and text in out.stderr
+    assert "Traceback" not in out.stderr
 
 
 class _DeadBus:
@@ -251,11 +274,11 @@ class _DeadBus:
         pass
 
 
-def test_dead_bus_exits_3_with_a_message(monkeypatch, tmp_path, capsys):
+def test_dead_bus_exits_3_with_a_message(monkeypatch, tmp_path, capsys, key_file):
     import protocols.bus
     from firmware_sim import process
     monkeypatch.setattr(protocols.bus, "open_bus", lambda args: (_DeadBus(), "bus: fake"))
-    rc = process.main(["-i", "virtual", "--max-bus-errors", "3",
+    rc = process.main(["-i", "virtual", "--max-bus-errors", "3", "--key-file", str(key_file),
                        "--stats-file", str(tmp_path / "s.json")])
     err = capsys.readouterr().err
     assert rc == 3
@@ -263,24 +286,24 @@ def test_dead_bus_exits_3_with_a_message(monkeypatch, tmp_path, capsys):
     assert json.loads((tmp_path / "s.json").read_text())["final"] is True
 
 
-def test_send_errors_are_counted_not_fatal():
+def test_send_errors_are_counted_not_fatal(run_key):
     from firmware_sim.cycle import FlightSoftware
     from firmware_sim.process import FswNode
-    codec = Codec()
+    codec = Codec(key=run_key)
     node = FswNode(FlightSoftware(), codec, _DeadBus())
     node.on_frame(Receiver(codec).feed(codec.encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)),
                   time.perf_counter_ns())
     assert node.cycles == 1 and node.send_errors == 2      # command + health (not converged)
 
 
-def test_repeated_sim_time_is_answered_without_a_second_update():
+def test_repeated_sim_time_is_answered_without_a_second_update(run_key):
     """The plant re-sends SIM_TIME(STEP = 0) until edt-fsw answers: each copy gets an answer,
     the filter sees the sample once."""
     from firmware_sim.cycle import FlightSoftware
     from firmware_sim.process import FswNode
     chan = f"fsw-dup-{os.getpid()}"
     a, b = can.Bus(interface="virtual", channel=chan), can.Bus(interface="virtual", channel=chan)
-    codec = Codec()
+    codec = Codec(key=run_key)
     node = FswNode(FlightSoftware(), codec, a)
     rx = Receiver(codec)
     for _ in range(3):

@@ -15,6 +15,10 @@ import pytest
 from bench.loop.plant_process import Faults, LoopSettings, PlantLoop
 from protocols.codec import Codec
 from protocols.receiver import Receiver
+from protocols.secoc import new_key
+
+#: The key of these tests' runs (the FSW's commands are authenticated with it).
+KEY = new_key()
 
 
 class FakePlant:
@@ -57,7 +61,7 @@ class FakeFsw(threading.Thread):
         super().__init__(daemon=True)
         self.bus_kwargs = bus_kwargs
         self.bus = None if start_delay_s else can.Bus(**bus_kwargs)
-        self.codec = Codec()
+        self.codec = Codec(key=KEY)
         self.rx = Receiver(self.codec)
         self.closed, self.stop_at, self.delay_s = closed, stop_at, delay_s
         self.start_delay_s = start_delay_s
@@ -90,8 +94,10 @@ class FakeFsw(threading.Thread):
                 time.sleep(self.delay_s)
             self.bus.send(self.codec.encode("EDT_SWITCH_CMD", SWITCH_CMD=int(self.closed(k)),
                                             REASON=0, STEP=k))
-            self.bus.send(self.codec.encode("FSW_STATE_ANG", ALPHA=1e-3 * k, BETA=-1e-3 * k))
-            self.bus.send(self.codec.encode("FSW_STATE_RATE", ALPHA_RATE=1e-5, BETA_RATE=0.0))
+            self.bus.send(self.codec.encode("FSW_STATE_ANG", ALPHA=1e-3 * k, BETA=-1e-3 * k,
+                                            STEP=k))
+            self.bus.send(self.codec.encode("FSW_STATE_RATE", ALPHA_RATE=1e-5, BETA_RATE=0.0,
+                                            STEP=k))
             self.bus.send(self.codec.encode("FSW_HEALTH", V_TILDE=0.05, NIS=1.0, DIVERGED=0,
                                             RESETS=0, TAM_SC_MISSING=0, TAM_TET_MISSING=0,
                                             CONVERGED=1, STEP=k))
@@ -111,10 +117,8 @@ def vbus():
 
 def make_loop(vbus, **kw):
     bus = can.Bus(**vbus)
-    codec = Codec()
     plant = FakePlant()
-    loop = PlantLoop(plant, bus, codec, Receiver(codec), LoopSettings(**kw),
-                     log=lambda m: None)
+    loop = PlantLoop(plant, bus, Codec(key=KEY), LoopSettings(**kw), log=lambda m: None)
     return loop, plant, bus
 
 

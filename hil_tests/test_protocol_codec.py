@@ -1,6 +1,8 @@
-"""Codec: golden vectors, round trips of every frame, encode errors, DBC sanity."""
+"""Codec: golden vectors, round trips of every frame, encode errors, DBC sanity, MACs."""
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
 
 import can
@@ -11,6 +13,12 @@ from hypothesis import given, settings, strategies as st
 from protocols.codec import DBC_PATH, Codec, FrameError
 
 DB = cantools.database.load_file(str(DBC_PATH))
+#: A fixed key for the golden vectors of the authenticated frames.
+KEY = bytes(range(32))
+
+
+def keyed() -> Codec:
+    return Codec(key=KEY)
 
 # The frames of docs/architecture.md ("CAN frames"): ID, counter bits, payload signals.
 CONTRACT = {
@@ -19,8 +27,8 @@ CONTRACT = {
     "TAM_SC": (0x101, 4, {"BX", "BY", "BZ", "STATUS"}),
     "TAM_TETHER": (0x102, 4, {"BX", "BY", "BZ", "STATUS"}),
     "EDT_HK": (0x110, 4, {"CURRENT", "SWITCH_STATE", "WATCHDOG", "CATHODE", "DEPLOYED_LEN"}),
-    "FSW_STATE_ANG": (0x200, 4, {"ALPHA", "BETA"}),
-    "FSW_STATE_RATE": (0x201, 4, {"ALPHA_RATE", "BETA_RATE"}),
+    "FSW_STATE_ANG": (0x200, 4, {"ALPHA", "BETA", "STEP"}),
+    "FSW_STATE_RATE": (0x201, 4, {"ALPHA_RATE", "BETA_RATE", "STEP"}),
     "FSW_HEALTH": (0x202, 4, {"V_TILDE", "NIS", "DIVERGED", "RESETS", "TAM_SC_MISSING",
                               "TAM_TET_MISSING", "CONVERGED", "STEP"}),
 }
@@ -33,6 +41,8 @@ ENUMS = {
     ("EDT_HK", "CATHODE"): {0: "OFF", 1: "NOMINAL", 2: "FAULT"},
 }
 # Scale (LSB) of the contract per signal, where it states one.
+#: Frames that carry a MAC (protocols/secoc.py).
+AUTHENTICATED = {"EDT_SWITCH_CMD"}
 SCALES = {"BX": 2, "BY": 2, "BZ": 2, "CURRENT": 0.05, "DEPLOYED_LEN": 0.1, "ALPHA": 1e-6,
           "BETA": 1e-6, "ALPHA_RATE": 1e-8, "BETA_RATE": 1e-8, "V_TILDE": 2e-4, "NIS": 0.05,
           "SIM_TIME_MS": 1}
@@ -49,7 +59,9 @@ def test_dbc_frame_layout(name):
     frame_id, counter_bits, payload = CONTRACT[name]
     assert msg.length == 8 and not msg.is_extended_frame and not msg.is_fd
     assert msg.cycle_time == 1000
-    assert {s.name for s in msg.signals} == payload | {"COUNTER", "CRC"}
+    mac = {"MAC"} if name in AUTHENTICATED else set()
+    assert {s.name for s in msg.signals} == payload | {"COUNTER", "CRC"} | mac
+    assert Codec().authenticated(name) == (name in AUTHENTICATED)
     occupied = 0
     for sig in msg.signals:
         assert sig.byte_order == "little_endian"
@@ -97,21 +109,23 @@ GOLDEN = [
     # COUNTER 9 -> byte 6 = 0x90.
     ("EDT_HK", dict(CURRENT=65.0, SWITCH_STATE=1, WATCHDOG=0, CATHODE=1, DEPLOYED_LEN=1000.0,
                     COUNTER=9), 0x110, "14 05 05 71 02 00 90 FF"),
-    # EDT_SWITCH_CMD: byte 0 = SWITCH_CMD 1 | REASON 2 << 1 = 0x05; STEP 0x1234; COUNTER 200.
+    # EDT_SWITCH_CMD: byte 0 = SWITCH_CMD 1 | REASON 2 << 1 = 0x05; STEP 0x1234; bytes 3-5 the
+    # MAC with KEY (test_mac_is_the_truncated_hmac_of_the_secoc_input recomputes it); COUNTER 200.
     ("EDT_SWITCH_CMD", dict(SWITCH_CMD=1, REASON=2, STEP=0x1234, COUNTER=200),
-     0x040, "05 34 12 00 00 00 C8 EE"),
+     0x040, "05 34 12 0D 47 F3 C8 7D"),
     # SIM_TIME: SIM_TIME_MS 0x123456789 in bits 0-35; STEP 0xBEEF in bits 36-51; COUNTER 0xA.
     ("SIM_TIME", dict(SIM_TIME_MS=0x123456789, STEP=0xBEEF, COUNTER=10),
      0x080, "89 67 45 23 F1 EE AB 75"),
     # FSW_STATE_ANG: ALPHA 0.5 rad -> 500000 = 0x07A120; BETA -0.1 rad -> -100000 = 0xFE7960
-    # (24-bit two's complement); COUNTER 5 -> byte 6 = 0x50.
-    ("FSW_STATE_ANG", dict(ALPHA=0.5, BETA=-0.1, COUNTER=5), 0x200, "20 A1 07 60 79 FE 50 AE"),
+    # (24-bit two's complement); byte 6 = STEP 0x3 (bits 48-51) | COUNTER 5 << 4 = 0x53.
+    ("FSW_STATE_ANG", dict(ALPHA=0.5, BETA=-0.1, STEP=3, COUNTER=5), 0x200,
+     "20 A1 07 60 79 FE 53 89"),
 ]
 
 
 @pytest.mark.parametrize("name, values, frame_id, hex_bytes", GOLDEN, ids=[g[0] for g in GOLDEN])
 def test_golden_encode(name, values, frame_id, hex_bytes):
-    msg = Codec().encode(name, **values)
+    msg = keyed().encode(name, **values)
     assert msg.arbitration_id == frame_id and not msg.is_extended_id and msg.dlc == 8
     assert bytes(msg.data) == bytes.fromhex(hex_bytes)
 
@@ -120,7 +134,7 @@ def test_golden_encode(name, values, frame_id, hex_bytes):
 def test_golden_decode(name, values, frame_id, hex_bytes):
     msg = can.Message(arbitration_id=frame_id, is_extended_id=False,
                       data=bytes.fromhex(hex_bytes))
-    frame = Codec().decode(msg)
+    frame = keyed().decode(msg)
     assert frame.name == name and frame.counter == values["COUNTER"]
     expected = {k: v for k, v in values.items() if k != "COUNTER"}
     assert frame.signals == pytest.approx(expected, rel=1e-12)
@@ -136,7 +150,8 @@ def _value_strategy(sig):
 
 
 def _frame_strategy(msg):
-    payload = {s.name: _value_strategy(s) for s in msg.signals if s.name not in ("COUNTER", "CRC")}
+    payload = {s.name: _value_strategy(s) for s in msg.signals
+               if s.name not in ("COUNTER", "CRC", "MAC")}
     counter = msg.get_signal_by_name("COUNTER")
     payload["COUNTER"] = st.integers(0, (1 << counter.length) - 1)
     return st.fixed_dictionaries(payload)
@@ -145,7 +160,7 @@ def _frame_strategy(msg):
 @pytest.mark.parametrize("name", CONTRACT)
 def test_round_trip_within_one_lsb(name):
     msg_def = DB.get_message_by_name(name)
-    codec = Codec()
+    codec = keyed()
     lsb = {s.name: s.scale for s in msg_def.signals}
 
     @settings(max_examples=150, deadline=None)
@@ -153,6 +168,7 @@ def test_round_trip_within_one_lsb(name):
     def check(values):
         frame = codec.decode(codec.encode(name, **values))
         assert frame.name == name and frame.counter == values["COUNTER"]
+        assert codec.verify(frame, values.get("STEP", 0))
         for key, value in values.items():
             if key == "COUNTER":
                 continue
@@ -164,7 +180,7 @@ def test_round_trip_within_one_lsb(name):
 
 
 def test_tx_counter_rolls_per_frame():
-    codec = Codec()
+    codec = keyed()
     sc = [codec.decode(codec.encode("TAM_SC", BX=0, BY=0, BZ=0, STATUS=0)).counter
           for _ in range(18)]
     tet = codec.decode(codec.encode("TAM_TETHER", BX=0, BY=0, BZ=0, STATUS=0)).counter
@@ -185,7 +201,7 @@ def test_explicit_counter_sets_the_sequence():
 
 
 def test_step_wraps_modulo_2_16_and_labels_encode():
-    codec = Codec()
+    codec = keyed()
     f = codec.decode(codec.encode("EDT_SWITCH_CMD", SWITCH_CMD="CLOSED", REASON="WATCHDOG",
                                   STEP=70000))
     assert f.signals == {"SWITCH_CMD": 1, "REASON": 4, "STEP": 70000 - 65536}
@@ -217,3 +233,73 @@ def test_saturate_clips_to_the_dbc_range():
     codec = Codec()
     f = codec.decode(codec.encode("TAM_SC", BX=1e6, BY=-1e6, BZ=0, STATUS=1, saturate=True))
     assert (f.signals["BX"], f.signals["BY"]) == (65534, -65536)
+
+
+# ---------------------------------------------------------------------------- MAC (SecOC)
+def _reference_mac(frame_id: int, data: bytes, freshness: int) -> int:
+    """The MAC of protocols/secoc.py's docstring, computed here from its definition."""
+    zeroed = bytearray(data)
+    zeroed[3:6] = b"\x00\x00\x00"          # EDT_SWITCH_CMD's MAC: bits 24..47 = bytes 3..5
+    msg = b"EDT-SecOC-1" + frame_id.to_bytes(2, "little") + bytes(zeroed[:7]) + \
+        freshness.to_bytes(8, "little")
+    return int.from_bytes(hmac.new(KEY, msg, hashlib.sha256).digest()[:3], "big")
+
+
+def test_mac_is_the_truncated_hmac_of_the_secoc_input():
+    msg = keyed().encode("EDT_SWITCH_CMD", SWITCH_CMD=1, REASON=2, STEP=0x1234, COUNTER=200)
+    data = bytes(msg.data)
+    assert int.from_bytes(data[3:6], "little") == _reference_mac(0x040, data, 0x1234)
+    # The golden vector of the CRC covers the MAC: byte 7 is the E2E CRC over bytes 0..6.
+    from protocols.e2e import frame_crc
+    assert data[7] == frame_crc(0x040, data)
+
+
+def test_mac_binds_payload_counter_and_full_step():
+    codec = keyed()
+    frame = codec.decode(codec.encode("EDT_SWITCH_CMD", SWITCH_CMD=0, REASON=1, STEP=70000))
+    assert frame.signals["STEP"] == 70000 % 65536
+    assert codec.verify(frame, 70000)                       # the full step is the freshness
+    assert not codec.verify(frame, 70000 % 65536)           # the same low bits, another step
+    assert not codec.verify(frame, 70001)
+    assert not Codec(key=bytes(32)).verify(frame, 70000)    # another run's key
+    assert not Codec().verify(frame, 70000)                 # no key: never verified
+    from protocols.e2e import frame_crc
+    # A flipped bit anywhere in bytes 0..6 (SWITCH_CMD, STEP, the MAC itself, the counter),
+    # with the CRC made valid again: the MAC fails.
+    for byte, bit in ((0, 0x01), (1, 0x10), (2, 0x10), (3, 0x01), (5, 0x80), (6, 0x10)):
+        tampered = bytearray(frame.data)
+        tampered[byte] ^= bit
+        tampered[7] = frame_crc(0x40, tampered)
+        forged = codec.decode(can.Message(arbitration_id=0x40, is_extended_id=False,
+                                          data=tampered))
+        assert not codec.verify(forged, 70000), byte
+
+
+def test_authenticated_frame_needs_the_key_or_an_explicit_mac():
+    with pytest.raises(FrameError, match="needs the run's key") as info:
+        Codec().encode("EDT_SWITCH_CMD", SWITCH_CMD=1, REASON=0, STEP=5)
+    assert info.value.reason == "no_key"
+    msg = Codec().encode("EDT_SWITCH_CMD", SWITCH_CMD=1, REASON=0, STEP=5, MAC=0xABCDEF)
+    assert Codec().decode(msg).mac == 0xABCDEF                # the injector's forged MAC
+    with pytest.raises(FrameError, match="24-bit"):
+        Codec().encode("EDT_SWITCH_CMD", SWITCH_CMD=1, REASON=0, STEP=5, MAC=1 << 24)
+
+
+def test_a_frame_opts_in_by_carrying_mac_and_step(tmp_path):
+    """The generic mechanism: any DBC frame with a MAC signal (and a STEP) is authenticated."""
+    dbc = DBC_PATH.read_text().replace(
+        ' SG_ STEP : 48|4@1+ (1,0) [0|15] "" PLANT\n SG_ COUNTER : 52|4@1+ (1,0) [0|15] "" PLANT\n'
+        ' SG_ CRC : 56|8@1+ (1,0) [0|255] "" PLANT\n\nBO_ 513',
+        ' SG_ STEP : 48|4@1+ (1,0) [0|15] "" PLANT\n SG_ COUNTER : 52|4@1+ (1,0) [0|15] "" PLANT\n'
+        ' SG_ CRC : 56|8@1+ (1,0) [0|255] "" PLANT\n\nBO_ 513', 1)
+    # FSW_STATE_RATE gets a 4-bit MAC in bits 44..47 (BETA_RATE shrinks to 20 bits).
+    dbc = dbc.replace(' SG_ BETA_RATE : 24|24@1- (1e-08,0) [-0.08388608|0.08388607] "rad/s" PLANT',
+                      ' SG_ BETA_RATE : 24|20@1- (1e-08,0) [-0.005|0.005] "rad/s" PLANT\n'
+                      ' SG_ MAC : 44|4@1+ (1,0) [0|15] "" PLANT')
+    path = tmp_path / "edt_mac.dbc"
+    path.write_text(dbc)
+    codec = Codec(path, key=KEY)
+    assert codec.authenticated("FSW_STATE_RATE") and not codec.authenticated("FSW_STATE_ANG")
+    frame = codec.decode(codec.encode("FSW_STATE_RATE", ALPHA_RATE=1e-4, BETA_RATE=0.0, STEP=9))
+    assert codec.verify(frame, 9) and frame.mac is not None
+    assert "MAC" not in frame.signals

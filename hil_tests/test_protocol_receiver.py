@@ -14,6 +14,7 @@ from protocols.receiver import Receiver
 
 DB = cantools.database.load_file(str(DBC_PATH))
 KNOWN_IDS = {m.frame_id for m in DB.messages}
+FUZZ_KEY = bytes(range(100, 132))
 
 
 def crc8_bitwise(data: bytes) -> int:
@@ -203,12 +204,24 @@ def _oracle(msg: can.Message) -> str:
             return "out_of_range"
         if value < sig.minimum - sig.scale / 2 or value > sig.maximum + sig.scale / 2:
             return "out_of_range"
+    if "MAC" in raw:
+        # SecOC MAC (protocols/secoc.py), recomputed here from its definition with the
+        # frame's own STEP as freshness (the receiver's default).
+        import hashlib
+        import hmac
+        mac = mdef.get_signal_by_name("MAC")
+        bits = int.from_bytes(data, "little") & ~(((1 << mac.length) - 1) << mac.start)
+        zeroed = bits.to_bytes(8, "little")[:7]
+        tag = hmac.new(FUZZ_KEY, b"EDT-SecOC-1" + fid.to_bytes(2, "little") + zeroed +
+                       int(raw["STEP"]).to_bytes(8, "little"), hashlib.sha256).digest()
+        if int.from_bytes(tag, "big") >> (256 - mac.length) != raw["MAC"]:
+            return "bad_mac"
     return "valid"
 
 
 def _random_frames(n: int, seed: int):
     rng = random.Random(seed)
-    codec = Codec()
+    codec = Codec(key=FUZZ_KEY)
     names = codec.names
     known = sorted(KNOWN_IDS)
     last_valid = None
@@ -277,7 +290,7 @@ def test_oracle_crc_matches_bitwise():
 
 
 def test_fuzz_100k_frames_no_exception_and_right_reasons():
-    rx = Receiver(Codec())
+    rx = Receiver(Codec(key=FUZZ_KEY))
     expected = dict.fromkeys(REJECT_REASONS, 0)
     valid = 0
     returned_bad = 0
@@ -291,13 +304,13 @@ def test_fuzz_100k_frames_no_exception_and_right_reasons():
             returned_bad += frame is not None
     assert returned_bad == 0                  # a bad frame is never handed out
     for reason in ("remote_or_error_frame", "extended_id", "unknown_id", "bad_dlc", "bad_crc",
-                   "out_of_range"):
+                   "out_of_range", "bad_mac"):
         assert rx.rejects[reason] == expected[reason], reason
     assert rx.rejects["decode_error"] == 0
     # Frames with a good CRC and values in range are accepted or fail only the counter check.
     assert rx.accepted_total + rx.rejects["counter_repeat"] + rx.rejects["counter_jump"] == valid
     assert rx.accepted_total + rx.rejected_total == N_FUZZ
     # The mix must exercise every class (else the fuzz proves little).
-    assert min(expected[r] for r in expected if r not in ("decode_error", "counter_repeat",
-                                                           "counter_jump")) > 50
+    assert min(expected[r] for r in expected if r not in (
+        "decode_error", "counter_repeat", "counter_jump", "foreign", "implausible")) > 50
     assert rx.rejects["counter_repeat"] > 50 and rx.rejects["counter_jump"] > 50

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -38,6 +39,8 @@ import can.cli
 import can.util
 
 DEFAULT_SOCKETCAN_CHANNEL = "vcan0"
+#: Receive buffer the bench's nodes ask for (enlarge_rcvbuf) [bytes].
+RCVBUF_BYTES = 4 * 1024 * 1024
 DEFAULT_VIRTUAL_CHANNEL = "edt-bench"
 SYS_CLASS_NET = Path("/sys/class/net")
 
@@ -271,6 +274,51 @@ def open_bus(args: argparse.Namespace | Mapping[str, Any] | None = None, **kwarg
         raise BusOpenError(f"cannot open {interface} bus on {channel!r}: "
                            f"{type(exc).__name__}: {exc} ({why})") from exc
     return bus, why
+
+
+def enlarge_rcvbuf(bus, size: int = RCVBUF_BYTES) -> int | None:
+    """Ask the kernel for a larger receive buffer on the bus's socket; returns what it gave.
+
+    A passive reader that is descheduled for a moment on a loaded host must not lose frames:
+    the default buffer (~200 kB, a few hundred datagrams with their kernel overhead) fills
+    in ~0.2 s of lock-step traffic. Capped by ``net.core.rmem_max``; None if the bus has no
+    socket (virtual bus).
+    """
+    try:
+        fd = bus.fileno()
+    except (AttributeError, NotImplementedError, OSError):
+        return None
+    if not isinstance(fd, int) or fd < 0:
+        return None
+    try:
+        dup = socket.socket(fileno=socket.dup(fd))
+    except OSError:
+        return None
+    try:
+        dup.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+        return dup.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    except OSError:
+        return None
+    finally:
+        dup.close()
+
+
+def os_drops(bus) -> int | None:
+    """Frames the kernel dropped from the bus's full receive queue so far (None: unknown).
+
+    udp_host counts them itself (``SO_RXQ_OVFL``); for another socket bus (SocketCAN) the
+    socket's ``SO_MEMINFO`` drop counter is read; the virtual bus has no socket.
+    """
+    fn = getattr(bus, "os_drops", None)
+    if callable(fn):
+        return fn()
+    from protocols.udp_host import socket_drops
+
+    try:
+        fd = bus.fileno()
+    except (AttributeError, NotImplementedError, OSError):
+        return None
+    return socket_drops(fd) if isinstance(fd, int) and fd >= 0 else None
 
 
 def config_to_json(config: Mapping[str, Any]) -> str:

@@ -18,164 +18,48 @@ Example
 """
 from __future__ import annotations
 
+import hmac
 import math
 import operator
-from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import can
-import cantools
 
+from protocols import secoc
+from protocols.dbc import (COUNTER_SIGNAL, CRC_SIGNAL, DBC_PATH, WRAPPING_SIGNALS, Frame,
+                           FrameError, FrameSpec, SignalSpec, build_spec, load_database)
 from protocols.e2e import RollingCounter, frame_crc
 
-DBC_PATH = Path(__file__).with_name("edt.dbc")
+__all__ = ["Codec", "Frame", "FrameError", "FrameSpec", "SignalSpec", "load_database",
+           "DBC_PATH", "COUNTER_SIGNAL", "CRC_SIGNAL", "WRAPPING_SIGNALS", "DECODE_REASONS",
+           "COUNTER_REASONS", "REJECT_REASONS", "REASON_TEXT"]
 
-COUNTER_SIGNAL = "COUNTER"
-CRC_SIGNAL = "CRC"
-#: Signals carrying the low bits of a step number; encode takes them modulo 2**bits.
-WRAPPING_SIGNALS = frozenset({"STEP"})
-
-#: Why a received frame was rejected (decode-time reasons first, then the receiver's).
+#: Why a received frame was rejected, in the order the receiver checks (protocols.receiver).
 DECODE_REASONS = ("remote_or_error_frame", "extended_id", "unknown_id", "bad_dlc", "bad_crc",
                   "out_of_range")
 COUNTER_REASONS = ("counter_repeat", "counter_jump")
 #: ``decode_error`` counts an unexpected exception inside decoding (a bug; should stay 0).
-REJECT_REASONS = DECODE_REASONS + COUNTER_REASONS + ("decode_error",)
+REJECT_REASONS = ("foreign",) + DECODE_REASONS + ("bad_mac", "implausible") + \
+    COUNTER_REASONS + ("decode_error",)
 
 REASON_TEXT = {
+    "foreign": "under an ID this node produces, but not sent by it (another node sent it)",
     "remote_or_error_frame": "a remote (RTR) or error frame; the bench bus carries data frames only",
     "extended_id": "a 29-bit extended ID; the bench bus uses 11-bit standard IDs",
     "unknown_id": "an ID that is not in edt.dbc",
     "bad_dlc": "a DLC or payload length other than 8, or a CAN FD frame",
     "bad_crc": "the CRC in byte 7 does not match ID + bytes 0..6",
     "out_of_range": "a signal outside its DBC range or an enum value without a label",
+    "bad_mac": "an authenticated frame whose MAC does not match (forged, altered, replayed "
+               "under another step, or no key to check it)",
+    "implausible": "not what the receiver can expect now: a SIM_TIME that is not the next "
+                   "step, an answer to a step not emitted or answered already, a frame more "
+                   "often than once per cycle",
     "counter_repeat": "the same counter as the last accepted frame of that ID (a repeat)",
     "counter_jump": "a counter more than the tolerated gap ahead (stale or out of order)",
     "decode_error": "an unexpected exception while decoding (a bug: please report)",
 }
-
-
-class FrameError(ValueError):
-    """A frame that cannot be encoded or must be rejected on decode.
-
-    Attributes
-    ----------
-    reason : str
-        Machine-readable reason, one of :data:`REJECT_REASONS` on decode; on encode one of
-        ``unknown_frame``, ``missing_signal``, ``unknown_signal``, ``out_of_range``.
-    detail : str
-        One human line: which signal, which value, which range.
-    frame_name : str or None
-        The frame's DBC name when known.
-    """
-
-    def __init__(self, reason: str, detail: str = "", frame_name: str | None = None) -> None:
-        self.reason = reason
-        self.detail = detail
-        self.frame_name = frame_name
-        where = f"{frame_name}: " if frame_name else ""
-        super().__init__(f"{where}{reason}: {detail}" if detail else f"{where}{reason}")
-
-
-@dataclass(slots=True)
-class Frame:
-    """One accepted frame.
-
-    Attributes
-    ----------
-    name : str
-        DBC message name, e.g. ``"TAM_SC"``.
-    signals : dict
-        Payload signals in the DBC's physical units (enums as int), without COUNTER and CRC.
-    timestamp : float
-        ``can.Message.timestamp`` of the received message (s, the bus's clock).
-    counter : int
-        The frame's rolling counter.
-    arbitration_id : int
-        The 11-bit CAN ID.
-    """
-
-    name: str
-    signals: dict[str, Any]
-    timestamp: float
-    counter: int
-    arbitration_id: int
-
-
-@dataclass(slots=True)
-class SignalSpec:
-    """Range facts of one payload signal, precomputed from the DBC."""
-
-    name: str
-    minimum: float
-    maximum: float
-    scale: float
-    choices: frozenset[int] | None
-    labels: dict[str, int] = field(default_factory=dict)
-    bits: int = 0
-    wraps: bool = False
-    # Decode-time limits: the DBC range widened by half an LSB (the DBC prints decimals).
-    lo: float = 0.0
-    hi: float = 0.0
-
-    def __post_init__(self) -> None:
-        self.wraps = self.name in WRAPPING_SIGNALS
-        self.lo = self.minimum - 0.5 * self.scale
-        self.hi = self.maximum + 0.5 * self.scale
-
-
-@dataclass(slots=True)
-class FrameSpec:
-    """One DBC message with what the codec needs at hand."""
-
-    name: str
-    frame_id: int
-    message: Any  # cantools Message
-    counter_bits: int
-    cycle_time_s: float | None
-    signals: tuple[SignalSpec, ...]
-    payload_names: frozenset[str]
-
-
-@lru_cache(maxsize=4)
-def load_database(dbc_path: str | Path | None = None):
-    """Parse the DBC once per path (cantools parsing costs milliseconds)."""
-    path = Path(dbc_path) if dbc_path is not None else DBC_PATH
-    try:
-        return cantools.database.load_file(str(path), strict=True)
-    except FileNotFoundError:
-        raise FrameError("dbc_not_found", f"DBC file not found: {path}") from None
-
-
-def _build_spec(message) -> FrameSpec:
-    signals = []
-    counter_bits = 0
-    for sig in message.signals:
-        if sig.name == COUNTER_SIGNAL:
-            counter_bits = sig.length
-            continue
-        if sig.name == CRC_SIGNAL:
-            if sig.start != 56 or sig.length != 8:
-                raise ValueError(f"{message.name}: CRC must be the last byte (bits 56..63)")
-            continue
-        choices = frozenset(int(k) for k in sig.choices) if sig.choices else None
-        labels = {str(v): int(k) for k, v in sig.choices.items()} if sig.choices else {}
-        signals.append(SignalSpec(sig.name, float(sig.minimum), float(sig.maximum),
-                                  float(sig.scale), choices, labels, sig.length))
-    if not counter_bits:
-        raise ValueError(f"{message.name}: every bench frame needs a COUNTER signal")
-    cycle = message.cycle_time
-    return FrameSpec(
-        name=message.name,
-        frame_id=message.frame_id,
-        message=message,
-        counter_bits=counter_bits,
-        cycle_time_s=cycle / 1000.0 if cycle else None,
-        signals=tuple(signals),
-        payload_names=frozenset(s.name for s in signals),
-    )
 
 
 class Codec:
@@ -185,19 +69,25 @@ class Codec:
     ----------
     dbc_path : path, optional
         Another DBC to use (tests); default ``protocols/edt.dbc``.
+    key : bytes, optional
+        The run's key for authenticated frames (:mod:`protocols.secoc`): encoding one needs
+        it, and so does :meth:`verify`.
 
     Notes
     -----
     One ``Codec`` keeps one transmit counter per frame name: give each sending process its own
-    instance. Decoding is stateless; the counter check lives in :class:`protocols.receiver.Receiver`.
+    instance. Decoding is stateless (it does not check MACs: :meth:`verify` does, with the
+    freshness the receiver knows); the counter check lives in
+    :class:`protocols.receiver.Receiver`.
     """
 
-    def __init__(self, dbc_path: str | Path | None = None) -> None:
+    def __init__(self, dbc_path: str | Path | None = None, key: bytes | None = None) -> None:
         self.db = load_database(dbc_path)
+        self._key = bytes(key) if key is not None else None
         self._by_name: dict[str, FrameSpec] = {}
         self._by_id: dict[int, FrameSpec] = {}
         for message in self.db.messages:
-            spec = _build_spec(message)
+            spec = build_spec(message)
             self._by_name[spec.name] = spec
             self._by_id[spec.frame_id] = spec
         self._tx = {name: RollingCounter(spec.counter_bits)
@@ -232,6 +122,15 @@ class Codec:
                 return {v: k for k, v in sig.labels.items()}
         raise FrameError("unknown_signal", f"{name} has no signal {signal!r}", name)
 
+    @property
+    def has_key(self) -> bool:
+        """True when the codec can make and check MACs."""
+        return self._key is not None
+
+    def authenticated(self, name: str) -> bool:
+        """True when frame ``name`` carries a MAC (:mod:`protocols.secoc`)."""
+        return self.spec(name).mac_field is not None
+
     def signal(self, name: str, signal: str) -> SignalSpec:
         """The :class:`SignalSpec` of one payload signal (raises FrameError if unknown)."""
         for sig in self.spec(name).signals:
@@ -264,7 +163,10 @@ class Codec:
         **signals
             Every payload signal of the frame, in DBC units; enums as int or label string.
             ``STEP`` signals are taken modulo 2**bits. ``COUNTER`` is optional: without it the
-            codec's rolling counter for this frame is used and advanced.
+            codec's rolling counter for this frame is used and advanced. An authenticated
+            frame (:mod:`protocols.secoc`) gets its ``MAC`` from the codec's key with the
+            full ``STEP`` given as freshness; a ``MAC`` given is sent as it is (tests, the
+            injector).
 
         Returns
         -------
@@ -274,10 +176,33 @@ class Codec:
         Raises
         ------
         FrameError
-            ``unknown_frame``, ``missing_signal``, ``unknown_signal`` or ``out_of_range``.
+            ``unknown_frame``, ``missing_signal``, ``unknown_signal``, ``out_of_range``, or
+            ``no_key`` (an authenticated frame and no key).
         """
         spec = self.spec(name)
         counter = signals.pop(COUNTER_SIGNAL, None)
+        mac = signals.pop(secoc.MAC_SIGNAL, None) if spec.mac_field else None
+        values = self._payload(spec, signals, saturate)
+        values[COUNTER_SIGNAL] = self._next_counter(spec, counter)
+        values[CRC_SIGNAL] = 0
+        if spec.mac_field is not None:
+            values[secoc.MAC_SIGNAL] = 0
+        data = bytearray(spec.message.encode(values, scaling=True, padding=False, strict=False))
+        if spec.mac_field is not None:
+            if mac is None:
+                mac = self._mac(spec, data, signals[secoc.FRESHNESS_SIGNAL])
+            elif not (isinstance(mac, int) and 0 <= mac < 1 << spec.mac_field[1]):
+                raise FrameError("out_of_range", f"MAC = {mac!r} is not a "
+                                 f"{spec.mac_field[1]}-bit integer", name)
+            data = _with_field(data, spec.mac_field, mac)
+        data[7] = frame_crc(spec.frame_id, data)
+        return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, dlc=8,
+                           data=data, timestamp=timestamp)
+
+    def _payload(self, spec: FrameSpec, signals: dict[str, Any], saturate: bool
+                 ) -> dict[str, Any]:
+        """The payload signals as cantools values, checked (or clipped) against the DBC."""
+        name = spec.name
         extra = signals.keys() - spec.payload_names
         if extra:
             raise FrameError("unknown_signal", f"unexpected {', '.join(sorted(extra))}; "
@@ -296,25 +221,53 @@ class Codec:
                 values[sig.name] = value
             else:
                 values[sig.name] = self._physical(name, sig, value, saturate)
+        return values
+
+    def _next_counter(self, spec: FrameSpec, counter: Any) -> int:
+        """The codec's next counter, or the given one (checked; the codec continues from it)."""
         if counter is None:
-            counter = self._tx[name].next()
-        else:
-            modulus = 1 << spec.counter_bits
-            given = counter
-            try:  # int or numpy integer; not a float, bool or string
-                counter = None if isinstance(given, bool) else operator.index(given)
-            except TypeError:
-                counter = None
-            if counter is None or not 0 <= counter < modulus:
-                raise FrameError("out_of_range", f"COUNTER = {given!r} is not an integer in "
-                                 f"0..{modulus - 1}", name)
-            self._tx[name].set(counter)
-        values[COUNTER_SIGNAL] = counter
-        values[CRC_SIGNAL] = 0
-        data = bytearray(spec.message.encode(values, scaling=True, padding=False, strict=False))
-        data[7] = frame_crc(spec.frame_id, data)
-        return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, dlc=8,
-                           data=data, timestamp=timestamp)
+            return self._tx[spec.name].next()
+        modulus = 1 << spec.counter_bits
+        given = counter
+        try:  # int or numpy integer; not a float, bool or string
+            counter = None if isinstance(given, bool) else operator.index(given)
+        except TypeError:
+            counter = None
+        if counter is None or not 0 <= counter < modulus:
+            raise FrameError("out_of_range", f"COUNTER = {given!r} is not an integer in "
+                             f"0..{modulus - 1}", spec.name)
+        self._tx[spec.name].set(counter)
+        return counter
+
+    def _mac(self, spec: FrameSpec, data: bytearray, step: Any) -> int:
+        if self._key is None:
+            raise FrameError("no_key", f"{spec.name} is authenticated (MAC): the codec needs the "
+                             f"run's key (--key-file)", spec.name)
+        try:  # as the field takes it (int(value) modulo 2**bits), but not wrapped
+            freshness = int(step)
+        except (TypeError, ValueError, OverflowError):
+            raise FrameError("out_of_range", f"{secoc.FRESHNESS_SIGNAL} = {step!r} is not an "
+                             f"integer step", spec.name) from None
+        if freshness < 0:
+            raise FrameError("out_of_range", f"{secoc.FRESHNESS_SIGNAL} = {step!r}: a step is "
+                             f">= 0", spec.name)
+        return secoc.mac(self._key, spec.frame_id, bytes(data[:7]), freshness,
+                         spec.mac_field[1])
+
+    def verify(self, frame: Frame, freshness: int) -> bool:
+        """True when an authenticated frame's MAC matches ``freshness`` (a full step);
+        True for a frame without a MAC; False without a key."""
+        spec = self.spec(frame.name)
+        if spec.mac_field is None:
+            return True
+        if self._key is None or freshness < 0 or frame.mac is None:
+            return False
+        data = _with_field(bytearray(frame.data), spec.mac_field, 0)
+        expected = secoc.mac(self._key, spec.frame_id, bytes(data[:7]), freshness,
+                             spec.mac_field[1])
+        width = (spec.mac_field[1] + 7) // 8
+        return hmac.compare_digest(expected.to_bytes(width, "big"),
+                                   int(frame.mac).to_bytes(width, "big"))
 
     @staticmethod
     def _physical(name: str, sig: SignalSpec, value: Any, saturate: bool) -> float | int:
@@ -380,6 +333,7 @@ class Codec:
         values = spec.message.decode_simple(bytes(data), decode_choices=False, scaling=True)
         counter = values.pop(COUNTER_SIGNAL)
         del values[CRC_SIGNAL]
+        mac = int(values.pop(secoc.MAC_SIGNAL)) if spec.mac_field is not None else None
         for sig in spec.signals:
             value = values[sig.name]
             if value < sig.lo or value > sig.hi:
@@ -388,4 +342,13 @@ class Codec:
             if sig.choices is not None and value not in sig.choices:
                 raise FrameError("out_of_range", f"{sig.name} = {value} has no label",
                                  spec.name)
-        return Frame(spec.name, values, msg.timestamp, counter, frame_id)
+        return Frame(spec.name, values, msg.timestamp, counter, frame_id, bytes(data), mac)
+
+
+def _with_field(data: bytearray, field: tuple[int, int], value: int) -> bytearray:
+    """``data`` with the Intel-order bit field (start bit, length) set to ``value``."""
+    start, length = field
+    bits = int.from_bytes(data, "little")
+    mask = ((1 << length) - 1) << start
+    bits = (bits & ~mask) | ((value << start) & mask)
+    return bytearray(bits.to_bytes(len(data), "little"))

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import sys
 
-from protocols import udp_host
+from protocols import secoc, udp_host
 from protocols.codec import CRC_SIGNAL, COUNTER_SIGNAL, REASON_TEXT, REJECT_REASONS, Codec
 from protocols.e2e import (AUTOSAR_CRC8_VECTORS, CRC8_INIT, CRC8_POLY, CRC8_XOROUT,
                            crc8_sae_j1850, default_max_delta)
 
 # A worked example frame per the docs (values chosen to be easy to follow by hand).
 EXAMPLE = ("TAM_SC", {"BX": 1000, "BY": -2, "BZ": 65534, "STATUS": 1, "COUNTER": 3})
+# The MAC example: a key anyone can type (bytes 00 01 .. 1F), a command of step 70000.
+MAC_EXAMPLE_KEY = bytes(range(32))
+MAC_EXAMPLE = ("EDT_SWITCH_CMD", {"SWITCH_CMD": 0, "REASON": 2, "STEP": 70000, "COUNTER": 7})
 
 
 def _num(x: float) -> str:
@@ -106,7 +109,8 @@ def generate(codec: Codec | None = None) -> str:
     out = _intro() + _frame_table(codec, messages) + ["", "## Frame layouts", ""]
     for m in messages:
         out += _frame_section(codec, m)
-    out += _e2e_section() + _counter_section() + _reasons_section() + _bus_section()
+    out += _e2e_section() + _counter_section() + _secoc_section(codec) + \
+        _plausibility_section() + _reasons_section() + _bus_section()
     return "\n".join(out)
 
 
@@ -208,13 +212,76 @@ def _counter_section() -> list[str]:
     ]
 
 
+def _secoc_section(codec: Codec) -> list[str]:
+    auth = [m.name for m in sorted(codec.db.messages, key=lambda m: m.frame_id)
+            if codec.authenticated(m.name)]
+    name, values = MAC_EXAMPLE
+    example = Codec(key=MAC_EXAMPLE_KEY)
+    msg = example.encode(name, **values)
+    start, bits = example.spec(name).mac_field
+    mac = (int.from_bytes(bytes(msg.data), "little") >> start) & ((1 << bits) - 1)
+    args = ", ".join(f"{k}={v}" for k, v in values.items())
+    return [
+        "## Authenticated frames (SecOC style)",
+        "",
+        f"Authenticated: {', '.join(f'`{n}`' for n in auth)}. A frame opts in by carrying a "
+        f"signal named `{secoc.MAC_SIGNAL}` (unsigned, in bytes 0..6) and a "
+        f"`{secoc.FRESHNESS_SIGNAL}` signal; the codec then computes the MAC on encode and "
+        "`Codec.verify` checks it; the receiver rejects a failing frame as `bad_mac` before its "
+        "counter is looked at. A new authenticated frame (e.g. a ground command) needs nothing "
+        "but those two signals in its `BO_`.",
+        "",
+        "| item | value |",
+        "|---|---|",
+        "| MAC | HMAC-SHA256, truncated to the MAC signal's length (the first bits of the tag, "
+        "big-endian) |",
+        f"| MAC input | `{secoc.LABEL.decode()}` ‖ ID (2 bytes, little-endian) ‖ data bytes "
+        "0..6 with the MAC field 0 (the counter is covered) ‖ freshness (8 bytes, "
+        "little-endian) |",
+        "| freshness | the full step number; the frame carries its low bits in `STEP`, the "
+        "receiver rebuilds the full value from its own step (nearest at or before it) |",
+        "| CRC | computed after the MAC, over it too |",
+        f"| key | {secoc.KEY_BYTES} random bytes per run, a file of mode 0600 holding 64 hex "
+        "digits (`python -m protocols.secoc new-key FILE`; `edt-bench run` makes one per run "
+        "and removes it after); never logged |",
+        "",
+        f"Worked example, key 00 01 02 … 1F: `encode(\"{name}\", {args})` gives data "
+        f"`{bytes(msg.data).hex(' ').upper()}`, MAC 0x{mac:0{bits // 4}X} (bits {start}.."
+        f"{start + bits - 1}).",
+        "",
+    ]
+
+
+def _plausibility_section() -> list[str]:
+    return [
+        "## Plausibility on receive",
+        "",
+        "No single frame can move a node's state out of what it can know. Each node rejects "
+        "(`implausible`) and counts:",
+        "",
+        "| node | rule |",
+        "|---|---|",
+        "| every node | a frame under an ID it produces (the DBC's transmitter) is `foreign`: a "
+        "bus object never hears its own frames, so another node sent it |",
+        "| edt-fsw | `SIM_TIME` must be the next step (time = step × period, the next step or up "
+        "to 7 ahead after a loss, step 0 again during the start-up handshake); "
+        "`TAM_SC`/`TAM_TETHER`/`EDT_HK` once per step, a contested one is not used |",
+        "| plant | `EDT_SWITCH_CMD` applied only when it answers the step just emitted, once; "
+        "`FSW_STATE_*`/`FSW_HEALTH` stored only for the current step, once (a contested row is "
+        "cleared) |",
+        "| recorder | all of the above for the whole bus, plus frames faster than their cycle "
+        "(`too_fast`), unknown IDs; only frames that passed are recorded (`bus.log`), the "
+        "others go to `bus_rejected.log` |",
+        "",
+    ]
+
+
 def _reasons_section() -> list[str]:
     out = [
         "## Reject reasons",
         "",
         "A rejected frame is never returned by `Receiver.feed`, so it is never used as a "
-        "measurement. Decode-time checks run in this order; the first failing one names the "
-        "reason.",
+        "measurement. The checks run in this order; the first failing one names the reason.",
         "",
         "| reason | the frame is |",
         "|---|---|",

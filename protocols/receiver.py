@@ -1,9 +1,22 @@
-"""The receive path: decode, check the rolling counter, count every reject, never raise.
+"""The receive path: decode, authenticate, judge, check the rolling counter; count every reject.
 
 ``Receiver.feed(msg)`` returns a :class:`~protocols.codec.Frame` only for a frame that passed
 every check; anything else is counted under one reason (see
 :data:`protocols.codec.REJECT_REASONS`) and the frame name, and ``None`` comes back. A rejected
 frame is never returned, so it can never be used as a measurement.
+
+The checks, in order (the first failing one names the reason):
+
+1. ``foreign``: the frame's ID is one this node produces (``produces``): a bus object never
+   hears its own frames (udp_host, SocketCAN), so another node sent it;
+2. decoding (:meth:`protocols.codec.Codec.decode`: frame type, ID, DLC, CRC, ranges);
+3. ``bad_mac``: an authenticated frame (:mod:`protocols.secoc`) whose MAC fails for the
+   freshness the node supplies (``freshness(frame)``), or that no key can verify;
+4. ``implausible``: the node's own judgement (``check(frame)`` returns why, or None);
+5. the rolling counter (below).
+
+Only a frame that passed 1-4 reaches the counter check, so a forged or replayed frame can never
+take over a counter (the genuine sender's next frame would then look like a repeat).
 
 Counter policy (see :mod:`protocols.e2e` for the table): the first frame of an ID is accepted;
 delta 1 is accepted; a gap of 2..max_delta is accepted and counted in ``gaps`` and
@@ -54,6 +67,13 @@ class Receiver:
         period says how many were suppressed.
     clock : callable
         Monotonic clock for the log rate limit (injected for tests).
+    produces : iterable of str
+        Frame names this node sends; any frame under their IDs is rejected as ``foreign``.
+    freshness : callable, optional
+        ``freshness(frame) -> int``: the full step an authenticated frame's MAC is checked
+        with (default: its STEP signal as it is).
+    check : callable, optional
+        ``check(frame) -> str | None``: why a decoded, authenticated frame is implausible.
 
     Attributes
     ----------
@@ -73,8 +93,14 @@ class Receiver:
 
     def __init__(self, codec: Codec | None = None, *, max_delta: int | None = None,
                  logger: logging.Logger | None = None, log_interval_s: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, produces=(),
+                 freshness: Callable[[Frame], int] | None = None,
+                 check: Callable[[Frame], str | None] | None = None) -> None:
         self.codec = codec if codec is not None else Codec()
+        self.produces = frozenset(produces)
+        self._own_ids = {self.codec.frame_id(name): name for name in self.produces}
+        self.freshness = freshness
+        self.check = check
         self.max_delta = max_delta
         self.logger = logger
         self.log_interval_s = float(log_interval_s)
@@ -101,6 +127,10 @@ class Receiver:
         """
         if msg is None:
             return None
+        own = self._own_ids.get(getattr(msg, "arbitration_id", None))
+        if own is not None and not getattr(msg, "is_extended_id", False):
+            self._reject("foreign", own, "a frame under this node's own ID, sent by another")
+            return None
         try:
             frame = self.codec.decode(msg)
         except FrameError as exc:
@@ -111,10 +141,29 @@ class Receiver:
             self._reject("decode_error", self._id_label(msg), f"{type(exc).__name__}: {exc}")
             return None
         try:
+            if self.codec.authenticated(frame.name) and not self._mac_ok(frame):
+                return None
+            if self.check is not None:
+                why = self.check(frame)
+                if why is not None:
+                    self._reject("implausible", frame.name, why)
+                    return None
             return self._check_counter(frame)
         except Exception as exc:  # noqa: BLE001
             self._reject("decode_error", frame.name, f"{type(exc).__name__}: {exc}")
             return None
+
+    def _mac_ok(self, frame: Frame) -> bool:
+        if not self.codec.has_key:
+            self._reject("bad_mac", frame.name, "no key to verify it (give the run's key file)")
+            return False
+        fresh = self.freshness(frame) if self.freshness is not None else \
+            int(frame.signals.get("STEP", -1))
+        if fresh < 0 or not self.codec.verify(frame, fresh):
+            self._reject("bad_mac", frame.name, f"MAC {frame.mac:#x} does not match "
+                         f"(freshness {fresh})")
+            return False
+        return True
 
     def _check_counter(self, frame: Frame) -> Frame | None:
         state = self._counters[frame.name]

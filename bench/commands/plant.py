@@ -6,12 +6,19 @@ the moment it arrives (switch watchdog: default closed after 3 s of sim time wit
 command), and stores the flight software's estimate (FSW_STATE_*, FSW_HEALTH) beside the truth.
 It waits for edt-fsw to answer step 0 before it starts (start-up handshake).
 
+EDT_SWITCH_CMD is authenticated (a truncated HMAC, protocols/secoc.py): both processes need the
+run's key file (--key-file or EDT_KEY_FILE; edt-bench run makes one per run). A command that
+fails its MAC, or does not answer the step just emitted, is not applied; frames under the
+plant's own IDs are foreign; both are counted in plant_stats.json.
+
 Output in --out: truth.npz (per step), plant_stats.json.
 Exit codes: 0 done, 2 bad input, 4 edt-fsw never answered, 130 interrupted.
 
 examples:
-  edt-fsw -i udp_host --mode active &
-  edt-bench plant -i udp_host --scenario active --duration 120 --out /tmp/p --json
+  python -m protocols.secoc new-key /tmp/run.key
+  edt-fsw -i udp_host --mode active --key-file /tmp/run.key &
+  edt-bench plant -i udp_host --scenario active --duration 120 --key-file /tmp/run.key \
+      --out /tmp/p --json
   edt-bench plant --config runs/<ts>/config.json --out runs/<ts>   (what edt-bench run does)
 """
 from __future__ import annotations
@@ -39,6 +46,9 @@ def add_arguments(parser) -> None:
                         "real time, paced); overrides the scenario (default lockstep)")
     parser.add_argument("--duration", type=float, metavar="S",
                         help="simulated duration [s] (default from the scenario: 600)")
+    parser.add_argument("--key-file", metavar="FILE",
+                        help="the run's key for the authenticated EDT_SWITCH_CMD (mode 0600; "
+                        "default: $EDT_KEY_FILE)")
     parser.add_argument("--out", metavar="DIR", default=".",
                         help="where truth.npz and plant_stats.json go (default: .)")
     parser.add_argument("--rerun", default="off", metavar="MODE",
@@ -67,9 +77,9 @@ def run(args) -> int:
     from bench.loop.plant_factory import build_plant
     from bench.loop.plant_process import PlantLoop, install_signal_handlers, settings_from_config
     from protocols.codec import Codec
-    from protocols.receiver import Receiver
 
     cfg = _load_config(args)
+    key = load_run_key(args.key_file, "plant")
     settings = settings_from_config(cfg)
     out = Path(args.out)
     t0 = time.monotonic()
@@ -85,8 +95,7 @@ def run(args) -> int:
     if args.rerun and args.rerun != "off":
         from bench.loop.rerun_view import PlantTelemetry
         telemetry = PlantTelemetry.start(args.rerun, args.rerun_recording_id, cfg)
-    codec = Codec()
-    loop = PlantLoop(plant, bus, codec, Receiver(codec), settings, telemetry=telemetry)
+    loop = PlantLoop(plant, bus, Codec(key=key), settings, telemetry=telemetry)
     install_signal_handlers(loop)
     t_loop = time.monotonic()
     try:
@@ -109,6 +118,24 @@ def run(args) -> int:
     return 0
 
 
+def load_run_key(path: str | None, who: str) -> bytes:
+    """The run's key from ``path`` or ``$EDT_KEY_FILE`` (BenchError when there is none)."""
+    import os
+
+    from bench.errors import BenchError
+    from protocols.secoc import KeyFileError, load_key_file
+
+    path = path or os.environ.get("EDT_KEY_FILE")
+    if not path:
+        raise BenchError(f"{who}: no key file: EDT_SWITCH_CMD is authenticated; pass "
+                         f"--key-file FILE (edt-bench run makes one per run; by hand: python "
+                         f"-m protocols.secoc new-key FILE)")
+    try:
+        return load_key_file(path)
+    except KeyFileError as exc:
+        raise BenchError(f"{who}: {exc}") from None
+
+
 def _load_config(args) -> dict:
     """The resolved configuration: ``--config`` (edt-bench run's) with the speed/duration
     flags applied, or ``--scenario`` resolved here."""
@@ -129,8 +156,7 @@ def _open_bus(args):
     """(bus, why): the bench bus with a large receive buffer (a descheduled plant must not
     lose the FSW's frames) and the one-line reason for it."""
     from bench.errors import BenchError
-    from bench.loop.recorder import enlarge_rcvbuf
-    from protocols.bus import open_bus
+    from protocols.bus import enlarge_rcvbuf, open_bus
 
     try:
         bus, why = open_bus(args)

@@ -17,14 +17,23 @@ examples:
   edt-bench run --speed 1 --duration 30 -i udp_host -c 239.255.10.20 --json
   edt-bench run --scenario watchdog --json       (fault injection: edt-fsw killed at t = 20 s)
 
-Exit codes: 0 the run completed, 1 a process crashed or the run hung (the summary says which,
-with the last lines of its log), 2 bad input, 130 interrupted (the summary is still written).
+Each run makes a fresh key for the authenticated EDT_SWITCH_CMD and hands it to both processes
+(a 0600 file, removed at the end). The summary's bus_integrity counts what the bench's nodes
+and the passive recorder refused: frames no bench node sent, implausible frames, bad MACs,
+counter anomalies, lost frames.
+
+Exit codes: 0 the run completed and the bus carried only the bench's own, plausible frames;
+1 a process crashed or the run hung (the summary says which, with the last lines of its log);
+2 bad input; 3 the run completed but the bus carried foreign, implausible or forged (bad MAC)
+frames (summary "ok": false, see "bus_integrity"); 130 interrupted (the summary is still
+written).
 """
 from __future__ import annotations
 
 import json
 import sys
 
+EXIT_BUS_NOT_CLEAN = 3
 HELP = "closed loop: plant <-> CAN <-> edt-fsw, recorded, with the Rerun view and a summary"
 
 
@@ -80,6 +89,13 @@ def _human(s: dict) -> str:
         f"max {f(lat.get('max'))}; lateness p99 {f(late.get('p99'))}; "
         f"deadline misses {s.get('deadline_misses')}",
     ]
+    bi = s.get("bus_integrity") or {}
+    if bi:
+        totals = ", ".join(f"{k} {(bi.get(k) or {}).get('total', 0)}" for k in
+                           ("foreign_frames", "implausible", "bad_mac", "counter_anomalies",
+                            "lost_frames"))
+        lines.append(f"bus integrity     {'clean' if bi.get('clean') else 'NOT CLEAN'}: "
+                     f"{totals}")
     if s.get("crash"):
         c = s["crash"]
         lines.append(f"CRASH             {c['process']} exit code {c['exit_code']}:\n"
@@ -110,7 +126,9 @@ def run(args) -> int:
         sup.view.serve_until_interrupted()  # serve: the operator may still be watching
     if summary.get("interrupted"):
         return 130
-    return 0 if summary.get("ok") else 1
+    if summary.get("ok"):
+        return 0
+    return EXIT_BUS_NOT_CLEAN if summary.get("completed") else 1
 
 
 if __name__ == "__main__":

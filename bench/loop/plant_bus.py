@@ -8,8 +8,9 @@ to the bus. A send that fails (a full socket buffer) is counted, never fatal.
 
 Receiving happens in the loop's own thread (a blocking ``bus.recv`` with a timeout: no hand-off
 between threads, so a command is applied the moment the kernel hands it over; see
-``bench/perf/loop_latency.py``). A frame under one of the plant's own IDs is not its input: a
-bus object never hears its own frames (udp_host, SocketCAN), so another node sent it.
+``bench/perf/loop_latency.py``), through the receiver the loop configured
+(:mod:`bench.loop.plant_checks`): a frame under one of the plant's own IDs is foreign (a bus
+object never hears its own frames, on udp_host as on SocketCAN, so another node sent it).
 """
 from __future__ import annotations
 
@@ -52,8 +53,6 @@ class PlantBus:
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.sent = {name: 0 for name in SENT_FRAMES}
         self.send_errors = 0
-        self.own_ids = frozenset(codec.frame_id(name) for name in SENT_FRAMES)
-        self.own_frames_seen = 0
 
     # ---- sending ---------------------------------------------------------------------------
     def send(self, name: str, t_s: float, **signals) -> int | None:
@@ -100,15 +99,6 @@ class PlantBus:
         return t_emit if t_emit is not None else t_emit_fallback
 
     # ---- receiving -------------------------------------------------------------------------
-    def accept(self, msg):
-        """The frame of ``msg`` if the plant should act on it, else None (counted)."""
-        if msg.arbitration_id in self.own_ids:
-            # Not the plant's input: a bus object never hears its own frames (udp_host,
-            # SocketCAN), so another node sent this one.
-            self.own_frames_seen += 1
-            return None
-        return self.receiver.feed(msg)
-
     def recv_until(self, deadline_ns: int, done: Callable[[], bool],
                    handle: Callable[[object, int], None], stop: Callable[[], bool]) -> bool:
         """Receive until ``done()`` or the deadline [ns]; each message goes to

@@ -6,7 +6,8 @@ One cycle ``k`` (simulation time ``t_k = k * step_s``):
 2. the truth and the sensors are sampled and ``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``,
    ``SIM_TIME`` (``STEP = k``) leave on the bus, in that order (:mod:`bench.loop.plant_bus`;
    the fault hooks of :mod:`bench.loop.plant_faults` may drop or corrupt some);
-3. frames are received: ``EDT_SWITCH_CMD`` goes to the switch unit at once,
+3. frames are received and checked (MAC, plausibility: :mod:`bench.loop.plant_checks`):
+   ``EDT_SWITCH_CMD`` answering step ``k`` goes to the switch unit at once, the first time;
    ``FSW_STATE_ANG``/``FSW_STATE_RATE``/``FSW_HEALTH`` are stored beside the truth of their step
    (:mod:`bench.loop.plant_records`);
 4. the plant is integrated to ``t_{k+1}``.
@@ -39,9 +40,12 @@ from typing import Any, Callable
 
 from bench.loop.pacing import StepTiming
 from bench.loop.plant_bus import SENT_FRAMES, PlantBus
+from bench.loop.plant_checks import ESTIMATE_FRAMES, PlantChecks
 from bench.loop.plant_faults import Faults
 from bench.loop.plant_records import StepRecords, final_truth, jsonable, write_outputs
 from bench.loop.switch_unit import SwitchUnit
+from protocols.bus import os_drops
+from protocols.receiver import Receiver
 
 SYNC_REPEAT_S = 0.5
 SYNC_REPEAT_MAX_S = 4.0
@@ -81,8 +85,9 @@ class PlantLoop:
         ``measure() -> dict`` (bench.plant.simulator.Plant or a test fake).
     bus : can.BusABC
         The bench bus.
-    codec, receiver :
-        ``protocols.codec.Codec`` and ``protocols.receiver.Receiver``.
+    codec : protocols.codec.Codec
+        With the run's key (EDT_SWITCH_CMD is authenticated). The loop makes its receiver:
+        the plant's own IDs are foreign, FSW frames pass :class:`PlantChecks`.
     settings : LoopSettings
     clock_ns : callable
         Monotonic clock [ns].
@@ -92,7 +97,7 @@ class PlantLoop:
         Progress and error lines (default: stderr).
     """
 
-    def __init__(self, plant, bus, codec, receiver, settings: LoopSettings,
+    def __init__(self, plant, bus, codec, settings: LoopSettings,
                  clock_ns: Callable[[], int] = time.monotonic_ns, telemetry=None,
                  log: Callable[[str], None] | None = None):
         self.plant = plant
@@ -100,19 +105,21 @@ class PlantLoop:
         self.clock_ns = clock_ns
         self.telemetry = telemetry
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.records = StepRecords(settings.n_steps, settings.deadline_ms)
+        self.checks = PlantChecks(codec, self.records)
+        receiver = Receiver(codec, produces=SENT_FRAMES, check=self.checks.check,
+                            freshness=self.checks.freshness)
         self.io = PlantBus(bus, codec, receiver, settings.faults.chain, clock_ns, self.log)
         self.timing = StepTiming(settings.step_s, settings.speed, settings.lockstep_timeout_s,
                                  clock_ns)
-        self.records = StepRecords(settings.n_steps, settings.deadline_ms)
         self.switch = SwitchUnit(settings.watchdog_s, settings.default_closed)
         self.stop_requested = False
         self.steps_done = 0
         self.t_s = 0.0
         self.k = 0
         self._integrated_to = 0.0      # simulation time the plant has been integrated to [s]
-        self.cmd_seen_step = -1
+        self.cmd_seen_step = -1       # the highest step an accepted command answered
         self.health_seen_step = -1
-        self.est_step = -1            # FSW_STATE_* frames belong to the last command's step
         self.sync_wall_s = float("nan")
         self.sync_sends = 0  # step-0 sends of the handshake (those before edt-fsw listened are lost to it)
         self.final_truth: dict[str, Any] = {}
@@ -251,6 +258,7 @@ class PlantLoop:
 
     def _emit(self, k: int) -> int:
         st = self.switch.state()
+        self.checks.emitted_step(k)
         return self.io.emit_step(k, self.t_s, self.plant.measure(), st.closed, st.watchdog)
 
     def request_stop(self, *_):
@@ -262,23 +270,25 @@ class PlantLoop:
                                   lambda: self.stop_requested)
 
     def _handle(self, msg, rx_ns: int, k: int) -> None:
-        frame = self.io.accept(msg)
+        frame = self.io.receiver.feed(msg)
         if frame is None:
             return
+        step = self.checks.accepted(frame)
         if frame.name == "EDT_SWITCH_CMD":
-            self._on_command(frame, rx_ns, k)
-        elif frame.name in ("FSW_STATE_ANG", "FSW_STATE_RATE"):
-            if 0 <= self.est_step < self.records.n:
-                self.records.estimate(frame.name, self.est_step, frame.signals)
-        elif frame.name == "FSW_HEALTH":
-            step = self._full_step(int(frame.signals["STEP"]), k)
-            if 0 <= step < self.records.n:
+            self.cmd_seen_step = max(self.cmd_seen_step, step)
+            if self.checks.command(step):
+                self._apply_command(frame, step, rx_ns, k)
+        elif frame.name in ESTIMATE_FRAMES:
+            if self.checks.estimate(frame.name, step):
                 self.records.estimate(frame.name, step, frame.signals)
-            self.health_seen_step = max(self.health_seen_step, step)
+                if frame.name == "FSW_HEALTH":
+                    self.checks.health(step, frame.signals)
+            if frame.name == "FSW_HEALTH":
+                self.health_seen_step = max(self.health_seen_step, step)
 
-    def _on_command(self, frame, rx_ns: int, k: int) -> None:
+    def _apply_command(self, frame, step: int, rx_ns: int, k: int) -> None:
+        """Switch as the command of ``step`` (the step just emitted) says, at once."""
         sig = frame.signals
-        step = self._full_step(int(sig["STEP"]), k)
         closed = bool(int(sig["SWITCH_CMD"]))
         if self.pacer is not None and self.records.n and self.steps_done == k \
                 and self._integrated_to < (k + 1) * self.s.step_s - 1e-12:
@@ -290,21 +300,16 @@ class PlantLoop:
         self.switch.command(closed, max(self._integrated_to, self.t_s))
         self.plant.set_switch(self.switch.closed)
         apply_ns = self.clock_ns()
-        if 0 <= step < self.records.n and step == k:
+        if 0 <= step < self.records.n:
             self.records.command(step, rx_ns, apply_ns, closed, int(sig.get("REASON", -1)))
-        self.cmd_seen_step = max(self.cmd_seen_step, step)
-        self.est_step = step
-
-    def _full_step(self, step_lo: int, k: int) -> int:
-        """Undo the wrap of a STEP signal: the full step nearest to (at or before) ``k``."""
-        modulus = self.io.codec.signal_modulus("SIM_TIME", "STEP")
-        return k - ((k - step_lo) % modulus)
 
     # ---- outputs ---------------------------------------------------------------------------
     def arrays(self):
         return self.records.arrays(self.steps_done)
 
     def stats(self) -> dict:
+        """The figures of ``plant_stats.json`` (the receiver's rejects include the foreign,
+        bad-MAC and implausible frames; ``answers`` the late and unanchored ones)."""
         rx = self.io.receiver
         return {
             "steps_done": self.steps_done,
@@ -313,8 +318,9 @@ class PlantLoop:
             "speed": "lockstep" if self.s.speed is None else self.s.speed,
             "sent": dict(self.io.sent),
             "send_errors": self.io.send_errors,
-            "own_frames_looped_back": self.io.own_frames_seen,
-            "receiver": jsonable(rx.stats() if hasattr(rx, "stats") else {}),
+            "receiver": jsonable(rx.stats()),
+            "os_drops": os_drops(self.io.bus),
+            "answers": self.checks.counts(),
             "deadline_misses": self.records.deadline_misses,
             "overruns": self.timing.overruns,
             "lockstep_timeouts": self.timing.lockstep_timeouts,

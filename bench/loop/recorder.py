@@ -1,79 +1,79 @@
-"""Passive recorder of the bench bus: a candump ``.log`` file plus independent frame counts.
+"""Passive recorder and monitor of the bench bus: the recording, and the bus's integrity.
 
-It opens its own bus connection and never sends. Every frame goes to a
-:class:`can.CanutilsLogWriter` (the ``candump -L`` text format, ``(t) channel ID#DATA``, read by
-python-can's ``can.LogReader`` and by can-utils' ``canplayer``/``log2asc``), and through a
-:class:`protocols.receiver.Receiver`, so the run summary has a third, independent count of
-every frame next to the producer's and the consumer's. The last ``SIM_TIME`` seen tells the
-supervisor how far the run is (progress, fault injection at a simulation time).
+It opens its own bus connection and never sends. Every frame goes through a
+:class:`protocols.receiver.Receiver` judged by :class:`bench.loop.bus_monitor.BusMonitor`
+(MAC with the run's key, plausibility, counter). Frames that passed go to ``bus.log``, the
+recording, in the ``candump -L`` text format (``(t) channel ID#DATA``, read by python-can's
+``can.LogReader`` and can-utils' ``canplayer``/``log2asc``); frames that did not go to
+``bus_rejected.log`` in the same format, for forensics, so that no forged or replayed value
+ends up in the recording. Accepted frames are held until the next accepted ``SIM_TIME`` (a
+slot is final then) and written in their order of arrival; a frame whose slot a second frame
+contested (two frames for one step: one of them forged, nothing tells which) goes to
+``bus_rejected.log`` with its rival. The run summary gets a third, independent count of every frame next
+to the producer's and the consumer's, and :meth:`Recorder.integrity` the live integrity
+counters (:mod:`bench.loop.integrity`). The last ``SIM_TIME`` accepted tells the supervisor
+how far the run is (progress, fault injection at a simulation time).
 """
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from pathlib import Path
 
 import can
 
-RCVBUF_BYTES = 4 * 1024 * 1024
-
-
-def enlarge_rcvbuf(bus, size: int = RCVBUF_BYTES) -> int | None:
-    """Ask the kernel for a larger receive buffer on the bus's socket; returns what it gave.
-
-    A passive reader that is descheduled for a moment on a loaded host must not lose frames:
-    the default buffer (~200 kB, a few hundred datagrams with their kernel overhead) fills
-    in ~0.2 s of lock-step traffic. Capped by ``net.core.rmem_max``; None if the bus has no
-    socket (virtual bus).
-    """
-    try:
-        fd = bus.fileno()
-    except (AttributeError, NotImplementedError, OSError):
-        return None
-    if not isinstance(fd, int) or fd < 0:
-        return None
-    try:
-        dup = socket.socket(fileno=socket.dup(fd))
-    except OSError:
-        return None
-    try:
-        dup.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
-        return dup.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-    except OSError:
-        return None
-    finally:
-        dup.close()
+from protocols.bus import enlarge_rcvbuf, os_drops
+REJECTED_LOG = "bus_rejected.log"
 
 
 class Recorder:
-    """Records the bus in a background thread until :meth:`stop`.
+    """Records and judges the bus in a background thread until :meth:`stop`.
 
     Parameters
     ----------
     bus : can.BusABC
         A bus connection of its own (the recorder closes it on stop).
     log_path : Path
-        The candump ``.log`` file to write.
+        The candump ``.log`` file of the frames that passed; the rejected ones go to
+        ``bus_rejected.log`` beside it.
     channel : str
         Channel name written in the log lines (``vcan0`` for SocketCAN, ``udp0`` else).
+    mavlink : MavlinkLink, optional
+        Ground link fed with the accepted frames at each SIM_TIME.
+    key : bytes, optional
+        The run's key, to check the MACs of authenticated frames.
+    step_s : float
+        The plant's simulation step [s] (SIM_TIME plausibility).
     """
 
-    def __init__(self, bus, log_path: Path, channel: str = "can0", mavlink=None):
+    def __init__(self, bus, log_path: Path, channel: str = "can0", mavlink=None,
+                 key: bytes | None = None, step_s: float = 1.0):
+        from bench.loop.bus_monitor import BusMonitor
         from protocols.codec import Codec
         from protocols.receiver import Receiver
 
         self.bus = bus
         self.rcvbuf_bytes = enlarge_rcvbuf(bus)
         self.log_path = Path(log_path)
+        self.rejected_path = self.log_path.with_name(REJECTED_LOG)
         self.writer = can.CanutilsLogWriter(self.log_path, channel=channel)
-        self.receiver = Receiver(Codec())
+        self.rejected_writer = can.CanutilsLogWriter(self.rejected_path, channel=channel)
+        codec = Codec(key=key)
+        self.monitor = BusMonitor(codec, step_s, drops=lambda: os_drops(bus))
+        self.receiver = Receiver(codec, check=self.monitor.check,
+                                 freshness=self.monitor.freshness)
         self.sim_time_s = -1.0
         self.last_step = -1
-        self.frames = 0
+        self.frames = 0           # written to bus.log
+        self.frames_seen = 0      # everything received
+        self.voided = dict.fromkeys(codec.names, 0)   # accepted, then contested
+        self._held: list = []     # (msg, frame, slot) since the last SIM_TIME
         self.mavlink = mavlink
         self.latest: dict[str, dict] = {}
         self._stop = threading.Event()
+        # integrity() runs in another thread (the dashboard's watcher): it reads the counters
+        # under this lock, so that it never sees a dict changing size.
+        self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="bus-recorder", daemon=True)
         self.error: str | None = None
 
@@ -85,43 +85,87 @@ class Recorder:
         try:
             while not self._stop.is_set():
                 msg = self.bus.recv(timeout=0.1)
-                if msg is None:
-                    continue
-                if not msg.timestamp:
-                    msg.timestamp = time.time()
-                self.writer.on_message_received(msg)
-                self.frames += 1
-                frame = self.receiver.feed(msg)
-                if frame is None:
-                    continue
-                self.latest[frame.name] = frame.signals
-                if frame.name == "SIM_TIME":
-                    self.sim_time_s = float(frame.signals["SIM_TIME_MS"]) / 1000.0
-                    self.last_step = int(frame.signals["STEP"])
-                    if self.mavlink is not None:
-                        self.mavlink.update(self.sim_time_s, self.latest)
+                if msg is not None:
+                    with self._lock:
+                        self._take(msg)
         except Exception as exc:  # noqa: BLE001 - reported in the summary, never a hang
             self.error = f"{type(exc).__name__}: {exc}"
 
+    def _take(self, msg) -> None:
+        if not msg.timestamp:
+            msg.timestamp = time.time()
+        self.frames_seen += 1
+        frame = self.receiver.feed(msg)
+        if frame is None:
+            self.rejected_writer.on_message_received(msg)
+            return
+        slot = self.monitor.slot(frame)
+        self.monitor.commit(frame)
+        if frame.name == "SIM_TIME":
+            self._flush()
+        self._held.append((msg, frame, slot))
+        if frame.name == "SIM_TIME":
+            self.sim_time_s = float(frame.signals["SIM_TIME_MS"]) / 1000.0
+            self.last_step = self.monitor.step
+            if self.mavlink is not None:
+                self.mavlink.update(self.sim_time_s, self.latest)
+
+    def _flush(self) -> None:
+        """Write the held frames: uncontested ones to bus.log, the others to the rejects."""
+        for msg, frame, slot in self._held:
+            if self.monitor.contested(slot):
+                self.voided[frame.name] += 1
+                self.rejected_writer.on_message_received(msg)
+                continue
+            self.writer.on_message_received(msg)
+            self.frames += 1
+            self.latest[frame.name] = frame.signals
+        self._held = []
+
+    def integrity(self) -> dict:
+        """The recorder's live integrity counters: the keys of ``summary.json``'s
+        ``bus_integrity`` (:mod:`bench.loop.integrity`), as this one observer sees them."""
+        from bench.loop import integrity
+
+        with self._lock:
+            stats, too_fast = self.receiver.stats(), dict(self.monitor.too_fast)
+            withdrawn = dict(self.monitor.withdrawn)
+        counts = integrity.from_receiver(self.receiver.codec.names, stats, too_fast,
+                                         os_drops(self.bus), withdrawn)
+        return integrity.merge(self.receiver.codec.names, {"recorder": counts})
+
     def stop(self) -> dict:
-        """Stop, flush the log, close the bus; return the counts."""
+        """Stop, flush the logs, close the bus; return the counts."""
         self._stop.set()
         self._thread.join(timeout=2.0)
+        drops = os_drops(self.bus)
+        with self._lock:
+            self._flush()
         try:
             self.writer.stop()
+            self.rejected_writer.stop()
         finally:
             try:
                 self.bus.shutdown()
             except Exception:  # noqa: BLE001
                 pass
-        return self.stats()
+        return self.stats(drops)
 
-    def stats(self) -> dict:
+    def stats(self, drops: int | None = None) -> dict:
         st = self.receiver.stats()
+        # "accepted" = in the recording: contested frames were accepted, then taken out.
+        st["accepted"] = {n: v - self.voided.get(n, 0) for n, v in st["accepted"].items()}
+        st["voided"] = dict(self.voided)
+        st["withdrawn"] = dict(self.monitor.withdrawn)
         st["frames_logged"] = self.frames
+        st["frames_seen"] = self.frames_seen
         st["rcvbuf_bytes"] = self.rcvbuf_bytes
         st["log"] = str(self.log_path)
+        st["rejected_log"] = str(self.rejected_path)
         st["error"] = self.error
+        st["too_fast"] = dict(self.monitor.too_fast)
+        st["reanchors"] = self.monitor.clock.reanchors
+        st["os_drops"] = drops if drops is not None else os_drops(self.bus)
         rej = st.get("rejects", {})
         gaps = sum((st.get("counter", {}).get("gaps") or {}).values())
         st["counters_continuous"] = not (rej.get("counter_jump", 0) or

@@ -2,7 +2,8 @@
 
 Inputs are what the processes leave in the run folder: ``truth.npz`` and ``plant_stats.json``
 from the plant, ``fsw_stats.json`` from ``edt-fsw`` (its own schema; copied under ``fsw``), and
-the recorder's counts. Latency and lateness distributions go through an HDR histogram
+the recorder's counts. ``bus_integrity`` merges the three observers' counts of foreign,
+implausible, bad-MAC frames, counter anomalies and losses (:mod:`bench.loop.integrity`). Latency and lateness distributions go through an HDR histogram
 (hdrhistogram, 1 µs .. 1 h, 3 significant digits), so p50/p99/max are the same figures a
 long run would report.
 """
@@ -13,6 +14,8 @@ from typing import Any
 
 import numpy as np
 from hdrh.histogram import HdrHistogram
+
+from bench.loop import integrity
 
 FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH")
 PLANT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")
@@ -145,23 +148,52 @@ def frame_table(plant_stats: dict, fsw_stats: dict, recorder: dict) -> dict:
     return out
 
 
-def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict,
-          meta: dict) -> dict:
-    """Assemble the summary (see docs/operator.md, "Summary fields")."""
-    tr = truth
-    steps = int(plant_stats.get("steps_done", 0))
+def bus_integrity(plant_stats: dict, fsw_stats: dict | None, recorder: dict) -> dict:
+    """The three observers' integrity counts merged (:func:`bench.loop.integrity.merge`)."""
+    from protocols.codec import Codec
+
+    names = Codec().names
+    fsw_stats = fsw_stats or {}
+    observers = {"recorder": integrity.from_receiver(names, recorder, recorder.get("too_fast"),
+                                                     recorder.get("os_drops"),
+                                                     recorder.get("withdrawn")),
+                 "plant": integrity.from_receiver(
+                     names, plant_stats.get("receiver"), os_drops=plant_stats.get("os_drops"),
+                     withdrawn=(plant_stats.get("answers") or {}).get("withdrawn"))}
+    if fsw_stats.get("receiver") is not None:
+        observers["edt_fsw"] = integrity.from_receiver(names, fsw_stats["receiver"],
+                                                       os_drops=fsw_stats.get("os_drops"))
+    return integrity.merge(names, observers, fsw_stats)
+
+
+def _orbit_and_attitude(tr: dict, steps: int, final: dict) -> dict:
     def col(name):
         a = np.asarray(tr.get(name, []), float)
         return a[:steps] if a.ndim == 1 else a
-    alpha, beta = col("alpha_rad"), col("beta_rad")
-    switch = np.asarray(tr.get("switch_closed", []))[:steps]
-    alt = col("alt_m")
-    final = plant_stats.get("final_truth", {}) or {}
+    alpha, beta, alt = col("alpha_rad"), col("beta_rad"), col("alt_m")
     altitude_lost = None
     r0, v0 = tr.get("r_eci_m"), tr.get("v_eci_m_s")
     if r0 is not None and v0 is not None and len(r0) and final.get("r_eci_m") is not None:
         altitude_lost = energy_sma_m(r0[0], v0[0]) - energy_sma_m(final["r_eci_m"],
                                                                   final["v_eci_m_s"])
+    return {
+        "max_abs_alpha_deg": float(np.degrees(np.nanmax(np.abs(_wrap_pi(alpha)))))
+        if alpha.size else None,
+        "max_abs_beta_deg": float(np.degrees(np.nanmax(np.abs(beta)))) if beta.size else None,
+        "altitude_lost_m": altitude_lost,
+        "altitude_start_km": float(alt[0] / 1e3) if alt.size else None,
+        "altitude_end_km": (final.get("alt_m") / 1e3) if final.get("alt_m") is not None
+        else None,
+    }
+
+
+def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict,
+          meta: dict) -> dict:
+    """Assemble the summary (see docs/operator.md, "Summary fields")."""
+    tr = truth
+    steps = int(plant_stats.get("steps_done", 0))
+    switch = np.asarray(tr.get("switch_closed", []))[:steps]
+    final = plant_stats.get("final_truth", {}) or {}
     lat_ns = np.asarray(tr.get("latency_ns", []))[:steps]
     late_ns = np.asarray(tr.get("lateness_ns", []))[:steps]
     plant_rx = plant_stats.get("receiver", {})
@@ -177,16 +209,11 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
         "steps": steps,
         "frames": frame_table(plant_stats, fsw_stats or {}, recorder),
         "rejected_by_reason": {k: {r: n for r, n in v.items() if n} for k, v in rejects.items()},
-        "max_abs_alpha_deg": float(np.degrees(np.nanmax(np.abs(_wrap_pi(alpha)))))
-        if alpha.size else None,
-        "max_abs_beta_deg": float(np.degrees(np.nanmax(np.abs(beta)))) if beta.size else None,
+        "bus_integrity": bus_integrity(plant_stats, fsw_stats, recorder),
+        **_orbit_and_attitude(tr, steps, final),
         "estimate_error": estimate_errors({k: np.asarray(v)[:steps] for k, v in tr.items()
                                            if np.ndim(v) == 1}),
         "switch_open_fraction": float(np.mean(switch == 0)) if switch.size else None,
-        "altitude_lost_m": altitude_lost,
-        "altitude_start_km": float(alt[0] / 1e3) if alt.size else None,
-        "altitude_end_km": (final.get("alt_m") / 1e3) if final.get("alt_m") is not None
-        else None,
         "latency_ms": percentiles_ms(lat_ns[lat_ns >= 0]),
         "lateness_ms": percentiles_ms(late_ns[late_ns >= 0]),
         "deadline_misses": int(plant_stats.get("deadline_misses", 0)),

@@ -5,7 +5,9 @@ The run folder (``runs/<UTC timestamp>/``, ``EDT_RUNS_DIR`` or ``--out`` elsewhe
 =====================  ===================================================================
 ``config.json``        the resolved configuration (scenario + env + flags, with sources)
 ``fsw.toml``           the ``[fsw]`` table handed to ``edt-fsw --config``
-``bus.log``            every frame on the bus, candump ``-L`` format (passive recorder)
+``bus.log``            every frame on the bus that passed the recorder's checks, candump
+                       ``-L`` format (passive recorder and monitor)
+``bus_rejected.log``   the frames it refused (foreign, forged, implausible, bad CRC ...)
 ``truth.npz``          per step: truth, the FSW's estimate, command times, latency, lateness
 ``plant_stats.json``   frames sent, plant receiver stats, misses, watchdog, faults
 ``fsw_stats.json``     edt-fsw's own report (per-stage latency, its receiver stats)
@@ -14,6 +16,12 @@ The run folder (``runs/<UTC timestamp>/``, ``EDT_RUNS_DIR`` or ``--out`` elsewhe
 ``summary.json``       what ``--json`` prints
 ``*.rrd``              Rerun parts and the merged recording (``--rerun save``)
 =====================  ===================================================================
+
+Trust: each run gets a fresh key for the authenticated ``EDT_SWITCH_CMD`` (32 random bytes in
+a 0600 file in a private temporary folder, handed to both children as ``--key-file`` and to the
+recorder, removed at the end; never written to the run folder or a log). The summary's
+``bus_integrity`` (:mod:`bench.loop.integrity`) says whether the bus carried anything the
+bench's own nodes did not send; if it did, ``ok`` is false (``edt-bench run`` exits 3).
 
 Supervision: both processes are polled every 50 ms. A crash of either is reported with its
 exit code and the last lines of its stderr, the other is stopped, and the summary is still
@@ -25,9 +33,11 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 from datetime import datetime, timezone
@@ -126,6 +136,7 @@ class Supervisor:
         self.rcs: dict[str, int | None] = {}   # exit codes of the children
         self.crash: dict | None = None          # what ended the run abnormally
         self.t_start = time.monotonic()
+        self.key_dir: Path | None = None
 
     # ---- set-up -----------------------------------------------------------------------------
     def _prepare(self):
@@ -153,17 +164,29 @@ class Supervisor:
         resolved["_rerun"] = {"mode": self.rerun_mode, "recording_id": self.recording_id}
         (self.out / "config.json").write_text(json.dumps(resolved, indent=2, default=str) + "\n")
         (self.out / "fsw.toml").write_text(fsw_table(self.cfg))
+        self._make_key()
+
+    def _make_key(self) -> None:
+        """The run's key: a 0600 file in a 0700 temporary folder (removed by :meth:`run`)."""
+        from protocols.secoc import write_key_file
+
+        self.key_dir = Path(tempfile.mkdtemp(prefix="edt-key-"))
+        self.key_file = self.key_dir / "run.key"
+        self.key = write_key_file(self.key_file)
 
     def _start_children(self, rerun_child: dict):
         fsw_cmd = [self.python, "-m", "firmware_sim.process",
                    "--config", str(self.out / "fsw.toml"),
                    "--stats-file", str(self.out / "fsw_stats.json"),
+                   "--key-file", str(self.key_file),
+                   "--sim-period-s", f"{self.cfg['run']['step_s']:g}",
                    # An orphan safety net only: a live plant sends frames every step.
                    "--exit-after-idle", f"{self.cfg['run']['startup_timeout_s'] + 120:g}"]
         if rerun_child.get("fsw", "off") != "off":
             fsw_cmd += ["--rerun", rerun_child["fsw"], "--rerun-recording-id", self.recording_id]
         plant_cmd = [self.python, "-m", "bench.commands.plant", "--config",
                      str(self.out / "config.json"), "--out", str(self.out),
+                     "--key-file", str(self.key_file),
                      "--rerun", rerun_child.get("plant", "off"),
                      "--rerun-recording-id", self.recording_id]
         for name, cmd in (("fsw", fsw_cmd), ("plant", plant_cmd)):
@@ -220,9 +243,16 @@ class Supervisor:
 
     def run(self) -> dict:
         """Run the session; return the summary (also written to ``summary.json``)."""
+        self._prepare()
+        try:
+            return self._run()
+        finally:
+            if self.key_dir is not None:
+                shutil.rmtree(self.key_dir, ignore_errors=True)
+
+    def _run(self) -> dict:
         from bench.loop.rerun_session import SupervisorView
 
-        self._prepare()
         self.log(f"edt-bench run: {self.bus_why}")
         self.log(f"edt-bench run: run folder {self.out}")
         # The Rerun server/viewer child (spawn, serve) must be up before the children connect.
@@ -271,7 +301,8 @@ class Supervisor:
             raise BenchError(f"recorder: {exc}") from None
         chan = str(self.bus_cfg.get("channel")) if self.bus_cfg["interface"] == "socketcan" \
             else "udp0"
-        return Recorder(rec_bus, self.out / "bus.log", channel=chan, mavlink=mav).start()
+        return Recorder(rec_bus, self.out / "bus.log", channel=chan, mavlink=mav, key=self.key,
+                        step_s=self.cfg["run"]["step_s"]).start()
 
     def _supervise(self, recorder) -> None:
         """Poll until the plant ends, edt-fsw crashes or the wall-time limit passes; sets
@@ -360,9 +391,11 @@ class Supervisor:
             "rerun": rrd,
             "startup_error": plant_stats.get("startup_error"),
             "recorder": {"frames_logged": rec_stats.get("frames_logged"),
+                         "frames_seen": rec_stats.get("frames_seen"),
                          "error": rec_stats.get("error")},
         }
         out = summary_mod.build(truth, plant_stats, fsw_stats, rec_stats, meta)
-        out["ok"] = bool(crash is None and not self.interrupted and
-                         out["steps"] == plant_stats.get("steps_planned", -1))
+        out["completed"] = bool(crash is None and not self.interrupted and
+                                out["steps"] == plant_stats.get("steps_planned", -1))
+        out["ok"] = out["completed"] and out["bus_integrity"]["clean"]
         return out

@@ -46,13 +46,15 @@ def _rate(fn, n: int, repeats: int) -> tuple[float, float]:
 
 
 def measure(n: int, repeats: int) -> dict:
-    codec = Codec()
+    from protocols.secoc import new_key
+
+    codec = Codec(key=new_key())   # EDT_SWITCH_CMD is authenticated: its MAC is in the cost
     results = {}
     for name in codec.names:
         spec = codec.spec(name)
         values = _values(codec, name)
         msg = codec.encode(name, **values)
-        raw_values = dict(values, COUNTER=1, CRC=0)
+        raw_values = dict(values, COUNTER=1, CRC=0, **({"MAC": 0} if spec.mac_field else {}))
         data = bytes(msg.data)
         cm = spec.message
 

@@ -1,0 +1,124 @@
+"""What the plant accepts from the bus: only answers to the steps it emitted, once per step.
+
+The plant knows which steps it emitted (``SIM_TIME``) and how often (the start-up handshake
+repeats step 0). A frame of the flight software is plausible only when its ``STEP`` (resolved
+against the last emitted step) is a step the plant emitted, and it does not answer that step
+more often than the step was emitted. So:
+
+* ``EDT_SWITCH_CMD`` (authenticated; its freshness is the same resolved step): applied only
+  when it answers the step just emitted, and only the first time (:meth:`PlantChecks.command`);
+  an answer to an earlier step is *late* (counted, not applied, not an integrity failure); one
+  for a step not emitted yet, or one answer too many, is implausible;
+* ``FSW_STATE_ANG``/``FSW_STATE_RATE``/``FSW_HEALTH``: stored beside the truth only for the step
+  of the last accepted command, applied or late (the current step of the estimate pipeline:
+  they follow their command on the bus), and only once; an
+  estimate for an older step is late, one whose command never came is *unanchored* (both
+  counted, not stored). A second frame claiming a row already filled makes the row untrusted:
+  the row is cleared (NaN in ``truth.npz``) and the frame counted as implausible. The flight
+  software may leave FSW_STATE_* out (before its estimate has converged): their rows stay NaN,
+  and an FSW_STATE_* of a step whose FSW_HEALTH says ``CONVERGED = 0`` was not the flight
+  software's: it is withdrawn from its row and counted (``withdrawn``, implausible).
+
+A frame under one of the plant's own IDs is foreign (``Receiver(produces=...)``).
+"""
+from __future__ import annotations
+
+from protocols.secoc import full_step
+
+ESTIMATE_FRAMES = ("FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH")
+
+
+class PlantChecks:
+    """The plant's plausibility rules (see the module docstring).
+
+    Parameters
+    ----------
+    codec : protocols.codec.Codec
+        For the widths of the STEP signals.
+    records : bench.loop.plant_records.StepRecords
+        Where estimates are stored (a duplicate clears its row).
+    """
+
+    def __init__(self, codec, records):
+        self.records = records
+        self._bits = {name: next((s.bits for s in codec.spec(name).signals if s.name == "STEP"),
+                                 None) for name in codec.names}
+        self.emitted: dict[int, int] = {}                  # step -> SIM_TIME sends
+        self.answers: dict[tuple[str, int], int] = {}      # (frame, step) -> accepted answers
+        self.last_emitted = -1
+        self.est_step = -1            # the step of the last accepted command
+        self.late = dict.fromkeys(("EDT_SWITCH_CMD",) + ESTIMATE_FRAMES, 0)
+        self.unanchored = dict.fromkeys(ESTIMATE_FRAMES, 0)
+        self.withdrawn = dict.fromkeys(ESTIMATE_FRAMES[:2], 0)
+
+    def emitted_step(self, k: int) -> None:
+        """The plant sent SIM_TIME of step ``k`` (again, in the handshake)."""
+        self.emitted[k] = self.emitted.get(k, 0) + 1
+        self.last_emitted = max(self.last_emitted, k)
+
+    def step_of(self, frame) -> int | None:
+        """The full step a frame's STEP names, resolved against the last emitted step."""
+        bits = self._bits.get(frame.name)
+        if bits is None or "STEP" not in frame.signals:
+            return None
+        return full_step(frame.signals["STEP"], max(self.last_emitted, 0), bits)
+
+    def freshness(self, frame) -> int:
+        """Freshness of EDT_SWITCH_CMD's MAC: its step, resolved (-1 = none)."""
+        step = self.step_of(frame)
+        return -1 if step is None else step
+
+    def check(self, frame) -> str | None:
+        """Why the frame is implausible, or None (the receiver calls this before its counter
+        check). A duplicate estimate clears its row."""
+        step = self.step_of(frame)
+        if step is None:
+            return None
+        if step not in self.emitted:
+            return f"{frame.name} for step {step}, but the plant emitted up to {self.last_emitted}"
+        if self.answers.get((frame.name, step), 0) >= self.emitted[step]:
+            if frame.name in ESTIMATE_FRAMES and 0 <= step < self.records.n:
+                self.records.forget_estimate(frame.name, step)
+            return f"a second {frame.name} for step {step}"
+        return None
+
+    def accepted(self, frame) -> int | None:
+        """Count an accepted frame's answer; returns its step."""
+        step = self.step_of(frame)
+        if step is not None:
+            self.answers[(frame.name, step)] = self.answers.get((frame.name, step), 0) + 1
+        return step
+
+    def command(self, step: int) -> bool:
+        """True when an accepted command answering ``step`` is to be applied: the step just
+        emitted, first answer. An older step counts as late. Either way the command anchors
+        the estimate frames that follow it to its step."""
+        self.est_step = max(self.est_step, step)
+        if step < self.last_emitted:
+            self.late["EDT_SWITCH_CMD"] += 1
+            return False
+        return self.answers.get(("EDT_SWITCH_CMD", step), 0) == 1
+
+    def estimate(self, name: str, step: int) -> bool:
+        """True when the estimate frame of ``step`` is stored (see the module docstring)."""
+        if step == self.est_step:
+            return self.answers.get((name, step), 0) == 1 and 0 <= step < self.records.n
+        if step < self.est_step:
+            self.late[name] += 1
+        else:
+            self.unanchored[name] += 1
+        return False
+
+    def health(self, step: int, signals: dict) -> None:
+        """FSW_HEALTH of ``step`` stored: with ``CONVERGED = 0`` the step has no estimate, so an
+        FSW_STATE_* stored for it is withdrawn."""
+        if int(signals.get("CONVERGED", 1)) or not 0 <= step < self.records.n:
+            return
+        for name in self.withdrawn:
+            if self.answers.get((name, step), 0):
+                self.records.forget_estimate(name, step)
+                self.withdrawn[name] += 1
+
+    def counts(self) -> dict:
+        return {"late": dict(self.late), "unanchored": dict(self.unanchored),
+                "withdrawn": dict(self.withdrawn)}

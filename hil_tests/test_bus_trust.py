@@ -1,0 +1,301 @@
+"""Trust on the bus, unit by unit: key files, the receive order (foreign, MAC and plausibility
+before the counter), the SIM_TIME clock, the recorder's monitor, the plant's and edt-fsw's
+plausibility rules, and the integrity verdict. The HIL attacks are in test_bus_attacks.py."""
+from __future__ import annotations
+
+import stat
+
+import can
+import pytest
+
+from bench.loop import integrity
+from bench.loop.bus_monitor import BusMonitor
+from bench.loop.plant_checks import PlantChecks
+from bench.loop.plant_records import StepRecords
+from firmware_sim.shell import FswGuard
+from protocols.codec import Codec
+from protocols.plausibility import StepClock
+from protocols.receiver import Receiver
+from protocols.secoc import KeyFileError, full_step, load_key_file, new_key, write_key_file
+
+KEY = new_key()
+
+
+def enc(codec, name, **values):
+    return codec.encode(name, **values)
+
+
+def tam(codec, bx=20000.0, **kw):
+    return codec.encode("TAM_SC", BX=bx, BY=0.0, BZ=0.0, STATUS=0, **kw)
+
+
+def sim_time(codec, k, period_ms=1000, **kw):
+    return codec.encode("SIM_TIME", SIM_TIME_MS=k * period_ms, STEP=k, **kw)
+
+
+def cmd(codec, step, closed=1, **kw):
+    return codec.encode("EDT_SWITCH_CMD", SWITCH_CMD=closed, REASON=0, STEP=step, **kw)
+
+
+# ------------------------------------------------------------------------------ key files
+def test_key_file_round_trip_is_private(tmp_path):
+    path = tmp_path / "k"
+    key = write_key_file(path)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600 and len(key) == 32
+    assert load_key_file(path) == key
+    with pytest.raises(FileExistsError):
+        write_key_file(path)                       # never overwrites a key
+
+
+@pytest.mark.parametrize("text, mode, match", [
+    ("00" * 32, 0o640, "can be read by others"),
+    ("00" * 31, 0o600, "64 hex digits"),
+    ("zz" * 32, 0o600, "64 hex digits"),
+])
+def test_bad_key_files_are_refused_with_advice(tmp_path, text, mode, match):
+    path = tmp_path / "k"
+    path.write_text(text)
+    path.chmod(mode)
+    with pytest.raises(KeyFileError, match=match):
+        load_key_file(path)
+    with pytest.raises(KeyFileError, match="new-key"):
+        load_key_file(tmp_path / "missing")
+
+
+def test_full_step_is_the_nearest_at_or_before_the_reference():
+    assert full_step(4464, 70000, 16) == 70000
+    assert full_step(4465, 70000, 16) == 70001 - 65536     # "ahead" resolves to the past
+    assert full_step(3, 41, 4) == 35 and full_step(9, 41, 4) == 41
+
+
+# ------------------------------------------------------------------------------ receiver order
+def test_frames_under_own_ids_are_foreign_whatever_they_carry():
+    codec = Codec(key=KEY)
+    rx = Receiver(codec, produces=("TAM_SC",))
+    assert rx.feed(tam(Codec())) is None
+    assert rx.feed(can.Message(arbitration_id=0x101, is_extended_id=False, is_remote_frame=True,
+                               dlc=8)) is None
+    assert rx.rejects["foreign"] == 2 and rx.rejects_by_frame["TAM_SC"] == {"foreign": 2}
+    assert rx.feed(sim_time(codec, 0)) is not None          # others' frames still pass
+
+
+def test_a_forged_command_never_moves_the_counter():
+    """The spoofer's frames (valid CRC, the next counter, a wrong MAC) are rejected before the
+    counter check: the genuine sender's next frame is still in sequence."""
+    fsw, spoofer = Codec(key=KEY), Codec()
+    rx = Receiver(Codec(key=KEY))
+    assert rx.feed(cmd(fsw, 1, COUNTER=10)) is not None
+    forged = cmd(spoofer, 2, closed=0, COUNTER=11, MAC=0x123456)
+    assert rx.feed(forged) is None and rx.rejects["bad_mac"] == 1
+    assert rx.feed(cmd(fsw, 2, COUNTER=11)) is not None      # not a "counter_repeat"
+    assert rx.rejects["counter_repeat"] == rx.rejects["counter_jump"] == 0
+
+
+def test_authenticated_frames_without_a_key_are_not_trusted():
+    rx = Receiver(Codec())
+    assert rx.feed(cmd(Codec(key=KEY), 1)) is None and rx.rejects["bad_mac"] == 1
+
+
+def test_freshness_comes_from_the_receiver():
+    """A command replayed under its own (valid) MAC but checked against another step fails."""
+    msg = cmd(Codec(key=KEY), 70000)
+    assert Receiver(Codec(key=KEY), freshness=lambda f: 70000).feed(msg) is not None
+    rx = Receiver(Codec(key=KEY), freshness=lambda f: 70000 + 65536)
+    assert rx.feed(msg) is None and rx.rejects["bad_mac"] == 1
+
+
+def test_implausible_frames_are_rejected_before_the_counter():
+    codec = Codec()
+    seen = []
+    rx = Receiver(Codec(), check=lambda f: seen.append(f.counter) or (
+        "no" if f.signals["BX"] > 30000 else None))
+    assert rx.feed(tam(codec, COUNTER=3)) is not None
+    assert rx.feed(tam(codec, bx=60000.0, COUNTER=4)) is None
+    assert rx.rejects["implausible"] == 1
+    assert rx.feed(tam(codec, COUNTER=4)) is not None       # the slot of 4 is still free
+    assert seen == [3, 4, 4]
+
+
+# ------------------------------------------------------------------------------ SIM_TIME clock
+def test_step_clock_accepts_only_the_next_step():
+    clock = StepClock(1000.0)
+    for ms, step, ok in ((0, 0, True), (0, 0, True),          # the handshake repeats step 0
+                         (1000, 1, True), (0, 0, False),      # not back to 0 after step 1
+                         (3000, 3, True),                     # a lost SIM_TIME: a small gap
+                         (3000, 3, False),                    # a step again
+                         (900_000_000, 900_000 % 65536, False),  # far in the future
+                         (4000, 5, False),                    # time and step disagree
+                         (4000, 4, True)):
+        why, k = clock.check(ms, step)
+        assert (why is None) == ok, (ms, step, why)
+        if ok:
+            clock.commit(k)
+    assert clock.step == 4 and clock.reanchors == 0
+
+
+def test_a_forged_anchor_is_left_after_three_consistent_steps():
+    clock = StepClock(1000.0)
+    clock.commit(clock.check(5_000_000, 5000 % 65536)[1])   # a forged first SIM_TIME
+    results = [clock.check(k * 1000, k)[0] is None for k in (0, 1, 2)]
+    assert results == [False, False, True]                  # the third re-anchors
+    clock.commit(2)
+    assert clock.step == 2 and clock.reanchors == 1
+    assert clock.check(3000, 3)[0] is None
+
+
+# ------------------------------------------------------------------------------ edt-fsw guard
+def feed_fsw(guard, rx, msg):
+    frame = rx.feed(msg)
+    if frame is not None and frame.name in ("TAM_SC", "TAM_TETHER", "EDT_HK"):
+        guard.hold(frame)
+    return frame
+
+
+def test_fsw_takes_one_measurement_per_step_and_drops_a_contested_one():
+    plant, forger = Codec(), Codec()
+    guard = FswGuard(1000.0)
+    rx = Receiver(Codec(), check=guard.check)
+    feed_fsw(guard, rx, tam(plant, COUNTER=0))
+    assert guard.step(rx.feed(sim_time(plant, 0)))[0][0].signals["BX"] == 20000.0
+    feed_fsw(guard, rx, tam(forger, bx=-40000.0, COUNTER=1))   # forged first, then the real one
+    assert feed_fsw(guard, rx, tam(plant, COUNTER=1)) is None
+    held, k = guard.step(rx.feed(sim_time(plant, 1)))
+    assert held == [] and k == 1 and guard.voided["TAM_SC"] == 1
+    assert rx.rejects["implausible"] == 1
+
+
+def test_fsw_after_a_receive_overflow_the_newer_measurement_replaces_the_older():
+    plant = Codec()
+    drops = [0]
+    guard = FswGuard(1000.0, drops=lambda: drops[0])
+    rx = Receiver(Codec(), check=guard.check)
+    guard.step(rx.feed(sim_time(plant, 0)))
+    feed_fsw(guard, rx, tam(plant, bx=1000.0))
+    plant.encode("SIM_TIME", SIM_TIME_MS=1000, STEP=1)      # lost in a full receive queue
+    drops[0] = 1
+    feed_fsw(guard, rx, tam(plant, bx=2000.0))
+    held, k = guard.step(rx.feed(sim_time(plant, 2)))
+    assert k == 2 and [f.signals["BX"] for f in held] == [2000.0]
+    assert rx.rejects["implausible"] == 0 and guard.replaced["TAM_SC"] == 1
+
+
+# ------------------------------------------------------------------------------ plant rules
+def plant_rx(n=10):
+    codec = Codec(key=KEY)
+    records = StepRecords(n, 100.0)
+    checks = PlantChecks(codec, records)
+    rx = Receiver(codec, produces=("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"),
+                  check=checks.check, freshness=checks.freshness)
+    return checks, records, rx
+
+
+def test_plant_applies_the_answer_to_the_step_it_emitted_once():
+    checks, records, rx = plant_rx()
+    fsw = Codec(key=KEY)
+    for k in range(3):
+        checks.emitted_step(k)
+    # A step not emitted yet resolves to one 2**16 steps back: its MAC cannot match.
+    assert rx.feed(cmd(fsw, 4)) is None and rx.rejects["bad_mac"] == 1
+    f = rx.feed(cmd(fsw, 1))
+    assert f is not None and not checks.command(checks.accepted(f))   # late: not applied
+    assert checks.late["EDT_SWITCH_CMD"] == 1
+    f = rx.feed(cmd(fsw, 2))
+    assert f is not None and checks.command(checks.accepted(f))
+    assert rx.feed(cmd(fsw, 2)) is None                      # once per step
+    assert rx.rejects["implausible"] == 1 and rx.rejects["bad_mac"] == 1
+
+
+def test_plant_voids_a_contested_estimate_row():
+    checks, records, rx = plant_rx()
+    fsw, forger = Codec(key=KEY), Codec()
+    checks.emitted_step(0)
+    checks.command(checks.accepted(rx.feed(cmd(fsw, 0))))
+    ang = dict(ALPHA=0.01, BETA=0.02, STEP=0)
+    f = rx.feed(fsw.encode("FSW_STATE_ANG", **ang))
+    checks.accepted(f)
+    assert checks.estimate(f.name, 0)
+    records.estimate(f.name, 0, f.signals)
+    assert rx.feed(forger.encode("FSW_STATE_ANG", ALPHA=-2.9, BETA=0.5, STEP=0, COUNTER=1)) \
+        is None
+    assert records.rows.get("est_alpha_rad", 0) != records.rows.get("est_alpha_rad", 0)  # NaN
+
+
+def test_plant_withdraws_an_estimate_the_health_frame_disowns():
+    checks, records, rx = plant_rx()
+    fsw = Codec(key=KEY)
+    checks.emitted_step(0)
+    checks.command(checks.accepted(rx.feed(cmd(fsw, 0))))
+    f = rx.feed(fsw.encode("FSW_STATE_ANG", ALPHA=-2.9, BETA=0.5, STEP=0))
+    checks.accepted(f)
+    assert checks.estimate(f.name, 0)
+    records.estimate(f.name, 0, f.signals)
+    checks.health(0, {"CONVERGED": 0})                       # edt-fsw: no estimate at step 0
+    assert checks.withdrawn["FSW_STATE_ANG"] == 1
+    assert records.rows.get("est_alpha_rad", 0) != records.rows.get("est_alpha_rad", 0)
+
+
+# ------------------------------------------------------------------------------ recorder monitor
+def monitor_rx(drops=lambda: None):
+    codec = Codec(key=KEY)
+    mon = BusMonitor(codec, 1.0, drops=drops)
+    return mon, Receiver(codec, check=mon.check, freshness=mon.freshness)
+
+
+def observe(mon, rx, msg):
+    frame = rx.feed(msg)
+    if frame is not None:
+        slot = mon.slot(frame)
+        mon.commit(frame)
+        return slot
+    return None
+
+
+def test_monitor_one_producer_per_frame_once_per_step():
+    mon, rx = monitor_rx()
+    plant, fsw, intruder = Codec(), Codec(key=KEY), Codec()
+    observe(mon, rx, tam(plant))
+    observe(mon, rx, sim_time(plant, 0))
+    observe(mon, rx, cmd(fsw, 0))
+    assert observe(mon, rx, tam(plant)) == ("TAM_SC", 1)
+    observe(mon, rx, tam(intruder, bx=-1.0, COUNTER=2))      # a second producer of TAM_SC
+    assert mon.too_fast["TAM_SC"] == 1 and mon.contested(("TAM_SC", 1))
+    assert rx.feed(cmd(Codec(key=KEY), 0, COUNTER=1)) is None  # a second answer to step 0
+    assert mon.too_fast["EDT_SWITCH_CMD"] == 1
+    assert rx.feed(cmd(fsw, 9)) is None                       # a step not seen yet
+    assert rx.rejects["implausible"] == 3
+
+
+def test_monitor_counts_loss_not_a_second_producer():
+    drops = [0]
+    mon, rx = monitor_rx(lambda: drops[0])
+    plant, fsw = Codec(), Codec(key=KEY)
+    observe(mon, rx, tam(plant))
+    observe(mon, rx, sim_time(plant, 0))
+    observe(mon, rx, tam(plant))
+    plant.encode("SIM_TIME", SIM_TIME_MS=1000, STEP=1)        # dropped by the kernel
+    drops[0] = 3
+    observe(mon, rx, cmd(fsw, 1))                             # answers the SIM_TIME it lost
+    observe(mon, rx, tam(plant))
+    observe(mon, rx, sim_time(plant, 2))
+    assert rx.rejects["implausible"] == 0 and rx.rejects["bad_mac"] == 0
+    assert not any(mon.too_fast.values())
+
+
+# ------------------------------------------------------------------------------ the verdict
+def test_integrity_merges_observers_by_the_largest_count_and_judges():
+    names = Codec().names
+    seen_by_all = {"rejects_by_frame": {"EDT_SWITCH_CMD": {"bad_mac": 5}},
+                   "counter": {"lost_frames": {"SIM_TIME": 2}}}
+    plant = {"rejects_by_frame": {"EDT_SWITCH_CMD": {"bad_mac": 5}, "?": {"unknown_id": 7}}}
+    fsw = {"rejects_by_frame": {"EDT_SWITCH_CMD": {"foreign": 5}}}
+    bi = integrity.merge(names, {"recorder": integrity.from_receiver(names, seen_by_all),
+                                 "plant": integrity.from_receiver(names, plant),
+                                 "edt_fsw": integrity.from_receiver(names, fsw)},
+                         {"time_faults": 0, "filter_resets": 1})
+    assert bi["bad_mac"]["EDT_SWITCH_CMD"] == 5 and bi["bad_mac"]["total"] == 5  # not 10
+    assert bi["foreign_frames"]["EDT_SWITCH_CMD"] == 5 and bi["foreign_frames"]["unknown"] == 7
+    assert bi["lost_frames"]["SIM_TIME"] == 2 and not bi["clean"]
+    assert (bi["time_faults"], bi["filter_resets"]) == (0, 1)
+    clean = integrity.merge(names, {"recorder": integrity.from_receiver(
+        names, {"counter": {"lost_frames": {"SIM_TIME": 2}}})})
+    assert clean["clean"]                                    # loss alone is not an attack
