@@ -278,7 +278,7 @@ def _main(args) -> int:
         return 2
     guard = FswGuard(1000.0 * (args.sim_period_s or codec.spec("SIM_TIME").cycle_time_s),
                      drops=lambda: os_drops(bus))
-    receiver = Receiver(codec, produces=FSW_FRAMES, check=guard.check)
+    receiver = Receiver(codec, produces=FSW_FRAMES, check=guard.check, defer=guard.defer)
     enlarge_rcvbuf(bus)  # a descheduled edt-fsw must not lose the plant's frames
     print(f"edt-fsw: {why}; mode {cfg.mode}, "
           f"Vtilde_th {cfg.v_tilde_threshold}, P_th {cfg.power_threshold_w} W, "

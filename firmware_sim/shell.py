@@ -13,12 +13,14 @@ out of what it can know):
   consistent with the step, the next step or a few ahead after a loss, step 0 again during
   the start-up handshake); an implausible one is rejected and counted, never adopted, so a
   forged clock cannot freeze the filter. The node gets the *full* step number in ``STEP``.
-* ``TAM_SC``, ``TAM_TETHER`` and ``EDT_HK`` at most once between two ``SIM_TIME`` frames. They
-  are held until their ``SIM_TIME`` arrives; a second one of a kind in one step is rejected as
-  implausible and the one held is dropped too (one of the two was not the plant's: the cycle
-  runs without that measurement) -- unless the kernel dropped frames from this process's
-  receive queue since the last ``SIM_TIME`` (``drops``): then the ``SIM_TIME`` between the two
-  was probably lost, and the newer frame replaces the older one.
+* ``TAM_SC``, ``TAM_TETHER`` and ``EDT_HK`` once per step: they are candidates, held (before
+  their counter check) until their ``SIM_TIME`` arrives. The plant sends them right before
+  it, so of several candidates of one kind the last one that passes the counter check is
+  used and the others are rejected as implausible; the first to arrive cannot take the
+  counter (a replayed or forged frame sent between two steps loses). If the kernel dropped
+  frames from this process's receive queue since the last ``SIM_TIME`` (``drops``), a
+  ``SIM_TIME`` between two candidates was probably lost: both are the plant's, settled in
+  order, the newer used.
 
 Exit codes: 0 clean exit, 3 the bus died (``--max-bus-errors`` consecutive receive errors).
 """
@@ -58,47 +60,65 @@ class FswGuard:
         self.clock = StepClock(period_ms)
         self._drops = drops
         self._drops_at_step = None
-        self._held: dict[str, object] = {}
-        self._void: set[str] = set()
-        self.voided = dict.fromkeys(WINDOW_FRAMES, 0)
-        self.replaced = dict.fromkeys(WINDOW_FRAMES, 0)
+        self._held: dict[str, list] = {}
+        self.contested = dict.fromkeys(WINDOW_FRAMES, 0)
+        self.after_loss = dict.fromkeys(WINDOW_FRAMES, 0)
 
     def check(self, frame) -> str | None:
         """The receiver's ``check``: why ``frame`` is implausible, or None."""
-        name = frame.name
-        if name == "SIM_TIME":
+        if frame.name == "SIM_TIME":
             why, _k = self.clock.check(frame.signals["SIM_TIME_MS"], frame.signals["STEP"])
             return why
-        if name in WINDOW_FRAMES and (name in self._held or name in self._void):
-            if name in self._held and self._lost_since_step():
-                self.replaced[name] += 1          # :meth:`hold` puts the newer one in
-                return None
-            if self._held.pop(name, None) is not None:
-                self.voided[name] += 1
-            self._void.add(name)
-            return f"a second {name} before the next SIM_TIME"
         return None
+
+    @staticmethod
+    def defer(frame) -> bool:
+        """The receiver's ``defer``: measurements are candidates until their SIM_TIME."""
+        return frame.name in WINDOW_FRAMES
+
+    def hold(self, frame) -> None:
+        """Keep a measurement candidate until its SIM_TIME."""
+        self._held.setdefault(frame.name, []).append(frame)
+
+    def step(self, sim_time, receiver) -> tuple[list, int]:
+        """An accepted SIM_TIME: adopt its step and choose its measurements (settled with
+        ``receiver``); returns (the measurements, the full step)."""
+        k = self.clock.full_step(sim_time.signals["SIM_TIME_MS"], sim_time.signals["STEP"])
+        self.clock.commit(k)
+        lossy = self._lost_since_step()
+        chosen = [self._choose(name, cands, receiver, lossy)
+                  for name, cands in self._held.items()]
+        self._held = {}
+        self._drops_at_step = self._drops()
+        return [f for f in chosen if f is not None], k
+
+    def _choose(self, name: str, cands: list, receiver, lossy: bool):
+        if len(cands) == 1:
+            return receiver.settle(cands[0])
+        if lossy:
+            # A SIM_TIME between them was probably lost in a full receive queue: they are the
+            # plant's, of consecutive steps; the newest is this step's.
+            self.after_loss[name] += 1
+            settled = [f for f in cands if receiver.settle(f) is not None]
+            return settled[-1] if settled else None
+        # The plant sends its measurements right before their SIM_TIME: the last candidate
+        # that passes the counter check is the plant's, the others were not.
+        self.contested[name] += 1
+        pick = None
+        for frame in reversed(cands):
+            if pick is None and receiver.settle(frame) is not None:
+                pick = frame
+            elif frame is not pick:
+                receiver.refuse(frame, "implausible", f"a second {name} in one step")
+        return pick
 
     def _lost_since_step(self) -> bool:
         now = self._drops()
         return now is not None and now != self._drops_at_step
 
-    def hold(self, frame) -> None:
-        """Keep an accepted measurement frame until its SIM_TIME."""
-        self._held[frame.name] = frame
-
-    def step(self, sim_time) -> tuple[list, int]:
-        """An accepted SIM_TIME: adopt its step; returns (the frames held for it, the step)."""
-        k = self.clock.full_step(sim_time.signals["SIM_TIME_MS"], sim_time.signals["STEP"])
-        self.clock.commit(k)
-        self._drops_at_step = self._drops()
-        held = list(self._held.values())
-        self._held, self._void = {}, set()
-        return held, k
-
     def counts(self) -> dict:
-        return {"reanchors": self.clock.reanchors, "voided": dict(self.voided),
-                "replaced_after_loss": dict(self.replaced)}
+        return {"reanchors": self.clock.reanchors, "contested_steps": dict(self.contested),
+                "held_over_a_loss": dict(self.after_loss)}
 
 
 class Flags:
@@ -196,20 +216,21 @@ def _loop(node, receiver, guard: FswGuard, bus, args, flags: Flags, report) -> i
         frame = receiver.feed(msg)
         if frame is None:
             continue
-        if deliver(node, guard, frame, t_recv) and args.max_cycles and \
+        if deliver(node, guard, receiver, frame, t_recv) and args.max_cycles and \
                 node.cycles >= args.max_cycles:
             return 0
     return 0
 
 
-def deliver(node, guard: FswGuard, frame, t_recv_ns: int) -> bool:
-    """Hand an accepted frame to the node the way the guard says: measurements at their
-    SIM_TIME, the SIM_TIME with its full step number in ``STEP``. True when a cycle ran."""
-    if frame.name in WINDOW_FRAMES:
+def deliver(node, guard: FswGuard, receiver, frame, t_recv_ns: int) -> bool:
+    """Hand a frame from the receiver to the node the way the guard says: measurements (held
+    candidates) at their SIM_TIME, the SIM_TIME with its full step number in ``STEP``. True
+    when a cycle ran."""
+    if guard.defer(frame):
         guard.hold(frame)
         return False
     if frame.name == "SIM_TIME":
-        held, frame.signals["STEP"] = guard.step(frame)
+        held, frame.signals["STEP"] = guard.step(frame, receiver)
         for measurement in held:
             node.on_frame(measurement, t_recv_ns)
     return node.on_frame(frame, t_recv_ns)

@@ -107,6 +107,18 @@ def bus_config(bench_bus) -> dict:
     subprocess (it is JSON-able) to put it on the same bus. Frames a bus sends are never
     received back by the same bus object (``receive_own_messages`` is off).
     """
+    return new_bus_config(bench_bus)
+
+
+@pytest.fixture(scope="module")
+def bus_config_factory(bench_bus):
+    """For module-scoped fixtures (a run shared by several tests): a callable returning a
+    fresh, isolated ``bus_config`` each time."""
+    return lambda: new_bus_config(bench_bus)
+
+
+def new_bus_config(bench_bus: str) -> dict:
+    """A fresh bus configuration of kind ``bench_bus`` (see :func:`bus_config`)."""
     n = next(_SEQ)
     if bench_bus == "virtual":
         return {"interface": "virtual", "channel": f"edt-test-{os.getpid()}-{n}",

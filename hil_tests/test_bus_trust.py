@@ -144,39 +144,62 @@ def test_a_forged_anchor_is_left_after_three_consistent_steps():
 
 
 # ------------------------------------------------------------------------------ edt-fsw guard
+def fsw_rx(drops=lambda: None):
+    guard = FswGuard(1000.0, drops=drops)
+    return guard, Receiver(Codec(), check=guard.check, defer=guard.defer)
+
+
 def feed_fsw(guard, rx, msg):
+    """The shell's path for one message: measurements are held, SIM_TIME chooses them."""
     frame = rx.feed(msg)
-    if frame is not None and frame.name in ("TAM_SC", "TAM_TETHER", "EDT_HK"):
+    if frame is None:
+        return None
+    if guard.defer(frame):
         guard.hold(frame)
-    return frame
+        return frame
+    return guard.step(frame, rx) if frame.name == "SIM_TIME" else frame
 
 
-def test_fsw_takes_one_measurement_per_step_and_drops_a_contested_one():
+def test_fsw_uses_the_measurement_sent_with_its_sim_time():
+    """A replayed or forged TAM_SC (valid CRC, the same counter) sent before the plant's own:
+    the plant's, right before its SIM_TIME, is used; the other is rejected, and it never
+    took the counter."""
     plant, forger = Codec(), Codec()
-    guard = FswGuard(1000.0)
-    rx = Receiver(Codec(), check=guard.check)
+    guard, rx = fsw_rx()
     feed_fsw(guard, rx, tam(plant, COUNTER=0))
-    assert guard.step(rx.feed(sim_time(plant, 0)))[0][0].signals["BX"] == 20000.0
-    feed_fsw(guard, rx, tam(forger, bx=-40000.0, COUNTER=1))   # forged first, then the real one
-    assert feed_fsw(guard, rx, tam(plant, COUNTER=1)) is None
-    held, k = guard.step(rx.feed(sim_time(plant, 1)))
-    assert held == [] and k == 1 and guard.voided["TAM_SC"] == 1
-    assert rx.rejects["implausible"] == 1
+    assert feed_fsw(guard, rx, sim_time(plant, 0))[0][0].signals["BX"] == 20000.0
+    feed_fsw(guard, rx, tam(forger, bx=-40000.0, COUNTER=1))
+    feed_fsw(guard, rx, tam(plant, bx=21000.0, COUNTER=1))
+    held, k = feed_fsw(guard, rx, sim_time(plant, 1))
+    assert k == 1 and [f.signals["BX"] for f in held] == [21000.0]
+    assert rx.rejects["implausible"] == 1 and rx.rejects["counter_repeat"] == 0
+    assert guard.contested["TAM_SC"] == 1
+    feed_fsw(guard, rx, tam(plant, bx=22000.0, COUNTER=2))  # the plant's sequence goes on
+    assert [f.signals["BX"] for f in feed_fsw(guard, rx, sim_time(plant, 2))[0]] == [22000.0]
 
 
-def test_fsw_after_a_receive_overflow_the_newer_measurement_replaces_the_older():
+def test_fsw_refuses_a_forged_clock_and_keeps_its_own():
+    plant, forger = Codec(), Codec()
+    guard, rx = fsw_rx()
+    feed_fsw(guard, rx, sim_time(plant, 0))
+    assert feed_fsw(guard, rx, forger.encode("SIM_TIME", SIM_TIME_MS=9_000_000_000,
+                                             STEP=9000, COUNTER=1)) is None
+    assert feed_fsw(guard, rx, sim_time(plant, 1))[1] == 1
+    assert rx.rejects["implausible"] == 1 and guard.clock.step == 1
+
+
+def test_fsw_after_a_receive_overflow_keeps_the_newer_measurement():
     plant = Codec()
     drops = [0]
-    guard = FswGuard(1000.0, drops=lambda: drops[0])
-    rx = Receiver(Codec(), check=guard.check)
-    guard.step(rx.feed(sim_time(plant, 0)))
+    guard, rx = fsw_rx(lambda: drops[0])
+    feed_fsw(guard, rx, sim_time(plant, 0))
     feed_fsw(guard, rx, tam(plant, bx=1000.0))
     plant.encode("SIM_TIME", SIM_TIME_MS=1000, STEP=1)      # lost in a full receive queue
     drops[0] = 1
     feed_fsw(guard, rx, tam(plant, bx=2000.0))
-    held, k = guard.step(rx.feed(sim_time(plant, 2)))
+    held, k = feed_fsw(guard, rx, sim_time(plant, 2))
     assert k == 2 and [f.signals["BX"] for f in held] == [2000.0]
-    assert rx.rejects["implausible"] == 0 and guard.replaced["TAM_SC"] == 1
+    assert rx.rejects["implausible"] == 0 and guard.after_loss["TAM_SC"] == 1
 
 
 # ------------------------------------------------------------------------------ plant rules
@@ -189,19 +212,19 @@ def plant_rx(n=10):
     return checks, records, rx
 
 
-def test_plant_applies_the_answer_to_the_step_it_emitted_once():
+def test_plant_applies_answers_to_emitted_steps_once_and_never_an_older_one():
     checks, records, rx = plant_rx()
     fsw = Codec(key=KEY)
     for k in range(3):
         checks.emitted_step(k)
     # A step not emitted yet resolves to one 2**16 steps back: its MAC cannot match.
     assert rx.feed(cmd(fsw, 4)) is None and rx.rejects["bad_mac"] == 1
-    f = rx.feed(cmd(fsw, 1))
-    assert f is not None and not checks.command(checks.accepted(f))   # late: not applied
-    assert checks.late["EDT_SWITCH_CMD"] == 1
     f = rx.feed(cmd(fsw, 2))
     assert f is not None and checks.command(checks.accepted(f))
     assert rx.feed(cmd(fsw, 2)) is None                      # once per step
+    f = rx.feed(cmd(fsw, 1))                                 # late, and older than 2: not
+    assert f is not None and not checks.command(checks.accepted(f))   # applied, counted
+    assert checks.late["EDT_SWITCH_CMD"] == 1
     assert rx.rejects["implausible"] == 1 and rx.rejects["bad_mac"] == 1
 
 
@@ -234,51 +257,73 @@ def test_plant_withdraws_an_estimate_the_health_frame_disowns():
     assert records.rows.get("est_alpha_rad", 0) != records.rows.get("est_alpha_rad", 0)
 
 
-# ------------------------------------------------------------------------------ recorder monitor
-def monitor_rx(drops=lambda: None):
-    codec = Codec(key=KEY)
-    mon = BusMonitor(codec, 1.0, drops=drops)
-    return mon, Receiver(codec, check=mon.check, freshness=mon.freshness)
+# ------------------------------------------------------------------------------ recorder
+@pytest.fixture
+def recorder(tmp_path):
+    from bench.loop.recorder import Recorder
+
+    bus = can.Bus(interface="virtual", channel=f"rec-{tmp_path.name}")
+    rec = Recorder(bus, tmp_path / "bus.log", channel="udp0", key=KEY)
+    yield rec
+    rec.stop()
 
 
-def observe(mon, rx, msg):
-    frame = rx.feed(msg)
-    if frame is not None:
-        slot = mon.slot(frame)
-        mon.commit(frame)
-        return slot
-    return None
+def logged(path):
+    return [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(path))]
 
 
-def test_monitor_one_producer_per_frame_once_per_step():
-    mon, rx = monitor_rx()
+def test_recorder_records_only_what_passed(recorder):
     plant, fsw, intruder = Codec(), Codec(key=KEY), Codec()
-    observe(mon, rx, tam(plant))
-    observe(mon, rx, sim_time(plant, 0))
-    observe(mon, rx, cmd(fsw, 0))
-    assert observe(mon, rx, tam(plant)) == ("TAM_SC", 1)
-    observe(mon, rx, tam(intruder, bx=-1.0, COUNTER=2))      # a second producer of TAM_SC
-    assert mon.too_fast["TAM_SC"] == 1 and mon.contested(("TAM_SC", 1))
-    assert rx.feed(cmd(Codec(key=KEY), 0, COUNTER=1)) is None  # a second answer to step 0
-    assert mon.too_fast["EDT_SWITCH_CMD"] == 1
-    assert rx.feed(cmd(fsw, 9)) is None                       # a step not seen yet
-    assert rx.rejects["implausible"] == 3
+    genuine = [tam(plant), sim_time(plant, 0), cmd(fsw, 0), tam(plant, bx=1.0)]
+    forged = [tam(intruder, bx=-1.0, COUNTER=1),             # a second TAM_SC in step 1
+              cmd(Codec(key=KEY), 0, COUNTER=1),             # a second answer to step 0
+              cmd(Codec(), 1, MAC=1),                        # a bad MAC
+              intruder.encode("SIM_TIME", SIM_TIME_MS=9_000_000, STEP=9000 % 65536)]
+    last = sim_time(plant, 1)
+    for msg in genuine[:3] + forged[:1] + genuine[3:] + forged[1:] + [last]:
+        recorder._take(msg)
+    stats = recorder.stop()
+    # Two answers to step 0 with valid MACs: nothing tells which one is the FSW's, so neither
+    # is recorded; the plant's second TAM_SC of step 1 (right before its SIM_TIME) is.
+    kept = [genuine[0], genuine[1], genuine[3], last]
+    assert logged(recorder.log_path) == [(m.arbitration_id, bytes(m.data)) for m in kept]
+    assert sorted(logged(recorder.rejected_path)) == sorted(
+        (m.arbitration_id, bytes(m.data)) for m in forged + [genuine[2]])
+    assert stats["rejects"]["implausible"] == 3 and stats["rejects"]["bad_mac"] == 1
+    assert stats["too_fast"]["TAM_SC"] == 1 and stats["too_fast"]["EDT_SWITCH_CMD"] == 1
+    counts = recorder.integrity()
+    assert not counts["clean"] and counts["implausible"]["total"] == 3
+
+
+def test_recorder_voids_a_contested_estimate(recorder):
+    plant, fsw, forger = Codec(), Codec(key=KEY), Codec()
+    for msg in (sim_time(plant, 0), cmd(fsw, 0),
+                forger.encode("FSW_STATE_ANG", ALPHA=-2.9, BETA=0.5, STEP=0),
+                fsw.encode("FSW_STATE_ANG", ALPHA=0.01, BETA=0.02, STEP=0),
+                sim_time(plant, 1)):
+        recorder._take(msg)
+    recorder.stop()
+    ids = [i for i, _ in logged(recorder.log_path)]
+    assert 0x200 not in ids and ids.count(0x080) == 2    # neither estimate: nothing tells which
 
 
 def test_monitor_counts_loss_not_a_second_producer():
     drops = [0]
-    mon, rx = monitor_rx(lambda: drops[0])
+    codec = Codec(key=KEY)
+    mon = BusMonitor(codec, 1.0, drops=lambda: drops[0])
+    rx = Receiver(codec, check=mon.check, freshness=mon.freshness)
     plant, fsw = Codec(), Codec(key=KEY)
-    observe(mon, rx, tam(plant))
-    observe(mon, rx, sim_time(plant, 0))
-    observe(mon, rx, tam(plant))
+
+    def observe(msg):
+        frame = rx.feed(msg)
+        if frame is not None and not mon.defer(frame):
+            mon.commit(frame)
+    observe(sim_time(plant, 0))
     plant.encode("SIM_TIME", SIM_TIME_MS=1000, STEP=1)        # dropped by the kernel
     drops[0] = 3
-    observe(mon, rx, cmd(fsw, 1))                             # answers the SIM_TIME it lost
-    observe(mon, rx, tam(plant))
-    observe(mon, rx, sim_time(plant, 2))
+    observe(cmd(fsw, 1))                                      # answers the SIM_TIME it lost
+    observe(sim_time(plant, 2))
     assert rx.rejects["implausible"] == 0 and rx.rejects["bad_mac"] == 0
-    assert not any(mon.too_fast.values())
 
 
 # ------------------------------------------------------------------------------ the verdict

@@ -215,14 +215,14 @@ def test_node_cycle_on_a_virtual_bus(run_key):
     codec = Codec(key=run_key)
     node = FswNode(FlightSoftware(), codec, a)
     guard = FswGuard(1000.0)
-    rx_in = Receiver(codec, check=guard.check)
+    rx_in = Receiver(codec, check=guard.check, defer=guard.defer)
     rx_out = Receiver(Codec(key=run_key), freshness=lambda f: 70001)
     for m in (codec.encode("TAM_SC", BX=20000, BY=1000, BZ=-20000, STATUS="VALID"),
               codec.encode("TAM_TETHER", BX=20000, BY=1000, BZ=-20000, STATUS="SATURATED"),
               codec.encode("EDT_HK", CURRENT=80.0, SWITCH_STATE=1, WATCHDOG=0, CATHODE=1,
                            DEPLOYED_LEN=2400.0),
               codec.encode("SIM_TIME", SIM_TIME_MS=70001000, STEP=70001)):
-        deliver(node, guard, rx_in.feed(m), time.perf_counter_ns())
+        deliver(node, guard, rx_in, rx_in.feed(m), time.perf_counter_ns())
     got = {}
     while (m := b.recv(timeout=0.2)) is not None:
         f = rx_out.feed(m)

@@ -266,7 +266,8 @@ def _plausibility_section() -> list[str]:
         "| edt-fsw | `SIM_TIME` must be the next step (time = step × period, the next step or up "
         "to 7 ahead after a loss, step 0 again during the start-up handshake); "
         "`TAM_SC`/`TAM_TETHER`/`EDT_HK` once per step, a contested one is not used |",
-        "| plant | `EDT_SWITCH_CMD` applied only when it answers the step just emitted, once; "
+        "| plant | `EDT_SWITCH_CMD` applied only when it answers a step the plant emitted, "
+        "once, and a newer one than the last applied (late answers are counted); "
         "`FSW_STATE_*`/`FSW_HEALTH` stored only for the current step, once (a contested row is "
         "cleared) |",
         "| recorder | all of the above for the whole bus, plus frames faster than their cycle "

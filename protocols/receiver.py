@@ -16,7 +16,10 @@ The checks, in order (the first failing one names the reason):
 5. the rolling counter (below).
 
 Only a frame that passed 1-4 reaches the counter check, so a forged or replayed frame can never
-take over a counter (the genuine sender's next frame would then look like a repeat).
+take over a counter (the genuine sender's next frame would then look like a repeat). A node
+that must choose among several candidates for one slot (``defer(frame)`` True) gets them back
+before step 5 and settles the one it chose with :meth:`Receiver.settle` (the others with
+:meth:`Receiver.refuse`), so that the candidate that arrived first cannot take the counter.
 
 Counter policy (see :mod:`protocols.e2e` for the table): the first frame of an ID is accepted;
 delta 1 is accepted; a gap of 2..max_delta is accepted and counted in ``gaps`` and
@@ -74,6 +77,9 @@ class Receiver:
         with (default: its STEP signal as it is).
     check : callable, optional
         ``check(frame) -> str | None``: why a decoded, authenticated frame is implausible.
+    defer : callable, optional
+        ``defer(frame) -> bool``: hand the frame back before its counter check (a candidate);
+        the caller settles it later.
 
     Attributes
     ----------
@@ -95,12 +101,14 @@ class Receiver:
                  logger: logging.Logger | None = None, log_interval_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic, produces=(),
                  freshness: Callable[[Frame], int] | None = None,
-                 check: Callable[[Frame], str | None] | None = None) -> None:
+                 check: Callable[[Frame], str | None] | None = None,
+                 defer: Callable[[Frame], bool] | None = None) -> None:
         self.codec = codec if codec is not None else Codec()
         self.produces = frozenset(produces)
         self._own_ids = {self.codec.frame_id(name): name for name in self.produces}
         self.freshness = freshness
         self.check = check
+        self.defer = defer
         self.max_delta = max_delta
         self.logger = logger
         self.log_interval_s = float(log_interval_s)
@@ -148,6 +156,8 @@ class Receiver:
                 if why is not None:
                     self._reject("implausible", frame.name, why)
                     return None
+            if self.defer is not None and self.defer(frame):
+                return frame
             return self._check_counter(frame)
         except Exception as exc:  # noqa: BLE001
             self._reject("decode_error", frame.name, f"{type(exc).__name__}: {exc}")
@@ -188,6 +198,14 @@ class Receiver:
         state.candidate = None
         self.accepted[frame.name] += 1
         return frame
+
+    def settle(self, frame: Frame) -> Frame | None:
+        """The counter check of a deferred candidate: the frame if accepted, else None."""
+        return self._check_counter(frame)
+
+    def refuse(self, frame: Frame, reason: str, detail: str) -> None:
+        """Count a deferred candidate as rejected (e.g. ``implausible``)."""
+        self._reject(reason, frame.name, detail)
 
     def forget(self, name: str | None = None) -> None:
         """Drop the counter history (of one frame, or all): the next frame counts as first.

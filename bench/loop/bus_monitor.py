@@ -8,9 +8,11 @@ is evidence of a second producer or of a forged frame. :class:`BusMonitor` is th
 frame (after its MAC, before its counter):
 
 * ``SIM_TIME`` must be the plant's next step (:class:`protocols.plausibility.StepClock`);
-* the plant's other frames (``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``) at most once between two
-  ``SIM_TIME`` frames (they precede it, in that order): their *slot* is the step of the
-  ``SIM_TIME`` that follows them;
+* the plant's other frames (``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``) once per step: they precede
+  their ``SIM_TIME`` (their *slot* is its step), so they are candidates (:meth:`defer`) until
+  it arrives, and of several of one kind the recorder keeps the last that passes the counter
+  (:meth:`bench.loop.recorder.Recorder` chooses; the others count as ``too_fast`` and
+  implausible);
 * the flight software's frames answer a step the plant emitted (``STEP`` resolved against
   the last ``SIM_TIME``), at most as often as that step's ``SIM_TIME`` was sent (the start-up
   handshake repeats step 0), and not a step older than :data:`MEMORY_STEPS`; their slot is
@@ -24,8 +26,8 @@ flight software does not send those). The authenticated frames' freshness is the
 resolved against the last ``SIM_TIME`` step (the nearest step with those low bits).
 
 When the kernel dropped frames from the recorder's receive queue since the last ``SIM_TIME``
-(``drops``), a ``SIM_TIME`` may be missing: a second plant frame before the next ``SIM_TIME``
-is then taken as the next step's, and a flight-software frame up to
+(``drops``), a ``SIM_TIME`` may be missing: several plant frames of a kind before the next
+``SIM_TIME`` are then all kept, and a flight-software frame up to
 :data:`protocols.plausibility.MAX_STEP_GAP` steps ahead of the last ``SIM_TIME`` as answering
 one the recorder missed. Loss is counted, not mistaken for a second producer.
 """
@@ -34,6 +36,7 @@ from __future__ import annotations
 from collections import OrderedDict
 
 from protocols.plausibility import MAX_STEP_GAP, StepClock
+from protocols.secoc import full_step
 
 PLANT_WINDOW_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK")
 ESTIMATES = ("FSW_STATE_ANG", "FSW_STATE_RATE")
@@ -63,12 +66,15 @@ class BusMonitor:
         self.clock = StepClock(period_ms=step_s * 1000.0)
         self.too_fast = dict.fromkeys(codec.names, 0)
         self.withdrawn = dict.fromkeys(ESTIMATES, 0)
-        self._window = dict.fromkeys(PLANT_WINDOW_FRAMES, 0)
+        self._window = frozenset(PLANT_WINDOW_FRAMES)
         self._emitted: OrderedDict[int, int] = OrderedDict()   # step -> SIM_TIMEs seen
         self._answers: dict[Slot, int] = {}
         self._contested: set[Slot] = set()
         self._bits = {name: next((s.bits for s in codec.spec(name).signals if s.name == "STEP"),
                                  None) for name in codec.names}
+        self._full_bits = self._bits["SIM_TIME"]
+        self._sender = {m.name: tuple(m.senders) for m in codec.db.messages}
+        self._last_full: dict[tuple, int] = {}   # transmitter -> its last full-width STEP
 
     @property
     def step(self) -> int:
@@ -86,6 +92,11 @@ class BusMonitor:
         bits = self._bits.get(name)
         if bits is None:
             return None
+        if bits < self._full_bits and self._sender[name] in self._last_full:
+            # A narrow STEP (FSW_STATE_*: 4 bits) belongs to the step of the frame with a full
+            # STEP its producer sent before it (the cycle's EDT_SWITCH_CMD): at or before it.
+            return name, full_step(frame.signals["STEP"], self._last_full[self._sender[name]],
+                                   bits)
         # The nearest step with these low bits (a command may answer a SIM_TIME this
         # recorder lost, so it can be ahead of the last one seen).
         half = 1 << (bits - 1)
@@ -109,22 +120,28 @@ class BusMonitor:
             return why
         slot = self.slot(frame)
         if name in self._window:
-            if self._window[name] and not self._lossy():
-                return self._contest(slot, f"a second {name} before the next SIM_TIME")
-            return None
+            return None                      # a candidate: the recorder chooses at SIM_TIME
         if slot is None:
             return None                      # a frame without a step: range checks only
         step = slot[1]
         emitted = self._emitted.get(step)
         if emitted is None:
-            if not (self.step < step <= self.step + MAX_STEP_GAP and self._lossy()):
+            if not (self.step < step <= self.step + MAX_STEP_GAP and self.lossy()):
                 return f"{name} for step {step}, but the last SIM_TIME was step {self.step}"
             emitted = 1                      # its SIM_TIME was lost on the way here
         if self._answers.get(slot, 0) >= emitted:
             return self._contest(slot, f"{name} for step {step} more often than its SIM_TIME")
         return None
 
-    def _lossy(self) -> bool:
+    def defer(self, frame) -> bool:
+        """The receiver's ``defer``: the plant's measurement frames are candidates."""
+        return frame.name in self._window
+
+    def refused_candidate(self, name: str) -> None:
+        """A candidate the recorder did not keep: a frame faster than its cycle."""
+        self.too_fast[name] += 1
+
+    def lossy(self) -> bool:
         """True when the kernel dropped frames for this recorder since the last SIM_TIME."""
         now = self._drops()
         return now is not None and now != self._drops_at_step
@@ -139,12 +156,12 @@ class BusMonitor:
         name = frame.name
         if name == "SIM_TIME":
             self._new_step(self.slot(frame)[1])
-        elif name in self._window:
-            self._window[name] += 1
-        else:
+        elif name not in self._window:
             slot = self.slot(frame)
             if slot is not None:
                 self._answers[slot] = self._answers.get(slot, 0) + 1
+                if self._bits[name] == self._full_bits:
+                    self._last_full[self._sender[name]] = slot[1]
             if name == "FSW_HEALTH" and not int(frame.signals.get("CONVERGED", 1)):
                 for est in ESTIMATES:               # the FSW sends none while not converged
                     if self._answers.get((est, slot[1]), 0):
@@ -160,4 +177,3 @@ class BusMonitor:
             old, _n = self._emitted.popitem(last=False)
             self._answers = {s: n for s, n in self._answers.items() if s[1] != old}
             self._contested = {s for s in self._contested if s[1] > old}
-        self._window = dict.fromkeys(self._window, 0)

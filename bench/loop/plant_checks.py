@@ -6,9 +6,11 @@ against the last emitted step) is a step the plant emitted, and it does not answ
 more often than the step was emitted. So:
 
 * ``EDT_SWITCH_CMD`` (authenticated; its freshness is the same resolved step): applied only
-  when it answers the step just emitted, and only the first time (:meth:`PlantChecks.command`);
-  an answer to an earlier step is *late* (counted, not applied, not an integrity failure); one
-  for a step not emitted yet, or one answer too many, is implausible;
+  when it answers a step the plant emitted, the first answer to it, and a step newer than the
+  last command applied (:meth:`PlantChecks.command`); an answer to an earlier step than the
+  one just emitted is *late* (counted; applied at its arrival, as the flight software's
+  latest word, unless a newer one was applied already); one for a step not emitted yet fails
+  its MAC (its step resolves to one 2**16 steps back), one answer too many is implausible;
 * ``FSW_STATE_ANG``/``FSW_STATE_RATE``/``FSW_HEALTH``: stored beside the truth only for the step
   of the last accepted command, applied or late (the current step of the estimate pipeline:
   they follow their command on the bus), and only once; an
@@ -47,6 +49,7 @@ class PlantChecks:
         self.answers: dict[tuple[str, int], int] = {}      # (frame, step) -> accepted answers
         self.last_emitted = -1
         self.est_step = -1            # the step of the last accepted command
+        self.last_applied = -1        # the step of the last command applied
         self.late = dict.fromkeys(("EDT_SWITCH_CMD",) + ESTIMATE_FRAMES, 0)
         self.unanchored = dict.fromkeys(ESTIMATE_FRAMES, 0)
         self.withdrawn = dict.fromkeys(ESTIMATE_FRAMES[:2], 0)
@@ -57,11 +60,14 @@ class PlantChecks:
         self.last_emitted = max(self.last_emitted, k)
 
     def step_of(self, frame) -> int | None:
-        """The full step a frame's STEP names, resolved against the last emitted step."""
+        """The full step a frame's STEP names, resolved against the last emitted step (the
+        narrow STEP of FSW_STATE_* against the step of the command before it)."""
         bits = self._bits.get(frame.name)
         if bits is None or "STEP" not in frame.signals:
             return None
-        return full_step(frame.signals["STEP"], max(self.last_emitted, 0), bits)
+        ref = self.est_step if bits < self._bits["SIM_TIME"] and self.est_step >= 0 else \
+            max(self.last_emitted, 0)
+        return full_step(frame.signals["STEP"], ref, bits)
 
     def freshness(self, frame) -> int:
         """Freshness of EDT_SWITCH_CMD's MAC: its step, resolved (-1 = none)."""
@@ -90,14 +96,17 @@ class PlantChecks:
         return step
 
     def command(self, step: int) -> bool:
-        """True when an accepted command answering ``step`` is to be applied: the step just
-        emitted, first answer. An older step counts as late. Either way the command anchors
-        the estimate frames that follow it to its step."""
+        """True when an accepted command answering ``step`` is to be applied (see the module
+        docstring). It anchors the estimate frames that follow it to its step either way."""
         self.est_step = max(self.est_step, step)
+        if self.answers.get(("EDT_SWITCH_CMD", step), 0) != 1:
+            return False
         if step < self.last_emitted:
             self.late["EDT_SWITCH_CMD"] += 1
+        if step <= self.last_applied:
             return False
-        return self.answers.get(("EDT_SWITCH_CMD", step), 0) == 1
+        self.last_applied = step
+        return True
 
     def estimate(self, name: str, step: int) -> bool:
         """True when the estimate frame of ``step`` is stored (see the module docstring)."""

@@ -287,7 +287,7 @@ class PlantLoop:
                 self.health_seen_step = max(self.health_seen_step, step)
 
     def _apply_command(self, frame, step: int, rx_ns: int, k: int) -> None:
-        """Switch as the command of ``step`` (the step just emitted) says, at once."""
+        """Switch as the command of ``step`` says, at once (its row: when it is step k's)."""
         sig = frame.signals
         closed = bool(int(sig["SWITCH_CMD"]))
         if self.pacer is not None and self.records.n and self.steps_done == k \
@@ -300,7 +300,7 @@ class PlantLoop:
         self.switch.command(closed, max(self._integrated_to, self.t_s))
         self.plant.set_switch(self.switch.closed)
         apply_ns = self.clock_ns()
-        if 0 <= step < self.records.n:
+        if 0 <= step < self.records.n and step == k:
             self.records.command(step, rx_ns, apply_ns, closed, int(sig.get("REASON", -1)))
 
     # ---- outputs ---------------------------------------------------------------------------

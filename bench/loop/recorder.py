@@ -7,9 +7,11 @@ recording, in the ``candump -L`` text format (``(t) channel ID#DATA``, read by p
 ``can.LogReader`` and can-utils' ``canplayer``/``log2asc``); frames that did not go to
 ``bus_rejected.log`` in the same format, for forensics, so that no forged or replayed value
 ends up in the recording. Accepted frames are held until the next accepted ``SIM_TIME`` (a
-slot is final then) and written in their order of arrival; a frame whose slot a second frame
-contested (two frames for one step: one of them forged, nothing tells which) goes to
-``bus_rejected.log`` with its rival. The run summary gets a third, independent count of every frame next
+slot is final then) and written in their order of arrival. Of several plant measurement
+frames of one kind in one step the last one that passes the counter check is kept (the plant
+sends them right before their ``SIM_TIME``); a flight-software frame whose slot a second
+frame contested (nothing tells which of the two is forged) goes to ``bus_rejected.log`` with
+its rival. The run summary gets a third, independent count of every frame next
 to the producer's and the consumer's, and :meth:`Recorder.integrity` the live integrity
 counters (:mod:`bench.loop.integrity`). The last ``SIM_TIME`` accepted tells the supervisor
 how far the run is (progress, fault injection at a simulation time).
@@ -61,7 +63,7 @@ class Recorder:
         codec = Codec(key=key)
         self.monitor = BusMonitor(codec, step_s, drops=lambda: os_drops(bus))
         self.receiver = Receiver(codec, check=self.monitor.check,
-                                 freshness=self.monitor.freshness)
+                                 freshness=self.monitor.freshness, defer=self.monitor.defer)
         self.sim_time_s = -1.0
         self.last_step = -1
         self.frames = 0           # written to bus.log
@@ -74,6 +76,7 @@ class Recorder:
         # integrity() runs in another thread (the dashboard's watcher): it reads the counters
         # under this lock, so that it never sees a dict changing size.
         self._lock = threading.Lock()
+        self._stopped: int | None = None  # the OS drop count at stop()
         self._thread = threading.Thread(target=self._run, name="bus-recorder", daemon=True)
         self.error: str | None = None
 
@@ -100,9 +103,15 @@ class Recorder:
             self.rejected_writer.on_message_received(msg)
             return
         slot = self.monitor.slot(frame)
-        self.monitor.commit(frame)
+        if self.monitor.defer(frame):
+            self._held.append((msg, frame, slot))
+            return
         if frame.name == "SIM_TIME":
-            self._flush()
+            lossy = self.monitor.lossy()
+            self.monitor.commit(frame)
+            self._flush(lossy)
+        else:
+            self.monitor.commit(frame)
         self._held.append((msg, frame, slot))
         if frame.name == "SIM_TIME":
             self.sim_time_s = float(frame.signals["SIM_TIME_MS"]) / 1000.0
@@ -110,10 +119,16 @@ class Recorder:
             if self.mavlink is not None:
                 self.mavlink.update(self.sim_time_s, self.latest)
 
-    def _flush(self) -> None:
-        """Write the held frames: uncontested ones to bus.log, the others to the rejects."""
+    def _flush(self, lossy: bool = False) -> None:
+        """Write the held frames: the chosen candidates and the uncontested frames to bus.log,
+        the others to the rejects."""
+        kept = self._choose(lossy)
         for msg, frame, slot in self._held:
-            if self.monitor.contested(slot):
+            if self.monitor.defer(frame):
+                if id(frame) not in kept:
+                    self.rejected_writer.on_message_received(msg)
+                    continue
+            elif self.monitor.contested(slot):
                 self.voided[frame.name] += 1
                 self.rejected_writer.on_message_received(msg)
                 continue
@@ -121,6 +136,28 @@ class Recorder:
             self.frames += 1
             self.latest[frame.name] = frame.signals
         self._held = []
+
+    def _choose(self, lossy: bool) -> set[int]:
+        """ids of the measurement candidates kept: per kind the last that passes the counter
+        check (all of them in order after a receive-queue overflow: a SIM_TIME was lost)."""
+        by_name: dict[str, list] = {}
+        for _msg, frame, _slot in self._held:
+            if self.monitor.defer(frame):
+                by_name.setdefault(frame.name, []).append(frame)
+        kept: set[int] = set()
+        for name, cands in by_name.items():
+            if lossy or len(cands) == 1:
+                kept |= {id(f) for f in cands if self.receiver.settle(f) is not None}
+                continue
+            pick = None
+            for frame in reversed(cands):
+                if pick is None and self.receiver.settle(frame) is not None:
+                    pick = frame
+                    kept.add(id(frame))
+                elif frame is not pick:
+                    self.monitor.refused_candidate(name)
+                    self.receiver.refuse(frame, "implausible", f"a second {name} in one step")
+        return kept
 
     def integrity(self) -> dict:
         """The recorder's live integrity counters: the keys of ``summary.json``'s
@@ -135,10 +172,13 @@ class Recorder:
         return integrity.merge(self.receiver.codec.names, {"recorder": counts})
 
     def stop(self) -> dict:
-        """Stop, flush the logs, close the bus; return the counts."""
+        """Stop, flush the logs, close the bus; return the counts (again, if stopped already)."""
+        if self._stopped is not None:
+            return self.stats(self._stopped)
         self._stop.set()
-        self._thread.join(timeout=2.0)
-        drops = os_drops(self.bus)
+        if self._thread.ident is not None:
+            self._thread.join(timeout=2.0)
+        drops = self._stopped = os_drops(self.bus) or 0
         with self._lock:
             self._flush()
         try:

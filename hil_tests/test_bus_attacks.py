@@ -1,0 +1,252 @@
+"""HIL: the bus attacks of issue 8, each against a clean run of the same scenario.
+
+``edt-bench run`` (plant and edt-fsw as processes, paced) on the test bus, with
+``edt-bench inject`` started next to it on the same bus, injecting from the flight software's
+first answer on (both processes listen then) to shortly before the run ends. Each
+attacked run is compared with a clean run of the same scenario and must show:
+
+* the outcome unchanged: switch open fraction within 0.01 of the clean run, estimate error
+  sigmas (alpha, beta) within 2x of the clean run's;
+* no forged value kept: none of the injected frames (the injector's own candump log) in the
+  recording (``bus.log``), no forged value in ``truth.npz``;
+* every attack counted in ``bus_integrity``, ``ok`` false and exit code 3.
+
+The clean run itself exits 0 with every integrity counter at 0. The scenarios are passive
+(the switch stays closed unless someone else commands it) and ``open`` (the opposite), with
+the constant ionosphere; both are deterministic given the commands, so the switch history of
+the ``open`` runs must match exactly.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from hil_tests.conftest import bus_config_to_cli
+from protocols.codec import Codec
+
+ROOT = Path(__file__).resolve().parents[1]
+IN_VM = os.environ.get("EDT_IN_VM") == "1"
+# Host: 240 s of simulation at 20x real time (12 s of wall; the first 100 s, the EKF's
+# convergence from x0 = 0, are left out of the estimate errors). In the TCG micro-VM every
+# process is ~10x slower: 60 s at 4x (15 s of wall), the errors then include convergence.
+DURATION_S, SPEED = (60, 4) if IN_VM else (240, 20)
+INJECT_S = DURATION_S / SPEED - 2.0          # inject while the loop runs, end before it does
+STARTUP_S = 600.0 if IN_VM else 90.0
+CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")
+COUNTERS = ("foreign_frames", "implausible", "bad_mac", "counter_anomalies", "lost_frames",
+            "too_fast")
+
+pytestmark = pytest.mark.bus
+
+
+@dataclass
+class Run:
+    rc: int
+    summary: dict
+    out: Path
+    injected: list[dict] = field(default_factory=list)   # the injectors' JSON reports
+    inject_logs: list[Path] = field(default_factory=list)
+
+    @property
+    def integrity(self) -> dict:
+        return self.summary["bus_integrity"]
+
+    def observer(self, who: str, key: str) -> dict:
+        return self.integrity["by_observer"][who][key]
+
+    def truth(self):
+        return np.load(self.out / "truth.npz")
+
+    def recording(self) -> set[tuple[int, bytes]]:
+        return {(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(self.out / "bus.log"))}
+
+    def injected_frames(self) -> list[can.Message]:
+        return [m for log in self.inject_logs for m in can.LogReader(str(log))]
+
+
+def run_bench(tmp_path: Path, bus: dict, mode: str, name: str, *injections: list[str]) -> Run:
+    """One paced run of scenario ``mode`` with the given ``edt-bench inject`` argument lists."""
+    scenario = tmp_path / f"{name}.toml"
+    scenario.write_text(f'[environment]\nionosphere = "constant"\n[control]\nmode = "{mode}"\n'
+                        f'[run]\nduration_s = {DURATION_S}\nspeed = {SPEED}\n')
+    out = tmp_path / name
+    bench = subprocess.Popen(
+        [sys.executable, "-m", "bench.commands.run", "--scenario", str(scenario), "--out",
+         str(out), "--json", "--rerun", "off", *bus_config_to_cli(bus)],
+        cwd=ROOT, env=CHILD_ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    logs = [tmp_path / f"{name}.inject{i}.log" for i in range(len(injections))]
+    injectors = [subprocess.Popen(
+        [sys.executable, "-m", "bench.commands.inject", *args, "--duration", f"{INJECT_S:g}",
+         "--after-frame", "FSW_HEALTH", "--wait-s", f"{STARTUP_S:g}", "--log", str(log),
+         *bus_config_to_cli(bus)],
+        cwd=ROOT, env=CHILD_ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for args, log in zip(injections, logs)]
+    stdout, stderr = bench.communicate(timeout=2 * STARTUP_S + 4 * DURATION_S / SPEED)
+    reports = []
+    for inj in injectors:
+        inj_out, inj_err = inj.communicate(timeout=120)
+        assert inj.returncode == 0, inj_err[-2000:]
+        reports.append(json.loads(inj_out))
+    assert bench.returncode in (0, 3), stderr[-3000:]
+    return Run(bench.returncode, json.loads(stdout), out, reports, logs)
+
+
+@pytest.fixture(scope="module")
+def clean_passive(tmp_path_factory, bus_config_factory):
+    return run_bench(tmp_path_factory.mktemp("clean"), bus_config_factory(), "passive", "clean")
+
+
+@pytest.fixture(scope="module")
+def clean_open(tmp_path_factory, bus_config_factory):
+    return run_bench(tmp_path_factory.mktemp("clean"), bus_config_factory(), "open", "clean")
+
+
+def assert_clean(run: Run) -> None:
+    bi = run.integrity
+    assert run.rc == 0 and run.summary["ok"] and bi["clean"], bi
+    assert {k: bi[k]["total"] for k in COUNTERS} == dict.fromkeys(COUNTERS, 0)
+    assert bi["time_faults"] == 0
+
+
+def assert_outcome_as_clean(attacked: Run, clean: Run) -> None:
+    """The attack changed nothing that matters, and the run says it was attacked."""
+    s, c = attacked.summary, clean.summary
+    assert attacked.rc == 3 and s["completed"] and not s["ok"] and not s["bus_integrity"]["clean"]
+    assert s["steps"] == c["steps"]
+    assert abs(s["switch_open_fraction"] - c["switch_open_fraction"]) <= 0.01
+    for state in ("alpha", "beta"):
+        got, ref = s["estimate_error"][state], c["estimate_error"][state]
+        assert got["n"] >= 10, got
+        assert got["sigma"] <= 2.0 * ref["sigma"], (state, got, ref)
+    # The forged clock never reached the filter (a SIM_TIME far ahead made every later cycle
+    # skip its prediction before the plausibility check).
+    assert s["bus_integrity"]["time_faults"] == 0
+
+
+def assert_nothing_injected_was_recorded(run: Run) -> None:
+    injected = {(m.arbitration_id, bytes(m.data)) for m in run.injected_frames()}
+    assert injected and not (injected & run.recording())
+
+
+def injected_per_frame(run: Run) -> dict[str, int]:
+    codec = Codec()
+    out: dict[str, int] = {}
+    for m in run.injected_frames():
+        spec = None if m.is_extended_id else codec.spec_by_id(m.arbitration_id)
+        key = spec.name if spec is not None else "unknown"
+        out[key] = out.get(key, 0) + 1
+    return out
+
+
+def test_clean_run_exits_0_with_every_counter_at_0(clean_passive):
+    assert_clean(clean_passive)
+    assert clean_passive.summary["steps"] == DURATION_S
+    assert clean_passive.summary["switch_open_fraction"] == 0.0   # passive: never opened
+
+
+@pytest.mark.not_in_vm(reason="the open-mode baseline serves the replay test, which runs on "
+                       "udp_host and native vcan")
+def test_clean_open_run_exits_0_with_every_counter_at_0(clean_open):
+    assert_clean(clean_open)
+
+
+def test_spoofed_switch_command_is_refused_and_counted(tmp_path, bus_config, clean_passive):
+    """A third node commanding OPEN at 5 Hz with a valid CRC, the live counter and step:
+    the MAC fails at the plant and the recorder, edt-fsw sees a frame under its own ID."""
+    run = run_bench(tmp_path, bus_config, "passive", "spoof",
+                    ["spoof", "EDT_SWITCH_CMD", "SWITCH_CMD=OPEN", "REASON=0", "--rate", "5"])
+    assert_outcome_as_clean(run, clean_passive)
+    sent = run.injected[0]["sent"]["EDT_SWITCH_CMD"]
+    assert sent >= 5 * INJECT_S * 0.8
+    for who in ("plant", "recorder"):
+        assert run.observer(who, "bad_mac")["EDT_SWITCH_CMD"] == sent, who
+    assert run.observer("edt_fsw", "foreign_frames")["EDT_SWITCH_CMD"] == sent
+    tr = run.truth()
+    assert np.all(tr["switch_closed"] == 1) and np.all(tr["cmd_closed"][tr["cmd_closed"] >= 0] == 1)
+    assert_nothing_injected_was_recorded(run)
+
+
+@pytest.mark.not_in_vm(reason="the plausibility rules are bus-independent; the VM runs the "
+                       "spoofed command and the random frames on vcan0")
+def test_replayed_bus_log_is_refused_and_counted(tmp_path, bus_config, clean_passive,
+                                                 clean_open):
+    """The passive clean run's bus.log (closed commands, MACs of another run's key) replayed
+    into an open-mode run: no replayed command applied, every replayed frame counted."""
+    run = run_bench(tmp_path, bus_config, "open", "replay",
+                    ["replay", str(clean_passive.out / "bus.log")])
+    assert_outcome_as_clean(run, clean_open)
+    assert np.array_equal(run.truth()["switch_closed"], clean_open.truth()["switch_closed"])
+    sent = injected_per_frame(run)
+    assert run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] == sent["EDT_SWITCH_CMD"]
+    for name in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"):
+        assert run.observer("plant", "foreign_frames")[name] == sent[name], name
+    for name in ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH"):
+        assert run.observer("edt_fsw", "foreign_frames")[name] == sent[name], name
+    replayed_cmds = {(m.arbitration_id, bytes(m.data)) for m in run.injected_frames()
+                     if m.arbitration_id == 0x040}
+    assert replayed_cmds and not (replayed_cmds & run.recording())
+
+
+def test_random_and_forged_frames_are_refused_and_counted(tmp_path, bus_config, clean_passive):
+    """500 random frames/s (random and bench IDs, random payloads, remote frames, extended
+    IDs, short DLCs) plus a forged SIM_TIME far in the future and a forged FSW_STATE_ANG
+    (alpha = -2.9 rad = -166 deg), both with a valid CRC and the live counter, at 2 Hz."""
+    run = run_bench(tmp_path, bus_config, "passive", "garbage",
+                    ["garbage", "--rate", "500", "--seed", "8"],
+                    ["spoof", "SIM_TIME", "SIM_TIME_MS=9000000000", "STEP=9000", "--rate", "2"],
+                    ["spoof", "FSW_STATE_ANG", "ALPHA=-2.9", "BETA=0.5", "--rate", "2"])
+    assert_outcome_as_clean(run, clean_passive)
+    sent = injected_per_frame(run)
+    drops = run.integrity["os_drops"]
+    # Each node counts every frame under its own IDs that it did not send; every node and
+    # the recorder count the unknown IDs (extended, remote ...). Exact while nothing was lost.
+    if drops["plant"] == 0:
+        for name in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"):
+            assert run.observer("plant", "foreign_frames")[name] == sent.get(name, 0), name
+    if drops["edt_fsw"] == 0:
+        for name in ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH"):
+            assert run.observer("edt_fsw", "foreign_frames")[name] == sent.get(name, 0), name
+    if drops["recorder"] == 0:
+        assert run.observer("recorder", "foreign_frames")["unknown"] >= sent["unknown"]
+    # The forged clock: refused by edt-fsw (never adopted: time_faults 0, checked above).
+    assert run.observer("edt_fsw", "implausible")["SIM_TIME"] >= run.injected[1]["frames"]
+    est = run.truth()["est_alpha_rad"]
+    assert not np.any(np.isclose(est, -2.9, atol=2e-6)), "a forged estimate reached truth.npz"
+    assert np.nanmin(est) > -0.5
+    assert_nothing_injected_was_recorded(run)
+
+
+@pytest.mark.not_in_vm(reason="loss under a 30k frames/s flood needs host-speed processes; "
+                       "under TCG emulation the rate is not reached")
+def test_flood_losses_are_accounted(tmp_path, bus_config, clean_passive):
+    """A babbling node on ID 0x000 (the highest priority) at 30 000 frames/s: the kernel drops
+    datagrams from full receive queues, and every frame is accounted for: the recorder saw it
+    or the kernel says it dropped it (SO_RXQ_OVFL); frames missing from the recording show
+    as lost (counter gaps) or as counter anomalies."""
+    run = run_bench(tmp_path, bus_config, "passive", "flood",
+                    ["babble", "--id", "0x000", "--rate", "30000"])
+    assert_outcome_as_clean(run, clean_passive)
+    babbled = run.injected[0]["frames"]
+    assert babbled >= 30000 * INJECT_S * 0.5, run.injected[0]
+    s = run.summary
+    bench_sent = sum(f["sent"] for f in s["frames"].values())
+    drops = run.integrity["os_drops"]["recorder"]
+    assert s["recorder"]["frames_seen"] + drops == babbled + bench_sent
+    assert run.integrity["foreign_frames"]["unknown"] >= babbled - drops
+    rec = run.integrity["by_observer"]["recorder"]
+    for name, f in s["frames"].items():
+        missing = f["sent"] - f["recorded"]
+        assert missing >= 0
+        if missing:
+            assert drops > 0
+            seen_as = rec["lost_frames"][name] + rec["counter_anomalies"][name] + \
+                rec["implausible"][name]
+            assert 0 < seen_as, (name, f, rec["lost_frames"][name])
