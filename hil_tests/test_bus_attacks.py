@@ -158,6 +158,8 @@ def test_clean_open_run_exits_0_with_every_counter_at_0(clean_open):
     assert_clean(clean_open)
 
 
+@pytest.mark.not_in_vm(reason="each process takes 30-60 s to start under TCG; in the VM the "
+                       "random-frames run on vcan0 carries a spoofed command as well")
 def test_spoofed_switch_command_is_refused_and_counted(tmp_path, bus_config, clean_passive):
     """A third node commanding OPEN at 5 Hz with a valid CRC, the live counter and step:
     the MAC fails at the plant and the recorder, edt-fsw sees a frame under its own ID."""
@@ -198,12 +200,16 @@ def test_replayed_bus_log_is_refused_and_counted(tmp_path, bus_config, clean_pas
 def test_random_and_forged_frames_are_refused_and_counted(tmp_path, bus_config, clean_passive):
     """500 random frames/s (random and bench IDs, random payloads, remote frames, extended
     IDs, short DLCs) plus a forged SIM_TIME far in the future and a forged FSW_STATE_ANG
-    (alpha = -2.9 rad = -166 deg), both with a valid CRC and the live counter, at 2 Hz."""
+    (alpha = -2.9 rad = -166 deg), both with a valid CRC and the live counter, at 2 Hz, and a
+    spoofed OPEN command at 5 Hz."""
     run = run_bench(tmp_path, bus_config, "passive", "garbage",
                     ["garbage", "--rate", "500", "--seed", "8"],
                     ["spoof", "SIM_TIME", "SIM_TIME_MS=9000000000", "STEP=9000", "--rate", "2"],
-                    ["spoof", "FSW_STATE_ANG", "ALPHA=-2.9", "BETA=0.5", "--rate", "2"])
+                    ["spoof", "FSW_STATE_ANG", "ALPHA=-2.9", "BETA=0.5", "--rate", "2"],
+                    ["spoof", "EDT_SWITCH_CMD", "SWITCH_CMD=OPEN", "REASON=0", "--rate", "5"])
     assert_outcome_as_clean(run, clean_passive)
+    assert np.all(run.truth()["switch_closed"] == 1)
+    assert run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] >= run.injected[3]["frames"]
     sent = injected_per_frame(run)
     drops = run.integrity["os_drops"]
     # Each node counts every frame under its own IDs that it did not send; every node and
