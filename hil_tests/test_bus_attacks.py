@@ -68,8 +68,10 @@ class Run:
     def recording(self) -> set[tuple[int, bytes]]:
         return {(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(self.out / "bus.log"))}
 
-    def injected_frames(self) -> list[can.Message]:
-        return [m for log in self.inject_logs for m in can.LogReader(str(log))]
+    def injected_frames(self, which: int | None = None) -> list[can.Message]:
+        """What the injectors sent (``which``: one injector's, by its index)."""
+        logs = self.inject_logs if which is None else [self.inject_logs[which]]
+        return [m for log in logs for m in can.LogReader(str(log))]
 
 
 def run_bench(tmp_path: Path, bus: dict, mode: str, name: str, *injections: list[str]) -> Run:
@@ -136,10 +138,20 @@ def assert_nothing_injected_was_recorded(run: Run) -> None:
     assert injected and not (injected & run.recording())
 
 
-def injected_per_frame(run: Run) -> dict[str, int]:
+def injected_per_frame(run: Run, while_running: bool = False, which: int | None = None
+                       ) -> dict[str, int]:
+    """Injected frames per frame name (``unknown``: IDs outside the DBC, extended, remote).
+
+    ``while_running``: only those sent while the loop ran (up to 0.5 s before the last frame
+    the recorder kept): every node was still receiving then, so each must have seen them. An
+    injector that started late (under TCG its start-up alone takes tens of seconds) may still
+    send after the run."""
     codec = Codec()
+    t_end = max(m.timestamp for m in can.LogReader(str(run.out / "bus.log"))) - 0.5
     out: dict[str, int] = {}
-    for m in run.injected_frames():
+    for m in run.injected_frames(which):
+        if while_running and m.timestamp > t_end:
+            continue
         spec = None if m.is_extended_id else codec.spec_by_id(m.arbitration_id)
         key = spec.name if spec is not None else "unknown"
         out[key] = out.get(key, 0) + 1
@@ -167,10 +179,11 @@ def test_spoofed_switch_command_is_refused_and_counted(tmp_path, bus_config, cle
                     ["spoof", "EDT_SWITCH_CMD", "SWITCH_CMD=OPEN", "REASON=0", "--rate", "5"])
     assert_outcome_as_clean(run, clean_passive)
     sent = run.injected[0]["sent"]["EDT_SWITCH_CMD"]
-    assert sent >= 5 * INJECT_S * 0.8
+    during = injected_per_frame(run, while_running=True)["EDT_SWITCH_CMD"]
+    assert during >= 5 * INJECT_S * 0.5
     for who in ("plant", "recorder"):
-        assert run.observer(who, "bad_mac")["EDT_SWITCH_CMD"] == sent, who
-    assert run.observer("edt_fsw", "foreign_frames")["EDT_SWITCH_CMD"] == sent
+        assert during <= run.observer(who, "bad_mac")["EDT_SWITCH_CMD"] <= sent, who
+    assert during <= run.observer("edt_fsw", "foreign_frames")["EDT_SWITCH_CMD"] <= sent
     tr = run.truth()
     assert np.all(tr["switch_closed"] == 1) and np.all(tr["cmd_closed"][tr["cmd_closed"] >= 0] == 1)
     assert_nothing_injected_was_recorded(run)
@@ -186,12 +199,15 @@ def test_replayed_bus_log_is_refused_and_counted(tmp_path, bus_config, clean_pas
                     ["replay", str(clean_passive.out / "bus.log")])
     assert_outcome_as_clean(run, clean_open)
     assert np.array_equal(run.truth()["switch_closed"], clean_open.truth()["switch_closed"])
-    sent = injected_per_frame(run)
-    assert run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] == sent["EDT_SWITCH_CMD"]
+    sent, during = injected_per_frame(run), injected_per_frame(run, while_running=True)
+    assert during["EDT_SWITCH_CMD"] > 0
+    assert during["EDT_SWITCH_CMD"] <= run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] \
+        <= sent["EDT_SWITCH_CMD"]
     for name in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"):
-        assert run.observer("plant", "foreign_frames")[name] == sent[name], name
+        assert during[name] <= run.observer("plant", "foreign_frames")[name] <= sent[name], name
     for name in ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH"):
-        assert run.observer("edt_fsw", "foreign_frames")[name] == sent[name], name
+        assert during[name] <= run.observer("edt_fsw", "foreign_frames")[name] <= sent[name], \
+            name
     replayed_cmds = {(m.arbitration_id, bytes(m.data)) for m in run.injected_frames()
                      if m.arbitration_id == 0x040}
     assert replayed_cmds and not (replayed_cmds & run.recording())
@@ -209,21 +225,28 @@ def test_random_and_forged_frames_are_refused_and_counted(tmp_path, bus_config, 
                     ["spoof", "EDT_SWITCH_CMD", "SWITCH_CMD=OPEN", "REASON=0", "--rate", "5"])
     assert_outcome_as_clean(run, clean_passive)
     assert np.all(run.truth()["switch_closed"] == 1)
-    assert run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] >= run.injected[3]["frames"]
-    sent = injected_per_frame(run)
+    sent, during = injected_per_frame(run), injected_per_frame(run, while_running=True)
+    # Each node counts every frame under its own IDs that it did not send (the spoofed
+    # commands fail their MAC at the plant first: at least those count there), and the
+    # recorder the unknown IDs (extended, remote ...): at least those sent while the loop ran
+    # (unless the kernel dropped some), at most all.
     drops = run.integrity["os_drops"]
-    # Each node counts every frame under its own IDs that it did not send; every node and
-    # the recorder count the unknown IDs (extended, remote ...). Exact while nothing was lost.
-    if drops["plant"] == 0:
-        for name in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"):
-            assert run.observer("plant", "foreign_frames")[name] == sent.get(name, 0), name
-    if drops["edt_fsw"] == 0:
-        for name in ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH"):
-            assert run.observer("edt_fsw", "foreign_frames")[name] == sent.get(name, 0), name
+    spoofed_cmds = injected_per_frame(run, True, which=3).get("EDT_SWITCH_CMD", 0)
+    forged_clock = injected_per_frame(run, True, which=1).get("SIM_TIME", 0)
+    assert spoofed_cmds > 0 and forged_clock > 0
+    assert run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] >= spoofed_cmds
+    for who, names in (("plant", ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")),
+                       ("edt_fsw", ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE",
+                                    "FSW_HEALTH"))):
+        for name in names:
+            seen = run.observer(who, "foreign_frames")[name]
+            assert seen <= sent.get(name, 0), (who, name)
+            if drops[who] == 0:
+                assert seen >= during.get(name, 0), (who, name)
     if drops["recorder"] == 0:
-        assert run.observer("recorder", "foreign_frames")["unknown"] >= sent["unknown"]
+        assert run.observer("recorder", "foreign_frames")["unknown"] >= during["unknown"]
     # The forged clock: refused by edt-fsw (never adopted: time_faults 0, checked above).
-    assert run.observer("edt_fsw", "implausible")["SIM_TIME"] >= run.injected[1]["frames"]
+    assert run.observer("edt_fsw", "implausible")["SIM_TIME"] >= forged_clock
     est = run.truth()["est_alpha_rad"]
     assert not np.any(np.isclose(est, -2.9, atol=2e-6)), "a forged estimate reached truth.npz"
     assert np.nanmin(est) > -0.5

@@ -161,3 +161,15 @@ def test_receive_queue_overflow_is_counted(where):
 def test_bad_options_are_clear_errors(kw, text):
     with pytest.raises(can.CanInitializationError, match=text):
         HostUdpBus(**kw)
+
+
+def test_reading_the_drop_count_leaks_no_descriptor(pair):
+    """os_drops() is read at every step by edt-fsw and the recorder: it must not leak the
+    descriptor it duplicates (1024 of them end a process under a default ulimit)."""
+    import os
+
+    a, _ = pair
+    before = len(os.listdir("/proc/self/fd"))
+    for _ in range(2000):
+        a.os_drops()
+    assert len(os.listdir("/proc/self/fd")) == before

@@ -40,6 +40,16 @@ EXPECTED_FAULTS: dict[str, frozenset[str]] = {
     # are never encoded, so their counter stays continuous).
     "hil_tests/test_hil_loop.py::test_sensor_faults_rejected_and_survived": frozenset({"bad_crc"}),
 }
+#: Tests that attack the bus on purpose (edt-bench inject): their windows carry frames of every
+#: kind no bench node sends (unknown and extended IDs, remote frames, bad CRCs, counters out of
+#: sequence); they are counted here, not checked: the test itself checks them against what the
+#: injector logged and what the bench counted.
+ATTACKED = frozenset({
+    "hil_tests/test_bus_attacks.py::test_random_and_forged_frames_are_refused_and_counted",
+    "hil_tests/test_bus_attacks.py::test_spoofed_switch_command_is_refused_and_counted",
+    "hil_tests/test_bus_attacks.py::test_replayed_bus_log_is_refused_and_counted",
+    "hil_tests/test_bus_attacks.py::test_flood_losses_are_accounted",
+})
 
 OUTSIDE = "(between tests)"
 
@@ -85,7 +95,8 @@ def _window_of(t_s: float, windows: list[tuple[float, float, str]]) -> str:
 
 def check_recording(messages: list[can.Message], windows: list[tuple[float, float, str]],
                     expected_faults: dict[str, frozenset[str]] | None = None,
-                    max_problems: int = 30) -> RecordingReport:
+                    max_problems: int = 30, attacked: frozenset[str] | None = None
+                    ) -> RecordingReport:
     """Check every recorded frame against the DBC and the E2E rules.
 
     Parameters
@@ -99,8 +110,11 @@ def check_recording(messages: list[can.Message], windows: list[tuple[float, floa
         nodeid -> decode reject reasons a test injects on purpose (default
         :data:`EXPECTED_FAULTS`). Frames rejected for such a reason are counted, not failed;
         their counter still has to be in sequence (they are corrupted copies of real frames).
+    attacked : frozenset of str, optional
+        nodeids whose windows carry injected frames (default :data:`ATTACKED`): counted only.
     """
     faults = EXPECTED_FAULTS if expected_faults is None else expected_faults
+    attacked = ATTACKED if attacked is None else attacked
     db = cantools.database.load_file(str(DBC_PATH))
     codec = Codec()
     report = RecordingReport()
@@ -117,6 +131,9 @@ def check_recording(messages: list[can.Message], windows: list[tuple[float, floa
         where = _window_of(msg.timestamp, windows)
         report.per_window[where] += 1
         label = f"frame {i} (t={msg.timestamp:.6f}, id=0x{msg.arbitration_id:03X}, in {where})"
+        if where in attacked:
+            report.tolerated[f"{where}: attack"] += 1
+            continue
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
             problem(f"{label}: not a classical data frame with an 11-bit ID")
             continue
@@ -254,3 +271,13 @@ def test_checker_splits_streams_by_test_window_and_tolerates_declared_faults():
     # Without the windows the restart is a counter jump; without the declaration, a bad CRC.
     assert any("counter" in p for p in check_recording(first + second, [], {}).problems)
     assert any("bad_crc" in p for p in check_recording(first + second, windows, {}).problems)
+
+
+def test_checker_counts_but_does_not_check_the_windows_of_attack_tests():
+    msgs = _stream(Codec(), 4)
+    junk = can.Message(arbitration_id=0x1ABCDEF, is_extended_id=True, data=bytes(8),
+                       timestamp=msgs[3].timestamp + 0.001)
+    recording = msgs[:4] + [junk] + msgs[4:]
+    windows = [(msgs[0].timestamp - 1, msgs[-1].timestamp + 1, "t::attack")]
+    assert check_recording(recording, windows, attacked=frozenset({"t::attack"})).problems == []
+    assert check_recording(recording, windows, attacked=frozenset()).problems

@@ -84,7 +84,7 @@ def socket_drops(fd: int) -> int | None:
     except (OSError, struct.error, IndexError):
         return None
     finally:
-        dup.detach()
+        dup.close()  # the duplicate only: the bus keeps its own descriptor
 
 
 def pack_message(msg: Message) -> bytes:
