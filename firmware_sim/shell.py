@@ -10,9 +10,10 @@ Plausibility (:class:`FswGuard`, so that no single frame can move the flight sof
 out of what it can know):
 
 * ``SIM_TIME`` must be the plant's next step (:class:`protocols.plausibility.StepClock`: time
-  consistent with the step, the next step or a few ahead after a loss, step 0 again during
-  the start-up handshake); an implausible one is rejected and counted, never adopted, so a
-  forged clock cannot freeze the filter. The node gets the *full* step number in ``STEP``.
+  consistent with the step, the next step, step 0 again during the start-up handshake, a few
+  ahead only after this process's receive queue overflowed); an implausible one is rejected
+  and counted, never adopted, so a forged clock cannot freeze the filter. The node gets the
+  *full* step number in ``STEP``.
 * ``TAM_SC``, ``TAM_TETHER`` and ``EDT_HK`` once per step: they are candidates, held (before
   their counter check) until their ``SIM_TIME`` arrives. The plant sends them right before
   it, so of several candidates of one kind the last one that passes the counter check is
@@ -67,7 +68,8 @@ class FswGuard:
     def check(self, frame) -> str | None:
         """The receiver's ``check``: why ``frame`` is implausible, or None."""
         if frame.name == "SIM_TIME":
-            why, _k = self.clock.check(frame.signals["SIM_TIME_MS"], frame.signals["STEP"])
+            why, _k = self.clock.check(frame.signals["SIM_TIME_MS"], frame.signals["STEP"],
+                                       lossy=self._lost_since_step())
             return why
         return None
 

@@ -119,15 +119,17 @@ def test_implausible_frames_are_rejected_before_the_counter():
 # ------------------------------------------------------------------------------ SIM_TIME clock
 def test_step_clock_accepts_only_the_next_step():
     clock = StepClock(1000.0)
-    for ms, step, ok in ((0, 0, True), (0, 0, True),          # the handshake repeats step 0
-                         (1000, 1, True), (0, 0, False),      # not back to 0 after step 1
-                         (3000, 3, True),                     # a lost SIM_TIME: a small gap
-                         (3000, 3, False),                    # a step again
-                         (900_000_000, 900_000 % 65536, False),  # far in the future
-                         (4000, 5, False),                    # time and step disagree
-                         (4000, 4, True)):
-        why, k = clock.check(ms, step)
-        assert (why is None) == ok, (ms, step, why)
+    for ms, step, lossy, ok in (
+            (0, 0, False, True), (0, 0, False, True),          # the handshake repeats step 0
+            (1000, 1, False, True), (0, 0, False, False),      # not back to 0 after step 1
+            (3000, 3, False, False),                           # ahead, no evidence of a loss
+            (3000, 3, True, True),                             # after a receive overflow
+            (3000, 3, False, False),                           # a step again
+            (900_000_000, 900_000 % 65536, True, False),       # far in the future
+            (4000, 5, False, False),                           # time and step disagree
+            (4000, 4, False, True)):
+        why, k = clock.check(ms, step, lossy)
+        assert (why is None) == ok, (ms, step, lossy, why)
         if ok:
             clock.commit(k)
     assert clock.step == 4 and clock.reanchors == 0

@@ -6,9 +6,12 @@ real cycle had dt <= 0). :class:`StepClock` accepts a ``SIM_TIME`` only when
 
 * its time is consistent with its step: ``SIM_TIME_MS`` = step x period (± 1 ms of rounding)
   and ``STEP`` = step mod 2**16 — the full step is ``round(SIM_TIME_MS / period)``;
-* it is the next step, or a few steps ahead when frames were lost (at most ``max_gap``, the
-  SIM_TIME counter's tolerated gap), or step 0 again before step 1 (the plant's start-up
-  handshake repeats step 0 until the flight software answers);
+* it is the next step, or step 0 again before step 1 (the plant's start-up handshake repeats
+  step 0 until the flight software answers), or -- only when the receiver knows it lost
+  frames (``lossy``: its receive queue overflowed) -- a few steps ahead (at most ``max_gap``,
+  the SIM_TIME counter's tolerated gap). Without evidence of a loss a frame ahead of the next
+  step is refused: a replayed or forged clock slightly ahead of the plant's must not pull
+  the receiver along;
 * or, the first one, it anchors the clock.
 
 A clock anchored on a forged frame would refuse every real one; so ``reanchor_after``
@@ -58,16 +61,18 @@ class StepClock:
             return None
         return k
 
-    def check(self, sim_time_ms: float, step_lo: int) -> tuple[str | None, int | None]:
+    def check(self, sim_time_ms: float, step_lo: int, lossy: bool = False
+              ) -> tuple[str | None, int | None]:
         """(None, step) when the frame is plausible, else (why not, step or None).
 
-        A refused frame is remembered for re-anchoring (see the module docstring).
+        ``lossy``: frames were lost since the last adopted step (a gap is then plausible). A
+        refused frame is remembered for re-anchoring (see the module docstring).
         """
         k = self.full_step(sim_time_ms, step_lo)
         if k is None:
             return (f"SIM_TIME_MS {sim_time_ms:g} is not step {step_lo} x "
                     f"{self.period_ms:g} ms"), None
-        why = self._judge(k)
+        why = self._judge(k, lossy)
         if why is None:
             return None, k
         if self._chain and k == self._chain[-1] + 1:
@@ -78,19 +83,20 @@ class StepClock:
             return None, k                  # a consistent sequence of its own: re-anchor
         return why, k
 
-    def _judge(self, k: int) -> str | None:
+    def _judge(self, k: int, lossy: bool = False) -> str | None:
         last = self.step
         if last is None:
             return None
         if k == last:
             return None if k == 0 else f"step {k} again"
-        if 1 <= k - last <= self.max_gap:
+        if k - last == 1 or (lossy and 1 <= k - last <= self.max_gap):
             return None
-        return f"step {k} after step {last} (expected {last + 1} .. {last + self.max_gap})"
+        expected = f"{last + 1} .. {last + self.max_gap}" if lossy else f"{last + 1}"
+        return f"step {k} after step {last} (expected {expected})"
 
     def commit(self, k: int) -> None:
         """Adopt step ``k`` (a frame that passed :meth:`check` and every other check)."""
-        if self._judge(k) is not None:
+        if self._judge(k, lossy=True) is not None:
             self.reanchors += 1
         self.step = k
         self._chain = []

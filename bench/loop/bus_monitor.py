@@ -116,7 +116,8 @@ class BusMonitor:
         """Why ``frame`` is implausible, or None (see the module docstring)."""
         name = frame.name
         if name == "SIM_TIME":
-            why, _k = self.clock.check(frame.signals["SIM_TIME_MS"], frame.signals["STEP"])
+            why, _k = self.clock.check(frame.signals["SIM_TIME_MS"], frame.signals["STEP"],
+                                       lossy=self.lossy())
             return why
         slot = self.slot(frame)
         if name in self._window:
