@@ -181,9 +181,11 @@ def test_spoofed_switch_command_is_refused_and_counted(tmp_path, bus_config, cle
     sent = run.injected[0]["sent"]["EDT_SWITCH_CMD"]
     during = injected_per_frame(run, while_running=True)["EDT_SWITCH_CMD"]
     assert during >= 5 * INJECT_S * 0.5
-    for who in ("plant", "recorder"):
-        assert during <= run.observer(who, "bad_mac")["EDT_SWITCH_CMD"] <= sent, who
-    assert during <= run.observer("edt_fsw", "foreign_frames")["EDT_SWITCH_CMD"] <= sent
+    drops = run.integrity["os_drops"]
+    for who, key in (("plant", "bad_mac"), ("recorder", "bad_mac"),
+                     ("edt_fsw", "foreign_frames")):
+        seen = run.observer(who, key)["EDT_SWITCH_CMD"]
+        assert (during if drops[who] == 0 else 1) <= seen <= sent, (who, seen, drops)
     tr = run.truth()
     assert np.all(tr["switch_closed"] == 1) and np.all(tr["cmd_closed"][tr["cmd_closed"] >= 0] == 1)
     assert_nothing_injected_was_recorded(run)
@@ -234,7 +236,8 @@ def test_random_and_forged_frames_are_refused_and_counted(tmp_path, bus_config, 
     spoofed_cmds = injected_per_frame(run, True, which=3).get("EDT_SWITCH_CMD", 0)
     forged_clock = injected_per_frame(run, True, which=1).get("SIM_TIME", 0)
     assert spoofed_cmds > 0 and forged_clock > 0
-    assert run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] >= spoofed_cmds
+    assert run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] >= \
+        (spoofed_cmds if drops["plant"] == 0 else 1), drops
     for who, names in (("plant", ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")),
                        ("edt_fsw", ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE",
                                     "FSW_HEALTH"))):
@@ -246,7 +249,8 @@ def test_random_and_forged_frames_are_refused_and_counted(tmp_path, bus_config, 
     if drops["recorder"] == 0:
         assert run.observer("recorder", "foreign_frames")["unknown"] >= during["unknown"]
     # The forged clock: refused by edt-fsw (never adopted: time_faults 0, checked above).
-    assert run.observer("edt_fsw", "implausible")["SIM_TIME"] >= forged_clock
+    assert run.observer("edt_fsw", "implausible")["SIM_TIME"] >= \
+        (forged_clock if drops["edt_fsw"] == 0 else 1), drops
     est = run.truth()["est_alpha_rad"]
     assert not np.any(np.isclose(est, -2.9, atol=2e-6)), "a forged estimate reached truth.npz"
     assert np.nanmin(est) > -0.5

@@ -104,8 +104,9 @@ def run(args) -> int:
         # The loop's own wall time: the start-up handshake (waiting for edt-fsw) excluded.
         sync = loop.sync_wall_s if loop.sync_wall_s == loop.sync_wall_s else 0.0
         loop_wall = time.monotonic() - t_loop - sync
+        stats = loop.stats()   # before the bus closes: it reads the socket's drop count
         _close(bus, telemetry)
-        stats = _write(loop, out, loop_wall, telemetry)
+        stats = _write(loop, stats, out, loop_wall, telemetry)
     print(f"plant: {loop.steps_done} steps in {loop_wall:.1f} s wall, "
           f"{loop.deadline_misses} deadline misses, {loop.lockstep_timeouts} lock-step "
           f"timeouts, watchdog trips {loop.switch.watchdog_trips}", file=sys.stderr, flush=True)
@@ -175,11 +176,11 @@ def _close(bus, telemetry) -> None:
         telemetry.close()
 
 
-def _write(loop, out: Path, loop_wall_s: float, telemetry) -> dict:
-    """``truth.npz`` and ``plant_stats.json`` (with the loop's wall time); returns the stats."""
+def _write(loop, stats: dict, out: Path, loop_wall_s: float, telemetry) -> dict:
+    """``truth.npz`` and ``plant_stats.json`` (``stats`` with the loop's wall time added);
+    returns the stats as JSON-able values."""
     from bench.loop.plant_records import jsonable, write_outputs
 
-    stats = loop.stats()
     stats["loop_wall_s"] = loop_wall_s
     stats["telemetry_drops"] = getattr(telemetry, "dropped", 0)
     write_outputs(out, loop.arrays(), stats)
