@@ -174,7 +174,7 @@ def _bus_node():
         def send(self, msg):
             self.sent.append(msg)
 
-    codec = Codec()
+    codec = Codec(key=bytes(32))   # EDT_SWITCH_CMD is authenticated (protocols/secoc.py)
     return FswNode(FlightSoftware(FSWConfig(step_s=0.1, v_tilde_threshold=0.01)), codec,
                    Bus()), codec
 
