@@ -198,7 +198,8 @@ def test_replayed_bus_log_is_refused_and_counted(tmp_path, bus_config, clean_pas
     """The passive clean run's bus.log (closed commands, MACs of another run's key) replayed
     into an open-mode run: no replayed command applied, every replayed frame counted."""
     run = run_bench(tmp_path, bus_config, "open", "replay",
-                    ["replay", str(clean_passive.out / "bus.log")])
+                    ["replay", str(clean_passive.out / "bus.log"),
+                     "--from-frame", "EDT_SWITCH_CMD"])
     assert_outcome_as_clean(run, clean_open)
     assert np.array_equal(run.truth()["switch_closed"], clean_open.truth()["switch_closed"])
     sent, during = injected_per_frame(run), injected_per_frame(run, while_running=True)

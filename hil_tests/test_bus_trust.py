@@ -346,3 +346,17 @@ def test_integrity_merges_observers_by_the_largest_count_and_judges():
     clean = integrity.merge(names, {"recorder": integrity.from_receiver(
         names, {"counter": {"lost_frames": {"SIM_TIME": 2}}})})
     assert clean["clean"]                                    # loss alone is not an attack
+
+
+def test_estimates_belong_between_their_command_and_their_health():
+    """edt-fsw sends EDT_SWITCH_CMD, FSW_STATE_*, FSW_HEALTH per cycle: an FSW_STATE_* for a
+    step whose FSW_HEALTH came already (while not converged the FSW sends none) is forged."""
+    checks, records, rx = plant_rx()
+    fsw, forger = Codec(key=KEY), Codec()
+    checks.emitted_step(0)
+    checks.command(checks.accepted(rx.feed(cmd(fsw, 0))))
+    health = fsw.encode("FSW_HEALTH", V_TILDE=0.0, NIS=0.0, DIVERGED=0, RESETS=0,
+                        TAM_SC_MISSING=0, TAM_TET_MISSING=0, CONVERGED=0, STEP=0)
+    checks.accepted(rx.feed(health))
+    assert rx.feed(forger.encode("FSW_STATE_ANG", ALPHA=-2.9, BETA=0.5, STEP=0)) is None
+    assert rx.rejects["implausible"] == 1

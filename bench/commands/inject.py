@@ -56,6 +56,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--id", default="0x000", help="babble: the ID (default 0x000)")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="replay: time factor (2 = twice as fast; default 1)")
+    parser.add_argument("--from-frame", metavar="NAME",
+                        help="replay: start at the log's first frame NAME (e.g. EDT_SWITCH_CMD "
+                        "skips the recorded run's start-up handshake)")
     parser.add_argument("--key-file", metavar="FILE",
                         help="spoof: MAC with this key (an insider); default a random MAC")
     parser.add_argument("--seed", type=int, help="random seed (garbage, spoof)")
@@ -165,7 +168,12 @@ def _job(args, codec, injector):
         if len(args.args) != 1 or not Path(args.args[0]).is_file():
             raise BenchError(f"replay needs one candump log file (got {args.args or 'none'})")
         path = Path(args.args[0])
-        return lambda s: injector.replay(s, path, args.speed)
+        if args.from_frame:
+            try:
+                codec.spec(args.from_frame)
+            except Exception as exc:  # noqa: BLE001 - FrameError: unknown frame
+                raise BenchError(str(exc)) from None
+        return lambda s: injector.replay(s, path, args.speed, args.from_frame)
     try:
         arb = int(args.id, 0)
     except ValueError:

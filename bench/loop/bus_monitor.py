@@ -16,7 +16,8 @@ frame (after its MAC, before its counter):
 * the flight software's frames answer a step the plant emitted (``STEP`` resolved against
   the last ``SIM_TIME``), at most as often as that step's ``SIM_TIME`` was sent (the start-up
   handshake repeats step 0), and not a step older than :data:`MEMORY_STEPS`; their slot is
-  that step.
+  that step. ``FSW_STATE_*`` (a 4-bit ``STEP``) belong to their producer's current cycle:
+  between the cycle's ``EDT_SWITCH_CMD`` and its ``FSW_HEALTH`` (the order edt-fsw sends).
 
 A frame that breaks "once per cycle" counts in ``too_fast`` (frames faster than the DBC cycle
 time) and *contests* its slot: one of the two frames was not its producer's, and nothing tells
@@ -125,6 +126,10 @@ class BusMonitor:
         if slot is None:
             return None                      # a frame without a step: range checks only
         step = slot[1]
+        if self._bits[name] < self._full_bits:
+            why = self._in_cycle(name, step)
+            if why is not None:
+                return why
         emitted = self._emitted.get(step)
         if emitted is None:
             if not (self.step < step <= self.step + MAX_STEP_GAP and self.lossy()):
@@ -146,6 +151,17 @@ class BusMonitor:
         """True when the kernel dropped frames for this recorder since the last SIM_TIME."""
         now = self._drops()
         return now is not None and now != self._drops_at_step
+
+    def _in_cycle(self, name: str, step: int) -> str | None:
+        """Why a narrow-STEP frame is not part of its producer's current cycle (or None)."""
+        current = self._last_full.get(self._sender[name])
+        open_cycle = self._answers.get(("EDT_SWITCH_CMD", step), 0) > \
+            self._answers.get(("FSW_HEALTH", step), 0)
+        if current is None or (step == current and open_cycle):
+            return None
+        if self.lossy():
+            return None                      # its cycle's other frames may have been lost here
+        return f"{name} for step {step} outside its producer's cycle (step {current})"
 
     def _contest(self, slot: Slot, why: str) -> str:
         self.too_fast[slot[0]] += 1

@@ -197,10 +197,16 @@ def spoof(sender: Sender, name: str, signals: dict, random_mac: bool = True,
                          mac="random" if random_mac else "key")
 
 
-def replay(sender: Sender, path: Path, speed: float = 1.0) -> dict:
+def replay(sender: Sender, path: Path, speed: float = 1.0, from_frame: str | None = None
+           ) -> dict:
     """The frames of the candump log ``path`` with their recorded spacing (divided by
-    ``speed``); stops at the end of the log or of the duration."""
+    ``speed``), from the log's first frame ``from_frame`` on if given (e.g. EDT_SWITCH_CMD:
+    skip a run's start-up handshake); stops at the end of the log or of the duration."""
     msgs = list(can.LogReader(str(path)))
+    if from_frame is not None:
+        fid = sender.codec.frame_id(from_frame)
+        first = next((i for i, m in enumerate(msgs) if m.arbitration_id == fid), len(msgs))
+        msgs = msgs[first:]
     if not msgs:
         raise ValueError(f"{path}: no frames to replay")
     t_first = msgs[0].timestamp
@@ -216,7 +222,8 @@ def replay(sender: Sender, path: Path, speed: float = 1.0) -> dict:
                                 is_extended_id=msg.is_extended_id,
                                 is_remote_frame=msg.is_remote_frame, dlc=msg.dlc,
                                 data=msg.data))
-    return sender.report("replay", file=str(path), frames_in_log=len(msgs), speed=speed)
+    return sender.report("replay", file=str(path), frames_in_log=len(msgs), speed=speed,
+                         from_frame=from_frame)
 
 
 def babble(sender: Sender, arb_id: int = 0x000, data: bytes = bytes(8)) -> dict:

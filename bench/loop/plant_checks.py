@@ -19,7 +19,8 @@ more often than the step was emitted. So:
   the row is cleared (NaN in ``truth.npz``) and the frame counted as implausible. The flight
   software may leave FSW_STATE_* out (before its estimate has converged): their rows stay NaN,
   and an FSW_STATE_* of a step whose FSW_HEALTH says ``CONVERGED = 0`` was not the flight
-  software's: it is withdrawn from its row and counted (``withdrawn``, implausible).
+  software's: it is withdrawn from its row and counted (``withdrawn``, implausible); one that
+  comes after its step's FSW_HEALTH (edt-fsw sends the health last) is implausible.
 
 A frame under one of the plant's own IDs is foreign (``Receiver(produces=...)``).
 """
@@ -82,6 +83,10 @@ class PlantChecks:
             return None
         if step not in self.emitted:
             return f"{frame.name} for step {step}, but the plant emitted up to {self.last_emitted}"
+        if frame.name in self.withdrawn and self.answers.get(("FSW_HEALTH", step), 0) >= \
+                self.answers.get(("EDT_SWITCH_CMD", step), 0):
+            # edt-fsw sends a cycle's FSW_STATE_* after its command, before its FSW_HEALTH
+            return f"{frame.name} for step {step} after that step's FSW_HEALTH"
         if self.answers.get((frame.name, step), 0) >= self.emitted[step]:
             if frame.name in ESTIMATE_FRAMES and 0 <= step < self.records.n:
                 self.records.forget_estimate(frame.name, step)
