@@ -28,6 +28,8 @@ demo: $(STAMP)
 # The tests compile numba code for a generic x86-64 CPU into the cache the vcan micro-VM reads:
 # the guest's emulated CPU differs from the host's, and numba keys its cache on the CPU, so with
 # the host's own CPU name every kernel would be compiled again under TCG (minutes each).
+# jitcache (bench/ and firmware_sim/ run it on import) uses a subdirectory of it keyed by the
+# compiled code's sources, so a changed callee can never load a stale kernel.
 test test-unit test-bus-udp test-browser test-vcan: export NUMBA_CPU_NAME := generic
 test test-unit test-bus-udp test-browser test-vcan: export NUMBA_CACHE_DIR := $(CURDIR)/.cache/vcan-vm/rw/numba
 
@@ -62,5 +64,5 @@ test-vcan: $(STAMP)
 	bash tools/vcan_vm/test_vcan.sh
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis .cache/vcan-vm/rw/numba
+	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis .cache/vcan-vm/rw/numba .cache/numba
 	find bench firmware_sim protocols -name "*.nbi" -o -name "*.nbc" | xargs -r rm -f

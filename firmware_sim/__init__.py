@@ -2,3 +2,6 @@
 
 It knows only what the bus tells it: this package must never import :mod:`bench`.
 """
+import jitcache
+
+jitcache.configure()     # before any compiled module: numba's cache keyed by the sources

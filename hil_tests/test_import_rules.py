@@ -24,9 +24,11 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 #: Room -> the other rooms (top-level project packages) it may import.
-ROOMS = {"protocols": set(), "telemetry": {"protocols"},
-         "firmware_sim": {"protocols", "telemetry"},
-         "bench": {"protocols", "telemetry", "firmware_sim"}}
+#: ``jitcache`` (numba's cache directory keyed by the sources) is a tool room below both
+#: compiled rooms: their package __init__ runs it before any compiled module is imported.
+ROOMS = {"jitcache": set(), "protocols": set(), "telemetry": {"protocols"},
+         "firmware_sim": {"protocols", "telemetry", "jitcache"},
+         "bench": {"protocols", "telemetry", "firmware_sim", "jitcache"}}
 
 #: What bench.plant may import (top-level names; bench.plant.* and bench.errors besides).
 PLANT_ALLOWED = {"__future__", "math", "numbers", "dataclasses", "datetime", "functools",

@@ -66,8 +66,8 @@ export PYTHONDONTWRITEBYTECODE=1
 export TMPDIR="$SCRATCH" EDT_RUNS_DIR="$OUT/runs" MPLCONFIGDIR="$SCRATCH/mpl"
 export HYPOTHESIS_STORAGE_DIRECTORY="$SCRATCH/hypothesis"
 export XDG_CACHE_HOME="$SCRATCH/xdg-cache"
-# NUMBA_CACHE_DIR: the VM route passes the pre-warmed cache; natively numba's own default
-# (the checkout's __pycache__, warm from the earlier test stages) is the right one.
+# NUMBA_CACHE_DIR: the VM route passes the pre-warmed cache (jitcache keys a subdirectory of it
+# by the sources, the same in host and guest); natively the Makefile's or jitcache's default.
 mkdir -p "$EDT_RUNS_DIR" "$MPLCONFIGDIR"
 export EDT_TEST_BUS=socketcan EDT_TEST_CHANNEL="$CHANNEL"
 export EDT_CANDUMP_WINDOWS="$OUT/windows.json"

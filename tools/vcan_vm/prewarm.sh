@@ -8,8 +8,9 @@
 # numba keys a cache entry on the source file's path and mtime (identical in the guest: it
 # sees this filesystem) and on the CPU name and features (different: TCG is not the host CPU).
 # With NUMBA_CPU_NAME=generic on both sides the keys are equal, so the guest loads what the
-# host compiled here. The warm-up is two short lock-step closed loops (active and passive
-# control, constant ionosphere as in the HIL tests) over udp_host (host-only) on this host.
+# host compiled here (in the subdirectory jitcache keys by the sources, the same on both
+# sides). The warm-up is two short lock-step closed loops (active and passive control,
+# constant ionosphere as in the HIL tests) over udp_host (host-only) on this host.
 # A stamp of the source files' mtimes and sizes skips the warm-up when nothing changed.
 set -uo pipefail
 CACHE_DIR=${1:?usage: prewarm.sh NUMBA_CACHE_DIR}
@@ -17,7 +18,7 @@ ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 PY=$ROOT/.venv/bin/python
 mkdir -p "$CACHE_DIR"
 cd "$ROOT"
-stamp=$(find bench firmware_sim protocols -name '*.py' -printf '%p %T@ %s\n' | sort | sha1sum | cut -d' ' -f1)
+stamp=$(find bench firmware_sim protocols jitcache -name '*.py' -printf '%p %T@ %s\n' | sort | sha1sum | cut -d' ' -f1)
 if [ "$(cat "$CACHE_DIR/.prewarm-stamp" 2>/dev/null)" = "$stamp" ]; then
     echo "-- numba cache for the VM is warm (sources unchanged)"
     exit 0
