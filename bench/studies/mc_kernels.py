@@ -112,6 +112,16 @@ def runs_serial(y0s, n_samples, truth_nsub, plant_p, g, h, nmax, gmst0_rad, ut0_
                                         out_flags[i]))
 
 
+# 13 parameters: as runs_parallel without the FSW (a parallel loop cannot take tuples).
+@njit(cache=True, parallel=True)
+def truths_parallel(y0s, n_samples, truth_nsub, pp, g, h, nmax, gmst0_rad, ut0_h, ion, noise,
+                    out_truth, out_meas):
+    """:func:`truth_run` of every initial state of ``y0s`` (no flight software), in parallel."""
+    for i in prange(y0s.shape[0]):
+        truth_run(y0s[i], n_samples, truth_nsub, pp, (g, h, nmax, gmst0_rad, ut0_h, ion),
+                  noise[i], out_truth[i], out_meas[i])
+
+
 @njit(cache=True, parallel=True)
 def crlb_sigma(truth, meas, cfg, out_sigma):
     """Cramer-Rao bound of the filtered state: the 1-sigma of each state at sample k that an
