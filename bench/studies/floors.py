@@ -74,7 +74,7 @@ def perturbed_truths(cfg: mc.MonteCarloConfig, inits) -> tuple[np.ndarray, np.nd
     m, n = len(inits), cfg.n_samples
     truth = np.zeros((9 * m, n, 4))
     meas = np.zeros((9 * m, n, K.N_MEAS))
-    K.truths_parallel(y0s, n, s.truth_nsub, s.pp, *s.env.kernel_args(),
+    K.truths_parallel(y0s, n, s.truth_nsub, s.plant_p, *s.env.kernel_args(),
                       np.zeros((9 * m, 2, n, 3)), truth, meas)
     return truth.reshape(m, 9, n, 4), meas.reshape(m, 9, n, K.N_MEAS)
 
