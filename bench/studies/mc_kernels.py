@@ -122,6 +122,28 @@ def truths_parallel(y0s, n_samples, truth_nsub, pp, g, h, nmax, gmst0_rad, ut0_h
                   noise[i], out_truth[i], out_meas[i])
 
 
+@njit(cache=True, nogil=True)
+def _crlb_one_run(truth, meas, r_var, p0, im_ratio, out_sigma):
+    """:func:`crlb_sigma` of one run (its own compiled function: the small algebra ekf._mm is
+    ``inline="always"``, and inlined straight into a prange body it gave wrong results --
+    zeros from the third sample -- whenever another kernel had inlined it first in the same
+    process, e.g. the active deorbit's; numba 0.68)."""
+    p = p0.copy()
+    J = np.zeros((4, 4))
+    Phi = np.eye(4)
+    for k in range(truth.shape[0]):
+        x = truth[k].copy()
+        b = meas[k, M_SC] * 1e-9
+        HP = ekf._mm(ekf.jacobian_h(x, b), Phi)
+        J += ekf._mm(HP.T, HP) / r_var
+        P = ekf._mm(ekf._mm(Phi, ekf.inv_spd(J)), Phi.T)
+        for j in range(4):
+            v = P[j, j]
+            out_sigma[k, j] = math.sqrt(v) if v >= 0 else np.inf   # NaN: singular
+        p[model.P_IM] = max(meas[k, M_CURRENT_MA] * 1e-3, 0.0) * im_ratio
+        Phi = ekf._mm(np.eye(4) + model.jacobian_f(x, p, b), Phi)
+
+
 @njit(cache=True, parallel=True)
 def crlb_sigma(truth, meas, cfg, out_sigma):
     """Cramer-Rao bound of the filtered state: the 1-sigma of each state at sample k that an
@@ -138,17 +160,4 @@ def crlb_sigma(truth, meas, cfg, out_sigma):
     p0 = cfg[0].p.copy()
     im_ratio = cfg[0].im_over_icathode
     for i in prange(truth.shape[0]):
-        p = p0.copy()
-        J = np.zeros((4, 4))
-        Phi = np.eye(4)
-        for k in range(truth.shape[1]):
-            x = truth[i, k].copy()
-            b = meas[i, k, M_SC] * 1e-9
-            HP = ekf._mm(ekf.jacobian_h(x, b), Phi)
-            J += ekf._mm(HP.T, HP) / r_var
-            P = ekf._mm(ekf._mm(Phi, ekf.inv_spd(J)), Phi.T)
-            for j in range(4):
-                v = P[j, j]
-                out_sigma[i, k, j] = math.sqrt(v) if v >= 0 else np.inf   # NaN: singular
-            p[model.P_IM] = max(meas[i, k, M_CURRENT_MA] * 1e-3, 0.0) * im_ratio
-            Phi = ekf._mm(np.eye(4) + model.jacobian_f(x, p, b), Phi)
+        _crlb_one_run(truth[i], meas[i], r_var, p0, im_ratio, out_sigma[i])
