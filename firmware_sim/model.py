@@ -170,6 +170,7 @@ def ed_torque_orb(x, p, b_orb_t):
     return p[P_DED] * np.cross(tau, fvec)
 
 
+# 11 scalar parameters on purpose: the RK4 hot loop calls it with no array allocated.
 @njit(cache=True, inline="always")
 def _f4(sa, ca, sb, cb, ad, bd, w0, k_ed, br, bt, bh):
     """Scalar form of :func:`f` from the sines and cosines (no allocation; the RK4 hot loop)."""

@@ -46,6 +46,8 @@ from bench.plots import finish_figure
 HELP = "passive deorbit 650 -> 200 km with libration (paper Sec. IV, Figs. 4-5)"
 
 
+# 66 lines: one declaration per option, in the groups --help prints; splitting it would
+# only scatter the options over functions.
 def add_arguments(parser) -> None:
     from bench.plant.constants import EPOCH_DEFAULT_ISO, F107_DEFAULT
 

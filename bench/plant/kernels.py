@@ -148,6 +148,8 @@ def _rk4_combine(y, dt, k1, k2, k3, k4):
     return yn
 
 
+# 11 parameters: the state, the held current and lever arm, and the field model (g, h, nmax,
+# GMST) that the inner stages evaluate; numba compiles no objects to group them in.
 @numba.njit(cache=True)
 def rk4_held_current(t, y, dt, i_mean_a, d_ed_m, p, g, h, nmax, gmst0_rad, b0):
     """One RK4 step with the current held; ``b0`` is the field at (t, r) for stage 1."""
@@ -172,6 +174,8 @@ def rk4_field_held(y, dt, i_mean_a, d_ed_m, p, b_eci_t):
     return _rk4_combine(y, dt, k1, k2, k3, k4)
 
 
+# 12 parameters: the step, the switch, and the environment models flattened (field: g, h,
+# nmax, GMST; ionosphere: ut_epoch_h, ion) because numba compiles no objects.
 @numba.njit(cache=True)
 def advance(t, y, dt_total, n_sub, closed, p, g, h, nmax, gmst0_rad, ut_epoch_h, ion):
     """``n_sub`` RK4 steps covering ``dt_total`` s: returns (t, y, el of the last step)."""
