@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
             "closed loop: plant <-> CAN <-> edt-fsw, recorded, Rerun view, JSON summary"),
     "inject": ("bench.commands.inject",
                "put garbage, spoofed, replayed or babbling frames on the bench bus (prints JSON)"),
+    "faults": ("bench.commands.faults",
+               "the fault catalogue: what edt-bench run --fault injects, the reaction it must give"),
     "stream-demo": ("bench.commands.stream_demo",
                     "plant-less TAM frame stream (synthetic field) decoded by a second process"),
     "ionosphere": ("bench.commands.ionosphere",

@@ -23,17 +23,27 @@ died (``--max-bus-errors`` consecutive receive errors).
 """
 from __future__ import annotations
 
-import argparse
-import math
-import os
-import sys
-import time
+import signal
 
-from firmware_sim.config import FSWConfig, ConfigError, load_config
-from firmware_sim.control import REASON_NAMES
-from firmware_sim.cycle import FlightSoftware
-from firmware_sim.latency import LatencyStats
-from firmware_sim.shell import FswGuard, serve
+#: A SIGINT/SIGTERM that came while edt-fsw was still importing: honoured by main() as soon as
+#: it can write its report (a run folder always gets fsw_stats.json).
+_EARLY_STOP: list[str] = []
+if __name__ == "__main__":
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_sig, lambda signum, _frame: _EARLY_STOP.append(f"signal {signum}"))
+
+import argparse  # noqa: E402 - after the early signal handlers, on purpose
+import json  # noqa: E402
+import math  # noqa: E402
+import os  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+from firmware_sim.config import FSWConfig, ConfigError, load_config  # noqa: E402
+from firmware_sim.control import REASON_NAMES  # noqa: E402
+from firmware_sim.cycle import FlightSoftware  # noqa: E402
+from firmware_sim.latency import LatencyStats  # noqa: E402
+from firmware_sim.shell import FswGuard, serve  # noqa: E402
 
 EPILOG = """\
 configuration precedence: command-line flag > environment EDT_FSW_<FIELD> (e.g.
@@ -246,15 +256,45 @@ def _start_telemetry(args):
     return rerun_log.start(args.rerun, args.rerun_recording_id)
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def startup_report(stats_file: str | None, signum_text: str) -> None:
+    """The report of an edt-fsw stopped before its loop ran (SIGINT/SIGTERM while it starts
+    up): zero cycles, said so, so that a run folder always has ``fsw_stats.json``."""
+    if not stats_file:
+        return
+    rep = {"cycles": 0, "latency": {}, "send_errors": 0, "final": True,
+           "stopped_during_startup": signum_text}
+    try:
+        with open(stats_file + ".tmp", "w") as fh:
+            json.dump(rep, fh, indent=1)
+        os.replace(stats_file + ".tmp", stats_file)
+    except OSError as exc:
+        print(f"edt-fsw: warning: cannot write the report {stats_file}: {exc}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # Until serve() installs its own handlers (stop after the current cycle), SIGINT and SIGTERM
+    # end the start-up (imports, kernel warm-up, bus) with a report: never a run folder
+    # without fsw_stats.json.
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
+        if _EARLY_STOP:
+            raise KeyboardInterrupt(_EARLY_STOP[0])
         return _main(args)
     except ConfigError as exc:
         if args.debug:
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:
+        print(f"edt-fsw: stopped during start-up ({exc})", file=sys.stderr)
+        startup_report(args.stats_file, str(exc))
+        return 0
 
 
 def _main(args) -> int:

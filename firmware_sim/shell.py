@@ -149,9 +149,17 @@ def write_report(node, receiver, cfg, stats_file: str | None, final: bool,
     rep["config"] = cfg.as_dict()
     if stats_file:
         tmp = stats_file + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(rep, fh, indent=1)
-        os.replace(tmp, stats_file)
+        try:
+            with open(tmp, "w") as fh:
+                json.dump(rep, fh, indent=1)
+            os.replace(tmp, stats_file)
+        except OSError as exc:  # a full disk: report it, keep flying
+            print(f"edt-fsw: warning: cannot write the report {stats_file}: "
+                  f"{exc.strerror or exc}", file=sys.stderr, flush=True)
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
     rejects = sum(receiver.rejects.values()) if hasattr(receiver, "rejects") else 0
     print(f"edt-fsw: {node.cycles} cycles, {rejects} frames rejected, "
           f"{node.send_errors} send errors, {node.fsw.resets} filter resets; "

@@ -212,11 +212,14 @@ def test_paced_command_applied_at_its_arrival_sim_time(vbus):
     assert np.all(a["lateness_ns"] >= 0)
 
 
-def test_faults_drop_and_corrupt(vbus):
+def test_faults_silent_and_bit_flip(vbus):
+    """Two catalogue faults through the send-hook chain: TAM_TETHER silent for 3 steps (never
+    produced), 2 TAM_SC frames with one bit flipped (the receiver rejects them: bad_crc)."""
+    from bench.faults.spec import make
+    faults = Faults([make("tam_tether_silent", 5.0, 3.0),
+                     make("bit_flip", 10.0, None, {"count": 2})])
     fsw = FakeFsw(vbus)
     fsw.start()
-    faults = Faults(drop_tam_tether_at_s=5.0, drop_tam_tether_for_s=3.0,
-                    corrupt_crc_frame="TAM_SC", corrupt_crc_at_s=10.0, corrupt_crc_count=2)
     loop, plant, bus = make_loop(vbus, duration_s=15, speed=None, startup_timeout_s=10,
                                  faults=faults)
     try:
@@ -224,12 +227,76 @@ def test_faults_drop_and_corrupt(vbus):
     finally:
         fsw.close()
         bus.shutdown()
-    assert faults.dropped == 3 and faults.corrupted == 2
+    reports = {r["name"]: r for r in faults.reports()}
+    assert reports["tam_tether_silent"]["counts"] == {"silent": 3}
+    assert reports["tam_tether_silent"]["first_s"] == 5.0
+    assert reports["tam_tether_silent"]["last_s"] == 7.0
+    assert reports["bit_flip"]["counts"] == {"flipped": 2}
     missing_tet = [k for k, sig in fsw.seen["TAM_TETHER"] if sig is None]
     assert missing_tet == [5, 6, 7]
     missing_sc = [k for k, sig in fsw.seen["TAM_SC"] if sig is None]
     assert missing_sc == [10, 11] and fsw.rx.rejects["bad_crc"] == 2
     assert loop.steps_done == 15
+
+
+class StallingPlant(FakePlant):
+    """Its measure() at step ``at`` makes 1.5 s of the injected clock vanish: a plant stopped
+    while it sends that step's frames (after TAM_SC is encoded, before SIM_TIME goes out)."""
+
+    def __init__(self, offset, at):
+        super().__init__()
+        self.offset, self.at = offset, at
+
+    def measure(self):
+        if abs(self.t_s - self.at) < 1e-9 and not self.offset[1]:
+            self.offset[0] += 1_500_000_000
+            self.offset[1] = True
+        return super().measure()
+
+
+@pytest.mark.parametrize("where", ["while waiting", "while sending"])
+def test_paced_stall_is_the_plants_no_burst_no_watchdog(vbus, where):
+    """A plant that is not running for 1.5 s of a 10x paced run (its clock jumps, as after
+    SIGSTOP/SIGCONT), while it waits for step 10's command or while it sends step 10's frames:
+    the stall is recorded for that step, the deadlines re-anchor (no burst: every later step
+    waits for and gets its command), the switch watchdog does not trip and no deadline miss is
+    blamed on the flight software."""
+    offset = [0, False]
+    clock = lambda: time.monotonic_ns() + offset[0]  # noqa: E731
+    fsw = FakeFsw(vbus)
+    fsw.start()
+    bus = can.Bus(**vbus)
+    plant = StallingPlant(offset, 10.0 if where == "while sending" else -1.0)
+    loop = PlantLoop(plant, bus, Codec(key=KEY),
+                     LoopSettings(duration_s=30, speed=10.0, startup_timeout_s=10,
+                                  watchdog_s=3.0), clock_ns=clock, log=lambda m: None)
+
+    def stall():  # 1.5 s of wall time vanish while the plant waits in step 10
+        while loop.k < 10:
+            time.sleep(0.001)
+        time.sleep(0.02)
+        offset[0] += 1_500_000_000
+        offset[1] = True
+    if where == "while waiting":
+        threading.Thread(target=stall, daemon=True).start()
+    try:
+        loop.run()
+    finally:
+        fsw.close()
+        bus.shutdown()
+    assert offset[1] and loop.steps_done == 30
+    # A loaded host can starve the loop's thread (GIL, other jobs) for a few 100 ms: those are
+    # stalls too, and recorded; the injected one is the only one of more than 1 s.
+    stalls = [st for st in loop.timing.stalls if st["wall_s"] > 1.0]
+    assert len(stalls) == 1 and 10 <= stalls[0]["step"] <= 11, loop.timing.stalls
+    # 1.5 s jump, less the part of the wait slice it fell into (at most one 0.1 s step at 10x),
+    # plus a receive that returns late on a busy host (50 ms)
+    assert 1.5 - 0.2 <= stalls[0]["wall_s"] <= 1.5 + 0.05, stalls
+    a = loop.arrays()
+    assert np.all(a["cmd_rx_ns"][1:] > 0)             # every step got its command: no burst
+    assert np.all(a["watchdog"] == 0) and loop.switch.watchdog_trips == 0
+    assert loop.deadline_misses == 0 and loop.records.stall_misses <= len(loop.timing.stalls)
+    assert a["plant_stall"][stalls[0]["step"]] == 1
 
 
 def test_handshake_waits_for_late_fsw_and_times_out_without(vbus):

@@ -84,6 +84,7 @@ def test_resolved_round_trip(tmp_path):
 
 def test_cross_checks(tmp_path):
     p = tmp_path / "x.toml"
-    p.write_text("[faults]\ncorrupt_crc_count = 3\n")
-    with pytest.raises(BenchError, match="needs faults.corrupt_crc_frame"):
+    p.write_text("[run]\nduration_s = 100\n[faults]\ntam_stuck = 150\n")
+    with pytest.raises(BenchError, match=r"line 4: faults.tam_stuck starts at 150 s, at or after "
+                       r"the end of the run \(run.duration_s = 100 s\)"):
         sc.resolve(p, environ={})

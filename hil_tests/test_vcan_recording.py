@@ -36,9 +36,14 @@ EXPECTED_FAULTS: dict[str, frozenset[str]] = {
     # frame k = 40 of TAM_TETHER has its CRC byte flipped to test the FSW's reject path.
     "hil_tests/test_fsw_process.py::test_edt_fsw_answers_every_step_and_estimates_the_attitude":
         frozenset({"bad_crc"}),
-    # the scenario's [faults] flips the CRC byte of 4 TAM_SC frames (dropped TAM_TETHER frames
-    # are never encoded, so their counter stays continuous).
-    "hil_tests/test_hil_loop.py::test_sensor_faults_rejected_and_survived": frozenset({"bad_crc"}),
+    # the frame faults of the catalogue (docs/faults.md), one run for the whole module: flipped
+    # bits (bad CRC; a flipped counter bit breaks the sequence too), a counter that repeats and
+    # jumps, a frame held back, a frame sent twice ("counter": the sequence may break there).
+    "hil_tests/test_faults_frames.py::": frozenset({"bad_crc", "counter"}),
+    # bus_down: the plant's sends fail while vcan0 is down, its counters go on (a gap); a third
+    # node spoofs (valid CRC, a random MAC, the genuine counter: a repeat), replays the run's
+    # own frames (old counters) and babbles on ID 0x000 (not in the DBC).
+    "hil_tests/test_faults_bus.py::": frozenset({"counter", "bad_mac", "unknown_id"}),
 }
 #: Tests that attack the bus on purpose (edt-bench inject): their windows carry frames of every
 #: kind no bench node sends (unknown and extended IDs, remote frames, bad CRCs, counters out of
@@ -107,14 +112,21 @@ def check_recording(messages: list[can.Message], windows: list[tuple[float, floa
         Wall-clock window of each test (``time.time()`` seconds, the clock candump stamps
         with). Empty: the whole recording is one window.
     expected_faults : dict, optional
-        nodeid -> decode reject reasons a test injects on purpose (default
-        :data:`EXPECTED_FAULTS`). Frames rejected for such a reason are counted, not failed;
-        their counter still has to be in sequence (they are corrupted copies of real frames).
+        nodeid (or ``module.py::`` for every test of a module) -> decode reject reasons a test
+        injects on purpose (default :data:`EXPECTED_FAULTS`). Frames rejected for such a reason
+        are counted, not failed; their counter still has to be in sequence (they are corrupted
+        copies of real frames) unless the reasons include ``"counter"``.
     attacked : frozenset of str, optional
         nodeids whose windows carry injected frames (default :data:`ATTACKED`): counted only.
     """
     faults = EXPECTED_FAULTS if expected_faults is None else expected_faults
     attacked = ATTACKED if attacked is None else attacked
+
+    def tolerated(where: str) -> frozenset[str]:
+        """The window's reasons: its nodeid's, and those of a ``module.py::`` key it is in."""
+        return frozenset().union(faults.get(where, frozenset()),
+                                 *(v for k, v in faults.items()
+                                   if k.endswith("::") and where.startswith(k)))
     db = cantools.database.load_file(str(DBC_PATH))
     codec = Codec()
     report = RecordingReport()
@@ -140,7 +152,10 @@ def check_recording(messages: list[can.Message], windows: list[tuple[float, floa
         try:
             spec = db.get_message_by_frame_id(msg.arbitration_id)
         except KeyError:
-            problem(f"{label}: ID not in edt.dbc")
+            if "unknown_id" in tolerated(where):
+                report.tolerated[f"{where}: unknown_id"] += 1
+            else:
+                problem(f"{label}: ID not in edt.dbc")
             continue
         if msg.dlc != spec.length or len(msg.data) != spec.length:
             problem(f"{label}: DLC {msg.dlc} / {len(msg.data)} bytes, {spec.name} has {spec.length}")
@@ -157,7 +172,7 @@ def check_recording(messages: list[can.Message], windows: list[tuple[float, floa
                 problem(f"{label}: protocols.codec says {frame.name}/counter {frame.counter}, "
                         f"cantools says {spec.name}/counter {raw['COUNTER']}")
         except FrameError as exc:
-            if exc.reason in faults.get(where, frozenset()):
+            if exc.reason in tolerated(where):
                 report.tolerated[f"{where}: {exc.reason}"] += 1
             else:
                 problem(f"{label}: rejected by protocols.codec: {exc}")
@@ -167,7 +182,9 @@ def check_recording(messages: list[can.Message], windows: list[tuple[float, floa
         counter = raw["COUNTER"]
         if key in last_counter:
             prev, prev_t = last_counter[key]
-            if counter != (prev + 1) % modulus:
+            if counter != (prev + 1) % modulus and "counter" in tolerated(where):
+                report.tolerated[f"{where}: counter"] += 1
+            elif counter != (prev + 1) % modulus:
                 problem(f"{label}: {spec.name} counter {prev} -> {counter} "
                         f"(frame before at t={prev_t:.6f}); expected {(prev + 1) % modulus}")
         last_counter[key] = (counter, msg.timestamp)
@@ -281,3 +298,16 @@ def test_checker_counts_but_does_not_check_the_windows_of_attack_tests():
     windows = [(msgs[0].timestamp - 1, msgs[-1].timestamp + 1, "t::attack")]
     assert check_recording(recording, windows, attacked=frozenset({"t::attack"})).problems == []
     assert check_recording(recording, windows, attacked=frozenset()).problems
+
+
+def test_checker_tolerates_counter_faults_declared_for_a_module():
+    """A ``module.py::`` key covers every test of the module; ``"counter"`` lets the sequence
+    break there (a repeated, jumped or late frame), and nowhere else."""
+    codec = Codec()
+    stream = _stream(codec, 6, t0=300.0)
+    stream.insert(5, stream[4])                    # TAM_SC of step 2 again: a repeat
+    windows = [(299.0, 301.0, "hil_tests/m.py::test_x")]
+    assert check_recording(stream, windows, {"hil_tests/m.py::": frozenset({"counter"})}) \
+        .problems == []
+    assert any("counter" in p for p in check_recording(
+        stream, windows, {"hil_tests/other.py::": frozenset({"counter"})}).problems)

@@ -183,7 +183,11 @@ def _write(loop, stats: dict, out: Path, loop_wall_s: float, telemetry) -> dict:
 
     stats["loop_wall_s"] = loop_wall_s
     stats["telemetry_drops"] = getattr(telemetry, "dropped", 0)
-    write_outputs(out, loop.arrays(), stats)
+    try:
+        write_outputs(out, loop.arrays(), stats)
+    except OSError as exc:  # a full disk must not turn a completed run into a crash
+        print(f"plant: warning: cannot write truth.npz / plant_stats.json into {out}: "
+              f"{exc.strerror or exc} (not recorded)", file=sys.stderr, flush=True)
     return jsonable(stats)
 
 

@@ -20,13 +20,15 @@ examples:
 Each run makes a fresh key for the authenticated EDT_SWITCH_CMD and hands it to both processes
 (a 0600 file, removed at the end). The summary's bus_integrity counts what the bench's nodes
 and the passive recorder refused: frames no bench node sent, implausible frames, bad MACs,
-counter anomalies, lost frames.
+counter anomalies, lost frames. The summary's faults says how each injected fault was met
+(--fault, the scenario's [faults]; docs/faults.md).
 
 Exit codes: 0 the run completed and the bus carried only the bench's own, plausible frames;
 1 a process crashed or the run hung (the summary says which, with the last lines of its log);
 2 bad input; 3 the run completed but the bus carried foreign, implausible or forged (bad MAC)
-frames (summary "ok": false, see "bus_integrity"); 130 interrupted (the summary is still
-written).
+frames (summary "ok": false, see "bus_integrity"); 4 the run completed but an injected fault
+missed its catalogued bound ("faults": "passed": false) or the run folder did not take every
+record ("not_recorded"); 130 interrupted (the summary is still written).
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ import json
 import sys
 
 EXIT_BUS_NOT_CLEAN = 3
+EXIT_FAULT_BOUND = 4
 HELP = "closed loop: plant <-> CAN <-> edt-fsw, recorded, with the Rerun view and a summary"
 
 
@@ -53,6 +56,11 @@ def add_arguments(parser) -> None:
                         help="flight-software switch mode (default passive; scenario "
                         "[control] mode)")
     parser.add_argument("--seed", type=int, help="sensor-noise seed (default 1)")
+    parser.add_argument("--fault", action="append", default=[], metavar="NAME[@T_S][:DURATION_S]",
+                        help="inject a fault of the catalogue (edt-bench faults lists them) at "
+                        "T_S s of sim time for DURATION_S s, both optional (the catalogue's "
+                        "defaults); repeatable, added to the scenario's [faults]; the summary's "
+                        "faults says how each was met")
     parser.add_argument("--rerun", metavar="MODE",
                         help="live view: spawn (viewer on this desktop), serve[:ADDR] (web "
                         "viewer, bound to 127.0.0.1 unless ADDR is given; prints the URL), "
@@ -96,6 +104,12 @@ def _human(s: dict) -> str:
                             "lost_frames"))
         lines.append(f"bus integrity     {'clean' if bi.get('clean') else 'NOT CLEAN'}: "
                      f"{totals}")
+    for fl in s.get("faults") or []:
+        lines.append(f"fault {fl['name']:<17} at {f(fl.get('at_s'), '{:g}')} s: "
+                     f"{'met its bound' if fl['passed'] else 'FAILED: ' + '; '.join(fl['failures'])}")
+    if s.get("not_recorded"):
+        lines.append("NOT RECORDED      " + "; ".join(f"{k}: {v}"
+                                                      for k, v in s["not_recorded"].items()))
     if s.get("crash"):
         c = s["crash"]
         lines.append(f"CRASH             {c['process']} exit code {c['exit_code']}:\n"
@@ -112,7 +126,7 @@ def run(args) -> int:
     cfg = sc.resolve(args.scenario, cli={"run.speed": args.speed,
                                          "run.duration_s": args.duration,
                                          "control.mode": args.control,
-                                         "sensors.seed": args.seed})
+                                         "sensors.seed": args.seed}, faults=args.fault)
     out = runs_dir(args.out)
     import os
     rerun_mode = args.rerun or os.environ.get("EDT_RERUN") or None
@@ -128,7 +142,12 @@ def run(args) -> int:
         return 130
     if summary.get("ok"):
         return 0
-    return EXIT_BUS_NOT_CLEAN if summary.get("completed") else 1
+    if not summary.get("completed"):
+        return 1
+    failed = [f for f in summary.get("faults") or [] if not f["passed"]]
+    if failed or summary.get("not_recorded"):
+        return EXIT_FAULT_BOUND
+    return EXIT_BUS_NOT_CLEAN
 
 
 if __name__ == "__main__":

@@ -23,15 +23,21 @@ LOCKSTEP = "lockstep"
 # Default spin window before each deadline [ns] (see module docstring; measured by
 # bench/perf/loop_latency.py --spin-us).
 SPIN_NS_DEFAULT = 300_000
+# Paced speeds the loop can keep [sim s per wall s]: below 0.01 a 1 s step takes over 100 s of
+# wall time (a run that seems to stand still); above 1000 a step has 1 ms, less than the plant
+# needs to integrate it (lock-step is then the faster mode).
+SPEED_MIN = 0.01
+SPEED_MAX = 1000.0
 
 
 def parse_speed(text: str | float | int | None) -> float | None:
-    """Parse a ``--speed`` value: ``lockstep`` -> None, otherwise a factor > 0.
+    """Parse a ``--speed`` value: ``lockstep`` -> None, otherwise a factor in
+    :data:`SPEED_MIN` .. :data:`SPEED_MAX`.
 
     Raises
     ------
     BenchError
-        If the text is neither ``lockstep`` nor a positive number.
+        If the text is neither ``lockstep`` nor a number in that range.
     """
     if text is None:
         return None
@@ -49,6 +55,10 @@ def parse_speed(text: str | float | int | None) -> float | None:
     if not (value > 0.0) or value != value or value == float("inf"):
         raise BenchError(f"--speed must be 'lockstep' or a positive factor like 1 or 20 "
                          f"(got {text!r})")
+    if not SPEED_MIN <= value <= SPEED_MAX:
+        raise BenchError(f"--speed must be in {SPEED_MIN:g}..{SPEED_MAX:g} (a 1 s step every "
+                         f"{1 / SPEED_MIN:g} s .. {1e3 / SPEED_MAX:g} ms of wall time), "
+                         f"or 'lockstep' for as fast as the loop goes (got {text!r})")
     return value
 
 
@@ -121,6 +131,9 @@ class Pacer:
         return late
 
 
+# The plant was not running for longer than this (stopped, starved): a stall, accounted to the
+# plant, and a paced run re-anchors its deadlines after it instead of bursting to catch up [ns].
+STALL_MIN_NS = 250_000_000
 # Lock-step wait once the flight software has missed 3 steps in a row [s].
 DEGRADED_WAIT_S = 0.05
 # A paced run stops receiving this long before the next deadline (a blocking recv can return
@@ -160,6 +173,7 @@ class StepTiming:
     lockstep_timeouts: int = 0
     consecutive_timeouts: int = 0
     integrate_ns_ewma: float = 0.0
+    stalls: list = field(default_factory=list)
 
     def start(self, origin_ns: int) -> None:
         """Paced: step 0 was emitted at ``origin_ns`` (the handshake's answer)."""
@@ -168,8 +182,27 @@ class StepTiming:
             self.pacer.start(origin_ns)
 
     def wait_step(self, k: int) -> int:
-        """Block until step ``k`` is due (paced); its lateness [ns], 0 in lock-step."""
-        return self.pacer.wait(k) if self.pacer is not None else 0
+        """Block until step ``k`` is due (paced); its lateness [ns], 0 in lock-step.
+
+        A step later than :data:`STALL_MIN_NS` means the plant was not running: the stall is
+        recorded and the deadlines re-anchored (:meth:`stalled`), so the steps after it are
+        paced from now on instead of sent in a burst without waiting for their commands.
+        """
+        if self.pacer is None:
+            return 0
+        late = self.pacer.wait(k)
+        if late > STALL_MIN_NS:
+            self.stalled(k, late)
+        return late
+
+    def stalled(self, k: int, over_ns: int) -> int:
+        """The plant was not running for ``over_ns`` [ns] during step ``k``: record it and
+        move the pacer's origin by as much (sim time did not advance meanwhile, so neither
+        do the deadlines); returns the shift [ns] for a wait in progress."""
+        self.stalls.append({"step": k, "t_s": k * self.step_s, "wall_s": over_ns / 1e9})
+        if self.pacer is not None:
+            self.pacer.t0_ns += over_ns
+        return over_ns
 
     def command_deadline_ns(self, k: int) -> int:
         """Until when to wait for the command of step ``k`` [ns, monotonic]."""

@@ -15,15 +15,20 @@ object never hears its own frames, on udp_host as on SocketCAN, so another node 
 from __future__ import annotations
 
 import sys
+import time
 from typing import Callable
 
+import can
 import numpy as np
 
+from bench.loop.pacing import STALL_MIN_NS
 from bench.loop.plant_faults import SendChain
 
 SENT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")
 #: Longest single blocking receive [s]: the loop checks its stop flag at least this often.
 RECV_SLICE_S = 0.25
+#: Pause after a failed receive [s], so that a dead interface does not spin the loop.
+RECV_ERROR_PAUSE_S = 0.01
 
 
 class PlantBus:
@@ -49,16 +54,19 @@ class PlantBus:
         self.codec = codec
         self.receiver = receiver
         self.hooks = hooks
+        hooks.bind(codec)
         self.clock_ns = clock_ns
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.sent = {name: 0 for name in SENT_FRAMES}
         self.send_errors = 0
+        self.recv_errors = 0
 
     # ---- sending ---------------------------------------------------------------------------
     def send(self, name: str, t_s: float, **signals) -> int | None:
         """Encode and send one frame (through the hooks); the time it left [ns], or None."""
         if self.hooks.silent(name, t_s):
             return None
+        signals = self.hooks.signals(name, signals, t_s)
         msg = self.codec.encode(name, saturate=True, **signals)
         first_ns = None
         for out_name, out_msg in self.hooks.transmit(name, msg, t_s):
@@ -100,14 +108,47 @@ class PlantBus:
 
     # ---- receiving -------------------------------------------------------------------------
     def recv_until(self, deadline_ns: int, done: Callable[[], bool],
-                   handle: Callable[[object, int], None], stop: Callable[[], bool]) -> bool:
+                   handle: Callable[[object, int], None], stop: Callable[[], bool],
+                   stalled: Callable[[int], int] | None = None,
+                   since_ns: int | None = None) -> bool:
         """Receive until ``done()`` or the deadline [ns]; each message goes to
-        ``handle(msg, rx_ns)``. True when done, False at the deadline or on ``stop()``."""
+        ``handle(msg, rx_ns)``. True when done, False at the deadline or on ``stop()``.
+
+        Once the deadline has passed, what is already queued is still taken (a frame that
+        arrived while this process was not running is late, not lost). More than
+        :data:`bench.loop.pacing.STALL_MIN_NS` between two looks at the clock beyond what a
+        receive was allowed to block (from ``since_ns`` on: when the caller's step began) means
+        this process was not running (stopped, starved): ``stalled(gap_ns)`` is told, and the
+        deadline moves by the shift [ns] it returns.
+        """
+        last_ns = since_ns
         while not done():
-            remaining = (deadline_ns - self.clock_ns()) / 1e9
-            if remaining <= 0 or stop():
+            if stop():
                 return False
-            msg = self.bus.recv(timeout=min(remaining, RECV_SLICE_S))
+            before = self.clock_ns()
+            if stalled is not None and last_ns is not None and before - last_ns > STALL_MIN_NS:
+                deadline_ns += stalled(before - last_ns)
+            remaining_ns = deadline_ns - before
+            timeout_s = min(remaining_ns / 1e9, RECV_SLICE_S) if remaining_ns > 0 else 0.0
+            msg = self._recv(timeout_s)
+            after = self.clock_ns()
+            over_ns = after - before - int(timeout_s * 1e9)
+            if stalled is not None and over_ns > STALL_MIN_NS:
+                deadline_ns += stalled(over_ns)
             if msg is not None:
-                handle(msg, self.clock_ns())
+                handle(msg, after)
+            elif remaining_ns <= 0:
+                return False
+            last_ns = self.clock_ns()
         return True
+
+    def _recv(self, timeout_s: float):
+        """One ``bus.recv``; a bus error (an interface gone down) is counted, never fatal."""
+        try:
+            return self.bus.recv(timeout=timeout_s)
+        except (can.CanError, OSError) as exc:
+            self.recv_errors += 1
+            if self.recv_errors <= 3:
+                self.log(f"plant: receive failed: {exc}")
+            time.sleep(RECV_ERROR_PAUSE_S)
+            return None

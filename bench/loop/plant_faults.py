@@ -1,20 +1,24 @@
 """Fault injection on the plant's transmit path: a chain of per-frame send hooks.
 
 Every frame the plant sends passes through a :class:`SendChain` of :class:`SendHook` objects,
-in order, before it reaches the bus. Two places to act:
+in order, before it reaches the bus. Three places to act:
 
-* :meth:`SendHook.silent` — before encoding: the producer does not produce the frame at all
+* :meth:`SendHook.silent` — before anything: the producer does not produce the frame at all
   (a silent sensor; its rolling counter does not advance, so receivers see no gap);
+* :meth:`SendHook.signals` — before encoding: change what the producer puts in the frame (a
+  stuck, biased, noisy or saturated reading, a wrong status, a jumped clock, a counter that
+  repeats or jumps); the codec then encodes it with a valid CRC, clipping to the DBC range;
 * :meth:`SendHook.transmit` — on the wire, after encoding: pass the frame on, drop it (a loss:
   receivers see a counter gap), corrupt a copy, duplicate it, or hold it back and hand it out
-  later from :meth:`SendHook.transmit` or :meth:`SendHook.release` (delay, reorder). It returns
-  the frames to send *now* in place of the one it was given. Each hook counts what it did (:meth:`SendHook.counts`); the
-chain sums the counts for ``plant_stats.json`` (``faults``).
+  later from :meth:`SendHook.transmit` or :meth:`SendHook.release` (delay, reorder). It
+  returns the frames to send *now* in place of the one it was given.
 
-Today's scenario faults (``[faults]`` in a scenario, :class:`Faults`) are two hooks:
-:class:`DropWindow` (TAM_TETHER silent for a window of sim time) and :class:`CorruptCrc` (the
-CRC byte of N frames flipped from a sim time on). The process-level faults (kill or pause
-``edt-fsw``) live in the supervisor.
+Each hook counts what it did and when (:meth:`SendHook.report`); ``plant_stats.json`` gets the
+list under ``faults``. :class:`Faults` builds the chain of a run from its injections
+(:class:`bench.faults.spec.Injection`; the hooks of the catalogue are in
+:mod:`bench.faults.send_hooks`), and wraps the plant for the faults of its physics
+(:meth:`Faults.wrap_plant`). The process-level faults live in the supervisor
+(:mod:`bench.faults.process`).
 """
 from __future__ import annotations
 
@@ -29,13 +33,23 @@ Outgoing = list[tuple[str, can.Message]]
 class SendHook:
     """One stage of the plant's transmit path; the defaults pass every frame on unchanged.
 
-    Subclasses override :meth:`transmit` (and :meth:`release` if they hold frames back).
-    ``t_s`` is the simulation time of the step the frame belongs to [s].
+    ``t_s`` is the simulation time of the step the frame belongs to [s]. A hook made for an
+    injection keeps it in :attr:`injection` and what it did in :attr:`counts_` (with the
+    simulation times of its first and last action).
     """
+
+    injection = None
+
+    def bind(self, codec) -> None:
+        """The codec of the plant (for hooks that read counters or ranges)."""
 
     def silent(self, name: str, t_s: float) -> bool:
         """True: the frame is not produced at all this step (checked before encoding)."""
         return False
+
+    def signals(self, name: str, signals: dict, t_s: float) -> dict:
+        """The signal values to encode in place of ``signals`` (DBC units)."""
+        return signals
 
     def transmit(self, name: str, msg: can.Message, t_s: float) -> Outgoing:
         """The frames to send now in place of ``msg``: ``[]`` drops it."""
@@ -46,8 +60,24 @@ class SendHook:
         return []
 
     def counts(self) -> dict[str, int]:
-        """What this hook did so far, e.g. ``{"dropped": 3}``."""
-        return {}
+        """What this hook did so far, e.g. ``{"silent": 3}``."""
+        return dict(getattr(self, "counts_", {}))
+
+    def acted(self, what: str, t_s: float, n: int = 1) -> None:
+        """Count ``n`` of ``what`` at simulation time ``t_s``."""
+        c = self.__dict__.setdefault("counts_", {})
+        c[what] = c.get(what, 0) + n
+        span = self.__dict__.setdefault("span_s", [t_s, t_s])
+        span[0], span[1] = min(span[0], t_s), max(span[1], t_s)
+
+    def report(self) -> dict:
+        """``{name, at_s, duration_s, counts, first_s, last_s}`` for ``plant_stats.json``."""
+        inj = self.injection
+        span = getattr(self, "span_s", [None, None])
+        return {"name": inj.name if inj else type(self).__name__,
+                "at_s": inj.at_s if inj else None,
+                "duration_s": inj.duration_s if inj else None,
+                "counts": self.counts(), "first_s": span[0], "last_s": span[1]}
 
 
 class SendChain:
@@ -61,10 +91,19 @@ class SendChain:
         self.hooks.append(hook)
         return hook
 
+    def bind(self, codec) -> None:
+        for hook in self.hooks:
+            hook.bind(codec)
+
     def silent(self, name: str, t_s: float) -> bool:
         """True when any hook keeps the frame from being produced (every hook is asked, so
         each counts its own)."""
         return any([hook.silent(name, t_s) for hook in self.hooks])
+
+    def signals(self, name: str, signals: dict, t_s: float) -> dict:
+        for hook in self.hooks:
+            signals = hook.signals(name, signals, t_s)
+        return signals
 
     def transmit(self, name: str, msg: can.Message, t_s: float) -> Outgoing:
         out: Outgoing = [(name, msg)]
@@ -91,91 +130,39 @@ class SendChain:
                 total[key] = total.get(key, 0) + n
         return total
 
-
-@dataclass
-class DropWindow(SendHook):
-    """``frame`` is not produced in the steps with ``at_s <= t_s < at_s + for_s`` (sim time):
-    a sensor gone silent (no counter gap, unlike a frame lost on the bus)."""
-
-    frame: str
-    at_s: float
-    for_s: float
-    dropped: int = 0
-
-    def silent(self, name, t_s):
-        if name == self.frame and self.at_s <= t_s < self.at_s + self.for_s:
-            self.dropped += 1
-            return True
-        return False
-
-    def counts(self):
-        return {"dropped": self.dropped}
-
-
-@dataclass
-class CorruptCrc(SendHook):
-    """Flip the CRC byte (the last byte of every bench frame) of ``count`` frames ``frame``
-    from sim time ``at_s`` on."""
-
-    frame: str
-    at_s: float
-    count: int
-    corrupted: int = 0
-
-    def transmit(self, name, msg, t_s):
-        if name == self.frame and t_s >= self.at_s and self.corrupted < self.count:
-            data = bytearray(msg.data)
-            data[-1] ^= 0xA5
-            msg = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
-                              dlc=msg.dlc, data=data, timestamp=msg.timestamp)
-            self.corrupted += 1
-        return [(name, msg)]
-
-    def counts(self):
-        return {"corrupted": self.corrupted}
+    def reports(self) -> list[dict]:
+        """One :meth:`SendHook.report` per hook made for an injection."""
+        return [hook.report() for hook in self.hooks if hook.injection is not None]
 
 
 @dataclass
 class Faults:
-    """The scenario's ``[faults]`` on the plant's side (sim times in s; bench/loop/scenario.py).
+    """The plant's side of a run's injected faults (``cfg["faults"]``, a list of injections).
 
-    A negative time disables a fault. :attr:`chain` builds the hooks once; ``dropped`` and
-    ``corrupted`` read their counts.
+    :attr:`chain` builds the send hooks once (:func:`bench.faults.send_hooks.hooks_for`);
+    :meth:`wrap_plant` puts the physics faults around the plant (cathode).
     """
 
-    drop_tam_tether_at_s: float = -1.0
-    drop_tam_tether_for_s: float = 0.0
-    corrupt_crc_frame: str = ""
-    corrupt_crc_at_s: float = -1.0
-    corrupt_crc_count: int = 0
+    injections: list = field(default_factory=list)
     _chain: SendChain | None = field(default=None, repr=False, compare=False)
 
     @property
     def chain(self) -> SendChain:
         if self._chain is None:
-            hooks: list[SendHook] = []
-            if self.drop_tam_tether_at_s >= 0:
-                hooks.append(DropWindow("TAM_TETHER", self.drop_tam_tether_at_s,
-                                        self.drop_tam_tether_for_s))
-            if self.corrupt_crc_frame and self.corrupt_crc_at_s >= 0:
-                hooks.append(CorruptCrc(self.corrupt_crc_frame, self.corrupt_crc_at_s,
-                                        self.corrupt_crc_count))
-            self._chain = SendChain(hooks)
+            from bench.faults.send_hooks import hooks_for
+            self._chain = SendChain([h for inj in self.injections for h in hooks_for(inj)])
         return self._chain
 
-    @property
-    def dropped(self) -> int:
-        return self.chain.counts().get("dropped", 0)
+    def wrap_plant(self, plant):
+        """The plant, wrapped when an injected fault acts on its physics."""
+        from bench.faults.send_hooks import wrap_plant
+        return wrap_plant(plant, self.injections)
 
-    @property
-    def corrupted(self) -> int:
-        return self.chain.counts().get("corrupted", 0)
+    def reports(self) -> list[dict]:
+        return self.chain.reports()
 
     @classmethod
-    def from_config(cls, fl: dict) -> "Faults":
-        """From a resolved scenario's ``faults`` table."""
-        return cls(drop_tam_tether_at_s=fl["drop_tam_tether_at_s"],
-                   drop_tam_tether_for_s=fl["drop_tam_tether_for_s"],
-                   corrupt_crc_frame=fl["corrupt_crc_frame"],
-                   corrupt_crc_at_s=fl["corrupt_crc_at_s"],
-                   corrupt_crc_count=fl["corrupt_crc_count"])
+    def from_config(cls, faults: list) -> "Faults":
+        """From a resolved scenario's ``faults`` list (:func:`bench.faults.spec.from_json`)."""
+        from bench.faults.spec import from_json
+        return cls(injections=from_json(faults or []))

@@ -100,7 +100,7 @@ class PlantLoop:
     def __init__(self, plant, bus, codec, settings: LoopSettings,
                  clock_ns: Callable[[], int] = time.monotonic_ns, telemetry=None,
                  log: Callable[[str], None] | None = None):
-        self.plant = plant
+        self.plant = settings.faults.wrap_plant(plant)
         self.s = settings
         self.clock_ns = clock_ns
         self.telemetry = telemetry
@@ -118,6 +118,7 @@ class PlantLoop:
         self.t_s = 0.0
         self.k = 0
         self._integrated_to = 0.0      # simulation time the plant has been integrated to [s]
+        self._emit_started_ns: int | None = None   # when the current step's frames began
         self.cmd_seen_step = -1       # the highest step an accepted command answered
         self.health_seen_step = -1
         self.sync_wall_s = float("nan")
@@ -171,9 +172,12 @@ class PlantLoop:
         self.t_s = k * self.s.step_s
         if k > 0:
             rows.set("lateness_ns", k, self.timing.wait_step(k), int)
+            if self.timing.stalls and self.timing.stalls[-1]["step"] == k:
+                self.records.stalled(k)
             st = self.switch.tick(self.t_s)
             self.plant.set_switch(st.closed)
             self._record_truth(k)
+            self._emit_started_ns = self.clock_ns()
             rows.set("emit_ns", k, self._emit(k), int)
         else:
             rows.set("lateness_ns", 0, 0, int)
@@ -211,8 +215,10 @@ class PlantLoop:
         and arrive while the plant integrates (in-order delivery on one bus), so they are
         stored in row k during the next step's receive (pipelined with the FSW).
         """
+        # A stall from the start of the step's emission on is seen (the plant stopped while
+        # it sent): the wait then moves with the deadlines instead of ending at once.
         got = self._recv_until(self.timing.command_deadline_ns(k),
-                               lambda: self.cmd_seen_step >= k, k)
+                               lambda: self.cmd_seen_step >= k, k, since_ns=self._emit_started_ns)
         self.timing.command_wait_ended(got)
 
     def _integrate_rest(self, k: int) -> None:
@@ -265,9 +271,16 @@ class PlantLoop:
         self.stop_requested = True
 
     # ---- receiving -------------------------------------------------------------------------
-    def _recv_until(self, deadline_ns: int, done: Callable[[], bool], k: int) -> bool:
+    def _recv_until(self, deadline_ns: int, done: Callable[[], bool], k: int,
+                    since_ns: int | None = None) -> bool:
         return self.io.recv_until(deadline_ns, done, lambda msg, rx_ns: self._handle(msg, rx_ns, k),
-                                  lambda: self.stop_requested)
+                                  lambda: self.stop_requested, self._stalled, since_ns)
+
+    def _stalled(self, over_ns: int) -> int:
+        """The plant was not running for ``over_ns`` while it waited in step ``self.k``: the
+        step's lateness is the plant's (not the FSW's), the deadlines move (pacing.StepTiming)."""
+        self.records.stalled(self.k)
+        return self.timing.stalled(self.k, over_ns)
 
     def _handle(self, msg, rx_ns: int, k: int) -> None:
         frame = self.io.receiver.feed(msg)
@@ -318,16 +331,18 @@ class PlantLoop:
             "speed": "lockstep" if self.s.speed is None else self.s.speed,
             "sent": dict(self.io.sent),
             "send_errors": self.io.send_errors,
+            "recv_errors": self.io.recv_errors,
             "receiver": jsonable(rx.stats()),
             "os_drops": os_drops(self.io.bus),
             "answers": self.checks.counts(),
             "deadline_misses": self.records.deadline_misses,
+            "stall_misses": self.records.stall_misses,
+            "stalls": self.timing.stalls,
             "overruns": self.timing.overruns,
             "lockstep_timeouts": self.timing.lockstep_timeouts,
             "watchdog_trips": self.switch.watchdog_trips,
             "switch_commands": self.switch.commands,
-            "faults": {"dropped": self.s.faults.dropped, "corrupted": self.s.faults.corrupted,
-                       **self.s.faults.chain.counts()},
+            "faults": self.s.faults.reports(),
             "sync_wall_s": self.sync_wall_s,
             "sync_sends": self.sync_sends,
             "startup_error": self.startup_error,

@@ -83,6 +83,7 @@ class StepRecords:
         self.rows = Columns(n_steps)
         self.deadline_ms = deadline_ms
         self.deadline_misses = 0
+        self.stall_misses = 0          # late steps the plant's own stall explains
 
     @property
     def n(self) -> int:
@@ -117,6 +118,11 @@ class StepRecords:
         for column, _signal, _dtype in ESTIMATE_COLUMNS[name]:
             self.rows.clear(column, step)
 
+    def stalled(self, k: int) -> None:
+        """The plant was not running during step ``k`` (``plant_stall`` = 1): a late command
+        of that step is a stall miss, the plant's, not a deadline miss of the flight software."""
+        self.rows.set("plant_stall", k, 1, int)
+
     def latency(self, k: int) -> None:
         """End-to-end latency of step ``k`` and its deadline miss (step 0 is the handshake)."""
         if k == 0:
@@ -124,12 +130,14 @@ class StepRecords:
         emit = self.rows.i["emit_ns"][k]
         apply_arr = self.rows.i.get("cmd_apply_ns")
         apply = apply_arr[k] if apply_arr is not None else -1
+        late = apply < 0
         if apply >= 0:
             lat = apply - emit
             self.rows.set("latency_ns", k, lat, int)
-            if lat > self.deadline_ms * 1e6:
-                self.deadline_misses += 1
-        else:
+            late = lat > self.deadline_ms * 1e6
+        if late and self.rows.get("plant_stall", k, -1) == 1:
+            self.stall_misses += 1
+        elif late:
             self.deadline_misses += 1
 
     def row(self, k: int) -> dict:
@@ -154,10 +162,23 @@ def final_truth(truth: dict) -> dict:
 
 
 def write_outputs(out_dir: Path, arrays: dict, stats: dict) -> None:
-    """``truth.npz`` and ``plant_stats.json`` into ``out_dir``."""
+    """``truth.npz`` and ``plant_stats.json`` into ``out_dir``, each whole or not at all (a
+    temporary file renamed: a full disk leaves no truncated file behind; OSError then)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out_dir / "truth.npz", **arrays)
-    (out_dir / "plant_stats.json").write_text(json.dumps(jsonable(stats), indent=2))
+    _atomic(out_dir / "truth.npz", lambda fh: np.savez_compressed(fh, **arrays))
+    _atomic(out_dir / "plant_stats.json",
+            lambda fh: fh.write(json.dumps(jsonable(stats), indent=2).encode()))
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            write(fh)
+        tmp.replace(path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def jsonable(obj):

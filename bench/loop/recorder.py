@@ -18,6 +18,7 @@ how far the run is (progress, fault injection at a simulation time).
 """
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from pathlib import Path
@@ -79,6 +80,9 @@ class Recorder:
         self._stopped: int | None = None  # the OS drop count at stop()
         self._thread = threading.Thread(target=self._run, name="bus-recorder", daemon=True)
         self.error: str | None = None
+        self.log_error: str | None = None   # why bus.log stopped taking frames
+        self.log_error_at_s: float | None = None
+        self.frames_not_logged = 0
 
     def start(self) -> "Recorder":
         self._thread.start()
@@ -100,7 +104,7 @@ class Recorder:
         self.frames_seen += 1
         frame = self.receiver.feed(msg)
         if frame is None:
-            self.rejected_writer.on_message_received(msg)
+            self._log(self.rejected_writer, msg)
             return
         slot = self.monitor.slot(frame)
         if self.monitor.defer(frame):
@@ -126,13 +130,13 @@ class Recorder:
         for msg, frame, slot in self._held:
             if self.monitor.defer(frame):
                 if id(frame) not in kept:
-                    self.rejected_writer.on_message_received(msg)
+                    self._log(self.rejected_writer, msg)
                     continue
             elif self.monitor.contested(slot):
                 self.voided[frame.name] += 1
-                self.rejected_writer.on_message_received(msg)
+                self._log(self.rejected_writer, msg)
                 continue
-            self.writer.on_message_received(msg)
+            self._log(self.writer, msg)
             self.frames += 1
             self.latest[frame.name] = frame.signals
         self._held = []
@@ -159,6 +163,21 @@ class Recorder:
                     self.receiver.refuse(frame, "implausible", f"a second {name} in one step")
         return kept
 
+    def _log(self, writer, msg) -> None:
+        """Write one frame to a log; once the run folder takes no more (a full disk), keep
+        monitoring and count what is not logged (the summary's not_recorded)."""
+        if self.log_error is None:
+            try:
+                writer.on_message_received(msg)
+                return
+            except OSError as exc:
+                self.log_error = exc.strerror or str(exc)
+                self.log_error_at_s = self.sim_time_s
+                print(f"edt-bench run: warning: bus.log stops at sim t = {self.sim_time_s:g} s: "
+                      f"{self.log_error} (the run goes on; the summary's not_recorded counts "
+                      f"the frames not logged)", file=sys.stderr, flush=True)
+        self.frames_not_logged += 1
+
     def integrity(self) -> dict:
         """The recorder's live integrity counters: the keys of ``summary.json``'s
         ``bus_integrity`` (:mod:`bench.loop.integrity`), as this one observer sees them."""
@@ -182,8 +201,15 @@ class Recorder:
         with self._lock:
             self._flush()
         try:
-            self.writer.stop()
-            self.rejected_writer.stop()
+            for writer in (self.writer, self.rejected_writer):
+                try:
+                    writer.stop()
+                except OSError as exc:         # the last lines did not fit (a full disk)
+                    self.log_error = self.log_error or (exc.strerror or str(exc))
+            if self.log_error:
+                from bench.faults.storage import trim_to_last_line
+                for path in (self.log_path, self.rejected_path):
+                    trim_to_last_line(path)   # half a line at the end would not parse
         finally:
             try:
                 self.bus.shutdown()
@@ -203,6 +229,10 @@ class Recorder:
         st["log"] = str(self.log_path)
         st["rejected_log"] = str(self.rejected_path)
         st["error"] = self.error
+        st["last_step"] = self.last_step
+        st["log_error"] = self.log_error
+        st["log_error_at_s"] = self.log_error_at_s
+        st["frames_not_logged"] = self.frames_not_logged
         st["too_fast"] = dict(self.monitor.too_fast)
         st["reanchors"] = self.monitor.clock.reanchors
         st["os_drops"] = drops if drops is not None else os_drops(self.bus)

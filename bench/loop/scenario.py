@@ -23,6 +23,9 @@ from bench.errors import BenchError
 from bench.loop.pacing import parse_speed, speed_label
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+#: The ``[faults]`` table: keys are the fault catalogue's names (bench/faults/spec.py), so it is
+#: checked there, not by :data:`SCHEMA`; the resolved configuration holds it as a list.
+FAULTS = "faults"
 DEFAULT_SCENARIO = SCENARIO_DIR / "default.toml"
 
 
@@ -98,20 +101,6 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "startup_timeout_s": Key(float, 60.0, 1.0, 600.0,
                                  help="wall wait for edt-fsw's first answer [s]"),
     },
-    "faults": {
-        "drop_tam_tether_at_s": Key(float, -1.0, -1.0, 1e8,
-                                    help="stop sending TAM_TETHER at this sim time (-1 = never)"),
-        "drop_tam_tether_for_s": Key(float, 0.0, 0.0, 1e8, help="... for this long [s]"),
-        "corrupt_crc_frame": Key(str, "", choices=("", "TAM_SC", "TAM_TETHER", "EDT_HK",
-                                                   "SIM_TIME"),
-                                 help="frame whose CRC is corrupted ('' = none)"),
-        "corrupt_crc_at_s": Key(float, -1.0, -1.0, 1e8, help="first corrupted at this sim time"),
-        "corrupt_crc_count": Key(int, 0, 0, 10**6, help="number of corrupted frames"),
-        "kill_fsw_at_s": Key(float, -1.0, -1.0, 1e8,
-                             help="SIGKILL edt-fsw at this sim time (-1 = never)"),
-        "pause_fsw_at_s": Key(float, -1.0, -1.0, 1e8, help="SIGSTOP edt-fsw at this sim time"),
-        "pause_fsw_for_s": Key(float, 0.0, 0.0, 1e8, help="... for this much wall time [s]"),
-    },
 }
 
 # Environment variables (the layer between CLI flags and the scenario file).
@@ -183,9 +172,12 @@ def _coerce(section: str, name: str, spec: Key, value: Any, where: str) -> Any:
     return value
 
 
-def defaults() -> dict[str, dict[str, Any]]:
-    """The built-in defaults of every key."""
-    return {s: {k: spec.default for k, spec in keys.items()} for s, keys in SCHEMA.items()}
+def defaults() -> dict[str, Any]:
+    """The built-in defaults of every key (and no injected fault)."""
+    out: dict[str, Any] = {s: {k: spec.default for k, spec in keys.items()}
+                           for s, keys in SCHEMA.items()}
+    out[FAULTS] = []
+    return out
 
 
 def validate(data: dict, source: str = "scenario", text: str | None = None) -> dict:
@@ -196,13 +188,16 @@ def validate(data: dict, source: str = "scenario", text: str | None = None) -> d
     BenchError
         Naming the file, the line and the key, with the allowed range or a suggestion.
     """
-    out: dict[str, dict[str, Any]] = {}
+    out: dict[str, Any] = {}
     for section, table in data.items():
+        if section == FAULTS:
+            out[FAULTS] = _faults(table, source, text)
+            continue
         if section not in SCHEMA:
             hint = difflib.get_close_matches(section, SCHEMA, n=1)
             sugg = f"; did you mean [{hint[0]}]?" if hint else ""
             raise BenchError(f"{_where(source, text, section, None)}: unknown table "
-                             f"[{section}]{sugg} (tables: {', '.join(SCHEMA)})")
+                             f"[{section}]{sugg} (tables: {', '.join([*SCHEMA, FAULTS])})")
         if not isinstance(table, dict):
             raise BenchError(f"{source}: {section} must be a table [{section}]")
         out[section] = {}
@@ -230,7 +225,7 @@ def load_file(path: str | Path) -> dict:
         else:
             have = ", ".join(sorted(f.stem for f in SCENARIO_DIR.glob("*.toml")))
             raise BenchError(f"scenario file {path} not found (built-in scenarios: {have})")
-    text = p.read_text()
+    text = _read_text(p)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -238,10 +233,38 @@ def load_file(path: str | Path) -> dict:
     return validate(data, source=str(p), text=text)
 
 
+def _faults(table, source: str, text: str | None) -> list[dict]:
+    """The ``[faults]`` table (or a resolved list) as injections (bench.faults.spec)."""
+    from bench.faults import spec
+
+    if isinstance(table, list):
+        return [inj.as_json() for inj in spec.from_json(table)]
+    return [inj.as_json() for inj in
+            spec.from_table(table, lambda key: _where(source, text, FAULTS, key))]
+
+
+def _read_text(p: Path) -> str:
+    """The file as UTF-8 text (BenchError naming the first undecodable byte)."""
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise BenchError(f"cannot read the scenario file {p}: {exc.strerror or exc}") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise BenchError(f"{p} line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
+                         f"offset {exc.start}); save the scenario as UTF-8") from None
+
+
 def _merge(base: dict, layer: dict) -> dict:
-    out = {s: dict(v) for s, v in base.items()}
+    """``layer`` over ``base`` key by key; injected faults add up (scenario, then CLI)."""
+    out = {s: (list(v) if s == FAULTS else dict(v)) for s, v in base.items()}
     for s, table in layer.items():
-        out.setdefault(s, {}).update(table)
+        if s == FAULTS:
+            out[FAULTS] = out.get(FAULTS, []) + list(table)
+        else:
+            out.setdefault(s, {}).update(table)
     return out
 
 
@@ -272,7 +295,7 @@ def env_layer(environ: dict | None = None) -> dict:
 
 
 def resolve(scenario: str | Path | None = None, cli: dict | None = None,
-            environ: dict | None = None) -> dict:
+            environ: dict | None = None, faults: list[str] | None = None) -> dict:
     """Resolve the run configuration: CLI > environment > scenario > defaults.
 
     Parameters
@@ -283,6 +306,8 @@ def resolve(scenario: str | Path | None = None, cli: dict | None = None,
         ``{"section.key": value}`` for flags the user gave (None values are ignored).
     environ : dict
         Environment (default ``os.environ``).
+    faults : list of str
+        ``--fault NAME[@T_S][:DURATION_S]`` values; injected in addition to the scenario's.
 
     Returns
     -------
@@ -300,11 +325,19 @@ def resolve(scenario: str | Path | None = None, cli: dict | None = None,
         section, name = dotted.split(".", 1)
         cli_layer.setdefault(section, {})[name] = _coerce(
             section, name, SCHEMA[section][name], value, "command line")
+    if faults:
+        from bench.faults.spec import parse_cli
+        cli_layer[FAULTS] = [parse_cli(text).as_json() for text in faults]
     cfg = defaults()
-    sources = {f"{s}.{k}": "default" for s in cfg for k in cfg[s]}
+    sources = {f"{s}.{k}": "default" for s in SCHEMA for k in cfg[s]}
+    sources[FAULTS] = "default"
     for label, layer in (("scenario", file_layer), ("env", env), ("cli", cli_layer)):
         cfg = _merge(cfg, layer)
         for s, table in layer.items():
+            if s == FAULTS:
+                sources[FAULTS] = "+".join(x for x in (sources[FAULTS], label)
+                                           if x != "default")
+                continue
             for k in table:
                 sources[f"{s}.{k}"] = label
     _cross_check(cfg, str(path))
@@ -314,10 +347,12 @@ def resolve(scenario: str | Path | None = None, cli: dict | None = None,
 
 
 def _cross_check(cfg: dict, source: str) -> None:
-    f = cfg["faults"]
-    if f["corrupt_crc_count"] > 0 and not f["corrupt_crc_frame"]:
-        raise BenchError(f"{source}: faults.corrupt_crc_count > 0 needs faults.corrupt_crc_frame "
-                         f"(one of TAM_SC, TAM_TETHER, EDT_HK, SIM_TIME)")
+    end_s = cfg["run"]["duration_s"]
+    for f in cfg[FAULTS]:
+        if f["at_s"] >= end_s:
+            raise BenchError(f"{f['source'] or source}: faults.{f['name']} starts at "
+                             f"{f['at_s']:g} s, at or after the end of the run (run.duration_s "
+                             f"= {end_s:g} s): it would never act")
     if cfg["run"]["step_s"] > cfg["switch"]["watchdog_s"]:
         raise BenchError(f"{source}: switch.watchdog_s ({cfg['switch']['watchdog_s']:g} s) must "
                          f"be at least run.step_s ({cfg['run']['step_s']:g} s)")

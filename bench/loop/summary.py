@@ -226,14 +226,44 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
         "counters_continuous": {"plant_rx": counters_continuous(plant_rx),
                                 "fsw_rx": counters_continuous(fsw_rx),
                                 "recorder": recorder.get("counters_continuous")},
-        "faults_injected": plant_stats.get("faults", {}),
+        "plant_stalls": plant_stalls(plant_stats),
         "fsw_stage_latency_us": (fsw_stats or {}).get("latency"),
         "fsw_cycles": (fsw_stats or {}).get("cycles"),
         "telemetry_drops": {"plant": plant_stats.get("telemetry_drops", 0),
                             "fsw": (fsw_stats or {}).get("telemetry_drops")},
     }
-    summary.update({k: v for k, v in meta.items() if k not in summary})
+    fault_ctx = {k: meta[k] for k in FAULT_META if k in meta}
+    summary.update({k: v for k, v in meta.items() if k not in summary and k not in FAULT_META})
+    summary["faults"] = injected_faults(truth, plant_stats, fsw_stats, recorder, summary,
+                                        fault_ctx)
     return _clean(summary)
+
+
+#: meta keys that only feed :func:`injected_faults` (not copied into the summary).
+FAULT_META = ("injections", "process_faults", "config")
+
+
+def plant_stalls(plant_stats: dict) -> dict:
+    """The plant's own stalls (it was not running: stopped, starved): how many, how long."""
+    stalls = plant_stats.get("stalls") or []
+    return {"count": len(stalls), "total_s": round(sum(s["wall_s"] for s in stalls), 3),
+            "max_s": round(max((s["wall_s"] for s in stalls), default=0.0), 3),
+            "stall_misses": int(plant_stats.get("stall_misses", 0)), "list": stalls[:20]}
+
+
+def injected_faults(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict,
+                    summary: dict, ctx: dict) -> list:
+    """``faults``: each injected fault with its observed reaction and whether it met the
+    catalogue's bound (:func:`bench.faults.verdict.evaluate`); [] without injections."""
+    if not ctx.get("injections"):
+        return []
+    from bench.faults.spec import Injection
+    from bench.faults.verdict import evaluate
+
+    summary = dict(summary, fsw=fsw_stats or {})
+    return evaluate([Injection.from_json(d) for d in ctx["injections"]],
+                    plant_stats.get("faults"), ctx.get("process_faults"), truth, summary,
+                    plant_stats, ctx["config"], recorder)
 
 
 def _clean(obj):

@@ -40,6 +40,7 @@ import sys
 import tempfile
 import time
 import uuid
+import zipfile
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -76,14 +77,6 @@ def fsw_table(cfg: dict) -> str:
              f"sigma_tam_sc_nt = {max(float(s['tam_noise_nt']), 1.0)!r}",
              f"sigma_tam_tet_nt = {max(float(s['tam_noise_nt']), 1.0)!r}"]
     return "\n".join(lines) + "\n"
-
-
-def _tail(path: Path, n: int = 12) -> str:
-    try:
-        lines = path.read_text(errors="replace").splitlines()
-    except OSError:
-        return ""
-    return "\n".join(lines[-n:])
 
 
 def wall_limit_s(cfg: dict) -> float:
@@ -132,7 +125,8 @@ class Supervisor:
         self.procs: dict[str, subprocess.Popen] = {}
         self.events: list[str] = []
         self.interrupted = False
-        self.fsw_killed_by_fault = False
+        self.pumps: dict = {}                   # child name -> its LogPump (the latest)
+        self.child_cmds: dict[str, list[str]] = {}
         self.rcs: dict[str, int | None] = {}   # exit codes of the children
         self.crash: dict | None = None          # what ended the run abnormally
         self.t_start = time.monotonic()
@@ -141,6 +135,9 @@ class Supervisor:
     # ---- set-up -----------------------------------------------------------------------------
     def _prepare(self):
         from protocols.bus import config_to_json, resolve_bus_config
+
+        from bench.faults.process import ProcessFaults
+        from bench.faults.spec import from_json
 
         try:
             self.out.mkdir(parents=True, exist_ok=True)
@@ -151,6 +148,10 @@ class Supervisor:
         except Exception as exc:  # noqa: BLE001 - BusOpenError and friends
             raise BenchError(str(exc)) from None
         self.bus_cfg, self.bus_why = bus_cfg, why
+        self.injections = from_json(self.cfg["faults"])
+        # The supervisor's faults (kill, stop, link, disk): set up before anything is written.
+        self.process_faults = ProcessFaults(self.injections, self, self.cfg["run"]["step_s"])
+        self.process_faults.prepare()
         self.child_env = dict(os.environ)
         self.child_env["CAN_INTERFACE"] = str(bus_cfg["interface"])
         if bus_cfg.get("channel") is not None:
@@ -189,18 +190,28 @@ class Supervisor:
                      "--key-file", str(self.key_file),
                      "--rerun", rerun_child.get("plant", "off"),
                      "--rerun-recording-id", self.recording_id]
-        for name, cmd in (("fsw", fsw_cmd), ("plant", plant_cmd)):
-            err = open(self.out / f"{name}.stderr", "wb")
-            try:
-                self.procs[name] = subprocess.Popen(
-                    cmd, stdout=err, stderr=subprocess.STDOUT, env=self.child_env,
-                    cwd=str(PROJECT_ROOT), start_new_session=True)
-            except OSError as exc:
-                raise BenchError(f"cannot start {name} ({' '.join(cmd)}): {exc}") from None
-            finally:
-                err.close()
+        self.child_cmds = {"fsw": fsw_cmd, "plant": plant_cmd}
         (self.out / "commands.txt").write_text(
             "\n".join(" ".join(c) for c in (fsw_cmd, plant_cmd)) + "\n")
+        for name in ("fsw", "plant"):
+            self.spawn(name)
+
+    def spawn(self, name: str) -> None:
+        """Start child ``name`` (again, for a restart), its output through a LogPump that
+        appends to ``<name>.stderr``."""
+        from bench.loop.child_output import LogPump
+
+        cmd = self.child_cmds[name]
+        pump = LogPump(self.out / f"{name}.stderr")
+        try:
+            self.procs[name] = subprocess.Popen(
+                cmd, stdout=pump.fd, stderr=subprocess.STDOUT, env=self.child_env,
+                cwd=str(PROJECT_ROOT), start_new_session=True)
+        except OSError as exc:
+            raise BenchError(f"cannot start {name} ({' '.join(cmd)}): {exc}") from None
+        finally:
+            pump.started()
+        self.pumps[name] = pump
 
     # ---- supervision ------------------------------------------------------------------------
     def _stop(self, name: str, sig=signal.SIGINT) -> int | None:
@@ -218,28 +229,6 @@ class Supervisor:
             except ProcessLookupError:
                 pass
         return p.returncode
-
-    def _faults(self, recorder, state: dict) -> None:
-        f = self.cfg["faults"]
-        t = recorder.sim_time_s if recorder is not None else -1.0
-        fsw = self.procs.get("fsw")
-        if fsw is None or fsw.poll() is not None:
-            return
-        if f["kill_fsw_at_s"] >= 0 and t >= f["kill_fsw_at_s"] and not state.get("killed"):
-            fsw.kill()
-            state["killed"] = True
-            self.fsw_killed_by_fault = True
-            self.events.append(f"fault: edt-fsw killed (SIGKILL) at sim t = {t:g} s")
-        if f["pause_fsw_at_s"] >= 0 and t >= f["pause_fsw_at_s"] and not state.get("paused"):
-            fsw.send_signal(signal.SIGSTOP)
-            state["paused"] = time.monotonic()
-            self.events.append(f"fault: edt-fsw paused (SIGSTOP) at sim t = {t:g} s")
-        if state.get("paused") and not state.get("resumed") and \
-                time.monotonic() - state["paused"] >= f["pause_fsw_for_s"]:
-            fsw.send_signal(signal.SIGCONT)
-            state["resumed"] = True
-            self.events.append(f"fault: edt-fsw resumed (SIGCONT) after "
-                               f"{f['pause_fsw_for_s']:g} s wall")
 
     def run(self) -> dict:
         """Run the session; return the summary (also written to ``summary.json``)."""
@@ -268,20 +257,29 @@ class Supervisor:
         prev_term = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
             self._start_children(rerun_child)
+            self.process_faults.start(recorder)
             self._supervise(recorder)
         except KeyboardInterrupt:
             self.interrupted = True
             self.log("edt-bench run: interrupted; stopping both processes")
         finally:
             signal.signal(signal.SIGTERM, prev_term)
+            self.process_faults.finish(recorder)   # SIGCONT, link up: before the stop
             self._stop_children()
             wall_s = time.monotonic() - self.t_start
             rec_stats = recorder.stop()
+            for pump in self.pumps.values():
+                pump.close()
             if mav is not None:
                 mav.close()
         rrd = view.finish(interrupted=self.interrupted)
+        self.process_faults.release_storage()
         summary = self._summarise(rec_stats, wall_s, self.rcs, self.crash, rrd)
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        try:
+            (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        except OSError as exc:
+            self.log(f"edt-bench run: warning: cannot write summary.json in {self.out}: "
+                     f"{exc.strerror or exc} (the summary is only on stdout)")
         return summary
 
     def _open_mavlink(self):
@@ -307,12 +305,10 @@ class Supervisor:
     def _supervise(self, recorder) -> None:
         """Poll until the plant ends, edt-fsw crashes or the wall-time limit passes; sets
         ``self.rcs`` and ``self.crash``."""
-        limit = wall_limit_s(self.cfg)
-        fault_state: dict = {}
+        limit = wall_limit_s(self.cfg) + self.process_faults.extra_wall_s()
         last_progress = self.t_start
         while True:
             time.sleep(POLL_S)
-            self._faults(recorder, fault_state)
             if self._children_ended():
                 return
             now = time.monotonic()
@@ -328,21 +324,30 @@ class Supervisor:
     def _children_ended(self) -> bool:
         """True when the plant has exited, or edt-fsw did (not by a fault): the run is over."""
         prc = self.procs["plant"].poll()
-        frc = self.procs["fsw"].poll()
+        fsw = self.procs["fsw"]
+        frc = fsw.poll()
         if prc is not None:
             self.rcs["plant"] = prc
             if prc != 0:
                 self.crash = {"process": "plant", "exit_code": prc,
-                              "stderr_tail": _tail(self.out / "plant.stderr")}
+                              "stderr_tail": self._tail("plant")}
             return True
-        if frc is not None and not self.fsw_killed_by_fault:
+        if frc is not None and not self.process_faults.killed(fsw):
             self.rcs["fsw"] = frc
             self.crash = {"process": "edt-fsw", "exit_code": frc,
-                          "stderr_tail": _tail(self.out / "fsw.stderr")}
+                          "stderr_tail": self._tail("fsw")}
             self.log(f"edt-bench run: edt-fsw exited with code {frc}; stopping the plant")
             self.rcs["plant"] = self._stop("plant")
             return True
         return False
+
+    def _tail(self, name: str) -> str:
+        """The last lines a child wrote (its LogPump's memory: the file may be incomplete)."""
+        pump = self.pumps.get(name)
+        if pump is None:
+            return ""
+        pump.close(timeout_s=2.0)
+        return pump.last_lines()
 
     def _progress(self, recorder, wall_s: float) -> None:
         if recorder.sim_time_s < 0:
@@ -372,8 +377,8 @@ class Supervisor:
         try:
             with np.load(self.out / "truth.npz") as z:
                 truth = {k: z[k] for k in z.files}
-        except (OSError, ValueError):
-            pass
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+            pass  # not written (a crash, a full disk): not_recorded says so
         meta = {
             "wall_s": round(wall_s, 3),
             "loop_wall_s": plant_stats.get("loop_wall_s"),
@@ -393,9 +398,26 @@ class Supervisor:
             "recorder": {"frames_logged": rec_stats.get("frames_logged"),
                          "frames_seen": rec_stats.get("frames_seen"),
                          "error": rec_stats.get("error")},
+            "not_recorded": self._not_recorded(rec_stats, rcs),
+            # for the faults' verdict (bench.faults.verdict), not copied into the summary
+            "injections": self.cfg["faults"], "config": self.cfg,
+            "process_faults": self.process_faults.reports(),
         }
         out = summary_mod.build(truth, plant_stats, fsw_stats, rec_stats, meta)
-        out["completed"] = bool(crash is None and not self.interrupted and
-                                out["steps"] == plant_stats.get("steps_planned", -1))
-        out["ok"] = out["completed"] and out["bus_integrity"]["clean"]
+        planned = int(round(self.cfg["run"]["duration_s"] / self.cfg["run"]["step_s"]))
+        # Without plant_stats.json (a full disk) the recorder says whether the last step ran.
+        ran = out["steps"] == planned if plant_stats else \
+            rcs.get("plant") == 0 and \
+            rec_stats.get("last_step", -1) % 65536 == (planned - 1) % 65536
+        out["completed"] = bool(crash is None and not self.interrupted and ran)
+        out["ok"] = bool(out["completed"] and out["bus_integrity"]["clean"]
+                         and all(f["passed"] for f in out["faults"])
+                         and not out["not_recorded"])
         return out
+
+    def _not_recorded(self, rec_stats: dict, rcs: dict) -> dict:
+        """What the run folder lacks (bench.faults.storage.not_recorded)."""
+        from bench.faults.storage import not_recorded
+
+        logs = {f"{name}.stderr": pump.error for name, pump in self.pumps.items()}
+        return not_recorded(self.out, rec_stats, logs, rcs)

@@ -78,8 +78,9 @@ cd "$ROOT"
 stage candump
 command -v candump >/dev/null || { echo "candump not found (Debian package can-utils)" > "$OUT/candump.err"; finish 11; }
 # candump writes to local scratch (fully buffered stdio, no 9p round trip per line) and the
-# file is copied to OUT once candump has stopped and flushed.
-candump -L "$CHANNEL" > "$SCRATCH/candump.log" 2> "$OUT/candump.err" &
+# file is copied to OUT once candump has stopped and flushed. -D: it keeps recording when the
+# fault test bus_down takes vcan0 down and up (by default candump exits then).
+candump -L -D "$CHANNEL" > "$SCRATCH/candump.log" 2> "$OUT/candump.err" &
 candump_pid=$!
 sleep 0.5
 kill -0 "$candump_pid" 2>/dev/null || finish 11

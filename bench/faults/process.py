@@ -1,0 +1,287 @@
+"""The faults the supervisor injects: processes killed, stopped, restarted; the bus link; disk.
+
+:class:`ProcessFaults` watches the run's simulation time (the recorder's last ``SIM_TIME``
+step, every millisecond, so a lock-step run is hit within a step or two) and acts when an
+injection is due:
+
+=====================  ==================================================================
+``fsw_crash``          SIGKILL edt-fsw (not restarted)
+``fsw_crash_restart``  SIGKILL edt-fsw; ``duration_s`` of sim time later a new one
+                       (:meth:`bench.loop.supervisor.Supervisor.spawn`, same command line)
+``fsw_hang``           SIGSTOP edt-fsw; SIGCONT after ``duration_s`` of sim time
+``plant_stall``        SIGSTOP the plant; SIGCONT after ``duration_s`` of *wall* time (the
+                       plant owns the simulation clock: it stands still meanwhile)
+``bus_down``           the bus interface down, up after ``duration_s`` of wall time
+                       (:mod:`bench.faults.link`)
+``disk_full``          the run folder's file system filled (:mod:`bench.faults.storage`)
+``spoof``, ``replay``, an ``edt-bench inject`` child on the run's bus for ``duration_s`` of
+``babble``             wall time (:mod:`bench.faults.attack`)
+=====================  ==================================================================
+
+What it did, when, goes into :meth:`reports` (the verdict's ``at_s``/``end_s`` of these faults
+are the times observed here, not the requested ones). :meth:`finish` undoes whatever is still
+in effect (SIGCONT, link up) before the supervisor stops the children.
+"""
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+from bench.errors import BenchError
+
+#: How often the watcher looks at the simulation time [s].
+WATCH_S = 0.001
+#: The names this module injects (the attacks through bench.faults.attack).
+NAMES = ("fsw_crash", "fsw_crash_restart", "fsw_hang", "plant_stall", "bus_down", "disk_full",
+         "spoof", "replay", "babble")
+
+
+class _Action:
+    """One injection's life: pending -> active -> done."""
+
+    wall_duration = False   # the duration counts wall time (else simulation time)
+
+    def __init__(self, inj, runner: "ProcessFaults"):
+        self.inj = inj
+        self.r = runner
+        self.state = "pending"
+        self.report = {"name": inj.name, "requested_at_s": inj.at_s,
+                       "duration_s": inj.duration_s, "at_s": None, "end_s": None,
+                       "wall_s": None, "error": None}
+        self._t_wall = 0.0
+        self._end_seen_s: float | None = None   # sim time seen when a wall-time fault ended
+
+    def poll(self, t_s: float, wall: float) -> None:
+        if self._end_seen_s is not None and t_s > self._end_seen_s:
+            # The first step seen after a wall-time fault (the recorder heard nothing while
+            # the bus was down or the plant stopped): the fault's end in simulation time.
+            self.report["end_s"] = t_s
+            self._end_seen_s = None
+        if self.state == "pending" and t_s >= self.inj.at_s:
+            self.state = "active"
+            self._t_wall = wall
+            self.report["at_s"] = t_s
+            self._do(self.start, t_s)
+            if not self.has_end():
+                self.state = "done"
+        elif self.state == "active" and self.due(t_s, wall):
+            self.end(t_s, wall)
+
+    def due(self, t_s: float, wall: float) -> bool:
+        """The fault's duration is over (wall or simulation time, :attr:`wall_duration`)."""
+        if self.wall_duration:
+            return wall - self._t_wall >= self.inj.duration_s
+        return t_s >= self.report["at_s"] + self.inj.duration_s
+
+    def end(self, t_s: float, wall: float) -> None:
+        self.state = "done"
+        self.report["end_s"] = t_s
+        if self.wall_duration:
+            self._end_seen_s = t_s
+        self.report["wall_s"] = round(wall - self._t_wall, 3)
+        self._do(self.stop, t_s)
+
+    def _do(self, fn, t_s: float) -> None:
+        try:
+            fn(t_s)
+        except (OSError, BenchError) as exc:
+            self.report["error"] = f"{type(exc).__name__}: {exc}"
+            self.r.event(f"fault {self.inj.name}: {self.report['error']}")
+
+    def has_end(self) -> bool:
+        return True
+
+    def start(self, t_s: float) -> None:
+        raise NotImplementedError
+
+    def stop(self, t_s: float) -> None:
+        """Undo the fault (default: nothing to undo)."""
+
+
+class _FswCrash(_Action):
+    def has_end(self) -> bool:
+        return self.inj.name == "fsw_crash_restart"
+
+    def start(self, t_s):
+        proc = self.r.sup.procs["fsw"]
+        self.r.killed_procs.add(proc)   # before the kill: the supervisor must not call it a crash
+        proc.kill()
+        self.r.event(f"fault {self.inj.name}: edt-fsw killed (SIGKILL) at sim t = {t_s:g} s")
+
+    def stop(self, t_s):
+        old = self.r.sup.procs["fsw"]
+        old.wait(timeout=5)
+        self.r.sup.spawn("fsw")
+        self.r.event(f"fault {self.inj.name}: a new edt-fsw started at sim t = {t_s:g} s "
+                     f"(pid {self.r.sup.procs['fsw'].pid})")
+
+
+class _Stop(_Action):
+    """SIGSTOP a child, SIGCONT it at the end."""
+
+    def __init__(self, inj, runner, child: str, wall: bool):
+        super().__init__(inj, runner)
+        self.child = child
+        self.wall_duration = wall
+
+    def start(self, t_s):
+        self.r.sup.procs[self.child].send_signal(signal.SIGSTOP)
+        self.r.event(f"fault {self.inj.name}: {self._who()} stopped (SIGSTOP) at sim t = "
+                     f"{t_s:g} s")
+
+    def stop(self, t_s):
+        self.r.sup.procs[self.child].send_signal(signal.SIGCONT)
+        self.r.event(f"fault {self.inj.name}: {self._who()} continued (SIGCONT) after "
+                     f"{self.report['wall_s']:g} s wall")
+
+    def _who(self) -> str:
+        return "edt-fsw" if self.child == "fsw" else "the plant"
+
+
+class _Link(_Action):
+    wall_duration = True
+
+    def start(self, t_s):
+        self.r.link.set(False)
+        self.r.event(f"fault bus_down: {self.r.link.iface} down at sim t = {t_s:g} s")
+
+    def stop(self, t_s):
+        self.r.link.set(True)
+        self.r.event(f"fault bus_down: {self.r.link.iface} up after {self.report['wall_s']:g} s "
+                     f"wall")
+
+
+class _Disk(_Action):
+    def has_end(self) -> bool:
+        return False
+
+    def start(self, t_s):
+        self.r.storage.fill()
+        self.r.event(f"fault disk_full: the run folder's file system is full from sim t = "
+                     f"{t_s:g} s")
+
+
+class ProcessFaults:
+    """The supervisor's injector (see the module docstring).
+
+    Parameters
+    ----------
+    injections : list of bench.faults.spec.Injection
+        All of the run's; the ones of :data:`NAMES` are acted on here.
+    sup : bench.loop.supervisor.Supervisor
+        Gives ``procs`` (name -> Popen), ``spawn(name)``, ``bus_cfg``, ``out``, ``events``.
+    step_s : float
+        Simulation time per step [s].
+    """
+
+    def __init__(self, injections, sup, step_s: float):
+        self.sup = sup
+        self.step_s = step_s
+        self.killed_procs: set = set()
+        self.link = None
+        self.storage = None
+        mine = [i for i in injections if i.name in NAMES]
+        self.actions = [self._action(i) for i in mine]
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._step_hi = 0            # unwrapped STEP: the recorder sees its low 16 bits
+        self._last_lo = -1
+
+    def _action(self, inj) -> _Action:
+        if inj.name in ("spoof", "replay", "babble"):
+            from bench.faults.attack import Attack
+            return Attack(inj, self)
+        if inj.name in ("fsw_crash", "fsw_crash_restart"):
+            return _FswCrash(inj, self)
+        if inj.name == "fsw_hang":
+            return _Stop(inj, self, "fsw", wall=False)
+        if inj.name == "plant_stall":
+            return _Stop(inj, self, "plant", wall=True)
+        if inj.name == "bus_down":
+            return _Link(inj, self)
+        return _Disk(inj, self)
+
+    def prepare(self) -> None:
+        """Before the run folder is written: check what the faults need (BenchError: exit 2)
+        and set up the link and storage faults."""
+        names = {a.inj.name for a in self.actions}
+        if "bus_down" in names:
+            from bench.faults.link import Link
+            self.link = Link.for_bus(self.sup.bus_cfg)
+        if "disk_full" in names:
+            from bench.faults.storage import SmallDisk
+            self.storage = SmallDisk.mount(self.sup.out)
+
+    def killed(self, proc) -> bool:
+        """True when ``proc`` exited because a fault killed it (not a crash)."""
+        return proc in self.killed_procs
+
+    def event(self, text: str) -> None:
+        self.sup.events.append(text)
+        self.sup.log(f"edt-bench run: {text}")
+
+    def sim_time_s(self, recorder) -> float:
+        """The recorder's last step, unwrapped, as simulation time (-1 before step 0)."""
+        lo = recorder.last_step
+        if lo < 0:
+            return -1.0
+        if self._last_lo >= 0 and lo < self._last_lo - 32768:
+            self._step_hi += 65536
+        self._last_lo = lo
+        return (self._step_hi + lo) * self.step_s
+
+    def start(self, recorder) -> None:
+        """Watch ``recorder`` in a thread until :meth:`finish`."""
+        if not self.actions:
+            return
+        self._thread = threading.Thread(target=self._watch, args=(recorder,),
+                                        name="fault-injector", daemon=True)
+        self._thread.start()
+
+    def _watch(self, recorder) -> None:
+        while not self._stop.is_set():
+            t_s = self.sim_time_s(recorder)
+            with self._lock:
+                for action in self.actions:
+                    if not self._stop.is_set():
+                        action.poll(t_s, time.monotonic())
+            if all(a.state == "done" and a._end_seen_s is None for a in self.actions):
+                return
+            time.sleep(WATCH_S)
+
+    def finish(self, recorder=None) -> None:
+        """Stop watching; undo what is still in effect (SIGCONT, link up)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        t_s = self.sim_time_s(recorder) if recorder is not None else -1.0
+        for action in self.actions:
+            if action.state == "active" and not isinstance(action, _FswCrash):
+                action.end(t_s, time.monotonic())
+
+    def extra_wall_s(self) -> float:
+        """Wall time the faults add to a run (stalls, outages, a restart's start-up) [s]."""
+        extra = 0.0
+        for a in self.actions:
+            if a.wall_duration:
+                extra += a.inj.duration_s
+            if a.inj.name == "fsw_crash_restart":
+                extra += 120.0
+        return extra
+
+    def release_storage(self) -> None:
+        """Copy the full run folder back to the real one and unmount it (disk_full)."""
+        if self.storage is not None:
+            self.storage.release()
+
+    def reports(self) -> list[dict]:
+        """What each injection did: ``at_s``/``end_s`` observed, wall time, error."""
+        out = []
+        for a in self.actions:
+            rep = dict(a.report, state=a.state)
+            if a.inj.name == "disk_full" and self.storage is not None:
+                rep["filled"] = self.storage.filled
+            out.append(rep)
+        return out

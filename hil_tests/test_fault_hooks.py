@@ -1,0 +1,203 @@
+"""The catalogue's send hooks (bench.faults.send_hooks) on the plant's transmit path, one at a
+time, through PlantBus onto a recording fake bus: what each one puts on the wire, decoded by
+the protocol's own receiver (so "CRC must catch it" is the receiver's verdict, not the hook's)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench.faults.send_hooks import BEYOND_RANGE, CathodeDown, Window, hooks_for, wrap_plant
+from bench.faults.spec import make
+from bench.loop.plant_bus import PlantBus
+from bench.loop.plant_faults import SendChain
+from protocols.codec import Codec
+from protocols.receiver import Receiver
+
+
+class WireBus:
+    """Keeps what is sent (in order) and never receives."""
+
+    def __init__(self):
+        self.sent = []
+
+    def send(self, msg):
+        self.sent.append(msg)
+
+    def recv(self, timeout=None):
+        return None
+
+
+def measurement(k: int) -> dict:
+    return {"tam_sc_nt": [20000.0 + 10 * k, -3000.0, 15000.0],
+            "tam_tet_nt": [1000.0, 2000.0 - k, -30000.0],
+            "tam_sc_status": 0, "tam_tet_status": 0, "current_a": 0.25,
+            "deployed_length_m": 2400.0, "cathode_status": 1}
+
+
+def run_steps(*injections, steps: int = 12):
+    """Emit ``steps`` plant steps through the hooks of ``injections``; decode the wire with a
+    fresh Receiver. Returns (frames per step as [(name, signals)], receiver, hooks)."""
+    codec = Codec()
+    hooks = SendChain([h for inj in injections for h in hooks_for(inj)])
+    bus = WireBus()
+    io = PlantBus(bus, codec, None, hooks, lambda: 0, lambda m: None)
+    rx = Receiver(Codec())
+    per_step = []
+    for k in range(steps):
+        before = len(bus.sent)
+        io.emit_step(k, float(k), measurement(k), True, False)
+        got = []
+        for msg in bus.sent[before:]:
+            f = rx.feed(msg)
+            got.append((f.name, f.signals) if f is not None else ("rejected", None))
+        per_step.append(got)
+    return per_step, rx, hooks
+
+
+def names(step):
+    return [n for n, _ in step]
+
+
+def test_no_fault_four_frames_a_step_all_accepted():
+    steps, rx, _ = run_steps()
+    assert all(names(s) == ["TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"] for s in steps)
+    assert rx.rejected_total == 0
+
+
+@pytest.mark.parametrize("fault, frame", [("tam_sc_silent", "TAM_SC"),
+                                          ("tam_tether_silent", "TAM_TETHER"),
+                                          ("hk_lost", "EDT_HK")])
+def test_silent_frames_are_not_produced_and_leave_no_counter_gap(fault, frame):
+    steps, rx, hooks = run_steps(make(fault, 3, 4))
+    for k, s in enumerate(steps):
+        assert (frame in names(s)) == (not 3 <= k < 7), (k, names(s))
+    assert rx.rejected_total == 0 and rx.lost_frames[frame] == 0  # never encoded: no gap
+    assert hooks.reports()[0]["counts"] == {"silent": 4}
+
+
+def test_tam_stuck_repeats_the_first_reading_then_moves_again():
+    steps, rx, _ = run_steps(make("tam_stuck", 4, 5, {"tam": "TAM_SC"}))
+    bx = [dict(s)["TAM_SC"]["BX"] for s in steps]
+    assert bx[4:9] == [bx[4]] * 5 and bx[4] == pytest.approx(20040.0, abs=2)
+    assert bx[9] == pytest.approx(20090.0, abs=2) and bx[3] == pytest.approx(20030.0, abs=2)
+    assert rx.rejected_total == 0   # fresh counters and CRCs: only the value is wrong
+
+
+def test_tam_saturated_reads_the_dbc_limit_with_status_saturated():
+    steps, rx, _ = run_steps(make("tam_saturated", 2, 2, {"tam": "TAM_TETHER"}))
+    codec = Codec()
+    hi = codec.signal("TAM_TETHER", "BX").maximum
+    lo = codec.signal("TAM_TETHER", "BZ").minimum
+    sig = dict(steps[2])["TAM_TETHER"]
+    assert (sig["BX"], sig["BY"], sig["BZ"]) == (hi, hi, lo)       # signs of the true field
+    assert sig["STATUS"] == 1 and dict(steps[4])["TAM_TETHER"]["STATUS"] == 0
+    assert BEYOND_RANGE > 1e6
+
+
+def test_tam_bias_and_noise():
+    steps, _, _ = run_steps(make("tam_bias_step", 2, 3, {"bias_nt": 500.0}))
+    clean, _, _ = run_steps()
+    d = [dict(s)["TAM_SC"]["BY"] - dict(c)["TAM_SC"]["BY"] for s, c in zip(steps, clean)]
+    assert d[:2] == [0, 0] and d[2:5] == [500.0] * 3 and d[5] == 0
+    steps, _, _ = run_steps(make("tam_noise_burst", 0, 12, {"sigma_nt": 1000.0}))
+    d = np.array([dict(s)["TAM_SC"]["BZ"] - dict(c)["TAM_SC"]["BZ"] for s, c in zip(steps, clean)])
+    # 12 samples of N(0, 1000^2), 2 nT LSB: the sample sigma is within 50 % of 1000 nT
+    # (chi-square, 11 dof: P(s < 500 or s > 1500) < 1e-4)
+    assert 500 < d.std(ddof=1) < 1500
+
+
+def test_bit_flip_is_caught_by_the_crc_every_time():
+    steps, rx, hooks = run_steps(make("bit_flip", 3, None, {"count": 4, "seed": 11}))
+    assert [names(s)[0] for s in steps[3:7]] == ["rejected"] * 4
+    assert names(steps[7])[0] == "TAM_SC" and names(steps[2])[0] == "TAM_SC"
+    assert rx.rejects["bad_crc"] == 4 and rx.rejected_total == 4
+    assert hooks.reports()[0]["counts"] == {"flipped": 4}
+
+
+def test_crc8_catches_every_single_bit_flip_of_every_frame():
+    """The catalogue's claim behind bit_flip: CRC-8 SAE-J1850 detects all single-bit errors in
+    the 7 protected bytes (any CRC with more than one term does), checked exhaustively."""
+    codec = Codec()
+    msg = codec.encode("TAM_SC", BX=20000.0, BY=-3000.0, BZ=15000.0, STATUS=0)
+    for bit in range(56):
+        data = bytearray(msg.data)
+        data[bit // 8] ^= 1 << (bit % 8)
+        msg2 = msg.__class__(arbitration_id=msg.arbitration_id, is_extended_id=False, dlc=8,
+                             data=data)
+        assert Receiver(codec).feed(msg2) is None, bit
+
+
+def test_counter_fault_repeat_then_jump():
+    steps, rx, hooks = run_steps(make("counter_fault", 3, 4))
+    first = [names(s)[0] for s in steps]
+    assert first[3] == "rejected" and first[7] == "rejected", first
+    assert [first[k] for k in (4, 5, 6, 8, 9)] == ["TAM_SC"] * 5
+    assert rx.rejects["counter_repeat"] == 1 and rx.rejects["counter_jump"] == 1
+    assert rx.resyncs["TAM_SC"] == 1
+    assert hooks.reports()[0]["counts"] == {"repeated": 1, "jumped": 1}
+
+
+def test_frame_delay_holds_one_frame_past_its_step():
+    steps, rx, hooks = run_steps(make("frame_delay", 3, 2))
+    assert names(steps[3]) == ["TAM_TETHER", "EDT_HK", "SIM_TIME"]
+    # released at the start of step 5, before step 5's own frames; its counter is behind
+    assert names(steps[5])[0] == "rejected" and rx.rejects["counter_jump"] == 1
+    assert names(steps[5])[1:] == ["TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"]
+    assert hooks.reports()[0]["counts"] == {"delayed": 1, "released": 1}
+
+
+def test_frame_reorder_sends_after_sim_time_and_duplicate_sends_twice():
+    steps, rx, _ = run_steps(make("frame_reorder", 2, 2))
+    assert names(steps[2]) == ["TAM_TETHER", "EDT_HK", "SIM_TIME", "TAM_SC"]
+    assert names(steps[4]) == ["TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"]
+    steps, rx, _ = run_steps(make("frame_duplicate", 2, 3))
+    assert names(steps[2]) == ["TAM_SC", "rejected", "TAM_TETHER", "EDT_HK", "SIM_TIME"]
+    assert rx.rejects["counter_repeat"] == 3
+
+
+def test_sim_time_jump_and_hk_faults():
+    steps, _, _ = run_steps(make("sim_time_jump", 5, None, {"jump_s": 100.0}))
+    t = [dict(s)["SIM_TIME"]["SIM_TIME_MS"] for s in steps]
+    assert t[5] == 105_000 and t[4] == 4000 and t[6] == 6000
+    assert [dict(s)["SIM_TIME"]["STEP"] for s in steps][5] == 5
+    steps, _, _ = run_steps(make("cathode_fault", 2, 2), make("ammeter_fail", 6, 2))
+    hk = [dict(s)["EDT_HK"] for s in steps]
+    assert [h["CATHODE"] for h in hk[:5]] == [1, 1, 2, 2, 1]
+    assert [h["CURRENT"] for h in hk[:8]] == [250.0, 250.0, 0.0, 0.0, 250.0, 250.0, 0.0, 0.0]
+
+
+class _Plant:
+    def __init__(self):
+        self.t_s, self.switch_closed = 0.0, True
+
+    def set_switch(self, closed):
+        self.switch_closed = closed
+
+    def truth(self):
+        return {"current_a": 0.3 if self.switch_closed else 0.0,
+                "switch_closed": self.switch_closed}
+
+
+def test_cathode_down_carries_no_current_whatever_the_switch():
+    plant = wrap_plant(_Plant(), [make("cathode_fault", 10, 5)])
+    assert isinstance(plant, CathodeDown)
+    seen = []
+    for k in range(20):
+        plant.inner.t_s = float(k)
+        plant.set_switch(True)
+        tr = plant.truth()
+        seen.append((tr["current_a"], tr["switch_closed"], tr["cathode_down"]))
+    assert all(c == 0.0 and closed and down for c, closed, down in seen[10:15])
+    assert all(c == 0.3 and not down for c, _, down in seen[:10] + seen[15:])
+    assert wrap_plant(_Plant(), [make("tam_stuck", 1, 2)]).__class__ is _Plant
+
+
+def test_window_edges():
+    w = Window(10.0, 3.0)
+    assert [w.active(t) for t in (9.0, 10.0, 12.0, 13.0)] == [False, True, True, False]
+    one = Window(10.0, 0.0)
+    assert not one.active(9.0) and one.active(10.5)
+    one.fired = True
+    assert not one.active(11.0) and math.isfinite(one.at_s)
