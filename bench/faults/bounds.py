@@ -146,42 +146,6 @@ def check_counter(ctx, e, b, fails):
     _steady(ctx, e, v.step(e["at_s"]), v.step(e["end_s"]) + 5, fails)
 
 
-def recorder_refusals(run_folder) -> dict[int, dict[str, int]]:
-    """Frames the recorder refused, per step: ``bus_rejected.log`` placed on the timeline of
-    the accepted ``SIM_TIME`` frames of ``bus.log`` (a refused frame belongs to the step whose
-    SIM_TIME came next). The recorder's own, independent view of where each refusal was."""
-    import bisect
-    from pathlib import Path
-
-    import can
-
-    from protocols.codec import Codec
-
-    out: dict[int, dict[str, int]] = {}
-    folder = Path(run_folder or "")
-    if not (folder / "bus_rejected.log").is_file() or not (folder / "bus.log").is_file():
-        return out
-    codec = Codec()
-    sim_id = codec.frame_id("SIM_TIME")
-    times, steps, step_hi, last = [], [], 0, -1
-    for m in can.LogReader(str(folder / "bus.log")):
-        if m.arbitration_id == sim_id:
-            lo = int(codec.decode(m).signals["STEP"])
-            if lo < last - 32768:
-                step_hi += 65536
-            last = lo
-            times.append(m.timestamp)
-            steps.append(step_hi + lo)
-    for m in can.LogReader(str(folder / "bus_rejected.log")):
-        i = bisect.bisect_left(times, m.timestamp)
-        step = steps[i] if i < len(steps) else (steps[-1] + 1 if steps else -1)
-        spec = None if m.is_extended_id else codec.spec_by_id(m.arbitration_id)
-        name = spec.name if spec is not None else "unknown"
-        per = out.setdefault(step, {})
-        per[name] = per.get(name, 0) + 1
-    return out
-
-
 #: Frames each event of a frame fault must get refused (by the recorder, in its steps).
 EVENTS = {"frame_delay": "delayed", "frame_reorder": "reordered",
           "frame_duplicate": "duplicated", "sim_time_jump": "jumped"}
@@ -198,6 +162,7 @@ def check_refused(ctx, e, b, fails):
     # resync_steps after the fault when SIM_TIMEs were refused too
     k0, k1 = v.step(e["at_s"]), v.step(e["end_s"]) + 2 + int(b.get("resync_steps", 0))
     if ctx.refusals is None:
+        from bench.faults.observe import recorder_refusals
         ctx.refusals = recorder_refusals(ctx.summary.get("run_folder"))
     seen = sum(ctx.refusals.get(k, {}).get(frame, 0) for k in range(k0, k1))
     if seen < events:

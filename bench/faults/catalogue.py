@@ -249,8 +249,10 @@ _ENTRIES = [
         "babble", "attack",
         "A babbling node: one ID (default 0x000, the highest priority) as fast as the bus "
         "takes it, for duration_s of wall time (edt-bench inject babble).",
-        "The loop goes on (no crash, every step run); the babbler is counted as foreign by "
-        "every observer; what the flood cost the bench's frames is counted per frame name "
+        "The loop goes on (no crash, every step run; while the flood lasts commands may come "
+        "late, deadline misses and a switch-watchdog fallback are counted); the babbler is "
+        "counted as foreign by every observer; what the flood cost the bench's frames is "
+        "counted per frame name "
         "(lost_frames from counter gaps, the kernel's os_drops): every frame a bench node sent "
         "is received by its consumer or counted lost or rejected; the run is not ok (exit 3).",
         f"{_T_BUS}::test_babble", 20.0, 3.0, "babbling for, s (wall)", (0.5, 600.0),

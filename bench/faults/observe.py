@@ -6,7 +6,8 @@ came back over the bus) beside the truth; :func:`reaction` turns it into the rea
 injection, the ``reaction`` of ``summary.json``'s ``faults[]``:
 
 =====================  ===================================================================
-``watchdog_at_s``      first step at or after the fault with EDT_HK.WATCHDOG = 1
+``watchdog_at_s``      first step at or after the fault (to 30 s after its end) with
+                       EDT_HK.WATCHDOG = 1
 ``fallback_state``     the switch state then (``closed``/``open``)
 ``detected_at_s``      first step at or after the fault (to 30 s after its end) at which
                        edt-fsw reported a fault (TAM missing, diverged, a filter reset, or a
@@ -20,7 +21,8 @@ injection, the ``reaction`` of ``summary.json``'s ``faults[]``:
                        a command applied, no watchdog, no FSW fault flag, not held safe
 =====================  ===================================================================
 
-Times are simulation times [s] (None: not observed in the run).
+Times are simulation times [s] (None: not observed in the run). :func:`recorder_refusals` places
+the frames the recorder refused (``bus_rejected.log``) on the steps of the run.
 """
 from __future__ import annotations
 
@@ -112,10 +114,10 @@ def reaction(view: RunView, at_s: float, end_s: float, restart_s: float | None =
     k0, k_end = view.step(at_s), view.step(end_s)
     before = min(max(k0 - 1, 0), view.n - 1)
     was_nominal = bool(view.nominal[before]) if view.n else False
-    wd = view.first(view.watchdog, k0)
-    # What the flight software did about it: looked for up to REACT_STEPS after the fault's end
-    # (a later fault's reaction is not this one's).
+    # What the loop did about it: looked for up to REACT_STEPS after the fault's end (a later
+    # fault's reaction is not this one's).
     k_react = k_end + REACT_STEPS
+    wd = view.first(view.watchdog, k0, k_react)
     if restart_s is not None:
         reset = view.first(view.cmd_ok, view.step(restart_s))
     else:
@@ -134,3 +136,39 @@ def reaction(view: RunView, at_s: float, end_s: float, restart_s: float | None =
         "reconverged_at_s": view.time(view.settled(view.est_ok, k_end)),
         "recovered_at_s": view.time(view.settled(view.nominal, k_end)),
     }
+
+
+def recorder_refusals(run_folder) -> dict[int, dict[str, int]]:
+    """Frames the recorder refused, per step: ``bus_rejected.log`` placed on the timeline of
+    the accepted ``SIM_TIME`` frames of ``bus.log`` (a refused frame belongs to the step whose
+    SIM_TIME came next). The recorder's own, independent view of where each refusal was."""
+    import bisect
+    from pathlib import Path
+
+    import can
+
+    from protocols.codec import Codec
+
+    out: dict[int, dict[str, int]] = {}
+    folder = Path(run_folder or "")
+    if not (folder / "bus_rejected.log").is_file() or not (folder / "bus.log").is_file():
+        return out
+    codec = Codec()
+    sim_id = codec.frame_id("SIM_TIME")
+    times, steps, step_hi, last = [], [], 0, -1
+    for m in can.LogReader(str(folder / "bus.log")):
+        if m.arbitration_id == sim_id:
+            lo = int(codec.decode(m).signals["STEP"])
+            if lo < last - 32768:
+                step_hi += 65536
+            last = lo
+            times.append(m.timestamp)
+            steps.append(step_hi + lo)
+    for m in can.LogReader(str(folder / "bus_rejected.log")):
+        i = bisect.bisect_left(times, m.timestamp)
+        step = steps[i] if i < len(steps) else (steps[-1] + 1 if steps else -1)
+        spec = None if m.is_extended_id else codec.spec_by_id(m.arbitration_id)
+        name = spec.name if spec is not None else "unknown"
+        per = out.setdefault(step, {})
+        per[name] = per.get(name, 0) + 1
+    return out

@@ -27,6 +27,9 @@ from bench.loop.plant_faults import SendChain
 SENT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")
 #: Longest single blocking receive [s]: the loop checks its stop flag at least this often.
 RECV_SLICE_S = 0.25
+#: Frames taken from the queue at most once a receive's deadline has passed (what arrived
+#: while the plant was not running; a babbling node's flood is cut off there).
+DRAIN_MAX = 256
 #: Pause after a failed receive [s], so that a dead interface does not spin the loop.
 RECV_ERROR_PAUSE_S = 0.01
 
@@ -114,14 +117,16 @@ class PlantBus:
         """Receive until ``done()`` or the deadline [ns]; each message goes to
         ``handle(msg, rx_ns)``. True when done, False at the deadline or on ``stop()``.
 
-        Once the deadline has passed, what is already queued is still taken (a frame that
-        arrived while this process was not running is late, not lost). More than
+        Once the deadline has passed, what is already queued is still taken, up to
+        :data:`DRAIN_MAX` frames (a frame that arrived while this process was not running is
+        late, not lost). More than
         :data:`bench.loop.pacing.STALL_MIN_NS` between two looks at the clock beyond what a
         receive was allowed to block (from ``since_ns`` on: when the caller's step began) means
         this process was not running (stopped, starved): ``stalled(gap_ns)`` is told, and the
         deadline moves by the shift [ns] it returns.
         """
         last_ns = since_ns
+        drained = 0
         while not done():
             if stop():
                 return False
@@ -135,10 +140,12 @@ class PlantBus:
             over_ns = after - before - int(timeout_s * 1e9)
             if stalled is not None and over_ns > STALL_MIN_NS:
                 deadline_ns += stalled(over_ns)
+            if remaining_ns <= 0:
+                drained += 1
+                if msg is None or drained > DRAIN_MAX:   # a flood must not hold the step
+                    return False
             if msg is not None:
                 handle(msg, after)
-            elif remaining_ns <= 0:
-                return False
             last_ns = self.clock_ns()
         return True
 
