@@ -1,0 +1,98 @@
+"""The supervisor-side machinery of the faults, without a closed loop: a child's output through a
+full disk, the storage bookkeeping, the watcher's simulation clock, the link guard."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench.errors import BenchError
+from bench.faults.link import Link, own_netns
+from bench.faults.process import ProcessFaults
+from bench.faults.spec import make
+from bench.faults.storage import not_recorded, trim_to_last_line
+from bench.loop.child_output import LogPump
+
+
+def _child(pump: LogPump, code: str) -> int:
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=pump.fd, stderr=subprocess.STDOUT)
+    pump.started()
+    rc = p.wait(timeout=30)
+    pump.close()
+    return rc
+
+
+def test_log_pump_copies_a_childs_output_and_keeps_its_tail(tmp_path):
+    pump = LogPump(tmp_path / "x.stderr")
+    assert _child(pump, "import sys\nfor i in range(100): print('line', i, file=sys.stderr)") == 0
+    text = (tmp_path / "x.stderr").read_text().splitlines()
+    assert text[0] == "line 0" and text[-1] == "line 99" and len(text) == 100
+    assert pump.last_lines(2) == "line 98\nline 99" and pump.error is None
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (Linux)")
+def test_log_pump_on_a_full_disk_the_child_never_notices(tmp_path):
+    """Writes to /dev/full fail with ENOSPC, like a full file system: the child's prints all
+    succeed (it exits 0), the pump counts what it could not write and keeps the tail."""
+    pump = LogPump(Path("/dev/full"))
+    rc = _child(pump, "for i in range(2000): print('x' * 60, i)")
+    assert rc == 0
+    assert pump.error and "space" in pump.error.lower()
+    assert pump.lost_bytes > 2000 * 60 and pump.last_lines(1).endswith(" 1999")
+
+
+def test_trim_to_last_line_and_not_recorded(tmp_path):
+    log = tmp_path / "bus.log"
+    log.write_bytes(b"(1.0) udp0 101#00 R\n(2.0) udp0 10")          # half a line at the end
+    assert trim_to_last_line(log) == len(b"(2.0) udp0 10")
+    assert log.read_bytes() == b"(1.0) udp0 101#00 R\n"
+    (tmp_path / "config.json").write_text("{}")
+    rec = {"log_error": "No space left on device", "frames_not_logged": 7,
+           "log_error_at_s": 12.0}
+    got = not_recorded(tmp_path, rec, {"plant.stderr": "No space left on device",
+                                       "fsw.stderr": None}, {"plant": 0, "fsw": -9})
+    assert got["bus.log"].startswith("7 frames not logged from sim t = 12 s")
+    assert got["truth.npz"] == got["plant_stats.json"] == "not written"
+    assert "fsw_stats.json" not in got          # edt-fsw was killed: the crash tells it
+    assert got["plant.stderr"].startswith("incomplete")
+    assert not_recorded(tmp_path, {}, {}, {"plant": -9, "fsw": -9}) == {}
+
+
+class _Rec:
+    last_step = -1
+
+
+def test_watcher_clock_unwraps_the_16_bit_step():
+    pf = ProcessFaults([], sup=None, step_s=1.0)
+    rec = _Rec()
+    assert pf.sim_time_s(rec) == -1.0
+    seen = []
+    for k in list(range(65530, 65536)) + list(range(0, 5)):
+        rec.last_step = k
+        seen.append(pf.sim_time_s(rec))
+    assert seen == [float(k) for k in range(65530, 65541)]
+
+
+def test_link_fault_refuses_the_machines_loopback():
+    """bus_down on udp_host needs a loopback-only namespace of the bench's own; the test
+    process (here, outside one) is refused before anything is touched."""
+    if own_netns():
+        pytest.skip("this test process runs in a namespace of its own (make test-bus-udp)")
+    import os
+    if os.geteuid() != 0:
+        with pytest.raises(BenchError, match="needs root"):
+            Link.for_bus({"interface": "udp_host"})
+        return
+    with pytest.raises(BenchError, match="never the machine's"):
+        Link.for_bus({"interface": "udp_host", "channel": "239.255.1.1"})
+    with pytest.raises(BenchError, match="supported on socketcan and udp_host"):
+        Link.for_bus({"interface": "virtual"})
+
+
+def test_extra_wall_time_of_the_faults():
+    pf = ProcessFaults([make("plant_stall", 10, 4), make("fsw_crash_restart", 20, 5),
+                        make("tam_stuck", 30, 10)], sup=None, step_s=1.0)
+    assert [a.inj.name for a in pf.actions] == ["plant_stall", "fsw_crash_restart"]
+    assert pf.extra_wall_s() == 4.0 + 120.0
