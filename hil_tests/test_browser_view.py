@@ -36,11 +36,8 @@ mode = "active"
 alpha_deg = 15.0
 beta_deg = 20.0
 [faults]
-drop_tam_tether_at_s = 850.0
-drop_tam_tether_for_s = 30.0
-corrupt_crc_frame = "TAM_SC"
-corrupt_crc_at_s = 1000.0
-corrupt_crc_count = 5
+tam_tether_silent = "850:30"
+bit_flip = { at_s = 1000, frame = "TAM_SC", count = 5 }
 [run]
 duration_s = 1200.0
 speed = "lockstep"
@@ -77,7 +74,8 @@ def test_every_panel_shows_data_in_headless_chromium(tmp_path, bus_config):
     from telemetry.rerun_server import RerunServer
 
     rrd, summary = _record(tmp_path, bus_config)
-    assert summary["faults_injected"], summary.get("faults_injected")
+    assert [f["name"] for f in summary["faults"]] == ["tam_tether_silent", "bit_flip"], \
+        summary.get("faults")
     srv = RerunServer("web", grpc_port=0, web_port=0, inputs=[rrd],
                       log_path=tmp_path / "rerun.log").start()
     try:
