@@ -111,10 +111,14 @@ class Supervisor:
         ``off``, ``save[:FILE.rrd]``, ``spawn`` or ``serve[:ADDR]`` (bench.loop.rerun_session).
     log : callable
         Progress sink (stderr).
+    observers : sequence
+        Watchers of the run (e.g. :class:`bench.loop.narrator.Narrator`): ``start(self,
+        recorder)`` once the recorder listens, ``stop()`` when it has stopped.
     """
 
     def __init__(self, cfg: dict, bus_args, out_dir: Path, rerun_mode: str = "off",
-                 mavlink: str = "off", log=None, python: str = sys.executable):
+                 mavlink: str = "off", log=None, python: str = sys.executable,
+                 observers: tuple = ()):
         self.cfg = cfg
         self.bus_args = bus_args
         self.out = Path(out_dir)
@@ -122,6 +126,7 @@ class Supervisor:
         self.mavlink_url = mavlink
         self.log = log or (lambda m: print(m, file=sys.stderr, flush=True))
         self.python = python
+        self.observers = tuple(observers)
         self.procs: dict[str, subprocess.Popen] = {}
         self.events: list[str] = []
         self.interrupted = False
@@ -251,6 +256,8 @@ class Supervisor:
         mav = self._open_mavlink()
         recorder = self._start_recorder(mav)
         view.watch(recorder)  # bus-health series for the dashboard
+        for obs in self.observers:
+            obs.start(self, recorder)
         self.t_start = time.monotonic()
         # SIGTERM (a CI timeout, kill PID) stops the run like Ctrl-C: the children live in
         # their own sessions and would otherwise be orphaned.
@@ -268,6 +275,8 @@ class Supervisor:
             self._stop_children()
             wall_s = time.monotonic() - self.t_start
             rec_stats = recorder.stop()
+            for obs in self.observers:
+                obs.stop()
             for pump in self.pumps.values():
                 pump.close()
             if mav is not None:
