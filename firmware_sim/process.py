@@ -275,8 +275,25 @@ def startup_report(stats_file: str | None, signum_text: str) -> None:
         print(f"edt-fsw: warning: cannot write the report {stats_file}: {exc}", file=sys.stderr)
 
 
+def _rerun_usage_error(mode: str | None) -> str | None:
+    """Why ``--rerun MODE`` is unusable, or None: checked before the bus opens."""
+    if not mode or mode == "off":
+        return None
+    from telemetry.rerun_stream import parse_mode
+
+    try:
+        parse_mode(mode)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    bad_rerun = _rerun_usage_error(args.rerun)
+    if bad_rerun:
+        print(f"error: {bad_rerun}", file=sys.stderr)
+        return 2
     # Until serve() installs its own handlers (stop after the current cycle), SIGINT and SIGTERM
     # end the start-up (imports, kernel warm-up, bus) with a report: never a run folder
     # without fsw_stats.json.

@@ -259,3 +259,20 @@ def test_plant_validity_without_converged_follows_the_law():
         [False, True, False, True, False, True]
     assert rerun_view.estimate_valid(rows, labels, converged_on_bus=True).tolist() == \
         [True, True, False, False, False, True]
+
+
+@pytest.mark.parametrize("mode", ["bogus", "save:", "spawn:x", "connect:nohost",
+                                  "save:a.rrd,save:b.rrd"])
+def test_edt_fsw_bad_rerun_mode_is_a_usage_error(mode):
+    """``python -m firmware_sim.process --rerun BAD``: ``error: ...`` and exit 2, before the
+    key, the numba warm-up or the bus (no traceback)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    res = subprocess.run([sys.executable, "-m", "firmware_sim.process", "--rerun", mode],
+                         capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.startswith("error: ") and "Traceback" not in res.stderr, res.stderr
+    assert "rerun" in res.stderr.lower()

@@ -43,6 +43,8 @@ QUEUE_SIZE = 8192
 LIVE_BATCH_S = 1.0
 SAVE_BATCH_S = 2.0
 MODES_HELP = "off, save:FILE.rrd, connect[:URL], spawn, or several joined by commas"
+#: The URL schemes the SDK's gRPC sink accepts (rerun-sdk 0.41).
+GRPC_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 
 
 def parse_mode(mode: str | None) -> list[tuple[str, str | None]]:
@@ -51,7 +53,8 @@ def parse_mode(mode: str | None) -> list[tuple[str, str | None]]:
     Raises
     ------
     ValueError
-        For a sink this module does not know, or ``save`` without a file.
+        For a sink this module does not know, ``save`` without a file, or a ``connect`` URL
+        the SDK would refuse.
     """
     if (mode or "off").strip().lower() == "off":
         return []
@@ -64,6 +67,9 @@ def parse_mode(mode: str | None) -> list[tuple[str, str | None]]:
                 raise ValueError("--rerun save needs a file: save:FILE.rrd")
             sinks.append(("save", arg))
         elif kind == "connect":
+            if arg and not arg.startswith(GRPC_SCHEMES):
+                raise ValueError(f"--rerun connect:{arg}: the URL must start with "
+                                 f"{', '.join(GRPC_SCHEMES)} (e.g. {DEFAULT_GRPC_URL})")
             sinks.append(("connect", arg or DEFAULT_GRPC_URL))
         elif kind == "spawn" and not arg:
             sinks.append(("spawn", None))
