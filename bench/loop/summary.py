@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from hdrh.histogram import HdrHistogram
 
-from bench.loop import integrity
+from bench.loop import integrity, story
 
 FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH")
 PLANT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")
@@ -231,6 +231,8 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
         "fsw_cycles": (fsw_stats or {}).get("cycles"),
         "telemetry_drops": {"plant": plant_stats.get("telemetry_drops", 0),
                             "fsw": (fsw_stats or {}).get("telemetry_drops")},
+        "story": story.build({k: np.asarray(v)[:steps] for k, v in tr.items()},
+                             meta.get("fsw_faults")),
     }
     fault_ctx = {k: meta[k] for k in FAULT_META if k in meta}
     summary.update({k: v for k, v in meta.items() if k not in summary and k not in FAULT_META})

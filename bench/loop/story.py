@@ -1,0 +1,173 @@
+"""What happened in a run, in the operator's words, from the plant's own record of the bus.
+
+:func:`build` reads the per-step columns of ``truth.npz`` -- what reached the plant over the
+bus and what the switch did -- and finds the events of a run:
+
+- **converged**: the first step with an estimate (edt-fsw sends ``FSW_STATE_*`` only while its
+  robust acquisition reports CONVERGED, docs/estimator.md);
+- **law actions**: the applied switch state changing on a command of the Sec. V law (reasons
+  LYAPUNOV_LOW, POWER_NEGATIVE, POWER_POSITIVE) with no watchdog; toggles closer together than
+  :data:`SETTLE_S` (the ED power's estimate crossing its threshold back and forth) are one
+  action, with their count;
+- **silences**: spans of at least :data:`SILENCE_MIN_S` without an ``EDT_SWITCH_CMD`` after the
+  first one (edt-fsw dead, stopped or cut off), with the switch watchdog's trip inside it;
+- after a silence, **re-converged** (first estimate again) and **recovered** (first command of
+  the law again, watchdog clear).
+
+The supervisor's own record of injected faults (``faults``: name, ``at_s`` when it acted,
+``end_s`` when it was undone, e.g. a new edt-fsw started) is copied beside them, so the
+story shows both what was done and what the bus saw. :func:`describe` turns the result into
+the lines ``make demo`` prints.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: Applied-switch toggles closer than this [s of simulation time] count as one law action.
+SETTLE_S = 10.0
+#: A span without commands shorter than this [s of simulation time] is no silence: a loaded
+#: host makes edt-fsw miss a few deadlines in a row (summary: deadline_misses, watchdog_trips).
+SILENCE_MIN_S = 20.0
+#: EDT_SWITCH_CMD.REASON values of the Sec. V law itself (docs/architecture.md, DBC).
+LAW_REASONS = {1: "LYAPUNOV_LOW", 2: "POWER_NEGATIVE", 3: "POWER_POSITIVE"}
+
+
+def _spans(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, end) index pairs of the runs of True in ``mask`` (end exclusive)."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    edges = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def _first(mask: np.ndarray, start: int = 0) -> int | None:
+    idx = np.flatnonzero(np.asarray(mask, bool)[start:])
+    return int(idx[0]) + start if idx.size else None
+
+
+def law_actions(t_s, closed, reason, watchdog, settle_s: float = SETTLE_S) -> list[dict]:
+    """The law's switch actions: ``{t_s, action ('opened'|'closed'), reason, toggles}``.
+
+    A change of the applied state counts when the command that caused it (the previous step's)
+    carries a law reason and the watchdog is clear; changes within ``settle_s`` of the previous counted one are
+    merged into it (``toggles`` counts them; ``action`` is the state it settled in).
+    """
+    t_s, closed = np.asarray(t_s, float), np.asarray(closed, int)
+    reason, watchdog = np.asarray(reason, int), np.asarray(watchdog, int)
+    out: list[dict] = []
+    # The state applied at step k is the command of step k - 1 (sent after step k - 1's TAMs).
+    for k in np.flatnonzero(np.diff(closed) != 0) + 1:
+        cause = int(reason[k - 1])
+        if cause not in LAW_REASONS or watchdog[k] != 0 or watchdog[k - 1] != 0:
+            continue
+        action = "closed" if closed[k] else "opened"
+        if out and t_s[k] - out[-1]["last_s"] < settle_s:
+            out[-1].update(action=action, reason=LAW_REASONS[cause],
+                           toggles=out[-1]["toggles"] + 1, last_s=float(t_s[k]))
+            continue
+        out.append({"t_s": float(t_s[k]), "action": action, "reason": LAW_REASONS[cause],
+                    "toggles": 1, "last_s": float(t_s[k])})
+    return [{k: v for k, v in a.items() if k != "last_s"} for a in out
+            if a["toggles"] % 2 == 1]   # an even number of toggles went back where it was
+
+
+def silences(t_s, answered, estimate, reason, watchdog,
+             min_s: float = SILENCE_MIN_S) -> list[dict]:
+    """Spans of at least ``min_s`` without a command after the first one, and what followed.
+
+    Returns ``{from_s, to_s, watchdog_s, reconverged_s, recovered_s}`` per span: ``from_s`` the
+    first step without a command, ``to_s`` the first with one again (None if none came),
+    ``watchdog_s`` the first step of the span with the watchdog tripped, ``reconverged_s`` the
+    first estimate after it, ``recovered_s`` the first law command after that, watchdog clear.
+    """
+    t_s = np.asarray(t_s, float)
+    answered = np.asarray(answered, bool)
+    first = _first(answered)
+    if first is None:
+        return []
+    at = lambda k: None if k is None else float(t_s[k])  # noqa: E731
+    law = np.isin(np.asarray(reason, int), list(LAW_REASONS)) & (np.asarray(watchdog) == 0)
+    out = []
+    for a, b in _spans(~answered[first:]):
+        a, b = a + first, b + first
+        end = b if b < t_s.size else None
+        if (t_s[end] if end is not None else t_s[-1] + t_s[1] - t_s[0]) - t_s[a] < min_s:
+            continue
+        wd = _first(np.asarray(watchdog)[a:b] == 1)
+        conv = _first(estimate, end) if end is not None else None
+        rec = _first(law, conv) if conv is not None else None
+        out.append({"from_s": at(a), "to_s": at(end), "watchdog_s": at(None if wd is None
+                                                                      else a + wd),
+                    "reconverged_s": at(conv), "recovered_s": at(rec)})
+    return out
+
+
+def build(truth: dict, faults: list | None = None) -> dict:
+    """The story of a run from its ``truth.npz`` columns (see the module docstring).
+
+    Parameters
+    ----------
+    truth : dict of arrays
+        ``t_s``, ``switch_closed``, ``cmd_reason``, ``cmd_rx_ns``, ``watchdog``,
+        ``est_alpha_rad`` (one entry per step).
+    faults : list of dict
+        The supervisor's injected faults (``name``, ``at_s``, ``end_s``), copied as given.
+    """
+    t = np.asarray(truth.get("t_s", []), float)
+    n = t.size
+    if n == 0:
+        return {"steps": 0, "converged_s": None, "law_actions": [], "silences": [],
+                "faults": list(faults or [])}
+
+    def col(name, fill):
+        v = np.asarray(truth.get(name, np.full(n, fill)))
+        return v[:n]
+    estimate = np.isfinite(col("est_alpha_rad", np.nan).astype(float))
+    answered = col("cmd_rx_ns", -1) >= 0
+    reason, watchdog = col("cmd_reason", -1), col("watchdog", 0)
+    conv = _first(estimate)
+    return {"steps": int(n),
+            "converged_s": None if conv is None else float(t[conv]),
+            "law_actions": law_actions(t, col("switch_closed", 1), reason, watchdog),
+            "silences": silences(t, answered, estimate, reason, watchdog),
+            "faults": [dict(f) for f in (faults or [])]}
+
+
+def events(story: dict) -> list[tuple[float, str]]:
+    """The story's events as ``(t_s, text)``, in time order."""
+    ev: list[tuple[float, str]] = []
+    if story.get("converged_s") is not None:
+        ev.append((story["converged_s"], "estimate converged (cold start: edt-fsw's robust "
+                                         "acquisition)"))
+    for f in story.get("faults", []):
+        if f.get("at_s") is not None:
+            ev.append((f["at_s"], f"fault {f['name']}: edt-fsw killed (SIGKILL)"))
+        if f.get("end_s") is not None:
+            ev.append((f["end_s"], f"fault {f['name']}: a new edt-fsw started"))
+    texts = (("from_s", "edt-fsw silent on the bus (no EDT_SWITCH_CMD)"),
+             ("watchdog_s", "switch watchdog tripped: the switch falls back to closed"),
+             ("to_s", "edt-fsw answering again (acquiring)"),
+             ("reconverged_s", "estimate re-converged"),
+             ("recovered_s", "recovered: the law in command again"))
+    for sil in story.get("silences", []):
+        ev += [(sil[key], text) for key, text in texts if sil.get(key) is not None]
+    for a in story.get("law_actions", []):   # last: after a recovery at the same step
+        extra = f"; {a['toggles']} toggles while it settled" if a["toggles"] > 1 else ""
+        ev.append((a["t_s"], f"the law {a['action']} the circuit ({a['reason']}{extra})"))
+    return sorted(ev, key=lambda e: e[0])
+
+
+def describe(story: dict, summary: dict | None = None) -> list[str]:
+    """The story as plain lines: one per event (simulation time), then the verdict."""
+    lines = [f"t = {t:6.0f} s  {text}" for t, text in events(story)]
+    if story.get("converged_s") is None:
+        lines.insert(0, "the estimate never converged")
+    if summary is not None:
+        bi = summary.get("bus_integrity") or {}
+        lines.append(f"bus integrity: {'clean' if bi.get('clean') else 'NOT CLEAN'} (frames "
+                     f"lost {(bi.get('lost_frames') or {}).get('total', 0)}, foreign "
+                     f"{(bi.get('foreign_frames') or {}).get('total', 0)}, bad MAC "
+                     f"{(bi.get('bad_mac') or {}).get('total', 0)}); ok: "
+                     f"{str(bool(summary.get('ok'))).lower()}")
+    return lines
