@@ -14,9 +14,9 @@ bus and what the switch did -- and finds the events of a run:
 - after a silence, **re-converged** (first estimate again) and **recovered** (first command of
   the law again, watchdog clear).
 
-The supervisor's own record of injected faults (``faults``: name, ``at_s`` when it acted,
-``end_s`` when it was undone, e.g. a new edt-fsw started) is copied beside them, so the
-story shows both what was done and what the bus saw. :func:`describe` turns the result into
+The injected faults (the summary's ``faults``: name, ``at_s`` when the injector acted,
+``end_s`` when it was undone, e.g. a new edt-fsw started, and whether the catalogue's bound
+was met) are copied beside them, so the story shows both what was done and what the bus saw. :func:`describe` turns the result into
 the lines ``make demo`` prints.
 """
 from __future__ import annotations
@@ -112,7 +112,8 @@ def build(truth: dict, faults: list | None = None) -> dict:
         ``t_s``, ``switch_closed``, ``cmd_reason``, ``cmd_rx_ns``, ``watchdog``,
         ``est_alpha_rad`` (one entry per step).
     faults : list of dict
-        The supervisor's injected faults (``name``, ``at_s``, ``end_s``), copied as given.
+        The summary's ``faults`` (bench.faults.verdict): ``name``, ``at_s``, ``end_s`` and
+        ``passed`` are kept.
     """
     t = np.asarray(truth.get("t_s", []), float)
     n = t.size
@@ -131,7 +132,22 @@ def build(truth: dict, faults: list | None = None) -> dict:
             "converged_s": None if conv is None else float(t[conv]),
             "law_actions": law_actions(t, col("switch_closed", 1), reason, watchdog),
             "silences": silences(t, answered, estimate, reason, watchdog),
-            "faults": [dict(f) for f in (faults or [])]}
+            "faults": [{k: f.get(k) for k in ("name", "at_s", "end_s", "passed")}
+                       for f in (faults or [])]}
+
+
+#: What an injected fault's start and end mean in words (bench/faults/catalogue.py names).
+FAULT_WORDS = {"fsw_crash": ("edt-fsw killed (SIGKILL)", None),
+               "fsw_crash_restart": ("edt-fsw killed (SIGKILL)", "a new edt-fsw started"),
+               "fsw_hang": ("edt-fsw stopped (SIGSTOP)", "edt-fsw continued (SIGCONT)"),
+               "plant_stall": ("the plant stopped (SIGSTOP)", "the plant continued")}
+
+
+def fault_text(name: str, key: str) -> str | None:
+    """``fault NAME: what happened`` for its ``at_s`` or ``end_s`` (None: nothing to say)."""
+    start, end = FAULT_WORDS.get(name, ("injected", "over"))
+    text = start if key == "at_s" else end
+    return f"fault {name}: {text}" if text else None
 
 
 def events(story: dict) -> list[tuple[float, str]]:
@@ -141,10 +157,8 @@ def events(story: dict) -> list[tuple[float, str]]:
         ev.append((story["converged_s"], "estimate converged (cold start: edt-fsw's robust "
                                          "acquisition)"))
     for f in story.get("faults", []):
-        if f.get("at_s") is not None:
-            ev.append((f["at_s"], f"fault {f['name']}: edt-fsw killed (SIGKILL)"))
-        if f.get("end_s") is not None:
-            ev.append((f["end_s"], f"fault {f['name']}: a new edt-fsw started"))
+        ev += [(f[key], fault_text(f["name"], key)) for key in ("at_s", "end_s")
+               if f.get(key) is not None and fault_text(f["name"], key)]
     texts = (("from_s", "edt-fsw silent on the bus (no EDT_SWITCH_CMD)"),
              ("watchdog_s", "switch watchdog tripped: the switch falls back to closed"),
              ("to_s", "edt-fsw answering again (acquiring)"),
@@ -163,6 +177,10 @@ def describe(story: dict, summary: dict | None = None) -> list[str]:
     lines = [f"t = {t:6.0f} s  {text}" for t, text in events(story)]
     if story.get("converged_s") is None:
         lines.insert(0, "the estimate never converged")
+    for f in story.get("faults", []):
+        if f.get("passed") is not None:
+            lines.append(f"fault {f['name']}: catalogued bound "
+                         f"{'met' if f['passed'] else 'NOT met'} (summary: faults)")
     if summary is not None:
         bi = summary.get("bus_integrity") or {}
         lines.append(f"bus integrity: {'clean' if bi.get('clean') else 'NOT CLEAN'} (frames "

@@ -231,13 +231,13 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
         "fsw_cycles": (fsw_stats or {}).get("cycles"),
         "telemetry_drops": {"plant": plant_stats.get("telemetry_drops", 0),
                             "fsw": (fsw_stats or {}).get("telemetry_drops")},
-        "story": story.build({k: np.asarray(v)[:steps] for k, v in tr.items()},
-                             meta.get("fsw_faults")),
     }
     fault_ctx = {k: meta[k] for k in FAULT_META if k in meta}
     summary.update({k: v for k, v in meta.items() if k not in summary and k not in FAULT_META})
     summary["faults"] = injected_faults(truth, plant_stats, fsw_stats, recorder, summary,
                                         fault_ctx)
+    summary["story"] = story.build({k: np.asarray(v)[:steps] for k, v in tr.items()},
+                                   summary["faults"])
     return _clean(summary)
 
 

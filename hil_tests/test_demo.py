@@ -1,0 +1,87 @@
+"""HIL: ``make demo``'s story happens. The demo scenario runs headless (no Rerun) through
+``python -m bench.demo`` at 100x instead of 60x; the assertions read the plant's record of the
+bus (``truth.npz``) with their own few lines, not the demo's printout or its story module, and
+then check that the printed story agrees with them.
+
+Paced, not lock-step: in lock-step the plant waits for each command, so while edt-fsw is dead
+the simulation crawls (one step per lock-step timeout) and the supervisor, which reads the
+simulation time from the passive recorder (behind the plant by up to a few hundred steps in
+lock-step), restarts edt-fsw after a few steps instead of 30 s.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from test_hil_loop import CHILD_ENV, ROOT, STARTUP_BUDGET_S, bus_flags
+
+pytestmark = [pytest.mark.bus,
+              pytest.mark.not_in_vm(reason="a 3000-step run with a restart: minutes of TCG; "
+                                    "the kill/restart path is bus-independent")]
+
+LAW_OPEN, LAW_CLOSE = {3}, {1, 2}       # EDT_SWITCH_CMD.REASON: POWER_POSITIVE; LOW, NEGATIVE
+ACQUIRING = 6
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory, bus_config_factory):
+    tmp = tmp_path_factory.mktemp("demo")
+    out = tmp / "run"
+    cmd = [sys.executable, "-m", "bench.demo", "--speed", "100", "--rerun", "off", "--out", str(out), *bus_flags(bus_config_factory())]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=CHILD_ENV,
+                         timeout=120 + 2 * STARTUP_BUDGET_S)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    with np.load(out / "truth.npz") as z:
+        truth = {k: z[k] for k in z.files}
+    return res.stdout, json.loads((out / "summary.json").read_text()), truth
+
+
+def _gaps(answered: np.ndarray, min_steps: int) -> list[tuple[int, int]]:
+    idx = np.flatnonzero(~answered)
+    runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if idx.size else []
+    return [(int(r[0]), int(r[-1]) + 1) for r in runs if r.size >= min_steps]
+
+
+def test_the_story_happened(demo_run):
+    stdout, summary, tr = demo_run
+    t, closed, reason = tr["t_s"], tr["switch_closed"], tr["cmd_reason"]
+    estimate = np.isfinite(tr["est_alpha_rad"])
+    answered = tr["cmd_rx_ns"] >= 0
+    k_conv = int(np.argmax(estimate))
+    assert estimate[k_conv] and t[k_conv] < 120.0, "no convergence within 120 s"
+    # edt-fsw killed: the longest gap in its commands (30 s and the new process's start-up;
+    # a loaded host adds gaps of a few steps, deadline misses), after the convergence.
+    gaps = [g for g in _gaps(answered, 1) if g[0] > k_conv]
+    a, b = max(gaps, key=lambda g: g[1] - g[0])
+    assert t[b] - t[a] >= 30.0, gaps
+    assert b < t.size, "edt-fsw never answered again"
+    # The law acted before and after: applied-state changes caused by law commands.
+    k = np.flatnonzero(np.diff(closed) != 0) + 1
+    clear = (tr["watchdog"][k] == 0) & (tr["watchdog"][k - 1] == 0)
+    opens = k[clear & (closed[k] == 0) & np.isin(reason[k - 1], list(LAW_OPEN))]
+    closes = k[clear & (closed[k] == 1) & np.isin(reason[k - 1], list(LAW_CLOSE))]
+    assert opens.size >= 1 and closes.size >= 1, (opens, closes)
+    assert opens[0] < a, "the law did not act before the kill"
+    # A new edt-fsw: it starts acquiring, without an estimate, and converges again.
+    assert reason[b] == ACQUIRING and not estimate[b]
+    k_re = b + int(np.argmax(estimate[b:]))
+    assert estimate[k_re] and t[k_re] - t[b] < 180.0
+    assert np.isin(reason[k_re:], list(LAW_OPEN | LAW_CLOSE)).any()
+    assert tr["watchdog"][a:b].any(), "the switch watchdog never tripped while edt-fsw was dead"
+    # The supervisor's account: killed after the convergence, restarted once, bound met.
+    (fault,) = summary["faults"]
+    assert fault["name"] == "fsw_crash_restart" and fault["end_s"] >= fault["at_s"] > t[k_conv]
+    assert fault["passed"], fault["failures"]
+    assert summary["ok"] is True and summary["bus_integrity"]["clean"]
+    # The printed story says the same.
+    s = summary["story"]
+    assert s["converged_s"] == t[k_conv]
+    assert (t[a], t[b], t[k_re]) in [(x["from_s"], x["to_s"], x["reconverged_s"])
+                                     for x in s["silences"]]
+    assert f"t = {t[k_conv]:6.0f} s  estimate converged" in stdout
+    assert "ok: true" in stdout
