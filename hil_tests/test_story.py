@@ -26,8 +26,9 @@ def _truth(n: int = 200) -> dict:
     watchdog = ((t >= 123) & (t < 151)).astype(int)
     closed[watchdog == 1] = 1
     rx = np.where(reason >= 0, 1_000, -1)
+    cmd_closed = np.where(reason < 0, -1, (reason != POS).astype(int))
     return {"t_s": t, "est_alpha_rad": est, "cmd_reason": reason, "switch_closed": closed,
-            "watchdog": watchdog, "cmd_rx_ns": rx}
+            "cmd_closed": cmd_closed, "watchdog": watchdog, "cmd_rx_ns": rx}
 
 
 def test_events_of_a_known_run():
@@ -38,7 +39,7 @@ def test_events_of_a_known_run():
     assert acts == [(21.0, "opened", "POWER_POSITIVE", 1), (80.0, "closed", "POWER_NEGATIVE", 3),
                     (171.0, "opened", "POWER_POSITIVE", 1)]
     assert s["silences"] == [{"from_s": 120.0, "to_s": 150.0, "watchdog_s": 123.0,
-                              "reconverged_s": 170.0, "recovered_s": 170.0}]
+                              "acquiring": True, "reconverged_s": 170.0, "recovered_s": 170.0}]
     lines = story.describe(s, {"ok": True, "bus_integrity": {"clean": True}})
     assert lines[-1].endswith("ok: true")
     times = [float(ln.split("=")[1].split("s")[0]) for ln in lines[:-1]]
@@ -53,6 +54,19 @@ def test_short_gaps_and_watchdog_toggles_are_no_story():
     s = story.build(tr)
     assert [x["from_s"] for x in s["silences"]] == [120.0]
     assert [a["t_s"] for a in s["law_actions"]] == [21.0, 80.0, 171.0]
+
+
+def test_a_law_decision_while_the_watchdog_holds_the_switch():
+    """edt-fsw late 76..79 s (no command, watchdog from 79 s): the law's close at 79 s is
+    applied while the watchdog holds the switch closed anyway; it is still the law's action."""
+    tr = _truth()
+    tr["cmd_reason"][76:79] = -1
+    tr["cmd_closed"][76:79] = -1
+    tr["watchdog"][78:82] = 1
+    tr["cmd_reason"][80], tr["cmd_closed"][80] = NEG, 1      # no chatter this time
+    s = story.build(tr)
+    assert [(a["t_s"], a["action"], a["toggles"]) for a in s["law_actions"]] == \
+        [(21.0, "opened", 1), (80.0, "closed", 1), (171.0, "opened", 1)]
 
 
 def test_a_run_that_never_converged():

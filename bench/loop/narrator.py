@@ -46,6 +46,7 @@ class Narrator:
         self._thread: threading.Thread | None = None
         self._rec = None
         self._seen_faults: dict[int, set] = {}
+        self.short_trips = 0
         self._state = {"converged": 0, "watchdog": 0, "silent": False, "switch": None,
                        "pending": None, "ever_converged": False}
 
@@ -115,12 +116,31 @@ class Narrator:
                 self.say(t_s, "estimate re-converged" if st["ever_converged"]
                          else "estimate converged (cold start: robust acquisition)")
                 st["ever_converged"] = True
-        wd = int(hk.get("WATCHDOG", 0))
-        if wd != st["watchdog"]:
-            st["watchdog"] = wd
-            self.say(t_s, "switch watchdog tripped: the switch falls back to closed" if wd
-                     else "switch watchdog cleared")
+        self._watchdog(t_s, int(hk.get("WATCHDOG", 0)), hk)
         self._switch(t_s, hk, cmd)
+
+    def _watchdog(self, t_s: float, wd: int, hk: dict) -> None:
+        """A watchdog trip is said once it has lasted SILENCE_MIN_S (or edt-fsw fell silent);
+        shorter ones (edt-fsw late, e.g. on a loaded host) are counted and said in one line,
+        and the switch state they forced is no law action."""
+        st = self._state
+        if wd and not st["watchdog"]:
+            st["watchdog"], st["wd_since"] = 1, (t_s, st["switch"])
+        elif wd and st["watchdog"] == 1 and (st["silent"] or t_s - st["wd_since"][0] >=
+                                               SILENCE_MIN_S):
+            st["watchdog"] = 2
+            self.say(st["wd_since"][0], "switch watchdog tripped: the switch falls back to "
+                                        "closed")
+        elif not wd and st["watchdog"]:
+            if st["watchdog"] == 2:
+                self.say(t_s, "switch watchdog cleared")
+            else:
+                self.short_trips += 1
+                st["switch"] = st["wd_since"][1]   # back where the law had it
+                if self.short_trips in (1, 10, 100) or self.short_trips % 100 == 0:
+                    self.say(t_s, f"{self.short_trips} short switch watchdog trip(s) so far "
+                                  f"(edt-fsw late for > 3 s, e.g. on a loaded host)")
+            st["watchdog"] = 0
 
     def _switch(self, t_s: float, hk: dict, cmd: dict) -> None:
         """A law action, once the new state has held SETTLE_S (the law chatters while the

@@ -5,10 +5,10 @@ bus and what the switch did -- and finds the events of a run:
 
 - **converged**: the first step with an estimate (edt-fsw sends ``FSW_STATE_*`` only while its
   robust acquisition reports CONVERGED, docs/estimator.md);
-- **law actions**: the applied switch state changing on a command of the Sec. V law (reasons
-  LYAPUNOV_LOW, POWER_NEGATIVE, POWER_POSITIVE) with no watchdog; toggles closer together than
-  :data:`SETTLE_S` (the ED power's estimate crossing its threshold back and forth) are one
-  action, with their count;
+- **law actions**: the Sec. V law's commands (reasons LYAPUNOV_LOW, POWER_NEGATIVE,
+  POWER_POSITIVE) changing the state it asks for, also while the switch watchdog holds the
+  switch closed; toggles closer together than :data:`SETTLE_S` (the ED power's estimate
+  crossing its threshold back and forth) are one action, with their count;
 - **silences**: spans of at least :data:`SILENCE_MIN_S` without an ``EDT_SWITCH_CMD`` after the
   first one (edt-fsw dead, stopped or cut off), with the switch watchdog's trip inside it;
 - after a silence, **re-converged** (first estimate again) and **recovered** (first command of
@@ -32,6 +32,7 @@ SETTLE_S = 10.0
 SILENCE_MIN_S = 20.0
 #: EDT_SWITCH_CMD.REASON values of the Sec. V law itself (docs/architecture.md, DBC).
 LAW_REASONS = {1: "LYAPUNOV_LOW", 2: "POWER_NEGATIVE", 3: "POWER_POSITIVE"}
+ACQUIRING = 6
 
 
 def _spans(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -46,28 +47,38 @@ def _first(mask: np.ndarray, start: int = 0) -> int | None:
     return int(idx[0]) + start if idx.size else None
 
 
-def law_actions(t_s, closed, reason, watchdog, settle_s: float = SETTLE_S) -> list[dict]:
-    """The law's switch actions: ``{t_s, action ('opened'|'closed'), reason, toggles}``.
+def law_actions(t_s, cmd_closed, reason, settle_s: float = SETTLE_S) -> list[dict]:
+    """The law's decisions: ``{t_s, action ('opened'|'closed'), reason, toggles}``.
 
-    A change of the applied state counts when the command that caused it (the previous step's)
-    carries a law reason and the watchdog is clear; changes within ``settle_s`` of the previous counted one are
-    merged into it (``toggles`` counts them; ``action`` is the state it settled in).
+    Read from the command stream: a decision is a command with a law reason whose state differs
+    from the law's previous one. Steps without a command (edt-fsw silent, the switch watchdog
+    acting meanwhile) keep the law's state; an ACQUIRING or WATCHDOG command (a new edt-fsw,
+    an unhealthy estimate) sets it to what that command said (the safe state). ``t_s`` is the
+    step the command was applied at (the one after it: commands answer the step's TAMs).
+    Decisions within ``settle_s`` of the previous one are merged into it (``toggles``; the
+    ``action`` is the state it settled in, and a chain that came back is no action).
     """
-    t_s, closed = np.asarray(t_s, float), np.asarray(closed, int)
-    reason, watchdog = np.asarray(reason, int), np.asarray(watchdog, int)
+    t_s, cmd_closed, reason = (np.asarray(t_s, float), np.asarray(cmd_closed, int),
+                               np.asarray(reason, int))
     out: list[dict] = []
-    # The state applied at step k is the command of step k - 1 (sent after step k - 1's TAMs).
-    for k in np.flatnonzero(np.diff(closed) != 0) + 1:
-        cause = int(reason[k - 1])
-        if cause not in LAW_REASONS or watchdog[k] != 0 or watchdog[k - 1] != 0:
+    state = None
+    for k in np.flatnonzero(reason >= 0):
+        cause, closed = int(reason[k]), int(cmd_closed[k])
+        if cause not in LAW_REASONS:
+            state = closed
             continue
-        action = "closed" if closed[k] else "opened"
-        if out and t_s[k] - out[-1]["last_s"] < settle_s:
+        if state is None or closed == state:
+            state = closed
+            continue
+        state = closed
+        t_apply = float(t_s[min(k + 1, t_s.size - 1)])
+        action = "closed" if closed else "opened"
+        if out and t_apply - out[-1]["last_s"] < settle_s:
             out[-1].update(action=action, reason=LAW_REASONS[cause],
-                           toggles=out[-1]["toggles"] + 1, last_s=float(t_s[k]))
+                           toggles=out[-1]["toggles"] + 1, last_s=t_apply)
             continue
-        out.append({"t_s": float(t_s[k]), "action": action, "reason": LAW_REASONS[cause],
-                    "toggles": 1, "last_s": float(t_s[k])})
+        out.append({"t_s": t_apply, "action": action, "reason": LAW_REASONS[cause],
+                    "toggles": 1, "last_s": t_apply})
     return [{k: v for k, v in a.items() if k != "last_s"} for a in out
             if a["toggles"] % 2 == 1]   # an even number of toggles went back where it was
 
@@ -76,8 +87,10 @@ def silences(t_s, answered, estimate, reason, watchdog,
              min_s: float = SILENCE_MIN_S) -> list[dict]:
     """Spans of at least ``min_s`` without a command after the first one, and what followed.
 
-    Returns ``{from_s, to_s, watchdog_s, reconverged_s, recovered_s}`` per span: ``from_s`` the
-    first step without a command, ``to_s`` the first with one again (None if none came),
+    Returns ``{from_s, to_s, watchdog_s, acquiring, reconverged_s, recovered_s}`` per span:
+    ``from_s`` the first step without a command, ``to_s`` the first with one again (None if
+    none came), ``acquiring`` whether that command said ACQUIRING (a new edt-fsw, or one that
+    lost its estimate),
     ``watchdog_s`` the first step of the span with the watchdog tripped, ``reconverged_s`` the
     first estimate after it, ``recovered_s`` the first law command after that, watchdog clear.
     """
@@ -99,6 +112,7 @@ def silences(t_s, answered, estimate, reason, watchdog,
         rec = _first(law, conv) if conv is not None else None
         out.append({"from_s": at(a), "to_s": at(end), "watchdog_s": at(None if wd is None
                                                                       else a + wd),
+                    "acquiring": end is not None and int(np.asarray(reason)[end]) == ACQUIRING,
                     "reconverged_s": at(conv), "recovered_s": at(rec)})
     return out
 
@@ -109,7 +123,7 @@ def build(truth: dict, faults: list | None = None) -> dict:
     Parameters
     ----------
     truth : dict of arrays
-        ``t_s``, ``switch_closed``, ``cmd_reason``, ``cmd_rx_ns``, ``watchdog``,
+        ``t_s``, ``cmd_closed``, ``cmd_reason``, ``cmd_rx_ns``, ``watchdog``,
         ``est_alpha_rad`` (one entry per step).
     faults : list of dict
         The summary's ``faults`` (bench.faults.verdict): ``name``, ``at_s``, ``end_s`` and
@@ -130,7 +144,7 @@ def build(truth: dict, faults: list | None = None) -> dict:
     conv = _first(estimate)
     return {"steps": int(n),
             "converged_s": None if conv is None else float(t[conv]),
-            "law_actions": law_actions(t, col("switch_closed", 1), reason, watchdog),
+            "law_actions": law_actions(t, col("cmd_closed", -1), reason),
             "silences": silences(t, answered, estimate, reason, watchdog),
             "faults": [{k: f.get(k) for k in ("name", "at_s", "end_s", "passed")}
                        for f in (faults or [])]}
@@ -159,13 +173,15 @@ def events(story: dict) -> list[tuple[float, str]]:
     for f in story.get("faults", []):
         ev += [(f[key], fault_text(f["name"], key)) for key in ("at_s", "end_s")
                if f.get(key) is not None and fault_text(f["name"], key)]
-    texts = (("from_s", "edt-fsw silent on the bus (no EDT_SWITCH_CMD)"),
-             ("watchdog_s", "switch watchdog tripped: the switch falls back to closed"),
-             ("to_s", "edt-fsw answering again (acquiring)"),
-             ("reconverged_s", "estimate re-converged"),
-             ("recovered_s", "recovered: the law in command again"))
     for sil in story.get("silences", []):
-        ev += [(sil[key], text) for key, text in texts if sil.get(key) is not None]
+        acq = sil.get("acquiring")
+        texts = (("from_s", "edt-fsw silent on the bus (no EDT_SWITCH_CMD)"),
+                 ("watchdog_s", "switch watchdog tripped: the switch falls back to closed"),
+                 ("to_s", "edt-fsw answering again" + (", acquiring from scratch" if acq
+                                                       else ", its estimate kept")),
+                 ("reconverged_s", "estimate re-converged" if acq else None),
+                 ("recovered_s", "recovered: the law in command again"))
+        ev += [(sil[key], text) for key, text in texts if sil.get(key) is not None and text]
     for a in story.get("law_actions", []):   # last: after a recovery at the same step
         extra = f"; {a['toggles']} toggles while it settled" if a["toggles"] > 1 else ""
         ev.append((a["t_s"], f"the law {a['action']} the circuit ({a['reason']}{extra})"))
@@ -177,15 +193,12 @@ def describe(story: dict, summary: dict | None = None) -> list[str]:
     lines = [f"t = {t:6.0f} s  {text}" for t, text in events(story)]
     if story.get("converged_s") is None:
         lines.insert(0, "the estimate never converged")
-    for f in story.get("faults", []):
-        if f.get("passed") is not None:
-            lines.append(f"fault {f['name']}: catalogued bound "
-                         f"{'met' if f['passed'] else 'NOT met'} (summary: faults)")
     if summary is not None:
         bi = summary.get("bus_integrity") or {}
         lines.append(f"bus integrity: {'clean' if bi.get('clean') else 'NOT CLEAN'} (frames "
                      f"lost {(bi.get('lost_frames') or {}).get('total', 0)}, foreign "
                      f"{(bi.get('foreign_frames') or {}).get('total', 0)}, bad MAC "
-                     f"{(bi.get('bad_mac') or {}).get('total', 0)}); ok: "
-                     f"{str(bool(summary.get('ok'))).lower()}")
+                     f"{(bi.get('bad_mac') or {}).get('total', 0)}); injected faults "
+                     f"within their bounds: {sum(bool(f.get('passed')) for f in story['faults'])}"
+                     f" of {len(story['faults'])}; ok: {str(bool(summary.get('ok'))).lower()}")
     return lines
