@@ -93,6 +93,13 @@ class FSWConfig:
     rate_valid_max_rad_s: float = 0.08     # an estimate is valid only inside what the bus
     v_tilde_valid_max: float = 13.0        # carries (FSW_STATE_RATE, FSW_HEALTH.V_TILDE)
     max_gap_s: float = 600.0               # longer gaps between cycles reinitialise the filter
+    # warm restart from a checkpoint (firmware_sim.nvm, firmware_sim.restart)
+    nvm_file: str = ""                     # checkpoint file (edt-fsw --nvm); "" = none
+    warm_max_age_s: float = 600.0          # sim time from the checkpoint to the first sample
+    warm_accel_sigma_rad_s2: float = 1e-8  # unknown angular acceleration over the gap (the
+                                           # ED torque's is < 2e-9 at 650 km): P inflation
+    warm_nis_updates: int = 5              # NIS gate: the first N updates after the restart
+    warm_nis_sum_bound: float = 0.0        # ... sum below this; 0 = chi-square 99.9 %, 3N dof
     # control (Sec. V)
     mode: str = "active"
     v_tilde_threshold: float = 0.1
@@ -111,6 +118,17 @@ class FSWConfig:
         """Prior 1-sigma of a seeded hypothesis' rates (rad/s)."""
         return self.rate_prior_over_omega0 * self.omega0_resolved_rad_s
 
+    @property
+    def warm_nis_sum_bound_resolved(self) -> float:
+        """The warm-start NIS gate: ``warm_nis_sum_bound``, or when 0 the chi-square 99.9 %
+        quantile with 3 x ``warm_nis_updates`` degrees of freedom (Wilson-Hilferty; for 15
+        dof 37.84 against the exact 37.70)."""
+        if self.warm_nis_sum_bound > 0:
+            return self.warm_nis_sum_bound
+        k = 3 * self.warm_nis_updates
+        z = 3.090232306167813                # standard normal 99.9 % quantile
+        return k * (1 - 2 / (9 * k) + z * math.sqrt(2 / (9 * k))) ** 3
+
     def validate(self, source: str = "configuration") -> "FSWConfig":
         """Raise :class:`ConfigError` naming the field when a value cannot work."""
         def bad(name, why):
@@ -126,7 +144,7 @@ class FSWConfig:
                      "rate_sigma_max_rad_s", "angle_sigma_max_rad", "angle_prior_rad",
                      "rate_prior_over_omega0", "prune_gate", "merge_rad",
                      "rate_valid_max_rad_s", "v_tilde_valid_max", "converged_exit_factor",
-                     "v_tilde_sigma_max"):
+                     "v_tilde_sigma_max", "warm_max_age_s", "warm_accel_sigma_rad_s2"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 bad(name, "must be a positive number")
@@ -136,8 +154,10 @@ class FSWConfig:
             bad("step_s", "must be in (0, 1] s")
         if not 100e3 <= self.orbit_alt_m <= 5000e3 and self.omega0_rad_s <= 0:
             bad("orbit_alt_m", "must be 100e3..5000e3 m")
+        if not (math.isfinite(self.warm_nis_sum_bound) and self.warm_nis_sum_bound >= 0):
+            bad("warm_nis_sum_bound", "must be >= 0 (0 = the chi-square 99.9 % quantile)")
         for name in ("diverge_cycles", "reset_cycles", "silent_cycles", "warmup_cycles",
-                     "update_iterations"):
+                     "update_iterations", "warm_nis_updates"):
             if int(getattr(self, name)) < 1:
                 bad(name, "must be an integer >= 1")
         return self

@@ -53,6 +53,7 @@ examples:
   edt-fsw --key-file run.key                default bus, active law, until SIGINT/SIGTERM
   edt-fsw -i udp_host --mode passive --key-file run.key --stats-file runs/fsw_stats.json
   edt-fsw --config scenario.toml --v-tilde-threshold 0.2 --exit-after-idle 10
+  edt-fsw --nvm runs/fsw_nvm.bin             checkpoint every cycle; warm restart from it
   kill -USR1 <pid>                          print and write the latency report now
 """
 
@@ -101,6 +102,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--sim-period-s", type=float, metavar="S",
                     help="the plant's step in simulation time, for the SIM_TIME plausibility "
                     "check (default: the DBC's SIM_TIME cycle, 1 s)")
+    ap.add_argument("--nvm", metavar="FILE",
+                    help="checkpoint file (non-volatile memory, firmware_sim.nvm): the state is "
+                    "written every cycle and, after a restart, a recent matching checkpoint that "
+                    "passes the NIS gate is resumed (warm restart); TOML [fsw] nvm_file, env "
+                    "EDT_FSW_NVM_FILE; default: none, cold start")
     ap.add_argument("--stats-file", metavar="FILE.json",
                     help="write the latency report (JSON) here on exit and on SIGUSR1")
     ap.add_argument("--exit-after-idle", type=float, default=0.0, metavar="S",
@@ -126,6 +132,7 @@ def resolve_config(args: argparse.Namespace, env=None) -> FSWConfig:
         "orbit_alt_m": args.orbit_alt_m, "phi": args.phi,
         "update_iterations": args.update_iterations, "estimator": args.estimator,
         "safe_closed": None if args.safe_state is None else args.safe_state == "closed",
+        "nvm_file": args.nvm,
     }
     return load_config(args.config, env=env, overrides=overrides)
 
@@ -142,8 +149,9 @@ class FswNode:
     """The I/O shell around :class:`FlightSoftware`: frames in, frames out, timestamps."""
 
     def __init__(self, fsw: FlightSoftware, codec, bus, telemetry=None,
-                 clock_ns=time.perf_counter_ns):
+                 clock_ns=time.perf_counter_ns, nvm=None):
         self.fsw = fsw
+        self.nvm = nvm                       # firmware_sim.nvm.Checkpointer or None
         self.codec = codec
         self.bus = bus
         self.telemetry = telemetry
@@ -199,6 +207,8 @@ class FswNode:
         else:
             sc, sc_status = p.get("TAM_SC", (None, STATUS_VALID))
             tet, tet_status = p.get("TAM_TETHER", (None, STATUS_VALID))
+            if self.nvm is not None:
+                self.nvm.before_cycle(t_s)               # first cycle: warm or cold start
             r = self.fsw.cycle(t_s, sc, tet, p.get("EDT_HK"), sc_status, tet_status)
             self._last = (t_s, step, r)
         self._pending = {}
@@ -215,6 +225,8 @@ class FswNode:
                    TAM_SC_MISSING=int(r.tam_sc_missing), TAM_TET_MISSING=int(r.tam_tet_missing),
                    CONVERGED=int(r.converged), STEP=step)
         t_sent = self.clock_ns()
+        if self.nvm is not None:                         # after the frames: off the deadline
+            self.nvm.after_cycle(t_s, step)
         self.cycles += 1
         st = self.stats
         st.record("compute", t_done - t_recv_ns)
@@ -229,7 +241,10 @@ class FswNode:
                "send_errors": self.send_errors, "sent": dict(self.sent),
                "status_rejects": self.status_rejects,
                "duplicate_sim_time": self.duplicates,
-               "filter_resets": self.fsw.resets, "time_faults": self.fsw.time_faults}
+               "filter_resets": self.fsw.resets, "time_faults": self.fsw.time_faults,
+               "restart": self.nvm.report() if self.nvm is not None else
+               {"kind": "cold", "reason": "no_nvm_file: started without --nvm",
+                "age_s": None, "validated_at_s": None}}
         if receiver is not None:
             rep["receiver"] = receiver.stats()
         return rep
@@ -343,7 +358,11 @@ def _main(args) -> int:
           f"omega0 {cfg.omega0_resolved_rad_s:.6e} rad/s, pid {os.getpid()}",
           file=sys.stderr, flush=True)
     telemetry = _start_telemetry(args)
-    node = FswNode(fsw, codec, bus, telemetry)
+    nvm = None
+    if cfg.nvm_file:
+        from firmware_sim.nvm import Checkpointer
+        nvm = Checkpointer(cfg.nvm_file, fsw)
+    node = FswNode(fsw, codec, bus, telemetry, nvm=nvm)
     return serve(node, receiver, guard, bus, args, cfg, telemetry)
 
 

@@ -24,6 +24,11 @@ PHASE_EMPTY = 0            # no hypothesis: seeded by the next sample with both 
 PHASE_ACQUIRING = 1        # several hypotheses alive
 PHASE_LOCKED = 2           # one hypothesis: the filter tracks
 
+WARM_NONE = 0              # a cold start (power-on state)
+WARM_VALIDATING = 1        # started from a checkpoint, its NIS gate still open
+WARM_VALIDATED = 2         # ... and it passed
+WARM_REJECTED = 3          # ... and it failed: reinitialised (a cold start from then on)
+
 CONFIG_DTYPE = np.dtype([
     ("p", np.float64, (model.N_PARAMS,)),   # flight model (model.make_params; P_IM set per step)
     ("im_over_icathode", np.float64),
@@ -39,6 +44,7 @@ CONFIG_DTYPE = np.dtype([
     ("v_tilde_sigma_max", np.float64), ("converged_exit_factor", np.float64),
     ("rate_valid_max_rad_s", np.float64), ("v_tilde_valid_max", np.float64),
     ("max_gap_s", np.float64),
+    ("warm_nis_updates", np.int64), ("warm_nis_sum_bound", np.float64),
     ("mode_code", np.int64), ("v_tilde_threshold", np.float64),
     ("power_threshold_w", np.float64), ("safe_closed", np.bool_),
 ], align=True)
@@ -55,6 +61,9 @@ STATE_DTYPE = np.dtype([
     ("cycles", np.int64), ("time_faults", np.int64),
     ("sc_silent", np.int64), ("tet_silent", np.int64),
     ("b_hold_t", np.float64, (3,)), ("i_mean_a", np.float64), ("i_mean_power_a", np.float64),
+    # warm start: updates left to check, their NIS sum, WARM_* and when it was decided
+    ("validate_left", np.int64), ("validate_nis_sum", np.float64),
+    ("warm", np.int64), ("warm_t", np.float64),
     # outputs of the last step
     ("x", np.float64, (4,)), ("innov_t", np.float64, (3,)), ("nis", np.float64),
     ("updated", np.bool_), ("converged", np.bool_), ("healthy", np.bool_),
@@ -80,12 +89,13 @@ def make_config(c) -> np.ndarray:
                  "converged_exit_factor", "v_tilde_sigma_max",
                  "rate_sigma_max_rad_s", "rate_valid_max_rad_s", "v_tilde_valid_max",
                  "max_gap_s", "v_tilde_threshold", "power_threshold_w", "safe_closed",
-                 "prune_gate", "merge_rad", "angle_prior_rad"):
+                 "prune_gate", "merge_rad", "angle_prior_rad", "warm_nis_updates"):
         r[name] = getattr(c, name)
     r["phi_mode"] = ekf.PHI_PAPER if c.phi == "paper" else ekf.PHI_SUBSTEP
     r["n_iter"] = c.update_iterations
     r["estimator"] = ESTIMATORS[c.estimator]
     r["rate_prior_rad_s"] = c.rate_prior_resolved_rad_s
+    r["warm_nis_sum_bound"] = c.warm_nis_sum_bound_resolved
     r["mode_code"] = control.MODE_CODES[c.mode]
     return r
 
@@ -116,6 +126,10 @@ def init_state(st, cfg):
     s.b_hold_t[:] = 0.0
     s.i_mean_a = 0.0
     s.i_mean_power_a = c.i_mean_power_init_a
+    s.validate_left = 0
+    s.validate_nis_sum = 0.0
+    s.warm = WARM_NONE
+    s.warm_t = np.nan
     s.x[:] = 0.0
     s.innov_t[:] = 0.0
     s.nis = np.nan

@@ -23,7 +23,8 @@ Per step, at sample time ``t_s``:
    robust estimator also re-seeds the branches of that sample beside it -- the NIS-gated
    branch check; reinitialisation after ``reset_cycles``);
 3. the field and current are held for the next prediction;
-4. converged = one hypothesis left, ``warmup_cycles`` updates, its own angle and rate 1-sigma
+4. converged = one hypothesis left, ``warmup_cycles`` updates, a warm start's NIS gate
+   passed (``validate_left`` = 0; a cold start has none), its own angle and rate 1-sigma
    below ``angle_sigma_max_rad`` / ``rate_sigma_max_rad_s`` (once converged: below
    ``converged_exit_factor`` times them), not diverged, and the estimate inside what the bus
    can carry (joint range, rates, Vtilde); Vtilde (Eq. 18''), ED power and
@@ -40,11 +41,11 @@ from numba import njit
 from firmware_sim import acquisition, control, ekf, model
 from firmware_sim.records import (CONFIG_DTYPE, ESTIMATOR_PAPER, ESTIMATOR_ROBUST,
                                   ESTIMATORS, NH, NT, PHASE_ACQUIRING, PHASE_EMPTY,
-                                  PHASE_LOCKED, STATE_DTYPE, STATUS_VALID, init_state,
-                                  make_config, new_state)
+                                  PHASE_LOCKED, STATE_DTYPE, STATUS_VALID, WARM_REJECTED,
+                                  WARM_VALIDATED, init_state, make_config, new_state)
 
-__all__ = ["fsw_step", "make_config", "new_state", "init_state", "CONFIG_DTYPE", "STATE_DTYPE",
-           "ESTIMATORS", "ESTIMATOR_PAPER", "ESTIMATOR_ROBUST", "PHASE_EMPTY",
+__all__ = ["fsw_step", "coast", "make_config", "new_state", "init_state", "CONFIG_DTYPE",
+           "STATE_DTYPE", "ESTIMATORS", "ESTIMATOR_PAPER", "ESTIMATOR_ROBUST", "PHASE_EMPTY",
            "PHASE_ACQUIRING", "PHASE_LOCKED", "NH", "NT", "STATUS_VALID"]
 
 @njit(cache=True)
@@ -125,6 +126,40 @@ def _predict_all(s, c, interval_s):
 
 
 @njit(cache=True)
+def coast(st, cfg, t_to_s):
+    """Predict every live hypothesis from the state's time to ``t_to_s`` as predict-only
+    cycles of at most 1 s (what a running FSW without measurements would have done); the
+    state's time becomes ``t_to_s``.  A warm restart bridges its gap with this
+    (:mod:`firmware_sim.restart`)."""
+    s = st[0]
+    c = cfg[0]
+    while s.t_prev < t_to_s:
+        dt = min(1.0, t_to_s - s.t_prev)
+        _predict_all(s, c, dt)
+        s.t_prev = t_to_s if dt < 1.0 else s.t_prev + 1.0
+
+
+@njit(cache=True)
+def _warm_check(s, c):
+    """A warm start is trusted only after its first ``warm_nis_updates`` updates pass a NIS
+    gate: their sum below ``warm_nis_sum_bound`` (chi-square, 3 N dof, 99.9 %).  As the sum
+    only grows, it fails as soon as it exceeds the bound: then the bank is dropped and the
+    next sample pair starts the cold start.  Returns False when it failed."""
+    s.validate_nis_sum += s.nis
+    s.validate_left -= 1
+    if not s.validate_nis_sum <= c.warm_nis_sum_bound:          # NaN fails too
+        s.validate_left = 0
+        s.warm = WARM_REJECTED
+        s.warm_t = s.t_prev
+        _reinitialise(s)
+        return False
+    if s.validate_left == 0:
+        s.warm = WARM_VALIDATED
+        s.warm_t = s.t_prev
+    return True
+
+
+@njit(cache=True)
 def _update_all(s, c, b_sc, b_tet):
     """Update every live hypothesis, score, prune, select; NIS health of the selection."""
     nis_h = np.full(NH, np.nan)
@@ -175,6 +210,8 @@ def _update_all(s, c, b_sc, b_tet):
     s.nis = nis_h[best]
     s.innov_t[:] = innov_h[best]
     s.updated = True
+    if s.validate_left > 0 and not _warm_check(s, c):
+        return
     s.high_nis = s.high_nis + 1 if s.nis > c.nis_bound else 0
     s.diverged = s.high_nis >= c.diverge_cycles
     if s.high_nis >= c.reset_cycles:
@@ -221,7 +258,7 @@ def _decide(s, c, ground_code):
     # converged_exit_factor x the entry bounds (an observability dip does not flap the law)
     f = c.converged_exit_factor if s.converged else 1.0
     s.converged = (s.phase == PHASE_LOCKED and s.hupdates[s.best] >= c.warmup_cycles
-                   and not s.diverged and in_range
+                   and not s.diverged and in_range and s.validate_left == 0
                    and s.angle_sigma_rad <= f * c.angle_sigma_max_rad
                    and s.rate_sigma_rad_s <= f * c.rate_sigma_max_rad_s
                    and s.v_tilde_sigma <= f * c.v_tilde_sigma_max)

@@ -1,0 +1,178 @@
+"""The flight software's non-volatile memory: a checkpoint of the step's state, every cycle.
+
+File format (little endian)::
+
+    MAGIC (8 bytes) | header length (u32) | state length (u32) | header (JSON, UTF-8)
+    | state (the STATE_DTYPE record's bytes) | SHA-256 of everything before (32 bytes)
+
+The header carries the format version, the configuration fingerprint (:func:`fingerprint`:
+the compiled configuration record and the state's layout), the sample time and STEP of the
+cycle, a sequence number and the writer's pid.
+
+**Atomic.** :func:`save` writes a temporary file beside the checkpoint, flushes it to the
+disk (``fsync``) and renames it over the old one (``os.replace``): a process killed at any
+instant (SIGKILL included) leaves the old file or the new one, never a torn one, and the
+data are on the disk before the name points at them (a power cut between the two cannot
+leave a renamed empty file).  A leftover temporary file is never read and is removed at the
+next start.  Anything that is not a whole checkpoint (wrong magic, length, checksum, layout)
+reads as corrupt.
+
+:class:`Checkpointer` is what the shell of ``edt-fsw`` holds: at the first SIM_TIME it loads
+the checkpoint and lets :func:`firmware_sim.restart.decide` choose warm or cold; after every
+cycle it writes the new state.  Write failures (a full disk) are counted, never fatal.
+"""
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import struct
+
+import numpy as np
+
+from firmware_sim import restart
+from firmware_sim.records import STATE_DTYPE
+
+MAGIC = b"EDTNVM\r\n"
+VERSION = 1
+_LENGTHS = struct.Struct("<II")
+_DIGEST = 32
+
+
+class CheckpointError(ValueError):
+    """The file is not a usable checkpoint; the message is the reason (``corrupt: ...``)."""
+
+
+def fingerprint(cfg: np.ndarray) -> str:
+    """Identity of what a checkpoint may be loaded into: the compiled configuration record
+    (:func:`firmware_sim.records.make_config`) and the state's layout."""
+    h = hashlib.sha256()
+    h.update(f"edt-nvm {VERSION} {STATE_DTYPE.descr!r}".encode())
+    h.update(np.ascontiguousarray(cfg).tobytes())
+    return h.hexdigest()[:32]
+
+
+def encode(state: np.ndarray, fp: str, t_s: float, step: int, seq: int) -> bytes:
+    """The checkpoint bytes of the state record ``state`` (1,)."""
+    header = json.dumps({"version": VERSION, "fingerprint": fp, "t_s": t_s, "step": step,
+                         "seq": seq, "pid": os.getpid()}).encode()
+    payload = np.ascontiguousarray(state, dtype=STATE_DTYPE).tobytes()
+    body = MAGIC + _LENGTHS.pack(len(header), len(payload)) + header + payload
+    return body + hashlib.sha256(body).digest()
+
+
+def decode(blob: bytes, fp: str) -> tuple[np.ndarray, dict]:
+    """(state record (1,), header) of checkpoint bytes; :class:`CheckpointError` with the
+    reason when they are not a whole checkpoint or not for configuration ``fp``."""
+    head = len(MAGIC) + _LENGTHS.size
+    if len(blob) < head + _DIGEST or blob[:len(MAGIC)] != MAGIC:
+        raise CheckpointError("corrupt: not a checkpoint (magic or length)")
+    n_header, n_state = _LENGTHS.unpack_from(blob, len(MAGIC))
+    if len(blob) != head + n_header + n_state + _DIGEST:
+        raise CheckpointError("corrupt: truncated or padded")
+    if hashlib.sha256(blob[:-_DIGEST]).digest() != blob[-_DIGEST:]:
+        raise CheckpointError("corrupt: checksum mismatch")
+    try:
+        header = json.loads(blob[head:head + n_header])
+    except ValueError:
+        raise CheckpointError("corrupt: header is not JSON") from None
+    if header.get("version") != VERSION or n_state != STATE_DTYPE.itemsize:
+        raise CheckpointError("corrupt: another format version or state layout")
+    if header.get("fingerprint") != fp:
+        raise CheckpointError("config_mismatch: written with another configuration")
+    state = np.frombuffer(blob, STATE_DTYPE, count=1, offset=head + n_header).copy()
+    return state, header
+
+
+def save(path: str, blob: bytes, fsync: bool = True) -> None:
+    """Write ``blob`` to ``path`` atomically (module doc)."""
+    tmp = f"{path}.tmp.{os.getpid()}"
+    with open(tmp, "wb") as fh:
+        fh.write(blob)
+        if fsync:
+            fh.flush()
+            os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def load(path: str, fp: str) -> tuple[np.ndarray | None, dict | None, str]:
+    """(state, header, "") of the checkpoint at ``path``, or (None, None, reason)."""
+    try:
+        with open(path, "rb") as fh:
+            blob = fh.read()
+    except FileNotFoundError:
+        return None, None, "no_checkpoint"
+    except OSError as exc:
+        return None, None, f"corrupt: cannot read ({exc.strerror or exc})"
+    try:
+        state, header = decode(blob, fp)
+    except CheckpointError as exc:
+        return None, None, str(exc)
+    return state, header, ""
+
+
+class Checkpointer:
+    """edt-fsw's checkpoint file: the restart decision at the first cycle, a write after each.
+
+    Parameters
+    ----------
+    path : str
+        The checkpoint file (``--nvm``).
+    fsw : firmware_sim.cycle.FlightSoftware
+        The flight software whose state is saved and, on a warm restart, replaced.
+    fsync : bool
+        Flush every write to the disk before the rename (default; tests that only kill the
+        process may turn it off).
+    """
+
+    def __init__(self, path: str, fsw, fsync: bool = True):
+        self.path = str(path)
+        self.fsw = fsw
+        self.fsync = fsync
+        self.fp = fingerprint(fsw.cfg)
+        self.seq = 0
+        self.writes = 0
+        self.write_errors = 0
+        self.last_error = ""
+        self.info: restart.Restart | None = None
+        for tmp in glob.glob(glob.escape(self.path) + ".tmp.*"):   # a writer killed mid-write
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
+        self.saved, self.header, self.why_none = load(self.path, self.fp)
+
+    def before_cycle(self, t_s: float) -> None:
+        """At the first cycle: warm or cold (:func:`firmware_sim.restart.decide`)."""
+        if self.info is not None:
+            return
+        st, self.info = restart.decide(self.saved, self.why_none, self.fsw.cfg,
+                                       self.fsw.config, t_s)
+        if st is not None:
+            self.fsw.state[:] = st
+        if self.header is not None:
+            self.seq = int(self.header.get("seq", 0))
+        self.saved = None
+
+    def after_cycle(self, t_s: float, step: int) -> None:
+        """Follow the NIS gate; write the state of the cycle just run."""
+        if self.info is not None:
+            self.info.follow(self.fsw.state)
+        self.seq += 1
+        try:
+            save(self.path, encode(self.fsw.state, self.fp, t_s, step, self.seq), self.fsync)
+            self.writes += 1
+        except OSError as exc:
+            self.write_errors += 1
+            self.last_error = str(exc)
+
+    def report(self) -> dict:
+        """The ``restart`` entry of the report (with the checkpoint's write counts)."""
+        info = self.info.as_dict() if self.info is not None else \
+            restart.Restart("cold", "no cycle yet").as_dict()
+        return {**info, "file": self.path, "writes": self.writes, "write_errors": self.write_errors,
+                **({"last_write_error": self.last_error} if self.last_error else {})}
+
+
+__all__ = ["Checkpointer", "CheckpointError", "fingerprint", "encode", "decode", "save", "load"]
