@@ -184,6 +184,16 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
         assert np.isfinite(err).all() and abs(err.mean()) < lim and err.std() < lim, \
             (st, err.mean(), err.std())
     assert truth["est_diverged"][late].max() == 0
+    # edt-fsw got the run folder's checkpoint (supervisor): none at the start, the last cycle's
+    # at the end (firmware_sim.nvm; the restart itself: test_fsw_restart.py)
+    from firmware_sim import nvm
+    from firmware_sim.config import load_config
+    from firmware_sim.step import make_config
+    rep = json.loads((out / "fsw_stats.json").read_text())
+    assert (rep["restart"]["kind"], rep["restart"]["reason"]) == ("cold", "no_checkpoint")
+    fp = nvm.fingerprint(make_config(load_config(str(out / "fsw.toml"), env={})))
+    _, header = nvm.decode((out / "fsw_nvm.bin").read_bytes(), fp)
+    assert header["seq"] == rep["cycles"] == rep["restart"]["writes"]
     # The switch state the plant applied follows the commands: where a command of step k was
     # applied, the state recorded at step k+1 equals it (no watchdog in this run).
     closed_cmd = truth["cmd_closed"][:-1]

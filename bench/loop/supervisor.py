@@ -186,6 +186,8 @@ class Supervisor:
                    "--stats-file", str(self.out / "fsw_stats.json"),
                    "--key-file", str(self.key_file),
                    "--sim-period-s", f"{self.cfg['run']['step_s']:g}",
+                   # its checkpoint: a restarted edt-fsw resumes from it (firmware_sim.nvm)
+                   "--nvm", str(self.out / "fsw_nvm.bin"),
                    # An orphan safety net only: a live plant sends frames every step.
                    "--exit-after-idle", f"{self.cfg['run']['startup_timeout_s'] + 120:g}"]
         if rerun_child.get("fsw", "off") != "off":
