@@ -31,7 +31,7 @@ import struct
 
 import numpy as np
 
-from firmware_sim import restart
+from firmware_sim import restart, step
 from firmware_sim.records import STATE_DTYPE
 
 MAGIC = b"EDTNVM\r\n"
@@ -142,6 +142,10 @@ class Checkpointer:
             except OSError:
                 pass
         self.saved, self.header, self.why_none = load(self.path, self.fp)
+        if self.saved is not None:
+            # compile (or load from the cache) the warm path's kernel now, before the bus loop:
+            # a first warm restart must not spend seconds of its first cycle in numba
+            step.coast(self.saved.copy(), fsw.cfg, float(self.saved[0]["t_prev"]))
 
     def before_cycle(self, t_s: float) -> None:
         """At the first cycle: warm or cold (:func:`firmware_sim.restart.decide`)."""
