@@ -36,8 +36,10 @@ ROOT = Path(__file__).resolve().parents[1]
 IN_VM = os.environ.get("EDT_IN_VM") == "1"
 # Host: 240 s of simulation at 20x real time (12 s of wall; the first 100 s, the EKF's
 # convergence from x0 = 0, are left out of the estimate errors). In the TCG micro-VM every
-# process is ~10x slower: 60 s at 4x (15 s of wall), the errors then include convergence.
-DURATION_S, SPEED = (60, 4) if IN_VM else (240, 20)
+# process is ~10x slower: 180 s at 4x (45 s of wall). The flight software puts estimates on
+# the bus only once it declares convergence (128 s into this scenario on the host), so a
+# shorter VM run would carry none to compare; its errors include the convergence transient.
+DURATION_S, SPEED = (180, 4) if IN_VM else (240, 20)
 INJECT_S = DURATION_S / SPEED - 2.0          # inject while the loop runs, end before it does
 STARTUP_S = 600.0 if IN_VM else 90.0
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")
