@@ -102,6 +102,28 @@ class FlightSoftware:
             return 0
         return int(self.state["hupdates"][0, int(self._field("best"))])
 
+    def set_law_parameter(self, name: str, value) -> None:
+        """Change a law parameter between cycles (a ground command, firmware_sim.ground).
+
+        ``name`` is ``mode`` (one of :data:`firmware_sim.control.MODES`),
+        ``v_tilde_threshold`` (-) or ``power_threshold_w`` (W); the compiled step reads them
+        from the configuration record at its next cycle.
+        """
+        if name == "mode":
+            self.cfg["mode_code"][0] = control.MODE_CODES[value]
+        elif name in ("v_tilde_threshold", "power_threshold_w"):
+            self.cfg[name][0] = float(value)
+        else:
+            raise ValueError(f"no law parameter {name!r}")
+
+    def law_parameters(self) -> dict:
+        """The law parameters the next cycle uses (mode, thresholds, ground override)."""
+        code = int(self.cfg["mode_code"][0])
+        return {"mode": next(m for m, c in control.MODE_CODES.items() if c == code),
+                "v_tilde_threshold": float(self.cfg["v_tilde_threshold"][0]),
+                "power_threshold_w": float(self.cfg["power_threshold_w"][0]),
+                "ground_closed": self.ground_closed}
+
     def rate_sigma_rad_s(self) -> float:
         """Largest 1-sigma of the two rate estimates after the last cycle (rad/s)."""
         return float(self._field("rate_sigma_rad_s"))

@@ -42,6 +42,7 @@ import time  # noqa: E402
 from firmware_sim.config import FSWConfig, ConfigError, load_config  # noqa: E402
 from firmware_sim.control import REASON_NAMES  # noqa: E402
 from firmware_sim.cycle import FlightSoftware  # noqa: E402
+from firmware_sim.ground import GroundCommands  # noqa: E402
 from firmware_sim.latency import LatencyStats  # noqa: E402
 from firmware_sim.shell import FswGuard, serve  # noqa: E402
 
@@ -165,6 +166,7 @@ class FswNode:
         self._pending: dict[str, object] = {}
         self._cycle_step = 0
         self._last: tuple | None = None      # (t_s, step, CycleResult) of the last cycle
+        self.ground = GroundCommands(fsw)
 
     def on_frame(self, frame, t_recv_ns: int) -> bool:
         """Take one decoded frame; returns True when it completed a cycle."""
@@ -177,6 +179,8 @@ class FswNode:
             self._pending[name] = ((float(s["BX"]), float(s["BY"]), float(s["BZ"])), status)
         elif name == "EDT_HK":
             self._pending[name] = float(s["CURRENT"])              # mA (cathode current)
+        elif name == "GND_CMD":
+            self.ground.apply(s)                                   # from the next cycle on
         elif name == "SIM_TIME":
             # ms / 1000 is exact for whole seconds (ms * 1e-3 is not): offline runs step t = k
             self._run_cycle(float(s["SIM_TIME_MS"]) / 1000.0, int(s["STEP"]), t_recv_ns)
@@ -244,7 +248,8 @@ class FswNode:
                "filter_resets": self.fsw.resets, "time_faults": self.fsw.time_faults,
                "restart": self.nvm.report() if self.nvm is not None else
                {"kind": "cold", "reason": "no_nvm_file: started without --nvm",
-                "age_s": None, "validated_at_s": None}}
+                "age_s": None, "validated_at_s": None},
+               "ground": self.ground.report()}
         if receiver is not None:
             rep["receiver"] = receiver.stats()
         return rep
@@ -350,7 +355,8 @@ def _main(args) -> int:
         return 2
     guard = FswGuard(1000.0 * (args.sim_period_s or codec.spec("SIM_TIME").cycle_time_s),
                      drops=lambda: os_drops(bus))
-    receiver = Receiver(codec, produces=FSW_FRAMES, check=guard.check, defer=guard.defer)
+    receiver = Receiver(codec, produces=FSW_FRAMES, check=guard.check, defer=guard.defer,
+                        freshness=guard.freshness)
     enlarge_rcvbuf(bus)  # a descheduled edt-fsw must not lose the plant's frames
     print(f"edt-fsw: {why}; mode {cfg.mode}, "
           f"Vtilde_th {cfg.v_tilde_threshold}, P_th {cfg.power_threshold_w} W, "

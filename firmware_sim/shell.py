@@ -34,6 +34,7 @@ import sys
 import time
 
 from firmware_sim.latency import LatencyStats
+from protocols.ground_cmd import FRAME as GROUND_FRAME, CommandWindow
 from protocols.plausibility import StepClock
 
 #: Receive slice [s]: how often the loop looks at its flags while the bus is quiet.
@@ -64,9 +65,18 @@ class FswGuard:
         self._held: dict[str, list] = {}
         self.contested = dict.fromkeys(WINDOW_FRAMES, 0)
         self.after_loss = dict.fromkeys(WINDOW_FRAMES, 0)
+        self.ground = CommandWindow()
+
+    def freshness(self, frame) -> int:
+        """The receiver's ``freshness``: a ground command's step resolved against the clock."""
+        if frame.name == GROUND_FRAME:
+            return self.ground.full_step(frame.signals["STEP"], self.clock.step)
+        return int(frame.signals.get("STEP", -1))
 
     def check(self, frame) -> str | None:
         """The receiver's ``check``: why ``frame`` is implausible, or None."""
+        if frame.name == GROUND_FRAME:
+            return self.ground.check(frame.signals, self.clock.step)
         if frame.name == "SIM_TIME":
             why, _k = self.clock.check(frame.signals["SIM_TIME_MS"], frame.signals["STEP"],
                                        lossy=self._lost_since_step())
@@ -239,6 +249,8 @@ def deliver(node, guard: FswGuard, receiver, frame, t_recv_ns: int) -> bool:
     if guard.defer(frame):
         guard.hold(frame)
         return False
+    if frame.name == GROUND_FRAME:
+        guard.ground.commit(frame.signals, guard.clock.step)
     if frame.name == "SIM_TIME":
         held, frame.signals["STEP"] = guard.step(frame, receiver)
         for measurement in held:

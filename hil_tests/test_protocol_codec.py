@@ -23,6 +23,7 @@ def keyed() -> Codec:
 # The frames of docs/architecture.md ("CAN frames"): ID, counter bits, payload signals.
 CONTRACT = {
     "EDT_SWITCH_CMD": (0x040, 8, {"SWITCH_CMD", "REASON", "STEP"}),
+    "GND_CMD": (0x060, 4, {"PARAM", "VALUE", "STEP"}),
     "SIM_TIME": (0x080, 4, {"SIM_TIME_MS", "STEP"}),
     "TAM_SC": (0x101, 4, {"BX", "BY", "BZ", "STATUS"}),
     "TAM_TETHER": (0x102, 4, {"BX", "BY", "BZ", "STATUS"}),
@@ -39,10 +40,13 @@ ENUMS = {
     ("TAM_SC", "STATUS"): {0: "VALID", 1: "SATURATED", 2: "SELFTEST_FAIL"},
     ("TAM_TETHER", "STATUS"): {0: "VALID", 1: "SATURATED", 2: "SELFTEST_FAIL"},
     ("EDT_HK", "CATHODE"): {0: "OFF", 1: "NOMINAL", 2: "FAULT"},
+    ("GND_CMD", "PARAM"): {0: "GND_OVR", 1: "MODE", 2: "VT_TH", 3: "P_TH"},
 }
 # Scale (LSB) of the contract per signal, where it states one.
 #: Frames that carry a MAC (protocols/secoc.py).
-AUTHENTICATED = {"EDT_SWITCH_CMD"}
+AUTHENTICATED = {"EDT_SWITCH_CMD", "GND_CMD"}
+#: Frames sent on event (a ground command), not every step.
+ON_EVENT = {"GND_CMD"}
 SCALES = {"BX": 2, "BY": 2, "BZ": 2, "CURRENT": 0.05, "DEPLOYED_LEN": 0.1, "ALPHA": 1e-6,
           "BETA": 1e-6, "ALPHA_RATE": 1e-8, "BETA_RATE": 1e-8, "V_TILDE": 2e-4, "NIS": 0.05,
           "SIM_TIME_MS": 1}
@@ -58,7 +62,7 @@ def test_dbc_frame_layout(name):
     msg = DB.get_message_by_name(name)
     frame_id, counter_bits, payload = CONTRACT[name]
     assert msg.length == 8 and not msg.is_extended_frame and not msg.is_fd
-    assert msg.cycle_time == 1000
+    assert msg.cycle_time == (None if name in ON_EVENT else 1000)
     mac = {"MAC"} if name in AUTHENTICATED else set()
     assert {s.name for s in msg.signals} == payload | {"COUNTER", "CRC"} | mac
     assert Codec().authenticated(name) == (name in AUTHENTICATED)

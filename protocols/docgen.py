@@ -149,7 +149,8 @@ def _frame_table(codec: Codec, messages) -> list[str]:
         payload = ", ".join(f"`{s.name}`" for s in m.signals
                             if s.name not in (COUNTER_SIGNAL, CRC_SIGNAL))
         out.append(f"| 0x{m.frame_id:03X} | `{m.name}` | {', '.join(m.senders)} | "
-                   f"{m.cycle_time} ms | {codec.spec(m.name).counter_bits} bit | {payload} | "
+                   f"{f'{m.cycle_time} ms' if m.cycle_time else 'event'} | "
+                   f"{codec.spec(m.name).counter_bits} bit | {payload} | "
                    f"{m.comment or ''} |")
     return out
 
@@ -265,9 +266,13 @@ def _plausibility_section() -> list[str]:
         "bus object never hears its own frames, so another node sent it |",
         "| edt-fsw | `SIM_TIME` must be the next step (time = step × period, the next step or up "
         "to 7 ahead after a loss, step 0 again during the start-up handshake); "
-        "`TAM_SC`/`TAM_TETHER`/`EDT_HK` once per step, a contested one is not used |",
+        "`TAM_SC`/`TAM_TETHER`/`EDT_HK` once per step, a contested one is not used; "
+        "`GND_CMD` only when its step (8 low bits, resolved at or before the current step) is "
+        "at most 32 steps old, once per step, with a `VALUE` its `PARAM` allows "
+        "(`protocols/ground_cmd.py`) |",
         "| plant | `EDT_SWITCH_CMD` applied only when it answers a step the plant emitted, "
-        "once, and a newer one than the last applied (late answers are counted); "
+        "once, and a newer one than the last applied (late answers are counted); `GND_CMD` "
+        "only for a step it emitted, once; "
         "`FSW_STATE_*`/`FSW_HEALTH` stored only for the current step, once (a contested row is "
         "cleared) |",
         "| recorder | all of the above for the whole bus, plus frames faster than their cycle "

@@ -22,6 +22,10 @@ more often than the step was emitted. So:
   software's: it is withdrawn from its row and counted (``withdrawn``, implausible); one that
   comes after its step's FSW_HEALTH (edt-fsw sends the health last) is implausible.
 
+* ``GND_CMD`` (the GND node's ground command, for edt-fsw; authenticated): its 8-bit ``STEP``
+  is resolved against the last emitted step (it names a ``SIM_TIME``, not a flight-software
+  cycle); plausible for a step the plant emitted, once; the plant does nothing with it.
+
 A frame under one of the plant's own IDs is foreign (``Receiver(produces=...)``).
 """
 from __future__ import annotations
@@ -66,8 +70,9 @@ class PlantChecks:
         bits = self._bits.get(frame.name)
         if bits is None or "STEP" not in frame.signals:
             return None
-        ref = self.est_step if bits < self._bits["SIM_TIME"] and self.est_step >= 0 else \
-            max(self.last_emitted, 0)
+        # GND_CMD's narrow STEP names a SIM_TIME step, not a cycle of the flight software
+        narrow = bits < self._bits["SIM_TIME"] and frame.name != "GND_CMD"
+        ref = self.est_step if narrow and self.est_step >= 0 else max(self.last_emitted, 0)
         return full_step(frame.signals["STEP"], ref, bits)
 
     def freshness(self, frame) -> int:
