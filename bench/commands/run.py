@@ -35,6 +35,8 @@ from __future__ import annotations
 import json
 import sys
 
+from bench.errors import BenchError
+
 EXIT_BUS_NOT_CLEAN = 3
 EXIT_FAULT_BOUND = 4
 HELP = "closed loop: plant <-> CAN <-> edt-fsw, recorded, with the Rerun view and a summary"
@@ -66,9 +68,15 @@ def add_arguments(parser) -> None:
                         "viewer, bound to 127.0.0.1 unless ADDR is given; prints the URL), "
                         "save[:FILE.rrd], off. Every mode but off saves run.rrd in the run "
                         "folder. Default: spawn with a display, else save")
-    parser.add_argument("--mavlink", default="off", metavar="URL",
-                        help="ground link: HEARTBEAT + NAMED_VALUE_FLOAT telemetry over MAVLink, "
-                        "e.g. udpout:127.0.0.1:14550 (default off)")
+    parser.add_argument("--mavlink", metavar="off|ADDR:PORT",
+                        help="MAVLink 2 ground link: telemetry, parameters and the switch "
+                        "override, sent to ADDR:PORT, replies read on the same socket "
+                        "(default 127.0.0.1:14550, env EDT_MAVLINK; a non-loopback ADDR "
+                        "binds all interfaces and prints a warning)")
+    parser.add_argument("--mavlink-key", metavar="FILE",
+                        help="MAVLink signing key (64 hex digits = 32 bytes, mode 0600; env "
+                        "EDT_MAVLINK_KEY): telemetry signed, only commands signed with it "
+                        "accepted. Without a key no command is accepted")
     parser.add_argument("--out", metavar="DIR",
                         help="run folder (default runs/<UTC timestamp>, or under $EDT_RUNS_DIR)")
     parser.add_argument("--json", action="store_true",
@@ -130,7 +138,12 @@ def run(args) -> int:
     out = runs_dir(args.out)
     import os
     rerun_mode = args.rerun or os.environ.get("EDT_RERUN") or None
-    sup = Supervisor(cfg, args, out, rerun_mode=rerun_mode, mavlink=args.mavlink)
+    from bench.loop.mavlink_link import resolve as resolve_mavlink
+    try:
+        mavlink = resolve_mavlink(args.mavlink, args.mavlink_key)
+    except ValueError as exc:
+        raise BenchError(str(exc)) from None
+    sup = Supervisor(cfg, args, out, rerun_mode=rerun_mode, mavlink=mavlink)
     summary = sup.run()
     if args.json:
         print(json.dumps(summary))

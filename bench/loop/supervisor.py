@@ -286,6 +286,7 @@ class Supervisor:
         rrd = view.finish(interrupted=self.interrupted)
         self.process_faults.release_storage()
         summary = self._summarise(rec_stats, wall_s, self.rcs, self.crash, rrd)
+        summary["mavlink"] = mav.stats() if mav is not None else {"enabled": False}
         try:
             (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         except OSError as exc:
@@ -294,10 +295,12 @@ class Supervisor:
         return summary
 
     def _open_mavlink(self):
+        """The ground link (bench.loop.ground_node): ``mavlink`` is off/None or a
+        bench.loop.mavlink_link.resolve() tuple (host, port, key)."""
         if not self.mavlink_url or self.mavlink_url == "off":
             return None
-        from bench.loop.mavlink_link import MavlinkLink
-        return MavlinkLink(self.mavlink_url, log=self.log)
+        from bench.loop.ground_node import open_ground_link
+        return open_ground_link(self.mavlink_url, self.bus_cfg, self.key, self.cfg, self.log)
 
     def _start_recorder(self, mav):
         """The passive recorder on a bus connection of its own, started before the children."""

@@ -1,0 +1,149 @@
+"""The bench's radio node ``GND``: ground commands from the MAVLink link onto the CAN bus.
+
+Why here: the plant side of the bench models the spacecraft's radio, and the flight software
+must learn of a ground command only from the bus. So the supervisor (``edt-bench run``), which
+hosts the MAVLink socket, also hosts the node that a real spacecraft's receiver would be: a
+CAN node of its own (``GND`` in ``edt.dbc``, the one producer of ``GND_CMD``) on a bus
+connection of its own, so the passive recorder, the plant and ``edt-fsw`` hear its frames like
+any other node's, and the plant's lock-step loop does no socket work for the ground.
+
+Each command becomes one ``GND_CMD`` frame (:mod:`protocols.ground_cmd`), authenticated with
+the run's key, stamped with the last ``SIM_TIME`` step the recorder accepted. At most one frame
+goes out per step (the receivers refuse a second one as implausible): commands queue and leave
+one per new step, from step 1 on (after the start-up handshake, so that ``edt-fsw`` listens). A frame under ``GND_CMD``'s ID that this node did not send is counted as
+foreign (one producer per frame).
+
+The node keeps the parameter table the ground station reads (PARAM protocol): the resolved
+configuration's values at start, then the last value relayed for each parameter. ``edt-fsw``
+reports the values it actually used in ``fsw_stats.json`` (``ground.law``).
+"""
+from __future__ import annotations
+
+import threading
+from collections import deque
+from typing import Callable
+
+from protocols.ground_cmd import BY_ID, FRAME, MODE_NAMES, OVERRIDE_NONE, PARAMETERS
+
+
+def initial_parameters(cfg: dict) -> dict[str, float]:
+    """The parameter table at start, from the resolved scenario (bench.loop.scenario)."""
+    control = cfg["control"]
+    return {"EDT_GND_OVR": float(OVERRIDE_NONE),
+            "EDT_MODE": float(MODE_NAMES.index(control["mode"])),
+            "EDT_VT_TH": float(control["v_tilde_threshold"]),
+            "EDT_P_TH": float(control["power_threshold_w"])}
+
+
+#: Commands wait for this step: step 0 is the start-up handshake, when edt-fsw may not be
+#: listening yet (the plant repeats it until edt-fsw answers).
+FIRST_STEP = 1
+
+
+class GroundNode:
+    """Relays commands as ``GND_CMD`` frames, one per simulation step.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        A bus connection of the node's own (closed by :meth:`close`).
+    codec : protocols.codec.Codec
+        A codec with the run's key (the node's own transmit counters).
+    parameters : dict
+        The initial table (:func:`initial_parameters`).
+    log : callable
+        Where send errors go.
+    """
+
+    def __init__(self, bus, codec, parameters: dict[str, float], log: Callable[[str], None]):
+        self.bus = bus
+        self.codec = codec
+        self.frame_id = codec.frame_id(FRAME)
+        self.parameters = dict(parameters)
+        self.log = log
+        self._queue: deque = deque()          # (mavlink id, value, done callback)
+        self._lock = threading.Lock()
+        self._last_step = -1
+        self.frames_sent = 0
+        self.send_errors = 0
+        self.foreign_frames = 0
+
+    def submit(self, mavlink_id: str, value: float, done: Callable[[float], None]) -> None:
+        """Queue a checked command; ``done(value)`` runs once its frame is on the bus."""
+        with self._lock:
+            self._queue.append((mavlink_id, float(value), done))
+
+    def pending(self) -> int:
+        with self._lock:
+            return len(self._queue)
+
+    def service(self, step: int) -> None:
+        """Send the next queued command if ``step`` (the last SIM_TIME) is a new one; read
+        the bus for frames under this node's ID (foreign)."""
+        self._watch()
+        if step < FIRST_STEP or step <= self._last_step:
+            return
+        with self._lock:
+            if not self._queue:
+                return
+            mavlink_id, value, done = self._queue.popleft()
+        param = BY_ID[mavlink_id]
+        try:
+            self.bus.send(self.codec.encode(FRAME, PARAM=param.code, VALUE=value, STEP=step))
+        except Exception as exc:  # noqa: BLE001 - a full socket buffer must not stop the link
+            self.send_errors += 1
+            self.log(f"edt-bench run: GND_CMD send failed: {exc}")
+            return
+        self._last_step = step
+        self.frames_sent += 1
+        self.parameters[mavlink_id] = value
+        done(value)
+
+    def _watch(self) -> None:
+        while True:
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                return
+            if msg.arbitration_id == self.frame_id and not msg.is_extended_id:
+                self.foreign_frames += 1   # a bus object never hears its own frames
+
+    def stats(self) -> dict:
+        return {"frames_sent": self.frames_sent, "send_errors": self.send_errors,
+                "foreign_frames": self.foreign_frames, "queued": self.pending(),
+                "parameters": dict(self.parameters)}
+
+    def close(self) -> None:
+        try:
+            self.bus.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+__all__ = ["GroundNode", "initial_parameters", "PARAMETERS"]
+
+
+def open_ground_link(link: tuple, bus_cfg: dict, run_key: bytes, cfg: dict, log):
+    """Start the MAVLink ground link with its GND node (:func:`mavlink_link.resolve`'s
+    ``(host, port, key)``, the run's bus configuration and CAN key)."""
+    from bench.errors import BenchError
+    from bench.loop.mavlink_link import MavlinkLink, is_loopback
+    from protocols.bus import open_bus
+    from protocols.codec import Codec
+
+    host, port, mav_key = link
+    if not is_loopback(host):
+        log(f"edt-bench run: warning: the MAVLink socket binds all interfaces to reach "
+            f"{host}:{port}; anyone on that network can read the telemetry"
+            f"{'' if mav_key else ' (and no command is accepted without --mavlink-key)'}")
+    try:
+        bus, _ = open_bus(dict(bus_cfg))
+    except Exception as exc:  # noqa: BLE001
+        raise BenchError(f"ground node: {exc}") from None
+    node = GroundNode(bus, Codec(key=run_key), initial_parameters(cfg), log)
+    try:
+        link_obj = MavlinkLink(host, port, key=mav_key, ground=node,
+                               step_s=cfg["run"]["step_s"], log=log)
+    except OSError as exc:
+        node.close()
+        raise BenchError(f"MAVLink socket to {host}:{port}: {exc.strerror or exc}") from None
+    return link_obj.start()

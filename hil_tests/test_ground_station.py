@@ -1,0 +1,182 @@
+"""HIL: a ground station commands the running bench over signed MAVLink 2.
+
+``edt-bench run`` (passive scenario, paced) with its ground link pointed at a pymavlink ground
+station in this test, on 127.0.0.1. The station lists and sets parameters and overrides the
+tether switch (DO_SET_RELAY relay 0 = open); before that it sends the same commands unsigned
+and signed with a wrong key. Outcomes checked after the run, from the recording:
+
+* the wrongly signed and unsigned commands changed nothing (no GND_CMD on the bus before the
+  genuine ones, the switch closed) and are counted in ``summary.json``'s ``mavlink``;
+* each genuine command crossed the bus as one GND_CMD frame, edt-fsw applied it
+  (``fsw_stats.json``) and answered with reason GROUND; the plant's EDT_HK shows the switch
+  open within two steps of the GND_CMD;
+* while the run was up, no socket of its processes was bound to anything but loopback (or
+  the run's own host-only bus group).
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from hil_tests.conftest import bus_config_to_cli  # noqa: E402
+from hil_tests.sockets import bound_sockets, descendants, exposed  # noqa: E402
+from protocols.codec import Codec  # noqa: E402
+from protocols.secoc import new_key, write_key_file  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+# 120 s of simulation at 10x: 12 s of wall while the station works (about 5 s of it).
+DURATION_S, SPEED = 120, 10
+STARTUP_S = 90.0
+CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")
+M = mavutil.mavlink
+
+
+def start_run(tmp_path: Path, bus: dict, gcs_port: int, key_file: Path, name: str):
+    scenario = tmp_path / f"{name}.toml"
+    scenario.write_text('[environment]\nionosphere = "constant"\n[control]\nmode = "passive"\n'
+                        f'[run]\nduration_s = {DURATION_S}\nspeed = {SPEED}\n')
+    out = tmp_path / name
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bench.commands.run", "--scenario", str(scenario), "--out",
+         str(out), "--json", "--rerun", "off", "--mavlink", f"127.0.0.1:{gcs_port}",
+         "--mavlink-key", str(key_file), *bus_config_to_cli(bus)],
+        cwd=ROOT, env=CHILD_ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return proc, out
+
+
+def finish(proc) -> dict:
+    stdout, stderr = proc.communicate(timeout=STARTUP_S + 4 * DURATION_S / SPEED)
+    assert proc.returncode == 0, stderr[-3000:]
+    return json.loads(stdout)
+
+
+def recorded(out: Path) -> list:
+    """bus.log decoded: (frame, full step of the last SIM_TIME before it)."""
+    codec, step, frames = Codec(), -1, []
+    for msg in can.LogReader(str(out / "bus.log")):
+        f = codec.decode(msg)
+        if f.name == "SIM_TIME":
+            step = f.signals["SIM_TIME_MS"] // 1000
+        frames.append((f, step))
+    return frames
+
+
+def hk_steps_after(frames, index: int) -> list[tuple[int, int]]:
+    """(step, SWITCH_STATE) of each EDT_HK after ``frames[index]`` (EDT_HK precedes its
+    SIM_TIME: its step is the last SIM_TIME's + 1)."""
+    return [(k + 1, f.signals["SWITCH_STATE"]) for f, k in frames[index + 1:]
+            if f.name == "EDT_HK"]
+
+
+def wait_for(gcs, kind: str, timeout_s: float, test=lambda m: True):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = gcs.recv_match(type=kind, blocking=True, timeout=0.2)
+        if msg is not None and test(msg):
+            return msg
+    return None
+
+
+def read_params(gcs) -> dict:
+    gcs.mav.param_request_list_send(1, 1)
+    values, deadline = {}, time.monotonic() + 5.0
+    while len(values) < 4 and time.monotonic() < deadline:
+        msg = wait_for(gcs, "PARAM_VALUE", 0.5)
+        if msg is not None:
+            values[msg.param_id] = round(msg.param_value, 6)
+    return values
+
+
+@pytest.mark.bus
+def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
+    key = new_key()
+    key_file = tmp_path / "mav.key"
+    write_key_file(key_file, key)
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, dialect="common")
+    proc, out = start_run(tmp_path, bus_config, gcs.port.getsockname()[1], key_file, "gcs")
+    try:
+        assert wait_for(gcs, "HEARTBEAT", STARTUP_S) is not None, "no heartbeat"
+        gcs.setup_signing(key, sign_outgoing=True)
+        assert wait_for(gcs, "NAMED_VALUE_FLOAT", STARTUP_S,
+                        lambda m: m.name == "sim_t_s" and m.value >= 2) is not None
+        socks = bound_sockets(descendants(proc.pid))
+        exposed_now = exposed(socks, bus_config["channel"])
+        assert read_params(gcs) == {"EDT_GND_OVR": -1.0, "EDT_MODE": 0.0, "EDT_VT_TH": 0.1,
+                                    "EDT_P_TH": 0.0}
+        # forged: signed with another key, then unsigned
+        for forged_key in (new_key(), None):
+            if forged_key is None:
+                gcs.disable_signing()
+            else:
+                gcs.setup_signing(forged_key, sign_outgoing=True)
+            gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_RELAY, 0, 0, 0, 0, 0, 0, 0, 0)
+            gcs.mav.param_set_send(1, 1, b"EDT_MODE", 2, M.MAV_PARAM_TYPE_REAL32)
+        time.sleep(1.0)                                # 10 steps: nothing may happen
+        gcs.setup_signing(key, sign_outgoing=True)
+        gcs.mav.param_set_send(1, 1, b"EDT_VT_TH", 0.2, M.MAV_PARAM_TYPE_REAL32)
+        pv = wait_for(gcs, "PARAM_VALUE", 5.0, lambda m: m.param_id == "EDT_VT_TH")
+        assert pv is not None and pv.param_value == pytest.approx(0.2)
+        gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_RELAY, 0, 0, 0, 0, 0, 0, 0, 0)
+        ack = wait_for(gcs, "COMMAND_ACK", 5.0)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        relay = wait_for(gcs, "RELAY_STATUS", 5.0, lambda m: m.on == 0)
+        assert relay is not None, "the telemetry never showed the switch open"
+        summary = finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        gcs.close()
+    assert exposed_now == [], exposed_now
+    # not vacuous: the supervisor, the plant and edt-fsw each hold bus sockets, and the
+    # supervisor the MAVLink one on 127.0.0.1
+    assert len({s.pid for s in socks}) >= 3 and \
+        any(s.pid == proc.pid and str(s.address) == "127.0.0.1" for s in socks), socks
+    assert summary["ok"] and summary["bus_integrity"]["clean"]
+    mav = summary["mavlink"]
+    assert mav["signed"] and mav["bound"] == "127.0.0.1"
+    assert (mav["rejected"]["bad_signature"], mav["rejected"]["unsigned"]) == (2, 2)
+    assert mav["rejected"]["total"] == 4 and mav["accepted"] == 3   # list, set, relay
+    frames = recorded(out)
+    gnd = [(i, f, k) for i, (f, k) in enumerate(frames) if f.name == "GND_CMD"]
+    assert [(f.signals["PARAM"], f.signals["VALUE"]) for _i, f, _k in gnd] == \
+        [(2, pytest.approx(0.2)), (0, 0.0)]                 # VT_TH 0.2, then GND_OVR open
+    i_ovr, f_ovr, last = gnd[1]
+    k_ovr = last - ((last - f_ovr.signals["STEP"]) % 256)   # the step the GND node stamped
+    hk = hk_steps_after(frames, i_ovr)
+    first_open = next(k for k, state in hk if state == 0)
+    assert first_open - k_ovr <= 2, (k_ovr, hk[:4])
+    assert all(state == 0 for k, state in hk if k >= first_open)   # the override holds
+    before = [state for f, _k in frames[:gnd[0][0]] if f.name == "EDT_HK"
+              for state in [f.signals["SWITCH_STATE"]]]
+    assert before and all(before), "the switch opened before the genuine command"
+    answers = [(f.signals["STEP"], f.signals["REASON"]) for f, _k in frames
+               if f.name == "EDT_SWITCH_CMD" and f.signals["STEP"] > k_ovr]
+    first_ground = min(step for step, reason in answers if reason == 5)   # 5 = GROUND
+    assert first_ground - k_ovr <= 2
+    assert all(reason == 5 for step, reason in answers if step >= first_ground)
+    fsw = json.loads((out / "fsw_stats.json").read_text())["ground"]
+    assert fsw["applied"] == {"GND_OVR": 1, "MODE": 0, "VT_TH": 1, "P_TH": 0}
+    assert fsw["law"] == {"mode": "passive", "v_tilde_threshold": pytest.approx(0.2),
+                          "power_threshold_w": 0.0, "ground_closed": False}
+
+
+def test_the_socket_check_sees_a_wildcard_bind():
+    """The loopback check above can fail: a socket of this process on 0.0.0.0 is exposed."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("0.0.0.0", 0))
+    try:
+        found = exposed(bound_sockets([os.getpid()]))
+        assert any(b.port == s.getsockname()[1] for b in found)
+    finally:
+        s.close()
