@@ -21,6 +21,8 @@ def test_help_teaches(mod, name, capsys):
     (["--speed", "-2"], "--speed must be"),
     (["--scenario", "no_such_scenario"], "scenario file no_such_scenario not found"),
     (["--duration", "0"], "run.duration_s must be in 1..1e+08 (got 0)"),
+    (["--mavlink", "14550"], "--mavlink '14550': expected off or ADDR:PORT"),
+    (["--mavlink-key", "/no/such/mav.key"], "--mavlink-key: key file /no/such/mav.key"),
 ])
 def test_bad_input_is_an_error_a_person_can_act_on(argv, msg, capsys, tmp_path):
     rc = main(run_cmd, "edt-bench run", [*argv, "--out", str(tmp_path / "r"), "--rerun", "off"])

@@ -260,3 +260,17 @@ def test_a_non_loopback_target_binds_all_interfaces_only_then():
     finally:
         loop.close()
         far.close()
+
+
+def test_a_non_loopback_target_prints_a_warning(monkeypatch):
+    from bench.loop import ground_node
+    lines = []
+    monkeypatch.setattr(MavlinkLink, "start", lambda self: self)   # never sends to TEST-NET
+    link = ground_node.open_ground_link(
+        ("192.0.2.1", 14550, None), {"interface": "virtual", "channel": "gcs-warn"}, new_key(),
+        CFG, lines.append)
+    try:
+        assert any("warning: the MAVLink socket binds all interfaces" in m for m in lines), lines
+        assert link.bind_host == "0.0.0.0"
+    finally:
+        link.close()
