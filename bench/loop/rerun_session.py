@@ -24,10 +24,10 @@ server or viewer with everything else; a server is also stopped if the superviso
 The bus-health series come from the supervisor's passive recorder, polled at 50 Hz and
 logged when a counter changes or every 5 s of simulation (cumulative counts, drawn as
 steps): ``Recorder.integrity()`` when the recorder has it (per-run integrity counters: each
-key's total under ``bus/integrity``, the lost frames per frame name under ``bus/lost``), else
-the recorder
-receiver's rejects per reason (``bus/integrity/<reason>``) and lost frames per frame name
-(``bus/lost/<frame>``). ``bus/integrity/total`` and
+key's total under ``bus/integrity``, the lost frames per frame name under ``bus/lost``, and
+the corrupted frames its receiver refused, :data:`CORRUPTION_REASONS`, which bus_integrity
+leaves out), else the recorder receiver's rejects per reason (``bus/integrity/<reason>``) and
+lost frames per frame name (``bus/lost/<frame>``). ``bus/integrity/total`` and
 ``bus/lost/total`` are always drawn (a flat 0 is the healthy bus); a counter of its own
 appears once it is non-zero, so the legend names what went wrong.
 """
@@ -85,11 +85,22 @@ def _from_integrity(data: dict) -> dict[str, float]:
     return out
 
 
+#: Receiver reject reasons of frames corrupted on the way (bus_integrity counts attacks, not
+#: these): shown beside the integrity counters so a bad CRC is not only a lost frame.
+CORRUPTION_REASONS = ("bad_dlc", "bad_crc", "out_of_range")
+
+
 def bus_counters(recorder) -> dict[str, float]:
     """Entity path -> cumulative count, from the recorder (see the module docstring)."""
     fn = getattr(recorder, "integrity", None)
     if callable(fn):
-        return _from_integrity(fn())
+        out = _from_integrity(fn())
+        rx = getattr(recorder, "receiver", None)
+        if rx is not None:
+            rejects = rx.stats().get("rejects", {})
+            out.update({f"bus/integrity/{r}": float(rejects.get(r, 0))
+                        for r in CORRUPTION_REASONS})
+        return out
     from protocols.codec import Codec
     from protocols.receiver import REJECT_REASONS
 
