@@ -217,7 +217,23 @@ def test_bus_counters_fall_back_to_the_recorder_receiver():
     assert bus_counters(rec2) == {"bus/integrity/foreign_frames": 2.0,
                                   "bus/integrity/bad_mac": 1.0, "bus/integrity/os_drops": 0.0,
                                   "bus/lost/TAM_SC": 3.0, "bus/lost/SIM_TIME": 0.0}
+    # With the recorder's receiver: the corrupted frames too (bus_integrity leaves them out).
+    rx = SimpleNamespace(stats=lambda: {"rejects": {"bad_crc": 5, "bad_mac": 1}})
+    out = bus_counters(SimpleNamespace(integrity=rec2.integrity, receiver=rx))
+    assert out["bus/integrity/bad_crc"] == 5.0 and out["bus/integrity/bad_dlc"] == 0.0
+    assert out["bus/integrity/bad_mac"] == 1.0     # from integrity(), not counted twice
 
+
+def test_story_lanes_hold_their_height_only_while_their_state_holds():
+    rows = [{"cmd_reason": 6, "watchdog": 0}, {"cmd_reason": -1, "watchdog": 1},
+            {"cmd_reason": 3, "watchdog": 0}, {}]
+    lanes = rerun_view.story_lanes(rows, np.array([False, False, True, False]))
+    nan = math.nan
+    np.testing.assert_array_equal(lanes["plant/story/estimate"], [nan, nan, 4.0, nan])
+    np.testing.assert_array_equal(lanes["plant/story/fsw_answering"], [3.0, nan, 3.0, nan])
+    np.testing.assert_array_equal(lanes["plant/story/watchdog"], [nan, 2.0, nan, nan])
+    heights = [h for h, _, _ in rerun_view.STORY_LANES.values()]
+    assert len(set(heights)) == len(heights) and min(heights) > 1.0   # above the 0/1 switch
 
 
 def test_dashboard_panels_point_at_logged_entities():
@@ -228,7 +244,9 @@ def test_dashboard_panels_point_at_logged_entities():
     scene = {p for p, _, _ in rerun_view.SCENE_STYLE} | {"scene/tip", "scene/axes"}
     fsw = set(rerun_log.STYLES) | {f"fsw/{n}" for n in rerun_log.SCALARS}
     assert {f"fsw/health/{n}" for n in rerun_log.HEALTH} <= fsw
-    known = plant | scene | fsw | {"bus/integrity/**", "bus/lost/**"}
+    from bench.loop.narrator import FAULT_PATH
+
+    known = plant | scene | fsw | {"bus/integrity/**", "bus/lost/**", FAULT_PATH}
     panels = dashboard.all_panels()
     assert len({p.key for p in panels}) == len(panels)
     for p in panels:

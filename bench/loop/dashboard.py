@@ -14,7 +14,8 @@ NIS                    switch applied/commanded
 filter health states   reason (DBC labels)
                        watchdog
 --------------------  -----------------------  ------------------------------------------
-whole run: Ṽ           whole run: altitude      whole run: estimation error [deg]
+whole run: the story (fault, estimate valid, edt-fsw answering, watchdog, switch), Ṽ,
+altitude, estimation error [deg]
 ====================  =======================  ==========================================
 
 Every plot has one unit; states (switch, watchdog, reason, filter health) are step-line
@@ -35,8 +36,13 @@ RECENT_S = 600.0
 COLUMN_HEADS = ("Is the estimate converged and right?  (last 10 min)",
                 "What is the law doing, and why?  (last 10 min)",
                 "Is the bus healthy, is the loop on time?  (last 10 min)")
-UPPER_SHARE = 4.0
+UPPER_SHARE = 3.0
 SCENE_SHARE = 2.0
+# The story panel is as wide as two other whole-run panels; its axis starts STORY_LEAD_S before
+# the run so that its legend (top left, ~a quarter of the panel) covers no data of an hour-long
+# run: the cold start is at its left edge.
+STORY_WIDTH = 2.0
+STORY_LEAD_S = 1200.0
 # The 3D camera (orbital frame, tether lengths): a three-quarter view from the orbit-normal
 # side, zenith up, so α (in-plane) tilts the tether sideways and β (out of plane) in depth.
 SCENE_EYE = [0.9, -1.1, 2.2]
@@ -58,6 +64,8 @@ class Panel:
     y_range: tuple | None = None
     whole_run: bool = False
     kind: str = "time_series"
+    width: float = 1.0      # share of the bottom row's width
+    lead_s: float = 0.0     # a whole-run axis starting this long before t = 0 (legend room)
 
 
 def _estimate_column() -> tuple:
@@ -106,7 +114,13 @@ def _bus_column() -> tuple:
 
 
 def _whole_run_row() -> tuple:
+    from bench.loop.narrator import FAULT_PATH
+    from bench.loop.rerun_view import STORY_LANES
+
     return (
+        Panel("run_story", "whole run: the story (switch 1 closed, 0 open)",
+              (FAULT_PATH, *STORY_LANES, "plant/switch"), y_range=(-0.3, 5.6),
+              whole_run=True, width=STORY_WIDTH, lead_s=STORY_LEAD_S),
         Panel("run_v_tilde", "whole run: Ṽ true, threshold",
               ("plant/truth/v_tilde", "plant/v_tilde_threshold"), whole_run=True),
         Panel("run_alt", "whole run: altitude [km]", ("plant/orbit/alt_km",), whole_run=True),
@@ -145,7 +159,10 @@ def styles(reason_labels: dict[int, str] | None = None) -> dict:
     from telemetry.rerun_stream import style
 
     out = dict(plant_styles(reason_labels if reason_labels is not None else labels_of()))
+    from bench.loop.narrator import FAULT_PATH, fault_style
+
     out.update(STYLES)
+    out[FAULT_PATH] = fault_style()
     out.update({path: style(("", color, radius)) for path, color, radius in SCENE_STYLE})
     return out
 
@@ -165,7 +182,9 @@ def _window(panel: Panel) -> dict:
     import rerun.blueprint as rrb
 
     if panel.whole_run:
-        start, end = rrb.TimeRangeBoundary.infinite(), rrb.TimeRangeBoundary.infinite()
+        start = rrb.TimeRangeBoundary.absolute(seconds=-panel.lead_s) if panel.lead_s else \
+            rrb.TimeRangeBoundary.infinite()
+        end = rrb.TimeRangeBoundary.infinite()
         return {"axis_x": rrb.TimeAxis(view_range=rr.TimeRange(start=start, end=end))}
     start = rrb.TimeRangeBoundary.cursor_relative(seconds=-RECENT_S)
     end = rrb.TimeRangeBoundary.cursor_relative()
@@ -211,7 +230,8 @@ def blueprint(reason_labels: dict[int, str] | None = None):
     columns = [rrb.Tabs(rrb.Vertical(*[view_of(p) for p in col],
                                      row_shares=[panel_share(p) for p in col], name=head))
                for col, head in zip(lay["columns"], COLUMN_HEADS)]
-    bottom = rrb.Horizontal(*[view_of(p) for p in lay["bottom"]])
+    bottom = rrb.Horizontal(*[view_of(p) for p in lay["bottom"]],
+                            column_shares=[p.width for p in lay["bottom"]])
     return rrb.Blueprint(
         rrb.Vertical(rrb.Horizontal(*columns), bottom, row_shares=[UPPER_SHARE, 1.0]),
         rrb.TimePanel(timeline="sim_time", state="collapsed"),

@@ -14,20 +14,34 @@ when something the operator cares about changes:
   edt-fsw killed, a new edt-fsw started).
 
 The same events go into the run's Rerun recording, when there is one, as text entries at
-their simulation time (``story/events``, the dashboard's event log). The end-of-run story
-(:mod:`bench.loop.story`) is computed again from the plant's record, not from these lines.
+their simulation time (``story/events``: add a text-log view to read them), and each injected
+fault as a lane, :data:`FAULT_LANE` high from its start to its end (``story/fault``: the
+dashboard's "whole run: the story" with the plant's lanes, :data:`bench.loop.rerun_view.
+STORY_LANES`). The end-of-run story (:mod:`bench.loop.story`) is computed again from the
+plant's record, not from these lines.
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 
 from bench.loop.story import LAW_REASONS, SETTLE_S, SILENCE_MIN_S, fault_text
 
 POLL_S = 0.1
+#: Height of the fault lane in the story panel, above the plant's lanes (0..4).
+FAULT_LANE = 5.0
+FAULT_PATH = "story/fault"
 #: Steps without an EDT_SWITCH_CMD before edt-fsw is called silent (a loaded host makes it
 #: miss a few in a row): :data:`bench.loop.story.SILENCE_MIN_S` at the default 1 s step.
 SILENT_STEPS = int(SILENCE_MIN_S)
+
+
+def fault_style():
+    """The fault lane's legend and colour (:func:`telemetry.rerun_stream.style`)."""
+    from telemetry.rerun_stream import PINK, style
+
+    return style((f"{FAULT_LANE:g} fault", PINK, 6.0), step=True)
 
 
 class Narrator:
@@ -47,6 +61,7 @@ class Narrator:
         self._rec = None
         self._seen_faults: dict[int, set] = {}
         self.short_trips = 0
+        self._fault_styled = False
         self._state = {"converged": 0, "watchdog": 0, "silent": False, "switch": None,
                        "pending": None, "ever_converged": False}
 
@@ -92,9 +107,24 @@ class Narrator:
             for key in ("at_s", "end_s"):
                 if f.get(key) is not None and key not in seen:
                     seen.add(key)
+                    self._fault_lane(f[key], FAULT_LANE if key == "at_s" else math.nan,
+                                     f["name"])
                     text = fault_text(f["name"], key)
                     if text:
                         self.say(f[key], text)
+
+    def _fault_lane(self, t_s: float, value: float, name: str) -> None:
+        if self._rec is None:
+            return
+        import rerun as rr
+
+        from telemetry.rerun_stream import send_styles
+
+        if not self._fault_styled:
+            send_styles(self._rec, {FAULT_PATH: fault_style()})
+            self._fault_styled = True
+        self._rec.set_time("sim_time", duration=float(t_s))
+        self._rec.log(FAULT_PATH, rr.Scalars(value))
 
     def poll(self, t_s: float, step: int, latest: dict) -> None:
         """Compare the last accepted frames with the state seen before; say what changed."""

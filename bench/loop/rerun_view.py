@@ -18,6 +18,11 @@ series holds them as the instances of one ``Scalars`` (one chunk per batch for a
   (0/1); ``plant/reason/<LABEL>``: one lane per REASON value of the DBC (labels from the
   codec), at height = the value while that reason is the one received, else a gap; a lane
   appears once its reason first occurs (:class:`telemetry.rerun_stream.Lanes`).
+- ``plant/story/{estimate,fsw_answering,watchdog}``: the run's story as lanes of one timeline
+  (:data:`STORY_LANES`: height while it holds, a gap otherwise): the estimate valid, a command
+  of edt-fsw received for the step, the switch watchdog tripped; with ``plant/switch`` (0/1)
+  and the supervisor's fault lane (``story/fault``, :mod:`bench.loop.narrator`) they are the
+  dashboard's "whole run: the story".
 - ``plant/orbit/alt_km``, ``plant/env/{n_e_1e11_m3,b_abs_ut}``, ``plant/timing`` [latency,
   lateness] in ms.
 - ``scene/*``: the spacecraft at the origin of its orbital frame (x = r̂ zenith, y = ϑ̂ along
@@ -36,8 +41,8 @@ import time
 import numpy as np
 
 from bench.errors import BenchError
-from telemetry.rerun_stream import (ESTIMATE, GREEN, LANE_COLORS, LIMIT, PINK, TRUTH, VIOLET,
-                                    YELLOW, Lanes, TelemetryWorker, Times, send_scalars,
+from telemetry.rerun_stream import (ESTIMATE, GREEN, LANE_COLORS, LIMIT, PINK, TEAL, TRUTH,
+                                    VIOLET, YELLOW, Lanes, TelemetryWorker, Times, send_scalars,
                                     send_styles, style)
 
 DEG = 180.0 / math.pi
@@ -90,6 +95,21 @@ def _vec(rows, key) -> np.ndarray:
     return out
 
 
+#: The story lanes (:func:`story_lanes`): entity -> (height, legend, colour). The switch's
+#: 0/1 and the fault lane (5, the supervisor's) share the panel, so these sit in between.
+STORY_LANES = {"plant/story/estimate": (4.0, "4 estimate", GREEN),
+               "plant/story/fsw_answering": (3.0, "3 edt-fsw answers", TEAL),
+               "plant/story/watchdog": (2.0, "2 watchdog", LIMIT)}
+
+
+def story_lanes(rows, valid: np.ndarray) -> dict[str, np.ndarray]:
+    """Entity -> lane values (height while the state holds, NaN else) for a batch of rows."""
+    held = {"plant/story/estimate": np.asarray(valid, bool).ravel(),
+            "plant/story/fsw_answering": _col(rows, "cmd_reason") >= 0,
+            "plant/story/watchdog": _col(rows, "watchdog") == 1}
+    return {path: np.where(held[path], STORY_LANES[path][0], np.nan) for path in STORY_LANES}
+
+
 # REASON labels that mean "the estimate is not usable": the law's answer to an unhealthy
 # filter (WATCHDOG) and to one still converging (ACQUIRING, where the DBC has it).
 NOT_VALID_REASONS = ("WATCHDOG", "ACQUIRING")
@@ -136,8 +156,10 @@ def plant_styles(labels: dict[int, str]) -> dict:
                                              LANE_COLORS[code % len(LANE_COLORS)], 3.0),
                                             step=True)
              for code, label in labels.items()}
+    story = {path: style((label, color, 3.0), step=True)
+             for path, (_, label, color) in STORY_LANES.items()}
     return {
-        **lanes,
+        **lanes, **story,
         "plant/truth/alpha_deg": style(("true", TRUTH, 1.5)),
         "plant/truth/beta_deg": style(("true", TRUTH, 1.5)),
         "plant/truth/v_tilde": style(("true", TRUTH, 1.5)),
@@ -190,6 +212,9 @@ class _PlantHandler:
         for code, label in self.labels.items():
             self.lanes.send(rec, f"plant/reason/{label}", times,
                             np.where(reason == code, float(code), np.nan))
+        valid = estimate_valid(rows, self.labels, self.converged_on_bus)
+        for path, values in story_lanes(rows, valid).items():
+            self.lanes.send(rec, path, times, values)
         self._scene(rec, rows, times)
 
     def _series(self, rows):

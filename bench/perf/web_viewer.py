@@ -144,10 +144,12 @@ def panel_rects(img: np.ndarray, lay: dict, upper_share: float, share_of) -> dic
             dy = (split - top - COLUMN_TAB_PX) * share_of(p) / total
             out[p.key] = _data_area(Rect(int(x0), int(y), int(x1), int(y + dy)), p)
             y += dy
-    nb = len(lay["bottom"])
-    for i, p in enumerate(lay["bottom"]):
-        out[p.key] = _data_area(Rect(int(w * i / nb), int(split), int(w * (i + 1) / nb),
-                                     int(bottom)), p)
+    widths = [getattr(p, "width", 1.0) for p in lay["bottom"]]
+    x = 0.0
+    for p, share in zip(lay["bottom"], widths):
+        dx = w * share / sum(widths)
+        out[p.key] = _data_area(Rect(int(x), int(split), int(x + dx), int(bottom)), p)
+        x += dx
     return out
 
 
