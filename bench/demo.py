@@ -8,8 +8,10 @@ edt-fsw as two processes on the bench bus (vcan0 if present, else the host-only 
    beta 20 deg) and declares CONVERGED after a few tens of seconds;
 2. the Sec. V law opens the circuit while the ED torque pumps the libration and closes it when
    the torque damps it (the sign of the ED power turns with the libration phase);
-3. a fault: edt-fsw is killed at t = 2200 s; the switch unit's watchdog falls back to closed;
-   30 s later a new edt-fsw starts, acquires again, and the law is back in command.
+3. a fault (``fsw_crash_restart``): edt-fsw is killed at t = 2200 s; the switch unit's
+   watchdog falls back to closed; 30 s later a new edt-fsw starts, resumes from the old one's
+   checkpoint (the NVM warm restart; from scratch without one), and the law is back in
+   command.
 
 While it runs, one line per event (:mod:`bench.loop.narrator`, from the frames on the bus);
 at the end the run's summary and the story again, from the plant's record of the bus

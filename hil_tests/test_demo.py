@@ -40,7 +40,8 @@ def demo_run(tmp_path_factory, bus_config_factory):
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     with np.load(out / "truth.npz") as z:
         truth = {k: z[k] for k in z.files}
-    return res.stdout, json.loads((out / "summary.json").read_text()), truth
+    fsw = json.loads((out / "fsw_stats.json").read_text())   # the last edt-fsw's own report
+    return res.stdout, json.loads((out / "summary.json").read_text()), truth, fsw
 
 
 def _gaps(answered: np.ndarray, min_steps: int) -> list[tuple[int, int]]:
@@ -50,7 +51,7 @@ def _gaps(answered: np.ndarray, min_steps: int) -> list[tuple[int, int]]:
 
 
 def test_the_story_happened(demo_run):
-    stdout, summary, tr = demo_run
+    stdout, summary, tr, fsw = demo_run
     t, closed, reason = tr["t_s"], tr["switch_closed"], tr["cmd_reason"]
     estimate = np.isfinite(tr["est_alpha_rad"])
     answered = tr["cmd_rx_ns"] >= 0
@@ -74,8 +75,11 @@ def test_the_story_happened(demo_run):
     assert opens.size >= 1 and closes.size >= 1, (opens, closes)
     first_open = law[0] if tr["cmd_closed"][law[0]] == 0 else opens[0]
     assert first_open < a, "the law did not act before the kill"
-    # A new edt-fsw: it starts acquiring, without an estimate, and converges again.
-    assert reason[b] == ACQUIRING and not estimate[b]
+    # A new edt-fsw: warm from the old one's checkpoint (NVM), or acquiring without an
+    # estimate; either way its estimate is back (converged) and the law commands again.
+    restart = fsw.get("restart") or {}
+    assert restart.get("kind") == "warm" or (reason[b] == ACQUIRING and not estimate[b]), \
+        (restart, reason[b])
     k_re = b + int(np.argmax(estimate[b:]))
     assert estimate[k_re] and t[k_re] - t[b] < 300.0   # the cold start's measured max, 293 s
     assert np.isin(reason[k_re:], list(LAW_OPEN | LAW_CLOSE)).any()

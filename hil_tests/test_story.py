@@ -76,3 +76,18 @@ def test_a_run_that_never_converged():
     assert s["converged_s"] is None
     assert story.describe(s)[0] == "the estimate never converged"
     assert story.build({})["steps"] == 0
+
+
+def test_a_warm_restart_is_told_as_one():
+    """A silence that holds the supervisor's restart, and edt-fsw's own account of a warm
+    start: the new process resumed from its checkpoint, validated at its time."""
+    faults = [{"name": "fsw_crash_restart", "at_s": 119.0, "end_s": 140.0, "passed": True}]
+    warm = {"kind": "warm", "reason": "validated", "age_s": 30.0, "checkpoint_t_s": 119.0,
+            "validated_at_s": 160.0}
+    text = "\n".join(story.describe(story.build(_truth(), faults, warm)))
+    assert "t =    150 s  the new edt-fsw answering, warm: resumed from its checkpoint" in text
+    assert "t =    160 s  edt-fsw's warm restart validated (checkpoint of t = 119 s" in text
+    cold = dict(warm, kind="cold", reason="no_checkpoint")
+    text = "\n".join(story.describe(story.build(_truth(), faults, cold)))
+    assert "the new edt-fsw answering, acquiring from scratch" in text
+    assert "t =    140 s  the new edt-fsw started cold (no_checkpoint)" in text

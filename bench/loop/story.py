@@ -117,7 +117,7 @@ def silences(t_s, answered, estimate, reason, watchdog,
     return out
 
 
-def build(truth: dict, faults: list | None = None) -> dict:
+def build(truth: dict, faults: list | None = None, restart: dict | None = None) -> dict:
     """The story of a run from its ``truth.npz`` columns (see the module docstring).
 
     Parameters
@@ -128,12 +128,15 @@ def build(truth: dict, faults: list | None = None) -> dict:
     faults : list of dict
         The summary's ``faults`` (bench.faults.verdict): ``name``, ``at_s``, ``end_s`` and
         ``passed`` are kept.
+    restart : dict
+        How the last edt-fsw of the run started (its ``fsw_stats.json`` ``restart``: ``kind``
+        warm/cold, ``reason``, ``validated_at_s``, ``checkpoint_t_s``); kept as ``restart``.
     """
     t = np.asarray(truth.get("t_s", []), float)
     n = t.size
     if n == 0:
         return {"steps": 0, "converged_s": None, "law_actions": [], "silences": [],
-                "faults": list(faults or [])}
+                "faults": list(faults or []), "restart": restart}
 
     def col(name, fill):
         v = np.asarray(truth.get(name, np.full(n, fill)))
@@ -147,7 +150,8 @@ def build(truth: dict, faults: list | None = None) -> dict:
             "law_actions": law_actions(t, col("cmd_closed", -1), reason),
             "silences": silences(t, answered, estimate, reason, watchdog),
             "faults": [{k: f.get(k) for k in ("name", "at_s", "end_s", "passed")}
-                       for f in (faults or [])]}
+                       for f in (faults or [])],
+            "restart": restart}
 
 
 #: What an injected fault's start and end mean in words (bench/faults/catalogue.py names).
@@ -173,15 +177,28 @@ def events(story: dict) -> list[tuple[float, str]]:
     for f in story.get("faults", []):
         ev += [(f[key], fault_text(f["name"], key)) for key in ("at_s", "end_s")
                if f.get(key) is not None and fault_text(f["name"], key)]
+    restarted = [f["end_s"] for f in story.get("faults", []) if f.get("end_s") is not None
+                 and f.get("name") == "fsw_crash_restart"]
+    warm = (story.get("restart") or {}).get("kind") == "warm"
     for sil in story.get("silences", []):
         acq = sil.get("acquiring")
+        new = any(sil["from_s"] <= t <= (sil["to_s"] or math.inf) for t in restarted)
+        after = (", warm: resumed from its checkpoint" if warm else ", acquiring from scratch") \
+            if new else (", acquiring from scratch" if acq else ", its estimate kept")
         texts = (("from_s", "edt-fsw silent on the bus (no EDT_SWITCH_CMD)"),
                  ("watchdog_s", "switch watchdog tripped: the switch falls back to closed"),
-                 ("to_s", "edt-fsw answering again" + (", acquiring from scratch" if acq
-                                                       else ", its estimate kept")),
-                 ("reconverged_s", "estimate re-converged" if acq else None),
+                 ("to_s", ("the new edt-fsw answering" if new else "edt-fsw answering again")
+                  + after),
+                 ("reconverged_s", "estimate re-converged" if acq or new else None),
                  ("recovered_s", "recovered: the law in command again"))
         ev += [(sil[key], text) for key, text in texts if sil.get(key) is not None and text]
+    rs = story.get("restart") or {}
+    if rs.get("kind") == "warm" and rs.get("validated_at_s") is not None:
+        ev.append((rs["validated_at_s"], f"edt-fsw's warm restart validated (checkpoint of "
+                                         f"t = {rs.get('checkpoint_t_s', math.nan):.0f} s, "
+                                         f"{rs.get('age_s', math.nan):.0f} s old)"))
+    elif rs.get("kind") == "cold" and restarted:
+        ev.append((restarted[-1], f"the new edt-fsw started cold ({rs.get('reason')})"))
     for a in story.get("law_actions", []):   # last: after a recovery at the same step
         extra = f"; {a['toggles']} toggles while it settled" if a["toggles"] > 1 else ""
         ev.append((a["t_s"], f"the law {a['action']} the circuit ({a['reason']}{extra})"))

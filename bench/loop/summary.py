@@ -237,7 +237,7 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
     summary["faults"] = injected_faults(truth, plant_stats, fsw_stats, recorder, summary,
                                         fault_ctx)
     summary["story"] = story.build({k: np.asarray(v)[:steps] for k, v in tr.items()},
-                                   summary["faults"])
+                                   summary["faults"], (fsw_stats or {}).get("restart"))
     return _clean(summary)
 
 
