@@ -55,8 +55,8 @@ def restart_and_hang(tmp_path_factory, bus_config_factory):
 
 
 def test_fsw_crash_restart(restart_and_hang):
-    """The new edt-fsw is accepted at once, re-converges within the catalogue's bound (a cold
-    start's: 300 s) and the law acts again."""
+    """The new edt-fsw is accepted at once, re-converges within the catalogue's bound (a warm
+    restart from the run's checkpoint: 60 s) and the law acts again."""
     from bench.faults.catalogue import CATALOGUE
     res, s, out, tr = restart_and_hang
     assert res.returncode in (0, 3, 4), res.stderr[-3000:]  # 3/4 are judged by the others
@@ -77,6 +77,8 @@ def test_fsw_crash_restart(restart_and_hang):
     ea, eb = est_error_deg(tr, slice(conv, conv + 30))
     assert np.all(np.abs(ea) <= 0.5) and np.all(np.abs(eb) <= 1.5)
     assert r["recovered_at_s"] is not None
+    rep = json.loads((out / "fsw_stats.json").read_text())["restart"]     # the new edt-fsw's
+    assert (rep["kind"], rep["reason"]) == ("warm", "validated"), rep
 
 
 def test_fsw_hang(restart_and_hang):

@@ -185,11 +185,10 @@ _ENTRIES = [
         "Watchdog fallback as for fsw_crash; the new edt-fsw's commands are accepted from its "
         "first cycle on (watchdog cleared within {accept_s:g} s of its first answer), its "
         "estimate re-converges (truth-judged) within {reconverge_s:g} s of that answer and the "
-        "law acts again. The new edt-fsw starts cold: the bound is the robust cold start's "
-        "measured maximum (293 s over 300 Monte Carlo starts, docs/estimator.md), not issue "
-        "10's 60 s, which needs a warm restart.",
+        "law acts again. The new edt-fsw resumes warm from the run's checkpoint (fsw_nvm.bin, "
+        "docs/estimator.md 2.4): issue 10's 60 s.",
         f"{_T_PROC}::test_fsw_crash_restart", 30.0, 10.0, "restarted after, s (sim)",
-        (0.0, 3600.0), bound={"watchdog_slack_s": 1.0, "accept_s": 2.0, "reconverge_s": 300.0}),
+        (0.0, 3600.0), bound={"watchdog_slack_s": 1.0, "accept_s": 2.0, "reconverge_s": 60.0}),
     FaultSpec(
         "fsw_hang", "process",
         "edt-fsw stopped (SIGSTOP) for duration_s, then continued (SIGCONT).",
