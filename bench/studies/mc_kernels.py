@@ -63,12 +63,12 @@ def truth_run(y0, n_samples, truth_nsub, plant_p, env, noise_nt, out_truth, out_
 
 
 @njit(cache=True, nogil=True)
-def fsw_over_inputs(st, cfg, meas, out_est, out_nis, out_flags):
+def fsw_over_inputs(st, cfg, meas, out_est, out_nis, out_flags, t0_s=0.0):
     """The flight software over one run's readings: one :func:`firmware_sim.step.fsw_step`
-    per sample k at t = k s, every reading VALID.  ``st`` is updated in place; the estimate,
-    NIS and (converged, closed, reason) of every sample go to the ``out_*`` arrays."""
+    per sample k at t = t0_s + k s, every reading VALID.  ``st`` is updated in place; the
+    estimate, NIS and (converged, closed, reason) of every sample go to the ``out_*`` arrays."""
     for k in range(meas.shape[0]):
-        step.fsw_step(st, cfg, float(k), meas[k, M_SC].copy(), step.STATUS_VALID,
+        step.fsw_step(st, cfg, t0_s + k, meas[k, M_SC].copy(), step.STATUS_VALID,
                       meas[k, M_TET].copy(), step.STATUS_VALID, meas[k, M_CURRENT_MA],
                       control.GROUND_NONE)
         s = st[0]
