@@ -153,18 +153,26 @@ def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
         [(2, pytest.approx(0.2)), (0, 0.0)]                 # VT_TH 0.2, then GND_OVR open
     i_ovr, f_ovr, last = gnd[1]
     k_ovr = last - ((last - f_ovr.signals["STEP"]) % 256)   # the step the GND node stamped
+    # edt-fsw applies it at its next cycle: its first GROUND answer is for the next step
+    i_gr, (f_gr, k_at_gr) = next((i, fk) for i, fk in enumerate(frames) if i > i_ovr and
+                                 fk[0].name == "EDT_SWITCH_CMD" and fk[0].signals["REASON"] == 5)
+    j = f_gr.signals["STEP"]
+    assert last - 1 <= k_ovr <= last and j <= last + 1, (k_ovr, last, j)
+    # ... and the plant's EDT_HK shows it within two steps of the step the command came in,
+    # plus the steps that answer came late (edt-fsw descheduled on a loaded host: the plant
+    # applies a late answer when it arrives)
+    late = k_at_gr - j
     hk = hk_steps_after(frames, i_ovr)
     first_open = next(k for k, state in hk if state == 0)
-    assert first_open - k_ovr <= 2, (k_ovr, hk[:4])
+    assert first_open - last <= 2 + late, (last, j, late, hk[:4])
+    assert hk_steps_after(frames, i_gr)[0][1] == 0   # the first EDT_HK after it is open
     assert all(state == 0 for k, state in hk if k >= first_open)   # the override holds
     before = [state for f, _k in frames[:gnd[0][0]] if f.name == "EDT_HK"
               for state in [f.signals["SWITCH_STATE"]]]
     assert before and all(before), "the switch opened before the genuine command"
     answers = [(f.signals["STEP"], f.signals["REASON"]) for f, _k in frames
-               if f.name == "EDT_SWITCH_CMD" and f.signals["STEP"] > k_ovr]
-    first_ground = min(step for step, reason in answers if reason == 5)   # 5 = GROUND
-    assert first_ground - k_ovr <= 2
-    assert all(reason == 5 for step, reason in answers if step >= first_ground)
+               if f.name == "EDT_SWITCH_CMD" and f.signals["STEP"] >= j]
+    assert all(reason == 5 for _step, reason in answers)
     fsw = json.loads((out / "fsw_stats.json").read_text())["ground"]
     assert fsw["applied"] == {"GND_OVR": 1, "MODE": 0, "VT_TH": 1, "P_TH": 0}
     assert fsw["law"] == {"mode": "passive", "v_tilde_threshold": pytest.approx(0.2),

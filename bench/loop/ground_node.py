@@ -8,7 +8,11 @@ connection of its own, so the passive recorder, the plant and ``edt-fsw`` hear i
 any other node's, and the plant's lock-step loop does no socket work for the ground.
 
 Each command becomes one ``GND_CMD`` frame (:mod:`protocols.ground_cmd`), authenticated with
-the run's key, stamped with the last ``SIM_TIME`` step the recorder accepted. At most one frame
+the run's key, stamped with the last ``SIM_TIME`` step this node heard on its own connection
+(judged like every receiver's: :class:`protocols.plausibility.StepClock`, so a forged clock
+cannot move it; the recorder's step until the node has one). Reading the bus just before
+sending keeps the stamp the step now on the bus, so edt-fsw applies the command at its next
+cycle and the plant's ``EDT_HK`` shows it two steps after the step it was sent in. At most one frame
 goes out per step (the receivers refuse a second one as implausible): commands queue and leave
 one per new step, from step 1 on (after the start-up handshake, so that ``edt-fsw`` listens). A frame under ``GND_CMD``'s ID that this node did not send is counted as
 foreign (one producer per frame).
@@ -24,6 +28,7 @@ from collections import deque
 from typing import Callable
 
 from protocols.ground_cmd import BY_ID, FRAME, MODE_NAMES, OVERRIDE_NONE, PARAMETERS
+from protocols.plausibility import StepClock
 
 
 def initial_parameters(cfg: dict) -> dict[str, float]:
@@ -55,10 +60,13 @@ class GroundNode:
         Where send errors go.
     """
 
-    def __init__(self, bus, codec, parameters: dict[str, float], log: Callable[[str], None]):
+    def __init__(self, bus, codec, parameters: dict[str, float], log: Callable[[str], None],
+                 step_s: float = 1.0):
         self.bus = bus
         self.codec = codec
         self.frame_id = codec.frame_id(FRAME)
+        self.sim_time_id = codec.frame_id("SIM_TIME")
+        self.clock = StepClock(period_ms=1000.0 * step_s)
         self.parameters = dict(parameters)
         self.log = log
         self._queue: deque = deque()          # (mavlink id, value, done callback)
@@ -78,9 +86,12 @@ class GroundNode:
             return len(self._queue)
 
     def service(self, step: int) -> None:
-        """Send the next queued command if ``step`` (the last SIM_TIME) is a new one; read
-        the bus for frames under this node's ID (foreign)."""
+        """Read the bus (its SIM_TIME step; frames under this node's ID are foreign), then
+        send the next queued command if the step (this node's, else ``step``, the recorder's)
+        is a new one."""
         self._watch()
+        if self.clock.step is not None:
+            step = self.clock.step
         if step < FIRST_STEP or step <= self._last_step:
             return
         with self._lock:
@@ -104,8 +115,22 @@ class GroundNode:
             msg = self.bus.recv(timeout=0)
             if msg is None:
                 return
-            if msg.arbitration_id == self.frame_id and not msg.is_extended_id:
+            if msg.is_extended_id:
+                continue
+            if msg.arbitration_id == self.frame_id:
                 self.foreign_frames += 1   # a bus object never hears its own frames
+            elif msg.arbitration_id == self.sim_time_id:
+                self._sim_time(msg)
+
+    def _sim_time(self, msg) -> None:
+        from protocols.codec import FrameError
+        try:
+            sig = self.codec.decode(msg).signals
+        except FrameError:
+            return                          # the recorder counts it; this node just ignores it
+        why, k = self.clock.check(sig["SIM_TIME_MS"], sig["STEP"])
+        if why is None:
+            self.clock.commit(k)
 
     def stats(self) -> dict:
         return {"frames_sent": self.frames_sent, "send_errors": self.send_errors,
@@ -139,7 +164,8 @@ def open_ground_link(link: tuple, bus_cfg: dict, run_key: bytes, cfg: dict, log)
         bus, _ = open_bus(dict(bus_cfg))
     except Exception as exc:  # noqa: BLE001
         raise BenchError(f"ground node: {exc}") from None
-    node = GroundNode(bus, Codec(key=run_key), initial_parameters(cfg), log)
+    node = GroundNode(bus, Codec(key=run_key), initial_parameters(cfg), log,
+                      step_s=cfg["run"]["step_s"])
     try:
         link_obj = MavlinkLink(host, port, key=mav_key, ground=node,
                                step_s=cfg["run"]["step_s"], log=log)

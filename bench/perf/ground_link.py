@@ -38,8 +38,8 @@ def _stats(values: list[float], fmt: str = "{:.3f}") -> str:
 
 
 def _steps_to_state(out: Path) -> list[int]:
-    """Per GND_CMD override in bus.log: steps from the step it carries to the first EDT_HK
-    with the commanded state."""
+    """Per GND_CMD override in bus.log: steps from the step on the bus when it came (the
+    last SIM_TIME before it) to the first EDT_HK with the commanded state."""
     import can
 
     from protocols.codec import Codec
@@ -49,7 +49,7 @@ def _steps_to_state(out: Path) -> list[int]:
         if f.name == "SIM_TIME":
             last = f.signals["SIM_TIME_MS"] // 1000
         elif f.name == "GND_CMD" and f.signals["PARAM"] == 0:
-            pending = (last - ((last - f.signals["STEP"]) % 256), int(f.signals["VALUE"]))
+            pending = (last, int(f.signals["VALUE"]))   # the step on the bus when it came
         elif f.name == "EDT_HK" and pending and f.signals["SWITCH_STATE"] == pending[1]:
             steps.append(last + 1 - pending[0])
             pending = None
@@ -62,6 +62,14 @@ def _station(gcs, key: bytes, toggles: int, mavlink) -> dict:
         raise SystemExit("error: no heartbeat from the bench within 120 s")
     gcs.setup_signing(key, sign_outgoing=True)
     ack_ms, seen_ms, beats = [], [], [time.monotonic()]
+    while True:       # the loop steps (the first steps wait for edt-fsw's start-up)
+        msg = gcs.recv_match(blocking=True, timeout=120)
+        if msg is None:
+            raise SystemExit("error: the bench sent no telemetry within 120 s")
+        if msg.get_type() == "HEARTBEAT":
+            beats.append(time.monotonic())
+        if msg.get_type() == "NAMED_VALUE_FLOAT" and msg.name == "sim_t_s" and msg.value >= 2:
+            break
     for i in range(toggles):
         state = i % 2            # open, closed, open, ...
         t0 = time.monotonic()
