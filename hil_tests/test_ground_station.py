@@ -35,9 +35,11 @@ from protocols.codec import Codec  # noqa: E402
 from protocols.secoc import new_key, write_key_file  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-# 120 s of simulation at 10x: 12 s of wall while the station works (about 5 s of it).
-DURATION_S, SPEED = 120, 10
-STARTUP_S = 90.0
+IN_VM = os.environ.get("EDT_IN_VM") == "1"
+# Host: 120 s of simulation at 10x, 12 s of wall while the station works (about 5 s of it).
+# In the TCG micro-VM every process is ~10x slower: 4x, and a longer start-up.
+DURATION_S, SPEED = (120, 4) if IN_VM else (120, 10)
+STARTUP_S = 600.0 if IN_VM else 90.0
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")
 M = mavutil.mavlink
 
@@ -122,7 +124,7 @@ def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
                 gcs.setup_signing(forged_key, sign_outgoing=True)
             gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_RELAY, 0, 0, 0, 0, 0, 0, 0, 0)
             gcs.mav.param_set_send(1, 1, b"EDT_MODE", 2, M.MAV_PARAM_TYPE_REAL32)
-        time.sleep(1.0)                                # 10 steps: nothing may happen
+        time.sleep(10.0 / SPEED)                       # 10 steps: nothing may happen
         gcs.setup_signing(key, sign_outgoing=True)
         gcs.mav.param_set_send(1, 1, b"EDT_VT_TH", 0.2, M.MAV_PARAM_TYPE_REAL32)
         pv = wait_for(gcs, "PARAM_VALUE", 5.0, lambda m: m.param_id == "EDT_VT_TH")
