@@ -1,4 +1,4 @@
-"""Which addresses the sockets of a set of processes are bound to (Linux ``/proc``).
+"""Processes of a run and their sockets (Linux ``/proc``): what they are bound to, how to stop them.
 
 ``bound_sockets(pids)`` reads each process's open file descriptors (``socket:[inode]``) and
 its network namespace's ``/proc/<pid>/net/{udp,udp6,tcp,tcp6}`` tables, and returns every
@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import ipaddress
 import os
+import signal
+import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -89,6 +91,30 @@ def bound_sockets(pids) -> list[Bound]:
 
 
 def exposed(sockets: list[Bound], bus_group: str | None = None) -> list[Bound]:
-    """The sockets bound to anything but loopback (or the run's own bus group)."""
-    group = ipaddress.ip_address(bus_group) if bus_group else None
+    """The sockets bound to anything but loopback (or the run's own bus group, when the bus
+    channel is a udp_host group address; a SocketCAN channel such as vcan0 has none)."""
+    try:
+        group = ipaddress.ip_address(bus_group) if bus_group else None
+    except ValueError:
+        group = None
     return [s for s in sockets if not s.address.is_loopback and s.address != group]
+
+
+def stop_run(proc) -> None:
+    """Stop a run the test gives up on: SIGINT (the supervisor stops its children, which live
+    in sessions of their own), then SIGKILL to it and every process below it. Killing only
+    the supervisor would leave its edt-fsw answering the next test's SIM_TIMEs (on vcan0 all
+    tests share one bus)."""
+    if proc.poll() is not None:
+        return
+    family = descendants(proc.pid)
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        for pid in family:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        proc.wait(timeout=10)

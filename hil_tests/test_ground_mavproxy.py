@@ -14,7 +14,6 @@ import json
 import os
 import queue
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -26,6 +25,7 @@ import can
 import pytest
 
 from hil_tests.conftest import bus_config_to_cli
+from hil_tests.sockets import stop_run
 from protocols.codec import Codec
 from protocols.secoc import write_key_file
 
@@ -121,8 +121,7 @@ def test_mavproxy_reads_parameters_and_overrides_the_switch(tmp_path, bus_config
         time.sleep(1.0)                                   # 10 steps for the switch to open
     finally:
         gcs.close()
-        if run.poll() is None:
-            run.send_signal(signal.SIGINT)
+        stop_run(run)                                     # SIGINT, SIGKILL to all if stuck
         stdout, stderr = run.communicate(timeout=60)
     assert run.returncode == 130, stderr[-3000:]          # stopped by the test, as intended
     summary = json.loads(stdout)

@@ -30,7 +30,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
 from hil_tests.conftest import bus_config_to_cli  # noqa: E402
-from hil_tests.sockets import bound_sockets, descendants, exposed  # noqa: E402
+from hil_tests.sockets import bound_sockets, descendants, exposed, stop_run  # noqa: E402
 from protocols.codec import Codec  # noqa: E402
 from protocols.secoc import new_key, write_key_file  # noqa: E402
 
@@ -40,6 +40,8 @@ IN_VM = os.environ.get("EDT_IN_VM") == "1"
 # In the TCG micro-VM every process is ~10x slower: 4x, and a longer start-up.
 DURATION_S, SPEED = (120, 4) if IN_VM else (120, 10)
 STARTUP_S = 600.0 if IN_VM else 90.0
+#: Wait for an answer [s of wall]: a step is 0.1 s here; in the VM 0.25 s and every process slower.
+ANSWER_S = 30.0 if IN_VM else 5.0
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")
 M = mavutil.mavlink
 
@@ -92,7 +94,7 @@ def wait_for(gcs, kind: str, timeout_s: float, test=lambda m: True):
 
 def read_params(gcs) -> dict:
     gcs.mav.param_request_list_send(1, 1)
-    values, deadline = {}, time.monotonic() + 5.0
+    values, deadline = {}, time.monotonic() + ANSWER_S
     while len(values) < 4 and time.monotonic() < deadline:
         msg = wait_for(gcs, "PARAM_VALUE", 0.5)
         if msg is not None:
@@ -127,23 +129,23 @@ def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
         time.sleep(10.0 / SPEED)                       # 10 steps: nothing may happen
         gcs.setup_signing(key, sign_outgoing=True)
         gcs.mav.param_set_send(1, 1, b"EDT_VT_TH", 0.2, M.MAV_PARAM_TYPE_REAL32)
-        pv = wait_for(gcs, "PARAM_VALUE", 5.0, lambda m: m.param_id == "EDT_VT_TH")
+        pv = wait_for(gcs, "PARAM_VALUE", ANSWER_S, lambda m: m.param_id == "EDT_VT_TH")
         assert pv is not None and pv.param_value == pytest.approx(0.2)
         gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_RELAY, 0, 0, 0, 0, 0, 0, 0, 0)
-        ack = wait_for(gcs, "COMMAND_ACK", 5.0)
+        ack = wait_for(gcs, "COMMAND_ACK", ANSWER_S)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
-        relay = wait_for(gcs, "RELAY_STATUS", 5.0, lambda m: m.on == 0)
+        relay = wait_for(gcs, "RELAY_STATUS", ANSWER_S, lambda m: m.on == 0)
         assert relay is not None, "the telemetry never showed the switch open"
         summary = finish(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        stop_run(proc)
         gcs.close()
     assert exposed_now == [], exposed_now
-    # not vacuous: the supervisor, the plant and edt-fsw each hold bus sockets, and the
-    # supervisor the MAVLink one on 127.0.0.1
-    assert len({s.pid for s in socks}) >= 3 and \
-        any(s.pid == proc.pid and str(s.address) == "127.0.0.1" for s in socks), socks
+    # not vacuous: the supervisor holds the MAVLink socket on 127.0.0.1, and on udp_host the
+    # supervisor, the plant and edt-fsw each hold bus sockets (SocketCAN ones are not IP)
+    assert any(s.pid == proc.pid and str(s.address) == "127.0.0.1" for s in socks), socks
+    if bus_config["interface"] == "udp_host":
+        assert len({s.pid for s in socks}) >= 3, socks
     assert summary["ok"] and summary["bus_integrity"]["clean"]
     mav = summary["mavlink"]
     assert mav["signed"] and mav["bound"] == "127.0.0.1"
