@@ -57,6 +57,18 @@ def test_reaction_times_of_a_clean_run_are_none_but_recovery():
     assert r["reconverged_at_s"] == 69.0 and r["recovered_at_s"] == 69.0
 
 
+def test_a_later_faults_watchdog_is_not_this_ones():
+    """A watchdog 10 steps after a fault's end is its reaction, unless the run's next fault
+    began before it (then it is the next one's)."""
+    tr = clean_truth()
+    tr["watchdog"] = tr["watchdog"].copy()
+    tr["watchdog"][80:83] = 1
+    view = RunView(tr, 1.0, N)
+    assert reaction(view, 50.0, 70.0)["watchdog_at_s"] == 80.0
+    assert reaction(view, 50.0, 70.0, next_at_s=78.0)["watchdog_at_s"] is None
+    assert reaction(view, 50.0, 70.0, next_at_s=85.0)["watchdog_at_s"] == 80.0
+
+
 @pytest.mark.parametrize("flag_delay, passed", [(2, True), (3, True), (4, False)])
 def test_tam_silent_detection_bound_3_s(flag_delay, passed):
     inj = make("tam_sc_silent", 50, 20)

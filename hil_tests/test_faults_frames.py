@@ -22,15 +22,20 @@ from test_hil_loop import IN_VM, ROOT, run_loop, write_scenario
 
 pytestmark = pytest.mark.bus
 
+#: The start of each fault [s of sim time = step]: 25 s apart (each reaction is over within a
+#: few steps), the first once the loop is nominal (from alpha 3, beta 6 deg the estimate is
+#: declared converged at 136 s), so each fault's nominal_before holds.
+AT = {"bit_flip": 145, "counter_fault": 170, "frame_delay": 195, "frame_reorder": 220,
+      "frame_duplicate": 245, "sim_time_jump": 270}
 CAMPAIGN = {
-    "bit_flip": '{ at_s = 150, count = 5, frame = "TAM_SC" }',
-    "counter_fault": '{ at_s = 200, duration_s = 5, frame = "TAM_TETHER" }',
-    "frame_delay": '{ at_s = 300, duration_s = 2, frame = "TAM_SC" }',
-    "frame_reorder": '{ at_s = 400, duration_s = 1, frame = "TAM_SC" }',
-    "frame_duplicate": '{ at_s = 500, duration_s = 3, frame = "EDT_HK" }',
-    "sim_time_jump": '600',
+    "bit_flip": f'{{ at_s = {AT["bit_flip"]}, count = 5, frame = "TAM_SC" }}',
+    "counter_fault": f'{{ at_s = {AT["counter_fault"]}, duration_s = 5, frame = "TAM_TETHER" }}',
+    "frame_delay": f'{{ at_s = {AT["frame_delay"]}, duration_s = 2, frame = "TAM_SC" }}',
+    "frame_reorder": f'{{ at_s = {AT["frame_reorder"]}, duration_s = 1, frame = "TAM_SC" }}',
+    "frame_duplicate": f'{{ at_s = {AT["frame_duplicate"]}, duration_s = 3, frame = "EDT_HK" }}',
+    "sim_time_jump": f'{AT["sim_time_jump"]}',
 }
-DURATION_S = 700
+DURATION_S = 310
 
 
 @pytest.fixture(scope="module")
@@ -85,69 +90,80 @@ def test_run_verdict(campaign):
     res, s, tr, refused = campaign
     failed = [(f["name"], f["failures"]) for f in s["faults"] if not f["passed"]]
     assert not failed, failed
+    assert all(f["reaction"]["nominal_before"] for f in s["faults"]), s["faults"]
     assert res.returncode == 3 and not s["ok"], (res.returncode, s.get("bus_integrity"))
     bi = s["bus_integrity"]
     assert 1 <= bi["implausible"]["SIM_TIME"] <= 3 and bi["foreign_frames"]["total"] == 0
     assert bi["bad_mac"]["total"] == 0
     # nothing refused outside the faults' steps
     steps = {k for k in refused}
-    windows = set(range(150, 156)) | {200, 205} | set(range(300, 304)) | set(range(400, 403)) \
-        | set(range(500, 504)) | set(range(600, 605))
+    windows = set(range(AT["bit_flip"], AT["bit_flip"] + 6)) \
+        | {AT["counter_fault"], AT["counter_fault"] + 5} \
+        | set(range(AT["frame_delay"], AT["frame_delay"] + 4)) \
+        | set(range(AT["frame_reorder"], AT["frame_reorder"] + 3)) \
+        | set(range(AT["frame_duplicate"], AT["frame_duplicate"] + 4)) \
+        | set(range(AT["sim_time_jump"], AT["sim_time_jump"] + 5))
     assert steps <= windows, sorted(steps - windows)
 
 
 def test_bit_flip(campaign):
     e, s, tr, refused = check(campaign, "bit_flip")
+    b = AT["bit_flip"]
     assert e["counts"] == {"flipped": 5}
     for who in ("edt_fsw", "recorder"):
         assert s["rejected_by_reason"][who].get("bad_crc") == 5, s["rejected_by_reason"]
-    assert [names(refused, k) for k in range(150, 155)] == [["TAM_SC"]] * 5
-    assert np.all(tr["cmd_rx_ns"][150:160] >= 0) and not tr["watchdog"][150:160].any()
+    assert [names(refused, k) for k in range(b, b + 5)] == [["TAM_SC"]] * 5
+    assert np.all(tr["cmd_rx_ns"][b:b + 10] >= 0) and not tr["watchdog"][b:b + 10].any()
 
 
 def test_counter_fault(campaign):
     e, s, tr, refused = check(campaign, "counter_fault")
+    b = AT["counter_fault"]
     assert e["counts"] == {"repeated": 1, "jumped": 1}
     for who in ("edt_fsw", "recorder"):
         got = s["rejected_by_reason"][who]
         assert got.get("counter_repeat") == 1 and got.get("counter_jump") == 1, got
-    assert names(refused, 200) == ["TAM_TETHER"] and names(refused, 205) == ["TAM_TETHER"]
-    assert np.all(tr["cmd_rx_ns"][200:210] >= 0)
+    assert names(refused, b) == ["TAM_TETHER"] and names(refused, b + 5) == ["TAM_TETHER"]
+    assert np.all(tr["cmd_rx_ns"][b:b + 10] >= 0)
 
 
 def test_frame_delay(campaign):
-    """TAM_SC of step 300 held for 2 steps: it arrives in step 302 beside 302's own; the
+    """TAM_SC of step b held for 2 steps: it arrives in step b + 2 beside b + 2's own; the
     recorder refuses it there (and edt-fsw too), nothing else."""
     e, s, tr, refused = check(campaign, "frame_delay")
+    b = AT["frame_delay"]
     assert e["counts"] == {"delayed": 1, "released": 1}
-    assert names(refused, 300) == [] and "TAM_SC" in names(refused, 302)
-    assert np.all(tr["cmd_rx_ns"][300:306] >= 0)
+    assert names(refused, b) == [] and "TAM_SC" in names(refused, b + 2)
+    assert np.all(tr["cmd_rx_ns"][b:b + 6] >= 0)
 
 
 def test_frame_reorder(campaign):
     e, s, tr, refused = check(campaign, "frame_reorder")
+    b = AT["frame_reorder"]
     assert e["counts"] == {"reordered": 1}
-    assert "TAM_SC" in names(refused, 401)        # held for step 401, contested there
-    assert np.all(tr["cmd_rx_ns"][400:404] >= 0)
+    assert "TAM_SC" in names(refused, b + 1)        # held for step b + 1, contested there
+    assert np.all(tr["cmd_rx_ns"][b:b + 4] >= 0)
 
 
 def test_frame_duplicate(campaign):
     e, s, tr, refused = check(campaign, "frame_duplicate")
+    b = AT["frame_duplicate"]
     assert e["counts"] == {"duplicated": 3}
-    assert [names(refused, k) for k in (500, 501, 502)] == [["EDT_HK"]] * 3
-    assert np.all(tr["cmd_rx_ns"][500:505] >= 0)
+    assert [names(refused, k) for k in (b, b + 1, b + 2)] == [["EDT_HK"]] * 3
+    assert np.all(tr["cmd_rx_ns"][b:b + 5] >= 0)
 
 
 def test_sim_time_jump(campaign):
-    """The SIM_TIME of step 600, an hour ahead, is refused and never adopted: no time fault,
-    no filter reset; step 600 gets no command, nor do at most 2 after it (the receivers follow
+    """The SIM_TIME of step b, an hour ahead, is refused and never adopted: no time fault,
+    no filter reset; step b gets no command, nor do at most 2 after it (the receivers follow
     no clock a step ahead without an evidenced loss, then re-anchor), then every step does."""
     e, s, tr, refused = check(campaign, "sim_time_jump")
+    b = AT["sim_time_jump"]
     assert e["counts"] == {"jumped": 1}
-    sims = [sig for k in range(600, 604) for n, sig in refused.get(k, []) if n == "SIM_TIME"]
-    assert sims and sims[0]["SIM_TIME_MS"] == 600_000 + 3_600_000, sims
+    sims = [sig for k in range(b, b + 4) for n, sig in refused.get(k, []) if n == "SIM_TIME"]
+    assert sims and sims[0]["SIM_TIME_MS"] == (b + 3600) * 1000, sims
     assert s["bus_integrity"]["time_faults"] == 0 and s["bus_integrity"]["filter_resets"] == 0
-    # step 600 and at most 2 more without a command (until the receivers re-anchor), then all
-    lost = np.flatnonzero(tr["cmd_rx_ns"][600:620] < 0) + 600
-    assert 600 in lost and lost.max() <= 602 and np.all(tr["cmd_rx_ns"][603:620] >= 0), lost
-    assert tr["est_resets"][610] == tr["est_resets"][599]
+    # step b and at most 2 more without a command (until the receivers re-anchor), then all
+    lost = np.flatnonzero(tr["cmd_rx_ns"][b:b + 20] < 0) + b
+    assert b in lost and lost.max() <= b + 2 and np.all(tr["cmd_rx_ns"][b + 3:b + 20] >= 0), lost
+    assert tr["est_resets"][b + 10] == tr["est_resets"][b - 1]

@@ -16,6 +16,8 @@ nominal again (a command applied every step, no watchdog, no FSW fault flag, 10 
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 from bench.faults.registry import FaultSpec, Param
 
 _TAM = Param("TAM_SC", "which magnetometer", choices=("TAM_SC", "TAM_TETHER"))
@@ -24,6 +26,7 @@ _T_SENSORS = "hil_tests/test_faults_sensors.py"
 _T_FRAMES = "hil_tests/test_faults_frames.py"
 _T_PROC = "hil_tests/test_faults_process.py"
 _T_BUS = "hil_tests/test_faults_bus.py"
+_SAME = "same"          # vcan_test: the entry's own test also runs in the micro-VM
 #: Common bound numbers: a silent TAM is flagged after firmware_sim's silent_cycles (3) cycles;
 #: the flight-software issue's re-convergence bound is 60 s.
 _SILENT = {"detect_s": 3.0, "recover_s": 5.0}
@@ -91,7 +94,7 @@ _ENTRIES = [
         params={"frame": Param("TAM_SC", "which frame", choices=_PLANT_FRAMES),
                 "count": Param(5, "frames to corrupt", lo=1, hi=10**6),
                 "seed": Param(3, "which bits (seeded)", lo=0, hi=2**32 - 1)},
-        bus_related=True),
+        bus_related=True, vcan_test=_SAME),
     FaultSpec(
         "counter_fault", "frame",
         "The rolling counter of frame repeats once at the start, and jumps ahead by half its "
@@ -102,7 +105,7 @@ _ENTRIES = [
         f"{_T_FRAMES}::test_counter_fault", 60.0, 5.0, "jump after the repeat, s (sim)",
         (1.0, 3600.0),
         params={"frame": Param("TAM_SC", "which frame", choices=_PLANT_FRAMES)},
-        bus_related=True),
+        bus_related=True, vcan_test=_SAME),
     FaultSpec(
         "frame_delay", "frame",
         "One frame held back on the plant's transmit path for duration_s (>= 2 steps: past its "
@@ -114,7 +117,7 @@ _ENTRIES = [
         f"{_T_FRAMES}::test_frame_delay", 60.0, 2.0, "held back for, s (sim)", (2.0, 60.0),
         params={"frame": Param("TAM_SC", "which frame",
                                choices=("TAM_SC", "TAM_TETHER", "EDT_HK"))},
-        bus_related=True),
+        bus_related=True, vcan_test=_SAME),
     FaultSpec(
         "frame_reorder", "frame",
         "In each step of the window, frame is sent after that step's SIM_TIME instead of "
@@ -127,7 +130,7 @@ _ENTRIES = [
         (1.0, 600.0),
         params={"frame": Param("TAM_SC", "which frame",
                                choices=("TAM_SC", "TAM_TETHER", "EDT_HK"))},
-        bus_related=True),
+        bus_related=True, vcan_test=_SAME),
     FaultSpec(
         "frame_duplicate", "frame",
         "Each frame of the window is sent twice (the same bytes, the same counter).",
@@ -137,7 +140,7 @@ _ENTRIES = [
         f"{_T_FRAMES}::test_frame_duplicate", 60.0, 5.0, "duplicated for, s (sim)",
         (1.0, 3600.0),
         params={"frame": Param("TAM_SC", "which frame", choices=_PLANT_FRAMES)},
-        bus_related=True),
+        bus_related=True, vcan_test=_SAME),
     FaultSpec(
         "hk_lost", "frame",
         "EDT_HK (current, switch state, watchdog, cathode) is not produced.",
@@ -156,7 +159,7 @@ _ENTRIES = [
         "bus carried an implausible frame, so the run is not ok (exit 3).",
         f"{_T_FRAMES}::test_sim_time_jump",
         params={"jump_s": Param(3600.0, "how far ahead [s]", lo=-1e6, hi=1e6)},
-        bound={"resync_steps": 2}, bus_related=True),
+        bound={"resync_steps": 2}, bus_related=True, vcan_test=_SAME),
     FaultSpec(
         "cathode_fault", "plant",
         "The hollow cathode stops emitting: no tether current flows whatever the switch says, "
@@ -219,7 +222,7 @@ _ENTRIES = [
         "measurements) as implausible until they re-anchor, at most {resync_steps:g} steps, "
         "so the run is not ok (exit 3).",
         f"{_T_BUS}::test_bus_down", 20.0, 3.0, "down for, s (wall)", (0.2, 600.0),
-        bound={"recover_s": 5.0, "resync_steps": 3}, bus_related=True,
+        bound={"recover_s": 5.0, "resync_steps": 3}, bus_related=True, vcan_test=_SAME,
         needs="root (CAP_NET_ADMIN); on udp_host a network namespace of its own, as "
               "tools/netns_run.sh makes"),
     FaultSpec(
@@ -236,7 +239,10 @@ _ENTRIES = [
                                choices=("EDT_SWITCH_CMD",) + _PLANT_FRAMES),
                 "signals": Param("SWITCH_CMD=OPEN REASON=0", "NAME=VALUE ... of the frame"),
                 "rate_hz": Param(5.0, "frames per second", lo=0.1, hi=10000.0)},
-        bound={"refused_fraction": 0.95}, bus_related=True),
+        bound={"refused_fraction": 0.95}, bus_related=True,
+        # the supervisor's injection is bus-independent; bus trust's VM run spoofs vcan0
+        vcan_test="hil_tests/test_bus_attacks.py::"
+                  "test_random_and_forged_frames_are_refused_and_counted"),
     FaultSpec(
         "replay", "attack",
         "A third node sends again, with their recorded spacing, the frames this run's "
@@ -274,4 +280,5 @@ _ENTRIES = [
 ]
 
 #: name -> entry, in the docs' order.
-CATALOGUE: dict[str, FaultSpec] = {f.name: f for f in _ENTRIES}
+CATALOGUE: dict[str, FaultSpec] = {
+    f.name: replace(f, vcan_test=f.test) if f.vcan_test == _SAME else f for f in _ENTRIES}

@@ -35,10 +35,15 @@ def table() -> str:
                                                      for k, p in spec.params.items()) + "."
         if spec.needs:
             injected += f" Needs {spec.needs}."
-        test = spec.test.replace("hil_tests/", "")
-        rows.append(f"| `{spec.name}` | {spec.layer}{' (also vcan)' if spec.bus_related else ''}"
-                    f" | {when} | {_cell(injected)} | {_cell(spec.reaction_text())} | "
-                    f"`{test}` |")
+        test = f"`{spec.test.replace('hil_tests/', '')}`"
+        if spec.vcan_test == spec.test:
+            test += " (udp_host and vcan0)"
+        elif spec.vcan_test:
+            test += f" (udp_host); vcan0: `{spec.vcan_test.replace('hil_tests/', '')}`"
+        elif spec.bus_related:
+            test += " (udp_host only)"
+        rows.append(f"| `{spec.name}` | {spec.layer} | {when} | {_cell(injected)} | "
+                    f"{_cell(spec.reaction_text())} | {test} |")
     return "\n".join(rows)
 
 

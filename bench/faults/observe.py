@@ -6,7 +6,8 @@ came back over the bus) beside the truth; :func:`reaction` turns it into the rea
 injection, the ``reaction`` of ``summary.json``'s ``faults[]``:
 
 =====================  ===================================================================
-``watchdog_at_s``      first step at or after the fault (to 30 s after its end) with
+``watchdog_at_s``      first step at or after the fault (to 30 s after its end, or to the
+                       next fault's start if that is earlier: the same for the next two) with
                        EDT_HK.WATCHDOG = 1
 ``fallback_state``     the switch state then (``closed``/``open``)
 ``detected_at_s``      first step at or after the fault (to 30 s after its end) at which
@@ -102,10 +103,13 @@ class RunView:
         return None
 
 
-def reaction(view: RunView, at_s: float, end_s: float, restart_s: float | None = None) -> dict:
+def reaction(view: RunView, at_s: float, end_s: float, restart_s: float | None = None,
+             next_at_s: float | None = None) -> dict:
     """The observed reaction to a fault acting in ``[at_s, end_s]`` (see the module doc).
 
     ``restart_s``: when a new edt-fsw was started (its first answer is the FSW reset).
+    ``next_at_s``: when the run's next fault began; what happens from then on is not this
+    one's watchdog, detection or filter reset.
     """
     if view.n == 0:                        # no per-step record (truth.npz not written)
         return {key: None for key in ("watchdog_at_s", "fallback_state", "detected_at_s",
@@ -117,6 +121,8 @@ def reaction(view: RunView, at_s: float, end_s: float, restart_s: float | None =
     # What the loop did about it: looked for up to REACT_STEPS after the fault's end (a later
     # fault's reaction is not this one's).
     k_react = k_end + REACT_STEPS
+    if next_at_s is not None and next_at_s > at_s:
+        k_react = min(k_react, view.step(next_at_s))
     wd = view.first(view.watchdog, k0, k_react)
     if restart_s is not None:
         reset = view.first(view.cmd_ok, view.step(restart_s))

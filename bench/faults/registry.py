@@ -87,7 +87,10 @@ class FaultSpec:
     bound : dict[str, float]
         The numbers of the bound (seconds of simulation time unless named otherwise).
     bus_related : bool
-        Also run in the vcan micro-VM (it exercises the bus, not only the plant).
+        It exercises the bus (the receivers' checks, the link), not only the plant.
+    vcan_test : str
+        The test that runs it on SocketCAN vcan0 in the micro-VM (``make test-vcan``), or ""
+        when it runs on udp_host only.
     needs : str
         What the machine must allow (e.g. root for a network namespace), or "".
     """
@@ -105,6 +108,7 @@ class FaultSpec:
     bound: dict = field(default_factory=dict)
     bus_related: bool = False
     needs: str = ""
+    vcan_test: str = ""
 
     @property
     def has_duration(self) -> bool:
@@ -142,4 +146,5 @@ class FaultSpec:
                                **({"choices": list(p.choices)} if p.choices else {}),
                                **({"range": [p.lo, p.hi]} if p.lo is not None else {})}
                            for k, p in self.params.items()},
-                "bus_related": self.bus_related, "needs": self.needs or None}
+                "bus_related": self.bus_related, "vcan_test": self.vcan_test or None,
+                "needs": self.needs or None}

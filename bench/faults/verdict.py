@@ -19,7 +19,7 @@ from bench.faults.catalogue import CATALOGUE
 from bench.faults.observe import RunView, reaction
 
 
-def _entry(inj, report: dict | None, view: RunView) -> dict:
+def _entry(inj, report: dict | None, view: RunView, next_at_s: float | None = None) -> dict:
     at = report.get("at_s") if report else None
     if report and "first_s" in report:          # a plant send hook
         at, end = report["first_s"], report["last_s"]
@@ -31,7 +31,7 @@ def _entry(inj, report: dict | None, view: RunView) -> dict:
          "counts": dict((report or {}).get("counts", {})), "error": (report or {}).get("error")}
     if at is not None:
         restart = end if inj.name == "fsw_crash_restart" else None
-        e["reaction"] = reaction(view, at, end, restart)
+        e["reaction"] = reaction(view, at, end, restart, next_at_s)
     return e
 
 
@@ -48,7 +48,8 @@ def evaluate(injections, plant_reports, process_reports, truth, summary, plant_s
                     r.get("duration_s") == inj.duration_s), None)
         if rep is not None:
             reports.remove(rep)
-        ctx.entries.append(_entry(inj, rep, view))
+        later = [o.at_s for o in injections if o.at_s > inj.at_s]
+        ctx.entries.append(_entry(inj, rep, view, min(later) if later else None))
     for e in ctx.entries:
         spec = CATALOGUE[e["name"]]
         fails: list[str] = []
