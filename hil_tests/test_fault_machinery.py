@@ -96,3 +96,38 @@ def test_extra_wall_time_of_the_faults():
                         make("tam_stuck", 30, 10)], sup=None, step_s=1.0)
     assert [a.inj.name for a in pf.actions] == ["plant_stall", "fsw_crash_restart"]
     assert pf.extra_wall_s() == 4.0 + 120.0
+
+
+def test_recorder_listens_past_a_receive_error(tmp_path):
+    """A link going down (SocketCAN reports ENETDOWN once to every open socket) is counted;
+    the recorder keeps listening and takes the frames after it (fault bus_down)."""
+    import time
+
+    import can
+
+    from bench.loop.recorder import Recorder
+    from protocols.codec import Codec
+
+    class FlakyBus:
+        """A bus whose second receive fails, then delivers one frame, then is quiet."""
+
+        def __init__(self, msg):
+            self.calls, self.msg = 0, msg
+
+        def recv(self, timeout=None):
+            self.calls += 1
+            if self.calls == 2:
+                raise can.CanOperationError("Error receiving: Network is down [Error Code 100]")
+            if self.calls == 3:
+                return self.msg
+            time.sleep(0.01)
+            return None
+
+    msg = Codec().encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)
+    rec = Recorder(FlakyBus(msg), tmp_path / "bus.log", channel="vcan0").start()
+    deadline = time.monotonic() + 5.0
+    while rec.frames_seen < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    stats = rec.stop()
+    assert stats["error"] is None and stats["recv_errors"] == 1, stats
+    assert rec.frames_seen == 1 and rec.last_step == 0

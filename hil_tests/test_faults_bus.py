@@ -52,6 +52,8 @@ def test_bus_down(tmp_path, bus_config):
     assert e["passed"], e
     assert s["crash"] is None and s["exit_codes"]["plant"] == 0 and s["exit_codes"]["fsw"] == 0
     assert e["counts"]["plant_socket_errors"] > 0
+    # the recorder listened through it (SocketCAN reports ENETDOWN to every open socket)
+    assert s["recorder"]["error"] is None and not s["not_recorded"], s["recorder"]
     tr = np.load(out / "truth.npz")
     a = int(e["at_s"])
     gap = np.flatnonzero(tr["cmd_rx_ns"][a:] < 0)

@@ -284,6 +284,9 @@ def check_bus_down(ctx, e, b, fails):
     if not errors:
         fails.append("the plant saw no socket error: was the link down?")
     e["counts"]["plant_socket_errors"] = errors
+    e["counts"]["recorder_socket_errors"] = ctx.recorder.get("recv_errors")
+    if ctx.recorder.get("error"):
+        fails.append(f"the recorder stopped listening: {ctx.recorder['error']}")
     back = v.settled(v.cmd_ok & ~v.watchdog, v.step(e["end_s"]))
     _within(fails, "a command every step again", v.time(back), e["end_s"], b["recover_s"])
     refused = ctx.rejects("edt_fsw", "implausible", "SIM_TIME")

@@ -126,7 +126,8 @@ def not_recorded(out: Path, recorder: dict, logs: dict, exit_codes: dict) -> dic
     out : Path
         The run folder (after :meth:`SmallDisk.release`, if any).
     recorder : dict
-        The recorder's stats (``log_error``, ``frames_not_logged``, ``log_error_at_s``).
+        The recorder's stats (``error``/``error_at_s``: it stopped listening; ``log_error``,
+        ``frames_not_logged``, ``log_error_at_s``: bus.log stopped taking frames).
     logs : dict
         ``{file name: error or None}`` of the children's logs the supervisor writes.
     exit_codes : dict
@@ -140,7 +141,12 @@ def not_recorded(out: Path, recorder: dict, logs: dict, exit_codes: dict) -> dic
         for name in names:
             if not (Path(out) / name).is_file():
                 missing[name] = "not written"
-    if recorder.get("log_error"):
+    if recorder.get("error"):
+        at = recorder.get("error_at_s")
+        missing["bus.log"] = (f"the recorder stopped listening"
+                              f"{'' if at is None else f' at sim t = {at:g} s'} "
+                              f"({recorder['error']})")
+    elif recorder.get("log_error"):
         at = recorder.get("log_error_at_s")
         missing["bus.log"] = (f"{recorder.get('frames_not_logged', 0)} frames not logged"
                               f"{'' if at is None else f' from sim t = {at:g} s'} "

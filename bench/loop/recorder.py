@@ -27,6 +27,8 @@ import can
 
 from protocols.bus import enlarge_rcvbuf, os_drops
 REJECTED_LOG = "bus_rejected.log"
+#: Pause after a failed receive [s], so that a dead interface does not spin the thread.
+RECV_ERROR_PAUSE_S = 0.01
 
 
 class Recorder:
@@ -79,7 +81,9 @@ class Recorder:
         self._lock = threading.Lock()
         self._stopped: int | None = None  # the OS drop count at stop()
         self._thread = threading.Thread(target=self._run, name="bus-recorder", daemon=True)
-        self.error: str | None = None
+        self.error: str | None = None      # why the recorder stopped listening (None: it did not)
+        self.error_at_s: float | None = None
+        self.recv_errors = 0               # failed receives it listened past (a link down)
         self.log_error: str | None = None   # why bus.log stopped taking frames
         self.log_error_at_s: float | None = None
         self.frames_not_logged = 0
@@ -91,12 +95,27 @@ class Recorder:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
-                msg = self.bus.recv(timeout=0.1)
+                msg = self._recv()
                 if msg is not None:
                     with self._lock:
                         self._take(msg)
         except Exception as exc:  # noqa: BLE001 - reported in the summary, never a hang
             self.error = f"{type(exc).__name__}: {exc}"
+            self.error_at_s = self.sim_time_s
+
+    def _recv(self):
+        """One receive; a bus error (the interface went down: SocketCAN reports ENETDOWN once
+        to every open socket) is counted and the recorder keeps listening (fault bus_down)."""
+        try:
+            return self.bus.recv(timeout=0.1)
+        except (can.CanError, OSError) as exc:
+            self.recv_errors += 1
+            if self.recv_errors == 1:
+                print(f"edt-bench run: warning: the recorder's receive failed at sim t = "
+                      f"{self.sim_time_s:g} s: {exc} (it keeps listening)", file=sys.stderr,
+                      flush=True)
+            time.sleep(RECV_ERROR_PAUSE_S)
+            return None
 
     def _take(self, msg) -> None:
         if not msg.timestamp:
@@ -229,6 +248,8 @@ class Recorder:
         st["log"] = str(self.log_path)
         st["rejected_log"] = str(self.rejected_path)
         st["error"] = self.error
+        st["error_at_s"] = self.error_at_s
+        st["recv_errors"] = self.recv_errors
         st["last_step"] = self.last_step
         st["log_error"] = self.log_error
         st["log_error_at_s"] = self.log_error_at_s

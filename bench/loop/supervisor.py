@@ -411,7 +411,8 @@ class Supervisor:
             "startup_error": plant_stats.get("startup_error"),
             "recorder": {"frames_logged": rec_stats.get("frames_logged"),
                          "frames_seen": rec_stats.get("frames_seen"),
-                         "error": rec_stats.get("error")},
+                         "error": rec_stats.get("error"),
+                         "recv_errors": rec_stats.get("recv_errors")},
             "not_recorded": self._not_recorded(rec_stats, rcs),
             # for the faults' verdict (bench.faults.verdict), not copied into the summary
             "injections": self.cfg["faults"], "config": self.cfg,
