@@ -49,7 +49,7 @@ def test_bus_down(tmp_path, bus_config):
     # exit 3: the first SIM_TIMEs after the outage are far ahead, refused as implausible
     assert res.returncode == 3, res.stderr[-3000:]
     e = [f for f in s["faults"] if f["name"] == "bus_down"][0]
-    assert e["passed"], e
+    assert e["passed"], (e["failures"], e["reaction"], e["counts"])
     assert s["crash"] is None and s["exit_codes"]["plant"] == 0 and s["exit_codes"]["fsw"] == 0
     assert e["counts"]["plant_socket_errors"] > 0
     # the recorder listened through it (SocketCAN reports ENETDOWN to every open socket)
@@ -86,7 +86,8 @@ def attacked(tmp_path_factory, bus_config_factory):
                         f'babble = "72:3"\n[run]\nduration_s = 120\nspeed = {speed}\n')
     res, s, out, wall = run_loop(tmp, bus_config_factory(), sc,
                                  timeout_s=900 if IN_VM else 180)
-    assert res.returncode == 3, res.stderr[-3000:]          # attacked: the bus was not clean
+    failed = [(f["name"], f["failures"]) for f in s.get("faults", []) if not f["passed"]]
+    assert res.returncode == 3, (failed, res.stderr[-2000:])  # attacked: the bus was not clean
     assert s["completed"] and not s["ok"] and not s["bus_integrity"]["clean"]
     return s, out
 

@@ -61,7 +61,7 @@ def test_fsw_crash_restart(restart_and_hang):
     res, s, out, tr = restart_and_hang
     assert res.returncode in (0, 3, 4), res.stderr[-3000:]  # 3/4 are judged by the others
     e = entry(s, "fsw_crash_restart")
-    assert e["passed"], e
+    assert e["passed"], (e["failures"], e["reaction"], e["counts"])
     r = e["reaction"]
     assert s["crash"] is None and any("a new edt-fsw started" in ev for ev in s["events"])
     # independent of the verdict: the outage, the fallback, the new FSW's answers
@@ -86,7 +86,7 @@ def test_fsw_hang(restart_and_hang):
     SIGCONT commands are applied again within 5 s, and its answers to the old steps are not."""
     res, s, out, tr = restart_and_hang
     e = entry(s, "fsw_hang")
-    assert e["passed"], e
+    assert e["passed"], (e["failures"], e["reaction"], e["counts"])
     r = e["reaction"]
     assert r["watchdog_at_s"] is not None and r["fallback_state"] == "closed"
     k_end = int(np.ceil(e["end_s"]))
@@ -138,7 +138,7 @@ def test_plant_stall(tmp_path, bus_config):
                         '[run]\nduration_s = 40\nspeed = 8\n')
     res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120)
     e = entry(s, "plant_stall")
-    assert e["passed"], e
+    assert e["passed"], (e["failures"], e["reaction"], e["counts"])
     assert s["watchdog_trips"] == 0 and s["crash"] is None
     stalls = [st for st in s["plant_stalls"]["list"] if st["wall_s"] > 1.0]
     assert len(stalls) == 1 and abs(stalls[0]["t_s"] - e["at_s"]) <= 1.0, s["plant_stalls"]
@@ -163,7 +163,7 @@ def test_disk_full(tmp_path, bus_config):
     res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120)
     assert res.returncode == 4, res.stderr[-3000:]
     e = entry(s, "disk_full")
-    assert e["passed"], e
+    assert e["passed"], (e["failures"], e["reaction"], e["counts"])
     assert s["completed"] and not s["ok"] and s["crash"] is None
     assert s["exit_codes"] == {"plant": 0, "fsw": 0}
     lost = s["not_recorded"]
