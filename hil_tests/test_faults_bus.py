@@ -127,5 +127,10 @@ def test_babble(attacked):
     e = entry(s, "babble")
     sent = sum(e["counts"]["sent"].values())
     assert sent > (100 if IN_VM else 1000)
-    assert s["bus_integrity"]["foreign_frames"]["unknown"] >= 0.5 * sent
+    # Every babbled frame is counted foreign by the recorder or reported dropped by its kernel
+    # (SO_RXQ_OVFL; on a loaded host more than half may be dropped).
+    bi = s["bus_integrity"]
+    seen, dropped = bi["by_observer"]["recorder"]["foreign_frames"]["unknown"], \
+        bi["os_drops"]["recorder"] or 0
+    assert 0 < seen <= sent and seen + dropped >= sent, (seen, dropped, sent)
     assert s["steps"] == 120 and s["crash"] is None
