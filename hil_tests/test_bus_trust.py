@@ -230,6 +230,29 @@ def test_plant_applies_answers_to_emitted_steps_once_and_never_an_older_one():
     assert rx.rejects["implausible"] == 1 and rx.rejects["bad_mac"] == 1
 
 
+def test_plant_holds_an_authentic_command_for_the_next_step_until_it_emits_it():
+    """edt-fsw fooled by a replayed SIM_TIME(k+1) answers before the plant emitted k+1: its
+    command (MAC valid for k+1) is held, applied once k+1 is out, and counted as implausible
+    in the verdict; a second one, or one without the key, is refused."""
+    from bench.loop.summary import bus_integrity
+    checks, records, rx = plant_rx()
+    fsw, forger = Codec(key=KEY), Codec(key=bytes(32))
+    for k in range(3):
+        checks.emitted_step(k)
+    assert rx.feed(forger.encode("EDT_SWITCH_CMD", SWITCH_CMD=0, REASON=0, STEP=3)) is None
+    assert rx.rejects["bad_mac"] == 1                       # a wrong key: never held
+    f = rx.feed(cmd(fsw, 3))
+    assert f is not None and checks.hold(f, checks.accepted(f))
+    assert rx.feed(cmd(fsw, 3)) is None and rx.rejects["implausible"] == 1
+    checks.emitted_step(3)
+    held = checks.take_held(3)
+    assert held is not None and held[1] == 3 and checks.command(3)
+    assert checks.take_held(3) is None                       # applied once
+    assert checks.counts()["early"] == {"EDT_SWITCH_CMD": 1}
+    stats = {"receiver": rx.stats(), "answers": checks.counts()}
+    assert bus_integrity(stats, None, {})["implausible"]["EDT_SWITCH_CMD"] >= 2
+
+
 def test_plant_voids_a_contested_estimate_row():
     checks, records, rx = plant_rx()
     fsw, forger = Codec(key=KEY), Codec()

@@ -271,7 +271,9 @@ def _plausibility_section() -> list[str]:
         "at most 32 steps old, once per step, with a `VALUE` its `PARAM` allows "
         "(`protocols/ground_cmd.py`) |",
         "| plant | `EDT_SWITCH_CMD` applied only when it answers a step the plant emitted, "
-        "once, and a newer one than the last applied (late answers are counted); `GND_CMD` "
+        "once, and a newer one than the last applied (late answers are counted; an authentic "
+        "answer to the next step, which edt-fsw gives only when a replayed or forged SIM_TIME "
+        "fooled it, is held until that step is emitted and counted as implausible); `GND_CMD` "
         "only for a step it emitted, once; "
         "`FSW_STATE_*`/`FSW_HEALTH` stored only for the current step, once (a contested row is "
         "cleared) |",

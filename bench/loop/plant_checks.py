@@ -9,8 +9,14 @@ more often than the step was emitted. So:
   when it answers a step the plant emitted, the first answer to it, and a step newer than the
   last command applied (:meth:`PlantChecks.command`); an answer to an earlier step than the
   one just emitted is *late* (counted; applied at its arrival, as the flight software's
-  latest word, unless a newer one was applied already); one for a step not emitted yet fails
-  its MAC (its step resolves to one 2**16 steps back), one answer too many is implausible;
+  latest word, unless a newer one was applied already); one answer too many is implausible.
+  An answer to the *next* step, not emitted yet, is *early*: it can only come from a flight
+  software that took a replayed or forged ``SIM_TIME`` for the plant's (the clock and the
+  measurements carry no MAC, and a recording of a run of the same scenario is byte-identical
+  to the live frames); its MAC (freshness: that step) proves it is edt-fsw's own, so it is
+  held (:meth:`PlantChecks.hold`, counted) and applied when the plant emits that step, instead
+  of being lost and letting the watchdog take the switch. Any step further ahead resolves to
+  one 2**16 steps back and fails its MAC;
 * ``FSW_STATE_ANG``/``FSW_STATE_RATE``/``FSW_HEALTH``: stored beside the truth only for the step
   of the last accepted command, applied or late (the current step of the estimate pipeline:
   they follow their command on the bus), and only once; an
@@ -58,6 +64,8 @@ class PlantChecks:
         self.late = dict.fromkeys(("EDT_SWITCH_CMD",) + ESTIMATE_FRAMES, 0)
         self.unanchored = dict.fromkeys(ESTIMATE_FRAMES, 0)
         self.withdrawn = dict.fromkeys(ESTIMATE_FRAMES[:2], 0)
+        self.early = 0                # commands for the next step, held until it is emitted
+        self._held: tuple[object, int] | None = None    # (frame, step) of the held command
 
     def emitted_step(self, k: int) -> None:
         """The plant sent SIM_TIME of step ``k`` (again, in the handshake)."""
@@ -73,6 +81,8 @@ class PlantChecks:
         # GND_CMD's narrow STEP names a SIM_TIME step, not a cycle of the flight software
         narrow = bits < self._bits["SIM_TIME"] and frame.name != "GND_CMD"
         ref = self.est_step if narrow and self.est_step >= 0 else max(self.last_emitted, 0)
+        if frame.name == "EDT_SWITCH_CMD":
+            ref = self.last_emitted + 1           # a command may answer the next step (early)
         return full_step(frame.signals["STEP"], ref, bits)
 
     def freshness(self, frame) -> int:
@@ -86,6 +96,10 @@ class PlantChecks:
         step = self.step_of(frame)
         if step is None:
             return None
+        if frame.name == "EDT_SWITCH_CMD" and step == self.last_emitted + 1:
+            if self.answers.get((frame.name, step), 0):
+                return f"a second early {frame.name} for step {step}"
+            return None                           # early: held (see hold)
         if step not in self.emitted:
             return f"{frame.name} for step {step}, but the plant emitted up to {self.last_emitted}"
         if frame.name in self.withdrawn and self.answers.get(("FSW_HEALTH", step), 0) >= \
@@ -138,6 +152,19 @@ class PlantChecks:
                 self.records.forget_estimate(name, step)
                 self.withdrawn[name] += 1
 
+    def hold(self, frame, step: int) -> bool:
+        """Keep an accepted command for the step not emitted yet (True: held)."""
+        if step <= self.last_emitted:
+            return False
+        self._held = (frame, step)
+        self.early += 1
+        return True
+
+    def take_held(self, k: int):
+        """The held command once step ``k`` is emitted: (frame, step) if it answers ``k``."""
+        held, self._held = self._held, None
+        return held if held is not None and held[1] == k else None
+
     def counts(self) -> dict:
         return {"late": dict(self.late), "unanchored": dict(self.unanchored),
-                "withdrawn": dict(self.withdrawn)}
+                "withdrawn": dict(self.withdrawn), "early": {"EDT_SWITCH_CMD": self.early}}

@@ -179,6 +179,7 @@ class PlantLoop:
             self._record_truth(k)
             self._emit_started_ns = self.clock_ns()
             rows.set("emit_ns", k, self._emit(k), int)
+            self._apply_held(k)
         else:
             rows.set("lateness_ns", 0, 0, int)
         rows.set("watchdog", k, int(self.switch.watchdog), int)
@@ -288,6 +289,8 @@ class PlantLoop:
             return
         step = self.checks.accepted(frame)
         if frame.name == "EDT_SWITCH_CMD":
+            if self.checks.hold(frame, step):      # early: applied when its step is emitted
+                return
             self.cmd_seen_step = max(self.cmd_seen_step, step)
             if self.checks.command(step):
                 self._apply_command(frame, step, rx_ns, k)
@@ -298,6 +301,14 @@ class PlantLoop:
                     self.checks.health(step, frame.signals)
             if frame.name == "FSW_HEALTH":
                 self.health_seen_step = max(self.health_seen_step, step)
+
+    def _apply_held(self, k: int) -> None:
+        """Step ``k`` is out: a command that answered it early (plant_checks) applies now."""
+        held = self.checks.take_held(k)
+        if held is not None:
+            self.cmd_seen_step = max(self.cmd_seen_step, k)
+            if self.checks.command(k):
+                self._apply_command(held[0], k, self.clock_ns(), k)
 
     def _apply_command(self, frame, step: int, rx_ns: int, k: int) -> None:
         """Switch as the command of ``step`` says, at once (its row: when it is step k's)."""

@@ -148,6 +148,17 @@ def frame_table(plant_stats: dict, fsw_stats: dict, recorder: dict) -> dict:
     return out
 
 
+def _plant_implausible_after_accept(plant_stats: dict) -> dict[str, int]:
+    """Frames the plant accepted and then found implausible: estimates withdrawn, and commands
+    that answered a step before the plant emitted it (early: edt-fsw took a replayed or forged
+    SIM_TIME; the command was held and applied, but the bus was not clean)."""
+    answers = plant_stats.get("answers") or {}
+    out = dict(answers.get("withdrawn") or {})
+    for name, n in (answers.get("early") or {}).items():
+        out[name] = out.get(name, 0) + n
+    return out
+
+
 def bus_integrity(plant_stats: dict, fsw_stats: dict | None, recorder: dict) -> dict:
     """The three observers' integrity counts merged (:func:`bench.loop.integrity.merge`)."""
     from protocols.codec import Codec
@@ -159,7 +170,7 @@ def bus_integrity(plant_stats: dict, fsw_stats: dict | None, recorder: dict) -> 
                                                      recorder.get("withdrawn")),
                  "plant": integrity.from_receiver(
                      names, plant_stats.get("receiver"), os_drops=plant_stats.get("os_drops"),
-                     withdrawn=(plant_stats.get("answers") or {}).get("withdrawn"))}
+                     withdrawn=_plant_implausible_after_accept(plant_stats))}
     if fsw_stats.get("receiver") is not None:
         observers["edt_fsw"] = integrity.from_receiver(names, fsw_stats["receiver"],
                                                        os_drops=fsw_stats.get("os_drops"))
