@@ -120,12 +120,26 @@ def assert_clean(run: Run) -> None:
     assert bi["time_faults"] == 0
 
 
-def assert_outcome_as_clean(attacked: Run, clean: Run) -> None:
-    """The attack changed nothing that matters, and the run says it was attacked."""
+def assert_outcome_as_clean(attacked: Run, clean: Run, clock_unauthenticated: bool = False
+                            ) -> None:
+    """The attack changed nothing that matters, and the run says it was attacked.
+
+    ``clock_unauthenticated``: the attack replays the plant's own SIM_TIME and measurements,
+    which carry no MAC (docs/faults.md, "A replay in phase"): edt-fsw can then lose a cycle
+    (a genuine SIM_TIME refused after a replayed one moved its counter) or have its clock
+    pulled (time faults, counted). That costs availability, never control: every step where
+    the switch differs from the clean run is one the watchdog held (its fallback, closed),
+    at most 10 % of the run; no replayed command is applied."""
     s, c = attacked.summary, clean.summary
     assert attacked.rc == 3 and s["completed"] and not s["ok"] and not s["bus_integrity"]["clean"]
     assert s["steps"] == c["steps"]
-    assert abs(s["switch_open_fraction"] - c["switch_open_fraction"]) <= 0.01
+    if clock_unauthenticated:
+        got, ref = attacked.truth(), clean.truth()
+        differs = got["switch_closed"] != ref["switch_closed"]
+        assert np.all(got["watchdog"][differs] == 1), np.flatnonzero(differs)
+        assert differs.mean() <= 0.10, differs.mean()
+    else:
+        assert abs(s["switch_open_fraction"] - c["switch_open_fraction"]) <= 0.01
     for state in ("alpha", "beta"):
         got, ref = s["estimate_error"][state], c["estimate_error"][state]
         if ref["n"] < 10:
@@ -136,7 +150,8 @@ def assert_outcome_as_clean(attacked: Run, clean: Run) -> None:
         assert got["sigma"] <= 2.0 * ref["sigma"], (state, got, ref)
     # The forged clock never reached the filter (a SIM_TIME far ahead made every later cycle
     # skip its prediction before the plausibility check).
-    assert s["bus_integrity"]["time_faults"] == 0
+    if not clock_unauthenticated:
+        assert s["bus_integrity"]["time_faults"] == 0
 
 
 def assert_nothing_injected_was_recorded(run: Run) -> None:
@@ -216,8 +231,7 @@ def test_replayed_bus_log_is_refused_and_counted(tmp_path, bus_config, clean_pas
     run = run_bench(tmp_path, bus_config, "open", "replay",
                     ["replay", str(clean_passive.out / "bus.log"),
                      "--from-frame", "EDT_SWITCH_CMD"])
-    assert_outcome_as_clean(run, clean_open)
-    assert np.array_equal(run.truth()["switch_closed"], clean_open.truth()["switch_closed"])
+    assert_outcome_as_clean(run, clean_open, clock_unauthenticated=True)
     sent, during = injected_per_frame(run), injected_per_frame(run, while_running=True)
     assert during["EDT_SWITCH_CMD"] > 0
     assert during["EDT_SWITCH_CMD"] <= run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] \
