@@ -92,16 +92,7 @@ def run(args) -> int:
         print("\n".join("  " + line for line in story.describe(summary["story"], summary)))
     if not summary.get("interrupted"):
         sup.view.serve_until_interrupted()
-    if summary.get("interrupted"):
-        return 130
-    if summary.get("ok"):
-        return 0
-    if not summary.get("completed"):
-        return 1
-    failed = [f for f in summary.get("faults") or [] if not f["passed"]]
-    if failed or summary.get("not_recorded"):
-        return run_cmd.EXIT_FAULT_BOUND    # the exit codes of edt-bench run
-    return run_cmd.EXIT_BUS_NOT_CLEAN
+    return run_cmd.exit_code(summary)      # the exit codes of edt-bench run
 
 
 def main(argv=None) -> int:

@@ -46,3 +46,15 @@ def test_bad_rerun_mode(capsys, tmp_path):
                                          str(tmp_path / "r"), "-i", "virtual", "-c", "x"])
     err = capsys.readouterr().err
     assert rc == 2 and "--rerun must be spawn, serve[:ADDR], save[:FILE.rrd] or off" in err, err
+
+
+def test_exit_code_of_a_summary():
+    """The documented exit codes (docs/operator.md) from a summary, shared by run and demo."""
+    from bench.commands.run import exit_code
+    done = {"completed": True, "ok": False}
+    assert exit_code({"interrupted": True, "ok": True}) == 130
+    assert exit_code({"completed": True, "ok": True}) == 0
+    assert exit_code({"completed": False, "ok": False}) == 1
+    assert exit_code({**done, "faults": [{"passed": False}]}) == 4
+    assert exit_code({**done, "not_recorded": ["truth.npz"]}) == 4
+    assert exit_code({**done, "faults": [{"passed": True}]}) == 3

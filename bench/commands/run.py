@@ -151,6 +151,13 @@ def run(args) -> int:
         print(_human(summary))
     if not summary.get("interrupted"):
         sup.view.serve_until_interrupted()  # serve: the operator may still be watching
+    return exit_code(summary)
+
+
+def exit_code(summary: dict) -> int:
+    """The exit code of a run from its summary (docs/operator.md): 130 interrupted, 0 ok,
+    1 not completed, 4 a fault missed its bound or a record was lost, 3 the bus was not
+    clean."""
     if summary.get("interrupted"):
         return 130
     if summary.get("ok"):
