@@ -1,21 +1,6 @@
 """``edt-bench run``: start the plant and ``edt-fsw`` as processes on one bus and supervise them.
 
-The run folder (``runs/<UTC timestamp>/``, ``EDT_RUNS_DIR`` or ``--out`` elsewhere) gets:
-
-=====================  ===================================================================
-``config.json``        the resolved configuration (scenario + env + flags, with sources)
-``fsw.toml``           the ``[fsw]`` table handed to ``edt-fsw --config``
-``bus.log``            every frame on the bus that passed the recorder's checks, candump
-                       ``-L`` format (passive recorder and monitor)
-``bus_rejected.log``   the frames it refused (foreign, forged, implausible, bad CRC ...)
-``truth.npz``          per step: truth, the FSW's estimate, command times, latency, lateness
-``plant_stats.json``   frames sent, plant receiver stats, misses, watchdog, faults
-``fsw_stats.json``     edt-fsw's own report (per-stage latency, its receiver stats)
-``plant.stderr``,      each process's log
-``fsw.stderr``
-``summary.json``       what ``--json`` prints
-``*.rrd``              Rerun parts and the merged recording (``--rerun save``)
-=====================  ===================================================================
+The run folder and what it holds: :mod:`bench.loop.run_folder`.
 
 Trust: each run gets a fresh key for the authenticated ``EDT_SWITCH_CMD`` (32 random bytes in
 a 0600 file in a private temporary folder, handed to both children as ``--key-file`` and to the
@@ -41,55 +26,17 @@ import tempfile
 import time
 import uuid
 import zipfile
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 from bench.errors import BenchError
 from bench.loop import summary as summary_mod
-from bench.loop.pacing import parse_speed
+from bench.loop.run_folder import PROJECT_ROOT, fsw_table, runs_dir, wall_limit_s  # noqa: F401 (re-exported)
 
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 POLL_S = 0.05
 PROGRESS_S = 5.0
 STOP_GRACE_S = 10.0
-
-
-def runs_dir(out: str | None = None, environ=None) -> Path:
-    """The run folder: ``--out`` if given, else ``$EDT_RUNS_DIR/<ts>`` or ``runs/<ts>``."""
-    environ = os.environ if environ is None else environ
-    if out:
-        return Path(out)
-    base = Path(environ.get("EDT_RUNS_DIR") or (PROJECT_ROOT / "runs"))
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"
-    return base / stamp
-
-
-def fsw_table(cfg: dict) -> str:
-    """The ``[fsw]`` table for ``edt-fsw --config`` (firmware_sim.config.FSWConfig fields)."""
-    c, s, o = cfg["control"], cfg["sensors"], cfg["orbit"]
-    lines = ["# written by edt-bench run from the resolved scenario", "[fsw]",
-             f'mode = "{c["mode"]}"',
-             f"v_tilde_threshold = {float(c['v_tilde_threshold'])!r}",
-             f"power_threshold_w = {float(c['power_threshold_w'])!r}",
-             f"orbit_alt_m = {float(o['altitude_km']) * 1e3!r}",
-             f"sigma_tam_sc_nt = {max(float(s['tam_noise_nt']), 1.0)!r}",
-             f"sigma_tam_tet_nt = {max(float(s['tam_noise_nt']), 1.0)!r}"]
-    return "\n".join(lines) + "\n"
-
-
-def wall_limit_s(cfg: dict) -> float:
-    """A generous upper bound of the run's wall time; beyond it the run is declared hung."""
-    run = cfg["run"]
-    n = run["duration_s"] / run["step_s"]
-    speed = parse_speed(run["speed"])
-    startup = run["startup_timeout_s"] + 30.0  # + process start-up (imports, numba cache)
-    if speed is None:
-        # Lock-step: normally a few ms per step; the bound allows every step to time out.
-        per_step = run["lockstep_timeout_s"] + 0.3
-        return startup + n * per_step
-    return startup + 1.5 * run["duration_s"] / speed + 30.0
 
 
 def _raise_interrupt(signum, frame):
