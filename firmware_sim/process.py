@@ -329,6 +329,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
+        # stopping already: a second SIGINT/SIGTERM (the supervisor's stop, a repeated Ctrl-C)
+        # must not end the report with a traceback and a signal exit
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
         print(f"edt-fsw: stopped during start-up ({exc})", file=sys.stderr)
         startup_report(args.stats_file, str(exc))
         return 0

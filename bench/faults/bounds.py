@@ -365,8 +365,11 @@ def check_babble(ctx, e, b, fails):
         if f.get("sent") is None:
             continue
         # every genuine frame is received or counted: lost (a counter gap, a kernel drop) or
-        # rejected (the rejects also hold forged frames under the same name, so <=)
+        # rejected (the rejects also hold forged frames under the same name, so <=). A genuine
+        # frame refused before the counter check (late, implausible) leaves a counter gap as
+        # well, so it can be counted rejected and lost: missing >= -rejected (seen: FSW_HEALTH
+        # sent 110, received 101, lost 11, rejected 12 on an idle host).
         missing = f["sent"] - f["received"] - lost
-        if not 0 <= missing <= f["rejected"] + early:
+        if not -f["rejected"] <= missing <= f["rejected"] + early:
             fails.append(f"{name}: sent {f['sent']}, received {f['received']}, counted lost "
                          f"{lost}, rejected {f['rejected']}: {missing} not accounted for")
