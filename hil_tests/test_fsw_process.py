@@ -12,7 +12,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -25,6 +24,8 @@ from firmware_sim.config import FSWConfig
 from protocols.codec import Codec
 from protocols.receiver import Receiver
 
+from hil_tests.fsw_proc import FswProc
+
 ROOT = Path(__file__).resolve().parents[1]
 W0 = FSWConfig().omega0_resolved_rad_s
 # edt-fsw start-up (Python + numpy + numba + cache load): ~1 s on the host, 30-120 s inside the
@@ -32,44 +33,6 @@ W0 = FSWConfig().omega0_resolved_rad_s
 IN_VM = os.environ.get("EDT_IN_VM") == "1"
 STARTUP_S = 400.0 if IN_VM else 60.0
 STEP_S = 60.0 if IN_VM else 5.0
-
-
-def _cli_bus_args(cfg: dict) -> list[str]:
-    args = ["-i", cfg["interface"], "-c", str(cfg["channel"])]
-    if "port" in cfg:
-        args += ["--bus-kwargs", f"port={cfg['port']}"]
-    return args
-
-
-class FswProc:
-    def __init__(self, bus_config, tmp_path, key_file, *extra):
-        self.stats = tmp_path / "stats.json"
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        for k in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG"):
-            env.pop(k, None)
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "firmware_sim.process", *_cli_bus_args(bus_config),
-             "--key-file", str(key_file), "--stats-file", str(self.stats),
-             "--exit-after-idle", "30", *extra],
-            cwd=ROOT, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
-        self.lines: list[str] = []
-        self.ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self):
-        for line in self.p.stderr:
-            self.lines.append(line)
-            if line.startswith("edt-fsw: bus:"):
-                self.ready.set()
-
-    def stop(self, sig=signal.SIGTERM, timeout=20):
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-        try:
-            return self.p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            raise
 
 
 def field_orb_t(t_s):
@@ -94,7 +57,7 @@ def _take(f, answers, states, health):
 @pytest.mark.bus
 def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_path, key_file,
                                                               run_key):
-    proc = FswProc(bus_config, tmp_path, key_file)
+    proc = FswProc(bus_config, key_file, tmp_path / "stats.json")
     codec = Codec(key=run_key)
     rx = Receiver(codec)   # the commands' MACs are checked with STEP = k as freshness
     try:
@@ -180,7 +143,7 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
 @pytest.mark.bus
 @pytest.mark.not_in_vm(reason="the idle exit is bus-independent; runs on udp_host and native vcan")
 def test_edt_fsw_exits_cleanly_when_idle(bus_config, tmp_path, key_file):
-    proc = FswProc(bus_config, tmp_path, key_file, "--exit-after-idle", "1.5")
+    proc = FswProc(bus_config, key_file, tmp_path / "stats.json", "--exit-after-idle", "1.5")
     try:
         assert proc.ready.wait(STARTUP_S), "".join(proc.lines)
         rc = proc.p.wait(30)

@@ -16,9 +16,6 @@ import json
 import math
 import os
 import signal
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -28,6 +25,8 @@ import pytest
 
 from protocols.codec import Codec
 from protocols.receiver import Receiver
+
+from hil_tests.fsw_proc import FswProc
 
 ROOT = Path(__file__).resolve().parents[1]
 KILL_S, RESTART_S, END_S = 100, 110, 200
@@ -53,31 +52,6 @@ def plant_run():
     noise = rng.normal(0.0, cfg.sigma_tam_nt, (2, cfg.n_samples, 3))
     out = mc.simulate_runs(cfg, [0], parallel=False, inputs=[(init, noise)])
     return out["truth"][0], out["meas"][0]
-
-
-class Fsw:
-    """One edt-fsw process on the test bus with a checkpoint file."""
-
-    def __init__(self, bus_config, key_file, nvm_file, stats_file):
-        args = ["-i", bus_config["interface"], "-c", str(bus_config["channel"])]
-        if "port" in bus_config:
-            args += ["--bus-kwargs", f"port={bus_config['port']}"]
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        for k in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG"):
-            env.pop(k, None)
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "firmware_sim.process", *args, "--key-file", str(key_file),
-             "--nvm", str(nvm_file), "--stats-file", str(stats_file), "--exit-after-idle", "30"],
-            cwd=ROOT, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
-        self.lines: list[str] = []
-        self.ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self):
-        for line in self.p.stderr:
-            self.lines.append(line)
-            if line.startswith("edt-fsw: bus:"):
-                self.ready.set()
 
 
 def _step(bus, rx, codec, k, m, seen, first_timeout_s):
@@ -122,7 +96,7 @@ def test_killed_edt_fsw_restarts_warm_and_reconverges_within_60_s(bus_config, tm
     seen = {"ang": {}, "rate": {}, "health": {}, "last": -1}
     try:
         for n, (k0, k1) in enumerate(((0, KILL_S + 1), (RESTART_S, END_S + 1))):
-            fsw = Fsw(bus_config, key_file, nvm_file, tmp_path / f"stats{n}.json")
+            fsw = FswProc(bus_config, key_file, tmp_path / f"stats{n}.json", "--nvm", str(nvm_file))
             procs.append(fsw)
             rx = Receiver(codec)        # a new process: its rolling counters start afresh
             assert fsw.ready.wait(STARTUP_S), "edt-fsw did not start:\n" + "".join(fsw.lines)
