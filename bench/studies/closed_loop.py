@@ -9,13 +9,23 @@ the plant) runs ``--duration`` seconds.  Per run:
 - **truth-judged**: the first sample from which all four errors stay inside the band
   (0.3 deg, 0.01 deg/s) to the end, s (NaN: outside at the end);
 - samples declared while the truth is outside the band (of all declared), and the largest
-  angle error then.
+  angle error then; samples declared with an error beyond 3 times the filter's own 1-sigma
+  (from its covariance: the step replayed on the traced inputs, asserted identical);
+- the Cramer-Rao floor of the same readings along the truth
+  (:func:`bench.studies.mc_kernels.crlb_sigma`, truth-based, a reference, not FSW input): the
+  first time from which its 1-sigma, and its 2-sigma, of every state stays inside the band,
+  and the filter's beta 1-sigma over the floor's (median from 20 s) -- 1 is an efficient
+  filter.
 
-No run is selected with the truth: every seed is reported.  The summary line's statistics over
-the runs are unconditioned; "declared - truth-judged" is over all runs too.
+``--mode passive|active|open`` forces the law (passive: the circuit always closed, the ED
+torque always acts; open: opened as soon as the law may act, i.e. once converged; before that
+the safe state, closed), to separate the ED torque's and the switching's
+part from the geometry's.  No run is selected with the truth: every seed is reported.  The
+summary line's statistics over the runs are unconditioned; the declared samples outside the
+band are pooled over all runs.
 
     .venv/bin/python -m bench.studies.closed_loop [--scenario active] [--seeds 10]
-        [--duration 300] [--json]
+        [--duration 300] [--mode passive|active|open] [--json]
 """
 from __future__ import annotations
 
@@ -24,20 +34,26 @@ import json
 import sys
 import tomllib
 
+import dataclasses
+
 import numpy as np
 
 from bench.errors import BenchError
 from bench.loop import scenario as scenario_mod
 from bench.loop.plant_factory import build_plant
 from bench.loop.supervisor import fsw_table
+from bench.studies import mc_kernels as MK
 from bench.studies import mc_stats as S
 from bench.studies.active_deorbit import run_active_deorbit
 from bench.studies.active_kernels import TRACE_COLS
+from firmware_sim import control, ekf, step
 from firmware_sim.config import FSWConfig
 
 _EST = [TRACE_COLS.index(c) for c in ("alpha_est_rad", "beta_est_rad", "alpha_rate_est_rad_s",
                                       "beta_rate_est_rad_s")]
 _TRUTH = ("alpha_rad", "beta_rad", "alpha_rate_rad_s", "beta_rate_rad_s")
+_IN = [TRACE_COLS.index(c) for c in ("sc_x_nt", "sc_y_nt", "sc_z_nt", "tet_x_nt", "tet_y_nt",
+                                     "tet_z_nt", "current_ma")]   # = mc_kernels' M_* columns
 
 
 def setup(scenario: str):
@@ -46,6 +62,32 @@ def setup(scenario: str):
     plant = build_plant(cfg, progress=False)
     table = tomllib.loads(fsw_table(cfg))["fsw"]
     return plant, FSWConfig(**table).validate()
+
+
+def replay_sigma(fsw_cfg: FSWConfig, tr: np.ndarray) -> np.ndarray:
+    """The filter's own 1-sigma of each state at each traced sample (inf while empty): the
+    step replayed on the trace's inputs, its estimate checked bit for bit against the trace."""
+    cfg = step.make_config(fsw_cfg)
+    st = step.new_state(cfg)
+    sig = np.full((tr.shape[0], 4), np.inf)
+    col = TRACE_COLS.index
+    for k, row in enumerate(tr):
+        step.fsw_step(st, cfg, row[col("t_s")], row[1:4].copy(), int(row[col("sc_status")]),
+                      row[5:8].copy(), int(row[col("tet_status")]), row[col("current_ma")],
+                      control.GROUND_NONE)
+        if not np.array_equal(st["x"][0], row[_EST]):
+            raise BenchError(f"closed_loop: the replay differs from the trace at sample {k}")
+        if st["phase"][0] != step.PHASE_EMPTY:
+            sig[k] = np.sqrt(np.diag(ekf.inv_spd(st["hY"][0][st["best"][0]].copy())))
+    return sig
+
+
+def floor_sigma(fsw_cfg: FSWConfig, truth: np.ndarray, tr: np.ndarray) -> np.ndarray:
+    """Cramer-Rao 1-sigma (n, 4) of the traced readings along the truth (module doc)."""
+    meas = np.ascontiguousarray(tr[:, _IN])
+    out = np.zeros((1,) + truth.shape)
+    MK.crlb_sigma(truth[None].copy(), meas[None], step.make_config(fsw_cfg), out)
+    return out[0]
 
 
 def one_run(plant, fsw_cfg: FSWConfig, seed: int, duration_s: int) -> dict:
@@ -65,8 +107,17 @@ def one_run(plant, fsw_cfg: FSWConfig, seed: int, duration_s: int) -> dict:
     declared = float(t_tr[np.argmax(conv)]) if conv.any() else float("nan")
     judged = float(S._settle_time_s(inside[None])[0])
     bad = conv & ~inside
+    sig = replay_sigma(fsw_cfg, tr)
+    floor = floor_sigma(fsw_cfg, truth, tr)
+    late = t_tr >= 20.0
     return {"seed": seed, "declared_s": declared, "judged_s": judged,
             "declared_samples": int(conv.sum()), "declared_outside_band": int(bad.sum()),
+            "declared_beyond_3_sigma": int(np.sum(conv & np.any(np.abs(err) > 3 * sig, axis=1))),
+            "floor_1sigma_s": float(S._settle_time_s(np.all(floor < S.BAND_RAD, axis=1)[None])[0]),
+            "floor_2sigma_s": float(S._settle_time_s(
+                np.all(2 * floor < S.BAND_RAD, axis=1)[None])[0]),
+            "beta_sigma_over_floor": float(np.median(sig[late, 1] / floor[late, 1]))
+            if late.any() else None,
             "max_angle_err_declared_deg": float(np.degrees(np.abs(err[conv, :2])).max())
             if conv.any() else None}
 
@@ -81,39 +132,54 @@ def _dist(v) -> str:
                                                     if ok.size < f.size else ""))
 
 
+def _table(runs) -> list[str]:
+    lines = ["| seed | declared (s) | truth-judged (s) | declared samples outside the band | "
+             "declared beyond 3σ | max angle error while declared | Cramér–Rao 1σ / 2σ in the "
+             "band from (s) | β 1σ / floor |", "|---|---|---|---|---|---|---|---|"]
+    for r in runs:
+        m = r["max_angle_err_declared_deg"]
+        q = r["beta_sigma_over_floor"]
+        lines.append(f"| {r['seed']} | {r['declared_s']:.0f} | {r['judged_s']:.0f} | "
+                     f"{r['declared_outside_band']} of {r['declared_samples']} | "
+                     f"{r['declared_beyond_3_sigma']} | " + ("–" if m is None else f"{m:.2f}°")
+                     + f" | {r['floor_1sigma_s']:.0f} / {r['floor_2sigma_s']:.0f} | "
+                     + ("–" if q is None else f"{q:.3f}") + " |")
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="active")
     ap.add_argument("--seeds", type=int, default=10, help="noise seeds 0..N-1 (default 10)")
     ap.add_argument("--duration", type=int, default=300, help="s per run (default 300)")
+    ap.add_argument("--mode", choices=("passive", "active", "open"),
+                    help="force the law's mode (default: the scenario's)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.duration < 10:
         ap.error("need --seeds >= 1 and --duration >= 10")
     try:
         plant, fsw_cfg = setup(args.scenario)
+        if args.mode:
+            fsw_cfg = dataclasses.replace(fsw_cfg, mode=args.mode).validate()
         runs = [one_run(plant, fsw_cfg, s, args.duration) for s in range(args.seeds)]
     except BenchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps({"scenario": args.scenario, "runs": runs}))
+        print(json.dumps({"scenario": args.scenario, "mode": fsw_cfg.mode, "runs": runs}))
         return 0
-    print(f"{args.scenario}: {args.seeds} noise seeds x {args.duration} s, compiled closed loop")
-    print("| seed | declared (s) | truth-judged (s) | declared samples "
-          "outside the band | max angle error while declared |")
-    print("|---|---|---|---|---|")
-    for r in runs:
-        m = r["max_angle_err_declared_deg"]
-        print(f"| {r['seed']} | {r['declared_s']:.0f} | {r['judged_s']:.0f} | "
-              f"{r['declared_outside_band']} of "
-              f"{r['declared_samples']} | "
-              + ("–" if m is None else f"{m:.2f}°") + " |")
+    print(f"{args.scenario}: {args.seeds} noise seeds x {args.duration} s, compiled closed loop, "
+          f"law {fsw_cfg.mode}")
+    print("\n".join(_table(runs)))
     print(f"declared: {_dist([r['declared_s'] for r in runs])}")
     print(f"truth-judged: {_dist([r['judged_s'] for r in runs])}")
-    print(f"samples declared while outside the band: "
-          f"{sum(r['declared_outside_band'] for r in runs)} in "
-          f"{sum(r['declared_outside_band'] > 0 for r in runs)} runs")
+    n_dec = sum(r["declared_samples"] for r in runs)
+    n_bad = sum(r["declared_outside_band"] for r in runs)
+    print(f"declared samples outside the band, pooled: {n_bad} of {n_dec}"
+          + (f" ({n_bad / n_dec:.1%})" if n_dec else "")
+          + f" in {sum(r['declared_outside_band'] > 0 for r in runs)} runs; beyond 3 of the "
+          f"filter's 1σ: {sum(r['declared_beyond_3_sigma'] for r in runs)}")
     return 0
 
 
