@@ -23,10 +23,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
-# What the web viewer page of rerun-sdk 0.41 fetches from outside (docs/operator.md, "What
-# Rerun contacts outside this machine"); a new host fails the test so the docs stay true.
+# What the web viewer page of rerun-sdk 0.41 still fetches from outside when opened on the
+# bench's URL (docs/operator.md, "What Rerun contacts outside this machine"); a new host fails
+# the test so the docs stay true. The examples manifest (app.rerun.io) is not among them: the
+# URL hides the welcome screen that fetches it.
 DOCUMENTED_HOSTS = {"fonts.googleapis.com", "fonts.gstatic.com", "api.github.com",
-                    "app.rerun.io", "tel.rerun.io"}
+                    "tel.rerun.io"}
 SCENARIO = """
 [environment]
 ionosphere = "constant"

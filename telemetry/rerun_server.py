@@ -103,9 +103,13 @@ def grpc_url(host: str, port: int) -> str:
 
 
 def web_viewer_url(host: str, web_port: int, grpc: str) -> str:
-    """The web viewer page opened on ``grpc`` (the page itself connects to that URL)."""
+    """The web viewer page opened on ``grpc`` (the page itself connects to that URL).
+
+    ``hide_welcome_screen``: the welcome screen is what fetches the examples manifest from
+    outside (``app.rerun.io``); without it the page makes one outside request fewer.
+    """
     host = f"[{host}]" if ":" in host else host
-    return f"http://{host}:{web_port}/?url={quote(grpc, safe='')}"
+    return f"http://{host}:{web_port}/?url={quote(grpc, safe='')}&hide_welcome_screen"
 
 
 def _connectable(host: str, port: int) -> bool:

@@ -6,13 +6,15 @@ the web viewer here (headless Chromium, SwiftShader WebGL).
 
 1. ``rerun rrd stats`` of the recording: its chunks against the "theoretical lower bound"
    Rerun computes (object-store profile, ~2 MiB chunks); the issue's bar is 2x.
-2. Load time: the web viewer page is opened on a local ``rerun --serve-web`` (empty) and,
-   once its app runs, told to read the recording from a second local server
-   (``WebHandle.add_receiver``); the clock runs from there until every panel of the dashboard
-   shows its data *and* two consecutive screenshots are identical (nothing left to ingest or
-   draw). Every repeat uses a fresh page. Also measured the same way: a one-row recording
-   with the same dashboard, i.e. what the viewer costs here whatever the data (its first
-   frames in SwiftShader), so the difference is what the recording itself costs.
+2. Load time, as an operator meets it: the web viewer's URL with the recording in it
+   (``?url=rerun+http://.../proxy``, served by a local ``rerun --serve-web``) is opened and
+   timed from the navigation: the page's first byte, the .wasm fetched, the app started,
+   then **every panel of the dashboard shows data** (the browser test's pixel statistics)
+   and the screen stable (the next screenshot identical: nothing left to ingest or draw).
+   Each repeat is *cold* (a fresh browser: nothing cached or compiled) and then *warm* (the
+   same URL again in the same browser context: a second visit). Also measured the same way:
+   a one-row recording with the same dashboard, i.e. what the viewer costs here whatever
+   the data, so the difference is what the recording itself costs.
 
 Figures follow the host: the script prints the load average with them (a 2-core machine
 shared with other jobs), and the CPU seconds Chromium's processes used, which vary less.
@@ -20,6 +22,7 @@ shared with other jobs), and the CPU seconds Chromium's processes used, which va
 from __future__ import annotations
 
 import argparse
+import collections
 import os
 import re
 import statistics
@@ -80,57 +83,85 @@ def one_row_recording(path: Path) -> Path:
     return path
 
 
-def chromium_cpu_s() -> float:
-    """CPU seconds used so far by every Chromium process of this machine."""
+def chromium_cpu_s() -> dict[str, float]:
+    """CPU seconds used so far by this machine's Chromium processes, by process type
+    (``browser``, ``renderer``: the page and its wasm, ``gpu-process``: SwiftShader's
+    rasterizer threads, ``utility``, ...)."""
     tck = os.sysconf("SC_CLK_TCK")
-    total = 0
+    total: dict[str, float] = collections.Counter()
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
-            if b"chromium" not in (d / "cmdline").read_bytes():
+            # Chromium rewrites its argv: the arguments are separated by spaces, not NULs.
+            args = (d / "cmdline").read_bytes().replace(b"\0", b" ").split(b" ")
+            if not args or b"chromium" not in args[0]:
                 continue
+            kind = next((a[7:].decode() for a in args if a.startswith(b"--type=")),
+                        "browser")
             f = (d / "stat").read_text().rsplit(")", 1)[1].split()
-            total += int(f[11]) + int(f[12])
+            total[kind] += (int(f[11]) + int(f[12])) / tck
         except OSError:
             continue
-    return total / tck
+    return total
 
 
-def load_times(rrd: Path, repeats: int, check_panels: bool) -> list[dict]:
-    """Seconds from ``add_receiver`` to a complete, stable dashboard, per repeat."""
+def open_viewer(browser, url: str, panels: tuple | None, shared: bool) -> dict:
+    """Open the viewer page on ``url`` (the recording's URL in it) and time its phases.
+
+    Seconds from the navigation: ``app`` (the wasm fetched, compiled and the app started:
+    ``window._handle``), ``data`` (every panel shows data on a screenshot) and ``stable``
+    (also the next screenshot identical: nothing left to draw); with ``panels`` None only
+    ``stable``. ``ttfb``/``wasm`` from the page's performance timeline, ``cpu`` the Chromium
+    CPU seconds spent meanwhile by process type.
+    """
+    from bench.loop import dashboard as db
+    from bench.perf import web_viewer as wv
+
+    page = browser.page(shared=shared)
+    cpu0, t0 = chromium_cpu_s(), time.monotonic()
+    page.goto(url, wait_until="commit")
+    page.wait_for_function("window._handle !== undefined", timeout=180_000, polling=50)
+    res = {"app": time.monotonic() - t0, "data": None}
+    if panels:
+        lay, colors = panels
+        args = (page, lay, colors, db.UPPER_SHARE, db.panel_share)
+        res["data"] = wv.wait_for_data(*args, timeout_s=600)[2] - t0
+        res["stable"] = wv.wait_for_data(*args, timeout_s=600, stable=True)[2] - t0
+    else:
+        res["stable"] = _wait_stable(page, wv) - t0
+    cpu1 = chromium_cpu_s()
+    tl = wv.page_timeline(page)
+    res.update(ttfb=tl["ttfb"] / 1e3, wasm=(tl["wasm_fetched"] or 0) / 1e3,
+               wasm_mb=(tl["wasm_bytes"] or 0) / 1e6, loadavg=os.getloadavg()[0],
+               cpu={k: cpu1[k] - cpu0.get(k, 0.0) for k in cpu1 if cpu1[k] > cpu0.get(k, 0)})
+    page.close()
+    return res
+
+
+def load_times(rrd: Path, repeats: int, check_panels: bool) -> tuple[list, list, dict]:
+    """Per repeat, a fresh browser opens the viewer URL (``cold``: no cache, nothing compiled)
+    and then, in the same browser context, opens it again (``warm``: its HTTP cache, V8's and
+    the GPU process's in-memory caches as a second visit finds them). Returns the cold and
+    warm timings and the requests to other hosts blocked (by host)."""
     from bench.loop import dashboard as db
     from bench.perf import web_viewer as wv
     from telemetry.rerun_server import RerunServer
 
-    lay = db.layout()
-    colors = {p.key: db.colors(p) for p in db.all_panels()} if check_panels else None
-    page_srv = RerunServer("web", grpc_port=0, web_port=0).start()
-    data_srv = RerunServer("web", grpc_port=0, web_port=0, inputs=[rrd]).start()
-    out = []
+    panels = None
+    if check_panels:
+        panels = (db.layout(), {p.key: db.colors(p) for p in db.all_panels()})
+    srv = RerunServer("web", grpc_port=0, web_port=0, inputs=[rrd]).start()
+    cold, warm, blocked = [], [], collections.Counter()
     try:
-        with wv.Browser() as browser:
-            for _ in range(repeats):
-                page = browser.page()
-                wv.start_app(page, f"http://127.0.0.1:{page_srv.web_port}/")
-                time.sleep(1.0)  # the page settles after its app started
-                cpu0, t0 = chromium_cpu_s(), time.monotonic()
-                page.evaluate(f"window._handle.add_receiver({data_srv.grpc_url!r})")
-                if check_panels:
-                    _, _, t_done = wv.wait_for_data(page, lay, colors, db.UPPER_SHARE,
-                                                    db.panel_share, timeout_s=600, stable=True)
-                else:
-                    t_done = _wait_stable(page, wv)
-                out.append({"load_s": t_done - t0, "cpu_s": chromium_cpu_s() - cpu0,
-                            "loadavg": os.getloadavg()[0]})
-                page.close()
-            blocked = dict(browser.blocked)
+        for _ in range(repeats):
+            with wv.Browser() as browser:
+                cold.append(open_viewer(browser, srv.web_url, panels, shared=True))
+                warm.append(open_viewer(browser, srv.web_url, panels, shared=True))
+                blocked.update(browser.blocked)
     finally:
-        page_srv.stop()
-        data_srv.stop()
-    for r in out:
-        r["blocked"] = blocked
-    return out
+        srv.stop()
+    return cold, warm, dict(blocked)
 
 
 def _wait_stable(page, wv, timeout_s: float = 600.0) -> float:
@@ -145,14 +176,29 @@ def _wait_stable(page, wv, timeout_s: float = 600.0) -> float:
     raise TimeoutError("the viewer never settled")
 
 
+def _stat(vals: list) -> str:
+    vals = [v for v in vals if v is not None]
+    if not vals:
+        return "-"
+    return f"{min(vals):.1f} / {statistics.median(vals):.1f} s"
+
+
 def _summary(name: str, runs: list[dict]) -> str:
-    ts = [r["load_s"] for r in runs]
-    cpu = [r["cpu_s"] for r in runs]
-    each = ", ".join(f"{t:.1f}" for t in ts)
+    """One line per kind of visit: min / median of each phase, CPU, load averages."""
+    kinds = sorted({k for r in runs for k in r["cpu"]})
+    cpu = ", ".join(f"{k} {statistics.median(r['cpu'].get(k, 0.0) for r in runs):.1f}"
+                    for k in kinds if statistics.median(r["cpu"].get(k, 0.0) for r in runs)
+                    >= 0.1)
+    total = _stat([sum(r["cpu"].values()) for r in runs]).replace(" s", "")
+    each = ", ".join(f"{r['data'] if r['data'] is not None else r['stable']:.1f}"
+                     for r in runs)
     loads = ", ".join(f"{r['loadavg']:.1f}" for r in runs)
-    return (f"{name}: load {min(ts):.1f} s min / {statistics.median(ts):.1f} s median of "
-            f"{len(ts)} (each: {each}); Chromium CPU {min(cpu):.1f} / "
-            f"{statistics.median(cpu):.1f} s; load average {loads}")
+    return (f"{name}, min / median of {len(runs)}: every panel shows data "
+            f"{_stat([r['data'] for r in runs])} (each: {each}); screen stable "
+            f"{_stat([r['stable'] for r in runs])}; of which page first byte "
+            f"{_stat([r['ttfb'] for r in runs])}, wasm fetched {_stat([r['wasm'] for r in runs])} "
+            f"({runs[-1]['wasm_mb']:.1f} MB), app started {_stat([r['app'] for r in runs])}; "
+            f"Chromium CPU {total} s (median by process: {cpu}); load average {loads}")
 
 
 def main(argv=None) -> int:
@@ -175,13 +221,17 @@ def main(argv=None) -> int:
               f"against a lower bound of {st['lower_bound']} ({ratio:.2f}x; target <= 2x); "
               f"{st['all_stores']} chunks with the blueprint")
         print(f"uptime: {os.getloadavg()}", flush=True)
-        runs = load_times(rrd, args.repeats, not args.any_layout)
-        print(_summary("web viewer, this recording", runs), flush=True)
+        cold, warm, blocked = load_times(rrd, args.repeats, not args.any_layout)
+        print(_summary("web viewer, this recording, cold (fresh browser)", cold), flush=True)
+        print(_summary("web viewer, this recording, warm (second visit, same browser)", warm),
+              flush=True)
         if not args.no_baseline:
             base = one_row_recording(Path(tmp) / "one_row.rrd")
-            print(_summary("web viewer, one-row recording, same dashboard",
-                           load_times(base, args.repeats, False)))
-        print(f"requests to other hosts, blocked: {runs[-1]['blocked']}")
+            b_cold, b_warm, _ = load_times(base, args.repeats, False)
+            print(_summary("web viewer, one-row recording, same dashboard, cold", b_cold))
+            print(_summary("web viewer, one-row recording, same dashboard, warm", b_warm))
+        print(f"requests to other hosts, blocked: {blocked}")
+        print(f"uptime: {os.getloadavg()}")
     return 0
 
 

@@ -93,8 +93,16 @@ class Browser:
         self.blocked_urls[url.split("?")[0]] += 1
         route.abort()
 
-    def page(self, viewport: dict | None = None):
-        page = self.browser.new_page(viewport=viewport or VIEWPORT, color_scheme="dark")
+    def page(self, viewport: dict | None = None, shared: bool = False):
+        """A page in a fresh browser context, or with ``shared`` in this browser's one shared
+        context (its HTTP cache and storage persist from page to page: a second visit)."""
+        opts = {"viewport": viewport or VIEWPORT, "color_scheme": "dark"}
+        if not shared:
+            page = self.browser.new_page(**opts)
+        else:
+            if getattr(self, "_shared", None) is None:
+                self._shared = self.browser.new_context(**opts)
+            page = self._shared.new_page()
         page.route("**/*", self._route)
         return page
 
@@ -105,6 +113,20 @@ def start_app(page, web_url: str, timeout_s: float = 180.0) -> float:
     page.goto(web_url)
     page.wait_for_function("window._handle !== undefined", timeout=timeout_s * 1000)
     return time.monotonic() - t0
+
+
+def page_timeline(page) -> dict:
+    """Milliseconds from the navigation's start, from the page's performance timeline:
+    ``ttfb`` (first byte of the page), ``wasm_fetched`` (the viewer's .wasm received) and
+    ``wasm_bytes`` (its transferred size: smaller than 43 MB when served compressed)."""
+    return page.evaluate("""() => {
+        const nav = performance.getEntriesByType('navigation')[0];
+        const wasm = performance.getEntriesByType('resource')
+            .find(e => e.name.endsWith('.wasm'));
+        return {ttfb: nav ? nav.responseStart : null,
+                wasm_fetched: wasm ? wasm.responseEnd : null,
+                wasm_bytes: wasm ? wasm.transferSize : null};
+    }""")
 
 
 def screenshot(page) -> np.ndarray:
