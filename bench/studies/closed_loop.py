@@ -17,6 +17,15 @@ the plant) runs ``--duration`` seconds.  Per run:
   and the filter's beta 1-sigma over the floor's (median from 20 s) -- 1 is an efficient
   filter.
 
+``--restart-at T[,T...]`` adds, per run and kill time T, the FSW "killed" after its cycle at
+T and a new one from T + ``--gap`` s (default 10) on the same run's readings: **warm** from
+the killed one's state (:func:`firmware_sim.restart.decide`, the ``edt-fsw --nvm`` path),
+**cold** (the power-on state), and **none** (not killed, the reference); re-convergence
+declared and truth-judged in s after the new FSW's first sample
+(:func:`bench.studies.restarts.restart_run`).  The readings are the uninterrupted loop's: the
+restarted FSW's commands do not act on the plant (the law's switching does not change the
+estimate, ``--mode`` shows it).
+
 ``--mode passive|active|open`` forces the law (passive: the circuit always closed, the ED
 torque always acts; open: opened as soon as the law may act, i.e. once converged; before that
 the safe state, closed), to separate the ED torque's and the switching's
@@ -25,7 +34,8 @@ summary line's statistics over the runs are unconditioned; the declared samples 
 band are pooled over all runs.
 
     .venv/bin/python -m bench.studies.closed_loop [--scenario active] [--seeds 10]
-        [--duration 300] [--mode passive|active|open] [--json]
+        [--duration 300] [--mode passive|active|open] [--restart-at 120,200 [--gap 10]]
+        [--json]
 """
 from __future__ import annotations
 
@@ -44,6 +54,7 @@ from bench.loop.plant_factory import build_plant
 from bench.loop.supervisor import fsw_table
 from bench.studies import mc_kernels as MK
 from bench.studies import mc_stats as S
+from bench.studies import restarts as R
 from bench.studies.active_deorbit import run_active_deorbit
 from bench.studies.active_kernels import TRACE_COLS
 from firmware_sim import control, ekf, step
@@ -90,7 +101,26 @@ def floor_sigma(fsw_cfg: FSWConfig, truth: np.ndarray, tr: np.ndarray) -> np.nda
     return out[0]
 
 
-def one_run(plant, fsw_cfg: FSWConfig, seed: int, duration_s: int) -> dict:
+def restart_figures(fsw_cfg: FSWConfig, truth, tr, kill_times_s, gap_s: int) -> list[dict]:
+    """Per kill time and kind (none, warm, cold): the re-convergence of the module doc."""
+    cfg = step.make_config(fsw_cfg)
+    meas = np.ascontiguousarray(tr[:, _IN])
+    ckpts, est, conv = R.uninterrupted(cfg, meas, list(kill_times_s))
+    if not np.array_equal(est, tr[:, _EST]):
+        raise BenchError("closed_loop: the readings replayed do not give the traced estimate")
+    rows = []
+    for t_kill, ck in zip(kill_times_s, ckpts):
+        for kind in ("none", "warm", "cold"):
+            d, j, f, rej = R.restart_run(kind, ck, cfg, fsw_cfg, truth, meas, t_kill + gap_s,
+                                         (est, conv))
+            rows.append({"kill_s": t_kill, "kind": kind, "declared_s": float(d),
+                         "judged_s": float(j), "declared_outside_band": f,
+                         "gate_rejected": bool(rej)})
+    return rows
+
+
+def one_run(plant, fsw_cfg: FSWConfig, seed: int, duration_s: int, restart_at=(),
+            gap_s=10) -> dict:
     """The figures of the module doc for one noise seed."""
     res = run_active_deorbit(plant.system, plant.env, plant.initial, config=fsw_cfg,
                              sensors=plant.sensors.config, seed=seed, decimate_s=1.0,
@@ -110,7 +140,8 @@ def one_run(plant, fsw_cfg: FSWConfig, seed: int, duration_s: int) -> dict:
     sig = replay_sigma(fsw_cfg, tr)
     floor = floor_sigma(fsw_cfg, truth, tr)
     late = t_tr >= 20.0
-    return {"seed": seed, "declared_s": declared, "judged_s": judged,
+    return {"restarts": restart_figures(fsw_cfg, truth, tr, restart_at, gap_s),
+            "seed": seed, "declared_s": declared, "judged_s": judged,
             "declared_samples": int(conv.sum()), "declared_outside_band": int(bad.sum()),
             "declared_beyond_3_sigma": int(np.sum(conv & np.any(np.abs(err) > 3 * sig, axis=1))),
             "floor_1sigma_s": float(S._settle_time_s(np.all(floor < S.BAND_RAD, axis=1)[None])[0]),
@@ -147,6 +178,22 @@ def _table(runs) -> list[str]:
     return lines
 
 
+def _restart_table(runs, kills, gap_s) -> list[str]:
+    lines = [f"restarts {gap_s} s after the kill, times in s after the new FSW's first sample:",
+             "| killed at | start | declared | truth-judged | declared samples outside the band "
+             "| gate rejected |", "|---|---|---|---|---|---|"]
+    for t_kill in kills:
+        for kind in ("none", "warm", "cold"):
+            rr = [x for r in runs for x in r["restarts"] if x["kill_s"] == t_kill
+                  and x["kind"] == kind]
+            lines.append(f"| {t_kill} s | {kind} | {_dist([x['declared_s'] for x in rr])} | "
+                         f"{_dist([x['judged_s'] for x in rr])} | "
+                         f"{sum(x['declared_outside_band'] for x in rr)} | "
+                         + (str(sum(x["gate_rejected"] for x in rr)) if kind == "warm" else "–")
+                         + " |")
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="active")
@@ -154,15 +201,26 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=int, default=300, help="s per run (default 300)")
     ap.add_argument("--mode", choices=("passive", "active", "open"),
                     help="force the law's mode (default: the scenario's)")
+    ap.add_argument("--restart-at", default="", metavar="S,S",
+                    help="kill times (s) of the restart figures (module doc)")
+    ap.add_argument("--gap", type=int, default=10, help="s from a kill to the new FSW's "
+                    "first sample (default 10)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.duration < 10:
         ap.error("need --seeds >= 1 and --duration >= 10")
     try:
+        kills = [int(v) for v in args.restart_at.split(",") if v.strip()]
+    except ValueError:
+        ap.error(f"--restart-at: whole seconds separated by commas (got {args.restart_at!r})")
+    if any(not 0 <= k < args.duration - args.gap for k in kills) or args.gap < 1:
+        ap.error("need 0 <= each --restart-at < --duration - --gap and --gap >= 1")
+    try:
         plant, fsw_cfg = setup(args.scenario)
         if args.mode:
             fsw_cfg = dataclasses.replace(fsw_cfg, mode=args.mode).validate()
-        runs = [one_run(plant, fsw_cfg, s, args.duration) for s in range(args.seeds)]
+        runs = [one_run(plant, fsw_cfg, s, args.duration, kills, args.gap)
+                for s in range(args.seeds)]
     except BenchError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -180,6 +238,8 @@ def main(argv=None) -> int:
           + (f" ({n_bad / n_dec:.1%})" if n_dec else "")
           + f" in {sum(r['declared_outside_band'] > 0 for r in runs)} runs; beyond 3 of the "
           f"filter's 1σ: {sum(r['declared_beyond_3_sigma'] for r in runs)}")
+    if kills:
+        print("\n".join(_restart_table(runs, kills, args.gap)))
     return 0
 
 
