@@ -81,15 +81,19 @@ class FSWConfig:
     reset_cycles: int = 10                 # ... this many -> reset the filter
     silent_cycles: int = 3                 # a TAM silent this many cycles -> flagged
     warmup_cycles: int = 10                # updates after (re)initialisation before the law acts
-    # converged (the estimate is valid; until then the law gives ACQUIRING): the filter's own
-    # 1-sigma inside the Monte Carlo's converged band (0.3 deg, 0.01 deg/s) and Vtilde known
-    # to a third of the paper's threshold -- the largest Vtilde error seen while converged
-    # over the Table 1 campaign is then 0.097, below the threshold itself (docs/estimator.md)
-    angle_sigma_max_rad: float = 5.236e-3  # 0.3 deg
-    rate_sigma_max_rad_s: float = 1.745e-4  # 0.01 deg/s
+    # converged (the estimate is valid; until then the law gives ACQUIRING): the band the
+    # estimate claims is the Monte Carlo's (0.3 deg, 0.01 deg/s), and CONVERGED claims it at
+    # 2 sigma -- the filter's own 1-sigma of every state at most half the band (95 % per state
+    # for Gaussian errors); with a 1-sigma bound equal to the band, 16 % of the closed loop's
+    # declared samples were outside it (docs/estimator.md 5.3) -- and Vtilde known to a third
+    # of the paper's threshold (the largest Vtilde error while converged over the Table 1
+    # campaign is then below the threshold itself)
+    angle_sigma_max_rad: float = 2.618e-3  # 0.15 deg: the 0.3 deg band at 2 sigma
+    rate_sigma_max_rad_s: float = 8.727e-5  # 0.005 deg/s: the 0.01 deg/s band at 2 sigma
     v_tilde_sigma_max: float = 0.03        # model.v_tilde_sigma
-    converged_exit_factor: float = 2.0     # once converged, until a 1-sigma exceeds this x the
-                                           # bounds above (hysteresis: observability dips)
+    converged_exit_factor: float = 1.5     # once converged, until a 1-sigma exceeds this x the
+                                           # bounds above (hysteresis against observability
+                                           # dips; at the exit the band is still 1.33 sigma)
     rate_valid_max_rad_s: float = 0.08     # an estimate is valid only inside what the bus
     v_tilde_valid_max: float = 13.0        # carries (FSW_STATE_RATE, FSW_HEALTH.V_TILDE)
     max_gap_s: float = 600.0               # longer gaps between cycles reinitialise the filter

@@ -56,7 +56,10 @@ def test_the_story_happened(demo_run):
     estimate = np.isfinite(tr["est_alpha_rad"])
     answered = tr["cmd_rx_ns"] >= 0
     k_conv = int(np.argmax(estimate))
-    assert estimate[k_conv] and t[k_conv] < 120.0, "no convergence within 120 s"
+    # CONVERGED claims the band at 2 sigma: from the demo's start (the ascending node, beta
+    # the rotation about a nearly horizontal field) the Cramer-Rao 2-sigma of every state is
+    # inside the band from 259 s (bench.studies.closed_loop --scenario demo)
+    assert estimate[k_conv] and t[k_conv] < 300.0, "no convergence within 300 s"
     # edt-fsw killed: the longest gap in its commands (30 s and the new process's start-up;
     # a loaded host may add gaps of a few steps), after the convergence.
     gaps = [g for g in _gaps(answered, 1) if g[0] > k_conv]

@@ -41,7 +41,8 @@ def est_error_deg(tr, k):
 
 @pytest.fixture(scope="module")
 def restart_and_hang(tmp_path_factory, bus_config_factory):
-    """One lock-step run (timing is not the point here): edt-fsw killed at 120 s and a new one
+    """One lock-step run (timing is not the point here): edt-fsw killed at 300 s (after its
+    convergence: from this start CONVERGED rises at ~227 s, the Cramer-Rao 2-sigma) and a new one
     started 10 s later; once that one has converged and controls, edt-fsw stopped for 6 s at
     520 s (past the restart's re-convergence bound, so the two reactions cannot mix). Active
     law from alpha 10, beta 15 deg, so re-convergence means something."""
@@ -49,7 +50,7 @@ def restart_and_hang(tmp_path_factory, bus_config_factory):
     sc = write_scenario(tmp, '[control]\nmode = "active"\n[libration]\nalpha_deg = 10.0\n'
                         'beta_deg = 15.0\n[run]\nduration_s = 620\nspeed = "lockstep"\n'
                         'lockstep_timeout_s = 0.5\n'
-                        '[faults]\nfsw_crash_restart = "120:10"\nfsw_hang = "520:6"\n')
+                        '[faults]\nfsw_crash_restart = "300:10"\nfsw_hang = "520:6"\n')
     res, s, out, wall = run_loop(tmp, bus_config_factory(), sc, timeout_s=240)
     return res, s, out, np.load(out / "truth.npz")
 

@@ -29,7 +29,7 @@ pytestmark = [pytest.mark.bus,
 
 #: (fault, value) of the campaign; the windows are 100-150 s apart.
 CAMPAIGN = {
-    "tam_sc_silent": '"150:20"',
+    "tam_sc_silent": '"200:20"',       # after CONVERGED (~178 s from this start)
     "tam_tether_silent": '"250:20"',
     "tam_saturated": '{ at_s = 350, duration_s = 10, tam = "TAM_TETHER" }',
     "hk_lost": '"420:30"',

@@ -117,9 +117,12 @@ def test_lockstep_passive_600s(tmp_path, bus_config):
     # Paper Table 1 (1000 s runs, 50 nT): 1-sigma 0.027 deg (alpha), 0.047 deg (beta),
     # 0.0085 / 0.0065 deg/s. One run after the first 100 s: a band ~5x wider, since a single
     # run's statistics scatter and the first minutes still carry the convergence transient.
+    # The estimate goes out from CONVERGED on (the band at 2 sigma): from this start (the
+    # ascending node) the Cramer-Rao 2-sigma of every state is inside the band from 172 s
+    # (bench.studies.closed_loop), so >= 400 of the 500 samples after 100 s.
     for st, mean_max, sig_max in (("alpha", 0.15, 0.15), ("beta", 0.3, 0.3),
                                   ("alpha_rate", 0.01, 0.04), ("beta_rate", 0.01, 0.04)):
-        assert ee[st]["n"] >= 450, ee[st]
+        assert ee[st]["n"] >= 400, ee[st]
         assert abs(ee[st]["mean"]) < mean_max and ee[st]["sigma"] < sig_max, (st, ee[st])
     # The orbit decays under ED drag: altitude_lost_m is the drop of the energy semi-major axis
     # (J2 included). Independent check: the work of the ED force, dE = integral F.v / M dt
