@@ -24,9 +24,10 @@ pytestmark = pytest.mark.bus
 
 #: The start of each fault [s of sim time = step]: 25 s apart (each reaction is over within a
 #: few steps), the first once the loop is nominal (from alpha 3, beta 6 deg the estimate is
-#: declared converged at 136 s), so each fault's nominal_before holds.
-AT = {"bit_flip": 145, "counter_fault": 170, "frame_delay": 195, "frame_reorder": 220,
-      "frame_duplicate": 245, "sim_time_jump": 270}
+#: declared converged at 178 s: CONVERGED claims the band at 2 sigma, and the Cramer-Rao
+#: 2-sigma from this start enters it at 178 s), so each fault's nominal_before holds.
+AT = {"bit_flip": 195, "counter_fault": 220, "frame_delay": 245, "frame_reorder": 270,
+      "frame_duplicate": 295, "sim_time_jump": 320}
 CAMPAIGN = {
     "bit_flip": f'{{ at_s = {AT["bit_flip"]}, count = 5, frame = "TAM_SC" }}',
     "counter_fault": f'{{ at_s = {AT["counter_fault"]}, duration_s = 5, frame = "TAM_TETHER" }}',
@@ -35,7 +36,7 @@ CAMPAIGN = {
     "frame_duplicate": f'{{ at_s = {AT["frame_duplicate"]}, duration_s = 3, frame = "EDT_HK" }}',
     "sim_time_jump": f'{AT["sim_time_jump"]}',
 }
-DURATION_S = 310
+DURATION_S = 360
 
 
 @pytest.fixture(scope="module")
