@@ -34,7 +34,10 @@ from bench.studies import mc_stats as S
 from bench.studies import montecarlo as mc
 from firmware_sim.config import FSWConfig
 
-BOUNDS = ((0.1, 5e-5, 1e3), (0.3, 1.745e-4, 0.03), (0.3, 2e-4, 0.05), (0.5, 2e-4, 0.02))
+# (angle 1-sigma deg, rate 1-sigma rad/s, Vtilde 1-sigma, exit factor): the first design, the
+# bounds before the 2-sigma claim (the band itself, exit 2x), the default, two neighbours
+BOUNDS = ((0.1, 5e-5, 1e3, 2.0), (0.3, 1.745e-4, 0.03, 2.0), (0.15, 8.727e-5, 0.03, 1.5),
+          (0.3, 2e-4, 0.05, 1.5), (0.5, 2e-4, 0.02, 1.5))
 SCENARIOS = (("active", 10.0, 15.0), ("demo", 15.0, 20.0))
 
 
@@ -140,9 +143,9 @@ def convergence_bounds(runs=300, duration_s=1000.0, seed=1, log=print) -> list[d
     out = mc.simulate_runs(base, range(runs))
     truth, meas = out["truth"], out["meas"]
     rows = []
-    for a_deg, r, v in BOUNDS:
+    for a_deg, r, v, f in BOUNDS:
         fsw = FSWConfig(angle_sigma_max_rad=math.radians(a_deg), rate_sigma_max_rad_s=r,
-                        v_tilde_sigma_max=v)
+                        v_tilde_sigma_max=v, converged_exit_factor=f)
         cfg = step.make_config(fsw)
         est, nis = np.zeros_like(truth), np.zeros(truth.shape[:2])
         flags = np.zeros(truth.shape[:2] + (K.N_FLAGS,), dtype=np.int64)
@@ -154,8 +157,9 @@ def convergence_bounds(runs=300, duration_s=1000.0, seed=1, log=print) -> list[d
         w0 = fsw.omega0_resolved_rad_s
         dv = np.abs(_v_tilde(est, w0) - _v_tilde(truth, w0))[conv]
         rows.append({"angle_sigma_max_deg": a_deg, "rate_sigma_max_rad_s": r,
-                     "v_tilde_sigma_max": v, **{k: d[k] for k in (
+                     "v_tilde_sigma_max": v, "converged_exit_factor": f, **{k: d[k] for k in (
                          "median", "p95", "max", "within_60_s", "false_samples", "false_runs")},
+                     "declared_samples": int(conv.sum()),
                      "max_v_tilde_error": float(dv.max()) if dv.size else None,
                      **{f"{n}_start_s": _scenario_start_s(fsw, a, b) for n, a, b in SCENARIOS}})
         log(f"sensitivity: bounds {a_deg:g} deg, {r:g} rad/s, {v:g}: done")
@@ -164,14 +168,18 @@ def convergence_bounds(runs=300, duration_s=1000.0, seed=1, log=print) -> list[d
 
 def bounds_table(rows) -> str:
     """Markdown table of :func:`convergence_bounds`."""
-    lines = ["| angle 1σ, rate 1σ, Ṽ 1σ bounds | declared median / p95 / max (s) | within 60 s "
-             "| outside the band while declared | max Ṽ error while declared | active / demo "
-             "start (s) |", "|---|---|---|---|---|---|"]
+    lines = ["| angle 1σ, rate 1σ, Ṽ 1σ bounds, exit factor | declared median / p95 / max (s) "
+             "| within 60 s | outside the band while declared | max Ṽ error while declared "
+             "| active / demo start (s) |", "|---|---|---|---|---|---|"]
     for r in rows:
         v = "–" if r["v_tilde_sigma_max"] >= 1e3 else f"{r['v_tilde_sigma_max']:g}"
         lines.append(f"| {r['angle_sigma_max_deg']:g}°, {r['rate_sigma_max_rad_s']:g} rad/s, "
-                     f"{v} | {r['median']:.0f} / {r['p95']:.0f} / {r['max']:.0f} | "
-                     f"{r['within_60_s']} | {r['false_samples']} samples, {r['false_runs']} runs "
+                     f"{v}, {r['converged_exit_factor']:g} | {r['median']:.0f} / "
+                     f"{r['p95']:.0f} / {r['max']:.0f} | "
+                     f"{r['within_60_s']} | {r['false_samples']} of "
+                     f"{r['declared_samples']} samples "
+                     f"({r['false_samples'] / max(r['declared_samples'], 1):.1e}), "
+                     f"{r['false_runs']} runs "
                      f"| {r['max_v_tilde_error']:.3f} | {r['active_start_s']:.0f} / "
                      f"{r['demo_start_s']:.0f} |")
     return "\n".join(lines)
