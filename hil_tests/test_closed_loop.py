@@ -9,7 +9,9 @@
   inside the band nearly always and never beyond 3 of the filter's own 1-sigma for long;
 - the bounds before (the band as a 1-sigma bound, exit 2x) fail the same honesty check --
   the check can fail;
-- the law's switching does not change the estimate (``mode = passive``: the same times).
+- the law's switching does not change the estimate (``mode = passive``: the same times);
+- killed after CONVERGED, a warm restart is back within the NIS gate's updates, a cold one
+  no sooner than the floor of the readings it has allows.
 """
 from __future__ import annotations
 
@@ -64,3 +66,14 @@ def test_the_law_switching_does_not_change_the_convergence(active):
                          DURATION_S)
     assert abs(passive["declared_s"] - r["declared_s"]) <= 2, (passive, r)
     assert abs(passive["judged_s"] - r["judged_s"]) <= 5, (passive, r)
+
+
+def test_warm_restart_after_converged_is_back_at_once_cold_not_before_its_floor(active):
+    plant, cfg, _ = active
+    r = CL.one_run(plant, cfg, 0, 400, restart_at=(250,))     # killed after CONVERGED (227 s)
+    got = {x["kind"]: x for x in r["restarts"]}
+    # measured: warm declared 4 s after its first sample (5 gate updates), truth-judged 0 s;
+    # cold declared 84 s, its floor's 2-sigma 49 s (the Vtilde bound binds, docs/estimator.md)
+    assert got["warm"]["declared_s"] <= 10 and got["warm"]["judged_s"] <= 10, got
+    assert not got["warm"]["gate_rejected"], got
+    assert got["cold"]["floor_2sigma_s"] - 10 <= got["cold"]["declared_s"] <= 200, got

@@ -22,7 +22,8 @@ T and a new one from T + ``--gap`` s (default 10) on the same run's readings: **
 the killed one's state (:func:`firmware_sim.restart.decide`, the ``edt-fsw --nvm`` path),
 **cold** (the power-on state), and **none** (not killed, the reference); re-convergence
 declared and truth-judged in s after the new FSW's first sample
-(:func:`bench.studies.restarts.restart_run`).  The readings are the uninterrupted loop's: the
+(:func:`bench.studies.restarts.restart_run`), and for the cold one the Cramer-Rao floor of
+the readings from that sample on (no prior: what a cold start could reach at best).  The readings are the uninterrupted loop's: the
 restarted FSW's commands do not act on the plant (the law's switching does not change the
 estimate, ``--mode`` shows it).
 
@@ -110,12 +111,15 @@ def restart_figures(fsw_cfg: FSWConfig, truth, tr, kill_times_s, gap_s: int) -> 
         raise BenchError("closed_loop: the readings replayed do not give the traced estimate")
     rows = []
     for t_kill, ck in zip(kill_times_s, ckpts):
+        t1 = t_kill + gap_s
+        floor = floor_sigma(fsw_cfg, truth[t1:].copy(), tr[t1:])   # from nothing at t1
+        cold_2sigma = float(S._settle_time_s(np.all(2 * floor < S.BAND_RAD, axis=1)[None])[0])
         for kind in ("none", "warm", "cold"):
             d, j, f, rej = R.restart_run(kind, ck, cfg, fsw_cfg, truth, meas, t_kill + gap_s,
                                          (est, conv))
             rows.append({"kill_s": t_kill, "kind": kind, "declared_s": float(d),
                          "judged_s": float(j), "declared_outside_band": f,
-                         "gate_rejected": bool(rej)})
+                         "gate_rejected": bool(rej), "floor_2sigma_s": cold_2sigma})
     return rows
 
 
@@ -181,7 +185,8 @@ def _table(runs) -> list[str]:
 def _restart_table(runs, kills, gap_s) -> list[str]:
     lines = [f"restarts {gap_s} s after the kill, times in s after the new FSW's first sample:",
              "| killed at | start | declared | truth-judged | declared samples outside the band "
-             "| gate rejected |", "|---|---|---|---|---|---|"]
+             "| gate rejected | Cramér–Rao 2σ from the first sample, no prior |",
+             "|---|---|---|---|---|---|---|"]
     for t_kill in kills:
         for kind in ("none", "warm", "cold"):
             rr = [x for r in runs for x in r["restarts"] if x["kill_s"] == t_kill
@@ -190,7 +195,8 @@ def _restart_table(runs, kills, gap_s) -> list[str]:
                          f"{_dist([x['judged_s'] for x in rr])} | "
                          f"{sum(x['declared_outside_band'] for x in rr)} | "
                          + (str(sum(x["gate_rejected"] for x in rr)) if kind == "warm" else "–")
-                         + " |")
+                         + " | " + (_dist([x["floor_2sigma_s"] for x in rr]) if kind == "cold"
+                                    else "–") + " |")
     return lines
 
 
