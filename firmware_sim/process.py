@@ -1,12 +1,14 @@
 """``edt-fsw``: the flight software as its own process on the bench CAN bus.
 
 It knows only what the bus tells it.  Per plant step k the plant sends TAM_SC, TAM_TETHER,
-EDT_HK and then SIM_TIME; on each SIM_TIME frame this process runs one cycle
+EDT_HK and then SIM_TIME (each followed by its PLANT_AUTH); on each authenticated SIM_TIME
+frame this process runs one cycle
 (:class:`firmware_sim.cycle.FlightSoftware`) on the measurements that arrived since the
 previous SIM_TIME (a frame that did not arrive or was rejected by the protocol layer is absent;
 the step itself treats a STATUS other than VALID as missing) and answers with EDT_SWITCH_CMD
 (STEP = k; sent every cycle, it doubles as the heartbeat), then -- only while the estimate has
-converged -- FSW_STATE_ANG and FSW_STATE_RATE, then FSW_HEALTH (CONVERGED says whether the
+converged -- FSW_STATE_ANG and FSW_STATE_RATE, then FSW_HEALTH, each of the last three followed
+by its FSW_AUTH (CONVERGED says whether the
 estimate and V_TILDE are valid; V_TILDE is 0 while not).
 
 Each cycle is timestamped (``time.perf_counter_ns``) at receive of SIM_TIME, compute done and
@@ -15,8 +17,11 @@ send; per-stage p50/p99/max are written on exit (SIGINT/SIGTERM, ``--max-cycles`
 
 The receive path and its plausibility checks are the shell's (:mod:`firmware_sim.shell`):
 frames under this process's own IDs are foreign, a ``SIM_TIME`` that is not the plant's next
-step is never adopted, a measurement twice in one step is not used. ``EDT_SWITCH_CMD`` is
-authenticated (truncated HMAC, :mod:`protocols.secoc`) with the run's key: ``--key-file``.
+step is never adopted, a measurement twice in one step is not used. Every frame is
+authenticated with the run's key (``--key-file``, :mod:`protocols.secoc`): ``EDT_SWITCH_CMD``
+carries its truncated HMAC, and each of FSW_STATE_ANG, FSW_STATE_RATE and FSW_HEALTH is
+followed by its cryptographic PDU ``FSW_AUTH``; the plant's frames are used only once their
+``PLANT_AUTH`` verifies them (:mod:`firmware_sim.rx_guard`).
 
 Exit codes: 0 clean exit, 2 bad configuration, no key or bus that cannot be opened, 3 the bus
 died (``--max-bus-errors`` consecutive receive errors).
@@ -60,7 +65,7 @@ examples:
 
 STATUS_VALID = 0
 #: The frames this process produces (the DBC's transmitter FSW); others sending them are foreign.
-FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH")
+FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH", "FSW_AUTH")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--safe-state", choices=("closed", "open"),
                     help="switch state while the estimator is unhealthy (default closed)")
     ap.add_argument("--key-file", metavar="FILE",
-                    help="the run's key for the authenticated EDT_SWITCH_CMD (mode 0600; "
+                    help="the run's key that authenticates the bench frames (mode 0600; "
                     "default $EDT_KEY_FILE; make one with python -m protocols.secoc new-key FILE)")
     ap.add_argument("--sim-period-s", type=float, metavar="S",
                     help="the plant's step in simulation time, for the SIM_TIME plausibility "
@@ -188,15 +193,22 @@ class FswNode:
         return False
 
     def _send(self, name: str, **signals) -> None:
-        import can
         # A frame with a STEP the caller leaves out (FSW_STATE_*) belongs to the cycle's step:
         # the one the cycle's EDT_SWITCH_CMD carried.
         if "STEP" in signals:
             self._cycle_step = signals["STEP"]
         elif "STEP" in self.codec.spec(name).payload_names:
             signals["STEP"] = self._cycle_step
+        msg = self.codec.encode(name, saturate=True, **signals)
+        self._put(name, msg)
+        if self.codec.secured_by(name) is not None:
+            # its cryptographic PDU right after it (protocols.secured), over the full step
+            self._put(self.codec.secured_by(name), self.codec.crypto_pdu(msg, self._cycle_step))
+
+    def _put(self, name: str, msg) -> None:
+        import can
         try:
-            self.bus.send(self.codec.encode(name, saturate=True, **signals))
+            self.bus.send(msg)
             self.sent[name] = self.sent.get(name, 0) + 1
         except (can.CanError, OSError):
             self.send_errors += 1
@@ -358,7 +370,7 @@ def _main(args) -> int:
         print(f"error: cannot open the CAN bus: {exc}", file=sys.stderr)
         return 2
     guard = FswGuard(1000.0 * (args.sim_period_s or codec.spec("SIM_TIME").cycle_time_s),
-                     drops=lambda: os_drops(bus))
+                     codec, drops=lambda: os_drops(bus))
     receiver = Receiver(codec, produces=FSW_FRAMES, check=guard.check, defer=guard.defer,
                         freshness=guard.freshness)
     enlarge_rcvbuf(bus)  # a descheduled edt-fsw must not lose the plant's frames
@@ -382,7 +394,7 @@ def _load_key(args) -> bytes | None:
 
     path = args.key_file or os.environ.get("EDT_KEY_FILE")
     if not path:
-        print("error: edt-fsw needs the run's key: EDT_SWITCH_CMD is authenticated; pass "
+        print("error: edt-fsw needs the run's key: the bench frames are authenticated; pass "
               "--key-file FILE (edt-bench run makes one per run; by hand: python -m "
               "protocols.secoc new-key FILE)", file=sys.stderr)
         return None

@@ -6,22 +6,7 @@ keeps failing. Every received message goes through the protocol receiver
 then CRC, ranges, plausibility, counter) and only accepted frames reach the node
 (:class:`firmware_sim.process.FswNode`). SIGUSR1 writes the report at once.
 
-Plausibility (:class:`FswGuard`, so that no single frame can move the flight software's state
-out of what it can know):
-
-* ``SIM_TIME`` must be the plant's next step (:class:`protocols.plausibility.StepClock`: time
-  consistent with the step, the next step, step 0 again during the start-up handshake, a few
-  ahead only after this process's receive queue overflowed); an implausible one is rejected
-  and counted, never adopted, so a forged clock cannot freeze the filter. The node gets the
-  *full* step number in ``STEP``.
-* ``TAM_SC``, ``TAM_TETHER`` and ``EDT_HK`` once per step: they are candidates, held (before
-  their counter check) until their ``SIM_TIME`` arrives. The plant sends them right before
-  it, so of several candidates of one kind the last one that passes the counter check is
-  used and the others are rejected as implausible; the first to arrive cannot take the
-  counter (a replayed or forged frame sent between two steps loses). If the kernel dropped
-  frames from this process's receive queue since the last ``SIM_TIME`` (``drops``), a
-  ``SIM_TIME`` between two candidates was probably lost: both are the plant's, settled in
-  order, the newer used.
+Authentication and plausibility: :class:`firmware_sim.rx_guard.FswGuard` (re-exported here).
 
 Exit codes: 0 clean exit, 3 the bus died (``--max-bus-errors`` consecutive receive errors).
 """
@@ -34,103 +19,14 @@ import sys
 import time
 
 from firmware_sim.latency import LatencyStats
-from protocols.ground_cmd import FRAME as GROUND_FRAME, CommandWindow
-from protocols.plausibility import StepClock
+from firmware_sim.rx_guard import WINDOW_FRAMES, FswGuard  # noqa: F401 - re-exported
+from protocols.ground_cmd import FRAME as GROUND_FRAME
 
 #: Receive slice [s]: how often the loop looks at its flags while the bus is quiet.
 RECV_TIMEOUT_S = 0.05
 #: Pause after a failed receive [s], so that a dead bus does not spin the CPU.
 BUS_ERROR_PAUSE_S = 0.01
 EXIT_BUS_DIED = 3
-
-
-WINDOW_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK")
-
-
-class FswGuard:
-    """The flight software's plausibility rules (see the module docstring).
-
-    Parameters
-    ----------
-    period_ms : float
-        The plant's step [ms of simulation time].
-    drops : callable, optional
-        The bus's cumulative receive-queue overflow count (None: unknown).
-    """
-
-    def __init__(self, period_ms: float, drops=lambda: None):
-        self.clock = StepClock(period_ms)
-        self._drops = drops
-        self._drops_at_step = None
-        self._held: dict[str, list] = {}
-        self.contested = dict.fromkeys(WINDOW_FRAMES, 0)
-        self.after_loss = dict.fromkeys(WINDOW_FRAMES, 0)
-        self.ground = CommandWindow()
-
-    def freshness(self, frame) -> int:
-        """The receiver's ``freshness``: a ground command's step resolved against the clock."""
-        if frame.name == GROUND_FRAME:
-            return self.ground.full_step(frame.signals["STEP"], self.clock.step)
-        return int(frame.signals.get("STEP", -1))
-
-    def check(self, frame) -> str | None:
-        """The receiver's ``check``: why ``frame`` is implausible, or None."""
-        if frame.name == GROUND_FRAME:
-            return self.ground.check(frame.signals, self.clock.step)
-        if frame.name == "SIM_TIME":
-            why, _k = self.clock.check(frame.signals["SIM_TIME_MS"], frame.signals["STEP"],
-                                       lossy=self._lost_since_step())
-            return why
-        return None
-
-    @staticmethod
-    def defer(frame) -> bool:
-        """The receiver's ``defer``: measurements are candidates until their SIM_TIME."""
-        return frame.name in WINDOW_FRAMES
-
-    def hold(self, frame) -> None:
-        """Keep a measurement candidate until its SIM_TIME."""
-        self._held.setdefault(frame.name, []).append(frame)
-
-    def step(self, sim_time, receiver) -> tuple[list, int]:
-        """An accepted SIM_TIME: adopt its step and choose its measurements (settled with
-        ``receiver``); returns (the measurements, the full step)."""
-        k = self.clock.full_step(sim_time.signals["SIM_TIME_MS"], sim_time.signals["STEP"])
-        self.clock.commit(k)
-        lossy = self._lost_since_step()
-        chosen = [self._choose(name, cands, receiver, lossy)
-                  for name, cands in self._held.items()]
-        self._held = {}
-        self._drops_at_step = self._drops()
-        return [f for f in chosen if f is not None], k
-
-    def _choose(self, name: str, cands: list, receiver, lossy: bool):
-        if len(cands) == 1:
-            return receiver.settle(cands[0])
-        if lossy:
-            # A SIM_TIME between them was probably lost in a full receive queue: they are the
-            # plant's, of consecutive steps; the newest is this step's.
-            self.after_loss[name] += 1
-            settled = [f for f in cands if receiver.settle(f) is not None]
-            return settled[-1] if settled else None
-        # The plant sends its measurements right before their SIM_TIME: the last candidate
-        # that passes the counter check is the plant's, the others were not.
-        self.contested[name] += 1
-        pick = None
-        for frame in reversed(cands):
-            if pick is None and receiver.settle(frame) is not None:
-                pick = frame
-            elif frame is not pick:
-                receiver.refuse(frame, "implausible", f"a second {name} in one step")
-        return pick
-
-    def _lost_since_step(self) -> bool:
-        now = self._drops()
-        return now is not None and now != self._drops_at_step
-
-    def counts(self) -> dict:
-        return {"reanchors": self.clock.reanchors, "contested_steps": dict(self.contested),
-                "held_over_a_loss": dict(self.after_loss)}
 
 
 class Flags:
@@ -243,16 +139,18 @@ def _loop(node, receiver, guard: FswGuard, bus, args, flags: Flags, report) -> i
 
 
 def deliver(node, guard: FswGuard, receiver, frame, t_recv_ns: int) -> bool:
-    """Hand a frame from the receiver to the node the way the guard says: measurements (held
-    candidates) at their SIM_TIME, the SIM_TIME with its full step number in ``STEP``. True
-    when a cycle ran."""
+    """Hand a frame from the receiver to the node the way the guard says: SIM_TIME, the
+    measurements and the plant's cryptographic PDUs are held by the guard; an authenticated,
+    plausible SIM_TIME brings its step's measurements along and gets its full step number in
+    ``STEP``. True when a cycle ran."""
     if guard.defer(frame):
-        guard.hold(frame)
-        return False
-    if frame.name == GROUND_FRAME:
-        guard.ground.commit(frame.signals, guard.clock.step)
-    if frame.name == "SIM_TIME":
-        held, frame.signals["STEP"] = guard.step(frame, receiver)
+        sim_time = guard.take(frame, receiver)
+        if sim_time is None:
+            return False
+        held, sim_time.signals["STEP"] = guard.step(sim_time, receiver)
         for measurement in held:
             node.on_frame(measurement, t_recv_ns)
+        return node.on_frame(sim_time, t_recv_ns)
+    if frame.name == GROUND_FRAME:
+        guard.ground.commit(frame.signals, guard.clock.step)
     return node.on_frame(frame, t_recv_ns)

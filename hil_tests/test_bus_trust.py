@@ -147,59 +147,69 @@ def test_a_forged_anchor_is_left_after_three_consistent_steps():
 
 # ------------------------------------------------------------------------------ edt-fsw guard
 def fsw_rx(drops=lambda: None):
-    guard = FswGuard(1000.0, drops=drops)
-    return guard, Receiver(Codec(), check=guard.check, defer=guard.defer)
+    codec = Codec(key=KEY)
+    guard = FswGuard(1000.0, codec, drops=drops)
+    return guard, Receiver(codec, check=guard.check, defer=guard.defer)
 
 
-def feed_fsw(guard, rx, msg):
-    """The shell's path for one message: measurements are held, SIM_TIME chooses them."""
-    frame = rx.feed(msg)
-    if frame is None:
-        return None
-    if guard.defer(frame):
-        guard.hold(frame)
-        return frame
-    return guard.step(frame, rx) if frame.name == "SIM_TIME" else frame
+def feed_fsw(guard, rx, msg, pdu_step=None, plant=None):
+    """The shell's path for one message (followed by its PLANT_AUTH of ``pdu_step``, made by
+    ``plant``, if given): frames are held; an authenticated SIM_TIME brings (measurements,
+    step)."""
+    out = None
+    msgs = [msg] if pdu_step is None else [msg, plant.crypto_pdu(msg, pdu_step)]
+    for m in msgs:
+        frame = rx.feed(m)
+        if frame is None or not guard.defer(frame):
+            continue
+        sim = guard.take(frame, rx)
+        if sim is not None:
+            out = guard.step(sim, rx)
+    return out
 
 
-def test_fsw_uses_the_measurement_sent_with_its_sim_time():
+def test_fsw_uses_the_measurement_its_pdu_verifies():
     """A replayed or forged TAM_SC (valid CRC, the same counter) sent before the plant's own:
-    the plant's, right before its SIM_TIME, is used; the other is rejected, and it never
+    the plant's, verified by its PLANT_AUTH, is used; the other is bad_mac, and it never
     took the counter."""
-    plant, forger = Codec(), Codec()
+    plant, forger = Codec(key=KEY), Codec()
     guard, rx = fsw_rx()
-    feed_fsw(guard, rx, tam(plant, COUNTER=0))
-    assert feed_fsw(guard, rx, sim_time(plant, 0))[0][0].signals["BX"] == 20000.0
+    feed_fsw(guard, rx, tam(plant, COUNTER=0), 0, plant)
+    assert feed_fsw(guard, rx, sim_time(plant, 0), 0, plant)[0][0].signals["BX"] == 20000.0
     feed_fsw(guard, rx, tam(forger, bx=-40000.0, COUNTER=1))
-    feed_fsw(guard, rx, tam(plant, bx=21000.0, COUNTER=1))
-    held, k = feed_fsw(guard, rx, sim_time(plant, 1))
+    feed_fsw(guard, rx, tam(plant, bx=21000.0, COUNTER=1), 1, plant)
+    held, k = feed_fsw(guard, rx, sim_time(plant, 1), 1, plant)
     assert k == 1 and [f.signals["BX"] for f in held] == [21000.0]
-    assert rx.rejects["implausible"] == 1 and rx.rejects["counter_repeat"] == 0
-    assert guard.contested["TAM_SC"] == 1
-    feed_fsw(guard, rx, tam(plant, bx=22000.0, COUNTER=2))  # the plant's sequence goes on
-    assert [f.signals["BX"] for f in feed_fsw(guard, rx, sim_time(plant, 2))[0]] == [22000.0]
+    assert rx.rejects["bad_mac"] == 1 and rx.rejects["counter_repeat"] == 0
+    feed_fsw(guard, rx, tam(plant, bx=22000.0, COUNTER=2), 2, plant)  # the sequence goes on
+    assert [f.signals["BX"] for f in feed_fsw(guard, rx, sim_time(plant, 2), 2, plant)[0]] \
+        == [22000.0]
 
 
 def test_fsw_refuses_a_forged_clock_and_keeps_its_own():
-    plant, forger = Codec(), Codec()
+    plant, forger = Codec(key=KEY), Codec()
     guard, rx = fsw_rx()
-    feed_fsw(guard, rx, sim_time(plant, 0))
+    feed_fsw(guard, rx, sim_time(plant, 0), 0, plant)
     assert feed_fsw(guard, rx, forger.encode("SIM_TIME", SIM_TIME_MS=9_000_000_000,
                                              STEP=9000, COUNTER=1)) is None
-    assert feed_fsw(guard, rx, sim_time(plant, 1))[1] == 1
+    assert feed_fsw(guard, rx, sim_time(plant, 1), 1, plant)[1] == 1
+    assert rx.rejects["bad_mac"] == 1 and guard.clock.step == 1
+    # the plant's own clock fault (an authenticated SIM_TIME a jump ahead): implausible
+    assert feed_fsw(guard, rx, plant.encode("SIM_TIME", SIM_TIME_MS=3_602_000, STEP=2), 2,
+                    plant) is None
     assert rx.rejects["implausible"] == 1 and guard.clock.step == 1
 
 
 def test_fsw_after_a_receive_overflow_keeps_the_newer_measurement():
-    plant = Codec()
+    plant = Codec(key=KEY)
     drops = [0]
     guard, rx = fsw_rx(lambda: drops[0])
-    feed_fsw(guard, rx, sim_time(plant, 0))
-    feed_fsw(guard, rx, tam(plant, bx=1000.0))
+    feed_fsw(guard, rx, sim_time(plant, 0), 0, plant)
+    feed_fsw(guard, rx, tam(plant, bx=1000.0), 1, plant)
     plant.encode("SIM_TIME", SIM_TIME_MS=1000, STEP=1)      # lost in a full receive queue
     drops[0] = 1
-    feed_fsw(guard, rx, tam(plant, bx=2000.0))
-    held, k = feed_fsw(guard, rx, sim_time(plant, 2))
+    feed_fsw(guard, rx, tam(plant, bx=2000.0), 2, plant)
+    held, k = feed_fsw(guard, rx, sim_time(plant, 2), 2, plant)
     assert k == 2 and [f.signals["BX"] for f in held] == [2000.0]
     assert rx.rejects["implausible"] == 0 and guard.after_loss["TAM_SC"] == 1
 
@@ -298,38 +308,46 @@ def logged(path):
 
 
 def test_recorder_records_only_what_passed(recorder):
-    plant, fsw, intruder = Codec(), Codec(key=KEY), Codec()
-    genuine = [tam(plant), sim_time(plant, 0), cmd(fsw, 0), tam(plant, bx=1.0)]
-    forged = [tam(intruder, bx=-1.0, COUNTER=1),             # a second TAM_SC in step 1
+    """Only frames a PDU verified (or with a MAC of their own) and plausible reach bus.log,
+    each secured one with its PDU right after it; the rest go to bus_rejected.log."""
+    plant, fsw, intruder = Codec(key=KEY), Codec(key=KEY), Codec()
+
+    def sec(msg, k):
+        return [msg, plant.crypto_pdu(msg, k)]
+    genuine = [*sec(tam(plant), 0), *sec(sim_time(plant, 0), 0), cmd(fsw, 0),
+               *sec(tam(plant, bx=1.0), 1)]
+    forged = [tam(intruder, bx=-1.0, COUNTER=1),             # no PDU: bad_mac
               cmd(Codec(key=KEY), 0, COUNTER=1),             # a second answer to step 0
               cmd(Codec(), 1, MAC=1),                        # a bad MAC
               intruder.encode("SIM_TIME", SIM_TIME_MS=9_000_000, STEP=9000 % 65536)]
-    last = sim_time(plant, 1)
-    for msg in genuine[:3] + forged[:1] + genuine[3:] + forged[1:] + [last]:
+    last = sec(sim_time(plant, 1), 1)
+    for msg in genuine[:5] + forged[:1] + genuine[5:] + forged[1:] + last:
         recorder._take(msg)
     stats = recorder.stop()
     # Two answers to step 0 with valid MACs: nothing tells which one is the FSW's, so neither
-    # is recorded; the plant's second TAM_SC of step 1 (right before its SIM_TIME) is.
-    kept = [genuine[0], genuine[1], genuine[3], last]
+    # is recorded; the forged TAM_SC and SIM_TIME had no PDU.
+    kept = genuine[:4] + genuine[5:] + last
     assert logged(recorder.log_path) == [(m.arbitration_id, bytes(m.data)) for m in kept]
     assert sorted(logged(recorder.rejected_path)) == sorted(
-        (m.arbitration_id, bytes(m.data)) for m in forged + [genuine[2]])
-    assert stats["rejects"]["implausible"] == 3 and stats["rejects"]["bad_mac"] == 1
-    assert stats["too_fast"]["TAM_SC"] == 1 and stats["too_fast"]["EDT_SWITCH_CMD"] == 1
+        (m.arbitration_id, bytes(m.data)) for m in forged + [genuine[4]])
+    assert stats["rejects"]["implausible"] == 1 and stats["rejects"]["bad_mac"] == 3
+    assert stats["too_fast"]["TAM_SC"] == 0 and stats["too_fast"]["EDT_SWITCH_CMD"] == 1
     counts = recorder.integrity()
-    assert not counts["clean"] and counts["implausible"]["total"] == 3
+    assert not counts["clean"] and counts["bad_mac"]["total"] == 3
 
 
-def test_recorder_voids_a_contested_estimate(recorder):
-    plant, fsw, forger = Codec(), Codec(key=KEY), Codec()
-    for msg in (sim_time(plant, 0), cmd(fsw, 0),
-                forger.encode("FSW_STATE_ANG", ALPHA=-2.9, BETA=0.5, STEP=0),
-                fsw.encode("FSW_STATE_ANG", ALPHA=0.01, BETA=0.02, STEP=0),
-                sim_time(plant, 1)):
+def test_recorder_keeps_the_estimate_its_pdu_verifies(recorder):
+    plant, fsw, forger = Codec(key=KEY), Codec(key=KEY), Codec()
+    genuine = fsw.encode("FSW_STATE_ANG", ALPHA=0.01, BETA=0.02, STEP=0)
+    forged = forger.encode("FSW_STATE_ANG", ALPHA=-2.9, BETA=0.5, STEP=0)
+    s0, s1 = sim_time(plant, 0), sim_time(plant, 1)
+    for msg in (s0, plant.crypto_pdu(s0, 0), cmd(fsw, 0), forged, genuine,
+                fsw.crypto_pdu(genuine, 0), s1, plant.crypto_pdu(s1, 1)):
         recorder._take(msg)
-    recorder.stop()
-    ids = [i for i, _ in logged(recorder.log_path)]
-    assert 0x200 not in ids and ids.count(0x080) == 2    # neither estimate: nothing tells which
+    stats = recorder.stop()
+    assert (0x200, bytes(genuine.data)) in logged(recorder.log_path)
+    assert logged(recorder.rejected_path) == [(0x200, bytes(forged.data))]
+    assert stats["rejects"]["bad_mac"] == 1 and stats["voided"]["FSW_STATE_ANG"] == 0
 
 
 def test_monitor_counts_loss_not_a_second_producer():

@@ -15,6 +15,8 @@ from bench.loop.plant_faults import SendChain
 from protocols.codec import Codec
 from protocols.receiver import Receiver
 
+KEY = bytes(range(32))
+
 
 class WireBus:
     """Keeps what is sent (in order) and never receives."""
@@ -38,12 +40,19 @@ def measurement(k: int) -> dict:
 
 def run_steps(*injections, steps: int = 12):
     """Emit ``steps`` plant steps through the hooks of ``injections``; decode the wire with a
-    fresh Receiver. Returns (frames per step as [(name, signals)], receiver, hooks)."""
-    codec = Codec()
+    fresh Receiver. Returns (frames per step as [(name, signals)], receiver, hooks); the
+    cryptographic PDUs are left out of the frames (``wire=True`` keeps them)."""
+    per_step, rx, hooks = run_wire(*injections, steps=steps)
+    return [[(n, s) for n, s in step if n != "PLANT_AUTH"] for step in per_step], rx, hooks
+
+
+def run_wire(*injections, steps: int = 12):
+    """As :func:`run_steps`, with the PLANT_AUTH frames as ``("PLANT_AUTH:<link>", signals)``."""
+    codec = Codec(key=KEY)
     hooks = SendChain([h for inj in injections for h in hooks_for(inj)])
     bus = WireBus()
     io = PlantBus(bus, codec, None, hooks, lambda: 0, lambda m: None)
-    rx = Receiver(Codec())
+    rx = Receiver(Codec(key=KEY))
     per_step = []
     for k in range(steps):
         before = len(bus.sent)
@@ -51,7 +60,10 @@ def run_steps(*injections, steps: int = 12):
         got = []
         for msg in bus.sent[before:]:
             f = rx.feed(msg)
-            got.append((f.name, f.signals) if f is not None else ("rejected", None))
+            if f is not None and f.name == "PLANT_AUTH":
+                got.append(("PLANT_AUTH", dict(f.signals, link=rx.codec.link_of(f))))
+            else:
+                got.append((f.name, f.signals) if f is not None else ("rejected", None))
         per_step.append(got)
     return per_step, rx, hooks
 
@@ -64,6 +76,30 @@ def test_no_fault_four_frames_a_step_all_accepted():
     steps, rx, _ = run_steps()
     assert all(names(s) == ["TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"] for s in steps)
     assert rx.rejected_total == 0
+
+
+def test_each_frame_is_followed_by_its_crypto_pdu_of_its_step():
+    steps, rx, _ = run_wire(steps=3)
+    for k, step in enumerate(steps):
+        assert [n if n != "PLANT_AUTH" else "+" + s["link"] for n, s in step] == \
+            ["TAM_SC", "+TAM_SC", "TAM_TETHER", "+TAM_TETHER", "EDT_HK", "+EDT_HK",
+             "SIM_TIME", "+SIM_TIME"]
+        assert {s["STEP"] for n, s in step if n == "PLANT_AUTH"} == {k}
+    assert rx.rejected_total == 0
+
+
+def test_crypto_pdus_travel_with_their_frames_through_the_hooks():
+    """A duplicated frame is followed by its PDU twice, a delayed or reordered one carries it
+    along, a bit-flipped copy is still followed by the PDU its producer made."""
+    dup, _rx, _h = run_wire(make("frame_duplicate", 2, 1, {"frame": "TAM_TETHER"}), steps=4)
+    assert [n if n != "PLANT_AUTH" else "+" + s["link"] for n, s in dup[2]][2:6] == \
+        ["TAM_TETHER", "+TAM_TETHER", "rejected", "+TAM_TETHER"]   # the copy: counter_repeat
+    late, _rx, _h = run_wire(make("frame_delay", 2, 2, {"frame": "EDT_HK"}), steps=6)
+    released, pdu = late[4][:2]          # released first in step 4 (a raw receiver: old counter)
+    assert released[0] == "rejected" and (pdu[1]["link"], pdu[1]["STEP"]) == ("EDT_HK", 2)
+    flip, rx, _h = run_wire(make("bit_flip", 1, None, {"frame": "TAM_SC", "count": 1, "seed": 3}), steps=3)
+    assert [n for n, _s in flip[1][:2]] == ["rejected", "PLANT_AUTH"]
+    assert rx.rejects["bad_crc"] == 1
 
 
 @pytest.mark.parametrize("fault, frame", [("tam_sc_silent", "TAM_SC"),

@@ -177,23 +177,27 @@ def test_node_cycle_on_a_virtual_bus(run_key):
     b = can.Bus(interface="virtual", channel=chan)
     codec = Codec(key=run_key)
     node = FswNode(FlightSoftware(), codec, a)
-    guard = FswGuard(1000.0)
+    guard = FswGuard(1000.0, codec)
     rx_in = Receiver(codec, check=guard.check, defer=guard.defer)
     rx_out = Receiver(Codec(key=run_key), freshness=lambda f: 70001)
-    for m in (codec.encode("TAM_SC", BX=20000, BY=1000, BZ=-20000, STATUS="VALID"),
-              codec.encode("TAM_TETHER", BX=20000, BY=1000, BZ=-20000, STATUS="SATURATED"),
-              codec.encode("EDT_HK", CURRENT=80.0, SWITCH_STATE=1, WATCHDOG=0, CATHODE=1,
+    plant = Codec(key=run_key)
+    for m in (plant.encode("TAM_SC", BX=20000, BY=1000, BZ=-20000, STATUS="VALID"),
+              plant.encode("TAM_TETHER", BX=20000, BY=1000, BZ=-20000, STATUS="SATURATED"),
+              plant.encode("EDT_HK", CURRENT=80.0, SWITCH_STATE=1, WATCHDOG=0, CATHODE=1,
                            DEPLOYED_LEN=2400.0),
-              codec.encode("SIM_TIME", SIM_TIME_MS=70001000, STEP=70001)):
-        deliver(node, guard, rx_in, rx_in.feed(m), time.perf_counter_ns())
-    got = {}
+              plant.encode("SIM_TIME", SIM_TIME_MS=70001000, STEP=70001)):
+        for msg in (m, plant.crypto_pdu(m, 70001)):
+            deliver(node, guard, rx_in, rx_in.feed(msg), time.perf_counter_ns())
+    got, frames = {}, {}
     while (m := b.recv(timeout=0.2)) is not None:
         f = rx_out.feed(m)
         got[f.name] = f.signals
+        frames[f.name] = f
     a.shutdown()
     b.shutdown()
-    # not converged: the command and the health only, no estimate
-    assert set(got) == {"EDT_SWITCH_CMD", "FSW_HEALTH"}
+    # not converged: the command and the health (and its FSW_AUTH) only, no estimate
+    assert set(got) == {"EDT_SWITCH_CMD", "FSW_HEALTH", "FSW_AUTH"}
+    assert rx_out.codec.verify_pdu(frames["FSW_AUTH"], frames["FSW_HEALTH"], 70001)
     assert rx_out.rejects["bad_mac"] == 0
     assert got["EDT_SWITCH_CMD"]["STEP"] == 70001 % 65536
     assert got["EDT_SWITCH_CMD"]["REASON"] == 6           # no update yet: ACQUIRING
@@ -256,7 +260,8 @@ def test_send_errors_are_counted_not_fatal(run_key):
     node = FswNode(FlightSoftware(), codec, _DeadBus())
     node.on_frame(Receiver(codec).feed(codec.encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)),
                   time.perf_counter_ns())
-    assert node.cycles == 1 and node.send_errors == 2      # command + health (not converged)
+    # command + health and its FSW_AUTH (not converged)
+    assert node.cycles == 1 and node.send_errors == 3
 
 
 def test_repeated_sim_time_is_answered_without_a_second_update(run_key):

@@ -31,7 +31,7 @@ class Fsw:
         from firmware_sim.config import FSWConfig
 
         self.codec = Codec(key=key)
-        self.guard = FswGuard(1000.0)
+        self.guard = FswGuard(1000.0, self.codec)
         self.rx = Receiver(self.codec, produces=FSW_FRAMES, check=self.guard.check,
                            defer=self.guard.defer, freshness=self.guard.freshness)
         self.bus = FakeBus()
@@ -51,12 +51,17 @@ class Fsw:
         self.step += 1
         k, p = self.step, self.plant
         for name in ("TAM_SC", "TAM_TETHER"):
-            self.feed(p.encode(name, BX=B_NT[0], BY=B_NT[1], BZ=B_NT[2], STATUS=0))
-        self.feed(p.encode("EDT_HK", CURRENT=50.0, SWITCH_STATE=1, WATCHDOG=0, CATHODE=1,
-                           DEPLOYED_LEN=100.0))
+            self.feed_secured(p.encode(name, BX=B_NT[0], BY=B_NT[1], BZ=B_NT[2], STATUS=0), k)
+        self.feed_secured(p.encode("EDT_HK", CURRENT=50.0, SWITCH_STATE=1, WATCHDOG=0,
+                                   CATHODE=1, DEPLOYED_LEN=100.0), k)
         self.bus.sent.clear()
-        self.feed(p.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k))
+        self.feed_secured(p.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k), k)
         return self.codec.decode(self.bus.sent[0]).signals
+
+    def feed_secured(self, msg, k):
+        """A plant frame and its PLANT_AUTH."""
+        self.feed(msg)
+        self.feed(self.plant.crypto_pdu(msg, k))
 
     def command(self, param, value, step=None, codec=None):
         return (codec or self.gnd).encode("GND_CMD", PARAM=param, VALUE=value,

@@ -94,13 +94,15 @@ class FakeFsw(threading.Thread):
                 time.sleep(self.delay_s)
             self.bus.send(self.codec.encode("EDT_SWITCH_CMD", SWITCH_CMD=int(self.closed(k)),
                                             REASON=0, STEP=k))
-            self.bus.send(self.codec.encode("FSW_STATE_ANG", ALPHA=1e-3 * k, BETA=-1e-3 * k,
-                                            STEP=k))
-            self.bus.send(self.codec.encode("FSW_STATE_RATE", ALPHA_RATE=1e-5, BETA_RATE=0.0,
-                                            STEP=k))
-            self.bus.send(self.codec.encode("FSW_HEALTH", V_TILDE=0.05, NIS=1.0, DIVERGED=0,
-                                            RESETS=0, TAM_SC_MISSING=0, TAM_TET_MISSING=0,
-                                            CONVERGED=1, STEP=k))
+            for msg in (self.codec.encode("FSW_STATE_ANG", ALPHA=1e-3 * k, BETA=-1e-3 * k,
+                                          STEP=k),
+                        self.codec.encode("FSW_STATE_RATE", ALPHA_RATE=1e-5, BETA_RATE=0.0,
+                                          STEP=k),
+                        self.codec.encode("FSW_HEALTH", V_TILDE=0.05, NIS=1.0, DIVERGED=0,
+                                          RESETS=0, TAM_SC_MISSING=0, TAM_TET_MISSING=0,
+                                          CONVERGED=1, STEP=k)):
+                self.bus.send(msg)
+                self.bus.send(self.codec.crypto_pdu(msg, k))     # its FSW_AUTH
 
     def close(self):
         self.halt.set()

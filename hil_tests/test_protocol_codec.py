@@ -32,6 +32,8 @@ CONTRACT = {
     "FSW_STATE_RATE": (0x201, 4, {"ALPHA_RATE", "BETA_RATE", "STEP"}),
     "FSW_HEALTH": (0x202, 4, {"V_TILDE", "NIS", "DIVERGED", "RESETS", "TAM_SC_MISSING",
                               "TAM_TET_MISSING", "CONVERGED", "STEP"}),
+    "PLANT_AUTH": (0x118, 4, {"LINK", "STEP", "AUTHENTICATOR"}),
+    "FSW_AUTH": (0x208, 4, {"LINK", "STEP", "AUTHENTICATOR"}),
 }
 ENUMS = {
     ("EDT_SWITCH_CMD", "REASON"): {0: "MODE", 1: "LYAPUNOV_LOW", 2: "POWER_NEGATIVE",
@@ -41,12 +43,14 @@ ENUMS = {
     ("TAM_TETHER", "STATUS"): {0: "VALID", 1: "SATURATED", 2: "SELFTEST_FAIL"},
     ("EDT_HK", "CATHODE"): {0: "OFF", 1: "NOMINAL", 2: "FAULT"},
     ("GND_CMD", "PARAM"): {0: "GND_OVR", 1: "MODE", 2: "VT_TH", 3: "P_TH"},
+    ("PLANT_AUTH", "LINK"): {0: "SIM_TIME", 1: "TAM_SC", 2: "TAM_TETHER", 3: "EDT_HK"},
+    ("FSW_AUTH", "LINK"): {0: "FSW_STATE_ANG", 1: "FSW_STATE_RATE", 2: "FSW_HEALTH"},
 }
 # Scale (LSB) of the contract per signal, where it states one.
 #: Frames that carry a MAC (protocols/secoc.py).
 AUTHENTICATED = {"EDT_SWITCH_CMD", "GND_CMD"}
-#: Frames sent on event (a ground command), not every step.
-ON_EVENT = {"GND_CMD"}
+#: Frames sent on event (a ground command; a cryptographic PDU after each secured frame).
+ON_EVENT = {"GND_CMD", "PLANT_AUTH", "FSW_AUTH"}
 SCALES = {"BX": 2, "BY": 2, "BZ": 2, "CURRENT": 0.05, "DEPLOYED_LEN": 0.1, "ALPHA": 1e-6,
           "BETA": 1e-6, "ALPHA_RATE": 1e-8, "BETA_RATE": 1e-8, "V_TILDE": 2e-4, "NIS": 0.05,
           "SIM_TIME_MS": 1}
@@ -307,3 +311,51 @@ def test_a_frame_opts_in_by_carrying_mac_and_step(tmp_path):
     frame = codec.decode(codec.encode("FSW_STATE_RATE", ALPHA_RATE=1e-4, BETA_RATE=0.0, STEP=9))
     assert codec.verify(frame, 9) and frame.mac is not None
     assert "MAC" not in frame.signals
+
+
+# ------------------------------------------------------------------ cryptographic PDUs
+def test_crypto_pdu_is_the_truncated_hmac_of_the_secured_frame():
+    """PLANT_AUTH over TAM_SC: LINK, the step's low 8 bits and 40 bits of HMAC-SHA256 over
+    label, ID (2 bytes LE), DLC, the 8 data bytes as sent and the full step (8 bytes LE),
+    recomputed here with hmac/hashlib from the documented layout."""
+    codec = keyed()
+    tam = codec.encode("TAM_SC", BX=1000, BY=-2, BZ=65534, STATUS=1, COUNTER=3)
+    pdu = codec.decode(codec.crypto_pdu(tam, 70000))
+    assert pdu.name == "PLANT_AUTH" and codec.link_of(pdu) == "TAM_SC"
+    assert pdu.signals["LINK"] == 1 and pdu.signals["STEP"] == 70000 % 256
+    text = b"EDT-SecOC-PDU-1" + bytes((0x01, 0x01, 8)) + bytes(tam.data) + \
+        (70000).to_bytes(8, "little")
+    tag = hmac.new(KEY, text, hashlib.sha256).digest()
+    assert pdu.signals["AUTHENTICATOR"] == int.from_bytes(tag[:5], "big")
+    # the frame's bits 12..51 carry it (Intel order); the CRC covers it
+    assert (int.from_bytes(pdu.data, "little") >> 12) & ((1 << 40) - 1) == \
+        pdu.signals["AUTHENTICATOR"]
+
+
+def test_crypto_pdu_binds_frame_bytes_step_and_key():
+    codec = keyed()
+    tam = codec.encode("TAM_TETHER", BX=100, BY=200, BZ=300, STATUS=0)
+    frame, pdu = codec.decode(tam), codec.decode(codec.crypto_pdu(tam, 5))
+    assert codec.verify_pdu(pdu, frame, 5)
+    assert not codec.verify_pdu(pdu, frame, 5 + 256)       # the same low bits, another step
+    assert not codec.verify_pdu(pdu, frame, 6)
+    assert not Codec(key=bytes(32)).verify_pdu(pdu, frame, 5)   # another run's key
+    assert not Codec().verify_pdu(pdu, frame, 5)                # no key
+    other = codec.decode(codec.encode("TAM_TETHER", BX=102, BY=200, BZ=300, STATUS=0))
+    assert not codec.verify_pdu(pdu, other, 5)              # another payload (and counter)
+    sc = codec.decode(codec.encode("TAM_SC", BX=100, BY=200, BZ=300, STATUS=0))
+    assert not codec.verify_pdu(pdu, sc, 5)                 # linked to TAM_TETHER only
+
+
+def test_every_secured_frame_has_one_crypto_pdu_of_its_own_transmitter():
+    codec = Codec()
+    secured = {n: codec.secured_by(n) for n in codec.names if codec.secured_by(n)}
+    assert secured == {"SIM_TIME": "PLANT_AUTH", "TAM_SC": "PLANT_AUTH",
+                       "TAM_TETHER": "PLANT_AUTH", "EDT_HK": "PLANT_AUTH",
+                       "FSW_STATE_ANG": "FSW_AUTH", "FSW_STATE_RATE": "FSW_AUTH",
+                       "FSW_HEALTH": "FSW_AUTH"}
+    for name, pdu in secured.items():
+        assert DB.get_message_by_name(name).senders == DB.get_message_by_name(pdu).senders
+    with pytest.raises(FrameError) as exc:
+        Codec().crypto_pdu(codec.encode("TAM_SC", BX=0, BY=0, BZ=0, STATUS=0), 1)
+    assert exc.value.reason == "no_key"

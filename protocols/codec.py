@@ -52,7 +52,8 @@ REASON_TEXT = {
     "bad_crc": "the CRC in byte 7 does not match ID + bytes 0..6",
     "out_of_range": "a signal outside its DBC range or an enum value without a label",
     "bad_mac": "an authenticated frame whose MAC does not match (forged, altered, replayed "
-               "under another step, or no key to check it)",
+               "under another step, or no key to check it); a secured frame that no "
+               "cryptographic PDU verified, or a PDU that verifies no frame held",
     "implausible": "not what the receiver can expect now: a SIM_TIME that is not the next "
                    "step, an answer to a step not emitted or answered already, a frame more "
                    "often than once per cycle",
@@ -92,6 +93,16 @@ class Codec:
             self._by_id[spec.frame_id] = spec
         self._tx = {name: RollingCounter(spec.counter_bits)
                     for name, spec in self._by_name.items()}
+        # secured frame -> (its cryptographic PDU, LINK code); crypto PDU -> {code: frame}
+        self._secured_by: dict[str, tuple[str, int]] = {}
+        self._links: dict[str, dict[int, str]] = {}
+        for spec in self._by_name.values():
+            if {secoc.LINK_SIGNAL, secoc.AUTHENTICATOR_SIGNAL} <= spec.payload_names:
+                labels = self.signal(spec.name, secoc.LINK_SIGNAL).labels
+                self._links[spec.name] = {code: name for name, code in labels.items()}
+                for name, code in labels.items():
+                    self.spec(name)                      # a link names a frame of the DBC
+                    self._secured_by[name] = (spec.name, code)
 
     # -- introspection -------------------------------------------------------------------
     @property
@@ -130,6 +141,49 @@ class Codec:
     def authenticated(self, name: str) -> bool:
         """True when frame ``name`` carries a MAC (:mod:`protocols.secoc`)."""
         return self.spec(name).mac_field is not None
+
+    def secured_by(self, name: str) -> str | None:
+        """The cryptographic PDU that authenticates frame ``name`` (None: it has none)."""
+        pair = self._secured_by.get(name)
+        return pair[0] if pair else None
+
+    def is_crypto_pdu(self, name: str) -> bool:
+        """True for a cryptographic PDU (``PLANT_AUTH``, ``FSW_AUTH``)."""
+        return name in self._links
+
+    def link_of(self, pdu: Frame) -> str:
+        """The name of the frame a decoded cryptographic PDU authenticates."""
+        return self._links[pdu.name][int(pdu.signals[secoc.LINK_SIGNAL])]
+
+    def crypto_pdu(self, msg: can.Message, step: int) -> can.Message:
+        """The cryptographic PDU of an authentic frame ``msg`` of step ``step`` (needs the key;
+        :mod:`protocols.secoc`). Its own counter is the codec's."""
+        spec = self._by_id.get(msg.arbitration_id)
+        if spec is None or spec.name not in self._secured_by:
+            raise FrameError("unknown_frame", f"ID 0x{msg.arbitration_id:03X} has no "
+                             f"cryptographic PDU in edt.dbc")
+        pdu_name, code = self._secured_by[spec.name]
+        if self._key is None:
+            raise FrameError("no_key", f"{spec.name} is authenticated ({pdu_name}): the codec "
+                             f"needs the run's key (--key-file)", spec.name)
+        bits = self.signal(pdu_name, secoc.AUTHENTICATOR_SIGNAL).bits
+        tag = secoc.pdu_mac(self._key, spec.frame_id, bytes(msg.data), int(step), bits)
+        return self.encode(pdu_name, LINK=code, STEP=int(step), AUTHENTICATOR=tag)
+
+    def verify_pdu(self, pdu: Frame, frame: Frame, freshness: int) -> bool:
+        """True when cryptographic PDU ``pdu`` authenticates ``frame`` at step ``freshness``:
+        it links that frame, its STEP is the step's low bits and its authenticator matches.
+        False without a key."""
+        if self._key is None or freshness < 0 or self.link_of(pdu) != frame.name:
+            return False
+        step_sig = self.signal(pdu.name, secoc.FRESHNESS_SIGNAL)
+        if int(pdu.signals[secoc.FRESHNESS_SIGNAL]) != freshness % (1 << step_sig.bits):
+            return False
+        bits = self.signal(pdu.name, secoc.AUTHENTICATOR_SIGNAL).bits
+        expected = secoc.pdu_mac(self._key, frame.arbitration_id, frame.data, freshness, bits)
+        width = (bits + 7) // 8
+        return hmac.compare_digest(expected.to_bytes(width, "big"),
+                                   int(pdu.signals[secoc.AUTHENTICATOR_SIGNAL]).to_bytes(width, "big"))
 
     def signal(self, name: str, signal: str) -> SignalSpec:
         """The :class:`SignalSpec` of one payload signal (raises FrameError if unknown)."""

@@ -110,7 +110,7 @@ def generate(codec: Codec | None = None) -> str:
     for m in messages:
         out += _frame_section(codec, m)
     out += _e2e_section() + _counter_section() + _secoc_section(codec) + \
-        _plausibility_section() + _reasons_section() + _bus_section()
+        _crypto_pdu_section(codec) + _plausibility_section() + _reasons_section() + _bus_section()
     return "\n".join(out)
 
 
@@ -253,6 +253,54 @@ def _secoc_section(codec: Codec) -> list[str]:
     ]
 
 
+def _crypto_pdu_section(codec: Codec) -> list[str]:
+    pdus = [m.name for m in sorted(codec.db.messages, key=lambda m: m.frame_id)
+            if codec.is_crypto_pdu(m.name)]
+    rows = [f"| `{pdu}` | {', '.join(f'`{n}`' for n in codec.names if codec.secured_by(n) == pdu)}"
+            f" |" for pdu in pdus]
+    example = Codec(key=MAC_EXAMPLE_KEY)
+    tam = example.encode("TAM_SC", BX=1000, BY=-2, BZ=65534, STATUS=0, COUNTER=3)
+    pdu = example.decode(example.crypto_pdu(tam, 70000))
+    return [
+        "## Cryptographic PDUs (SecOC secured I-PDU collection)",
+        "",
+        "The frames without room for a MAC (the measurements keep the flight TAM layout) travel "
+        "unchanged, each followed by a cryptographic PDU of its transmitter "
+        "(`protocols/secured.py`); a receiver holds the frame until a PDU verifies it, and uses, "
+        "stores or records only verified ones:",
+        "",
+        "| cryptographic PDU | authenticates |",
+        "|---|---|",
+        *rows,
+        "",
+        "| item | value |",
+        "|---|---|",
+        f"| `{secoc.LINK_SIGNAL}` | message linker: which frame (the value table above) |",
+        f"| `{secoc.FRESHNESS_SIGNAL}` | the frame's step, low 8 bits (truncated freshness); the "
+        "receiver resolves the full step from its own (nearest at or before its reference) |",
+        f"| `{secoc.AUTHENTICATOR_SIGNAL}` | HMAC-SHA256 truncated to 40 bits (the first bits of "
+        "the tag, big-endian) |",
+        f"| input | `{secoc.PDU_LABEL.decode()}` ‖ the frame's ID (2 bytes, little-endian) ‖ DLC "
+        "‖ its 8 data bytes as sent (counter and CRC included) ‖ freshness (8 bytes, "
+        "little-endian) |",
+        "| order | right after its frame; one per frame, so a lost or corrupted frame loses "
+        "only itself |",
+        "| receiver | a PDU verifies the first held frame of its link whose MAC matches; the "
+        "frames of that link held before it are `bad_mac` (unless the receiver's queue "
+        "overflowed: then loss), and so is a frame that no PDU verified within a step; a PDU "
+        "that verifies none of the held frames is `bad_mac`; one with no frame held (its frame "
+        "was lost or corrupted) is only counted (`unlinked`). The PDU's own counter is not "
+        "checked: the step in its MAC rules out a repeat |",
+        "",
+        "Worked example, key 00 01 02 … 1F: `encode(\"TAM_SC\", BX=1000, BY=-2, BZ=65534, "
+        f"STATUS=0, COUNTER=3)` (data `{bytes(tam.data).hex(' ').upper()}`) at step 70000 gets "
+        f"the PDU `{pdu.name}` with data `{bytes(pdu.data).hex(' ').upper()}`: LINK "
+        f"{pdu.signals['LINK']}, STEP {pdu.signals['STEP']} (70000 mod 256), AUTHENTICATOR "
+        f"0x{pdu.signals['AUTHENTICATOR']:010X}.",
+        "",
+    ]
+
+
 def _plausibility_section() -> list[str]:
     return [
         "## Plausibility on receive",
@@ -264,22 +312,24 @@ def _plausibility_section() -> list[str]:
         "|---|---|",
         "| every node | a frame under an ID it produces (the DBC's transmitter) is `foreign`: a "
         "bus object never hears its own frames, so another node sent it |",
-        "| edt-fsw | `SIM_TIME` must be the next step (time = step × period, the next step or up "
-        "to 7 ahead after a loss, step 0 again during the start-up handshake); "
-        "`TAM_SC`/`TAM_TETHER`/`EDT_HK` once per step, a contested one is not used; "
+        "| edt-fsw | a cycle starts only on a `SIM_TIME` its `PLANT_AUTH` verified, which must "
+        "be the next step (time = step × period, the next step or up to 7 ahead after a loss, "
+        "step 0 again during the start-up handshake); `TAM_SC`/`TAM_TETHER`/`EDT_HK` verified "
+        "for that step, once (an older step's, delayed or reordered, is implausible); "
         "`GND_CMD` only when its step (8 low bits, resolved at or before the current step) is "
         "at most 32 steps old, once per step, with a `VALUE` its `PARAM` allows "
         "(`protocols/ground_cmd.py`) |",
         "| plant | `EDT_SWITCH_CMD` applied only when it answers a step the plant emitted, "
         "once, and a newer one than the last applied (late answers are counted; an authentic "
-        "answer to the next step, which edt-fsw gives only when a replayed or forged SIM_TIME "
-        "fooled it, is held until that step is emitted and counted as implausible); `GND_CMD` "
+        "answer to the next step, which edt-fsw could give only for a SIM_TIME the plant had "
+        "not emitted yet -- it authenticates them, so this is defence in depth -- is held until "
+        "that step is emitted and counted as implausible); `GND_CMD` "
         "only for a step it emitted, once; "
-        "`FSW_STATE_*`/`FSW_HEALTH` stored only for the current step, once (a contested row is "
-        "cleared) |",
+        "`FSW_STATE_*`/`FSW_HEALTH` verified by their `FSW_AUTH`, then stored only for the "
+        "current step, once (a contested row is cleared) |",
         "| recorder | all of the above for the whole bus, plus frames faster than their cycle "
-        "(`too_fast`), unknown IDs; only frames that passed are recorded (`bus.log`), the "
-        "others go to `bus_rejected.log` |",
+        "(`too_fast`), unknown IDs; only frames that passed are recorded (`bus.log`, a secured "
+        "frame with its PDU after it), the others go to `bus_rejected.log` |",
         "",
     ]
 

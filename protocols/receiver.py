@@ -203,6 +203,12 @@ class Receiver:
         """The counter check of a deferred candidate: the frame if accepted, else None."""
         return self._check_counter(frame)
 
+    def admit(self, frame: Frame) -> Frame:
+        """Count a deferred frame accepted without a counter check (a verified cryptographic
+        PDU: its MAC's freshness, the step, already rules out a repeat)."""
+        self.accepted[frame.name] += 1
+        return frame
+
     def refuse(self, frame: Frame, reason: str, detail: str) -> None:
         """Count a deferred candidate as rejected (e.g. ``implausible``)."""
         self._reject(reason, frame.name, detail)

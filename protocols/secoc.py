@@ -18,6 +18,21 @@ truncated)::
 The data bytes include the rolling counter, so the counter is authenticated too. The CRC
 (byte 7) is computed last, over the MAC as well.
 
+**Separate cryptographic PDUs** (SecOC's "secured I-PDU collection"). The measurement frames
+keep the flight TAM layout and have no room for a MAC, and neither do the estimate frames nor
+SIM_TIME: each of them travels unchanged and is followed by a cryptographic PDU of its
+transmitter (``PLANT_AUTH``, ``FSW_AUTH``: a frame of ``edt.dbc`` with the signals ``LINK``,
+``STEP`` and ``AUTHENTICATOR``) carrying the message linker (``LINK``: which frame), the low
+8 bits of the step (truncated freshness) and a 40-bit authenticator::
+
+    tag = HMAC-SHA256(key, b"EDT-SecOC-PDU-1" || ID (2 bytes, little-endian) || DLC (1 byte)
+                              || the 8 data bytes as sent (counter and CRC included)
+                              || freshness (8 bytes, little-endian))
+    AUTHENTICATOR = the first 40 bits of tag
+
+One cryptographic PDU per authentic frame, so a frame lost or corrupted on the way loses only
+itself. How receivers pair them: :mod:`protocols.secured`.
+
 **Freshness** is the full step number of the frame's ``STEP`` (the frame carries its low
 bits, like SecOC's truncated freshness value); a receiver rebuilds the full value from its own
 step counter (:func:`full_step`). A frame replayed from another step fails the MAC or, if the
@@ -42,6 +57,10 @@ from pathlib import Path
 MAC_SIGNAL = "MAC"
 FRESHNESS_SIGNAL = "STEP"
 LABEL = b"EDT-SecOC-1"
+#: The signals of a cryptographic PDU (a frame that has them is one).
+LINK_SIGNAL = "LINK"
+AUTHENTICATOR_SIGNAL = "AUTHENTICATOR"
+PDU_LABEL = b"EDT-SecOC-PDU-1"
 KEY_BYTES = 32
 
 
@@ -68,6 +87,31 @@ def mac(key: bytes, frame_id: int, data7: bytes, freshness: int, bits: int) -> i
     if freshness < 0:
         raise ValueError(f"freshness must be >= 0 (got {freshness})")
     msg = LABEL + bytes((frame_id & 0xFF, frame_id >> 8)) + bytes(data7[:7]) + \
+        int(freshness).to_bytes(8, "little")
+    tag = hmac.new(key, msg, hashlib.sha256).digest()
+    return int.from_bytes(tag, "big") >> (256 - bits)
+
+
+def pdu_mac(key: bytes, frame_id: int, data: bytes, freshness: int, bits: int) -> int:
+    """The authenticator of a cryptographic PDU for one authentic frame (module docstring).
+
+    Parameters
+    ----------
+    key : bytes
+        The run's key.
+    frame_id : int
+        11-bit CAN ID of the authentic frame.
+    data : bytes
+        Its data bytes as sent (all of them; the DLC is their number).
+    freshness : int
+        Full step number (>= 0).
+    bits : int
+        Authenticator length (<= 256).
+    """
+    if freshness < 0:
+        raise ValueError(f"freshness must be >= 0 (got {freshness})")
+    data = bytes(data)
+    msg = PDU_LABEL + bytes((frame_id & 0xFF, frame_id >> 8, len(data))) + data + \
         int(freshness).to_bytes(8, "little")
     tag = hmac.new(key, msg, hashlib.sha256).digest()
     return int.from_bytes(tag, "big") >> (256 - bits)

@@ -194,3 +194,123 @@ class BusMonitor:
             old, _n = self._emitted.popitem(last=False)
             self._answers = {s: n for s, n in self._answers.items() if s[1] != old}
             self._contested = {s for s in self._contested if s[1] > old}
+
+
+class FrameAuth:
+    """The recorder's holding pen: secured frames wait for their cryptographic PDU.
+
+    ``SIM_TIME``, the measurements and the estimates are each followed by their producer's PDU
+    (``PLANT_AUTH``/``FSW_AUTH``, :mod:`protocols.secured`). A candidate becomes a frame the
+    :class:`BusMonitor` judges only once a PDU verified it at the step its slot names (a
+    measurement of an older step -- delayed, reordered -- is implausible; after a receive-queue
+    overflow a newer one is the plant's and kept). Candidates not followed by their PDU within
+    a step are ``bad_mac`` (counted apart after an overflow: the PDU may be what was lost);
+    a PDU that verifies no held candidate is ``bad_mac``, one with nothing to verify
+    (its frame lost or corrupted) is only counted (``unlinked``). Everything refused is handed
+    back by :meth:`rejected` for ``bus_rejected.log``.
+
+    Parameters
+    ----------
+    codec : protocols.codec.Codec
+        With the run's key.
+    monitor : BusMonitor
+        The plausibility a verified frame then passes.
+    drops : callable
+        The recorder's bus's cumulative receive-queue overflow count (None: unknown).
+    """
+
+    def __init__(self, codec, monitor: BusMonitor, drops=lambda: None):
+        from protocols.secured import Pairing
+
+        self.codec = codec
+        self.monitor = monitor
+        self.pairing = Pairing(codec)
+        self._drops = drops
+        self._drops_at = drops()
+        self.steps = 0
+        self.after_loss: dict[str, int] = {}
+        self._rejected: list = []
+
+    def defer(self, frame) -> bool:
+        """The receiver's ``defer``: secured frames and PDUs wait here."""
+        return self.pairing.secured(frame.name) or self.codec.is_crypto_pdu(frame.name)
+
+    def check(self, frame) -> str | None:
+        """The receiver's ``check``: the monitor's, for the frames that are not held."""
+        return None if self.defer(frame) else self.monitor.check(frame)
+
+    def rejected(self) -> list:
+        """The messages refused since the last call (for bus_rejected.log)."""
+        out, self._rejected = self._rejected, []
+        return out
+
+    def take(self, frame, msg, receiver):
+        """Hold a candidate, or pair a PDU: ``(message, frame, PDU message)`` of the frame it
+        verified once that frame is plausible (its counter is the caller's), else None."""
+        if not self.codec.is_crypto_pdu(frame.name):
+            for old in self.pairing.hold(frame, (msg, self.steps)):
+                self._unverified(old, receiver)
+            return None
+        name = self.codec.link_of(frame)
+        match = self.pairing.pair(frame, self._reference)
+        if match.frame is None:
+            if self.pairing.holding(name):
+                receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
+            self._rejected.append(msg)
+            return None
+        receiver.admit(frame)
+        for old in match.earlier:
+            self._unverified(old, receiver)
+        cand, cand_msg = match.frame, match.tag[0]
+        why = self._wrong_step(cand, match.step) or self.monitor.check(cand)
+        if why is not None:
+            receiver.refuse(cand, "implausible", why)
+            self._rejected += [cand_msg, msg]
+            return None
+        return cand_msg, cand, msg
+
+    def _reference(self, frame) -> int | None:
+        """The step a candidate's PDU STEP is resolved against (its nearest at or before)."""
+        m = self.monitor
+        if frame.name == "SIM_TIME":
+            if m.step >= 0:
+                return m.step + MAX_STEP_GAP
+            own = m.clock.full_step(frame.signals["SIM_TIME_MS"], frame.signals["STEP"])
+            return own if own is not None else int(frame.signals["STEP"])
+        if m.defer(frame):
+            return m.step + 1 + MAX_STEP_GAP
+        slot = m.slot(frame)
+        return None if slot is None else slot[1]
+
+    def _wrong_step(self, frame, step: int) -> str | None:
+        """Why a verified frame's step is not the one its slot names (None: it is)."""
+        m = self.monitor
+        if frame.name == "SIM_TIME":
+            own = m.clock.full_step(frame.signals["SIM_TIME_MS"], frame.signals["STEP"])
+            return None if own is None or own == step else \
+                f"SIM_TIME of step {own} authenticated for step {step}"
+        expected = m.step + 1 if m.defer(frame) else m.slot(frame)[1]
+        if step == expected or (m.defer(frame) and step > expected and m.lossy()):
+            return None
+        return f"a {frame.name} of step {step} in the slot of step {expected}"
+
+    def new_step(self, receiver, everything: bool = False) -> None:
+        """A SIM_TIME was adopted: candidates held a whole step without their PDU go (at the
+        end of the run: all)."""
+        self.steps += 1
+        limit = float("inf") if everything else self.steps - 1
+        for old in self.pairing.expire_by(lambda tag: tag[1] < limit):
+            self._unverified(old, receiver)
+        self._drops_at = self._drops()
+
+    def _unverified(self, held, receiver) -> None:
+        frame, (msg, _step) = held
+        self._rejected.append(msg)
+        if self._drops() != self._drops_at:
+            self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
+            return
+        receiver.refuse(frame, "bad_mac", f"not followed by its "
+                        f"{self.codec.secured_by(frame.name)}")
+
+    def counts(self) -> dict:
+        return {"after_loss": dict(self.after_loss), **self.pairing.counts()}

@@ -4,7 +4,11 @@ Sending: the four frames of step ``k`` (``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``, 
 with ``STEP = k``, in that order) are encoded from the plant's measurement with the codec,
 which clips every value to its DBC range (``saturate=True``: the DBC, not this module, knows
 the ranges and LSBs), and pass the fault hooks (:mod:`bench.loop.plant_faults`) on their way
-to the bus. A send that fails (a full socket buffer) is counted, never fatal.
+to the bus. Each is authenticated as the plant produced it (after the ``signals`` hooks, before
+the wire): its cryptographic PDU ``PLANT_AUTH`` (:mod:`protocols.secured`, freshness ``k``)
+follows it onto the bus wherever the ``transmit`` hooks send it -- at once, twice (duplicate),
+later (delay, reorder) -- and follows a corrupted copy too (a bit flip on the wire does not
+touch the other frame). A send that fails (a full socket buffer) is counted, never fatal.
 
 Receiving happens in the loop's own thread (a blocking ``bus.recv`` with a timeout: no hand-off
 between threads, so a command is applied the moment the kernel hands it over; see
@@ -16,6 +20,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import OrderedDict
 from typing import Callable
 
 import can
@@ -24,7 +29,10 @@ import numpy as np
 from bench.loop.pacing import STALL_MIN_NS
 from bench.loop.plant_faults import SendChain
 
-SENT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME")
+SENT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME", "PLANT_AUTH")
+#: Frames whose cryptographic PDU is remembered until they leave (a delayed frame may be held
+#: up to 60 steps by a fault hook: 4 frames a step).
+PDU_MEMORY = 512
 #: Longest single blocking receive [s]: the loop checks its stop flag at least this often.
 RECV_SLICE_S = 0.25
 #: Frames taken from the queue at most once a receive's deadline has passed (what arrived
@@ -63,22 +71,44 @@ class PlantBus:
         self.sent = {name: 0 for name in SENT_FRAMES}
         self.send_errors = 0
         self.recv_errors = 0
+        # id(message) -> (message, step) of the secured frames lately sent
+        self._pdus: OrderedDict[int, tuple] = OrderedDict()
 
     # ---- sending ---------------------------------------------------------------------------
-    def send(self, name: str, t_s: float, **signals) -> int | None:
-        """Encode and send one frame (through the hooks); the time it left [ns], or None."""
+    def send(self, name: str, t_s: float, step: int | None = None, **signals) -> int | None:
+        """Encode and send one frame of step ``step`` (through the hooks; an authenticated one
+        followed by its PDU); the time it left [ns], or None."""
         if self.hooks.silent(name, t_s):
             return None
         signals = self.hooks.signals(name, signals, t_s)
         msg = self.codec.encode(name, saturate=True, **signals)
+        secured = step is not None and self.codec.secured_by(name) is not None
+        if secured:
+            self._pdus[id(msg)] = (msg, step)
+            while len(self._pdus) > PDU_MEMORY:
+                self._pdus.popitem(last=False)
         first_ns = None
         for out_name, out_msg in self.hooks.transmit(name, msg, t_s):
             t_ns = self._put(out_name, out_msg)
+            if secured and out_name == name and id(out_msg) not in self._pdus:
+                self._put_pdu(id(msg))            # a corrupted copy: the PDU still follows
             if out_name == name and first_ns is None:
                 first_ns = t_ns
         return first_ns
 
     def _put(self, name: str, msg) -> int | None:
+        t_ns = self._send(name, msg)
+        if id(msg) in self._pdus and self._pdus[id(msg)][0] is msg:
+            self._put_pdu(id(msg))
+        return t_ns
+
+    def _put_pdu(self, key: int) -> None:
+        """The PLANT_AUTH of a secured frame, made as it leaves (a duplicate's has a counter of
+        its own, as every frame the plant sends)."""
+        msg, step = self._pdus[key]
+        self._send("PLANT_AUTH", self.codec.crypto_pdu(msg, step))
+
+    def _send(self, name: str, msg) -> int | None:
         t_ns = self.clock_ns()
         try:
             self.bus.send(msg)
@@ -97,16 +127,16 @@ class PlantBus:
             self._put(name, msg)
         sc = np.asarray(m["tam_sc_nt"], float)
         tet = np.asarray(m["tam_tet_nt"], float)
-        t_emit = self.send("TAM_SC", t_s, BX=sc[0], BY=sc[1], BZ=sc[2],
+        t_emit = self.send("TAM_SC", t_s, k, BX=sc[0], BY=sc[1], BZ=sc[2],
                            STATUS=int(m.get("tam_sc_status", 0)))
         t_emit_fallback = self.clock_ns()
-        self.send("TAM_TETHER", t_s, BX=tet[0], BY=tet[1], BZ=tet[2],
+        self.send("TAM_TETHER", t_s, k, BX=tet[0], BY=tet[1], BZ=tet[2],
                   STATUS=int(m.get("tam_tet_status", 0)))
-        self.send("EDT_HK", t_s, CURRENT=float(m.get("current_a", 0.0)) * 1e3,  # A -> mA
+        self.send("EDT_HK", t_s, k, CURRENT=float(m.get("current_a", 0.0)) * 1e3,  # A -> mA
                   SWITCH_STATE=int(closed), WATCHDOG=int(watchdog),
                   CATHODE=int(m.get("cathode_status", 1)),
                   DEPLOYED_LEN=float(m.get("deployed_length_m", 0.0)))
-        self.send("SIM_TIME", t_s, SIM_TIME_MS=int(round(t_s * 1000.0)), STEP=k)  # s -> ms
+        self.send("SIM_TIME", t_s, k, SIM_TIME_MS=int(round(t_s * 1000.0)), STEP=k)  # s -> ms
         return t_emit if t_emit is not None else t_emit_fallback
 
     # ---- receiving -------------------------------------------------------------------------

@@ -10,11 +10,10 @@ more often than the step was emitted. So:
   last command applied (:meth:`PlantChecks.command`); an answer to an earlier step than the
   one just emitted is *late* (counted; applied at its arrival, as the flight software's
   latest word, unless a newer one was applied already); one answer too many is implausible.
-  An answer to the *next* step, not emitted yet, is *early*: it can only come from a flight
-  software that took a replayed or forged ``SIM_TIME`` for the plant's (the clock and the
-  measurements carry no MAC, and a recording of a run of the same scenario is byte-identical
-  to the live frames); its MAC (freshness: that step) proves it is edt-fsw's own, so it is
-  held (:meth:`PlantChecks.hold`, counted) and applied when the plant emits that step, instead
+  An answer to the *next* step, not emitted yet, is *early*: it could only come from a flight
+  software that took a ``SIM_TIME`` the plant had not sent for the plant's (edt-fsw now
+  authenticates ``SIM_TIME`` by its ``PLANT_AUTH``, so this is defence in depth); its MAC
+  (freshness: that step) proves it is edt-fsw's own, so it is held (:meth:`PlantChecks.hold`, counted) and applied when the plant emits that step, instead
   of being lost and letting the watchdog take the switch. Any step further ahead resolves to
   one 2**16 steps back and fails its MAC;
 * ``FSW_STATE_ANG``/``FSW_STATE_RATE``/``FSW_HEALTH``: stored beside the truth only for the step
@@ -33,10 +32,19 @@ more often than the step was emitted. So:
   cycle); plausible for a step the plant emitted, once; the plant does nothing with it.
 
 A frame under one of the plant's own IDs is foreign (``Receiver(produces=...)``).
+
+Authentication comes first (:class:`EstimateAuth`): ``FSW_STATE_ANG``, ``FSW_STATE_RATE`` and
+``FSW_HEALTH`` are each followed by edt-fsw's cryptographic PDU ``FSW_AUTH``
+(:mod:`protocols.secured`); such a frame is held until its PDU verifies it, and only then
+judged by the rules above and counter-checked. So a forged or replayed estimate can neither
+reach ``truth.npz`` nor, by claiming a row twice, clear the real one. A candidate whose PDU did
+not follow it within a step is rejected as ``bad_mac`` (after a receive-queue overflow it is
+counted apart: its PDU may have been what the kernel dropped).
 """
 from __future__ import annotations
 
 from protocols.secoc import full_step
+from protocols.secured import Pairing
 
 ESTIMATE_FRAMES = ("FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH")
 
@@ -168,3 +176,75 @@ class PlantChecks:
     def counts(self) -> dict:
         return {"late": dict(self.late), "unanchored": dict(self.unanchored),
                 "withdrawn": dict(self.withdrawn), "early": {"EDT_SWITCH_CMD": self.early}}
+
+
+class EstimateAuth:
+    """The plant's holding pen for the flight software's secured frames (module docstring).
+
+    Parameters
+    ----------
+    codec : protocols.codec.Codec
+        With the run's key.
+    checks : PlantChecks
+        The plausibility rules a verified frame then passes (``check``, ``step_of``).
+    drops : callable
+        The plant bus's cumulative receive-queue overflow count (None: unknown).
+    """
+
+    def __init__(self, codec, checks: PlantChecks, drops=lambda: None):
+        self.codec = codec
+        self.checks = checks
+        self.pairing = Pairing(codec)
+        self._drops = drops
+        self._drops_at = drops()
+        self.steps = 0                # emitted steps so far: the candidates' age tag
+        self.after_loss = dict.fromkeys(ESTIMATE_FRAMES, 0)
+
+    def defer(self, frame) -> bool:
+        """The receiver's ``defer``: secured frames and their PDUs wait here."""
+        return self.pairing.secured(frame.name) or self.codec.is_crypto_pdu(frame.name)
+
+    def check(self, frame) -> str | None:
+        """The receiver's ``check``: the plausibility of the frames that are not held."""
+        return None if self.defer(frame) else self.checks.check(frame)
+
+    def take(self, frame, receiver):
+        """Hold a candidate or pair a PDU; the verified, plausible, counter-checked frame a
+        PDU authenticated, else None."""
+        if not self.codec.is_crypto_pdu(frame.name):
+            for old, _tag in self.pairing.hold(frame, self.steps):
+                self._unverified(old, receiver)
+            return None
+        name = self.codec.link_of(frame)
+        match = self.pairing.pair(frame, self.checks.step_of)
+        if match.frame is None:
+            if self.pairing.holding(name):
+                receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
+            return None
+        receiver.admit(frame)
+        for old, _tag in match.earlier:
+            self._unverified(old, receiver)
+        why = self.checks.check(match.frame)
+        if why is None and match.step != self.checks.step_of(match.frame):
+            why = f"{name} of step {self.checks.step_of(match.frame)} authenticated for " \
+                  f"step {match.step}"
+        if why is not None:
+            receiver.refuse(match.frame, "implausible", why)
+            return None
+        return receiver.settle(match.frame)
+
+    def new_step(self, receiver) -> None:
+        """The plant emits a step: candidates held for a whole step without their PDU go."""
+        self.steps += 1
+        for old, _tag in self.pairing.expire(self.steps - 1):
+            self._unverified(old, receiver)
+        self._drops_at = self._drops()
+
+    def _unverified(self, frame, receiver) -> None:
+        if self._drops() != self._drops_at:
+            self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
+            return
+        receiver.refuse(frame, "bad_mac", "not followed by its FSW_AUTH")
+
+    def counts(self) -> dict:
+        return {"after_loss": dict(self.after_loss), **self.pairing.counts()}

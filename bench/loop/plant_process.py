@@ -6,7 +6,8 @@ One cycle ``k`` (simulation time ``t_k = k * step_s``):
 2. the truth and the sensors are sampled and ``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``,
    ``SIM_TIME`` (``STEP = k``) leave on the bus, in that order (:mod:`bench.loop.plant_bus`;
    the fault hooks of :mod:`bench.loop.plant_faults` may drop or corrupt some);
-3. frames are received and checked (MAC, plausibility: :mod:`bench.loop.plant_checks`):
+3. frames are received and checked (MACs -- the command's own, the estimates' FSW_AUTH --
+   and plausibility: :mod:`bench.loop.plant_checks`):
    ``EDT_SWITCH_CMD`` answering step ``k`` goes to the switch unit at once, the first time;
    ``FSW_STATE_ANG``/``FSW_STATE_RATE``/``FSW_HEALTH`` are stored beside the truth of their step
    (:mod:`bench.loop.plant_records`);
@@ -40,7 +41,7 @@ from typing import Any, Callable
 
 from bench.loop.pacing import StepTiming
 from bench.loop.plant_bus import SENT_FRAMES, PlantBus
-from bench.loop.plant_checks import ESTIMATE_FRAMES, PlantChecks
+from bench.loop.plant_checks import ESTIMATE_FRAMES, EstimateAuth, PlantChecks
 from bench.loop.plant_faults import Faults
 from bench.loop.plant_records import StepRecords, final_truth, jsonable, write_outputs
 from bench.loop.switch_unit import SwitchUnit
@@ -107,8 +108,9 @@ class PlantLoop:
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.records = StepRecords(settings.n_steps, settings.deadline_ms)
         self.checks = PlantChecks(codec, self.records)
-        receiver = Receiver(codec, produces=SENT_FRAMES, check=self.checks.check,
-                            freshness=self.checks.freshness)
+        self.auth = EstimateAuth(codec, self.checks, drops=lambda: os_drops(bus))
+        receiver = Receiver(codec, produces=SENT_FRAMES, check=self.auth.check,
+                            freshness=self.checks.freshness, defer=self.auth.defer)
         self.io = PlantBus(bus, codec, receiver, settings.faults.chain, clock_ns, self.log)
         self.timing = StepTiming(settings.step_s, settings.speed, settings.lockstep_timeout_s,
                                  clock_ns)
@@ -266,6 +268,7 @@ class PlantLoop:
     def _emit(self, k: int) -> int:
         st = self.switch.state()
         self.checks.emitted_step(k)
+        self.auth.new_step(self.io.receiver)
         return self.io.emit_step(k, self.t_s, self.plant.measure(), st.closed, st.watchdog)
 
     def request_stop(self, *_):
@@ -285,6 +288,8 @@ class PlantLoop:
 
     def _handle(self, msg, rx_ns: int, k: int) -> None:
         frame = self.io.receiver.feed(msg)
+        if frame is not None and self.auth.defer(frame):
+            frame = self.auth.take(frame, self.io.receiver)     # verified by its FSW_AUTH
         if frame is None:
             return
         step = self.checks.accepted(frame)
@@ -346,6 +351,7 @@ class PlantLoop:
             "receiver": jsonable(rx.stats()),
             "os_drops": os_drops(self.io.bus),
             "answers": self.checks.counts(),
+            "crypto_pdus": self.auth.counts(),
             "deadline_misses": self.records.deadline_misses,
             "stall_misses": self.records.stall_misses,
             "stalls": self.timing.stalls,

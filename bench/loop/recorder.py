@@ -2,7 +2,10 @@
 
 It opens its own bus connection and never sends. Every frame goes through a
 :class:`protocols.receiver.Receiver` judged by :class:`bench.loop.bus_monitor.BusMonitor`
-(MAC with the run's key, plausibility, counter). Frames that passed go to ``bus.log``, the
+(MAC with the run's key, plausibility, counter); a frame that a cryptographic PDU authenticates
+(``SIM_TIME``, the measurements, the estimates: :mod:`protocols.secured`) is judged only once
+its PDU verified it (:class:`bench.loop.bus_monitor.FrameAuth`), and is recorded with that PDU
+right after it -- a frame no PDU verified is never recorded, whatever its CRC and counter. Frames that passed go to ``bus.log``, the
 recording, in the ``candump -L`` text format (``(t) channel ID#DATA``, read by python-can's
 ``can.LogReader`` and can-utils' ``canplayer``/``log2asc``); frames that did not go to
 ``bus_rejected.log`` in the same format, for forensics, so that no forged or replayed value
@@ -53,7 +56,7 @@ class Recorder:
 
     def __init__(self, bus, log_path: Path, channel: str = "can0", mavlink=None,
                  key: bytes | None = None, step_s: float = 1.0):
-        from bench.loop.bus_monitor import BusMonitor
+        from bench.loop.bus_monitor import BusMonitor, FrameAuth
         from protocols.codec import Codec
         from protocols.receiver import Receiver
 
@@ -65,8 +68,9 @@ class Recorder:
         self.rejected_writer = can.CanutilsLogWriter(self.rejected_path, channel=channel)
         codec = Codec(key=key)
         self.monitor = BusMonitor(codec, step_s, drops=lambda: os_drops(bus))
-        self.receiver = Receiver(codec, check=self.monitor.check,
-                                 freshness=self.monitor.freshness, defer=self.monitor.defer)
+        self.auth = FrameAuth(codec, self.monitor, drops=lambda: os_drops(bus))
+        self.receiver = Receiver(codec, check=self.auth.check,
+                                 freshness=self.monitor.freshness, defer=self.auth.defer)
         self.sim_time_s = -1.0
         self.last_step = -1
         self.frames = 0           # written to bus.log
@@ -122,20 +126,41 @@ class Recorder:
             msg.timestamp = time.time()
         self.frames_seen += 1
         frame = self.receiver.feed(msg)
-        if frame is None:
-            self._log(self.rejected_writer, msg)
-            return
+        if frame is not None and self.auth.defer(frame):
+            # a secured frame or its PDU: on to the checks below only once verified
+            verified = self.auth.take(frame, msg, self.receiver)
+            for rejected in self.auth.rejected():
+                self._log(self.rejected_writer, rejected)
+            if verified is None:
+                return
+            msg, frame, pdu = verified
+            if self.monitor.defer(frame):             # a measurement: chosen at its SIM_TIME
+                self._held.append((msg, frame, self.monitor.slot(frame), pdu))
+                return
+            if self.receiver.settle(frame) is None:
+                self._log(self.rejected_writer, msg)
+                self._log(self.rejected_writer, pdu)
+                return
+        else:
+            pdu = None
+            if frame is None:
+                self._log(self.rejected_writer, msg)
+                return
+        self._accept(msg, frame, pdu)
+
+    def _accept(self, msg, frame, pdu) -> None:
+        """An accepted frame (with the PDU that verified it): into the slot's held frames."""
         slot = self.monitor.slot(frame)
-        if self.monitor.defer(frame):
-            self._held.append((msg, frame, slot))
-            return
         if frame.name == "SIM_TIME":
             lossy = self.monitor.lossy()
             self.monitor.commit(frame)
             self._flush(lossy)
+            self.auth.new_step(self.receiver)
+            for rejected in self.auth.rejected():
+                self._log(self.rejected_writer, rejected)
         else:
             self.monitor.commit(frame)
-        self._held.append((msg, frame, slot))
+        self._held.append((msg, frame, slot, pdu))
         if frame.name == "SIM_TIME":
             self.sim_time_s = float(frame.signals["SIM_TIME_MS"]) / 1000.0
             self.last_step = self.monitor.step
@@ -146,25 +171,27 @@ class Recorder:
         """Write the held frames: the chosen candidates and the uncontested frames to bus.log,
         the others to the rejects."""
         kept = self._choose(lossy)
-        for msg, frame, slot in self._held:
+        for msg, frame, slot, pdu in self._held:
+            writer = self.writer
             if self.monitor.defer(frame):
                 if id(frame) not in kept:
-                    self._log(self.rejected_writer, msg)
-                    continue
+                    writer = self.rejected_writer
             elif self.monitor.contested(slot):
                 self.voided[frame.name] += 1
-                self._log(self.rejected_writer, msg)
-                continue
-            self._log(self.writer, msg)
-            self.frames += 1
-            self.latest[frame.name] = frame.signals
+                writer = self.rejected_writer
+            for m in (msg, pdu):
+                if m is not None:
+                    self._log(writer, m)
+            if writer is self.writer:
+                self.frames += 1 + (pdu is not None)
+                self.latest[frame.name] = frame.signals
         self._held = []
 
     def _choose(self, lossy: bool) -> set[int]:
         """ids of the measurement candidates kept: per kind the last that passes the counter
         check (all of them in order after a receive-queue overflow: a SIM_TIME was lost)."""
         by_name: dict[str, list] = {}
-        for _msg, frame, _slot in self._held:
+        for _msg, frame, _slot, _pdu in self._held:
             if self.monitor.defer(frame):
                 by_name.setdefault(frame.name, []).append(frame)
         kept: set[int] = set()
@@ -219,6 +246,9 @@ class Recorder:
         drops = self._stopped = os_drops(self.bus) or 0
         with self._lock:
             self._flush()
+            self.auth.new_step(self.receiver, everything=True)
+            for rejected in self.auth.rejected():
+                self._log(self.rejected_writer, rejected)
         try:
             for writer in (self.writer, self.rejected_writer):
                 try:
@@ -242,6 +272,7 @@ class Recorder:
         st["accepted"] = {n: v - self.voided.get(n, 0) for n, v in st["accepted"].items()}
         st["voided"] = dict(self.voided)
         st["withdrawn"] = dict(self.monitor.withdrawn)
+        st["crypto_pdus"] = self.auth.counts()
         st["frames_logged"] = self.frames
         st["frames_seen"] = self.frames_seen
         st["rcvbuf_bytes"] = self.rcvbuf_bytes

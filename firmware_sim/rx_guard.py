@@ -1,0 +1,177 @@
+"""edt-fsw's receive rules: only authenticated, plausible frames move its state.
+
+The plant sends, per step k, ``TAM_SC``, ``TAM_TETHER``, ``EDT_HK`` and ``SIM_TIME``, each
+followed by its cryptographic PDU ``PLANT_AUTH`` (SecOC style, :mod:`protocols.secured`;
+the measurement frames keep the flight TAM layout). :class:`FswGuard` is the ``check`` /
+``defer`` / ``freshness`` trio the protocol receiver calls, plus the holding pen:
+
+* ``SIM_TIME`` and the measurements are candidates (held before their counter check) until a
+  ``PLANT_AUTH`` verifies them. A cycle starts only with an authenticated ``SIM_TIME``; a
+  replayed one (another run's key, or an old step: the freshness is the step) never verifies,
+  so it can neither be adopted nor take the counter. Candidates not followed by their PDU are
+  rejected as ``bad_mac`` (unless this process lost frames: a PDU may have been lost).
+* The authenticated ``SIM_TIME`` must then be the plant's next step
+  (:class:`protocols.plausibility.StepClock`: time consistent with the step, the next step,
+  step 0 again during the start-up handshake, a few ahead only after this process's receive
+  queue overflowed); an implausible one (the plant's own clock fault) is rejected and
+  counted, never adopted. The node gets the *full* step number in ``STEP``.
+* At that ``SIM_TIME`` its measurements are paired with their PDUs at its step: a verified
+  measurement of an older step (delayed, reordered) is implausible; of several verified ones
+  of one kind for the step (a duplicate) the last that passes the counter check is used and
+  the others are implausible. After a receive-queue overflow (``drops``) older ones are the
+  plant's frames of a step whose ``SIM_TIME`` was lost: settled in order, not used.
+* ``GND_CMD`` carries its own MAC; its plausibility is :class:`protocols.ground_cmd.CommandWindow`.
+"""
+from __future__ import annotations
+
+from protocols.ground_cmd import FRAME as GROUND_FRAME, CommandWindow
+from protocols.plausibility import MAX_STEP_GAP, StepClock
+from protocols.secured import Pairing
+
+WINDOW_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK")
+CRYPTO_PDU = "PLANT_AUTH"
+
+
+class FswGuard:
+    """The flight software's authentication and plausibility rules (module docstring).
+
+    Parameters
+    ----------
+    period_ms : float
+        The plant's step [ms of simulation time].
+    codec : protocols.codec.Codec
+        With the run's key (to verify the plant's cryptographic PDUs).
+    drops : callable, optional
+        The bus's cumulative receive-queue overflow count (None: unknown).
+    """
+
+    def __init__(self, period_ms: float, codec, drops=lambda: None):
+        self.clock = StepClock(period_ms)
+        self.pairing = Pairing(codec)
+        self._drops = drops
+        self._drops_at_step = None
+        self._pdus: list = []                 # measurement PDUs since the last SIM_TIME
+        self.contested = dict.fromkeys(WINDOW_FRAMES, 0)
+        self.after_loss = dict.fromkeys(WINDOW_FRAMES + ("SIM_TIME",), 0)
+        self.ground = CommandWindow()
+
+    # ---- the receiver's hooks -----------------------------------------------------------
+    def freshness(self, frame) -> int:
+        """The receiver's ``freshness``: a ground command's step resolved against the clock."""
+        if frame.name == GROUND_FRAME:
+            return self.ground.full_step(frame.signals["STEP"], self.clock.step)
+        return int(frame.signals.get("STEP", -1))
+
+    def check(self, frame) -> str | None:
+        """The receiver's ``check``: why ``frame`` is implausible, or None (SIM_TIME is
+        judged once authenticated, in :meth:`take`)."""
+        if frame.name == GROUND_FRAME:
+            return self.ground.check(frame.signals, self.clock.step)
+        return None
+
+    @staticmethod
+    def defer(frame) -> bool:
+        """The receiver's ``defer``: the plant's frames wait for their PDUs."""
+        return frame.name in WINDOW_FRAMES or frame.name in ("SIM_TIME", CRYPTO_PDU)
+
+    # ---- the holding pen ----------------------------------------------------------------
+    def take(self, frame, receiver):
+        """A deferred frame: hold a candidate, or pair a PDU. Returns the SIM_TIME a PDU
+        authenticated once it is plausible and passed its counter check, else None."""
+        if frame.name != CRYPTO_PDU:
+            for old, _tag in self.pairing.hold(frame):
+                self._unverified(old, receiver)
+            return None
+        if self.pairing.codec.link_of(frame) != "SIM_TIME":
+            self._pdus.append(frame)          # paired at the step's SIM_TIME
+            return None
+        match = self.pairing.pair(frame, self._sim_time_reference)
+        self._settle_pdu(frame, match, receiver)
+        if match.frame is None:
+            return None
+        sim = match.frame
+        why, k = self.clock.check(sim.signals["SIM_TIME_MS"], sim.signals["STEP"],
+                                  lossy=self._lost_since_step())
+        if why is None and k != match.step:
+            why = f"SIM_TIME of step {k} authenticated for step {match.step}"
+        if why is not None:
+            receiver.refuse(sim, "implausible", why)
+            return None
+        return receiver.settle(sim)
+
+    def _sim_time_reference(self, sim) -> int:
+        """The step a SIM_TIME's PDU is resolved against: a few ahead of the clock (lost
+        steps), or -- before the first -- the candidate's own step."""
+        if self.clock.step is not None:
+            return self.clock.step + MAX_STEP_GAP
+        own = self.clock.full_step(sim.signals["SIM_TIME_MS"], sim.signals["STEP"])
+        return own if own is not None else int(sim.signals["STEP"])
+
+    def _settle_pdu(self, pdu, match, receiver) -> None:
+        """Count a PDU (verified: accepted; verifying none of the held: bad_mac; finding no
+        candidate: unlinked, counted by the pairing) and the candidates it left behind."""
+        if match.frame is not None:
+            receiver.admit(pdu)
+            for old, _tag in match.earlier:
+                self._unverified(old, receiver)
+        elif self.pairing.holding(self.pairing.codec.link_of(pdu)):
+            receiver.refuse(pdu, "bad_mac", f"verifies no held {self.pairing.codec.link_of(pdu)}")
+
+    def _unverified(self, frame, receiver) -> None:
+        if self._lost_since_step():
+            self.after_loss[frame.name] += 1   # its PDU may be what the kernel dropped
+            return
+        receiver.refuse(frame, "bad_mac", "not followed by its PLANT_AUTH")
+
+    def step(self, sim_time, receiver) -> tuple[list, int]:
+        """An accepted SIM_TIME: adopt its step and choose its measurements (paired with their
+        PDUs at that step, settled with ``receiver``); returns (the measurements, the step)."""
+        k = self.clock.full_step(sim_time.signals["SIM_TIME_MS"], sim_time.signals["STEP"])
+        self.clock.commit(k)
+        lossy = self._lost_since_step()
+        verified: dict[str, list] = {}
+        for pdu in self._pdus:
+            match = self.pairing.pair(pdu, lambda _f: k)
+            self._settle_pdu(pdu, match, receiver)
+            if match.frame is not None:
+                verified.setdefault(match.frame.name, []).append((match.frame, match.step))
+        self._pdus = []
+        for old, _tag in self.pairing.take(WINDOW_FRAMES):
+            self._unverified(old, receiver)
+        chosen = [self._choose(name, cands, receiver, lossy, k)
+                  for name, cands in verified.items()]
+        self._drops_at_step = self._drops()
+        return [f for f in chosen if f is not None], k
+
+    def _choose(self, name: str, cands: list, receiver, lossy: bool, k: int):
+        """The measurement of step ``k`` among the verified candidates of one kind."""
+        current = []
+        for frame, step in cands:
+            if step == k:
+                current.append(frame)
+            elif lossy:
+                # the plant's frame of a step whose SIM_TIME was lost here: keep the counter
+                self.after_loss[name] += 1
+                receiver.settle(frame)
+            else:
+                receiver.refuse(frame, "implausible", f"a {name} of step {step} at step {k}")
+        if len(current) <= 1:
+            return receiver.settle(current[0]) if current else None
+        # the same step's frame twice (a duplicate): the last that passes the counter is used
+        self.contested[name] += 1
+        pick = None
+        for frame in reversed(current):
+            if pick is None and receiver.settle(frame) is not None:
+                pick = frame
+            elif frame is not pick:
+                receiver.refuse(frame, "implausible", f"a second {name} in one step")
+        return pick
+
+    def _lost_since_step(self) -> bool:
+        now = self._drops()
+        return now is not None and now != self._drops_at_step
+
+    def counts(self) -> dict:
+        return {"reanchors": self.clock.reanchors, "contested_steps": dict(self.contested),
+                "held_over_a_loss": dict(self.after_loss),
+                "crypto_pdus": self.pairing.counts()}
