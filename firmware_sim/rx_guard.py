@@ -25,11 +25,14 @@ the measurement frames keep the flight TAM layout). :class:`FswGuard` is the ``c
 from __future__ import annotations
 
 from protocols.ground_cmd import FRAME as GROUND_FRAME, CommandWindow
-from protocols.plausibility import MAX_STEP_GAP, StepClock
+from protocols.plausibility import StepClock
+from protocols.secoc import full_step
 from protocols.secured import Pairing
 
 WINDOW_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK")
 CRYPTO_PDU = "PLANT_AUTH"
+#: Half the 16-bit STEP circle: a step is resolved to the nearest one with its low bits.
+HALF_STEP_CIRCLE = 1 << 15
 
 
 class FswGuard:
@@ -52,7 +55,7 @@ class FswGuard:
         self._drops_at_step = None
         self._pdus: list = []                 # measurement PDUs since the last SIM_TIME
         self.contested = dict.fromkeys(WINDOW_FRAMES, 0)
-        self.after_loss = dict.fromkeys(WINDOW_FRAMES + ("SIM_TIME",), 0)
+        self.after_loss = dict.fromkeys(WINDOW_FRAMES + ("SIM_TIME", CRYPTO_PDU), 0)
         self.ground = CommandWindow()
 
     # ---- the receiver's hooks -----------------------------------------------------------
@@ -95,27 +98,42 @@ class FswGuard:
         if why is None and k != match.step:
             why = f"SIM_TIME of step {k} authenticated for step {match.step}"
         if why is not None:
-            receiver.refuse(sim, "implausible", why)
+            self._refuse_pair(sim, frame, receiver, why)
             return None
+        receiver.admit(frame)
         return receiver.settle(sim)
 
+    @staticmethod
+    def _refuse_pair(frame, pdu, receiver, why: str) -> None:
+        """An authentic but implausible frame (a replay of this run's, an old step's): it and
+        its PDU are refused, so that neither counts as received from the plant."""
+        receiver.refuse(frame, "implausible", why)
+        receiver.refuse(pdu, "implausible", f"the PLANT_AUTH of a refused {frame.name}")
+
     def _sim_time_reference(self, sim) -> int:
-        """The step a SIM_TIME's PDU is resolved against: a few ahead of the clock (lost
-        steps), or -- before the first -- the candidate's own step."""
-        if self.clock.step is not None:
-            return self.clock.step + MAX_STEP_GAP
+        """The step a SIM_TIME's PDU is resolved against: the step the candidate claims (its
+        MAC then tells whether the plant sent it for that step; the clock judges it after),
+        from its time, or -- a time inconsistent with its step -- its 16-bit STEP nearest the
+        clock."""
         own = self.clock.full_step(sim.signals["SIM_TIME_MS"], sim.signals["STEP"])
-        return own if own is not None else int(sim.signals["STEP"])
+        if own is not None:
+            return own
+        return full_step(int(sim.signals["STEP"]), (self.clock.step or 0) + HALF_STEP_CIRCLE,
+                         16)
 
     def _settle_pdu(self, pdu, match, receiver) -> None:
-        """Count a PDU (verified: accepted; verifying none of the held: bad_mac; finding no
-        candidate: unlinked, counted by the pairing) and the candidates it left behind."""
+        """Count a PDU that verified none of the held candidates (bad_mac; finding no
+        candidate: unlinked, counted by the pairing), or the candidates a verified one left
+        behind (it is counted with its frame)."""
         if match.frame is not None:
-            receiver.admit(pdu)
             for old, _tag in match.earlier:
                 self._unverified(old, receiver)
         elif self.pairing.holding(self.pairing.codec.link_of(pdu)):
-            receiver.refuse(pdu, "bad_mac", f"verifies no held {self.pairing.codec.link_of(pdu)}")
+            if self._lost_since_step():
+                self.after_loss["PLANT_AUTH"] += 1     # its own frame may have been dropped
+            else:
+                receiver.refuse(pdu, "bad_mac",
+                                f"verifies no held {self.pairing.codec.link_of(pdu)}")
 
     def _unverified(self, frame, receiver) -> None:
         if self._lost_since_step():
@@ -134,7 +152,7 @@ class FswGuard:
             match = self.pairing.pair(pdu, lambda _f: k)
             self._settle_pdu(pdu, match, receiver)
             if match.frame is not None:
-                verified.setdefault(match.frame.name, []).append((match.frame, match.step))
+                verified.setdefault(match.frame.name, []).append((match.frame, match.step, pdu))
         self._pdus = []
         for old, _tag in self.pairing.take(WINDOW_FRAMES):
             self._unverified(old, receiver)
@@ -146,15 +164,17 @@ class FswGuard:
     def _choose(self, name: str, cands: list, receiver, lossy: bool, k: int):
         """The measurement of step ``k`` among the verified candidates of one kind."""
         current = []
-        for frame, step in cands:
+        for frame, step, pdu in cands:
             if step == k:
+                receiver.admit(pdu)
                 current.append(frame)
             elif lossy:
                 # the plant's frame of a step whose SIM_TIME was lost here: keep the counter
                 self.after_loss[name] += 1
+                receiver.admit(pdu)
                 receiver.settle(frame)
             else:
-                receiver.refuse(frame, "implausible", f"a {name} of step {step} at step {k}")
+                self._refuse_pair(frame, pdu, receiver, f"a {name} of step {step} at step {k}")
         if len(current) <= 1:
             return receiver.settle(current[0]) if current else None
         # the same step's frame twice (a duplicate): the last that passes the counter is used

@@ -120,26 +120,12 @@ def assert_clean(run: Run) -> None:
     assert bi["time_faults"] == 0
 
 
-def assert_outcome_as_clean(attacked: Run, clean: Run, clock_unauthenticated: bool = False
-                            ) -> None:
-    """The attack changed nothing that matters, and the run says it was attacked.
-
-    ``clock_unauthenticated``: the attack replays the plant's own SIM_TIME and measurements,
-    which carry no MAC (docs/faults.md, "A replay in phase"): edt-fsw can then lose a cycle
-    (a genuine SIM_TIME refused after a replayed one moved its counter) or have its clock
-    pulled (time faults, counted). That costs availability, never control: every step where
-    the switch differs from the clean run is one the watchdog held (its fallback, closed),
-    at most 10 % of the run; no replayed command is applied."""
+def assert_outcome_as_clean(attacked: Run, clean: Run) -> None:
+    """The attack changed nothing that matters, and the run says it was attacked."""
     s, c = attacked.summary, clean.summary
     assert attacked.rc == 3 and s["completed"] and not s["ok"] and not s["bus_integrity"]["clean"]
     assert s["steps"] == c["steps"]
-    if clock_unauthenticated:
-        got, ref = attacked.truth(), clean.truth()
-        differs = got["switch_closed"] != ref["switch_closed"]
-        assert np.all(got["watchdog"][differs] == 1), np.flatnonzero(differs)
-        assert differs.mean() <= 0.10, differs.mean()
-    else:
-        assert abs(s["switch_open_fraction"] - c["switch_open_fraction"]) <= 0.01
+    assert abs(s["switch_open_fraction"] - c["switch_open_fraction"]) <= 0.01
     for state in ("alpha", "beta"):
         got, ref = s["estimate_error"][state], c["estimate_error"][state]
         if ref["n"] < 10:
@@ -148,10 +134,9 @@ def assert_outcome_as_clean(attacked: Run, clean: Run, clock_unauthenticated: bo
             continue
         assert got["n"] >= 10, got
         assert got["sigma"] <= 2.0 * ref["sigma"], (state, got, ref)
-    # The forged clock never reached the filter (a SIM_TIME far ahead made every later cycle
-    # skip its prediction before the plausibility check).
-    if not clock_unauthenticated:
-        assert s["bus_integrity"]["time_faults"] == 0
+    # No forged or replayed clock reached the filter (a SIM_TIME far ahead made every later
+    # cycle skip its prediction before SIM_TIME was authenticated and judged).
+    assert s["bus_integrity"]["time_faults"] == 0
 
 
 def assert_nothing_injected_was_recorded(run: Run) -> None:
@@ -231,7 +216,10 @@ def test_replayed_bus_log_is_refused_and_counted(tmp_path, bus_config, clean_pas
     run = run_bench(tmp_path, bus_config, "open", "replay",
                     ["replay", str(clean_passive.out / "bus.log"),
                      "--from-frame", "EDT_SWITCH_CMD"])
-    assert_outcome_as_clean(run, clean_open, clock_unauthenticated=True)
+    assert_outcome_as_clean(run, clean_open)
+    # The switch history is the clean run's step for step (open mode is deterministic given
+    # the commands): no replayed frame cost a cycle, none was applied.
+    assert np.array_equal(run.truth()["switch_closed"], clean_open.truth()["switch_closed"])
     sent, during = injected_per_frame(run), injected_per_frame(run, while_running=True)
     assert during["EDT_SWITCH_CMD"] > 0
     assert during["EDT_SWITCH_CMD"] <= run.observer("plant", "bad_mac")["EDT_SWITCH_CMD"] \
@@ -241,9 +229,18 @@ def test_replayed_bus_log_is_refused_and_counted(tmp_path, bus_config, clean_pas
     for name in ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH"):
         assert during[name] <= run.observer("edt_fsw", "foreign_frames")[name] <= sent[name], \
             name
-    replayed_cmds = {(m.arbitration_id, bytes(m.data)) for m in run.injected_frames()
-                     if m.arbitration_id == 0x040}
-    assert replayed_cmds and not (replayed_cmds & run.recording())
+    # The replayed clock (another run's key) never verified: refused by edt-fsw, never adopted.
+    drops = run.integrity["os_drops"]
+    assert run.observer("edt_fsw", "bad_mac")["SIM_TIME"] >= \
+        must_count(during["SIM_TIME"], drops["edt_fsw"]), drops
+    # The plant's frames of a run of the same scenario are byte-identical to the live ones
+    # (only the key differs), so by bytes only what carries the other run's MACs tells: none
+    # of its commands and cryptographic PDUs is in the recording.
+    codec = Codec()
+    macs = {codec.frame_id(n) for n in ("EDT_SWITCH_CMD", "PLANT_AUTH", "FSW_AUTH")}
+    replayed = {(m.arbitration_id, bytes(m.data)) for m in run.injected_frames()
+                if m.arbitration_id in macs}
+    assert {i for i, _d in replayed} == macs and not (replayed & run.recording())
 
 
 def test_random_and_forged_frames_are_refused_and_counted(tmp_path, bus_config, clean_passive):
@@ -278,8 +275,9 @@ def test_random_and_forged_frames_are_refused_and_counted(tmp_path, bus_config, 
             assert seen >= must_count(during.get(name, 0), drops[who], floor=0), (who, name)
     assert run.observer("recorder", "foreign_frames")["unknown"] >= \
         must_count(during["unknown"], drops["recorder"], floor=0)
-    # The forged clock: refused by edt-fsw (never adopted: time_faults 0, checked above).
-    assert run.observer("edt_fsw", "implausible")["SIM_TIME"] >= \
+    # The forged clock: no PLANT_AUTH verifies it, so edt-fsw refuses it as bad_mac (never
+    # adopted: time_faults 0, checked above).
+    assert run.observer("edt_fsw", "bad_mac")["SIM_TIME"] >= \
         must_count(forged_clock, drops["edt_fsw"]), drops
     tr = run.truth()
     # No estimate column at all: the plant stored none (edt-fsw had not converged in the VM's

@@ -197,7 +197,9 @@ def test_fsw_refuses_a_forged_clock_and_keeps_its_own():
     # the plant's own clock fault (an authenticated SIM_TIME a jump ahead): implausible
     assert feed_fsw(guard, rx, plant.encode("SIM_TIME", SIM_TIME_MS=3_602_000, STEP=2), 2,
                     plant) is None
-    assert rx.rejects["implausible"] == 1 and guard.clock.step == 1
+    # (and its PLANT_AUTH with it: counted rejected, not received)
+    assert rx.rejects_by_frame["SIM_TIME"] == {"bad_mac": 1, "implausible": 1}
+    assert rx.rejects_by_frame["PLANT_AUTH"] == {"implausible": 1} and guard.clock.step == 1
 
 
 def test_fsw_after_a_receive_overflow_keeps_the_newer_measurement():

@@ -113,7 +113,8 @@ def test_bit_flip(campaign):
     assert e["counts"] == {"flipped": 5}
     for who in ("edt_fsw", "recorder"):
         assert s["rejected_by_reason"][who].get("bad_crc") == 5, s["rejected_by_reason"]
-    assert [names(refused, k) for k in range(b, b + 5)] == [["TAM_SC"]] * 5
+    # the flipped TAM_SC, and its PLANT_AUTH with nothing left to verify (unlinked)
+    assert [names(refused, k) for k in range(b, b + 5)] == [["PLANT_AUTH", "TAM_SC"]] * 5
     assert np.all(tr["cmd_rx_ns"][b:b + 10] >= 0) and not tr["watchdog"][b:b + 10].any()
 
 
@@ -124,7 +125,9 @@ def test_counter_fault(campaign):
     for who in ("edt_fsw", "recorder"):
         got = s["rejected_by_reason"][who]
         assert got.get("counter_repeat") == 1 and got.get("counter_jump") == 1, got
-    assert names(refused, b) == ["TAM_TETHER"] and names(refused, b + 5) == ["TAM_TETHER"]
+    # each refused frame goes to bus_rejected.log with the PLANT_AUTH that verified it
+    refused_pair = ["PLANT_AUTH", "TAM_TETHER"]
+    assert names(refused, b) == refused_pair and names(refused, b + 5) == refused_pair
     assert np.all(tr["cmd_rx_ns"][b:b + 10] >= 0)
 
 
@@ -150,7 +153,8 @@ def test_frame_duplicate(campaign):
     e, s, tr, refused = check(campaign, "frame_duplicate")
     b = AT["frame_duplicate"]
     assert e["counts"] == {"duplicated": 3}
-    assert [names(refused, k) for k in (b, b + 1, b + 2)] == [["EDT_HK"]] * 3
+    # the copy, with the PLANT_AUTH that followed it
+    assert [names(refused, k) for k in (b, b + 1, b + 2)] == [["EDT_HK", "PLANT_AUTH"]] * 3
     assert np.all(tr["cmd_rx_ns"][b:b + 5] >= 0)
 
 

@@ -167,7 +167,9 @@ def test_a_frame_of_this_run_replayed_at_a_later_step_is_refused():
     # the PDU verifies it as the plant's step 0 (its freshness): authentic, but not the next
     # step, so refused before its counter check -- the clock and counter never moved
     rej = fsw.rx.rejects
-    assert rej["implausible"] == 1 and rej["bad_mac"] == 0 and rej["counter_jump"] == 0
+    assert fsw.rx.rejects_by_frame == {"SIM_TIME": {"implausible": 1},
+                                       "PLANT_AUTH": {"implausible": 1}}
+    assert rej["counter_jump"] == 0
     assert fsw.guard.clock.step == 3
 
 
@@ -180,7 +182,8 @@ def test_a_delayed_measurement_is_authentic_but_of_an_old_step():
     fsw.feed(step1[:2] + plant_step(plant, 2, bx=22000.0))
     assert fsw.cycles[1] == (1, {"TAM_TETHER": 20000.0, "EDT_HK": 50.0})
     assert fsw.cycles[2][1]["TAM_SC"] == 22000.0    # the step's own, not the late one
-    assert fsw.rx.rejects["implausible"] == 1 and fsw.rx.rejects["bad_mac"] == 0
+    assert fsw.rx.rejects_by_frame == {"TAM_SC": {"implausible": 1},
+                                       "PLANT_AUTH": {"implausible": 1}}
 
 
 # ------------------------------------------------------------------------------ the plant

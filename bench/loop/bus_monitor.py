@@ -255,30 +255,34 @@ class FrameAuth:
         match = self.pairing.pair(frame, self._reference)
         if match.frame is None:
             if self.pairing.holding(name):
-                receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
+                if self._drops() != self._drops_at:      # its own frame may have been dropped
+                    self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
+                else:
+                    receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
             self._rejected.append(msg)
             return None
-        receiver.admit(frame)
         for old in match.earlier:
             self._unverified(old, receiver)
         cand, cand_msg = match.frame, match.tag[0]
         why = self._wrong_step(cand, match.step) or self.monitor.check(cand)
         if why is not None:
+            # authentic but implausible (a replay of this run's): neither is its producer's now
             receiver.refuse(cand, "implausible", why)
+            receiver.refuse(frame, "implausible", f"the PDU of a refused {name}")
             self._rejected += [cand_msg, msg]
             return None
+        receiver.settle(frame)          # in arrival order: its counter gaps are lost PDUs
         return cand_msg, cand, msg
 
     def _reference(self, frame) -> int | None:
         """The step a candidate's PDU STEP is resolved against (its nearest at or before)."""
         m = self.monitor
-        if frame.name == "SIM_TIME":
-            if m.step >= 0:
-                return m.step + MAX_STEP_GAP
+        if frame.name == "SIM_TIME":        # the step it claims (the MAC says if truly)
             own = m.clock.full_step(frame.signals["SIM_TIME_MS"], frame.signals["STEP"])
-            return own if own is not None else int(frame.signals["STEP"])
-        if m.defer(frame):
-            return m.step + 1 + MAX_STEP_GAP
+            return own if own is not None else \
+                full_step(int(frame.signals["STEP"]), max(m.step, 0) + (1 << 15), 16)
+        if m.defer(frame):                  # the nearest step: half the 8-bit circle ahead
+            return m.step + (1 << 7)
         slot = m.slot(frame)
         return None if slot is None else slot[1]
 

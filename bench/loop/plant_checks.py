@@ -219,9 +219,11 @@ class EstimateAuth:
         match = self.pairing.pair(frame, self.checks.step_of)
         if match.frame is None:
             if self.pairing.holding(name):
-                receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
+                if self._drops() != self._drops_at:      # its own frame may have been dropped
+                    self.after_loss["FSW_AUTH"] = self.after_loss.get("FSW_AUTH", 0) + 1
+                else:
+                    receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
             return None
-        receiver.admit(frame)
         for old, _tag in match.earlier:
             self._unverified(old, receiver)
         why = self.checks.check(match.frame)
@@ -229,8 +231,11 @@ class EstimateAuth:
             why = f"{name} of step {self.checks.step_of(match.frame)} authenticated for " \
                   f"step {match.step}"
         if why is not None:
+            # authentic but implausible (a replay of this run's): neither counts as received
             receiver.refuse(match.frame, "implausible", why)
+            receiver.refuse(frame, "implausible", f"the FSW_AUTH of a refused {name}")
             return None
+        receiver.settle(frame)          # in arrival order: its counter gaps are lost PDUs
         return receiver.settle(match.frame)
 
     def new_step(self, receiver) -> None:
