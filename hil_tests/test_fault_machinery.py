@@ -108,26 +108,31 @@ def test_recorder_listens_past_a_receive_error(tmp_path):
     from bench.loop.recorder import Recorder
     from protocols.codec import Codec
 
-    class FlakyBus:
-        """A bus whose second receive fails, then delivers one frame, then is quiet."""
+    from protocols.secoc import new_key
 
-        def __init__(self, msg):
-            self.calls, self.msg = 0, msg
+    class FlakyBus:
+        """A bus whose second receive fails, then delivers two frames, then is quiet."""
+
+        def __init__(self, *msgs):
+            self.calls, self.msgs = 0, list(msgs)
 
         def recv(self, timeout=None):
             self.calls += 1
             if self.calls == 2:
                 raise can.CanOperationError("Error receiving: Network is down [Error Code 100]")
-            if self.calls == 3:
-                return self.msg
+            if self.calls >= 3 and self.msgs:
+                return self.msgs.pop(0)
             time.sleep(0.01)
             return None
 
-    msg = Codec().encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)
-    rec = Recorder(FlakyBus(msg), tmp_path / "bus.log", channel="vcan0").start()
+    key = new_key()
+    plant = Codec(key=key)
+    msg = plant.encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)
+    rec = Recorder(FlakyBus(msg, plant.crypto_pdu(msg, 0)), tmp_path / "bus.log",
+                   channel="vcan0", key=key).start()
     deadline = time.monotonic() + 5.0
-    while rec.frames_seen < 1 and time.monotonic() < deadline:
+    while rec.frames_seen < 2 and time.monotonic() < deadline:
         time.sleep(0.01)
     stats = rec.stop()
     assert stats["error"] is None and stats["recv_errors"] == 1, stats
-    assert rec.frames_seen == 1 and rec.last_step == 0
+    assert rec.frames_seen == 2 and rec.last_step == 0          # SIM_TIME and its PLANT_AUTH

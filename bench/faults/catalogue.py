@@ -110,10 +110,11 @@ _ENTRIES = [
         "frame_delay", "frame",
         "One frame held back on the plant's transmit path for duration_s (>= 2 steps: past its "
         "step's deadline), then sent.",
-        "edt-fsw runs that step without it (predict only); when it arrives, it and the step's "
-        "own frame claim the same step: both are dropped (implausible, refused by edt-fsw and "
-        "by the recorder in that step), never used for a step they do not belong to; a command "
-        "every step. The bus carried an implausible frame: the run is not ok (exit 3).",
+        "edt-fsw runs that step without it (predict only); when it arrives (its PLANT_AUTH "
+        "with it) it is authentic but of an old step: refused as implausible by edt-fsw and "
+        "the recorder in the step it arrives in, never used for a step it does not belong to, "
+        "while that step's own frame is used; a command every step. The bus carried an "
+        "implausible frame: the run is not ok (exit 3).",
         f"{_T_FRAMES}::test_frame_delay", 60.0, 2.0, "held back for, s (sim)", (2.0, 60.0),
         params={"frame": Param("TAM_SC", "which frame",
                                choices=("TAM_SC", "TAM_TETHER", "EDT_HK"))},
@@ -123,9 +124,9 @@ _ENTRIES = [
         "In each step of the window, frame is sent after that step's SIM_TIME instead of "
         "before it.",
         "edt-fsw runs each reordered step without the late frame (predict only); the late frame "
-        "and the next step's own claim one step: both dropped (implausible, refused by edt-fsw "
-        "and the recorder), so it is never used for the next step; a command every step; the "
-        "run is not ok (exit 3).",
+        "(authentic, of the step before) is refused as implausible by edt-fsw and the recorder "
+        "in the next step, so it is never used for it; a command every step; the run is not "
+        "ok (exit 3).",
         f"{_T_FRAMES}::test_frame_reorder", 60.0, 1.0, "steps reordered, s (sim)",
         (1.0, 600.0),
         params={"frame": Param("TAM_SC", "which frame",
@@ -134,9 +135,9 @@ _ENTRIES = [
     FaultSpec(
         "frame_duplicate", "frame",
         "Each frame of the window is sent twice (the same bytes, the same counter).",
-        "The copy claims a step its original already has: both dropped (implausible, refused by "
-        "edt-fsw and the recorder), so no reading is used twice; a command every step; the "
-        "run is not ok (exit 3).",
+        "Each copy comes with a PLANT_AUTH of its own and claims a step its original already "
+        "has: one is used, the other refused as implausible by edt-fsw and the recorder, so no "
+        "reading is used twice; a command every step; the run is not ok (exit 3).",
         f"{_T_FRAMES}::test_frame_duplicate", 60.0, 5.0, "duplicated for, s (sim)",
         (1.0, 3600.0),
         params={"frame": Param("TAM_SC", "which frame", choices=_PLANT_FRAMES)},
@@ -248,8 +249,9 @@ _ENTRIES = [
         "A third node sends again, with their recorded spacing, the frames this run's "
         "recorder logged up to the start (edt-bench inject replay of bus.log), for "
         "duration_s of wall time.",
-        "The replayed frames are refused and counted (under a node's own IDs foreign to it, old "
-        "steps and counters implausible or out of sequence); no replayed command is applied "
+        "The replayed frames are refused and counted (under a node's own IDs foreign to it; "
+        "authentic, being this run's, but of old steps: implausible, never adopted, never "
+        "taking a counter); no replayed command is applied "
         "(the switch follows edt-fsw, a command every step); the run is not ok (exit 3).",
         f"{_T_BUS}::test_spoof_and_replay", 40.0, 5.0, "replaying for, s (wall)",
         (0.5, 600.0), bus_related=True),
