@@ -55,7 +55,7 @@ class FswGuard:
         self._drops_at_step = None
         self._pdus: list = []                 # measurement PDUs since the last SIM_TIME
         self.contested = dict.fromkeys(WINDOW_FRAMES, 0)
-        self.after_loss = dict.fromkeys(WINDOW_FRAMES + ("SIM_TIME", CRYPTO_PDU), 0)
+        self.after_loss = dict.fromkeys(WINDOW_FRAMES + ("SIM_TIME",), 0)
         self.ground = CommandWindow()
 
     # ---- the receiver's hooks -----------------------------------------------------------
@@ -128,16 +128,16 @@ class FswGuard:
         if match.frame is not None:
             for old, _tag in match.earlier:
                 self._unverified(old, receiver)
-        elif self.pairing.holding(self.pairing.codec.link_of(pdu)):
-            if self._lost_since_step():
-                self.after_loss["PLANT_AUTH"] += 1     # its own frame may have been dropped
-            else:
-                receiver.refuse(pdu, "bad_mac",
-                                f"verifies no held {self.pairing.codec.link_of(pdu)}")
+        elif self.pairing.holding(self.pairing.codec.link_of(pdu)) and \
+                not self._lost_since_step():
+            receiver.refuse(pdu, "bad_mac", f"verifies no held {self.pairing.codec.link_of(pdu)}")
+        else:                               # its frame was lost (unlinked, or after an overflow)
+            receiver.lose(pdu.name)
 
     def _unverified(self, frame, receiver) -> None:
         if self._lost_since_step():
             self.after_loss[frame.name] += 1   # its PDU may be what the kernel dropped
+            receiver.lose(CRYPTO_PDU)
             return
         receiver.refuse(frame, "bad_mac", "not followed by its PLANT_AUTH")
 

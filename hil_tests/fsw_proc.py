@@ -46,3 +46,10 @@ class FswProc:
         except subprocess.TimeoutExpired:
             self.p.kill()
             raise
+
+
+def send_secured(bus, codec, msg, step: int) -> None:
+    """Send a plant frame and its PLANT_AUTH, as the plant does (edt-fsw uses only frames
+    their cryptographic PDU verified)."""
+    bus.send(msg)
+    bus.send(codec.crypto_pdu(msg, step))

@@ -403,3 +403,14 @@ def test_estimates_belong_between_their_command_and_their_health():
     checks.accepted(rx.feed(health))
     assert rx.feed(forger.encode("FSW_STATE_ANG", ALPHA=-2.9, BETA=0.5, STEP=0)) is None
     assert rx.rejects["implausible"] == 1
+
+
+def test_the_gnd_node_counts_foreign_ground_commands_in_the_verdict():
+    """A GND_CMD the GND node did not send (it never hears its own) makes the run not clean;
+    the node's zero count adds nothing."""
+    from bench.loop.summary import bus_integrity
+    bi = bus_integrity({}, None, {}, {"foreign_frames": 3, "frames_sent": 1})
+    assert bi["foreign_frames"]["GND_CMD"] == 3 and not bi["clean"]
+    assert bi["by_observer"]["gnd"]["foreign_frames"]["total"] == 3
+    assert bus_integrity({}, None, {}, {"foreign_frames": 0})["clean"]
+    assert "gnd" not in bus_integrity({}, None, {})["by_observer"]       # the link off

@@ -24,7 +24,7 @@ from firmware_sim.config import FSWConfig
 from protocols.codec import Codec
 from protocols.receiver import Receiver
 
-from hil_tests.fsw_proc import FswProc
+from hil_tests.fsw_proc import FswProc, send_secured
 
 ROOT = Path(__file__).resolve().parents[1]
 W0 = FSWConfig().omega0_resolved_rad_s
@@ -75,13 +75,17 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
             sc = b * 1e9 + rng.normal(0, 50, 3)
             tet = ekf.rts(x[0], x[1]) @ b * 1e9 + rng.normal(0, 50, 3)
             tet_msg = codec.encode("TAM_TETHER", BX=tet[0], BY=tet[1], BZ=tet[2], STATUS="VALID")
+            tet_pdu = codec.crypto_pdu(tet_msg, k)   # made by the producer, before the wire
             if k == 40:
                 tet_msg.data[7] ^= 0x5A            # corrupt the CRC: rejected, predict only
-            bus.send(codec.encode("TAM_SC", BX=sc[0], BY=sc[1], BZ=sc[2], STATUS="VALID"))
+            send_secured(bus, codec, codec.encode("TAM_SC", BX=sc[0], BY=sc[1], BZ=sc[2],
+                                                  STATUS="VALID"), k)
             bus.send(tet_msg)
-            bus.send(codec.encode("EDT_HK", CURRENT=0.0, SWITCH_STATE=1, WATCHDOG=0,
-                                  CATHODE="NOMINAL", DEPLOYED_LEN=2400.0))
-            bus.send(codec.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k))
+            bus.send(tet_pdu)
+            send_secured(bus, codec, codec.encode("EDT_HK", CURRENT=0.0, SWITCH_STATE=1,
+                                                  WATCHDOG=0, CATHODE="NOMINAL",
+                                                  DEPLOYED_LEN=2400.0), k)
+            send_secured(bus, codec, codec.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k), k)
             deadline = time.monotonic() + (STARTUP_S if k == 0 else STEP_S)   # 1st cycle: numba
             while k not in answers and time.monotonic() < deadline:
                 f = rx.feed(bus.recv(timeout=0.2))

@@ -26,7 +26,7 @@ import pytest
 from protocols.codec import Codec
 from protocols.receiver import Receiver
 
-from hil_tests.fsw_proc import FswProc
+from hil_tests.fsw_proc import FswProc, send_secured
 
 ROOT = Path(__file__).resolve().parents[1]
 KILL_S, RESTART_S, END_S = 100, 110, 200
@@ -56,11 +56,12 @@ def plant_run():
 
 def _step(bus, rx, codec, k, m, seen, first_timeout_s):
     """Send step k's frames, wait for its FSW_HEALTH; file FSW_STATE_* and health by step."""
-    bus.send(codec.encode("TAM_SC", BX=m[0], BY=m[1], BZ=m[2], STATUS="VALID"))
-    bus.send(codec.encode("TAM_TETHER", BX=m[3], BY=m[4], BZ=m[5], STATUS="VALID"))
-    bus.send(codec.encode("EDT_HK", CURRENT=float(m[6]), SWITCH_STATE=1, WATCHDOG=0,
-                          CATHODE="NOMINAL", DEPLOYED_LEN=2400.0))
-    bus.send(codec.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k))
+    for msg in (codec.encode("TAM_SC", BX=m[0], BY=m[1], BZ=m[2], STATUS="VALID"),
+                codec.encode("TAM_TETHER", BX=m[3], BY=m[4], BZ=m[5], STATUS="VALID"),
+                codec.encode("EDT_HK", CURRENT=float(m[6]), SWITCH_STATE=1, WATCHDOG=0,
+                             CATHODE="NOMINAL", DEPLOYED_LEN=2400.0),
+                codec.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k)):
+        send_secured(bus, codec, msg, k)
     deadline = time.monotonic() + first_timeout_s
     while k not in seen["health"] and time.monotonic() < deadline:
         f = rx.feed(bus.recv(timeout=0.2))

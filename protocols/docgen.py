@@ -289,9 +289,8 @@ def _crypto_pdu_section(codec: Codec) -> list[str]:
         "frames of that link held before it are `bad_mac` (unless the receiver's queue "
         "overflowed: then loss), and so is a frame that no PDU verified within a step; a PDU "
         "that verifies none of the held frames is `bad_mac`; one with no frame held (its frame "
-        "was lost or corrupted) is only counted (`unlinked`). The PDU's own counter only "
-        "counts loss (the plant and the recorder check it in arrival order); the step in its "
-        "MAC rules out a repeat |",
+        "was lost or corrupted) is only counted (`unlinked`, and as a lost PDU). The PDU's "
+        "own counter is not checked: the step in its MAC rules out a repeat |",
         "",
         "Worked example, key 00 01 02 … 1F: `encode(\"TAM_SC\", BX=1000, BY=-2, BZ=65534, "
         f"STATUS=0, COUNTER=3)` (data `{bytes(tam.data).hex(' ').upper()}`) at step 70000 gets "

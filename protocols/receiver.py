@@ -209,6 +209,11 @@ class Receiver:
         self.accepted[frame.name] += 1
         return frame
 
+    def lose(self, name: str) -> None:
+        """Count a frame of ``name`` lost, known otherwise than by a counter gap (a PDU whose
+        frame was lost, or one the kernel dropped: :mod:`protocols.secured`)."""
+        self.lost_frames[name] = self.lost_frames.get(name, 0) + 1
+
     def refuse(self, frame: Frame, reason: str, detail: str) -> None:
         """Count a deferred candidate as rejected (e.g. ``implausible``)."""
         self._reject(reason, frame.name, detail)

@@ -254,11 +254,10 @@ class FrameAuth:
         name = self.codec.link_of(frame)
         match = self.pairing.pair(frame, self._reference)
         if match.frame is None:
-            if self.pairing.holding(name):
-                if self._drops() != self._drops_at:      # its own frame may have been dropped
-                    self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
-                else:
-                    receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
+            if self.pairing.holding(name) and self._drops() == self._drops_at:
+                receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
+            else:                           # its frame was lost (unlinked, or after an overflow)
+                receiver.lose(frame.name)
             self._rejected.append(msg)
             return None
         for old in match.earlier:
@@ -271,7 +270,7 @@ class FrameAuth:
             receiver.refuse(frame, "implausible", f"the PDU of a refused {name}")
             self._rejected += [cand_msg, msg]
             return None
-        receiver.settle(frame)          # in arrival order: its counter gaps are lost PDUs
+        receiver.admit(frame)           # its MAC's freshness, not a counter, rules out a repeat
         return cand_msg, cand, msg
 
     def _reference(self, frame) -> int | None:
@@ -312,6 +311,7 @@ class FrameAuth:
         self._rejected.append(msg)
         if self._drops() != self._drops_at:
             self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
+            receiver.lose(self.codec.secured_by(frame.name))    # its PDU, most likely
             return
         receiver.refuse(frame, "bad_mac", f"not followed by its "
                         f"{self.codec.secured_by(frame.name)}")

@@ -9,8 +9,9 @@ any other node's, and the plant's lock-step loop does no socket work for the gro
 
 Each command becomes one ``GND_CMD`` frame (:mod:`protocols.ground_cmd`), authenticated with
 the run's key, stamped with the last ``SIM_TIME`` step this node heard on its own connection
-(judged like every receiver's: :class:`protocols.plausibility.StepClock`, so a forged clock
-cannot move it; the recorder's step until the node has one). Reading the bus just before
+(a SIM_TIME its ``PLANT_AUTH`` verified, :mod:`protocols.secured`, then judged like every
+receiver's: :class:`protocols.plausibility.StepClock`, so a forged or replayed clock cannot
+move it; the recorder's step until the node has one). Reading the bus just before
 sending keeps the stamp the step now on the bus, so edt-fsw applies the command at its next
 cycle and the plant's ``EDT_HK`` shows it two steps after the step it was sent in. At most one frame
 goes out per step (the receivers refuse a second one as implausible): commands queue and leave
@@ -29,6 +30,7 @@ from typing import Callable
 
 from protocols.ground_cmd import BY_ID, FRAME, MODE_NAMES, OVERRIDE_NONE, PARAMETERS
 from protocols.plausibility import StepClock
+from protocols.secured import Pairing
 
 
 def initial_parameters(cfg: dict) -> dict[str, float]:
@@ -66,6 +68,8 @@ class GroundNode:
         self.codec = codec
         self.frame_id = codec.frame_id(FRAME)
         self.sim_time_id = codec.frame_id("SIM_TIME")
+        self.pdu_id = codec.frame_id(codec.secured_by("SIM_TIME"))
+        self._pairing = Pairing(codec)
         self.clock = StepClock(period_ms=1000.0 * step_s)
         self.parameters = dict(parameters)
         self.log = log
@@ -119,17 +123,28 @@ class GroundNode:
                 continue
             if msg.arbitration_id == self.frame_id:
                 self.foreign_frames += 1   # a bus object never hears its own frames
-            elif msg.arbitration_id == self.sim_time_id:
+            elif msg.arbitration_id in (self.sim_time_id, self.pdu_id):
                 self._sim_time(msg)
 
     def _sim_time(self, msg) -> None:
+        """A SIM_TIME is held until its PLANT_AUTH verifies it; then the clock judges it."""
         from protocols.codec import FrameError
         try:
-            sig = self.codec.decode(msg).signals
+            frame = self.codec.decode(msg)
         except FrameError:
             return                          # the recorder counts it; this node just ignores it
+        if frame.name == "SIM_TIME":
+            self._pairing.hold(frame)       # beyond its memory the oldest is just dropped
+            return
+        if self.codec.link_of(frame) != "SIM_TIME":
+            return
+        match = self._pairing.pair(frame, lambda f: self.clock.full_step(
+            f.signals["SIM_TIME_MS"], f.signals["STEP"]))
+        if match.frame is None:
+            return
+        sig = match.frame.signals
         why, k = self.clock.check(sig["SIM_TIME_MS"], sig["STEP"])
-        if why is None:
+        if why is None and k == match.step:
             self.clock.commit(k)
 
     def stats(self) -> dict:

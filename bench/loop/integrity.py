@@ -23,7 +23,8 @@ Keys (each a dict ``{frame name: n, ..., "total": n}``):
 =====================  ===================================================================
 
 plus ``os_drops`` per observer (the kernel's receive-queue overflow count) and, from the flight
-software, ``time_faults`` and ``filter_resets``. Each frame is seen by every observer, so the
+software, ``time_faults`` and ``filter_resets``. With the ground link on, the GND node is a fourth
+observer: the frames under ``GND_CMD``'s ID that it did not send (``foreign_frames``). Each frame is seen by every observer, so the
 merged count per frame name is the largest any one observer saw (a sum would count one forged
 frame up to three times); ``by_observer`` keeps each observer's own. ``clean`` is false when
 any frame was foreign, implausible or failed its MAC: the run's verdict.

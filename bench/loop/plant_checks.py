@@ -218,11 +218,10 @@ class EstimateAuth:
         name = self.codec.link_of(frame)
         match = self.pairing.pair(frame, self.checks.step_of)
         if match.frame is None:
-            if self.pairing.holding(name):
-                if self._drops() != self._drops_at:      # its own frame may have been dropped
-                    self.after_loss["FSW_AUTH"] = self.after_loss.get("FSW_AUTH", 0) + 1
-                else:
-                    receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
+            if self.pairing.holding(name) and self._drops() == self._drops_at:
+                receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
+            else:                           # its frame was lost (unlinked, or after an overflow)
+                receiver.lose(frame.name)
             return None
         for old, _tag in match.earlier:
             self._unverified(old, receiver)
@@ -235,7 +234,7 @@ class EstimateAuth:
             receiver.refuse(match.frame, "implausible", why)
             receiver.refuse(frame, "implausible", f"the FSW_AUTH of a refused {name}")
             return None
-        receiver.settle(frame)          # in arrival order: its counter gaps are lost PDUs
+        receiver.admit(frame)           # its MAC's freshness, not a counter, rules out a repeat
         return receiver.settle(match.frame)
 
     def new_step(self, receiver) -> None:
@@ -248,6 +247,7 @@ class EstimateAuth:
     def _unverified(self, frame, receiver) -> None:
         if self._drops() != self._drops_at:
             self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
+            receiver.lose("FSW_AUTH")       # its PDU, most likely
             return
         receiver.refuse(frame, "bad_mac", "not followed by its FSW_AUTH")
 

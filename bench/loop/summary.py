@@ -159,8 +159,11 @@ def _plant_implausible_after_accept(plant_stats: dict) -> dict[str, int]:
     return out
 
 
-def bus_integrity(plant_stats: dict, fsw_stats: dict | None, recorder: dict) -> dict:
-    """The three observers' integrity counts merged (:func:`bench.loop.integrity.merge`)."""
+def bus_integrity(plant_stats: dict, fsw_stats: dict | None, recorder: dict,
+                  gnd_node: dict | None = None) -> dict:
+    """The observers' integrity counts merged (:func:`bench.loop.integrity.merge`): the
+    recorder, the plant, edt-fsw and -- with the ground link on -- the GND node, which counts
+    the frames under GND_CMD's ID that it did not send."""
     from protocols.codec import Codec
 
     names = Codec().names
@@ -174,6 +177,10 @@ def bus_integrity(plant_stats: dict, fsw_stats: dict | None, recorder: dict) -> 
     if fsw_stats.get("receiver") is not None:
         observers["edt_fsw"] = integrity.from_receiver(names, fsw_stats["receiver"],
                                                        os_drops=fsw_stats.get("os_drops"))
+    if gnd_node is not None:
+        foreign = int(gnd_node.get("foreign_frames", 0))
+        observers["gnd"] = integrity.from_receiver(
+            names, {"rejects_by_frame": {"GND_CMD": {"foreign": foreign}} if foreign else {}})
     return integrity.merge(names, observers, fsw_stats)
 
 
@@ -220,7 +227,7 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
         "steps": steps,
         "frames": frame_table(plant_stats, fsw_stats or {}, recorder),
         "rejected_by_reason": {k: {r: n for r, n in v.items() if n} for k, v in rejects.items()},
-        "bus_integrity": bus_integrity(plant_stats, fsw_stats, recorder),
+        "bus_integrity": bus_integrity(plant_stats, fsw_stats, recorder, meta.get("gnd_node")),
         **_orbit_and_attitude(tr, steps, final),
         "estimate_error": estimate_errors({k: np.asarray(v)[:steps] for k, v in tr.items()
                                            if np.ndim(v) == 1}),
@@ -253,7 +260,7 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
 
 
 #: meta keys that only feed :func:`injected_faults` (not copied into the summary).
-FAULT_META = ("injections", "process_faults", "config")
+FAULT_META = ("injections", "process_faults", "config", "gnd_node")
 
 
 def plant_stalls(plant_stats: dict) -> dict:

@@ -232,8 +232,10 @@ class Supervisor:
                 mav.close()
         rrd = view.finish(interrupted=self.interrupted)
         self.process_faults.release_storage()
+        mav_stats = mav.stats() if mav is not None else {"enabled": False}
+        self.gnd_stats = mav_stats.get("gnd_node")      # the GND node observes GND_CMD's ID
         summary = self._summarise(rec_stats, wall_s, self.rcs, self.crash, rrd)
-        summary["mavlink"] = mav.stats() if mav is not None else {"enabled": False}
+        summary["mavlink"] = mav_stats
         try:
             (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         except OSError as exc:
@@ -364,6 +366,7 @@ class Supervisor:
             # for the faults' verdict (bench.faults.verdict), not copied into the summary
             "injections": self.cfg["faults"], "config": self.cfg,
             "process_faults": self.process_faults.reports(),
+            "gnd_node": getattr(self, "gnd_stats", None),
         }
         out = summary_mod.build(truth, plant_stats, fsw_stats, rec_stats, meta)
         planned = int(round(self.cfg["run"]["duration_s"] / self.cfg["run"]["step_s"]))
