@@ -218,9 +218,11 @@ def test_plant_stores_only_estimates_their_fsw_auth_verifies():
     assert abs(kept[1][1]["ALPHA"] - 0.1) < 1e-6           # the LSB is 1e-6 rad
     assert rx.rejects["bad_mac"] == 1               # the forged one before the genuine
     checks.emitted_step(1)
-    auth.new_step(rx)                               # the one after: held a step, unverified
-    auth.new_step(rx)
-    assert rx.rejects["bad_mac"] == 2 and rx.rejects["implausible"] == 0
+    auth.new_step(rx)                               # the one after: held a step, unverified,
+    auth.new_step(rx)                               # dropped as lost (edt-fsw may have died
+    assert auth.timed_out["FSW_STATE_ANG"] == 1     # between a frame and its PDU), never used
+    assert rx.rejects["bad_mac"] == 1 and rx.rejects["implausible"] == 0
+    assert [n for n, _s in kept] == ["EDT_SWITCH_CMD", "FSW_STATE_ANG"]
 
 
 # ------------------------------------------------------------------------------ the recorder

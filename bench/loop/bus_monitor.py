@@ -204,7 +204,8 @@ class FrameAuth:
     :class:`BusMonitor` judges only once a PDU verified it at the step its slot names (a
     measurement of an older step -- delayed, reordered -- is implausible; after a receive-queue
     overflow a newer one is the plant's and kept). Candidates not followed by their PDU within
-    a step are ``bad_mac`` (counted apart after an overflow: the PDU may be what was lost);
+    a step are ``bad_mac`` (counted apart after an overflow: the PDU may be what was lost) --
+    the plant's; edt-fsw's are lost (``timed_out``: it may have stopped between the two);
     a PDU that verifies no held candidate is ``bad_mac``, one with nothing to verify
     (its frame lost or corrupted) is only counted (``unlinked``). Everything refused is handed
     back by :meth:`rejected` for ``bus_rejected.log``.
@@ -229,6 +230,7 @@ class FrameAuth:
         self._drops_at = drops()
         self.steps = 0
         self.after_loss: dict[str, int] = {}
+        self.timed_out: dict[str, int] = {}
         self._rejected: list = []
 
     def defer(self, frame) -> bool:
@@ -303,7 +305,14 @@ class FrameAuth:
         self.steps += 1
         limit = float("inf") if everything else self.steps - 1
         for old in self.pairing.expire_by(lambda tag: tag[1] < limit):
-            self._unverified(old, receiver)
+            if self.codec.secured_by(old[0].name) == "PLANT_AUTH":
+                self._unverified(old, receiver)     # the plant went on: its PDU never came
+            else:
+                # edt-fsw may have stopped between a frame and its PDU (a crash, a hang):
+                # lost, not forged (a forged one is refused all the same; edt-fsw counts it)
+                self._rejected.append(old[1][0])
+                self.timed_out[old[0].name] = self.timed_out.get(old[0].name, 0) + 1
+                receiver.lose("FSW_AUTH")
         self._drops_at = self._drops()
 
     def _unverified(self, held, receiver) -> None:
@@ -317,4 +326,5 @@ class FrameAuth:
                         f"{self.codec.secured_by(frame.name)}")
 
     def counts(self) -> dict:
-        return {"after_loss": dict(self.after_loss), **self.pairing.counts()}
+        return {"after_loss": dict(self.after_loss), "timed_out": dict(self.timed_out),
+                **self.pairing.counts()}

@@ -37,9 +37,11 @@ Authentication comes first (:class:`EstimateAuth`): ``FSW_STATE_ANG``, ``FSW_STA
 ``FSW_HEALTH`` are each followed by edt-fsw's cryptographic PDU ``FSW_AUTH``
 (:mod:`protocols.secured`); such a frame is held until its PDU verifies it, and only then
 judged by the rules above and counter-checked. So a forged or replayed estimate can neither
-reach ``truth.npz`` nor, by claiming a row twice, clear the real one. A candidate whose PDU did
-not follow it within a step is rejected as ``bad_mac`` (after a receive-queue overflow it is
-counted apart: its PDU may have been what the kernel dropped).
+reach ``truth.npz`` nor, by claiming a row twice, clear the real one. A candidate left behind
+by a later verified frame of its kind is rejected as ``bad_mac`` (after a receive-queue
+overflow it is counted apart: its PDU may have been what the kernel dropped); one whose PDU
+did not come within a step is dropped as lost (``timed_out``): edt-fsw may have stopped
+between the two.
 """
 from __future__ import annotations
 
@@ -199,6 +201,7 @@ class EstimateAuth:
         self._drops_at = drops()
         self.steps = 0                # emitted steps so far: the candidates' age tag
         self.after_loss = dict.fromkeys(ESTIMATE_FRAMES, 0)
+        self.timed_out = dict.fromkeys(ESTIMATE_FRAMES, 0)
 
     def defer(self, frame) -> bool:
         """The receiver's ``defer``: secured frames and their PDUs wait here."""
@@ -238,10 +241,13 @@ class EstimateAuth:
         return receiver.settle(match.frame)
 
     def new_step(self, receiver) -> None:
-        """The plant emits a step: candidates held for a whole step without their PDU go."""
+        """The plant emits a step: candidates held for a whole step without their PDU go, as
+        lost, not forged: edt-fsw may have stopped between a frame and its PDU (a crash, a
+        hang). A forged one is refused all the same, and edt-fsw counts it (its own ID)."""
         self.steps += 1
         for old, _tag in self.pairing.expire(self.steps - 1):
-            self._unverified(old, receiver)
+            self.timed_out[old.name] = self.timed_out.get(old.name, 0) + 1
+            receiver.lose("FSW_AUTH")
         self._drops_at = self._drops()
 
     def _unverified(self, frame, receiver) -> None:
@@ -252,4 +258,5 @@ class EstimateAuth:
         receiver.refuse(frame, "bad_mac", "not followed by its FSW_AUTH")
 
     def counts(self) -> dict:
-        return {"after_loss": dict(self.after_loss), **self.pairing.counts()}
+        return {"after_loss": dict(self.after_loss), "timed_out": dict(self.timed_out),
+                **self.pairing.counts()}
