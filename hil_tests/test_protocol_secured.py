@@ -248,3 +248,26 @@ def test_recorder_monitor_keeps_only_verified_frames():
     assert verified == ["TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"]
     auth.new_step(rx, everything=True)
     assert rx.rejects["bad_mac"] == 1 and len(auth.rejected()) == 1
+
+
+def test_recorder_takes_the_handshake_repeats_of_step_0():
+    """The plant repeats step 0 until edt-fsw answers: each repeat's measurements are of step
+    0 again, not implausible."""
+    key = new_key()
+    plant, codec = Codec(key=key), Codec(key=key)
+    monitor = BusMonitor(codec, 1.0)
+    auth = FrameAuth(codec, monitor)
+    rx = Receiver(codec, check=auth.check, defer=auth.defer, freshness=monitor.freshness)
+    verified = []
+    for msg in plant_step(plant, 0) + plant_step(plant, 0) + plant_step(plant, 1):
+        frame = rx.feed(msg)
+        if frame is None or not auth.defer(frame):
+            continue
+        out = auth.take(frame, msg, rx)
+        if out is not None:
+            verified.append(out[1].name)
+            if out[1].name == "SIM_TIME" and rx.settle(out[1]) is not None:
+                monitor.commit(out[1])
+                auth.new_step(rx)
+    assert verified == ["TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"] * 3
+    assert rx.rejected_total == 0

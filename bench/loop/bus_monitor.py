@@ -297,6 +297,8 @@ class FrameAuth:
         expected = m.step + 1 if m.defer(frame) else m.slot(frame)[1]
         if step == expected or (m.defer(frame) and step > expected and m.lossy()):
             return None
+        if m.defer(frame) and step == m.step == 0:
+            return None                     # the start-up handshake repeats step 0
         return f"a {frame.name} of step {step} in the slot of step {expected}"
 
     def new_step(self, receiver, everything: bool = False) -> None:
