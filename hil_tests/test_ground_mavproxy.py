@@ -127,7 +127,10 @@ def test_mavproxy_reads_parameters_and_overrides_the_switch(tmp_path, bus_config
     summary = json.loads(stdout)
     assert summary["bus_integrity"]["clean"], summary["bus_integrity"]
     mav = summary["mavlink"]
-    assert mav["accepted"] >= 3 and mav["gnd_node"]["frames_sent"] == 2
+    # two commands; more frames only if edt-fsw went silent for >= 4 steps on a loaded host
+    # and the GND node sent the ground's values again (counted as resent)
+    gnd_node = mav["gnd_node"]
+    assert mav["accepted"] >= 3 and gnd_node["frames_sent"] - gnd_node["resent"] == 2
     fsw = json.loads((out / "fsw_stats.json").read_text())["ground"]
     assert fsw["law"] == {"mode": "passive", "v_tilde_threshold": 0.1,
                           "power_threshold_w": pytest.approx(-0.5), "ground_closed": False}

@@ -152,7 +152,17 @@ def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
     assert (mav["rejected"]["bad_signature"], mav["rejected"]["unsigned"]) == (2, 2)
     assert mav["rejected"]["total"] == 4 and mav["accepted"] == 3   # list, set, relay
     frames = recorded(out)
-    gnd = [(i, f, k) for i, (f, k) in enumerate(frames) if f.name == "GND_CMD"]
+    gnd, seen = [], set()
+    for i, (f, k) in enumerate(frames):
+        if f.name == "GND_CMD":
+            cmd = (f.signals["PARAM"], f.signals["VALUE"])
+            # a value sent again (edt-fsw silent for >= 4 steps on a loaded host) is no new
+            # command: counted as resent
+            if cmd not in seen:
+                gnd.append((i, f, k))
+            seen.add(cmd)
+    assert len([1 for f, _k in frames if f.name == "GND_CMD"]) == \
+        len(gnd) + summary["mavlink"]["gnd_node"]["resent"]
     assert [(f.signals["PARAM"], f.signals["VALUE"]) for _i, f, _k in gnd] == \
         [(2, pytest.approx(0.2)), (0, 0.0)]                 # VT_TH 0.2, then GND_OVR open
     i_ovr, f_ovr, last = gnd[1]

@@ -21,6 +21,19 @@ foreign (one producer per frame).
 The node keeps the parameter table the ground station reads (PARAM protocol): the resolved
 configuration's values at start, then the last value relayed for each parameter. ``edt-fsw``
 reports the values it actually used in ``fsw_stats.json`` (``ground.law``).
+
+**A restarted edt-fsw gets the ground's values again.** What the ground set lives in the
+running ``edt-fsw`` only (its checkpoint holds the estimator's state, not the commands): a new
+``edt-fsw`` starts from its configuration. The node learns of it from the bus, as a radio
+node would: ``edt-fsw`` sends ``FSW_HEALTH`` every cycle with the cycle's ``STEP``, so when
+``FSW_HEALTH`` comes back after at least :data:`SILENT_STEPS` steps without one, the node
+queues every value the ground set since the start once more (a parameter with a newer command
+still queued keeps that one); they leave one per step like any command, counted as ``resent``.
+The bus cannot tell a restart from a long stall (a new edt-fsw can answer within 3 s of wall
+time of the old one's death: the NVM warm start), so a stall gets them too: sending the same
+values again to the same ``edt-fsw`` changes nothing. The node does not wait for
+``FSW_HEALTH``'s ``FSW_AUTH``: a forged ``FSW_HEALTH`` can at most make it send the ground's
+own values once more (each a genuine, authenticated ``GND_CMD``).
 """
 from __future__ import annotations
 
@@ -45,6 +58,11 @@ def initial_parameters(cfg: dict) -> dict[str, float]:
 #: Commands wait for this step: step 0 is the start-up handshake, when edt-fsw may not be
 #: listening yet (the plant repeats it until edt-fsw answers).
 FIRST_STEP = 1
+#: FSW_HEALTH back after this many steps without one: edt-fsw restarted (or stalled), and is
+#: sent the ground's values again. Above the one or two cycles a loaded host makes it miss.
+SILENT_STEPS = 4
+#: FSW_HEALTH's STEP signal is 16 bits.
+HEALTH_STEP_MODULUS = 1 << 16
 
 
 class GroundNode:
@@ -70,6 +88,11 @@ class GroundNode:
         self.sim_time_id = codec.frame_id("SIM_TIME")
         self.pdu_id = codec.frame_id(codec.secured_by("SIM_TIME"))
         self._pairing = Pairing(codec)
+        self.health_id = codec.frame_id("FSW_HEALTH")
+        self._health_step: int | None = None   # STEP of the last FSW_HEALTH heard
+        self.ground_set: dict[str, float] = {}  # what the ground relayed, the last per id
+        self.fsw_returns = 0                    # FSW_HEALTH back after a silence
+        self.resent = 0                         # commands sent again (after a return)
         self.clock = StepClock(period_ms=1000.0 * step_s)
         self.parameters = dict(parameters)
         self.log = log
@@ -112,6 +135,7 @@ class GroundNode:
         self._last_step = step
         self.frames_sent += 1
         self.parameters[mavlink_id] = value
+        self.ground_set[mavlink_id] = value
         done(value)
 
     def _watch(self) -> None:
@@ -125,6 +149,8 @@ class GroundNode:
                 self.foreign_frames += 1   # a bus object never hears its own frames
             elif msg.arbitration_id in (self.sim_time_id, self.pdu_id):
                 self._sim_time(msg)
+            elif msg.arbitration_id == self.health_id:
+                self._health(msg)
 
     def _sim_time(self, msg) -> None:
         """A SIM_TIME is held until its PLANT_AUTH verifies it; then the clock judges it."""
@@ -147,10 +173,39 @@ class GroundNode:
         if why is None and k == match.step:
             self.clock.commit(k)
 
+    def _health(self, msg) -> None:
+        """An FSW_HEALTH frame: after a silence of SILENT_STEPS or more, send the ground's
+        values again (module docstring)."""
+        from protocols.codec import FrameError
+        try:
+            step = int(self.codec.decode(msg).signals["STEP"])
+        except FrameError:
+            return
+        last, self._health_step = self._health_step, step
+        silent = (step - last) % HEALTH_STEP_MODULUS - 1 if last is not None else 0
+        if silent >= SILENT_STEPS:
+            self.fsw_returns += 1
+            self._resend()
+
+    def _resend(self) -> None:
+        """Queue each ground-set value again, unless a newer command for it is queued."""
+        with self._lock:
+            queued = {mavlink_id for mavlink_id, _, _ in self._queue}
+            for mavlink_id, value in self.ground_set.items():
+                if mavlink_id not in queued:
+                    self._queue.append((mavlink_id, value, self._count_resent))
+        if self.ground_set:
+            self.log(f"edt-bench run: edt-fsw back after >= {SILENT_STEPS} silent steps: "
+                     f"ground values sent again ({', '.join(sorted(self.ground_set))})")
+
+    def _count_resent(self, value: float) -> None:
+        self.resent += 1
+
     def stats(self) -> dict:
         return {"frames_sent": self.frames_sent, "send_errors": self.send_errors,
                 "foreign_frames": self.foreign_frames, "queued": self.pending(),
-                "parameters": dict(self.parameters)}
+                "parameters": dict(self.parameters), "fsw_returns": self.fsw_returns,
+                "resent": self.resent}
 
     def close(self) -> None:
         try:

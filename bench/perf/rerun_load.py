@@ -168,8 +168,8 @@ def _wait_stable(page, wv, timeout_s: float = 600.0) -> float:
     prev, t_prev = None, 0.0
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        t = time.monotonic()
         img = wv.screenshot(page)
+        t = time.monotonic()           # the frame shown was drawn by now (wv.wait_for_data)
         if prev is not None and prev.shape == img.shape and (prev == img).all():
             return t_prev
         prev, t_prev = img, t

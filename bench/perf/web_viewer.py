@@ -211,14 +211,17 @@ def panel_data(img: np.ndarray, rects: dict[str, Rect], colors_of: dict[str, lis
 def wait_for_data(page, lay: dict, colors_of: dict, upper_share: float, share_of,
                   timeout_s: float = 120.0, stable: bool = False):
     """Screenshot until every panel shows data (and, with ``stable``, the screen stops
-    changing). Returns ``(img, counts, t_done)``; ``t_done`` is the ``time.monotonic()`` of
-    the first screenshot of the final state. Raises TimeoutError with the last counts."""
+    changing). Returns ``(img, counts, t_done)``; ``t_done`` is the ``time.monotonic()`` when
+    the first screenshot of the final state had *returned*: the frame it shows was drawn
+    between the call and then (a call waits for the next frame, which can take seconds while
+    the viewer is busy), so the start of the call would under-report. Raises TimeoutError
+    with the last counts."""
     deadline = time.monotonic() + timeout_s
     prev = None
     counts: dict = {}
     while time.monotonic() < deadline:
-        t = time.monotonic()
         img = screenshot(page)
+        t = time.monotonic()
         try:
             counts = panel_data(img, panel_rects(img, lay, upper_share, share_of), colors_of)
         except ValueError:
