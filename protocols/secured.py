@@ -93,6 +93,11 @@ class Pairing:
         """Candidates of frame ``name`` held now."""
         return len(self._held.get(name, ()))
 
+    def first_tag(self, name: str, default=None):
+        """The tag of the oldest candidate of ``name`` held (``default`` when none is)."""
+        held = self._held.get(name)
+        return held[0][1] if held else default
+
     def pair(self, pdu, reference: Callable[[Any], int | None]) -> Match:
         """Verify the held candidates of ``pdu``'s link with it (see the module docstring).
 

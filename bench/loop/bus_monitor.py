@@ -250,13 +250,13 @@ class FrameAuth:
         """Hold a candidate, or pair a PDU: ``(message, frame, PDU message)`` of the frame it
         verified once that frame is plausible (its counter is the caller's), else None."""
         if not self.codec.is_crypto_pdu(frame.name):
-            for old in self.pairing.hold(frame, (msg, self.steps)):
+            for old in self.pairing.hold(frame, (msg, self.steps, self._drops())):
                 self._unverified(old, receiver)
             return None
         name = self.codec.link_of(frame)
         match = self.pairing.pair(frame, self._reference)
         if match.frame is None:
-            if self.pairing.holding(name) and self._drops() == self._drops_at:
+            if self.pairing.holding(name) and not self._lost_since(self._oldest(name)):
                 receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
             else:                           # its frame was lost (unlinked, or after an overflow)
                 receiver.lose(frame.name)
@@ -318,14 +318,22 @@ class FrameAuth:
         self._drops_at = self._drops()
 
     def _unverified(self, held, receiver) -> None:
-        frame, (msg, _step) = held
+        frame, (msg, _step, drops_then) = held
         self._rejected.append(msg)
-        if self._drops() != self._drops_at:
+        if self._lost_since(drops_then):     # since it arrived: its PDU may be what was lost
             self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
             receiver.lose(self.codec.secured_by(frame.name))    # its PDU, most likely
             return
         receiver.refuse(frame, "bad_mac", f"not followed by its "
                         f"{self.codec.secured_by(frame.name)}")
+
+    def _oldest(self, name: str):
+        """The drop count when the oldest held candidate of ``name`` arrived."""
+        return self.pairing.first_tag(name, (None, None, self._drops()))[2]
+
+    def _lost_since(self, drops_then) -> bool:
+        now = self._drops()
+        return now is not None and (now != drops_then or now != self._drops_at)
 
     def counts(self) -> dict:
         return {"after_loss": dict(self.after_loss), "timed_out": dict(self.timed_out),

@@ -215,19 +215,20 @@ class EstimateAuth:
         """Hold a candidate or pair a PDU; the verified, plausible, counter-checked frame a
         PDU authenticated, else None."""
         if not self.codec.is_crypto_pdu(frame.name):
-            for old, _tag in self.pairing.hold(frame, self.steps):
-                self._unverified(old, receiver)
+            for old, tag in self.pairing.hold(frame, (self.steps, self._drops())):
+                self._unverified(old, receiver, tag)
             return None
         name = self.codec.link_of(frame)
         match = self.pairing.pair(frame, self.checks.step_of)
         if match.frame is None:
-            if self.pairing.holding(name) and self._drops() == self._drops_at:
+            first = self.pairing.first_tag(name)
+            if first is not None and not self._lost_since(first):
                 receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
             else:                           # its frame was lost (unlinked, or after an overflow)
                 receiver.lose(frame.name)
             return None
-        for old, _tag in match.earlier:
-            self._unverified(old, receiver)
+        for old, tag in match.earlier:
+            self._unverified(old, receiver, tag)
         why = self.checks.check(match.frame)
         if why is None and match.step != self.checks.step_of(match.frame):
             why = f"{name} of step {self.checks.step_of(match.frame)} authenticated for " \
@@ -245,13 +246,18 @@ class EstimateAuth:
         lost, not forged: edt-fsw may have stopped between a frame and its PDU (a crash, a
         hang). A forged one is refused all the same, and edt-fsw counts it (its own ID)."""
         self.steps += 1
-        for old, _tag in self.pairing.expire(self.steps - 1):
+        for old, _tag in self.pairing.expire_by(lambda tag: tag[0] < self.steps - 1):
             self.timed_out[old.name] = self.timed_out.get(old.name, 0) + 1
             receiver.lose("FSW_AUTH")
         self._drops_at = self._drops()
 
-    def _unverified(self, frame, receiver) -> None:
-        if self._drops() != self._drops_at:
+    def _lost_since(self, tag) -> bool:
+        """Frames were dropped since the candidate of ``tag`` arrived (or since the step)."""
+        now = self._drops()
+        return now is not None and (now != tag[1] or now != self._drops_at)
+
+    def _unverified(self, frame, receiver, tag) -> None:
+        if self._lost_since(tag):
             self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
             receiver.lose("FSW_AUTH")       # its PDU, most likely
             return
