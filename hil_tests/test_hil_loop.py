@@ -91,7 +91,9 @@ def assert_frames_clean(summary: dict) -> None:
     for name, f in summary["frames"].items():
         assert f["rejected"] == 0, f"{name} rejected: {summary['rejected_by_reason']}"
         lost = f["sent"] - f["received"]
-        allowed = early if name in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME") else 0
+        # (and their four PLANT_AUTH: one after each plant frame)
+        allowed = early if name in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME") else \
+            4 * early if name == "PLANT_AUTH" else 0
         assert 0 <= lost <= allowed, f"{name}: sent {f['sent']} received {f['received']}"
         assert f["recorded"] == f["sent"], f"{name}: recorder saw {f['recorded']} of {f['sent']}"
     assert all(v is not False for v in summary["counters_continuous"].values()), \
