@@ -74,12 +74,14 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
             b = field_orb_t(k)
             sc = b * 1e9 + rng.normal(0, 50, 3)
             tet = ekf.rts(x[0], x[1]) @ b * 1e9 + rng.normal(0, 50, 3)
-            tet_msg = codec.encode("TAM_TETHER", BX=tet[0], BY=tet[1], BZ=tet[2], STATUS="VALID")
-            tet_pdu = codec.crypto_pdu(tet_msg, k)   # made by the producer, before the wire
-            if k == 40:
-                tet_msg.data[7] ^= 0x5A            # corrupt the CRC: rejected, predict only
             send_secured(bus, codec, codec.encode("TAM_SC", BX=sc[0], BY=sc[1], BZ=sc[2],
                                                   STATUS="VALID"), k)
+            # The PDU is made by the producer before the wire (and after TAM_SC's, so that
+            # PLANT_AUTH's counter runs in the order sent, as the candump check expects).
+            tet_msg = codec.encode("TAM_TETHER", BX=tet[0], BY=tet[1], BZ=tet[2], STATUS="VALID")
+            tet_pdu = codec.crypto_pdu(tet_msg, k)
+            if k == 40:
+                tet_msg.data[7] ^= 0x5A            # corrupt the CRC: rejected, predict only
             bus.send(tet_msg)
             bus.send(tet_pdu)
             send_secured(bus, codec, codec.encode("EDT_HK", CURRENT=0.0, SWITCH_STATE=1,
