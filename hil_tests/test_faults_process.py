@@ -113,8 +113,11 @@ def test_fsw_crash(tmp_path, bus_config):
     tr = np.load(out / "truth.npz")
     got = np.flatnonzero(tr["cmd_rx_ns"] > 0)
     k_last = int(got.max())
-    # killed within a step or two of the recorder seeing t = 20 s (maybe before it answered 20)
-    assert 19 <= k_last <= 22, k_last
+    # killed within a few steps of the recorder seeing t = 20 s (maybe before it answered 20):
+    # in lock-step a step takes a few ms, and the supervisor's fault watcher polls the
+    # recorder, which verifies each frame's PDU first (once 23 on a loaded CI host). What
+    # follows is judged from the last command applied, wherever it was.
+    assert 19 <= k_last <= 26, k_last
     wd = tr["watchdog"]
     # Sim-time rule: in lock-step the last command is applied at t = k_last exactly, so the
     # 3 s are complete at step k_last + 3. Once, and for good.
