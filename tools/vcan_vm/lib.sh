@@ -3,10 +3,6 @@
 # Every function that can fail prints "error: vcan <stage>: <what to do>" and returns
 # non-zero; the caller turns that into a loud failure of `make test-vcan`.
 
-# depmod, modprobe and mke2fs live in /sbin: a CI shell with a minimal PATH (env -i ...
-# PATH=/usr/bin:/bin) would reinstall kmod every run and build no python images.
-case ":$PATH:" in *:/usr/sbin:*) ;; *) PATH="$PATH:/usr/sbin:/sbin" ;; esac
-
 log() { printf '%s\n' "$*" >&2; }
 fail() { log "error: vcan $1: $2"; return 1; }
 

@@ -12,9 +12,6 @@
 # mtime, the base prefix); built to *.new and moved into place, so a VM that has the old
 # image open keeps a consistent file.
 set -uo pipefail
-# mke2fs lives in /sbin: a CI shell started with a minimal PATH (env -i ... PATH=/usr/bin:/bin)
-# would not find it and fall back to 9p (slower: import numpy 70 s against 15 s, docs/ci.md).
-export PATH="$PATH:/usr/sbin:/sbin"
 IMG_DIR=${1:?usage: pyimage.sh IMG_DIR}
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 VENV=$ROOT/.venv

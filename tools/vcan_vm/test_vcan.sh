@@ -94,7 +94,7 @@ fi
 echo "== vcan: no native vcan: $native_why; taking the micro-VM route"
 
 ensure_debs qemu-system-x86_64:qemu-system-x86 depmod:kmod /bin/busybox:busybox-static \
-            candump:can-utils ip:iproute2 mke2fs:e2fsprogs || exit 1
+            candump:can-utils ip:iproute2 || exit 1
 # virtme-ng's initramfs needs a *static* busybox; a dynamic one at /bin/busybox does not do.
 if ! dpkg-query -W -f='${Status}' busybox-static 2>/dev/null | grep -q 'ok installed'; then
     apt_update_once && as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
