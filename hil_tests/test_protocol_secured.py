@@ -226,16 +226,14 @@ def test_plant_stores_only_estimates_their_fsw_auth_verifies():
 
 
 # ------------------------------------------------------------------------------ the recorder
-def test_recorder_monitor_keeps_only_verified_frames():
-    key = new_key()
-    plant, forger = Codec(key=key), Codec()
-    codec = Codec(key=key)
+def recorder_verifies(codec, msgs):
+    """Feed ``msgs`` to a recorder's monitor as the Recorder does: the names of the frames its
+    PDUs verified, its receiver and its FrameAuth."""
     monitor = BusMonitor(codec, 1.0)
     auth = FrameAuth(codec, monitor)
     rx = Receiver(codec, check=auth.check, defer=auth.defer, freshness=monitor.freshness)
     verified = []
-    for msg in plant_step(plant, 0)[:6] + [forger.encode("TAM_SC", **B, COUNTER=1)] + \
-            plant_step(plant, 0)[6:]:
+    for msg in msgs:
         frame = rx.feed(msg)
         if frame is None or not auth.defer(frame):
             continue
@@ -245,6 +243,15 @@ def test_recorder_monitor_keeps_only_verified_frames():
             if out[1].name == "SIM_TIME" and rx.settle(out[1]) is not None:
                 monitor.commit(out[1])
                 auth.new_step(rx)
+    return verified, rx, auth
+
+
+def test_recorder_monitor_keeps_only_verified_frames():
+    key = new_key()
+    plant, forger = Codec(key=key), Codec()
+    verified, rx, auth = recorder_verifies(
+        Codec(key=key), plant_step(plant, 0)[:6] + [forger.encode("TAM_SC", **B, COUNTER=1)] +
+        plant_step(plant, 0)[6:])
     assert verified == ["TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"]
     auth.new_step(rx, everything=True)
     assert rx.rejects["bad_mac"] == 1 and len(auth.rejected()) == 1
@@ -254,20 +261,8 @@ def test_recorder_takes_the_handshake_repeats_of_step_0():
     """The plant repeats step 0 until edt-fsw answers: each repeat's measurements are of step
     0 again, not implausible."""
     key = new_key()
-    plant, codec = Codec(key=key), Codec(key=key)
-    monitor = BusMonitor(codec, 1.0)
-    auth = FrameAuth(codec, monitor)
-    rx = Receiver(codec, check=auth.check, defer=auth.defer, freshness=monitor.freshness)
-    verified = []
-    for msg in plant_step(plant, 0) + plant_step(plant, 0) + plant_step(plant, 1):
-        frame = rx.feed(msg)
-        if frame is None or not auth.defer(frame):
-            continue
-        out = auth.take(frame, msg, rx)
-        if out is not None:
-            verified.append(out[1].name)
-            if out[1].name == "SIM_TIME" and rx.settle(out[1]) is not None:
-                monitor.commit(out[1])
-                auth.new_step(rx)
+    plant = Codec(key=key)
+    verified, rx, _auth = recorder_verifies(
+        Codec(key=key), plant_step(plant, 0) + plant_step(plant, 0) + plant_step(plant, 1))
     assert verified == ["TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"] * 3
     assert rx.rejected_total == 0
