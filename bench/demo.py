@@ -5,7 +5,9 @@ edt-fsw as two processes on the bench bus (vcan0 if present, else the host-only 
 3000 s of simulated time at 60x real time. What happens, each step visible on the dashboard:
 
 1. cold start: edt-fsw acquires the libration from a large initial angle (alpha 15 deg,
-   beta 20 deg) and declares CONVERGED after a few tens of seconds;
+   beta 20 deg) and declares CONVERGED at ~260 s of sim time (~4 s of wall), when its 2-sigma
+   band is inside 0.3 deg / 0.01 deg/s: from this start, the ascending node, the Cramer-Rao
+   floor of the two TAMs allows no sooner (docs/estimator.md 5.3);
 2. the Sec. V law opens the circuit while the ED torque pumps the libration and closes it when
    the torque damps it (the sign of the ED power turns with the libration phase);
 3. a fault (``fsw_crash_restart``): edt-fsw is killed at t = 2200 s; the switch unit's
