@@ -3,7 +3,9 @@
 The plant sends, per step k, ``TAM_SC``, ``TAM_TETHER``, ``EDT_HK`` and ``SIM_TIME``, each
 followed by its cryptographic PDU ``PLANT_AUTH`` (SecOC style, :mod:`protocols.secured`;
 the measurement frames keep the flight TAM layout). :class:`FswGuard` is the ``check`` /
-``defer`` / ``freshness`` trio the protocol receiver calls, plus the holding pen:
+``defer`` / ``freshness`` trio the protocol receiver calls, plus what edt-fsw does with the
+holding pen it shares with the plant and the recorder (:class:`protocols.secured.HoldingPen`:
+holding, pairing, expiry and the accounting of what is never verified):
 
 * ``SIM_TIME`` and the measurements are candidates (held before their counter check) until a
   ``PLANT_AUTH`` verifies them. A cycle starts only with an authenticated ``SIM_TIME``; a
@@ -27,7 +29,7 @@ from __future__ import annotations
 from protocols.ground_cmd import FRAME as GROUND_FRAME, CommandWindow
 from protocols.plausibility import StepClock
 from protocols.secoc import full_step
-from protocols.secured import Pairing
+from protocols.secured import HoldingPen
 
 WINDOW_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK")
 CRYPTO_PDU = "PLANT_AUTH"
@@ -50,12 +52,13 @@ class FswGuard:
 
     def __init__(self, period_ms: float, codec, drops=lambda: None):
         self.clock = StepClock(period_ms)
-        self.pairing = Pairing(codec)
-        self._drops = drops
-        self._drops_at_step = None
+        # losses judged since the last step: the measurements are all settled at each step
+        self.pen = HoldingPen(codec, drops, since_arrival=False,
+                              names=WINDOW_FRAMES + ("SIM_TIME",))
+        self.pairing = self.pen.pairing       # its verified/unlinked counts
+        self.after_loss = self.pen.after_loss  # held over a receive-queue overflow
         self._pdus: list = []                 # measurement PDUs since the last SIM_TIME
         self.contested = dict.fromkeys(WINDOW_FRAMES, 0)
-        self.after_loss = dict.fromkeys(WINDOW_FRAMES + ("SIM_TIME",), 0)
         self.ground = CommandWindow()
 
     # ---- the receiver's hooks -----------------------------------------------------------
@@ -82,33 +85,25 @@ class FswGuard:
         """A deferred frame: hold a candidate, or pair a PDU. Returns the SIM_TIME a PDU
         authenticated once it is plausible and passed its counter check, else None."""
         if frame.name != CRYPTO_PDU:
-            for old, _tag in self.pairing.hold(frame):
-                self._unverified(old, receiver)
+            self.pen.hold(frame, receiver)
             return None
-        if self.pairing.codec.link_of(frame) != "SIM_TIME":
+        if self.pen.codec.link_of(frame) != "SIM_TIME":
             self._pdus.append(frame)          # paired at the step's SIM_TIME
             return None
-        match = self.pairing.pair(frame, self._sim_time_reference)
-        self._settle_pdu(frame, match, receiver)
+        match = self.pen.pair(frame, self._sim_time_reference, receiver)
         if match.frame is None:
             return None
         sim = match.frame
         why, k = self.clock.check(sim.signals["SIM_TIME_MS"], sim.signals["STEP"],
-                                  lossy=self._lost_since_step())
+                                  lossy=self.pen.lossy())
         if why is None and k != match.step:
             why = f"SIM_TIME of step {k} authenticated for step {match.step}"
         if why is not None:
-            self._refuse_pair(sim, frame, receiver, why)
+            # authentic but implausible (a replay of this run's, an old step's)
+            self.pen.refuse_pair(sim, frame, receiver, why)
             return None
         receiver.admit(frame)
         return receiver.settle(sim)
-
-    @staticmethod
-    def _refuse_pair(frame, pdu, receiver, why: str) -> None:
-        """An authentic but implausible frame (a replay of this run's, an old step's): it and
-        its PDU are refused, so that neither counts as received from the plant."""
-        receiver.refuse(frame, "implausible", why)
-        receiver.refuse(pdu, "implausible", f"the PLANT_AUTH of a refused {frame.name}")
 
     def _sim_time_reference(self, sim) -> int:
         """The step a SIM_TIME's PDU is resolved against: the step the candidate claims (its
@@ -121,44 +116,22 @@ class FswGuard:
         return full_step(int(sim.signals["STEP"]), (self.clock.step or 0) + HALF_STEP_CIRCLE,
                          16)
 
-    def _settle_pdu(self, pdu, match, receiver) -> None:
-        """Count a PDU that verified none of the held candidates (bad_mac; finding no
-        candidate: unlinked, counted by the pairing), or the candidates a verified one left
-        behind (it is counted with its frame)."""
-        if match.frame is not None:
-            for old, _tag in match.earlier:
-                self._unverified(old, receiver)
-        elif self.pairing.holding(self.pairing.codec.link_of(pdu)) and \
-                not self._lost_since_step():
-            receiver.refuse(pdu, "bad_mac", f"verifies no held {self.pairing.codec.link_of(pdu)}")
-        else:                               # its frame was lost (unlinked, or after an overflow)
-            receiver.lose(pdu.name)
-
-    def _unverified(self, frame, receiver) -> None:
-        if self._lost_since_step():
-            self.after_loss[frame.name] += 1   # its PDU may be what the kernel dropped
-            receiver.lose(CRYPTO_PDU)
-            return
-        receiver.refuse(frame, "bad_mac", "not followed by its PLANT_AUTH")
-
     def step(self, sim_time, receiver) -> tuple[list, int]:
         """An accepted SIM_TIME: adopt its step and choose its measurements (paired with their
         PDUs at that step, settled with ``receiver``); returns (the measurements, the step)."""
         k = self.clock.full_step(sim_time.signals["SIM_TIME_MS"], sim_time.signals["STEP"])
         self.clock.commit(k)
-        lossy = self._lost_since_step()
+        lossy = self.pen.lossy()
         verified: dict[str, list] = {}
         for pdu in self._pdus:
-            match = self.pairing.pair(pdu, lambda _f: k)
-            self._settle_pdu(pdu, match, receiver)
+            match = self.pen.pair(pdu, lambda _f: k, receiver)
             if match.frame is not None:
                 verified.setdefault(match.frame.name, []).append((match.frame, match.step, pdu))
         self._pdus = []
-        for old, _tag in self.pairing.take(WINDOW_FRAMES):
-            self._unverified(old, receiver)
+        self.pen.expire(receiver, grace=0, names=WINDOW_FRAMES)   # the rest: never verified
         chosen = [self._choose(name, cands, receiver, lossy, k)
                   for name, cands in verified.items()]
-        self._drops_at_step = self._drops()
+        self.pen.mark()
         return [f for f in chosen if f is not None], k
 
     def _choose(self, name: str, cands: list, receiver, lossy: bool, k: int):
@@ -174,7 +147,7 @@ class FswGuard:
                 receiver.admit(pdu)
                 receiver.settle(frame)
             else:
-                self._refuse_pair(frame, pdu, receiver, f"a {name} of step {step} at step {k}")
+                self.pen.refuse_pair(frame, pdu, receiver, f"a {name} of step {step} at step {k}")
         if len(current) <= 1:
             return receiver.settle(current[0]) if current else None
         # the same step's frame twice (a duplicate): the last that passes the counter is used
@@ -186,10 +159,6 @@ class FswGuard:
             elif frame is not pick:
                 receiver.refuse(frame, "implausible", f"a second {name} in one step")
         return pick
-
-    def _lost_since_step(self) -> bool:
-        now = self._drops()
-        return now is not None and now != self._drops_at_step
 
     def counts(self) -> dict:
         return {"reanchors": self.clock.reanchors, "contested_steps": dict(self.contested),

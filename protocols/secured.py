@@ -5,8 +5,8 @@ layout has no room for a MAC); each is followed by a cryptographic PDU of its tr
 (``PLANT_AUTH``/``FSW_AUTH``: message linker, the step's low 8 bits, a 40-bit truncated
 HMAC-SHA256 over the frame's ID, DLC, data and full step; :mod:`protocols.secoc`). A receiver
 holds every authentic frame (a *candidate*) until a cryptographic PDU verifies it, and uses
-only verified ones. :class:`Pairing` is that holding pen, shared by edt-fsw, the plant and the
-recorder; each decides what a pairing means for its own state. Its rules:
+only verified ones. :class:`Pairing` pairs them; :class:`HoldingPen` (below) is the holding
+pen around it that edt-fsw, the plant and the recorder share. The pairing rules:
 
 * a cryptographic PDU verifies the first held candidate of its link (in arrival order) whose
   MAC matches at the PDU's step (its 8-bit ``STEP`` resolved against the receiver's reference
@@ -24,7 +24,28 @@ recorder; each decides what a pairing means for its own state. Its rules:
 
 Replay: a frame recorded in another run fails its PDU's MAC (another key); one of this run at
 an older step fails it too (the freshness is the step), so neither is ever verified, whatever
-its CRC and counter. Pure logic; no I/O.
+its CRC and counter.
+
+:class:`HoldingPen` is the receiver side built on it, the one place where edt-fsw
+(:class:`firmware_sim.rx_guard.FswGuard`), the plant (``bench.loop.plant_checks.EstimateAuth``)
+and the recorder (``bench.loop.bus_monitor.FrameAuth``) hold, pair, expire and account: each
+caller keeps only what is its own (the reference step of a PDU, what a verified frame is
+then checked against, what it does with it). Its accounting, with a
+:class:`protocols.receiver.Receiver`:
+
+* a candidate not followed by its PDU (left behind by a verified one, pushed out beyond
+  :data:`MAX_HELD`, or held a whole step) is ``bad_mac`` ("not followed by its PLANT_AUTH"),
+  unless the receive queue overflowed since (:meth:`HoldingPen.lost`): then its PDU may be
+  what the kernel dropped, so it counts in ``after_loss`` and its PDU as lost;
+* a candidate of a producer that may stop between a frame and its PDU
+  (:data:`TIMEOUT_IS_LOSS`: edt-fsw, a crash or a hang) held a whole step is lost
+  (``timed_out``), not forged; the plant's are ``bad_mac`` (a later step shows it went on);
+* a PDU that verifies none of the held candidates of its link is ``bad_mac`` ("verifies no
+  held ...") unless the queue overflowed; one that finds none is lost (``unlinked``);
+* an authentic but implausible frame (a replay of this run's, an old step's) is refused with
+  its PDU (:meth:`HoldingPen.refuse_pair`), so that neither counts as its producer's.
+
+Pure logic; the drop count comes in as a callable, the verdicts go out to the receiver.
 """
 from __future__ import annotations
 
@@ -35,6 +56,9 @@ from protocols import secoc
 
 #: Candidates held per frame name at most (several steps' worth of a forger's frames).
 MAX_HELD = 32
+#: Cryptographic PDUs whose producer may stop between a frame and its PDU (edt-fsw: a crash,
+#: a hang): their frames held a whole step without one are lost (``timed_out``), not forged.
+TIMEOUT_IS_LOSS = frozenset({"FSW_AUTH"})
 
 
 @dataclass
@@ -122,26 +146,150 @@ class Pairing:
             self.unlinked[name] = self.unlinked.get(name, 0) + 1
         return Match()
 
-    def expire(self, older_than) -> list[tuple[Any, Any]]:
-        """Remove and return the held candidates whose tag is below ``older_than`` (tags are
-        then numbers: e.g. the step count when the candidate arrived)."""
-        return self.expire_by(lambda tag: tag < older_than)
-
-    def expire_by(self, old: Callable[[Any], bool]) -> list[tuple[Any, Any]]:
-        """Remove and return the held candidates whose tag ``old(tag)`` says are expired."""
-        out = []
-        for held in self._held.values():
-            out += [(f, t) for f, t in held if old(t)]
-            held[:] = [(f, t) for f, t in held if not old(t)]
-        return out
-
-    def take(self, names=None) -> list[tuple[Any, Any]]:
-        """Remove and return every held candidate (of ``names``), in arrival order per name."""
+    def expire_by(self, old: Callable[[Any], bool], names=None) -> list[tuple[Any, Any]]:
+        """Remove and return the held candidates (of ``names``, in that order; None: all)
+        whose tag ``old(tag)`` says are expired, in arrival order per name."""
         out = []
         for name in list(self._held) if names is None else names:
-            out += self._held.pop(name, [])
+            held = self._held.get(name, [])
+            out += [(f, t) for f, t in held if old(t)]
+            held[:] = [(f, t) for f, t in held if not old(t)]
         return out
 
     def counts(self) -> dict:
         """``verified`` and ``unlinked`` PDUs per linked frame name."""
         return {"verified": dict(self.verified), "unlinked": dict(self.unlinked)}
+
+
+class HoldingPen:
+    """A receiver's secured frames held until their PDU verifies them, and the accounting of
+    those that never are (see the module docstring).
+
+    Each candidate is held with the caller's tag, the step count and the drop count at its
+    arrival. The caller calls :meth:`new_step` (or :meth:`expire`, then :meth:`mark`) once
+    per step it adopts.
+
+    Parameters
+    ----------
+    codec : protocols.codec.Codec
+        With the run's key.
+    drops : callable
+        The bus's cumulative receive-queue overflow count (None: unknown, never a loss).
+        Compared for a change, not for growth.
+    since_arrival : bool
+        True: a loss is judged since the candidate arrived or since the last step, whichever
+        is earlier (a candidate held across a step keeps its loss). False: since the last
+        step only, and before the first step any known drop count reads as a loss (the node
+        cannot yet tell; edt-fsw, whose measurement candidates never outlive a step).
+    names : iterable of str
+        Frame names whose ``after_loss`` and ``timed_out`` counts start at 0 (the summary
+        keys; other names are added when first counted).
+    dropped : callable, optional
+        ``dropped(frame, tag)`` for every candidate given up (refused or lost), e.g. to log it.
+    max_held : int
+        Candidates held per frame name at most.
+    """
+
+    def __init__(self, codec, drops=lambda: None, *, since_arrival: bool = True, names=(),
+                 dropped: Callable[[Any, Any], None] | None = None, max_held: int = MAX_HELD):
+        self.codec = codec
+        self.pairing = Pairing(codec, max_held)
+        self._drops = drops
+        self._since_arrival = bool(since_arrival)
+        self._drops_at = drops() if since_arrival else None   # at the last step
+        self._dropped = dropped
+        self.steps = 0                    # steps so far: a candidate's age
+        self.after_loss = dict.fromkeys(names, 0)
+        self.timed_out = dict.fromkeys(names, 0)
+
+    def holds(self, name: str) -> bool:
+        """True for a frame this pen takes: a secured frame or a cryptographic PDU."""
+        return self.pairing.secured(name) or self.codec.is_crypto_pdu(name)
+
+    def hold(self, frame, receiver, tag=None) -> None:
+        """Hold a candidate (those pushed out beyond ``max_held`` are settled as unverified)."""
+        arrival = self._drops() if self._since_arrival else None
+        for old in self.pairing.hold(frame, (tag, self.steps, arrival)):
+            self._unverified(old, receiver)
+
+    def pair(self, pdu, reference: Callable[[Any], int | None], receiver) -> Match:
+        """Verify the held candidates of ``pdu``'s link with it (:meth:`Pairing.pair`) and
+        settle what that leaves: the candidates before the verified one, or the PDU itself when
+        it verified none. Returns the match, with the caller's tags; a verified PDU and its
+        frame are the caller's to admit or refuse (:meth:`refuse_pair`)."""
+        name = self.codec.link_of(pdu)
+        match = self.pairing.pair(pdu, reference)
+        if match.frame is None:
+            if self.pairing.holding(name) and not self.lost(self.pairing.first_tag(name)[2]):
+                receiver.refuse(pdu, "bad_mac", f"verifies no held {name}")
+            else:                           # its frame was lost (unlinked, or after an overflow)
+                receiver.lose(pdu.name)
+            return Match()
+        for old in match.earlier:
+            self._unverified(old, receiver)
+        return Match(match.frame, match.tag[0], match.step,
+                     [(f, t[0]) for f, t in match.earlier])
+
+    @staticmethod
+    def refuse_pair(frame, pdu, receiver, why: str, pdu_label: str | None = None) -> None:
+        """An authentic but implausible frame: it and its PDU are refused, so that neither
+        counts as received from its producer (``pdu_label``: the PDU's name in the detail)."""
+        receiver.refuse(frame, "implausible", why)
+        receiver.refuse(pdu, "implausible",
+                        f"the {pdu_label or pdu.name} of a refused {frame.name}")
+
+    def expire(self, receiver, grace: int = 1, names=None) -> None:
+        """Count a step, and settle the candidates (of ``names``; None: all) that have already
+        been held over ``grace`` steps before it without their PDU: lost (``timed_out``) for a
+        producer of :data:`TIMEOUT_IS_LOSS`, else unverified. ``grace`` 1: held a whole step;
+        0: every candidate held now."""
+        self.steps += 1
+        limit = self.steps - grace
+        for old in self.pairing.expire_by(lambda t: t[1] < limit, names):
+            frame = old[0]
+            pdu = self.codec.secured_by(frame.name)
+            if pdu not in TIMEOUT_IS_LOSS:
+                self._unverified(old, receiver)
+                continue
+            if self._dropped is not None:
+                self._dropped(frame, old[1][0])
+            self.timed_out[frame.name] = self.timed_out.get(frame.name, 0) + 1
+            receiver.lose(pdu)
+
+    def mark(self) -> None:
+        """Note the drop count at a step: losses are judged from here."""
+        self._drops_at = self._drops()
+
+    def new_step(self, receiver, grace: int = 1, names=None) -> None:
+        """A step was adopted: :meth:`expire`, then :meth:`mark`."""
+        self.expire(receiver, grace, names)
+        self.mark()
+
+    def lossy(self) -> bool:
+        """True when the kernel dropped frames since the last step (:meth:`mark`)."""
+        now = self._drops()
+        return now is not None and now != self._drops_at
+
+    def lost(self, drops_then=None) -> bool:
+        """True when frames were dropped since the last step, or (``since_arrival``) since the
+        drop count was ``drops_then`` (a candidate's arrival)."""
+        now = self._drops()
+        return now is not None and (now != self._drops_at or
+                                    (self._since_arrival and now != drops_then))
+
+    def _unverified(self, held, receiver) -> None:
+        """A candidate not followed by its PDU: bad_mac, or loss after an overflow."""
+        frame, (tag, _step, drops_then) = held
+        if self._dropped is not None:
+            self._dropped(frame, tag)
+        pdu = self.codec.secured_by(frame.name)
+        if self.lost(drops_then):            # its PDU may be what the kernel dropped
+            self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
+            receiver.lose(pdu)
+            return
+        receiver.refuse(frame, "bad_mac", f"not followed by its {pdu}")
+
+    def counts(self) -> dict:
+        """``after_loss``, ``timed_out`` and the pairing's ``verified``/``unlinked`` counts."""
+        return {"after_loss": dict(self.after_loss), "timed_out": dict(self.timed_out),
+                **self.pairing.counts()}

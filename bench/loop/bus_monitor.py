@@ -197,18 +197,17 @@ class BusMonitor:
 
 
 class FrameAuth:
-    """The recorder's holding pen: secured frames wait for their cryptographic PDU.
+    """The recorder's side of the holding pen: secured frames wait for their cryptographic PDU.
 
     ``SIM_TIME``, the measurements and the estimates are each followed by their producer's PDU
-    (``PLANT_AUTH``/``FSW_AUTH``, :mod:`protocols.secured`). A candidate becomes a frame the
-    :class:`BusMonitor` judges only once a PDU verified it at the step its slot names (a
-    measurement of an older step -- delayed, reordered -- is implausible; after a receive-queue
-    overflow a newer one is the plant's and kept). Candidates not followed by their PDU within
-    a step are ``bad_mac`` (counted apart after an overflow: the PDU may be what was lost) --
-    the plant's; edt-fsw's are lost (``timed_out``: it may have stopped between the two);
-    a PDU that verifies no held candidate is ``bad_mac``, one with nothing to verify
-    (its frame lost or corrupted) is only counted (``unlinked``). Everything refused is handed
-    back by :meth:`rejected` for ``bus_rejected.log``.
+    (``PLANT_AUTH``/``FSW_AUTH``). The holding, pairing, expiry and their accounting are the
+    pen's (:class:`protocols.secured.HoldingPen`: candidates not followed by their PDU within
+    a step are ``bad_mac`` -- the plant's; edt-fsw's are lost, ``timed_out``; counted apart
+    after a receive-queue overflow). What is the recorder's own: a candidate's PDU is resolved
+    at the step its slot names, and a verified frame becomes one the :class:`BusMonitor`
+    judges only at that step (a measurement of an older step -- delayed, reordered -- is
+    implausible; after a receive-queue overflow a newer one is the plant's and kept);
+    everything refused is handed back by :meth:`rejected` for ``bus_rejected.log``.
 
     Parameters
     ----------
@@ -221,21 +220,17 @@ class FrameAuth:
     """
 
     def __init__(self, codec, monitor: BusMonitor, drops=lambda: None):
-        from protocols.secured import Pairing
+        from protocols.secured import HoldingPen
 
         self.codec = codec
         self.monitor = monitor
-        self.pairing = Pairing(codec)
-        self._drops = drops
-        self._drops_at = drops()
-        self.steps = 0
-        self.after_loss: dict[str, int] = {}
-        self.timed_out: dict[str, int] = {}
         self._rejected: list = []
+        self.pen = HoldingPen(codec, drops,
+                              dropped=lambda _frame, msg: self._rejected.append(msg))
 
     def defer(self, frame) -> bool:
         """The receiver's ``defer``: secured frames and PDUs wait here."""
-        return self.pairing.secured(frame.name) or self.codec.is_crypto_pdu(frame.name)
+        return self.pen.holds(frame.name)
 
     def check(self, frame) -> str | None:
         """The receiver's ``check``: the monitor's, for the frames that are not held."""
@@ -250,26 +245,17 @@ class FrameAuth:
         """Hold a candidate, or pair a PDU: ``(message, frame, PDU message)`` of the frame it
         verified once that frame is plausible (its counter is the caller's), else None."""
         if not self.codec.is_crypto_pdu(frame.name):
-            for old in self.pairing.hold(frame, (msg, self.steps, self._drops())):
-                self._unverified(old, receiver)
+            self.pen.hold(frame, receiver, msg)
             return None
-        name = self.codec.link_of(frame)
-        match = self.pairing.pair(frame, self._reference)
+        match = self.pen.pair(frame, self._reference, receiver)
         if match.frame is None:
-            if self.pairing.holding(name) and not self._lost_since(self._oldest(name)):
-                receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
-            else:                           # its frame was lost (unlinked, or after an overflow)
-                receiver.lose(frame.name)
             self._rejected.append(msg)
             return None
-        for old in match.earlier:
-            self._unverified(old, receiver)
-        cand, cand_msg = match.frame, match.tag[0]
+        cand, cand_msg = match.frame, match.tag
         why = self._wrong_step(cand, match.step) or self.monitor.check(cand)
         if why is not None:
             # authentic but implausible (a replay of this run's): neither is its producer's now
-            receiver.refuse(cand, "implausible", why)
-            receiver.refuse(frame, "implausible", f"the PDU of a refused {name}")
+            self.pen.refuse_pair(cand, frame, receiver, why, pdu_label="PDU")
             self._rejected += [cand_msg, msg]
             return None
         receiver.admit(frame)           # its MAC's freshness, not a counter, rules out a repeat
@@ -304,37 +290,7 @@ class FrameAuth:
     def new_step(self, receiver, everything: bool = False) -> None:
         """A SIM_TIME was adopted: candidates held a whole step without their PDU go (at the
         end of the run: all)."""
-        self.steps += 1
-        limit = float("inf") if everything else self.steps - 1
-        for old in self.pairing.expire_by(lambda tag: tag[1] < limit):
-            if self.codec.secured_by(old[0].name) == "PLANT_AUTH":
-                self._unverified(old, receiver)     # the plant went on: its PDU never came
-            else:
-                # edt-fsw may have stopped between a frame and its PDU (a crash, a hang):
-                # lost, not forged (a forged one is refused all the same; edt-fsw counts it)
-                self._rejected.append(old[1][0])
-                self.timed_out[old[0].name] = self.timed_out.get(old[0].name, 0) + 1
-                receiver.lose("FSW_AUTH")
-        self._drops_at = self._drops()
-
-    def _unverified(self, held, receiver) -> None:
-        frame, (msg, _step, drops_then) = held
-        self._rejected.append(msg)
-        if self._lost_since(drops_then):     # since it arrived: its PDU may be what was lost
-            self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
-            receiver.lose(self.codec.secured_by(frame.name))    # its PDU, most likely
-            return
-        receiver.refuse(frame, "bad_mac", f"not followed by its "
-                        f"{self.codec.secured_by(frame.name)}")
-
-    def _oldest(self, name: str):
-        """The drop count when the oldest held candidate of ``name`` arrived."""
-        return self.pairing.first_tag(name, (None, None, self._drops()))[2]
-
-    def _lost_since(self, drops_then) -> bool:
-        now = self._drops()
-        return now is not None and (now != drops_then or now != self._drops_at)
+        self.pen.new_step(receiver, grace=0 if everything else 1)
 
     def counts(self) -> dict:
-        return {"after_loss": dict(self.after_loss), "timed_out": dict(self.timed_out),
-                **self.pairing.counts()}
+        return self.pen.counts()

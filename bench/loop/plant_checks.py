@@ -46,7 +46,7 @@ between the two.
 from __future__ import annotations
 
 from protocols.secoc import full_step
-from protocols.secured import Pairing
+from protocols.secured import HoldingPen
 
 ESTIMATE_FRAMES = ("FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH")
 
@@ -181,7 +181,11 @@ class PlantChecks:
 
 
 class EstimateAuth:
-    """The plant's holding pen for the flight software's secured frames (module docstring).
+    """The plant's side of the holding pen for the flight software's secured frames (module
+    docstring; the holding, pairing, expiry and their accounting:
+    :class:`protocols.secured.HoldingPen`). What is the plant's own: a PDU is resolved at the
+    step :meth:`PlantChecks.step_of` names, and a verified frame must be of that step and pass
+    :meth:`PlantChecks.check` before its counter check.
 
     Parameters
     ----------
@@ -196,16 +200,12 @@ class EstimateAuth:
     def __init__(self, codec, checks: PlantChecks, drops=lambda: None):
         self.codec = codec
         self.checks = checks
-        self.pairing = Pairing(codec)
-        self._drops = drops
-        self._drops_at = drops()
-        self.steps = 0                # emitted steps so far: the candidates' age tag
-        self.after_loss = dict.fromkeys(ESTIMATE_FRAMES, 0)
-        self.timed_out = dict.fromkeys(ESTIMATE_FRAMES, 0)
+        self.pen = HoldingPen(codec, drops, names=ESTIMATE_FRAMES)
+        self.timed_out = self.pen.timed_out     # per frame: held a step without its FSW_AUTH
 
     def defer(self, frame) -> bool:
         """The receiver's ``defer``: secured frames and their PDUs wait here."""
-        return self.pairing.secured(frame.name) or self.codec.is_crypto_pdu(frame.name)
+        return self.pen.holds(frame.name)
 
     def check(self, frame) -> str | None:
         """The receiver's ``check``: the plausibility of the frames that are not held."""
@@ -215,28 +215,19 @@ class EstimateAuth:
         """Hold a candidate or pair a PDU; the verified, plausible, counter-checked frame a
         PDU authenticated, else None."""
         if not self.codec.is_crypto_pdu(frame.name):
-            for old, tag in self.pairing.hold(frame, (self.steps, self._drops())):
-                self._unverified(old, receiver, tag)
+            self.pen.hold(frame, receiver)
             return None
-        name = self.codec.link_of(frame)
-        match = self.pairing.pair(frame, self.checks.step_of)
+        match = self.pen.pair(frame, self.checks.step_of, receiver)
         if match.frame is None:
-            first = self.pairing.first_tag(name)
-            if first is not None and not self._lost_since(first):
-                receiver.refuse(frame, "bad_mac", f"verifies no held {name}")
-            else:                           # its frame was lost (unlinked, or after an overflow)
-                receiver.lose(frame.name)
             return None
-        for old, tag in match.earlier:
-            self._unverified(old, receiver, tag)
+        name = match.frame.name
         why = self.checks.check(match.frame)
         if why is None and match.step != self.checks.step_of(match.frame):
             why = f"{name} of step {self.checks.step_of(match.frame)} authenticated for " \
                   f"step {match.step}"
         if why is not None:
             # authentic but implausible (a replay of this run's): neither counts as received
-            receiver.refuse(match.frame, "implausible", why)
-            receiver.refuse(frame, "implausible", f"the FSW_AUTH of a refused {name}")
+            self.pen.refuse_pair(match.frame, frame, receiver, why)
             return None
         receiver.admit(frame)           # its MAC's freshness, not a counter, rules out a repeat
         return receiver.settle(match.frame)
@@ -245,24 +236,7 @@ class EstimateAuth:
         """The plant emits a step: candidates held for a whole step without their PDU go, as
         lost, not forged: edt-fsw may have stopped between a frame and its PDU (a crash, a
         hang). A forged one is refused all the same, and edt-fsw counts it (its own ID)."""
-        self.steps += 1
-        for old, _tag in self.pairing.expire_by(lambda tag: tag[0] < self.steps - 1):
-            self.timed_out[old.name] = self.timed_out.get(old.name, 0) + 1
-            receiver.lose("FSW_AUTH")
-        self._drops_at = self._drops()
-
-    def _lost_since(self, tag) -> bool:
-        """Frames were dropped since the candidate of ``tag`` arrived (or since the step)."""
-        now = self._drops()
-        return now is not None and (now != tag[1] or now != self._drops_at)
-
-    def _unverified(self, frame, receiver, tag) -> None:
-        if self._lost_since(tag):
-            self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
-            receiver.lose("FSW_AUTH")       # its PDU, most likely
-            return
-        receiver.refuse(frame, "bad_mac", "not followed by its FSW_AUTH")
+        self.pen.new_step(receiver)
 
     def counts(self) -> dict:
-        return {"after_loss": dict(self.after_loss), "timed_out": dict(self.timed_out),
-                **self.pairing.counts()}
+        return self.pen.counts()
