@@ -267,7 +267,8 @@ def _crypto_pdu_section(codec: Codec) -> list[str]:
         "The frames without room for a MAC (the measurements keep the flight TAM layout) travel "
         "unchanged, each followed by a cryptographic PDU of its transmitter "
         "(`protocols/secured.py`); a receiver holds the frame until a PDU verifies it, and uses, "
-        "stores or records only verified ones:",
+        "stores or records only verified ones (edt-fsw, the plant and the recorder share one "
+        "holding pen, `HoldingPen`, for the rules below):",
         "",
         "| cryptographic PDU | authenticates |",
         "|---|---|",
@@ -287,7 +288,9 @@ def _crypto_pdu_section(codec: Codec) -> list[str]:
         "only itself |",
         "| receiver | a PDU verifies the first held frame of its link whose MAC matches; the "
         "frames of that link held before it are `bad_mac` (unless the receiver's queue "
-        "overflowed: then loss), and so is a frame that no PDU verified within a step; a PDU "
+        "overflowed: then loss), and so is a plant frame that no PDU verified within a step "
+        "(an edt-fsw frame is then lost, `timed_out`: it may have stopped between the two); "
+        "a PDU "
         "that verifies none of the held frames is `bad_mac`; one with no frame held (its frame "
         "was lost or corrupted) is only counted (`unlinked`, and as a lost PDU). The PDU's "
         "own counter is not checked: the step in its MAC rules out a repeat |",
