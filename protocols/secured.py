@@ -185,7 +185,8 @@ class HoldingPen:
         Frame names whose ``after_loss`` and ``timed_out`` counts start at 0 (the summary
         keys; other names are added when first counted).
     dropped : callable, optional
-        ``dropped(frame, tag)`` for every candidate given up (refused or lost), e.g. to log it.
+        ``dropped(frame, tag)`` for every candidate the pen gives up unverified (``bad_mac``,
+        ``after_loss`` or ``timed_out``), e.g. to log it.
     max_held : int
         Candidates held per frame name at most.
     """
