@@ -4,8 +4,12 @@ Rerun 0.41's SDK calls that host a server (``serve_grpc``, ``serve_web_viewer``,
 take no bind address and listen on every interface; the ``rerun`` CLI takes ``--bind``. So the
 bench starts the CLI itself and every process connects to it:
 
-- ``RerunServer("web")``: ``rerun --serve-web --bind ADDR --port G --web-viewer-port W``,
-  a gRPC proxy (``rerun+http://ADDR:G/proxy``) plus the web viewer (``http://ADDR:W``).
+- ``RerunServer("web")``: a gRPC proxy (``rerun --serve-grpc --bind ADDR --port G``,
+  ``rerun+http://ADDR:G/proxy``) plus the web viewer's page (``http://ADDR:W``), served by
+  the bench itself (:mod:`telemetry.rerun_web`: the binary's own files, with caching
+  headers, so that a second visit does not fetch and compile the 43 MB .wasm again), in a
+  thread of this process. ``page="rerun"`` (or a viewer that cannot be extracted) serves the
+  binary's page instead: ``rerun --serve-web ... --web-viewer-port W``.
 - ``RerunServer("viewer")``: ``rerun --bind ADDR --port G``, the native viewer with its own
   gRPC server (what ``rr.spawn`` starts, but bound where we say).
 
@@ -139,13 +143,19 @@ class RerunServer:
         --pdeathsig``, where util-linux has it).
     inputs : sequence of str
         Recordings (``.rrd`` paths) the server loads and serves besides what SDKs send.
+    page : {"bench", "rerun"}
+        Who serves the web viewer's page (see the module docstring).
     """
 
     def __init__(self, kind: str, bind: str = LOCAL, grpc_port: int = DEFAULT_GRPC_PORT,
                  web_port: int = DEFAULT_WEB_PORT, log_path: Path | None = None,
-                 detach: bool = False, environ=None, inputs=()):
+                 detach: bool = False, environ=None, inputs=(), page: str = "bench"):
         if kind not in ("web", "viewer"):
             raise ValueError(f"RerunServer kind must be 'web' or 'viewer' (got {kind!r})")
+        if page not in ("bench", "rerun"):
+            raise ValueError(f"RerunServer page must be 'bench' or 'rerun' (got {page!r})")
+        self.page = page
+        self.pages = None           # the bench's page server (telemetry.rerun_web)
         self.kind = kind
         self.bind = bind
         self.preferred = (int(grpc_port), int(web_port))
@@ -180,10 +190,30 @@ class RerunServer:
             return None
         return web_viewer_url(self.connect_host, self.web_port, self.grpc_url)
 
+    def _bench_page(self, exe: str):
+        """The bench's page server on ``web_port`` (None: serve the binary's page)."""
+        if self.kind != "web" or self.page != "bench":
+            return None
+        from telemetry.rerun_web import ViewerPageError, ViewerPageServer, extract
+
+        try:
+            directory = extract(exe)
+        except (ViewerPageError, OSError) as exc:
+            self._note(f"edt-bench: serving the rerun binary's own viewer page ({exc})")
+            return None
+        return ViewerPageServer(directory, bind=self.bind, port=self.web_port)
+
+    def _note(self, line: str) -> None:
+        if self.log_path:
+            with open(self.log_path, "a") as f:
+                f.write(line + "\n")
+
     # ---- life cycle ------------------------------------------------------------------------
     def _command(self, exe: str) -> list[str]:
         cmd = [exe, "--bind", self.bind, "--port", str(self.grpc_port)]
-        if self.kind == "web":
+        if self.kind == "web" and self.pages is not None:
+            cmd += ["--serve-grpc"]
+        elif self.kind == "web":
             cmd += ["--serve-web", "--web-viewer-port", str(self.web_port)]
         else:
             cmd += ["--expect-data-soon"]
@@ -211,9 +241,19 @@ class RerunServer:
             self.web_port = free_port(self.bind, pw) if self.kind == "web" else None
             if self.web_port == self.grpc_port:
                 self.web_port = free_port(self.bind, 0)
+            try:
+                self.pages = self._bench_page(exe)
+            except OSError as exc:      # lost the web port's race
+                last = f"cannot serve the viewer page on port {self.web_port}: {exc}"
+                continue
             last = self._spawn(self._command(exe))
             if not last:
+                if self.pages is not None:
+                    self.pages.start()
                 return self
+            if self.pages is not None:
+                self.pages.stop()
+                self.pages = None
         raise RerunServerError(f"rerun {self.kind} server did not start: {last}")
 
     def _spawn(self, cmd: list[str]) -> str:
@@ -253,6 +293,9 @@ class RerunServer:
 
     def stop(self) -> int | None:
         """SIGTERM, then SIGKILL after ``STOP_GRACE_S``; returns the exit code (None if none)."""
+        if self.pages is not None:
+            self.pages.stop()
+            self.pages = None
         p = self.proc
         if p is None:
             return None

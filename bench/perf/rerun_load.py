@@ -7,14 +7,20 @@ the web viewer here (headless Chromium, SwiftShader WebGL).
 1. ``rerun rrd stats`` of the recording: its chunks against the "theoretical lower bound"
    Rerun computes (object-store profile, ~2 MiB chunks); the issue's bar is 2x.
 2. Load time, as an operator meets it: the web viewer's URL with the recording in it
-   (``?url=rerun+http://.../proxy``, served by a local ``rerun --serve-web``) is opened and
+   (``?url=rerun+http://.../proxy``, a local ``rerun`` gRPC proxy serving the file) is opened and
    timed from the navigation: the page's first byte, the .wasm fetched, the app started,
    then **every panel of the dashboard shows data** (the browser test's pixel statistics)
    and the screen stable (the next screenshot identical: nothing left to ingest or draw).
-   Each repeat is *cold* (a fresh browser: nothing cached or compiled) and then *warm* (the
-   same URL again in the same browser context: a second visit). Also measured the same way:
-   a one-row recording with the same dashboard, i.e. what the viewer costs here whatever
-   the data, so the difference is what the recording itself costs.
+   Each repeat starts a browser on a fresh profile on disk (as an operator's browser has):
+   *cold* (nothing cached or compiled), then *warm* (the same URL again in that browser: a
+   second visit), then *restarted* (the browser closed and started again on that profile).
+   Requests to other hosts are blocked by Chromium itself (a refusing proxy, no name
+   resolution; web_viewer.Browser ``block="network"``) and counted: Playwright's request
+   interception, which the browser test uses, turns the HTTP cache off. ``--page`` says who
+   serves the viewer's page: the ``rerun`` binary (no caching headers) or the bench
+   (telemetry/rerun_web.py, the default of ``edt-bench run --rerun serve``); both by default.
+   Also measured the same way: a one-row recording with the same dashboard, i.e. what the
+   viewer costs here whatever the data, so the difference is what the recording costs.
 
 Figures follow the host: the script prints the load average with them (a 2-core machine
 shared with other jobs), and the CPU seconds Chromium's processes used, which vary less.
@@ -139,29 +145,62 @@ def open_viewer(browser, url: str, panels: tuple | None, shared: bool) -> dict:
     return res
 
 
-def load_times(rrd: Path, repeats: int, check_panels: bool) -> tuple[list, list, dict]:
-    """Per repeat, a fresh browser opens the viewer URL (``cold``: no cache, nothing compiled)
-    and then, in the same browser context, opens it again (``warm``: its HTTP cache, V8's and
-    the GPU process's in-memory caches as a second visit finds them). Returns the cold and
-    warm timings and the requests to other hosts blocked (by host)."""
+PAGES = {
+    "rerun": "the rerun binary's page (rerun --serve-web: no caching headers, "
+             "instantiateStreaming deleted)",
+    "bench": "the bench's page (telemetry/rerun_web.py: the same files with caching headers, "
+             "instantiateStreaming kept, the viewer's debug console messages dropped)",
+    "bench-verbose": "the bench's page with the viewer's debug console messages kept",
+}
+VISITS = ("cold", "warm", "restarted")
+
+
+def load_times(rrd: Path, repeats: int, check_panels: bool, page: str = "bench",
+               url_extra: str = "", chromium_args=()) -> tuple[dict, dict]:
+    """Per repeat, a browser on a fresh profile (on disk, as an operator's) opens the viewer
+    URL (``cold``: nothing cached or compiled), then opens it again in the same browser
+    (``warm``: a second visit, with its HTTP cache, V8's code cache and the GPU process's
+    caches), then is closed and started again on that profile and opens it a third time
+    (``restarted``: what is cached on disk only). ``page`` says who serves the viewer's page
+    (:data:`PAGES`); the data always comes from a ``rerun --serve-web`` gRPC proxy. Returns
+    the timings by visit and the requests to other hosts blocked (by host)."""
     from bench.loop import dashboard as db
     from bench.perf import web_viewer as wv
     from telemetry.rerun_server import RerunServer
+    from telemetry.rerun_web import ViewerPageServer, extract
 
     panels = None
     if check_panels:
         panels = (db.layout(), {p.key: db.colors(p) for p in db.all_panels()})
-    srv = RerunServer("web", grpc_port=0, web_port=0, inputs=[rrd]).start()
-    cold, warm, blocked = [], [], collections.Counter()
+    srv = RerunServer("web", grpc_port=0, web_port=0, inputs=[rrd],
+                      page="rerun" if page == "rerun" else "bench").start()
+    pages, url = None, srv.web_url + url_extra
+    if page == "bench-verbose":
+        pages = ViewerPageServer(extract(), quiet_console=False).start()
+        url = pages.url(srv.grpc_url, extra=url_extra)
+    out: dict = {v: [] for v in VISITS}
+    blocked: collections.Counter = collections.Counter()
+    leaked: list[str] = []
     try:
         for _ in range(repeats):
-            with wv.Browser() as browser:
-                cold.append(open_viewer(browser, srv.web_url, panels, shared=True))
-                warm.append(open_viewer(browser, srv.web_url, panels, shared=True))
+            with tempfile.TemporaryDirectory(prefix="rerun_load_profile_") as prof:
+                opts = dict(profile=Path(prof), args=chromium_args, block="network")
+                with wv.Browser(**opts) as browser:
+                    out["cold"].append(open_viewer(browser, url, panels, shared=True))
+                    out["warm"].append(open_viewer(browser, url, panels, shared=True))
                 blocked.update(browser.blocked)
+                leaked += browser.leaked
+                with wv.Browser(**opts) as browser:
+                    out["restarted"].append(open_viewer(browser, url, panels, shared=True))
+                blocked.update(browser.blocked)
+                leaked += browser.leaked
     finally:
         srv.stop()
-    return cold, warm, dict(blocked)
+        if pages is not None:
+            pages.stop()
+    if leaked:
+        raise RuntimeError(f"requests to other hosts went through: {leaked}")
+    return out, dict(blocked)
 
 
 def _wait_stable(page, wv, timeout_s: float = 600.0) -> float:
@@ -183,6 +222,10 @@ def _stat(vals: list) -> str:
     return f"{min(vals):.1f} / {statistics.median(vals):.1f} s"
 
 
+def _mb(runs: list[dict]) -> str:
+    return "/".join(f"{r['wasm_mb']:.0f}" for r in runs)
+
+
 def _summary(name: str, runs: list[dict]) -> str:
     """One line per kind of visit: min / median of each phase, CPU, load averages."""
     kinds = sorted({k for r in runs for k in r["cpu"]})
@@ -197,7 +240,7 @@ def _summary(name: str, runs: list[dict]) -> str:
             f"{_stat([r['data'] for r in runs])} (each: {each}); screen stable "
             f"{_stat([r['stable'] for r in runs])}; of which page first byte "
             f"{_stat([r['ttfb'] for r in runs])}, wasm fetched {_stat([r['wasm'] for r in runs])} "
-            f"({runs[-1]['wasm_mb']:.1f} MB), app started {_stat([r['app'] for r in runs])}; "
+            f"({_mb(runs)} MB over the wire), app started {_stat([r['app'] for r in runs])}; "
             f"Chromium CPU {total} s (median by process: {cpu}); load average {loads}")
 
 
@@ -207,12 +250,19 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=3600.0,
                     help="simulated seconds of the run made when no --rrd is given")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--page", choices=[*PAGES, "both"], default="both",
+                    help="who serves the viewer's page (default: both: rerun, then bench)")
     ap.add_argument("--no-baseline", action="store_true",
                     help="skip the one-row recording (the viewer's own cost)")
     ap.add_argument("--any-layout", action="store_true",
                     help="wait only for a stable screen, not for the dashboard's panels "
                     "(for recordings made with another layout)")
+    ap.add_argument("--url-extra", default="",
+                    help="appended to the viewer URL, e.g. '&renderer=webgl' (experiments)")
+    ap.add_argument("--chromium-arg", action="append", default=[],
+                    help="an extra Chromium flag (experiments; repeatable)")
     args = ap.parse_args(argv)
+    pages = ["rerun", "bench"] if args.page == "both" else [args.page]
     with tempfile.TemporaryDirectory(prefix="rerun_load_") as tmp:
         rrd = args.rrd or make_run(args.duration, Path(tmp) / "run")
         st = rrd_stats(rrd)
@@ -220,18 +270,25 @@ def main(argv=None) -> int:
         print(f"recording {rrd} ({rrd.stat().st_size / 1e6:.1f} MB): {st['effective']} chunks "
               f"against a lower bound of {st['lower_bound']} ({ratio:.2f}x; target <= 2x); "
               f"{st['all_stores']} chunks with the blueprint")
-        print(f"uptime: {os.getloadavg()}", flush=True)
-        cold, warm, blocked = load_times(rrd, args.repeats, not args.any_layout)
-        print(_summary("web viewer, this recording, cold (fresh browser)", cold), flush=True)
-        print(_summary("web viewer, this recording, warm (second visit, same browser)", warm),
-              flush=True)
-        if not args.no_baseline:
-            base = one_row_recording(Path(tmp) / "one_row.rrd")
-            b_cold, b_warm, _ = load_times(base, args.repeats, False)
-            print(_summary("web viewer, one-row recording, same dashboard, cold", b_cold))
-            print(_summary("web viewer, one-row recording, same dashboard, warm", b_warm))
-        print(f"requests to other hosts, blocked: {blocked}")
-        print(f"uptime: {os.getloadavg()}")
+        print(f"{time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime())} UTC, "
+              f"{os.cpu_count()} CPUs, load average {os.getloadavg()}", flush=True)
+        opts = dict(url_extra=args.url_extra, chromium_args=args.chromium_arg)
+        blocked: collections.Counter = collections.Counter()
+        base = None if args.no_baseline else one_row_recording(Path(tmp) / "one_row.rrd")
+        for page in pages:
+            print(f"-- page: {PAGES[page]}", flush=True)
+            runs, b = load_times(rrd, args.repeats, not args.any_layout, page, **opts)
+            blocked.update(b)
+            for visit in VISITS:
+                print(_summary(f"this recording, {visit}", runs[visit]), flush=True)
+            if base is not None:
+                runs, _ = load_times(base, args.repeats, False, page, **opts)
+                for visit in VISITS:
+                    print(_summary(f"one-row recording, same dashboard, {visit}",
+                                   runs[visit]), flush=True)
+        print(f"requests to other hosts, blocked: {dict(blocked)}")
+        print(f"{time.strftime('%H:%M:%S', time.gmtime())} UTC, load average "
+              f"{os.getloadavg()}")
     return 0
 
 

@@ -59,29 +59,83 @@ class Rect:
 
 
 class Browser:
-    """Headless Chromium; every request to a non-local host is aborted and counted by host.
+    """Headless Chromium; every request to a non-local host is blocked and counted by host.
 
     Use as a context manager; :meth:`page` opens a fresh page (dark colour scheme).
+
+    ``block="route"``: Playwright intercepts every request and aborts those to other hosts;
+    interception turns the browser's HTTP cache off. ``block="network"`` (the load-time
+    benchmark's warm visits need the cache): Chromium itself sends every request to another
+    host to a proxy that refuses connections (loopback bypasses proxies) and resolves no host
+    name but loopback's; the page's request events count them, and one that completed would
+    be in :attr:`leaked`.
+    ``profile``: a profile directory on disk (as an operator's browser has), whose HTTP
+    cache and compiled-code cache outlive the browser; Playwright's contexts are otherwise
+    off the record (no code cache at all).
     """
 
-    def __init__(self, executable: str = CHROMIUM):
+    def __init__(self, executable: str = CHROMIUM, profile=None, args=(),
+                 block: str = "route"):
+        if block not in ("route", "network"):
+            raise ValueError(f"block must be 'route' or 'network' (got {block!r})")
         self.executable = executable
+        self.profile = profile
+        self.block = block
+        self.args = [*CHROMIUM_ARGS, *args]
         self.blocked: collections.Counter = collections.Counter()
         self.blocked_urls: collections.Counter = collections.Counter()
+        self.leaked: list[str] = []
+        self._shared = None
+        self.browser = None
+        self._refuser = None
 
     def __enter__(self) -> "Browser":
+        import socket
+
         from playwright.sync_api import sync_playwright
 
+        if self.block == "network":
+            # A bound, never listening port: connecting to it is refused.
+            self._refuser = socket.socket()
+            self._refuser.bind(("127.0.0.1", 0))
+            port = self._refuser.getsockname()[1]
+            self.args += [f"--proxy-server=http://127.0.0.1:{port}",
+                          "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost, "
+                          "EXCLUDE 127.0.0.1"]
         self._pw = sync_playwright().start()
-        self.browser = self._pw.chromium.launch(executable_path=self.executable, headless=True,
-                                                args=CHROMIUM_ARGS)
+        if self.profile is None:
+            self.browser = self._pw.chromium.launch(executable_path=self.executable,
+                                                    headless=True, args=self.args)
+        else:
+            # A profile on disk, as an operator's browser has: its HTTP cache and V8's code
+            # cache (compiled wasm) persist between visits and browser restarts. (Playwright's
+            # new_context() is off the record: no code cache at all.)
+            self._shared = self._pw.chromium.launch_persistent_context(
+                str(self.profile), executable_path=self.executable, headless=True,
+                args=self.args, viewport=VIEWPORT, color_scheme="dark")
         return self
 
     def __exit__(self, *exc) -> None:
         try:
-            self.browser.close()
+            (self.browser or self._shared).close()
         finally:
             self._pw.stop()
+            if self._refuser is not None:
+                self._refuser.close()
+
+    @staticmethod
+    def _local(url: str) -> bool:
+        return (urlparse(url).hostname or "") in LOCAL_HOSTS or url.startswith(("data:",
+                                                                                 "blob:"))
+
+    def _count(self, request) -> None:
+        if not self._local(request.url):
+            self.blocked[urlparse(request.url).hostname or ""] += 1
+            self.blocked_urls[request.url.split("?")[0]] += 1
+
+    def _finished(self, request) -> None:
+        if not self._local(request.url):
+            self.leaked.append(request.url)
 
     def _route(self, route) -> None:
         url = route.request.url
@@ -97,13 +151,17 @@ class Browser:
         """A page in a fresh browser context, or with ``shared`` in this browser's one shared
         context (its HTTP cache and storage persist from page to page: a second visit)."""
         opts = {"viewport": viewport or VIEWPORT, "color_scheme": "dark"}
-        if not shared:
+        if not shared and self.browser is not None:
             page = self.browser.new_page(**opts)
         else:
-            if getattr(self, "_shared", None) is None:
+            if self._shared is None:
                 self._shared = self.browser.new_context(**opts)
             page = self._shared.new_page()
-        page.route("**/*", self._route)
+        if self.block == "route":
+            page.route("**/*", self._route)
+        else:
+            page.on("request", self._count)
+            page.on("requestfinished", self._finished)
         return page
 
 
@@ -132,7 +190,10 @@ def page_timeline(page) -> dict:
 def screenshot(page) -> np.ndarray:
     from PIL import Image
 
-    return np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(np.int16)
+    # A screenshot waits for the next frame, which takes long on a busy host (Playwright's
+    # default timeout, 30 s, was exceeded at load ~10 on 2 cores).
+    shot = page.screenshot(timeout=180_000)
+    return np.asarray(Image.open(io.BytesIO(shot)).convert("RGB")).astype(np.int16)
 
 
 def viewport_rows(img: np.ndarray) -> tuple[int, int]:
