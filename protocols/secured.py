@@ -151,7 +151,9 @@ class Pairing:
         whose tag ``old(tag)`` says are expired, in arrival order per name."""
         out = []
         for name in list(self._held) if names is None else names:
-            held = self._held.get(name, [])
+            held = self._held.get(name)
+            if not held:
+                continue
             out += [(f, t) for f, t in held if old(t)]
             held[:] = [(f, t) for f, t in held if not old(t)]
         return out
@@ -205,7 +207,7 @@ class HoldingPen:
 
     def holds(self, name: str) -> bool:
         """True for a frame this pen takes: a secured frame or a cryptographic PDU."""
-        return self.pairing.secured(name) or self.codec.is_crypto_pdu(name)
+        return self.codec.secured_by(name) is not None or self.codec.is_crypto_pdu(name)
 
     def hold(self, frame, receiver, tag=None) -> None:
         """Hold a candidate (those pushed out beyond ``max_held`` are settled as unverified)."""
@@ -218,18 +220,20 @@ class HoldingPen:
         settle what that leaves: the candidates before the verified one, or the PDU itself when
         it verified none. Returns the match, with the caller's tags; a verified PDU and its
         frame are the caller's to admit or refuse (:meth:`refuse_pair`)."""
-        name = self.codec.link_of(pdu)
         match = self.pairing.pair(pdu, reference)
         if match.frame is None:
+            name = self.codec.link_of(pdu)
             if self.pairing.holding(name) and not self.lost(self.pairing.first_tag(name)[2]):
                 receiver.refuse(pdu, "bad_mac", f"verifies no held {name}")
             else:                           # its frame was lost (unlinked, or after an overflow)
                 receiver.lose(pdu.name)
-            return Match()
-        for old in match.earlier:
-            self._unverified(old, receiver)
-        return Match(match.frame, match.tag[0], match.step,
-                     [(f, t[0]) for f, t in match.earlier])
+            return match
+        if match.earlier:
+            for old in match.earlier:
+                self._unverified(old, receiver)
+            match.earlier = [(f, t[0]) for f, t in match.earlier]
+        match.tag = match.tag[0]            # the caller's own tag
+        return match
 
     @staticmethod
     def refuse_pair(frame, pdu, receiver, why: str, pdu_label: str | None = None) -> None:
