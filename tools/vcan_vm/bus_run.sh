@@ -27,30 +27,38 @@ finish() { echo "$1" > "$OUT/rc"; [ -n "${SCRATCH:-}" ] && rm -rf "$SCRATCH"; sy
 t_start=$(now)
 lap() { echo "$1 $(awk -v a="$2" -v b="$(now)" 'BEGIN {printf "%.1f", b - a}')" >> "$OUT/timings.txt"; }
 
-if [ "$SETUP" = --setup-vcan ] && [ -n "${EDT_VM_PY_BASE:-}" ]; then
-    # Guest only: the venv and base Python from the block images of pyimage.sh (vda, vdb in
-    # --disk order), mounted over the same paths. Not fatal: without them 9p serves the files.
+if [ "$SETUP" = --setup-vcan ]; then
+    # Guest only. Everything taken from /lib/modules (vcan, CAN raw sockets, virtio-blk, ext4)
+    # is loaded first, before anything is mounted over the host's tree: the kernel modules
+    # virtme-ng serves at /lib/modules must still be visible (with merged /usr, /lib is
+    # usr/lib; an image once mounted over /usr hid them and modprobe vcan failed).
+    case ":$PATH:" in *:/usr/sbin:*) ;; *) PATH="$PATH:/usr/sbin:/sbin" ;; esac
+    stage vcan-setup
+    t=$(now)
+    { modprobe vcan && modprobe can_raw \
+        && { ip link show "$CHANNEL" >/dev/null 2>&1 || ip link add dev "$CHANNEL" type vcan; } \
+        && ip link set up "$CHANNEL"; } > "$OUT/vcan_setup.log" 2>&1 || finish 10
+    lap vcan_setup_s "$t"
+fi
+
+if [ "$SETUP" = --setup-vcan ] && [ -n "${EDT_VM_PY_STDLIB:-}" ]; then
+    # Guest only: the venv and the base Python's standard library from the block images of
+    # pyimage.sh (vda, vdb in --disk order), mounted over the same paths. Not fatal: without
+    # them 9p serves the files.
     stage py-images
     t=$(now)
     if { modprobe virtio_blk; modprobe ext4; } > "$OUT/py_images.log" 2>&1 \
         && for i in 1 2 3 4 5 6 7 8 9 10; do [ -b /dev/vdb ] && break; sleep 0.5; done \
-        && mkdir -p /tmp/edt-img/venv /tmp/edt-img/base \
-        && mount -o ro /dev/vda /tmp/edt-img/venv && mount -o ro /dev/vdb /tmp/edt-img/base \
+        && mkdir -p /tmp/edt-img/venv /tmp/edt-img/stdlib \
+        && mount -o ro /dev/vda /tmp/edt-img/venv && mount -o ro /dev/vdb /tmp/edt-img/stdlib \
+        && [ -f /tmp/edt-img/stdlib/os.py ] && [ -x /tmp/edt-img/venv/bin/python ] \
         && mount --bind /tmp/edt-img/venv "$ROOT/.venv" \
-        && mount --bind /tmp/edt-img/base "$EDT_VM_PY_BASE" >> "$OUT/py_images.log" 2>&1; then
-        echo "venv and $EDT_VM_PY_BASE from block images" >> "$OUT/py_images.log"
+        && mount --bind /tmp/edt-img/stdlib "$EDT_VM_PY_STDLIB" >> "$OUT/py_images.log" 2>&1; then
+        echo "venv and $EDT_VM_PY_STDLIB from block images" >> "$OUT/py_images.log"
     else
         echo "block images not mounted; python runs from 9p (slower)" >> "$OUT/py_images.log"
     fi
     lap py_images_s "$t"
-fi
-
-if [ "$SETUP" = --setup-vcan ]; then
-    stage vcan-setup
-    t=$(now)
-    { modprobe vcan && { ip link show "$CHANNEL" >/dev/null 2>&1 || ip link add dev "$CHANNEL" type vcan; } \
-        && ip link set up "$CHANNEL"; } > "$OUT/vcan_setup.log" 2>&1 || finish 10
-    lap vcan_setup_s "$t"
 fi
 ip -details link show "$CHANNEL" >> "$OUT/vcan_setup.log" 2>&1 || finish 10
 grep -q vcan "$OUT/vcan_setup.log" || { echo "$CHANNEL is not a vcan device" >> "$OUT/vcan_setup.log"; finish 10; }

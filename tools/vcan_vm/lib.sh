@@ -4,6 +4,18 @@
 # non-zero; the caller turns that into a loud failure of `make test-vcan`.
 
 log() { printf '%s\n' "$*" >&2; }
+
+# find_cmd NAME: print the path of NAME from PATH or, failing that, from the sbin folders.
+# CI runs make under a minimal PATH (env -i ... PATH=/usr/local/bin:/usr/bin:/bin) that lacks
+# /usr/sbin and /sbin, where depmod, modprobe and mke2fs live. PATH itself is left alone.
+find_cmd() {
+    local d
+    command -v "$1" 2>/dev/null && return 0
+    for d in /usr/local/sbin /usr/sbin /sbin; do
+        [ -x "$d/$1" ] && { printf '%s\n' "$d/$1"; return 0; }
+    done
+    return 1
+}
 fail() { log "error: vcan $1: $2"; return 1; }
 
 # Run as root, or through password-less sudo (a GitHub runner); empty when root.
@@ -22,13 +34,14 @@ apt_update_once() {
     APT_UPDATED=1
 }
 
-# ensure_debs CMD:PKG ... : install PKG when CMD is missing (non-interactive, once).
+# ensure_debs CMD:PKG ... : install PKG when CMD is missing (non-interactive, once). CMD is a
+# path, or a name looked up by find_cmd (PATH, then the sbin folders).
 ensure_debs() {
     local missing=() pair cmd pkg
     for pair in "$@"; do
         cmd=${pair%%:*}; pkg=${pair#*:}
         if [ "${cmd#/}" != "$cmd" ]; then [ -e "$cmd" ] && continue
-        else command -v "$cmd" >/dev/null 2>&1 && continue; fi
+        else find_cmd "$cmd" >/dev/null && continue; fi
         missing+=("$pkg")
     done
     [ ${#missing[@]} = 0 ] && return 0

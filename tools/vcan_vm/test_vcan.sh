@@ -35,7 +35,7 @@ native_vcan() {
     [ "${EDT_VCAN_NATIVE:-1}" = 0 ] && { native_why="EDT_VCAN_NATIVE=0"; return 1; }
     if ip -details link show "$CHANNEL" 2>/dev/null | grep -q vcan; then :
     elif as_root ip link add dev "$CHANNEL" type vcan 2>/dev/null; then :
-    elif command -v modprobe >/dev/null && as_root modprobe vcan 2>/dev/null \
+    elif modprobe=$(find_cmd modprobe) && as_root "$modprobe" vcan 2>/dev/null \
          && as_root ip link add dev "$CHANNEL" type vcan 2>/dev/null; then :
     else
         native_why="host kernel $(uname -r) cannot make a vcan ('ip link add dev $CHANNEL type vcan' and 'modprobe vcan' failed)"
@@ -94,7 +94,7 @@ fi
 echo "== vcan: no native vcan: $native_why; taking the micro-VM route"
 
 ensure_debs qemu-system-x86_64:qemu-system-x86 depmod:kmod /bin/busybox:busybox-static \
-            candump:can-utils ip:iproute2 || exit 1
+            candump:can-utils ip:iproute2 mke2fs:e2fsprogs || exit 1
 # virtme-ng's initramfs needs a *static* busybox; a dynamic one at /bin/busybox does not do.
 if ! dpkg-query -W -f='${Status}' busybox-static 2>/dev/null | grep -q 'ok installed'; then
     apt_update_once && as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
@@ -134,21 +134,30 @@ rm -rf "$OUT"; mkdir -p "$OUT" "$RW/numba" "$RUN_DIR"
 GUEST_OUT=$OUT
 # Even when interrupted: keep what the guest wrote in runs/, leave no out-* behind.
 trap 'cp -r "$GUEST_OUT"/. "$RUN_DIR"/ 2>/dev/null; rm -rf "$GUEST_OUT"' EXIT
+# The guest never writes bytecode (read-only checkout): compile the project's modules here
+# once, or every Python process in the guest compiles them again under TCG.
+"$PY" -m compileall -q bench firmware_sim protocols telemetry jitcache hil_tests tools/vcan_vm > /dev/null \
+    || echo "warning: vcan: compileall failed; the guest compiles the project's modules itself"
+# The python images (disk-bound mke2fs, ~1 min when the venv changed) are built while the
+# numba pre-warm (CPU-bound) runs.
+t_img=$(date +%s.%N)
+bash "$HERE/pyimage.sh" "$CACHE/img" > "$OUT.pyimage" &
+pyimage_pid=$!
 t=$(date +%s.%N)
 bash "$HERE/prewarm.sh" "$RW/numba"
 prewarm_s=$(secs "$t")
 echo "-- host numba pre-warm took $prewarm_s s"
-t=$(date +%s.%N)
 disks=()
-if read -r venv_img base_img py_base < <(bash "$HERE/pyimage.sh" "$CACHE/img"); then
-    disks=(--disk "$venv_img" --disk "$base_img")
-    echo "-- python images ready in $(secs "$t") s"
+if wait "$pyimage_pid" && read -r venv_img stdlib_img py_stdlib < "$OUT.pyimage"; then
+    disks=(--disk "$venv_img" --disk "$stdlib_img")
+    echo "-- python images ready $(secs "$t_img") s after they were started"
 else
-    py_base=""
+    py_stdlib=""
     echo "warning: vcan: no python images; the guest reads python over 9p (slower)"
 fi
+rm -f "$OUT.pyimage"
 vm_timeout=${EDT_VCAN_VM_TIMEOUT:-2400}
-inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 EDT_VM_PY_BASE=$py_base ${EDT_VCAN_TEST_PATHS:+EDT_VCAN_TEST_PATHS=\"$EDT_VCAN_TEST_PATHS\"} EDT_VCAN_TESTS_TIMEOUT=$((vm_timeout - 240)) NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
+inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 EDT_VM_PY_STDLIB=$py_stdlib ${EDT_VCAN_TEST_PATHS:+EDT_VCAN_TEST_PATHS=\"$EDT_VCAN_TEST_PATHS\"} EDT_VCAN_TESTS_TIMEOUT=$((vm_timeout - 240)) NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
 t_vm=$(date +%s.%N)
 PATH="$ROOT/.venv/bin:$PATH" timeout -k 10 "$vm_timeout" "$VNG" --run "$VMLINUZ" --disable-kvm \
     --memory "${EDT_VCAN_VM_MEMORY:-2G}" --cpus "${EDT_VCAN_VM_CPUS:-2}" --verbose \
