@@ -30,7 +30,7 @@ printf '[environment]\nionosphere = "constant"\n' > "$work/scenario.toml"
 group="239.255.$((RANDOM % 256)).$((RANDOM % 254 + 1))"
 port=$((40000 + RANDOM % 20000))
 for control in active passive; do
-    if ! NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR="$CACHE_DIR" timeout 600 "$PY" -m bench.commands.run \
+    if ! NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR="$CACHE_DIR" EDT_STARTUP_TIMEOUT_S=600 timeout 900 "$PY" -m bench.commands.run \
             --scenario "$work/scenario.toml" --speed lockstep --duration 5 --control "$control" \
             --rerun off --json -i udp_host -c "$group" --bus-kwargs "port=$port" \
             --out "$work/run-$control" > "$work/$control.json" 2> "$work/$control.err"; then
