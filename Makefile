@@ -6,6 +6,15 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export PYTHONUNBUFFERED := 1
+# pytest's temporary folders per checkout: the default /tmp/pytest-of-<user> is shared by every
+# checkout on the machine, and a run there deletes the old basetemps another run still uses.
+PYTEST_TMP := $(CURDIR)/.pytest-tmp
+# Workers per pytest run (pytest-xdist). hil_tests/conftest.py keeps the tests that share a
+# module's run on one worker and hands out the long ones first. PYTEST_WORKERS=0: one process.
+PYTEST_WORKERS ?= 2
+# PYTEST_ARGS: more pytest options for the unit, bus-udp and browser runs (e.g. --durations=0).
+PYTEST_ARGS ?=
+XDIST := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder)
 
 .PHONY: demo test venv test-unit test-bus-udp test-browser test-vcan clean help
 
@@ -44,25 +53,28 @@ test: $(STAMP)
 
 test-unit: $(STAMP)
 	@echo "== unit and physics tests (host)"
-	$(BIN)/python -m pytest -q --durations=10 -m "not bus and not vm" hil_tests
+	@mkdir -p $(PYTEST_TMP)
+	$(BIN)/python -m pytest -q $(XDIST) --durations=10 --basetemp=$(PYTEST_TMP)/unit $(PYTEST_ARGS) -m "not bus and not vm" hil_tests
 
 # The bus tests run in a network namespace of their own (loopback only) where the machine
 # allows it (root): nothing a test does can reach a network (tools/netns_run.sh).
 test-bus-udp: $(STAMP)
 	@echo "== bus tests over udp_host (host-only multicast on loopback)"
-	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q --durations=10 -m "bus and not browser" hil_tests
+	@mkdir -p $(PYTEST_TMP)
+	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q $(XDIST) --durations=10 --basetemp=$(PYTEST_TMP)/bus-udp $(PYTEST_ARGS) -m "bus and not browser" hil_tests
 
 # The dashboard in a real browser: Debian's chromium (installed here if missing) driven by
 # Playwright (a test extra) on the web viewer of a short run's recording, on 127.0.0.1.
 test-browser: $(STAMP)
 	@echo "== the dashboard in headless Chromium"
+	@mkdir -p $(PYTEST_TMP)
 	bash tools/ensure_chromium.sh
-	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q --durations=5 -m "browser" hil_tests
+	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q --durations=5 --basetemp=$(PYTEST_TMP)/browser $(PYTEST_ARGS) -m "browser" hil_tests
 
 test-vcan: $(STAMP)
 	@echo "== bus tests over real SocketCAN vcan0"
 	bash tools/vcan_vm/test_vcan.sh
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis .cache/vcan-vm/rw/numba .cache/numba
+	rm -rf $(VENV) build *.egg-info .pytest_cache .pytest-tmp .hypothesis .cache/vcan-vm/rw/numba .cache/numba
 	find bench firmware_sim protocols -name "*.nbi" -o -name "*.nbc" | xargs -r rm -f

@@ -60,7 +60,99 @@ def pytest_configure(config):
         "vcan0)")
 
 
+# Fixture scopes that outlive one test: the tests using such a fixture (a run shared by a
+# module's tests) must run in one pytest-xdist worker, or each worker would make the run again.
+_SHARED_SCOPES = ("class", "module", "package")
+
+
+def _shares_a_fixture(item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    for name in info.names_closure:
+        defs = info.name2fixturedefs.get(name) or ()
+        # bus_config_factory is module-scoped but only hands out fresh bus configs.
+        if name != "bus_config_factory" and any(d.scope in _SHARED_SCOPES for d in defs):
+            return True
+    return False
+
+
+# Tests that measure time or throughput against a bound, and ran short of it with a second
+# test beside them on this 2-core host: under pytest-xdist each runs alone (an exclusive lock;
+# every other test holds it shared), and they are handed out last. Their bounds are unchanged.
+EXCLUSIVE = {
+    "test_bus_attacks.py::test_flood_losses_are_accounted":
+        "the injector must reach half of 30 000 frames/s (62 564 in 10 s beside other tests)",
+    "test_hil_loop.py::test_realtime_30s_timing": "latency p50 <= 10 ms, lateness p50 <= 1 ms",
+    "test_hil_loop.py::test_lockstep_passive_600s": "lock-step >= 20x real time",
+    "test_faults_process.py::test_fsw_crash": "lock-step steps within lockstep_timeout_s 0.5 s",
+    "test_faults_process.py::test_fsw_hang": "lock-step steps within lockstep_timeout_s 0.5 s",
+    "test_faults_process.py::test_plant_stall": "a 3 s stall measured to +0.05 s of wall time",
+}
+
+
+def _is_exclusive(item) -> bool:
+    return item.nodeid.split("/")[-1] in EXCLUSIVE
+
+
+def _xdist_schedule(items) -> None:
+    """Under pytest-xdist (``-n N --dist loadgroup --no-loadscope-reorder``, as the Makefile
+    runs it): a module whose tests share a module/class fixture is one work unit
+    (``xdist_group``), so its expensive run is made once; and the work units are handed out
+    longest first (tests marked ``slow``, then shared-run modules with the most tests, then the
+    rest in their usual order), so that no long test starts last and holds up the end; the
+    EXCLUSIVE ones (and their module's unit) go last. Only the order and the worker change;
+    every test runs as it would alone."""
+    units: dict[str, list] = {}
+    for item in items:
+        key = item.nodeid
+        if _shares_a_fixture(item):
+            key = item.nodeid.split("::", 1)[0]
+            item.add_marker(pytest.mark.xdist_group(key))
+        units.setdefault(key, []).append(item)
+
+    def rank(entry):
+        index, (key, members) = entry
+        if any(_is_exclusive(m) for m in members):
+            return (3, -len(members), index)
+        if any(m.get_closest_marker("slow") is not None for m in members):
+            return (0, 0, index)
+        if len(members) > 1 or members[0].get_closest_marker("xdist_group") is not None:
+            return (1, -len(members), index)
+        return (2, 0, index)
+
+    ordered = sorted(enumerate(units.items()), key=rank)
+    items[:] = [m for _, (_, members) in ordered for m in members]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Under pytest-xdist: an EXCLUSIVE test holds an exclusive lock over its set-up, call and
+    tear-down, every other test a shared one, so that no other test runs beside it. A
+    turnstile lock taken first keeps a waiting exclusive test from being starved by the
+    other worker's stream of shared ones."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if not worker:
+        yield
+        return
+    import fcntl
+
+    # The workers' basetemps (popen-gwN) share the run's basetemp as their parent.
+    root = item.config._tmp_path_factory.getbasetemp().parent
+    mode = fcntl.LOCK_EX if _is_exclusive(item) else fcntl.LOCK_SH
+    with open(root / "exclusive.turnstile", "a") as gate, open(root / "exclusive.lock", "a") as lk:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        fcntl.flock(lk, mode)
+        fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(lk, fcntl.LOCK_UN)
+
+
 def pytest_collection_modifyitems(config, items):
+    if getattr(config.option, "dist", "no") != "no" or os.environ.get("PYTEST_XDIST_WORKER"):
+        _xdist_schedule(items)
     if os.environ.get("EDT_IN_VM") == "1":
         for item in items:
             mark = item.get_closest_marker("not_in_vm")
