@@ -36,11 +36,17 @@ def test_soak_3_minutes(tmp_path):
     fig = json.loads(res.stdout)
     assert fig["run"]["exit_code"] == 0 and fig["run"]["ok"], fig["run"]
     assert fig["run"]["steps"] == MINUTES * 60
-    # Nothing lost: every frame sent was received by its consumer and recorded (the start-up
-    # handshake may repeat step 0 before edt-fsw listens: at most a few plant frames early).
+    # Nothing lost: every frame sent was received by its consumer and recorded. The start-up
+    # handshake repeats step 0 until edt-fsw answers; the repeats sent before it joined the
+    # bus are lost to it: at most handshake_sends - 1 of each plant frame (and four PLANT_AUTH
+    # each), none of edt-fsw's (as test_hil_loop.assert_frames_clean; a slow edt-fsw start on
+    # a loaded host made 5 handshake sends, so 4 early TAM_SC, which a flat "<= 3" failed).
+    early = json.loads((tmp_path / "run" / "summary.json").read_text())["handshake_sends"] - 1
     for name, f in fig["frames"].items():
         assert f["recorded"] == f["sent"], (name, f)
-        assert 0 <= f["sent"] - f["received"] <= 3, (name, f)
+        allowed = early if name in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME") else \
+            4 * early if name == "PLANT_AUTH" else 0
+        assert 0 <= f["sent"] - f["received"] <= allowed, (name, f, early)
     # Memory: after the first minute (imports, numba kernels, buffers in place) no process
     # grows by more than 20 % in 3 minutes (the hour's figure is in docs/faults.md).
     assert len(fig["rss_mb"]) >= 5, fig["rss_mb"]
