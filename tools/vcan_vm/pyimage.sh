@@ -30,6 +30,10 @@ case "$STDLIB" in
 esac
 SITE=$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])') || exit 1
 mkdir -p "$IMG_DIR"
+# One build at a time: `make test` starts one in the background during the host stages
+# (test_vcan.sh --prepare); test_vcan.sh's own call then waits here and finds it current.
+exec 8> "$IMG_DIR/build.lock"
+flock 8
 key="$STDLIB $(stat -c %Y "$VENV/.installed" 2>/dev/null) $(stat -c %Y "$SITE") $(stat -c %Y "$VENV/bin")"
 if [ "$(cat "$IMG_DIR/key" 2>/dev/null)" = "$key" ] && [ -s "$IMG_DIR/venv.img" ] && [ -s "$IMG_DIR/stdlib.img" ]; then
     echo "-- python images for the VM are current" >&2

@@ -14,7 +14,14 @@
 #   EDT_VCAN_CACHE         cache folder (default .cache/vcan-vm)
 #   EDT_VCAN_VM_TIMEOUT    seconds before the VM is killed (default 2400)
 #   EDT_VCAN_VM_CPUS / EDT_VCAN_VM_MEMORY   guest size (default 2 / 2G)
+#
+# `test_vcan.sh --prepare` only builds the python images when the micro-VM route will be
+# taken (disk-bound, ~1 min; `make test` runs it in the background, niced, during the host
+# stages) and exits; no VM, no Debian packages, no kernel fetch (apt's locks stay free for
+# the browser stage's chromium install).
 set -uo pipefail
+PREPARE=0
+[ "${1:-}" = --prepare ] && PREPARE=1
 HERE=$(cd "$(dirname "$0")" && pwd)
 ROOT=$(cd "$HERE/../.." && pwd)
 # shellcheck source=lib.sh
@@ -73,6 +80,22 @@ stage_failure() {  # stage_failure DIR: name the failing stage from the run's rc
     esac
     return 1
 }
+
+if [ "$PREPARE" = 1 ]; then
+    if [ "${EDT_VCAN_NATIVE:-1}" != 0 ] && ip -details link show "$CHANNEL" 2>/dev/null | grep -q vcan; then
+        echo "-- vcan prepare: $CHANNEL exists (native route); nothing to prepare"; exit 0
+    fi
+    [ "${EDT_SKIP_VCAN_VM:-0}" = 1 ] && { echo "-- vcan prepare: EDT_SKIP_VCAN_VM=1"; exit 0; }
+    if [ "${EDT_VCAN_NATIVE:-1}" != 0 ] && as_root ip link add dev "$CHANNEL" type vcan 2>/dev/null; then
+        echo "-- vcan prepare: the host makes a vcan (native route); nothing to prepare"; exit 0
+    fi
+    find_cmd mke2fs >/dev/null || { echo "-- vcan prepare: no mke2fs yet; the run builds the images"; exit 0; }
+    t=$(date +%s.%N)
+    low=(nice -n 10); command -v ionice >/dev/null && low+=(ionice -c 3)
+    "${low[@]}" bash "$HERE/pyimage.sh" "$CACHE/img" > /dev/null || exit 1
+    echo "-- vcan prepare: python images ready in $(secs "$t") s"
+    exit 0
+fi
 
 if native_vcan; then
     echo "== vcan: native ($CHANNEL on host kernel $(uname -r))"
