@@ -85,6 +85,9 @@ EXCLUSIVE = {
         "the injector must reach half of 30 000 frames/s (62 564 in 10 s beside other tests)",
     "test_hil_loop.py::test_realtime_30s_timing": "latency p50 <= 10 ms, lateness p50 <= 1 ms",
     "test_hil_loop.py::test_lockstep_passive_600s": "lock-step >= 20x real time",
+    # these two share one lock-step run (the module's restart_and_hang) with lockstep_timeout_s
+    # 0.5 s: the watchdog 3-4 steps after the last command (66 once beside another test)
+    "test_faults_process.py::test_fsw_crash_restart": "lock-step steps within 0.5 s of wall",
     "test_faults_process.py::test_fsw_crash": "lock-step steps within lockstep_timeout_s 0.5 s",
     "test_faults_process.py::test_fsw_hang": "lock-step steps within lockstep_timeout_s 0.5 s",
     "test_faults_process.py::test_plant_stall": "a 3 s stall measured to +0.05 s of wall time",
