@@ -42,8 +42,12 @@ demo: $(STAMP)
 test test-unit test-bus-udp test-browser test-vcan: export NUMBA_CPU_NAME := generic
 test test-unit test-bus-udp test-browser test-vcan: export NUMBA_CACHE_DIR := $(CURDIR)/.cache/vcan-vm/rw/numba
 
+# The vcan micro-VM's python images (disk-bound, ~1 min) are built in the background during
+# the host stages (test_vcan.sh --prepare; its log in .cache/vcan-vm/prepare.log); test-vcan
+# waits for that build and finds them current.
 test: $(STAMP)
 	@start=$$(date +%s); \
+	mkdir -p .cache/vcan-vm && { bash tools/vcan_vm/test_vcan.sh --prepare > .cache/vcan-vm/prepare.log 2>&1 & } ; \
 	$(MAKE) --no-print-directory test-unit && \
 	$(MAKE) --no-print-directory test-bus-udp && \
 	$(MAKE) --no-print-directory test-browser && \
