@@ -78,9 +78,13 @@ def _shares_a_fixture(item) -> bool:
 
 
 # Tests that measure time or throughput against a bound, and ran short of it with a second
-# test beside them on this 2-core host: under pytest-xdist each runs alone (an exclusive lock;
-# every other test holds it shared), and they are handed out last. Their bounds are unchanged.
+# test beside them on this 2-core host, or that change what every test shares: under
+# pytest-xdist each runs alone (an exclusive lock; every other test holds it shared), and they
+# are handed out last. Their bounds are unchanged.
 EXCLUSIVE = {
+    # not a timing test: bus_down takes the loopback down (ip link set lo down) in the network
+    # namespace every worker shares; the soak beside it lost 5 steps ("Network is unreachable")
+    "test_faults_bus.py::test_bus_down": "takes the shared namespace's lo down for 3 s",
     "test_bus_attacks.py::test_flood_losses_are_accounted":
         "the injector must reach half of 30 000 frames/s (62 564 in 10 s beside other tests)",
     "test_hil_loop.py::test_realtime_30s_timing": "latency p50 <= 10 ms, lateness p50 <= 1 ms",
