@@ -23,12 +23,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
-# What the web viewer page of rerun-sdk 0.41 still fetches from outside when opened on the
-# bench's URL (docs/operator.md, "What Rerun contacts outside this machine"); a new host fails
-# the test so the docs stay true. The examples manifest (app.rerun.io) is not among them: the
-# URL hides the welcome screen that fetches it.
-DOCUMENTED_HOSTS = {"fonts.googleapis.com", "fonts.gstatic.com", "api.github.com",
-                    "tel.rerun.io"}
+# What the web viewer page still fetches from outside when opened on the bench's URL, served
+# by the bench (telemetry/rerun_web.py; docs/operator.md, "What Rerun contacts outside this
+# machine"): the viewer's analytics only. A new host fails the test so the docs stay true. Not
+# among them: the examples manifest (app.rerun.io: the URL hides the welcome screen that
+# fetches it), the web fonts and the update check (fonts.googleapis.com, api.github.com: the
+# bench's page drops the font links and turns the check off).
+DOCUMENTED_HOSTS = {"tel.rerun.io"}
 SCENARIO = """
 [environment]
 ionosphere = "constant"

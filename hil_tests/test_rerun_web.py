@@ -36,6 +36,8 @@ def test_the_page_comes_from_the_binary_and_keeps_instantiate_streaming(viewer_d
     assert f'wasm_bindgen(fetch("./{key}/re_viewer_bg.wasm"))' in page
     assert "new ReadableStream" not in page                   # no re-built Response
     assert "console.debug = function" in page
+    assert "fonts.googleapis.com" in raw and "fonts.g" not in page   # nothing from outside
+    assert "check_for_updates_on_startup: false," in page
     assert "console.debug = function" not in rerun_web.patch_page(raw, key, False)
     with pytest.raises(rerun_web.ViewerPageError):
         rerun_web.patch_page("<html></html>", key)

@@ -14,7 +14,10 @@ run once on 127.0.0.1; nothing is downloaded) into a cache directory keyed by th
 
 - ``/`` : the viewer's page, patched (:func:`patch_page`, when served): ``instantiateStreaming``
   is kept, the ``.wasm`` response goes to wasm-bindgen as fetched (no progress bar) from a
-  versioned path, and the viewer's debug-level console messages are dropped. Sent with ``Cache-Control: no-cache`` and an ``ETag`` (revalidated, 304).
+  versioned path, the viewer's debug-level console messages are dropped, and so are the
+  page's web-font links (``fonts.googleapis.com``) and the viewer's update check at start-up
+  (``api.github.com``: the viewer's own ``check_for_updates_on_startup`` option, which the
+  binary's page does not set). Sent with ``Cache-Control: no-cache`` and an ``ETag`` (revalidated, 304).
 - ``/<key>/re_viewer.js``, ``/<key>/re_viewer_bg.wasm``, icons: ``<key>`` names the binary's
   build, so they are ``Cache-Control: public, max-age=31536000, immutable`` with an ``ETag``.
 
@@ -103,6 +106,17 @@ def patch_page(html: str, key: str, quiet_console: bool = True) -> str:
             "            .catch(on_wasm_error);\n"
             "        }\n\n        ")
     out = out[:start] + body + out[end:]
+    # Local only: no web font from outside (the viewer draws with its own fonts; the page's
+    # loading text falls back to a local sans-serif), no update check at start-up.
+    out, n = re.subn(r'\s*<link rel="preconnect" href="https://fonts\.[a-z.]+"[^>]*/>', "", out)
+    out, m = re.subn(r'\s*<link\s+href="https://fonts\.googleapis\.com/[^"]*"\s+'
+                     r'rel="stylesheet"\s*/>', "", out)
+    if n != 2 or m != 1:
+        raise ViewerPageError("the viewer page's font links changed")
+    out, n = re.subn(r"(\n\s*)enable_history: true,",
+                     r"\1enable_history: true,\1check_for_updates_on_startup: false,", out)
+    if n != 1:
+        raise ViewerPageError("the viewer page builds its options differently")
     out = out.replace('href="favicon.ico"', f'href="{key}/favicon.ico"')
     out = out.replace('href="apple-touch-icon.png"', f'href="{key}/apple-touch-icon.png"')
     return out
