@@ -10,11 +10,13 @@ relays what a ground station commanded over MAVLink as a ``GND_CMD`` frame (auth
 * ``MODE`` 0 / 1 / 2: passive / active / open;
 * ``VT_TH``, ``P_TH``: the law's thresholds (Vtilde, -; ED power, W; paper Sec. V).
 
-The change takes effect at the next cycle (the next ``SIM_TIME``).
+The change takes effect at the next cycle (the next ``SIM_TIME``). Every cycle edt-fsw
+reports the table its law used in ``FSW_PARAMS`` (:meth:`GroundCommands.table`), so that the
+ground learns what was applied, not what was relayed.
 """
 from __future__ import annotations
 
-from protocols.ground_cmd import BY_CODE, MODE_NAMES, frame_value
+from protocols.ground_cmd import BY_CODE, MODE_NAMES, OVERRIDE_NONE, frame_value
 
 _TARGET = {"MODE": "mode", "VT_TH": "v_tilde_threshold", "P_TH": "power_threshold_w"}
 
@@ -42,6 +44,14 @@ class GroundCommands:
         else:
             self.fsw.set_law_parameter(_TARGET[param.label], value)
         self.applied[param.label] += 1
+
+    def table(self) -> dict:
+        """The parameters in force as ``FSW_PARAMS`` signals (VT_TH -, P_TH W, MODE, GND_OVR)."""
+        law = self.fsw.law_parameters()
+        closed = law["ground_closed"]
+        return {"VT_TH": law["v_tilde_threshold"], "P_TH": law["power_threshold_w"],
+                "MODE": MODE_NAMES.index(law["mode"]),
+                "GND_OVR": OVERRIDE_NONE if closed is None else int(bool(closed))}
 
     def report(self) -> dict:
         """The counts and the law parameters in force (for ``fsw_stats.json``)."""

@@ -7,8 +7,9 @@ frame this process runs one cycle
 previous SIM_TIME (a frame that did not arrive or was rejected by the protocol layer is absent;
 the step itself treats a STATUS other than VALID as missing) and answers with EDT_SWITCH_CMD
 (STEP = k; sent every cycle, it doubles as the heartbeat), then -- only while the estimate has
-converged -- FSW_STATE_ANG and FSW_STATE_RATE, then FSW_HEALTH, each of the last three followed
-by its FSW_AUTH (CONVERGED says whether the
+converged -- FSW_STATE_ANG and FSW_STATE_RATE, then FSW_PARAMS (the ground parameters the
+cycle's law used, :meth:`firmware_sim.ground.GroundCommands.table`), then FSW_HEALTH, each of
+the last four followed by its FSW_AUTH (CONVERGED says whether the
 estimate and V_TILDE are valid; V_TILDE is 0 while not).
 
 Each cycle is timestamped (``time.perf_counter_ns``) at receive of SIM_TIME, compute done and
@@ -19,8 +20,8 @@ The receive path and its plausibility checks are the shell's (:mod:`firmware_sim
 frames under this process's own IDs are foreign, a ``SIM_TIME`` that is not the plant's next
 step is never adopted, a measurement twice in one step is not used. Every frame is
 authenticated with the run's key (``--key-file``, :mod:`protocols.secoc`): ``EDT_SWITCH_CMD``
-carries its truncated HMAC, and each of FSW_STATE_ANG, FSW_STATE_RATE and FSW_HEALTH is
-followed by its cryptographic PDU ``FSW_AUTH``; the plant's frames are used only once their
+carries its truncated HMAC, and each of FSW_STATE_ANG, FSW_STATE_RATE, FSW_PARAMS and FSW_HEALTH
+is followed by its cryptographic PDU ``FSW_AUTH``; the plant's frames are used only once their
 ``PLANT_AUTH`` verifies them (:mod:`firmware_sim.rx_guard`).
 
 Exit codes: 0 clean exit, 2 bad configuration, no key or bus that cannot be opened, 3 the bus
@@ -65,7 +66,8 @@ examples:
 
 STATUS_VALID = 0
 #: The frames this process produces (the DBC's transmitter FSW); others sending them are foreign.
-FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH", "FSW_AUTH")
+FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_PARAMS", "FSW_HEALTH",
+              "FSW_AUTH")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -236,6 +238,8 @@ class FswNode:
         if r.converged:           # the step's domain check keeps these inside the DBC ranges
             self._send("FSW_STATE_ANG", ALPHA=_wrap_pi(x[0]), BETA=_wrap_pi(x[1]))
             self._send("FSW_STATE_RATE", ALPHA_RATE=x[2], BETA_RATE=x[3])
+        # inside the cycle, before its FSW_HEALTH (the recorder's "one cycle" of edt-fsw)
+        self._send("FSW_PARAMS", **self.ground.table())
         self._send("FSW_HEALTH", V_TILDE=r.v_tilde if r.converged else 0.0,
                    NIS=_finite(r.nis), DIVERGED=int(r.diverged), RESETS=min(r.resets, 7),
                    TAM_SC_MISSING=int(r.tam_sc_missing), TAM_TET_MISSING=int(r.tam_tet_missing),

@@ -194,16 +194,23 @@ def test_node_cycle_on_a_virtual_bus(run_key):
               plant.encode("SIM_TIME", SIM_TIME_MS=70001000, STEP=70001)):
         for msg in (m, plant.crypto_pdu(m, 70001)):
             deliver(node, guard, rx_in, rx_in.feed(msg), time.perf_counter_ns())
-    got, frames = {}, {}
+    got, frames, order = {}, {}, []
     while (m := b.recv(timeout=0.2)) is not None:
         f = rx_out.feed(m)
         got[f.name] = f.signals
         frames[f.name] = f
+        order.append(f)
     a.shutdown()
     b.shutdown()
-    # not converged: the command and the health (and its FSW_AUTH) only, no estimate
-    assert set(got) == {"EDT_SWITCH_CMD", "FSW_HEALTH", "FSW_AUTH"}
-    assert rx_out.codec.verify_pdu(frames["FSW_AUTH"], frames["FSW_HEALTH"], 70001)
+    # not converged: the command, the parameters and the health (each secured one followed
+    # by its FSW_AUTH), no estimate
+    assert [f.name for f in order] == ["EDT_SWITCH_CMD", "FSW_PARAMS", "FSW_AUTH",
+                                       "FSW_HEALTH", "FSW_AUTH"]
+    assert rx_out.codec.verify_pdu(order[2], frames["FSW_PARAMS"], 70001)
+    assert rx_out.codec.verify_pdu(order[4], frames["FSW_HEALTH"], 70001)
+    # the defaults the law uses (active, Vtilde 0.1, 0 W, no override)
+    assert got["FSW_PARAMS"] == pytest.approx({"VT_TH": 0.1, "P_TH": 0.0, "MODE": 1,
+                                               "GND_OVR": -1, "STEP": 70001 % 256})
     assert rx_out.rejects["bad_mac"] == 0
     assert got["EDT_SWITCH_CMD"]["STEP"] == 70001 % 65536
     assert got["EDT_SWITCH_CMD"]["REASON"] == 6           # no update yet: ACQUIRING
@@ -266,8 +273,8 @@ def test_send_errors_are_counted_not_fatal(run_key):
     node = FswNode(FlightSoftware(), codec, _DeadBus())
     node.on_frame(Receiver(codec).feed(codec.encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)),
                   time.perf_counter_ns())
-    # command + health and its FSW_AUTH (not converged)
-    assert node.cycles == 1 and node.send_errors == 3
+    # command, parameters and health, each of the last two with its FSW_AUTH (not converged)
+    assert node.cycles == 1 and node.send_errors == 5
 
 
 def test_repeated_sim_time_is_answered_without_a_second_update(run_key):

@@ -32,6 +32,7 @@ CONTRACT = {
     "FSW_STATE_RATE": (0x201, 4, {"ALPHA_RATE", "BETA_RATE", "STEP"}),
     "FSW_HEALTH": (0x202, 4, {"V_TILDE", "NIS", "DIVERGED", "RESETS", "TAM_SC_MISSING",
                               "TAM_TET_MISSING", "CONVERGED", "STEP"}),
+    "FSW_PARAMS": (0x203, 4, {"VT_TH", "P_TH", "MODE", "GND_OVR", "STEP"}),
     "PLANT_AUTH": (0x118, 4, {"LINK", "STEP", "AUTHENTICATOR"}),
     "FSW_AUTH": (0x208, 4, {"LINK", "STEP", "AUTHENTICATOR"}),
 }
@@ -44,7 +45,10 @@ ENUMS = {
     ("EDT_HK", "CATHODE"): {0: "OFF", 1: "NOMINAL", 2: "FAULT"},
     ("GND_CMD", "PARAM"): {0: "GND_OVR", 1: "MODE", 2: "VT_TH", 3: "P_TH"},
     ("PLANT_AUTH", "LINK"): {0: "SIM_TIME", 1: "TAM_SC", 2: "TAM_TETHER", 3: "EDT_HK"},
-    ("FSW_AUTH", "LINK"): {0: "FSW_STATE_ANG", 1: "FSW_STATE_RATE", 2: "FSW_HEALTH"},
+    ("FSW_AUTH", "LINK"): {0: "FSW_STATE_ANG", 1: "FSW_STATE_RATE", 2: "FSW_HEALTH",
+                           3: "FSW_PARAMS"},
+    ("FSW_PARAMS", "MODE"): {0: "PASSIVE", 1: "ACTIVE", 2: "OPEN"},
+    ("FSW_PARAMS", "GND_OVR"): {-1: "NONE", 0: "OPEN", 1: "CLOSED"},
 }
 # Scale (LSB) of the contract per signal, where it states one.
 #: Frames that carry a MAC (protocols/secoc.py).
@@ -53,7 +57,7 @@ AUTHENTICATED = {"EDT_SWITCH_CMD", "GND_CMD"}
 ON_EVENT = {"GND_CMD", "PLANT_AUTH", "FSW_AUTH"}
 SCALES = {"BX": 2, "BY": 2, "BZ": 2, "CURRENT": 0.05, "DEPLOYED_LEN": 0.1, "ALPHA": 1e-6,
           "BETA": 1e-6, "ALPHA_RATE": 1e-8, "BETA_RATE": 1e-8, "V_TILDE": 2e-4, "NIS": 0.05,
-          "SIM_TIME_MS": 1}
+          "SIM_TIME_MS": 1, "VT_TH": 0.001, "P_TH": 0.001}
 
 
 # ---------------------------------------------------------------------------- DBC sanity
@@ -128,6 +132,11 @@ GOLDEN = [
     # (24-bit two's complement); byte 6 = STEP 0x3 (bits 48-51) | COUNTER 5 << 4 = 0x53.
     ("FSW_STATE_ANG", dict(ALPHA=0.5, BETA=-0.1, STEP=3, COUNTER=5), 0x200,
      "20 A1 07 60 79 FE 53 89"),
+    # FSW_PARAMS: VT_TH 0.2 -> raw 200 = 0xC8 (bits 0-13); P_TH -1000 W -> raw -1000000, 21-bit
+    # two's complement 0x10BDC0 (bits 14-34); MODE 2 (bits 35-36); GND_OVR -1 -> 0b11 (bits
+    # 37-38); STEP 70001 mod 256 = 0x71 (bits 44-51); COUNTER 7 (bits 52-55).
+    ("FSW_PARAMS", dict(VT_TH=0.2, P_TH=-1000.0, MODE=2, GND_OVR=-1, STEP=0x71, COUNTER=7),
+     0x203, "C8 00 70 2F 74 10 77 A2"),
 ]
 
 
@@ -353,7 +362,7 @@ def test_every_secured_frame_has_one_crypto_pdu_of_its_own_transmitter():
     assert secured == {"SIM_TIME": "PLANT_AUTH", "TAM_SC": "PLANT_AUTH",
                        "TAM_TETHER": "PLANT_AUTH", "EDT_HK": "PLANT_AUTH",
                        "FSW_STATE_ANG": "FSW_AUTH", "FSW_STATE_RATE": "FSW_AUTH",
-                       "FSW_HEALTH": "FSW_AUTH"}
+                       "FSW_HEALTH": "FSW_AUTH", "FSW_PARAMS": "FSW_AUTH"}
     for name, pdu in secured.items():
         assert DB.get_message_by_name(name).senders == DB.get_message_by_name(pdu).senders
     with pytest.raises(FrameError) as exc:

@@ -329,7 +329,8 @@ def _plausibility_section() -> list[str]:
         "that step is emitted and counted as implausible); `GND_CMD` "
         "only for a step it emitted, once; "
         "`FSW_STATE_*`/`FSW_HEALTH` verified by their `FSW_AUTH`, then stored only for the "
-        "current step, once (a contested row is cleared) |",
+        "current step, once (a contested row is cleared); `FSW_PARAMS` verified by its "
+        "`FSW_AUTH`, for a step it emitted, once |",
         "| recorder | all of the above for the whole bus, plus frames faster than their cycle "
         "(`too_fast`), unknown IDs; only frames that passed are recorded (`bus.log`, a secured "
         "frame with its PDU after it), the others go to `bus_rejected.log` |",

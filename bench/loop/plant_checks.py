@@ -27,6 +27,10 @@ more often than the step was emitted. So:
   software's: it is withdrawn from its row and counted (``withdrawn``, implausible); one that
   comes after its step's FSW_HEALTH (edt-fsw sends the health last) is implausible.
 
+* ``FSW_PARAMS`` (the ground parameters edt-fsw's law used, for the GND node): like an
+  estimate it belongs to the step of the last accepted command, verified by its ``FSW_AUTH``,
+  for a step the plant emitted, once; the plant does nothing with it.
+
 * ``GND_CMD`` (the GND node's ground command, for edt-fsw; authenticated): its 8-bit ``STEP``
   is resolved against the last emitted step (it names a ``SIM_TIME``, not a flight-software
   cycle); plausible for a step the plant emitted, once; the plant does nothing with it.
@@ -200,7 +204,7 @@ class EstimateAuth:
     def __init__(self, codec, checks: PlantChecks, drops=lambda: None):
         self.codec = codec
         self.checks = checks
-        self.pen = HoldingPen(codec, drops, names=ESTIMATE_FRAMES)
+        self.pen = HoldingPen(codec, drops, names=ESTIMATE_FRAMES + ("FSW_PARAMS",))
         self.timed_out = self.pen.timed_out     # per frame: held a step without its FSW_AUTH
 
     def defer(self, frame) -> bool:

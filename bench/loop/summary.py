@@ -17,7 +17,8 @@ from hdrh.histogram import HdrHistogram
 
 from bench.loop import integrity, story
 
-FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH", "FSW_AUTH")
+FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_PARAMS", "FSW_HEALTH",
+              "FSW_AUTH")
 PLANT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME", "PLANT_AUTH")
 # Estimate error of a step is taken only after the filter has converged; the paper's Table 1
 # statistics are over whole 1000 s runs, the EKF converges within ~100 samples from x0 = 0.
