@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 os.environ["MAVLINK20"] = "1"
@@ -174,12 +175,18 @@ def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
     assert last - 1 <= k_ovr <= last and j <= last + 1, (k_ovr, last, j)
     # ... and the plant's EDT_HK shows it within two steps of the step the command came in,
     # plus the steps that answer came late (edt-fsw descheduled on a loaded host: the plant
-    # applies a late answer when it arrives)
-    late = k_at_gr - j
+    # applies a late answer when it arrives). Late in the plant's steps, as the plant judged
+    # it (its truth row k has a command only if the answer to k came within step k), not by
+    # where the recorder's log put the answer (under TCG the plant was a step further on):
+    # by step m, the first from j on the plant got its answer in time, answer j (sent before
+    # m's on the one bus) had arrived, so EDT_HK(m + 1) shows it at the latest.
+    rx = np.load(out / "truth.npz")["cmd_rx_ns"]
+    m = next((k for k in range(j, len(rx)) if rx[k] >= 0), len(rx))
+    late = m - j
     hk = hk_steps_after(frames, i_ovr)
     first_open = next(k for k, state in hk if state == 0)
-    assert first_open - last <= 2 + late, (last, j, late, hk[:4])
-    assert hk_steps_after(frames, i_gr)[0][1] == 0   # the first EDT_HK after it is open
+    assert first_open - last <= 2 + late, (last, j, late, k_at_gr, hk[:4])
+    assert j < first_open <= m + 1, (j, m, first_open)   # the first EDT_HK after it is open
     assert all(state == 0 for k, state in hk if k >= first_open)   # the override holds
     before = [state for f, _k in frames[:gnd[0][0]] if f.name == "EDT_HK"
               for state in [f.signals["SWITCH_STATE"]]]
