@@ -4,7 +4,7 @@ import time
 import pytest
 
 from bench.errors import BenchError
-from bench.loop.pacing import Pacer, parse_speed, speed_label
+from bench.loop.pacing import DEGRADED_WAIT_S, Pacer, StepTiming, parse_speed, speed_label
 from bench.loop.switch_unit import SwitchUnit
 
 
@@ -105,3 +105,58 @@ def test_switch_watchdog_from_start_and_default_open():
     assert u.tick(12.5).watchdog is True and u.closed is False
     with pytest.raises(BenchError, match="watchdog_s"):
         SwitchUnit(watchdog_s=0)
+
+
+def lockstep_wait(timing, clk, answer_s=None, heard=False):
+    """One lock-step wait of ``timing``: answered after ``answer_s`` (None: it times out, a
+    late command of an earlier step ``heard`` meanwhile or not); returns its length [s]."""
+    deadline = timing.command_deadline_ns(0)
+    length_s = (deadline - clk.now) / 1e9
+    clk.now = deadline if answer_s is None else clk.now + int(answer_s * 1e9)
+    timing.command_wait_ended(answer_s is not None, heard=heard)
+    return length_s
+
+
+def test_lockstep_shortened_wait_outlasts_the_fsws_answers():
+    """After 3 timeouts in a row the wait shrinks, but never below 3x the slowest recent
+    answer: an FSW answering in 200 ms gets 600 ms, one answering in 2 ms the 50 ms floor."""
+    for answer_s, shortened_s in ((0.2, 0.6), (0.002, DEGRADED_WAIT_S), (0.9, 2.0)):
+        clk = FakeClock()
+        timing = StepTiming(1.0, None, 2.0, clock_ns=lambda: clk.now)
+        for _ in range(5):
+            assert lockstep_wait(timing, clk, answer_s) == pytest.approx(2.0)
+        assert [lockstep_wait(timing, clk) for _ in range(3)] == pytest.approx([2.0] * 3)
+        assert lockstep_wait(timing, clk) == pytest.approx(shortened_s)     # capped at 2 s
+        assert lockstep_wait(timing, clk, answer_s) == pytest.approx(shortened_s)
+        assert lockstep_wait(timing, clk) == pytest.approx(2.0)   # answered: full wait again
+        assert timing.lockstep_timeouts == 5 and timing.shortened_waits == 2
+
+
+def test_lockstep_late_answer_ends_the_shortened_wait():
+    """A command of an earlier step heard during a timed-out wait shows the FSW is alive, only
+    slower than the wait: the next step waits the full timeout (before, a wait shorter than
+    the FSW's answers never saw one in time again: the rest of the run without a command)."""
+    clk = FakeClock()
+    timing = StepTiming(1.0, None, 2.0, clock_ns=lambda: clk.now)
+    lockstep_wait(timing, clk, 0.01)
+    for _ in range(4):
+        lockstep_wait(timing, clk)
+    assert lockstep_wait(timing, clk) == pytest.approx(DEGRADED_WAIT_S)   # still silent
+    assert lockstep_wait(timing, clk, heard=True) == pytest.approx(DEGRADED_WAIT_S)
+    assert lockstep_wait(timing, clk) == pytest.approx(2.0)
+    c = timing.lockstep_counts()
+    assert (c["timeouts"], c["shortened_waits"], c["late_recoveries"]) == (7, 3, 1), c
+    # a late answer before the wait shrank only resets the count of timeouts in a row
+    for _ in range(2):
+        lockstep_wait(timing, clk)
+    lockstep_wait(timing, clk, heard=True)
+    assert [lockstep_wait(timing, clk) for _ in range(3)] == pytest.approx([2.0] * 3)
+    assert lockstep_wait(timing, clk) == pytest.approx(DEGRADED_WAIT_S)
+
+
+def test_paced_waits_are_not_counted_as_lockstep():
+    clk = FakeClock()
+    timing = StepTiming(1.0, 10.0, 2.0, clock_ns=lambda: clk.now)
+    timing.start(clk.now)
+    timing.command_wait_ended(False, heard=True)
+    assert timing.lockstep_counts()["timeouts"] == 0 and timing.lockstep_timeouts == 0

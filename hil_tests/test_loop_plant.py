@@ -52,18 +52,20 @@ class FakePlant:
 class FakeFsw(threading.Thread):
     """Answers each SIM_TIME like edt-fsw: EDT_SWITCH_CMD (STEP = k), STATE_ANG/RATE, HEALTH.
 
-    ``closed(k)`` is the command for step k; it stops answering from ``stop_at`` on and starts
+    ``closed(k)`` is the command for step k; it stops answering from ``stop_at`` on, does not
+    answer the steps in ``silent`` (as edt-fsw with a SIM_TIME it refused) and starts
     listening only after ``start_delay_s``; ``delay_s`` is a reply delay (wall).
     """
 
     def __init__(self, bus_kwargs, closed=lambda k: k % 2 == 0, stop_at=None, delay_s=0.0,
-                 start_delay_s=0.0):
+                 start_delay_s=0.0, silent=()):
         super().__init__(daemon=True)
         self.bus_kwargs = bus_kwargs
         self.bus = None if start_delay_s else can.Bus(**bus_kwargs)
         self.codec = Codec(key=KEY)
         self.rx = Receiver(self.codec)
         self.closed, self.stop_at, self.delay_s = closed, stop_at, delay_s
+        self.silent = set(silent)
         self.start_delay_s = start_delay_s
         self.seen = {"TAM_SC": [], "TAM_TETHER": [], "SIM_TIME": []}
         self.pending = {}
@@ -88,7 +90,7 @@ class FakeFsw(threading.Thread):
             for name in ("TAM_SC", "TAM_TETHER"):
                 self.seen[name].append((k, self.pending.pop(name, None)))
             self.seen["SIM_TIME"].append(k)
-            if self.stop_at is not None and k >= self.stop_at:
+            if self.stop_at is not None and k >= self.stop_at or k in self.silent:
                 continue
             if self.delay_s:
                 time.sleep(self.delay_s)
@@ -176,6 +178,31 @@ def test_lockstep_watchdog_when_fsw_goes_silent(vbus):
     # steps; 3 x 0.3 + 12 x 0.05 = 1.5 s, budget 1.5 s ± 2 s for a loaded host.
     assert wall < 3.5
     assert loop.deadline_misses == 15
+
+
+def test_lockstep_slow_fsw_answered_again_after_three_silent_steps(vbus):
+    """A flight software slower than the shortened wait (as under TCG in the micro-VM, or on a
+    starved host: ~100-250 ms per answer) that skips three steps (SIM_TIMEs it refused) and then
+    answers again: its first answer after the gap is waited for and applied, and so is every
+    one after it. The shortened wait is for an FSW that stopped; it must not outlast a live
+    one's answers (before: 50 ms, so every later answer came late and the plant never waited
+    long enough again, the rest of the run without a command)."""
+    silent = range(10, 13)
+    fsw = FakeFsw(vbus, delay_s=0.15, silent=silent)
+    fsw.start()
+    loop, plant, bus = make_loop(vbus, duration_s=25, speed=None, lockstep_timeout_s=1.0,
+                                 startup_timeout_s=10, watchdog_s=3.0)
+    try:
+        loop.run()
+    finally:
+        fsw.close()
+        bus.shutdown()
+    a = loop.arrays()
+    assert loop.steps_done == 25
+    missed = np.flatnonzero(a["cmd_rx_ns"] < 0).tolist()
+    assert missed == list(silent), missed
+    assert loop.lockstep_timeouts == 3 and loop.checks.late["EDT_SWITCH_CMD"] == 0
+    assert loop.stats()["lockstep"]["shortened_waits"] == 1, loop.stats()["lockstep"]
 
 
 def test_paced_command_applied_at_its_arrival_sim_time(vbus):

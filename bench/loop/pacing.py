@@ -14,6 +14,7 @@ The clock and the sleep are injected, so tests drive the pacer with simulated ti
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -134,8 +135,13 @@ class Pacer:
 # The plant was not running for longer than this (stopped, starved): a stall, accounted to the
 # plant, and a paced run re-anchors its deadlines after it instead of bursting to catch up [ns].
 STALL_MIN_NS = 250_000_000
-# Lock-step wait once the flight software has missed 3 steps in a row [s].
+# Lock-step wait once the flight software has missed 3 steps in a row: at least this [s] ...
 DEGRADED_WAIT_S = 0.05
+# ... and at least this many times the slowest of its last ANSWER_WINDOW answers (so the
+# shortened wait never ends before a live flight software's answer: under TCG in the micro-VM
+# edt-fsw answers in 100-300 ms, and a 50 ms wait then never saw an answer again).
+ANSWER_MARGIN = 3.0
+ANSWER_WINDOW = 32
 # A paced run stops receiving this long before the next deadline (a blocking recv can return
 # a few ms after its timeout on a loaded host, which would make the next emission late) [ns].
 RECV_MARGIN_NS = 5_000_000
@@ -146,8 +152,13 @@ class StepTiming:
     """When the plant loop waits for the flight software, in either time mode.
 
     Lock-step (``speed=None``): the wait for the command of step k is bounded by
-    ``lockstep_timeout_s`` of wall time; after three timeouts in a row it shrinks to
-    :data:`DEGRADED_WAIT_S` until the flight software answers again. Paced (``speed=N``):
+    ``lockstep_timeout_s`` of wall time; after three timeouts in a row it shrinks (so a
+    stopped flight software costs little wall time) until the flight software answers again:
+    to :data:`ANSWER_MARGIN` times the slowest of its last :data:`ANSWER_WINDOW` answers, at
+    least :data:`DEGRADED_WAIT_S`, at most the full timeout. Any command accepted during a
+    wait, even one that answers an earlier step (late), is an answer: the next step waits the
+    full timeout again (a flight software slower than the shortened wait would otherwise
+    never be waited for again, the rest of the run without a command). Paced (``speed=N``):
     step k starts at the :class:`Pacer`'s deadline k; the wait for its command ends early
     enough to integrate the rest of the step (3x the integration time's running average, at
     least 5 ms) before deadline k+1, and receiving continues until :data:`RECV_MARGIN_NS`
@@ -172,6 +183,11 @@ class StepTiming:
     pacer: Pacer | None = None
     lockstep_timeouts: int = 0
     consecutive_timeouts: int = 0
+    shortened_waits: int = 0             # lock-step waits that were shortened
+    late_recoveries: int = 0             # shortened waits ended by a late answer
+    answer_ns: deque = field(default_factory=lambda: deque(maxlen=ANSWER_WINDOW))
+    _wait_start_ns: int | None = None
+    _wait_ns: int = 0
     integrate_ns_ewma: float = 0.0
     stalls: list = field(default_factory=list)
 
@@ -207,21 +223,50 @@ class StepTiming:
     def command_deadline_ns(self, k: int) -> int:
         """Until when to wait for the command of step ``k`` [ns, monotonic]."""
         if self.pacer is None:
-            wait_s = self.lockstep_timeout_s if self.consecutive_timeouts < 3 else \
-                min(self.lockstep_timeout_s, DEGRADED_WAIT_S)
-            return self.clock_ns() + int(wait_s * 1e9)
+            self._wait_start_ns = self.clock_ns()
+            self._wait_ns = int(self.lockstep_wait_s() * 1e9)
+            if self.consecutive_timeouts >= 3:
+                self.shortened_waits += 1
+            return self._wait_start_ns + self._wait_ns
         margin_ns = max(5_000_000, int(3 * self.integrate_ns_ewma))
         return self.pacer.deadline_ns(k + 1) - margin_ns
 
-    def command_wait_ended(self, answered: bool) -> None:
-        """Count a lock-step timeout (a paced step never waits past its cut-off)."""
+    def lockstep_wait_s(self) -> float:
+        """The lock-step wait for the next command [s wall] (the class docstring)."""
+        if self.consecutive_timeouts < 3:
+            return self.lockstep_timeout_s
+        slowest_s = max(self.answer_ns, default=0) / 1e9
+        return min(self.lockstep_timeout_s, max(DEGRADED_WAIT_S, ANSWER_MARGIN * slowest_s))
+
+    def command_wait_ended(self, answered: bool, heard: bool = False) -> None:
+        """Count a lock-step timeout (a paced step never waits past its cut-off).
+
+        ``answered``: the step's command came within the wait (how long it took is kept for
+        the shortened wait); ``heard``: a command of an earlier step was accepted during the
+        wait (late), so the flight software is alive."""
         if self.pacer is not None:
             return
         if answered:
+            if self._wait_start_ns is not None:
+                self.answer_ns.append(max(0, self.clock_ns() - self._wait_start_ns))
             self.consecutive_timeouts = 0
         else:
             self.lockstep_timeouts += 1
-            self.consecutive_timeouts += 1
+            if heard:
+                if self.consecutive_timeouts >= 3:
+                    self.late_recoveries += 1
+                self.consecutive_timeouts = 0
+            else:
+                self.consecutive_timeouts += 1
+        self._wait_start_ns = None
+
+    def lockstep_counts(self) -> dict:
+        """The lock-step waits' figures (``plant_stats.json``: what the plant waited for)."""
+        return {"timeouts": self.lockstep_timeouts, "shortened_waits": self.shortened_waits,
+                "late_recoveries": self.late_recoveries,
+                "slowest_answer_s": round(max(self.answer_ns, default=0) / 1e9, 4),
+                "shortened_wait_s": round(min(self.lockstep_timeout_s, max(
+                    DEGRADED_WAIT_S, ANSWER_MARGIN * max(self.answer_ns, default=0) / 1e9)), 4)}
 
     def integrated(self, k: int, dt_ns: int) -> None:
         """The plant took ``dt_ns`` to integrate step ``k`` (running average for the cut-off)."""

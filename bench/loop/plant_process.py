@@ -16,8 +16,9 @@ One cycle ``k`` (simulation time ``t_k = k * step_s``):
 Time modes (:class:`bench.loop.pacing.StepTiming`): **lock-step** (``speed=None``) waits in
 step 3 until the command of step ``k`` has arrived (its FSW_STATE/FSW_HEALTH frames are picked
 up during the next step's wait), at most ``lockstep_timeout_s`` of wall time; after three
-timeouts in a row the wait shrinks to 50 ms until the flight software answers again, so a dead
-FSW costs little wall time while the switch watchdog counts simulation steps. **Paced**
+timeouts in a row the wait shrinks (to 3x the FSW's slowest recent answer, at least 50 ms) until
+the flight software answers again (any command, a late one too), so a dead FSW costs little wall
+time while the switch watchdog counts simulation steps. **Paced**
 (``speed=N``): step 2 starts at absolute deadlines (:class:`bench.loop.pacing.Pacer`); a
 command is applied at the simulation time that corresponds to its arrival (the plant is
 integrated up to that instant first), so "the moment it arrives" holds in simulation time too.
@@ -220,9 +221,11 @@ class PlantLoop:
         """
         # A stall from the start of the step's emission on is seen (the plant stopped while
         # it sent): the wait then moves with the deadlines instead of ending at once.
+        before = self.cmd_seen_step
         got = self._recv_until(self.timing.command_deadline_ns(k),
                                lambda: self.cmd_seen_step >= k, k, since_ns=self._emit_started_ns)
-        self.timing.command_wait_ended(got)
+        # a late command (an earlier step's) heard meanwhile: edt-fsw is alive, only slow
+        self.timing.command_wait_ended(got, heard=self.cmd_seen_step > before)
 
     def _integrate_rest(self, k: int) -> None:
         t_int = self.clock_ns()
@@ -357,6 +360,7 @@ class PlantLoop:
             "stalls": self.timing.stalls,
             "overruns": self.timing.overruns,
             "lockstep_timeouts": self.timing.lockstep_timeouts,
+            "lockstep": self.timing.lockstep_counts(),
             "watchdog_trips": self.switch.watchdog_trips,
             "switch_commands": self.switch.commands,
             "faults": self.s.faults.reports(),
