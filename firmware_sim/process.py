@@ -238,7 +238,7 @@ class FswNode:
         if r.converged:           # the step's domain check keeps these inside the DBC ranges
             self._send("FSW_STATE_ANG", ALPHA=_wrap_pi(x[0]), BETA=_wrap_pi(x[1]))
             self._send("FSW_STATE_RATE", ALPHA_RATE=x[2], BETA_RATE=x[3])
-        # inside the cycle, before its FSW_HEALTH (the recorder's "one cycle" of edt-fsw)
+        # before FSW_HEALTH, which stays the cycle's last frame (plant_checks, bus_monitor)
         self._send("FSW_PARAMS", **self.ground.table())
         self._send("FSW_HEALTH", V_TILDE=r.v_tilde if r.converged else 0.0,
                    NIS=_finite(r.nis), DIVERGED=int(r.diverged), RESETS=min(r.resets, 7),

@@ -210,7 +210,7 @@ def test_node_cycle_on_a_virtual_bus(run_key):
     assert rx_out.codec.verify_pdu(order[4], frames["FSW_HEALTH"], 70001)
     # the defaults the law uses (active, Vtilde 0.1, 0 W, no override)
     assert got["FSW_PARAMS"] == pytest.approx({"VT_TH": 0.1, "P_TH": 0.0, "MODE": 1,
-                                               "GND_OVR": -1, "STEP": 70001 % 256})
+                                               "GND_OVR": -1, "STEP": 70001 % 65536})
     assert rx_out.rejects["bad_mac"] == 0
     assert got["EDT_SWITCH_CMD"]["STEP"] == 70001 % 65536
     assert got["EDT_SWITCH_CMD"]["REASON"] == 6           # no update yet: ACQUIRING

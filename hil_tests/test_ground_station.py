@@ -10,8 +10,15 @@ and signed with a wrong key. Outcomes checked after the run, from the recording:
 * each genuine command crossed the bus as one GND_CMD frame, edt-fsw applied it
   (``fsw_stats.json``) and answered with reason GROUND; the plant's EDT_HK shows the switch
   open within two steps of the GND_CMD;
+* the station's PARAM_VALUE with the new value and its COMMAND_ACK ACCEPTED (after an
+  IN_PROGRESS) came only after edt-fsw's FSW_PARAMS showed the value (and its FSW_AUTH was on
+  the bus), never on the relay alone;
 * while the run was up, no socket of its processes was bound to anything but loopback (or
   the run's own host-only bus group).
+
+A second run kills edt-fsw (the supervisor's ``fsw_crash_restart`` fault) and checks what the
+station is told while it is dead (the unchanged value, ACK FAILED, counted ``not_applied``)
+and after a new one started (its own values, then the ground's it was sent again).
 """
 from __future__ import annotations
 
@@ -47,10 +54,11 @@ CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")
 M = mavutil.mavlink
 
 
-def start_run(tmp_path: Path, bus: dict, gcs_port: int, key_file: Path, name: str):
+def start_run(tmp_path: Path, bus: dict, gcs_port: int, key_file: Path, name: str,
+              extra: str = "", duration_s: float = DURATION_S):
     scenario = tmp_path / f"{name}.toml"
     scenario.write_text('[environment]\nionosphere = "constant"\n[control]\nmode = "passive"\n'
-                        f'[run]\nduration_s = {DURATION_S}\nspeed = {SPEED}\n')
+                        f'[run]\nduration_s = {duration_s}\nspeed = {SPEED}\n{extra}')
     out = tmp_path / name
     proc = subprocess.Popen(
         [sys.executable, "-m", "bench.commands.run", "--scenario", str(scenario), "--out",
@@ -60,9 +68,9 @@ def start_run(tmp_path: Path, bus: dict, gcs_port: int, key_file: Path, name: st
     return proc, out
 
 
-def finish(proc) -> dict:
-    stdout, stderr = proc.communicate(timeout=STARTUP_S + 4 * DURATION_S / SPEED)
-    assert proc.returncode == 0, stderr[-3000:]
+def finish(proc, duration_s: float = DURATION_S, codes=(0,)) -> dict:
+    stdout, stderr = proc.communicate(timeout=STARTUP_S + 4 * duration_s / SPEED)
+    assert proc.returncode in codes, stderr[-3000:]
     return json.loads(stdout)
 
 
@@ -91,6 +99,21 @@ def wait_for(gcs, kind: str, timeout_s: float, test=lambda m: True):
         if msg is not None and test(msg):
             return msg
     return None
+
+
+def final_ack(gcs, timeout_s: float):
+    """The COMMAND_ACK after IN_PROGRESS: (the IN_PROGRESS one, the final one, its time)."""
+    first = wait_for(gcs, "COMMAND_ACK", timeout_s)
+    assert first is not None and first.result == M.MAV_RESULT_IN_PROGRESS, first
+    final = wait_for(gcs, "COMMAND_ACK", timeout_s,
+                     lambda m: m.result != M.MAV_RESULT_IN_PROGRESS)
+    return first, final, time.time()
+
+
+def first_report(frames, start: int, test):
+    """(index, frame) of the first FSW_PARAMS after ``frames[start]`` that passes ``test``."""
+    return next((i, f) for i, (f, _k) in enumerate(frames)
+                if i > start and f.name == "FSW_PARAMS" and test(f.signals))
 
 
 def read_params(gcs) -> dict:
@@ -131,9 +154,10 @@ def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
         gcs.setup_signing(key, sign_outgoing=True)
         gcs.mav.param_set_send(1, 1, b"EDT_VT_TH", 0.2, M.MAV_PARAM_TYPE_REAL32)
         pv = wait_for(gcs, "PARAM_VALUE", ANSWER_S, lambda m: m.param_id == "EDT_VT_TH")
+        t_pv = time.time()
         assert pv is not None and pv.param_value == pytest.approx(0.2)
         gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_RELAY, 0, 0, 0, 0, 0, 0, 0, 0)
-        ack = wait_for(gcs, "COMMAND_ACK", ANSWER_S)
+        _first, ack, t_ack = final_ack(gcs, ANSWER_S)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
         relay = wait_for(gcs, "RELAY_STATUS", ANSWER_S, lambda m: m.on == 0)
         assert relay is not None, "the telemetry never showed the switch open"
@@ -152,6 +176,8 @@ def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
     assert mav["signed"] and mav["bound"] == "127.0.0.1"
     assert (mav["rejected"]["bad_signature"], mav["rejected"]["unsigned"]) == (2, 2)
     assert mav["rejected"]["total"] == 4 and mav["accepted"] == 3   # list, set, relay
+    assert mav["applied"] == 2 and mav["rejected"]["not_applied"] == 0
+    assert mav["gnd_node"]["fsw_reported"] and mav["gnd_node"]["awaiting"] == 0
     frames = recorded(out)
     gnd, seen = [], set()
     for i, (f, k) in enumerate(frames):
@@ -166,6 +192,16 @@ def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
         len(gnd) + summary["mavlink"]["gnd_node"]["resent"]
     assert [(f.signals["PARAM"], f.signals["VALUE"]) for _i, f, _k in gnd] == \
         [(2, pytest.approx(0.2)), (0, 0.0)]                 # VT_TH 0.2, then GND_OVR open
+    # the answers came once edt-fsw showed the value (its FSW_PARAMS and the FSW_AUTH after
+    # it on the bus: the recorder's receive times, the same clock as the station's), and every
+    # report before the command showed the old one
+    for (i_cmd, _f, _k), signal, value, t_answer in ((gnd[0], "VT_TH", 0.2, t_pv),
+                                                       (gnd[1], "GND_OVR", 0, t_ack)):
+        shown = lambda sig, s=signal, v=value: abs(sig[s] - v) < 5e-4  # noqa: E731
+        i_rep, rep = first_report(frames, i_cmd, shown)
+        pdu = next(f for f, _k in frames[i_rep + 1:] if f.name == "FSW_AUTH")
+        assert pdu.timestamp <= t_answer, (signal, pdu.timestamp, t_answer)
+        assert not any(shown(f.signals) for f, _k in frames[:i_cmd] if f.name == "FSW_PARAMS")
     i_ovr, f_ovr, last = gnd[1]
     k_ovr = last - ((last - f_ovr.signals["STEP"]) % 256)   # the step the GND node stamped
     # edt-fsw applies it at its next cycle: its first GROUND answer is for the next step
@@ -198,6 +234,82 @@ def test_a_pymavlink_ground_station_commands_the_bench(tmp_path, bus_config):
     assert fsw["applied"] == {"GND_OVR": 1, "MODE": 0, "VT_TH": 1, "P_TH": 0}
     assert fsw["law"] == {"mode": "passive", "v_tilde_threshold": pytest.approx(0.2),
                           "power_threshold_w": 0.0, "ground_closed": False}
+
+
+#: The crash run: edt-fsw killed at sim 40 s, a new one 40 s later (then its start-up, seconds of
+#: wall = tens of steps at 10x); the station reads the table at sim 200 s, well after it is back.
+CRASH_AT_S, DEAD_S, CRASH_DURATION_S, READ_AT_S = 40, 40, 240, 200
+
+
+@pytest.mark.bus
+@pytest.mark.not_in_vm(reason="the supervisor's process faults are bus-independent; they run "
+                              "on udp_host (test_faults_process)")
+def test_a_dead_and_a_restarted_fsw_are_what_the_station_is_told(tmp_path, bus_config):
+    """While edt-fsw is dead a PARAM_SET is answered with the unchanged value and
+    DO_SET_RELAY with FAILED (after IN_PROGRESS), both counted not_applied; the new edt-fsw
+    reports its own defaults first (the table follows it), then the value the ground had set
+    before the crash, sent again by the GND node; never the value it was not sent."""
+    key = new_key()
+    key_file = tmp_path / "mav.key"
+    write_key_file(key_file, key)
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, dialect="common")
+    proc, out = start_run(tmp_path, bus_config, gcs.port.getsockname()[1], key_file, "crash",
+                          f'[faults]\nfsw_crash_restart = "{CRASH_AT_S}:{DEAD_S}"\n',
+                          CRASH_DURATION_S)
+
+    def sim_at_least(t_s, timeout_s):
+        return wait_for(gcs, "NAMED_VALUE_FLOAT", timeout_s,
+                        lambda m: m.name == "sim_t_s" and m.value >= t_s)
+    try:
+        assert wait_for(gcs, "HEARTBEAT", STARTUP_S) is not None, "no heartbeat"
+        gcs.setup_signing(key, sign_outgoing=True)
+        assert sim_at_least(2, STARTUP_S) is not None
+        gcs.mav.param_set_send(1, 1, b"EDT_VT_TH", 0.2, M.MAV_PARAM_TYPE_REAL32)
+        pv = wait_for(gcs, "PARAM_VALUE", ANSWER_S, lambda m: m.param_id == "EDT_VT_TH")
+        assert pv is not None and pv.param_value == pytest.approx(0.2)
+        # edt-fsw is killed at sim 40 s (the fault watcher acts within a step or two)
+        assert sim_at_least(CRASH_AT_S + 3, 4 * CRASH_AT_S / SPEED + ANSWER_S) is not None
+        gcs.mav.param_set_send(1, 1, b"EDT_P_TH", 5.0, M.MAV_PARAM_TYPE_REAL32)
+        pv = wait_for(gcs, "PARAM_VALUE", ANSWER_S, lambda m: m.param_id == "EDT_P_TH")
+        assert pv is not None and pv.param_value == 0.0       # unchanged: not applied
+        gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_RELAY, 0, 0, 0, 0, 0, 0, 0, 0)
+        _first, ack, _t = final_ack(gcs, ANSWER_S)
+        assert ack is not None and ack.result == M.MAV_RESULT_FAILED
+        assert sim_at_least(READ_AT_S, 4 * CRASH_DURATION_S / SPEED) is not None
+        listed = read_params(gcs)
+        # exit 4 when the fault missed its own bounds (the estimate's re-convergence after the
+        # restart, judged by test_faults_process), not this test's subject
+        summary = finish(proc, CRASH_DURATION_S, codes=(0, 4))
+    finally:
+        stop_run(proc)
+        gcs.close()
+    # both answers came before the new edt-fsw (sim 80 s and its start-up): the bound is the
+    # node's, not the restart's
+    assert summary["completed"] and summary["bus_integrity"]["clean"], summary["bus_integrity"]
+    (fault,) = summary["faults"]
+    assert fault["reaction"]["fsw_reset_at_s"] is not None       # the new edt-fsw answered
+    mav = summary["mavlink"]
+    node = mav["gnd_node"]
+    assert mav["rejected"]["not_applied"] == 2 and mav["applied"] == 1, mav
+    assert node["fsw_returns"] >= 1 and node["resent"] >= 1 and node["awaiting"] == 0, node
+    # what the station read at sim 200 s is the new edt-fsw's table: the ground's VT_TH sent
+    # again, the P_TH and the override it never got
+    assert listed == {"EDT_GND_OVR": -1.0, "EDT_MODE": 0.0, "EDT_VT_TH": 0.2, "EDT_P_TH": 0.0}
+    # edt-fsw's reports as the recorder saw them, refused ones too: it refuses the new
+    # edt-fsw's first frames as counter jumps (its counters start again; bus_rejected.log)
+    codec = Codec()
+    reports = sorted((msg.timestamp, f.signals["STEP"], f.signals)
+                     for log in ("bus.log", "bus_rejected.log")
+                     for msg in can.LogReader(str(out / log))
+                     for f in [codec.decode(msg)] if f.name == "FSW_PARAMS")
+    reports = [(k, sig) for _t, k, sig in reports]
+    assert all(abs(sig["P_TH"]) < 5e-4 and sig["GND_OVR"] == -1 for _k, sig in reports)
+    # the reports stop while edt-fsw is dead, and the new one's first shows its defaults
+    gap = max(range(1, len(reports)), key=lambda i: reports[i][0] - reports[i - 1][0])
+    assert reports[gap][0] - reports[gap - 1][0] >= DEAD_S - 2, reports[gap - 1:gap + 1]
+    assert reports[gap - 1][1]["VT_TH"] == pytest.approx(0.2)
+    assert reports[gap][1]["VT_TH"] == pytest.approx(0.1)     # its configuration's value
+    assert reports[-1][1]["VT_TH"] == pytest.approx(0.2)      # the ground's, sent again
 
 
 def test_the_socket_check_sees_a_wildcard_bind():

@@ -1,8 +1,11 @@
 """The MAVLink 2 ground link without processes: a pymavlink ground station on 127.0.0.1 talks
 to :class:`bench.loop.mavlink_link.MavlinkLink`, whose GND node sends on a python-can virtual
-bus that the test reads. Signed telemetry, the heartbeat's wall-time rate, the PARAM protocol,
-DO_SET_RELAY, and the refusal (and count) of unsigned, wrongly signed, replayed and keyless
-commands."""
+bus that the test reads; the test plays edt-fsw's side of it (FSW_PARAMS, secured by its
+FSW_AUTH, with the table it chooses). Signed telemetry, the heartbeat's wall-time rate, the
+PARAM protocol answered with what the flight software reports, DO_SET_RELAY acknowledged once
+applied, commands not applied (a flight software that keeps its value, or is silent), a
+restarted one's defaults, forged and replayed reports, and the refusal (and count) of
+unsigned, wrongly signed, replayed and keyless commands."""
 import math
 import os
 import time
@@ -13,7 +16,8 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
-from bench.loop.ground_node import GroundNode, initial_parameters  # noqa: E402
+from bench.loop.ground_node import (ANSWER_STEPS, CONFIRM_CYCLES, GroundNode,  # noqa: E402
+                                    initial_parameters)
 from bench.loop.mavlink_link import MavlinkLink, parse_target, resolve  # noqa: E402
 from protocols.codec import Codec  # noqa: E402
 from protocols.secoc import new_key, write_key_file  # noqa: E402
@@ -36,6 +40,10 @@ class Bench:
         self.run_key = new_key()
         self.node_bus = can.Bus(interface="virtual", channel=tmp_name, receive_own_messages=False)
         self.listener = can.Bus(interface="virtual", channel=tmp_name, receive_own_messages=False)
+        self.fsw_bus = can.Bus(interface="virtual", channel=tmp_name, receive_own_messages=False)
+        self.fsw = Codec(key=self.run_key)          # edt-fsw's side: FSW_PARAMS + FSW_AUTH
+        #: the table the played edt-fsw reports (the configuration's: active, 0.1, 0 W, none)
+        self.table = {"VT_TH": 0.1, "P_TH": 0.0, "MODE": 1, "GND_OVR": -1}
         self.node = GroundNode(self.node_bus, Codec(key=self.run_key), initial_parameters(CFG),
                                log=lambda m: None)
         self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
@@ -63,12 +71,32 @@ class Bench:
         while time.monotonic() < deadline:
             msg = self.listener.recv(timeout=0.05)
             if msg is not None:
-                out.append(self.codec.decode(msg))
+                f = self.codec.decode(msg)
+                if f.name == "GND_CMD":          # not the played edt-fsw's own reports
+                    out.append(f)
         return out
+
+    def report(self, step, key=None, pdu=True, **changes):
+        """Step ``step`` (the recorder's) and the played edt-fsw's cycle of it: FSW_PARAMS
+        with the table (``changes`` applied first), then its FSW_AUTH (with ``key``: another
+        key's; ``pdu`` False: none). Returns the messages sent."""
+        self.link.update(float(step), LATEST)
+        self.table.update(changes)
+        msg = self.fsw.encode("FSW_PARAMS", STEP=step, **self.table)
+        sent = [msg]
+        if pdu:
+            signer = self.fsw if key is None else Codec(key=key)
+            sent.append(signer.crypto_pdu(msg, step))
+        for m in sent:
+            self.fsw_bus.send(m)
+        time.sleep(0.1)
+        return sent
+
 
     def close(self):
         self.link.close()
         self.listener.shutdown()
+        self.fsw_bus.shutdown()
         self.gcs.close()
 
 
@@ -78,6 +106,12 @@ def signed(request):
     b = Bench(key, key, f"gcs-{request.node.name}")
     yield b, key
     b.close()
+
+
+def _command(send):
+    """A command from the ground station; the node relays it within its current step."""
+    send()
+    time.sleep(0.3)
 
 
 def _send_then_step(b, send, step=5):
@@ -125,8 +159,7 @@ def test_heartbeat_is_1_hz_of_wall_time(signed):
     assert all(abs(g - 1.0) < 0.25 for g in gaps), gaps
 
 
-def test_param_list_set_and_relay_travel_as_gnd_cmd(signed):
-    b, _key = signed
+def read_list(b):
     b.gcs.mav.param_request_list_send(1, 1)
     values = {}
     deadline = time.monotonic() + 3.0
@@ -134,24 +167,144 @@ def test_param_list_set_and_relay_travel_as_gnd_cmd(signed):
         msg = b.recv("PARAM_VALUE", timeout_s=0.2)
         if msg is not None:
             values[msg.param_id] = msg.param_value
-    assert values == pytest.approx({"EDT_GND_OVR": -1.0, "EDT_MODE": 1.0, "EDT_VT_TH": 0.1,
-                                    "EDT_P_TH": 0.0})
-    _send_then_step(b, lambda: b.gcs.mav.param_set_send(1, 1, b"EDT_VT_TH", 0.25,
-                                                        mavutil.mavlink.MAV_PARAM_TYPE_REAL32))
-    pv = b.recv("PARAM_VALUE", param_id="EDT_VT_TH")
-    assert pv is not None and pv.param_value == pytest.approx(0.25)
+    return values
+
+
+def test_param_set_and_relay_are_answered_once_the_fsw_applied_them(signed):
+    b, _key = signed
+    m = mavutil.mavlink
+    # before edt-fsw's first report: the configuration's values, what it is started with
+    assert read_list(b) == pytest.approx({"EDT_GND_OVR": -1.0, "EDT_MODE": 1.0,
+                                          "EDT_VT_TH": 0.1, "EDT_P_TH": 0.0})
+    assert not b.node.stats()["fsw_reported"]
+    b.report(4)
+    _command(lambda: b.gcs.mav.param_set_send(1, 1, b"EDT_VT_TH", 0.25,
+                                              m.MAV_PARAM_TYPE_REAL32))
     frames = b.frames()
     assert [(f.signals["PARAM"], f.signals["VALUE"], f.signals["STEP"]) for f in frames] == \
-        [(2, pytest.approx(0.25), 5)]
-    assert b.codec.verify(frames[0], 5)            # authenticated with the run's key, step 5
-    _send_then_step(b, lambda: b.gcs.mav.command_long_send(
-        1, 1, mavutil.mavlink.MAV_CMD_DO_SET_RELAY, 0, 0, 0, 0, 0, 0, 0, 0), step=6)
+        [(2, pytest.approx(0.25), 4)]
+    assert b.codec.verify(frames[0], 4)            # authenticated with the run's key, step 4
+    # relayed, not applied yet: no answer
+    assert b.recv("PARAM_VALUE", timeout_s=0.5, param_id="EDT_VT_TH") is None
+    b.report(5, VT_TH=0.25)                         # edt-fsw's next cycle shows it
+    pv = b.recv("PARAM_VALUE", param_id="EDT_VT_TH")
+    assert pv is not None and pv.param_value == pytest.approx(0.25)
+    b.report(6)
+    _command(lambda: b.gcs.mav.command_long_send(1, 1, m.MAV_CMD_DO_SET_RELAY, 0, 0, 0, 0, 0,
+                                                 0, 0, 0))
     ack = b.recv("COMMAND_ACK")
-    assert ack.command == mavutil.mavlink.MAV_CMD_DO_SET_RELAY
-    assert ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+    assert ack.command == m.MAV_CMD_DO_SET_RELAY and ack.result == m.MAV_RESULT_IN_PROGRESS
     assert [(f.signals["PARAM"], f.signals["VALUE"]) for f in b.frames()] == [(0, 0.0)]
+    assert b.recv("COMMAND_ACK", timeout_s=0.5) is None
+    b.report(7, GND_OVR=0)
+    ack = b.recv("COMMAND_ACK")
+    assert ack.command == m.MAV_CMD_DO_SET_RELAY and ack.result == m.MAV_RESULT_ACCEPTED
     st = b.link.stats()
-    assert st["accepted"] == 3 and st["rejected"]["total"] == 0
+    assert st["accepted"] == 3 and st["applied"] == 2 and st["rejected"]["total"] == 0
+    assert st["gnd_node"]["fsw_params"] == {"verified": 4, "unverified": 0, "bad_pdu": 0,
+                                            "stale": 0}
+    assert st["gnd_node"]["fsw_reported"] and st["gnd_node"]["report_step"] == 7
+
+
+def test_a_command_the_fsw_does_not_apply_is_answered_with_its_value(signed):
+    """edt-fsw keeps reporting the old value (the frame was refused, lost, or it restarted):
+    PARAM_VALUE carries the old value, DO_SET_RELAY is FAILED, both counted not_applied,
+    once the report of cycle step + CONFIRM_CYCLES still shows the old value, not before."""
+    b, _key = signed
+    m = mavutil.mavlink
+    b.report(3)
+    _command(lambda: b.gcs.mav.param_set_send(1, 1, b"EDT_P_TH", 5.0, m.MAV_PARAM_TYPE_REAL32))
+    assert len(b.frames()) == 1
+    for k in range(4, 3 + CONFIRM_CYCLES):
+        b.report(k)
+    assert b.recv("PARAM_VALUE", timeout_s=0.5, param_id="EDT_P_TH") is None
+    b.report(3 + CONFIRM_CYCLES)
+    pv = b.recv("PARAM_VALUE", param_id="EDT_P_TH")
+    assert pv is not None and pv.param_value == 0.0          # unchanged: what edt-fsw has
+    k = 4 + CONFIRM_CYCLES
+    b.report(k)
+    _command(lambda: b.gcs.mav.command_long_send(1, 1, m.MAV_CMD_DO_SET_RELAY, 0, 0, 1, 0, 0,
+                                                 0, 0, 0))
+    assert b.recv("COMMAND_ACK").result == m.MAV_RESULT_IN_PROGRESS
+    for j in range(k + 1, k + CONFIRM_CYCLES + 1):
+        b.report(j)
+    assert b.recv("COMMAND_ACK").result == m.MAV_RESULT_FAILED
+    st = b.link.stats()
+    assert st["rejected"]["not_applied"] == 2 and st["applied"] == 0 and st["accepted"] == 2
+    assert b.node.parameters["EDT_P_TH"] == 0.0 and b.node.parameters["EDT_GND_OVR"] == -1.0
+    assert b.node.ground_set == {}                 # nothing to send a restarted edt-fsw
+
+
+def test_with_the_fsw_silent_a_set_is_answered_unchanged_after_answer_steps(signed):
+    """No FSW_PARAMS at all after the command (edt-fsw dead): ANSWER_STEPS steps of the
+    node's clock later the unchanged value, counted not_applied; ACK FAILED."""
+    b, _key = signed
+    m = mavutil.mavlink
+    b.report(2, VT_TH=0.3)                          # the last report edt-fsw made
+    b.link.update(3.0, LATEST)
+    _command(lambda: b.gcs.mav.param_set_send(1, 1, b"EDT_VT_TH", 0.5,
+                                              m.MAV_PARAM_TYPE_REAL32))
+    b.link.update(4.0, LATEST)
+    _command(lambda: b.gcs.mav.command_long_send(1, 1, m.MAV_CMD_DO_SET_RELAY, 0, 0, 0, 0, 0,
+                                                 0, 0, 0))
+    assert b.recv("COMMAND_ACK").result == m.MAV_RESULT_IN_PROGRESS
+    assert len(b.frames()) == 2
+    b.link.update(3.0 + ANSWER_STEPS - 1, LATEST)
+    assert b.recv("PARAM_VALUE", timeout_s=0.5, param_id="EDT_VT_TH") is None
+    b.link.update(3.0 + ANSWER_STEPS, LATEST)
+    pv = b.recv("PARAM_VALUE", param_id="EDT_VT_TH")
+    assert pv is not None and pv.param_value == pytest.approx(0.3)
+    b.link.update(4.0 + ANSWER_STEPS, LATEST)
+    assert b.recv("COMMAND_ACK").result == m.MAV_RESULT_FAILED
+    assert b.link.stats()["rejected"]["not_applied"] == 2
+
+
+def test_a_restarted_fsw_shows_its_own_values(signed):
+    """The ground set VT_TH 0.25 and edt-fsw applied it; a new edt-fsw (its configuration's
+    0.1) reports that: PARAM_REQUEST_LIST shows 0.1, not what the ground once relayed."""
+    b, _key = signed
+    m = mavutil.mavlink
+    b.report(2)
+    _command(lambda: b.gcs.mav.param_set_send(1, 1, b"EDT_VT_TH", 0.25,
+                                              m.MAV_PARAM_TYPE_REAL32))
+    b.report(3, VT_TH=0.25)
+    assert b.recv("PARAM_VALUE", param_id="EDT_VT_TH").param_value == pytest.approx(0.25)
+    assert read_list(b)["EDT_VT_TH"] == pytest.approx(0.25)
+    b.fsw = Codec(key=b.run_key)                    # a new edt-fsw: its counters start again
+    b.report(9, VT_TH=0.1)
+    assert read_list(b) == pytest.approx({"EDT_GND_OVR": -1.0, "EDT_MODE": 1.0,
+                                          "EDT_VT_TH": 0.1, "EDT_P_TH": 0.0})
+
+
+@pytest.mark.parametrize("how", ["other_key", "no_pdu", "replayed"])
+def test_forged_or_replayed_reports_change_nothing(signed, how):
+    """A report the node cannot verify with the run's key at its step (another key's PDU, no
+    PDU, an older genuine one sent again) neither changes the table nor confirms a command."""
+    b, _key = signed
+    m = mavutil.mavlink
+    old = b.report(2)                               # a genuine report, captured
+    b.report(3)
+    _command(lambda: b.gcs.mav.param_set_send(1, 1, b"EDT_MODE", 2, m.MAV_PARAM_TYPE_REAL32))
+    if how == "replayed":
+        for msg in old:                             # the report of step 2, byte for byte
+            b.fsw_bus.send(msg)
+        time.sleep(0.2)
+    else:
+        genuine = dict(b.table)
+        b.report(4, key=new_key() if how == "other_key" else None, pdu=how != "no_pdu",
+                  MODE=2)
+        b.table = genuine
+    assert b.recv("PARAM_VALUE", timeout_s=0.5, param_id="EDT_MODE") is None
+    assert b.node.parameters["EDT_MODE"] == 1.0
+    b.report(5)                                     # the genuine next cycle: still 1
+    # another key's: its PDU verifies no held report, and the forged report it came with is
+    # left behind by the genuine one of step 5; no PDU: only the latter; a replay of step 2's
+    # report verifies (the run's key, its own step) but is older than step 3's, taken already
+    expected = {"other_key": {"bad_pdu": 1, "unverified": 1}, "no_pdu": {"unverified": 1},
+                "replayed": {"stale": 1}}[how]
+    assert b.node.stats()["fsw_params"] == {"verified": 3, "unverified": 0, "bad_pdu": 0,
+                                            "stale": 0, **expected}
+    assert b.node.parameters["EDT_MODE"] == 1.0 and b.link.stats()["applied"] == 0
 
 
 def test_two_commands_in_one_step_leave_in_two_steps(signed):
@@ -198,8 +351,10 @@ def test_commands_not_signed_with_the_key_change_nothing(request, how):
             raw = msg.pack(b.gcs.mav)
             b.gcs.write(raw)
             _send_then_step(b, lambda: None, step=2)
-            assert b.recv("COMMAND_ACK").result == m.MAV_RESULT_ACCEPTED
+            assert b.recv("COMMAND_ACK").result == m.MAV_RESULT_IN_PROGRESS
             assert len(b.frames()) == 1
+            b.report(3, GND_OVR=1)
+            assert b.recv("COMMAND_ACK").result == m.MAV_RESULT_ACCEPTED
             b.gcs.write(raw)
             b.gcs.write(raw)
         else:

@@ -132,11 +132,11 @@ GOLDEN = [
     # (24-bit two's complement); byte 6 = STEP 0x3 (bits 48-51) | COUNTER 5 << 4 = 0x53.
     ("FSW_STATE_ANG", dict(ALPHA=0.5, BETA=-0.1, STEP=3, COUNTER=5), 0x200,
      "20 A1 07 60 79 FE 53 89"),
-    # FSW_PARAMS: VT_TH 0.2 -> raw 200 = 0xC8 (bits 0-13); P_TH -1000 W -> raw -1000000, 21-bit
-    # two's complement 0x10BDC0 (bits 14-34); MODE 2 (bits 35-36); GND_OVR -1 -> 0b11 (bits
-    # 37-38); STEP 70001 mod 256 = 0x71 (bits 44-51); COUNTER 7 (bits 52-55).
-    ("FSW_PARAMS", dict(VT_TH=0.2, P_TH=-1000.0, MODE=2, GND_OVR=-1, STEP=0x71, COUNTER=7),
-     0x203, "C8 00 70 2F 74 10 77 A2"),
+    # FSW_PARAMS: VT_TH 0.2 -> raw 200 = 0xC8 (bits 0-13); P_TH -100 W -> raw -100000, 18-bit
+    # two's complement 0x27960 (bits 14-31); MODE 2 (bits 32-33); GND_OVR -1 -> 0b11 (bits
+    # 34-35); STEP 0x1171 (70001 mod 65536, bits 36-51); COUNTER 7 (bits 52-55).
+    ("FSW_PARAMS", dict(VT_TH=0.2, P_TH=-100.0, MODE=2, GND_OVR=-1, STEP=0x1171, COUNTER=7),
+     0x203, "C8 00 58 9E 1E 17 71 3B"),
 ]
 
 

@@ -13,11 +13,20 @@ MAVProxy listen there) and reading the replies on the same socket. pymavlink, di
   ``EDT_GND_OVR``, ``EDT_MODE``, ``EDT_VT_TH``, ``EDT_P_TH`` (:mod:`protocols.ground_cmd`;
   all REAL32).
 * **Commands**: ``MAV_CMD_DO_SET_RELAY`` (COMMAND_LONG) with relay 0 = the tether switch
-  (param2 0 open, 1 closed) sets the ground override; ``COMMAND_ACK`` ACCEPTED once the
-  ``GND_CMD`` frame is on the bus. Other commands: ACK UNSUPPORTED.
+  (param2 0 open, 1 closed) sets the ground override. Other commands: ACK UNSUPPORTED.
 
 A parameter set or a command travels to ``edt-fsw`` as a ``GND_CMD`` CAN frame
 (:class:`bench.loop.ground_node.GroundNode`); ``edt-fsw`` then answers with reason ``GROUND``.
+The answers mean *applied by the flight software*, not *relayed*: the parameter table is the
+one ``edt-fsw`` reports in its authenticated ``FSW_PARAMS`` frames (the resolved
+configuration's until its first report), and
+
+* PARAM_SET is answered with PARAM_VALUE once ``FSW_PARAMS`` shows the new value; when it
+  does not within the node's bound (``CONFIRM_CYCLES`` of edt-fsw's cycles, or
+  ``ANSWER_STEPS`` steps without a report: the ground node's docstring), with the value the
+  flight software reports (the old one), counted as ``not_applied``;
+* DO_SET_RELAY is answered ``COMMAND_ACK`` IN_PROGRESS once the ``GND_CMD`` frame is on the
+  bus, then ACCEPTED once ``FSW_PARAMS`` shows the override, or FAILED (``not_applied``).
 
 **Signing.** With a key (``--mavlink-key FILE``: 64 hex digits, mode 0600) every message out is
 signed (pymavlink's MAVLink 2 signing, link id 0) and a message in is acted on only when its
@@ -26,7 +35,9 @@ ones are refused as ``unsigned``, wrongly signed or replayed ones as ``bad_signa
 nothing is answered. Without a key no command and no PARAM_SET is accepted at all
 (``no_key``, answered with ACK DENIED / the unchanged PARAM_VALUE); reads are answered.
 :meth:`MavlinkLink.stats` (``summary.json`` ``mavlink``) counts sent, received, accepted,
-ignored (heartbeats and other messages that ask nothing) and rejected by reason.
+applied (of the accepted commands, those the flight software applied), ignored (heartbeats and
+other messages that ask nothing) and rejected by reason (``not_applied``: accepted, relayed,
+not applied).
 """
 from __future__ import annotations
 
@@ -46,8 +57,10 @@ HEARTBEAT_PERIOD_S = 1.0
 TELEMETRY_PERIOD_S = 0.1
 #: Wake-up period of the link thread [s] (socket reads, queued commands).
 TICK_S = 0.02
+#: ``not_applied``: a command accepted from the ground station and relayed that the flight
+#: software did not apply (its ``FSW_PARAMS`` did not show it within the node's bound).
 REJECT_REASONS = ("unsigned", "bad_signature", "no_key", "bad_value", "unsupported",
-                  "bad_data")
+                  "bad_data", "not_applied")
 COMMANDS = ("PARAM_SET", "COMMAND_LONG", "COMMAND_INT")
 READS = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ")
 RELAY_TETHER = 0
@@ -142,7 +155,7 @@ class MavlinkLink:
         self.ground = ground
         self.step_s = float(step_s)
         self.system_id = system_id
-        # the node's table (it updates it as each command leaves), or a read-only one
+        # the node's table (edt-fsw's FSW_PARAMS as the node verifies them), or a read-only one
         self.parameters = ground.parameters if ground is not None else dict(parameters or {})
         self.conn = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=system_id,
                                                source_component=1, dialect="common")
@@ -154,7 +167,7 @@ class MavlinkLink:
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True, link_id=0,
                                     allow_unsigned_callback=lambda _mav, _msgid: True)
-        self.counts = {"sent": 0, "received": 0, "accepted": 0, "ignored": 0,
+        self.counts = {"sent": 0, "received": 0, "accepted": 0, "applied": 0, "ignored": 0,
                        "send_errors": 0, "rejected": dict.fromkeys(REJECT_REASONS, 0)}
         self._snapshot = None             # (sim_time_s, latest) from the recorder
         self._snap_lock = threading.Lock()
@@ -313,10 +326,18 @@ class MavlinkLink:
                 self._param_value(name)
             return
         self.counts["accepted"] += 1
-        self.ground.submit(name, value, lambda v, n=name: self._applied(n, v))
+        self.ground.submit(name, value, lambda ok, _v, n=name: self._param_answer(n, ok))
 
-    def _applied(self, name: str, value: float) -> None:
-        self._param_value(name)        # the node has updated its table
+    def _settled(self, applied: bool) -> None:
+        """Count a relayed command's outcome (the flight software's FSW_PARAMS)."""
+        if applied:
+            self.counts["applied"] += 1
+        else:
+            self._reject("not_applied")
+
+    def _param_answer(self, name: str, applied: bool) -> None:
+        self._settled(applied)
+        self._param_value(name)        # the flight software's value: new, or still the old
 
     def _command(self, msg) -> None:
         m = self.m
@@ -331,10 +352,13 @@ class MavlinkLink:
             return
         self.counts["accepted"] += 1
 
-        def done(value, cmd=msg.command, src=msg):
-            self._applied("EDT_GND_OVR", value)
-            self._ack(cmd, m.MAV_RESULT_ACCEPTED, src)
-        self.ground.submit("EDT_GND_OVR", float(msg.param2), done)
+        def done(applied, _value, cmd=msg.command, src=msg):
+            self._settled(applied)
+            self._param_value("EDT_GND_OVR")
+            self._ack(cmd, m.MAV_RESULT_ACCEPTED if applied else m.MAV_RESULT_FAILED, src)
+        self.ground.submit("EDT_GND_OVR", float(msg.param2), done,
+                           relayed=lambda cmd=msg.command, src=msg:
+                           self._ack(cmd, m.MAV_RESULT_IN_PROGRESS, src))
 
     # ---- results -------------------------------------------------------------------------------
     def stats(self) -> dict:
