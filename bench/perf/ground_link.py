@@ -6,8 +6,10 @@ udp_host bus of its own, with its ground link pointed at a signed pymavlink stat
 
 * the heartbeat period [s of wall time] (min / median / max over the run);
 * for ``--toggles`` DO_SET_RELAY commands (relay 0 alternately open and closed): the wall time
-  to COMMAND_ACK and to the telemetry's RELAY_STATUS showing the new state [ms], and, from the
-  recording, the steps from each GND_CMD to the first EDT_HK of the new state;
+  to COMMAND_ACK IN_PROGRESS (the GND_CMD frame on the bus), to the final COMMAND_ACK
+  (ACCEPTED once edt-fsw's FSW_PARAMS showed the override) and to the telemetry's
+  RELAY_STATUS showing the new state [ms], and, from the recording, the steps from each
+  GND_CMD to the first EDT_HK of the new state;
 * the host's load (``uptime``) in the same run, since the figures follow it.
 
 Example::
@@ -61,7 +63,7 @@ def _station(gcs, key: bytes, toggles: int, mavlink) -> dict:
     if gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=120) is None:
         raise SystemExit("error: no heartbeat from the bench within 120 s")
     gcs.setup_signing(key, sign_outgoing=True)
-    ack_ms, seen_ms, beats = [], [], [time.monotonic()]
+    ack_ms, relayed_ms, seen_ms, results, beats = [], [], [], [], [time.monotonic()]
     while True:       # the loop steps (the first steps wait for edt-fsw's start-up)
         msg = gcs.recv_match(blocking=True, timeout=120)
         if msg is None:
@@ -83,13 +85,17 @@ def _station(gcs, key: bytes, toggles: int, mavlink) -> dict:
             kind = msg.get_type()
             if kind == "HEARTBEAT":
                 beats.append(time.monotonic())
+            elif kind == "COMMAND_ACK" and msg.result == m.MAV_RESULT_IN_PROGRESS:
+                relayed_ms.append(1e3 * (time.monotonic() - t0))
             elif kind == "COMMAND_ACK" and not acked:
                 acked = True
                 ack_ms.append(1e3 * (time.monotonic() - t0))
+                results.append(msg.result)
             elif kind == "RELAY_STATUS" and acked and msg.on == state:
                 seen_ms.append(1e3 * (time.monotonic() - t0))
                 break
-    return {"ack_ms": ack_ms, "seen_ms": seen_ms, "beats": beats}
+    return {"ack_ms": ack_ms, "relayed_ms": relayed_ms, "seen_ms": seen_ms, "beats": beats,
+            "accepted": sum(r == m.MAV_RESULT_ACCEPTED for r in results)}
 
 
 def main(argv=None) -> int:
@@ -127,11 +133,14 @@ def main(argv=None) -> int:
     periods = [b - a for a, b in zip(beats, beats[1:])]
     print(f"speed {args.speed}; {load}")
     print(f"heartbeat period s     {_stats(periods)}")
-    print(f"command -> COMMAND_ACK  ms {_stats(res['ack_ms'], '{:.0f}')}")
+    print(f"command -> ACK IN_PROGRESS (relayed) ms {_stats(res['relayed_ms'], '{:.0f}')}")
+    print(f"command -> final COMMAND_ACK (applied) ms {_stats(res['ack_ms'], '{:.0f}')}; "
+          f"{res['accepted']} of {len(res['ack_ms'])} ACCEPTED")
     print(f"command -> RELAY_STATUS ms {_stats(res['seen_ms'], '{:.0f}')}")
     print(f"GND_CMD -> EDT_HK steps    {_stats(_steps_to_state(tmp / 'run'), '{:.0f}')}")
     print(f"summary mavlink: sent {mav.get('sent')} received {mav.get('received')} accepted "
-          f"{mav.get('accepted')} rejected {mav.get('rejected', {}).get('total')}")
+          f"{mav.get('accepted')} applied {mav.get('applied')} rejected "
+          f"{mav.get('rejected', {}).get('total')}")
     return 0
 
 
