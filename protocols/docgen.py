@@ -331,6 +331,12 @@ def _plausibility_section() -> list[str]:
         "`FSW_STATE_*`/`FSW_HEALTH` verified by their `FSW_AUTH`, then stored only for the "
         "current step, once (a contested row is cleared); `FSW_PARAMS` verified by its "
         "`FSW_AUTH`, for a step it emitted, once |",
+        "| GND node | `SIM_TIME` only once its `PLANT_AUTH` verifies it, then the next step; "
+        "`FSW_PARAMS` (the parameter table it answers the ground station from) only once its "
+        "`FSW_AUTH` verifies it, at the step its 16-bit `STEP` names (resolved at or before "
+        "one past the node's step), and not older than the last one taken (a replay); the "
+        "forged, unverified and replayed ones are counted in `gnd_node.fsw_params` "
+        "(`bench/loop/ground_node.py`) |",
         "| recorder | all of the above for the whole bus, plus frames faster than their cycle "
         "(`too_fast`), unknown IDs; only frames that passed are recorded (`bus.log`, a secured "
         "frame with its PDU after it), the others go to `bus_rejected.log` |",

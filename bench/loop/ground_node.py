@@ -94,7 +94,7 @@ HEALTH_STEP_MODULUS = 1 << 16
 #: edt-fsw's cycles after a command's step by which its FSW_PARAMS must show it: edt-fsw
 #: applies a command before the cycle of the next SIM_TIME on the bus (normally step + 1); the
 #: node stamps the step it read just before sending, so two more cover a SIM_TIME or two it
-#: had not read yet, and one more a loaded host.
+#: had not read yet (the node descheduled between reading and sending), and one more spare.
 CONFIRM_CYCLES = 4
 #: Steps of the node's clock after a command's step without a verified FSW_PARAMS of that
 #: cycle or later: edt-fsw is not running (dead, hung, not started). Twice SILENT_STEPS, after
@@ -128,7 +128,6 @@ class GroundNode:
         self.report_id = codec.frame_id(REPORT)
         self.report_pdu_id = codec.frame_id(codec.secured_by(REPORT))
         self._pairing = Pairing(codec)
-        self.configured = dict(parameters)      # what edt-fsw is started with
         self.report_step: int | None = None     # step of the last FSW_PARAMS taken
         self.fsw_params = {"verified": 0, "unverified": 0, "bad_pdu": 0, "stale": 0}
         self._awaiting: list = []               # (mavlink id, value, step, done) relayed
