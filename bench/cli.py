@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
               "the plant as a bus process: sensors out at 1 Hz sim time, switch commands in"),
     "run": ("bench.commands.run",
             "closed loop: plant <-> CAN <-> edt-fsw, recorded, Rerun view, JSON summary"),
+    "view": ("bench.commands.view",
+             "open a saved run in the web viewer: its recording and the viewer page on 127.0.0.1"),
     "inject": ("bench.commands.inject",
                "put garbage, spoofed, replayed or babbling frames on the bench bus (prints JSON)"),
     "faults": ("bench.commands.faults",
@@ -47,6 +49,7 @@ examples:
   edt-bench deorbit --f107 150 --out runs/deorbit   paper Sec. IV: 650 -> 200 km (Figs. 4-5)
   edt-bench montecarlo --runs 300 --json  paper Table 1: EKF Monte Carlo
   edt-bench run --speed lockstep --duration 600 --json   closed loop plant <-> CAN <-> edt-fsw
+  edt-bench view runs/<ts>                a saved run in the web viewer (prints the URL)
 
 Run 'edt-bench COMMAND --help' for the options of one command.
 """

@@ -1,7 +1,9 @@
-"""The dashboard in a real browser: a short closed-loop run's recording, served by the run's
-kind of Rerun server on 127.0.0.1 and opened by the web viewer in headless Chromium (Debian's
-package, driven by Playwright), must show data in every panel, with every request to another
-host blocked and counted.
+"""The dashboard in a real browser: a short closed-loop run's recording, served on 127.0.0.1
+and opened by the web viewer in headless Chromium (Debian's package, driven by Playwright),
+must show data in every panel, with every request to another host blocked and counted. Two
+ways in: replayed by the run's kind of Rerun server (a gRPC proxy, as ``--rerun serve`` shows a
+run; SwiftShader), and the saved file from the bench's page server (``edt-bench view``; Mesa's
+llvmpipe, the load benchmark's other rasterizer).
 
 The run is short but eventful (bench/perf/web_viewer.py explains how panels are found and
 what counts as data): the Sec. V law from a large libration, TAM_TETHER silent for 30 s and
@@ -57,6 +59,11 @@ pytestmark = [
 ]
 
 
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory, bus_config_factory) -> tuple[Path, dict]:
+    return _record(tmp_path_factory.mktemp("browser"), bus_config_factory())
+
+
 def _record(tmp: Path, bus_config: dict) -> tuple[Path, dict]:
     from conftest import bus_config_to_cli
 
@@ -71,41 +78,71 @@ def _record(tmp: Path, bus_config: dict) -> tuple[Path, dict]:
     return Path(summary["rerun"]["file"]), summary
 
 
-def test_every_panel_shows_data_in_headless_chromium(tmp_path, bus_config):
+def _every_panel(url: str, tmp_path: Path, gl: str) -> tuple:
+    """Open ``url`` and wait until every panel shows data and the screen is stable; returns
+    (screenshot, data pixels per panel, blocked requests by host)."""
     from bench.loop import dashboard as db
     from bench.perf import web_viewer as wv
+
+    with wv.Browser(gl=gl) as browser:
+        page = browser.page()
+        wv.start_app(page, url)
+        renderer = wv.webgl_renderer(page)
+        assert {"swiftshader": "SwiftShader", "llvmpipe": "llvmpipe"}[gl] in renderer, renderer
+        lay = db.layout()
+        colors = {p.key: db.colors(p) for p in db.all_panels()}
+        # Budget 180 ± 0 s for the CPU rasterizer to ingest and draw (~15-30 s here, loaded).
+        try:
+            img, counts, _ = wv.wait_for_data(page, lay, colors, db.UPPER_SHARE,
+                                              db.panel_share, timeout_s=180, stable=True)
+        finally:
+            page.screenshot(path=str(tmp_path / "dashboard.png"))
+        blocked = dict(browser.blocked)
+    assert set(counts) == {p.key for p in db.all_panels()}
+    assert all(v >= wv.MIN_DATA_PX for v in counts.values()), counts
+    # Every request to another host was aborted (the route lets only 127.0.0.1 through) and
+    # counted; the page tries the documented ones on every load.
+    assert blocked and set(blocked) <= DOCUMENTED_HOSTS, blocked
+    print(f"{gl}: {renderer}; blocked requests by host: {blocked}; data pixels per panel: "
+          f"{counts}")
+    return img, counts, blocked
+
+
+def test_every_panel_shows_data_in_headless_chromium(tmp_path, recording):
     from telemetry.rerun_server import RerunServer
 
-    rrd, summary = _record(tmp_path, bus_config)
+    rrd, summary = recording
     assert [f["name"] for f in summary["faults"]] == ["tam_tether_silent", "bit_flip"], \
         summary.get("faults")
     srv = RerunServer("web", grpc_port=0, web_port=0, inputs=[rrd],
                       log_path=tmp_path / "rerun.log").start()
     try:
         assert srv.web_url.startswith("http://127.0.0.1:")
-        with wv.Browser() as browser:
-            page = browser.page()
-            wv.start_app(page, srv.web_url)
-            lay = db.layout()
-            colors = {p.key: db.colors(p) for p in db.all_panels()}
-            # Budget 180 ± 0 s for SwiftShader to ingest and draw (~15-30 s here, loaded).
-            try:
-                img, counts, _ = wv.wait_for_data(page, lay, colors, db.UPPER_SHARE,
-                                                  db.panel_share, timeout_s=180, stable=True)
-            finally:
-                page.screenshot(path=str(tmp_path / "dashboard.png"))
-            blocked = dict(browser.blocked)
+        img, _, _ = _every_panel(srv.web_url, tmp_path, gl="swiftshader")
     finally:
         srv.stop()
-    assert set(counts) == {p.key for p in db.all_panels()}
-    assert all(v >= wv.MIN_DATA_PX for v in counts.values()), counts
-    # Every request to another host was aborted (the route lets only 127.0.0.1 through) and
-    # counted; the page tries the documented ones on every load.
-    assert blocked and set(blocked) <= DOCUMENTED_HOSTS, blocked
-    print(f"blocked requests by host: {blocked}; data pixels per panel: {counts}")
     keep = os.environ.get("EDT_SCREENSHOT_DIR")
     if keep:
         _keep(Path(keep), tmp_path / "dashboard.png", img)
+
+
+def test_the_saved_recording_from_edt_bench_view_shows_every_panel(tmp_path, recording):
+    """The saved file straight from the page server, as ``edt-bench view`` serves it: the
+    blueprint's time cursor follows the data, so the last-10-minutes panels sit at the end
+    of the run (a file opened from its start would show them empty)."""
+    import argparse
+
+    from bench.commands import view
+
+    rrd, _ = recording
+    pages = view.open_server(argparse.Namespace(runs=[str(rrd.parent)], bind="127.0.0.1",
+                                                port=0), log=lambda m: None)
+    try:
+        url = pages.recording_url()
+        assert url.startswith(f"http://127.0.0.1:{pages.port}/?url=")
+        _every_panel(url, tmp_path, gl="llvmpipe")
+    finally:
+        pages.stop()
 
 
 def _keep(where: Path, shot: Path, img) -> None:

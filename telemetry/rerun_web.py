@@ -21,8 +21,16 @@ run once on 127.0.0.1; nothing is downloaded) into a cache directory keyed by th
 - ``/<key>/re_viewer.js``, ``/<key>/re_viewer_bg.wasm``, icons: ``<key>`` names the binary's
   build, so they are ``Cache-Control: public, max-age=31536000, immutable`` with an ``ETag``.
 
-The page still connects to the run's gRPC proxy (``?url=rerun+http://.../proxy``) as with
-the binary's page; :func:`page_url` builds the URL.
+The page connects to the run's gRPC proxy (``?url=rerun+http://.../proxy``) as with the
+binary's page (:meth:`ViewerPageServer.url`), or opens saved recordings it serves itself:
+
+- ``/recordings/<name>``: an ``.rrd`` file added with :meth:`ViewerPageServer.add_recording`
+  (``edt-bench view``, and ``--rerun serve`` once the run's ``run.rrd`` is written), read from
+  disk at each request, ``Cache-Control: no-cache`` with an ``ETag`` (size and mtime);
+  :meth:`ViewerPageServer.recording_url` builds the viewer URL. The viewer downloads such a
+  file in one HTTP response and ingests it as it streams in, which here takes about half the
+  time of the same file replayed to it by a gRPC proxy (docs/operator.md, "Recording size and
+  load time").
 """
 from __future__ import annotations
 
@@ -46,6 +54,8 @@ FILES = ("index.html", "re_viewer.js", "re_viewer_bg.wasm", "favicon.ico",
 TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript",
          ".wasm": "application/wasm", ".ico": "image/x-icon", ".png": "image/png"}
 IMMUTABLE = "public, max-age=31536000, immutable"
+RECORDINGS = "/recordings/"
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*\.rrd")
 
 
 class ViewerPageError(RuntimeError):
@@ -194,6 +204,9 @@ class _Handler(http.server.BaseHTTPRequestHandler):
     def do_GET(self, body: bool = True) -> None:  # noqa: N802
         srv: ViewerPageServer = self.server.viewer  # type: ignore[attr-defined]
         path = self.path.split("?", 1)[0]
+        if path.startswith(RECORDINGS):
+            self._recording(srv.recordings.get(path[len(RECORDINGS):]), body)
+            return
         if path in ("/", "/index.html"):
             name, cache = "index.html", "no-cache"
         elif path.startswith(f"/{srv.key}/") and path.count("/") == 2:
@@ -226,6 +239,39 @@ class _Handler(http.server.BaseHTTPRequestHandler):
                 pass
 
 
+    def _recording(self, file: Path | None, body: bool) -> None:
+        """A saved recording, streamed from disk (it can be large)."""
+        try:
+            st = file.stat() if file is not None else None
+        except OSError:
+            st = None
+        if st is None:
+            self.send_response(404)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+            return
+        etag = f'"{st.st_size:x}-{st.st_mtime_ns:x}"'
+        if self.headers.get("If-None-Match") == etag:
+            self.send_response(304)
+            self.send_header("ETag", etag)
+            self.send_header("Cache-Control", "no-cache")
+            self.end_headers()
+            return
+        self.send_response(200)
+        self.send_header("Content-Type", "application/octet-stream")
+        self.send_header("Content-Length", str(st.st_size))
+        self.send_header("Cache-Control", "no-cache")
+        self.send_header("ETag", etag)
+        self.end_headers()
+        if not body:
+            return
+        try:
+            with open(file, "rb") as f:
+                shutil.copyfileobj(f, self.wfile, 1 << 20)
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+
+
 class ViewerPageServer:
     """The viewer's files (:func:`extract`) over HTTP on ``bind:port`` (port 0: a free one),
     in a daemon thread of this process. ``start()``, ``stop()``, :meth:`url`."""
@@ -235,6 +281,7 @@ class ViewerPageServer:
         self.dir = Path(directory)
         self.key = self.dir.name
         self.bind = bind
+        self.recordings: dict[str, Path] = {}
         self.files = {}
         for name in FILES:
             data = (self.dir / name).read_bytes()
@@ -262,9 +309,30 @@ class ViewerPageServer:
             self._thread = None
         self.httpd.server_close()
 
+    def add_recording(self, path: Path, name: str | None = None) -> str:
+        """Serve the ``.rrd`` file ``path`` at ``/recordings/<name>`` (default: its file name);
+        returns the name. Raises ValueError for a name that is no plain ``*.rrd`` file name."""
+        name = name or Path(path).name
+        if not _NAME.fullmatch(name):
+            raise ValueError(f"a served recording needs a plain *.rrd file name (got {name!r})")
+        self.recordings[name] = Path(path)
+        return name
+
+    def _host(self, host: str | None) -> str:
+        host = host or self.bind
+        if host in ("0.0.0.0", "", "::"):
+            host = "127.0.0.1"
+        return f"[{host}]" if ":" in host else host
+
     def url(self, grpc: str, host: str | None = None, extra: str = "") -> str:
         """The page opened on ``grpc`` (see :func:`telemetry.rerun_server.web_viewer_url`)."""
-        host = host or self.bind
-        host = f"[{host}]" if ":" in host else host
-        return (f"http://{host}:{self.port}/?url={quote(grpc, safe='')}&hide_welcome_screen"
-                + extra)
+        return (f"http://{self._host(host)}:{self.port}/?url={quote(grpc, safe='')}"
+                "&hide_welcome_screen" + extra)
+
+    def recording_url(self, names=None, host: str | None = None, extra: str = "") -> str:
+        """The page opened on the served recordings ``names`` (default: all of them), each
+        given to the viewer as the URL of its file on this server."""
+        names = list(self.recordings) if names is None else list(names)
+        base = f"http://{self._host(host)}:{self.port}"
+        urls = "&".join(f"url={quote(base + RECORDINGS + n, safe='')}" for n in names)
+        return f"{base}/?{urls}&hide_welcome_screen{extra}"

@@ -234,7 +234,8 @@ def blueprint(reason_labels: dict[int, str] | None = None):
                             column_shares=[p.width for p in lay["bottom"]])
     return rrb.Blueprint(
         rrb.Vertical(rrb.Horizontal(*columns), bottom, row_shares=[UPPER_SHARE, 1.0]),
-        rrb.TimePanel(timeline="sim_time", state="collapsed"),
+        # Following: the cursor at the end of the data, live and in a loaded recording.
+        rrb.TimePanel(timeline="sim_time", state="collapsed", play_state="following"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         auto_views=False,

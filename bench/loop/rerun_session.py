@@ -10,7 +10,8 @@ One recording, several writers: the plant, ``edt-fsw`` and the supervisor each o
 - ``serve[:ADDR]``: a gRPC proxy + web viewer (``rerun --serve-web --bind 127.0.0.1``, ports
   9876/9090 or free ones); the URL is printed. ``ADDR`` (e.g. ``0.0.0.0``) exposes it beyond
   this machine, with a warning: the server has no authentication. After the run the server
-  keeps serving until Ctrl-C.
+  keeps serving until Ctrl-C, and the bench's page server also serves the saved ``run.rrd``
+  (``saved_url`` in the summary: the whole run in one download, as ``edt-bench view``).
 - ``save[:FILE.rrd]``: parts only.
 - ``off``: nothing.
 
@@ -127,6 +128,7 @@ class SupervisorView:
         self.server: RerunServer | None = None
         self.save_to: Path | None = None
         self.url: str | None = None
+        self.saved_url: str | None = None
         self._watch_stop = threading.Event()
         self._watcher: threading.Thread | None = None
 
@@ -257,6 +259,13 @@ class SupervisorView:
             info["server"] = self.server.describe()
             if self.url:
                 info["url"] = self.url
+            pages = self.server.pages
+            if pages is not None and "file" in info:
+                # The saved recording from the same page server: a viewer opened on it gets
+                # the whole run in one download (faster than the proxy's replay).
+                pages.add_recording(self.save_to, "run.rrd")
+                self.saved_url = pages.recording_url(["run.rrd"])
+                info["saved_url"] = self.saved_url
             if interrupted:
                 self.close(viewer_too=True)
         return info
@@ -273,8 +282,9 @@ class SupervisorView:
             p.unlink(missing_ok=True)
         info["file"] = str(self.save_to)
         info["open_with"] = f"rerun {self.save_to}"
+        info["web_view_with"] = f"edt-bench view {self.save_to}"
         self.log(f"edt-bench run: Rerun recording saved to {self.save_to}; open it with: "
-                 f"rerun {self.save_to}")
+                 f"rerun {self.save_to} (native) or edt-bench view {self.save_to} (web)")
 
     def serving(self) -> bool:
         """True while a web server of this run is up (serve mode keeps it after the run)."""
@@ -285,6 +295,8 @@ class SupervisorView:
         if not self.serving():
             return
         self.log(f"edt-bench run: still serving the run at {self.url}; Ctrl-C to stop")
+        if self.saved_url:
+            self.log(f"edt-bench run: the saved recording, faster to load: {self.saved_url}")
         try:
             while self.server.alive():
                 time.sleep(0.5)

@@ -1,24 +1,29 @@
 """How a run's Rerun recording compares with its chunk lower bound, and how fast it loads in
-the web viewer here (headless Chromium, SwiftShader WebGL).
+the web viewer here (headless Chromium on a CPU rasterizer: SwiftShader and Mesa's llvmpipe).
 
     python -m bench.perf.rerun_load                    # makes a one-hour lock-step run first
     python -m bench.perf.rerun_load --rrd runs/<ts>/run.rrd --repeats 5
+    python -m bench.perf.rerun_load --rrd run.rrd --source both --gl swiftshader
 
 1. ``rerun rrd stats`` of the recording: its chunks against the "theoretical lower bound"
    Rerun computes (object-store profile, ~2 MiB chunks); the issue's bar is 2x.
-2. Load time, as an operator meets it: the web viewer's URL with the recording in it
-   (``?url=rerun+http://.../proxy``, a local ``rerun`` gRPC proxy serving the file) is opened and
-   timed from the navigation: the page's first byte, the .wasm fetched, the app started,
-   then **every panel of the dashboard shows data** (the browser test's pixel statistics)
-   and the screen stable (the next screenshot identical: nothing left to ingest or draw).
+2. Load time, as an operator meets it: the web viewer's URL with the recording in it is
+   opened and timed from the navigation: the page's first byte, the .wasm fetched, the app
+   started, then **every panel of the dashboard shows data** (the browser test's pixel
+   statistics) and the screen stable (the next screenshot identical: nothing left to ingest
+   or draw). ``--source`` says how the recording reaches the viewer: ``http``, the file itself
+   from the bench's page server (``edt-bench view``, and ``--rerun serve``'s ``saved_url``
+   after a run), or ``grpc``, replayed by a local ``rerun`` gRPC proxy
+   (``?url=rerun+http://.../proxy``, what ``rerun --serve-web run.rrd`` does); ``--gl`` which
+   CPU rasterizer draws WebGL (web_viewer.GL).
    Each repeat starts a browser on a fresh profile on disk (as an operator's browser has):
    *cold* (nothing cached or compiled), then *warm* (the same URL again in that browser: a
    second visit), then *restarted* (the browser closed and started again on that profile).
    Requests to other hosts are blocked by Chromium itself (a refusing proxy, no name
    resolution; web_viewer.Browser ``block="network"``) and counted: Playwright's request
    interception, which the browser test uses, turns the HTTP cache off. ``--page`` says who
-   serves the viewer's page: the ``rerun`` binary (no caching headers) or the bench
-   (telemetry/rerun_web.py, the default of ``edt-bench run --rerun serve``); both by default.
+   serves the viewer's page for the gRPC source: the ``rerun`` binary (no caching headers) or
+   the bench (telemetry/rerun_web.py, the default of ``edt-bench run --rerun serve``).
    Also measured the same way: a one-row recording with the same dashboard, i.e. what the
    viewer costs here whatever the data, so the difference is what the recording costs.
 
@@ -138,7 +143,8 @@ def open_viewer(browser, url: str, panels: tuple | None, shared: bool) -> dict:
         res["stable"] = _wait_stable(page, wv) - t0
     cpu1 = chromium_cpu_s()
     tl = wv.page_timeline(page)
-    res.update(ttfb=tl["ttfb"] / 1e3, wasm=(tl["wasm_fetched"] or 0) / 1e3,
+    res.update(renderer=wv.webgl_renderer(page),
+               ttfb=tl["ttfb"] / 1e3, wasm=(tl["wasm_fetched"] or 0) / 1e3,
                wasm_mb=(tl["wasm_bytes"] or 0) / 1e6, loadavg=os.getloadavg()[0],
                cpu={k: cpu1[k] - cpu0.get(k, 0.0) for k in cpu1 if cpu1[k] > cpu0.get(k, 0)})
     page.close()
@@ -153,38 +159,58 @@ PAGES = {
     "bench-verbose": "the bench's page with the viewer's debug console messages kept",
 }
 VISITS = ("cold", "warm", "restarted")
+GLS = ("swiftshader", "llvmpipe")
+
+
+SOURCES = {
+    "http": "the file from the bench's page server (edt-bench view)",
+    "grpc": "replayed by a rerun gRPC proxy (rerun --serve-web FILE)",
+}
+
+
+def _serve(rrd: Path, source: str, page: str, url_extra: str):
+    """Start what serves the viewer and ``rrd``; returns (url, [things to stop])."""
+    from telemetry.rerun_server import RerunServer
+    from telemetry.rerun_web import ViewerPageServer, extract
+
+    if source == "http":
+        pages = ViewerPageServer(extract(), quiet_console=page != "bench-verbose").start()
+        pages.add_recording(rrd, rrd.name if rrd.suffix == ".rrd" else "run.rrd")
+        return pages.recording_url(extra=url_extra), [pages]
+    srv = RerunServer("web", grpc_port=0, web_port=0, inputs=[rrd],
+                      page="rerun" if page == "rerun" else "bench").start()
+    if page != "bench-verbose":
+        return srv.web_url + url_extra, [srv]
+    pages = ViewerPageServer(extract(), quiet_console=False).start()
+    return pages.url(srv.grpc_url, extra=url_extra), [srv, pages]
 
 
 def load_times(rrd: Path, repeats: int, check_panels: bool, page: str = "bench",
-               url_extra: str = "", chromium_args=()) -> tuple[dict, dict]:
+               url_extra: str = "", chromium_args=(), source: str = "grpc",
+               gl: str = "swiftshader") -> tuple[dict, dict]:
     """Per repeat, a browser on a fresh profile (on disk, as an operator's) opens the viewer
     URL (``cold``: nothing cached or compiled), then opens it again in the same browser
     (``warm``: a second visit, with its HTTP cache, V8's code cache and the GPU process's
     caches), then is closed and started again on that profile and opens it a third time
-    (``restarted``: what is cached on disk only). ``page`` says who serves the viewer's page
-    (:data:`PAGES`); the data always comes from a ``rerun --serve-web`` gRPC proxy. Returns
-    the timings by visit and the requests to other hosts blocked (by host)."""
+    (``restarted``: what is cached on disk only). ``source`` (:data:`SOURCES`) says how the
+    recording reaches the viewer, ``page`` who serves the viewer's page (:data:`PAGES`; the
+    ``http`` source is always the bench's page), ``gl`` which rasterizer draws WebGL
+    (web_viewer.GL). Returns the timings by visit and the requests to other hosts blocked (by
+    host); each timing has the WebGL ``renderer`` the browser reported."""
     from bench.loop import dashboard as db
     from bench.perf import web_viewer as wv
-    from telemetry.rerun_server import RerunServer
-    from telemetry.rerun_web import ViewerPageServer, extract
 
     panels = None
     if check_panels:
         panels = (db.layout(), {p.key: db.colors(p) for p in db.all_panels()})
-    srv = RerunServer("web", grpc_port=0, web_port=0, inputs=[rrd],
-                      page="rerun" if page == "rerun" else "bench").start()
-    pages, url = None, srv.web_url + url_extra
-    if page == "bench-verbose":
-        pages = ViewerPageServer(extract(), quiet_console=False).start()
-        url = pages.url(srv.grpc_url, extra=url_extra)
+    url, servers = _serve(rrd, source, page, url_extra)
     out: dict = {v: [] for v in VISITS}
     blocked: collections.Counter = collections.Counter()
     leaked: list[str] = []
     try:
         for _ in range(repeats):
             with tempfile.TemporaryDirectory(prefix="rerun_load_profile_") as prof:
-                opts = dict(profile=Path(prof), args=chromium_args, block="network")
+                opts = dict(profile=Path(prof), args=chromium_args, block="network", gl=gl)
                 with wv.Browser(**opts) as browser:
                     out["cold"].append(open_viewer(browser, url, panels, shared=True))
                     out["warm"].append(open_viewer(browser, url, panels, shared=True))
@@ -195,9 +221,8 @@ def load_times(rrd: Path, repeats: int, check_panels: bool, page: str = "bench",
                 blocked.update(browser.blocked)
                 leaked += browser.leaked
     finally:
-        srv.stop()
-        if pages is not None:
-            pages.stop()
+        for srv in servers:
+            srv.stop()
     if leaked:
         raise RuntimeError(f"requests to other hosts went through: {leaked}")
     return out, dict(blocked)
@@ -250,8 +275,15 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=3600.0,
                     help="simulated seconds of the run made when no --rrd is given")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--page", choices=[*PAGES, "both"], default="both",
-                    help="who serves the viewer's page (default: both: rerun, then bench)")
+    ap.add_argument("--source", choices=[*SOURCES, "both"], default="http",
+                    help="how the recording reaches the viewer: http (the file, edt-bench "
+                    "view; the default), grpc (a rerun gRPC proxy's replay) or both")
+    ap.add_argument("--gl", choices=[*GLS, "both"], default="both",
+                    help="WebGL's CPU rasterizer: swiftshader (Chromium's), llvmpipe "
+                    "(Mesa's) or both (the default)")
+    ap.add_argument("--page", choices=[*PAGES, "both"], default="bench",
+                    help="who serves the viewer's page with --source grpc (default: bench; "
+                    "both: rerun, then bench)")
     ap.add_argument("--no-baseline", action="store_true",
                     help="skip the one-row recording (the viewer's own cost)")
     ap.add_argument("--any-layout", action="store_true",
@@ -263,6 +295,10 @@ def main(argv=None) -> int:
                     help="an extra Chromium flag (experiments; repeatable)")
     args = ap.parse_args(argv)
     pages = ["rerun", "bench"] if args.page == "both" else [args.page]
+    sources = list(SOURCES) if args.source == "both" else [args.source]
+    gls = list(GLS) if args.gl == "both" else [args.gl]
+    configs = [(src, gl, page) for src in sources for gl in gls
+               for page in (pages if src == "grpc" else ["bench"])]
     with tempfile.TemporaryDirectory(prefix="rerun_load_") as tmp:
         rrd = args.rrd or make_run(args.duration, Path(tmp) / "run")
         st = rrd_stats(rrd)
@@ -275,14 +311,17 @@ def main(argv=None) -> int:
         opts = dict(url_extra=args.url_extra, chromium_args=args.chromium_arg)
         blocked: collections.Counter = collections.Counter()
         base = None if args.no_baseline else one_row_recording(Path(tmp) / "one_row.rrd")
-        for page in pages:
-            print(f"-- page: {PAGES[page]}", flush=True)
-            runs, b = load_times(rrd, args.repeats, not args.any_layout, page, **opts)
+        for src, gl, page in configs:
+            runs, b = load_times(rrd, args.repeats, not args.any_layout, page, source=src,
+                                 gl=gl, **opts)
             blocked.update(b)
+            print(f"-- source: {SOURCES[src]}; WebGL: {runs['cold'][0]['renderer']}"
+                  + (f"; page: {PAGES[page]}" if src == "grpc" else ""), flush=True)
             for visit in VISITS:
                 print(_summary(f"this recording, {visit}", runs[visit]), flush=True)
             if base is not None:
-                runs, _ = load_times(base, args.repeats, False, page, **opts)
+                runs, _ = load_times(base, args.repeats, False, page, source=src, gl=gl,
+                                     **opts)
                 for visit in VISITS:
                     print(_summary(f"one-row recording, same dashboard, {visit}",
                                    runs[visit]), flush=True)

@@ -6,8 +6,10 @@ benchmark (bench/perf/rerun_load.py).
 The browser is Debian's ``chromium`` driven by Playwright (``executable_path``: Playwright
 downloads no browser). As root Chromium needs ``--no-sandbox``; the background-networking
 flags stop its own calls home (update checks, component downloads), which a closed network
-refuses anyway. WebGL runs on SwiftShader (CPU), so every frame is slow: the timings below
-are this host's, not a desktop's.
+refuses anyway. There is no GPU here: WebGL runs on a CPU rasterizer (:data:`GL`), by default
+SwiftShader, Chromium's own (what it uses on any machine without a usable GPU); or Mesa's
+llvmpipe (Debian's software OpenGL ES, through ANGLE's EGL backend), about twice as fast on
+this host. Either way every frame is slow: the timings are this host's, not a desktop's.
 
 Panels are found from the screen, not assumed: Rerun draws a 1-pixel separator line of one
 grey between the top bar and the viewport and between the viewport and the time panel;
@@ -28,9 +30,13 @@ from urllib.parse import urlparse
 import numpy as np
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--disable-default-apps", "--no-default-browser-check"]
+# WebGL's rasterizer -> Chromium's flags for it (UNMASKED_RENDERER_WEBGL says which one ran:
+# "... SwiftShader driver", "ANGLE (Mesa/X.org, llvmpipe (LLVM ...), OpenGL ES 3.2)").
+GL = {"swiftshader": ["--disable-gpu"],
+      "llvmpipe": ["--use-gl=angle", "--use-angle=gl-egl", "--ignore-gpu-blocklist"]}
 LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1", "[::1]"}
 VIEWPORT = {"width": 1600, "height": 1000}
 # Measured on Rerun 0.41's web viewer (dark theme): header height and title bars in pixels.
@@ -75,13 +81,16 @@ class Browser:
     """
 
     def __init__(self, executable: str = CHROMIUM, profile=None, args=(),
-                 block: str = "route"):
+                 block: str = "route", gl: str = "swiftshader"):
         if block not in ("route", "network"):
             raise ValueError(f"block must be 'route' or 'network' (got {block!r})")
+        if gl not in GL:
+            raise ValueError(f"gl must be one of {', '.join(GL)} (got {gl!r})")
         self.executable = executable
         self.profile = profile
         self.block = block
-        self.args = [*CHROMIUM_ARGS, *args]
+        self.gl = gl
+        self.args = [*CHROMIUM_ARGS, *GL[gl], *args]
         self.blocked: collections.Counter = collections.Counter()
         self.blocked_urls: collections.Counter = collections.Counter()
         self.leaked: list[str] = []
@@ -163,6 +172,16 @@ class Browser:
             page.on("request", self._count)
             page.on("requestfinished", self._finished)
         return page
+
+
+def webgl_renderer(page) -> str:
+    """The WebGL renderer this page's browser draws with (``UNMASKED_RENDERER_WEBGL``)."""
+    return page.evaluate("""() => {
+        const gl = document.createElement('canvas').getContext('webgl2');
+        if (!gl) return 'no WebGL2';
+        const ext = gl.getExtension('WEBGL_debug_renderer_info');
+        return ext ? gl.getParameter(ext.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER);
+    }""")
 
 
 def start_app(page, web_url: str, timeout_s: float = 180.0) -> float:
