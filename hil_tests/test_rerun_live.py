@@ -13,7 +13,9 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.request
 from pathlib import Path
+from urllib.parse import parse_qs, urlparse
 
 import pytest
 
@@ -100,6 +102,14 @@ def test_serve_is_local_saves_and_one_ctrl_c_stops_it(tmp_path, bus_config):
                 assert listening(port) and listening(port) <= LOOPBACK_HEX, port
             rrd = Path(s["rerun"]["file"])
             assert rrd.stat().st_size > 0 and not (rrd.parent / "plant.rrd").exists()
+            # After the run the page server also serves the saved recording, on the web port.
+            saved = urlparse(s["rerun"]["saved_url"])
+            assert (saved.hostname, saved.port) == ("127.0.0.1", web_port), saved
+            file_url = parse_qs(saved.query)["url"][0]
+            assert file_url == f"http://127.0.0.1:{web_port}/recordings/run.rrd"
+            with urllib.request.urlopen(file_url, timeout=30) as r:
+                assert r.read() == rrd.read_bytes()
+            assert f"edt-bench view {rrd}" == s["rerun"]["web_view_with"]
             proc.send_signal(signal.SIGINT)
             assert proc.wait(timeout=15) == 0
         finally:

@@ -123,7 +123,9 @@ def _human(s: dict) -> str:
         lines.append(f"CRASH             {c['process']} exit code {c['exit_code']}:\n"
                      f"{c.get('stderr_tail', '')}")
     if s.get("rerun") and s["rerun"].get("open_with"):
-        lines.append(f"Rerun             {s['rerun']['open_with']}")
+        lines.append(f"Rerun             {s['rerun']['open_with']}"
+                     + (f"  (web: {s['rerun']['web_view_with']})"
+                        if s["rerun"].get("web_view_with") else ""))
     return "\n".join(lines)
 
 
