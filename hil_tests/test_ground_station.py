@@ -18,7 +18,9 @@ and signed with a wrong key. Outcomes checked after the run, from the recording:
 
 A second run kills edt-fsw (the supervisor's ``fsw_crash_restart`` fault) and checks what the
 station is told while it is dead (the unchanged value, ACK FAILED, counted ``not_applied``)
-and after a new one started (its own values, then the ground's it was sent again).
+and after a new one started (its own values, then the ground's it was sent again). A third
+spoofs FSW_PARAMS (``edt-bench inject``, no key) while the station reads the table: nothing
+it reads changes, and every forgery is counted.
 """
 from __future__ import annotations
 
@@ -310,6 +312,66 @@ def test_a_dead_and_a_restarted_fsw_are_what_the_station_is_told(tmp_path, bus_c
     assert reports[gap - 1][1]["VT_TH"] == pytest.approx(0.2)
     assert reports[gap][1]["VT_TH"] == pytest.approx(0.1)     # its configuration's value
     assert reports[-1][1]["VT_TH"] == pytest.approx(0.2)      # the ground's, sent again
+
+
+#: The spoof run: a forged FSW_PARAMS (no FSW_AUTH: the forger has no key) at 20 Hz for 3 s of
+#: wall time (30 steps at 10x) while the station reads the table.
+SPOOF_S, SPOOF_HZ = 3.0, 20
+
+
+@pytest.mark.bus
+def test_spoofed_fsw_params_change_nothing_the_station_reads(tmp_path, bus_config):
+    """edt-bench inject spoofs FSW_PARAMS (MODE open, VT_TH 13.1, the override closed; a
+    valid CRC, the genuine counter, the live STEP, but no FSW_AUTH): every read meanwhile
+    shows edt-fsw's real table, the GND node counts the forgeries as unverified, the plant
+    and the recorder refuse them (bad_mac), and the run is not clean (exit 3)."""
+    key = new_key()
+    key_file = tmp_path / "mav.key"
+    write_key_file(key_file, key)
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, dialect="common")
+    proc, out = start_run(tmp_path, bus_config, gcs.port.getsockname()[1], key_file, "spoof",
+                          duration_s=60)
+    inject = None
+    try:
+        assert wait_for(gcs, "HEARTBEAT", STARTUP_S) is not None, "no heartbeat"
+        gcs.setup_signing(key, sign_outgoing=True)
+        assert wait_for(gcs, "NAMED_VALUE_FLOAT", STARTUP_S,
+                        lambda m: m.name == "sim_t_s" and m.value >= 2) is not None
+        inject = subprocess.Popen(
+            [sys.executable, "-m", "bench.commands.inject", "spoof", "FSW_PARAMS", "VT_TH=13.1",
+             "P_TH=0", "MODE=2", "GND_OVR=1", "--rate", str(SPOOF_HZ), "--duration",
+             f"{SPOOF_S:g}", "--log", str(tmp_path / "spoof.log"), *bus_config_to_cli(bus_config)],
+            cwd=ROOT, env=CHILD_ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        reads = []
+        deadline = time.monotonic() + SPOOF_S + 2.0
+        while time.monotonic() < deadline:
+            reads.append(read_params(gcs))
+        inj_out, inj_err = inject.communicate(timeout=60 + SPOOF_S)
+        assert inject.returncode == 0, inj_err[-2000:]
+        summary = finish(proc, 60, codes=(3,))          # not clean: the forgeries are counted
+    finally:
+        stop_run(proc)
+        if inject is not None and inject.poll() is None:
+            inject.kill()
+        gcs.close()
+    sent = json.loads(inj_out)["sent"].get("FSW_PARAMS", 0)
+    assert sent >= SPOOF_HZ * SPOOF_S * 0.5, inj_out
+    real = {"EDT_GND_OVR": -1.0, "EDT_MODE": 0.0, "EDT_VT_TH": 0.1, "EDT_P_TH": 0.0}
+    assert len(reads) >= 3 and all(r == real for r in reads), reads
+    node = summary["mavlink"]["gnd_node"]
+    assert node["parameters"] == real
+    # each forgery is left behind by the next genuine report (edt-fsw's, verified), at most
+    # the last few still held at the end of the run; none verified, none taken
+    assert sent - 3 <= node["fsw_params"]["unverified"] <= sent, (sent, node["fsw_params"])
+    assert node["fsw_params"]["stale"] == node["fsw_params"]["bad_pdu"] == 0
+    bi = summary["bus_integrity"]
+    for observer in ("recorder", "plant"):
+        assert 1 <= bi["by_observer"][observer]["bad_mac"]["FSW_PARAMS"] <= sent, observer
+    assert not bi["clean"]
+    assert bi["by_observer"]["edt_fsw"]["foreign_frames"]["FSW_PARAMS"] >= 1   # its own ID
+    recorded_params = {bytes(f.data) for f, _k in recorded(out) if f.name == "FSW_PARAMS"}
+    spoofed = {bytes(m.data) for m in can.LogReader(str(tmp_path / "spoof.log"))}
+    assert spoofed and not spoofed & recorded_params
 
 
 def test_the_socket_check_sees_a_wildcard_bind():
