@@ -320,6 +320,8 @@ SPOOF_S, SPOOF_HZ = 3.0, 20
 
 
 @pytest.mark.bus
+@pytest.mark.not_in_vm(reason="the checks of FSW_PARAMS are bus-independent; the VM spoofs "
+                              "vcan0 in test_bus_attacks")
 def test_spoofed_fsw_params_change_nothing_the_station_reads(tmp_path, bus_config):
     """edt-bench inject spoofs FSW_PARAMS (MODE open, VT_TH 13.1, the override closed; a
     valid CRC, the genuine counter, the live STEP, but no FSW_AUTH): every read meanwhile
