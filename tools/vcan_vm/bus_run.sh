@@ -83,6 +83,17 @@ export EDT_CANDUMP_WINDOWS="$OUT/windows.json"
 export PYTHONPATH="$ROOT/tools/vcan_vm${PYTHONPATH:+:$PYTHONPATH}"
 cd "$ROOT"
 
+if [ "${EDT_VCAN_PROFILE:-0}" = 1 ]; then
+    # Where Python's start-up time goes here, instead of the tests (startup_profile.sh).
+    stage profile
+    t=$(now)
+    bash "$ROOT/tools/vcan_vm/startup_profile.sh" "$OUT"
+    lap profile_s "$t"
+    lap total_s "$t_start"
+    stage done
+    finish 0
+fi
+
 stage candump
 command -v candump >/dev/null || { echo "candump not found (Debian package can-utils)" > "$OUT/candump.err"; finish 11; }
 # candump writes to local scratch (fully buffered stdio, no 9p round trip per line) and the

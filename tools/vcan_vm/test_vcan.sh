@@ -180,7 +180,7 @@ else
 fi
 rm -f "$OUT.pyimage"
 vm_timeout=${EDT_VCAN_VM_TIMEOUT:-2400}
-inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 EDT_VM_PY_STDLIB=$py_stdlib ${EDT_VCAN_TEST_PATHS:+EDT_VCAN_TEST_PATHS=\"$EDT_VCAN_TEST_PATHS\"} EDT_VCAN_TESTS_TIMEOUT=$((vm_timeout - 240)) NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
+inner="echo \$(date +%s.%N) \$(cut -d' ' -f1 /proc/uptime) > $OUT/started; EDT_IN_VM=1 EDT_VM_PY_STDLIB=$py_stdlib ${EDT_VCAN_TEST_PATHS:+EDT_VCAN_TEST_PATHS=\"$EDT_VCAN_TEST_PATHS\"} ${EDT_VCAN_PROFILE:+EDT_VCAN_PROFILE=$EDT_VCAN_PROFILE} EDT_VCAN_TESTS_TIMEOUT=$((vm_timeout - 240)) NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$RW/numba bash $HERE/bus_run.sh $OUT --setup-vcan"
 t_vm=$(date +%s.%N)
 PATH="$ROOT/.venv/bin:$PATH" timeout -k 10 "$vm_timeout" "$VNG" --run "$VMLINUZ" --disable-kvm \
     --memory "${EDT_VCAN_VM_MEMORY:-2G}" --cpus "${EDT_VCAN_VM_CPUS:-2}" --verbose \
