@@ -6,11 +6,15 @@ trap with numba's plain cache and its absence with :func:`jitcache.configure`.
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
+
+import pytest
 
 import jitcache
 
@@ -120,3 +124,43 @@ def test_importing_the_packages_sets_the_keyed_directory(tmp_path):
     assert out.returncode == 0, out.stderr
     want = str(tmp_path / f"src-{jitcache.source_key()}")
     assert out.stdout.split() == [want, want]
+
+
+def test_the_key_is_remembered_by_the_files_signature(tmp_path, monkeypatch):
+    """The memo gives the key without reading the sources while no file changed; an edit that
+    keeps the size and sets the mtime back (the trap above) still changes the signature (its
+    ctime), so the key is computed again from the new contents."""
+    root, parent = tmp_path / "proj", tmp_path / "cache"
+    _project(root)
+    monkeypatch.setattr(jitcache, "SETTLED_S", 0.2)
+    time.sleep(0.3)
+    k0 = jitcache.remembered_key(parent, root, ("pa", "pb"))
+    assert k0 == jitcache.source_key(root, ("pa", "pb"))
+    assert (parent / jitcache.MEMO_NAME).is_file()
+    real = jitcache.source_key
+    monkeypatch.setattr(jitcache, "source_key", lambda *a: pytest.fail("sources read"))
+    assert jitcache.remembered_key(parent, root, ("pa", "pb")) == k0     # from the memo
+    callee = root / "pa" / "callee.py"
+    st = callee.stat()
+    callee.write_text(CALLEE.format(value=5))                # same size
+    os.utime(callee, ns=(st.st_atime_ns, st.st_mtime_ns))    # same mtime
+    assert callee.stat().st_size == st.st_size and callee.stat().st_mtime_ns == st.st_mtime_ns
+    monkeypatch.setattr(jitcache, "source_key", real)
+    k1 = jitcache.remembered_key(parent, root, ("pa", "pb"))
+    assert k1 == jitcache.source_key(root, ("pa", "pb")) != k0
+
+
+def test_a_signature_is_not_remembered_while_files_are_fresh(tmp_path, monkeypatch):
+    """A file written just now (within SETTLED_S) may be written again within the same
+    timestamp tick: its signature is not remembered (computed each time until it settles)."""
+    root, parent = tmp_path / "proj", tmp_path / "cache"
+    _project(root)
+    assert jitcache.remembered_key(parent, root, ("pa", "pb")) == \
+        jitcache.source_key(root, ("pa", "pb"))
+    assert not (parent / jitcache.MEMO_NAME).exists()
+    parent.mkdir()
+    (parent / jitcache.MEMO_NAME).write_text("not json")        # a broken memo: ignored
+    monkeypatch.setattr(jitcache, "SETTLED_S", 0.2)
+    time.sleep(0.3)
+    jitcache.remembered_key(parent, root, ("pa", "pb"))
+    assert len(json.loads((parent / jitcache.MEMO_NAME).read_text())) == 1

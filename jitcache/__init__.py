@@ -25,11 +25,21 @@ compiled code can depend on, so that any change to them selects a new, empty dir
 
 Called by ``firmware_sim/__init__.py`` and ``bench/__init__.py``, so every entry point of
 both packages (``edt-fsw``, ``edt-bench``, the tests, ``python -m bench...``) runs it first.
-The cost is reading and hashing ~60 small files: a few milliseconds.
+
+- **Cost.** Finding the closure reads and parses every module of the packages: ~75 ms on a
+  host, but 6-14 s per process under TCG in the vcan micro-VM (three processes per run). So
+  the key is remembered in ``PARENT/.source-keys.json`` against a *signature* of the packages'
+  files (each one's path, size, mtime and ctime in ns: any write changes the ctime, which
+  ``os.utime`` cannot set back) and computed again only when the signature is new. A
+  signature is remembered only once every file is older than :data:`SETTLED_S` (as git's
+  "racy" index entries: an edit within the file system's timestamp tick of the one before
+  could leave the signature unchanged). The host's pre-warm writes the memo the guest reads
+  (same paths and stat over 9p).
 """
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import shutil
@@ -44,6 +54,11 @@ ROOT = Path(__file__).resolve().parent.parent
 #: Sibling key directories not touched for this long are removed.
 PRUNE_AFTER_S = 7 * 86400.0
 KEY_CHARS = 16
+#: The memo of keys by signature, in the parent directory (module doc: Cost).
+MEMO_NAME = ".source-keys.json"
+MEMO_ENTRIES = 16
+#: A signature is remembered only when its newest file is older than this [s].
+SETTLED_S = 2.0
 
 _KEYED = re.compile(r"^src-[0-9a-f]{%d}$" % KEY_CHARS)
 _USES_NUMBA = re.compile(r"^\s*(?:import\s+numba|from\s+numba[\s.])", re.M)
@@ -111,6 +126,46 @@ def source_key(root: Path = ROOT, packages=PACKAGES) -> str:
     return h.hexdigest()[:KEY_CHARS]
 
 
+def signature(root: Path = ROOT, packages=PACKAGES) -> tuple[str, float]:
+    """(hash of every package file's path, size, mtime and ctime in ns, the newest of those
+    times [s]): what any edit of a file the key could depend on changes."""
+    h = hashlib.sha256()
+    newest = 0
+    for _name, path in sorted(_modules(root, packages).items()):
+        st = path.stat()
+        h.update(f"{path.relative_to(root).as_posix()}\0{st.st_size}\0{st.st_mtime_ns}\0"
+                 f"{st.st_ctime_ns}\n".encode())
+        newest = max(newest, st.st_mtime_ns, st.st_ctime_ns)
+    return h.hexdigest(), newest / 1e9
+
+
+def remembered_key(parent: Path, root: Path = ROOT, packages=PACKAGES) -> str:
+    """:func:`source_key`, from the memo in ``parent`` when the packages' signature is in it
+    (module doc: Cost); a new key is added to the memo once the files have settled."""
+    sig, newest = signature(root, packages)
+    memo_file = parent / MEMO_NAME
+    try:
+        memo = json.loads(memo_file.read_text())
+    except (OSError, ValueError):
+        memo = {}
+    if not isinstance(memo, dict):
+        memo = {}
+    key = memo.get(sig)
+    if isinstance(key, str) and re.fullmatch(r"[0-9a-f]{%d}" % KEY_CHARS, key):
+        return key
+    key = source_key(root, packages)
+    if time.time() - newest > SETTLED_S:
+        memo = {sig: key, **{k: v for k, v in list(memo.items())[:MEMO_ENTRIES - 1] if k != sig}}
+        tmp = memo_file.with_name(f"{MEMO_NAME}.{os.getpid()}.tmp")
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_text(json.dumps(memo))
+            os.replace(tmp, memo_file)
+        except OSError:
+            tmp.unlink(missing_ok=True)
+    return key
+
+
 def _default_parent(root: Path) -> Path:
     if (root / "pyproject.toml").is_file() and os.access(root, os.W_OK):
         return root / ".cache" / "numba"
@@ -149,7 +204,8 @@ def configure(root: Path = ROOT, packages=PACKAGES, env=None) -> Path | None:
     with its stale-cache trap; a warning says so).  Idempotent.
     """
     env = os.environ if env is None else env
-    target = cache_parent(env, root) / f"src-{source_key(root, packages)}"
+    parent = cache_parent(env, root)
+    target = parent / f"src-{remembered_key(parent, root, packages)}"
     try:
         target.mkdir(parents=True, exist_ok=True)
         os.utime(target)
@@ -164,4 +220,5 @@ def configure(root: Path = ROOT, packages=PACKAGES, env=None) -> Path | None:
     return target
 
 
-__all__ = ["configure", "source_key", "compiled_closure", "cache_parent", "PACKAGES"]
+__all__ = ["configure", "source_key", "remembered_key", "signature", "compiled_closure",
+           "cache_parent", "PACKAGES"]
