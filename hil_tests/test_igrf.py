@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import csv
 import math
+import subprocess
+import sys
 from datetime import datetime
 from pathlib import Path
 
@@ -214,3 +216,16 @@ def test_njit_nmax_beyond_the_arrays_is_cut_not_read_past():
     f = igrf.IGRF(datetime(2027, 3, 21), nmax=10)
     r = np.array([3.0e6, -4.0e6, 4.5e6])
     np.testing.assert_array_equal(igrf.b_ecef_nt(r, f.g, f.h, 40), igrf.b_ecef_nt(r, f.g, f.h, 10))
+
+
+def test_the_coefficients_are_read_without_pandas():
+    """The plant reads ppigrf's coefficient file, not ppigrf: importing ppigrf imports pandas
+    and pyarrow (0.5-0.8 s of every plant start on a host, ~23 s under TCG in the VM)."""
+    code = ("import sys\nfrom datetime import datetime, timezone\n"
+            "from bench.plant.igrf import IGRF, shc_path\n"
+            "m = IGRF(datetime(2026, 6, 1, tzinfo=timezone.utc))\n"
+            "print(shc_path().name, 'pandas' in sys.modules, 'ppigrf.ppigrf' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["IGRF14.shc", "False", "False"]

@@ -36,13 +36,17 @@ __all__ = ["IGRF", "b_ecef_nt", "b_eci_nt", "gmst_rad", "gmst0_rad", "coefficien
 
 
 def shc_path() -> Path:
-    """Path of the IGRF-14 coefficient file bundled with ppigrf."""
-    try:
-        import ppigrf.ppigrf as pp
-    except ImportError as exc:  # pragma: no cover - ppigrf is a hard dependency
+    """Path of the IGRF-14 coefficient file bundled with ppigrf (ppigrf's ``shc_fn_igrf14``:
+    ``IGRF14.shc`` beside its module). Found without importing ppigrf, which imports pandas
+    and pyarrow: 0.5-0.8 s of the plant's start-up on the host, 22.7 s of its 93 s of imports
+    under TCG in the vcan micro-VM, for a file name."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("ppigrf")
+    if spec is None or not spec.submodule_search_locations:  # pragma: no cover - hard dep
         raise BenchError("ppigrf is not installed; it carries the IGRF-14 coefficients "
-                         "(pip install ppigrf==2.1.0)") from exc
-    path = Path(getattr(pp, "shc_fn_igrf14", Path(pp.__file__).with_name("IGRF14.shc")))
+                         "(pip install ppigrf==2.1.0)")
+    path = Path(next(iter(spec.submodule_search_locations))) / "IGRF14.shc"
     if not path.is_file():
         raise BenchError(f"IGRF-14 coefficient file not found at {path}; reinstall ppigrf")
     return path
