@@ -120,6 +120,9 @@ def is_loopback(host: str) -> bool:
 
 def _mavutil():
     os.environ.setdefault("MAVLINK20", "1")   # pymavlink picks the wire version at set_dialect
+    # and its import loads MAVLINK_DIALECT's module ("all", the largest, by default: 0.5 s of
+    # the supervisor's start-up under TCG in the vcan VM) before common is set below
+    os.environ.setdefault("MAVLINK_DIALECT", "common")
     from pymavlink import mavutil
     if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "1.0") != "2.0" or \
             mavutil.current_dialect != "common":
