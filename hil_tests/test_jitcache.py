@@ -75,7 +75,7 @@ def test_changed_callee_is_recompiled_with_jitcache_and_stale_without(tmp_path):
     # keyed by the sources: a new directory, compiled again with the new callee
     assert _run(keyed, tmp_path / "cache-keyed", keyed=True) == 12
     # and the directory of the first key is still there (a cache, not a rebuild each time)
-    dirs = sorted(p.name for p in (tmp_path / "cache-keyed").iterdir())
+    dirs = sorted(p.name for p in (tmp_path / "cache-keyed").iterdir() if p.is_dir())
     assert len(dirs) == 2 and all(d.startswith("src-") for d in dirs)
 
 
