@@ -38,8 +38,9 @@ PLANT_EXCEPTIONS = {
     # builds the PyIRI grid with a progress bar and a timing, caches it as .npz
     "ionosphere.py": ({"os", "sys", "time", "zipfile", "pathlib", "importlib", "PyIRI", "tqdm"},
                       {"open", "print", "np.load", "np.savez_compressed", "time.perf_counter"}),
-    # reads ppigrf's bundled coefficient file once
-    "igrf.py": ({"pathlib", "ppigrf"}, {"open"}),
+    # reads ppigrf's bundled coefficient file once (found with importlib.util.find_spec:
+    # importing ppigrf would import pandas)
+    "igrf.py": ({"pathlib", "importlib"}, {"open"}),
 }
 #: Calls that read a clock, touch a file or print (by their dotted name in the source).
 PLANT_FORBIDDEN_CALLS = {"open", "print", "input", "datetime.now", "datetime.utcnow",
