@@ -36,6 +36,25 @@ timed fsw_import "$PY" -X importtime -c 'import firmware_sim.process'
 timed pytest_collect "$PY" -X importtime -m pytest -q -s -p no:cacheprovider --collect-only \
     -m bus hil_tests/test_faults_frames.py hil_tests/test_ground_station.py
 
+# The cuts, against what they replaced, in this boot (3 rounds, alternating): jitcache's key
+# from the sources vs from its memo (the signature: stat of the packages' files), and the
+# coefficient file's path by importing ppigrf vs by find_spec.
+for i in 1 2 3; do
+    "$PY" - >> "$P/wall.txt" 2>&1 <<'PYEOF'
+import time
+t0 = time.perf_counter()
+import jitcache
+from pathlib import Path
+t1 = time.perf_counter(); jitcache.source_key(); t2 = time.perf_counter()
+jitcache.signature(); t3 = time.perf_counter()
+jitcache.remembered_key(jitcache.cache_parent()); t4 = time.perf_counter()
+print(f"ab_jitcache source_key {t2 - t1:.2f} signature {t3 - t2:.2f} remembered_key {t4 - t3:.2f}")
+t5 = time.perf_counter(); import importlib.util; importlib.util.find_spec("ppigrf")
+t6 = time.perf_counter(); import ppigrf.ppigrf; t7 = time.perf_counter()
+print(f"ab_ppigrf find_spec {t6 - t5:.2f} import_ppigrf {t7 - t6:.2f}")
+PYEOF
+done
+
 # One real run: the supervisor, its ground link and recorder, then the plant and edt-fsw.
 printf '[environment]\nionosphere = "constant"\n[control]\nmode = "active"\n[run]\nduration_s = 3\nspeed = "lockstep"\n' \
     > "$P/profile.toml"
