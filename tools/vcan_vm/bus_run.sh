@@ -106,6 +106,8 @@ kill -0 "$candump_pid" 2>/dev/null || finish 11
 
 # Collect only the modules that carry bus tests: under TCG every import costs seconds, and
 # collecting all of hil_tests imports the whole bench. EDT_VCAN_TEST_PATHS overrides.
+# Hypothesis' pytest plugin is not loaded here (no bus test uses it; 4 s of every pytest
+# start-up under TCG).
 if [ -n "${EDT_VCAN_TEST_PATHS:-}" ]; then
     read -r -a paths <<< "$EDT_VCAN_TEST_PATHS"
 else
@@ -119,7 +121,7 @@ t=$(now)
 # A guest-side limit below the VM's own timeout, so a hung test still leaves the logs and the
 # recording (the VM being killed would lose both).
 timeout -k 10 "${EDT_VCAN_TESTS_TIMEOUT:-100000}" \
-"$PY" -m pytest -q -p no:cacheprovider -p candump_windows --basetemp="$OUT/pytest-tmp" \
+"$PY" -m pytest -q -p no:cacheprovider -p no:hypothesispytest -p candump_windows --basetemp="$OUT/pytest-tmp" \
     -m bus "${paths[@]}" \
     > "$OUT/bus_tests.log" 2>&1
 bus_rc=$?
@@ -131,7 +133,7 @@ cp "$SCRATCH/candump.log" "$OUT/candump.log"
 
 stage recording
 t=$(now)
-EDT_CANDUMP_LOG="$OUT/candump.log" "$PY" -m pytest -q -s -p no:cacheprovider -m vm \
+EDT_CANDUMP_LOG="$OUT/candump.log" "$PY" -m pytest -q -s -p no:cacheprovider -p no:hypothesispytest -m vm \
     hil_tests/test_vcan_recording.py \
     > "$OUT/recording.log" 2>&1
 rec_rc=$?

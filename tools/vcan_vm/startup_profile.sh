@@ -33,7 +33,7 @@ timed numpy "$PY" -X importtime -c 'import numpy'
 timed supervisor_import "$PY" -X importtime -c 'import bench.commands.run, bench.loop.supervisor'
 timed plant_import "$PY" -X importtime -c 'import bench.commands.plant'
 timed fsw_import "$PY" -X importtime -c 'import firmware_sim.process'
-timed pytest_collect "$PY" -X importtime -m pytest -q -s -p no:cacheprovider --collect-only \
+timed pytest_collect "$PY" -X importtime -m pytest -q -s -p no:cacheprovider -p no:hypothesispytest --collect-only \
     -m bus hil_tests/test_faults_frames.py hil_tests/test_ground_station.py
 
 # The cuts, against what they replaced, in this boot (3 rounds, alternating): jitcache's key
