@@ -137,8 +137,14 @@ def open_viewer(browser, url: str, panels: tuple | None, shared: bool) -> dict:
     if panels:
         lay, colors = panels
         args = (page, lay, colors, db.UPPER_SHARE, db.panel_share)
-        res["data"] = wv.wait_for_data(*args, timeout_s=600)[2] - t0
-        res["stable"] = wv.wait_for_data(*args, timeout_s=600, stable=True)[2] - t0
+        try:
+            res["data"] = wv.wait_for_data(*args, timeout_s=DATA_TIMEOUT_S)[2] - t0
+        except TimeoutError as exc:
+            raise TimeoutError(
+                f"{exc}; a recording made before the dashboard's time cursor followed the data "
+                "(2026-12-22) opens at its start when served as a file, so its last-10-minutes "
+                "panels stay empty: measure it with --source grpc, or make a new run") from None
+        res["stable"] = wv.wait_for_data(*args, timeout_s=DATA_TIMEOUT_S, stable=True)[2] - t0
     else:
         res["stable"] = _wait_stable(page, wv) - t0
     cpu1 = chromium_cpu_s()
@@ -160,6 +166,8 @@ PAGES = {
 }
 VISITS = ("cold", "warm", "restarted")
 GLS = ("swiftshader", "llvmpipe")
+GOAL_S = 10.0       # the goal for a one-hour run
+DATA_TIMEOUT_S = 300.0
 
 
 SOURCES = {
@@ -310,6 +318,7 @@ def main(argv=None) -> int:
               f"{os.cpu_count()} CPUs, load average {os.getloadavg()}", flush=True)
         opts = dict(url_extra=args.url_extra, chromium_args=args.chromium_arg)
         blocked: collections.Counter = collections.Counter()
+        verdict: list[str] = []
         base = None if args.no_baseline else one_row_recording(Path(tmp) / "one_row.rrd")
         for src, gl, page in configs:
             runs, b = load_times(rrd, args.repeats, not args.any_layout, page, source=src,
@@ -319,12 +328,19 @@ def main(argv=None) -> int:
                   + (f"; page: {PAGES[page]}" if src == "grpc" else ""), flush=True)
             for visit in VISITS:
                 print(_summary(f"this recording, {visit}", runs[visit]), flush=True)
+            if not args.any_layout:
+                verdict.append(f"{src}/{gl}" + (f"/{page}" if src == "grpc" else "") + ": "
+                               + ", ".join(f"{v} {_stat([r['data'] for r in runs[v]])}"
+                                           for v in VISITS))
             if base is not None:
                 runs, _ = load_times(base, args.repeats, False, page, source=src, gl=gl,
                                      **opts)
                 for visit in VISITS:
                     print(_summary(f"one-row recording, same dashboard, {visit}",
                                    runs[visit]), flush=True)
+        if verdict:
+            print(f"the recording, every panel shows data (min / median; goal <= {GOAL_S:g} s): "
+                  + "; ".join(verdict))
         print(f"requests to other hosts, blocked: {dict(blocked)}")
         print(f"{time.strftime('%H:%M:%S', time.gmtime())} UTC, load average "
               f"{os.getloadavg()}")
