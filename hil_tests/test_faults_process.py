@@ -10,6 +10,7 @@ what it carries either way): they run on udp_host, not in the vcan micro-VM.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -185,6 +186,39 @@ def _can_mount() -> bool:
     return os.geteuid() == 0
 
 
+def _child(ppid: int, marker: bytes) -> int | None:
+    """The PID of a child of ``ppid`` whose command line contains ``marker``."""
+    from pathlib import Path
+
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid_of = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            if ppid_of == ppid and marker in (d / "cmdline").read_bytes():
+                return int(d.name)
+        except (OSError, ValueError, IndexError):
+            continue
+    return None
+
+
+def _bit(sig) -> int:
+    return 1 << (int(sig) - 1)
+
+
+def _signals(pid: int, field: str) -> int:
+    """A signal mask of ``/proc/PID/status`` (SigCgt: caught, SigPnd/ShdPnd: pending)."""
+    from pathlib import Path
+
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1], 16)
+    except OSError:
+        pass
+    return 0
+
+
 def test_sigint_during_startup_leaves_fsw_stats(tmp_path, bus_config):
     """Ctrl-C while the plant and edt-fsw are still starting (before the handshake): both
     stop, the summary is written, and so is edt-fsw's report (fsw_stats.json, 0 cycles)."""
@@ -194,11 +228,32 @@ def test_sigint_during_startup_leaves_fsw_stats(tmp_path, bus_config):
            "--json", "--rerun", "off", *bus_flags(bus_config)]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          cwd=ROOT, env=CHILD_ENV)
+    # Deterministic, however fast the children start (the plant is ready ~0.6 s after its
+    # start on an idle host and a 600-step lock-step run takes ~1.5 s: a fixed sleep raced
+    # it): the plant is held (SIGSTOP) as soon as it is spawned, so no handshake can happen;
+    # edt-fsw is held as soon as it catches SIGTERM (its early handler, installed first thing),
+    # i.e. in the middle of its start-up; then Ctrl-C, and each child is let go only once the
+    # supervisor's signal to it is pending.
     deadline = time.monotonic() + STARTUP_BUDGET_S
-    while not (out / "commands.txt").exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.3)           # the children are importing (seconds), far from the handshake
+
+    def wait_for(what, get):
+        while time.monotonic() < deadline and p.poll() is None:
+            got = get()
+            if got:
+                return got
+            time.sleep(0.002)
+        raise AssertionError(f"{what}: not within {STARTUP_BUDGET_S:g} s")
+
+    plant = wait_for("the plant spawned", lambda: _child(p.pid, b"bench.commands.plant"))
+    os.kill(plant, signal.SIGSTOP)
+    fsw = wait_for("edt-fsw spawned", lambda: _child(p.pid, b"firmware_sim"))
+    wait_for("edt-fsw's SIGTERM handler", lambda: _signals(fsw, "SigCgt") & _bit(signal.SIGTERM))
+    os.kill(fsw, signal.SIGSTOP)
     p.send_signal(signal.SIGINT)
+    for pid, sig in ((plant, signal.SIGINT), (fsw, signal.SIGTERM)):
+        wait_for(f"the supervisor's {sig.name} to {pid}",
+                 lambda: (_signals(pid, "SigPnd") | _signals(pid, "ShdPnd")) & _bit(sig))
+        os.kill(pid, signal.SIGCONT)
     stdout, stderr = p.communicate(timeout=60)
     assert p.returncode == 130, stderr[-2000:]
     s = json.loads(stdout)
