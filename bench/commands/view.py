@@ -14,7 +14,7 @@ From another machine, keep the default address and tunnel the one port:
   laptop$ ssh -N -L 9090:127.0.0.1:9090 bench     then open the printed URL on the laptop
 
 examples:
-  edt-bench view runs/20261222T061500.12Z       the run folder's run.rrd, http://127.0.0.1:9090/...
+  edt-bench view runs/20261222T061500.123Z      the run folder's run.rrd, http://127.0.0.1:9090/...
   edt-bench view run.rrd --port 0                any free port
   edt-bench view runs/<ts> --bind 0.0.0.0        every interface (warning: no authentication)
 """
