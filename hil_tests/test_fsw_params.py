@@ -70,9 +70,7 @@ def plant():
     taken = []
 
     def feed(msg):
-        frame = rx.feed(msg)
-        if frame is not None and auth.defer(frame):
-            frame = auth.take(frame, rx)
+        frame = auth.receive(msg, rx)
         if frame is not None:
             step = checks.accepted(frame)
             if frame.name == "EDT_SWITCH_CMD":

@@ -198,9 +198,7 @@ def test_plant_stores_only_estimates_their_fsw_auth_verifies():
     kept = []
 
     def feed(msg):
-        frame = rx.feed(msg)
-        if frame is not None and auth.defer(frame):
-            frame = auth.take(frame, rx)
+        frame = auth.receive(msg, rx)
         if frame is not None:
             checks.accepted(frame)
             if frame.name == "EDT_SWITCH_CMD":

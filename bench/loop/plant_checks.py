@@ -215,6 +215,14 @@ class EstimateAuth:
         """The receiver's ``check``: the plausibility of the frames that are not held."""
         return None if self.defer(frame) else self.checks.check(frame)
 
+    def receive(self, msg, receiver):
+        """One message off the plant's bus through ``receiver``: the frame to use (one the
+        receiver passed, or a secured one its FSW_AUTH verified), else None."""
+        frame = receiver.feed(msg)
+        if frame is not None and self.defer(frame):
+            frame = self.take(frame, receiver)
+        return frame
+
     def take(self, frame, receiver):
         """Hold a candidate or pair a PDU; the verified, plausible, counter-checked frame a
         PDU authenticated, else None."""

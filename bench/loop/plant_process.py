@@ -290,9 +290,7 @@ class PlantLoop:
         return self.timing.stalled(self.k, over_ns)
 
     def _handle(self, msg, rx_ns: int, k: int) -> None:
-        frame = self.io.receiver.feed(msg)
-        if frame is not None and self.auth.defer(frame):
-            frame = self.auth.take(frame, self.io.receiver)     # verified by its FSW_AUTH
+        frame = self.auth.receive(msg, self.io.receiver)      # secured: verified by FSW_AUTH
         if frame is None:
             return
         step = self.checks.accepted(frame)
