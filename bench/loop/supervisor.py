@@ -361,7 +361,10 @@ class Supervisor:
             "recorder": {"frames_logged": rec_stats.get("frames_logged"),
                          "frames_seen": rec_stats.get("frames_seen"),
                          "error": rec_stats.get("error"),
-                         "recv_errors": rec_stats.get("recv_errors")},
+                         "recv_errors": rec_stats.get("recv_errors"),
+                         # its holding pen: secured frames whose FSW_AUTH / PLANT_AUTH never
+                         # came (after_loss: the queue overflowed meanwhile; timed_out)
+                         "crypto_pdus": rec_stats.get("crypto_pdus")},
             "not_recorded": self._not_recorded(rec_stats, rcs),
             # for the faults' verdict (bench.faults.verdict), not copied into the summary
             "injections": self.cfg["faults"], "config": self.cfg,
