@@ -87,6 +87,9 @@ enum fsw_ground { FSW_GROUND_NONE = -1, FSW_GROUND_OPEN = 0, FSW_GROUND_CLOSED =
 /* TAM_SC / TAM_TETHER STATUS (VAL_ 257/258 STATUS); anything but VALID counts as missing */
 enum fsw_tam_status { FSW_TAM_VALID = 0, FSW_TAM_SATURATED = 1, FSW_TAM_SELFTEST_FAIL = 2 };
 
+/* estimator health for fsw_law (control.HEALTH_*) */
+enum fsw_health { FSW_HEALTH_OK = 0, FSW_HEALTH_ACQUIRING = 1, FSW_HEALTH_FAULT = 2 };
+
 enum fsw_estimator { FSW_ESTIMATOR_PAPER = 0, FSW_ESTIMATOR_ROBUST = 1 };
 enum fsw_phi { FSW_PHI_PAPER = 0, FSW_PHI_SUBSTEP = 1 };
 enum fsw_phase { FSW_PHASE_EMPTY = 0, FSW_PHASE_ACQUIRING = 1, FSW_PHASE_LOCKED = 2 };
@@ -236,6 +239,9 @@ void fsw_cycle(fsw_state_t *st, const fsw_config_t *cfg, const fsw_inputs_t *in,
                fsw_outputs_t *out);
 
 /* ---- building blocks (exported for the cross-check tests) -------------------------- */
+/* sizeof of the four structs (0 config, 1 state, 2 inputs, 3 outputs; else 0): a binding
+ * (firmware_sim/c_core.py, ctypes) checks its layout against them */
+unsigned long fsw_struct_size(int which);
 /* model parameter vector p: omega0, J, d_ED, L, I_m (firmware_sim/model.py make_params) */
 enum { FSW_P_OMEGA0 = 0, FSW_P_J = 1, FSW_P_DED = 2, FSW_P_L = 3, FSW_P_IM = 4,
        FSW_N_PARAMS = 5 };
@@ -261,7 +267,7 @@ double fsw_ekf_update(double x[4], double Y[4][4], const double z_t[3],
 /* acquisition.branches: out[i] = (alpha, beta) of branch i, NaN without horizontal field */
 void fsw_acq_branches(const double b_sat[3], const double b_tet[3], double half_min_rad,
                       double out[2][2]);
-/* control.law; health 0 OK, 1 ACQUIRING, 2 FAULT; returns closed, *reason */
+/* control.law; health enum fsw_health; returns closed (1) / open (0), *reason */
 int fsw_law(int mode, double v_tilde, double ed_power_w, int health,
             double v_tilde_threshold, double power_threshold_w, int safe_closed,
             int ground_code, int *reason);
