@@ -16,12 +16,13 @@ PYTEST_WORKERS ?= 2
 PYTEST_ARGS ?=
 XDIST := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder)
 
-.PHONY: demo test venv test-unit test-bus-udp test-browser test-vcan clean help
+.PHONY: demo test venv fsw-c test-unit test-bus-udp test-browser test-vcan clean help
 
 help:
 	@echo "make demo   - create .venv, install, run the main job (closed loop, Rerun view, summary)"
 	@echo "make test   - install what the tests need and run them: unit, bus over udp_host (host-only), bus over real vcan"
 	@echo "make test-unit | test-bus-udp | test-browser | test-vcan - one part of make test"
+	@echo "make fsw-c  - build the C flight software .build/edt-fsw-c (firmware_sim/c) with Debian's gcc"
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -33,6 +34,13 @@ venv: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/python -m bench.demo
+
+# The C flight software (firmware_sim/c/README.md) and its test library, in .build/ (ignored by
+# git): Debian's gcc installed when missing (tools/ensure_gcc.sh), the codec generated from
+# protocols/edt.dbc at build time with the venv's cantools.
+fsw-c: $(STAMP)
+	@bash tools/ensure_gcc.sh
+	@$(MAKE) --no-print-directory -s -C firmware_sim/c all BUILD=$(CURDIR)/.build PY=$(CURDIR)/$(BIN)/python
 
 # The tests compile numba code for a generic x86-64 CPU into the cache the vcan micro-VM reads:
 # the guest's emulated CPU differs from the host's, and numba keys its cache on the CPU, so with
@@ -55,14 +63,14 @@ test: $(STAMP)
 	$(MAKE) --no-print-directory test-vcan && \
 	end=$$(date +%s) && echo "== vcan part took $$((end - host_end)) s; make test took $$((end - start)) s"
 
-test-unit: $(STAMP)
+test-unit: $(STAMP) fsw-c
 	@echo "== unit and physics tests (host)"
 	@mkdir -p $(PYTEST_TMP)
 	$(BIN)/python -m pytest -q $(XDIST) --durations=10 --basetemp=$(PYTEST_TMP)/unit $(PYTEST_ARGS) -m "not bus and not vm" hil_tests
 
 # The bus tests run in a network namespace of their own (loopback only) where the machine
 # allows it (root): nothing a test does can reach a network (tools/netns_run.sh).
-test-bus-udp: $(STAMP)
+test-bus-udp: $(STAMP) fsw-c
 	@echo "== bus tests over udp_host (host-only multicast on loopback)"
 	@mkdir -p $(PYTEST_TMP)
 	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q $(XDIST) --durations=10 --basetemp=$(PYTEST_TMP)/bus-udp $(PYTEST_ARGS) -m "bus and not browser" hil_tests
@@ -75,10 +83,10 @@ test-browser: $(STAMP)
 	bash tools/ensure_chromium.sh
 	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q --durations=5 --basetemp=$(PYTEST_TMP)/browser $(PYTEST_ARGS) -m "browser" hil_tests
 
-test-vcan: $(STAMP)
+test-vcan: $(STAMP) fsw-c
 	@echo "== bus tests over real SocketCAN vcan0"
 	bash tools/vcan_vm/test_vcan.sh
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .pytest-tmp .hypothesis .cache/vcan-vm/rw/numba .cache/numba
+	rm -rf $(VENV) build .build *.egg-info .pytest_cache .pytest-tmp .hypothesis .cache/vcan-vm/rw/numba .cache/numba
 	find bench firmware_sim protocols -name "*.nbi" -o -name "*.nbc" | xargs -r rm -f
