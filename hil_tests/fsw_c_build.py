@@ -8,6 +8,7 @@ ctypes.
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import shutil
 import subprocess
 import sys
@@ -24,9 +25,12 @@ def build(target: str) -> None:
     """``make`` one target of firmware_sim/c/Makefile (``fsw-c`` or ``test-lib``)."""
     if shutil.which("gcc") is None:
         raise RuntimeError("gcc is missing: 'make fsw-c' installs it (Debian's gcc)")
-    out = subprocess.run(["make", "-s", "-C", str(ROOT / "firmware_sim" / "c"), target,
-                          f"BUILD={BUILD}", f"PY={sys.executable}"],
-                         capture_output=True, text=True, timeout=300)
+    BUILD.mkdir(exist_ok=True)
+    with open(BUILD / ".make.lock", "w") as lock:      # pytest-xdist workers build once
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        out = subprocess.run(["make", "-s", "-C", str(ROOT / "firmware_sim" / "c"), target,
+                              f"BUILD={BUILD}", f"PY={sys.executable}"],
+                             capture_output=True, text=True, timeout=300)
     if out.returncode != 0:
         raise RuntimeError(f"make {target} failed:\n{out.stdout}\n{out.stderr}")
 
