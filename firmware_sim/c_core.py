@@ -120,6 +120,7 @@ def load() -> C.CDLL:
     lib.fsw_cycle.argtypes = [P(State), P(Config), P(Inputs), P(Outputs)]
     vec = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
     lib.fsw_model_f.argtypes = [vec, vec, vec, vec]
+    lib.fsw_model_jacobian.argtypes = [vec, vec, vec, vec]
     lib.fsw_rk4_propagate.argtypes = [vec, vec, vec, _D, _L, vec]
     for name in ("fsw_v_tilde", "fsw_omega0_rad_s", "fsw_ed_power_w", "fsw_v_tilde_sigma"):
         getattr(lib, name).restype = _D
