@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
             "closed loop: plant <-> CAN <-> edt-fsw, recorded, Rerun view, JSON summary"),
     "view": ("bench.commands.view",
              "open a saved run in the web viewer: its recording and the viewer page on 127.0.0.1"),
+    "replay": ("bench.commands.replay",
+               "feed a recorded run to a flight software in lock-step and diff its answers (golden log)"),
     "inject": ("bench.commands.inject",
                "put garbage, spoofed, replayed or babbling frames on the bench bus (prints JSON)"),
     "faults": ("bench.commands.faults",

@@ -1,0 +1,157 @@
+"""``edt-bench replay`` end to end: read, feed, diff, write the report and the golden log.
+
+:func:`replay` is the one call of the command (:mod:`bench.commands.replay`); it returns the
+report (a JSON-able dict) with its exit code: 0 every output within tolerance, 1 not (or an
+answer that did not authenticate). A log that cannot be replayed raises
+:class:`bench.replay.log.LogError` (exit 2) before anything is started.
+
+``--out DIR`` gets the replay's folder: ``report.json``, ``answers.log`` (the golden-log form
+of this replay: :mod:`bench.replay.golden`), ``replay.log`` (every frame the replay sent and
+received, with its PDUs, candump format), and the flight software's ``fsw.toml``,
+``fsw_stats.json``, ``fsw_nvm.bin`` and ``fsw.stderr``. It is built in a temporary folder beside
+DIR and renamed to DIR at the end, so DIR holds a whole replay or nothing.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.errors import BenchError
+
+
+@dataclass
+class Options:
+    """What ``edt-bench replay`` was asked (see its ``--help``)."""
+
+    source: str
+    fsw: object                      # bench.loop.fsw_command.FswCommand
+    bus_args: object = None
+    golden: str | None = None
+    tolerance: str | None = None
+    out: str | None = None
+    update_golden: bool = False
+    step_timeout_s: float = 2.0
+    startup_timeout_s: float = 120.0
+
+
+def _check_out(out: str | None) -> Path | None:
+    if out is None:
+        return None
+    p = Path(out)
+    if p.exists() and (not p.is_dir() or any(p.iterdir())):
+        raise BenchError(f"--out {p} exists and is not an empty folder (a replay never "
+                         f"writes into an older one; choose a new name)")
+    return p
+
+
+def replay(opts: Options) -> dict:
+    """Run one replay (module docstring); the report, with ``exit_code``."""
+    from bench.replay import diff as diff_mod
+    from bench.replay.log import read_log
+    from bench.replay.session import feed, find_source
+    from protocols.codec import Codec
+
+    codec = Codec()
+    out = _check_out(opts.out)
+    source = find_source(opts.source)
+    log = read_log(source.log, codec, rejected=source.rejected)
+    tolerances = (diff_mod.load_tolerances(opts.tolerance, codec) if opts.tolerance
+                  else diff_mod.default_tolerances(codec))
+    golden = Path(opts.golden) if opts.golden else None
+    if opts.update_golden and golden is None:
+        raise BenchError("--update-golden needs --golden LOG: the golden log to rewrite")
+    reference = None
+    if golden is not None and (golden.exists() or not opts.update_golden):
+        reference = read_log(golden, codec)
+    parent = out.parent if out is not None else None
+    if parent is not None:
+        parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=".replay-", dir=parent))
+    try:
+        replayed, facts = feed(log, source, opts.fsw, opts.bus_args, work,
+                               opts.step_timeout_s, opts.startup_timeout_s)
+        report = _report(opts, source, log, reference, replayed, facts, codec, tolerances)
+        _write_outputs(work, log, replayed, report, opts, golden)
+        if out is not None:
+            report["out"] = str(out)
+            (work / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+            if out.exists():
+                out.rmdir()
+            work.rename(out)
+    finally:
+        if work.exists():
+            shutil.rmtree(work, ignore_errors=True)
+    return report
+
+
+def _reference_answers(log, reference) -> tuple[dict, str, str]:
+    """{step: [Frame]} of the reference, its kind and path."""
+    ref_log, kind = (reference, "golden") if reference is not None else (log, "recorded")
+    answers = {s.k: [r.frame for r in s.answers] for s in ref_log.steps}
+    return answers, kind, str(ref_log.path)
+
+
+def _report(opts, source, log, reference, replayed, facts, codec, tolerances) -> dict:
+    from bench.replay import diff as diff_mod
+
+    steps = [s.k for s in log.steps]
+    if reference is None and opts.update_golden:
+        ref_answers, kind, ref_path = {}, "none (a new golden log)", str(opts.golden)
+    else:
+        ref_answers, kind, ref_path = _reference_answers(log, reference)
+    refused = {} if reference is not None else {s.k: s.refused for s in log.steps if s.refused}
+    d = diff_mod.compare(replayed.answers, ref_answers, codec, tolerances, steps, refused)
+    sim_s = len(steps) * log.period_ms / 1000.0
+    clean = not replayed.unauthenticated and not replayed.incomplete
+    ok = d["ok"] and clean
+    return {
+        "ok": ok, "exit_code": 0 if ok else 1, "identical": d["identical"] and clean,
+        "source": str(source.log), "fsw_toml": str(source.fsw_toml) if source.fsw_toml
+        else None, "steps": len(steps), "first_step": steps[0], "last_step": steps[-1],
+        "period_s": log.period_ms / 1000.0,
+        "reference": {"kind": kind, "path": ref_path},
+        "fsw": facts["fsw"], "bus": facts["bus"], "fsw_exit_codes": facts["fsw_exit_codes"],
+        "outages": [{"last_answered": a, "restart_at": b} for a, b in log.outages()],
+        "starts": replayed.starts,
+        "replay": {
+            "answered": len(replayed.answers), "unanswered": len(replayed.unanswered),
+            "unanswered_steps": replayed.unanswered[:20],
+            "incomplete": replayed.incomplete[:20],
+            "unauthenticated": replayed.unauthenticated, "stray": replayed.stray,
+            "frames_sent": replayed.frames_sent, "handshake_sends": replayed.handshake_sends,
+            "wall_s": round(replayed.wall_s, 3), "feed_wall_s": round(replayed.feed_wall_s, 3),
+            "sim_s_per_wall_s": round(sim_s / replayed.feed_wall_s, 1)
+            if replayed.feed_wall_s > 0 else None},
+        "diff": d,
+        "recorded_verdicts": _recorded_verdicts(source, log),
+        "out": None,
+    }
+
+
+def _recorded_verdicts(source, log) -> dict:
+    """What the original recorder refused, kept: the refused inputs were fed as recorded, the
+    refused answers left their steps without a reference (bench.replay.log)."""
+    out = {"bus_rejected_log": str(log.rejected_log) if log.rejected_log else None,
+           "refused_inputs_fed": log.refused_inputs,
+           "refused_answers": log.refused_answers,
+           "answers_without_step": log.orphans,
+           "inputs_after_last_sim_time": log.unfed}
+    if source.summary:
+        out["bus_integrity"] = source.summary.get("bus_integrity")
+    return out
+
+
+def _write_outputs(work: Path, log, replayed, report, opts, golden) -> None:
+    from bench.replay import golden as golden_mod
+
+    text = golden_mod.lines(log, replayed.answers)
+    golden_mod.write(work / "answers.log", text)
+    if opts.update_golden:
+        golden_mod.write(golden, text)
+        report["golden_updated"] = {
+            "path": str(golden), "was": report["reference"]["kind"],
+            "changed": not report["identical"]}
+        report["exit_code"] = 0
