@@ -32,15 +32,16 @@ running when it is itself terminated.
 from __future__ import annotations
 
 import ipaddress
-import os
 import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 from urllib.parse import quote
+
+from telemetry.child import stop_child
+from telemetry.rerun_binary import rerun_env, rerun_exe  # noqa: F401 (re-exported)
 
 LOCAL = "127.0.0.1"
 DEFAULT_GRPC_PORT = 9876
@@ -52,29 +53,6 @@ PORT_RETRIES = 3
 
 class RerunServerError(RuntimeError):
     """The Rerun CLI is missing, or its child did not come up."""
-
-
-def rerun_exe() -> str | None:
-    """The ``rerun`` binary of the installed rerun-sdk wheel, else ``rerun`` on PATH."""
-    try:
-        import rerun_cli
-        cand = Path(rerun_cli.__file__).with_name("rerun")
-        if cand.exists():
-            return str(cand)
-    except ImportError:
-        pass
-    cand = Path(sys.executable).with_name("rerun")
-    if cand.exists():
-        return str(cand)
-    return shutil.which("rerun")
-
-
-def rerun_env(environ=None) -> dict:
-    """The environment for a ``rerun`` child: its analytics off (``CI=1``, see module doc)."""
-    env = dict(os.environ if environ is None else environ)
-    env["CI"] = "1"
-    env.pop("FORCE_RERUN_ANALYTICS", None)
-    return env
 
 
 def is_loopback(addr: str) -> bool:
@@ -296,19 +274,7 @@ class RerunServer:
         if self.pages is not None:
             self.pages.stop()
             self.pages = None
-        p = self.proc
-        if p is None:
-            return None
-        if p.poll() is None:
-            try:
-                p.send_signal(signal.SIGTERM)
-                p.wait(timeout=STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
-            except ProcessLookupError:
-                pass
-        return p.returncode
+        return stop_child(self.proc, signal.SIGTERM, STOP_GRACE_S).returncode
 
     def describe(self) -> dict:
         """What the run summary says about the server."""

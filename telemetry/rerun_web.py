@@ -39,6 +39,7 @@ import http.server
 import os
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
@@ -47,6 +48,9 @@ import time
 import urllib.request
 from pathlib import Path
 from urllib.parse import quote
+
+from telemetry.child import stop_child
+from telemetry.rerun_binary import rerun_env, rerun_exe
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = ("index.html", "re_viewer.js", "re_viewer_bg.wasm", "favicon.ico",
@@ -142,8 +146,6 @@ def extract(exe: str | None = None, root: Path | None = None, timeout_s: float =
     """The directory holding this binary's viewer files (``FILES``, the page patched),
     extracting them first if needed: ``rerun --serve-web`` on 127.0.0.1 (analytics off),
     its files fetched over loopback, written atomically. Returns the directory."""
-    from telemetry.rerun_server import rerun_env, rerun_exe
-
     exe = exe or rerun_exe()
     if exe is None:
         raise ViewerPageError("the 'rerun' CLI (rerun-sdk) is not installed")
@@ -182,11 +184,7 @@ def extract(exe: str | None = None, root: Path | None = None, timeout_s: float =
         except OSError:  # another process extracted it meanwhile
             shutil.rmtree(tmp, ignore_errors=True)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_child(proc, signal.SIGTERM, grace_s=5.0)
         shutil.rmtree(tmp, ignore_errors=True)
     return done
 

@@ -33,6 +33,7 @@ import numpy as np
 from bench.errors import BenchError
 from bench.loop import summary as summary_mod
 from bench.loop.run_folder import PROJECT_ROOT, fsw_table, runs_dir, wall_limit_s  # noqa: F401 (re-exported)
+from telemetry.child import stop_child
 
 POLL_S = 0.05
 PROGRESS_S = 5.0
@@ -169,20 +170,10 @@ class Supervisor:
 
     # ---- supervision ------------------------------------------------------------------------
     def _stop(self, name: str, sig=signal.SIGINT) -> int | None:
-        p = self.procs.get(name)
-        if p is None:
-            return None
-        if p.poll() is None:
-            try:
-                p.send_signal(sig)
-                p.wait(timeout=STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                self.events.append(f"{name} did not stop within {STOP_GRACE_S:g} s: killed")
-                p.kill()
-                p.wait(timeout=5)
-            except ProcessLookupError:
-                pass
-        return p.returncode
+        rc, killed = stop_child(self.procs.get(name), sig, STOP_GRACE_S)
+        if killed:
+            self.events.append(f"{name} did not stop within {STOP_GRACE_S:g} s: killed")
+        return rc
 
     def run(self) -> dict:
         """Run the session; return the summary (also written to ``summary.json``)."""
