@@ -2,6 +2,10 @@
 
 Runs are seeded individually (``SeedSequence(seed).spawn(runs)[i]``), so the arrays -- and the
 statistics -- are identical to the local path whatever the partition (tested).
+
+This module knows Dask, not the study: the caller hands it the chunk task (a module-level
+function, so that Dask pickles it by reference), which is how
+:mod:`bench.studies.montecarlo` uses it without being imported back.
 """
 from __future__ import annotations
 
@@ -11,19 +15,6 @@ from dataclasses import asdict
 import numpy as np
 
 from bench.errors import BenchError
-
-ARRAYS = ("truth", "est", "nis", "meas", "converged", "closed", "reason")
-
-
-def _chunk_task(cfg_dict: dict, run_indices: list[int]) -> dict:
-    """A Dask task: rebuild the configuration and simulate a chunk serially (nogil)."""
-    from bench.studies.montecarlo import MonteCarloConfig, simulate_runs
-    from firmware_sim.config import FSWConfig
-
-    fsw = FSWConfig(**cfg_dict.pop("fsw"))
-    out = simulate_runs(MonteCarloConfig(**cfg_dict, fsw=fsw), run_indices, parallel=False)
-    return {k: out[k] for k in ("run_index",) + ARRAYS}
-
 
 def _client(scheduler, workers):
     """(client, cluster or None, where) for a scheduler address or a local thread cluster."""
@@ -43,14 +34,17 @@ def _client(scheduler, workers):
     return Client(cluster), cluster, f"dask LocalCluster, {workers} thread workers"
 
 
-def simulate_on_dask(cfg, runs, scheduler=None, workers=None, chunk_runs=None, log=None):
-    """Simulate ``runs`` on Dask; returns (arrays dict in run order, where)."""
+def simulate_on_dask(task, cfg, runs, scheduler=None, workers=None, chunk_runs=None, log=None):
+    """Simulate ``runs`` on Dask; returns (arrays dict in run order, where).
+
+    ``task(cfg_dict, run_indices)`` simulates one chunk and returns a dict of arrays whose
+    first axis is the run, with the runs' indices under ``"run_index"``."""
     client, cluster, where = _client(scheduler, workers)
     try:
         n_workers = max(1, len(client.scheduler_info().get("workers", {})))
         chunk = chunk_runs or max(1, math.ceil(len(runs) / (4 * n_workers)))
         d = asdict(cfg)
-        futures = [client.submit(_chunk_task, dict(d, fsw=dict(d["fsw"])), runs[i:i + chunk],
+        futures = [client.submit(task, dict(d, fsw=dict(d["fsw"])), runs[i:i + chunk],
                                  pure=False) for i in range(0, len(runs), chunk)]
         if log:
             log(f"montecarlo: {len(futures)} chunks of <= {chunk} runs on {where}")
@@ -60,4 +54,5 @@ def simulate_on_dask(cfg, runs, scheduler=None, workers=None, chunk_runs=None, l
         if cluster is not None:
             cluster.close()
     pos = np.argsort(np.concatenate([p["run_index"] for p in parts]))
-    return {k: np.concatenate([p[k] for p in parts])[pos] for k in ARRAYS}, where
+    keys = [k for k in parts[0] if k != "run_index"]
+    return {k: np.concatenate([p[k] for p in parts])[pos] for k in keys}, where

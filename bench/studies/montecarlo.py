@@ -181,6 +181,18 @@ def _statistics_text(cfg, stats) -> str:
             "CONVERGED flag; crlb_reference: the Cramer-Rao floor of the same criterion.")
 
 
+#: The arrays a chunk of runs returns (and the whole study gathers), besides ``run_index``.
+CHUNK_ARRAYS = ("truth", "est", "nis", "meas", "converged", "closed", "reason")
+
+
+def simulate_chunk(cfg_dict: dict, run_indices: list[int]) -> dict:
+    """A Dask task: rebuild the configuration from its dict and simulate a chunk serially
+    (nogil)."""
+    fsw = FSWConfig(**cfg_dict.pop("fsw"))
+    out = simulate_runs(MonteCarloConfig(**cfg_dict, fsw=fsw), run_indices, parallel=False)
+    return {k: out[k] for k in ("run_index",) + CHUNK_ARRAYS}
+
+
 def run_campaign(cfg: MonteCarloConfig, scheduler: str | None = None, workers: int | None = None,
                  chunk_runs: int | None = None, log=None) -> dict:
     """The whole study: simulate every run (locally or on Dask) and return the JSON summary."""
@@ -192,7 +204,8 @@ def run_campaign(cfg: MonteCarloConfig, scheduler: str | None = None, workers: i
         where = f"local, numba prange on {numba.get_num_threads()} threads"
     else:
         from bench.studies.mc_dask import simulate_on_dask
-        out, where = simulate_on_dask(cfg, runs, scheduler, workers, chunk_runs, log)
+        out, where = simulate_on_dask(simulate_chunk, cfg, runs, scheduler, workers,
+                                      chunk_runs, log)
     wall = time.perf_counter() - t0
     stats = statistics(out["truth"], out["est"], out["nis"], cfg.skip_s, out["converged"],
                        crlb_sigma_rad(cfg, out["truth"], out["meas"]))
