@@ -14,7 +14,7 @@ import shutil
 import subprocess
 import sys
 
-from bench.faults.process import _Action
+from bench.faults.action import Action
 
 NAMES = ("spoof", "replay", "babble")
 
@@ -31,7 +31,7 @@ def inject_args(inj, out) -> list[str]:
     return ["replay", str(source), *dur]
 
 
-class Attack(_Action):
+class Attack(Action):
     """One ``edt-bench inject`` child (see the module docstring)."""
 
     wall_duration = True

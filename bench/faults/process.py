@@ -28,7 +28,7 @@ import signal
 import threading
 import time
 
-from bench.errors import BenchError
+from bench.faults.action import Action
 
 #: How often the watcher looks at the simulation time [s].
 WATCH_S = 0.001
@@ -37,69 +37,7 @@ NAMES = ("fsw_crash", "fsw_crash_restart", "fsw_hang", "plant_stall", "bus_down"
          "spoof", "replay", "babble")
 
 
-class _Action:
-    """One injection's life: pending -> active -> done."""
-
-    wall_duration = False   # the duration counts wall time (else simulation time)
-
-    def __init__(self, inj, runner: "ProcessFaults"):
-        self.inj = inj
-        self.r = runner
-        self.state = "pending"
-        self.report = {"name": inj.name, "requested_at_s": inj.at_s,
-                       "duration_s": inj.duration_s, "at_s": None, "end_s": None,
-                       "wall_s": None, "error": None}
-        self._t_wall = 0.0
-        self._end_seen_s: float | None = None   # sim time seen when a wall-time fault ended
-
-    def poll(self, t_s: float, wall: float) -> None:
-        if self._end_seen_s is not None and t_s > self._end_seen_s:
-            # The first step seen after a wall-time fault (the recorder heard nothing while
-            # the bus was down or the plant stopped): the fault's end in simulation time.
-            self.report["end_s"] = t_s
-            self._end_seen_s = None
-        if self.state == "pending" and t_s >= self.inj.at_s:
-            self.state = "active"
-            self._t_wall = wall
-            self.report["at_s"] = t_s
-            self._do(self.start, t_s)
-            if not self.has_end():
-                self.state = "done"
-        elif self.state == "active" and self.due(t_s, wall):
-            self.end(t_s, wall)
-
-    def due(self, t_s: float, wall: float) -> bool:
-        """The fault's duration is over (wall or simulation time, :attr:`wall_duration`)."""
-        if self.wall_duration:
-            return wall - self._t_wall >= self.inj.duration_s
-        return t_s >= self.report["at_s"] + self.inj.duration_s
-
-    def end(self, t_s: float, wall: float) -> None:
-        self.state = "done"
-        self.report["end_s"] = t_s
-        if self.wall_duration:
-            self._end_seen_s = t_s
-        self.report["wall_s"] = round(wall - self._t_wall, 3)
-        self._do(self.stop, t_s)
-
-    def _do(self, fn, t_s: float) -> None:
-        try:
-            fn(t_s)
-        except (OSError, BenchError) as exc:
-            self.report["error"] = f"{type(exc).__name__}: {exc}"
-            self.r.event(f"fault {self.inj.name}: {self.report['error']}")
-
-    def has_end(self) -> bool:
-        return True
-
-    def start(self, t_s: float) -> None:
-        raise NotImplementedError
-
-    def stop(self, t_s: float) -> None:
-        """Undo the fault (default: nothing to undo)."""
-
-
-class _FswCrash(_Action):
+class _FswCrash(Action):
     def has_end(self) -> bool:
         return self.inj.name == "fsw_crash_restart"
 
@@ -117,7 +55,7 @@ class _FswCrash(_Action):
                      f"(pid {self.r.sup.procs['fsw'].pid})")
 
 
-class _Stop(_Action):
+class _Stop(Action):
     """SIGSTOP a child, SIGCONT it at the end."""
 
     def __init__(self, inj, runner, child: str, wall: bool):
@@ -139,7 +77,7 @@ class _Stop(_Action):
         return "edt-fsw" if self.child == "fsw" else "the plant"
 
 
-class _Link(_Action):
+class _Link(Action):
     wall_duration = True
 
     def start(self, t_s):
@@ -152,7 +90,7 @@ class _Link(_Action):
                      f"wall")
 
 
-class _Disk(_Action):
+class _Disk(Action):
     def has_end(self) -> bool:
         return False
 
@@ -160,6 +98,24 @@ class _Disk(_Action):
         self.r.storage.fill()
         self.r.event(f"fault disk_full: the run folder's file system is full from sim t = "
                      f"{t_s:g} s")
+
+
+def _attack(inj, runner) -> Action:
+    from bench.faults.attack import Attack   # imports the inject command's argument rules
+    return Attack(inj, runner)
+
+
+#: Fault name -> how its action is made (``factory(injection, runner)``).
+ACTIONS = {
+    "fsw_crash": _FswCrash,
+    "fsw_crash_restart": _FswCrash,
+    "fsw_hang": lambda inj, r: _Stop(inj, r, "fsw", wall=False),
+    "plant_stall": lambda inj, r: _Stop(inj, r, "plant", wall=True),
+    "bus_down": _Link,
+    "disk_full": _Disk,
+    **dict.fromkeys(("spoof", "replay", "babble"), _attack),
+}
+assert set(ACTIONS) == set(NAMES)
 
 
 class ProcessFaults:
@@ -189,19 +145,8 @@ class ProcessFaults:
         self._step_hi = 0            # unwrapped STEP: the recorder sees its low 16 bits
         self._last_lo = -1
 
-    def _action(self, inj) -> _Action:
-        if inj.name in ("spoof", "replay", "babble"):
-            from bench.faults.attack import Attack
-            return Attack(inj, self)
-        if inj.name in ("fsw_crash", "fsw_crash_restart"):
-            return _FswCrash(inj, self)
-        if inj.name == "fsw_hang":
-            return _Stop(inj, self, "fsw", wall=False)
-        if inj.name == "plant_stall":
-            return _Stop(inj, self, "plant", wall=True)
-        if inj.name == "bus_down":
-            return _Link(inj, self)
-        return _Disk(inj, self)
+    def _action(self, inj) -> Action:
+        return ACTIONS[inj.name](inj, self)
 
     def prepare(self) -> None:
         """Before the run folder is written: check what the faults need (BenchError: exit 2)

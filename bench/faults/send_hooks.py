@@ -1,6 +1,6 @@
 """The catalogue's faults on the plant's transmit path, as send hooks.
 
-Each class below is one :class:`bench.loop.plant_faults.SendHook` (the stages: ``silent``
+Each class below is one :class:`bench.faults.hooks.SendHook` (the stages: ``silent``
 before anything, ``signals`` before encoding, ``transmit`` on the wire) for one kind of
 injection; :func:`hooks_for` makes the hooks of an :class:`bench.faults.spec.Injection`, and
 :func:`wrap_plant` the physics faults (a cathode that stops emitting). A window is the steps
@@ -12,11 +12,12 @@ codec to the DBC's limit (this module knows no range or LSB).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import can
 import numpy as np
 
-from bench.loop.plant_faults import SendHook
+from bench.faults.hooks import SendChain, SendHook
 
 #: Tolerance of a window's end against float step times [s].
 EPS_S = 1e-9
@@ -270,3 +271,34 @@ def wrap_plant(plant, injections):
     """``plant`` wrapped for the physics faults among ``injections`` (or itself)."""
     windows = [Window(i.at_s, i.duration_s) for i in injections if i.name == "cathode_fault"]
     return CathodeDown(plant, windows) if windows else plant
+
+
+@dataclass
+class Faults:
+    """The plant's side of a run's injected faults (``cfg["faults"]``, a list of injections).
+
+    :attr:`chain` builds the send hooks once (:func:`hooks_for`);
+    :meth:`wrap_plant` puts the physics faults around the plant (cathode).
+    """
+
+    injections: list = field(default_factory=list)
+    _chain: SendChain | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def chain(self) -> SendChain:
+        if self._chain is None:
+            self._chain = SendChain([h for inj in self.injections for h in hooks_for(inj)])
+        return self._chain
+
+    def wrap_plant(self, plant):
+        """The plant, wrapped when an injected fault acts on its physics."""
+        return wrap_plant(plant, self.injections)
+
+    def reports(self) -> list[dict]:
+        return self.chain.reports()
+
+    @classmethod
+    def from_config(cls, faults: list) -> "Faults":
+        """From a resolved scenario's ``faults`` list (:func:`bench.faults.spec.from_json`)."""
+        from bench.faults.spec import from_json
+        return cls(injections=from_json(faults or []))

@@ -3,7 +3,7 @@
 Sending: the four frames of step ``k`` (``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``, ``SIM_TIME``
 with ``STEP = k``, in that order) are encoded from the plant's measurement with the codec,
 which clips every value to its DBC range (``saturate=True``: the DBC, not this module, knows
-the ranges and LSBs), and pass the fault hooks (:mod:`bench.loop.plant_faults`) on their way
+the ranges and LSBs), and pass the fault hooks (:mod:`bench.faults.hooks`) on their way
 to the bus. Each is authenticated as the plant produced it (after the ``signals`` hooks, before
 the wire): its cryptographic PDU ``PLANT_AUTH`` (:mod:`protocols.secured`, freshness ``k``)
 follows it onto the bus wherever the ``transmit`` hooks send it -- at once, twice (duplicate),
@@ -27,7 +27,7 @@ import can
 import numpy as np
 
 from bench.loop.pacing import STALL_MIN_NS
-from bench.loop.plant_faults import SendChain
+from bench.faults.hooks import SendChain
 
 SENT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME", "PLANT_AUTH")
 #: Frames whose cryptographic PDU is remembered until they leave (a delayed frame may be held

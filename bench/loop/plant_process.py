@@ -5,7 +5,7 @@ One cycle ``k`` (simulation time ``t_k = k * step_s``):
 1. the switch unit's watchdog is advanced to ``t_k`` (:mod:`bench.loop.switch_unit`);
 2. the truth and the sensors are sampled and ``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``,
    ``SIM_TIME`` (``STEP = k``) leave on the bus, in that order (:mod:`bench.loop.plant_bus`;
-   the fault hooks of :mod:`bench.loop.plant_faults` may drop or corrupt some);
+   the fault hooks of :mod:`bench.faults.hooks` may drop or corrupt some);
 3. frames are received and checked (MACs -- the command's own, the estimates' FSW_AUTH --
    and plausibility: :mod:`bench.loop.plant_checks`):
    ``EDT_SWITCH_CMD`` answering step ``k`` goes to the switch unit at once, the first time;
@@ -43,7 +43,7 @@ from typing import Any, Callable
 from bench.loop.pacing import StepTiming
 from bench.loop.plant_bus import SENT_FRAMES, PlantBus
 from bench.loop.plant_checks import ESTIMATE_FRAMES, EstimateAuth, PlantChecks
-from bench.loop.plant_faults import Faults
+from bench.faults.send_hooks import Faults
 from bench.loop.plant_records import StepRecords, final_truth, jsonable, write_outputs
 from bench.loop.switch_unit import SwitchUnit
 from protocols.bus import os_drops

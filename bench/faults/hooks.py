@@ -14,15 +14,13 @@ in order, before it reaches the bus. Three places to act:
   returns the frames to send *now* in place of the one it was given.
 
 Each hook counts what it did and when (:meth:`SendHook.report`); ``plant_stats.json`` gets the
-list under ``faults``. :class:`Faults` builds the chain of a run from its injections
-(:class:`bench.faults.spec.Injection`; the hooks of the catalogue are in
-:mod:`bench.faults.send_hooks`), and wraps the plant for the faults of its physics
-(:meth:`Faults.wrap_plant`). The process-level faults live in the supervisor
+list under ``faults``. This module is the interface the loop imports (``bench.faults`` imports
+no loop module); the catalogue's hooks, and :class:`bench.faults.send_hooks.Faults` that builds
+a run's chain from its injections and wraps the plant for the faults of its physics, are in
+:mod:`bench.faults.send_hooks`. The process-level faults live in the supervisor
 (:mod:`bench.faults.process`).
 """
 from __future__ import annotations
-
-from dataclasses import dataclass, field
 
 import can
 
@@ -133,36 +131,3 @@ class SendChain:
     def reports(self) -> list[dict]:
         """One :meth:`SendHook.report` per hook made for an injection."""
         return [hook.report() for hook in self.hooks if hook.injection is not None]
-
-
-@dataclass
-class Faults:
-    """The plant's side of a run's injected faults (``cfg["faults"]``, a list of injections).
-
-    :attr:`chain` builds the send hooks once (:func:`bench.faults.send_hooks.hooks_for`);
-    :meth:`wrap_plant` puts the physics faults around the plant (cathode).
-    """
-
-    injections: list = field(default_factory=list)
-    _chain: SendChain | None = field(default=None, repr=False, compare=False)
-
-    @property
-    def chain(self) -> SendChain:
-        if self._chain is None:
-            from bench.faults.send_hooks import hooks_for
-            self._chain = SendChain([h for inj in self.injections for h in hooks_for(inj)])
-        return self._chain
-
-    def wrap_plant(self, plant):
-        """The plant, wrapped when an injected fault acts on its physics."""
-        from bench.faults.send_hooks import wrap_plant
-        return wrap_plant(plant, self.injections)
-
-    def reports(self) -> list[dict]:
-        return self.chain.reports()
-
-    @classmethod
-    def from_config(cls, faults: list) -> "Faults":
-        """From a resolved scenario's ``faults`` list (:func:`bench.faults.spec.from_json`)."""
-        from bench.faults.spec import from_json
-        return cls(injections=from_json(faults or []))
