@@ -42,14 +42,12 @@ import numpy as np
 from numba import njit
 
 from firmware_sim import ekf
+from firmware_sim import angles
 
 HALF_PI = 0.5 * math.pi
 
-
-@njit(cache=True)
-def wrap_pi(a):
-    """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+#: The angle wrap (:func:`firmware_sim.angles.wrap_pi`) compiled, for the compiled callers.
+wrap_pi = njit(cache=True)(angles.wrap_pi)
 
 
 @njit(cache=True)

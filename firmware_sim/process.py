@@ -46,6 +46,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 
 from firmware_sim.config import FSWConfig, ConfigError, load_config  # noqa: E402
+from firmware_sim.angles import wrap_pi  # noqa: E402
 from firmware_sim.control import REASON_NAMES  # noqa: E402
 from firmware_sim.cycle import FlightSoftware  # noqa: E402
 from firmware_sim.ground import GroundCommands  # noqa: E402
@@ -149,10 +150,6 @@ def _finite(v: float, default: float = 0.0) -> float:
     return float(v) if v is not None and math.isfinite(v) else default
 
 
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 class FswNode:
     """The I/O shell around :class:`FlightSoftware`: frames in, frames out, timestamps."""
 
@@ -236,7 +233,7 @@ class FswNode:
         t_cmd = self.clock_ns()
         x = r.x_hat
         if r.converged:           # the step's domain check keeps these inside the DBC ranges
-            self._send("FSW_STATE_ANG", ALPHA=_wrap_pi(x[0]), BETA=_wrap_pi(x[1]))
+            self._send("FSW_STATE_ANG", ALPHA=wrap_pi(x[0]), BETA=wrap_pi(x[1]))
             self._send("FSW_STATE_RATE", ALPHA_RATE=x[2], BETA_RATE=x[3])
         # before FSW_HEALTH, which stays the cycle's last frame (plant_checks, bus_monitor)
         self._send("FSW_PARAMS", **self.ground.table())

@@ -31,6 +31,8 @@ import math
 
 import numpy as np
 
+from firmware_sim.angles import wrap_pi
+
 #: Estimate within this of the truth counts as converged (the first FSW of the crash-restart
 #: measurement of issue 9 was within 0.5 / 1.6 deg) [deg].
 ALPHA_TOL_DEG = 0.5
@@ -69,7 +71,7 @@ class RunView:
         self.sc_missing, self.tet_missing, self.diverged = (np.nan_to_num(f) > 0 for f in flags)
         self.held_safe = np.isin(self.reason, (REASON_WATCHDOG, REASON_ACQUIRING))
         ea = col("est_alpha_rad", np.nan).astype(float) - col("alpha_rad", np.nan).astype(float)
-        ea = np.degrees((ea + math.pi) % (2 * math.pi) - math.pi)
+        ea = np.degrees(wrap_pi(ea))
         eb = np.degrees(col("est_beta_rad", np.nan).astype(float)
                         - col("beta_rad", np.nan).astype(float))
         with np.errstate(invalid="ignore"):

@@ -41,6 +41,7 @@ import time
 import numpy as np
 
 from bench.errors import BenchError
+from firmware_sim.angles import wrap_pi
 from telemetry.rerun_stream import (ESTIMATE, GREEN, LANE_COLORS, LIMIT, PINK, TEAL, TRUTH,
                                     VIOLET, YELLOW, Lanes, TelemetryWorker, Times, send_scalars,
                                     send_styles, style)
@@ -146,10 +147,6 @@ def estimate_valid(rows, labels: dict[int, str] | None = None,
     return np.where(np.isfinite(conv), conv > 0.5, fallback)
 
 
-def _wrap_pi(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 def plant_styles(labels: dict[int, str]) -> dict:
     """Entity path -> :class:`telemetry.rerun_stream.Style` of every series the plant logs."""
     lanes = {f"plant/reason/{label}": style((f"{code} {label}",
@@ -225,7 +222,7 @@ class _PlantHandler:
         yield "plant/truth/v_tilde", _col(rows, "v_tilde"), False
         yield "plant/v_tilde_threshold", np.full(n, self.v_th), False
         yield "plant/power_threshold_w", np.full(n, self.p_th), False
-        ang = np.stack([_wrap_pi(_col(rows, f"est_{st}_rad") - _col(rows, f"{st}_rad")) * DEG
+        ang = np.stack([wrap_pi(_col(rows, f"est_{st}_rad") - _col(rows, f"{st}_rad")) * DEG
                         for st in ("alpha", "beta")], axis=1)
         yield "plant/error/angles_deg", np.where(valid, ang, np.nan), True
         rate = np.stack([(_col(rows, f"est_{st}_rate_rad_s") - _col(rows, f"{st}_rate_rad_s"))

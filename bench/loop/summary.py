@@ -16,6 +16,7 @@ import numpy as np
 from hdrh.histogram import HdrHistogram
 
 from bench.loop import integrity, story
+from firmware_sim.angles import wrap_pi
 
 FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_PARAMS", "FSW_HEALTH",
               "FSW_AUTH")
@@ -38,10 +39,6 @@ def percentiles_ms(values_ns) -> dict[str, float | int | None]:
             "max": float(v.max()) / 1e6, "n": int(v.size)}
 
 
-def _wrap_pi(x):
-    return (np.asarray(x) + np.pi) % (2 * np.pi) - np.pi
-
-
 def estimate_errors(truth: dict, skip_s: float = CONVERGENCE_SKIP_S) -> dict:
     """Mean and 1-sigma of (FSW estimate - truth) per state, in deg and deg/s.
 
@@ -61,7 +58,7 @@ def estimate_errors(truth: dict, skip_s: float = CONVERGENCE_SKIP_S) -> dict:
             continue
         err = np.asarray(truth[ekey], float) - np.asarray(truth[tkey], float)
         if unit == "deg":
-            err = _wrap_pi(err)
+            err = wrap_pi(np.asarray(err))
         err = np.degrees(err[use[: err.size]] if use.size >= err.size else err)
         err = err[np.isfinite(err)]
         out[name] = {"mean": float(err.mean()) if err.size else None,
@@ -196,7 +193,7 @@ def _orbit_and_attitude(tr: dict, steps: int, final: dict) -> dict:
         altitude_lost = energy_sma_m(r0[0], v0[0]) - energy_sma_m(final["r_eci_m"],
                                                                   final["v_eci_m_s"])
     return {
-        "max_abs_alpha_deg": float(np.degrees(np.nanmax(np.abs(_wrap_pi(alpha)))))
+        "max_abs_alpha_deg": float(np.degrees(np.nanmax(np.abs(wrap_pi(np.asarray(alpha))))))
         if alpha.size else None,
         "max_abs_beta_deg": float(np.degrees(np.nanmax(np.abs(beta)))) if beta.size else None,
         "altitude_lost_m": altitude_lost,

@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from firmware_sim.angles import wrap_pi
+
 STATES = ("alpha", "beta", "alpha_rate", "beta_rate")
 PAPER_TABLE1 = {  # deg, deg/s (paper Table 1)
     "alpha": {"mean_error": 2.17e-4, "sigma_error": 2.71e-2},
@@ -40,7 +42,7 @@ CRITERION = "errors stay < 0.3 deg and < 0.01 deg/s from then on"
 def angle_errors(truth: np.ndarray, est: np.ndarray) -> np.ndarray:
     """x_hat - x with the angle errors wrapped to (-pi, pi]."""
     err = est - truth
-    err[..., :2] = (err[..., :2] + math.pi) % (2 * math.pi) - math.pi
+    err[..., :2] = wrap_pi(err[..., :2])
     return err
 
 
