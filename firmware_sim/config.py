@@ -19,6 +19,8 @@ import os
 import tomllib
 from dataclasses import dataclass, fields
 
+from protocols import layers
+
 MU_EARTH_M3_S2 = 3.986004418e14
 R_EARTH_M = 6378137.0
 
@@ -200,7 +202,7 @@ def load_config(toml_path: str | None = None, env: dict | None = None,
     Unknown keys in the TOML table or in ``overrides`` raise :class:`ConfigError`.
     """
     names = {f.name for f in fields(FSWConfig)}
-    values: dict = {}
+    file_values: dict = {}
     if toml_path:
         try:
             with open(toml_path, "rb") as fh:
@@ -216,19 +218,21 @@ def load_config(toml_path: str | None = None, env: dict | None = None,
             if k not in names:
                 raise ConfigError(f"{toml_path}: [fsw] has unknown key {k!r}; known: "
                                   + ", ".join(sorted(names)))
-            values[k] = _coerce(k, v, f"{toml_path} [fsw]")
+            file_values[k] = _coerce(k, v, f"{toml_path} [fsw]")
     env = os.environ if env is None else env
-    for k in names:
-        key = "EDT_FSW_" + k.upper()
-        if key in env:
-            values[k] = _coerce(k, env[key], f"environment {key}")
+    # every layer is parsed (a bad value is an error even where a higher layer overrides it)
+    env_values = {k: _coerce(k, env["EDT_FSW_" + k.upper()], f"environment EDT_FSW_{k.upper()}")
+                  for k in sorted(names) if "EDT_FSW_" + k.upper() in env}
+    option_values: dict = {}
     for k, v in (overrides or {}).items():
         if v is None:
             continue
         if k not in names:
             raise ConfigError(f"unknown configuration field {k!r}")
-        values[k] = _coerce(k, v, f"option --{k.replace('_', '-')}")
-    return FSWConfig(**values).validate()
+        option_values[k] = _coerce(k, v, f"option --{k.replace('_', '-')}")
+    chosen = layers.resolve([layers.Layer("cli", option_values), layers.Layer("env", env_values),
+                             layers.Layer("file", file_values)])
+    return FSWConfig(**layers.values(chosen)).validate()
 
 
 __all__ = ["FSWConfig", "ConfigError", "load_config", "dumbbell_defaults"]

@@ -38,6 +38,8 @@ import can
 import can.cli
 import can.util
 
+from protocols import layers
+
 DEFAULT_SOCKETCAN_CHANNEL = "vcan0"
 #: Receive buffer the bench's nodes ask for (enlarge_rcvbuf) [bytes].
 RCVBUF_BYTES = 4 * 1024 * 1024
@@ -141,11 +143,11 @@ def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = Non
     interface, source, level = _choose_interface(levels, sys_class_net)
     config: dict[str, Any] = {"interface": interface}
     # Other keys (channel, bitrate, port ...) from the interface's level or higher ones.
-    for _name, cfg in reversed(levels[:level + 1]):
-        for key, value in cfg.items():
-            if key != "interface" and value is not None:
-                config[key] = can.util.cast_from_string(value) if isinstance(value, str) \
-                    and key != "channel" else value
+    others = layers.resolve(layers.Layer(name, cfg) for name, cfg in levels[:level + 1])
+    for key, (value, _source) in others.items():
+        if key != "interface":
+            config[key] = can.util.cast_from_string(value) if isinstance(value, str) \
+                and key != "channel" else value
     if interface == "udp_host" and interface not in can.VALID_INTERFACES:
         raise BusOpenError("python-can does not know the bench's udp_host interface: the "
                            "package's can.interface entry point is not installed; run 'make "

@@ -94,13 +94,17 @@ def parse_target(text: str | None) -> tuple[str, int] | None:
 def resolve(target: str | None, key_file: str | None, environ=None):
     """The ground link's (host, port, key) from ``--mavlink``/``--mavlink-key`` (else
     ``EDT_MAVLINK``/``EDT_MAVLINK_KEY``), or None when off. Raises ValueError (bad input)."""
+    from protocols import layers
     from protocols.secoc import KeyFileError, load_key_file
 
     environ = os.environ if environ is None else environ
-    addr = parse_target(target if target is not None else environ.get("EDT_MAVLINK"))
+    chosen = layers.values(layers.resolve([
+        layers.Layer("cli", {"target": target, "key_file": key_file}),
+        layers.env_layer(environ, {"target": "EDT_MAVLINK", "key_file": "EDT_MAVLINK_KEY"})]))
+    addr = parse_target(chosen.get("target"))
     if addr is None:
         return None
-    key_file = key_file if key_file is not None else environ.get("EDT_MAVLINK_KEY")
+    key_file = chosen.get("key_file")
     key = None
     if key_file:
         try:

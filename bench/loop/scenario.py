@@ -21,6 +21,7 @@ from typing import Any
 
 from bench.errors import BenchError
 from bench.loop.pacing import parse_speed, speed_label
+from protocols import layers
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 #: The ``[faults]`` table: keys are the fault catalogue's names (bench/faults/spec.py), so it is
@@ -328,18 +329,21 @@ def resolve(scenario: str | Path | None = None, cli: dict | None = None,
     if faults:
         from bench.faults.spec import parse_cli
         cli_layer[FAULTS] = [parse_cli(text).as_json() for text in faults]
-    cfg = defaults()
-    sources = {f"{s}.{k}": "default" for s in SCHEMA for k in cfg[s]}
-    sources[FAULTS] = "default"
-    for label, layer in (("scenario", file_layer), ("env", env), ("cli", cli_layer)):
-        cfg = _merge(cfg, layer)
-        for s, table in layer.items():
-            if s == FAULTS:
-                sources[FAULTS] = "+".join(x for x in (sources[FAULTS], label)
-                                           if x != "default")
-                continue
-            for k in table:
-                sources[f"{s}.{k}"] = label
+    # the one order (protocols.layers): cli > env > scenario > default, key by key; injected
+    # faults add up instead (the scenario's, then the command line's)
+    stack = [("cli", cli_layer), ("env", env), ("scenario", file_layer), ("default", defaults())]
+    cfg: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    for section, keys in SCHEMA.items():
+        chosen = layers.resolve((layers.Layer(label, layer.get(section, {}))
+                                 for label, layer in stack), keys)
+        cfg[section] = {k: chosen[k][0] if k in chosen else spec.default
+                        for k, spec in keys.items()}
+        sources.update({f"{section}.{k}": chosen[k][1] if k in chosen else "default"
+                        for k in keys})
+    cfg[FAULTS] = [f for _label, layer in reversed(stack) for f in layer.get(FAULTS, [])]
+    sources[FAULTS] = "+".join(label for label, layer in reversed(stack)
+                               if FAULTS in layer and label != "default") or "default"
     _cross_check(cfg, str(path))
     cfg["_meta"] = {"scenario": str(path.resolve() if path.is_file() else path),
                     "sources": sources}
