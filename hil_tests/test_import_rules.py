@@ -4,6 +4,9 @@
   bottom imports no other room; ``telemetry`` (the shared Rerun channel) at most
   ``protocols``; ``firmware_sim`` knows only what the bus tells it: ``protocols`` and
   ``telemetry``, never ``bench``;
+- no module imports itself back through others (no import circle), and nothing in
+  ``bench.faults`` imports ``bench.loop``: the fault hooks' interface lives in ``bench.faults``
+  and the loop imports it (faults plug in from one side);
 - ``bench.plant`` is a pure core: besides itself and ``bench.errors`` it imports only the
   numerical and date/dataclass modules of :data:`PLANT_ALLOWED` (so no bus, clock, file,
   logger or Rerun module, and not the bus format's codec), and calls no clock, file or print,
@@ -142,6 +145,98 @@ def test_edt_fsw_help_loads_no_bench(argv):
                          cwd=ROOT, timeout=120)
     assert "BENCH=" in out.stdout, out.stderr
     assert out.stdout.strip().endswith("BENCH="), out.stdout
+
+
+# -- no import circle, and faults plug in from one side ---------------------------------
+PACKAGES = ("bench", "firmware_sim", "protocols", "telemetry", "jitcache")
+#: bench sub-room -> the bench sub-rooms it may not import (the arrows that would run back up).
+BENCH_NEVER = {"bench.faults": ("bench.loop",), "bench.plant": ("bench.loop", "bench.faults")}
+
+
+def _module_files() -> dict[str, pathlib.Path]:
+    out = {}
+    for pkg in PACKAGES:
+        for p in (ROOT / pkg).rglob("*.py"):
+            name = ".".join(p.relative_to(ROOT).with_suffix("").parts)
+            out[name.removesuffix(".__init__")] = p
+    return out
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the project modules it imports (``from a import b`` counts a.b when that is a
+    module, else a), wherever the import stands (inside functions too)."""
+    files = _module_files()
+
+    def resolve(name):
+        while name and name not in files:
+            name = name.rpartition(".")[0]
+        return name
+
+    graph = {}
+    for mod, path in files.items():
+        tree = ast.parse(path.read_text(), filename=str(path))
+        targets = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                targets |= {resolve(a.name) for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                targets |= {resolve(f"{node.module}.{a.name}") for a in node.names}
+        # a package's own __init__ runs first anyway: not an arrow of the module's
+        graph[mod] = {t for t in targets if t and t != mod and not mod.startswith(t + ".")}
+    return graph
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index, low, stack, on, out, counter = {}, {}, [], set(), [], [0]
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter[0]; counter[0] += 1
+        stack.append(root); on.add(root)
+        while work:
+            v, it = work[-1]
+            w = next(it, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = counter[0]; counter[0] += 1
+                    stack.append(w); on.add(w)
+                    work.append((w, iter(sorted(graph.get(w, ())))))
+                elif w in on:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    x = stack.pop(); on.discard(x); comp.append(x)
+                    if x == v:
+                        break
+                if len(comp) > 1:
+                    out.append(sorted(comp))
+    return out
+
+
+def test_no_import_circle():
+    circles = _circles(_import_graph())
+    assert not circles, "import circles (docs/architecture.md):\n" + "\n".join(
+        " <-> ".join(c) for c in circles)
+
+
+@pytest.mark.parametrize("room", sorted(BENCH_NEVER))
+def test_no_arrow_runs_back_up(room):
+    offenders = [f"{m} imports {t}" for m, ts in _import_graph().items()
+                 if m == room or m.startswith(room + ".")
+                 for t in ts for bad in BENCH_NEVER[room] if t == bad or t.startswith(bad + ".")]
+    assert not offenders, "\n".join(offenders)
+
+
+def test_the_circle_finder_sees_a_circle():
+    g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert _circles(g) == [["a", "b", "c"]]
 
 
 # -- bench.plant is a pure core ----------------------------------------------------------
