@@ -35,7 +35,7 @@ PIC_OBJ := $(PROTO:%=$(OBJ)/pic_%.o) $(GENSRC:%=$(OBJ)/pic_gen_%.o) $(OBJ)/pic_h
 HEADERS := $(wildcard $(HERE)/*.h $(HERE)/app/*.h) $(GEN)/edt.h $(GEN)/edt_signals.h
 
 .PHONY: all fsw-c test-lib core clean
-all: test-lib core
+all: fsw-c test-lib core
 fsw-c: $(BUILD)/edt-fsw-c
 test-lib: $(BUILD)/libedt-fsw-c-test.so
 core: $(BUILD)/libedt_fsw_core.so

@@ -1,0 +1,187 @@
+/* Receiving and sending on the two backends of bus.h. */
+#define _DEFAULT_SOURCE
+#include "bus.h"
+
+#include <errno.h>
+#include <linux/can.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <time.h>
+#include <unistd.h>
+
+#ifndef SO_RXQ_OVFL
+#define SO_RXQ_OVFL 40
+#endif
+
+#define HEADER_BYTES 10u   /* b"EDT1" | flags u8 | dlc u8 | arbitration_id u32 LE */
+
+static long now_ms(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (long)ts.tv_sec * 1000L + ts.tv_nsec / 1000000L;
+}
+
+/* The ancillary data of one received message: the drop count, the arrival interface. */
+static int read_cmsgs(bus_t *b, struct msghdr *mh)
+{
+    struct cmsghdr *c;
+    int ifindex = -1;
+    for (c = CMSG_FIRSTHDR(mh); c != NULL; c = CMSG_NXTHDR(mh, c)) {
+        if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SO_RXQ_OVFL) {
+            uint32_t drops;
+            memcpy(&drops, CMSG_DATA(c), sizeof drops);
+            if (drops > b->drops)
+                b->drops = drops;
+        } else if (c->cmsg_level == IPPROTO_IP && c->cmsg_type == IP_PKTINFO) {
+            struct in_pktinfo info;
+            memcpy(&info, CMSG_DATA(c), sizeof info);
+            ifindex = info.ipi_ifindex;
+        }
+    }
+    return ifindex;
+}
+
+/* One SocketCAN frame: 1 taken, 0 not a classical frame (skipped), -1 error. */
+static int take_socketcan(bus_t *b, bus_frame_t *f)
+{
+    struct can_frame cf;
+    char control[64];
+    struct iovec iov = {&cf, sizeof cf};
+    struct msghdr mh;
+    ssize_t got;
+    memset(&mh, 0, sizeof mh);
+    mh.msg_iov = &iov;
+    mh.msg_iovlen = 1;
+    mh.msg_control = control;
+    mh.msg_controllen = sizeof control;
+    got = recvmsg(b->rx, &mh, 0);
+    if (got < 0)
+        return errno == EAGAIN || errno == EINTR ? 0 : -1;
+    read_cmsgs(b, &mh);
+    if ((size_t)got != sizeof cf)
+        return 0;
+    f->flags = (uint8_t)(((cf.can_id & CAN_EFF_FLAG) ? BUS_FLAG_EXT : 0) |
+                         ((cf.can_id & CAN_RTR_FLAG) ? BUS_FLAG_RTR : 0) |
+                         ((cf.can_id & CAN_ERR_FLAG) ? BUS_FLAG_ERR : 0));
+    f->id = cf.can_id & ((cf.can_id & CAN_EFF_FLAG) ? CAN_EFF_MASK : CAN_SFF_MASK);
+    f->dlc = cf.can_dlc;
+    f->len = cf.can_dlc > 8 ? 8 : cf.can_dlc;
+    memcpy(f->data, cf.data, f->len);
+    return 1;
+}
+
+/* One udp_host datagram: 1 a frame, 0 skipped (own, foreign, malformed), -1 error. */
+static int take_udp(bus_t *b, bus_frame_t *f)
+{
+    uint8_t dgram[HEADER_BYTES + 64 + 1];
+    char control[256];
+    struct sockaddr_in from;
+    struct iovec iov = {dgram, sizeof dgram};
+    struct msghdr mh;
+    ssize_t got;
+    int ifindex;
+    memset(&mh, 0, sizeof mh);
+    mh.msg_name = &from;
+    mh.msg_namelen = sizeof from;
+    mh.msg_iov = &iov;
+    mh.msg_iovlen = 1;
+    mh.msg_control = control;
+    mh.msg_controllen = sizeof control;
+    got = recvmsg(b->rx, &mh, 0);
+    if (got < 0)
+        return errno == EAGAIN || errno == EINTR ? 0 : -1;
+    ifindex = read_cmsgs(b, &mh);
+    if (ifindex != b->lo_index) {           /* not from this host: refused */
+        b->foreign_datagrams++;
+        return 0;
+    }
+    if (from.sin_addr.s_addr == b->own_addr && from.sin_port == b->own_port)
+        return 0;                           /* this bus's own frame */
+    if ((size_t)got < HEADER_BYTES || (size_t)got > HEADER_BYTES + 64 ||
+        memcmp(dgram, "EDT1", 4) != 0) {
+        b->malformed_datagrams++;           /* not in the bus's format (the receive rules
+                                               judge the frame: a CAN FD one is bad_dlc) */
+        return 0;
+    }
+    f->flags = dgram[4];
+    f->dlc = dgram[5];
+    f->id = (uint32_t)dgram[6] | (uint32_t)dgram[7] << 8 | (uint32_t)dgram[8] << 16 |
+            (uint32_t)dgram[9] << 24;
+    f->len = (uint8_t)(got - HEADER_BYTES);
+    memcpy(f->data, dgram + HEADER_BYTES, f->len);
+    return 1;
+}
+
+int bus_recv(bus_t *b, bus_frame_t *f, int timeout_ms)
+{
+    long end = now_ms() + timeout_ms;
+    for (;;) {
+        struct pollfd p = {b->rx, POLLIN, 0};
+        long left = end - now_ms();
+        int ready, got;
+        ready = poll(&p, 1, left > 0 ? (int)left : 0);
+        if (ready < 0)
+            return errno == EINTR ? 0 : -1;
+        if (ready == 0)
+            return 0;
+        if (p.revents & POLLNVAL) {
+            errno = EBADF;
+            return -1;
+        }
+        if (p.revents & POLLERR) {       /* e.g. the CAN interface went down: read and clear
+                                            the socket's error, so that it recovers with it */
+            int e = 0;
+            socklen_t len = sizeof e;
+            getsockopt(b->rx, SOL_SOCKET, SO_ERROR, &e, &len);
+            errno = e ? e : EIO;
+            return -1;
+        }
+        got = b->kind == BUS_SOCKETCAN ? take_socketcan(b, f) : take_udp(b, f);
+        if (got != 0)
+            return got;
+        if (now_ms() >= end)
+            return 0;
+    }
+}
+
+int bus_send(bus_t *b, const bus_frame_t *f)
+{
+    if (b->kind == BUS_SOCKETCAN) {
+        struct can_frame cf;
+        memset(&cf, 0, sizeof cf);
+        cf.can_id = f->id | ((f->flags & BUS_FLAG_EXT) ? CAN_EFF_FLAG : 0);
+        cf.can_dlc = f->len > 8 ? 8 : f->len;
+        memcpy(cf.data, f->data, cf.can_dlc);
+        return write(b->tx, &cf, sizeof cf) == (ssize_t)sizeof cf ? 0 : -1;
+    } else {
+        uint8_t dgram[HEADER_BYTES + 64];
+        struct sockaddr_in to;
+        size_t len = f->len > 64 ? 64 : f->len;
+        memcpy(dgram, "EDT1", 4);
+        dgram[4] = f->flags;
+        dgram[5] = f->dlc;
+        dgram[6] = (uint8_t)f->id;
+        dgram[7] = (uint8_t)(f->id >> 8);
+        dgram[8] = (uint8_t)(f->id >> 16);
+        dgram[9] = (uint8_t)(f->id >> 24);
+        memcpy(dgram + HEADER_BYTES, f->data, len);
+        memset(&to, 0, sizeof to);
+        to.sin_family = AF_INET;
+        to.sin_addr.s_addr = b->group;
+        to.sin_port = b->port;
+        return sendto(b->tx, dgram, HEADER_BYTES + len, 0, (struct sockaddr *)&to,
+                      sizeof to) == (ssize_t)(HEADER_BYTES + len) ? 0 : -1;
+    }
+}
+
+void bus_close(bus_t *b)
+{
+    if (b->rx >= 0)
+        close(b->rx);
+    if (b->tx >= 0 && b->tx != b->rx)
+        close(b->tx);
+    b->rx = b->tx = -1;
+}
