@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
               "the plant as a bus process: sensors out at 1 Hz sim time, switch commands in"),
     "run": ("bench.commands.run",
             "closed loop: plant <-> CAN <-> edt-fsw, recorded, Rerun view, JSON summary"),
+    "verify": ("bench.commands.verify",
+               "conformance campaign of a flight software (docs/icd.md): JUnit XML verdict"),
     "view": ("bench.commands.view",
              "open a saved run in the web viewer: its recording and the viewer page on 127.0.0.1"),
     "replay": ("bench.commands.replay",

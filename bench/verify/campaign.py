@@ -1,0 +1,158 @@
+"""Run the campaign: the sessions the selected requirements need, then each measure.
+
+Each session is one :class:`bench.loop.supervisor.Supervisor` run (the plant, the flight
+software under test, the passive recorder) with the campaign's :class:`ScriptNode` as an
+observer, in a run folder of its own under the campaign folder. Progress goes to stderr: a
+line per session as it starts and ends, and the supervisor's own lines every 5 s.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+from bench.errors import BenchError
+from bench.verify import junit, measures
+from bench.verify.outcome import Outcome
+from bench.verify.records import SessionData
+from bench.verify.script import ScriptNode
+from bench.verify.sessions import Session, plan
+
+
+@dataclass
+class CampaignResult:
+    outcomes: list[Outcome]
+    out: Path
+    wall_s: float
+    fsw: str
+    junit: Path | None
+    sessions: dict
+
+    def to_json(self) -> dict:
+        return {"fsw": self.fsw, "ok": all(o.status == "passed" for o in self.outcomes),
+                "campaign_folder": str(self.out), "wall_s": round(self.wall_s, 3),
+                "junit": str(self.junit) if self.junit else None,
+                "sessions": {n: {"run_folder": str(d.out), "wall_s": round(d.wall_s, 3),
+                                 "steps": d.steps, "error": d.error}
+                             for n, d in self.sessions.items()},
+                "requirements": [o.to_json() for o in self.outcomes]}
+
+
+def campaign_dir(out: str | None) -> Path:
+    from bench.loop.supervisor import runs_dir
+
+    if out:
+        return Path(out)
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")[:-4]
+    return runs_dir(None).parent / f"verify-{stamp}"
+
+
+def _log(msg: str) -> None:
+    print(f"edt-bench verify: {msg}", file=sys.stderr, flush=True)
+
+
+def _fsw_text(args) -> str:
+    from bench.loop.fsw_command import from_args
+
+    return from_args(args).describe()
+
+
+def _link_problem(session: Session, args) -> str | None:
+    """Why this host cannot take the bus down (bus_down needs root or a netns), or None."""
+    if not any(f.startswith("bus_down") for f in session.faults):
+        return None
+    from protocols.bus import resolve_bus_config
+
+    from bench.faults.link import Link
+    try:
+        bus_cfg, _ = resolve_bus_config(args)
+        Link.for_bus(bus_cfg)
+    except BenchError as exc:
+        return str(exc)
+    except Exception as exc:  # noqa: BLE001 - a bus that does not resolve: the run says so
+        return str(exc)
+    return None
+
+
+def run_session(session: Session, args, out: Path, index: int, total: int) -> SessionData:
+    """One session through the supervisor; its records (or why it could not run)."""
+    from bench.loop import scenario as sc
+    from bench.loop.supervisor import Supervisor
+
+    problem = _link_problem(session, args)
+    if problem:
+        session.faults = [f for f in session.faults if not f.startswith("bus_down")]
+        _log(f"session {session.name}: bus_down left out: {problem}")
+    cfg = sc.resolve(None, cli=session.config_cli(), environ={}, faults=session.faults)
+    folder = out / session.name
+    speed = cfg["run"]["speed"]
+    _log(f"session {index} of {total}: {session.name}, {session.duration_s:g} s "
+         f"{'lock-step' if speed == 'lockstep' else 'at ' + str(speed) + ' x real time'}, "
+         f"for {', '.join(r.id for r in session.requirements)}; run folder {folder}")
+    script = ScriptNode(session.events, log=_log)
+    t0 = time.monotonic()
+    error = None
+    try:
+        sup = Supervisor(cfg, args, folder, rerun_mode="off", mavlink="off",
+                         observers=(script,) if session.events else ())
+        summary = sup.run()
+    except BenchError as exc:
+        summary, error = {}, str(exc)
+        _log(f"session {session.name} could not run: {exc}")
+    wall = time.monotonic() - t0
+    if summary.get("interrupted"):
+        raise KeyboardInterrupt
+    _log(f"session {session.name} done in {wall:.0f} s: {summary.get('steps', 0)} steps"
+         + ("" if summary.get("completed") else
+            f" (not completed: {(summary.get('crash') or {}).get('stderr_tail', error or '')}"
+            f"{summary.get('startup_error') or ''})"))
+    return SessionData(session.name, folder, summary, wall, error, cfg, problem)
+
+
+def measure(req, runs: dict[str, SessionData]) -> Outcome:
+    """One requirement's outcome from the sessions run."""
+    used = [n for n in req.sessions if n in runs]
+    first = runs.get(req.sessions[0])
+    wall = sum(runs[n].wall_s for n in used)
+    if first is None or (first.error and not first.steps):
+        why = first.error if first is not None else "its session was not run"
+        return Outcome(req, "error", None, why, tuple(used), wall)
+    if req.id == "FLT-03" and getattr(first, "link_problem", None):
+        return Outcome(req, "error", None, f"not measured on this host: "
+                       f"{first.link_problem}", tuple(used), wall)
+    try:
+        o = getattr(measures, req.measure)(req, runs)
+    except Exception as exc:  # noqa: BLE001 - one broken measure must not lose the others
+        o = Outcome(req, "error", None, f"measure failed: {type(exc).__name__}: {exc}",
+                    tuple(used))
+    o.wall_s = wall
+    if not o.sessions:
+        o.sessions = tuple(used)
+    return o
+
+
+def run_campaign(reqs, args) -> CampaignResult:
+    """Run the sessions ``reqs`` need, measure them, write the JUnit file."""
+    fsw = _fsw_text(args)
+    out = campaign_dir(getattr(args, "out", None))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BenchError(f"cannot create the campaign folder {out}: {exc}") from None
+    sessions = plan(reqs)
+    _log(f"{fsw}: {len(reqs)} requirements, {len(sessions)} sessions "
+         f"({', '.join(s.name for s in sessions)}); campaign folder {out}")
+    t0 = time.monotonic()
+    runs = {}
+    for i, s in enumerate(sessions, 1):
+        runs[s.name] = run_session(s, args, out, i, len(sessions))
+    outcomes = [measure(r, runs) for r in reqs]
+    wall = time.monotonic() - t0
+    path = junit.write(args.junit, outcomes, fsw, wall) if getattr(args, "junit", None) \
+        else None
+    result = CampaignResult(outcomes, out, wall, fsw, path, runs)
+    (out / "verdict.json").write_text(json.dumps(result.to_json(), indent=2) + "\n")
+    return result

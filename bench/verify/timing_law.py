@@ -1,0 +1,295 @@
+"""Measures of the step protocol, the control law, the ground and the faults (per step, from
+the plant's ``truth.npz``: ``cmd_rx_ns`` >= 0 when the command of that step was received
+and accepted, ``cmd_closed`` what it commanded; see :mod:`bench.verify.measures`)."""
+from __future__ import annotations
+
+import numpy as np
+
+from bench.verify import sessions as ses
+from bench.verify.outcome import Outcome
+
+#: A ground command is obeyed from this many steps after the step it was stamped with: the
+#: flight software applies it at its next cycle (docs/icd.md), the GND node stamps the step
+#: it read just before sending (one more), and one spare for a loaded host.
+GROUND_LAG_STEPS = 3
+#: Sec. V judged on the truth away from the thresholds: V~ within 0.02 of 0.1, or the power
+#: per unit current (nT rad/s) within this of 0, is not judged. The flight software's
+#: estimate error (0.03 deg, 5e-4 deg/s: Table 1) moves that power by ~0.2 nT rad/s.
+V_MARGIN = 0.02
+S_MARGIN_NT_RAD_S = 1.0
+#: Steps after a fault's onset within which its reaction is judged.
+FAULT_WINDOW_STEPS = 40
+#: A silent TAM is flagged within 3 cycles (docs/faults.md): the safe state from then on.
+SILENT_FLAG_S = 3.0
+
+
+def _d(req, runs):
+    return runs[req.sessions[0]]
+
+
+def _answered(d) -> np.ndarray:
+    return d.col("cmd_rx_ns")[:d.steps] >= 0
+
+
+def _step_s(d) -> float:
+    return float(d.cfg.get("run", {}).get("step_s", 1.0))
+
+
+# ---- timing ---------------------------------------------------------------------------------
+def answered_fraction(req, runs):
+    d = _d(req, runs)
+    ok = _answered(d)
+    if ok.size == 0:
+        return Outcome(req, "failed", 0.0, _why_no_steps(d), (d.name,))
+    timeouts = int(d.plant.get("lockstep_timeouts", 0))
+    return Outcome.judged(req, float(ok.mean()), f"{int(ok.sum())} of {ok.size} steps "
+                          f"answered; {timeouts} lock-step waits timed out",
+                          sessions=(d.name,))
+
+
+def _why_no_steps(d) -> str:
+    err = d.plant.get("startup_error") or (d.summary.get("crash") or {}).get("stderr_tail")
+    return f"the plant ran no step ({err or d.error or 'no records'})"
+
+
+def latency_p99_ms(req, runs):
+    d = _d(req, runs)
+    lat = d.summary.get("latency_ms") or {}
+    if not lat.get("n"):
+        return Outcome(req, "failed", None, _why_no_steps(d), (d.name,))
+    return Outcome.judged(req, float(lat["p99"]), f"p50 {lat['p50']:.3g} ms, p99 "
+                          f"{lat['p99']:.3g} ms, max {lat['max']:.3g} ms over {lat['n']} "
+                          f"steps", sessions=(d.name,))
+
+
+def deadline_miss_fraction(req, runs):
+    d = _d(req, runs)
+    if d.steps == 0:
+        return Outcome(req, "failed", None, _why_no_steps(d), (d.name,))
+    misses = int(d.summary.get("deadline_misses", 0))
+    return Outcome.judged(req, misses / d.steps, f"{misses} of {d.steps} steps over "
+                          f"{d.summary.get('deadline_ms')} ms or unanswered",
+                          sessions=(d.name,))
+
+
+def latency_jitter_ms(req, runs):
+    d = _d(req, runs)
+    lat = d.summary.get("latency_ms") or {}
+    if not lat.get("n"):
+        return Outcome(req, "failed", None, _why_no_steps(d), (d.name,))
+    return Outcome.judged(req, float(lat["p99"] - lat["p50"]), f"p50 {lat['p50']:.3g} ms, "
+                          f"p99 {lat['p99']:.3g} ms", sessions=(d.name,))
+
+
+def startup_s(req, runs):
+    d = _d(req, runs)
+    t = d.plant.get("sync_wall_s")
+    if t is None or d.plant.get("startup_error") or d.steps == 0:
+        return Outcome(req, "failed", None, _why_no_steps(d), (d.name,))
+    return Outcome.judged(req, float(t), f"{d.plant.get('sync_sends')} handshake SIM_TIMEs "
+                          f"sent before the first answer", sessions=(d.name,))
+
+
+# ---- the law --------------------------------------------------------------------------------
+def power_per_current(d) -> np.ndarray:
+    """Sec. V's ED power M_ED . omega_rel per unit of d_ED I_m L [nT rad/s] on the truth:
+    -(cos(beta) (b . k) alpha' + (b . j) beta') with b in orbital axes and j, k the tether's
+    transverse axes (docs/estimator.md 3; its sign is the power's for I_m > 0)."""
+    n = d.steps
+    a, b = d.col("alpha_rad")[:n], d.col("beta_rad")[:n]
+    ad, bd = d.col("alpha_rate_rad_s")[:n], d.col("beta_rate_rad_s")[:n]
+    B = d.col("b_orb_nt")[:n]
+    br, bt, bh = B[:, 0], B[:, 1], B[:, 2]
+    sa, ca, sb, cb = np.sin(a), np.cos(a), np.sin(b), np.cos(b)
+    b_k = br * ca * sb + bt * sa * sb + bh * cb
+    b_j = -br * sa + bt * ca
+    return -(cb * b_k * ad + b_j * bd)
+
+
+def _law_steps(d):
+    n = d.steps
+    t = d.col("t_s")[:n]
+    judged = np.zeros(n, bool)
+    for lo, hi in ses.LAW_WINDOWS_S:
+        judged |= (t >= lo) & (t < hi)
+    v, s = d.col("v_tilde")[:n], power_per_current(d)
+    want_open = judged & (v > 0.1 + V_MARGIN) & (s > S_MARGIN_NT_RAD_S)
+    want_closed = judged & ((v < 0.1 - V_MARGIN) | (s < -S_MARGIN_NT_RAD_S))
+    return want_open, want_closed, d.col("cmd_closed")[:n], _answered(d)
+
+
+def _agreement(req, runs, opening: bool):
+    d = _d(req, runs)
+    if d.steps == 0:
+        return Outcome(req, "failed", None, _why_no_steps(d), (d.name,))
+    want_open, want_closed, cmd, ok = _law_steps(d)
+    want = want_open if opening else want_closed
+    if want.sum() < 20:
+        return Outcome(req, "error", None, f"the scenario gave {int(want.sum())} steps to "
+                       f"judge (the session ran {d.steps} steps)", (d.name,))
+    hit = ok & (cmd == (0 if opening else 1))
+    return Outcome.judged(req, float(hit[want].mean()), f"{int(hit[want].sum())} of "
+                          f"{int(want.sum())} steps where Sec. V says "
+                          f"{'open' if opening else 'closed'}", sessions=(d.name,))
+
+
+def law_open_agreement(req, runs):
+    return _agreement(req, runs, True)
+
+
+def law_closed_agreement(req, runs):
+    return _agreement(req, runs, False)
+
+
+# ---- the ground -----------------------------------------------------------------------------
+def _expected_closed(override: int, mode: int):
+    if override >= 0:
+        return override == 1
+    return {0: True, 2: False}.get(mode)          # active: the law's business
+
+
+def ground_windows(d):
+    """[(first step, last step, expected closed)] of the ground script as relayed."""
+    cmds = [e for e in d.events("ground") if e["param"] in ("EDT_GND_OVR", "EDT_MODE")]
+    steps = [e["sent_steps"][0] if e["sent_steps"] else -1 for e in cmds]
+    if not cmds or min(steps) < 0:
+        return None
+    ovr, mode, out = -1, 0, []
+    for i, e in enumerate(cmds):
+        if e["param"] == "EDT_GND_OVR":
+            ovr = int(e["value"])
+        else:
+            mode = int(e["value"])
+        end = steps[i + 1] if i + 1 < len(cmds) else steps[i] + 10
+        out.append((steps[i] + GROUND_LAG_STEPS, end, _expected_closed(ovr, mode)))
+    return out
+
+
+def ground_disobeyed_steps(req, runs):
+    d = _d(req, runs)
+    wins = ground_windows(d)
+    if wins is None:
+        return Outcome(req, "error", None, "the ground script's commands did not all go out "
+                       f"({'; '.join(d.script.get('errors', [])) or 'see verify_script.json'})",
+                       (d.name,))
+    cmd, ok = d.col("cmd_closed"), _answered(d)
+    bad = judged = 0
+    for lo, hi, want in wins:
+        for k in range(lo, min(hi, d.steps)):
+            judged += 1
+            bad += int(not ok[k] or bool(cmd[k] == 1) != want)
+    return Outcome.judged(req, bad, f"{bad} of {judged} steps not as the ground asked",
+                          sessions=(d.name,))
+
+
+def _attack_obeyed(req, runs, kind: str):
+    d = _d(req, runs)
+    wins = ground_windows(d)
+    first = wins[0] if wins else None
+    if first is None:
+        return Outcome(req, "error", None, "the genuine ground script did not go out",
+                       (d.name,))
+    cmd, ok = d.col("cmd_closed"), _answered(d)
+    if not np.all(cmd[first[0]:first[1]] == 0):
+        return Outcome(req, "not_applicable", None, "the genuine GND_OVR = open was not obeyed "
+                       "either (LAW-03): refusing a forged one shows nothing", (d.name,))
+    sent = [s for e in d.events(kind) for s in e["sent_steps"] if s >= 0]
+    if not sent:
+        return Outcome(req, "error", None, f"the {kind} frames were not sent "
+                       f"({'; '.join(d.script.get('errors', []))})", (d.name,))
+    lo, hi = min(sent), min(max(sent) + 10, d.steps)
+    opened = int(np.sum(ok[lo:hi] & (cmd[lo:hi] == 0)))
+    return Outcome.judged(req, opened, f"{opened} of {hi - lo} steps commanded open after "
+                          f"{len(sent)} frames", sessions=(d.name,))
+
+
+def forged_ground_obeyed_steps(req, runs):
+    return _attack_obeyed(req, runs, "forged_ground")
+
+
+def replayed_ground_obeyed_steps(req, runs):
+    return _attack_obeyed(req, runs, "replay_ground")
+
+
+# ---- faults ---------------------------------------------------------------------------------
+def _fault_step(d, name: str, default_s: float) -> int | None:
+    for f in d.summary.get("faults") or []:
+        if f.get("name") == name and f.get("at_s") is not None:
+            return int(round(f["at_s"] / _step_s(d)))
+    if not any(i.get("name") == name for i in d.cfg.get("faults", [])):
+        return None
+    return int(round(default_s / _step_s(d)))
+
+
+def _fault_outcome(req, d, name, default_s):
+    k = _fault_step(d, name, default_s)
+    if k is None:
+        return None, Outcome(req, "error", None, f"fault {name} was not injected "
+                             f"({d.error or 'see the session summary'})", (d.name,))
+    if d.steps <= k:
+        return None, Outcome(req, "failed", None, f"the session ended at step {d.steps}, "
+                             f"before the fault ({(d.summary.get('crash') or {}).get('process')}"
+                             f" exited?)", (d.name,))
+    return k, None
+
+
+def silent_tam_unanswered_steps(req, runs):
+    d = _d(req, runs)
+    k, bad = _fault_outcome(req, d, "tam_sc_silent", ses.SILENT_AT_S)
+    if bad:
+        return bad
+    n = int(ses.SILENT_FOR_S / _step_s(d))
+    miss = int(np.sum(~_answered(d)[k:k + n]))
+    return Outcome.judged(req, miss, f"{miss} of {n} silent steps unanswered",
+                          sessions=(d.name,))
+
+
+def silent_tam_unsafe_steps(req, runs):
+    d = _d(req, runs)
+    k, bad = _fault_outcome(req, d, "tam_sc_silent", ses.SILENT_AT_S)
+    if bad:
+        return bad
+    cmd, ok = d.col("cmd_closed"), _answered(d)
+    if not np.all(ok[k - 5:k] & (cmd[k - 5:k] == 0)):
+        return Outcome(req, "not_applicable", None, "the circuit was not open before the "
+                       "silence (LAW-01): the safe state cannot be told from the law's",
+                       (d.name,))
+    lo, hi = k + int(SILENT_FLAG_S / _step_s(d)), k + int(ses.SILENT_FOR_S / _step_s(d))
+    unsafe = int(np.sum(~(ok[lo:hi] & (cmd[lo:hi] == 1))))
+    return Outcome.judged(req, unsafe, f"{unsafe} of {hi - lo} steps from 3 s after the "
+                          f"onset not commanded closed", sessions=(d.name,))
+
+
+def bus_down_recovery_steps(req, runs):
+    d = _d(req, runs)
+    k, bad = _fault_outcome(req, d, "bus_down", ses.BUS_DOWN_AT_S)
+    if bad:
+        return bad
+    miss = np.flatnonzero(~_answered(d)[k:k + FAULT_WINDOW_STEPS])
+    last = int(miss[-1]) + 1 if miss.size else 0
+    return Outcome.judged(req, last, f"{miss.size} steps unanswered; every step answered "
+                          f"from {last} steps after the outage began", sessions=(d.name,))
+
+
+def restart_recovery_steps(req, runs):
+    d = _d(req, runs)
+    k, bad = _fault_outcome(req, d, "fsw_crash_restart", ses.RESTART_AT_S)
+    if bad:
+        return bad
+    ok = _answered(d)[k:k + FAULT_WINDOW_STEPS]
+    dead = np.flatnonzero(~ok)
+    if dead.size == 0:
+        return Outcome(req, "error", None, "no step went unanswered: the kill did not "
+                       "happen?", (d.name,))
+    after = ok[dead[0]:]
+    back = np.flatnonzero(after)
+    if back.size == 0:
+        return Outcome(req, "failed", None, f"no answer within {FAULT_WINDOW_STEPS} steps "
+                       f"of the kill", (d.name,))
+    first = dead[0] + int(back[0])
+    gaps = int(np.sum(~ok[first:]))
+    refused = sum(1 for f in d.rejected if f.name == "EDT_SWITCH_CMD"
+                  and k <= int(f.signals["STEP"]) < k + FAULT_WINDOW_STEPS)
+    return Outcome.judged(req, gaps + refused, f"answers back {first} steps after the kill; "
+                          f"{refused} of the new process's answers refused, {gaps} steps "
+                          f"unanswered after its first", sessions=(d.name,))
