@@ -128,11 +128,11 @@ def assert_outcome_as_clean(attacked: Run, clean: Run) -> None:
     assert abs(s["switch_open_fraction"] - c["switch_open_fraction"]) <= 0.01
     for state in ("alpha", "beta"):
         got, ref = s["estimate_error"][state], c["estimate_error"][state]
-        if ref["n"] < 10:
+        if not isinstance(ref, dict) or ref["n"] < 10:   # "not_applicable": no estimate frame
             # The clean run's estimate never converged (the VM's 60 s under TCG, where edt-fsw
             # misses cycles): no estimate to compare; the switch and the counts still are.
             continue
-        assert got["n"] >= 10, got
+        assert isinstance(got, dict) and got["n"] >= 10, got
         assert got["sigma"] <= 2.0 * ref["sigma"], (state, got, ref)
     # No forged or replayed clock reached the filter (a SIM_TIME far ahead made every later
     # cycle skip its prediction before SIM_TIME was authenticated and judged).

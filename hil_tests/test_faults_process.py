@@ -65,7 +65,7 @@ def test_fsw_crash_restart(restart_and_hang):
     e = entry(s, "fsw_crash_restart")
     assert e["passed"], (e["failures"], e["reaction"], e["counts"])
     r = e["reaction"]
-    assert s["crash"] is None and any("a new edt-fsw started" in ev for ev in s["events"])
+    assert s["crash"] is None and any("the flight software started again" in ev for ev in s["events"])
     # independent of the verdict: the outage, the fallback, the new FSW's answers
     k_kill = int(np.ceil(e["at_s"]))
     last = max(k for k in range(k_kill + 3) if tr["cmd_rx_ns"][k] >= 0)

@@ -278,7 +278,7 @@ def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
                          timeout=STARTUP_BUDGET_S)
     assert res.returncode == 1
     s = json.loads(res.stdout)
-    assert s["crash"]["process"] == "edt-fsw" and s["crash"]["exit_code"] == 2
+    assert s["crash"]["process"] == "fsw" and "edt-fsw" in s["crash"]["command"] and s["crash"]["exit_code"] == 2
     assert "bogus" in s["crash"]["stderr_tail"] or "mode" in s["crash"]["stderr_tail"]
     assert (out / "summary.json").exists()
     assert time.monotonic() - t0 < STARTUP_BUDGET_S

@@ -346,3 +346,43 @@ def test_handshake_waits_for_late_fsw_and_times_out_without(vbus):
     finally:
         bus.shutdown()
     assert loop.steps_done == 0 and "did not answer step 0 within 1 s" in loop.startup_error
+    assert "nothing heard from it at all" in loop.startup_error and "check the key" in \
+        loop.startup_error
+
+
+@pytest.mark.parametrize("fault", ["wrong key", "wrong step", "no command"])
+def test_a_failed_handshake_says_what_it_heard(vbus, fault):
+    """The start-up error names why the answers were refused (docs/icd.md, Start-up)."""
+    fsw = FakeFsw(vbus, stop_at=0 if fault == "no command" else None)
+    if fault == "wrong key":
+        fsw.codec = Codec(key=new_key())
+    elif fault == "wrong step":            # signed right, for STEP k + 7
+        encode = fsw.codec.encode
+        fsw.codec.encode = lambda name, **sig: encode(
+            name, **dict(sig, STEP=sig["STEP"] + 7) if name == "EDT_SWITCH_CMD" else sig)
+    fsw.start()
+    loop, plant, bus = make_loop(vbus, duration_s=3, speed=None, startup_timeout_s=1.2)
+    if fault == "no command":              # only an optional frame, never the command
+        def health_only():
+            b = can.Bus(**vbus)
+            c = Codec(key=KEY)
+            for _ in range(3):
+                time.sleep(0.3)
+                b.send(c.encode("FSW_HEALTH", V_TILDE=0.0, NIS=0.0, DIVERGED=0, RESETS=0,
+                                TAM_SC_MISSING=0, TAM_TET_MISSING=0, CONVERGED=0, STEP=0))
+            b.shutdown()
+        threading.Thread(target=health_only, daemon=True).start()
+    try:
+        loop.run()
+    finally:
+        fsw.close()
+        bus.shutdown()
+    err = loop.startup_error
+    assert loop.steps_done == 0 and err.startswith(
+        "the flight software did not answer step 0 within 1.2 s: "), err
+    want = {"wrong key": "refused for a bad MAC (check the key",
+            "wrong step": "refused for the wrong step (STEP 7;",
+            "no command": "heard FSW_HEALTH x3 but no EDT_SWITCH_CMD"}[fault]
+    assert want in err, err
+    heard = loop.stats()["startup_heard"]["answers"]     # step 0 sent at 0, 0.5 (, 1.2) s
+    assert heard == 0 if fault == "no command" else 2 <= heard <= 3

@@ -74,7 +74,8 @@ def test_a_run_that_never_converged():
     tr["est_alpha_rad"][:] = np.nan
     s = story.build(tr)
     assert s["converged_s"] is None
-    assert story.describe(s)[0] == "the estimate never converged"
+    assert story.describe(s)[0] == ("the estimate never converged (no estimate frame from the "
+                                  "flight software)")
     assert story.build({})["steps"] == 0
 
 
@@ -85,9 +86,9 @@ def test_a_warm_restart_is_told_as_one():
     warm = {"kind": "warm", "reason": "validated", "age_s": 30.0, "checkpoint_t_s": 119.0,
             "validated_at_s": 160.0}
     text = "\n".join(story.describe(story.build(_truth(), faults, warm)))
-    assert "t =    150 s  the new edt-fsw answering, warm: resumed from its checkpoint" in text
+    assert "t =    150 s  the new flight software answering, warm: resumed from its checkpoint" in text
     assert "t =    160 s  edt-fsw's warm restart validated (checkpoint of t = 119 s" in text
     cold = dict(warm, kind="cold", reason="no_checkpoint")
     text = "\n".join(story.describe(story.build(_truth(), faults, cold)))
-    assert "the new edt-fsw answering, acquiring from scratch" in text
+    assert "the new flight software answering, acquiring from scratch" in text
     assert "t =    140 s  the new edt-fsw started cold (no_checkpoint)" in text

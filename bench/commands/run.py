@@ -1,7 +1,7 @@
-"""The closed loop: the plant and edt-fsw as two processes on one CAN bus, supervised.
+"""The closed loop: the plant and the flight software as two processes on one CAN bus, supervised.
 
-Starts edt-fsw, the plant (edt-bench plant) and a passive recorder on the chosen bus, waits
-for the run to end, and prints the summary. Everything goes to a run folder
+Starts the flight software (edt-fsw unless --fsw says otherwise), the plant (edt-bench plant)
+and a passive recorder on the chosen bus, waits for the run to end, and prints the summary. Everything goes to a run folder
 (runs/<UTC timestamp>/, or $EDT_RUNS_DIR/<timestamp>, or --out): config.json (the resolved
 configuration), bus.log (candump format), truth.npz, the processes' stats and logs,
 summary.json and the Rerun recording.
@@ -16,15 +16,26 @@ examples:
   edt-bench run --scenario active --rerun save:/tmp/active.rrd
   edt-bench run --speed 1 --duration 30 -i udp_host -c 239.255.10.20 --json
   edt-bench run --scenario watchdog --json       (fault injection: edt-fsw killed at t = 20 s)
+  edt-bench run --fsw '.build/edt-fsw-c -i {interface} -c {channel} --key-file {key_file}'
+  edt-bench run --fsw external --key-file board.key -i socketcan -c can0 --fsw-wait 300
+
+The flight software under test (--fsw, docs/icd.md): edt-fsw (default), any command line CMD
+(split with shlex, never run through a shell; {interface} {channel} {port} {key_file}
+{run_dir} {step_s} replaced and exported as EDT_BUS_INTERFACE, EDT_BUS_CHANNEL, EDT_BUS_PORT,
+EDT_KEY_FILE, EDT_RUN_DIR, EDT_STEP_S; the scenario's [fsw] settings are in {run_dir}/fsw.toml, to use or
+ignore), or external (nothing started: the plant waits --fsw-wait s for the first
+authenticated answer of a flight software you run, keyed with --key-file). The summary's
+not_applicable lists the figures that need frames the flight software did not send.
 
 Each run makes a fresh key for the authenticated EDT_SWITCH_CMD and hands it to both processes
-(a 0600 file, removed at the end). The summary's bus_integrity counts what the bench's nodes
+(a 0600 file, removed at the end), unless --key-file names one. The summary's bus_integrity counts what the bench's nodes
 and the passive recorder refused: frames no bench node sent, implausible frames, bad MACs,
 counter anomalies, lost frames. The summary's faults says how each injected fault was met
 (--fault, the scenario's [faults]; docs/faults.md).
 
 Exit codes: 0 the run completed and the bus carried only the bench's own, plausible frames;
-1 a process crashed or the run hung (the summary says which, with the last lines of its log);
+1 a process crashed, the run hung or the flight software never answered step 0 (the summary
+says which, with the last lines of its log, or what the plant heard instead: startup_error);
 2 bad input; 3 the run completed but the bus carried foreign, implausible or forged (bad MAC)
 frames (summary "ok": false, see "bus_integrity"); 4 the run completed but an injected fault
 missed its catalogued bound ("faults": "passed": false) or the run folder did not take every
@@ -39,14 +50,17 @@ from bench.errors import BenchError
 
 EXIT_BUS_NOT_CLEAN = 3
 EXIT_FAULT_BOUND = 4
-HELP = "closed loop: plant <-> CAN <-> edt-fsw, recorded, with the Rerun view and a summary"
+HELP = ("closed loop: plant <-> CAN <-> flight software (edt-fsw or --fsw CMD), recorded, with "
+        "the Rerun view and a summary")
 
 
 def add_arguments(parser) -> None:
+    from bench.loop.fsw_command import add_fsw_arguments
     from protocols.bus import BUS_HELP, add_bus_arguments
 
     add_bus_arguments(parser)
     parser.epilog = BUS_HELP
+    add_fsw_arguments(parser)
     parser.add_argument("--scenario", metavar="FILE.toml",
                         help="scenario file, or the name of a built-in one in bench/scenarios "
                         "(default, active, demo, watchdog, sensor_faults); default: default")
@@ -90,13 +104,15 @@ def _human(s: dict) -> str:
     ee = s.get("estimate_error", {})
     lines = [
         f"run folder        {s.get('run_folder')}",
+        f"flight software   {(s.get('flight_software') or {}).get('fsw', 'edt-fsw')}",
         f"bus               {s.get('bus', {}).get('why')}",
         f"sim / wall        {f(s.get('sim_time_s'))} s / {f(s.get('wall_s'))} s "
         f"(speed {s.get('speed')})",
         f"max |alpha|, |beta|  {f(s.get('max_abs_alpha_deg'))} deg, "
         f"{f(s.get('max_abs_beta_deg'))} deg",
         "estimate error    " + ", ".join(
-            f"{k} {f((ee.get(k) or {}).get('mean'))} ± {f((ee.get(k) or {}).get('sigma'))}"
+            f"{k} not applicable" if not isinstance(ee.get(k), dict) else
+            f"{k} {f(ee[k].get('mean'))} ± {f(ee[k].get('sigma'))}"
             for k in ("alpha", "beta", "alpha_rate", "beta_rate")) + " (deg, deg/s)",
         f"switch open       {f(s.get('switch_open_fraction'))} of the time; watchdog trips "
         f"{s.get('watchdog_trips')}",
@@ -112,6 +128,11 @@ def _human(s: dict) -> str:
                             "lost_frames"))
         lines.append(f"bus integrity     {'clean' if bi.get('clean') else 'NOT CLEAN'}: "
                      f"{totals}")
+    if s.get("not_applicable"):
+        lines.append("not applicable    " + "; ".join(f"{k} ({v})"
+                                                      for k, v in s["not_applicable"].items()))
+    if s.get("startup_error"):
+        lines.append(f"START-UP FAILED   {s['startup_error']}")
     for fl in s.get("faults") or []:
         lines.append(f"fault {fl['name']:<17} at {f(fl.get('at_s'), '{:g}')} s: "
                      f"{'met its bound' if fl['passed'] else 'FAILED: ' + '; '.join(fl['failures'])}")
@@ -120,7 +141,7 @@ def _human(s: dict) -> str:
                                                       for k, v in s["not_recorded"].items()))
     if s.get("crash"):
         c = s["crash"]
-        lines.append(f"CRASH             {c['process']} exit code {c['exit_code']}:\n"
+        lines.append(f"CRASH             {c.get('command') or c['process']} exit code {c['exit_code']}:\n"
                      f"{c.get('stderr_tail', '')}")
     if s.get("rerun") and s["rerun"].get("open_with"):
         lines.append(f"Rerun             {s['rerun']['open_with']}"
@@ -131,12 +152,16 @@ def _human(s: dict) -> str:
 
 def run(args) -> int:
     from bench.loop import scenario as sc
+    from bench.loop.fsw_command import from_args
     from bench.loop.supervisor import Supervisor, runs_dir
 
+    fsw = from_args(args)
     cfg = sc.resolve(args.scenario, cli={"run.speed": args.speed,
                                          "run.duration_s": args.duration,
                                          "control.mode": args.control,
-                                         "sensors.seed": args.seed}, faults=args.fault)
+                                         "sensors.seed": args.seed,
+                                         "run.startup_timeout_s": fsw.wait_s},
+                     faults=args.fault)
     out = runs_dir(args.out)
     import os
     rerun_mode = args.rerun or os.environ.get("EDT_RERUN") or None
@@ -145,7 +170,7 @@ def run(args) -> int:
         mavlink = resolve_mavlink(args.mavlink, args.mavlink_key)
     except ValueError as exc:
         raise BenchError(str(exc)) from None
-    sup = Supervisor(cfg, args, out, rerun_mode=rerun_mode, mavlink=mavlink)
+    sup = Supervisor(cfg, args, out, rerun_mode=rerun_mode, mavlink=mavlink, fsw=fsw)
     summary = sup.run()
     if args.json:
         print(json.dumps(summary))

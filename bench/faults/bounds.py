@@ -230,13 +230,20 @@ def check_restart(ctx, e, b, fails):
     _check_fallback(ctx, e, b, fails, v.step(r["fsw_reset_at_s"]))
     reset = r["fsw_reset_at_s"]
     if reset is None:
-        fails.append("the new edt-fsw never answered")
+        fails.append("the restarted flight software never answered")
         return
     k = v.step(reset)
     cleared = v.first(v.cmd_ok & ~v.watchdog, k)
-    _within(fails, "new edt-fsw's commands accepted", v.time(cleared), reset, b["accept_s"])
-    conv = v.settled(v.est_ok, k)
-    _within(fails, "re-converged", v.time(conv), reset, b["reconverge_s"])
+    _within(fails, "the restarted flight software's commands accepted", v.time(cleared), reset,
+            b["accept_s"])
+    if "story.converged_s" in (ctx.summary.get("not_applicable") or {}):
+        # it sends no estimate frames: re-convergence cannot be seen, so it is not judged
+        # (and not passed: docs/icd.md 10)
+        e.setdefault("not_applicable", {})["re-converged"] = \
+            ctx.summary["not_applicable"]["story.converged_s"]
+    else:
+        conv = v.settled(v.est_ok, k)
+        _within(fails, "re-converged", v.time(conv), reset, b["reconverge_s"])
     law = v.first(v.nominal, k)
     if law is None:
         fails.append("the switch law never acted again (held safe to the end)")

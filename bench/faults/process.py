@@ -5,10 +5,10 @@ step, every millisecond, so a lock-step run is hit within a step or two) and act
 injection is due:
 
 =====================  ==================================================================
-``fsw_crash``          SIGKILL edt-fsw (not restarted)
-``fsw_crash_restart``  SIGKILL edt-fsw; ``duration_s`` of sim time later a new one
-                       (:meth:`bench.loop.supervisor.Supervisor.spawn`, same command line)
-``fsw_hang``           SIGSTOP edt-fsw; SIGCONT after ``duration_s`` of sim time
+``fsw_crash``          SIGKILL the flight software (not restarted)
+``fsw_crash_restart``  SIGKILL the flight software; ``duration_s`` of sim time later the
+                       same command again (:meth:`bench.loop.supervisor.Supervisor.spawn`)
+``fsw_hang``           SIGSTOP the flight software; SIGCONT after ``duration_s`` of sim time
 ``plant_stall``        SIGSTOP the plant; SIGCONT after ``duration_s`` of *wall* time (the
                        plant owns the simulation clock: it stands still meanwhile)
 ``bus_down``           the bus interface down, up after ``duration_s`` of wall time
@@ -45,14 +45,15 @@ class _FswCrash(Action):
         proc = self.r.sup.procs["fsw"]
         self.r.killed_procs.add(proc)   # before the kill: the supervisor must not call it a crash
         proc.kill()
-        self.r.event(f"fault {self.inj.name}: edt-fsw killed (SIGKILL) at sim t = {t_s:g} s")
+        self.r.event(f"fault {self.inj.name}: the flight software killed (SIGKILL) at sim t = "
+                     f"{t_s:g} s")
 
     def stop(self, t_s):
         old = self.r.sup.procs["fsw"]
         old.wait(timeout=5)
         self.r.sup.spawn("fsw")
-        self.r.event(f"fault {self.inj.name}: a new edt-fsw started at sim t = {t_s:g} s "
-                     f"(pid {self.r.sup.procs['fsw'].pid})")
+        self.r.event(f"fault {self.inj.name}: the flight software started again at sim t = "
+                     f"{t_s:g} s (pid {self.r.sup.procs['fsw'].pid})")
 
 
 class _Stop(Action):
@@ -74,7 +75,7 @@ class _Stop(Action):
                      f"{self.report['wall_s']:g} s wall")
 
     def _who(self) -> str:
-        return "edt-fsw" if self.child == "fsw" else "the plant"
+        return "the flight software" if self.child == "fsw" else "the plant"
 
 
 class _Link(Action):

@@ -15,10 +15,10 @@ software", is the user's side of it.
 ``CMD``
     Any program. CMD is split with :func:`shlex.split` (never run through a shell), and in each
     word the placeholders ``{interface}``, ``{channel}``, ``{port}`` (udp_host only),
-    ``{key_file}`` and ``{run_dir}`` are replaced (``{{``/``}}`` are literal braces; any other
-    ``{name}`` is refused, so that a typo cannot reach the program). The same values are in its
+    ``{key_file}``, ``{run_dir}`` and ``{step_s}`` are replaced (``{{``/``}}`` are literal
+    braces; any other ``{name}`` is refused, so that a typo cannot reach the program). The same values are in its
     environment as ``EDT_BUS_INTERFACE``, ``EDT_BUS_CHANNEL``, ``EDT_BUS_PORT``,
-    ``EDT_KEY_FILE`` and ``EDT_RUN_DIR``.
+    ``EDT_KEY_FILE``, ``EDT_RUN_DIR`` and ``EDT_STEP_S``.
 ``external``
     Nothing is spawned: a flight software the user runs (a board on ``-i socketcan -c can0``, a
     process in another terminal) is waited for, up to ``--fsw-wait`` s, and must hold the key
@@ -40,7 +40,8 @@ DEFAULT = "edt-fsw"
 EXTERNAL = "external"
 #: Placeholder -> environment variable (both carry the same value).
 ENV_NAMES = {"interface": "EDT_BUS_INTERFACE", "channel": "EDT_BUS_CHANNEL",
-             "port": "EDT_BUS_PORT", "key_file": "EDT_KEY_FILE", "run_dir": "EDT_RUN_DIR"}
+             "port": "EDT_BUS_PORT", "key_file": "EDT_KEY_FILE", "run_dir": "EDT_RUN_DIR",
+             "step_s": "EDT_STEP_S"}
 PLACEHOLDERS = tuple(ENV_NAMES)
 #: Faults that act on the flight-software process (bench.faults.process).
 PROCESS_FAULTS = ("fsw_crash", "fsw_crash_restart", "fsw_hang")
@@ -49,8 +50,8 @@ _FIELD = re.compile(r"\{\{|\}\}|\{([^{}]*)\}|[{}]")
 FSW_HELP = (
     "the flight software under test: edt-fsw (default, the bench's own), a command line CMD "
     "(split like a shell would, never run by one; {interface} {channel} {port} {key_file} "
-    "{run_dir} are replaced, and exported as EDT_BUS_INTERFACE, EDT_BUS_CHANNEL, EDT_BUS_PORT, "
-    "EDT_KEY_FILE, EDT_RUN_DIR), or external (nothing started: a flight software you run "
+    "{run_dir} {step_s} are replaced, and exported as EDT_BUS_INTERFACE, EDT_BUS_CHANNEL, "
+    "EDT_BUS_PORT, EDT_KEY_FILE, EDT_RUN_DIR, EDT_STEP_S), or external (nothing started: a flight software you run "
     "yourself, e.g. a board on -i socketcan -c can0, with the key of --key-file). "
     "docs/icd.md says what it must do. Example: --fsw '.build/edt-fsw-c -i {interface} "
     "-c {channel} --key-file {key_file}'")
@@ -100,10 +101,13 @@ class FswCommand:
             return "the flight software (edt-fsw)"
         if self.is_external:
             return "the flight software (external)"
-        return f"the flight software ({shlex.join(self.words)})"
+        return f"the flight software ({self.text})"
 
-    def values(self, bus_cfg: dict, key_file: str | Path, run_dir: str | Path) -> dict:
-        """The placeholders' values for a resolved bus (protocols.bus.resolve_bus_config)."""
+    def values(self, bus_cfg: dict, key_file: str | Path, run_dir: str | Path,
+               step_s: float | None = None) -> dict:
+        """The placeholders' values for a resolved bus (protocols.bus.resolve_bus_config);
+        ``step_s`` (the step period, s of simulation time: a flight software rebuilds the full
+        step from SIM_TIME_MS with it, docs/icd.md 6.1) when given."""
         from protocols.bus import default_channel
 
         interface = str(bus_cfg["interface"])
@@ -113,6 +117,8 @@ class FswCommand:
         if interface == "udp_host":
             from protocols.udp_host import DEFAULT_PORT
             out["port"] = str(int(bus_cfg.get("port", DEFAULT_PORT)))
+        if step_s is not None:
+            out["step_s"] = f"{float(step_s):g}"
         return out
 
     def argv(self, values: dict) -> list[str]:

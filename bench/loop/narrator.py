@@ -136,15 +136,16 @@ class Narrator:
             >= SILENT_STEPS
         if silent != st["silent"]:
             st["silent"] = silent
-            self.say(t_s, "edt-fsw silent on the bus (no EDT_SWITCH_CMD)" if silent
-                     else "edt-fsw answering again")
+            self.say(t_s, "the flight software silent on the bus (no EDT_SWITCH_CMD)"
+                     if silent
+                     else "the flight software answering again")
             if silent:
                 st["converged"] = 0
         if conv != st["converged"] and not silent:
             st["converged"] = conv
             if conv:
                 self.say(t_s, "estimate re-converged" if st["ever_converged"]
-                         else "estimate converged (cold start: robust acquisition)")
+                         else "estimate converged (the flight software says CONVERGED)")
                 st["ever_converged"] = True
         self._watchdog(t_s, int(hk.get("WATCHDOG", 0)), hk)
         self._switch(t_s, hk, cmd)
@@ -169,7 +170,7 @@ class Narrator:
                 st["switch"] = st["wd_since"][1]   # back where the law had it
                 if self.short_trips in (1, 10, 100) or self.short_trips % 100 == 0:
                     self.say(t_s, f"{self.short_trips} short switch watchdog trip(s) so far "
-                                  f"(edt-fsw late for > 3 s, e.g. on a loaded host)")
+                                  f"(the flight software late for > 3 s, e.g. on a loaded host)")
             st["watchdog"] = 0
 
     def _switch(self, t_s: float, hk: dict, cmd: dict) -> None:

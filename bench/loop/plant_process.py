@@ -24,8 +24,10 @@ command is applied at the simulation time that corresponds to its arrival (the p
 integrated up to that instant first), so "the moment it arrives" holds in simulation time too.
 
 Before step 0 the plant repeats the step-0 frames (after 0.5, 1, 2, then every 4 s) until
-``edt-fsw`` answers (start-up handshake, bounded by ``startup_timeout_s``); the pacer's origin
-is that answer.
+the flight software answers (start-up handshake, bounded by ``startup_timeout_s``); the pacer's
+origin is that answer. A handshake that times out says what it heard instead
+(:mod:`bench.loop.plant_startup`: answers refused for a bad MAC, for the wrong step, or
+nothing).
 
 Per cycle it records emit time, command receive and apply times (``time.monotonic_ns``, the
 same clock in every process of the host), end-to-end latency (``TAM_SC`` emitted -> command
@@ -45,6 +47,7 @@ from bench.loop.plant_bus import SENT_FRAMES, PlantBus
 from bench.loop.plant_checks import ESTIMATE_FRAMES, EstimateAuth, PlantChecks
 from bench.faults.send_hooks import Faults
 from bench.loop.plant_records import StepRecords, final_truth, jsonable, write_outputs
+from bench.loop.plant_startup import StartupHearing
 from bench.loop.switch_unit import SwitchUnit
 from protocols.bus import os_drops
 from protocols.receiver import Receiver
@@ -128,6 +131,8 @@ class PlantLoop:
         self.sync_sends = 0  # step-0 sends of the handshake (those before edt-fsw listened are lost to it)
         self.final_truth: dict[str, Any] = {}
         self.startup_error: str | None = None
+        self.hearing: StartupHearing | None = None    # set while the handshake runs
+        self.startup_heard: dict | None = None
         self.plant.set_switch(self.switch.closed)
 
     # ---- the parts' figures under the names the commands and tests use ----------------------
@@ -238,7 +243,15 @@ class PlantLoop:
         self.records.rows.set("integrate_ns", k, dt_int, int)
 
     def _sync(self) -> bool:
-        """Start-up handshake: repeat step 0 until edt-fsw answers it."""
+        """Start-up handshake: repeat step 0 until the flight software answers it."""
+        self.hearing = StartupHearing(self.auth.codec)
+        try:
+            return self._handshake()
+        finally:
+            self.startup_heard = self.hearing.counts()
+            self.hearing = None
+
+    def _handshake(self) -> bool:
         t_start = self.clock_ns()
         limit = t_start + int(self.s.startup_timeout_s * 1e9)
         tries = 0
@@ -254,13 +267,11 @@ class PlantLoop:
                 self.sync_wall_s = (self.clock_ns() - t_start) / 1e9
                 self.sync_sends = tries
                 if tries > 1:
-                    self.log(f"plant: edt-fsw answered after {self.sync_wall_s:.1f} s "
-                             f"({tries} step-0 sends)")
+                    self.log(f"plant: the flight software answered after "
+                             f"{self.sync_wall_s:.1f} s ({tries} step-0 sends)")
                 return True
             if self.clock_ns() >= limit:
-                self.startup_error = (f"edt-fsw did not answer step 0 within "
-                                      f"{self.s.startup_timeout_s:g} s (is it running on the same "
-                                      f"bus and channel?)")
+                self.startup_error = self.hearing.failure(self.s.startup_timeout_s)
                 self.log(f"plant: {self.startup_error}")
                 return False
         return False
@@ -290,6 +301,8 @@ class PlantLoop:
         return self.timing.stalled(self.k, over_ns)
 
     def _handle(self, msg, rx_ns: int, k: int) -> None:
+        if self.hearing is not None:
+            self.hearing.heard(msg)
         frame = self.auth.receive(msg, self.io.receiver)      # secured: verified by FSW_AUTH
         if frame is None:
             return
@@ -365,6 +378,7 @@ class PlantLoop:
             "sync_wall_s": self.sync_wall_s,
             "sync_sends": self.sync_sends,
             "startup_error": self.startup_error,
+            "startup_heard": self.startup_heard,
             "stopped_early": self.stop_requested and self.steps_done < self.s.n_steps,
             "final_truth": self.final_truth,
             "telemetry_drops": getattr(self.telemetry, "dropped", 0),

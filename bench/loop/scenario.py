@@ -99,8 +99,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                            help="command later than this after TAM emission = deadline miss [ms]"),
         "lockstep_timeout_s": Key(float, 2.0, 0.01, 60.0,
                                   help="wall wait for the command of one lock-step step [s]"),
-        "startup_timeout_s": Key(float, 60.0, 1.0, 600.0,
-                                 help="wall wait for edt-fsw's first answer [s]"),
+        "startup_timeout_s": Key(float, 60.0, 1.0, 3600.0,
+                                 help="wall wait for the flight software's first "
+                                 "authenticated answer to step 0 [s] (--fsw-wait)"),
     },
 }
 

@@ -155,9 +155,11 @@ def build(truth: dict, faults: list | None = None, restart: dict | None = None) 
 
 
 #: What an injected fault's start and end mean in words (bench/faults/catalogue.py names).
-FAULT_WORDS = {"fsw_crash": ("edt-fsw killed (SIGKILL)", None),
-               "fsw_crash_restart": ("edt-fsw killed (SIGKILL)", "a new edt-fsw started"),
-               "fsw_hang": ("edt-fsw stopped (SIGSTOP)", "edt-fsw continued (SIGCONT)"),
+FAULT_WORDS = {"fsw_crash": ("the flight software killed (SIGKILL)", None),
+               "fsw_crash_restart": ("the flight software killed (SIGKILL)",
+                                     "the flight software started again"),
+               "fsw_hang": ("the flight software stopped (SIGSTOP)",
+                            "the flight software continued (SIGCONT)"),
                "plant_stall": ("the plant stopped (SIGSTOP)", "the plant continued")}
 
 
@@ -172,8 +174,8 @@ def events(story: dict) -> list[tuple[float, str]]:
     """The story's events as ``(t_s, text)``, in time order."""
     ev: list[tuple[float, str]] = []
     if story.get("converged_s") is not None:
-        ev.append((story["converged_s"], "estimate converged (cold start: edt-fsw's robust "
-                                         "acquisition)"))
+        ev.append((story["converged_s"], "estimate converged (the flight software's first "
+                                         "estimate frame)"))
     for f in story.get("faults", []):
         ev += [(f[key], fault_text(f["name"], key)) for key in ("at_s", "end_s")
                if f.get(key) is not None and fault_text(f["name"], key)]
@@ -185,9 +187,10 @@ def events(story: dict) -> list[tuple[float, str]]:
         new = any(sil["from_s"] <= t <= (sil["to_s"] or math.inf) for t in restarted)
         after = (", warm: resumed from its checkpoint" if warm else ", acquiring from scratch") \
             if new else (", acquiring from scratch" if acq else ", its estimate kept")
-        texts = (("from_s", "edt-fsw silent on the bus (no EDT_SWITCH_CMD)"),
+        texts = (("from_s", "the flight software silent on the bus (no EDT_SWITCH_CMD)"),
                  ("watchdog_s", "switch watchdog tripped: the switch falls back to closed"),
-                 ("to_s", ("the new edt-fsw answering" if new else "edt-fsw answering again")
+                 ("to_s", ("the new flight software answering" if new
+                           else "the flight software answering again")
                   + after),
                  ("reconverged_s", "estimate re-converged" if acq or new else None),
                  ("recovered_s", "recovered: the law in command again"))
@@ -209,7 +212,8 @@ def describe(story: dict, summary: dict | None = None) -> list[str]:
     """The story as plain lines: one per event (simulation time), then the verdict."""
     lines = [f"t = {t:6.0f} s  {text}" for t, text in events(story)]
     if story.get("converged_s") is None:
-        lines.insert(0, "the estimate never converged")
+        lines.insert(0, "the estimate never converged (no estimate frame from the flight "
+                        "software)")
     if summary is not None:
         bi = summary.get("bus_integrity") or {}
         lines.append(f"bus integrity: {'clean' if bi.get('clean') else 'NOT CLEAN'} (frames "

@@ -1,8 +1,11 @@
 """The JSON summary of one closed-loop run (pure: arrays and dicts in, dict out).
 
 Inputs are what the processes leave in the run folder: ``truth.npz`` and ``plant_stats.json``
-from the plant, ``fsw_stats.json`` from ``edt-fsw`` (its own schema; copied under ``fsw``), and
-the recorder's counts. ``bus_integrity`` merges the three observers' counts of foreign,
+from the plant, the recorder's counts, and -- only when the flight software is ``edt-fsw`` --
+its own ``fsw_stats.json`` (its schema; an extra, copied under ``fsw``). Every figure is taken
+from what the bus carried, so it holds for any flight software; one that needs frames the
+flight software did not send (estimate frames, edt-fsw's report) is ``"not_applicable"``,
+with the reason in ``not_applicable`` (:func:`not_applicable`), never a pass. ``bus_integrity`` merges the three observers' counts of foreign,
 implausible, bad-MAC frames, counter anomalies and losses (:mod:`bench.loop.integrity`). Latency and lateness distributions go through an HDR histogram
 (hdrhistogram, 1 µs .. 1 h, 3 significant digits), so p50/p99/max are the same figures a
 long run would report.
@@ -248,6 +251,7 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
         "telemetry_drops": {"plant": plant_stats.get("telemetry_drops", 0),
                             "fsw": (fsw_stats or {}).get("telemetry_drops")},
     }
+    summary["not_applicable"] = not_applicable(summary, meta.get("flight_software"))
     fault_ctx = {k: meta[k] for k in FAULT_META if k in meta}
     summary.update({k: v for k, v in meta.items() if k not in summary and k not in FAULT_META})
     summary["faults"] = injected_faults(truth, plant_stats, fsw_stats, recorder, summary,
@@ -255,6 +259,47 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
     summary["story"] = story.build({k: np.asarray(v)[:steps] for k, v in tr.items()},
                                    summary["faults"], (fsw_stats or {}).get("restart"))
     return _clean(summary)
+
+
+#: Figures that need the estimate frames: (frame, the estimate_error states it carries).
+ESTIMATE_FIGURES = (("FSW_STATE_ANG", ("alpha", "beta")),
+                    ("FSW_STATE_RATE", ("alpha_rate", "beta_rate")))
+#: Figures of edt-fsw's own report (fsw_stats.json), absent for another flight software.
+FSW_REPORT_FIGURES = ("fsw_stage_latency_us", "fsw_cycles")
+NOT_APPLICABLE = "not_applicable"
+
+
+def not_applicable(summary: dict, flight_software: dict | None) -> dict[str, str]:
+    """Mark the figures the flight software's frames cannot give (in place) and say why.
+
+    An estimate state is not applicable when the plant accepted no frame carrying it (a
+    flight software may send no estimate frames; ``edt-fsw`` sends them only while its
+    estimate has converged); ``story.converged_s`` likewise. ``edt-fsw``'s own report
+    (stage latencies, cycles) is not applicable for another flight software. Returns
+    ``{figure: why}`` (dotted figure names).
+    """
+    out: dict[str, str] = {}
+    frames = summary.get("frames") or {}
+    ee = summary.get("estimate_error") or {}
+    for frame, states in ESTIMATE_FIGURES:
+        if (frames.get(frame) or {}).get("received", 0):
+            continue
+        for st in states:
+            ee[st] = NOT_APPLICABLE
+            out[f"estimate_error.{st}"] = f"no {frame} accepted from the flight software"
+    if not (frames.get("FSW_STATE_ANG") or {}).get("received", 0):
+        out["story.converged_s"] = "no estimate frame (FSW_STATE_ANG) from the flight software"
+    fsw = (flight_software or {}).get("fsw", "edt-fsw")
+    if fsw != "edt-fsw":
+        why = "edt-fsw's own report (fsw_stats.json): the flight software is not edt-fsw"
+        for fig in FSW_REPORT_FIGURES:
+            summary[fig] = NOT_APPLICABLE
+            out[fig] = why
+        summary["telemetry_drops"]["fsw"] = NOT_APPLICABLE
+        out["telemetry_drops.fsw"] = why
+        summary["counters_continuous"]["fsw_rx"] = NOT_APPLICABLE
+        out["counters_continuous.fsw_rx"] = why + " (what it received is its own business)"
+    return out
 
 
 #: meta keys that only feed :func:`injected_faults` (not copied into the summary).

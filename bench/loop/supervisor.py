@@ -1,10 +1,18 @@
-"""``edt-bench run``: start the plant and ``edt-fsw`` as processes on one bus and supervise them.
+"""``edt-bench run``: start the plant and the flight software as processes on one bus and
+supervise them.
+
+The flight software is ``edt-fsw`` by default, any command line with ``--fsw CMD``, or none at
+all with ``--fsw external`` (the user runs it; the plant waits for its first authenticated
+answer): :mod:`bench.loop.fsw_command`. Nothing here depends on ``edt-fsw``'s side channels
+(its stats file, NVM file, output): its ``fsw_stats.json`` is read only when it is the one
+flown, as an extra of the summary.
 
 The run folder and what it holds: :mod:`bench.loop.run_folder`.
 
 Trust: each run gets a fresh key for the authenticated ``EDT_SWITCH_CMD`` (32 random bytes in
 a 0600 file in a private temporary folder, handed to both children as ``--key-file`` and to the
-recorder, removed at the end; never written to the run folder or a log). The summary's
+recorder, removed at the end; never written to the run folder or a log), unless ``--key-file``
+names one (required with ``--fsw external``; the user's file is left where it is). The summary's
 ``bus_integrity`` (:mod:`bench.loop.integrity`) says whether the bus carried anything the
 bench's own nodes did not send; if it did, ``ok`` is false (``edt-bench run`` exits 3).
 
@@ -62,12 +70,17 @@ class Supervisor:
     observers : sequence
         Watchers of the run (e.g. :class:`bench.loop.narrator.Narrator`): ``start(self,
         recorder)`` once the recorder listens, ``stop()`` when it has stopped.
+    fsw : bench.loop.fsw_command.FswCommand
+        The flight software to fly (default ``edt-fsw``).
     """
 
     def __init__(self, cfg: dict, bus_args, out_dir: Path, rerun_mode: str = "off",
                  mavlink: str = "off", log=None, python: str = sys.executable,
-                 observers: tuple = ()):
+                 observers: tuple = (), fsw=None):
+        from bench.loop.fsw_command import FswCommand
+
         self.cfg = cfg
+        self.fsw = fsw if fsw is not None else FswCommand()
         self.bus_args = bus_args
         self.out = Path(out_dir)
         self.rerun_mode = rerun_mode
@@ -102,6 +115,7 @@ class Supervisor:
             raise BenchError(str(exc)) from None
         self.bus_cfg, self.bus_why = bus_cfg, why
         self.injections = from_json(self.cfg["faults"])
+        self.fsw.refuse_process_faults(i.name for i in self.injections)
         # The supervisor's faults (kill, stop, link, disk): set up before anything is written.
         self.process_faults = ProcessFaults(self.injections, self, self.cfg["run"]["step_s"])
         self.process_faults.prepare()
@@ -112,43 +126,62 @@ class Supervisor:
         self.child_env["CAN_CONFIG"] = config_to_json(
             {k: v for k, v in bus_cfg.items() if k not in ("interface", "channel")})
         self.child_env["PYTHONUNBUFFERED"] = "1"
+        self._make_key()
+        self.fsw_values = self.fsw.values(bus_cfg, self.key_file, self.out.resolve(),
+                                          self.cfg["run"]["step_s"])
         self.recording_id = str(uuid.uuid4())
         resolved = dict(self.cfg)
         resolved["_bus"] = {"config": bus_cfg, "why": why}
         resolved["_rerun"] = {"mode": self.rerun_mode, "recording_id": self.recording_id}
         (self.out / "config.json").write_text(json.dumps(resolved, indent=2, default=str) + "\n")
+        # the scenario's [fsw] settings, offered to any flight software as {run_dir}/fsw.toml
         (self.out / "fsw.toml").write_text(fsw_table(self.cfg))
-        self._make_key()
 
     def _make_key(self) -> None:
-        """The run's key: a 0600 file in a 0700 temporary folder (removed by :meth:`run`)."""
-        from protocols.secoc import write_key_file
+        """The run's key: ``--key-file``'s, or a fresh 0600 file in a 0700 temporary folder
+        (removed by :meth:`run`)."""
+        from protocols.secoc import load_key_file, write_key_file
 
+        if self.fsw.key_file is not None:
+            self.key_file = self.fsw.key_file
+            self.key = load_key_file(self.key_file)
+            return
         self.key_dir = Path(tempfile.mkdtemp(prefix="edt-key-"))
         self.key_file = self.key_dir / "run.key"
         self.key = write_key_file(self.key_file)
 
+    def _fsw_argv(self, rerun_child: dict) -> list[str] | None:
+        """The flight software's command line (None: ``--fsw external``, nothing to start)."""
+        from bench.loop.fsw_command import edt_fsw_argv
+
+        if self.fsw.is_external:
+            return None
+        if self.fsw.is_default:
+            return edt_fsw_argv(self.python, self.out, self.key_file, self.cfg["run"]["step_s"],
+                                self.cfg["run"]["startup_timeout_s"] + 120,
+                                rerun_child.get("fsw", "off"), self.recording_id)
+        return self.fsw.argv(self.fsw_values)
+
     def _start_children(self, rerun_child: dict):
-        fsw_cmd = [self.python, "-m", "firmware_sim.process",
-                   "--config", str(self.out / "fsw.toml"),
-                   "--stats-file", str(self.out / "fsw_stats.json"),
-                   "--key-file", str(self.key_file),
-                   "--sim-period-s", f"{self.cfg['run']['step_s']:g}",
-                   # its checkpoint: a restarted edt-fsw resumes from it (firmware_sim.nvm)
-                   "--nvm", str(self.out / "fsw_nvm.bin"),
-                   # An orphan safety net only: a live plant sends frames every step.
-                   "--exit-after-idle", f"{self.cfg['run']['startup_timeout_s'] + 120:g}"]
-        if rerun_child.get("fsw", "off") != "off":
-            fsw_cmd += ["--rerun", rerun_child["fsw"], "--rerun-recording-id", self.recording_id]
+        import shlex
+
+        fsw_cmd = self._fsw_argv(rerun_child)
         plant_cmd = [self.python, "-m", "bench.commands.plant", "--config",
                      str(self.out / "config.json"), "--out", str(self.out),
                      "--key-file", str(self.key_file),
                      "--rerun", rerun_child.get("plant", "off"),
                      "--rerun-recording-id", self.recording_id]
-        self.child_cmds = {"fsw": fsw_cmd, "plant": plant_cmd}
+        self.child_cmds = {"plant": plant_cmd}
+        if fsw_cmd is not None:
+            self.child_cmds["fsw"] = fsw_cmd
+        else:
+            self.log(f"edt-bench run: --fsw external: starting no flight software; the plant "
+                     f"waits {self.cfg['run']['startup_timeout_s']:g} s for its first "
+                     f"authenticated answer on {self.fsw_values['interface']} "
+                     f"{self.fsw_values['channel']} (key {self.key_file})")
         (self.out / "commands.txt").write_text(
-            "\n".join(" ".join(c) for c in (fsw_cmd, plant_cmd)) + "\n")
-        for name in ("fsw", "plant"):
+            "\n".join(shlex.join(c) for c in self.child_cmds.values()) + "\n")
+        for name in self.child_cmds:
             self.spawn(name)
 
     def spawn(self, name: str) -> None:
@@ -156,14 +189,21 @@ class Supervisor:
         appends to ``<name>.stderr``."""
         from bench.loop.child_output import LogPump
 
+        import shlex
+
         cmd = self.child_cmds[name]
+        env = self.child_env
+        if name == "fsw":
+            env = dict(env, **self.fsw.environment(self.fsw_values))
         pump = LogPump(self.out / f"{name}.stderr")
         try:
             self.procs[name] = subprocess.Popen(
-                cmd, stdout=pump.fd, stderr=subprocess.STDOUT, env=self.child_env,
+                cmd, stdout=pump.fd, stderr=subprocess.STDOUT, env=env,
                 cwd=str(PROJECT_ROOT), start_new_session=True)
         except OSError as exc:
-            raise BenchError(f"cannot start {name} ({' '.join(cmd)}): {exc}") from None
+            who = self.fsw.describe() if name == "fsw" else name
+            raise BenchError(f"cannot start {who} ({shlex.join(cmd)}): "
+                             f"{exc.strerror or exc}") from None
         finally:
             pump.started()
         self.pumps[name] = pump
@@ -257,7 +297,7 @@ class Supervisor:
                         step_s=self.cfg["run"]["step_s"]).start()
 
     def _supervise(self, recorder) -> None:
-        """Poll until the plant ends, edt-fsw crashes or the wall-time limit passes; sets
+        """Poll until the plant ends, the flight software crashes or the wall-time limit passes; sets
         ``self.rcs`` and ``self.crash``."""
         limit = wall_limit_s(self.cfg) + self.process_faults.extra_wall_s()
         last_progress = self.t_start
@@ -276,10 +316,11 @@ class Supervisor:
                 self._progress(recorder, now - self.t_start)
 
     def _children_ended(self) -> bool:
-        """True when the plant has exited, or edt-fsw did (not by a fault): the run is over."""
+        """True when the plant has exited, or the flight software did (not by a fault): the
+        run is over."""
         prc = self.procs["plant"].poll()
-        fsw = self.procs["fsw"]
-        frc = fsw.poll()
+        fsw = self.procs.get("fsw")
+        frc = fsw.poll() if fsw is not None else None
         if prc is not None:
             self.rcs["plant"] = prc
             if prc != 0:
@@ -288,9 +329,10 @@ class Supervisor:
             return True
         if frc is not None and not self.process_faults.killed(fsw):
             self.rcs["fsw"] = frc
-            self.crash = {"process": "edt-fsw", "exit_code": frc,
+            self.crash = {"process": "fsw", "command": self.fsw.describe(), "exit_code": frc,
                           "stderr_tail": self._tail("fsw")}
-            self.log(f"edt-bench run: edt-fsw exited with code {frc}; stopping the plant")
+            self.log(f"edt-bench run: {self.fsw.describe()} exited with code {frc}; stopping "
+                     f"the plant")
             self.rcs["plant"] = self._stop("plant")
             return True
         return False
@@ -305,17 +347,18 @@ class Supervisor:
 
     def _progress(self, recorder, wall_s: float) -> None:
         if recorder.sim_time_s < 0:
-            self.log(f"edt-bench run: starting the plant and edt-fsw (wall {wall_s:.0f} s; a "
-                     f"first run compiles the numba kernels)")
+            self.log(f"edt-bench run: starting the plant and {self.fsw.describe()} (wall "
+                     f"{wall_s:.0f} s; a first run compiles the numba kernels)")
         else:
             self.log(f"edt-bench run: sim t = {recorder.sim_time_s:.0f} s of "
                      f"{self.cfg['run']['duration_s']:g} s, wall {wall_s:.0f} s")
 
     def _stop_children(self) -> None:
-        """Stop whatever still runs (the plant first, SIGINT; edt-fsw with SIGTERM)."""
+        """Stop whatever still runs (the plant first, SIGINT; the flight software with
+        SIGTERM, SIGKILL after :data:`STOP_GRACE_S`)."""
         if self.rcs.get("plant") is None:
             self.rcs["plant"] = self._stop("plant")
-        if "fsw" not in self.rcs:
+        if "fsw" not in self.rcs and "fsw" in self.procs:
             self.rcs["fsw"] = self._stop("fsw", signal.SIGTERM)
 
     # ---- results ----------------------------------------------------------------------------
@@ -326,7 +369,9 @@ class Supervisor:
             except (OSError, json.JSONDecodeError):
                 return None
         plant_stats = load_json("plant_stats.json") or {}
-        fsw_stats = load_json("fsw_stats.json")
+        # edt-fsw's own report: an extra when it is the one flown (another flight software's
+        # file of that name, if any, is not read as edt-fsw's schema)
+        fsw_stats = load_json("fsw_stats.json") if self.fsw.is_default else None
         truth = {}
         try:
             with np.load(self.out / "truth.npz") as z:
@@ -349,6 +394,7 @@ class Supervisor:
             "events": self.events,
             "rerun": rrd,
             "startup_error": plant_stats.get("startup_error"),
+            "flight_software": {"fsw": self.fsw.text, "what": self.fsw.describe()},
             "recorder": {"frames_logged": rec_stats.get("frames_logged"),
                          "frames_seen": rec_stats.get("frames_seen"),
                          "error": rec_stats.get("error"),
@@ -379,4 +425,6 @@ class Supervisor:
         from bench.faults.storage import not_recorded
 
         logs = {f"{name}.stderr": pump.error for name, pump in self.pumps.items()}
+        if not self.fsw.is_default:     # fsw_stats.json is edt-fsw's, owed by no other
+            rcs = {k: v for k, v in rcs.items() if k != "fsw"}
         return not_recorded(self.out, rec_stats, logs, rcs)
