@@ -20,6 +20,16 @@ reads as corrupt.
 :class:`Checkpointer` is what the shell of ``edt-fsw`` holds: at the first SIM_TIME it loads
 the checkpoint and lets :func:`firmware_sim.restart.decide` choose warm or cold; after every
 cycle it writes the new state.  Write failures (a full disk) are counted, never fatal.
+
+**Off the cycle.** ``edt-fsw`` runs the checkpoint's file work in a writer thread of its own
+(``background=True``): the cycle encodes its state (a copy, ~0.1 ms) and hands the bytes over;
+the thread writes, ``fsync``s and renames. An ``fsync`` waits for the file system's journal,
+and on ext4 (``data=ordered``) for the dirty data of every other file in the transaction too
+(the run's recordings): measured 15 ms p50 / 110 ms p99 on a loaded host (issue 23), against a
+16.7 ms cycle at 60x, so in the cycle it made edt-fsw miss deadlines and, on a spike, fall
+silent. A checkpoint handed over while the previous one is still being written replaces the
+one waiting (``superseded``): the file is at most one write behind the last cycle, and a
+restart coasts over that cycle or two like over the rest of the outage.
 """
 from __future__ import annotations
 
@@ -28,6 +38,8 @@ import hashlib
 import json
 import os
 import struct
+import threading
+import time
 
 import numpy as np
 
@@ -124,9 +136,12 @@ class Checkpointer:
     fsync : bool
         Flush every write to the disk before the rename (default; tests that only kill the
         process may turn it off).
+    background : bool
+        Write in a thread of its own (module doc: off the cycle); :meth:`close` writes the
+        last one handed over and stops it. Default: in :meth:`after_cycle`.
     """
 
-    def __init__(self, path: str, fsw, fsync: bool = True):
+    def __init__(self, path: str, fsw, fsync: bool = True, background: bool = False):
         self.path = str(path)
         self.fsw = fsw
         self.fsync = fsync
@@ -136,6 +151,16 @@ class Checkpointer:
         self.write_errors = 0
         self.last_error = ""
         self.info: restart.Restart | None = None
+        self.superseded = 0
+        self.write_ms: list[float] = []       # duration of each write (file, fsync, rename)
+        self._pending: bytes | None = None
+        self._cv = threading.Condition()
+        self._closing = False
+        self._thread = None
+        if background:
+            self._thread = threading.Thread(target=self._writer, name="nvm-writer",
+                                            daemon=True)
+            self._thread.start()
         for tmp in glob.glob(glob.escape(self.path) + ".tmp.*"):   # a writer killed mid-write
             try:
                 os.remove(tmp)
@@ -164,18 +189,55 @@ class Checkpointer:
         if self.info is not None:
             self.info.follow(self.fsw.state)
         self.seq += 1
+        blob = encode(self.fsw.state, self.fp, t_s, step, self.seq)
+        if self._thread is None:
+            self._write(blob)
+            return
+        with self._cv:
+            if self._pending is not None:
+                self.superseded += 1
+            self._pending = blob
+            self._cv.notify()
+
+    def _write(self, blob: bytes) -> None:
+        t0 = time.perf_counter()
         try:
-            save(self.path, encode(self.fsw.state, self.fp, t_s, step, self.seq), self.fsync)
+            save(self.path, blob, self.fsync)
             self.writes += 1
         except OSError as exc:
             self.write_errors += 1
             self.last_error = str(exc)
+        self.write_ms.append(1e3 * (time.perf_counter() - t0))
+
+    def _writer(self) -> None:
+        while True:
+            with self._cv:
+                while self._pending is None and not self._closing:
+                    self._cv.wait()
+                blob, self._pending = self._pending, None
+                if blob is None:
+                    return                         # closing, nothing left
+            self._write(blob)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Write the last checkpoint handed over and stop the writer (background only)."""
+        if self._thread is None:
+            return
+        with self._cv:
+            self._closing = True
+            self._cv.notify()
+        self._thread.join(timeout=timeout_s)
 
     def report(self) -> dict:
         """The ``restart`` entry of the report (with the checkpoint's write counts)."""
         info = self.info.as_dict() if self.info is not None else \
             restart.Restart("cold", "no cycle yet").as_dict()
+        ms = np.sort(np.asarray(self.write_ms, float))
+        timing = {"p50": float(ms[ms.size // 2]), "p99": float(ms[int(0.99 * (ms.size - 1))]),
+                  "max": float(ms[-1])} if ms.size else {}
         return {**info, "file": self.path, "writes": self.writes, "write_errors": self.write_errors,
+                "superseded": self.superseded, "background": self._thread is not None,
+                "write_ms": {k: round(v, 3) for k, v in timing.items()},
                 **({"last_write_error": self.last_error} if self.last_error else {})}
 
 

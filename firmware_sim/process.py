@@ -263,18 +263,29 @@ class FswNode:
                {"kind": "cold", "reason": "no_nvm_file: started without --nvm",
                 "age_s": None, "validated_at_s": None},
                "ground": self.ground.report()}
+        if getattr(self, "jit", None) is not None:
+            rep["jit"] = self.jit.report()
+        if getattr(self, "gc", None) is not None:
+            rep["gc"] = self.gc.report()
         if receiver is not None:
             rep["receiver"] = receiver.stats()
         return rep
 
 
 def warm_up(cfg: FSWConfig) -> None:
-    """Load (or compile) the numba kernels before the first SIM_TIME: the first call of each
-    compiled function costs ~1-3 s (cache load), which must not land on a control cycle."""
+    """Load (or compile) every numba kernel edt-fsw calls before the first SIM_TIME: the
+    first call of each compiled function costs ~1-3 s (cache load; 10-60 s to compile),
+    which must not land on a control cycle. ``fsw_step`` holds every path of a cycle
+    (acquisition, the law, a ground override, the warm check); ``coast`` is the warm
+    restart's, first reached by a *restarted* edt-fsw: compiled here by the first one, so
+    that the restart only loads it from the cache (issue 23)."""
+    from firmware_sim import step
+
     scratch = FlightSoftware(cfg)
     b = (20000.0, 1000.0, -20000.0)
     scratch.cycle(0.0, b, b, 50.0)
     scratch.cycle(1.0, b, b, 50.0)
+    step.coast(scratch.state.copy(), scratch.cfg, 3.0)
 
 
 def _start_telemetry(args):
@@ -356,10 +367,13 @@ def _main(args) -> int:
     from protocols.codec import Codec
     from protocols.receiver import Receiver
 
+    from jitcache.watch import GcWatch, KernelWatch
+
     cfg = resolve_config(args)
     key = _load_key(args)
     if key is None:
         return 2
+    jit = KernelWatch().start()
     warm_up(cfg)
     fsw = FlightSoftware(cfg)
     codec = Codec(key=key)
@@ -384,9 +398,16 @@ def _main(args) -> int:
     nvm = None
     if cfg.nvm_file:
         from firmware_sim.nvm import Checkpointer
-        nvm = Checkpointer(cfg.nvm_file, fsw)
+        nvm = Checkpointer(cfg.nvm_file, fsw, background=True)   # file work off the cycle
     node = FswNode(fsw, codec, bus, telemetry, nvm=nvm)
-    return serve(node, receiver, guard, bus, args, cfg, telemetry)
+    node.jit, node.gc = jit, GcWatch()
+    jit.mark()
+    node.gc.mark()
+    try:
+        return serve(node, receiver, guard, bus, args, cfg, telemetry)
+    finally:
+        if nvm is not None:
+            nvm.close()
 
 
 def _load_key(args) -> bytes | None:

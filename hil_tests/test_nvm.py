@@ -254,3 +254,23 @@ def test_kill_9_while_writing_leaves_the_old_or_the_new_checkpoint(tmp_path):
         assert header["seq"] >= last_seq and int(state["cycles"][0]) == header["seq"]
         last_seq = header["seq"]
     assert last_seq > 12                       # it did write between the kills
+
+
+def test_background_checkpointer_writes_the_last_cycle_off_the_cycle(tmp_path, case):
+    """edt-fsw's writer thread (issue 23): every cycle's checkpoint is handed over, each one
+    either written or replaced by a newer one before its turn, and close() writes the last."""
+    path = tmp_path / "nvm.bin"
+    fsw = FlightSoftware(CFG)
+    ck = nvm.Checkpointer(str(path), fsw, fsync=True, background=True)
+    n = 40
+    for k in range(n):
+        ck.before_cycle(float(k))
+        fsw.cycle(float(k), case[1][k % len(case[1])], case[2][k % len(case[2])], 0.0)
+        ck.after_cycle(float(k), k)
+    ck.close()
+    state, header = nvm.decode(path.read_bytes(), ck.fp)
+    assert header["seq"] == n and header["step"] == n - 1 and _same(state, fsw.state)
+    rep = ck.report()
+    assert rep["background"] and rep["writes"] + rep["superseded"] == n, rep
+    assert rep["write_errors"] == 0 and rep["write_ms"]["max"] >= rep["write_ms"]["p50"] > 0
+    assert not ck._thread.is_alive()

@@ -86,6 +86,29 @@ def is_live(mode: str | None) -> bool:
     return any(k in ("connect", "spawn") for k, _ in parse_mode(mode))
 
 
+def preload() -> float:
+    """Do the Rerun SDK's lazy work now: build (and drop, unlogged) one of each kind of data
+    this bench logs. Returns the seconds it took.
+
+    Why (issue 23): the first ``SeriesLines`` with colours makes pyarrow import pandas (~300
+    modules: 0.5 s on a quiet host, 3.7 s measured on a loaded one), and an import holds the
+    GIL throughout. Done by the first batch of a telemetry thread, that stalled the process's
+    loop -- edt-fsw's and the plant's -- ~3.4 s of wall time after the thread started: at 60x
+    an unplanned silence ~200 s into a run and ~200 s after a restart, with a switch-watchdog
+    trip. Called by :class:`TelemetryWorker` before it returns, i.e. before step 0.
+    """
+    import rerun as rr
+
+    t0 = time.perf_counter()
+    rr.SeriesLines(names=["preload"], colors=[(1, 2, 3)], widths=[1.0],
+                   interpolation_mode="StepAfter")
+    rr.Scalars.columns(scalars=np.zeros(2))
+    rr.TimeColumn("sim_time", duration=np.zeros(2))
+    rr.TimeColumn("wall_time", timestamp=np.zeros(2))
+    rr.TextLog("preload")
+    return time.perf_counter() - t0
+
+
 def open_stream(mode: str, recording_id: str | None, app_id: str = APP_ID, blueprint=None,
                 log=None):
     """A ``RecordingStream`` with the sinks of ``mode``; returns ``(rec, viewer_or_None)``.
@@ -134,6 +157,7 @@ class TelemetryWorker:
                  app_id: str = APP_ID, queue_size: int = QUEUE_SIZE, blueprint=None,
                  batch_s: float | None = None):
         self.rec, self.viewer = open_stream(mode, recording_id, app_id, blueprint)
+        self.preload_s = preload()      # the SDK's lazy imports: here, not in the loop
         self.batch_s = batch_s if batch_s is not None else (
             LIVE_BATCH_S if is_live(mode) else SAVE_BATCH_S)
         self.handler = handler

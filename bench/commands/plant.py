@@ -85,6 +85,8 @@ def run(args) -> int:
     t0 = time.monotonic()
     print(f"plant: building the plant ({cfg['environment']['ionosphere']} ionosphere, "
           f"IGRF degree {cfg['environment']['igrf_degree']})", file=sys.stderr, flush=True)
+    from jitcache.watch import GcWatch, KernelWatch
+    jit, gcw = KernelWatch().start(), GcWatch()
     plant = build_plant(cfg)
     _warm_up(plant, settings.step_s)
     bus, why = _open_bus(args)
@@ -97,6 +99,8 @@ def run(args) -> int:
         telemetry = PlantTelemetry.start(args.rerun, args.rerun_recording_id, cfg)
     loop = PlantLoop(plant, bus, Codec(key=key), settings, telemetry=telemetry)
     install_signal_handlers(loop)
+    jit.mark()
+    gcw.mark()
     t_loop = time.monotonic()
     try:
         loop.run()
@@ -105,6 +109,7 @@ def run(args) -> int:
         sync = loop.sync_wall_s if loop.sync_wall_s == loop.sync_wall_s else 0.0
         loop_wall = time.monotonic() - t_loop - sync
         stats = loop.stats()   # before the bus closes: it reads the socket's drop count
+        stats["jit"], stats["gc"] = jit.report(), gcw.report()
         _close(bus, telemetry)
         stats = _write(loop, stats, out, loop_wall, telemetry)
     print(f"plant: {loop.steps_done} steps in {loop_wall:.1f} s wall, "

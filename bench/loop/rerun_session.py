@@ -44,8 +44,8 @@ from pathlib import Path
 from bench.errors import BenchError
 from telemetry.rerun_server import LOCAL, RerunServer, RerunServerError, is_loopback, \
     optimize_rrd
-from telemetry.rerun_stream import (APP_ID, LANE_COLORS, LIMIT, YELLOW, recording_stream,
-                                    send_styles, style)
+from telemetry.rerun_stream import (APP_ID, LANE_COLORS, LIMIT, YELLOW, preload,
+                                    recording_stream, send_styles, style)
 
 PARTS = ("bench.rrd", "plant.rrd", "fsw.rrd")
 # The recorder's counters are polled every BUS_POLL_S of wall time and logged when one changed
@@ -188,6 +188,7 @@ class SupervisorView:
 
         from bench.loop.dashboard import blueprint
 
+        preload()     # the SDK's lazy imports before the run (telemetry.rerun_stream.preload)
         self.rec = recording_stream(APP_ID, self.recording_id,
                                     batcher_config=rr.ChunkBatcherConfig(flush_tick=2.0))
         sinks = [rr.FileSink(str(self.run_dir / "bench.rrd"))]
