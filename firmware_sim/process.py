@@ -46,6 +46,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 
 from firmware_sim.config import FSWConfig, ConfigError, load_config  # noqa: E402
+from firmware_sim.options import BY_FIELD as FSW_FIELDS, add_fsw_arguments, fsw_overrides  # noqa: E402
 from firmware_sim.angles import wrap_pi  # noqa: E402
 from firmware_sim.control import REASON_NAMES  # noqa: E402
 from firmware_sim.cycle import FlightSoftware  # noqa: E402
@@ -74,7 +75,6 @@ FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_PARAMS",
 def build_parser() -> argparse.ArgumentParser:
     from protocols.bus import add_bus_arguments
 
-    d = FSWConfig()
     ap = argparse.ArgumentParser(
         prog="edt-fsw",
         description="Micro-EDOARD flight software: libration EKF (paper Sec. V, information "
@@ -83,39 +83,15 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(ap)
     ap.add_argument("--config", metavar="FILE.toml", help="TOML file with an [fsw] table")
-    ap.add_argument("--mode", choices=("passive", "active", "open"),
-                    help=f"switch mode: passive = always closed, active = the Sec. V law, "
-                    f"open = always open (default {d.mode})")
-    ap.add_argument("--v-tilde-threshold", type=float, metavar="V",
-                    help=f"open only when Vtilde (Eq. 18'') exceeds V (default {d.v_tilde_threshold})")
-    ap.add_argument("--power-threshold-w", type=float, metavar="W",
-                    help=f"... and the ED power M_ED.omega exceeds W watts (default {d.power_threshold_w})")
-    ap.add_argument("--step-s", type=float, metavar="S",
-                    help=f"RK4 step of the state propagation, s (default {d.step_s})")
-    ap.add_argument("--orbit-alt-m", type=float, metavar="M",
-                    help=f"circular-orbit altitude for omega0, m (default {d.orbit_alt_m:g})")
-    ap.add_argument("--phi", choices=("paper", "substep"),
-                    help="covariance transition: paper = I + F dt (Eq. 33), substep = product "
-                    "over the RK4 substeps (default paper)")
-    ap.add_argument("--update-iterations", type=int, metavar="N",
-                    help="measurement update: 1 = the paper's EKF (default), N > 1 = iterated "
-                    "EKF with up to N re-linearisations (converges from larger initial angles)")
-    ap.add_argument("--estimator", choices=("robust", "paper"),
-                    help="cold start: robust = branch hypotheses selected by likelihood "
-                    "(default), paper = the paper's x0 = 0, (P0-)^-1 = 1e-8 I (Sec. V)")
-    ap.add_argument("--safe-state", choices=("closed", "open"),
-                    help="switch state while the estimator is unhealthy (default closed)")
+    add_fsw_arguments(ap, [f for f in FSW_FIELDS if f != "nvm_file"],
+                      title="flight software (flags > environment > TOML [fsw] > defaults)")
     ap.add_argument("--key-file", metavar="FILE",
                     help="the run's key that authenticates the bench frames (mode 0600; "
                     "default $EDT_KEY_FILE; make one with python -m protocols.secoc new-key FILE)")
     ap.add_argument("--sim-period-s", type=float, metavar="S",
                     help="the plant's step in simulation time, for the SIM_TIME plausibility "
                     "check (default: the DBC's SIM_TIME cycle, 1 s)")
-    ap.add_argument("--nvm", metavar="FILE",
-                    help="checkpoint file (non-volatile memory, firmware_sim.nvm): the state is "
-                    "written every cycle and, after a restart, a recent matching checkpoint that "
-                    "passes the NIS gate is resumed (warm restart); TOML [fsw] nvm_file, env "
-                    "EDT_FSW_NVM_FILE; default: none, cold start")
+    add_fsw_arguments(ap, ["nvm_file"])
     ap.add_argument("--stats-file", metavar="FILE.json",
                     help="write the latency report (JSON) here on exit and on SIGUSR1")
     ap.add_argument("--exit-after-idle", type=float, default=0.0, metavar="S",
@@ -135,14 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def resolve_config(args: argparse.Namespace, env=None) -> FSWConfig:
     """CLI flags > environment > TOML > defaults."""
-    overrides = {
-        "mode": args.mode, "v_tilde_threshold": args.v_tilde_threshold,
-        "power_threshold_w": args.power_threshold_w, "step_s": args.step_s,
-        "orbit_alt_m": args.orbit_alt_m, "phi": args.phi,
-        "update_iterations": args.update_iterations, "estimator": args.estimator,
-        "safe_closed": None if args.safe_state is None else args.safe_state == "closed",
-        "nvm_file": args.nvm,
-    }
+    overrides = fsw_overrides(args)
     return load_config(args.config, env=env, overrides=overrides)
 
 

@@ -176,6 +176,6 @@ def test_cli_json_keys(capsys):
               "fsw_reasons", "fsw_filter_resets", "engine"):
         assert k in out, k
     assert out["engine"] == "compiled" and out["fsw_cycles"] == 864
-    args.fsw_step_s = 0.0
+    args.step_s = 0.0          # --fsw-step-s (dest: the FSWConfig field)
     with pytest.raises(BenchError, match="fsw-step-s"):
         deorbit.run(args)

@@ -43,6 +43,10 @@ from pathlib import Path
 from bench.errors import BenchError
 from bench.plots import finish_figure
 
+#: The EKF's RK4 step of --control active (bench.studies.active_deorbit.OFFLINE_STEP_S; a
+#: test keeps them equal): 0.1 s, not the paper's 0.005 s, to fly a 121-day deorbit.
+ACTIVE_FSW_STEP_S = 0.1
+
 HELP = "passive deorbit 650 -> 200 km with libration (paper Sec. IV, Figs. 4-5)"
 
 
@@ -50,6 +54,7 @@ HELP = "passive deorbit 650 -> 200 km with libration (paper Sec. IV, Figs. 4-5)"
 # only scatter the options over functions.
 def add_arguments(parser) -> None:
     from bench.plant.constants import EPOCH_DEFAULT_ISO, F107_DEFAULT
+    from firmware_sim.options import add_fsw_arguments
 
     env = parser.add_argument_group("environment")
     env.add_argument("--f107", type=float, default=F107_DEFAULT, metavar="SFU",
@@ -75,15 +80,10 @@ def add_arguments(parser) -> None:
     run.add_argument("--control", choices=("passive", "active"), default="passive",
                      help="passive: current always on (Sec. IV); active: the Sec. V switch "
                      "law of the flight software (EKF on the simulated TAMs, 1 s steps)")
-    run.add_argument("--fsw-step-s", type=float, default=0.1, metavar="S",
-                     help="with --control active: the EKF's RK4 propagation step, s (default "
-                     "0.1; the paper's 0.005 s is 200 substeps per 1 s cycle)")
-    run.add_argument("--v-tilde-threshold", type=float, default=0.1, metavar="V",
-                     help="with --control active: open the circuit only when the estimated "
-                     "Vtilde (Eq. 18'') exceeds V and the ED power is positive (default 0.1)")
-    run.add_argument("--estimator", choices=("robust", "paper"), default="robust",
-                     help="with --control active: the FSW's cold start (default robust; paper "
-                     "= x0 = 0, (P0-)^-1 = 1e-8 I)")
+    add_fsw_arguments(parser, ["step_s", "v_tilde_threshold", "estimator"],
+                      defaults={"step_s": ACTIVE_FSW_STEP_S}, flags={"step_s": "--fsw-step-s"},
+                      title="flight software of --control active (edt-fsw's options)",
+                      help_prefix="with --control active: ")
     run.add_argument("--active-engine", choices=("compiled", "python"), default="compiled",
                      help="with --control active: compiled (default; numba chunks, the plant's "
                      "field held over each 1 s RK4 step) or python (the Plant object and "
@@ -147,13 +147,13 @@ def _check(args) -> datetime:
 def _fsw_config(args):
     """The flight software's configuration of ``--control active`` (BenchError if bad)."""
     from bench.studies.active_deorbit import fsw_config
+    from firmware_sim.options import fsw_overrides
 
-    if not (math.isfinite(args.fsw_step_s) and 0 < args.fsw_step_s <= 1.0):
-        raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.fsw_step_s:g})")
+    if not (math.isfinite(args.step_s) and 0 < args.step_s <= 1.0):
+        raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.step_s:g})")
     if args.seed < 0:
         raise BenchError(f"--seed must be >= 0 (got {args.seed})")
-    return fsw_config(step_s=args.fsw_step_s, orbit_alt_m=args.alt_start_km * 1e3,
-                      v_tilde_threshold=args.v_tilde_threshold, estimator=args.estimator)
+    return fsw_config(**{"orbit_alt_m": args.alt_start_km * 1e3, **fsw_overrides(args)})
 
 
 class _Progress:
@@ -241,9 +241,10 @@ def _config(args, epoch, engine) -> dict:
         "configuration": "optimized (1 km Cu x strands + 1.4 km Kevlar)",
     }
     if args.control == "active":
-        config.update({"active_engine": engine, "fsw_step_s": args.fsw_step_s,
-                       "fsw_estimator": args.estimator,
-                       "v_tilde_threshold": args.v_tilde_threshold, "seed": args.seed,
+        fsw = _fsw_config(args)
+        config.update({"active_engine": engine, "fsw_step_s": fsw.step_s,
+                       "fsw_estimator": fsw.estimator,
+                       "v_tilde_threshold": fsw.v_tilde_threshold, "seed": args.seed,
                        "field_per_stage": bool(args.field_per_stage and engine == "compiled")})
     return config
 

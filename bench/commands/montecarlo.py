@@ -32,6 +32,8 @@ HELP = "paper Table 1: EKF Monte Carlo (300 runs x 1000 s, TAMs at 1 Hz, 50 nT),
 
 
 def add_arguments(parser) -> None:
+    from firmware_sim.options import add_fsw_arguments
+
     parser.add_argument("--runs", type=int, default=300, metavar="N",
                         help="number of runs (default 300; 0 with --plot: figures only)")
     parser.add_argument("--duration", type=float, default=1000.0, metavar="S",
@@ -45,22 +47,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--sigma-nt", type=float, default=50.0, metavar="NT",
                         help="TAM white noise, 1 sigma per axis, nT, of the truth and of the "
                         "FSW's noise model (default 50)")
-    parser.add_argument("--step-s", type=float, default=0.005, metavar="S",
-                        help="the EKF's RK4 propagation step, s (default 0.005, the paper's)")
     parser.add_argument("--truth-step-s", type=float, default=1.0, metavar="S",
                         help="RK4 step of the plant truth, s (default 1.0; must divide 1 s; "
                         "libration and orbit periods are ~3000 and ~5900 s)")
-    parser.add_argument("--phi", choices=("paper", "substep"), default="paper",
-                        help="EKF covariance transition: paper = I + F dt (Eq. 33), substep = "
-                        "product over the RK4 substeps")
-    parser.add_argument("--estimator", choices=("robust", "paper"), default="robust",
-                        help="cold start of the FSW: robust = branch hypotheses with likelihood "
-                        "selection (default), paper = x0 = 0, (P0-)^-1 = 1e-8 I (Sec. V)")
-    parser.add_argument("--q", type=float, default=1e-12, metavar="Q",
-                        help="EKF process noise, Q = q I per sample (default 1e-12, the paper's)")
-    parser.add_argument("--update-iterations", type=int, default=1, metavar="N",
-                        help="EKF measurement update: 1 = the paper's (default), N > 1 = "
-                        "iterated EKF (better from large initial angles; docs/estimator.md)")
+    add_fsw_arguments(parser, ["step_s", "phi", "estimator", "q", "update_iterations"],
+                      title="the flight software's estimator (edt-fsw's options)")
     parser.add_argument("--ne-m3", type=float, default=5e11, metavar="M3",
                         help="constant electron density of the truth's OML current, m^-3 "
                         "(default 5e11, the paper's Sec. II value)")
@@ -81,10 +72,10 @@ def add_arguments(parser) -> None:
 def _config(args):
     from bench.studies.montecarlo import MonteCarloConfig
     from firmware_sim.config import ConfigError, FSWConfig
+    from firmware_sim.options import fsw_overrides
 
     try:
-        fsw = FSWConfig(step_s=args.step_s, phi=args.phi, estimator=args.estimator, q=args.q,
-                        update_iterations=args.update_iterations, sigma_tam_sc_nt=args.sigma_nt,
+        fsw = FSWConfig(**fsw_overrides(args), sigma_tam_sc_nt=args.sigma_nt,
                         sigma_tam_tet_nt=args.sigma_nt).validate("montecarlo")
     except ConfigError as exc:
         raise BenchError(str(exc)) from None

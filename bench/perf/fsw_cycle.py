@@ -16,16 +16,17 @@ import numpy as np
 
 from firmware_sim import ekf, model
 from firmware_sim.config import FSWConfig
+from firmware_sim.options import add_fsw_arguments, fsw_overrides
 from firmware_sim.cycle import FlightSoftware
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=3000)
-    ap.add_argument("--step-s", type=float, default=0.005)
+    add_fsw_arguments(ap, ["step_s"])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    cfg = FSWConfig(step_s=args.step_s)
+    cfg = FSWConfig(**fsw_overrides(args))
     t0 = time.perf_counter()
     warm = FlightSoftware(cfg)
     warm.cycle(0.0, [2e4, 1e3, -2e4], [2e4, 1e3, -2e4], 50.0)
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
         dt_ns.append(time.perf_counter_ns() - t)
         x = model.rk4_propagate(x, p, b, 0.005, 200)
     us = np.array(dt_ns) / 1e3
-    out = {"cycles": args.cycles, "step_s": args.step_s, "substeps": round(1 / args.step_s),
+    out = {"cycles": args.cycles, "step_s": cfg.step_s, "substeps": round(1 / cfg.step_s),
            "p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99)),
            "max_us": float(us.max()), "warmup_s": load_s}
     if args.json:

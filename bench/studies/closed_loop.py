@@ -60,6 +60,7 @@ from bench.studies.active_deorbit import run_active_deorbit
 from bench.studies.active_kernels import TRACE_COLS
 from firmware_sim import control, ekf, step
 from firmware_sim.config import FSWConfig
+from firmware_sim.options import add_fsw_arguments, fsw_overrides
 
 _EST = [TRACE_COLS.index(c) for c in ("alpha_est_rad", "beta_est_rad", "alpha_rate_est_rad_s",
                                       "beta_rate_est_rad_s")]
@@ -205,8 +206,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="active")
     ap.add_argument("--seeds", type=int, default=10, help="noise seeds 0..N-1 (default 10)")
     ap.add_argument("--duration", type=int, default=300, help="s per run (default 300)")
-    ap.add_argument("--mode", choices=("passive", "active", "open"),
-                    help="force the law's mode (default: the scenario's)")
+    add_fsw_arguments(ap, ["mode"], shown={"mode": "the scenario's"})
     ap.add_argument("--restart-at", default="", metavar="S,S",
                     help="kill times (s) of the restart figures (module doc)")
     ap.add_argument("--gap", type=int, default=10, help="s from a kill to the new FSW's "
@@ -223,8 +223,8 @@ def main(argv=None) -> int:
         ap.error("need 0 <= each --restart-at < --duration - --gap and --gap >= 1")
     try:
         plant, fsw_cfg = setup(args.scenario)
-        if args.mode:
-            fsw_cfg = dataclasses.replace(fsw_cfg, mode=args.mode).validate()
+        if fsw_overrides(args):
+            fsw_cfg = dataclasses.replace(fsw_cfg, **fsw_overrides(args)).validate()
         runs = [one_run(plant, fsw_cfg, s, args.duration, kills, args.gap)
                 for s in range(args.seeds)]
     except BenchError as exc:

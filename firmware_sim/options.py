@@ -1,0 +1,126 @@
+"""The flight software's command-line options, declared once.
+
+``edt-fsw`` and every bench command that builds a flight software (``edt-bench montecarlo``,
+``edt-bench deorbit --control active``) declare its options here, in the manner of
+python-can's ``add_bus_arguments``: :func:`add_fsw_arguments` puts the named
+:class:`~firmware_sim.config.FSWConfig` fields on a parser, with one flag, one type and one
+help text each, and the default shown from ``FSWConfig`` itself, so that no command can
+advertise a default the flight software does not have. :func:`fsw_overrides` reads the
+given values back as FSWConfig fields, ready for :func:`firmware_sim.config.load_config`'s
+``overrides`` (``edt-fsw``: flags > environment > file > defaults) or for ``FSWConfig(**...)``.
+
+A command may:
+- declare only some fields (``fields=``), in its own argument group (``title=``);
+- give a field a default of its own (``defaults=``: ``deorbit`` steps the EKF at 0.1 s, not
+  the paper's 0.005 s, to fly 121 days); its ``--help`` then shows that default;
+- say where a default comes from when it is not FSWConfig's (``shown=``: a study's law mode
+  is its scenario's);
+- spell a flag its own way (``flags=``: ``deorbit``'s ``--fsw-step-s`` beside the plant's
+  ``--dt-s``), and prefix every help text (``help_prefix=``, e.g. "with --control active: ").
+
+Without a command default an option's argparse default is None: "not given", so the
+configuration order can tell a flag from a default.
+
+This module is in ``firmware_sim`` (the flight software may not import ``bench``) and imports
+nothing of the flight algorithms, so a command's ``--help`` stays quick.
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping
+
+from firmware_sim.config import FSWConfig
+
+
+@dataclass(frozen=True)
+class FswOption:
+    """One flight-software option: the FSWConfig field it sets and how it is spelled."""
+    field: str
+    flag: str
+    help: str                               # "{default}" is replaced by the default shown
+    kwargs: Mapping[str, Any] = field(default_factory=dict)   # type, choices, metavar
+    to_field: Callable[[Any], Any] | None = None   # the flag's value -> the field's
+    show_default: Callable[[Any], str] = str       # the field's default -> --help's text
+
+
+def _safe_state(closed: bool) -> str:
+    return "closed" if closed else "open"
+
+
+OPTIONS: tuple[FswOption, ...] = (
+    FswOption("mode", "--mode", "switch mode: passive = always closed, active = the Sec. V "
+              "law, open = always open (default {default})",
+              {"choices": ("passive", "active", "open")}),
+    FswOption("v_tilde_threshold", "--v-tilde-threshold", "open only when the estimated "
+              "Vtilde (Eq. 18'') exceeds V and the ED power is positive (default {default})",
+              {"type": float, "metavar": "V"}),
+    FswOption("power_threshold_w", "--power-threshold-w", "... and the ED power M_ED.omega "
+              "exceeds W watts (default {default})", {"type": float, "metavar": "W"}),
+    FswOption("step_s", "--step-s", "the EKF's RK4 propagation step, s (default {default}; "
+              "the paper's is 0.005 s, 200 substeps per 1 s cycle)",
+              {"type": float, "metavar": "S"}),
+    FswOption("orbit_alt_m", "--orbit-alt-m", "circular-orbit altitude for omega0, m "
+              "(default {default})", {"type": float, "metavar": "M"}, show_default="{:g}".format),
+    FswOption("phi", "--phi", "EKF covariance transition: paper = I + F dt (Eq. 33), substep "
+              "= product over the RK4 substeps (default {default})",
+              {"choices": ("paper", "substep")}),
+    FswOption("q", "--q", "EKF process noise, Q = q I per sample (default {default}, the "
+              "paper's)", {"type": float, "metavar": "Q"}, show_default="{:g}".format),
+    FswOption("update_iterations", "--update-iterations", "EKF measurement update: 1 = the "
+              "paper's (default {default}), N > 1 = iterated EKF with up to N "
+              "re-linearisations (converges from larger initial angles; docs/estimator.md)",
+              {"type": int, "metavar": "N"}),
+    FswOption("estimator", "--estimator", "cold start: robust = branch hypotheses selected "
+              "by likelihood, paper = the paper's x0 = 0, (P0-)^-1 = 1e-8 I (Sec. V) (default "
+              "{default})", {"choices": ("robust", "paper")}),
+    FswOption("safe_closed", "--safe-state", "switch state while the estimator is unhealthy "
+              "(default {default})", {"choices": ("closed", "open")},
+              to_field=lambda v: v == "closed", show_default=_safe_state),
+    FswOption("nvm_file", "--nvm", "checkpoint file (non-volatile memory, firmware_sim.nvm): "
+              "the state is written every cycle and, after a restart, a recent matching "
+              "checkpoint that passes the NIS gate is resumed (warm restart); TOML [fsw] "
+              "nvm_file, env EDT_FSW_NVM_FILE; default: none, cold start",
+              {"metavar": "FILE"}),
+)
+BY_FIELD = {o.field: o for o in OPTIONS}
+_DEFAULTS = FSWConfig()
+
+
+def add_fsw_arguments(parser: argparse.ArgumentParser, fields: Iterable[str] | None = None, *,
+                      defaults: Mapping[str, Any] | None = None,
+                      flags: Mapping[str, str] | None = None, title: str | None = None,
+                      help_prefix: str = "", shown: Mapping[str, str] | None = None) -> None:
+    """Declare the flight software's options ``fields`` (FSWConfig names; default: all of
+    :data:`OPTIONS`) on ``parser``, in a group ``title`` if given. See the module docstring
+    for ``defaults``, ``flags`` and ``help_prefix``; ``shown`` names a default that comes
+    from elsewhere (e.g. ``{"mode": "the scenario's"}``). Each option's ``dest`` is its field."""
+    defaults = dict(defaults or {})
+    flags = dict(flags or {})
+    shown = dict(shown or {})
+    names = list(BY_FIELD) if fields is None else list(fields)
+    unknown = sorted(set(names) - set(BY_FIELD)) + sorted(set(defaults) - set(names)) \
+        + sorted(set(flags) - set(names)) + sorted(set(shown) - set(names))
+    if unknown:
+        raise ValueError(f"no flight-software option for {unknown} (known: {sorted(BY_FIELD)})")
+    target = parser.add_argument_group(title) if title else parser
+    for name in names:
+        opt = BY_FIELD[name]
+        value = defaults.get(name, getattr(_DEFAULTS, name))
+        text = help_prefix + opt.help.format(default=shown.get(name) or opt.show_default(value))
+        target.add_argument(flags.get(name, opt.flag), dest=name, default=defaults.get(name),
+                            help=text, **opt.kwargs)
+
+
+def fsw_overrides(args: argparse.Namespace, fields: Iterable[str] | None = None) -> dict:
+    """FSWConfig field -> value of each flight-software option given on ``args`` (declared
+    by :func:`add_fsw_arguments` and not None), ready for ``FSWConfig(**...)`` or
+    ``load_config(overrides=...)``; an option not given is absent, so FSWConfig's default or
+    a lower configuration layer applies."""
+    out = {}
+    for name in (BY_FIELD if fields is None else fields):
+        value = getattr(args, name, None)
+        if value is not None:
+            opt = BY_FIELD[name]
+            out[name] = opt.to_field(value) if opt.to_field else value
+    return out
