@@ -65,7 +65,7 @@ class _Rec:
 
 
 def test_watcher_clock_unwraps_the_16_bit_step():
-    pf = ProcessFaults([], sup=None, step_s=1.0)
+    pf = ProcessFaults([], children=None, step_s=1.0)
     rec = _Rec()
     assert pf.sim_time_s(rec) == -1.0
     seen = []
@@ -93,7 +93,7 @@ def test_link_fault_refuses_the_machines_loopback():
 
 def test_extra_wall_time_of_the_faults():
     pf = ProcessFaults([make("plant_stall", 10, 4), make("fsw_crash_restart", 20, 5),
-                        make("tam_stuck", 30, 10)], sup=None, step_s=1.0)
+                        make("tam_stuck", 30, 10)], children=None, step_s=1.0)
     assert [a.inj.name for a in pf.actions] == ["plant_stall", "fsw_crash_restart"]
     assert pf.extra_wall_s() == 4.0 + 120.0
 
@@ -136,3 +136,58 @@ def test_recorder_listens_past_a_receive_error(tmp_path):
     stats = rec.stop()
     assert stats["error"] is None and stats["recv_errors"] == 1, stats
     assert rec.frames_seen == 2 and rec.last_step == 0          # SIM_TIME and its PLANT_AUTH
+
+
+class _FakeChildren:
+    """A :class:`bench.faults.children.Children` that only records what it is asked."""
+
+    def __init__(self, tmp_path):
+        self.run_dir, self.env, self.bus_cfg = tmp_path, {}, {"interface": "udp_host"}
+        self.calls, self.events, self._pid = [], [], 100
+
+    def kill(self, name):
+        self.calls.append(("kill", name))
+        return self._pid
+
+    def stop(self, name):
+        self.calls.append(("stop", name))
+
+    def cont(self, name):
+        self.calls.append(("cont", name))
+
+    def respawn(self, name):
+        self.calls.append(("respawn", name))
+        self._pid += 1
+        return self._pid
+
+    def event(self, text):
+        self.events.append(text)
+
+
+def test_process_faults_act_through_the_children_interface_only(tmp_path):
+    """Kill, restart, stop and continue by name, in sim time (hang) or wall time (stall);
+    a killed pid is not a crash, the restarted one is."""
+    kids = _FakeChildren(tmp_path)
+    pf = ProcessFaults([make("fsw_crash_restart", 20, 5), make("fsw_hang", 40, 3),
+                        make("plant_stall", 60, 2)], children=kids, step_s=1.0)
+    for t_s, wall in [(19, 0.0), (20, 0.1), (24, 0.2), (25, 0.3), (40, 0.4), (43, 0.5),
+                      (60, 1.0), (60, 2.5), (61, 3.5)]:
+        for action in pf.actions:
+            action.poll(float(t_s), wall)
+    assert kids.calls == [("kill", "fsw"), ("respawn", "fsw"), ("stop", "fsw"), ("cont", "fsw"),
+                          ("stop", "plant"), ("cont", "plant")]
+    assert pf.killed(100) and not pf.killed(101)
+    reports = {r["name"]: r for r in pf.reports()}
+    assert reports["fsw_crash_restart"]["at_s"] == 20 and reports["fsw_crash_restart"]["end_s"] == 25
+    assert reports["fsw_hang"]["at_s"] == 40 and reports["fsw_hang"]["end_s"] == 43
+    assert reports["plant_stall"]["wall_s"] == 2.5 and reports["plant_stall"]["end_s"] == 61
+    assert any("pid 101" in e for e in kids.events)
+
+
+def test_the_faults_never_see_the_supervisor():
+    """bench.faults reaches the run only through bench.faults.children.Children."""
+    root = Path(__file__).resolve().parents[1] / "bench" / "faults"
+    for path in root.glob("*.py"):
+        text = path.read_text()
+        for banned in (".sup.", "procs[", "Supervisor", "child_env"):
+            assert banned not in text, f"{path.name} uses {banned!r}"

@@ -37,7 +37,7 @@ class Attack(Action):
     wall_duration = True
 
     def start(self, t_s):
-        out = self.r.sup.out
+        out = self.r.children.run_dir
         if self.inj.name == "replay":
             # what the recorder has logged up to now: the frames of this very run
             shutil.copyfile(out / "bus.log", out / "replay_source.log")
@@ -45,7 +45,7 @@ class Attack(Action):
                "--log", str(out / f"inject_{self.inj.name}.log")]
         self.stdout = open(out / f"inject_{self.inj.name}.json", "w+")
         self.proc = subprocess.Popen(cmd, stdout=self.stdout, stderr=subprocess.DEVNULL,
-                                     env=self.r.sup.child_env, start_new_session=True)
+                                     env=dict(self.r.children.env), start_new_session=True)
         self.r.event(f"fault {self.inj.name}: edt-bench inject {self.inj.name} started at sim "
                      f"t = {t_s:g} s (pid {self.proc.pid})")
 

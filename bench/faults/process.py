@@ -7,7 +7,7 @@ injection is due:
 =====================  ==================================================================
 ``fsw_crash``          SIGKILL the flight software (not restarted)
 ``fsw_crash_restart``  SIGKILL the flight software; ``duration_s`` of sim time later the
-                       same command again (:meth:`bench.loop.supervisor.Supervisor.spawn`)
+                       same command again (:meth:`bench.faults.children.Children.respawn`)
 ``fsw_hang``           SIGSTOP the flight software; SIGCONT after ``duration_s`` of sim time
 ``plant_stall``        SIGSTOP the plant; SIGCONT after ``duration_s`` of *wall* time (the
                        plant owns the simulation clock: it stands still meanwhile)
@@ -24,11 +24,11 @@ in effect (SIGCONT, link up) before the supervisor stops the children.
 """
 from __future__ import annotations
 
-import signal
 import threading
 import time
 
 from bench.faults.action import Action
+from bench.faults.children import Children
 
 #: How often the watcher looks at the simulation time [s].
 WATCH_S = 0.001
@@ -42,18 +42,14 @@ class _FswCrash(Action):
         return self.inj.name == "fsw_crash_restart"
 
     def start(self, t_s):
-        proc = self.r.sup.procs["fsw"]
-        self.r.killed_procs.add(proc)   # before the kill: the supervisor must not call it a crash
-        proc.kill()
+        self.r.killed_pids.add(self.r.children.kill("fsw"))   # not a crash (:meth:`killed`)
         self.r.event(f"fault {self.inj.name}: the flight software killed (SIGKILL) at sim t = "
                      f"{t_s:g} s")
 
     def stop(self, t_s):
-        old = self.r.sup.procs["fsw"]
-        old.wait(timeout=5)
-        self.r.sup.spawn("fsw")
+        pid = self.r.children.respawn("fsw")
         self.r.event(f"fault {self.inj.name}: the flight software started again at sim t = "
-                     f"{t_s:g} s (pid {self.r.sup.procs['fsw'].pid})")
+                     f"{t_s:g} s (pid {pid})")
 
 
 class _Stop(Action):
@@ -65,12 +61,12 @@ class _Stop(Action):
         self.wall_duration = wall
 
     def start(self, t_s):
-        self.r.sup.procs[self.child].send_signal(signal.SIGSTOP)
+        self.r.children.stop(self.child)
         self.r.event(f"fault {self.inj.name}: {self._who()} stopped (SIGSTOP) at sim t = "
                      f"{t_s:g} s")
 
     def stop(self, t_s):
-        self.r.sup.procs[self.child].send_signal(signal.SIGCONT)
+        self.r.children.cont(self.child)
         self.r.event(f"fault {self.inj.name}: {self._who()} continued (SIGCONT) after "
                      f"{self.report['wall_s']:g} s wall")
 
@@ -126,16 +122,17 @@ class ProcessFaults:
     ----------
     injections : list of bench.faults.spec.Injection
         All of the run's; the ones of :data:`NAMES` are acted on here.
-    sup : bench.loop.supervisor.Supervisor
-        Gives ``procs`` (name -> Popen), ``spawn(name)``, ``bus_cfg``, ``out``, ``events``.
+    children : bench.faults.children.Children
+        The run's children as the faults may touch them (spawn, kill, stop, continue), the
+        run folder, their environment, the bus configuration and the event log.
     step_s : float
         Simulation time per step [s].
     """
 
-    def __init__(self, injections, sup, step_s: float):
-        self.sup = sup
+    def __init__(self, injections, children: Children | None, step_s: float):
+        self.children = children
         self.step_s = step_s
-        self.killed_procs: set = set()
+        self.killed_pids: set[int] = set()
         self.link = None
         self.storage = None
         mine = [i for i in injections if i.name in NAMES]
@@ -155,18 +152,17 @@ class ProcessFaults:
         names = {a.inj.name for a in self.actions}
         if "bus_down" in names:
             from bench.faults.link import Link
-            self.link = Link.for_bus(self.sup.bus_cfg)
+            self.link = Link.for_bus(self.children.bus_cfg)
         if "disk_full" in names:
             from bench.faults.storage import SmallDisk
-            self.storage = SmallDisk.mount(self.sup.out)
+            self.storage = SmallDisk.mount(self.children.run_dir)
 
-    def killed(self, proc) -> bool:
-        """True when ``proc`` exited because a fault killed it (not a crash)."""
-        return proc in self.killed_procs
+    def killed(self, pid: int) -> bool:
+        """True when the child of ``pid`` exited because a fault killed it (not a crash)."""
+        return pid in self.killed_pids
 
     def event(self, text: str) -> None:
-        self.sup.events.append(text)
-        self.sup.log(f"edt-bench run: {text}")
+        self.children.event(text)
 
     def sim_time_s(self, recorder) -> float:
         """The recorder's last step, unwrapped, as simulation time (-1 before step 0)."""

@@ -103,6 +103,7 @@ class Supervisor:
         from protocols.bus import config_to_json, resolve_bus_config
 
         from bench.faults.process import ProcessFaults
+        from bench.loop.run_children import RunChildren
         from bench.faults.spec import from_json
 
         try:
@@ -116,9 +117,6 @@ class Supervisor:
         self.bus_cfg, self.bus_why = bus_cfg, why
         self.injections = from_json(self.cfg["faults"])
         self.fsw.refuse_process_faults(i.name for i in self.injections)
-        # The supervisor's faults (kill, stop, link, disk): set up before anything is written.
-        self.process_faults = ProcessFaults(self.injections, self, self.cfg["run"]["step_s"])
-        self.process_faults.prepare()
         self.child_env = dict(os.environ)
         self.child_env["CAN_INTERFACE"] = str(bus_cfg["interface"])
         if bus_cfg.get("channel") is not None:
@@ -126,6 +124,11 @@ class Supervisor:
         self.child_env["CAN_CONFIG"] = config_to_json(
             {k: v for k, v in bus_cfg.items() if k not in ("interface", "channel")})
         self.child_env["PYTHONUNBUFFERED"] = "1"
+        # The supervisor's faults (kill, stop, link, disk) see the children, not the supervisor
+        children = RunChildren(self.procs, self.spawn, self.out, self.child_env, bus_cfg,
+                               self.events, self.log)
+        self.process_faults = ProcessFaults(self.injections, children, self.cfg["run"]["step_s"])
+        self.process_faults.prepare()       # before anything is written (disk_full mounts)
         self._make_key()
         self.fsw_values = self.fsw.values(bus_cfg, self.key_file, self.out.resolve(),
                                           self.cfg["run"]["step_s"])
@@ -327,7 +330,7 @@ class Supervisor:
                 self.crash = {"process": "plant", "exit_code": prc,
                               "stderr_tail": self._tail("plant")}
             return True
-        if frc is not None and not self.process_faults.killed(fsw):
+        if frc is not None and not self.process_faults.killed(fsw.pid):
             self.rcs["fsw"] = frc
             self.crash = {"process": "fsw", "command": self.fsw.describe(), "exit_code": frc,
                           "stderr_tail": self._tail("fsw")}
