@@ -1,7 +1,8 @@
 """The C flight software as a program: ``.build/edt-fsw-c`` on the test bus.
 
-* Its command line: ``--help``, and every bad input (flag, key file, configuration, bus) an
-  ``error:`` line and exit 2, never a crash.
+(Its command line: hil_tests/test_fsw_c_cli.py; the closed loop under edt-bench run --fsw:
+hil_tests/test_fsw_c_loop.py.)
+
 * The process-level cross-check (issue 18, item 4): fed the same frames -- the recorded
   closed-loop inputs of ``hil_tests/data/fsw_c_inputs.csv`` (run "active", steps 0..559:
   a silent TAM_SC, a saturated TAM_TETHER, a lost current, ground overrides, mode and
@@ -19,9 +20,7 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -54,78 +53,6 @@ OWN = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_PARAMS", "FSW_H
 def binary() -> Path:
     build("fsw-c")
     return BINARY
-
-
-def run_c(binary, *args, env=None, timeout=20):
-    return subprocess.run([str(binary), *args], capture_output=True, text=True,
-                          timeout=timeout, env=env)
-
-
-# ---- the command line -------------------------------------------------------------------
-def test_help_teaches_and_exits_0(binary):
-    out = run_c(binary, "--help")
-    assert out.returncode == 0, out.stderr
-    for text in ("-i, --interface", "--key-file", "udp_host", "socketcan", "exit codes",
-                 "--fsw '.build/edt-fsw-c -i {interface} -c {channel} --key-file {key_file}'"):
-        assert text in out.stdout
-    assert run_c(binary, "--version").stdout.startswith("edt-fsw-c ")
-
-
-@pytest.mark.parametrize("args, text", [
-    (["--bogus"], "unknown option '--bogus'"),
-    (["-i"], "--interface needs a value"),
-    (["-i", "kvaser", "--key-file", "K"], "unknown CAN interface"),
-    (["-i", "udp_host"], "needs the run's key"),
-    (["-i", "udp_host", "--key-file", "/nonexistent/run.key"], "key file /nonexistent/run.key"),
-    (["-i", "udp_host", "-c", "10.0.0.1", "--key-file", "K"], "not an IPv4 multicast group"),
-    (["-i", "udp_host", "--bus-kwargs", "scope=lan", "--key-file", "K"], "host-only"),
-    (["-i", "udp_host", "--port", "70000", "--key-file", "K"], "--port must be a number"),
-    (["-i", "socketcan", "-c", "nosuchcan9", "--key-file", "K"], "cannot open the CAN bus"),
-    (["--mode", "sideways", "--key-file", "K"], "mode has a bad value"),
-    (["--set", "warp_factor=9", "--key-file", "K"], "warp_factor is not a field"),
-    (["--set", "nvm_file=x.bin", "--key-file", "K"], "not supported by edt-fsw-c"),
-    (["--max-cycles", "-3", "--key-file", "K"], "--max-cycles must be a number"),
-])
-def test_bad_input_is_an_error_line_and_exit_2(binary, tmp_path, key_file, args, text):
-    args = [str(key_file) if a == "K" else a for a in args]
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("EDT_", "CAN_"))}
-    out = run_c(binary, *args, env=env)
-    assert out.returncode == 2, (out.returncode, out.stderr)
-    assert out.stderr.startswith("error: ") and text in out.stderr, out.stderr
-    assert "Traceback" not in out.stderr and "Segmentation" not in out.stderr
-
-
-def test_key_file_readable_by_others_and_bad_config_are_refused(binary, tmp_path, key_file):
-    loose = tmp_path / "loose.key"
-    loose.write_text(key_file.read_text())
-    loose.chmod(0o644)
-    out = run_c(binary, "-i", "udp_host", "--key-file", str(loose))
-    assert out.returncode == 2 and "can be read by others" in out.stderr
-    toml = tmp_path / "fsw.toml"
-    toml.write_text('[plant]\nmode = "x"\n[fsw]\nmode = "active"\nstep_s = -0.5\n')
-    out = run_c(binary, "-i", "udp_host", "--key-file", str(key_file), "--config", str(toml))
-    assert out.returncode == 2 and "check step_s" in out.stderr, out.stderr
-    toml.write_text("[fsw]\nthis line is not toml\n")
-    out = run_c(binary, "-i", "udp_host", "--key-file", str(key_file), "--config", str(toml))
-    assert out.returncode == 2 and "fsw.toml line 2" in out.stderr, out.stderr
-
-
-def test_no_heap_function_in_the_program(binary):
-    """No object of the program calls the heap: every table is static (stdio's fopen for the
-    report and the key file may allocate inside libc, outside the cycle)."""
-    nm = shutil.which("nm")
-    if nm is None:
-        pytest.skip("no nm (binutils) to list the objects' imports")
-    objs = sorted((ROOT / ".build" / "obj").glob("*.o"))
-    app = [o for o in objs if o.name.startswith("app_")]
-    assert len(app) >= 8, objs
-    imported = set()
-    for o in objs:
-        out = subprocess.run([nm, "--undefined-only", str(o)], capture_output=True, text=True,
-                             check=True).stdout
-        imported |= {line.split()[-1] for line in out.splitlines() if line.strip()}
-    assert not imported & {"malloc", "calloc", "realloc", "free", "aligned_alloc", "strdup"}
-    assert {"recvmsg", "sendto", "poll"} <= imported      # the listing works
 
 
 # ---- a plant and GND node played by the test --------------------------------------------

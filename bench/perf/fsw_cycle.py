@@ -20,6 +20,26 @@ from firmware_sim.options import add_fsw_arguments, fsw_overrides
 from firmware_sim.cycle import FlightSoftware
 
 
+def synthetic_inputs(cfg: FSWConfig, cycles: int, seed: int = 1) -> list[tuple]:
+    """The cycles' inputs ``(t_s, tam_sc_nt, tam_tet_nt, current_ma)`` of a synthetic 1 Hz run:
+    a libration from 2/5 deg propagated by the flight model itself, a dipole-like field, 50 nT
+    TAM noise, 66 mA (the flight software's commands do not feed back: the same inputs for
+    any flight software, e.g. bench.perf.fsw_c_cycle's C one)."""
+    rng = np.random.default_rng(seed)
+    x = np.array([math.radians(2), math.radians(5), 0.0, 0.0])
+    p = model.make_params(cfg.omega0_resolved_rad_s, cfg.inertia_kg_m2, cfg.d_ed_m,
+                          cfg.conductive_length_m, 0.04)
+    out = []
+    for k in range(cycles):
+        u = cfg.omega0_resolved_rad_s * k
+        b = 2.5e-5 * np.array([-2 * 0.9 * math.sin(u), 0.9 * math.cos(u), -0.42])
+        sc = b * 1e9 + rng.normal(0, 50, 3)
+        tet = ekf.rts(x[0], x[1]) @ b * 1e9 + rng.normal(0, 50, 3)
+        out.append((float(k), sc, tet, 66.0))         # EDT_HK current, mA
+        x = model.rk4_propagate(x, p, b, 0.005, 200)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=3000)
@@ -33,20 +53,11 @@ def main(argv=None) -> int:
     warm.cycle(1.0, [2e4, 1e3, -2e4], [2e4, 1e3, -2e4], 50.0)
     load_s = time.perf_counter() - t0
     fsw = FlightSoftware(cfg)
-    rng = np.random.default_rng(1)
-    x = np.array([math.radians(2), math.radians(5), 0.0, 0.0])
-    p = model.make_params(cfg.omega0_resolved_rad_s, cfg.inertia_kg_m2, cfg.d_ed_m,
-                          cfg.conductive_length_m, 0.04)
     dt_ns = []
-    for k in range(args.cycles):
-        u = cfg.omega0_resolved_rad_s * k
-        b = 2.5e-5 * np.array([-2 * 0.9 * math.sin(u), 0.9 * math.cos(u), -0.42])
-        sc = b * 1e9 + rng.normal(0, 50, 3)
-        tet = ekf.rts(x[0], x[1]) @ b * 1e9 + rng.normal(0, 50, 3)
+    for t_s, sc, tet, cur in synthetic_inputs(cfg, args.cycles):
         t = time.perf_counter_ns()
-        fsw.cycle(float(k), sc, tet, 66.0)         # EDT_HK current, mA
+        fsw.cycle(t_s, sc, tet, cur)
         dt_ns.append(time.perf_counter_ns() - t)
-        x = model.rk4_propagate(x, p, b, 0.005, 200)
     us = np.array(dt_ns) / 1e3
     out = {"cycles": args.cycles, "step_s": cfg.step_s, "substeps": round(1 / cfg.step_s),
            "p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99)),

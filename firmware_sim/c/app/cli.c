@@ -45,12 +45,15 @@ void cli_usage(FILE *out)
 "                       run makes one per run; by hand: python -m protocols.secoc new-key FILE\n"
 "\n"
 "flight software (precedence: flag > env EDT_FSW_<FIELD> > [fsw] of --config > defaults):\n"
-"  --config FILE.toml   the [fsw] table (FSWConfig fields), e.g. edt-bench run's RUN/fsw.toml\n"
+"  --config FILE.toml   the [fsw] table (FSWConfig fields: mode, thresholds, orbit_alt_m, TAM\n"
+"                       noise, ...); default $EDT_RUN_DIR/fsw.toml when it exists (the\n"
+"                       scenario's table edt-bench run --fsw writes); --config none: no file\n"
 "  --mode M             passive (always closed), active (the Sec. V law), open (always open)\n"
 "  --v-tilde-threshold V  open only when Vtilde (Eq. 18'') exceeds V (default 0.1)\n"
 "  --power-threshold-w W  ... and the ED power exceeds W watts (default 0)\n"
 "  --set FIELD=VALUE    any other field of firmware_sim.config.FSWConfig (e.g. estimator=paper)\n"
-"  --sim-period-s S     the plant's step for the SIM_TIME plausibility check (default 1)\n"
+"  --sim-period-s S     the plant's step for the SIM_TIME plausibility check (env\n"
+"                       EDT_STEP_S, which edt-bench run --fsw exports; default 1)\n"
 "\n"
 "run:\n"
 "  --stats-file FILE    write a JSON report (cycles, latency, rejects) on exit and on SIGUSR1\n"
@@ -283,8 +286,9 @@ static int option(cli_t *cli, int argc, char **argv, int *i, set_t *sets, int *n
     return err ? EXIT_USAGE : 0;
 }
 
-/* the bus: flags > EDT_BUS_* (edt-bench --fsw) > CAN_* (python-can) > default */
-static void resolve_bus(cli_t *cli)
+/* the bus: flags > EDT_BUS_* (edt-bench --fsw) > CAN_* (python-can) > default; the plant's
+ * step: --sim-period-s > EDT_STEP_S (edt-bench run --fsw) > 1 s. 0, or EXIT_USAGE. */
+static int resolve_bus(cli_t *cli)
 {
     const char *env;
     cli->source = "from the command line";
@@ -308,12 +312,38 @@ static void resolve_bus(cli_t *cli)
         else
             cli->channel = strcmp(cli->interface, "socketcan") == 0 ? "vcan0" : DEFAULT_GROUP;
     }
-    if (cli->port == 0 && (env = getenv("EDT_BUS_PORT")) != NULL && *env)
-        cli->port = atoi(env);
+    if (cli->port == 0 && (env = getenv("EDT_BUS_PORT")) != NULL && *env) {
+        double x;
+        if (numeric("EDT_BUS_PORT", env, 1, 65535, &x) != 0)
+            return EXIT_USAGE;
+        cli->port = (int)x;
+    }
     if (cli->port == 0)
         cli->port = DEFAULT_PORT;
     if (cli->key_file == NULL && (env = getenv("EDT_KEY_FILE")) != NULL && *env)
         cli->key_file = env;
+    if (cli->sim_period_s == 0.0 && (env = getenv("EDT_STEP_S")) != NULL && *env &&
+        numeric("EDT_STEP_S", env, 1e-3, 1e6, &cli->sim_period_s) != 0)
+        return EXIT_USAGE;
+    if (cli->sim_period_s == 0.0)
+        cli->sim_period_s = 1.0;
+    return 0;
+}
+
+/* --config none: no file; no --config: the run folder's fsw.toml when there is one */
+static void default_config(cli_t *cli)
+{
+    const char *dir = getenv("EDT_RUN_DIR");
+    if (cli->config_file != NULL) {
+        if (strcmp(cli->config_file, "none") == 0)
+            cli->config_file = NULL;
+        return;
+    }
+    if (dir == NULL || *dir == '\0')
+        return;
+    if (snprintf(cli->run_config, sizeof cli->run_config, "%s/fsw.toml", dir) <
+            (int)sizeof cli->run_config && access(cli->run_config, F_OK) == 0)
+        cli->config_file = cli->run_config;
 }
 
 int cli_parse(cli_t *cli, int argc, char **argv)
@@ -322,7 +352,6 @@ int cli_parse(cli_t *cli, int argc, char **argv)
     int nsets = 0, i, k;
     const char *bad_key = NULL;
     memset(cli, 0, sizeof *cli);
-    cli->sim_period_s = 1.0;
     cli->max_bus_errors = 50;
     fsw_config_default(&cli->cfg);
     for (i = 1; i < argc; i++) {
@@ -331,10 +360,12 @@ int cli_parse(cli_t *cli, int argc, char **argv)
         if (cli->help || cli->version)
             return 0;
     }
-    resolve_bus(cli);
+    if (resolve_bus(cli) != 0)
+        return EXIT_USAGE;
     if (strcmp(cli->interface, "socketcan") != 0 && strcmp(cli->interface, "udp_host") != 0)
         return fail("unknown CAN interface (edt-fsw-c knows socketcan and udp_host): ",
                     cli->interface);
+    default_config(cli);
     if (cli->config_file != NULL && read_config(&cli->cfg, cli->config_file) != 0)
         return EXIT_USAGE;
     if (read_environment(&cli->cfg) != 0)

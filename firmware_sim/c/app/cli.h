@@ -15,7 +15,8 @@ typedef struct {
     const char *channel;
     int port;                     /* udp_host */
     const char *key_file;
-    const char *config_file;      /* TOML with an [fsw] table */
+    const char *config_file;      /* TOML with an [fsw] table; NULL: none */
+    char run_config[512];         /* $EDT_RUN_DIR/fsw.toml when --config is not given */
     const char *stats_file;
     double sim_period_s;
     double exit_after_idle_s;

@@ -147,8 +147,9 @@ int main(int argc, char **argv)
     rx_init(&rx, &key, cli.sim_period_s * 1000.0);
     node_init(&node, &cli.cfg, &key);
     install_signals();
-    fprintf(stderr, "edt-fsw-c: %s (%s); mode %s, Vtilde_th %g, P_th %g W, step %g s, "
-            "estimator %s, pid %ld\n", bus.describe, cli.source, modes[cli.cfg.mode % 3],
+    fprintf(stderr, "edt-fsw-c: %s (%s); config %s; mode %s, Vtilde_th %g, P_th %g W, "
+            "step %g s, estimator %s, pid %ld\n", bus.describe, cli.source,
+            cli.config_file ? cli.config_file : "defaults", modes[cli.cfg.mode % 3],
             cli.cfg.v_tilde_threshold, cli.cfg.power_threshold_w, cli.cfg.step_s,
             cli.cfg.estimator == FSW_ESTIMATOR_ROBUST ? "robust" : "paper", (long)getpid());
     rc = serve();
