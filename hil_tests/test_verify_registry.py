@@ -28,8 +28,8 @@ def test_the_table_covers_what_the_issue_asks():
 
 
 def test_passes_is_the_bound():
-    r = select("TIM-02")[0]                      # p99 <= 100 ms
-    assert r.passes(100.0) and not r.passes(100.001)
+    r = select("TIM-04")[0]                      # p95 - p50 <= 25 ms
+    assert r.passes(25.0) and not r.passes(25.001)
     r = select("TIM-01")[0]                      # all steps answered
     assert r.passes(1.0) and not r.passes(0.999)
 
@@ -80,10 +80,10 @@ def test_junit_parses_with_one_testcase_per_requirement(tmp_path):
     assert suite.get("skipped") == "1" and suite.get("errors") == "1"
     props = [{p.get("name"): p.get("value") for p in c.find("properties")} for c in cases]
     assert [p["requirement"] for p in props] == [o.requirement.id for o in outs]
-    assert props[1]["measured"] == "250" and props[1]["bound"] == "<= 100"
-    assert props[1]["unit"] == "ms" and props[1]["icd"].startswith("docs/icd.md ")
+    assert props[1]["measured"] == "250" and props[1]["bound"] == "<= 0.05"
+    assert props[1]["unit"] == "fraction" and props[1]["icd"].startswith("docs/icd.md ")
     assert cases[0].find("failure") is None and cases[0].find("skipped") is None
-    assert "measured 250 ms" in cases[1].find("failure").get("message")
+    assert "measured 250 fraction" in cases[1].find("failure").get("message")
     assert cases[2].find("skipped") is not None and cases[2].find("failure") is None
     assert cases[3].find("error") is not None
 

@@ -22,6 +22,10 @@ from bench.verify.script import ScriptNode
 from bench.verify.sessions import Session, plan
 
 
+#: The fault a requirement's measure needs (left out: the requirement is not measured).
+FAULT_OF = {"FLT-03": "bus_down", "FLT-04": "fsw_crash_restart"}
+
+
 @dataclass
 class CampaignResult:
     outcomes: list[Outcome]
@@ -54,39 +58,40 @@ def _log(msg: str) -> None:
     print(f"edt-bench verify: {msg}", file=sys.stderr, flush=True)
 
 
-def _fsw_text(args) -> str:
-    from bench.loop.fsw_command import from_args
+def _left_out(session: Session, args, fsw) -> dict[str, str]:
+    """The session's faults this host or this flight software cannot take, and why:
+    bus_down needs root or a network namespace of the bench's own; a restart needs a flight
+    software the bench started (not --fsw external)."""
+    out = {}
+    for f in session.faults:
+        name = f.split("@")[0]
+        if name == "fsw_crash_restart" and fsw.is_external:
+            out[name] = "with --fsw external the bench did not start the flight software and " \
+                        "cannot restart it"
+        if name == "bus_down":
+            from protocols.bus import resolve_bus_config
 
-    return from_args(args).describe()
+            from bench.faults.link import Link
+            try:
+                bus_cfg, _ = resolve_bus_config(args)
+                Link.for_bus(bus_cfg)
+            except Exception as exc:  # noqa: BLE001 - BenchError, or a bus that won't resolve
+                out[name] = str(exc)
+    return out
 
 
-def _link_problem(session: Session, args) -> str | None:
-    """Why this host cannot take the bus down (bus_down needs root or a netns), or None."""
-    if not any(f.startswith("bus_down") for f in session.faults):
-        return None
-    from protocols.bus import resolve_bus_config
-
-    from bench.faults.link import Link
-    try:
-        bus_cfg, _ = resolve_bus_config(args)
-        Link.for_bus(bus_cfg)
-    except BenchError as exc:
-        return str(exc)
-    except Exception as exc:  # noqa: BLE001 - a bus that does not resolve: the run says so
-        return str(exc)
-    return None
-
-
-def run_session(session: Session, args, out: Path, index: int, total: int) -> SessionData:
+def run_session(session: Session, args, fsw, out: Path, index: int, total: int
+                ) -> SessionData:
     """One session through the supervisor; its records (or why it could not run)."""
     from bench.loop import scenario as sc
     from bench.loop.supervisor import Supervisor
 
-    problem = _link_problem(session, args)
-    if problem:
-        session.faults = [f for f in session.faults if not f.startswith("bus_down")]
-        _log(f"session {session.name}: bus_down left out: {problem}")
-    cfg = sc.resolve(None, cli=session.config_cli(), environ={}, faults=session.faults)
+    problems = _left_out(session, args, fsw)
+    for name, why in problems.items():
+        _log(f"session {session.name}: {name} left out: {why}")
+    session.faults = [f for f in session.faults if f.split("@")[0] not in problems]
+    cli = dict(session.config_cli(), **{"run.startup_timeout_s": fsw.wait_s})
+    cfg = sc.resolve(None, cli=cli, environ={}, faults=session.faults)
     folder = out / session.name
     speed = cfg["run"]["speed"]
     _log(f"session {index} of {total}: {session.name}, {session.duration_s:g} s "
@@ -97,7 +102,7 @@ def run_session(session: Session, args, out: Path, index: int, total: int) -> Se
     error = None
     try:
         sup = Supervisor(cfg, args, folder, rerun_mode="off", mavlink="off",
-                         observers=(script,) if session.events else ())
+                         observers=(script,) if session.events else (), fsw=fsw)
         summary = sup.run()
     except BenchError as exc:
         summary, error = {}, str(exc)
@@ -109,7 +114,7 @@ def run_session(session: Session, args, out: Path, index: int, total: int) -> Se
          + ("" if summary.get("completed") else
             f" (not completed: {(summary.get('crash') or {}).get('stderr_tail', error or '')}"
             f"{summary.get('startup_error') or ''})"))
-    return SessionData(session.name, folder, summary, wall, error, cfg, problem)
+    return SessionData(session.name, folder, summary, wall, error, cfg, problems)
 
 
 def measure(req, runs: dict[str, SessionData]) -> Outcome:
@@ -120,9 +125,10 @@ def measure(req, runs: dict[str, SessionData]) -> Outcome:
     if first is None or (first.error and not first.steps):
         why = first.error if first is not None else "its session was not run"
         return Outcome(req, "error", None, why, tuple(used), wall)
-    if req.id == "FLT-03" and getattr(first, "link_problem", None):
-        return Outcome(req, "error", None, f"not measured on this host: "
-                       f"{first.link_problem}", tuple(used), wall)
+    fault = FAULT_OF.get(req.id)
+    if fault in first.left_out:
+        return Outcome(req, "error", None, f"not measured: {first.left_out[fault]}",
+                       tuple(used), wall)
     try:
         o = getattr(measures, req.measure)(req, runs)
     except Exception as exc:  # noqa: BLE001 - one broken measure must not lose the others
@@ -136,7 +142,10 @@ def measure(req, runs: dict[str, SessionData]) -> Outcome:
 
 def run_campaign(reqs, args) -> CampaignResult:
     """Run the sessions ``reqs`` need, measure them, write the JUnit file."""
-    fsw = _fsw_text(args)
+    from bench.loop.fsw_command import from_args
+
+    command = from_args(args)
+    fsw = command.describe()
     out = campaign_dir(getattr(args, "out", None))
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -148,7 +157,7 @@ def run_campaign(reqs, args) -> CampaignResult:
     t0 = time.monotonic()
     runs = {}
     for i, s in enumerate(sessions, 1):
-        runs[s.name] = run_session(s, args, out, i, len(sessions))
+        runs[s.name] = run_session(s, args, command, out, i, len(sessions))
     outcomes = [measure(r, runs) for r in reqs]
     wall = time.monotonic() - t0
     path = junit.write(args.junit, outcomes, fsw, wall) if getattr(args, "junit", None) \

@@ -16,7 +16,7 @@ from bench.verify.requirements import (BAND_ANGLE_DEG, BAND_RATE_DEG_S, TABLE1_M
 from bench.verify.timing_law import (GROUND_LAG_STEPS, ground_disobeyed_steps,  # noqa: F401
                                      law_closed_agreement, law_open_agreement,
                                      answered_fraction, deadline_miss_fraction,
-                                     latency_jitter_ms, latency_p99_ms, startup_s,
+                                     latency_jitter_ms, startup_s,
                                      bus_down_recovery_steps, restart_recovery_steps,
                                      silent_tam_unanswered_steps, silent_tam_unsafe_steps,
                                      forged_ground_obeyed_steps,

@@ -59,7 +59,7 @@ class SessionData:
     wall_s: float
     error: str | None = None
     cfg: dict = field(default_factory=dict)
-    link_problem: str | None = None
+    left_out: dict = field(default_factory=dict)    # fault -> why it was not injected
 
     @cached_property
     def truth(self) -> dict:

@@ -42,3 +42,19 @@ def table(outcomes: list[Outcome]) -> str:
                  f"{n['not_applicable']} not applicable, {n['error']} not measured")
     return "\n".join(lines)
 
+
+
+def markdown(reqs: list[Requirement]) -> str:
+    """The requirement table of docs/verify.md (test_verify_registry keeps it current)."""
+    lines = ["| ID | requirement | ICD | how it is measured | bound |", "|---|---|---|---|---|"]
+    for r in reqs:
+        needs = f" Needs {', '.join(r.needs)}." if r.needs else ""
+        lines.append(f"| {r.id} | **{r.title}**: {r.text} | {r.icd_section} | {r.method}."
+                     f"{needs} | {r.bound} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":          # python -m bench.verify.report > the table of docs/verify.md
+    from bench.verify.requirements import REQUIREMENTS
+
+    print(markdown(list(REQUIREMENTS)))

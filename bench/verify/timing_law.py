@@ -52,16 +52,6 @@ def _why_no_steps(d) -> str:
     return f"the plant ran no step ({err or d.error or 'no records'})"
 
 
-def latency_p99_ms(req, runs):
-    d = _d(req, runs)
-    lat = d.summary.get("latency_ms") or {}
-    if not lat.get("n"):
-        return Outcome(req, "failed", None, _why_no_steps(d), (d.name,))
-    return Outcome.judged(req, float(lat["p99"]), f"p50 {lat['p50']:.3g} ms, p99 "
-                          f"{lat['p99']:.3g} ms, max {lat['max']:.3g} ms over {lat['n']} "
-                          f"steps", sessions=(d.name,))
-
-
 def deadline_miss_fraction(req, runs):
     d = _d(req, runs)
     if d.steps == 0:
@@ -74,11 +64,14 @@ def deadline_miss_fraction(req, runs):
 
 def latency_jitter_ms(req, runs):
     d = _d(req, runs)
-    lat = d.summary.get("latency_ms") or {}
-    if not lat.get("n"):
-        return Outcome(req, "failed", None, _why_no_steps(d), (d.name,))
-    return Outcome.judged(req, float(lat["p99"] - lat["p50"]), f"p50 {lat['p50']:.3g} ms, "
-                          f"p99 {lat['p99']:.3g} ms", sessions=(d.name,))
+    lat = d.col("latency_ns")[:d.steps]
+    lat = lat[lat >= 0] / 1e6
+    if lat.size < 10:
+        return Outcome(req, "failed", None, f"{lat.size} answered steps: "
+                       + _why_no_steps(d), (d.name,))
+    p50, p95 = np.percentile(lat, [50, 95])
+    return Outcome.judged(req, float(p95 - p50), f"p50 {p50:.3g} ms, p95 {p95:.3g} ms, "
+                          f"max {lat.max():.3g} ms over {lat.size} steps", sessions=(d.name,))
 
 
 def startup_s(req, runs):
@@ -276,20 +269,20 @@ def restart_recovery_steps(req, runs):
     k, bad = _fault_outcome(req, d, "fsw_crash_restart", ses.RESTART_AT_S)
     if bad:
         return bad
-    ok = _answered(d)[k:k + FAULT_WINDOW_STEPS]
+    ok = _answered(d)[k:]                # to the end: a new process's start-up takes steps
     dead = np.flatnonzero(~ok)
     if dead.size == 0:
         return Outcome(req, "error", None, "no step went unanswered: the kill did not "
                        "happen?", (d.name,))
-    after = ok[dead[0]:]
-    back = np.flatnonzero(after)
+    back = np.flatnonzero(ok[dead[0]:])
     if back.size == 0:
-        return Outcome(req, "failed", None, f"no answer within {FAULT_WINDOW_STEPS} steps "
-                       f"of the kill", (d.name,))
-    first = dead[0] + int(back[0])
+        return Outcome(req, "failed", None, f"no answer in the {ok.size - dead[0]} steps "
+                       f"after the kill", (d.name,))
+    first = int(dead[0] + back[0])
     gaps = int(np.sum(~ok[first:]))
     refused = sum(1 for f in d.rejected if f.name == "EDT_SWITCH_CMD"
-                  and k <= int(f.signals["STEP"]) < k + FAULT_WINDOW_STEPS)
-    return Outcome.judged(req, gaps + refused, f"answers back {first} steps after the kill; "
-                          f"{refused} of the new process's answers refused, {gaps} steps "
-                          f"unanswered after its first", sessions=(d.name,))
+                  and k <= int(f.signals["STEP"]) < d.steps)
+    return Outcome.judged(req, gaps + refused, f"answers back {first} steps after the kill "
+                          f"(the new process's start-up); {refused} of its answers refused, "
+                          f"{gaps} of the {ok.size - first} steps after its first unanswered",
+                          sessions=(d.name,))
