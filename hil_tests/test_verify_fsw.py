@@ -1,0 +1,141 @@
+"""``edt-bench verify`` on the test bus: edt-fsw passes; a flight software with one defect
+fails the requirement that defect breaks, and verify exits non-zero.
+
+The doubles are edt-fsw itself with one defect (hil_tests/fsw_doubles/broken_fsw.py), so
+everything else about them is conforming. Each test selects only the requirements it needs
+(--only), which runs only the sessions they need and only as long as they need; the whole
+campaign runs once (test_edt_fsw_passes_the_whole_campaign, the slow one: ~2 min of lock-step
+and 1 min of real time on a quiet host, plus each session's start-up).
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from bench.verify.requirements import REQUIREMENTS, select
+
+ROOT = Path(__file__).resolve().parents[1]
+DOUBLE = ROOT / "hil_tests" / "fsw_doubles" / "broken_fsw.py"
+IN_VM = os.environ.get("EDT_IN_VM") == "1"
+#: The start-up wait handed to verify (--fsw-wait): imports and the numba cache's load on a
+#: loaded host, and under TCG in the micro-VM.
+WAIT_S = 600.0 if IN_VM else 90.0
+
+
+def _bus_flags(cfg: dict) -> list[str]:
+    flags = ["-i", cfg["interface"], "-c", str(cfg["channel"])]
+    if "port" in cfg:
+        flags += ["--bus-kwargs", f"port={cfg['port']}"]
+    return flags
+
+
+def _double(defect: str, bus_config: dict) -> str:
+    port = " --bus-kwargs port={port}" if bus_config["interface"] == "udp_host" else ""
+    return (f"{sys.executable} {DOUBLE} --defect {defect} -i {{interface}} -c {{channel}}"
+            f"{port} --key-file {{key_file}}")
+
+
+def verify(tmp_path, bus_config, *extra, fsw=None, wait_s=WAIT_S, timeout_s=1800):
+    """Run edt-bench verify; (process, verdict JSON, JUnit root)."""
+    junit = tmp_path / "verify.xml"
+    cmd = [sys.executable, "-m", "bench.commands.verify", "--json", "--junit", str(junit),
+           "--out", str(tmp_path / "campaign"), "--fsw-wait", f"{wait_s:g}",
+           *_bus_flags(bus_config), *extra]
+    if fsw:
+        cmd += ["--fsw", fsw]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=timeout_s)
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    verdict = json.loads(lines[-1]) if lines else None
+    root = ET.parse(junit).getroot() if junit.exists() else None
+    return res, verdict, root
+
+
+def statuses(verdict) -> dict[str, str]:
+    return {r["id"]: r["status"] for r in verdict["requirements"]}
+
+
+def junit_cases(root) -> dict[str, dict]:
+    """``{requirement ID: {property: value}}`` of the JUnit file, checked one per ID."""
+    cases = root.find("testsuite").findall("testcase")
+    out = {}
+    for c in cases:
+        props = {p.get("name"): p.get("value") for p in c.find("properties")}
+        assert props["requirement"] not in out
+        out[props["requirement"]] = props
+    return out
+
+
+@pytest.mark.bus
+def test_edt_fsw_passes_a_fast_subset(tmp_path, bus_config):
+    only = "TIM-01,TIM-02,TIM-05,SEC,LAW-03"
+    res, v, root = verify(tmp_path, bus_config, "--only", only)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    ids = [r.id for r in select(only)]
+    assert list(statuses(v)) == ids and set(statuses(v).values()) == {"passed"}
+    cases = junit_cases(root)
+    assert list(cases) == ids
+    assert all(c["status"] == "passed" and c["measured"] != "n/a" for c in cases.values())
+    assert [s for s in v["sessions"]] == ["lockstep"]          # one session, 185 s
+    assert "session 1 of 1: lockstep" in res.stderr             # progress on stderr
+
+
+BROKEN = [
+    # defect, requirements run, the one that must fail
+    ("late", "TIM-01,TIM-02", "TIM-02"),
+    ("wrong_key", "SEC-01", "SEC-01"),
+    ("never_open", "LAW-01,LAW-02", "LAW-01"),
+    ("early_converged", "EST-01,EST-02,EST-03", "EST-02"),
+]
+
+
+@pytest.mark.bus
+@pytest.mark.parametrize("defect,only,failing", BROKEN, ids=[b[0] for b in BROKEN])
+def test_a_broken_flight_software_fails_the_named_requirement(tmp_path, bus_config, defect,
+                                                              only, failing):
+    wait = min(WAIT_S, 45.0) if defect == "wrong_key" else WAIT_S   # it never gets through
+    res, v, root = verify(tmp_path, bus_config, "--only", only,
+                          fsw=_double(defect, bus_config), wait_s=wait)
+    assert res.returncode == 1, res.stdout[-3000:] + res.stderr[-3000:]
+    st = statuses(v)
+    assert st[failing] == "failed", v["requirements"]
+    cases = junit_cases(root)
+    assert cases[failing]["status"] == "failed"
+    fail = [c for c in root.iter("testcase") if c.find("failure") is not None]
+    assert failing in [c.get("name").split()[0] for c in fail]
+    # the defect breaks what it breaks, and nothing it does not touch
+    passing = {"late": ["TIM-01"], "never_open": ["LAW-02"], "early_converged": ["EST-01"],
+               "wrong_key": []}[defect]
+    assert all(st[i] == "passed" for i in passing), v["requirements"]
+    if defect == "early_converged":
+        assert st["EST-03"] == "failed"
+    if defect == "wrong_key":
+        sec = next(r for r in v["requirements"] if r["id"] == "SEC-01")
+        assert sec["measured"] == 0.0 and "refused for their MAC" in sec["detail"]
+
+
+@pytest.mark.bus
+def test_edt_fsw_passes_the_whole_campaign(tmp_path, bus_config):
+    from bench.faults.link import Link
+
+    try:
+        Link.for_bus(bus_config)
+        link_ok = True
+    except Exception:  # noqa: BLE001 - no root / no namespace of our own: FLT-03 not measured
+        link_ok = False
+    res, v, root = verify(tmp_path, bus_config, timeout_s=3600)
+    st = statuses(v)
+    assert list(st) == [r.id for r in REQUIREMENTS]
+    assert list(junit_cases(root)) == [r.id for r in REQUIREMENTS]
+    bad = {i: s for i, s in st.items() if s != "passed"}
+    if link_ok:
+        assert bad == {} and res.returncode == 0, v["requirements"]
+    else:
+        assert bad == {"FLT-03": "error"} and res.returncode == 1, v["requirements"]
+    assert v["wall_s"] > 0 and set(v["sessions"]) == {"lockstep", "realtime", "table1",
+                                                      "active"}
