@@ -60,9 +60,9 @@ def test_values_and_environment(tmp_path, key):
     ("python3 x}", r"unmatched '\}'"),
 ])
 def test_bad_placeholders_are_refused(text, match, tmp_path, key):
-    cmd = fc.parse(text)
+    """At parse time, before the run folder or any node exists."""
     with pytest.raises(BenchError, match=match):
-        cmd.argv(cmd.values(UDP, key, tmp_path))
+        fc.parse(text)
 
 
 @pytest.mark.parametrize("text,match", [

@@ -195,6 +195,8 @@ def parse(text: str | None, wait_s: float | None = None,
         raise BenchError(f"--fsw {text!r}: {exc}") from None
     if not words:
         raise BenchError("--fsw: empty command (edt-fsw, external or a command line)")
+    for w in words:         # an unknown placeholder or a stray brace: refused before any set-up
+        substitute(w, dict.fromkeys(PLACEHOLDERS, ""))
     _check_program(words[0])
     return FswCommand(text, words, wait_s, key)
 
