@@ -179,19 +179,19 @@ class PlantLoop:
         self.k = k
         self.t_s = k * self.s.step_s
         if k > 0:
-            rows.set("lateness_ns", k, self.timing.wait_step(k), int)
+            rows.set("lateness_ns", k, self.timing.wait_step(k))
             if self.timing.stalls and self.timing.stalls[-1]["step"] == k:
                 self.records.stalled(k)
             st = self.switch.tick(self.t_s)
             self.plant.set_switch(st.closed)
             self._record_truth(k)
             self._emit_started_ns = self.clock_ns()
-            rows.set("emit_ns", k, self._emit(k), int)
+            rows.set("emit_ns", k, self._emit(k))
             self._apply_held(k)
         else:
-            rows.set("lateness_ns", 0, 0, int)
-        rows.set("watchdog", k, int(self.switch.watchdog), int)
-        rows.set("applied_closed_at_emit", k, int(self.switch.closed), int)
+            rows.set("lateness_ns", 0, 0)
+        rows.set("watchdog", k, int(self.switch.watchdog))
+        rows.set("applied_closed_at_emit", k, int(self.switch.closed))
         self._integrated_to = self.t_s
         self._wait_for_command(k)
         self._integrate_rest(k)
@@ -240,7 +240,7 @@ class PlantLoop:
         self._integrated_to = end
         dt_int = self.clock_ns() - t_int
         self.timing.integrated(k, dt_int)
-        self.records.rows.set("integrate_ns", k, dt_int, int)
+        self.records.rows.set("integrate_ns", k, dt_int)
 
     def _sync(self) -> bool:
         """Start-up handshake: repeat step 0 until the flight software answers it."""
@@ -258,7 +258,7 @@ class PlantLoop:
         repeat_s = SYNC_REPEAT_S
         while not self.stop_requested:
             tries += 1
-            self.records.rows.set("emit_ns", 0, self._emit(0), int)
+            self.records.rows.set("emit_ns", 0, self._emit(0))
             # Back off (0.5, 1, 2, 4 s): an FSW that is up but still compiling its first cycle
             # would otherwise run one cycle per repeat of step 0.
             nxt = min(self.clock_ns() + int(repeat_s * 1e9), limit)

@@ -3,14 +3,16 @@
 Per step ``k`` the row holds the truth (:data:`TRUTH_SCALARS`, :data:`TRUTH_VECTORS`), the
 switch state, the flight software's estimate as it came back over the bus (``est_*``, only
 from frames that passed every check), the command's receive/apply times, the end-to-end
-latency and the emission lateness. Columns are allocated on first use (NaN or -1 = nothing
-received).
+latency and the emission lateness. Every column is declared once, in :data:`COLUMNS` (kind,
+shape, meaning); each is allocated on first use (NaN or -1 = nothing received), so
+``truth.npz`` holds the columns a run used.
 """
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,20 +35,61 @@ ESTIMATE_COLUMNS = {
 }
 
 
-class Columns:
-    """Column store of per-step records, pre-allocated (NaN / -1 = not received)."""
+class Column(NamedTuple):
+    """One per-step column: its kind (float: NaN = not received; int: -1), the shape of one
+    row's value, and what it holds."""
+    kind: type
+    shape: tuple
+    doc: str
 
-    def __init__(self, n: int):
+
+def _estimate_columns() -> dict[str, Column]:
+    return {column: Column(kind, (), f"{frame}.{signal} as received, only if it passed "
+                           f"every check") for frame, cols in ESTIMATE_COLUMNS.items()
+            for column, signal, kind in cols}
+
+
+#: Every per-step column the plant loop writes (and truth.npz holds, once a column is used),
+#: declared once: name -> :class:`Column`. :meth:`Columns.set` refuses any other name.
+COLUMNS: dict[str, Column] = {
+    **{name: Column(float, (), "truth (Plant.truth())") for name in TRUTH_SCALARS},
+    **{name: Column(float, (3,), "truth (Plant.truth()), a 3-vector") for name in TRUTH_VECTORS},
+    "switch_closed": Column(int, (), "the switch state the truth integrated (1 = closed)"),
+    "emit_ns": Column(int, (), "TAM_SC of the step emitted, perf_counter ns"),
+    "lateness_ns": Column(int, (), "the step's emission after its planned time, ns (paced)"),
+    "integrate_ns": Column(int, (), "the plant's integration of the step, ns"),
+    "watchdog": Column(int, (), "the switch unit's watchdog flag at emission"),
+    "applied_closed_at_emit": Column(int, (), "the applied switch state at emission"),
+    "cmd_rx_ns": Column(int, (), "EDT_SWITCH_CMD answering the step received, ns"),
+    "cmd_apply_ns": Column(int, (), "... applied to the switch unit, ns"),
+    "cmd_closed": Column(int, (), "... its SWITCH_CMD (1 = closed)"),
+    "cmd_reason": Column(int, (), "... its REASON code"),
+    "latency_ns": Column(int, (), "end to end: TAM_SC emitted -> command applied, ns"),
+    "plant_stall": Column(int, (), "1: the plant itself was stopped during the step"),
+    **_estimate_columns(),
+}
+
+
+class Columns:
+    """Column store of per-step records: the columns of a declared schema (:data:`COLUMNS`),
+    each allocated on first use for every row (NaN / -1 = not received)."""
+
+    def __init__(self, n: int, schema: dict[str, Column] | None = None):
         self.n = n
+        self.schema = COLUMNS if schema is None else schema
         self.f: dict[str, np.ndarray] = {}
         self.i: dict[str, np.ndarray] = {}
 
-    def set(self, name: str, k: int, value, dtype=float) -> None:
-        store = self.f if dtype is float else self.i
+    def set(self, name: str, k: int, value) -> None:
+        col = self.schema.get(name)
+        if col is None:
+            raise KeyError(f"{name!r} is not a declared per-step column "
+                           f"(bench.loop.plant_records.COLUMNS)")
+        store = self.f if col.kind is float else self.i
         arr = store.get(name)
         if arr is None:
-            shape = (self.n,) + np.shape(value)
-            arr = np.full(shape, np.nan) if dtype is float else np.full(shape, -1, np.int64)
+            shape = (self.n,) + col.shape
+            arr = np.full(shape, np.nan) if col.kind is float else np.full(shape, -1, np.int64)
             store[name] = arr
         arr[k] = value
 
@@ -97,21 +140,20 @@ class StepRecords:
         for name in TRUTH_VECTORS:
             if name in truth:
                 self.rows.set(name, k, np.asarray(truth[name], float))
-        self.rows.set("switch_closed", k, int(bool(truth.get("switch_closed", switch_closed))),
-                      int)
+        self.rows.set("switch_closed", k, int(bool(truth.get("switch_closed", switch_closed))))
 
     def command(self, step: int, rx_ns: int, apply_ns: int, closed: bool, reason: int) -> None:
         """The command of ``step`` as received and applied."""
-        self.rows.set("cmd_rx_ns", step, rx_ns, int)
-        self.rows.set("cmd_apply_ns", step, apply_ns, int)
-        self.rows.set("cmd_closed", step, int(closed), int)
-        self.rows.set("cmd_reason", step, int(reason), int)
+        self.rows.set("cmd_rx_ns", step, rx_ns)
+        self.rows.set("cmd_apply_ns", step, apply_ns)
+        self.rows.set("cmd_closed", step, int(closed))
+        self.rows.set("cmd_reason", step, int(reason))
 
     def estimate(self, name: str, step: int, signals: dict) -> None:
         """The columns of one FSW estimate frame (:data:`ESTIMATE_COLUMNS`) in row ``step``."""
         for column, signal, dtype in ESTIMATE_COLUMNS[name]:
             value = signals.get(signal, 0)
-            self.rows.set(column, step, float(value) if dtype is float else int(value), dtype)
+            self.rows.set(column, step, float(value) if dtype is float else int(value))
 
     def forget_estimate(self, name: str, step: int) -> None:
         """Clear the columns of one estimate frame in row ``step`` (its value is not trusted)."""
@@ -121,7 +163,7 @@ class StepRecords:
     def stalled(self, k: int) -> None:
         """The plant was not running during step ``k`` (``plant_stall`` = 1): a late command
         of that step is a stall miss, the plant's, not a deadline miss of the flight software."""
-        self.rows.set("plant_stall", k, 1, int)
+        self.rows.set("plant_stall", k, 1)
 
     def latency(self, k: int) -> None:
         """End-to-end latency of step ``k`` and its deadline miss (step 0 is the handshake)."""
@@ -133,7 +175,7 @@ class StepRecords:
         late = apply < 0
         if apply >= 0:
             lat = apply - emit
-            self.rows.set("latency_ns", k, lat, int)
+            self.rows.set("latency_ns", k, lat)
             late = lat > self.deadline_ms * 1e6
         if late and self.rows.get("plant_stall", k, -1) == 1:
             self.stall_misses += 1
