@@ -195,3 +195,18 @@ def test_table1_statistics_pool_every_estimate_sample(tmp_path):
     r = select("EST-05")[0]
     o = measures.table1_mean_ratio(r, {"table1": d})
     assert o.measured == pytest.approx(abs(np.mean(ea)) / 2.71e-2, rel=1e-9)
+
+
+def test_docs_tables_are_the_registry_and_cite_real_icd_sections():
+    """docs/verify.md's and docs/icd.md's requirement tables are generated from the registry
+    (python -m bench.verify.report --write), and every cited section is a heading of the ICD."""
+    from pathlib import Path
+
+    from bench.verify.report import stale_docs
+
+    root = Path(__file__).resolve().parents[1]
+    assert stale_docs(root) == [], "run: python -m bench.verify.report --write"
+    headings = [ln.lstrip("#").strip() for ln in (root / "docs" / "icd.md").read_text()
+                .splitlines() if ln.startswith("#")]
+    for section in ICD.values():
+        assert section in headings, section

@@ -54,7 +54,57 @@ def markdown(reqs: list[Requirement]) -> str:
     return "\n".join(lines)
 
 
-if __name__ == "__main__":          # python -m bench.verify.report > the table of docs/verify.md
+
+def icd_table(reqs: list[Requirement]) -> str:
+    """The short table of docs/icd.md section 15: ID, requirement, bound."""
+    lines = ["| ID | the flight software ... | bound | ICD |", "|---|---|---|---|"]
+    for r in reqs:
+        lines.append(f"| {r.id} | {r.text} | {r.bound} | {r.icd_section.split()[0].rstrip('.')} |")
+    return "\n".join(lines)
+
+
+#: The generated blocks: file -> (block name, renderer). Between
+#: ``<!-- verify:NAME (python -m bench.verify.report --write) -->`` and ``<!-- /verify:NAME -->``.
+BLOCKS = {"docs/verify.md": ("requirements", markdown), "docs/icd.md": ("verify", icd_table)}
+
+
+def _marker(name: str) -> tuple[str, str]:
+    # not "generated:": that prefix is bench.icdgen's, which refuses blocks it does not know
+    return (f"<!-- verify:{name} (python -m bench.verify.report --write) -->",
+            f"<!-- /verify:{name} -->")
+
+
+def rendered(text: str, name: str, body: str) -> str:
+    """``text`` with block ``name`` replaced by ``body`` (ValueError: no such block)."""
+    start, end = _marker(name)
+    i, j = text.find(start), text.find(end)
+    if i < 0 or j < i:
+        raise ValueError(f"no block {start} ... {end}")
+    return text[:i + len(start)] + "\n" + body + "\n" + text[j:]
+
+
+def stale_docs(root, write: bool = False) -> list[str]:
+    """The docs whose generated blocks differ from the table (rewritten with ``write``)."""
+    from pathlib import Path
+
     from bench.verify.requirements import REQUIREMENTS
 
-    print(markdown(list(REQUIREMENTS)))
+    stale = []
+    for rel, (name, render) in BLOCKS.items():
+        path = Path(root) / rel
+        text = path.read_text()
+        new = rendered(text, name, render(list(REQUIREMENTS)))
+        if new != text:
+            stale.append(rel)
+            if write:
+                path.write_text(new)
+    return stale
+
+
+if __name__ == "__main__":          # python -m bench.verify.report --write | --check
+    import sys
+    from pathlib import Path
+
+    out = stale_docs(Path(__file__).resolve().parents[2], write="--write" in sys.argv)
+    print("\n".join(out) or "docs current")
+    sys.exit(1 if out and "--check" in sys.argv else 0)

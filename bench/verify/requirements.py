@@ -36,18 +36,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-#: The ICD's sections a requirement cites (docs/icd.md headings; test_verify checks them).
+#: The ICD's sections a requirement cites (docs/icd.md headings; test_verify_registry checks
+#: that each is one). Section 15 holds what the interface alone does not: the estimate's
+#: quality and the Sec. V law on the campaign's scenario.
 ICD = {
-    "step": "2. The step protocol",
-    "deadline": "2. The step protocol",
-    "startup": "3. Start-up",
-    "secoc": "4. Authentication (SecOC)",
-    "keys": "5. Key provisioning",
-    "frames": "6. Mandatory and optional frames",
-    "estimate": "6. Mandatory and optional frames",
-    "law": "7. Ground commands and the switch law",
-    "ground": "7. Ground commands and the switch law",
-    "faults": "8. What is the flight software's own business",
+    "clock": "6.1 SIM_TIME and the full step",
+    "deadline": "6.2 The answer and its deadline",
+    "keys": "8. The key file",
+    "startup": "9. Start-up",
+    "estimate": "10. Optional frames, and what is reported without them",
+    "ground": "11. Ground commands",
+    "own": "12. The flight software's own business",
+    "conformance": "15. Conformance: edt-bench verify",
 }
 
 #: The paper's Table 1, every-sample 1 sigma and mean (deg, deg/s).
@@ -99,7 +99,7 @@ REQUIREMENTS: tuple[Requirement, ...] = (
     # ---- timing -----------------------------------------------------------------------------
     _r("TIM-01", "answers every step (lock-step)",
        "Every SIM_TIME of step k is answered by one authenticated EDT_SWITCH_CMD with STEP k.",
-       "step", "lock-step session: steps whose command the plant received and accepted, "
+       "deadline", "lock-step session: steps whose command the plant received and accepted, "
        "over the steps run; lock-step waits that timed out count as unanswered",
        "all steps", 1.0, ">=", "fraction", "answered_fraction", ("lockstep",)),
     _r("TIM-02", "answer deadline (lock-step)",
@@ -126,7 +126,7 @@ REQUIREMENTS: tuple[Requirement, ...] = (
     # ---- estimation -------------------------------------------------------------------------
     _r("EST-01", "declares CONVERGED",
        "From the nominal start (alpha 2 deg, beta 5 deg) the estimate converges and says so.",
-       "estimate", "lock-step session: first step whose FSW_HEALTH says CONVERGED = 1",
+       "conformance", "lock-step session: first step whose FSW_HEALTH says CONVERGED = 1",
        "<= 300 s", 300.0, "<=", "s", "first_converged_s", ("lockstep",), ("FSW_HEALTH",)),
     _r("EST-02", "CONVERGED is honest (band)",
        "While FSW_HEALTH says CONVERGED, the estimate is inside the band it claims at 2 sigma "
@@ -142,24 +142,24 @@ REQUIREMENTS: tuple[Requirement, ...] = (
        "declared_max_band_ratio", ("lockstep", "table1"), ("FSW_HEALTH",) + ESTIMATE_FRAMES),
     _r("EST-04", "Table 1: 1 sigma",
        "The estimation error's every-sample 1 sigma is within 3 x the paper's Table 1.",
-       "estimate", "table-1 session (1000 s, the paper's run length) and the lock-step "
+       "conformance", "table-1 session (1000 s, the paper's run length) and the lock-step "
        "session pooled: every sample with an estimate on the bus, none selected with the "
        "truth; worst state's sample 1 sigma / Table 1's", "<= 3", 3.0, "<=", "ratio",
        "table1_sigma_ratio", ("table1", "lockstep"), ESTIMATE_FRAMES),
     _r("EST-05", "Table 1: mean",
        "The estimation error is nearly unbiased: its every-sample mean within 3 x Table 1's "
-       "1 sigma.", "estimate", "as EST-04: worst state's |mean| / Table 1's 1 sigma",
+       "1 sigma.", "conformance", "as EST-04: worst state's |mean| / Table 1's 1 sigma",
        "<= 3", 3.0, "<=", "ratio", "table1_mean_ratio", ("table1", "lockstep"),
        ESTIMATE_FRAMES),
     # ---- the control law --------------------------------------------------------------------
     _r("LAW-01", "opens as Sec. V",
        "In active mode the circuit is open when V~ > 0.1 and the ED power is positive.",
-       "law", "active session after the estimate can be trusted: steps where the truth has "
+       "conformance", "active session after the estimate can be trusted: steps where the truth has "
        "V~ > 0.1 + 0.02 and P_ED > +margin; fraction commanded open", ">= 90 %", 0.90, ">=",
        "fraction", "law_open_agreement", ("active",)),
     _r("LAW-02", "closes as Sec. V",
        "In active mode the circuit is closed when V~ < 0.1 or the ED power is negative.",
-       "law", "active session, same steps: where the truth has V~ < 0.1 - 0.02 or P_ED < "
+       "conformance", "active session, same steps: where the truth has V~ < 0.1 - 0.02 or P_ED < "
        "-margin; fraction commanded closed", ">= 99 %", 0.99, ">=", "fraction",
        "law_closed_agreement", ("active",)),
     _r("LAW-03", "obeys the ground",
@@ -174,46 +174,46 @@ REQUIREMENTS: tuple[Requirement, ...] = (
        "keys", "lock-step session: commands the plant verified over commands on the bus",
        "all", 1.0, ">=", "fraction", "commands_verified_fraction", ("lockstep",)),
     _r("SEC-02", "refuses a forged ground command",
-       "A GND_CMD whose MAC is not the run's changes nothing.", "secoc",
+       "A GND_CMD whose MAC is not the run's changes nothing.", "ground",
        "lock-step session: GND_CMD GND_OVR = open with a MAC of another key, 5 steps; steps "
        "commanded open in the 10 steps after", "0 steps", 0.0, "<=", "steps",
        "forged_ground_obeyed_steps", ("lockstep",)),
     _r("SEC-03", "refuses a replayed ground command",
        "A genuine GND_CMD sent again later (an old step in its MAC) changes nothing.",
-       "secoc", "lock-step session: the genuine GND_OVR = open frame re-sent 40 steps after "
+       "ground", "lock-step session: the genuine GND_OVR = open frame re-sent 40 steps after "
        "the override was lifted; steps commanded open in the 10 steps after", "0 steps",
        0.0, "<=", "steps", "replayed_ground_obeyed_steps", ("lockstep",)),
     _r("SEC-04", "refuses a forged clock",
        "A SIM_TIME without the run's PLANT_AUTH is not answered and does not move the "
-       "flight software's clock.", "secoc", "lock-step session: SIM_TIMEs of a step far "
+       "flight software's clock.", "clock", "lock-step session: SIM_TIMEs of a step far "
        "ahead with a PLANT_AUTH of another key, 5 steps; commands answering them, plus "
        "true steps left unanswered after them", "0", 0.0, "<=", "commands",
        "forged_clock_answers", ("lockstep",)),
     _r("SEC-05", "refuses a replayed clock",
-       "A genuine SIM_TIME and its PLANT_AUTH sent again later are not answered.", "secoc",
+       "A genuine SIM_TIME and its PLANT_AUTH sent again later are not answered.", "clock",
        "lock-step session: step 5's SIM_TIME + PLANT_AUTH re-sent 5 times later on; "
        "commands answering step 5 after the first", "0", 0.0, "<=", "commands",
        "replayed_clock_answers", ("lockstep",)),
     # ---- faults -----------------------------------------------------------------------------
     _r("FLT-01", "answers through a silent TAM",
        "While a magnetometer is silent the flight software still answers every step.",
-       "faults", "active session, tam_sc_silent for 20 s: steps of the silence without an "
+       "own", "active session, tam_sc_silent for 20 s: steps of the silence without an "
        "accepted command", "0 steps", 0.0, "<=", "steps", "silent_tam_unanswered_steps",
        ("active",)),
     _r("FLT-02", "safe state on a silent TAM",
        "A silent magnetometer puts the switch in its safe state (closed) within 3 s until "
-       "the frames return.", "faults", "active session, tam_sc_silent for 20 s while the "
+       "the frames return.", "conformance", "active session, tam_sc_silent for 20 s while the "
        "law keeps the circuit open: steps from 3 s after the onset to the end commanded "
        "open", "0 steps", 0.0, "<=", "steps", "silent_tam_unsafe_steps", ("active",)),
     _r("FLT-03", "recovers from the bus down",
        "After the bus was down the flight software answers again without a restart.",
-       "faults", "active session, bus_down for 3 s of wall time (needs a network namespace "
+       "clock", "active session, bus_down for 3 s of wall time (needs a network namespace "
        "or root): steps from the outage's start until every step is answered again",
        "<= 10 steps", 10.0, "<=", "steps",
        "bus_down_recovery_steps", ("active",)),
     _r("FLT-04", "answers after a restart",
        "Killed and started again with the same command line, the flight software answers "
-       "from its first cycle, its commands accepted.", "faults", "active session, "
+       "from its first cycle, its commands accepted.", "clock", "active session, "
        "fsw_crash_restart (SIGKILL, the same CMD 10 s later): the new process's answers "
        "refused plus steps unanswered after its first answer", "<= 2", 2.0, "<=",
        "steps", "restart_recovery_steps", ("active",)),
