@@ -1,5 +1,5 @@
 # Micro-EDOARD HIL bench. Two commands for a new user: `make demo` and `make test`.
-# Both create .venv and install what they need (Debian packages only for the vcan micro-VM).
+# Both create .venv and install what they need (Debian packages only for the vcan stage).
 SHELL := /bin/bash
 PY ?= python3
 VENV := .venv
@@ -16,12 +16,13 @@ PYTEST_WORKERS ?= 2
 PYTEST_ARGS ?=
 XDIST := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder)
 
-.PHONY: demo test venv fsw-c test-unit test-bus-udp test-browser test-vcan clean help
+.PHONY: demo test venv fsw-c test-install test-unit test-bus-udp test-browser test-vcan clean help
 
 help:
 	@echo "make demo   - create .venv, install, run the main job (closed loop, Rerun view, summary)"
 	@echo "make test   - install what the tests need and run them: unit, bus over udp_host (host-only), bus over real vcan"
 	@echo "make test-unit | test-bus-udp | test-browser | test-vcan - one part of make test"
+	@echo "make test-install - what make test installs first (venv, fsw-c, Debian packages), timed apart"
 	@echo "make fsw-c  - build the C flight software .build/edt-fsw-c (firmware_sim/c) with Debian's gcc"
 
 $(STAMP): pyproject.toml
@@ -42,26 +43,36 @@ fsw-c: $(STAMP)
 	@bash tools/ensure_gcc.sh
 	@$(MAKE) --no-print-directory -s -C firmware_sim/c all BUILD=$(CURDIR)/.build PY=$(CURDIR)/$(BIN)/python
 
-# The tests compile numba code for a generic x86-64 CPU into the cache the vcan micro-VM reads:
-# the guest's emulated CPU differs from the host's, and numba keys its cache on the CPU, so with
-# the host's own CPU name every kernel would be compiled again under TCG (minutes each).
-# jitcache (bench/ and firmware_sim/ run it on import) uses a subdirectory of it keyed by the
-# compiled code's sources, so a changed callee can never load a stale kernel.
-test test-unit test-bus-udp test-browser test-vcan: export NUMBA_CPU_NAME := generic
-test test-unit test-bus-udp test-browser test-vcan: export NUMBA_CACHE_DIR := $(CURDIR)/.cache/vcan-vm/rw/numba
+# Everything the test stages need besides the venv, installed when missing (Debian packages
+# through apt-get, as root or password-less sudo): stress-ng (the load tests' CPU hog),
+# can-utils (candump, the vcan stage's independent recorder), and when the host kernel cannot
+# make a vcan, user-mode-linux (the vcan stage's guest kernel, with vcan.ko); gcc for fsw-c;
+# chromium for the browser test. `make test` times this apart from the tests.
+test-install: $(STAMP) fsw-c
+	@bash tools/vcan_vm/test_vcan.sh --install
+	@bash tools/ensure_chromium.sh
 
-# The vcan micro-VM's python images (disk-bound, ~1 min) are built in the background during
-# the host stages (test_vcan.sh --prepare; its log in .cache/vcan-vm/prepare.log); test-vcan
-# waits for that build and finds them current.
+# The vcan stage (test_vcan.sh) runs beside the host stages when EDT_VCAN_PARALLEL=1 (its
+# output then goes to .pytest-tmp/vcan.log and is printed when it ends); by default after them.
+EDT_VCAN_PARALLEL ?= 0
 test: $(STAMP)
-	@start=$$(date +%s); \
-	mkdir -p .cache/vcan-vm && { bash tools/vcan_vm/test_vcan.sh --prepare > .cache/vcan-vm/prepare.log 2>&1 & } ; \
-	$(MAKE) --no-print-directory test-unit && \
-	$(MAKE) --no-print-directory test-bus-udp && \
-	$(MAKE) --no-print-directory test-browser && \
-	host_end=$$(date +%s) && echo "== host part took $$((host_end - start)) s" && \
-	$(MAKE) --no-print-directory test-vcan && \
-	end=$$(date +%s) && echo "== vcan part took $$((end - host_end)) s; make test took $$((end - start)) s"
+	@t0=$$(date +%s); $(MAKE) --no-print-directory test-install || exit 1; \
+	start=$$(date +%s); echo "== install (venv, fsw-c, Debian packages) took $$((start - t0)) s"; \
+	stage() { local t=$$(date +%s); $(MAKE) --no-print-directory $$1; local rc=$$?; \
+	          echo "== $$1 took $$(( $$(date +%s) - t )) s (exit $$rc)"; return $$rc; }; \
+	if [ "$(EDT_VCAN_PARALLEL)" = 1 ]; then \
+	    mkdir -p $(PYTEST_TMP); \
+	    { stage test-vcan > $(PYTEST_TMP)/vcan.log 2>&1; echo $$? > $(PYTEST_TMP)/vcan.rc; } & \
+	    vcan_pid=$$!; \
+	fi; \
+	stage test-unit && stage test-bus-udp && stage test-browser; host_rc=$$?; \
+	if [ "$(EDT_VCAN_PARALLEL)" = 1 ]; then \
+	    wait $$vcan_pid; cat $(PYTEST_TMP)/vcan.log; vcan_rc=$$(cat $(PYTEST_TMP)/vcan.rc); \
+	elif [ $$host_rc = 0 ]; then \
+	    stage test-vcan; vcan_rc=$$?; \
+	else vcan_rc=1; fi; \
+	echo "== make test: the tests took $$(( $$(date +%s) - start )) s (the install aside)"; \
+	[ $$host_rc = 0 ] && [ $$vcan_rc = 0 ]
 
 test-unit: $(STAMP) fsw-c
 	@echo "== unit and physics tests (host)"
@@ -88,5 +99,5 @@ test-vcan: $(STAMP) fsw-c
 	bash tools/vcan_vm/test_vcan.sh
 
 clean:
-	rm -rf $(VENV) build .build *.egg-info .pytest_cache .pytest-tmp .hypothesis .cache/vcan-vm/rw/numba .cache/numba
+	rm -rf $(VENV) build .build *.egg-info .pytest_cache .pytest-tmp .hypothesis .cache/numba
 	find bench firmware_sim protocols -name "*.nbi" -o -name "*.nbc" | xargs -r rm -f

@@ -11,8 +11,9 @@
 
 Tests that need a real inter-process bus carry ``@pytest.mark.bus``; under ``virtual`` they are
 skipped with the reason. ``make test`` runs them with ``EDT_TEST_BUS=udp_host`` on the host (inside a
-network namespace of their own where the Makefile can make one) and with ``socketcan`` in the
-vcan micro-VM.
+network namespace of their own where the Makefile can make one) and with ``socketcan`` on a real
+vcan0 (``make test-vcan``: natively, or in a User-Mode Linux guest). A bus test that exists only
+for udp_host carries ``@pytest.mark.udp_host_only(reason=...)``.
 """
 from __future__ import annotations
 
@@ -54,10 +55,9 @@ def pytest_report_header(config):
 
 def pytest_configure(config):
     config.addinivalue_line(
-        "markers", "not_in_vm(reason): skipped inside the vcan micro-VM (EDT_IN_VM=1), where "
-        "every Python process takes 30-60 s to start under TCG; the reason says why the test "
-        "adds nothing bus-specific there (it runs on udp_host on the host, and on a native "
-        "vcan0)")
+        "markers", "udp_host_only(reason): a bus test that exists only for the udp_host bus "
+        "(its containment, its own options); skipped on socketcan with the reason. Every "
+        "other bus test runs on both buses (docs/ci.md lists the exceptions)")
 
 
 # Fixture scopes that outlive one test: the tests using such a fixture (a run shared by a
@@ -160,12 +160,12 @@ def pytest_runtest_protocol(item, nextitem):
 def pytest_collection_modifyitems(config, items):
     if getattr(config.option, "dist", "no") != "no" or os.environ.get("PYTEST_XDIST_WORKER"):
         _xdist_schedule(items)
-    if os.environ.get("EDT_IN_VM") == "1":
+    if bench_bus_kind() == "socketcan":
         for item in items:
-            mark = item.get_closest_marker("not_in_vm")
+            mark = item.get_closest_marker("udp_host_only")
             if mark is not None:
                 why = mark.kwargs.get("reason") or (mark.args[0] if mark.args else "")
-                item.add_marker(pytest.mark.skip(reason=f"not in the vcan micro-VM: {why}"))
+                item.add_marker(pytest.mark.skip(reason=f"udp_host only: {why}"))
     if bench_bus_kind() != "virtual":
         return
     skip = pytest.mark.skip(reason="needs a bus between processes: run with "

@@ -50,7 +50,6 @@ speed = "lockstep"
 
 pytestmark = [
     pytest.mark.bus, pytest.mark.browser,
-    pytest.mark.not_in_vm(reason="no browser in the micro-VM; the recording is bus-independent"),
     pytest.mark.skipif(not os.path.exists(CHROMIUM),
                        reason=f"needs Debian's chromium at {CHROMIUM} (make test-browser "
                        "installs it)"),

@@ -29,19 +29,18 @@ import can
 import numpy as np
 import pytest
 
+import wallclock
 from hil_tests.conftest import bus_config_to_cli
 from protocols.codec import Codec
 
 ROOT = Path(__file__).resolve().parents[1]
-IN_VM = os.environ.get("EDT_IN_VM") == "1"
-# Host: 240 s of simulation at 20x real time (12 s of wall; the first 100 s, the EKF's
-# convergence from x0 = 0, are left out of the estimate errors). In the TCG micro-VM every
-# process is ~10x slower: 180 s at 4x (45 s of wall). The flight software puts estimates on
-# the bus only once it declares convergence (128 s into this scenario on the host), so a
-# shorter VM run would carry none to compare; its errors include the convergence transient.
-DURATION_S, SPEED = (180, 4) if IN_VM else (240, 20)
+# 240 s of simulation at 20x real time (12 s of wall; the first 100 s, the EKF's convergence
+# from x0 = 0, are left out of the estimate errors). The flight software puts estimates on the
+# bus only once it declares convergence (128 s into this scenario), so a shorter run would
+# carry none to compare.
+DURATION_S, SPEED = 240, 20
 INJECT_S = DURATION_S / SPEED - 2.0          # inject while the loop runs, end before it does
-STARTUP_S = 600.0 if IN_VM else 90.0
+STARTUP_S = wallclock.budget_s(90.0, "startup")
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")
 COUNTERS = ("foreign_frames", "implausible", "bad_mac", "counter_anomalies", "lost_frames",
             "too_fast")
@@ -128,10 +127,8 @@ def assert_outcome_as_clean(attacked: Run, clean: Run) -> None:
     assert abs(s["switch_open_fraction"] - c["switch_open_fraction"]) <= 0.01
     for state in ("alpha", "beta"):
         got, ref = s["estimate_error"][state], c["estimate_error"][state]
-        if not isinstance(ref, dict) or ref["n"] < 10:   # "not_applicable": no estimate frame
-            # The clean run's estimate never converged (the VM's 60 s under TCG, where edt-fsw
-            # misses cycles): no estimate to compare; the switch and the counts still are.
-            continue
+        # the clean run converged (128 s into this scenario): its estimate errors exist
+        assert isinstance(ref, dict) and ref["n"] >= 10, ref
         assert isinstance(got, dict) and got["n"] >= 10, got
         assert got["sigma"] <= 2.0 * ref["sigma"], (state, got, ref)
     # No forged or replayed clock reached the filter (a SIM_TIME far ahead made every later
@@ -150,8 +147,7 @@ def injected_per_frame(run: Run, while_running: bool = False, which: int | None 
 
     ``while_running``: only those sent while the loop ran (up to 0.5 s before the last frame
     the recorder kept): every node was still receiving then, so each must have seen them. An
-    injector that started late (under TCG its start-up alone takes tens of seconds) may still
-    send after the run."""
+    injector that started late may still send after the run."""
     codec = Codec()
     t_end = max(m.timestamp for m in can.LogReader(str(run.out / "bus.log"))) - 0.5
     out: dict[str, int] = {}
@@ -165,13 +161,9 @@ def injected_per_frame(run: Run, while_running: bool = False, which: int | None 
 
 
 def must_count(sent_while_running: int, os_drops: int, floor: int = 1) -> int:
-    """How many of the frames sent while the loop ran a node must have counted: every one on
-    the host when its kernel dropped none; else at least ``floor``.
-
-    In the TCG micro-VM the nodes on vcan0 counted one frame fewer per bench ID than were sent
-    while they ran (e.g. 214 of 215 spoofed commands, 325 of 326 forged TAM_SC) with no drop
-    reported by the kernel; not explained yet (docs/ci.md), so there only the floor holds."""
-    return sent_while_running if os_drops == 0 and not IN_VM else min(floor, sent_while_running)
+    """How many of the frames sent while the loop ran a node must have counted: every one
+    when its kernel dropped none; else at least ``floor``."""
+    return sent_while_running if os_drops == 0 else min(floor, sent_while_running)
 
 
 def test_clean_run_exits_0_with_every_counter_at_0(clean_passive):
@@ -180,14 +172,10 @@ def test_clean_run_exits_0_with_every_counter_at_0(clean_passive):
     assert clean_passive.summary["switch_open_fraction"] == 0.0   # passive: never opened
 
 
-@pytest.mark.not_in_vm(reason="the open-mode baseline serves the replay test, which runs on "
-                       "udp_host and native vcan")
 def test_clean_open_run_exits_0_with_every_counter_at_0(clean_open):
     assert_clean(clean_open)
 
 
-@pytest.mark.not_in_vm(reason="each process takes 30-60 s to start under TCG; in the VM the "
-                       "random-frames run on vcan0 carries a spoofed command as well")
 def test_spoofed_switch_command_is_refused_and_counted(tmp_path, bus_config, clean_passive):
     """A third node commanding OPEN at 5 Hz with a valid CRC, the live counter and step:
     the MAC fails at the plant and the recorder, edt-fsw sees a frame under its own ID."""
@@ -207,8 +195,6 @@ def test_spoofed_switch_command_is_refused_and_counted(tmp_path, bus_config, cle
     assert_nothing_injected_was_recorded(run)
 
 
-@pytest.mark.not_in_vm(reason="the plausibility rules are bus-independent; the VM runs the "
-                       "spoofed command and the random frames on vcan0")
 def test_replayed_bus_log_is_refused_and_counted(tmp_path, bus_config, clean_passive,
                                                  clean_open):
     """The passive clean run's bus.log (closed commands, MACs of another run's key) replayed
@@ -288,8 +274,6 @@ def test_random_and_forged_frames_are_refused_and_counted(tmp_path, bus_config, 
     assert_nothing_injected_was_recorded(run)
 
 
-@pytest.mark.not_in_vm(reason="loss under a 30k frames/s flood needs host-speed processes; "
-                       "under TCG emulation the rate is not reached")
 def test_flood_losses_are_accounted(tmp_path, bus_config, clean_passive):
     """A babbling node on ID 0x000 (the highest priority) at 30 000 frames/s: the kernel drops
     datagrams from full receive queues, and every frame is accounted for: the recorder saw it
@@ -301,8 +285,10 @@ def test_flood_losses_are_accounted(tmp_path, bus_config, clean_passive):
     babbled = run.injected[0]["frames"]
     # A flood, whatever the host's load: the babbler's Python send loop reached 47 % of the
     # asked rate (139 887 frames in 10 s) in a make test run while the machine also ran a
-    # vcan VM; a quarter of it is still ~7 500 frames/s against the bench's ~10/s.
-    assert babbled >= 30000 * INJECT_S * 0.25, run.injected[0]
+    # vcan VM; a quarter of it is still ~7 500 frames/s against the bench's ~10/s. A send is
+    # a syscall: in the vcan stage's guest the bound is divided by its round-trip slowdown.
+    assert babbled >= 30000 * INJECT_S * 0.25 / wallclock.scale("roundtrip"), \
+        (run.injected[0], wallclock.scale("roundtrip"))
     s = run.summary
     bench_sent = sum(f["sent"] for f in s["frames"].values())
     drops = run.integrity["os_drops"]["recorder"]

@@ -36,8 +36,8 @@ A_ADDR, B_ADDR = "10.213.0.1", "10.213.0.2"
 
 pytestmark = [
     pytest.mark.bus,
-    pytest.mark.skipif(os.environ.get("EDT_TEST_BUS", "virtual") != "udp_host",
-                       reason="the containment of udp_host is tested on the udp_host bus stage"),
+    pytest.mark.udp_host_only(reason="udp_host's containment (its frames stay on the host): "
+                              "a vcan has no wire to leak onto"),
     pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                        reason="needs root and iproute2 to make two network namespaces"),
 ]

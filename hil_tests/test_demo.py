@@ -21,9 +21,7 @@ import pytest
 
 from test_hil_loop import CHILD_ENV, ROOT, STARTUP_BUDGET_S, bus_flags
 
-pytestmark = [pytest.mark.bus,
-              pytest.mark.not_in_vm(reason="a 3000-step run with a restart: minutes of TCG; "
-                                    "the kill/restart path is bus-independent")]
+pytestmark = pytest.mark.bus
 
 LAW_OPEN, LAW_CLOSE = {3}, {1, 2}       # EDT_SWITCH_CMD.REASON: POWER_POSITIVE; LOW, NEGATIVE
 ACQUIRING = 6

@@ -3,7 +3,7 @@
 ``bus_down``: the interface goes down for a few seconds of wall time and comes back. On the
 host the bus is udp_host over the loopback interface, which can be taken down only inside a
 network namespace of the bench's own (``make test-bus-udp`` runs the bus tests in one, as
-root); in the vcan micro-VM it is ``ip link set vcan0 down/up``. Both processes must survive
+root); on vcan0 (the vcan stage) it is ``ip link set vcan0 down/up``. Both processes must survive
 (the errors counted, no crash) and the loop must resume within the catalogue's bound.
 
 ``spoof``, ``replay``, ``babble``: a third node on the bus, started by the supervisor (as
@@ -17,7 +17,8 @@ import os
 import numpy as np
 import pytest
 
-from test_hil_loop import IN_VM, run_loop, write_scenario
+import wallclock
+from test_hil_loop import run_loop, write_scenario
 
 pytestmark = pytest.mark.bus
 
@@ -45,7 +46,7 @@ def test_bus_down(tmp_path, bus_config):
         pytest.skip(why)
     sc = write_scenario(tmp_path, '[control]\nmode = "active"\n[faults]\nbus_down = "20:3"\n'
                         '[run]\nduration_s = 48\nspeed = 4\n')
-    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=600 if IN_VM else 120)
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=wallclock.budget_s(120, "roundtrip"))
     # exit 3: the first SIM_TIMEs after the outage are far ahead, refused as implausible
     assert res.returncode == 3, res.stderr[-3000:]
     e = [f for f in s["faults"] if f["name"] == "bus_down"][0]
@@ -67,25 +68,17 @@ def test_bus_down(tmp_path, bus_config):
     assert bi["bad_mac"]["total"] == 0
 
 
-#: The supervisor's attack injection is the same on any bus; the receivers' refusals on vcan0
-#: are bus trust's own VM attack test (test_bus_attacks.py: spoof and random frames).
-NOT_IN_VM = pytest.mark.not_in_vm(reason="injecting through the supervisor is bus-independent, "
-                                         "and an injector process starts in 30-60 s under TCG; "
-                                         "test_bus_attacks.py attacks vcan0 in the VM")
-
-
 @pytest.fixture(scope="module")
 def attacked(tmp_path_factory, bus_config_factory):
     """One paced run, three third-node faults injected by the supervisor (as --fault does), far
     enough apart not to overlap: OPEN commands spoofed for 2 s, this run's own recording
     replayed for 2 s, ID 0x000 babbled as fast as the bus takes it for 3 s (wall time)."""
     tmp = tmp_path_factory.mktemp("attacked")
-    speed = 4 if IN_VM else 8
     sc = write_scenario(tmp, '[control]\nmode = "active"\n[libration]\nalpha_deg = 3.0\n'
                         'beta_deg = 6.0\n[faults]\nspoof = "8:2"\nreplay = "40:2"\n'
-                        f'babble = "72:3"\n[run]\nduration_s = 120\nspeed = {speed}\n')
+                        'babble = "72:3"\n[run]\nduration_s = 120\nspeed = 8\n')
     res, s, out, wall = run_loop(tmp, bus_config_factory(), sc,
-                                 timeout_s=900 if IN_VM else 180)
+                                 timeout_s=wallclock.budget_s(180, "roundtrip"))
     failed = [(f["name"], f["failures"]) for f in s.get("faults", []) if not f["passed"]]
     assert res.returncode == 3, (failed, res.stderr[-2000:])  # attacked: the bus was not clean
     assert s["completed"] and not s["ok"] and not s["bus_integrity"]["clean"]
@@ -99,7 +92,6 @@ def entry(s, name):
     return e
 
 
-@NOT_IN_VM
 def test_spoof_and_replay(attacked):
     """Spoofed and replayed frames: refused, counted, not applied; exit 3."""
     s, out = attacked
@@ -118,7 +110,6 @@ def test_spoof_and_replay(attacked):
     assert spoofed and not (spoofed & recorded)
 
 
-@NOT_IN_VM
 def test_babble(attacked):
     """A node babbling on ID 0x000 as fast as it can for 3 s: the loop goes on, the babbler is
     counted as foreign, every bench frame is accounted for (sent = received + rejected +
@@ -126,7 +117,8 @@ def test_babble(attacked):
     s, out = attacked
     e = entry(s, "babble")
     sent = sum(e["counts"]["sent"].values())
-    assert sent > (100 if IN_VM else 1000)
+    # 1000 in 3 s on the host; the babbler's rate is one syscall per frame
+    assert sent > 1000 / wallclock.scale("roundtrip"), (sent, wallclock.scale("roundtrip"))
     # Every babbled frame is counted foreign by the recorder or reported dropped by its kernel
     # (SO_RXQ_OVFL; on a loaded host more than half may be dropped).
     bi = s["bus_integrity"]

@@ -18,7 +18,8 @@ import cantools
 import numpy as np
 import pytest
 
-from test_hil_loop import IN_VM, ROOT, run_loop, write_scenario
+import wallclock
+from test_hil_loop import ROOT, run_loop, write_scenario
 
 pytestmark = pytest.mark.bus
 
@@ -47,7 +48,7 @@ def campaign(tmp_path_factory, bus_config_factory):
                         f'beta_deg = 6.0\n[run]\nduration_s = {DURATION_S}\n'
                         f'speed = "lockstep"\n[faults]\n{faults}')
     res, s, out, wall = run_loop(tmp, bus_config_factory(), sc,
-                                 timeout_s=900 if IN_VM else 300)
+                                 timeout_s=wallclock.budget_s(300, "roundtrip"))
     return res, s, np.load(out / "truth.npz"), refused_by_step(out)
 
 

@@ -24,9 +24,7 @@ import pytest
 from test_hil_loop import CHILD_ENV, ROOT, STARTUP_BUDGET_S, bus_flags, run_loop, \
     write_scenario
 
-pytestmark = [pytest.mark.bus,
-              pytest.mark.not_in_vm(reason="the supervisor's process faults are "
-                                           "bus-independent; they run on udp_host")]
+pytestmark = pytest.mark.bus
 
 
 def entry(summary: dict, name: str) -> dict:

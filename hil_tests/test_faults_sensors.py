@@ -23,9 +23,7 @@ import pytest
 
 from test_hil_loop import ROOT, run_loop, write_scenario
 
-pytestmark = [pytest.mark.bus,
-              pytest.mark.not_in_vm(reason="sensor faults are injected by the plant, the same "
-                                           "on any bus; the frame faults run in the VM")]
+pytestmark = pytest.mark.bus
 
 #: (fault, value) of the campaign; the windows are 100-150 s apart.
 CAMPAIGN = {

@@ -25,14 +25,14 @@ from protocols.codec import Codec
 from protocols.receiver import Receiver
 
 from hil_tests.fsw_proc import FswProc, send_secured
+import wallclock
 
 ROOT = Path(__file__).resolve().parents[1]
 W0 = FSWConfig().omega0_resolved_rad_s
-# edt-fsw start-up (Python + numpy + numba + cache load): ~1 s on the host, 30-120 s inside the
-# vcan micro-VM (TCG emulation); generous so a loaded CI host does not fail it either.
-IN_VM = os.environ.get("EDT_IN_VM") == "1"
-STARTUP_S = 400.0 if IN_VM else 60.0
-STEP_S = 60.0 if IN_VM else 5.0
+# edt-fsw start-up (Python + numpy + numba + cache load): ~1 s on the host; generous so a loaded
+# CI host does not fail it either, and times the vcan stage's measured slowdown (wallclock.py).
+STARTUP_S = wallclock.budget_s(60.0, "startup")
+STEP_S = wallclock.budget_s(5.0, "roundtrip")
 
 
 def field_orb_t(t_s):
@@ -147,7 +147,6 @@ def test_edt_fsw_answers_every_step_and_estimates_the_attitude(bus_config, tmp_p
 
 
 @pytest.mark.bus
-@pytest.mark.not_in_vm(reason="the idle exit is bus-independent; runs on udp_host and native vcan")
 def test_edt_fsw_exits_cleanly_when_idle(bus_config, tmp_path, key_file):
     proc = FswProc(bus_config, key_file, tmp_path / "stats.json", "--exit-after-idle", "1.5")
     try:

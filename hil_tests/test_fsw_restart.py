@@ -34,10 +34,7 @@ BOUND_S = 60.0
 BAND_DEG = (0.3, 0.3, 0.01, 0.01)
 STARTUP_S, STEP_S = 60.0, 5.0
 
-pytestmark = [pytest.mark.bus, pytest.mark.skipif(
-    os.environ.get("EDT_IN_VM") == "1",
-    reason="no bus-path content (lock-step, one peer): the host-only bus stage covers it; two "
-    "edt-fsw start-ups would cost minutes of TCG in the micro-VM")]
+pytestmark = pytest.mark.bus
 
 
 @pytest.fixture(scope="module")

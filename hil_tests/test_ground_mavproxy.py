@@ -34,10 +34,7 @@ MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 STARTUP_S = 90.0
 PASSPHRASE = "edt-bench-mavproxy-test"
 
-pytestmark = [pytest.mark.bus, pytest.mark.skipif(
-    os.environ.get("EDT_IN_VM") == "1",
-    reason="MAVProxy's interoperability does not depend on the bus (test_ground_station.py runs "
-    "the ground link on vcan0); under TCG its start-up alone takes minutes")]
+pytestmark = pytest.mark.bus
 
 
 class Station:

@@ -36,6 +36,8 @@ import can
 import numpy as np
 import pytest
 
+import wallclock
+
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
@@ -45,13 +47,12 @@ from protocols.codec import Codec  # noqa: E402
 from protocols.secoc import new_key, write_key_file  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-IN_VM = os.environ.get("EDT_IN_VM") == "1"
-# Host: 120 s of simulation at 10x, 12 s of wall while the station works (about 5 s of it).
-# In the TCG micro-VM every process is ~10x slower: 4x, and a longer start-up.
-DURATION_S, SPEED = (120, 4) if IN_VM else (120, 10)
-STARTUP_S = 600.0 if IN_VM else 90.0
-#: Wait for an answer [s of wall]: a step is 0.1 s here; in the VM 0.25 s and every process slower.
-ANSWER_S = 30.0 if IN_VM else 5.0
+# 120 s of simulation at 10x, 12 s of wall while the station works (about 5 s of it).
+DURATION_S, SPEED = 120, 10
+STARTUP_S = wallclock.budget_s(90.0, "startup")
+#: Wait for an answer [s of wall]: a step is 0.1 s here (times the vcan stage's round-trip
+#: slowdown, wallclock.py).
+ANSWER_S = wallclock.budget_s(5.0, "roundtrip")
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")
 M = mavutil.mavlink
 
@@ -244,8 +245,6 @@ CRASH_AT_S, DEAD_S, CRASH_DURATION_S, READ_AT_S = 40, 40, 240, 200
 
 
 @pytest.mark.bus
-@pytest.mark.not_in_vm(reason="the supervisor's process faults are bus-independent; they run "
-                              "on udp_host (test_faults_process)")
 def test_a_dead_and_a_restarted_fsw_are_what_the_station_is_told(tmp_path, bus_config):
     """While edt-fsw is dead a PARAM_SET is answered with the unchanged value and
     DO_SET_RELAY with FAILED (after IN_PROGRESS), both counted not_applied; the new edt-fsw
@@ -320,8 +319,6 @@ SPOOF_S, SPOOF_HZ = 3.0, 20
 
 
 @pytest.mark.bus
-@pytest.mark.not_in_vm(reason="the checks of FSW_PARAMS are bus-independent; the VM spoofs "
-                              "vcan0 in test_bus_attacks")
 def test_spoofed_fsw_params_change_nothing_the_station_reads(tmp_path, bus_config):
     """edt-bench inject spoofs FSW_PARAMS (MODE open, VT_TH 13.1, the override closed; a
     valid CRC, the genuine counter, the live STEP, but no FSW_AUTH): every read meanwhile

@@ -20,13 +20,14 @@ import cantools
 import numpy as np
 import pytest
 
+import wallclock
+
 ROOT = Path(__file__).resolve().parents[1]
-IN_VM = os.environ.get("EDT_IN_VM") == "1"
-# Process start-up (imports, numba cache load, the handshake) is ~5 s on the host and several
-# times that inside the TCG micro-VM; every run below gets this much on top of its own budget.
-STARTUP_BUDGET_S = 600.0 if IN_VM else 90.0
-# In the VM numba compiles the plant and EKF kernels afresh (NUMBA_CACHE_DIR is per run), so
-# the plant's wait for edt-fsw's first answer gets the same allowance.
+# Process start-up (imports, numba cache load, the handshake) is ~5 s on the host; in the vcan
+# stage's guest it is the host's budget times the measured start-up slowdown (wallclock.py).
+# Every run below gets this much on top of its own budget.
+STARTUP_BUDGET_S = wallclock.budget_s(90.0, "startup")
+# The plant's wait for edt-fsw's first answer gets the same allowance.
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_BUDGET_S:g}")
 
 pytestmark = pytest.mark.bus
@@ -105,7 +106,7 @@ def test_lockstep_passive_600s(tmp_path, bus_config):
     errors in band, every frame delivered, counters continuous, throughput."""
     sc = write_scenario(tmp_path, '[control]\nmode = "passive"\n[run]\nduration_s = 600\n'
                         'speed = "lockstep"\n')
-    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=600 if IN_VM else 120)
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=wallclock.budget_s(120, "roundtrip"))
     assert res.returncode == 0, res.stderr[-3000:]
     assert s["ok"] and s["steps"] == 600 and s["sim_time_s"] == 600.0
     assert s["frames"]["TAM_SC"]["sent"] >= 600 and s["frames"]["EDT_SWITCH_CMD"]["sent"] >= 600
@@ -153,11 +154,12 @@ def test_lockstep_passive_600s(tmp_path, bus_config):
     plant_stats = json.loads((out / "plant_stats.json").read_text())
     assert not any(plant_stats["receiver"]["accepted"].get(n, 0)
                    for n in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"))
-    if not IN_VM:
-        # CI budget: >= 20x real time for the loop itself (600 s sim in <= 30 s of loop wall),
-        # on a 2-core host shared with other jobs. bench/perf/loop_latency.py measures the
-        # real figure (target >= 200x).
-        assert s["sim_per_wall"] >= 20.0, s["sim_per_wall"]
+    # CI budget: >= 20x real time for the loop itself (600 s sim in <= 30 s of loop wall),
+    # on a 2-core host shared with other jobs, divided by the stage's measured round-trip
+    # slowdown (a lock-step step is a few frames' round trips). bench/perf/loop_latency.py
+    # measures the real figure (target >= 200x).
+    assert s["sim_per_wall"] >= 20.0 / wallclock.scale("roundtrip"), \
+        (s["sim_per_wall"], wallclock.scale("roundtrip"))
 
 
 def test_lockstep_active_with_rerun(tmp_path, bus_config):
@@ -165,11 +167,8 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
     sc = write_scenario(tmp_path, '[control]\nmode = "active"\n[libration]\nalpha_deg = 10.0\n'
                         'beta_deg = 15.0\n[run]\nduration_s = 600\nspeed = "lockstep"\n')
     rrd = tmp_path / "active.rrd"
-    # In the micro-VM Rerun stays off: the recording is bus-independent and checked on the host;
-    # importing rerun in two more processes under TCG costs minutes.
-    rerun_args = ["--rerun", "off"] if IN_VM else ["--rerun", f"save:{rrd}"]
-    res, s, out, wall = run_loop(tmp_path, bus_config, sc, *rerun_args,
-                                 timeout_s=600 if IN_VM else 180)
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, "--rerun", f"save:{rrd}",
+                                 timeout_s=wallclock.budget_s(180, "roundtrip"))
     assert res.returncode == 0, res.stderr[-3000:]
     assert s["ok"] and s["steps"] == 600
     assert_frames_clean(s)
@@ -203,8 +202,6 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
     # applied, the state recorded at step k+1 equals it (no watchdog in this run).
     closed_cmd = truth["cmd_closed"][:-1]
     assert np.array_equal(truth["switch_closed"][1:], closed_cmd)
-    if IN_VM:
-        return
     # The merged recording holds both processes' entities (Rerun's own reader).
     assert s["rerun"]["file"] == str(rrd) and rrd.stat().st_size > 0
     from rerun.chunk import RrdReader
@@ -224,7 +221,8 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
 
 @pytest.mark.slow
 def test_realtime_30s_timing(tmp_path, bus_config):
-    """30 s at --speed 1: timing within the CI budget (host only; the VM checks behaviour)."""
+    """30 s at --speed 1: timing within the CI budget (in the vcan stage's guest the latency
+    bounds times its measured round-trip slowdown)."""
     sc = write_scenario(tmp_path, '[run]\nduration_s = 30\nspeed = 1\n')
     # The host's own scheduling noise, measured during the run: a plain Python deadline loop
     # at 10 Hz in a thread of this test process (bench/perf/loop_latency.noise_loop).
@@ -242,29 +240,27 @@ def test_realtime_30s_timing(tmp_path, bus_config):
     assert_frames_clean(s)
     tr = np.load(out / "truth.npz")
     # Paced at 1 Hz against absolute deadlines: emission k happens k seconds after emission 0
-    # (the pacer's origin), never early, and without drift. Budget per step: 50 ms (0.5 s in
-    # the VM) plus the worst scheduling delay the plain loop suffered in the same minute — on a
-    # host starved by other jobs no process can be on time, and the test must not claim so.
+    # (the pacer's origin), never early, and without drift. Budget per step: 50 ms (times the
+    # stage's round-trip slowdown) plus the worst scheduling delay the plain loop suffered in
+    # the same minute — on a host starved by other jobs no process can be on time, and the
+    # test must not claim so.
+    rt = wallclock.scale("roundtrip")
     offset_s = (tr["emit_ns"] - tr["emit_ns"][0]) / 1e9 - np.arange(30)
     assert np.all(offset_s >= -1e-4)  # never early (0.1 ms: clock read granularity)
-    budget_s = (0.5 if IN_VM else 0.05) + noise_max_s
+    budget_s = 0.05 * rt + noise_max_s
     assert offset_s.max() < budget_s, (offset_s.max(), noise)
-    if IN_VM:
-        pytest.skip("real-time timing figures are not representative under TCG emulation "
-                    "(EDT_IN_VM=1); the paced run itself was checked above")
     # CI budget on a 2-core host shared with other jobs: end-to-end latency p50 5 ± 5 ms (the
     # host figure is ~2-3 ms; the target p99 5 ms lives in bench/perf/loop_latency.py),
-    # emission lateness p50 <= 1 ms. While the host let the plain loop run on time (noise max
-    # below 50 ms) also: every command inside the 100 ms deadline but at most one of the 29
-    # timed steps, and emission lateness max <= 100 ms.
-    assert s["latency_ms"]["p50"] <= 10.0, s["latency_ms"]
-    assert s["lateness_ms"]["p50"] <= 1.0, s["lateness_ms"]
+    # emission lateness p50 <= 1 ms, each times the round-trip slowdown. While the host let
+    # the plain loop run on time (noise max below 50 ms) also: every command inside the 100 ms
+    # deadline but at most one of the 29 timed steps, and emission lateness max <= 100 ms.
+    assert s["latency_ms"]["p50"] <= 10.0 * rt, (s["latency_ms"], rt)
+    assert s["lateness_ms"]["p50"] <= 1.0 * rt, (s["lateness_ms"], rt)
     if noise_max_s < 0.05:
         assert s["deadline_misses"] <= 1, (s["latency_ms"], noise)
         assert s["lateness_ms"]["max"] <= 100.0, (s["lateness_ms"], noise)
 
 
-@pytest.mark.not_in_vm(reason="process supervision is bus-independent; runs on udp_host and native vcan")
 def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
     """edt-fsw exits at start (bad configuration): the run reports it with the exit code and
     its last stderr lines, stops the plant and still prints a summary — within a bound."""
@@ -284,7 +280,6 @@ def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
     assert time.monotonic() - t0 < STARTUP_BUDGET_S
 
 
-@pytest.mark.not_in_vm(reason="process supervision is bus-independent; runs on udp_host and native vcan")
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config, sig):
     """SIGINT (Ctrl-C) or SIGTERM to edt-bench run: both processes stop cleanly, none is left

@@ -24,9 +24,7 @@ from test_rerun_server import LOOPBACK_HEX, listening
 ROOT = Path(__file__).resolve().parents[1]
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S="90")
 
-pytestmark = [pytest.mark.bus,
-              pytest.mark.not_in_vm(reason="Rerun in three more processes under TCG costs "
-                                    "minutes; the server and its sockets are host-side")]
+pytestmark = pytest.mark.bus
 
 
 def _bus_flags(bus_config: dict) -> list[str]:

@@ -1,63 +1,60 @@
-"""The soak (bench.perf.soak) for 3 minutes: the active scenario in real time, watched for lost
-frames, growing memory and timing, with CI bounds. The hour-long figures are in docs/faults.md
-("Soak"), printed by ``python -m bench.perf.soak``.
+"""A 15 s smoke of the soak (bench.perf.soak) on the test's bus: the script runs the active
+scenario in real time, samples every process's memory, and its figures are complete and sane.
+The soak's own figures (an hour: latency, RSS growth, frames) are printed by
+``python -m bench.perf.soak`` and recorded in docs/faults.md ("Soak"); they are not a test.
 """
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
-import threading
 
 import pytest
 
+import wallclock
+from hil_tests.conftest import bus_config_to_cli
 from test_hil_loop import ROOT, STARTUP_BUDGET_S
 
-pytestmark = [pytest.mark.bus, pytest.mark.slow,
-              pytest.mark.not_in_vm(reason="real-time figures are not representative under "
-                                           "TCG; the soak is a host benchmark")]
+pytestmark = pytest.mark.bus
 
-MINUTES = 3.0
+SECONDS = 15
+SAMPLE_S = 2.0
 
 
-def test_soak_3_minutes(tmp_path):
-    from bench.perf.loop_latency import noise_loop
-
-    noise: dict = {}
-    th = threading.Thread(target=lambda: noise.update(noise_loop(MINUTES * 60, period_s=0.5)),
-                          daemon=True)
-    th.start()
-    res = subprocess.run([sys.executable, "-m", "bench.perf.soak", "--minutes", f"{MINUTES:g}",
-                          "--json", "--sample-s", "30", "--out", str(tmp_path / "run")],
+def test_soak_smoke_15s(tmp_path, bus_config):
+    res = subprocess.run([sys.executable, "-m", "bench.perf.soak", "--minutes", f"{SECONDS / 60:g}",
+                          "--json", "--sample-s", f"{SAMPLE_S:g}", "--out", str(tmp_path / "run"),
+                          *bus_config_to_cli(bus_config)],
                          capture_output=True, text=True, cwd=ROOT,
-                         timeout=MINUTES * 60 + 2 * STARTUP_BUDGET_S)
-    th.join(timeout=30)
+                         timeout=SECONDS + 2 * STARTUP_BUDGET_S)
     assert res.returncode == 0, res.stderr[-3000:]
     fig = json.loads(res.stdout)
     assert fig["run"]["exit_code"] == 0 and fig["run"]["ok"], fig["run"]
-    assert fig["run"]["steps"] == MINUTES * 60
+    assert fig["run"]["steps"] == SECONDS
+    assert fig["minutes"] == SECONDS / 60
     # Nothing lost: every frame sent was received by its consumer and recorded. The start-up
     # handshake repeats step 0 until edt-fsw answers; the repeats sent before it joined the
     # bus are lost to it: at most handshake_sends - 1 of each plant frame (and four PLANT_AUTH
-    # each), none of edt-fsw's (as test_hil_loop.assert_frames_clean; a slow edt-fsw start on
-    # a loaded host made 5 handshake sends, so 4 early TAM_SC, which a flat "<= 3" failed).
+    # each), none of edt-fsw's (as test_hil_loop.assert_frames_clean).
     early = json.loads((tmp_path / "run" / "summary.json").read_text())["handshake_sends"] - 1
+    # (the estimates, FSW_STATE_*, go out only once the filter converged: not within 15 s)
+    assert all(fig["frames"][n]["sent"] >= SECONDS for n in ("TAM_SC", "EDT_SWITCH_CMD",
+                                                              "SIM_TIME")), fig["frames"]
     for name, f in fig["frames"].items():
         assert f["recorded"] == f["sent"], (name, f)
         allowed = early if name in ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME") else \
             4 * early if name == "PLANT_AUTH" else 0
         assert 0 <= f["sent"] - f["received"] <= allowed, (name, f, early)
-    # Memory: after the first minute (imports, numba kernels, buffers in place) no process
-    # grows by more than 20 % in 3 minutes (the hour's figure is in docs/faults.md).
-    assert len(fig["rss_mb"]) >= 5, fig["rss_mb"]
-    for proc, g in fig["rss_growth_pct"].items():
-        assert g is not None and g <= 20.0, (proc, fig["rss_growth_pct"])
-    # Timing, CI budget on a shared 2-core host: p50 latency 5 +- 5 ms; while the host let a
-    # plain deadline loop run on time (its max below 50 ms) also p99 <= 50 ms and no deadline
-    # miss (> 100 ms). The real figures: docs/faults.md "Soak".
-    noise_max_ms = max(d["max"] or 0.0 for d in noise.values()) if noise else float("inf")
-    assert fig["latency_ms"]["p50"] <= 10.0, fig["latency_ms"]
-    assert fig["lateness_ms"]["p50"] <= 1.0, fig["lateness_ms"]
-    if noise_max_ms < 50.0:
-        assert fig["latency_ms"]["p99"] <= 50.0, (fig["latency_ms"], noise)
-        assert fig["deadline_misses"] == 0, (fig, noise)
+    # The sampler saw all three processes every SAMPLE_S while they ran, and the growth figure
+    # (from a third of the run to its end) exists for each; its bound is the soak's, not this
+    # smoke's (15 s is inside the import and numba-load phase).
+    procs = {"supervisor", "plant", "edt-fsw"}
+    full = [s for s in fig["rss_mb"] if procs <= {n for n, v in s["rss_mb"].items() if v}]
+    assert len(full) >= SECONDS / SAMPLE_S / 2, fig["rss_mb"]
+    assert set(fig["rss_growth_pct"]) >= procs
+    assert all(fig["rss_growth_pct"][p] is not None for p in procs), fig["rss_growth_pct"]
+    # Timing, generous: real time (sim/wall ~1) and the latency p50 bound of the CI budget
+    # (test_hil_loop.test_realtime_30s_timing has the tighter checks), times the vcan stage's
+    # measured round-trip slowdown.
+    assert SECONDS - 1 <= fig["wall_s"] <= SECONDS + 2 * STARTUP_BUDGET_S, fig["wall_s"]
+    assert fig["latency_ms"]["p50"] <= 10.0 * wallclock.scale("roundtrip"), fig["latency_ms"]

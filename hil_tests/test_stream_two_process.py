@@ -16,6 +16,8 @@ import time
 import can
 import pytest
 
+import wallclock
+
 from bench.commands.stream_demo import synthetic_field_nt
 from protocols.codec import Codec
 
@@ -23,10 +25,9 @@ pytestmark = pytest.mark.bus
 
 N_CYCLES = 200
 RATE_HZ = 100.0
-# Inside the vcan micro-VM (TCG emulation) Python starts several times slower than on the host:
-# the budgets below are for start-up, not for the stream (2 s at 100 Hz).
-IN_VM = os.environ.get("EDT_IN_VM") == "1"
-BUDGET_S = 300.0 if IN_VM else 90.0
+# The budget is for start-up, not for the stream (2 s at 100 Hz), times the vcan stage's measured
+# start-up slowdown (wallclock.py).
+BUDGET_S = wallclock.budget_s(90.0, "startup")
 
 
 def run_demo(bus_args: list[str], *extra: str) -> tuple[int, dict, str]:

@@ -1,7 +1,7 @@
 # CI for forks: the same `make test` as .ci/run (unit tests, bus tests over udp_host,
 # bus tests over real SocketCAN vcan0). On a runner whose kernel has vcan the vcan stage runs
-# natively; otherwise tools/vcan_vm/test_vcan.sh boots a Debian kernel with vcan in a micro-VM
-# (QEMU TCG via virtme-ng). See docs/ci.md.
+# natively; otherwise tools/vcan_vm/test_vcan.sh runs it in a User-Mode Linux guest with vcan
+# (Debian's user-mode-linux). See docs/ci.md.
 name: ci
 
 on:
@@ -26,7 +26,7 @@ jobs:
             || { sudo apt-get update -q \
                  && sudo apt-get install -y -q "linux-modules-extra-$(uname -r)" \
                  && sudo modprobe vcan; } \
-            || echo "no vcan on this runner: make test-vcan takes the micro-VM route"
+            || echo "no vcan on this runner: make test-vcan takes the User-Mode Linux route"
           lsmod | grep -w vcan || true
 
       - name: Debian/Ubuntu packages for the vcan stage

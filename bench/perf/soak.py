@@ -22,6 +22,10 @@ ok, run folder).
 usage:
   python -m bench.perf.soak                    # 60 minutes
   python -m bench.perf.soak --minutes 3 --json
+  python -m bench.perf.soak --minutes 10 -i socketcan -c vcan0   # on a real vcan0
+
+``make test`` runs a 15 s smoke of it on each bus (hil_tests/test_soak.py); the figures of a
+soak belong here, not in the tests.
 """
 from __future__ import annotations
 
@@ -119,11 +123,13 @@ def growth_pct(samples: list[dict], minutes: float) -> dict:
     return out
 
 
-def soak(minutes: float, out: Path, sample_s: float = SAMPLE_S) -> dict:
-    """Run the soak (see the module docstring) and return its figures."""
+def soak(minutes: float, out: Path, sample_s: float = SAMPLE_S,
+         bus: list[str] | None = None) -> dict:
+    """Run the soak (see the module docstring) and return its figures. ``bus``: the run's bus
+    options (``-i``, ``-c``, ``--bus-kwargs``); default a udp_host group of its own."""
     cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", "active", "--speed", "1",
            "--duration", f"{minutes * 60:g}", "--rerun", "off", "--json", "--out", str(out),
-           *unique_bus()]
+           *(bus or unique_bus())]
     t0 = time.monotonic()
     with open(out.parent / f"{out.name}.stderr", "w") as err:
         sup = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, cwd=ROOT)
@@ -183,14 +189,30 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=60.0, help="length (default 60)")
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     ap.add_argument("--out", metavar="DIR", help="run folder (default: a temporary one)")
-    ap.add_argument("--sample-s", type=float, default=SAMPLE_S, help=argparse.SUPPRESS)
+    ap.add_argument("--sample-s", type=float, default=SAMPLE_S,
+                    help=f"seconds between RSS samples (default {SAMPLE_S:g})")
+    ap.add_argument("-i", "--interface", help="python-can interface of the run's bus (default: "
+                    "udp_host on a group and port of its own)")
+    ap.add_argument("-c", "--channel", help="the bus's channel (with -i)")
+    ap.add_argument("--bus-kwargs", nargs="+", metavar="K=V", default=[],
+                    help="more bus options (with -i), as edt-bench run takes them")
     args = ap.parse_args(argv)
-    if not 0.5 <= args.minutes <= 24 * 60:
-        print("error: --minutes must be in 0.5..1440", file=sys.stderr)
+    if not 0.25 <= args.minutes <= 24 * 60:
+        print("error: --minutes must be in 0.25..1440", file=sys.stderr)
         return 2
+    if not 1.0 <= args.sample_s <= 3600:
+        print("error: --sample-s must be in 1..3600", file=sys.stderr)
+        return 2
+    if bool(args.interface) != bool(args.channel) or (args.bus_kwargs and not args.interface):
+        print("error: -i and -c go together (and --bus-kwargs needs them)", file=sys.stderr)
+        return 2
+    bus = None
+    if args.interface:
+        bus = ["-i", args.interface, "-c", args.channel]
+        bus += ["--bus-kwargs", *args.bus_kwargs] if args.bus_kwargs else []
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="edt-soak-")) / "run"
     base.parent.mkdir(parents=True, exist_ok=True)
-    fig = soak(args.minutes, base, args.sample_s)
+    fig = soak(args.minutes, base, args.sample_s, bus)
     if args.json:
         print(json.dumps(fig))
     else:
