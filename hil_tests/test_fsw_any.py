@@ -17,13 +17,14 @@ from pathlib import Path
 
 import pytest
 
+import wallclock
 from protocols.secoc import write_key_file
 
 ROOT = Path(__file__).resolve().parents[1]
 DOUBLE = ROOT / "hil_tests" / "fsw_doubles" / "icd_minimal.py"
-IN_VM = os.environ.get("EDT_IN_VM") == "1"
-#: Process start-up (imports, numba cache load) on the host, and under TCG in the micro-VM.
-STARTUP_BUDGET_S = 600.0 if IN_VM else 90.0
+#: Process start-up (imports, numba cache load) on the host, times the vcan stage's measured
+#: start-up slowdown (wallclock.py).
+STARTUP_BUDGET_S = wallclock.budget_s(90.0, "startup")
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_BUDGET_S:g}")
 MINIMAL = f"{DOUBLE} -i {{interface}} -c {{channel}} --key-file {{key_file}}"
 

@@ -36,16 +36,17 @@ from protocols.codec import Codec, FrameError
 from protocols.e2e import frame_crc
 from protocols.ground_cmd import BY_ID
 
+import wallclock
 from hil_tests.conftest import bus_config_to_cli
 from hil_tests.fsw_c_build import BINARY, build
 from hil_tests.fsw_proc import FswProc
 
 ROOT = Path(__file__).resolve().parents[1]
 INPUTS = ROOT / "hil_tests" / "data" / "fsw_c_inputs.csv"
-IN_VM = os.environ.get("EDT_IN_VM") == "1"
-# edt-fsw's start-up (numba cache load): ~1-10 s on a loaded host, minutes under TCG
-STARTUP_S = 400.0 if IN_VM else 90.0
-ANSWER_S = 60.0 if IN_VM else 10.0
+# edt-fsw's start-up (numba cache load): ~1-10 s on a loaded host; both bounds times the vcan
+# stage's measured slowdown (wallclock.py)
+STARTUP_S = wallclock.budget_s(90.0, "startup")
+ANSWER_S = wallclock.budget_s(10.0, "roundtrip")
 OWN = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_PARAMS", "FSW_HEALTH")
 
 
@@ -320,7 +321,6 @@ def test_garbage_and_forgeries_change_nothing_it_answers(binary, bus_config_fact
 
 
 @pytest.mark.bus
-@pytest.mark.not_in_vm(reason="two plant runs: minutes under TCG; the vcan VM runs verify")
 def test_it_flies_the_plant_like_edt_fsw(binary, bus_config_factory, tmp_path, key_file):
     """edt-bench plant in lock-step with each flight software: every command applied, and
     -- the plant being deterministic in lock-step -- the same estimates stored."""
