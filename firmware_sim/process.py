@@ -332,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from protocols.bus import enlarge_rcvbuf, open_bus, os_drops
+    from protocols.bus import enlarge_rcvbuf, open_bus, rx_drops
     from protocols.codec import Codec
     from protocols.receiver import Receiver
 
@@ -354,9 +354,9 @@ def _main(args) -> int:
         print(f"error: cannot open the CAN bus: {exc}", file=sys.stderr)
         return 2
     guard = FswGuard(1000.0 * (args.sim_period_s or codec.spec("SIM_TIME").cycle_time_s),
-                     codec, drops=lambda: os_drops(bus))
+                     codec, drops=lambda: rx_drops(bus))
     receiver = Receiver(codec, produces=FSW_FRAMES, check=guard.check, defer=guard.defer,
-                        freshness=guard.freshness)
+                        freshness=guard.freshness, drops=lambda: rx_drops(bus))
     enlarge_rcvbuf(bus)  # a descheduled edt-fsw must not lose the plant's frames
     print(f"edt-fsw: {why}; mode {cfg.mode}, "
           f"Vtilde_th {cfg.v_tilde_threshold}, P_th {cfg.power_threshold_w} W, "

@@ -301,9 +301,11 @@ def test_flood_losses_are_accounted(tmp_path, bus_config, clean_passive):
         if missing:
             assert drops > 0
             # ... or held by the recorder for a PDU the kernel dropped (after_loss, timed_out)
-            # or refused for a PDU that did not verify it (bad_mac): the flood drops any frame
+            # or refused for a PDU that did not verify it (bad_mac), or refused unjudged
+            # (unjudged_after_loss: its PDU may be among the dropped): the flood drops any frame
             pen = s["recorder"]["crypto_pdus"] or {}
             seen_as = rec["lost_frames"][name] + rec["counter_anomalies"][name] + \
                 rec["implausible"][name] + rec["bad_mac"][name] + \
+                rec["unjudged_after_loss"][name] + \
                 pen.get("after_loss", {}).get(name, 0) + pen.get("timed_out", {}).get(name, 0)
             assert 0 < seen_as, (name, f, rec["lost_frames"][name])

@@ -145,8 +145,9 @@ def test_the_8_bit_step_is_resolved_to_the_full_step_across_its_wrap(step):
 
 def test_after_a_receive_queue_overflow_an_unverified_frame_is_loss_not_forgery():
     """A TAM_SC whose PDU the kernel dropped: left behind by the next verified one after an
-    overflow it counts in after_loss and its PDU as lost; a PDU that then verifies nothing
-    held is lost, not bad_mac; once a step marks the drop count, forgery is forgery again."""
+    overflow it counts in after_loss, as unjudged_after_loss, and its PDU as lost; a PDU that
+    then verifies nothing held is unjudged_after_loss, not bad_mac (its frame may be among the
+    lost); once a step marks the drop count, forgery is forgery again."""
     drops = [0]
     node = Node(drops=lambda: drops[0])
     node.hold(node.tam(bx=1.0))                   # its PLANT_AUTH dropped by the kernel
@@ -155,24 +156,28 @@ def test_after_a_receive_queue_overflow_an_unverified_frame_is_loss_not_forgery(
     node.hold(genuine)
     assert node.pair(genuine, 3).frame is not None
     assert node.pen.after_loss == {"TAM_SC": 1}
-    assert node.verdicts() == {"rejected": {}, "lost": {"PLANT_AUTH": 1}}
+    assert node.verdicts() == {"rejected": {"TAM_SC": {"unjudged_after_loss": 1}},
+                               "lost": {"PLANT_AUTH": 1}}
     node.hold(node.tam(node.forger))
     assert node.pair(genuine, 3, codec=node.forger).frame is None     # verifies none held
-    assert node.verdicts() == {"rejected": {}, "lost": {"PLANT_AUTH": 2}}
+    assert node.verdicts() == {"rejected": {"TAM_SC": {"unjudged_after_loss": 1},
+                                            "PLANT_AUTH": {"unjudged_after_loss": 1}},
+                               "lost": {"PLANT_AUTH": 1}}
     node.pen.new_step(node.rx)                     # the drop count marked at 4
     assert not node.pen.lossy()
     node.hold(node.tam(node.forger, counter=5))
     node.pen.new_step(node.rx)
     node.pen.new_step(node.rx)                     # both forged ones: a whole step unverified
-    assert node.rx.rejects_by_frame == {"TAM_SC": {"bad_mac": 2}}
-    assert node.pen.after_loss == {"TAM_SC": 1} and node.rx.lost_frames["PLANT_AUTH"] == 2
+    assert node.rx.rejects_by_frame["TAM_SC"] == {"unjudged_after_loss": 1, "bad_mac": 2}
+    assert node.pen.after_loss == {"TAM_SC": 1} and node.rx.lost_frames["PLANT_AUTH"] == 1
 
 
 def test_a_candidate_keeps_the_loss_since_its_arrival_across_a_step():
     """A candidate that arrived before an overflow and outlived the step that marked it is
     still judged lost (since_arrival, the plant's and the recorder's); edt-fsw's pen judges
     since the step only."""
-    for since_arrival, verdict in ((True, {"rejected": {}, "lost": {"FSW_AUTH": 1}}),
+    for since_arrival, verdict in ((True, {"rejected": {"FSW_HEALTH": {"unjudged_after_loss": 1}},
+                                           "lost": {"FSW_AUTH": 1}}),
                                    (False, {"rejected": {"FSW_HEALTH": {"bad_mac": 1}},
                                             "lost": {}})):
         drops = [0]
@@ -197,7 +202,8 @@ def test_the_drop_count_is_compared_for_a_change_and_none_is_unknown():
     assert node.pen.lossy() and node.pen.lost(2 ** 32 - 1)
     node.hold(node.tam())
     node.pen.new_step(node.rx, grace=0)
-    assert node.pen.after_loss == {"TAM_SC": 1} and node.rx.rejects_by_frame == {}
+    assert node.pen.after_loss == {"TAM_SC": 1}
+    assert node.rx.rejects_by_frame == {"TAM_SC": {"unjudged_after_loss": 1}}
 
     unknown = Node()
     unknown.hold(unknown.tam())

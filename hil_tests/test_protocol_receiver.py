@@ -312,5 +312,6 @@ def test_fuzz_100k_frames_no_exception_and_right_reasons():
     assert rx.accepted_total + rx.rejected_total == N_FUZZ
     # The mix must exercise every class (else the fuzz proves little).
     assert min(expected[r] for r in expected if r not in (
-        "decode_error", "counter_repeat", "counter_jump", "foreign", "implausible")) > 50
+        "decode_error", "counter_repeat", "counter_jump", "foreign", "implausible",
+        "unjudged_after_loss")) > 50          # no loss here: nothing is unjudged
     assert rx.rejects["counter_repeat"] > 50 and rx.rejects["counter_jump"] > 50

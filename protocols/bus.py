@@ -268,7 +268,11 @@ def open_bus(args: argparse.Namespace | Mapping[str, Any] | None = None, **kwarg
     if interface == "udp_multicast":
         config.pop(SPAN_HOSTS_KEY, None)  # the bench's opt-in word, not python-can's
     try:
-        bus = can.Bus(**config)
+        if interface == "socketcan":     # python-can's, with the drop count per frame
+            from protocols.socketcan_rx import SocketcanBus
+            bus = SocketcanBus(**{k: v for k, v in config.items() if k != "interface"})
+        else:
+            bus = can.Bus(**config)
     except ImportError as exc:
         raise BusOpenError(f"cannot open {interface} bus: {exc}; for udp_multicast install "
                            f"python-can[multicast] (msgpack)") from exc
@@ -321,6 +325,19 @@ def os_drops(bus) -> int | None:
     except (AttributeError, NotImplementedError, OSError):
         return None
     return socket_drops(fd) if isinstance(fd, int) and fd >= 0 else None
+
+
+def rx_drops(bus) -> int | None:
+    """Frames the kernel dropped *before the last frame received* (None: unknown).
+
+    The count an observer judges by: each frame carries the socket's drop count when it was
+    queued (``SO_RXQ_OVFL``: :mod:`protocols.udp_host`, :mod:`protocols.socketcan_rx`), so a
+    change between two frames places the loss between them. :func:`os_drops` (the count now)
+    is ahead of the reader by whatever is still queued. A socket bus without the stamps falls
+    back to :func:`os_drops`.
+    """
+    fn = getattr(bus, "rx_drops", None)
+    return fn() if callable(fn) else os_drops(bus)
 
 
 def config_to_json(config: Mapping[str, Any]) -> str:

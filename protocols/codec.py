@@ -33,15 +33,17 @@ from protocols.e2e import RollingCounter, frame_crc
 
 __all__ = ["Codec", "Frame", "FrameError", "FrameSpec", "SignalSpec", "load_database",
            "DBC_PATH", "COUNTER_SIGNAL", "CRC_SIGNAL", "WRAPPING_SIGNALS", "DECODE_REASONS",
-           "COUNTER_REASONS", "REJECT_REASONS", "REASON_TEXT"]
+           "COUNTER_REASONS", "REJECT_REASONS", "REASON_TEXT", "UNJUDGED"]
 
 #: Why a received frame was rejected, in the order the receiver checks (protocols.receiver).
 DECODE_REASONS = ("remote_or_error_frame", "extended_id", "unknown_id", "bad_dlc", "bad_crc",
                   "out_of_range")
 COUNTER_REASONS = ("counter_repeat", "counter_jump")
 #: ``decode_error`` counts an unexpected exception inside decoding (a bug; should stay 0).
+#: Not a verdict on the frame: this node lost frames around it (protocols.secured).
+UNJUDGED = "unjudged_after_loss"
 REJECT_REASONS = ("foreign",) + DECODE_REASONS + ("bad_mac", "implausible") + \
-    COUNTER_REASONS + ("decode_error",)
+    COUNTER_REASONS + ("decode_error", UNJUDGED)
 
 REASON_TEXT = {
     "foreign": "under an ID this node produces, but not sent by it (another node sent it)",
@@ -60,6 +62,9 @@ REASON_TEXT = {
     "counter_repeat": "the same counter as the last accepted frame of that ID (a repeat)",
     "counter_jump": "a counter more than the tolerated gap ahead (stale or out of order)",
     "decode_error": "an unexpected exception while decoding (a bug: please report)",
+    UNJUDGED: "not judged: this node's receive queue overflowed around it, so the PDU that "
+              "would verify it, or the frames its plausibility rests on, may be among the "
+              "lost (not used, and not counted as forged or implausible)",
 }
 
 

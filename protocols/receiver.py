@@ -28,6 +28,24 @@ repeat (delta 0) is rejected as ``counter_repeat``; a larger delta is rejected a
 ``counter_jump`` (a late, out-of-order frame or a gap too long to tell apart). After a
 ``counter_jump`` the receiver re-synchronises when the next frame follows the rejected one
 (counted in ``resyncs``), so a sender that restarts costs exactly one frame.
+
+Loss: with ``drops`` (the kernel's drop count stamped on the last frame received,
+:func:`protocols.bus.rx_drops`), a frame that follows a receive-queue overflow since its ID's
+last accepted frame cannot be judged by its counter (any delta, a repeat too, is what a loss of
+that many frames looks like): it is accepted, the counter re-anchored on it and counted in
+``reanchored_after_loss``, never as a counter anomaly. A frame a node could not judge at all
+(its PDU, or what its plausibility rests on, may be among the lost: :mod:`protocols.secured`)
+is counted under ``unjudged_after_loss`` (:meth:`Receiver.unjudged`), never as forged.
+
+The loss horizon: a node's judgement rests on what it heard before (its clock, its counters,
+the steps it saw answered, the PDUs it holds for). After a loss that history has holes, so for
+:data:`LOSS_HORIZON_STEPS` steps (:meth:`Receiver.tick`, once per step the node counts) from the
+step the drop count changed, a frame the node would refuse as ``bad_mac``, ``implausible``,
+``counter_repeat`` or ``counter_jump`` is counted as ``unjudged_after_loss`` instead (what it
+would have been is kept in ``unjudged_as``). The frame is still refused, never used. Foreign
+and malformed frames (``foreign``, CRC, unknown ID ...) are judged by the frame alone and stay
+what they are. A forger who overflows one observer's queue thus hides from that observer only,
+and the run is not ``ok`` either way (the summary's ``recording_incomplete``).
 """
 from __future__ import annotations
 
@@ -38,19 +56,29 @@ from typing import Callable
 
 import can
 
-from protocols.codec import COUNTER_REASONS, REJECT_REASONS, Codec, Frame, FrameError
+from protocols.codec import COUNTER_REASONS, REJECT_REASONS, UNJUDGED, Codec, Frame, FrameError
 from protocols.e2e import CounterCheck, check_counter
+from protocols.plausibility import MAX_STEP_GAP
 
 #: Distinct unknown IDs remembered in ``stats()["unknown_ids"]`` (the rest go under "other").
 MAX_UNKNOWN_IDS = 32
+#: Reasons that rest on what the node heard before (not on the frame alone): after a loss they
+#: are ``unjudged_after_loss`` (module docstring).
+JUDGED_REASONS = ("bad_mac", "implausible") + COUNTER_REASONS
+#: Steps after a loss in which those reasons are not given: a loss can hide up to the
+#: SIM_TIME counter's tolerated gap (:data:`protocols.plausibility.MAX_STEP_GAP`), so frames
+#: naming a step that far back may still be judged against the holes; the step it is seen in
+#: counts too.
+LOSS_HORIZON_STEPS = MAX_STEP_GAP + 1
 
 
 class _CounterState:
-    __slots__ = ("last", "candidate")
+    __slots__ = ("last", "candidate", "drops")
 
     def __init__(self) -> None:
         self.last: int | None = None
         self.candidate: int | None = None
+        self.drops: int | None = None      # the drop count at the last accepted frame
 
 
 class Receiver:
@@ -80,6 +108,12 @@ class Receiver:
     defer : callable, optional
         ``defer(frame) -> bool``: hand the frame back before its counter check (a candidate);
         the caller settles it later.
+    drops : callable, optional
+        The kernel's drop count stamped on the last frame received (None: unknown): a
+        counter is not judged across a loss, nor is anything within the loss horizon (module
+        docstring).
+    loss_horizon : int
+        Steps (:meth:`tick`) after a loss in which :data:`JUDGED_REASONS` are not given.
 
     Attributes
     ----------
@@ -93,6 +127,12 @@ class Receiver:
         Accepted frames that followed a counter gap, and the frames the gaps imply were lost.
     resyncs : dict[str, int]
         Counter re-synchronisations after a ``counter_jump``.
+    reanchored_after_loss : dict[str, int]
+        Frames accepted without a counter verdict: the queue overflowed since their ID's last
+        accepted frame.
+    unjudged_as : dict[str, int]
+        The ``unjudged_after_loss`` frames by the reason they would have had without the loss
+        (None of them counts as that reason).
     recent : collections.deque
         The last 20 reject lines (for summaries), independent of the log rate limit.
     """
@@ -102,13 +142,21 @@ class Receiver:
                  clock: Callable[[], float] = time.monotonic, produces=(),
                  freshness: Callable[[Frame], int] | None = None,
                  check: Callable[[Frame], str | None] | None = None,
-                 defer: Callable[[Frame], bool] | None = None) -> None:
+                 defer: Callable[[Frame], bool] | None = None,
+                 drops: Callable[[], int | None] | None = None,
+                 loss_horizon: int = LOSS_HORIZON_STEPS) -> None:
         self.codec = codec if codec is not None else Codec()
         self.produces = frozenset(produces)
         self._own_ids = {self.codec.frame_id(name): name for name in self.produces}
         self.freshness = freshness
         self.check = check
         self.defer = defer
+        self._drops = drops
+        self.loss_horizon = int(loss_horizon)
+        self.ticks = 0                     # steps counted (tick)
+        self._loss_drops = 0               # the drop count last seen (a change: a loss)
+        self._loss_tick: int | None = None  # the step of the last loss
+        self.unjudged_as: dict[str, int] = dict.fromkeys(JUDGED_REASONS, 0)
         self.max_delta = max_delta
         self.logger = logger
         self.log_interval_s = float(log_interval_s)
@@ -119,6 +167,7 @@ class Receiver:
         self.gaps: dict[str, int] = dict.fromkeys(self.codec.names, 0)
         self.lost_frames: dict[str, int] = dict.fromkeys(self.codec.names, 0)
         self.resyncs: dict[str, int] = dict.fromkeys(self.codec.names, 0)
+        self.reanchored_after_loss: dict[str, int] = dict.fromkeys(self.codec.names, 0)
         self.unknown_ids: dict[str, int] = {}
         self.recent: deque[str] = deque(maxlen=20)
         self._counters = {name: _CounterState() for name in self.codec.names}
@@ -179,6 +228,12 @@ class Receiver:
         state = self._counters[frame.name]
         bits = self._bits[frame.name]
         outcome, delta = check_counter(state.last, frame.counter, bits, self.max_delta)
+        drops = self._drops() if self._drops is not None else None
+        if outcome in (CounterCheck.REPEAT, CounterCheck.JUMP) and drops is not None and \
+                state.last is not None and drops != state.drops:
+            # frames of this ID may be among those the kernel dropped: no verdict
+            self.reanchored_after_loss[frame.name] += 1
+            outcome = CounterCheck.OK
         if outcome is CounterCheck.REPEAT:
             self._reject("counter_repeat", frame.name, f"counter {frame.counter} again")
             return None
@@ -196,6 +251,7 @@ class Receiver:
             self.lost_frames[frame.name] += delta - 1
         state.last = frame.counter
         state.candidate = None
+        state.drops = drops
         self.accepted[frame.name] += 1
         return frame
 
@@ -213,6 +269,25 @@ class Receiver:
         """Count a frame of ``name`` lost, known otherwise than by a counter gap (a PDU whose
         frame was lost, or one the kernel dropped: :mod:`protocols.secured`)."""
         self.lost_frames[name] = self.lost_frames.get(name, 0) + 1
+
+    def unjudged(self, frame: Frame, detail: str) -> None:
+        """Count a frame this node could not judge because it lost frames around it (not
+        used; :data:`protocols.codec.UNJUDGED`)."""
+        self._reject(UNJUDGED, frame.name, detail)
+
+    def tick(self) -> None:
+        """One step of this node (for the loss horizon): call it once per step it counts."""
+        self.after_loss()
+        self.ticks += 1
+
+    def after_loss(self) -> bool:
+        """True within the loss horizon: the drop count changed fewer than ``loss_horizon``
+        steps ago (module docstring)."""
+        drops = self._drops() if self._drops is not None else None
+        if drops is not None and drops != self._loss_drops:
+            self._loss_drops = drops
+            self._loss_tick = self.ticks
+        return self._loss_tick is not None and self.ticks - self._loss_tick < self.loss_horizon
 
     def refuse(self, frame: Frame, reason: str, detail: str) -> None:
         """Count a deferred candidate as rejected (e.g. ``implausible``)."""
@@ -238,6 +313,11 @@ class Receiver:
             return "?"
 
     def _reject(self, reason: str, name: str, detail: str) -> None:
+        if reason in self.unjudged_as and self.after_loss():
+            self.unjudged_as[reason] += 1
+            detail = f"would be {reason} ({detail}), but within {self.loss_horizon} steps of " \
+                     f"a receive-queue overflow"
+            reason = UNJUDGED
         self.rejects[reason] = self.rejects.get(reason, 0) + 1
         key = name if name in self.accepted else "?"
         per = self.rejects_by_frame.setdefault(key, {})
@@ -285,11 +365,13 @@ class Receiver:
                 "gaps": dict(self.gaps),
                 "lost_frames": dict(self.lost_frames),
                 "resyncs": dict(self.resyncs),
+                "reanchored_after_loss": dict(self.reanchored_after_loss),
                 "repeats": self.rejects["counter_repeat"],
                 "jumps": self.rejects["counter_jump"],
             },
             "unknown_ids": dict(self.unknown_ids),
+            "unjudged_as": dict(self.unjudged_as),
         }
 
 
-__all__ = ["Receiver", "COUNTER_REASONS", "REJECT_REASONS"]
+__all__ = ["Receiver", "COUNTER_REASONS", "REJECT_REASONS", "JUDGED_REASONS", "LOSS_HORIZON_STEPS"]

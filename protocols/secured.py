@@ -36,16 +36,21 @@ then checked against, what it does with it). Its accounting, with a
 * a candidate not followed by its PDU (left behind by a verified one, pushed out beyond
   :data:`MAX_HELD`, or held a whole step) is ``bad_mac`` ("not followed by its PLANT_AUTH"),
   unless the receive queue overflowed since (:meth:`HoldingPen.lost`): then its PDU may be
-  what the kernel dropped, so it counts in ``after_loss`` and its PDU as lost;
+  what the kernel dropped, so it is ``unjudged_after_loss`` (and in ``after_loss``) and its
+  PDU counts as lost;
 * a candidate of a producer that may stop between a frame and its PDU
   (:data:`TIMEOUT_IS_LOSS`: edt-fsw, a crash or a hang) held a whole step is lost
   (``timed_out``), not forged; the plant's are ``bad_mac`` (a later step shows it went on);
 * a PDU that verifies none of the held candidates of its link is ``bad_mac`` ("verifies no
-  held ...") unless the queue overflowed; one that finds none is lost (``unlinked``);
+  held ...") unless the queue overflowed (then ``unjudged_after_loss``: its frame may be
+  among the lost); one that finds none is lost (``unlinked``);
 * an authentic but implausible frame (a replay of this run's, an old step's) is refused with
   its PDU (:meth:`HoldingPen.refuse_pair`), so that neither counts as its producer's.
 
-Pure logic; the drop count comes in as a callable, the verdicts go out to the receiver.
+Pure logic; the drop count comes in as a callable, the verdicts go out to the receiver. The
+drop count must be the one stamped on the last frame received (:func:`protocols.bus.rx_drops`),
+not the kernel's count now: a reader behind its queue would otherwise see a loss still ahead
+of it as one behind, and a loss behind it as none once it marked a step.
 """
 from __future__ import annotations
 
@@ -223,10 +228,13 @@ class HoldingPen:
         match = self.pairing.pair(pdu, reference)
         if match.frame is None:
             name = self.codec.link_of(pdu)
-            if self.pairing.holding(name) and not self.lost(self.pairing.first_tag(name)[2]):
+            if not self.pairing.holding(name):
+                receiver.lose(pdu.name)     # unlinked: its frame was lost on the way
+            elif self.lost(self.pairing.first_tag(name)[2]):
+                receiver.unjudged(pdu, f"verifies no held {name}, after a receive-queue "
+                                  f"overflow (its {name} may be among the lost)")
+            else:
                 receiver.refuse(pdu, "bad_mac", f"verifies no held {name}")
-            else:                           # its frame was lost (unlinked, or after an overflow)
-                receiver.lose(pdu.name)
             return match
         if match.earlier:
             for old in match.earlier:
@@ -249,6 +257,7 @@ class HoldingPen:
         producer of :data:`TIMEOUT_IS_LOSS`, else unverified. ``grace`` 1: held a whole step;
         0: every candidate held now."""
         self.steps += 1
+        receiver.tick()                     # the receiver's loss horizon counts steps too
         limit = self.steps - grace
         for old in self.pairing.expire_by(lambda t: t[1] < limit, names):
             frame = old[0]
@@ -290,6 +299,8 @@ class HoldingPen:
         pdu = self.codec.secured_by(frame.name)
         if self.lost(drops_then):            # its PDU may be what the kernel dropped
             self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
+            receiver.unjudged(frame, f"not followed by its {pdu}, after a receive-queue "
+                              f"overflow (the {pdu} may be among the lost)")
             receiver.lose(pdu)
             return
         receiver.refuse(frame, "bad_mac", f"not followed by its {pdu}")

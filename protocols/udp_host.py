@@ -309,6 +309,11 @@ class HostUdpBus(BusABC):
         """The receive socket's file descriptor."""
         return self._rx.fileno()
 
+    def rx_drops(self) -> int:
+        """Datagrams the kernel dropped before the last one received (its stamped
+        ``SO_RXQ_OVFL`` count): the losses the reader has reached in the stream."""
+        return self._rxq_ovfl
+
     def os_drops(self) -> int:
         """Datagrams the kernel dropped from this bus's full receive queue so far."""
         meminfo = socket_drops(self._rx.fileno()) if self._rx is not None else None

@@ -58,6 +58,10 @@ def add_arguments(parser) -> None:
                         help="shared recording id (edt-bench run passes one to both processes)")
     parser.add_argument("--json", action="store_true",
                         help="print plant_stats as one JSON object on stdout")
+    parser.add_argument("--recorder-fd", type=int, metavar="FD",
+                        help="lock-step backpressure: the read end of a pipe on which the "
+                        "recorder reports each SIM_TIME it read; step k is emitted only once "
+                        "it read step k-2 (edt-bench run passes it; docs/architecture.md)")
 
 
 def _warm_up(plant, step_s: float) -> None:
@@ -97,7 +101,16 @@ def run(args) -> int:
     if args.rerun and args.rerun != "off":
         from bench.loop.rerun_view import PlantTelemetry
         telemetry = PlantTelemetry.start(args.rerun, args.rerun_recording_id, cfg)
-    loop = PlantLoop(plant, bus, Codec(key=key), settings, telemetry=telemetry)
+    gate = None
+    if args.recorder_fd is not None:
+        from bench.errors import BenchError
+        from bench.loop.backpressure import ObserverGate
+        try:
+            gate = ObserverGate(args.recorder_fd)
+        except OSError as exc:
+            raise BenchError(f"plant: --recorder-fd {args.recorder_fd}: {exc.strerror or exc}") \
+                from None
+    loop = PlantLoop(plant, bus, Codec(key=key), settings, telemetry=telemetry, gate=gate)
     install_signal_handlers(loop)
     jit.mark()
     gcw.mark()

@@ -39,7 +39,13 @@ says which, with the last lines of its log, or what the plant heard instead: sta
 2 bad input; 3 the run completed but the bus carried foreign, implausible or forged (bad MAC)
 frames (summary "ok": false, see "bus_integrity"); 4 the run completed but an injected fault
 missed its catalogued bound ("faults": "passed": false) or the run folder did not take every
-record ("not_recorded"); 130 interrupted (the summary is still written).
+record ("not_recorded"); 5 the run completed and nothing forged or implausible was seen, but an
+observer (the recorder, the plant or edt-fsw) lost frames from its full receive queue, so the
+recording and the verdict cover less than the whole bus ("bus_integrity":
+"recording_incomplete"; the frames it could not judge are "unjudged_after_loss", never counted
+as forged): an overloaded machine, not an attack; 130 interrupted (the summary is still
+written). The summary's "verdict" names the case: ok, not_completed, fault_bound_missed,
+bus_not_clean, recording_incomplete or interrupted.
 """
 from __future__ import annotations
 
@@ -50,6 +56,11 @@ from bench.errors import BenchError
 
 EXIT_BUS_NOT_CLEAN = 3
 EXIT_FAULT_BOUND = 4
+EXIT_RECORDING_INCOMPLETE = 5
+#: summary "verdict" -> exit code (docs/operator.md, "Exit codes").
+VERDICT_EXIT = {"ok": 0, "not_completed": 1, "bus_not_clean": EXIT_BUS_NOT_CLEAN,
+                "fault_bound_missed": EXIT_FAULT_BOUND,
+                "recording_incomplete": EXIT_RECORDING_INCOMPLETE, "interrupted": 130}
 HELP = ("closed loop: plant <-> CAN <-> flight software (edt-fsw or --fsw CMD), recorded, with "
         "the Rerun view and a summary")
 
@@ -125,9 +136,14 @@ def _human(s: dict) -> str:
     if bi:
         totals = ", ".join(f"{k} {(bi.get(k) or {}).get('total', 0)}" for k in
                            ("foreign_frames", "implausible", "bad_mac", "counter_anomalies",
-                            "lost_frames"))
+                            "lost_frames", "unjudged_after_loss"))
         lines.append(f"bus integrity     {'clean' if bi.get('clean') else 'NOT CLEAN'}: "
                      f"{totals}")
+        if bi.get("recording_incomplete"):
+            drops = ", ".join(f"{k} {v}" for k, v in (bi.get("os_drops") or {}).items() if v)
+            lines.append(f"RECORDING INCOMPLETE  an observer lost frames from its full receive "
+                         f"queue (os_drops: {drops or 'none'}): not an attack; the machine "
+                         f"was too loaded for it")
     if s.get("not_applicable"):
         lines.append("not applicable    " + "; ".join(f"{k} ({v})"
                                                       for k, v in s["not_applicable"].items()))
@@ -181,20 +197,30 @@ def run(args) -> int:
     return exit_code(summary)
 
 
-def exit_code(summary: dict) -> int:
-    """The exit code of a run from its summary (docs/operator.md): 130 interrupted, 0 ok,
-    1 not completed, 4 a fault missed its bound or a record was lost, 3 the bus was not
-    clean."""
+def verdict(summary: dict) -> str:
+    """The run's verdict from its summary, the first that applies: interrupted, ok,
+    not_completed, fault_bound_missed (a fault missed its bound or a record was lost),
+    bus_not_clean (foreign, implausible or forged frames), recording_incomplete (an observer
+    lost frames, nothing else wrong)."""
     if summary.get("interrupted"):
-        return 130
+        return "interrupted"
     if summary.get("ok"):
-        return 0
+        return "ok"
     if not summary.get("completed"):
-        return 1
+        return "not_completed"
     failed = [f for f in summary.get("faults") or [] if not f["passed"]]
     if failed or summary.get("not_recorded"):
-        return EXIT_FAULT_BOUND
-    return EXIT_BUS_NOT_CLEAN
+        return "fault_bound_missed"
+    bi = summary.get("bus_integrity") or {}
+    if bi.get("recording_incomplete") and bi.get("clean"):
+        return "recording_incomplete"
+    return "bus_not_clean"
+
+
+def exit_code(summary: dict) -> int:
+    """The exit code of a run from its summary (docs/operator.md): :data:`VERDICT_EXIT` of
+    :func:`verdict`."""
+    return VERDICT_EXIT[verdict(summary)]
 
 
 if __name__ == "__main__":

@@ -20,6 +20,11 @@ Keys (each a dict ``{frame name: n, ..., "total": n}``):
 ``lost_frames``        frames the counter gaps say were lost (including datagrams the kernel
                        dropped from a full receive queue)
 ``too_fast``           frames faster than the DBC cycle time (the recorder's count)
+``unjudged_after_loss`` frames an observer refused without a verdict: it lost frames around
+                       them (its receive queue overflowed), so the PDU that would verify one,
+                       or what its plausibility or counter rests on, may be among the lost
+                       (:mod:`protocols.receiver`, "the loss horizon"). Never counted as
+                       ``bad_mac``, ``implausible`` or ``counter_anomalies``
 =====================  ===================================================================
 
 plus ``os_drops`` per observer (the kernel's receive-queue overflow count) and, from the flight
@@ -28,11 +33,14 @@ observer: the frames under ``GND_CMD``'s ID that it did not send (``foreign_fram
 merged count per frame name is the largest any one observer saw (a sum would count one forged
 frame up to three times); ``by_observer`` keeps each observer's own. ``clean`` is false when
 any frame was foreign, implausible or failed its MAC: the run's verdict.
+``recording_incomplete`` is true when an observer lost frames (``os_drops`` above 0) or left
+frames unjudged: what it saw is not the whole bus, which is a verdict of its own (``edt-bench
+run`` exits 5), never an attack.
 """
 from __future__ import annotations
 
 COUNT_KEYS = ("foreign_frames", "implausible", "bad_mac", "counter_anomalies", "lost_frames",
-              "too_fast")
+              "too_fast", "unjudged_after_loss")
 #: Keys whose counts make a run not clean.
 VERDICT_KEYS = ("foreign_frames", "implausible", "bad_mac")
 UNKNOWN = "unknown"
@@ -73,6 +81,7 @@ def from_receiver(names, stats: dict | None, too_fast: dict | None = None,
         "counter_anomalies": _per_frame(names, reason("counter_repeat", "counter_jump")),
         "lost_frames": _per_frame(names, counter.get("lost_frames", {})),
         "too_fast": _per_frame(names, too_fast or {}),
+        "unjudged_after_loss": _per_frame(names, reason("unjudged_after_loss")),
         "os_drops": os_drops,
     }
 
@@ -96,5 +105,7 @@ def merge(names, observers: dict[str, dict], fsw_stats: dict | None = None) -> d
     out["time_faults"] = fsw_stats.get("time_faults")
     out["filter_resets"] = fsw_stats.get("filter_resets")
     out["clean"] = not any(out[key]["total"] for key in VERDICT_KEYS)
+    out["recording_incomplete"] = bool(out["unjudged_after_loss"]["total"] or any(
+        (d or 0) > 0 for d in out["os_drops"].values()))
     out["by_observer"] = observers
     return out

@@ -49,7 +49,7 @@ from bench.faults.send_hooks import Faults
 from bench.loop.plant_records import StepRecords, final_truth, jsonable, write_outputs
 from bench.loop.plant_startup import StartupHearing
 from bench.loop.switch_unit import SwitchUnit
-from protocols.bus import os_drops
+from protocols.bus import os_drops, rx_drops
 from protocols.receiver import Receiver
 
 SYNC_REPEAT_S = 0.5
@@ -100,21 +100,27 @@ class PlantLoop:
         Optional Rerun logger with a non-blocking ``log_step(row: dict)``.
     log : callable, optional
         Progress and error lines (default: stderr).
+    gate : bench.loop.backpressure.ObserverGate, optional
+        Lock-step only: step ``k`` is emitted once the recorder has read SIM_TIME ``k - 1 -
+        LAG_STEPS`` (backpressure: lock-step loses nothing).
     """
 
     def __init__(self, plant, bus, codec, settings: LoopSettings,
                  clock_ns: Callable[[], int] = time.monotonic_ns, telemetry=None,
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, gate=None):
         self.plant = settings.faults.wrap_plant(plant)
+        self.gate = gate if settings.speed is None else None
         self.s = settings
         self.clock_ns = clock_ns
         self.telemetry = telemetry
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.records = StepRecords(settings.n_steps, settings.deadline_ms)
         self.checks = PlantChecks(codec, self.records)
-        self.auth = EstimateAuth(codec, self.checks, drops=lambda: os_drops(bus))
+        # judged by the drop count stamped on the last frame read (protocols.bus.rx_drops)
+        self.auth = EstimateAuth(codec, self.checks, drops=lambda: rx_drops(bus))
         receiver = Receiver(codec, produces=SENT_FRAMES, check=self.auth.check,
-                            freshness=self.checks.freshness, defer=self.auth.defer)
+                            freshness=self.checks.freshness, defer=self.auth.defer,
+                            drops=lambda: rx_drops(bus))
         self.io = PlantBus(bus, codec, receiver, settings.faults.chain, clock_ns, self.log)
         self.timing = StepTiming(settings.step_s, settings.speed, settings.lockstep_timeout_s,
                                  clock_ns)
@@ -185,6 +191,9 @@ class PlantLoop:
             st = self.switch.tick(self.t_s)
             self.plant.set_switch(st.closed)
             self._record_truth(k)
+            if self.gate is not None:
+                from bench.loop.backpressure import LAG_STEPS
+                self.gate.wait_for(k - 1 - LAG_STEPS)
             self._emit_started_ns = self.clock_ns()
             rows.set("emit_ns", k, self._emit(k))
             self._apply_held(k)
@@ -382,6 +391,7 @@ class PlantLoop:
             "stopped_early": self.stop_requested and self.steps_done < self.s.n_steps,
             "final_truth": self.final_truth,
             "telemetry_drops": getattr(self.telemetry, "dropped", 0),
+            "recorder_gate": self.gate.counts() if self.gate is not None else None,
         }
 
     def write(self, out_dir: Path) -> None:

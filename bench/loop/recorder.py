@@ -28,7 +28,8 @@ from pathlib import Path
 
 import can
 
-from protocols.bus import enlarge_rcvbuf, os_drops
+from protocols.bus import RCVBUF_BYTES, enlarge_rcvbuf, os_drops, rx_drops
+
 REJECTED_LOG = "bus_rejected.log"
 #: Pause after a failed receive [s], so that a dead interface does not spin the thread.
 RECV_ERROR_PAUSE_S = 0.01
@@ -52,25 +53,36 @@ class Recorder:
         The run's key, to check the MACs of authenticated frames.
     step_s : float
         The plant's simulation step [s] (SIM_TIME plausibility).
+    reporter : bench.loop.backpressure.StepReporter, optional
+        Lock-step: told the STEP of every SIM_TIME read, so that the plant never runs ahead
+        of this recorder (closed on :meth:`stop`).
+    rcvbuf_bytes : int
+        The receive buffer asked for (:func:`protocols.bus.enlarge_rcvbuf`).
     """
 
     def __init__(self, bus, log_path: Path, channel: str = "can0", mavlink=None,
-                 key: bytes | None = None, step_s: float = 1.0):
+                 key: bytes | None = None, step_s: float = 1.0, reporter=None,
+                 rcvbuf_bytes: int = RCVBUF_BYTES):
         from bench.loop.bus_monitor import BusMonitor, FrameAuth
         from protocols.codec import Codec
         from protocols.receiver import Receiver
 
         self.bus = bus
-        self.rcvbuf_bytes = enlarge_rcvbuf(bus)
+        self.rcvbuf_bytes = enlarge_rcvbuf(bus, rcvbuf_bytes)
         self.log_path = Path(log_path)
         self.rejected_path = self.log_path.with_name(REJECTED_LOG)
         self.writer = can.CanutilsLogWriter(self.log_path, channel=channel)
         self.rejected_writer = can.CanutilsLogWriter(self.rejected_path, channel=channel)
         codec = Codec(key=key)
-        self.monitor = BusMonitor(codec, step_s, drops=lambda: os_drops(bus))
-        self.auth = FrameAuth(codec, self.monitor, drops=lambda: os_drops(bus))
+        self.reporter = reporter
+        self._sim_time_id = codec.frame_id("SIM_TIME")
+        # Loss is judged by the drop count stamped on the last frame read, not the kernel's
+        # count now (protocols.bus.rx_drops): this reader may be behind its queue.
+        self.monitor = BusMonitor(codec, step_s, drops=lambda: rx_drops(bus))
+        self.auth = FrameAuth(codec, self.monitor, drops=lambda: rx_drops(bus))
         self.receiver = Receiver(codec, check=self.auth.check,
-                                 freshness=self.monitor.freshness, defer=self.auth.defer)
+                                 freshness=self.monitor.freshness, defer=self.auth.defer,
+                                 drops=lambda: rx_drops(bus))
         self.sim_time_s = -1.0
         self.last_step = -1
         self.frames = 0           # written to bus.log
@@ -106,6 +118,8 @@ class Recorder:
         except Exception as exc:  # noqa: BLE001 - reported in the summary, never a hang
             self.error = f"{type(exc).__name__}: {exc}"
             self.error_at_s = self.sim_time_s
+            if self.reporter is not None:
+                self.reporter.close()          # nobody reads for the plant to wait for
 
     def _recv(self):
         """One receive; a bus error (the interface went down: SocketCAN reports ENETDOWN once
@@ -126,6 +140,8 @@ class Recorder:
             msg.timestamp = time.time()
         self.frames_seen += 1
         frame = self.receiver.feed(msg)
+        if self.reporter is not None and msg.arbitration_id == self._sim_time_id:
+            self._report(msg, frame)
         if frame is not None and self.auth.defer(frame):
             # a secured frame or its PDU: on to the checks below only once verified
             verified = self.auth.take(frame, msg, self.receiver)
@@ -147,6 +163,16 @@ class Recorder:
                 self._log(self.rejected_writer, msg)
                 return
         self._accept(msg, frame, pdu)
+
+    def _report(self, msg, frame) -> None:
+        """Tell the plant (lock-step) the STEP of a SIM_TIME read, whatever its verdict: the
+        gate is about how far this recorder has read, not what it believed."""
+        if frame is None:
+            try:
+                frame = self.receiver.codec.decode(msg)
+            except Exception:  # noqa: BLE001 - not a SIM_TIME that says its step
+                return
+        self.reporter.report(int(frame.signals["STEP"]))
 
     def _accept(self, msg, frame, pdu) -> None:
         """An accepted frame (with the PDU that verified it): into the slot's held frames."""
@@ -244,6 +270,8 @@ class Recorder:
         if self._thread.ident is not None:
             self._thread.join(timeout=2.0)
         drops = self._stopped = os_drops(self.bus) or 0
+        if self.reporter is not None:
+            self.reporter.close()              # the plant's gate opens
         with self._lock:
             self._flush()
             self.auth.new_step(self.receiver, everything=True)

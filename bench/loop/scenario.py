@@ -102,6 +102,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "startup_timeout_s": Key(float, 60.0, 1.0, 3600.0,
                                  help="wall wait for the flight software's first "
                                  "authenticated answer to step 0 [s] (--fsw-wait)"),
+        "recorder_rcvbuf_bytes": Key(int, 4 * 1024 * 1024, 1024, 1 << 30,
+                                     help="receive buffer the recorder asks the kernel for "
+                                     "[bytes] (capped by net.core.rmem_max; smaller: it loses "
+                                     "frames sooner when it falls behind a paced run)"),
     },
 }
 

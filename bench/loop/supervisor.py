@@ -93,6 +93,7 @@ class Supervisor:
         self.interrupted = False
         self.pumps: dict = {}                   # child name -> its LogPump (the latest)
         self.child_cmds: dict[str, list[str]] = {}
+        self.child_fds: dict[str, tuple[int, ...]] = {}   # file descriptors a child inherits
         self.rcs: dict[str, int | None] = {}   # exit codes of the children
         self.crash: dict | None = None          # what ended the run abnormally
         self.t_start = time.monotonic()
@@ -174,6 +175,8 @@ class Supervisor:
                      "--key-file", str(self.key_file),
                      "--rerun", rerun_child.get("plant", "off"),
                      "--rerun-recording-id", self.recording_id]
+        if self.child_fds.get("plant"):
+            plant_cmd += ["--recorder-fd", str(self.child_fds["plant"][0])]
         self.child_cmds = {"plant": plant_cmd}
         if fsw_cmd is not None:
             self.child_cmds["fsw"] = fsw_cmd
@@ -202,7 +205,8 @@ class Supervisor:
         try:
             self.procs[name] = subprocess.Popen(
                 cmd, stdout=pump.fd, stderr=subprocess.STDOUT, env=env,
-                cwd=str(PROJECT_ROOT), start_new_session=True)
+                cwd=str(PROJECT_ROOT), start_new_session=True,
+                pass_fds=self.child_fds.get(name, ()))
         except OSError as exc:
             who = self.fsw.describe() if name == "fsw" else name
             raise BenchError(f"cannot start {who} ({shlex.join(cmd)}): "
@@ -258,6 +262,8 @@ class Supervisor:
             self._stop_children()
             wall_s = time.monotonic() - self.t_start
             rec_stats = recorder.stop()
+            for fd in self.child_fds.pop("plant", ()):
+                os.close(fd)
             for obs in self.observers:
                 obs.stop()
             for pump in self.pumps.values():
@@ -296,8 +302,17 @@ class Supervisor:
             raise BenchError(f"recorder: {exc}") from None
         chan = str(self.bus_cfg.get("channel")) if self.bus_cfg["interface"] == "socketcan" \
             else "udp0"
+        reporter = None
+        from bench.loop.pacing import parse_speed
+        if parse_speed(self.cfg["run"]["speed"]) is None:
+            # lock-step loses nothing: the plant waits for the recorder (bench.loop.backpressure)
+            from bench.loop.backpressure import StepReporter
+            read_fd, write_fd = os.pipe()
+            self.child_fds["plant"] = (read_fd,)
+            reporter = StepReporter(write_fd)
         return Recorder(rec_bus, self.out / "bus.log", channel=chan, mavlink=mav, key=self.key,
-                        step_s=self.cfg["run"]["step_s"]).start()
+                        step_s=self.cfg["run"]["step_s"], reporter=reporter,
+                        rcvbuf_bytes=self.cfg["run"]["recorder_rcvbuf_bytes"]).start()
 
     def _supervise(self, recorder) -> None:
         """Poll until the plant ends, the flight software crashes or the wall-time limit passes; sets
@@ -419,8 +434,11 @@ class Supervisor:
             rec_stats.get("last_step", -1) % 65536 == (planned - 1) % 65536
         out["completed"] = bool(crash is None and not self.interrupted and ran)
         out["ok"] = bool(out["completed"] and out["bus_integrity"]["clean"]
+                         and not out["bus_integrity"].get("recording_incomplete")
                          and all(f["passed"] for f in out["faults"])
                          and not out["not_recorded"])
+        from bench.commands.run import verdict
+        out["verdict"] = verdict(out)
         return out
 
     def _not_recorded(self, rec_stats: dict, rcs: dict) -> dict:
