@@ -131,9 +131,11 @@ def test_lockstep_under_a_cpu_hog_is_clean(tmp_path, bus_config):
 
 
 def test_lockstep_loses_nothing_while_the_recorder_is_stopped(tmp_path, bus_config):
-    # the same small buffer as the paced run's below: without the gate 3 s overflow it
+    # the same small buffer as the paced run's below (~250 datagrams with the kernel's
+    # overhead): it holds the gate's lag (3 steps, ~60 frames), not 3 s of lock-step traffic
+    # (~80 steps/s here): without the gate the stop overflows it
     proc, out = start_run(tmp_path, bus_config, '[run]\nduration_s = 400\nspeed = '
-                          '"lockstep"\nrecorder_rcvbuf_bytes = 16384\n', "stopped")
+                          '"lockstep"\nrecorder_rcvbuf_bytes = 131072\n', "stopped")
     try:
         wait_for_step(bus_config, STOP_AT_STEP, proc)
         starve(proc, STOP_S)
@@ -152,7 +154,7 @@ def test_lockstep_loses_nothing_while_the_recorder_is_stopped(tmp_path, bus_conf
 def test_a_starved_recorder_in_a_paced_run_is_recording_incomplete_not_an_attack(
         tmp_path, bus_config):
     proc, out = start_run(tmp_path, bus_config, '[run]\nduration_s = 150\nspeed = 10\n'
-                          'recorder_rcvbuf_bytes = 16384\n', "starved")
+                          'recorder_rcvbuf_bytes = 131072\n', "starved")
     try:
         wait_for_step(bus_config, STOP_AT_STEP, proc)
         starve(proc, STOP_S)

@@ -53,14 +53,9 @@ import json
 import sys
 
 from bench.errors import BenchError
+from bench.loop.verdict import (EXIT_BUS_NOT_CLEAN, EXIT_FAULT_BOUND,  # noqa: F401 (re-exported)
+                                EXIT_RECORDING_INCOMPLETE, VERDICT_EXIT, exit_code, verdict)
 
-EXIT_BUS_NOT_CLEAN = 3
-EXIT_FAULT_BOUND = 4
-EXIT_RECORDING_INCOMPLETE = 5
-#: summary "verdict" -> exit code (docs/operator.md, "Exit codes").
-VERDICT_EXIT = {"ok": 0, "not_completed": 1, "bus_not_clean": EXIT_BUS_NOT_CLEAN,
-                "fault_bound_missed": EXIT_FAULT_BOUND,
-                "recording_incomplete": EXIT_RECORDING_INCOMPLETE, "interrupted": 130}
 HELP = ("closed loop: plant <-> CAN <-> flight software (edt-fsw or --fsw CMD), recorded, with "
         "the Rerun view and a summary")
 
@@ -195,32 +190,6 @@ def run(args) -> int:
     if not summary.get("interrupted"):
         sup.view.serve_until_interrupted()  # serve: the operator may still be watching
     return exit_code(summary)
-
-
-def verdict(summary: dict) -> str:
-    """The run's verdict from its summary, the first that applies: interrupted, ok,
-    not_completed, fault_bound_missed (a fault missed its bound or a record was lost),
-    bus_not_clean (foreign, implausible or forged frames), recording_incomplete (an observer
-    lost frames, nothing else wrong)."""
-    if summary.get("interrupted"):
-        return "interrupted"
-    if summary.get("ok"):
-        return "ok"
-    if not summary.get("completed"):
-        return "not_completed"
-    failed = [f for f in summary.get("faults") or [] if not f["passed"]]
-    if failed or summary.get("not_recorded"):
-        return "fault_bound_missed"
-    bi = summary.get("bus_integrity") or {}
-    if bi.get("recording_incomplete") and bi.get("clean"):
-        return "recording_incomplete"
-    return "bus_not_clean"
-
-
-def exit_code(summary: dict) -> int:
-    """The exit code of a run from its summary (docs/operator.md): :data:`VERDICT_EXIT` of
-    :func:`verdict`."""
-    return VERDICT_EXIT[verdict(summary)]
 
 
 if __name__ == "__main__":

@@ -101,6 +101,11 @@ class ObserverGate:
             return True
         return self.seen is not None and (self.seen - step) % _STEP_MOD < _STEP_MOD // 2
 
+    def before_emit(self, k: int) -> None:
+        """The plant's call before it emits step ``k``: wait for SIM_TIME ``k - 1 -``
+        :data:`LAG_STEPS`."""
+        self.wait_for(k - 1 - LAG_STEPS)
+
     def wait_for(self, step: int) -> None:
         """Return once the recorder has read SIM_TIME ``step`` (or the gate is open)."""
         self._drain(0.0)

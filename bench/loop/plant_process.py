@@ -192,8 +192,7 @@ class PlantLoop:
             self.plant.set_switch(st.closed)
             self._record_truth(k)
             if self.gate is not None:
-                from bench.loop.backpressure import LAG_STEPS
-                self.gate.wait_for(k - 1 - LAG_STEPS)
+                self.gate.before_emit(k)
             self._emit_started_ns = self.clock_ns()
             rows.set("emit_ns", k, self._emit(k))
             self._apply_held(k)

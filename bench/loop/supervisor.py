@@ -437,7 +437,7 @@ class Supervisor:
                          and not out["bus_integrity"].get("recording_incomplete")
                          and all(f["passed"] for f in out["faults"])
                          and not out["not_recorded"])
-        from bench.commands.run import verdict
+        from bench.loop.verdict import verdict
         out["verdict"] = verdict(out)
         return out
 
