@@ -175,3 +175,39 @@ def test_never_injected_fails():
     inj = make("fsw_hang", 50, 5)
     e = evaluate([inj], [], [], clean_truth(), {"steps": N}, {}, CFG, {})[0]
     assert not e["passed"] and "never injected" in e["failures"][0]
+
+
+def _sends(*frames) -> dict:
+    """A summary's frame counts for a flight software that sends only ``frames`` (and the
+    switch command)."""
+    names = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_HEALTH")
+    return {"frames": {n: {"received": N if n == "EDT_SWITCH_CMD" or n in frames else 0}
+                       for n in names}}
+
+
+def test_a_part_needing_frames_not_sent_is_not_applicable_not_passed_nor_failed():
+    """A flight software that sends no FSW_HEALTH cannot flag a silent TAM: that part of the
+    bound is not_applicable (with why); the rest (commands every step, recovery) is judged."""
+    inj = make("tam_sc_silent", 50, 20)
+    late_flag = silent(clean_truth(), 50, 20, 4)          # flagged 1 s after the bound
+    assert not verdict(late_flag, inj, {"silent": 20}, summary=_sends("FSW_HEALTH"))["passed"]
+    e = verdict(late_flag, inj, {"silent": 20}, summary=_sends())
+    assert e["not_applicable"] == {"TAM_SC flagged missing":
+                                   "no FSW_HEALTH accepted from the flight software"}
+    assert e["passed"], e["failures"]
+    tr = clean_truth()
+    tr["cmd_rx_ns"] = tr["cmd_rx_ns"].copy()
+    tr["cmd_rx_ns"][55] = -1                              # a missing command is still judged
+    e = verdict(tr, inj, {"silent": 20}, summary=_sends())
+    assert not e["passed"] and any("without a command" in f for f in e["failures"])
+
+
+def test_edt_fsws_own_counts_are_not_applicable_to_another_flight_software():
+    inj = make("bit_flip", 50, None, {"count": 2})
+    other = dict(_sends("FSW_HEALTH", "FSW_STATE_ANG"), flight_software={"fsw": "my-fsw"},
+                 fsw=None)
+    rec = {"rejects_by_frame": {"TAM_SC": {"bad_crc": 2}}}
+    e = verdict(clean_truth(), inj, {"flipped": 2}, summary=other, recorder=rec)
+    assert e["passed"] and "edt-fsw rejected them" in e["not_applicable"], e
+    e = verdict(clean_truth(), inj, {"flipped": 2}, summary={"fsw": None}, recorder=rec)
+    assert not e["passed"] and any(f.startswith("edt_fsw rejected 0") for f in e["failures"])

@@ -40,6 +40,27 @@ class Ctx:
               "recorder": self.recorder}.get(who) or {}
         return int((rx.get("rejects_by_frame", {}).get(frame) or {}).get(reason, 0))
 
+    @property
+    def edt_fsw(self) -> bool:
+        """The flight software flown is edt-fsw (its own report, ``fsw``, is there to read)."""
+        return (self.summary.get("flight_software") or {}).get("fsw", "edt-fsw") == "edt-fsw"
+
+    def judge(self, e: dict, label: str, frame: str | None = None) -> bool:
+        """Whether part ``label`` of a bound can be judged: it needs ``frame`` from the flight
+        software (None: edt-fsw's own report). When not, it is recorded under the entry's
+        ``not_applicable`` with why, neither failed nor passed (docs/icd.md 10)."""
+        if frame is None:
+            if self.edt_fsw:
+                return True
+            why = "edt-fsw's own report: the flight software is not edt-fsw"
+        elif "frames" not in self.summary or \
+                ((self.summary["frames"] or {}).get(frame) or {}).get("received", 0):
+            return True             # (a summary without frame counts: judged)
+        else:
+            why = f"no {frame} accepted from the flight software"
+        e.setdefault("not_applicable", {})[label] = why
+        return False
+
     def injected(self, name: str, key: str, frame: str | None = None) -> int:
         """Sum of count ``key`` over this run's injections of ``name`` (on ``frame``)."""
         return sum(e["counts"].get(key, 0) for e in self.entries
@@ -71,8 +92,9 @@ def check_missing(ctx, e, b, fails):
         e["name"], e["params"].get("tam"))
     flag = v.sc_missing if tam == "TAM_SC" else v.tet_missing
     k0, k_end = v.step(e["at_s"]), v.step(e["end_s"]) + 1
-    _within(fails, f"{tam} flagged missing", v.time(v.first(flag, k0, k_end + 1)), e["at_s"],
-            b["detect_s"])
+    if ctx.judge(e, f"{tam} flagged missing", "FSW_HEALTH"):
+        _within(fails, f"{tam} flagged missing", v.time(v.first(flag, k0, k_end + 1)),
+                e["at_s"], b["detect_s"])
     if ctx.cfg["control"]["mode"] == "active":
         bad = [int(k) for k in range(k0, k_end) if flag[k] and not v.held_safe[k]]
         if bad:
@@ -88,10 +110,13 @@ def check_upset(ctx, e, b, fails):
         fails.append("the loop was not nominal when the fault started (a fault before it "
                      "not recovered yet?)")
         return
-    _within(fails, "detected", r["detected_at_s"], e["at_s"], b["detect_s"])
+    if ctx.judge(e, "detected", "FSW_HEALTH"):
+        _within(fails, "detected", r["detected_at_s"], e["at_s"], b["detect_s"])
     k0 = v.step(e["at_s"])
     _steady(ctx, e, k0, v.step(e["end_s"]) + int(b["recover_s"]), fails)
-    _within(fails, "re-converged", r["reconverged_at_s"], e["end_s"] + v.step_s, b["recover_s"])
+    if ctx.judge(e, "re-converged", "FSW_STATE_ANG"):
+        _within(fails, "re-converged", r["reconverged_at_s"], e["end_s"] + v.step_s,
+                b["recover_s"])
     _within(fails, "recovered", r["recovered_at_s"], e["end_s"] + v.step_s, b["recover_s"])
 
 
@@ -100,7 +125,8 @@ def check_hk(ctx, e, b, fails):
     v = ctx.view
     k0, k_end = v.step(e["at_s"]), v.step(e["end_s"]) + 1
     _steady(ctx, e, k0, k_end + 10, fails)
-    bad = [int(k) for k in range(k0, k_end) if not v.est_ok[k]]
+    bad = [int(k) for k in range(k0, k_end) if not v.est_ok[k]] \
+        if ctx.judge(e, "estimate on the truth", "FSW_STATE_ANG") else []
     if bad:
         fails.append(f"estimate off the truth (> 0.5 / 1.5 deg) at {len(bad)} steps, from "
                      f"{v.time(bad[0])} s")
@@ -120,6 +146,8 @@ def check_bit_flip(ctx, e, b, fails):
     if e["counts"].get("flipped", 0) != e["params"]["count"]:
         fails.append(f"flipped {e['counts'].get('flipped', 0)} of {e['params']['count']}")
     for who in ("edt_fsw", "recorder"):
+        if who == "edt_fsw" and not ctx.judge(e, "edt-fsw rejected them", None):
+            continue
         got = ctx.rejects(who, "bad_crc", frame)
         if got != want:
             fails.append(f"{who} rejected {got} {frame} as bad_crc, {want} were flipped")
@@ -135,6 +163,8 @@ def check_counter(ctx, e, b, fails):
         if e["counts"].get(key, 0) != 1:
             fails.append(f"the counter was {key} {e['counts'].get(key, 0)} times, not once")
         for who in ("edt_fsw", "recorder"):
+            if who == "edt_fsw" and not ctx.judge(e, "edt-fsw rejected them", None):
+                continue
             got = ctx.rejects(who, reason, frame)
             if got != want:
                 fails.append(f"{who} rejected {got} {frame} as {reason}, {want} injected")
@@ -173,7 +203,7 @@ def check_refused(ctx, e, b, fails):
                                            else x["params"].get("frame")) == frame)
     got = sum(ctx.rejects("edt_fsw", r, frame) for r in ("implausible", "counter_repeat",
                                                          "counter_jump"))
-    if got < want:
+    if ctx.judge(e, "edt-fsw refused them", None) and got < want:
         fails.append(f"edt-fsw refused {got} {frame}, at least {want} were late, out of order, "
                      f"doubled or jumped")
     missing = [int(k) for k in range(k0, min(k1 + 3, v.n)) if not v.cmd_ok[k]]
@@ -221,7 +251,7 @@ def check_crash(ctx, e, b, fails):
     if r["watchdog_at_s"] is not None:
         k = v.step(r["watchdog_at_s"])
         if not v.watchdog[k:].all() or v.cmd_ok[k:].any():
-            fails.append("left the fallback although no edt-fsw was running")
+            fails.append("left the fallback although no flight software was running")
 
 
 @_check("fsw_crash_restart")
@@ -236,12 +266,7 @@ def check_restart(ctx, e, b, fails):
     cleared = v.first(v.cmd_ok & ~v.watchdog, k)
     _within(fails, "the restarted flight software's commands accepted", v.time(cleared), reset,
             b["accept_s"])
-    if "story.converged_s" in (ctx.summary.get("not_applicable") or {}):
-        # it sends no estimate frames: re-convergence cannot be seen, so it is not judged
-        # (and not passed: docs/icd.md 10)
-        e.setdefault("not_applicable", {})["re-converged"] = \
-            ctx.summary["not_applicable"]["story.converged_s"]
-    else:
+    if ctx.judge(e, "re-converged", "FSW_STATE_ANG"):
         conv = v.settled(v.est_ok, k)
         _within(fails, "re-converged", v.time(conv), reset, b["reconverge_s"])
     law = v.first(v.nominal, k)
@@ -260,8 +285,8 @@ def check_hang(ctx, e, b, fails):
             .get("EDT_SWITCH_CMD"))
     e["counts"]["late_commands"] = late
     if late is not None and e["reaction"]["watchdog_at_s"] is not None and not late:
-        fails.append("steps passed while edt-fsw was stopped, yet the plant saw none of its "
-                     "late answers (were they applied?)")
+        fails.append("steps passed while the flight software was stopped, yet the plant saw "
+                     "none of its late answers (were they applied?)")
 
 
 @_check("plant_stall")
@@ -297,7 +322,7 @@ def check_bus_down(ctx, e, b, fails):
     back = v.settled(v.cmd_ok & ~v.watchdog, v.step(e["end_s"]))
     _within(fails, "a command every step again", v.time(back), e["end_s"], b["recover_s"])
     refused = ctx.rejects("edt_fsw", "implausible", "SIM_TIME")
-    if refused > b["resync_steps"]:
+    if ctx.judge(e, "edt-fsw re-anchored", None) and refused > b["resync_steps"]:
         fails.append(f"edt-fsw refused {refused} SIM_TIME after the outage (re-anchoring "
                      f"bound {b['resync_steps']:g})")
 
