@@ -172,11 +172,22 @@ def test_the_golden_log_is_deterministic_and_replayable(tmp_path, codec):
     log = read_log(bench_log(tmp_path / "bus.log", 15, handshake=1), codec)
     ans = {s.k: [r.frame for r in s.answers] for s in log.steps}
     for name in ("a.log", "b.log.gz", "c.log.gz"):
-        golden.write(tmp_path / name, golden.lines(log, ans))
+        golden.write(tmp_path / name, golden.lines(log, ans, codec))
     assert (tmp_path / "b.log.gz").read_bytes() == (tmp_path / "c.log.gz").read_bytes()
     again = read_log(tmp_path / "b.log.gz", codec)
-    assert [[r.frame.data for r in s.inputs + s.answers] for s in again.steps] == \
-        [[r.frame.data for r in s.inputs + s.answers] for s in log.steps]
+    assert [[r.frame.data for r in s.inputs] for s in again.steps] == \
+        [[r.frame.data for r in s.inputs] for s in log.steps]
+
+    def outputs(lg):      # every signal but the MAC (of the replay's key) and the counter
+        return [[(r.name, {n: v for n, v in r.frame.signals.items() if n != "MAC"})
+                 for r in s.answers] for s in lg.steps]
+    assert outputs(again) == outputs(log)
+    assert {r.frame.mac for s in again.steps for r in s.answers} == {None, 0}
+    # the counters renumbered: a replay whose handshake made the flight software answer
+    # twice writes the same file
+    counters = [r.frame.counter for s in again.steps for r in s.answers
+                if r.name == "FSW_HEALTH"]
+    assert counters == [k % 16 for k in range(15)]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
@@ -211,8 +222,14 @@ def test_refused_frames_are_kept_as_they_were(tmp_path, codec):
     (ang,) = [f for f in d["frames"] if f["frame"] == "FSW_STATE_ANG"]
     assert (ang["extra"], ang["refused_in_reference"]) == (0, 1) and d["ok"]
     # a golden log keeps the refused inputs on the channel "refused", read back as refused
-    golden.write(tmp_path / "g.log", golden.lines(log, mine))
+    golden.write(tmp_path / "g.log", golden.lines(log, mine, codec))
     assert sum(" refused " in x for x in (tmp_path / "g.log").read_text().splitlines()) == 2
     again = read_log(tmp_path / "g.log", codec)
     assert [(r.name, r.refused) for r in again.steps[3].inputs] == \
         [(r.name, r.refused) for r in s3.inputs]
+
+
+def test_answers_that_stop_for_good_stop_the_replay(tmp_path, codec):
+    log = read_log(bench_log(tmp_path / "bus.log", 20, silent=range(15, 20)), codec)
+    assert log.restarts() == [] and log.steps[14].stop_after
+    assert not any(s.stop_after for s in log.steps[:14])

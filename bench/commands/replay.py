@@ -62,6 +62,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--update-golden", action="store_true",
                         help="rewrite --golden LOG with this replay's answers and say what "
                         "changed (exit 0)")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="replay only the first S s of simulation time (default: the whole "
+                        "log)")
     parser.add_argument("--step-timeout", type=float, default=2.0, metavar="S",
                         help="wall time to wait for a step's answers [s] (default 2)")
     parser.add_argument("--json", action="store_true",
@@ -83,15 +86,18 @@ def human(report: dict) -> str:
     for o in report["outages"]:
         lines.append(f"  outage: answers stop after step {o['last_answered']}, a new flight "
                      f"software from step {o['restart_at']}")
+    for k, v in report.get("restart_checkpoints", {}).get("original", {}).items():
+        kept = report["restart_checkpoints"]["kept"].get(str(v))
+        how = ("kept" if kept else "NOT seen: the replay's resumes from its last") \
+            if kept is not None else "the last answered step's"
+        lines.append(f"  the new flight software at step {k} resumes from the checkpoint of "
+                     f"step {v}, as the original's did ({how})")
     if r["unauthenticated"]:
         lines.append(f"  answers that did not authenticate: {r['unauthenticated']}")
     lines += ["", table(report["diff"]), ""]
     verdicts = verdict_lines(report["diff"])
     if "golden_updated" in report:
-        g = report["golden_updated"]
-        lines.append(f"golden log {g['path']} written "
-                     f"({'new' if g['was'].startswith('none') else 'changed' if g['changed'] else 'unchanged: bit-identical answers'})")
-        lines += [f"  changed: {v}" for v in verdicts]
+        lines += golden_lines(report["golden_updated"])
     elif report["ok"]:
         lines.append("ok: every output within tolerance"
                      + (" (bit-identical)" if report["identical"] else ""))
@@ -100,13 +106,28 @@ def human(report: dict) -> str:
     return "\n".join(lines)
 
 
+def golden_lines(g: dict) -> list[str]:
+    """What --update-golden did, and what changed against the old reference."""
+    if not g["written"]:
+        return [f"golden log {g['path']} NOT written: the replay was not clean (answers that "
+                f"did not authenticate, or steps cut short; see above)"]
+    what = ("a new file" if g["new"] else "changed" if g["changed"]
+            else "unchanged (byte for byte)")
+    out = [f"golden log {g['path']} written: {what}"]
+    out += [f"  changed vs {g['compared_with']}: {v}" for v in g["changes"]]
+    if g["changed"] and not g["new"] and not g["changes"]:
+        out.append("  every output within tolerance of the old one (the bytes differ: inputs, "
+                   "or values within tolerance)")
+    return out
+
+
 def run(args) -> int:
     from bench.loop.fsw_command import from_args
     from bench.replay.pipeline import Options, replay
 
     opts = Options(args.source, from_args(args), args, args.golden, args.tolerance, args.out,
                    args.update_golden, args.step_timeout,
-                   args.fsw_wait if args.fsw_wait else 120.0)
+                   args.fsw_wait if args.fsw_wait else 120.0, args.duration)
     report = replay(opts)
     if args.json:
         print(json.dumps(report))

@@ -25,7 +25,9 @@ outage of the recording, again before the first answered step after it; each tim
 replayer repeats that step's frames (after 0.5, 1, 2, then every 4 s of wall time) until it is
 answered, like the plant's start-up handshake. Before an outage the flight software is
 stopped with SIGTERM once it answered the last step before it (edt-fsw then finishes the
-cycle and its checkpoint, so the new one resumes from the same checkpoint every time).
+cycle and its checkpoint, so the new one resumes from the same checkpoint every time); where
+the original's new one resumed from an older checkpoint, the replay's does too
+(:mod:`bench.replay.checkpoint`).
 
 **Waiting.** An answer not there within ``step_timeout_s`` of wall time leaves the step
 unanswered; after :data:`SHORT_AFTER` unanswered steps in a row the wait is 3x the slowest
@@ -94,7 +96,8 @@ class Feeder:
     codec : protocols.codec.Codec
         With the replay's fresh key.
     fsw : object
-        ``start()`` and ``stop()`` the flight software; ``alive()`` and ``describe()``.
+        ``start()`` and ``stop()`` the flight software; ``alive()``, ``describe()``,
+        ``keep_checkpoint(k)`` and ``restore_checkpoint()``.
     writer : can.Listener, optional
         Gets every frame sent and received (the replay's own log).
     step_timeout_s, startup_timeout_s : float
@@ -130,6 +133,8 @@ class Feeder:
             if not running:
                 if self.out.starts and not step.restart:
                     continue                 # stopped before an outage: until the restart
+                if self.out.starts:
+                    self.fsw.restore_checkpoint()
                 self.fsw.start()
                 running = True
                 self.out.starts.append(step.k)
@@ -139,6 +144,8 @@ class Feeder:
                 self._feed(step)
                 self._collect(step.k, self._wait_s())
                 feed_s += self.clock() - t
+            if step.keep_checkpoint:
+                self.fsw.keep_checkpoint(step.k)
             if step.stop_after:
                 self.fsw.stop()
                 running = False

@@ -33,8 +33,12 @@ handshake). A step repeated after it was answered is a re-send, not fed again.
 **Restarts.** Where the recording has no answer at all for :data:`OUTAGE_STEPS` or more
 steps in a row and answers come again, the flight software was down (killed, then a new one
 started: ``fsw_crash_restart``): the replay stops its flight software after the last answered
-step and starts a new one for the first answered step after the outage, so that the new one
-meets the same steps (and the same checkpoint, ``--nvm``) as the original.
+step and starts a new one for the first answered step after the outage (or the step before,
+when the recorder refused an ``EDT_SWITCH_CMD`` there: the new one's first, a counter jump to
+the recorder), so that the new one meets the same steps (and the same checkpoint, ``--nvm``)
+as the original. Where the answers stop for good (the flight software killed, not
+restarted), the replay stops its flight software there too. What the original new one heard while it was starting up, before its first
+answer, cannot be known from the log: the replay's starts at that step's full burst.
 
 A log that cannot be replayed raises :class:`LogError` (``edt-bench replay`` exits 2): a line
 that is not candump text (the first one: not a candump log at all), a truncated last line, an
@@ -113,6 +117,7 @@ class Step:
     refused: set = field(default_factory=set)         # answer names the recorder refused
     restart: bool = False     # a new flight software starts here (after an outage)
     stop_after: bool = False  # the flight software stops after this step's answers
+    keep_checkpoint: bool = False  # its checkpoint is the one a restart resumes from
 
 
 @dataclass
@@ -340,13 +345,19 @@ def _answer_step(r: Record, steps: list, last_switch_k: int | None) -> int | Non
 
 
 def _mark_outages(steps: list) -> None:
-    """Mark the restarts: answers again after OUTAGE_STEPS or more unanswered steps."""
+    """Mark the restarts: answers again after OUTAGE_STEPS or more unanswered steps. The new
+    flight software's first EDT_SWITCH_CMD may be one the recorder refused (its counter starts
+    again): a refused one right before the first answered step starts the new one there."""
     last_answered, silent = None, 0
-    for step in steps:
+    for i, step in enumerate(steps):
         if not step.answers:
             silent += 1
             continue
         if last_answered is not None and silent >= OUTAGE_STEPS:
-            step.restart = True
+            prev = steps[i - 1]
+            first = prev if silent > OUTAGE_STEPS and "EDT_SWITCH_CMD" in prev.refused else step
+            first.restart = True
             last_answered.stop_after = True
         last_answered, silent = step, 0
+    if last_answered is not None and silent >= OUTAGE_STEPS:
+        last_answered.stop_after = True     # answers never came again: stopped for good

@@ -35,6 +35,36 @@ class Options:
     update_golden: bool = False
     step_timeout_s: float = 2.0
     startup_timeout_s: float = 120.0
+    duration_s: float | None = None    # replay only the steps before this sim time
+
+
+def cut(log, duration_s: float) -> None:
+    """Keep the steps before ``duration_s`` of sim time (``--duration``); BenchError if none."""
+    if not duration_s > 0:
+        raise BenchError(f"--duration {duration_s:g}: must be > 0 s")
+    keep = [s for s in log.steps if s.k * log.period_ms < duration_s * 1000.0]
+    if not keep:
+        raise BenchError(f"--duration {duration_s:g}: the log starts at step "
+                         f"{log.steps[0].k}, after it")
+    log.steps = keep
+    keep[-1].stop_after = False
+
+
+def mark_checkpoints(log, source) -> dict:
+    """{restart step: checkpoint step} of the original (bench.replay.checkpoint); marks the
+    steps whose checkpoint the replay keeps for the restart (one before its last answer)."""
+    from bench.replay.checkpoint import original_checkpoints
+
+    found = original_checkpoints(source.log, log.restarts(), log.period_ms)
+    last = {b: a for a, b in log.outages()}         # restart step -> last answered before
+    by_k = {s.k: s for s in log.steps}
+    out = {}
+    for restart, k in found.items():
+        if restart in last and k <= last[restart]:
+            out[restart] = k
+            if k < last[restart] and k in by_k:
+                by_k[k].keep_checkpoint = True
+    return out
 
 
 def _check_out(out: str | None) -> Path | None:
@@ -58,6 +88,9 @@ def replay(opts: Options) -> dict:
     out = _check_out(opts.out)
     source = find_source(opts.source)
     log = read_log(source.log, codec, rejected=source.rejected)
+    if opts.duration_s is not None:
+        cut(log, opts.duration_s)
+    checkpoints = mark_checkpoints(log, source)
     tolerances = (diff_mod.load_tolerances(opts.tolerance, codec) if opts.tolerance
                   else diff_mod.default_tolerances(codec))
     golden = Path(opts.golden) if opts.golden else None
@@ -74,7 +107,10 @@ def replay(opts: Options) -> dict:
         replayed, facts = feed(log, source, opts.fsw, opts.bus_args, work,
                                opts.step_timeout_s, opts.startup_timeout_s)
         report = _report(opts, source, log, reference, replayed, facts, codec, tolerances)
-        _write_outputs(work, log, replayed, report, opts, golden)
+        report["restart_checkpoints"] = {
+            "original": {str(k): v for k, v in checkpoints.items()},
+            "kept": {str(k): v for k, v in facts["checkpoints_kept"].items()}}
+        _write_outputs(work, log, replayed, report, opts, golden, checkpoints)
         if out is not None:
             report["out"] = str(out)
             (work / "report.json").write_text(json.dumps(report, indent=1) + "\n")
@@ -98,10 +134,9 @@ def _report(opts, source, log, reference, replayed, facts, codec, tolerances) ->
     from bench.replay import diff as diff_mod
 
     steps = [s.k for s in log.steps]
+    ref_answers, kind, ref_path = _reference_answers(log, reference)
     if reference is None and opts.update_golden:
-        ref_answers, kind, ref_path = {}, "none (a new golden log)", str(opts.golden)
-    else:
-        ref_answers, kind, ref_path = _reference_answers(log, reference)
+        kind = "recorded (no golden log yet: a new one)"
     refused = {} if reference is not None else {s.k: s.refused for s in log.steps if s.refused}
     d = diff_mod.compare(replayed.answers, ref_answers, codec, tolerances, steps, refused)
     sim_s = len(steps) * log.period_ms / 1000.0
@@ -144,14 +179,34 @@ def _recorded_verdicts(source, log) -> dict:
     return out
 
 
-def _write_outputs(work: Path, log, replayed, report, opts, golden) -> None:
+def _write_outputs(work: Path, log, replayed, report, opts, golden, checkpoints) -> None:
+    """answers.log in the work folder; with --update-golden the golden log too, unless the
+    replay itself was not clean (an answer that did not authenticate, a step cut short)."""
     from bench.replay import golden as golden_mod
+    from bench.replay.diff import verdict_lines
+    from protocols.codec import Codec
 
-    text = golden_mod.lines(log, replayed.answers)
+    text = golden_mod.lines(log, replayed.answers, Codec())
     golden_mod.write(work / "answers.log", text)
-    if opts.update_golden:
+    if not opts.update_golden:
+        return
+    clean = not replayed.unauthenticated and not replayed.incomplete
+    old = _read_bytes(golden)
+    new = golden_mod.encoded(golden, text)
+    report["golden_updated"] = {
+        "path": str(golden), "written": clean, "new": old is None,
+        "changed": old != new, "compared_with": report["reference"]["kind"],
+        "changes": verdict_lines(report["diff"])}
+    if clean:
+        from bench.replay.checkpoint import write_sidecar
+
         golden_mod.write(golden, text)
-        report["golden_updated"] = {
-            "path": str(golden), "was": report["reference"]["kind"],
-            "changed": not report["identical"]}
+        write_sidecar(golden, checkpoints)
         report["exit_code"] = 0
+
+
+def _read_bytes(path: Path) -> bytes | None:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return None

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from bench.errors import BenchError
 from bench.loop.run_folder import PROJECT_ROOT
+from bench.replay.checkpoint import Keeper
 from bench.replay.log import REJECTED_LOG
 
 STOP_GRACE_S = 10.0
@@ -93,7 +94,7 @@ class FswChild:
         from protocols.bus import config_to_json
 
         self.cmd = fsw_cmd
-        values = fsw_cmd.values(bus_cfg, key_file, run_dir)
+        values = fsw_cmd.values(bus_cfg, key_file, run_dir, period_s)
         if fsw_cmd.is_default:
             self.argv = edt_fsw_argv(python, run_dir, key_file, period_s, idle_s=60.0)
         elif fsw_cmd.is_external:
@@ -110,6 +111,16 @@ class FswChild:
         self.stderr_path = Path(run_dir) / "fsw.stderr"
         self.proc: subprocess.Popen | None = None
         self.exit_codes: list[int | None] = []
+        self.keeper = Keeper(run_dir) if fsw_cmd.is_default else None
+
+    def keep_checkpoint(self, k: int) -> None:
+        """Keep edt-fsw's checkpoint of step k for the next start (bench.replay.checkpoint)."""
+        if self.keeper is not None:
+            self.keeper.keep(k)
+
+    def restore_checkpoint(self) -> None:
+        if self.keeper is not None:
+            self.keeper.restore()
 
     def describe(self) -> str:
         rc = self.proc.poll() if self.proc is not None else None
@@ -136,19 +147,11 @@ class FswChild:
 
     def stop(self) -> None:
         """SIGTERM (edt-fsw finishes its cycle and checkpoint), SIGKILL after the grace."""
+        from telemetry.child import stop_child
+
         p, self.proc = self.proc, None
-        if p is None:
-            return
-        if p.poll() is None:
-            try:
-                p.send_signal(signal.SIGTERM)
-                p.wait(timeout=STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
-            except ProcessLookupError:
-                pass
-        self.exit_codes.append(p.returncode)
+        if p is not None:
+            self.exit_codes.append(stop_child(p, signal.SIGTERM, STOP_GRACE_S).returncode)
 
 
 def prepare_run_dir(run_dir: Path, source: Source) -> None:
@@ -200,4 +203,6 @@ def feed(log, source: Source, fsw_cmd, bus_args, work: Path, step_timeout_s: flo
             bus.shutdown()
     finally:
         shutil.rmtree(key_dir, ignore_errors=True)
-    return out, {"bus": why, "fsw": fsw_cmd.describe(), "fsw_exit_codes": child.exit_codes}
+    kept = child.keeper.kept if child.keeper is not None else {}
+    return out, {"bus": why, "fsw": fsw_cmd.describe(), "fsw_exit_codes": child.exit_codes,
+                 "checkpoints_kept": kept}
