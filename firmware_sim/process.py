@@ -367,7 +367,9 @@ def _main(args) -> int:
     nvm = None
     if cfg.nvm_file:
         from firmware_sim.nvm import Checkpointer
-        nvm = Checkpointer(cfg.nvm_file, fsw, background=True)   # file work off the cycle
+        from protocols.fastpath import reference
+        # file work off the cycle (EDT_PERF_REFERENCE=1, benchmarks only: in the cycle)
+        nvm = Checkpointer(cfg.nvm_file, fsw, background=not reference())
     node = FswNode(fsw, codec, bus, telemetry, nvm=nvm)
     node.jit, node.gc = jit, GcWatch()
     jit.mark()

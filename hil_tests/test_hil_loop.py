@@ -197,7 +197,11 @@ def test_lockstep_active_with_rerun(tmp_path, bus_config):
     assert (rep["restart"]["kind"], rep["restart"]["reason"]) == ("cold", "no_checkpoint")
     fp = nvm.fingerprint(make_config(load_config(str(out / "fsw.toml"), env={})))
     _, header = nvm.decode((out / "fsw_nvm.bin").read_bytes(), fp)
-    assert header["seq"] == rep["cycles"] == rep["restart"]["writes"]
+    # edt-fsw writes in a thread, the newest checkpoint wins (firmware_sim.nvm); its final
+    # report is written before the writer's last write (close), which may still be pending
+    assert header["seq"] == rep["cycles"]
+    handed = rep["restart"]["writes"] + rep["restart"]["superseded"]
+    assert rep["cycles"] - 1 <= handed <= rep["cycles"] and rep["restart"]["write_errors"] == 0
     # The switch state the plant applied follows the commands: where a command of step k was
     # applied, the state recorded at step k+1 equals it (no watchdog in this run).
     closed_cmd = truth["cmd_closed"][:-1]

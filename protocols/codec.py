@@ -26,10 +26,12 @@ from typing import Any
 
 import can
 
-from protocols import secoc
+from protocols import fastcodec, secoc
 from protocols.dbc import (COUNTER_SIGNAL, CRC_SIGNAL, DBC_PATH, WRAPPING_SIGNALS, Frame,
                            FrameError, FrameSpec, SignalSpec, build_spec, load_database)
 from protocols.e2e import RollingCounter, frame_crc
+from protocols.fastpath import reference
+from protocols.mac import KeyedHmac
 
 __all__ = ["Codec", "Frame", "FrameError", "FrameSpec", "SignalSpec", "load_database",
            "DBC_PATH", "COUNTER_SIGNAL", "CRC_SIGNAL", "WRAPPING_SIGNALS", "DECODE_REASONS",
@@ -90,12 +92,19 @@ class Codec:
     def __init__(self, dbc_path: str | Path | None = None, key: bytes | None = None) -> None:
         self.db = load_database(dbc_path)
         self._key = bytes(key) if key is not None else None
+        # Fast paths (protocols.fastpath): the keyed HMAC states and the per-frame layouts,
+        # each the same bytes as its reference (hmac.new, cantools); the reference paths
+        # under EDT_PERF_REFERENCE=1 (benchmarks only).
+        fast = not reference()
+        self._mac_key = KeyedHmac(self._key) if fast and self._key is not None else self._key
+        self._fast: dict[str, fastcodec.Layout | None] = {}
         self._by_name: dict[str, FrameSpec] = {}
         self._by_id: dict[int, FrameSpec] = {}
         for message in self.db.messages:
             spec = build_spec(message)
             self._by_name[spec.name] = spec
             self._by_id[spec.frame_id] = spec
+            self._fast[spec.name] = fastcodec.layout(message) if fast else None
         self._tx = {name: RollingCounter(spec.counter_bits)
                     for name, spec in self._by_name.items()}
         # secured frame -> (its cryptographic PDU, LINK code); crypto PDU -> {code: frame}
@@ -172,7 +181,7 @@ class Codec:
             raise FrameError("no_key", f"{spec.name} is authenticated ({pdu_name}): the codec "
                              f"needs the run's key (--key-file)", spec.name)
         bits = self.signal(pdu_name, secoc.AUTHENTICATOR_SIGNAL).bits
-        tag = secoc.pdu_mac(self._key, spec.frame_id, bytes(msg.data), int(step), bits)
+        tag = secoc.pdu_mac(self._mac_key, spec.frame_id, bytes(msg.data), int(step), bits)
         return self.encode(pdu_name, LINK=code, STEP=int(step), AUTHENTICATOR=tag)
 
     def verify_pdu(self, pdu: Frame, frame: Frame, freshness: int) -> bool:
@@ -185,7 +194,8 @@ class Codec:
         if int(pdu.signals[secoc.FRESHNESS_SIGNAL]) != freshness % (1 << step_sig.bits):
             return False
         bits = self.signal(pdu.name, secoc.AUTHENTICATOR_SIGNAL).bits
-        expected = secoc.pdu_mac(self._key, frame.arbitration_id, frame.data, freshness, bits)
+        expected = secoc.pdu_mac(self._mac_key, frame.arbitration_id, frame.data, freshness,
+                                 bits)
         width = (bits + 7) // 8
         return hmac.compare_digest(expected.to_bytes(width, "big"),
                                    int(pdu.signals[secoc.AUTHENTICATOR_SIGNAL]).to_bytes(width, "big"))
@@ -246,7 +256,11 @@ class Codec:
         values[CRC_SIGNAL] = 0
         if spec.mac_field is not None:
             values[secoc.MAC_SIGNAL] = 0
-        data = bytearray(spec.message.encode(values, scaling=True, padding=False, strict=False))
+        fast = self._fast[name]
+        packed = fast.encode(values) if fast is not None else None
+        if packed is None:      # not taken by the layout (or the reference path): cantools
+            packed = spec.message.encode(values, scaling=True, padding=False, strict=False)
+        data = bytearray(packed)
         if spec.mac_field is not None:
             if mac is None:
                 mac = self._mac(spec, data, signals[secoc.FRESHNESS_SIGNAL])
@@ -310,7 +324,7 @@ class Codec:
         if freshness < 0:
             raise FrameError("out_of_range", f"{secoc.FRESHNESS_SIGNAL} = {step!r}: a step is "
                              f">= 0", spec.name)
-        return secoc.mac(self._key, spec.frame_id, bytes(data[:7]), freshness,
+        return secoc.mac(self._mac_key, spec.frame_id, bytes(data[:7]), freshness,
                          spec.mac_field[1])
 
     def verify(self, frame: Frame, freshness: int) -> bool:
@@ -322,7 +336,7 @@ class Codec:
         if self._key is None or freshness < 0 or frame.mac is None:
             return False
         data = _with_field(bytearray(frame.data), spec.mac_field, 0)
-        expected = secoc.mac(self._key, spec.frame_id, bytes(data[:7]), freshness,
+        expected = secoc.mac(self._mac_key, spec.frame_id, bytes(data[:7]), freshness,
                              spec.mac_field[1])
         width = (spec.mac_field[1] + 7) // 8
         return hmac.compare_digest(expected.to_bytes(width, "big"),
@@ -389,7 +403,10 @@ class Codec:
         crc = frame_crc(frame_id, data)
         if crc != data[7]:
             raise FrameError("bad_crc", f"CRC 0x{data[7]:02X}, expected 0x{crc:02X}", spec.name)
-        values = spec.message.decode_simple(bytes(data), decode_choices=False, scaling=True)
+        data = bytes(data)
+        fast = self._fast[spec.name]
+        values = fast.decode(data) if fast is not None else \
+            spec.message.decode_simple(data, decode_choices=False, scaling=True)
         counter = values.pop(COUNTER_SIGNAL)
         del values[CRC_SIGNAL]
         mac = int(values.pop(secoc.MAC_SIGNAL)) if spec.mac_field is not None else None
@@ -401,7 +418,7 @@ class Codec:
             if sig.choices is not None and value not in sig.choices:
                 raise FrameError("out_of_range", f"{sig.name} = {value} has no label",
                                  spec.name)
-        return Frame(spec.name, values, msg.timestamp, counter, frame_id, bytes(data), mac)
+        return Frame(spec.name, values, msg.timestamp, counter, frame_id, data, mac)
 
 
 def _with_field(data: bytearray, field: tuple[int, int], value: int) -> bytearray:

@@ -46,13 +46,13 @@ read (mode 0600; a file readable by others is refused). Never logged. By hand::
 """
 from __future__ import annotations
 
-import hashlib
-import hmac
 import os
 import secrets
 import stat
 import sys
 from pathlib import Path
+
+from protocols.mac import hmac_sha256
 
 MAC_SIGNAL = "MAC"
 FRESHNESS_SIGNAL = "STEP"
@@ -73,8 +73,8 @@ def mac(key: bytes, frame_id: int, data7: bytes, freshness: int, bits: int) -> i
 
     Parameters
     ----------
-    key : bytes
-        The run's key.
+    key : bytes or protocols.mac.KeyedHmac
+        The run's key (or its keyed HMAC: the same tag, faster).
     frame_id : int
         11-bit CAN ID.
     data7 : bytes
@@ -88,7 +88,7 @@ def mac(key: bytes, frame_id: int, data7: bytes, freshness: int, bits: int) -> i
         raise ValueError(f"freshness must be >= 0 (got {freshness})")
     msg = LABEL + bytes((frame_id & 0xFF, frame_id >> 8)) + bytes(data7[:7]) + \
         int(freshness).to_bytes(8, "little")
-    tag = hmac.new(key, msg, hashlib.sha256).digest()
+    tag = hmac_sha256(key, msg)
     return int.from_bytes(tag, "big") >> (256 - bits)
 
 
@@ -97,8 +97,8 @@ def pdu_mac(key: bytes, frame_id: int, data: bytes, freshness: int, bits: int) -
 
     Parameters
     ----------
-    key : bytes
-        The run's key.
+    key : bytes or protocols.mac.KeyedHmac
+        The run's key (or its keyed HMAC: the same tag, faster).
     frame_id : int
         11-bit CAN ID of the authentic frame.
     data : bytes
@@ -113,7 +113,7 @@ def pdu_mac(key: bytes, frame_id: int, data: bytes, freshness: int, bits: int) -
     data = bytes(data)
     msg = PDU_LABEL + bytes((frame_id & 0xFF, frame_id >> 8, len(data))) + data + \
         int(freshness).to_bytes(8, "little")
-    tag = hmac.new(key, msg, hashlib.sha256).digest()
+    tag = hmac_sha256(key, msg)
     return int.from_bytes(tag, "big") >> (256 - bits)
 
 

@@ -315,8 +315,18 @@ class HostUdpBus(BusABC):
         return self._rxq_ovfl
 
     def os_drops(self) -> int:
-        """Datagrams the kernel dropped from this bus's full receive queue so far."""
-        meminfo = socket_drops(self._rx.fileno()) if self._rx is not None else None
+        """Datagrams the kernel dropped from this bus's full receive queue so far.
+
+        Read on the receive socket itself (one ``getsockopt``; the receivers ask for it with
+        every frame), not through :func:`socket_drops`' duplicate of the descriptor."""
+        meminfo = None
+        if self._rx is not None:
+            try:
+                raw = self._rx.getsockopt(socket.SOL_SOCKET, SO_MEMINFO,
+                                          4 * (SK_MEMINFO_DROPS + 1))
+                meminfo = struct.unpack_from("@I", raw, 4 * SK_MEMINFO_DROPS)[0]
+            except (OSError, struct.error):
+                meminfo = None
         return max(self._rxq_ovfl, meminfo or 0)
 
     def _close(self) -> None:

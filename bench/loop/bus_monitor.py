@@ -70,6 +70,7 @@ class BusMonitor:
         self._window = frozenset(PLANT_WINDOW_FRAMES)
         self._emitted: OrderedDict[int, int] = OrderedDict()   # step -> SIM_TIMEs seen
         self._answers: dict[Slot, int] = {}
+        self._answer_names: set[str] = set()     # the frame names of _answers' slots
         self._contested: set[Slot] = set()
         self._bits = {name: next((s.bits for s in codec.spec(name).signals if s.name == "STEP"),
                                  None) for name in codec.names}
@@ -177,6 +178,7 @@ class BusMonitor:
             slot = self.slot(frame)
             if slot is not None:
                 self._answers[slot] = self._answers.get(slot, 0) + 1
+                self._answer_names.add(slot[0])
                 if self._bits[name] == self._full_bits:
                     self._last_full[self._sender[name]] = slot[1]
             if name == "FSW_HEALTH" and not int(frame.signals.get("CONVERGED", 1)):
@@ -192,7 +194,8 @@ class BusMonitor:
         self._emitted.move_to_end(k)
         while len(self._emitted) > MEMORY_STEPS:
             old, _n = self._emitted.popitem(last=False)
-            self._answers = {s: n for s, n in self._answers.items() if s[1] != old}
+            for name in self._answer_names:    # the old step's slots (not a scan of all)
+                self._answers.pop((name, old), None)
             self._contested = {s for s in self._contested if s[1] > old}
 
 

@@ -1,0 +1,118 @@
+"""Lock-step throughput and latency, the fast paths against the reference paths, in one run.
+
+Runs ``edt-bench run --speed lockstep`` ``--repeats`` times in each of two modes, alternated
+(reference, fast, reference, fast, ...) so that both see the same machine:
+
+* ``reference``: ``EDT_PERF_REFERENCE=1`` (:mod:`protocols.fastpath`) in the processes'
+  environment: cantools encode/decode, ``hmac.new`` per MAC, edt-fsw's checkpoint written
+  (``fsync``) inside the cycle -- the code paths as they were before issue 21;
+* ``fast``: the default paths (what every run uses).
+
+Both modes authenticate and verify every frame the same way (the fast paths are tested byte
+for byte against the reference ones). Printed per mode: min and median over the repeats of
+``sim_per_wall`` (simulated seconds per wall second of the loop), ms per step, and the loop's
+latency p50/p99 (TAM emitted -> command applied); then the ratio fast / reference of the
+medians. The machine is shared: compare the two modes of one invocation, not figures of
+different invocations.
+
+usage:
+  python -m bench.perf.lockstep_speed                      # 3600 s, 3 repeats per mode
+  python -m bench.perf.lockstep_speed --duration 600 --repeats 2 --json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+from bench.perf.loop_latency import run_bench, unique_bus
+from protocols.fastpath import ENV
+
+MODES = ("reference", "fast")
+
+
+def _one(mode: str, args, out: Path) -> dict:
+    old = os.environ.get(ENV)
+    try:
+        if mode == "reference":
+            os.environ[ENV] = "1"
+        else:
+            os.environ.pop(ENV, None)
+        extra = ["--scenario", args.scenario, "--speed", "lockstep",
+                 "--duration", f"{args.duration:g}"]
+        if args.no_mavlink:
+            extra += ["--mavlink", "off"]
+        s = run_bench(extra, out, unique_bus())
+    finally:
+        if old is None:
+            os.environ.pop(ENV, None)
+        else:
+            os.environ[ENV] = old
+    if not s.get("ok") or not s.get("completed"):
+        raise SystemExit(f"error: the {mode} run did not complete cleanly ({out})")
+    return {"sim_per_wall": s["sim_per_wall"], "ms_per_step": 1e3 * s["loop_wall_s"] / s["steps"],
+            "latency_p50_ms": s["latency_ms"]["p50"], "latency_p99_ms": s["latency_ms"]["p99"],
+            "deadline_misses": s["deadline_misses"], "lockstep_timeouts": s["lockstep_timeouts"]}
+
+
+def measure(args) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix="lockstep_speed_"))
+    runs: dict[str, list[dict]] = {m: [] for m in MODES}
+    for k in range(args.repeats):
+        for mode in MODES:
+            r = _one(mode, args, tmp / f"{mode}{k}")
+            runs[mode].append(r)
+            print(f"  {mode:<9} run {k + 1}: {r['sim_per_wall']:7.0f}x  {r['ms_per_step']:6.3f} "
+                  f"ms/step  latency p50 {r['latency_p50_ms']:.3f} ms", file=sys.stderr)
+    out = {"duration_s": args.duration, "repeats": args.repeats, "modes": {},
+           "load_avg_1min": os.getloadavg()[0], "cores": os.cpu_count()}
+    for mode, rs in runs.items():
+        out["modes"][mode] = {k: {"min": min(r[k] for r in rs),
+                                  "median": statistics.median(r[k] for r in rs)}
+                              for k in rs[0]}
+    f, r = out["modes"]["fast"], out["modes"]["reference"]
+    out["ratio_fast_to_reference"] = {
+        "sim_per_wall": f["sim_per_wall"]["median"] / r["sim_per_wall"]["median"],
+        "ms_per_step": f["ms_per_step"]["median"] / r["ms_per_step"]["median"],
+        "latency_p50_ms": f["latency_p50_ms"]["median"] / r["latency_p50_ms"]["median"]}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.perf.lockstep_speed", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=3600.0,
+                    help="simulated seconds per run (default 3600)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per mode (default 3)")
+    ap.add_argument("--scenario", default="default", help="scenario (default: default)")
+    ap.add_argument("--no-mavlink", action="store_true", help="runs without the ground link")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = ap.parse_args(argv)
+    if args.repeats < 1 or args.duration <= 0:
+        print("error: --repeats must be >= 1 and --duration > 0", file=sys.stderr)
+        return 2
+    res = measure(args)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"lock-step {args.duration:g} s '{args.scenario}', {args.repeats} runs per mode "
+          f"alternated; host {res['cores']} cores, load {res['load_avg_1min']:.2f} (shared)")
+    print(f"  {'mode':<10} {'sim_per_wall min/med':>22} {'ms/step min/med':>18} "
+          f"{'latency p50 min/med ms':>24} {'p99 med':>8}")
+    for mode, m in res["modes"].items():
+        print(f"  {mode:<10} {m['sim_per_wall']['min']:10.0f} /{m['sim_per_wall']['median']:8.0f}x "
+              f"{m['ms_per_step']['min']:8.3f} /{m['ms_per_step']['median']:7.3f} "
+              f"{m['latency_p50_ms']['min']:11.3f} /{m['latency_p50_ms']['median']:9.3f} "
+              f"{m['latency_p99_ms']['median']:8.3f}")
+    q = res["ratio_fast_to_reference"]
+    print(f"  fast / reference (medians): sim_per_wall x{q['sim_per_wall']:.2f}, ms/step "
+          f"x{q['ms_per_step']:.2f}, latency p50 x{q['latency_p50_ms']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
