@@ -24,6 +24,7 @@ import ctypes
 import json
 import math
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -32,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.perf.fsw_cycle import synthetic_inputs
-from bench.perf.loop_latency import run_bench, unique_bus
+from bench.commands.run import EXIT_BUS_NOT_CLEAN
+from bench.perf.loop_latency import unique_bus
 from firmware_sim import c_core
 from firmware_sim.config import FSWConfig
 from firmware_sim.cycle import FlightSoftware
@@ -88,11 +90,32 @@ def cycle_times(cycles: int) -> dict:
     return out
 
 
+def run_lockstep(args: list[str], out: Path) -> dict:
+    """``edt-bench run`` (as bench.perf.loop_latency.run_bench); a run that completed with an
+    unclean bus (exit 3: on a loaded host the passive recorder's socket can overflow) still
+    has its timing figures, reported with ``ok`` false and why."""
+    cmd = [sys.executable, "-m", "bench.commands.run", "--json", "--rerun", "off", "--out",
+           str(out), *args, *unique_bus()]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if res.returncode not in (0, EXIT_BUS_NOT_CLEAN):
+        print(res.stderr[-3000:], file=sys.stderr)
+        raise SystemExit(f"edt-bench run failed ({res.returncode}): {' '.join(cmd)}")
+    return json.loads(res.stdout)
+
+
+def _unclean(s: dict) -> str:
+    bi = s.get("bus_integrity") or {}
+    parts = [f"{k} {v['total']}" for k, v in bi.items() if isinstance(v, dict) and v.get("total")]
+    drops = bi.get("os_drops") or {}
+    parts += [f"{k} os_drops {v}" for k, v in drops.items() if v]
+    return ", ".join(parts)
+
+
 def lockstep(scenario: str, seconds: float, fsw: str, tmp: Path, label: str) -> dict:
     out = tmp / label
     t0 = time.monotonic()
-    s = run_bench(["--scenario", scenario, "--speed", "lockstep", "--duration", f"{seconds:g}",
-                   "--fsw", fsw], out, unique_bus())
+    s = run_lockstep(["--scenario", scenario, "--speed", "lockstep", "--duration", f"{seconds:g}",
+                      "--fsw", fsw], out)
     wall = time.monotonic() - t0
     if label == "edt-fsw-c":
         report = json.loads((Path(s.get("run_dir", out)) / C_REPORT).read_text())
@@ -100,7 +123,8 @@ def lockstep(scenario: str, seconds: float, fsw: str, tmp: Path, label: str) -> 
     else:
         stages = {k: v for k, v in (s.get("fsw_stage_latency_us") or {}).items()
                   if k in ("compute", "total")}
-    return {"ok": s.get("ok"), "sim_time_s": s["sim_time_s"], "loop_wall_s": s["loop_wall_s"],
+    return {"ok": s.get("ok"), "unclean": "" if s.get("ok") else _unclean(s),
+            "sim_time_s": s["sim_time_s"], "loop_wall_s": s["loop_wall_s"],
             "sim_per_wall": s["sim_per_wall"], "run_wall_s": wall,
             "latency_ms": s["latency_ms"], "fsw_stage_us": stages,
             "deadline_misses": s.get("deadline_misses"), "run_dir": str(out)}
@@ -129,7 +153,8 @@ def _print(fig: dict) -> None:
             lat = d["latency_ms"] or {}
             print(f"  {name:<10} {d['sim_per_wall']:7.0f}x real time (loop {d['loop_wall_s']:.1f}"
                   f" s, run {d['run_wall_s']:.1f} s), latency p50 {lat.get('p50', math.nan):.2f}"
-                  f" / p99 {lat.get('p99', math.nan):.2f} ms, ok {d['ok']}; "
+                  f" / p99 {lat.get('p99', math.nan):.2f} ms, ok {d['ok']}"
+                  f"{' (' + d['unclean'] + ')' if d['unclean'] else ''}; "
                   f"{_fmt_stage(d['fsw_stage_us'])}")
         if len(ls) == 2:
             print(f"  C / Python lock-step ratio: "
