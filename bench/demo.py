@@ -84,7 +84,7 @@ def run(args) -> int:
     rerun_mode = args.rerun or os.environ.get("EDT_RERUN") or None
     narrator = Narrator(log=log)
     sup = Supervisor(cfg, args, runs_dir(args.out), rerun_mode=rerun_mode,
-                     mavlink=args.mavlink, log=log, observers=(narrator,))
+                     mavlink=run_cmd.ground_link(args), log=log, observers=(narrator,))
     summary = sup.run()
     if args.json:
         print(json.dumps(summary))

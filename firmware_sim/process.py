@@ -96,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write the latency report (JSON) here on exit and on SIGUSR1")
     ap.add_argument("--exit-after-idle", type=float, default=0.0, metavar="S",
                     help="exit cleanly when no frame arrived for S seconds (default 0 = never)")
+    ap.add_argument("--exit-with-parent", action="store_true",
+                    help="exit cleanly once the process that started edt-fsw is gone (an "
+                    "orphan; edt-bench run passes it)")
     ap.add_argument("--max-cycles", type=int, default=0, metavar="N",
                     help="exit cleanly after N cycles (default 0 = no limit)")
     ap.add_argument("--max-bus-errors", type=int, default=50, metavar="N",
@@ -336,7 +339,7 @@ def _main(args) -> int:
     from protocols.codec import Codec
     from protocols.receiver import Receiver
 
-    from jitcache.watch import GcWatch, KernelWatch
+    from jitcache.watch import GcWatch, KernelWatch, announce_ready
 
     cfg = resolve_config(args)
     key = _load_key(args)
@@ -374,6 +377,7 @@ def _main(args) -> int:
     node.jit, node.gc = jit, GcWatch()
     jit.mark()
     node.gc.mark()
+    announce_ready({"jit": jit.report()})
     try:
         return serve(node, receiver, guard, bus, args, cfg, telemetry)
     finally:

@@ -105,6 +105,7 @@ def _loop(node, receiver, guard: FswGuard, bus, args, flags: Flags, report) -> i
 
     bus_errors = 0
     last_frame = time.monotonic()
+    parent = os.getppid() if getattr(args, "exit_with_parent", False) else None
     while not flags.stop:
         if flags.report:
             flags.report = False
@@ -122,6 +123,9 @@ def _loop(node, receiver, guard: FswGuard, bus, args, flags: Flags, report) -> i
             continue
         now = time.monotonic()
         if msg is None:
+            if parent is not None and os.getppid() != parent:
+                print("edt-fsw: the process that started it is gone, exiting", file=sys.stderr)
+                return 0
             if args.exit_after_idle > 0 and now - last_frame > args.exit_after_idle:
                 print(f"edt-fsw: no frame for {args.exit_after_idle:g} s, exiting",
                       file=sys.stderr)

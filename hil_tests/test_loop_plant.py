@@ -386,3 +386,31 @@ def test_a_failed_handshake_says_what_it_heard(vbus, fault):
     assert want in err, err
     heard = loop.stats()["startup_heard"]["answers"]     # step 0 sent at 0, 0.5 (, 1.2) s
     assert heard == 0 if fault == "no command" else 2 <= heard <= 3
+
+
+def test_handshake_timeout_counts_from_the_flight_softwares_ready_file(vbus, tmp_path):
+    """Issue 23: edt-fsw compiling its kernels (no ready file yet) is waited for past the
+    start-up timeout; once the file exists the timeout runs as before."""
+    import threading
+
+    ready = tmp_path / "fsw.ready"
+    fsw = FakeFsw(vbus, start_delay_s=2.5)          # answers from 2.5 s, ready at 2.0 s
+    fsw.start()
+    timer = threading.Timer(2.0, ready.write_text, args=("{}",))
+    timer.start()
+    loop, plant, bus = make_loop(vbus, duration_s=3, speed=None, startup_timeout_s=1.0,
+                                 peer_ready_file=str(ready))
+    try:
+        loop.run()
+    finally:
+        timer.cancel()
+        fsw.close()
+        bus.shutdown()
+    assert loop.startup_error is None and loop.steps_done == 3 and loop.sync_wall_s >= 2.4
+    loop, plant, bus = make_loop(vbus, duration_s=3, speed=None, startup_timeout_s=1.0,
+                                 peer_ready_file=str(ready))   # ready, nobody answers
+    try:
+        loop.run()
+    finally:
+        bus.shutdown()
+    assert loop.steps_done == 0 and "did not answer step 0 within 1 s" in loop.startup_error

@@ -150,4 +150,29 @@ class GcWatch:
                 "total_ms": round(self.total_ms, 3)}
 
 
-__all__ = ["KernelWatch", "GcWatch", "dispatchers", "signatures"]
+#: The file a process writes once its kernels are in (set by ``edt-bench run`` per child).
+READY_ENV = "EDT_READY_FILE"
+
+
+def announce_ready(what: dict, env=None) -> str | None:
+    """Write ``what`` (JSON) to ``$EDT_READY_FILE`` atomically, when it is set: the supervisor
+    waits for it, however long the kernels took to compile, before it counts the run's
+    start-up (``bench.loop.supervisor``). Returns the path, or None."""
+    import json
+    import os
+
+    path = (os.environ if env is None else env).get(READY_ENV)
+    if not path:
+        return None
+    try:
+        with open(path + ".tmp", "w") as fh:
+            json.dump({"pid": os.getpid(), **what}, fh)
+        os.replace(path + ".tmp", path)
+    except OSError as exc:
+        print(f"warning: cannot write the ready file {path}: {exc}", file=sys.stderr)
+        return None
+    return path
+
+
+__all__ = ["KernelWatch", "GcWatch", "announce_ready", "READY_ENV", "dispatchers",
+           "signatures"]

@@ -89,7 +89,7 @@ def run(args) -> int:
     t0 = time.monotonic()
     print(f"plant: building the plant ({cfg['environment']['ionosphere']} ionosphere, "
           f"IGRF degree {cfg['environment']['igrf_degree']})", file=sys.stderr, flush=True)
-    from jitcache.watch import GcWatch, KernelWatch
+    from jitcache.watch import GcWatch, KernelWatch, announce_ready
     jit, gcw = KernelWatch().start(), GcWatch()
     plant = build_plant(cfg)
     _warm_up(plant, settings.step_s)
@@ -114,6 +114,7 @@ def run(args) -> int:
     install_signal_handlers(loop)
     jit.mark()
     gcw.mark()
+    announce_ready({"jit": jit.report()})
     t_loop = time.monotonic()
     try:
         loop.run()

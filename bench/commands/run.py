@@ -176,12 +176,7 @@ def run(args) -> int:
     out = runs_dir(args.out)
     import os
     rerun_mode = args.rerun or os.environ.get("EDT_RERUN") or None
-    from bench.loop.mavlink_link import resolve as resolve_mavlink
-    try:
-        mavlink = resolve_mavlink(args.mavlink, args.mavlink_key)
-    except ValueError as exc:
-        raise BenchError(str(exc)) from None
-    sup = Supervisor(cfg, args, out, rerun_mode=rerun_mode, mavlink=mavlink, fsw=fsw)
+    sup = Supervisor(cfg, args, out, rerun_mode=rerun_mode, mavlink=ground_link(args), fsw=fsw)
     summary = sup.run()
     if args.json:
         print(json.dumps(summary))
@@ -190,6 +185,17 @@ def run(args) -> int:
     if not summary.get("interrupted"):
         sup.view.serve_until_interrupted()  # serve: the operator may still be watching
     return exit_code(summary)
+
+
+def ground_link(args):
+    """``--mavlink``/``--mavlink-key`` (else their environment) resolved for the supervisor:
+    ``(host, port, key)`` or None when off (:func:`bench.loop.mavlink_link.resolve`); bad
+    input is a BenchError. ``make demo`` resolves them here too."""
+    from bench.loop.mavlink_link import resolve as resolve_mavlink
+    try:
+        return resolve_mavlink(args.mavlink, args.mavlink_key)
+    except ValueError as exc:
+        raise BenchError(str(exc)) from None
 
 
 if __name__ == "__main__":

@@ -239,7 +239,7 @@ def from_args(args) -> FswCommand:
                  getattr(args, "key_file", None))
 
 
-def edt_fsw_argv(python: str, run_dir: Path, key_file: Path, step_s: float, idle_s: float,
+def edt_fsw_argv(python: str, run_dir: Path, key_file: Path, step_s: float,
                  rerun: str = "off", recording_id: str | None = None) -> list[str]:
     """The default flight software's command line: ``edt-fsw`` with its side channels (the
     scenario's ``[fsw]`` table, its stats file, its NVM checkpoint, Rerun)."""
@@ -251,8 +251,9 @@ def edt_fsw_argv(python: str, run_dir: Path, key_file: Path, step_s: float, idle
            "--sim-period-s", f"{step_s:g}",
            # its checkpoint: a restarted edt-fsw resumes from it (firmware_sim.nvm)
            "--nvm", str(run_dir / "fsw_nvm.bin"),
-           # An orphan safety net only: a live plant sends frames every step.
-           "--exit-after-idle", f"{idle_s:g}"]
+           # The orphan safety net: gone with edt-bench run. Not an idle timeout: the plant
+           # may be compiling its kernels for minutes before its first frame (issue 23).
+           "--exit-with-parent"]
     if rerun != "off":
         cmd += ["--rerun", rerun, "--rerun-recording-id", str(recording_id)]
     return cmd

@@ -35,6 +35,7 @@ applied) and emission lateness; the run folder gets ``truth.npz`` and ``plant_st
 """
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -74,6 +75,9 @@ class LoopSettings:
     watchdog_s: float = 3.0
     default_closed: bool = True
     faults: Faults = field(default_factory=Faults)
+    #: A file the flight software writes once its kernels are in ($EDT_PEER_READY_FILE, set
+    #: by edt-bench run for its edt-fsw): the start-up timeout counts only from then on.
+    peer_ready_file: str | None = None
 
     @property
     def n_steps(self) -> int:
@@ -261,28 +265,45 @@ class PlantLoop:
 
     def _handshake(self) -> bool:
         t_start = self.clock_ns()
-        limit = t_start + int(self.s.startup_timeout_s * 1e9)
+        timeout_ns = int(self.s.startup_timeout_s * 1e9)
+        # the timeout counts from the flight software's kernels in (LoopSettings.peer_ready_file)
+        limit = t_start + timeout_ns if self._peer_ready() else None
         tries = 0
         repeat_s = SYNC_REPEAT_S
+        parent = os.getppid()
         while not self.stop_requested:
             tries += 1
+            if limit is None and os.getppid() != parent:
+                self.startup_error = "edt-bench run is gone (waiting for the flight software)"
+                self.log(f"plant: {self.startup_error}")
+                return False
             self.records.rows.set("emit_ns", 0, self._emit(0))
             # Back off (0.5, 1, 2, 4 s): an FSW that is up but still compiling its first cycle
             # would otherwise run one cycle per repeat of step 0.
-            nxt = min(self.clock_ns() + int(repeat_s * 1e9), limit)
+            nxt = self.clock_ns() + int(repeat_s * 1e9)
             repeat_s = min(2 * repeat_s, SYNC_REPEAT_MAX_S)
-            if self._recv_until(nxt, lambda: self.cmd_seen_step >= 0, 0):
+            if limit is None:       # look for the ready file every SYNC_REPEAT_S meanwhile
+                nxt = min(nxt, self.clock_ns() + int(SYNC_REPEAT_S * 1e9))
+            if self._recv_until(nxt if limit is None else min(nxt, limit),
+                                lambda: self.cmd_seen_step >= 0, 0):
                 self.sync_wall_s = (self.clock_ns() - t_start) / 1e9
                 self.sync_sends = tries
                 if tries > 1:
                     self.log(f"plant: the flight software answered after "
                              f"{self.sync_wall_s:.1f} s ({tries} step-0 sends)")
                 return True
-            if self.clock_ns() >= limit:
+            if limit is None and self._peer_ready():
+                limit = self.clock_ns() + timeout_ns
+                repeat_s = SYNC_REPEAT_S        # it listens now: step 0 again at once
+            if limit is not None and self.clock_ns() >= limit:
                 self.startup_error = self.hearing.failure(self.s.startup_timeout_s)
                 self.log(f"plant: {self.startup_error}")
                 return False
         return False
+
+    def _peer_ready(self) -> bool:
+        """True without a peer ready file, else once it exists (LoopSettings)."""
+        return self.s.peer_ready_file is None or os.path.exists(self.s.peer_ready_file)
 
     def _record_truth(self, k: int) -> None:
         self.records.truth(k, self.plant.truth(), self.switch.closed)
@@ -405,7 +426,8 @@ def settings_from_config(cfg: dict) -> LoopSettings:
         duration_s=run["duration_s"], step_s=run["step_s"], speed=parse_speed(run["speed"]),
         deadline_ms=run["deadline_ms"], lockstep_timeout_s=run["lockstep_timeout_s"],
         startup_timeout_s=run["startup_timeout_s"], watchdog_s=sw["watchdog_s"],
-        default_closed=sw["default_closed"], faults=Faults.from_config(cfg["faults"]))
+        default_closed=sw["default_closed"], faults=Faults.from_config(cfg["faults"]),
+        peer_ready_file=os.environ.get("EDT_PEER_READY_FILE") or None)
 
 
 def install_signal_handlers(loop: PlantLoop) -> None:

@@ -13,6 +13,9 @@ The run folder (``runs/<UTC timestamp>/``, ``EDT_RUNS_DIR`` or ``--out`` elsewhe
 ``fsw_stats.json``     edt-fsw's own report (per-stage latency, its receiver stats)
 ``plant.stderr``,      each process's log
 ``fsw.stderr``
+``plant.ready``,       written by each process once its numba kernels are in (the kernels
+``fsw.ready``          at that mark): the supervisor's wall-time limit and the plant's
+                       start-up timeout count from then on (edt-fsw's only when it flies)
 ``summary.json``       what ``--json`` prints
 ``*.rrd``              Rerun parts and the merged recording (``--rerun save``)
 =====================  ===================================================================

@@ -46,6 +46,10 @@ from telemetry.child import stop_child
 POLL_S = 0.05
 PROGRESS_S = 5.0
 STOP_GRACE_S = 10.0
+#: How long the children may take to compile or load their kernels (a cold numba cache on a
+#: loaded 2-core host: ~5 min measured) before the run is called hung; the run's own wall-time
+#: limit counts from when both are ready.
+COMPILE_BUDGET_S = 1800.0
 
 
 def _raise_interrupt(signum, frame):
@@ -162,7 +166,6 @@ class Supervisor:
             return None
         if self.fsw.is_default:
             return edt_fsw_argv(self.python, self.out, self.key_file, self.cfg["run"]["step_s"],
-                                self.cfg["run"]["startup_timeout_s"] + 120,
                                 rerun_child.get("fsw", "off"), self.recording_id)
         return self.fsw.argv(self.fsw_values)
 
@@ -187,6 +190,8 @@ class Supervisor:
                      f"{self.fsw_values['channel']} (key {self.key_file})")
         (self.out / "commands.txt").write_text(
             "\n".join(shlex.join(c) for c in self.child_cmds.values()) + "\n")
+        for ready in self._ready_files().values():
+            ready.unlink(missing_ok=True)       # a reused run folder's
         for name in self.child_cmds:
             self.spawn(name)
 
@@ -201,6 +206,7 @@ class Supervisor:
         env = self.child_env
         if name == "fsw":
             env = dict(env, **self.fsw.environment(self.fsw_values))
+        env = dict(env, **self._ready_env(name))
         pump = LogPump(self.out / f"{name}.stderr")
         try:
             self.procs[name] = subprocess.Popen(
@@ -214,6 +220,22 @@ class Supervisor:
         finally:
             pump.started()
         self.pumps[name] = pump
+
+    def _ready_files(self) -> dict:
+        """The children that announce their kernels loaded (jitcache.watch.announce_ready):
+        the plant, and the flight software when it is edt-fsw. Name -> file."""
+        names = ("plant", "fsw") if self.fsw.is_default else ("plant",)
+        return {n: self.out / f"{n}.ready" for n in names}
+
+    def _ready_env(self, name: str) -> dict:
+        files = self._ready_files()
+        env = {"EDT_READY_FILE": str(files[name])} if name in files else {}
+        if name == "plant" and "fsw" in files:   # the handshake's timeout waits for edt-fsw
+            env["EDT_PEER_READY_FILE"] = str(files["fsw"])
+        return env
+
+    def _not_ready(self) -> list[str]:
+        return [n for n, f in self._ready_files().items() if not f.exists()]
 
     # ---- supervision ------------------------------------------------------------------------
     def _stop(self, name: str, sig=signal.SIGINT) -> int | None:
@@ -319,15 +341,24 @@ class Supervisor:
         ``self.rcs`` and ``self.crash``."""
         limit = wall_limit_s(self.cfg) + self.process_faults.extra_wall_s()
         last_progress = self.t_start
+        t_ready = None               # when both children had their kernels in
         while True:
             time.sleep(POLL_S)
             if self._children_ended():
                 return
             now = time.monotonic()
-            if now - self.t_start > limit:
-                self.crash = {"process": "supervisor", "exit_code": None,
-                              "stderr_tail": f"wall-time limit {limit:.0f} s exceeded (hung?)"}
-                self.events.append(self.crash["stderr_tail"])
+            if t_ready is None and not self._not_ready():
+                t_ready = now        # the run's limit counts from here
+            if t_ready is None and now - self.t_start > COMPILE_BUDGET_S:
+                what = (f"{' and '.join(self._not_ready())} not ready (numba kernels compiled "
+                        f"or loaded) within {COMPILE_BUDGET_S:g} s")
+            elif t_ready is not None and now - t_ready > limit:
+                what = f"wall-time limit {limit:.0f} s exceeded (hung?)"
+            else:
+                what = None
+            if what is not None:
+                self.crash = {"process": "supervisor", "exit_code": None, "stderr_tail": what}
+                self.events.append(what)
                 return
             if now - last_progress >= PROGRESS_S:
                 last_progress = now
@@ -365,8 +396,11 @@ class Supervisor:
 
     def _progress(self, recorder, wall_s: float) -> None:
         if recorder.sim_time_s < 0:
+            waiting = self._not_ready()
             self.log(f"edt-bench run: starting the plant and {self.fsw.describe()} (wall "
-                     f"{wall_s:.0f} s; a first run compiles the numba kernels)")
+                     f"{wall_s:.0f} s; " + (f"waiting for {' and '.join(waiting)} to load or "
+                                            f"compile its numba kernels)" if waiting else
+                                            "kernels loaded)"))
         else:
             self.log(f"edt-bench run: sim t = {recorder.sim_time_s:.0f} s of "
                      f"{self.cfg['run']['duration_s']:g} s, wall {wall_s:.0f} s")
