@@ -147,5 +147,19 @@ def run_module(module, args) -> int:
               file=sys.stderr)
         return 1
 
+
+def run_standalone(module, prog: str, argv: list[str] | None = None) -> int:
+    """Run one ``edt-bench`` subcommand module on its own (``python -m bench.commands.plant``).
+
+    The supervisor starts the plant this way, so a child process depends only on its own
+    command module, not on every other subcommand importing cleanly; errors as
+    :func:`run_module`'s."""
+    parser = argparse.ArgumentParser(prog=prog, description=module.__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    module.add_arguments(parser)
+    return run_module(module, parser.parse_args(argv))
+
+
 if __name__ == "__main__":
     sys.exit(main())

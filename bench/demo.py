@@ -105,7 +105,7 @@ def main(argv=None) -> int:
               "plant-less TAM frame stream decoded by a second process (edt-bench stream-demo).",
               flush=True)
         return cli_main(["stream-demo", "--json"])
-    from bench.loop.standalone import main as standalone
+    from bench.cli import run_standalone as standalone
     return standalone(sys.modules[__name__], "make demo", argv)
 
 

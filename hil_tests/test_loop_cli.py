@@ -3,7 +3,7 @@ import pytest
 
 from bench.commands import plant as plant_cmd
 from bench.commands import run as run_cmd
-from bench.loop.standalone import main
+from bench.cli import run_standalone as main
 
 
 @pytest.mark.parametrize("mod,name", [(run_cmd, "edt-bench run"), (plant_cmd, "edt-bench plant")])

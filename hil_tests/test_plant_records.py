@@ -13,7 +13,7 @@ def test_every_column_written_by_the_loop_is_declared():
 
     root = Path(__file__).resolve().parents[1] / "bench" / "loop"
     names = set()
-    for path in root.glob("plant_*.py"):
+    for path in root.rglob("*.py"):
         names |= set(re.findall(r"rows\.set\(\s*\"([a-z_]+)\"", path.read_text()))
     assert names and names <= set(COLUMNS), names - set(COLUMNS)
     assert set(TRUTH_SCALARS) | set(TRUTH_VECTORS) <= set(COLUMNS)

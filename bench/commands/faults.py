@@ -62,5 +62,5 @@ def run(args) -> int:
 
 
 if __name__ == "__main__":
-    from bench.loop.standalone import main as _main
+    from bench.cli import run_standalone as _main
     sys.exit(_main(sys.modules[__name__], "edt-bench faults"))

@@ -104,7 +104,7 @@ def run(args) -> int:
     import can
 
     from bench.errors import BenchError
-    from bench.loop import injector
+    from bench.faults import injector
     from protocols.bus import BusOpenError, open_bus
     from protocols.codec import Codec, FrameError
 
@@ -182,5 +182,5 @@ def _job(args, codec, injector):
 
 
 if __name__ == "__main__":
-    from bench.loop.standalone import main as _main
+    from bench.cli import run_standalone as _main
     sys.exit(_main(sys.modules[__name__], "edt-bench inject"))

@@ -211,5 +211,5 @@ def _write(loop, stats: dict, out: Path, loop_wall_s: float, telemetry) -> dict:
 
 
 if __name__ == "__main__":
-    from bench.loop.standalone import main as _main
+    from bench.cli import run_standalone as _main
     sys.exit(_main(sys.modules[__name__], "edt-bench plant"))

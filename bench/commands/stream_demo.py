@@ -375,7 +375,7 @@ class _PeerDied(Exception):
 def main(argv: list[str] | None = None) -> int:
     """``python -m bench.commands.stream_demo``: the command without loading every other
     ``edt-bench`` command (and numba with them); tests and slow machines use this."""
-    from bench.loop.standalone import main as standalone_main
+    from bench.cli import run_standalone as standalone_main
 
     return standalone_main(sys.modules[__name__], "python -m bench.commands.stream_demo", argv)
 
