@@ -185,3 +185,19 @@ def test_restart_fault_restarts_the_same_command(tmp_path, bus_config):
     # fsw_reset_at_s: the new process's start-up, wall time a lock-step run does not wait for)
     reset = e["reaction"]["fsw_reset_at_s"]
     assert s["frames"]["EDT_SWITCH_CMD"]["received"] >= 8 + (DURATION_S - reset) - 1
+
+
+def test_the_human_summary_says_what_is_not_applicable_once_per_reason():
+    from bench.commands.run import _human
+
+    na = {"estimate_error.alpha": "no FSW_STATE_ANG accepted from the flight software",
+          "estimate_error.beta": "no FSW_STATE_ANG accepted from the flight software",
+          "fsw_cycles": "edt-fsw's own report"}
+    text = _human({"not_applicable": na, "flight_software": {"fsw": "my-fsw -i x"},
+                   "estimate_error": {k: "not_applicable" for k in ("alpha", "beta")},
+                   "startup_error": "the flight software did not answer step 0 within 4 s: x"})
+    assert "flight software   my-fsw -i x" in text
+    assert "estimate error    alpha not applicable, beta not applicable" in text
+    assert ("not applicable    estimate_error.alpha, estimate_error.beta (no FSW_STATE_ANG "
+            "accepted from the flight software); fsw_cycles (edt-fsw's own report)") in text
+    assert "START-UP FAILED   the flight software did not answer step 0 within 4 s: x" in text

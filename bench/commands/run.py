@@ -140,8 +140,11 @@ def _human(s: dict) -> str:
                          f"queue (os_drops: {drops or 'none'}): not an attack; the machine "
                          f"was too loaded for it")
     if s.get("not_applicable"):
-        lines.append("not applicable    " + "; ".join(f"{k} ({v})"
-                                                      for k, v in s["not_applicable"].items()))
+        by_why: dict = {}
+        for k, why in s["not_applicable"].items():
+            by_why.setdefault(why, []).append(k)
+        lines.append("not applicable    " + "; ".join(f"{', '.join(ks)} ({why})"
+                                                      for why, ks in by_why.items()))
     if s.get("startup_error"):
         lines.append(f"START-UP FAILED   {s['startup_error']}")
     for fl in s.get("faults") or []:
