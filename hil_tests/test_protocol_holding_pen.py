@@ -237,3 +237,37 @@ def test_an_implausible_pair_is_refused_together():
                                         "PLANT_AUTH": {"implausible": 1}}
     assert node.rx.recent[-1] == \
         "rejected PLANT_AUTH: implausible (the PLANT_AUTH of a refused TAM_SC)"
+
+
+def test_the_receive_paths_injected_parts_are_declared_protocols():
+    """The Receiver is a HoldingPen's Verdicts, method for method, and the node's
+    collaborators of the receive path are typing.Protocols the Receiver is annotated with."""
+    import inspect
+    import typing
+
+    from protocols import receiver as rx
+    from protocols import secured
+
+    for name in ("refuse", "unjudged", "lose", "tick"):
+        want = list(inspect.signature(getattr(secured.Verdicts, name)).parameters)
+        got = list(inspect.signature(getattr(rx.Receiver, name)).parameters)
+        assert got == want, name
+    hints = typing.get_type_hints(rx.Receiver.__init__)
+    for param, proto in (("freshness", rx.Freshness), ("check", rx.PlausibilityCheck),
+                         ("defer", rx.Deferral), ("drops", rx.DropCount)):
+        assert proto in typing.get_args(hints[param]), param
+        assert typing.Protocol in proto.__mro__
+
+
+def test_held_candidates_are_named_tuples():
+    from protocols.codec import Codec
+    from protocols.secoc import new_key
+    from protocols.secured import Held, Pairing
+
+    codec = Codec(key=new_key())
+    frame = codec.decode(codec.encode("TAM_SC", BX=1.0, BY=2.0, BZ=3.0, STATUS=0))
+    pairing = Pairing(codec, max_held=1)
+    assert pairing.hold(frame, "a") == []
+    (out,) = pairing.hold(frame, "b")
+    assert isinstance(out, Held) and out.frame is frame and out.tag == "a"
+    assert pairing.first_tag("TAM_SC") == "b"

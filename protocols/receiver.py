@@ -52,7 +52,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from typing import Callable
+from typing import Callable, Protocol
 
 import can
 
@@ -70,6 +70,32 @@ JUDGED_REASONS = ("bad_mac", "implausible") + COUNTER_REASONS
 #: naming a step that far back may still be judged against the holes; the step it is seen in
 #: counts too.
 LOSS_HORIZON_STEPS = MAX_STEP_GAP + 1
+
+
+class Freshness(Protocol):
+    """The node's freshness of a frame: the full step its MAC is checked with."""
+
+    def __call__(self, frame: Frame) -> int: ...
+
+
+class PlausibilityCheck(Protocol):
+    """The node's own judgement of a decoded, authenticated frame: why it is implausible,
+    or None."""
+
+    def __call__(self, frame: Frame) -> str | None: ...
+
+
+class Deferral(Protocol):
+    """True: hand the frame back before its counter check (a candidate the node settles
+    later, e.g. a secured frame waiting for its PDU)."""
+
+    def __call__(self, frame: Frame) -> bool: ...
+
+
+class DropCount(Protocol):
+    """The kernel's receive-queue drop count stamped on the last frame (None: unknown)."""
+
+    def __call__(self) -> int | None: ...
 
 
 class _CounterState:
@@ -100,15 +126,15 @@ class Receiver:
         Monotonic clock for the log rate limit (injected for tests).
     produces : iterable of str
         Frame names this node sends; any frame under their IDs is rejected as ``foreign``.
-    freshness : callable, optional
+    freshness : Freshness, optional
         ``freshness(frame) -> int``: the full step an authenticated frame's MAC is checked
         with (default: its STEP signal as it is).
-    check : callable, optional
+    check : PlausibilityCheck, optional
         ``check(frame) -> str | None``: why a decoded, authenticated frame is implausible.
-    defer : callable, optional
+    defer : Deferral, optional
         ``defer(frame) -> bool``: hand the frame back before its counter check (a candidate);
         the caller settles it later.
-    drops : callable, optional
+    drops : DropCount, optional
         The kernel's drop count stamped on the last frame received (None: unknown): a
         counter is not judged across a loss, nor is anything within the loss horizon (module
         docstring).
@@ -140,10 +166,10 @@ class Receiver:
     def __init__(self, codec: Codec | None = None, *, max_delta: int | None = None,
                  logger: logging.Logger | None = None, log_interval_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic, produces=(),
-                 freshness: Callable[[Frame], int] | None = None,
-                 check: Callable[[Frame], str | None] | None = None,
-                 defer: Callable[[Frame], bool] | None = None,
-                 drops: Callable[[], int | None] | None = None,
+                 freshness: Freshness | None = None,
+                 check: PlausibilityCheck | None = None,
+                 defer: Deferral | None = None,
+                 drops: DropCount | None = None,
                  loss_horizon: int = LOSS_HORIZON_STEPS) -> None:
         self.codec = codec if codec is not None else Codec()
         self.produces = frozenset(produces)

@@ -55,7 +55,7 @@ of it as one behind, and a loss behind it as none once it marked a step.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple, Protocol
 
 from protocols import secoc
 
@@ -64,6 +64,35 @@ MAX_HELD = 32
 #: Cryptographic PDUs whose producer may stop between a frame and its PDU (edt-fsw: a crash,
 #: a hang): their frames held a whole step without one are lost (``timed_out``), not forged.
 TIMEOUT_IS_LOSS = frozenset({"FSW_AUTH"})
+
+
+class Verdicts(Protocol):
+    """What a :class:`HoldingPen` tells its receiver (:class:`protocols.receiver.Receiver`
+    is one): each settled frame refused for a reason, unjudged after a loss, or lost; and each
+    step counted."""
+
+    def refuse(self, frame, reason: str, detail: str) -> None: ...
+
+    def unjudged(self, frame, detail: str) -> None: ...
+
+    def lose(self, name: str) -> None: ...
+
+    def tick(self) -> None: ...
+
+
+class Held(NamedTuple):
+    """One candidate held by :class:`Pairing`: the frame and what its caller held with it."""
+    frame: Any
+    tag: Any
+
+
+class PenTag(NamedTuple):
+    """What :class:`HoldingPen` holds with a candidate (the :class:`Held` tag it gives
+    :class:`Pairing`): the caller's own tag, the pen's step count and the receive-queue drop
+    count at the candidate's arrival (None: not judged since arrival)."""
+    tag: Any
+    step: int
+    drops: int | None
 
 
 @dataclass
@@ -78,7 +107,7 @@ class Match:
         What the caller held with that candidate (e.g. the raw message).
     step : int or None
         The full step the MAC verified (the candidate's freshness).
-    earlier : list of (Frame, object)
+    earlier : list of Held
         Candidates of the same link held before ``frame``, now dropped unverified.
     """
 
@@ -102,7 +131,7 @@ class Pairing:
     def __init__(self, codec, max_held: int = MAX_HELD):
         self.codec = codec
         self.max_held = int(max_held)
-        self._held: dict[str, list[tuple[Any, Any]]] = {}
+        self._held: dict[str, list[Held]] = {}
         self.unlinked: dict[str, int] = {}
         self.verified: dict[str, int] = {}
 
@@ -110,10 +139,10 @@ class Pairing:
         """True for a frame that a cryptographic PDU authenticates."""
         return self.codec.secured_by(name) is not None
 
-    def hold(self, frame, tag=None) -> list[tuple[Any, Any]]:
-        """Hold a candidate; returns the (frame, tag) pairs pushed out (beyond ``max_held``)."""
+    def hold(self, frame, tag=None) -> list[Held]:
+        """Hold a candidate; returns the candidates pushed out (beyond ``max_held``)."""
         held = self._held.setdefault(frame.name, [])
-        held.append((frame, tag))
+        held.append(Held(frame, tag))
         out = held[:-self.max_held] if len(held) > self.max_held else []
         del held[:len(out)]
         return out
@@ -125,7 +154,7 @@ class Pairing:
     def first_tag(self, name: str, default=None):
         """The tag of the oldest candidate of ``name`` held (``default`` when none is)."""
         held = self._held.get(name)
-        return held[0][1] if held else default
+        return held[0].tag if held else default
 
     def pair(self, pdu, reference: Callable[[Any], int | None]) -> Match:
         """Verify the held candidates of ``pdu``'s link with it (see the module docstring).
@@ -137,7 +166,7 @@ class Pairing:
         held = self._held.get(name, [])
         bits = self.codec.signal(pdu.name, secoc.FRESHNESS_SIGNAL).bits
         lo = int(pdu.signals[secoc.FRESHNESS_SIGNAL])
-        for i, (frame, tag) in enumerate(held):
+        for i, (frame, tag) in enumerate(held):      # Held
             ref = reference(frame)
             if ref is None or ref < 0:
                 continue
@@ -151,7 +180,7 @@ class Pairing:
             self.unlinked[name] = self.unlinked.get(name, 0) + 1
         return Match()
 
-    def expire_by(self, old: Callable[[Any], bool], names=None) -> list[tuple[Any, Any]]:
+    def expire_by(self, old: Callable[[Any], bool], names=None) -> list[Held]:
         """Remove and return the held candidates (of ``names``, in that order; None: all)
         whose tag ``old(tag)`` says are expired, in arrival order per name."""
         out = []
@@ -159,8 +188,8 @@ class Pairing:
             held = self._held.get(name)
             if not held:
                 continue
-            out += [(f, t) for f, t in held if old(t)]
-            held[:] = [(f, t) for f, t in held if not old(t)]
+            out += [h for h in held if old(h.tag)]
+            held[:] = [h for h in held if not old(h.tag)]
         return out
 
     def counts(self) -> dict:
@@ -214,13 +243,13 @@ class HoldingPen:
         """True for a frame this pen takes: a secured frame or a cryptographic PDU."""
         return self.codec.secured_by(name) is not None or self.codec.is_crypto_pdu(name)
 
-    def hold(self, frame, receiver, tag=None) -> None:
+    def hold(self, frame, receiver: Verdicts, tag=None) -> None:
         """Hold a candidate (those pushed out beyond ``max_held`` are settled as unverified)."""
         arrival = self._drops() if self._since_arrival else None
-        for old in self.pairing.hold(frame, (tag, self.steps, arrival)):
+        for old in self.pairing.hold(frame, PenTag(tag, self.steps, arrival)):
             self._unverified(old, receiver)
 
-    def pair(self, pdu, reference: Callable[[Any], int | None], receiver) -> Match:
+    def pair(self, pdu, reference: Callable[[Any], int | None], receiver: Verdicts) -> Match:
         """Verify the held candidates of ``pdu``'s link with it (:meth:`Pairing.pair`) and
         settle what that leaves: the candidates before the verified one, or the PDU itself when
         it verified none. Returns the match, with the caller's tags; a verified PDU and its
@@ -230,7 +259,7 @@ class HoldingPen:
             name = self.codec.link_of(pdu)
             if not self.pairing.holding(name):
                 receiver.lose(pdu.name)     # unlinked: its frame was lost on the way
-            elif self.lost(self.pairing.first_tag(name)[2]):
+            elif self.lost(self.pairing.first_tag(name).drops):
                 receiver.unjudged(pdu, f"verifies no held {name}, after a receive-queue "
                                   f"overflow (its {name} may be among the lost)")
             else:
@@ -239,8 +268,8 @@ class HoldingPen:
         if match.earlier:
             for old in match.earlier:
                 self._unverified(old, receiver)
-            match.earlier = [(f, t[0]) for f, t in match.earlier]
-        match.tag = match.tag[0]            # the caller's own tag
+            match.earlier = [Held(h.frame, h.tag.tag) for h in match.earlier]
+        match.tag = match.tag.tag           # the caller's own tag, out of the PenTag
         return match
 
     @staticmethod
@@ -251,7 +280,7 @@ class HoldingPen:
         receiver.refuse(pdu, "implausible",
                         f"the {pdu_label or pdu.name} of a refused {frame.name}")
 
-    def expire(self, receiver, grace: int = 1, names=None) -> None:
+    def expire(self, receiver: Verdicts, grace: int = 1, names=None) -> None:
         """Count a step, and settle the candidates (of ``names``; None: all) that have already
         been held over ``grace`` steps before it without their PDU: lost (``timed_out``) for a
         producer of :data:`TIMEOUT_IS_LOSS`, else unverified. ``grace`` 1: held a whole step;
@@ -259,14 +288,14 @@ class HoldingPen:
         self.steps += 1
         receiver.tick()                     # the receiver's loss horizon counts steps too
         limit = self.steps - grace
-        for old in self.pairing.expire_by(lambda t: t[1] < limit, names):
-            frame = old[0]
+        for old in self.pairing.expire_by(lambda t: t.step < limit, names):
+            frame = old.frame
             pdu = self.codec.secured_by(frame.name)
             if pdu not in TIMEOUT_IS_LOSS:
                 self._unverified(old, receiver)
                 continue
             if self._dropped is not None:
-                self._dropped(frame, old[1][0])
+                self._dropped(frame, old.tag.tag)
             self.timed_out[frame.name] = self.timed_out.get(frame.name, 0) + 1
             receiver.lose(pdu)
 
@@ -274,7 +303,7 @@ class HoldingPen:
         """Note the drop count at a step: losses are judged from here."""
         self._drops_at = self._drops()
 
-    def new_step(self, receiver, grace: int = 1, names=None) -> None:
+    def new_step(self, receiver: Verdicts, grace: int = 1, names=None) -> None:
         """A step was adopted: :meth:`expire`, then :meth:`mark`."""
         self.expire(receiver, grace, names)
         self.mark()
@@ -291,9 +320,9 @@ class HoldingPen:
         return now is not None and (now != self._drops_at or
                                     (self._since_arrival and now != drops_then))
 
-    def _unverified(self, held, receiver) -> None:
+    def _unverified(self, held: Held, receiver: Verdicts) -> None:
         """A candidate not followed by its PDU: bad_mac, or loss after an overflow."""
-        frame, (tag, _step, drops_then) = held
+        frame, (tag, _step, drops_then) = held        # Held(frame, PenTag)
         if self._dropped is not None:
             self._dropped(frame, tag)
         pdu = self.codec.secured_by(frame.name)
