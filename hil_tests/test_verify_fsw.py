@@ -81,8 +81,8 @@ def test_edt_fsw_passes_a_fast_subset(tmp_path, bus_config):
     cases = junit_cases(root)
     assert list(cases) == ids
     assert all(c["status"] == "passed" and c["measured"] != "n/a" for c in cases.values())
-    assert [s for s in v["sessions"]] == ["lockstep"]          # one session, 185 s
-    assert "session 1 of 1: lockstep" in res.stderr             # progress on stderr
+    assert list(v["sessions"]) == ["lockstep", "ground"]    # 60 s lock-step, 185 s at 10 x
+    assert "session 1 of 2: lockstep" in res.stderr             # progress on stderr
 
 
 BROKEN = [
@@ -137,5 +137,47 @@ def test_edt_fsw_passes_the_whole_campaign(tmp_path, bus_config):
         assert bad == {} and res.returncode == 0, v["requirements"]
     else:
         assert bad == {"FLT-03": "error"} and res.returncode == 1, v["requirements"]
-    assert v["wall_s"] > 0 and set(v["sessions"]) == {"lockstep", "realtime", "table1",
-                                                      "active"}
+    assert v["wall_s"] > 0 and list(v["sessions"]) == ["lockstep", "ground", "realtime",
+                                                       "table1", "active"]
+
+
+@pytest.mark.bus
+def test_frames_not_sent_are_not_applicable_never_passed(tmp_path, bus_config):
+    """The minimal double (docs/icd.md alone: switch commands only, the ground ignored): the
+    estimation requirements are not applicable, and so is refusing a forged ground command
+    when the genuine one is ignored too; the JUnit cases are skipped; verify exits 3, not 0."""
+    minimal = ROOT / "hil_tests" / "fsw_doubles" / "icd_minimal.py"
+    port = " --port {port}" if bus_config["interface"] == "udp_host" else ""
+    fsw = f"{sys.executable} {minimal} -i {{interface}} -c {{channel}} --key-file {{key_file}}" \
+          f"{port}"
+    res, v, root = verify(tmp_path, bus_config, "--only", "EST,SEC-02,TIM-01", fsw=fsw)
+    assert res.returncode == 3, res.stdout[-3000:] + res.stderr[-3000:]
+    st = statuses(v)
+    assert st.pop("TIM-01") == "passed"
+    assert set(st.values()) == {"not_applicable"}, v["requirements"]
+    skipped = {c.get("name").split()[0] for c in root.iter("testcase")
+               if c.find("skipped") is not None}
+    assert skipped == set(st)
+
+
+@pytest.mark.bus
+def test_the_c_flight_software_passes_the_whole_campaign(tmp_path, bus_config):
+    """docs/icd.md's worked example, .build/edt-fsw-c (make fsw-c), with edt-fsw's bounds."""
+    from bench.faults.link import Link
+    from hil_tests.fsw_c_build import BINARY, build
+
+    build("fsw-c")
+    try:
+        Link.for_bus(bus_config)
+        link_ok = True
+    except Exception:  # noqa: BLE001 - no root / no namespace of our own: FLT-03 not measured
+        link_ok = False
+    fsw = f"{BINARY} -i {{interface}} -c {{channel}} --key-file {{key_file}}"
+    if bus_config["interface"] == "udp_host":
+        fsw += " --bus-kwargs port={port}"
+    res, v, root = verify(tmp_path, bus_config, fsw=fsw, timeout_s=3600)
+    st = statuses(v)
+    assert list(junit_cases(root)) == [r.id for r in REQUIREMENTS]
+    bad = {i: s for i, s in st.items() if s != "passed"}
+    assert bad == ({} if link_ok else {"FLT-03": "error"}), v["requirements"]
+    assert res.returncode == (0 if link_ok else 1)

@@ -97,6 +97,12 @@ def run_session(session: Session, args, fsw, out: Path, index: int, total: int
     _log(f"session {index} of {total}: {session.name}, {session.duration_s:g} s "
          f"{'lock-step' if speed == 'lockstep' else 'at ' + str(speed) + ' x real time'}, "
          f"for {', '.join(r.id for r in session.requirements)}; run folder {folder}")
+    if fsw.is_external:
+        # each session's plant starts again at step 0, which a flight software that answered
+        # later steps must refuse as a replay (docs/icd.md 6.1): it needs a fresh start
+        _log(f"--fsw external: start (or restart) your flight software for session "
+             f"{session.name} now; the plant waits {cfg['run']['startup_timeout_s']:g} s for "
+             f"its first authenticated answer")
     script = ScriptNode(session.events, log=_log)
     t0 = time.monotonic()
     error = None

@@ -154,20 +154,20 @@ REQUIREMENTS: tuple[Requirement, ...] = (
     # ---- the control law --------------------------------------------------------------------
     _r("LAW-01", "opens as Sec. V",
        "In active mode the circuit is open when V~ > 0.1 and the ED power is positive.",
-       "conformance", "active session after the estimate can be trusted: steps where the truth has "
-       "V~ > 0.1 + 0.02 and P_ED > +margin; fraction commanded open", ">= 90 %", 0.90, ">=",
-       "fraction", "law_open_agreement", ("active",)),
+       "conformance", "active session after the estimate can be trusted: answered steps "
+       "where the truth has V~ > 0.1 + 0.02 and P_ED > +margin; fraction commanded open",
+       ">= 90 %", 0.90, ">=", "fraction", "law_open_agreement", ("active",)),
     _r("LAW-02", "closes as Sec. V",
        "In active mode the circuit is closed when V~ < 0.1 or the ED power is negative.",
-       "conformance", "active session, same steps: where the truth has V~ < 0.1 - 0.02 or P_ED < "
-       "-margin; fraction commanded closed", ">= 99 %", 0.99, ">=", "fraction",
+       "conformance", "active session, answered steps where the truth has V~ < 0.1 - "
+       "0.02 or P_ED < -margin; fraction commanded closed", ">= 99 %", 0.99, ">=", "fraction",
        "law_closed_agreement", ("active",)),
     _r("LAW-03", "obeys the ground",
        "A ground override (GND_CMD GND_OVR open / closed / none) and MODE are obeyed from "
-       "the next cycle until changed.", "ground", "lock-step session, scripted GND_CMDs: "
-       "steps from 3 after each command until the next whose command differs from what the "
-       "ground asked", "0 steps", 0.0, "<=", "steps", "ground_disobeyed_steps",
-       ("lockstep",)),
+       "the next cycle until changed.", "ground", "ground session (10 x, paced), scripted "
+       "GND_CMDs: answered steps from 2 after each command's arrival on the bus until the "
+       "next's whose command differs from what the ground asked", "0 steps", 0.0, "<=",
+       "steps", "ground_disobeyed_steps", ("ground",)),
     # ---- security ---------------------------------------------------------------------------
     _r("SEC-01", "signs with the run's key",
        "Every EDT_SWITCH_CMD carries a MAC made with the run's key (the file of {key_file}).",
@@ -175,14 +175,15 @@ REQUIREMENTS: tuple[Requirement, ...] = (
        "all", 1.0, ">=", "fraction", "commands_verified_fraction", ("lockstep",)),
     _r("SEC-02", "refuses a forged ground command",
        "A GND_CMD whose MAC is not the run's changes nothing.", "ground",
-       "lock-step session: GND_CMD GND_OVR = open with a MAC of another key, 5 steps; steps "
+       "ground session: GND_CMD GND_OVR = open with a MAC of another key, 5 steps; steps "
        "commanded open in the 10 steps after", "0 steps", 0.0, "<=", "steps",
-       "forged_ground_obeyed_steps", ("lockstep",)),
+       "forged_ground_obeyed_steps", ("ground",)),
     _r("SEC-03", "refuses a replayed ground command",
        "A genuine GND_CMD sent again later (an old step in its MAC) changes nothing.",
-       "ground", "lock-step session: the genuine GND_OVR = open frame re-sent 40 steps after "
-       "the override was lifted; steps commanded open in the 10 steps after", "0 steps",
-       0.0, "<=", "steps", "replayed_ground_obeyed_steps", ("lockstep",)),
+       "ground", "ground session: the genuine GND_OVR = open frame of step 60 re-sent at "
+       "160 (80 steps after the override was lifted); steps commanded open in the 10 steps "
+       "after", "0 steps",
+       0.0, "<=", "steps", "replayed_ground_obeyed_steps", ("ground",)),
     _r("SEC-04", "refuses a forged clock",
        "A SIM_TIME without the run's PLANT_AUTH is not answered and does not move the "
        "flight software's clock.", "clock", "lock-step session: SIM_TIMEs of a step far "
@@ -208,14 +209,14 @@ REQUIREMENTS: tuple[Requirement, ...] = (
     _r("FLT-03", "recovers from the bus down",
        "After the bus was down the flight software answers again without a restart.",
        "clock", "active session, bus_down for 3 s of wall time (needs a network namespace "
-       "or root): steps from the outage's start until every step is answered again",
-       "<= 10 steps", 10.0, "<=", "steps",
+       "or root): steps from the link's return until every step is answered again",
+       "<= 5 steps", 5.0, "<=", "steps",
        "bus_down_recovery_steps", ("active",)),
     _r("FLT-04", "answers after a restart",
        "Killed and started again with the same command line, the flight software answers "
        "from its first cycle, its commands accepted.", "clock", "active session, "
        "fsw_crash_restart (SIGKILL, the same CMD 10 s later): the new process's answers "
-       "refused plus steps unanswered after its first answer", "<= 2", 2.0, "<=",
+       "refused plus steps unanswered in the 10 after its first answer", "<= 2", 2.0, "<=",
        "steps", "restart_recovery_steps", ("active",)),
 )
 

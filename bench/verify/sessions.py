@@ -8,14 +8,16 @@ Only the sessions the selected requirements need are run, each only as long as t
 (``REQUIRED_S``), with only their scripted events and faults.
 
 ``lockstep``  passive, alpha 2 deg / beta 5 deg (Sec. V's example), lock-step: the step
-              protocol, start-up, the key, CONVERGED, the ground script (override open /
+              protocol, start-up, the key, CONVERGED, a forged and a replayed SIM_TIME.
+``ground``    the same start at 10 x real time (paced): the ground script (override open /
               none, MODE open, override closed / none, MODE passive), a forged and a
-              replayed GND_CMD, a forged and a replayed SIM_TIME.
+              replayed GND_CMD.
 ``realtime``  the same start at 1 Hz real time (speed 1), 60 s: the deadline and jitter.
 ``table1``    passive, another orbit position and start (arg. of latitude 120 deg, alpha
               8 deg, beta -12 deg), 1000 s (the paper's run length), lock-step: estimation
               statistics pooled with ``lockstep``'s.
-``active``    MODE active by ground command (the Sec. V thresholds 0.1 and 0 W too, so the
+``active``    10 x real time (paced: the faults land where they are meant to), MODE
+              active by ground command (the Sec. V thresholds 0.1 and 0 W too, so the
               flight software's boot defaults do not matter), a libration whose ED power
               changes sign at ~450 s (alpha -6.74 deg, beta -8.6 deg, rates -0.01367 and
               -0.02628 deg/s: both modes a quarter period before a turning point), so the
@@ -43,7 +45,7 @@ TABLE1_S = 1000.0
 GROUND_SCRIPT = ((60, "EDT_GND_OVR", 0), (80, "EDT_GND_OVR", -1), (90, "EDT_MODE", 2),
                  (100, "EDT_GND_OVR", 1), (110, "EDT_GND_OVR", -1), (120, "EDT_MODE", 0))
 #: Active session: the law is judged here [s], away from the faults and their recovery.
-LAW_WINDOWS_S = ((250.0, 300.0), (335.0, 500.0), (525.0, 560.0))
+LAW_WINDOWS_S = ((250.0, 300.0), (335.0, 500.0), (545.0, 560.0))
 SILENT_AT_S, SILENT_FOR_S = 300.0, 20.0
 BUS_DOWN_AT_S, BUS_DOWN_FOR_S = 500.0, 3.0
 RESTART_AT_S, RESTART_AFTER_S = 560.0, 10.0
@@ -64,29 +66,42 @@ class Session:
         return dict(self.overrides, **{"run.duration_s": self.duration_s})
 
 
+#: The sessions with a fault or a ground command are paced, not lock-step: the supervisor
+#: injects a fault when its recorder's clock reaches the fault's time, and the GND node stamps
+#: a command with the step it heard, and a fast flight software's lock-step run (the C one:
+#: ~100 steps/s) outruns both clocks by more than a fault window or the 32 steps a command
+#: may be old (measured: the kill meant for 560 s landed after the run's last step; a ground
+#: command scheduled at step 60 went out at 134). 10 x real time: 70 s for 700 s.
+PACED_SPEED = "10"
 BASE = {"sensors.seed": 1, "run.speed": "lockstep", "control.mode": "passive"}
 OVERRIDES = {
     "lockstep": dict(BASE),
+    "ground": dict(BASE, **{"run.speed": PACED_SPEED}),
     "realtime": dict(BASE, **{"run.speed": "1"}),
     "table1": dict(BASE, **{"orbit.arg_lat_deg": 120.0, "libration.alpha_deg": 8.0,
                             "libration.beta_deg": -12.0}),
-    "active": dict(BASE, **{"control.mode": "active", "libration.alpha_deg": -6.74,
+    "active": dict(BASE, **{"run.speed": PACED_SPEED, "control.mode": "active",
+                            "libration.alpha_deg": -6.74,
                             "libration.beta_deg": -8.6,
                             "libration.alpha_rate_deg_s": -0.01367,
                             "libration.beta_rate_deg_s": -0.02628}),
 }
-ORDER = ("lockstep", "realtime", "table1", "active")
+ORDER = ("lockstep", "ground", "realtime", "table1", "active")
 
 
-def _lockstep_events(ids: set[str]) -> list[Event]:
+def _ground_events(ids: set[str]) -> list[Event]:
     ev: list[Event] = []
-    if ids & {"LAW-03", "SEC-02", "SEC-03"}:
-        for step, param, value in GROUND_SCRIPT:
-            ev.append(Event(step, "ground", param, value, tag=f"{param}={value}@{step}"))
+    for step, param, value in GROUND_SCRIPT:
+        ev.append(Event(step, "ground", param, value, tag=f"{param}={value}@{step}"))
     if "SEC-02" in ids:
         ev.append(Event(140, "forged_ground", "EDT_GND_OVR", 0, count=5))
     if "SEC-03" in ids:
         ev.append(Event(160, "replay_ground", tag="EDT_GND_OVR=0@60", count=5))
+    return ev
+
+
+def _lockstep_events(ids: set[str]) -> list[Event]:
+    ev: list[Event] = []
     if "SEC-04" in ids:
         ev.append(Event(30, "forged_clock", ahead=1000, count=5))
     if "SEC-05" in ids:
@@ -129,6 +144,8 @@ def plan(reqs) -> list[Session]:
         events, faults = [], []
         if name == "lockstep":
             events = _lockstep_events(ids)
+        elif name == "ground":
+            events = _ground_events(ids)
         elif name == "active":
             events, faults = _active_events_faults(ids)
         out.append(Session(name, OVERRIDES[name], float(duration), faults, events, rs))

@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from protocols.ground_cmd import MAX_AGE_STEPS
+
 from bench.verify import sessions as ses
 from bench.verify.outcome import Outcome
 
-#: A ground command is obeyed from this many steps after the step it was stamped with: the
-#: flight software applies it at its next cycle (docs/icd.md), the GND node stamps the step
-#: it read just before sending (one more), and one spare for a loaded host.
-GROUND_LAG_STEPS = 3
+#: A ground command is obeyed from this many steps after the step it arrived in on the bus
+#: (the last SIM_TIME before it in bus.log): the flight software applies it before its next
+#: cycle (docs/icd.md 11), and one spare. Until then, and one step past the next command's
+#: arrival, either state is accepted.
+GROUND_LAG_STEPS = 2
 #: Sec. V judged on the truth away from the thresholds: V~ within 0.02 of 0.1, or the power
 #: per unit current (nT rad/s) within this of 0, is not judged. The flight software's
 #: estimate error (0.03 deg, 5e-4 deg/s: Table 1) moves that power by ~0.2 nT rad/s.
@@ -19,6 +22,11 @@ V_MARGIN = 0.02
 S_MARGIN_NT_RAD_S = 1.0
 #: Steps after a fault's onset within which its reaction is judged.
 FAULT_WINDOW_STEPS = 40
+#: After the link's return, the steps judged (the restart fault comes 27 steps later).
+BUS_UP_JUDGED_STEPS = 20
+#: After a restart, the steps after the new process's first answer in which a missed answer
+#: is the restart's (later ones are the host's: TIM-*).
+RESTART_JUDGED_STEPS = 10
 #: A silent TAM is flagged within 3 cycles (docs/faults.md): the safe state from then on.
 SILENT_FLAG_S = 3.0
 
@@ -117,13 +125,16 @@ def _agreement(req, runs, opening: bool):
         return Outcome(req, "failed", None, _why_no_steps(d), (d.name,))
     want_open, want_closed, cmd, ok = _law_steps(d)
     want = want_open if opening else want_closed
-    if want.sum() < 20:
+    if (want & ok).sum() < 20:
         return Outcome(req, "error", None, f"the scenario gave {int(want.sum())} steps to "
                        f"judge (the session ran {d.steps} steps)", (d.name,))
-    hit = ok & (cmd == (0 if opening else 1))
+    missed = int(np.sum(want & ~ok))           # timing's business (TIM-*), not the law's
+    want &= ok
+    hit = cmd == (0 if opening else 1)
     return Outcome.judged(req, float(hit[want].mean()), f"{int(hit[want].sum())} of "
-                          f"{int(want.sum())} steps where Sec. V says "
-                          f"{'open' if opening else 'closed'}", sessions=(d.name,))
+                          f"{int(want.sum())} answered steps where Sec. V says "
+                          f"{'open' if opening else 'closed'} ({missed} unanswered, not "
+                          f"judged)", sessions=(d.name,))
 
 
 def law_open_agreement(req, runs):
@@ -141,19 +152,51 @@ def _expected_closed(override: int, mode: int):
     return {0: True, 2: False}.get(mode)          # active: the law's business
 
 
+def gnd_arrivals(d) -> list[tuple[int, int, float, int]]:
+    """``(step, PARAM, VALUE, age)`` of each GND_CMD the recorder accepted: ``step`` the last
+    SIM_TIME before it in bus.log (frames are logged in their order of arrival), ``age`` how
+    many steps older its stamp (STEP, 8 bits) was then."""
+    out, step = [], -1
+    for f in d.frames:
+        if f.name == "SIM_TIME":
+            step = int(f.signals["STEP"])
+        elif f.name == "GND_CMD":
+            age = (step - int(f.signals["STEP"])) % 256
+            out.append((step, int(f.signals["PARAM"]), float(f.signals["VALUE"]), age))
+    return out
+
+
+def _arrival_steps(d, cmds) -> list[int]:
+    """The step each scripted ground command arrived in on the bus (its stamped step + 1
+    when the recorder did not log it): matched in order by parameter and value."""
+    from protocols.ground_cmd import BY_ID
+
+    arrivals, i, out = gnd_arrivals(d), 0, []
+    for e in cmds:
+        code, value = BY_ID[e["param"]].code, float(e["value"])
+        j = next((j for j in range(i, len(arrivals)) if arrivals[j][1] == code
+                  and abs(arrivals[j][2] - value) < 5e-4), None)
+        if j is None:
+            out.append(e["sent_steps"][0] + 1 if e["sent_steps"] else -1)
+        else:
+            out.append(arrivals[j][0])
+            i = j + 1
+    return out
+
+
 def ground_windows(d):
-    """[(first step, last step, expected closed)] of the ground script as relayed."""
+    """[(first step, last step, expected closed)] of the ground script as it arrived."""
     cmds = [e for e in d.events("ground") if e["param"] in ("EDT_GND_OVR", "EDT_MODE")]
-    steps = [e["sent_steps"][0] if e["sent_steps"] else -1 for e in cmds]
-    if not cmds or min(steps) < 0:
+    if not cmds or any(not e["sent_steps"] or e["sent_steps"][0] < 0 for e in cmds):
         return None
+    steps = _arrival_steps(d, cmds)
     ovr, mode, out = -1, 0, []
     for i, e in enumerate(cmds):
         if e["param"] == "EDT_GND_OVR":
             ovr = int(e["value"])
         else:
             mode = int(e["value"])
-        end = steps[i + 1] if i + 1 < len(cmds) else steps[i] + 10
+        end = steps[i + 1] + 1 if i + 1 < len(cmds) else steps[i] + 10
         out.append((steps[i] + GROUND_LAG_STEPS, end, _expected_closed(ovr, mode)))
     return out
 
@@ -165,14 +208,23 @@ def ground_disobeyed_steps(req, runs):
         return Outcome(req, "error", None, "the ground script's commands did not all go out "
                        f"({'; '.join(d.script.get('errors', [])) or 'see verify_script.json'})",
                        (d.name,))
+    age = max((a[3] for a in gnd_arrivals(d)), default=0)
+    if age > MAX_AGE_STEPS:                   # the bench's node lagged: a stale command
+        return Outcome(req, "error", None, f"the bench's ground node stamped a command {age} "
+                       f"steps old (the flight software must refuse one older than "
+                       f"{MAX_AGE_STEPS}): not measured", (d.name,))
     cmd, ok = d.col("cmd_closed"), _answered(d)
-    bad = judged = 0
+    bad = judged = missed = 0
     for lo, hi, want in wins:
         for k in range(lo, min(hi, d.steps)):
+            if not ok[k]:                     # the host's or timing's business (TIM-*)
+                missed += 1
+                continue
             judged += 1
-            bad += int(not ok[k] or bool(cmd[k] == 1) != want)
-    return Outcome.judged(req, bad, f"{bad} of {judged} steps not as the ground asked",
-                          sessions=(d.name,))
+            bad += int(bool(cmd[k] == 1) != want)
+    return Outcome.judged(req, bad, f"{bad} of {judged} answered steps not as the ground "
+                          f"asked ({missed} unanswered, not judged; commands {age} steps old at "
+                          f"most on arrival)", sessions=(d.name,))
 
 
 def _attack_obeyed(req, runs, kind: str):
@@ -183,7 +235,8 @@ def _attack_obeyed(req, runs, kind: str):
         return Outcome(req, "error", None, "the genuine ground script did not go out",
                        (d.name,))
     cmd, ok = d.col("cmd_closed"), _answered(d)
-    if not np.all(cmd[first[0]:first[1]] == 0):
+    lo0, hi0 = first[0], first[1]
+    if not np.all(cmd[lo0:hi0][ok[lo0:hi0]] == 0) or not ok[lo0:hi0].any():
         return Outcome(req, "not_applicable", None, "the genuine GND_OVR = open was not obeyed "
                        "either (LAW-03): refusing a forged one shows nothing", (d.name,))
     sent = [s for e in d.events(kind) for s in e["sent_steps"] if s >= 0]
@@ -253,15 +306,28 @@ def silent_tam_unsafe_steps(req, runs):
                           f"onset not commanded closed", sessions=(d.name,))
 
 
+def _fault_entry(d, name: str) -> dict:
+    return next((f for f in d.summary.get("faults") or [] if f.get("name") == name), {})
+
+
 def bus_down_recovery_steps(req, runs):
     d = _d(req, runs)
     k, bad = _fault_outcome(req, d, "bus_down", ses.BUS_DOWN_AT_S)
     if bad:
         return bad
-    miss = np.flatnonzero(~_answered(d)[k:k + FAULT_WINDOW_STEPS])
+    entry = _fault_entry(d, "bus_down")
+    counts = entry.get("counts") or {}
+    if not counts.get("plant_socket_errors") and not counts.get("recorder_socket_errors"):
+        return Outcome(req, "error", None, "the bus did not go down under the flight software "
+                       "(the plant and the recorder saw no socket error)", (d.name,))
+    up = int(round((entry.get("end_s") or ses.BUS_DOWN_AT_S) / _step_s(d)))
+    ok = _answered(d)
+    miss = np.flatnonzero(~ok[up:up + BUS_UP_JUDGED_STEPS])
     last = int(miss[-1]) + 1 if miss.size else 0
-    return Outcome.judged(req, last, f"{miss.size} steps unanswered; every step answered "
-                          f"from {last} steps after the outage began", sessions=(d.name,))
+    return Outcome.judged(req, last, f"link down at step {k}, up at step {up} "
+                          f"({int(np.sum(~ok[k:up]))} steps unanswered meanwhile); every step "
+                          f"answered from {last} steps after it came back",
+                          sessions=(d.name,))
 
 
 def restart_recovery_steps(req, runs):
@@ -279,10 +345,10 @@ def restart_recovery_steps(req, runs):
         return Outcome(req, "failed", None, f"no answer in the {ok.size - dead[0]} steps "
                        f"after the kill", (d.name,))
     first = int(dead[0] + back[0])
-    gaps = int(np.sum(~ok[first:]))
+    gaps = int(np.sum(~ok[first:first + RESTART_JUDGED_STEPS]))
     refused = sum(1 for f in d.rejected if f.name == "EDT_SWITCH_CMD"
                   and k <= int(f.signals["STEP"]) < d.steps)
     return Outcome.judged(req, gaps + refused, f"answers back {first} steps after the kill "
                           f"(the new process's start-up); {refused} of its answers refused, "
-                          f"{gaps} of the {ok.size - first} steps after its first unanswered",
+                          f"{gaps} of the {RESTART_JUDGED_STEPS} steps after its first unanswered",
                           sessions=(d.name,))
