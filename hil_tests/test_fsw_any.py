@@ -201,3 +201,27 @@ def test_the_human_summary_says_what_is_not_applicable_once_per_reason():
     assert ("not applicable    estimate_error.alpha, estimate_error.beta (no FSW_STATE_ANG "
             "accepted from the flight software); fsw_cycles (edt-fsw's own report)") in text
     assert "START-UP FAILED   the flight software did not answer step 0 within 4 s: x" in text
+
+
+@pytest.mark.bus
+def test_estimate_error_is_measured_whenever_estimate_frames_are_sent(tmp_path, bus_config):
+    """The double sends FSW_STATE_ANG (alpha = beta = 0, no estimator) and its FSW_AUTH, no
+    FSW_HEALTH: estimate_error.alpha/beta are measured (the error is minus the truth, checked
+    here against truth.npz), the rates not_applicable."""
+    import numpy as np
+
+    port = f" --port {{port}}" if bus_config["interface"] == "udp_host" else ""
+    res, s, out = _run(tmp_path, bus_config, "--fsw", MINIMAL + port + " --zero-estimate")
+    assert res.returncode == 0 and s["ok"], res.stderr[-3000:]
+    assert s["frames"]["FSW_STATE_ANG"]["received"] == 20 and s["bus_integrity"]["clean"]
+    na = s["not_applicable"]
+    assert "estimate_error.alpha" not in na and "story.converged_s" not in na
+    assert {"estimate_error.alpha_rate", "estimate_error.beta_rate"} <= set(na)
+    with np.load(out / "truth.npz") as z:
+        alpha, beta = np.degrees(z["alpha_rad"]), np.degrees(z["beta_rad"])
+        assert np.all(z["est_alpha_rad"] == 0.0)              # every step's estimate stored
+    for state, truth in (("alpha", alpha), ("beta", beta)):
+        ee = s["estimate_error"][state]
+        assert ee["n"] == 20
+        assert ee["mean"] == pytest.approx(-truth.mean(), abs=1e-9)
+        assert ee["sigma"] == pytest.approx(truth.std(ddof=1), abs=1e-9)

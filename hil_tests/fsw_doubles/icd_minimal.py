@@ -2,13 +2,15 @@
 """A minimal flight software written from docs/icd.md alone (Python's standard library only).
 
 It answers every authenticated SIM_TIME with a signed EDT_SWITCH_CMD: switch closed, reason
-MODE, and sends none of the optional frames. It imports nothing of the bench (no protocols/,
+MODE, and sends none of the optional frames; with --zero-estimate also an FSW_STATE_ANG of
+alpha = beta = 0 and its FSW_AUTH each step (no estimator: the bench must still measure the
+estimate error of what was sent). It imports nothing of the bench (no protocols/,
 no python-can): a second, independent implementation of the contract, so a mistake made on
 both sides of it by shared code cannot hide. Sections of the ICD are cited as "ICD n".
 
 usage:
   icd_minimal.py [-i udp_host|socketcan] [-c CHANNEL] [--port P] [--key-file FILE]
-                 [--step-s S] [--exit-after-idle S] [--sign-key-file FILE]
+                 [--step-s S] [--exit-after-idle S] [--sign-key-file FILE] [--zero-estimate]
 Each option falls back to the bench's environment (ICD 3): EDT_BUS_INTERFACE,
 EDT_BUS_CHANNEL, EDT_BUS_PORT, EDT_KEY_FILE, EDT_STEP_S. Exits 0 on SIGINT/SIGTERM or after S s of
 silence, 2 on bad input.
@@ -28,6 +30,8 @@ import time
 
 # ICD 4: the IDs this flight software uses.
 ID_SWITCH_CMD, ID_SIM_TIME, ID_PLANT_AUTH = 0x040, 0x080, 0x118
+ID_STATE_ANG, ID_FSW_AUTH = 0x200, 0x208
+LINK_STATE_ANG = 0
 LINK_SIM_TIME = 0
 REASON_MODE = 0
 UDP_MAGIC = b"EDT1"                       # ICD 2.2: the udp_host datagram header
@@ -104,8 +108,11 @@ class Bus:
 class Fsw:
     """The ICD's minimum: authenticate SIM_TIME by its PLANT_AUTH, answer it (ICD 6, 7)."""
 
-    def __init__(self, key: bytes, step_s: float = 1.0, sign_key: bytes | None = None):
+    def __init__(self, key: bytes, step_s: float = 1.0, sign_key: bytes | None = None,
+                 zero_estimate: bool = False):
         self.key = key
+        self.zero_estimate = zero_estimate
+        self.counters = {ID_STATE_ANG: 0, ID_FSW_AUTH: 0}   # 4-bit, per ID (ICD 5.2)
         self.step_ms = 1000.0 * step_s
         self.sign_key = key if sign_key is None else sign_key
         self.counter = 0                 # EDT_SWITCH_CMD's 8-bit rolling counter (ICD 5.2)
@@ -118,8 +125,31 @@ class Fsw:
         k = round(bits(frame, 0, 36) / self.step_ms)
         return k if k & 0xFFFF == bits(frame, 36, 16) else None
 
-    def on_frame(self, can_id: int, data: bytes):
-        """The answer to send, (id, data), or None."""
+    def on_frame(self, can_id: int, data: bytes) -> list:
+        """The frames to send, [(id, data), ...] in order (ICD 6.2, 10)."""
+        step = self.authenticated_step(can_id, data)
+        if step is None:
+            return []
+        out = [(ID_SWITCH_CMD, self.switch_cmd(step, closed=True, reason=REASON_MODE))]
+        if self.zero_estimate:
+            ang = self.frame(ID_STATE_ANG, (step & 0xF) << 48)       # ALPHA = BETA = 0
+            out += [ang, self.fsw_auth(LINK_STATE_ANG, *ang, step)]
+        return out
+
+    def frame(self, can_id: int, raw: int) -> tuple[int, bytes]:
+        """A 4-bit-counter frame: the counter into bits 52..55, the CRC last (ICD 5)."""
+        raw |= self.counters[can_id] << 52
+        self.counters[can_id] = (self.counters[can_id] + 1) & 0xF
+        data7 = raw.to_bytes(8, "little")[:7]
+        return can_id, data7 + bytes((crc8_j1850(struct.pack("<H", can_id) + data7),))
+
+    def fsw_auth(self, link: int, can_id: int, data: bytes, step: int) -> tuple[int, bytes]:
+        """ICD 7.3: the PDU after an optional frame: LINK, STEP's low 8 bits, AUTHENTICATOR."""
+        auth = self.pdu_authenticator(can_id, data, step)
+        return self.frame(ID_FSW_AUTH, link | (step & 0xFF) << 4 | auth << 12)
+
+    def authenticated_step(self, can_id: int, data: bytes) -> int | None:
+        """The full step of a SIM_TIME its PLANT_AUTH just authenticated, else None."""
         if not crc_ok(can_id, data):
             return None
         if can_id == ID_SIM_TIME:
@@ -134,7 +164,7 @@ class Fsw:
                     bits(data, 12, 40) == self.pdu_authenticator(ID_SIM_TIME, frame, step):
                 self.held.remove(frame)
                 self.last_step = step
-                return ID_SWITCH_CMD, self.switch_cmd(step, closed=True, reason=REASON_MODE)
+                return step
         return None
 
     def pdu_authenticator(self, can_id: int, data: bytes, step: int) -> int:
@@ -175,6 +205,8 @@ def main(argv=None) -> int:
     ap.add_argument("--exit-after-idle", type=float, default=300.0, metavar="S")
     ap.add_argument("--sign-key-file", help="a test hook: sign the commands with this key "
                     "instead (a flight software with a bad MAC; the bench must say so)")
+    ap.add_argument("--zero-estimate", action="store_true", help="also send FSW_STATE_ANG "
+                    "(alpha = beta = 0) and its FSW_AUTH every step")
     args = ap.parse_args(argv)
     channel = args.channel or ("vcan0" if args.interface == "socketcan" else "239.255.69.84")
     try:
@@ -185,7 +217,7 @@ def main(argv=None) -> int:
         sign_key = load_key(args.sign_key_file) if args.sign_key_file else None
         if not args.step_s > 0:
             raise ValueError(f"--step-s must be > 0 (got {args.step_s})")
-        fsw = Fsw(load_key(args.key_file), args.step_s, sign_key)
+        fsw = Fsw(load_key(args.key_file), args.step_s, sign_key, args.zero_estimate)
         bus = Bus(args.interface, channel, args.port)
     except (OSError, ValueError) as exc:
         print(f"error: icd_minimal: {exc}", file=sys.stderr)
@@ -205,9 +237,9 @@ def main(argv=None) -> int:
             continue
         last_rx = time.monotonic()
         answer = fsw.on_frame(*got)
-        if answer is not None:
-            bus.send(*answer)
-            fsw.answered += 1
+        for frame in answer:
+            bus.send(*frame)
+        fsw.answered += bool(answer)
     print(f"icd_minimal: answered {fsw.answered} SIM_TIME frames", file=sys.stderr, flush=True)
     return 0
 
