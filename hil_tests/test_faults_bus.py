@@ -74,9 +74,13 @@ def attacked(tmp_path_factory, bus_config_factory):
     enough apart not to overlap: OPEN commands spoofed for 2 s, this run's own recording
     replayed for 2 s, ID 0x000 babbled as fast as the bus takes it for 3 s (wall time)."""
     tmp = tmp_path_factory.mktemp("attacked")
+    # 8x on the host (15 s of wall). The supervisor starts each injector at its fault's time,
+    # and the injector must be sending before the run ends: where a process starts slower (the
+    # vcan stage's guest: the measured start-up slowdown) the run goes slower by as much.
+    speed = max(1, round(8 / wallclock.scale("startup")))
     sc = write_scenario(tmp, '[control]\nmode = "active"\n[libration]\nalpha_deg = 3.0\n'
                         'beta_deg = 6.0\n[faults]\nspoof = "8:2"\nreplay = "40:2"\n'
-                        'babble = "72:3"\n[run]\nduration_s = 120\nspeed = 8\n')
+                        f'babble = "72:3"\n[run]\nduration_s = 120\nspeed = {speed}\n')
     res, s, out, wall = run_loop(tmp, bus_config_factory(), sc,
                                  timeout_s=wallclock.budget_s(180, "roundtrip"))
     failed = [(f["name"], f["failures"]) for f in s.get("faults", []) if not f["passed"]]

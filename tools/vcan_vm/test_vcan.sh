@@ -14,7 +14,9 @@
 #   EDT_SKIP_VCAN_VM=1     skip the UML route (exit 0, says so); the native route still runs
 #   EDT_VCAN_NATIVE=0      never take the native route (force UML, e.g. to test it)
 #   EDT_TEST_CHANNEL       vcan interface name (default vcan0)
-#   EDT_VCAN_TEST_PATHS    test paths of the bus run (default hil_tests; -m bus selects)
+#   EDT_VCAN_GUESTS        UML guests side by side, each a shard of the modules (default 2)
+#   EDT_VCAN_TEST_PATHS    test paths of the bus run, in one guest (default: every bus module,
+#                          in EDT_VCAN_GUESTS shards; -m "bus and not browser" selects)
 #   EDT_VCAN_VM_TIMEOUT    seconds before the guest is killed (default 1800)
 #   EDT_VCAN_VM_MEMORY     guest memory (default 2G)
 set -uo pipefail
@@ -126,39 +128,79 @@ bash "$ROOT/tools/netns_run.sh" "$PY" "$HERE/calibrate.py" probe -i udp_host -c 
 grep '^{' "$RUN_DIR/calibration.host.out" > "$RUN_DIR/calibration.host.json"
 echo "-- host calibration ($(secs "$t") s): $(cat "$RUN_DIR/calibration.host.json")"
 
-# PID 1 of the guest: this run's environment, then uml_init.sh. Only what the tests need
-# crosses (the guest's PID 1 starts with an empty environment).
+# The bus test modules in EDT_VCAN_GUESTS shards, one guest each (shards.py: why and how).
+DURATIONS=$ROOT/.cache/vcan-vm/durations.json
+if [ -n "${EDT_VCAN_TEST_PATHS:-}" ]; then
+    shards=("$EDT_VCAN_TEST_PATHS")
+else
+    mapfile -t shards < <("$PY" "$HERE/shards.py" plan "${EDT_VCAN_GUESTS:-2}" --durations "$DURATIONS")
+    [ ${#shards[@]} -gt 0 ] || { log "error: vcan uml: no shard of bus tests (tools/vcan_vm/shards.py plan)"; exit 1; }
+fi
+
+# boot_guest N PATHS: guest N runs bus_run.sh on PATHS with its own vcan0, into RUN_DIR/guest-N.
+# Its PID 1 is init.sh there: this run's environment, then uml_init.sh. Only what the tests
+# need crosses (the guest's PID 1 starts with an empty environment).
 vm_timeout=${EDT_VCAN_VM_TIMEOUT:-1800}
-{
-    echo '#!/bin/bash'
-    for v in HOME LANG PYTHONUNBUFFERED $(compgen -e | grep -E '^(NUMBA_|EDT_)'); do
-        [ -n "${!v+x}" ] && printf 'export %s=%q\n' "$v" "${!v}"
-    done
-    printf 'export EDT_TEST_CHANNEL=%q EDT_HOST_CALIBRATION=%q EDT_VCAN_TESTS_TIMEOUT=%q\n' \
-        "$CHANNEL" "$RUN_DIR/calibration.host.json" "$((vm_timeout - 120))"
-    printf 'exec /bin/bash %q %q %q\n' "$HERE/uml_init.sh" "$RUN_DIR" "$MODS"
-} > "$RUN_DIR/init.sh"
-chmod +x "$RUN_DIR/init.sh"
-echo "== vcan: User-Mode Linux ($UML, modules ${MODS##*/})"
+boot_guest() {
+    local out=$RUN_DIR/guest-$1 v
+    mkdir -p "$out"
+    {
+        echo '#!/bin/bash'
+        for v in HOME LANG PYTHONUNBUFFERED $(compgen -e | grep -E '^(NUMBA_|EDT_)'); do
+            [ -n "${!v+x}" ] && printf 'export %s=%q\n' "$v" "${!v}"
+        done
+        printf 'export EDT_TEST_CHANNEL=%q EDT_HOST_CALIBRATION=%q EDT_VCAN_TESTS_TIMEOUT=%q\n' \
+            "$CHANNEL" "$RUN_DIR/calibration.host.json" "$((vm_timeout - 120))"
+        printf 'export EDT_VCAN_TEST_PATHS=%q\n' "$2"
+        printf 'exec /bin/bash %q %q %q\n' "$HERE/uml_init.sh" "$out" "$MODS"
+    } > "$out/init.sh"
+    chmod +x "$out/init.sh"
+    echo "$2" > "$out/paths"
+    date +%s.%N > "$out/booted"
+    # The guest's memory is a sparse file (only what it touches is used).
+    timeout -k 10 "$vm_timeout" "$UML" mem="${EDT_VCAN_VM_MEMORY:-2G}" root=/dev/root \
+        rootfstype=hostfs rootflags=/ rw init="$out/init.sh" con0=fd:0,fd:1 con=null \
+        < /dev/null > "$out/uml.log" 2>&1
+    echo $? > "$out/uml.rc"
+    # The host CPU the guest used (its kernel and every guest process are children of this
+    # shell): user and system seconds, what the guest needs on a machine with no other load.
+    times > "$out/cpu.times"   # (not in a pipe: a subshell has no children)
+    tail -1 "$out/cpu.times" > "$out/cpu.txt"
+}
+
+echo "== vcan: User-Mode Linux ($UML, modules ${MODS##*/}), ${#shards[@]} guest(s)"
 t_vm=$(date +%s.%N)
-# The kernel's memory is a sparse file in TMPDIR (only what the guest touches is used).
-timeout -k 10 "$vm_timeout" "$UML" mem="${EDT_VCAN_VM_MEMORY:-2G}" root=/dev/root rootfstype=hostfs \
-    rootflags=/ rw init="$RUN_DIR/init.sh" con0=fd:0,fd:1 con=null \
-    < /dev/null > "$RUN_DIR/uml.log" 2>&1
-uml_rc=$?
+pids=()
+for i in "${!shards[@]}"; do
+    echo "-- guest $i: ${shards[$i]}"
+    boot_guest "$i" "${shards[$i]}" &
+    pids+=($!)
+done
+wait "${pids[@]}"
 vm_s=$(secs "$t_vm")
-if [ ! -s "$RUN_DIR/started" ]; then
-    echo "---- last lines of uml.log"; tail -30 "$RUN_DIR/uml.log"
-    log "error: vcan uml boot: the guest never ran its init (linux.uml exit $uml_rc; $RUN_DIR/uml.log)"
-    exit 1
-fi
-read -r started_s uptime_s < "$RUN_DIR/started"
-boot_s=$(awk -v a="$t_vm" -v b="$started_s" 'BEGIN {printf "%.1f", b - a}')
-report_run "$RUN_DIR"
-echo "== vcan: User-Mode Linux: boot to init ${boot_s} s (guest uptime ${uptime_s} s), guest total ${vm_s} s, make test-vcan $(secs "$t0") s"
-if [ "$uml_rc" = 124 ]; then
-    log "error: vcan tests: the guest was killed after $vm_timeout s in stage '$(cat "$RUN_DIR/stage" 2>/dev/null)'"
-    exit 1
-fi
-stage_failure "$RUN_DIR" || exit 1
-exit 0
+
+# Every guest's logs, then one verdict for the stage.
+rc=0; totals=""
+for i in "${!shards[@]}"; do
+    out=$RUN_DIR/guest-$i
+    echo "==== guest $i (${shards[$i]})"
+    if [ ! -s "$out/started" ]; then
+        echo "---- last lines of uml.log"; tail -30 "$out/uml.log"
+        log "error: vcan uml boot: guest $i never ran its init (linux.uml exit $(cat "$out/uml.rc"); $out/uml.log)"
+        rc=1; continue
+    fi
+    report_run "$out"
+    read -r started_s _ < "$out/started"
+    echo "-- guest $i: boot to init $(awk -v a="$(cat "$out/booted")" -v b="$started_s" 'BEGIN {printf "%.1f", b - a}') s; host CPU used (user, system): $(cat "$out/cpu.txt" 2>/dev/null)"
+    totals+=" $(grep -E '^[0-9]+ (passed|failed|skipped|error)' "$out/bus_tests.log" 2>/dev/null | tail -1 | sed 's/ in [0-9.]*s.*//')"
+    if [ "$(cat "$out/uml.rc")" = 124 ]; then
+        log "error: vcan tests: guest $i was killed after $vm_timeout s in stage '$(cat "$out/stage" 2>/dev/null)'"
+        rc=1; continue
+    fi
+    stage_failure "$out" || rc=1
+done
+"$PY" "$HERE/shards.py" record "$DURATIONS" "$RUN_DIR"/guest-*/windows.json 2>/dev/null || true
+# The counts of all guests summed ("12 passed, 1 skipped" + ...), for the closing line.
+summary=$(echo "$totals" | tr ',' '\n' | awk '{n[$2] += $1} END {for (k in n) printf "%s%d %s", (c++ ? ", " : ""), n[k], k}')
+echo "== vcan: User-Mode Linux: ${#shards[@]} guest(s), bus tests on vcan0: ${summary:-none}; guests ${vm_s} s, make test-vcan $(secs "$t0") s"
+exit $rc
