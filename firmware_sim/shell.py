@@ -4,7 +4,7 @@
 keeps failing. Every received message goes through the protocol receiver
 (:class:`protocols.receiver.Receiver`: frames under the flight software's own IDs are foreign,
 then CRC, ranges, plausibility, counter) and only accepted frames reach the node
-(:class:`firmware_sim.process.FswNode`). SIGUSR1 writes the report at once.
+(:class:`firmware_sim.node.FswNode`). SIGUSR1 writes the report at once.
 
 Authentication and plausibility: :class:`firmware_sim.rx_guard.FswGuard` (re-exported here).
 
@@ -45,6 +45,26 @@ class Flags:
         return self
 
 
+def write_json_atomic(path: str, obj) -> bool:
+    """``obj`` as JSON in ``path``, whole or not at all (a temporary file renamed); on an
+    OSError (a full disk) a warning on stderr, the temporary file removed, and False: the
+    flight software keeps flying."""
+    tmp = path + ".tmp"
+    try:
+        with open(tmp, "w") as fh:
+            json.dump(obj, fh, indent=1)
+        os.replace(tmp, path)
+        return True
+    except OSError as exc:
+        print(f"edt-fsw: warning: cannot write the report {path}: {exc.strerror or exc}",
+              file=sys.stderr, flush=True)
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        return False
+
+
 def write_report(node, receiver, cfg, stats_file: str | None, final: bool,
                  extra: dict | None = None) -> None:
     """The node's report (plus ``extra``) as JSON in ``stats_file`` (atomically) and one
@@ -54,18 +74,7 @@ def write_report(node, receiver, cfg, stats_file: str | None, final: bool,
     rep["final"] = final
     rep["config"] = cfg.as_dict()
     if stats_file:
-        tmp = stats_file + ".tmp"
-        try:
-            with open(tmp, "w") as fh:
-                json.dump(rep, fh, indent=1)
-            os.replace(tmp, stats_file)
-        except OSError as exc:  # a full disk: report it, keep flying
-            print(f"edt-fsw: warning: cannot write the report {stats_file}: "
-                  f"{exc.strerror or exc}", file=sys.stderr, flush=True)
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
+        write_json_atomic(stats_file, rep)
     rejects = sum(receiver.rejects.values()) if hasattr(receiver, "rejects") else 0
     print(f"edt-fsw: {node.cycles} cycles, {rejects} frames rejected, "
           f"{node.send_errors} send errors, {node.fsw.resets} filter resets; "

@@ -175,7 +175,7 @@ def test_node_cycle_on_a_virtual_bus(run_key):
     """The node in-process (no subprocess): frames -> one cycle -> the frames out; the
     command's MAC is made with the full step it answers (70001 > 2**16) as freshness."""
     from firmware_sim.cycle import FlightSoftware
-    from firmware_sim.process import FswNode
+    from firmware_sim.node import FswNode
     from firmware_sim.shell import FswGuard, deliver
     chan = f"fsw-node-{os.getpid()}"
     a = can.Bus(interface="virtual", channel=chan)
@@ -267,7 +267,7 @@ def test_dead_bus_exits_3_with_a_message(monkeypatch, tmp_path, capsys, key_file
 
 def test_send_errors_are_counted_not_fatal(run_key):
     from firmware_sim.cycle import FlightSoftware
-    from firmware_sim.process import FswNode
+    from firmware_sim.node import FswNode
     codec = Codec(key=run_key)
     node = FswNode(FlightSoftware(), codec, _DeadBus())
     node.on_frame(Receiver(codec).feed(codec.encode("SIM_TIME", SIM_TIME_MS=0, STEP=0)),
@@ -280,7 +280,7 @@ def test_repeated_sim_time_is_answered_without_a_second_update(run_key):
     """The plant re-sends SIM_TIME(STEP = 0) until edt-fsw answers: each copy gets an answer,
     the filter sees the sample once."""
     from firmware_sim.cycle import FlightSoftware
-    from firmware_sim.process import FswNode
+    from firmware_sim.node import FswNode
     chan = f"fsw-dup-{os.getpid()}"
     a, b = can.Bus(interface="virtual", channel=chan), can.Bus(interface="virtual", channel=chan)
     codec = Codec(key=run_key)

@@ -164,7 +164,7 @@ def test_restart_mid_run_reconverges(campaign):
 # ---------------------------------------------------------------- the three paths
 def _bus_node():
     """FswNode on a recording fake bus: what edt-fsw computes and sends, in-process."""
-    from firmware_sim.process import FswNode
+    from firmware_sim.node import FswNode
     from protocols.codec import Codec
 
     class Bus:

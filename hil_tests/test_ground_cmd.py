@@ -6,7 +6,7 @@ import pytest
 
 from firmware_sim.control import REASON_GROUND, REASON_MODE
 from firmware_sim.cycle import FlightSoftware
-from firmware_sim.process import FSW_FRAMES, FswNode
+from firmware_sim.node import FSW_FRAMES, FswNode
 from firmware_sim.shell import FswGuard, deliver
 from protocols.codec import Codec
 from protocols.ground_cmd import MAX_AGE_STEPS, CommandWindow

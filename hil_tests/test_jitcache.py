@@ -110,7 +110,7 @@ def test_the_project_closure_holds_the_kernels_and_not_the_shells():
     assert {"firmware_sim/step.py", "firmware_sim/ekf.py", "firmware_sim/records.py",
             "bench/plant/kernels.py", "bench/studies/mc_kernels.py",
             "bench/plant/parameters.py"} <= names
-    assert not names & {"firmware_sim/process.py", "firmware_sim/shell.py",
+    assert not names & {"firmware_sim/process.py", "firmware_sim/node.py", "firmware_sim/shell.py",
                         "bench/loop/supervisor.py", "bench/cli.py"}
 
 
