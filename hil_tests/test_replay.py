@@ -117,3 +117,19 @@ def test_a_one_line_estimator_change_fails_with_signal_and_step(tmp_path, bus_cl
     assert r.returncode == 0, r.stderr[-3000:]
     assert "written: changed" in r.stdout and "FSW_HEALTH.NIS diverges first at step" in r.stdout
     assert gzip.decompress(copy.read_bytes()) == (out / "answers.log").read_bytes()
+
+
+def test_a_flight_software_without_optional_frames_replays(tmp_path, bus_cli_args):
+    """hil_tests/fsw_doubles/icd_minimal.py (written from docs/icd.md alone; EDT_SWITCH_CMD
+    only, REASON MODE) through --fsw CMD: every step answered, the missing frames and the
+    REASON counted against the golden log, exit 1; without FSW_HEALTH a step does not wait
+    for the step timeout (generous bound: 60 steps well under 60 x 2 s)."""
+    golden = DATA / "demo_600" / "golden.log.gz"
+    minimal = ROOT / "hil_tests" / "fsw_doubles" / "icd_minimal.py"
+    rep = replay(golden, "--golden", golden, "--duration", "60", "--fsw",
+                 f"{sys.executable} {minimal}", bus_cli_args=bus_cli_args, codes=(1,))
+    assert rep["replay"]["answered"] == 60 and rep["replay"]["unanswered"] == 0
+    frames = {f["frame"]: f for f in rep["diff"]["frames"]}
+    assert frames["FSW_HEALTH"]["missing"] == 60 and frames["EDT_SWITCH_CMD"]["missing"] == 0
+    assert "EDT_SWITCH_CMD.REASON" in rep["diff"]["diverged"]
+    assert rep["replay"]["incomplete"] == [] and rep["replay"]["feed_wall_s"] < 40

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import subprocess
 import sys
 import tempfile
@@ -42,8 +43,10 @@ def main(argv=None) -> int:
     run_wall = None
     if args.run is None:
         args.run = Path(tempfile.mkdtemp(prefix="replay-speed-")) / "demo"
+        group = f"239.255.{random.randint(100, 250)}.{random.randint(1, 254)}"
         run_wall, r = bench("run", "--scenario", "demo", "--speed", "lockstep", "--rerun",
-                            "off", "--mavlink", "off", "--out", args.run, "--json")
+                            "off", "--mavlink", "off", "--out", args.run, "--json",
+                            "-i", "udp_host", "-c", group)   # never the default group
         if r.returncode not in (0, 4):
             sys.exit(f"edt-bench run: exit {r.returncode}\n{r.stderr[-2000:]}")
         print(f"closed loop (edt-bench run --speed lockstep, 3000 s): {run_wall:.1f} s wall")

@@ -30,7 +30,10 @@ the original's new one resumed from an older checkpoint, the replay's does too
 (:mod:`bench.replay.checkpoint`).
 
 **Waiting.** An answer not there within ``step_timeout_s`` of wall time leaves the step
-unanswered; after :data:`SHORT_AFTER` unanswered steps in a row the wait is 3x the slowest
+unanswered. A step ends with ``FSW_HEALTH``'s ``FSW_AUTH``; a flight software that did not
+send it at its first answered step (the optional frames, ICD 10) is waited for only
+:data:`OPTIONAL_S` after its ``EDT_SWITCH_CMD`` (after :data:`LEARN_STEPS` steps, 3x the
+latest optional frame it sent, at least 5 ms); after :data:`SHORT_AFTER` unanswered steps in a row the wait is 3x the slowest
 answer seen (at least 50 ms) until one comes again. These are the replay's only wall-clock
 dependences: an answer later than the wait (a flight software descheduled for seconds) is a
 missing frame, never a different value.
@@ -51,6 +54,10 @@ HANDSHAKE_AT_S = (0.5, 1.0, 2.0)
 HANDSHAKE_EVERY_S = 4.0
 SHORT_AFTER = 3
 MIN_SHORT_WAIT_S = 0.05
+#: After EDT_SWITCH_CMD, the wait for the optional frames of a flight software that does not
+#: send FSW_HEALTH (the cycle's last frame) [s wall].
+OPTIONAL_S = 0.1
+LEARN_STEPS = 10
 SECURED_ANSWERS = ("FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_PARAMS", "FSW_HEALTH")
 
 
@@ -120,6 +127,8 @@ class Feeder:
         self._last_k: int | None = None
         self._slowest_s = 0.0
         self._misses = 0
+        self._sends_health: bool | None = None    # does it send FSW_HEALTH (ICD 10)?
+        self._tail_s = 0.0        # the latest optional frame after its EDT_SWITCH_CMD [s]
 
     def run(self, log) -> Replayed:
         """Feed every step; return what was answered."""
@@ -201,6 +210,13 @@ class Feeder:
                                     f"({self.fsw.describe()})")
 
     # ---- receiving ------------------------------------------------------------------------
+    def _optional_wait_s(self) -> float:
+        """After EDT_SWITCH_CMD, for a flight software without FSW_HEALTH: OPTIONAL_S for the
+        first LEARN_STEPS answers, then 3x the latest optional frame seen (>= 5 ms)."""
+        if len(self.out.answers) < LEARN_STEPS:
+            return OPTIONAL_S
+        return min(OPTIONAL_S, max(0.005, 3.0 * self._tail_s))
+
     def _wait_s(self) -> float:
         if self._misses >= SHORT_AFTER:
             return min(self.step_timeout_s, max(MIN_SHORT_WAIT_S, 3.0 * self._slowest_s))
@@ -214,6 +230,7 @@ class Feeder:
         got: list = []
         held: list = []
         switched = complete = False
+        t_switch = t0
         while not complete:
             left = deadline - self.clock()
             if left <= 0:
@@ -231,10 +248,16 @@ class Feeder:
                     continue
                 switched = True
                 self._slowest_s = max(self._slowest_s, self.clock() - t0)
-                deadline = max(deadline, self.clock() + self.step_timeout_s)
+                t_switch = self.clock()
+                if self._sends_health is False:
+                    deadline = t_switch + self._optional_wait_s()
+                else:
+                    deadline = max(deadline, self.clock() + self.step_timeout_s)
                 got.append(frame)
             elif frame.name in SECURED_ANSWERS:
                 held.append(frame)
+                if switched:
+                    self._tail_s = max(self._tail_s, self.clock() - t_switch)
             elif frame.name == "FSW_AUTH":
                 complete = self._pair(frame, held, got, k, switched)
         for frame in held:
@@ -245,7 +268,9 @@ class Feeder:
                 self.out.unanswered.append(k)
             return False
         self._misses = 0
-        if not complete:
+        if self._sends_health is None:
+            self._sends_health = complete     # learnt from the first answered step
+        if not complete and self._sends_health:
             self.out.incomplete.append(k)
         self.out.answers[k] = got
         return True
