@@ -214,13 +214,13 @@ def test_refused_frames_are_kept_as_they_were(tmp_path, codec):
     assert bytes(s3.inputs[2].message().data) == bytes(forged.data)
     assert s3.inputs[3].message().arbitration_id == 0x7FF
     assert log.steps[12].refused == {"FSW_STATE_ANG"} and log.restarts() == [12]
-    # the diff: the replay's FSW_STATE_ANG(12) is refused_in_reference, not extra
+    # the diff: the replay's FSW_STATE_ANG(12) is no_reference, not extra
     mine = {s.k: [r.frame for r in s.answers] for s in log.steps}
     ref = {k: [f for f in v if k != 12 or f.name != "FSW_STATE_ANG"] for k, v in mine.items()}
     d = diff.compare(mine, ref, codec, diff.default_tolerances(codec), range(20),
                      {s.k: s.refused for s in log.steps if s.refused})
     (ang,) = [f for f in d["frames"] if f["frame"] == "FSW_STATE_ANG"]
-    assert (ang["extra"], ang["refused_in_reference"]) == (0, 1) and d["ok"]
+    assert (ang["extra"], ang["no_reference"]) == (0, 1) and d["ok"]
     # a golden log keeps the refused inputs on the channel "refused", read back as refused
     golden.write(tmp_path / "g.log", golden.lines(log, mine, codec))
     assert sum(" refused " in x for x in (tmp_path / "g.log").read_text().splitlines()) == 2
@@ -233,3 +233,29 @@ def test_answers_that_stop_for_good_stop_the_replay(tmp_path, codec):
     log = read_log(bench_log(tmp_path / "bus.log", 20, silent=range(15, 20)), codec)
     assert log.restarts() == [] and log.steps[14].stop_after
     assert not any(s.stop_after for s in log.steps[:14])
+
+
+def test_answers_cut_by_the_kill_have_no_reference(tmp_path, codec):
+    """The last step before an outage: the original was killed after EDT_SWITCH_CMD, before
+    FSW_HEALTH; the replay's FSW_HEALTH there is no_reference, not extra."""
+    from bench.replay.pipeline import _no_reference
+
+    path = bench_log(tmp_path / "bus.log", 20, silent=range(10, 14))
+    lines = path.read_text().splitlines(keepends=True)
+    # step 9's answers end at line 10 * 17: drop its FSW_HEALTH and FSW_AUTH (the last two)
+    path.write_text("".join(lines[:10 * 17 - 2] + lines[10 * 17:]))
+    log = read_log(path, codec)
+    assert log.steps[9].stop_after and "FSW_HEALTH" not in {r.name for r in log.steps[9].answers}
+    ref = {s.k: [r.frame for r in s.answers] for s in log.steps}
+    mine = {k: list(v) for k, v in ref.items()}
+    mine[9] = mine[9] + [_frames(codec, 9)[-1]]
+    d = diff.compare(mine, ref, codec, diff.default_tolerances(codec), range(20),
+                     _no_reference(log))
+    (health,) = [f for f in d["frames"] if f["frame"] == "FSW_HEALTH"]
+    assert (health["extra"], health["no_reference"]) == (0, 1) and d["ok"]
+    # the same extra frame elsewhere is extra
+    mine[5] = mine[5] + [_frames(codec, 5)[-1]]
+    d = diff.compare(mine, ref, codec, diff.default_tolerances(codec), range(20),
+                     _no_reference(log))
+    assert not d["ok"] and [f["extra_steps"] for f in d["frames"]
+                            if f["frame"] == "FSW_HEALTH"] == [[5]]

@@ -19,8 +19,10 @@ decision is another decision. A TOML file overrides it, in the signal's own unit
 **Counts.** Per frame: the steps whose frame the reference has and the replay not
 (``missing``), the other way round (``extra``), and the first such step. A step where the
 recorder refused the original's frame (``bus_rejected.log``: a new edt-fsw's first frames
-after a restart are counter jumps to it) has no reference value: the replay's frame there is
-counted as ``refused_in_reference``, neither compared nor extra.
+after a restart are counter jumps to it), or the last step before an outage (the original was
+killed in the middle of its answers; the replay's flight software is stopped after them), has
+no reference value there: the replay's frame is counted as ``no_reference``, neither compared
+nor extra.
 
 **Per signal:** frames compared, the largest and the RMS difference (replay - reference, in
 the signal's units), how many exceed the tolerance and the first step that does. The diff is
@@ -88,7 +90,7 @@ class FrameCount:
     replay: int = 0
     missing: list = field(default_factory=list)
     extra: list = field(default_factory=list)
-    refused: int = 0          # replay answers where the recorder had refused the original
+    refused: int = 0          # replay answers where the reference has none to give
 
     @property
     def first_step(self) -> int | None:
@@ -98,7 +100,7 @@ class FrameCount:
     def as_dict(self) -> dict:
         return {"frame": self.name, "reference": self.reference, "replay": self.replay,
                 "missing": len(self.missing), "extra": len(self.extra),
-                "refused_in_reference": self.refused,
+                "no_reference": self.refused,
                 "first_step": self.first_step, "missing_steps": self.missing[:20],
                 "extra_steps": self.extra[:20]}
 
@@ -154,8 +156,8 @@ def load_tolerances(path: str | Path, codec) -> dict[str, int]:
 def compare(replay: dict, reference: dict, codec, tolerances: dict[str, int],
             steps, refused: dict | None = None) -> dict:
     """The diff of two ``{step: [Frame]}`` over ``steps`` (module docstring), as a dict.
-    ``refused``: step -> the answer names the recorder refused there (the replay's answer at
-    such a step has no reference: counted as ``refused_in_reference``, not as extra)."""
+    ``refused``: step -> the answer names the reference cannot give there (the replay's answer
+    at such a step is counted as ``no_reference``, not as extra)."""
     refused = refused or {}
     specs = output_signals(codec)
     sig_diffs = {n: SignalDiff(n, codec.spec(n.split(".")[0]).message.get_signal_by_name(

@@ -137,7 +137,7 @@ def _report(opts, source, log, reference, replayed, facts, codec, tolerances) ->
     ref_answers, kind, ref_path = _reference_answers(log, reference)
     if reference is None and opts.update_golden:
         kind = "recorded (no golden log yet: a new one)"
-    refused = {} if reference is not None else {s.k: s.refused for s in log.steps if s.refused}
+    refused = {} if reference is not None else _no_reference(log)
     d = diff_mod.compare(replayed.answers, ref_answers, codec, tolerances, steps, refused)
     sim_s = len(steps) * log.period_ms / 1000.0
     clean = not replayed.unauthenticated and not replayed.incomplete
@@ -164,6 +164,21 @@ def _report(opts, source, log, reference, replayed, facts, codec, tolerances) ->
         "recorded_verdicts": _recorded_verdicts(source, log),
         "out": None,
     }
+
+
+def _no_reference(log) -> dict:
+    """step -> the answers the recording cannot give there: refused by the recorder, or cut
+    by the kill at the last step before an outage (bench.replay.diff)."""
+    from bench.replay.log import ANSWERS
+
+    out = {}
+    for s in log.steps:
+        names = set(s.refused)
+        if s.stop_after:
+            names |= set(ANSWERS) - {r.name for r in s.answers}
+        if names:
+            out[s.k] = names
+    return out
 
 
 def _recorded_verdicts(source, log) -> dict:
