@@ -96,7 +96,7 @@ class FswChild:
         self.cmd = fsw_cmd
         values = fsw_cmd.values(bus_cfg, key_file, run_dir, period_s)
         if fsw_cmd.is_default:
-            self.argv = edt_fsw_argv(python, run_dir, key_file, period_s, idle_s=60.0)
+            self.argv = edt_fsw_argv(python, run_dir, key_file, period_s)
         elif fsw_cmd.is_external:
             self.argv = None
         else:
