@@ -21,10 +21,17 @@ import cantools
 import numpy as np
 import pytest
 
+import wallclock
 from test_hil_loop import CHILD_ENV, ROOT, STARTUP_BUDGET_S, bus_flags, run_loop, \
     write_scenario
 
 pytestmark = pytest.mark.bus
+
+#: Wall-clock bounds of these runs, written for the host, times the vcan stage's measured
+#: round-trip slowdown (wallclock.py): a lock-step step is a few frames' round trips, and the
+#: plant's wait for an answer must not expire where every answer takes longer.
+RT = wallclock.scale("roundtrip")
+LOCKSTEP_TIMEOUT = f"lockstep_timeout_s = {0.5 * RT:g}\n"
 
 
 def entry(summary: dict, name: str) -> dict:
@@ -48,9 +55,9 @@ def restart_and_hang(tmp_path_factory, bus_config_factory):
     tmp = tmp_path_factory.mktemp("restart_hang")
     sc = write_scenario(tmp, '[control]\nmode = "active"\n[libration]\nalpha_deg = 10.0\n'
                         'beta_deg = 15.0\n[run]\nduration_s = 620\nspeed = "lockstep"\n'
-                        'lockstep_timeout_s = 0.5\n'
+                        + LOCKSTEP_TIMEOUT +
                         '[faults]\nfsw_crash_restart = "300:10"\nfsw_hang = "520:6"\n')
-    res, s, out, wall = run_loop(tmp, bus_config_factory(), sc, timeout_s=240)
+    res, s, out, wall = run_loop(tmp, bus_config_factory(), sc, timeout_s=240 * RT)
     return res, s, out, np.load(out / "truth.npz")
 
 
@@ -102,8 +109,8 @@ def test_fsw_crash(tmp_path, bus_config):
     and stays there; the run completes."""
     sc = write_scenario(tmp_path, '[control]\nmode = "open"\n[faults]\nfsw_crash = 20.0\n'
                         '[switch]\nwatchdog_s = 3.0\ndefault_closed = true\n'
-                        '[run]\nduration_s = 40\nspeed = "lockstep"\nlockstep_timeout_s = 0.5\n')
-    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120)
+                        '[run]\nduration_s = 40\nspeed = "lockstep"\n' + LOCKSTEP_TIMEOUT)
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120 * RT)
     assert res.returncode == 0, res.stderr[-3000:]
     assert s["ok"] and s["steps"] == 40 and s["crash"] is None
     assert s["exit_codes"]["fsw"] == -signal.SIGKILL and s["watchdog_trips"] == 1
@@ -139,14 +146,15 @@ def test_plant_stall(tmp_path, bus_config):
     command (no burst), no deadline miss blamed on the flight software."""
     sc = write_scenario(tmp_path, '[control]\nmode = "active"\n[faults]\nplant_stall = "20:3"\n'
                         '[run]\nduration_s = 40\nspeed = 8\n')
-    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120)
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120 * RT)
     e = entry(s, "plant_stall")
     assert e["passed"], (e["failures"], e["reaction"], e["counts"])
     assert s["watchdog_trips"] == 0 and s["crash"] is None
     stalls = [st for st in s["plant_stalls"]["list"] if st["wall_s"] > 1.0]
     assert len(stalls) == 1 and abs(stalls[0]["t_s"] - e["at_s"]) <= 1.0, s["plant_stalls"]
     # 3 s stop, less at most one receive slice (0.25 s) it fell into, +- 50 ms of scheduling
-    assert 3.0 - 0.3 <= stalls[0]["wall_s"] <= 3.0 + 0.05, stalls
+    # (times the round-trip slowdown)
+    assert 3.0 - 0.3 <= stalls[0]["wall_s"] <= 3.0 + 0.05 * RT, stalls
     tr = np.load(out / "truth.npz")
     assert np.all(tr["cmd_rx_ns"][1:] >= 0)            # every step answered: no burst
     assert np.all(tr["watchdog"] == 0)
@@ -163,7 +171,7 @@ def test_disk_full(tmp_path, bus_config):
         pytest.skip("disk_full needs root (CAP_SYS_ADMIN) to mount a tmpfs on the run folder")
     sc = write_scenario(tmp_path, '[control]\nmode = "active"\n[faults]\ndisk_full = 100\n'
                         '[run]\nduration_s = 300\nspeed = "lockstep"\n')
-    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120)
+    res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=120 * RT)
     assert res.returncode == 4, res.stderr[-3000:]
     e = entry(s, "disk_full")
     assert e["passed"], (e["failures"], e["reaction"], e["counts"])
