@@ -191,7 +191,6 @@ speed = 10
 
 
 @pytest.mark.bus
-@pytest.mark.not_in_vm(reason="a paced run with a restart and the recording saved")
 def test_demo_like_run_has_no_unplanned_event(tmp_path, bus_config):
     """Ground link on, the recording saved (as make demo on a host without a display), edt-fsw
     killed and restarted: the story holds the planned silence and nothing else (no other
@@ -214,3 +213,24 @@ def test_demo_like_run_has_no_unplanned_event(tmp_path, bus_config):
     plant = json.loads((out / "plant_stats.json").read_text())
     assert fsw["restart"]["kind"] == "warm"
     assert fsw["jit"]["in_loop"] == {} and plant["jit"]["in_loop"] == {}
+
+
+def test_demo_repeat_runs_make_demos_scenario(tmp_path):
+    """The benchmark's command line is make demo's (bench.demo) with a bus and a MAVLink port
+    of its own and the recording saved; --fault-at moves the demo's kill in a copy of the
+    scenario; bad input exits 2."""
+    from argparse import Namespace
+
+    from bench.loop import scenario as sc
+    from bench.perf import demo_repeat
+
+    args = Namespace(mavlink="on", rerun="save", speed=None, duration=600.0, fault_at=200.0)
+    path = demo_repeat.scenario_file(tmp_path, args)
+    cmd = demo_repeat.demo_command(tmp_path / "run", args, path)
+    assert cmd[1:3] == ["-m", "bench.demo"] and cmd[cmd.index("--rerun") + 1] == "save"
+    assert cmd[cmd.index("--mavlink") + 1].startswith("127.0.0.1:") and "udp_host" in cmd
+    cfg = sc.resolve(str(path), cli={"run.duration_s": 600.0})
+    assert [(f["name"], f["at_s"], f["duration_s"]) for f in cfg["faults"]] == \
+        [("fsw_crash_restart", 200.0, 30.0)]
+    assert str(cfg["run"]["speed"]) == "60" and cfg["control"]["mode"] == "active"  # the rest: demo's
+    assert demo_repeat.main(["-n", "0"]) == 2

@@ -11,12 +11,14 @@ the machine's load; at the end the counts over the runs (min / median / max).
 
 A run's wall time is ~50 s at 60x plus each edt-fsw's start-up (a cold numba cache compiles
 for minutes: warm it with one run first). ``--speed`` and ``--duration`` shorten a run; the
-fault stays at the scenario's 2200 s unless ``--fault-at`` moves it.
+fault stays at the scenario's 2200 s unless ``--fault-at`` moves it (a copy of demo.toml with
+the kill moved, in the output folder).
 
 usage:
   python -m bench.perf.demo_repeat                       # 10 runs, as make demo
   python -m bench.perf.demo_repeat -n 2 --speed 120 --json
   python -m bench.perf.demo_repeat -n 3 --rerun off --mavlink off   # the same without them
+  python -m bench.perf.demo_repeat -n 2 --speed 10 --duration 600 --fault-at 200   # loaded host
 
 Exit code: 0 when every run completed without an unplanned event, 1 otherwise, 2 bad input.
 """
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import socket
 import statistics
 import subprocess
@@ -42,19 +45,33 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def demo_command(out: Path, args) -> list[str]:
+def scenario_file(base: Path, args) -> Path | None:
+    """The demo scenario with its kill moved to ``--fault-at`` (None: the demo's own)."""
+    if args.fault_at is None:
+        return None
+    text = (ROOT / "bench" / "scenarios" / "demo.toml").read_text()
+    moved = re.sub(r'^fsw_crash_restart = "[0-9.]+:', f'fsw_crash_restart = "{args.fault_at:g}:',
+                   text, count=1, flags=re.M)
+    if moved == text:
+        raise SystemExit("error: bench/scenarios/demo.toml has no fsw_crash_restart to move")
+    path = base / "demo_scenario.toml"
+    path.write_text(moved)
+    return path
+
+
+def demo_command(out: Path, args, scenario: Path | None = None) -> list[str]:
     """The ``python -m bench.demo`` command line of one run."""
     from bench.perf.loop_latency import unique_bus
 
     mav = args.mavlink if args.mavlink != "on" else f"127.0.0.1:{_free_udp_port()}"
     cmd = [sys.executable, "-m", "bench.demo", "--json", "--out", str(out), "--rerun",
            args.rerun, "--mavlink", mav, *unique_bus()]
+    if scenario is not None:
+        cmd += ["--scenario", str(scenario)]
     if args.speed:
-        cmd += ["--speed", str(args.speed)]
+        cmd += ["--speed", f"{args.speed:g}"]
     if args.duration:
         cmd += ["--duration", f"{args.duration:g}"]
-    if args.fault_at is not None:
-        cmd += ["--fault", f"fsw_crash_restart@{args.fault_at:g}:30"]
     return cmd
 
 
@@ -65,7 +82,8 @@ def one_run(i: int, base: Path, args) -> dict:
     out = base / f"run{i:02d}"
     load = os.getloadavg()[0]
     t0 = time.monotonic()
-    res = subprocess.run(demo_command(out, args), capture_output=True, text=True, cwd=ROOT,
+    res = subprocess.run(demo_command(out, args, scenario_file(base, args)),
+                         capture_output=True, text=True, cwd=ROOT,
                          stdin=subprocess.DEVNULL, timeout=args.timeout)
     wall = time.monotonic() - t0
     row = {"run": i, "folder": str(out), "exit_code": res.returncode, "wall_s": round(wall, 1),
@@ -113,7 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument("--speed", type=float, help="N x real time (default: the demo's 60)")
     ap.add_argument("--duration", type=float, metavar="S", help="sim seconds (default 3000)")
     ap.add_argument("--fault-at", type=float, metavar="S",
-                    help="add a fsw_crash_restart at S s (30 s down) to the demo's own")
+                    help="move the demo's fsw_crash_restart to S s (still 30 s down); with a "
+                    "--duration shorter than the demo's 2200 s")
     ap.add_argument("--rerun", default="save", help="the demo's --rerun (default save)")
     ap.add_argument("--mavlink", default="on",
                     help="on (a free local port, default), off, or ADDR:PORT")
