@@ -133,3 +133,16 @@ def test_a_flight_software_without_optional_frames_replays(tmp_path, bus_cli_arg
     assert frames["FSW_HEALTH"]["missing"] == 60 and frames["EDT_SWITCH_CMD"]["missing"] == 0
     assert "EDT_SWITCH_CMD.REASON" in rep["diff"]["diverged"]
     assert rep["replay"]["incomplete"] == [] and rep["replay"]["feed_wall_s"] < 40
+
+
+def test_the_c_flight_software_replays_the_demo_golden_log_bit_identical(bus_cli_args):
+    """The golden log edt-fsw (Python) wrote, replayed into the C build (firmware_sim/c,
+    .build/edt-fsw-c, through --fsw CMD like any other flight software): bit-identical."""
+    from hil_tests.fsw_c_build import BINARY, build
+
+    build("fsw-c")
+    golden = DATA / "demo_600" / "golden.log.gz"
+    rep = replay(golden, "--golden", golden, "--fsw",
+                 f"{BINARY} -i {{interface}} -c {{channel}} --port {{port}} "
+                 f"--key-file {{key_file}}", bus_cli_args=bus_cli_args)
+    assert rep["ok"] and rep["identical"] and rep["replay"]["answered"] == 600

@@ -9,7 +9,9 @@ REASON, FSW_STATE_ANG, FSW_STATE_RATE, FSW_PARAMS, FSW_HEALTH) with the golden l
 the run's own recorded answers when no --golden is given. Where the recording has an outage
 (no answer for 2 or more steps: the flight software was killed and restarted) the replay
 stops its flight software after the last answered step and starts a new one for the first
-answered step after it. docs/replay.md.
+answered step after it (edt-fsw: from the checkpoint the original's resumed from, as the run's
+fsw_stats.json says). The frames the recorder refused (bus_rejected.log) are fed as they were
+on the bus, never authenticated again. docs/replay.md; the replay node: docs/icd.md 14.
 
 RUN_OR_LOG: a run folder (its bus.log, and its fsw.toml: the [fsw] table the run's edt-fsw
 flew) or a candump log (a fsw.toml beside it is used the same way; .gz is read too).
@@ -28,7 +30,8 @@ examples:
   edt-bench replay RUN --out /tmp/replay1     report.json, answers.log, replay.log, fsw files
 
 Bus: -i/-c as everywhere; by default a host-only udp_host group of the replay's own (never the
-bench's default group, so a replay cannot disturb a live run).
+bench's default group, so a replay cannot disturb a live run); with --fsw external the bus as
+resolved (your flight software must be on it, with the key of --key-file).
 
 Exit codes: 0 every output within tolerance, no frame missing or extra (with --update-golden:
 the golden log was written); 1 outside tolerance, frames missing or extra, or an answer that

@@ -12,6 +12,8 @@ Prints, for one 3000 s log of the ``demo`` scenario (lock-step; a ``fsw_crash_re
 usage:
   python -m bench.perf.replay_speed               # makes the run, then replays it (twice)
   python -m bench.perf.replay_speed --run DIR     # replay an existing run folder
+  python -m bench.perf.replay_speed --run DIR --fsw '.build/edt-fsw-c -i {interface} \
+      -c {channel} --port {port} --key-file {key_file}'       # the C flight software
 """
 from __future__ import annotations
 
@@ -39,6 +41,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", type=Path, help="an existing run folder to replay")
     ap.add_argument("--repeats", type=int, default=2, help="replays (the best is reported)")
+    ap.add_argument("--fsw", default="edt-fsw", help="the flight software (as edt-bench "
+                    "replay --fsw), e.g. '.build/edt-fsw-c -i {interface} -c {channel} "
+                    "--port {port} --key-file {key_file}'")
     args = ap.parse_args(argv)
     run_wall = None
     if args.run is None:
@@ -52,8 +57,8 @@ def main(argv=None) -> int:
         print(f"closed loop (edt-bench run --speed lockstep, 3000 s): {run_wall:.1f} s wall")
     best = None
     for _ in range(max(1, args.repeats)):
-        wall, r = bench("replay", args.run, "--json")
-        if r.returncode != 0:
+        wall, r = bench("replay", args.run, "--json", "--fsw", args.fsw)
+        if r.returncode not in (0, 1):      # 1: answers differ (timing is what this measures)
             sys.exit(f"edt-bench replay: exit {r.returncode}\n{r.stderr[-2000:]}")
         rep = json.loads(r.stdout)
         if best is None or wall < best[0]:
@@ -61,10 +66,12 @@ def main(argv=None) -> int:
     wall, rep = best
     sim_s = rep["steps"] * rep["period_s"]
     feed = rep["replay"]["feed_wall_s"]
-    print(f"replay of {sim_s:.0f} s ({rep['steps']} steps, {len(rep['starts'])} edt-fsw "
-          f"start(s)) into edt-fsw: {wall:.1f} s wall in all (process start to exit), "
+    print(f"replay of {sim_s:.0f} s ({rep['steps']} steps, {len(rep['starts'])} start(s) of "
+          f"{rep['fsw']}"
+          f"): {wall:.1f} s wall in all (process start to exit), "
           f"{feed:.1f} s of lock-step feeding ({sim_s / feed:.0f} sim s per wall s); "
-          f"identical to the recording: {rep['identical']}")
+          f"identical to the recording: {rep['identical']}"
+          + ("" if rep["ok"] else f" (diverged: {', '.join(rep['diff']['diverged'][:4])})"))
     if run_wall is not None:
         print(f"ratio replay / closed loop: {wall / run_wall:.2f} (in all), "
               f"{feed / run_wall:.2f} (feeding)")

@@ -70,15 +70,16 @@ def find_source(path: str | Path) -> Source:
                   rejected if rejected.is_file() and rejected != log else None)
 
 
-def replay_bus(bus_args) -> tuple[dict, str]:
-    """The replay's bus config: as given, else a udp_host group of its own (module docstring)."""
+def replay_bus(bus_args, own_group: bool = True) -> tuple[dict, str]:
+    """The replay's bus config: as given, else a udp_host group of its own (module docstring;
+    not for ``--fsw external``, whose flight software is on the bus as resolved)."""
     from protocols.bus import resolve_bus_config
 
     try:
         cfg, why = resolve_bus_config(bus_args)
     except Exception as exc:  # noqa: BLE001 - BusOpenError and friends
         raise BenchError(str(exc)) from None
-    if "(default" in why and cfg["interface"] == "udp_host":
+    if own_group and "(default" in why and cfg["interface"] == "udp_host":
         group = f"239.255.{random.randint(100, 250)}.{random.randint(1, 254)}"
         cfg = dict(cfg, channel=group)
         why = f"bus: udp_host on {group}, host (a group of the replay's own)"
@@ -183,7 +184,11 @@ def feed(log, source: Source, fsw_cmd, bus_args, work: Path, step_timeout_s: flo
         else:
             key_file = key_dir / "replay.key"
             key = write_key_file(key_file)
-        bus_cfg, why = replay_bus(bus_args)
+        bus_cfg, why = replay_bus(bus_args, own_group=not fsw_cmd.is_external)
+        if fsw_cmd.is_external:
+            print(f"edt-bench replay: --fsw external: starting no flight software; waiting "
+                  f"{startup_timeout_s:g} s for its first authenticated answer ({why}; key "
+                  f"{key_file})", file=sys.stderr, flush=True)
         try:
             bus, _ = open_bus(bus_cfg)
         except Exception as exc:  # noqa: BLE001
