@@ -44,6 +44,10 @@ EXPECTED_FAULTS: dict[str, frozenset[str]] = {
     # node spoofs (valid CRC, a random MAC, the genuine counter: a repeat), replays the run's
     # own frames (old counters) and babbles on ID 0x000 (not in the DBC).
     "hil_tests/test_faults_bus.py::": frozenset({"counter", "bad_mac", "unknown_id"}),
+    # two flight software (edt-fsw, then edt-fsw-c) answer the same recorded frames one after
+    # the other in one test, and two plants fly one after the other: each new sender counts
+    # from 0 ("counter"); the frames themselves must be clean.
+    "hil_tests/test_fsw_c_process.py::": frozenset({"counter"}),
 }
 #: Tests that attack the bus on purpose (edt-bench inject): their windows carry frames of every
 #: kind no bench node sends (unknown and extended IDs, remote frames, bad CRCs, counters out of
@@ -54,6 +58,9 @@ ATTACKED = frozenset({
     "hil_tests/test_bus_attacks.py::test_spoofed_switch_command_is_refused_and_counted",
     "hil_tests/test_bus_attacks.py::test_replayed_bus_log_is_refused_and_counted",
     "hil_tests/test_bus_attacks.py::test_flood_losses_are_accounted",
+    # garbage, malformed, forged and replayed frames between the steps of a recorded flight
+    # (the test checks the C flight software's reject counts and unchanged answers)
+    "hil_tests/test_fsw_c_process.py::test_garbage_and_forgeries_change_nothing_it_answers",
 })
 
 OUTSIDE = "(between tests)"
