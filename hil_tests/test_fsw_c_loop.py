@@ -8,6 +8,8 @@ watchdog trip), the bus carries nothing foreign, forged or implausible, the esti
 converges and the Sec. V law acts (the ``active`` scenario: 10/15 deg). The program takes the
 scenario's configuration from the run folder's ``fsw.toml`` (EDT_RUN_DIR) without being told,
 so it flies the scenario's mode, as edt-fsw does. Its own report agrees with the plant.
+Replayed across a restart (edt-bench replay of edt-fsw's golden log), it differs from edt-fsw
+only where its cold start says it must.
 """
 from __future__ import annotations
 
@@ -87,3 +89,29 @@ def test_it_flew_the_scenarios_configuration_and_reports_the_same(c_run):
     recorded = s["recorder"]["crypto_pdus"]["verified"]
     assert recorded["FSW_HEALTH"] == report["sent"]["FSW_HEALTH"] == SECONDS
     assert recorded["FSW_STATE_ANG"] == report["sent"].get("FSW_STATE_ANG"), recorded
+
+
+def test_replayed_across_a_restart_it_differs_from_edt_fsw_only_by_its_cold_start(bus_config):
+    """edt-bench replay of the golden log edt-fsw wrote over a restart (ground_restart: ground
+    overrides, edt-fsw killed at 150 s and started again warm from its checkpoint at 217 s)
+    into edt-fsw-c: the same commands, reasons and parameters at every step; estimates and
+    health identical up to the restart, and different only after it, where edt-fsw-c starts
+    cold (no NVM: docs/icd.md 12) and so declares CONVERGED later."""
+    from hil_tests.test_replay import DATA, replay
+
+    build("fsw-c")
+    golden = DATA / "ground_restart" / "golden.log.gz"
+    rep = replay(golden, "--golden", golden, "--fsw",
+                 f"{BINARY} -i {{interface}} -c {{channel}} --key-file {{key_file}}",
+                 bus_cli_args=bus_config_to_cli(bus_config), codes=(1,))
+    assert rep["replay"]["unanswered"] == 0 and rep["fsw_exit_codes"] == [0, 0]
+    (outage,) = rep["outages"]
+    restart = outage["restart_at"]
+    assert rep["starts"] == [0, restart]
+    by = {s["signal"]: s for s in rep["diff"]["signals"]}
+    for sig in ("EDT_SWITCH_CMD.SWITCH_CMD", "EDT_SWITCH_CMD.REASON", "FSW_PARAMS.MODE",
+                "FSW_PARAMS.GND_OVR", "FSW_PARAMS.VT_TH", "FSW_HEALTH.RESETS"):
+        assert by[sig]["beyond"] == 0 and by[sig]["compared"] >= 300, by[sig]
+    differing = {k: s for k, s in by.items() if s["beyond"]}
+    assert "FSW_HEALTH.CONVERGED" in differing                    # the cold start shows
+    assert all(s["first_step"] >= restart for s in differing.values()), differing
