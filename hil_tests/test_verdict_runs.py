@@ -8,9 +8,9 @@ bus; the pure parts are in test_verdict_under_load.py).
   ``edt-bench run`` process, where the recorder thread lives) with a receive buffer that 3 s
   of lock-step traffic would overflow many times over: the plant waits for it
   (:mod:`bench.loop.backpressure`), the run is ok and the gate says it waited;
-* a paced run whose recorder is starved the same way (its receive buffer kept small with the
-  scenario's ``recorder_rcvbuf_bytes`` so that 3 s overflow it for sure) loses frames and says
-  so: ``recording_incomplete``, exit 5, and zero foreign, forged, implausible or counter events.
+* a paced run whose recorder is starved the same way (its receive buffer the kernel's smallest,
+  with the scenario's ``recorder_rcvbuf_bytes``, so that 3 s overflow it for sure) loses frames
+  and says so: ``recording_incomplete``, exit 5, and zero foreign, forged, implausible or counter events.
 
 The SIGSTOP is sent once the loop is under way: the test listens on the same bus and waits for
 SIM_TIME of step :data:`STOP_AT_STEP`.
@@ -30,12 +30,12 @@ from pathlib import Path
 import can
 import pytest
 
+import wallclock
 from hil_tests.conftest import bus_config_to_cli
 from protocols.codec import Codec
 
 ROOT = Path(__file__).resolve().parents[1]
-IN_VM = os.environ.get("EDT_IN_VM") == "1"
-STARTUP_S = 600.0 if IN_VM else 120.0
+STARTUP_S = wallclock.budget_s(120.0, "startup")
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")
 STOP_S = 3.0                      # how long the recorder is stopped [s of wall time]
 STOP_AT_STEP = 20
@@ -153,8 +153,10 @@ def test_lockstep_loses_nothing_while_the_recorder_is_stopped(tmp_path, bus_conf
 
 def test_a_starved_recorder_in_a_paced_run_is_recording_incomplete_not_an_attack(
         tmp_path, bus_config):
+    # the kernel's smallest buffer (a few frames): the 3 s stop overflows it at any pace the
+    # machine keeps (a slow guest runs "10x" nearer 1x); it may lose frames without the stop too
     proc, out = start_run(tmp_path, bus_config, '[run]\nduration_s = 150\nspeed = 10\n'
-                          'recorder_rcvbuf_bytes = 131072\n', "starved")
+                          'recorder_rcvbuf_bytes = 1024\n', "starved")
     try:
         wait_for_step(bus_config, STOP_AT_STEP, proc)
         starve(proc, STOP_S)

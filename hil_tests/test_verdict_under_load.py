@@ -5,7 +5,10 @@ test_verdict_runs.py).
   of the stamped drop count, a frame that would be ``bad_mac``, ``implausible`` or a counter
   anomaly is ``unjudged_after_loss`` (still refused), and afterwards it is judged again;
   frames judged by themselves alone (foreign, a bad CRC) stay what they are;
-* the holding pen: a candidate whose PDU may be among the lost is ``unjudged_after_loss``;
+* the holding pen: a candidate whose PDU may be among the lost is ``unjudged_after_loss``, and
+  so is a pair that fails after a loss until its producer verifies again;
+* the recorder's monitor: an answer to a step whose SIM_TIME it lost, and a SIM_TIME ahead
+  across a loss, are unjudged however late they come (not only within the horizon);
 * the run's verdict: ``recording_incomplete`` (exit 5) when an observer lost frames and nothing
   was forged, and never in place of a forgery seen (exit 3);
 * the lock-step gate (:mod:`bench.loop.backpressure`): the plant waits for the recorder, and
@@ -26,7 +29,7 @@ from bench.commands.run import EXIT_BUS_NOT_CLEAN, EXIT_RECORDING_INCOMPLETE, ex
 from bench.loop import integrity
 from bench.loop.backpressure import ObserverGate, StepReporter
 from protocols.codec import UNJUDGED, Codec
-from protocols.receiver import LOSS_HORIZON_STEPS, Receiver
+from protocols.receiver import LOSS_HORIZON_STEPS, Receiver, Unjudged
 from protocols.secoc import new_key
 from protocols.secured import HoldingPen
 
@@ -114,6 +117,92 @@ def test_the_pen_counts_a_candidate_whose_pdu_may_be_lost_as_unjudged():
     pen.new_step(rx, grace=0)
     assert rx.rejects_by_frame == {"TAM_SC": {UNJUDGED: 1}}
     assert rx.lost_frames["PLANT_AUTH"] == 1 and pen.after_loss == {"TAM_SC": 1}
+
+
+def test_an_answer_to_a_step_whose_sim_time_was_lost_is_unjudged_long_after_the_loss():
+    """The recorder lost SIM_TIME 4..8 (its clock jumped 3 -> 9 across the loss): edt-fsw's
+    late answers to those steps are unjudged however many steps later they come (a backlog);
+    an answer to a step far ahead, with nothing lost since, is implausible as before."""
+    from bench.loop.bus_monitor import BusMonitor
+
+    drops = [0]
+    key = new_key()
+    codec, plant, fsw = Codec(key=key), Codec(), Codec(key=key)
+    mon = BusMonitor(codec, 1.0, drops=lambda: drops[0])
+    rx = Receiver(codec, check=mon.check, freshness=mon.freshness, drops=lambda: drops[0])
+
+    def observe(msg):
+        frame = rx.feed(msg)
+        if frame is not None:
+            mon.commit(frame)
+            if frame.name == "SIM_TIME":
+                rx.tick()
+
+    def sim_time(k):
+        return plant.encode("SIM_TIME", SIM_TIME_MS=k * 1000, STEP=k)
+
+    def cmd(k):
+        return fsw.encode("EDT_SWITCH_CMD", SWITCH_CMD=1, REASON=0, STEP=k)
+
+    for k in range(4):
+        observe(sim_time(k))
+    for k in range(4, 9):
+        sim_time(k)                                # dropped by the kernel
+    drops[0] = 5
+    for k in range(9, 9 + 3 * LOSS_HORIZON_STEPS):
+        observe(sim_time(k))
+    assert mon.step == 8 + 3 * LOSS_HORIZON_STEPS and not rx.after_loss()
+    assert mon.in_hole(6) and not mon.in_hole(3) and not mon.in_hole(9)
+    observe(cmd(6))                                # long after the horizon
+    assert rx.rejects[UNJUDGED] == 1 and rx.unjudged_as["implausible"] == 1
+    assert rx.rejects["implausible"] == 0
+    observe(cmd(mon.step + 20))                    # ahead, nothing lost since: judged
+    assert rx.rejects["implausible"] == 1 and rx.rejects[UNJUDGED] == 1
+
+
+def test_a_sim_time_far_ahead_across_a_loss_is_unjudged_and_without_a_loss_implausible():
+    from bench.loop.bus_monitor import BusMonitor
+
+    drops = [0]
+    codec = Codec()
+    mon = BusMonitor(codec, 1.0, drops=lambda: drops[0])
+    plant = Codec()
+
+    def frame(k):
+        return codec.decode(plant.encode("SIM_TIME", SIM_TIME_MS=k * 1000, STEP=k))
+    mon.commit(frame(0))
+    mon.commit(frame(1))
+    why = mon.check(frame(30))                     # no loss: a clock pulled ahead
+    assert why is not None and not isinstance(why, Unjudged)
+    drops[0] = 1
+    assert isinstance(mon.check(frame(31)), Unjudged)
+
+
+def test_a_producer_is_not_judged_by_its_pdus_until_one_verifies_after_a_loss():
+    """A PDU that verifies no held candidate right after a loss (what its freshness is
+    resolved against may have holes) is unjudged, also after a step marked the drop count,
+    until a pair of that producer verifies again; then it is bad_mac."""
+    drops = [0]
+    key = new_key()
+    codec, plant, forger = Codec(key=key), Codec(key=key), Codec(key=new_key())
+    rx = Receiver(codec, loss_horizon=0)           # the pen's own rule only
+    pen = HoldingPen(codec, lambda: drops[0])
+
+    def hold_and_pair(pdu_codec, step=3):
+        msg = plant.encode("TAM_SC", **B)
+        pen.hold(codec.decode(msg), rx)
+        return pen.pair(codec.decode(pdu_codec.crypto_pdu(msg, step)), lambda _f: step, rx)
+    assert hold_and_pair(plant).frame is not None
+    drops[0] = 7
+    pen.new_step(rx)                               # the step marks the new count
+    assert hold_and_pair(forger).frame is None     # the candidate stays held
+    assert rx.rejects_by_frame == {"PLANT_AUTH": {UNJUDGED: 1}}
+    assert pen.pairing.holding("TAM_SC") == 1
+    pen.new_step(rx, grace=0)                      # settled: its PDU may be among the lost
+    assert rx.rejects_by_frame["TAM_SC"] == {UNJUDGED: 1}
+    assert hold_and_pair(plant).frame is not None  # the producer verified: judged again
+    assert hold_and_pair(forger).frame is None
+    assert rx.rejects_by_frame["PLANT_AUTH"] == {UNJUDGED: 1, "bad_mac": 1}
 
 
 def _summary(observers: dict, completed: bool = True) -> dict:

@@ -44,8 +44,13 @@ step the drop count changed, a frame the node would refuse as ``bad_mac``, ``imp
 ``counter_repeat`` or ``counter_jump`` is counted as ``unjudged_after_loss`` instead (what it
 would have been is kept in ``unjudged_as``). The frame is still refused, never used. Foreign
 and malformed frames (``foreign``, CRC, unknown ID ...) are judged by the frame alone and stay
-what they are. A forger who overflows one observer's queue thus hides from that observer only,
-and the run is not ``ok`` either way (the summary's ``recording_incomplete``).
+what they are. Beyond the horizon a check can still say that it cannot judge (it returns an
+:class:`Unjudged` why): the recorder's monitor for an answer to a step whose SIM_TIME it lost
+(an edt-fsw working through a backlog answers such steps long after the loss), the holding pen
+for a pair of a producer none of whose pairs verified since the loss
+(:meth:`protocols.secured.HoldingPen.desynced`). A forger who overflows one observer's queue
+thus hides from that observer only, and the run is not ``ok`` either way (the summary's
+``recording_incomplete``).
 """
 from __future__ import annotations
 
@@ -96,6 +101,16 @@ class DropCount(Protocol):
     """The kernel's receive-queue drop count stamped on the last frame (None: unknown)."""
 
     def __call__(self) -> int | None: ...
+
+
+class Unjudged(str):
+    """A check's answer (a ``why``) that says the frame cannot be judged: what its verdict
+    rests on (a SIM_TIME, the producer's last frames) may be among the frames this node lost.
+    :meth:`Receiver.refuse` and a ``check`` returning one count the frame as
+    ``unjudged_after_loss`` (and in ``unjudged_as`` under the reason it was refused for),
+    whatever the loss horizon says."""
+
+    __slots__ = ()
 
 
 class _CounterState:
@@ -339,10 +354,11 @@ class Receiver:
             return "?"
 
     def _reject(self, reason: str, name: str, detail: str) -> None:
-        if reason in self.unjudged_as and self.after_loss():
+        if reason in self.unjudged_as and (isinstance(detail, Unjudged) or self.after_loss()):
             self.unjudged_as[reason] += 1
-            detail = f"would be {reason} ({detail}), but within {self.loss_horizon} steps of " \
-                     f"a receive-queue overflow"
+            detail = f"would be {reason} ({detail})" + (
+                "" if isinstance(detail, Unjudged) else
+                f", but within {self.loss_horizon} steps of a receive-queue overflow")
             reason = UNJUDGED
         self.rejects[reason] = self.rejects.get(reason, 0) + 1
         key = name if name in self.accepted else "?"
@@ -400,4 +416,5 @@ class Receiver:
         }
 
 
-__all__ = ["Receiver", "COUNTER_REASONS", "REJECT_REASONS", "JUDGED_REASONS", "LOSS_HORIZON_STEPS"]
+__all__ = ["Receiver", "Unjudged", "COUNTER_REASONS", "REJECT_REASONS", "JUDGED_REASONS",
+           "LOSS_HORIZON_STEPS"]

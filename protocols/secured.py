@@ -44,6 +44,9 @@ then checked against, what it does with it). Its accounting, with a
 * a PDU that verifies none of the held candidates of its link is ``bad_mac`` ("verifies no
   held ...") unless the queue overflowed (then ``unjudged_after_loss``: its frame may be
   among the lost); one that finds none is lost (``unlinked``);
+* after an overflow, a producer's pairs are not judged (``unjudged_after_loss``, not
+  ``bad_mac``) until one of its pairs verifies again (:meth:`HoldingPen.desynced`): what its
+  freshness is resolved against (its last frames, the steps the node saw) may have holes;
 * an authentic but implausible frame (a replay of this run's, an old step's) is refused with
   its PDU (:meth:`HoldingPen.refuse_pair`), so that neither counts as its producer's.
 
@@ -58,6 +61,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, NamedTuple, Protocol
 
 from protocols import secoc
+from protocols.receiver import Unjudged
 
 #: Candidates held per frame name at most (several steps' worth of a forger's frames).
 MAX_HELD = 32
@@ -238,6 +242,8 @@ class HoldingPen:
         self.steps = 0                    # steps so far: a candidate's age
         self.after_loss = dict.fromkeys(names, 0)
         self.timed_out = dict.fromkeys(names, 0)
+        self._start = drops()
+        self._verified_at: dict[str, int | None] = {}   # PDU name -> drops at its last pair
 
     def holds(self, name: str) -> bool:
         """True for a frame this pen takes: a secured frame or a cryptographic PDU."""
@@ -259,12 +265,13 @@ class HoldingPen:
             name = self.codec.link_of(pdu)
             if not self.pairing.holding(name):
                 receiver.lose(pdu.name)     # unlinked: its frame was lost on the way
-            elif self.lost(self.pairing.first_tag(name).drops):
+            elif self.lost(self.pairing.first_tag(name).drops) or self.desynced(pdu.name):
                 receiver.unjudged(pdu, f"verifies no held {name}, after a receive-queue "
                                   f"overflow (its {name} may be among the lost)")
             else:
                 receiver.refuse(pdu, "bad_mac", f"verifies no held {name}")
             return match
+        self._verified_at[pdu.name] = self._drops()
         if match.earlier:
             for old in match.earlier:
                 self._unverified(old, receiver)
@@ -277,8 +284,9 @@ class HoldingPen:
         """An authentic but implausible frame: it and its PDU are refused, so that neither
         counts as received from its producer (``pdu_label``: the PDU's name in the detail)."""
         receiver.refuse(frame, "implausible", why)
-        receiver.refuse(pdu, "implausible",
-                        f"the {pdu_label or pdu.name} of a refused {frame.name}")
+        detail = f"the {pdu_label or pdu.name} of a refused {frame.name}"
+        receiver.refuse(pdu, "implausible", Unjudged(detail) if isinstance(why, Unjudged)
+                        else detail)
 
     def expire(self, receiver: Verdicts, grace: int = 1, names=None) -> None:
         """Count a step, and settle the candidates (of ``names``; None: all) that have already
@@ -320,13 +328,21 @@ class HoldingPen:
         return now is not None and (now != self._drops_at or
                                     (self._since_arrival and now != drops_then))
 
+    def desynced(self, pdu: str) -> bool:
+        """True when frames were dropped since a pair of ``pdu``'s producer last verified (or
+        since the start): what this node resolves that producer's freshness against (its
+        last frames, the steps it saw) may have holes, so a pair that does not verify is not
+        evidence of forgery until one verifies again."""
+        now = self._drops()
+        return now is not None and now != self._verified_at.get(pdu, self._start)
+
     def _unverified(self, held: Held, receiver: Verdicts) -> None:
         """A candidate not followed by its PDU: bad_mac, or loss after an overflow."""
         frame, (tag, _step, drops_then) = held        # Held(frame, PenTag)
         if self._dropped is not None:
             self._dropped(frame, tag)
         pdu = self.codec.secured_by(frame.name)
-        if self.lost(drops_then):            # its PDU may be what the kernel dropped
+        if self.lost(drops_then) or self.desynced(pdu):   # its PDU may be among the lost
             self.after_loss[frame.name] = self.after_loss.get(frame.name, 0) + 1
             receiver.unjudged(frame, f"not followed by its {pdu}, after a receive-queue "
                               f"overflow (the {pdu} may be among the lost)")

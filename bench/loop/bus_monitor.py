@@ -30,13 +30,18 @@ When the kernel dropped frames from the recorder's receive queue since the last 
 (``drops``), a ``SIM_TIME`` may be missing: several plant frames of a kind before the next
 ``SIM_TIME`` are then all kept, and a flight-software frame up to
 :data:`protocols.plausibility.MAX_STEP_GAP` steps ahead of the last ``SIM_TIME`` as answering
-one the recorder missed. Loss is counted, not mistaken for a second producer.
+one the recorder missed. The steps the clock skipped across a loss are remembered (holes): a
+flight-software frame answering one of them, however late (edt-fsw may work through a
+backlog), and a SIM_TIME further ahead than that across a loss, are not judged
+(:class:`protocols.receiver.Unjudged`: ``unjudged_after_loss``). Loss is counted, not
+mistaken for a second producer.
 """
 from __future__ import annotations
 
 from collections import OrderedDict
 
 from protocols.plausibility import MAX_STEP_GAP, StepClock
+from protocols.receiver import Unjudged
 from protocols.secoc import full_step
 
 PLANT_WINDOW_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK")
@@ -77,6 +82,7 @@ class BusMonitor:
         self._full_bits = self._bits["SIM_TIME"]
         self._sender = {m.name: tuple(m.senders) for m in codec.db.messages}
         self._last_full: dict[tuple, int] = {}   # transmitter -> its last full-width STEP
+        self._holes: list[tuple[int, int]] = []   # steps skipped across a loss (first, last)
 
     @property
     def step(self) -> int:
@@ -118,8 +124,11 @@ class BusMonitor:
         """Why ``frame`` is implausible, or None (see the module docstring)."""
         name = frame.name
         if name == "SIM_TIME":
-            why, _k = self.clock.check(frame.signals["SIM_TIME_MS"], frame.signals["STEP"],
-                                       lossy=self.lossy())
+            lossy = self.lossy()
+            why, k = self.clock.check(frame.signals["SIM_TIME_MS"], frame.signals["STEP"],
+                                      lossy=lossy)
+            if why is not None and lossy and k is not None and k > self.step:
+                return Unjudged(why)         # the plant's clock, ahead across a longer loss
             return why
         slot = self.slot(frame)
         if name in self._window:
@@ -132,6 +141,9 @@ class BusMonitor:
             if why is not None:
                 return why
         emitted = self._emitted.get(step)
+        if emitted is None and self.in_hole(step):
+            return Unjudged(f"{name} for step {step}, whose SIM_TIME was among the frames "
+                            f"this recorder lost")
         if emitted is None:
             if not (self.step < step <= self.step + MAX_STEP_GAP and self.lossy()):
                 return f"{name} for step {step}, but the last SIM_TIME was step {self.step}"
@@ -152,6 +164,10 @@ class BusMonitor:
         """True when the kernel dropped frames for this recorder since the last SIM_TIME."""
         now = self._drops()
         return now is not None and now != self._drops_at_step
+
+    def in_hole(self, step: int) -> bool:
+        """True for a step the clock skipped across a loss (its SIM_TIME lost here)."""
+        return any(lo <= step <= hi for lo, hi in self._holes)
 
     def _in_cycle(self, name: str, step: int) -> str | None:
         """Why a narrow-STEP frame is not part of its producer's current cycle (or None)."""
@@ -188,6 +204,10 @@ class BusMonitor:
                         self.withdrawn[est] += 1
 
     def _new_step(self, k: int) -> None:
+        last = self.clock.step
+        if last is not None and k > last + 1 and self.lossy():
+            self._holes.append((last + 1, k - 1))
+            self._holes = [h for h in self._holes if h[1] > k - MEMORY_STEPS]
         self.clock.commit(k)
         self._drops_at_step = self._drops()
         self._emitted[k] = self._emitted.get(k, 0) + 1
