@@ -57,6 +57,10 @@ def test_help_teaches_and_exits_0(binary):
     (["--set", "warp_factor=9", "--key-file", "K"], "warp_factor is not a field"),
     (["--set", "nvm_file=x.bin", "--key-file", "K"], "not supported by edt-fsw-c"),
     (["--max-cycles", "-3", "--key-file", "K"], "--max-cycles must be a number"),
+    (["-i", "udp_host", "--key-file", "K", "--config", "/"], "--config /: Is a directory"),
+    (["-i", "udp_host", "--key-file", "K", "--stats-file", "/nonexistent/dir/r.json"],
+     "--stats-file /nonexistent/dir/r.json cannot be written"),
+    (["-i", "udp_host", "--key-file", "/"], "key file / is not a regular file"),
 ])
 def test_bad_input_is_an_error_line_and_exit_2(binary, tmp_path, key_file, args, text):
     args = [str(key_file) if a == "K" else a for a in args]

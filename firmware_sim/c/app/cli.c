@@ -148,6 +148,11 @@ static int read_config(fsw_config_t *cfg, const char *path)
             return EXIT_USAGE;
         }
     }
+    if (ferror(fh)) {                    /* e.g. a directory: EISDIR */
+        fprintf(stderr, "error: --config %s: %s\n", path, strerror(errno));
+        fclose(fh);
+        return EXIT_USAGE;
+    }
     fclose(fh);
     return 0;
 }

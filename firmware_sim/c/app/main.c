@@ -138,7 +138,7 @@ int main(int argc, char **argv)
         puts(VERSION);
         return EXIT_CLEAN;
     }
-    if (load_key() != 0)
+    if (load_key() != 0 || report_check(cli.stats_file) != 0)
         return EXIT_USAGE;
     if (bus_open(&bus, cli.interface, cli.channel, cli.port, err, sizeof err) != 0) {
         fprintf(stderr, "error: cannot open the CAN bus: %s\n", err);

@@ -4,6 +4,7 @@
 #define _POSIX_C_SOURCE 200809L
 #include "report.h"
 
+#include <errno.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -98,6 +99,27 @@ static void body(FILE *f, const node_t *n, const rx_t *rx, const bus_t *bus, int
     fprintf(f, " \"bus\": {\"describe\": \"%s\", \"os_drops\": %lu, \"foreign_datagrams\": %lu, "
             "\"malformed_datagrams\": %lu}\n}\n", bus->describe, (unsigned long)bus->drops,
             bus->foreign_datagrams, bus->malformed_datagrams);
+}
+
+int report_check(const char *path)
+{
+    char tmp[4096];
+    FILE *f;
+    if (path == NULL)
+        return 0;
+    if (snprintf(tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp) {
+        fprintf(stderr, "error: --stats-file %s: the path is too long\n", path);
+        return -1;
+    }
+    f = fopen(tmp, "w");
+    if (f == NULL) {
+        fprintf(stderr, "error: --stats-file %s cannot be written: %s\n", path,
+                strerror(errno));
+        return -1;
+    }
+    fclose(f);
+    remove(tmp);
+    return 0;
 }
 
 void report_write(const char *path, const node_t *n, const rx_t *rx, const bus_t *bus,
