@@ -99,6 +99,9 @@ def test_a_one_line_estimator_change_fails_with_signal_and_step(tmp_path, bus_cl
                  bus_cli_args=bus_cli_args, codes=(1,))
     assert not rep["ok"] and rep["diff"]["diverged"]
     assert "FSW_HEALTH.NIS" in rep["diff"]["diverged"]
+    first = rep["diff"]["first_divergence"]
+    assert first["step"] == min(s["first_step"] for s in rep["diff"]["signals"]
+                                if s["beyond"])
     by = {s["signal"]: s for s in rep["diff"]["signals"]}
     for name in rep["diff"]["diverged"]:
         frame, signal = name.split(".")
@@ -146,3 +149,37 @@ def test_the_c_flight_software_replays_the_demo_golden_log_bit_identical(bus_cli
                  f"{BINARY} -i {{interface}} -c {{channel}} --port {{port}} "
                  f"--key-file {{key_file}}", bus_cli_args=bus_cli_args)
     assert rep["ok"] and rep["identical"] and rep["replay"]["answered"] == 600
+
+
+def test_refused_frames_are_fed_as_they_were_and_refused_again(tmp_path, bus_cli_args):
+    """demo_600 with a forged TAM_SC (BX 40000 nT, the next counter, a valid CRC, no
+    PLANT_AUTH) after the genuine one of steps 300..309, on the channel 'refused' (as a golden
+    log keeps what the recorder refused): the replayer sends them as they were, never
+    authenticated again, so edt-fsw refuses them as it did then and its answers stay
+    bit-identical. Authenticated, the forgery would be the step's TAM_SC (the last one):
+    measured with the same lines on the channel 'golden' (fed, and so authenticated, as
+    accepted frames), the answers diverge from step 300 on (FSW_HEALTH.NIS first)."""
+    golden = DATA / "demo_600" / "golden.log.gz"
+    codec = Codec()
+    lines = gzip.decompress(golden.read_bytes()).decode().splitlines(keepends=True)
+    out, k, forged = [], -1, 0
+    for line in lines:
+        out.append(line)
+        t, _chan, frame = line.split()
+        fid, data = frame.split("#")
+        if fid == "080":
+            k += 1
+        elif fid == "101" and 299 <= k < 309:          # TAM_SC of step k + 1
+            genuine = codec.decode(can.Message(arbitration_id=0x101, data=bytes.fromhex(data),
+                                               is_extended_id=False))
+            msg = codec.encode("TAM_SC", BX=40000, BY=0, BZ=0, STATUS=0,
+                               COUNTER=(genuine.counter + 1) % 16)
+            out.append(f"({float(t[1:-1]) + 5e-7:.6f}) refused 101#{bytes(msg.data).hex()}\n")
+            forged += 1
+    assert forged == 10
+    shutil.copyfile(DATA / "demo_600" / "fsw.toml", tmp_path / "fsw.toml")
+    edited = tmp_path / "forged.log"
+    edited.write_text("".join(out))
+    rep = replay(edited, "--golden", golden, bus_cli_args=bus_cli_args)
+    assert rep["ok"] and rep["identical"]
+    assert rep["recorded_verdicts"]["refused_inputs_fed"] == 10

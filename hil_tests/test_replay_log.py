@@ -132,7 +132,9 @@ def test_the_diff_within_and_beyond_one_lsb(codec):
     assert alpha["first_step"] == 7 and alpha["beyond"] == 13
     assert alpha["max_abs"] == pytest.approx(2e-6, rel=1e-3)
     assert alpha["rms"] == pytest.approx(2e-6 * (13 / 20) ** 0.5, rel=1e-3)
-    assert "FSW_STATE_ANG.ALPHA diverges first at step 7" in diff.verdict_lines(d)[0]
+    assert d["first_divergence"] == {"step": 7, "what": "FSW_STATE_ANG.ALPHA"}
+    assert diff.verdict_lines(d)[0] == "first divergence at step 7: FSW_STATE_ANG.ALPHA"
+    assert "FSW_STATE_ANG.ALPHA diverges first at step 7" in diff.verdict_lines(d)[1]
     assert "FSW_STATE_ANG.ALPHA" in diff.table(d)
 
 
@@ -149,6 +151,7 @@ def test_a_discrete_signal_is_exact_and_counts_are_per_frame(codec):
     (health,) = [f for f in d["frames"] if f["frame"] == "FSW_HEALTH"]
     assert (health["missing"], health["extra"], health["first_step"]) == (1, 1, 6)
     assert health["missing_steps"] == [6] and health["extra_steps"] == [8]
+    assert d["first_divergence"] == {"step": 4, "what": "EDT_SWITCH_CMD.REASON"}
 
 
 def test_tolerance_overrides(tmp_path, codec):

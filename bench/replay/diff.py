@@ -185,8 +185,14 @@ def compare(replay: dict, reference: dict, codec, tolerances: dict[str, int],
     frames = [c.as_dict() for c in counts.values()]
     ok = all(s["beyond"] == 0 for s in signals) and \
         all(f["missing"] == 0 and f["extra"] == 0 for f in frames)
+    firsts = [(s["first_step"], s["signal"]) for s in signals if s["beyond"]] + \
+        [(f["first_step"], f["frame"] + " frames") for f in frames
+         if f["missing"] or f["extra"]]
+    first = min(firsts) if firsts else None
     return {"ok": ok, "signals": signals, "frames": frames,
             "diverged": [s["signal"] for s in signals if s["beyond"]],
+            "first_divergence": None if first is None else {"step": first[0],
+                                                            "what": first[1]},
             "identical": ok and all(s["max_abs"] == 0 for s in signals)}
 
 
@@ -221,8 +227,11 @@ def table(diff: dict) -> str:
 
 
 def verdict_lines(diff: dict) -> list[str]:
-    """One line per diverging signal and per frame with missing/extra steps."""
-    out = []
+    """The first divergence, then one line per diverging signal and per frame with
+    missing/extra steps."""
+    first = diff.get("first_divergence")
+    out = [] if first is None else [f"first divergence at step {first['step']}: "
+                                    f"{first['what']}"]
     for s in diff["signals"]:
         if s["beyond"]:
             out.append(f"{s['signal']} diverges first at step {s['first_step']}: "
