@@ -152,9 +152,10 @@ def test_plant_stall(tmp_path, bus_config):
     assert s["watchdog_trips"] == 0 and s["crash"] is None
     stalls = [st for st in s["plant_stalls"]["list"] if st["wall_s"] > 1.0]
     assert len(stalls) == 1 and abs(stalls[0]["t_s"] - e["at_s"]) <= 1.0, s["plant_stalls"]
-    # 3 s stop, less at most one receive slice (0.25 s) it fell into, +- 50 ms of scheduling
-    # (times the round-trip slowdown)
-    assert 3.0 - 0.3 <= stalls[0]["wall_s"] <= 3.0 + 0.05 * RT, stalls
+    # 3 s stop, less at most one receive slice (0.25 s) it fell into; the SIGCONT comes from
+    # the supervisor's watcher thread, which a loaded 2-core CI machine may run late (measured
+    # +0.11 s at load 15): 0.5 s of slack (or 50 ms times the round-trip slowdown, if more)
+    assert 3.0 - 0.3 <= stalls[0]["wall_s"] <= 3.0 + max(0.5, 0.05 * RT), stalls
     tr = np.load(out / "truth.npz")
     assert np.all(tr["cmd_rx_ns"][1:] >= 0)            # every step answered: no burst
     assert np.all(tr["watchdog"] == 0)

@@ -30,17 +30,12 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
-import uuid
-import zipfile
 from pathlib import Path
 
-import numpy as np
-
 from bench.errors import BenchError
-from bench.loop import summary as summary_mod
 from bench.loop.run_folder import PROJECT_ROOT, fsw_table, runs_dir, wall_limit_s  # noqa: F401 (re-exported)
+from bench.loop.run_setup import PreparedRun
 from telemetry.child import stop_child
 
 POLL_S = 0.05
@@ -101,62 +96,34 @@ class Supervisor:
         self.rcs: dict[str, int | None] = {}   # exit codes of the children
         self.crash: dict | None = None          # what ended the run abnormally
         self.t_start = time.monotonic()
-        self.key_dir: Path | None = None
+        self.prepared: PreparedRun | None = None   # by run(): _prepare()'s
+        self.view = None                            # by _run(): the Rerun side
+        self.gnd_stats: dict | None = None          # the GND node's counts, after the run
 
     # ---- set-up -----------------------------------------------------------------------------
-    def _prepare(self):
-        from protocols.bus import config_to_json, resolve_bus_config
-
-        from bench.faults.process import ProcessFaults
+    def _prepare(self) -> "PreparedRun":
+        """The run's shared settings (:func:`bench.loop.run_setup.prepare`)."""
         from bench.loop.run_children import RunChildren
-        from bench.faults.spec import from_json
+        from bench.loop.run_setup import prepare
 
-        try:
-            self.out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise BenchError(f"cannot create the run folder {self.out}: {exc}") from None
-        try:
-            bus_cfg, why = resolve_bus_config(self.bus_args)
-        except Exception as exc:  # noqa: BLE001 - BusOpenError and friends
-            raise BenchError(str(exc)) from None
-        self.bus_cfg, self.bus_why = bus_cfg, why
-        self.injections = from_json(self.cfg["faults"])
-        self.fsw.refuse_process_faults(i.name for i in self.injections)
-        self.child_env = dict(os.environ)
-        self.child_env["CAN_INTERFACE"] = str(bus_cfg["interface"])
-        if bus_cfg.get("channel") is not None:
-            self.child_env["CAN_CHANNEL"] = str(bus_cfg["channel"])
-        self.child_env["CAN_CONFIG"] = config_to_json(
-            {k: v for k, v in bus_cfg.items() if k not in ("interface", "channel")})
-        self.child_env["PYTHONUNBUFFERED"] = "1"
-        # The supervisor's faults (kill, stop, link, disk) see the children, not the supervisor
-        children = RunChildren(self.procs, self.spawn, self.out, self.child_env, bus_cfg,
+        def children_of(child_env, bus_cfg):
+            # the supervisor's faults (kill, stop, link, disk) see the children, not it
+            return RunChildren(self.procs, self.spawn, self.out, child_env, bus_cfg,
                                self.events, self.log)
-        self.process_faults = ProcessFaults(self.injections, children, self.cfg["run"]["step_s"])
-        self.process_faults.prepare()       # before anything is written (disk_full mounts)
-        self._make_key()
-        self.fsw_values = self.fsw.values(bus_cfg, self.key_file, self.out.resolve(),
-                                          self.cfg["run"]["step_s"])
-        self.recording_id = str(uuid.uuid4())
-        resolved = dict(self.cfg)
-        resolved["_bus"] = {"config": bus_cfg, "why": why}
-        resolved["_rerun"] = {"mode": self.rerun_mode, "recording_id": self.recording_id}
-        (self.out / "config.json").write_text(json.dumps(resolved, indent=2, default=str) + "\n")
-        # the scenario's [fsw] settings, offered to any flight software as {run_dir}/fsw.toml
-        (self.out / "fsw.toml").write_text(fsw_table(self.cfg))
 
-    def _make_key(self) -> None:
-        """The run's key: ``--key-file``'s, or a fresh 0600 file in a 0700 temporary folder
-        (removed by :meth:`run`)."""
-        from protocols.secoc import load_key_file, write_key_file
+        return prepare(self.cfg, self.bus_args, self.out, self.fsw, self.rerun_mode,
+                       children_of)
 
-        if self.fsw.key_file is not None:
-            self.key_file = self.fsw.key_file
-            self.key = load_key_file(self.key_file)
-            return
-        self.key_dir = Path(tempfile.mkdtemp(prefix="edt-key-"))
-        self.key_file = self.key_dir / "run.key"
-        self.key = write_key_file(self.key_file)
+    # The prepared run's settings, read-only, for the supervisor and its observers.
+    bus_cfg = property(lambda self: self.prepared.bus_cfg)
+    bus_why = property(lambda self: self.prepared.bus_why)
+    injections = property(lambda self: self.prepared.injections)
+    process_faults = property(lambda self: self.prepared.process_faults)
+    child_env = property(lambda self: self.prepared.child_env)
+    key_file = property(lambda self: self.prepared.key_file)
+    key = property(lambda self: self.prepared.key)
+    fsw_values = property(lambda self: self.prepared.fsw_values)
+    recording_id = property(lambda self: self.prepared.recording_id)
 
     def _fsw_argv(self, rerun_child: dict) -> list[str] | None:
         """The flight software's command line (None: ``--fsw external``, nothing to start)."""
@@ -246,12 +213,12 @@ class Supervisor:
 
     def run(self) -> dict:
         """Run the session; return the summary (also written to ``summary.json``)."""
-        self._prepare()
+        self.prepared = self._prepare()
         try:
             return self._run()
         finally:
-            if self.key_dir is not None:
-                shutil.rmtree(self.key_dir, ignore_errors=True)
+            if self.prepared.key_dir is not None:
+                shutil.rmtree(self.prepared.key_dir, ignore_errors=True)
 
     def _run(self) -> dict:
         from bench.loop.rerun_session import SupervisorView
@@ -415,71 +382,10 @@ class Supervisor:
 
     # ---- results ----------------------------------------------------------------------------
     def _summarise(self, rec_stats, wall_s, rcs, crash, rrd) -> dict:
-        def load_json(name):
-            try:
-                return json.loads((self.out / name).read_text())
-            except (OSError, json.JSONDecodeError):
-                return None
-        plant_stats = load_json("plant_stats.json") or {}
-        # edt-fsw's own report: an extra when it is the one flown (another flight software's
-        # file of that name, if any, is not read as edt-fsw's schema)
-        fsw_stats = load_json("fsw_stats.json") if self.fsw.is_default else None
-        truth = {}
-        try:
-            with np.load(self.out / "truth.npz") as z:
-                truth = {k: z[k] for k in z.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile):
-            pass  # not written (a crash, a full disk): not_recorded says so
-        meta = {
-            "wall_s": round(wall_s, 3),
-            "loop_wall_s": plant_stats.get("loop_wall_s"),
-            "deadline_ms": self.cfg["run"]["deadline_ms"],
-            "bus": {"interface": self.bus_cfg.get("interface"),
-                    "channel": self.bus_cfg.get("channel"), "why": self.bus_why},
-            "run_folder": str(self.out),
-            "bus_log": str(self.out / "bus.log"),
-            "scenario": self.cfg.get("_meta", {}).get("scenario"),
-            "control_mode": self.cfg["control"]["mode"],
-            "exit_codes": rcs,
-            "crash": crash,
-            "interrupted": self.interrupted,
-            "events": self.events,
-            "rerun": rrd,
-            "startup_error": plant_stats.get("startup_error"),
-            "flight_software": {"fsw": self.fsw.text, "what": self.fsw.describe()},
-            "recorder": {"frames_logged": rec_stats.get("frames_logged"),
-                         "frames_seen": rec_stats.get("frames_seen"),
-                         "error": rec_stats.get("error"),
-                         "recv_errors": rec_stats.get("recv_errors"),
-                         # its holding pen: secured frames whose FSW_AUTH / PLANT_AUTH never
-                         # came (after_loss: the queue overflowed meanwhile; timed_out)
-                         "crypto_pdus": rec_stats.get("crypto_pdus")},
-            "not_recorded": self._not_recorded(rec_stats, rcs),
-            # for the faults' verdict (bench.faults.verdict), not copied into the summary
-            "injections": self.cfg["faults"], "config": self.cfg,
-            "process_faults": self.process_faults.reports(),
-            "gnd_node": getattr(self, "gnd_stats", None),
-        }
-        out = summary_mod.build(truth, plant_stats, fsw_stats, rec_stats, meta)
-        planned = int(round(self.cfg["run"]["duration_s"] / self.cfg["run"]["step_s"]))
-        # Without plant_stats.json (a full disk) the recorder says whether the last step ran.
-        ran = out["steps"] == planned if plant_stats else \
-            rcs.get("plant") == 0 and \
-            rec_stats.get("last_step", -1) % 65536 == (planned - 1) % 65536
-        out["completed"] = bool(crash is None and not self.interrupted and ran)
-        out["ok"] = bool(out["completed"] and out["bus_integrity"]["clean"]
-                         and not out["bus_integrity"].get("recording_incomplete")
-                         and all(f["passed"] for f in out["faults"])
-                         and not out["not_recorded"])
-        from bench.loop.verdict import verdict
-        out["verdict"] = verdict(out)
-        return out
-
-    def _not_recorded(self, rec_stats: dict, rcs: dict) -> dict:
-        """What the run folder lacks (bench.faults.storage.not_recorded)."""
-        from bench.faults.storage import not_recorded
+        from bench.loop.run_summary import RunOutcome, summarise
 
         logs = {f"{name}.stderr": pump.error for name, pump in self.pumps.items()}
-        if not self.fsw.is_default:     # fsw_stats.json is edt-fsw's, owed by no other
-            rcs = {k: v for k, v in rcs.items() if k != "fsw"}
-        return not_recorded(self.out, rec_stats, logs, rcs)
+        return summarise(self.out, self.cfg, self.prepared, self.fsw, RunOutcome(
+            rec_stats=rec_stats, wall_s=wall_s, rcs=rcs, crash=crash, rrd=rrd,
+            interrupted=self.interrupted, events=self.events, log_errors=logs,
+            gnd_stats=self.gnd_stats))
