@@ -11,11 +11,14 @@ Prints (issue 18, "Benchmarks"; issue 21's goal for the C flight software):
    '.build/edt-fsw-c ...'``: ``sim_per_wall`` (simulated s per wall s of the loop), the run's
    wall time, latency (TAM emitted -> command applied) and each flight software's own stage
    timings from its report (``compute``: SIM_TIME received -> cycle done; ``total``: -> last
-   frame sent). The two runs share the host, one after the other.
+   frame sent). The two runs share the host, one after the other;
+3. with ``--realtime-min M``, the same at 1 Hz real time (issue 21: 10 min): latency p50 / p99
+   / max, lateness, deadline misses.
 
 usage:
   python -m bench.perf.fsw_c_cycle                       # 3000 cycles, 3600 s lock-step each
   python -m bench.perf.fsw_c_cycle --cycles 500 --lockstep-s 600 --json
+  python -m bench.perf.fsw_c_cycle --cycles 0 --lockstep-s 0 --realtime-min 10
 """
 from __future__ import annotations
 
@@ -111,10 +114,12 @@ def _unclean(s: dict) -> str:
     return ", ".join(parts)
 
 
-def lockstep(scenario: str, seconds: float, fsw: str, tmp: Path, label: str) -> dict:
-    out = tmp / label
+def lockstep(scenario: str, seconds: float, fsw: str, tmp: Path, label: str,
+             speed: str = "lockstep") -> dict:
+    """One run of ``label`` (edt-fsw or edt-fsw-c) at ``speed``: its figures."""
+    out = tmp / f"{label}-{speed}"
     t0 = time.monotonic()
-    s = run_lockstep(["--scenario", scenario, "--speed", "lockstep", "--duration", f"{seconds:g}",
+    s = run_lockstep(["--scenario", scenario, "--speed", speed, "--duration", f"{seconds:g}",
                       "--fsw", fsw], out)
     wall = time.monotonic() - t0
     if label == "edt-fsw-c":
@@ -126,7 +131,8 @@ def lockstep(scenario: str, seconds: float, fsw: str, tmp: Path, label: str) -> 
     return {"ok": s.get("ok"), "unclean": "" if s.get("ok") else _unclean(s),
             "sim_time_s": s["sim_time_s"], "loop_wall_s": s["loop_wall_s"],
             "sim_per_wall": s["sim_per_wall"], "run_wall_s": wall,
-            "latency_ms": s["latency_ms"], "fsw_stage_us": stages,
+            "latency_ms": s["latency_ms"], "lateness_ms": s.get("lateness_ms"),
+            "fsw_stage_us": stages,
             "deadline_misses": s.get("deadline_misses"), "run_dir": str(out)}
 
 
@@ -160,6 +166,16 @@ def _print(fig: dict) -> None:
             print(f"  C / Python lock-step ratio: "
                   f"{ls['edt-fsw-c']['sim_per_wall'] / ls['edt-fsw']['sim_per_wall']:.2f}x "
                   f"(issue 21 goal: >= 3000x with the C flight software)")
+    rt = fig.get("realtime")
+    if rt:
+        print(f"1 Hz real time, scenario {fig['scenario']}, {fig['realtime_min']:g} min each "
+              f"(issue 21 goal with the C flight software: p99 <= 1.0 ms, max <= 5 ms):")
+        for name, d in rt.items():
+            lat, late = d["latency_ms"] or {}, d["lateness_ms"] or {}
+            print(f"  {name:<10} latency p50 {lat.get('p50', math.nan):.3f} / p99 "
+                  f"{lat.get('p99', math.nan):.3f} / max {lat.get('max', math.nan):.3f} ms, "
+                  f"lateness p99 {late.get('p99', math.nan):.3f} ms, deadline misses "
+                  f"{d['deadline_misses']}, ok {d['ok']}; {_fmt_stage(d['fsw_stage_us'])}")
     print(f"host: {os.cpu_count()} cores, load {fig['load_avg_1min']:.2f} at the end")
 
 
@@ -170,21 +186,30 @@ def main(argv=None) -> int:
     ap.add_argument("--cycles", type=int, default=3000, help="in-process cycles (0: skip)")
     ap.add_argument("--lockstep-s", type=float, default=3600.0,
                     help="simulated seconds of each lock-step run (0: skip)")
+    ap.add_argument("--realtime-min", type=float, default=0.0,
+                    help="minutes of a 1 Hz real-time run with each (default 0: skip; issue 21 "
+                         "measures 10)")
     ap.add_argument("--scenario", default="default")
     ap.add_argument("--json", action="store_true", help="the figures as one JSON object")
     args = ap.parse_args(argv)
     if not BINARY.exists():
         print(f"error: {BINARY} is missing: make fsw-c", file=sys.stderr)
         return 2
-    fig: dict = {"scenario": args.scenario, "lockstep_s": args.lockstep_s}
+    fig: dict = {"scenario": args.scenario, "lockstep_s": args.lockstep_s,
+                 "realtime_min": args.realtime_min}
+    tmp = Path(tempfile.mkdtemp(prefix="fsw_c_cycle_"))
     if args.cycles > 0:
         fig["cycle"] = cycle_times(args.cycles)
     if args.lockstep_s > 0:
-        tmp = Path(tempfile.mkdtemp(prefix="fsw_c_cycle_"))
         fig["lockstep"] = {
             "edt-fsw": lockstep(args.scenario, args.lockstep_s, "edt-fsw", tmp, "edt-fsw"),
             "edt-fsw-c": lockstep(args.scenario, args.lockstep_s, c_command(), tmp,
                                   "edt-fsw-c")}
+    if args.realtime_min > 0:
+        sec = 60.0 * args.realtime_min
+        fig["realtime"] = {
+            "edt-fsw": lockstep(args.scenario, sec, "edt-fsw", tmp, "edt-fsw", "1"),
+            "edt-fsw-c": lockstep(args.scenario, sec, c_command(), tmp, "edt-fsw-c", "1")}
     fig["load_avg_1min"] = os.getloadavg()[0]
     if args.json:
         print(json.dumps(fig))
