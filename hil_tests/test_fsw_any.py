@@ -171,7 +171,8 @@ def test_restart_fault_restarts_the_same_command(tmp_path, bus_config):
     restart, >= 9 s wall) for the new process to start on a loaded host."""
     DURATION_S = 200
     port = f" --port {{port}}" if bus_config["interface"] == "udp_host" else ""
-    res, s, out = _run(tmp_path, bus_config, "--fsw", MINIMAL + port,
+    wrapped = MINIMAL.replace(str(DOUBLE), str(DOUBLE.with_name("wrapped.sh"))) + port
+    res, s, out = _run(tmp_path, bus_config, "--fsw", wrapped,
                        "--fault", "fsw_crash_restart@8:6", duration_s=DURATION_S)
     assert res.returncode == 0 and s["ok"], (res.stderr[-3000:], s and s.get("faults"))
     (e,) = s["faults"]
@@ -185,6 +186,25 @@ def test_restart_fault_restarts_the_same_command(tmp_path, bus_config):
     # fsw_reset_at_s: the new process's start-up, wall time a lock-step run does not wait for)
     reset = e["reaction"]["fsw_reset_at_s"]
     assert s["frames"]["EDT_SWITCH_CMD"]["received"] >= 8 + (DURATION_S - reset) - 1
+    # CMD is a wrapper script (wrapped.sh) that does not exec: the kill and the stop at the
+    # end reached its program too (its process group), so no orphan answered beside the new
+    # one (the bus is clean: no second command of a step) and none outlives the run
+    pids = [int(p) for p in (out / "wrapped.pids").read_text().split()]
+    assert len(pids) == 2
+    assert [pid for pid in pids if _running(pid)] == []
+
+
+def _running(pid: int) -> bool:
+    """Alive and not a zombie (an orphan killed is reaped by whoever adopted it, in time)."""
+    deadline = time.monotonic() + 10.0
+    while True:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            return False
+        if state in ("Z", "X") or time.monotonic() > deadline:
+            return state not in ("Z", "X")
+        time.sleep(0.2)
 
 
 def test_the_human_summary_says_what_is_not_applicable_once_per_reason():

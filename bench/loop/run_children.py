@@ -5,6 +5,8 @@ from __future__ import annotations
 import signal
 from pathlib import Path
 
+from telemetry.child import signal_child
+
 
 class RunChildren:
     """:class:`bench.faults.children.Children` over a supervisor's process table.
@@ -30,16 +32,20 @@ class RunChildren:
         self._events = events
         self._log = log
 
+    def _signal(self, name: str, sig: int) -> None:
+        # the flight software's whole process group: a wrapper script's programs too (the
+        # plant's may hold a Rerun viewer it spawned, which outlives it on purpose)
+        signal_child(self._procs[name], sig, group=name == "fsw")
+
     def kill(self, name: str) -> int:
-        proc = self._procs[name]
-        proc.kill()
-        return proc.pid
+        self._signal(name, signal.SIGKILL)
+        return self._procs[name].pid
 
     def stop(self, name: str) -> None:
-        self._procs[name].send_signal(signal.SIGSTOP)
+        self._signal(name, signal.SIGSTOP)
 
     def cont(self, name: str) -> None:
-        self._procs[name].send_signal(signal.SIGCONT)
+        self._signal(name, signal.SIGCONT)
 
     def respawn(self, name: str) -> int:
         self._procs[name].wait(timeout=5)

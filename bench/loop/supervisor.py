@@ -206,7 +206,7 @@ class Supervisor:
 
     # ---- supervision ------------------------------------------------------------------------
     def _stop(self, name: str, sig=signal.SIGINT) -> int | None:
-        rc, killed = stop_child(self.procs.get(name), sig, STOP_GRACE_S)
+        rc, killed = stop_child(self.procs.get(name), sig, STOP_GRACE_S, group=name == "fsw")
         if killed:
             self.events.append(f"{name} did not stop within {STOP_GRACE_S:g} s: killed")
         return rc
