@@ -234,3 +234,26 @@ def test_demo_repeat_runs_make_demos_scenario(tmp_path):
         [("fsw_crash_restart", 200.0, 30.0)]
     assert str(cfg["run"]["speed"]) == "60" and cfg["control"]["mode"] == "active"  # the rest: demo's
     assert demo_repeat.main(["-n", "0"]) == 2
+
+
+def test_a_lead_in_before_the_kill_is_not_a_planned_silence_of_its_own():
+    """Missed deadlines running into the kill (a loaded host): one silence from 50 s, the kill
+    at 60 s. The silence is the kill's; the lead-in's misses and its trip are not planned."""
+    import numpy as np
+
+    n = 120
+    t = np.arange(n, dtype=float)
+    apply_ns = np.full(n, 1000, np.int64)
+    apply_ns[50:100] = -1
+    wd = np.zeros(n, int)
+    wd[53:100] = 1
+    truth = {"t_s": t, "watchdog": wd, "cmd_apply_ns": apply_ns}
+    kill = [{"name": "fsw_crash_restart", "at_s": 60.0, "end_s": 70.0}]
+    out = unplanned({"silences": [{"from_s": 50.0, "to_s": 100.0}], "faults": kill}, truth,
+                    deadline_ms=100.0)
+    assert out["silences"] == [] and out["watchdog_trips"] == [53.0]
+    assert out["deadline_misses"] == 57 - 50          # 50..56: before the kill's slack
+    late = [{"name": "fsw_crash_restart", "at_s": 75.0, "end_s": 80.0}]   # 25 s in: no
+    out = unplanned({"silences": [{"from_s": 50.0, "to_s": 100.0}], "faults": late}, truth,
+                    deadline_ms=100.0)
+    assert [s["from_s"] for s in out["silences"]] == [50.0]

@@ -9,7 +9,10 @@ a silence or a trip anywhere else is not. :func:`unplanned` sorts a run's story
   command) is *planned* when an injected fault was acting when it began: the fault's
   ``at_s`` at most :data:`SLACK_S` after the silence's first step, and its end (``end_s``;
   none: to the end of the run) at most :data:`SLACK_S` before it -- a kill shows on the bus
-  within a step or two of the injector's act. Every other silence is unplanned;
+  within a step or two of the injector's act. A fault that began later inside the silence,
+  less than a silence after its first step, explains it too (a loaded host's missed
+  deadlines ran into the kill); that lead-in's steps and trips are still outside the planned
+  silence. Every other silence is unplanned;
 - a **watchdog trip** (``truth.npz`` ``watchdog`` 0 -> 1) is planned inside a planned
   silence, unplanned anywhere else (a short one too: the narrator says it on the screen);
 - the **deadline misses outside planned silences**: steps after the first command whose
@@ -26,22 +29,30 @@ import math
 
 import numpy as np
 
+from bench.loop.story import SILENCE_MIN_S
+
 #: How far an injected fault's start may follow a silence's first step, and its end precede
 #: it, for the silence to be the fault's [s of simulation time].
 SLACK_S = 3.0
 
 
-def _planned(silence: dict, faults: list, end_of_run_s: float) -> dict | None:
-    """The injected fault that explains ``silence``, or None."""
+def _planned(silence: dict, faults: list, end_of_run_s: float) -> float | None:
+    """When the injected fault that explains ``silence`` began acting (its ``at_s``, at most
+    :data:`SLACK_S` after the silence's first step, or later inside it when the part before
+    it is shorter than a silence: a loaded host's missed deadlines running into the kill),
+    or None when none does."""
     start = silence["from_s"]
+    stop = end_of_run_s if silence.get("to_s") is None else silence["to_s"]
     for f in faults:
         at = f.get("at_s")
         if at is None:
             continue
         end = f.get("end_s")
         end = end_of_run_s if end is None else end
-        if at <= start + SLACK_S and end >= start - SLACK_S:
-            return f
+        if end < start - SLACK_S:
+            continue
+        if at <= start + SLACK_S or (at < stop and at - start < SILENCE_MIN_S):
+            return at
     return None
 
 
@@ -70,13 +81,18 @@ def unplanned(story: dict, truth: dict, deadline_ms: float) -> dict:
     n = t.size
     end_of_run = float(t[-1]) + 1.0 if n else 0.0
     faults = list(story.get("faults") or [])
-    planned, surprises = [], []
+    planned, surprises, acting = [], [], []
     for sil in story.get("silences") or []:
-        (planned if _planned(sil, faults, end_of_run) is not None else surprises).append(sil)
+        at = _planned(sil, faults, end_of_run)
+        if at is None:
+            surprises.append(sil)
+        else:
+            planned.append(sil)
+            acting.append(sil["from_s"] if at <= sil["from_s"] + SLACK_S else at)
     inside = np.zeros(n, bool)
-    for sil in planned:
+    for sil, at in zip(planned, acting):
         hi = math.inf if sil.get("to_s") is None else sil["to_s"]
-        inside |= (t >= sil["from_s"] - SLACK_S) & (t < hi)
+        inside |= (t >= at - SLACK_S) & (t < hi)    # a lead-in before the fault: outside
 
     def col(name, fill):
         v = truth.get(name)
