@@ -210,3 +210,16 @@ def test_docs_tables_are_the_registry_and_cite_real_icd_sections():
                 .splitlines() if ln.startswith("#")]
     for section in ICD.values():
         assert section in headings, section
+
+
+def test_help_states_each_sessions_length_and_pace():
+    import re
+
+    from bench.commands import verify as cmd
+
+    rows = dict(re.findall(r"^  (\w+)\s+(\d+) s ", cmd.__doc__, re.M))
+    for s in sessions.plan(select(None)):
+        assert float(rows[s.name]) == s.duration_s, s.name
+        speed = s.overrides["run.speed"]
+        line = next(ln for ln in cmd.__doc__.splitlines() if ln.startswith(f"  {s.name} "))
+        assert ("lock-step" in line) == (speed == "lockstep"), line

@@ -1,13 +1,25 @@
 """Conformance campaign: does a flight software meet the bench's interface (docs/icd.md)?
 
-Runs the flight software under test (--fsw, as for edt-bench run) through a few closed-loop
-sessions on the bench bus, in lock-step wherever the requirement allows it (one session at
-1 Hz real time for the deadline and the jitter), and judges it against each requirement of
-the campaign: timing, estimation (CONVERGED honest, the paper's Table 1), the Sec. V control
-law and the ground override, security (forged and replayed commands and clocks, the run's
-key) and faults (a silent TAM, the bus down, a restart). Every figure comes from what the
-bench observes on the bus and in the plant, never from the flight software's own reports.
---list shows the requirements; docs/verify.md explains each.
+Runs the flight software under test (--fsw, as for edt-bench run) through closed-loop
+sessions on the bench bus and judges it against each requirement of the campaign: timing,
+estimation (CONVERGED honest, the paper's Table 1), the Sec. V control law and the ground
+override, security (forged and replayed commands and clocks, the run's key) and faults (a
+silent TAM, the bus down, a restart). Every figure comes from what the bench observes on the
+bus and in the plant, never from the flight software's own reports. --list shows the
+requirements; docs/verify.md explains each.
+
+Sessions (each only when a selected requirement needs it, only as long as it needs):
+  lockstep  400 s lock-step   the step protocol, start-up, the key, CONVERGED, forged clocks
+  ground    185 s at 5 x      the ground override and MODE, forged / replayed GND_CMD
+  realtime   60 s at 1 Hz     the deadline and the jitter in real time
+  table1   1000 s lock-step   the estimate's Table 1 statistics
+  active    700 s at 5 x      the Sec. V law; a silent TAM, the bus down, a restart
+(the scripted sessions are paced: in lock-step a fast flight software outruns the bench's
+fault and ground clocks). bus_down needs root or a network namespace of the bench's own
+(tools/netns_run.sh edt-bench verify ...): elsewhere FLT-03 is not measured. With --fsw
+external, (re)start your flight software when each session says so (each plant starts at
+step 0 again, which a flight software that answered later steps must refuse as a replay);
+FLT-04 (a restart) is not measured.
 
 A requirement that needs a frame the flight software does not send (the estimates and
 FSW_HEALTH are optional) is not applicable: reported as skipped, never as passed.

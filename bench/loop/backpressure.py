@@ -145,8 +145,12 @@ class ObserverGate:
                 self.closed = self.open = True
                 return
             usable = len(data) - len(data) % _REPORT.size
-            if usable:
-                self.seen = _REPORT.unpack_from(data, usable - _REPORT.size)[0]
+            for (step,) in _REPORT.iter_unpack(data[:usable]):
+                # the furthest step read, not the last: a replayed SIM_TIME (an old STEP, read
+                # before any judgement) must not set the gate back (edt-bench verify's SEC-05
+                # stalled the plant 30 s on one)
+                if self.seen is None or (step - self.seen) % _STEP_MOD < _STEP_MOD // 2:
+                    self.seen = step
 
     def counts(self) -> dict:
         """For plant_stats.json: how often and how long the recorder held the plant back."""

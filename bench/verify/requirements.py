@@ -164,7 +164,7 @@ REQUIREMENTS: tuple[Requirement, ...] = (
        "law_closed_agreement", ("active",)),
     _r("LAW-03", "obeys the ground",
        "A ground override (GND_CMD GND_OVR open / closed / none) and MODE are obeyed from "
-       "the next cycle until changed.", "ground", "ground session (10 x, paced), scripted "
+       "the next cycle until changed.", "ground", "ground session (5 x, paced), scripted "
        "GND_CMDs: answered steps from 2 after each command's arrival on the bus until the "
        "next's whose command differs from what the ground asked", "0 steps", 0.0, "<=",
        "steps", "ground_disobeyed_steps", ("ground",)),
@@ -199,7 +199,8 @@ REQUIREMENTS: tuple[Requirement, ...] = (
     _r("FLT-01", "answers through a silent TAM",
        "While a magnetometer is silent the flight software still answers every step.",
        "own", "active session, tam_sc_silent for 20 s: steps of the silence without an "
-       "accepted command", "0 steps", 0.0, "<=", "steps", "silent_tam_unanswered_steps",
+       "accepted command (a host's odd late step allowed)", "<= 2 of 20", 2.0, "<=", "steps",
+       "silent_tam_unanswered_steps",
        ("active",)),
     _r("FLT-02", "safe state on a silent TAM",
        "A silent magnetometer puts the switch in its safe state (closed) within 3 s until "
@@ -209,7 +210,7 @@ REQUIREMENTS: tuple[Requirement, ...] = (
     _r("FLT-03", "recovers from the bus down",
        "After the bus was down the flight software answers again without a restart.",
        "clock", "active session, bus_down for 3 s of wall time (needs a network namespace "
-       "or root): steps from the link's return until every step is answered again",
+       "or root): steps from the link's return until 5 in a row are answered",
        "<= 5 steps", 5.0, "<=", "steps",
        "bus_down_recovery_steps", ("active",)),
     _r("FLT-04", "answers after a restart",

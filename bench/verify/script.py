@@ -184,6 +184,8 @@ class ScriptNode:
         return len(e.sent_steps) >= e.count
 
     def _relayed(self, e: Event) -> None:
+        # called by GroundNode.service right after it sent the frame and set _last_step, the
+        # step it stamped the frame with (8 bits of it are in the frame's STEP)
         e.sent_steps[:] = [self.node._last_step]
         if e.tag:
             self.genuine[e.tag] = self._last_gnd

@@ -9,14 +9,14 @@ Only the sessions the selected requirements need are run, each only as long as t
 
 ``lockstep``  passive, alpha 2 deg / beta 5 deg (Sec. V's example), lock-step: the step
               protocol, start-up, the key, CONVERGED, a forged and a replayed SIM_TIME.
-``ground``    the same start at 10 x real time (paced): the ground script (override open /
+``ground``    the same start at 5 x real time (paced): the ground script (override open /
               none, MODE open, override closed / none, MODE passive), a forged and a
               replayed GND_CMD.
 ``realtime``  the same start at 1 Hz real time (speed 1), 60 s: the deadline and jitter.
 ``table1``    passive, another orbit position and start (arg. of latitude 120 deg, alpha
               8 deg, beta -12 deg), 1000 s (the paper's run length), lock-step: estimation
               statistics pooled with ``lockstep``'s.
-``active``    10 x real time (paced: the faults land where they are meant to), MODE
+``active``    5 x real time (paced: the faults land where they are meant to), MODE
               active by ground command (the Sec. V thresholds 0.1 and 0 W too, so the
               flight software's boot defaults do not matter), a libration whose ED power
               changes sign at ~450 s (alpha -6.74 deg, beta -8.6 deg, rates -0.01367 and
@@ -71,8 +71,9 @@ class Session:
 #: a command with the step it heard, and a fast flight software's lock-step run (the C one:
 #: ~100 steps/s) outruns both clocks by more than a fault window or the 32 steps a command
 #: may be old (measured: the kill meant for 560 s landed after the run's last step; a ground
-#: command scheduled at step 60 went out at 134). 10 x real time: 70 s for 700 s.
-PACED_SPEED = "10"
+#: command scheduled at step 60 went out at 134). 5 x real time (140 s for 700 s): at 10 x,
+#: 200 ms per step at load 14 on 2 cores, edt-fsw missed 6 % of its steps' windows.
+PACED_SPEED = "5"
 BASE = {"sensors.seed": 1, "run.speed": "lockstep", "control.mode": "passive"}
 OVERRIDES = {
     "lockstep": dict(BASE),

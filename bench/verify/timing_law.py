@@ -22,8 +22,11 @@ V_MARGIN = 0.02
 S_MARGIN_NT_RAD_S = 1.0
 #: Steps after a fault's onset within which its reaction is judged.
 FAULT_WINDOW_STEPS = 40
-#: After the link's return, the steps judged (the restart fault comes 27 steps later).
+#: After the link's return, the steps judged (the restart fault comes 27 steps later), and
+#: how many answered in a row count as recovered (one step the host made late is not the
+#: flight software's: TIM-* judge those).
 BUS_UP_JUDGED_STEPS = 20
+RECOVERED_RUN = 5
 #: After a restart, the steps after the new process's first answer in which a missed answer
 #: is the restart's (later ones are the host's: TIM-*).
 RESTART_JUDGED_STEPS = 10
@@ -296,7 +299,8 @@ def silent_tam_unsafe_steps(req, runs):
     if bad:
         return bad
     cmd, ok = d.col("cmd_closed"), _answered(d)
-    if not np.all(ok[k - 5:k] & (cmd[k - 5:k] == 0)):
+    before = slice(k - 5, k)
+    if ok[before].sum() < 3 or not np.all(cmd[before][ok[before]] == 0):
         return Outcome(req, "not_applicable", None, "the circuit was not open before the "
                        "silence (LAW-01): the safe state cannot be told from the law's",
                        (d.name,))
@@ -322,12 +326,22 @@ def bus_down_recovery_steps(req, runs):
                        "(the plant and the recorder saw no socket error)", (d.name,))
     up = int(round((entry.get("end_s") or ses.BUS_DOWN_AT_S) / _step_s(d)))
     ok = _answered(d)
-    miss = np.flatnonzero(~ok[up:up + BUS_UP_JUDGED_STEPS])
-    last = int(miss[-1]) + 1 if miss.size else 0
-    return Outcome.judged(req, last, f"link down at step {k}, up at step {up} "
-                          f"({int(np.sum(~ok[k:up]))} steps unanswered meanwhile); every step "
-                          f"answered from {last} steps after it came back",
-                          sessions=(d.name,))
+    back = _first_run(ok[up:up + BUS_UP_JUDGED_STEPS], RECOVERED_RUN)
+    measured = BUS_UP_JUDGED_STEPS if back is None else back
+    return Outcome.judged(req, measured, f"link down at step {k}, up at step {up} "
+                          f"({int(np.sum(~ok[k:up]))} steps unanswered meanwhile); "
+                          + (f"{RECOVERED_RUN} steps in a row answered from {back} steps after "
+                             f"it came back" if back is not None else
+                             f"no {RECOVERED_RUN} steps in a row answered in the "
+                             f"{BUS_UP_JUDGED_STEPS} after it came back"), sessions=(d.name,))
+
+
+def _first_run(ok: np.ndarray, n: int) -> int | None:
+    """Index of the first of ``n`` consecutive True in ``ok`` (None: there is none)."""
+    for i in range(max(ok.size - n + 1, 0)):
+        if ok[i:i + n].all():
+            return i
+    return None
 
 
 def restart_recovery_steps(req, runs):
