@@ -175,6 +175,7 @@ class HostUdpBus(BusABC):
         self._rxq_ovfl = 0
         self._lo_index = socket.if_nametoindex("lo")
         self._rx = self._tx = None
+        self._tx_timeout: object = ()          # not yet set (None is a timeout: blocking)
         try:
             self._tx = self._open_tx()
             self._own = self._tx.getsockname()
@@ -246,19 +247,22 @@ class HostUdpBus(BusABC):
 
     # -- python-can BusABC ---------------------------------------------------------------
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
+        # A queued datagram is read at once (one syscall); select only when the queue is empty.
         end = None if timeout is None else time.monotonic() + timeout
         while True:
-            wait = None if end is None else max(end - time.monotonic(), 0.0)
             try:
-                ready, _, _ = select.select([self._rx], [], [], wait)
-            except OSError as exc:
-                raise can.CanOperationError(f"udp_host: receive failed: {exc}") from exc
-            if not ready:
-                return None, False
-            try:
-                datagram, ancillary, _flags, sender = self._rx.recvmsg(MAX_DATAGRAM + 1,
-                                                                       _ANCILLARY_BYTES)
+                datagram, ancillary, _flags, sender = self._rx.recvmsg(
+                    MAX_DATAGRAM + 1, _ANCILLARY_BYTES, socket.MSG_DONTWAIT)
             except BlockingIOError:
+                wait = None if end is None else end - time.monotonic()
+                if wait is not None and wait <= 0:
+                    return None, False
+                try:
+                    ready, _, _ = select.select([self._rx], [], [], wait)
+                except OSError as exc:
+                    raise can.CanOperationError(f"udp_host: receive failed: {exc}") from exc
+                if not ready:
+                    return None, False
                 continue
             except OSError as exc:
                 raise can.CanOperationError(f"udp_host: receive failed: {exc}") from exc
@@ -295,7 +299,9 @@ class HostUdpBus(BusABC):
     def send(self, msg: Message, timeout: float | None = None) -> None:
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("udp_host: CAN FD frame on a bus opened without fd=True")
-        self._tx.settimeout(timeout)
+        if timeout != self._tx_timeout:    # settimeout is a syscall: only on a change
+            self._tx.settimeout(timeout)
+            self._tx_timeout = timeout
         try:
             self._tx.sendto(pack_message(msg), (self.group, self.port))
         except TimeoutError:

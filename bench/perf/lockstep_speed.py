@@ -10,20 +10,27 @@ Runs ``edt-bench run --speed lockstep`` ``--repeats`` times in each of two modes
 
 Both modes authenticate and verify every frame the same way (the fast paths are tested byte
 for byte against the reference ones). Printed per mode: min and median over the repeats of
-``sim_per_wall`` (simulated seconds per wall second of the loop), ms per step, and the loop's
-latency p50/p99 (TAM emitted -> command applied); then the ratio fast / reference of the
-medians. The machine is shared: compare the two modes of one invocation, not figures of
-different invocations.
+``sim_per_wall`` (simulated seconds per wall second of the loop), ms per step, the loop's
+latency p50/p99 (TAM emitted -> command applied), and the CPU time a step costs all the
+processes together (supervisor with its recorder and ground link, plant, edt-fsw: user +
+system, from ``getrusage(RUSAGE_CHILDREN)``; each repeat also runs ``--short-s`` to subtract
+the start-up: ``(cpu(long) - cpu(short)) / (steps(long) - steps(short))``); then the ratio
+fast / reference of the medians. On a machine shared with other work the wall figures follow
+its load; the CPU per step much less so. Compare the two modes of one invocation, not figures
+of different invocations.
 
 usage:
   python -m bench.perf.lockstep_speed                      # 3600 s, 3 repeats per mode
   python -m bench.perf.lockstep_speed --duration 600 --repeats 2 --json
+  python -m bench.perf.lockstep_speed --fsw '.build/edt-fsw-c -i {interface} -c {channel} \
+      --key-file {key_file}'
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -35,7 +42,13 @@ from protocols.fastpath import ENV
 MODES = ("reference", "fast")
 
 
-def _one(mode: str, args, out: Path) -> dict:
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _run(mode: str, args, out: Path, duration: float) -> tuple[dict, float]:
+    """The summary of one run in ``mode`` and the CPU seconds it cost."""
     old = os.environ.get(ENV)
     try:
         if mode == "reference":
@@ -43,10 +56,14 @@ def _one(mode: str, args, out: Path) -> dict:
         else:
             os.environ.pop(ENV, None)
         extra = ["--scenario", args.scenario, "--speed", "lockstep",
-                 "--duration", f"{args.duration:g}"]
+                 "--duration", f"{duration:g}"]
         if args.no_mavlink:
             extra += ["--mavlink", "off"]
+        if args.fsw:
+            extra += ["--fsw", args.fsw]
+        cpu0 = _children_cpu_s()
         s = run_bench(extra, out, unique_bus())
+        cpu = _children_cpu_s() - cpu0
     finally:
         if old is None:
             os.environ.pop(ENV, None)
@@ -54,7 +71,14 @@ def _one(mode: str, args, out: Path) -> dict:
             os.environ[ENV] = old
     if not s.get("ok") or not s.get("completed"):
         raise SystemExit(f"error: the {mode} run did not complete cleanly ({out})")
+    return s, cpu
+
+
+def _one(mode: str, args, out: Path) -> dict:
+    short, cpu_short = _run(mode, args, out.with_name(out.name + "_short"), args.short_s)
+    s, cpu = _run(mode, args, out, args.duration)
     return {"sim_per_wall": s["sim_per_wall"], "ms_per_step": 1e3 * s["loop_wall_s"] / s["steps"],
+            "cpu_ms_per_step": 1e3 * (cpu - cpu_short) / max(s["steps"] - short["steps"], 1),
             "latency_p50_ms": s["latency_ms"]["p50"], "latency_p99_ms": s["latency_ms"]["p99"],
             "deadline_misses": s["deadline_misses"], "lockstep_timeouts": s["lockstep_timeouts"]}
 
@@ -67,7 +91,8 @@ def measure(args) -> dict:
             r = _one(mode, args, tmp / f"{mode}{k}")
             runs[mode].append(r)
             print(f"  {mode:<9} run {k + 1}: {r['sim_per_wall']:7.0f}x  {r['ms_per_step']:6.3f} "
-                  f"ms/step  latency p50 {r['latency_p50_ms']:.3f} ms", file=sys.stderr)
+                  f"ms/step  CPU {r['cpu_ms_per_step']:6.3f} ms/step  latency p50 "
+                  f"{r['latency_p50_ms']:.3f} ms", file=sys.stderr)
     out = {"duration_s": args.duration, "repeats": args.repeats, "modes": {},
            "load_avg_1min": os.getloadavg()[0], "cores": os.cpu_count()}
     for mode, rs in runs.items():
@@ -78,6 +103,7 @@ def measure(args) -> dict:
     out["ratio_fast_to_reference"] = {
         "sim_per_wall": f["sim_per_wall"]["median"] / r["sim_per_wall"]["median"],
         "ms_per_step": f["ms_per_step"]["median"] / r["ms_per_step"]["median"],
+        "cpu_ms_per_step": f["cpu_ms_per_step"]["median"] / r["cpu_ms_per_step"]["median"],
         "latency_p50_ms": f["latency_p50_ms"]["median"] / r["latency_p50_ms"]["median"]}
     return out
 
@@ -88,12 +114,17 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=3600.0,
                     help="simulated seconds per run (default 3600)")
     ap.add_argument("--repeats", type=int, default=3, help="runs per mode (default 3)")
+    ap.add_argument("--short-s", type=float, default=60.0,
+                    help="simulated seconds of the start-up run of each repeat (default 60)")
     ap.add_argument("--scenario", default="default", help="scenario (default: default)")
     ap.add_argument("--no-mavlink", action="store_true", help="runs without the ground link")
+    ap.add_argument("--fsw", metavar="CMD", help="the flight software (edt-bench run --fsw), e.g. "
+                    "'.build/edt-fsw-c -i {interface} -c {channel} --key-file {key_file}' "
+                    "(its own code paths are its own: the mode switches the Python processes')")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args(argv)
-    if args.repeats < 1 or args.duration <= 0:
-        print("error: --repeats must be >= 1 and --duration > 0", file=sys.stderr)
+    if args.repeats < 1 or not 0 < args.short_s < args.duration:
+        print("error: --repeats must be >= 1 and 0 < --short-s < --duration", file=sys.stderr)
         return 2
     res = measure(args)
     if args.json:
@@ -102,15 +133,17 @@ def main(argv=None) -> int:
     print(f"lock-step {args.duration:g} s '{args.scenario}', {args.repeats} runs per mode "
           f"alternated; host {res['cores']} cores, load {res['load_avg_1min']:.2f} (shared)")
     print(f"  {'mode':<10} {'sim_per_wall min/med':>22} {'ms/step min/med':>18} "
-          f"{'latency p50 min/med ms':>24} {'p99 med':>8}")
+          f"{'CPU ms/step min/med':>20} {'latency p50 min/med ms':>24} {'p99 med':>8}")
     for mode, m in res["modes"].items():
         print(f"  {mode:<10} {m['sim_per_wall']['min']:10.0f} /{m['sim_per_wall']['median']:8.0f}x "
               f"{m['ms_per_step']['min']:8.3f} /{m['ms_per_step']['median']:7.3f} "
+              f"{m['cpu_ms_per_step']['min']:10.3f} /{m['cpu_ms_per_step']['median']:7.3f} "
               f"{m['latency_p50_ms']['min']:11.3f} /{m['latency_p50_ms']['median']:9.3f} "
               f"{m['latency_p99_ms']['median']:8.3f}")
     q = res["ratio_fast_to_reference"]
     print(f"  fast / reference (medians): sim_per_wall x{q['sim_per_wall']:.2f}, ms/step "
-          f"x{q['ms_per_step']:.2f}, latency p50 x{q['latency_p50_ms']:.2f}")
+          f"x{q['ms_per_step']:.2f}, CPU/step x{q['cpu_ms_per_step']:.2f}, latency p50 "
+          f"x{q['latency_p50_ms']:.2f}")
     return 0
 
 
