@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from protocols.e2e import (CounterCheck, RollingCounter, check_counter, crc8_sae_j1850,
-                           data_id_bytes, default_max_delta, frame_crc)
+                           data_id_bytes, default_max_delta, frame_crc, frame_crc_bytewise)
 
 # AUTOSAR SWS CRC Library (R4.x), CRC-8 SAE-J1850 "check" table, copied from the specification.
 AUTOSAR_VECTORS = [
@@ -52,6 +52,20 @@ def test_frame_crc_is_data_id_low_high_then_bytes_0_to_6(can_id, data):
     expected = crc8_bitwise(bytes([can_id & 0xFF, can_id >> 8]) + data[:7])
     assert frame_crc(can_id, data) == expected
     assert frame_crc(can_id, data[:7]) == expected  # the CRC slot is ignored
+
+
+def test_two_byte_table_crc_equals_the_bytewise_one():
+    """frame_crc (two bytes per look-up) against frame_crc_bytewise: every ID, random data,
+    short payloads too (those take the bytewise path)."""
+    rng = random.Random(1850)
+    for can_id in range(0x800):
+        data = rng.randbytes(8)
+        assert frame_crc(can_id, data) == frame_crc_bytewise(can_id, data)
+        assert frame_crc(can_id, bytearray(data)) == frame_crc_bytewise(can_id, data)
+    for n in range(0, 8):
+        data = rng.randbytes(n)
+        assert frame_crc(0x101, data) == frame_crc_bytewise(0x101, data) == \
+            crc8_bitwise(bytes([0x01, 0x01]) + data[:7])
 
 
 def test_data_id_rejects_extended_ids():

@@ -29,7 +29,7 @@ import can
 from protocols import fastcodec, secoc
 from protocols.dbc import (COUNTER_SIGNAL, CRC_SIGNAL, DBC_PATH, WRAPPING_SIGNALS, Frame,
                            FrameError, FrameSpec, SignalSpec, build_spec, load_database)
-from protocols.e2e import RollingCounter, frame_crc
+from protocols.e2e import RollingCounter, frame_crc, frame_crc_bytewise
 from protocols.fastpath import reference
 from protocols.mac import KeyedHmac
 
@@ -92,12 +92,13 @@ class Codec:
     def __init__(self, dbc_path: str | Path | None = None, key: bytes | None = None) -> None:
         self.db = load_database(dbc_path)
         self._key = bytes(key) if key is not None else None
-        # Fast paths (protocols.fastpath): the keyed HMAC states and the per-frame layouts,
-        # each the same bytes as its reference (hmac.new, cantools); the reference paths
-        # under EDT_PERF_REFERENCE=1 (benchmarks only).
+        # Fast paths (protocols.fastpath): the keyed HMAC states, the per-frame layouts and
+        # the two-byte CRC table, each the same bytes as its reference (hmac.new, cantools,
+        # the bytewise CRC); the reference paths under EDT_PERF_REFERENCE=1 (benchmarks only).
         fast = not reference()
         self._mac_key = KeyedHmac(self._key) if fast and self._key is not None else self._key
         self._fast: dict[str, fastcodec.Layout | None] = {}
+        self._crc = frame_crc if fast else frame_crc_bytewise
         self._by_name: dict[str, FrameSpec] = {}
         self._by_id: dict[int, FrameSpec] = {}
         for message in self.db.messages:
@@ -107,6 +108,8 @@ class Codec:
             self._fast[spec.name] = fastcodec.layout(message) if fast else None
         self._tx = {name: RollingCounter(spec.counter_bits)
                     for name, spec in self._by_name.items()}
+        self._signals = {name: {sig.name: sig for sig in spec.signals}
+                         for name, spec in self._by_name.items()}
         # secured frame -> (its cryptographic PDU, LINK code); crypto PDU -> {code: frame}
         self._secured_by: dict[str, tuple[str, int]] = {}
         self._links: dict[str, dict[int, str]] = {}
@@ -202,9 +205,10 @@ class Codec:
 
     def signal(self, name: str, signal: str) -> SignalSpec:
         """The :class:`SignalSpec` of one payload signal (raises FrameError if unknown)."""
-        for sig in self.spec(name).signals:
-            if sig.name == signal:
-                return sig
+        sig = self._signals.get(name, {}).get(signal)
+        if sig is not None:
+            return sig
+        self.spec(name)                               # an unknown frame says so
         raise FrameError("unknown_signal", f"{name} has no signal {signal!r}", name)
 
     def signal_modulus(self, name: str, signal: str) -> int:
@@ -268,7 +272,7 @@ class Codec:
                 raise FrameError("out_of_range", f"MAC = {mac!r} is not a "
                                  f"{spec.mac_field[1]}-bit integer", name)
             data = _with_field(data, spec.mac_field, mac)
-        data[7] = frame_crc(spec.frame_id, data)
+        data[7] = self._crc(spec.frame_id, data)
         return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, dlc=8,
                            data=data, timestamp=timestamp)
 
@@ -400,7 +404,7 @@ class Codec:
         if msg.is_fd or msg.dlc != 8 or len(data) != 8:
             raise FrameError("bad_dlc", f"DLC {msg.dlc}, {len(data)} data bytes"
                              f"{', CAN FD' if msg.is_fd else ''}; expected 8", spec.name)
-        crc = frame_crc(frame_id, data)
+        crc = self._crc(frame_id, data)
         if crc != data[7]:
             raise FrameError("bad_crc", f"CRC 0x{data[7]:02X}, expected 0x{crc:02X}", spec.name)
         data = bytes(data)

@@ -90,12 +90,29 @@ def data_id_bytes(can_id: int) -> bytes:
     return bytes((can_id & 0xFF, can_id >> 8))
 
 
+#: Two bytes at a time: ``_TABLE2[(crc ^ a) << 8 | b] == _TABLE[_TABLE[crc ^ a] ^ b]``.
+_TABLE2 = tuple(_TABLE[_TABLE[i >> 8] ^ (i & 0xFF)] for i in range(1 << 16))
+
+
 def frame_crc(can_id: int, data: bytes | bytearray | memoryview) -> int:
     """The E2E CRC of one bench frame: over ``data_id_bytes(can_id)`` then ``data[0:7]``.
 
     ``data`` may be the full 8-byte payload (its last byte, the CRC slot, is ignored) or just
-    the first 7 bytes.
+    the first 7 bytes. Two bytes per table look-up (:data:`_TABLE2`); the same value as
+    :func:`frame_crc_bytewise` (``hil_tests/test_protocol_e2e.py``).
     """
+    if len(data) < 7 or not 0 <= can_id <= 0x7FF:
+        return frame_crc_bytewise(can_id, data)
+    t2 = _TABLE2
+    crc = t2[((CRC8_INIT ^ (can_id & 0xFF)) << 8) | (can_id >> 8)]
+    crc = t2[((crc ^ data[0]) << 8) | data[1]]
+    crc = t2[((crc ^ data[2]) << 8) | data[3]]
+    crc = t2[((crc ^ data[4]) << 8) | data[5]]
+    return _TABLE[crc ^ data[6]] ^ CRC8_XOROUT
+
+
+def frame_crc_bytewise(can_id: int, data: bytes | bytearray | memoryview) -> int:
+    """:func:`frame_crc` one byte per look-up (the reference)."""
     crc = _TABLE[_TABLE[CRC8_INIT ^ (can_id & 0xFF)] ^ (can_id >> 8)]
     table = _TABLE
     for byte in data[:7]:

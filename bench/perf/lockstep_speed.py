@@ -22,6 +22,7 @@ of different invocations.
 usage:
   python -m bench.perf.lockstep_speed                      # 3600 s, 3 repeats per mode
   python -m bench.perf.lockstep_speed --duration 600 --repeats 2 --json
+  python -m bench.perf.lockstep_speed --speed 1 --duration 120 --short-s 10   # 1 Hz latency
   python -m bench.perf.lockstep_speed --fsw '.build/edt-fsw-c -i {interface} -c {channel} \
       --key-file {key_file}'
 """
@@ -55,7 +56,7 @@ def _run(mode: str, args, out: Path, duration: float) -> tuple[dict, float]:
             os.environ[ENV] = "1"
         else:
             os.environ.pop(ENV, None)
-        extra = ["--scenario", args.scenario, "--speed", "lockstep",
+        extra = ["--scenario", args.scenario, "--speed", args.speed,
                  "--duration", f"{duration:g}"]
         if args.no_mavlink:
             extra += ["--mavlink", "off"]
@@ -80,6 +81,7 @@ def _one(mode: str, args, out: Path) -> dict:
     return {"sim_per_wall": s["sim_per_wall"], "ms_per_step": 1e3 * s["loop_wall_s"] / s["steps"],
             "cpu_ms_per_step": 1e3 * (cpu - cpu_short) / max(s["steps"] - short["steps"], 1),
             "latency_p50_ms": s["latency_ms"]["p50"], "latency_p99_ms": s["latency_ms"]["p99"],
+            "lateness_p99_ms": (s.get("lateness_ms") or {}).get("p99") or 0.0,
             "deadline_misses": s["deadline_misses"], "lockstep_timeouts": s["lockstep_timeouts"]}
 
 
@@ -117,6 +119,9 @@ def main(argv=None) -> int:
     ap.add_argument("--short-s", type=float, default=60.0,
                     help="simulated seconds of the start-up run of each repeat (default 60)")
     ap.add_argument("--scenario", default="default", help="scenario (default: default)")
+    ap.add_argument("--speed", default="lockstep", metavar="lockstep|N",
+                    help="edt-bench run --speed (default lockstep; 1: the 1 Hz real-time loop, "
+                    "for its latency and lateness, e.g. --speed 1 --duration 120 --short-s 10)")
     ap.add_argument("--no-mavlink", action="store_true", help="runs without the ground link")
     ap.add_argument("--fsw", metavar="CMD", help="the flight software (edt-bench run --fsw), e.g. "
                     "'.build/edt-fsw-c -i {interface} -c {channel} --key-file {key_file}' "
@@ -130,16 +135,18 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(res))
         return 0
-    print(f"lock-step {args.duration:g} s '{args.scenario}', {args.repeats} runs per mode "
-          f"alternated; host {res['cores']} cores, load {res['load_avg_1min']:.2f} (shared)")
+    print(f"--speed {args.speed}, {args.duration:g} s '{args.scenario}', {args.repeats} runs "
+          f"per mode alternated; host {res['cores']} cores, load {res['load_avg_1min']:.2f} "
+          f"(shared)")
     print(f"  {'mode':<10} {'sim_per_wall min/med':>22} {'ms/step min/med':>18} "
-          f"{'CPU ms/step min/med':>20} {'latency p50 min/med ms':>24} {'p99 med':>8}")
+          f"{'CPU ms/step min/med':>20} {'latency p50 min/med ms':>24} {'p99 med':>8} "
+          f"{'lateness p99 med':>17}")
     for mode, m in res["modes"].items():
         print(f"  {mode:<10} {m['sim_per_wall']['min']:10.0f} /{m['sim_per_wall']['median']:8.0f}x "
               f"{m['ms_per_step']['min']:8.3f} /{m['ms_per_step']['median']:7.3f} "
               f"{m['cpu_ms_per_step']['min']:10.3f} /{m['cpu_ms_per_step']['median']:7.3f} "
               f"{m['latency_p50_ms']['min']:11.3f} /{m['latency_p50_ms']['median']:9.3f} "
-              f"{m['latency_p99_ms']['median']:8.3f}")
+              f"{m['latency_p99_ms']['median']:8.3f} {m['lateness_p99_ms']['median']:17.3f}")
     q = res["ratio_fast_to_reference"]
     print(f"  fast / reference (medians): sim_per_wall x{q['sim_per_wall']:.2f}, ms/step "
           f"x{q['ms_per_step']:.2f}, CPU/step x{q['cpu_ms_per_step']:.2f}, latency p50 "
