@@ -146,7 +146,8 @@ def test_lockstep_loses_nothing_while_the_recorder_is_stopped(tmp_path, bus_conf
     assert bi["os_drops"]["recorder"] == 0 and totals(bi) == dict.fromkeys(ALL_KEYS, 0), bi
     for name, f in s["frames"].items():
         assert f["recorded"] == f["sent"], (name, f)
-    gate = json.loads((out / "plant_stats.json").read_text())["recorder_gate"]
+    gate = s["recorder_gate"]
+    assert gate == json.loads((out / "plant_stats.json").read_text())["recorder_gate"]
     # the plant waited for the stopped recorder (most of the 3 s in one step), never gave up
     assert gate["timeouts"] == 0 and gate["max_wait_s"] >= 0.5 * STOP_S, gate
 
@@ -168,6 +169,7 @@ def test_a_starved_recorder_in_a_paced_run_is_recording_incomplete_not_an_attack
     assert totals(bi, VERDICT_KEYS) == dict.fromkeys(VERDICT_KEYS, 0), bi
     assert bi["clean"] and bi["recording_incomplete"] and bi["time_faults"] == 0
     assert rc == 5 and s["verdict"] == "recording_incomplete", (rc, s["verdict"])
+    assert s["recorder_gate"] is None              # paced: no gate, the wall clock's pace
     # the plant and edt-fsw lost nothing: only the recorder's view has the hole
     for who in ("plant", "edt_fsw"):
         assert bi["os_drops"][who] == 0, bi["os_drops"]

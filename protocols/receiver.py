@@ -37,20 +37,9 @@ that many frames looks like): it is accepted, the counter re-anchored on it and 
 (its PDU, or what its plausibility rests on, may be among the lost: :mod:`protocols.secured`)
 is counted under ``unjudged_after_loss`` (:meth:`Receiver.unjudged`), never as forged.
 
-The loss horizon: a node's judgement rests on what it heard before (its clock, its counters,
-the steps it saw answered, the PDUs it holds for). After a loss that history has holes, so for
-:data:`LOSS_HORIZON_STEPS` steps (:meth:`Receiver.tick`, once per step the node counts) from the
-step the drop count changed, a frame the node would refuse as ``bad_mac``, ``implausible``,
-``counter_repeat`` or ``counter_jump`` is counted as ``unjudged_after_loss`` instead (what it
-would have been is kept in ``unjudged_as``). The frame is still refused, never used. Foreign
-and malformed frames (``foreign``, CRC, unknown ID ...) are judged by the frame alone and stay
-what they are. Beyond the horizon a check can still say that it cannot judge (it returns an
-:class:`Unjudged` why): the recorder's monitor for an answer to a step whose SIM_TIME it lost
-(an edt-fsw working through a backlog answers such steps long after the loss), the holding pen
-for a pair of a producer none of whose pairs verified since the loss
-(:meth:`protocols.secured.HoldingPen.desynced`). A forger who overflows one observer's queue
-thus hides from that observer only, and the run is not ``ok`` either way (the summary's
-``recording_incomplete``).
+Anything a node would refuse as ``bad_mac``, ``implausible`` or a counter anomaly within the
+loss horizon, or with an :class:`~protocols.loss.Unjudged` why, is ``unjudged_after_loss``
+instead (:mod:`protocols.loss`).
 """
 from __future__ import annotations
 
@@ -63,18 +52,10 @@ import can
 
 from protocols.codec import COUNTER_REASONS, REJECT_REASONS, UNJUDGED, Codec, Frame, FrameError
 from protocols.e2e import CounterCheck, check_counter
-from protocols.plausibility import MAX_STEP_GAP
+from protocols.loss import JUDGED_REASONS, LOSS_HORIZON_STEPS, LossHorizon, Unjudged
 
 #: Distinct unknown IDs remembered in ``stats()["unknown_ids"]`` (the rest go under "other").
 MAX_UNKNOWN_IDS = 32
-#: Reasons that rest on what the node heard before (not on the frame alone): after a loss they
-#: are ``unjudged_after_loss`` (module docstring).
-JUDGED_REASONS = ("bad_mac", "implausible") + COUNTER_REASONS
-#: Steps after a loss in which those reasons are not given: a loss can hide up to the
-#: SIM_TIME counter's tolerated gap (:data:`protocols.plausibility.MAX_STEP_GAP`), so frames
-#: naming a step that far back may still be judged against the holes; the step it is seen in
-#: counts too.
-LOSS_HORIZON_STEPS = MAX_STEP_GAP + 1
 
 
 class Freshness(Protocol):
@@ -101,16 +82,6 @@ class DropCount(Protocol):
     """The kernel's receive-queue drop count stamped on the last frame (None: unknown)."""
 
     def __call__(self) -> int | None: ...
-
-
-class Unjudged(str):
-    """A check's answer (a ``why``) that says the frame cannot be judged: what its verdict
-    rests on (a SIM_TIME, the producer's last frames) may be among the frames this node lost.
-    :meth:`Receiver.refuse` and a ``check`` returning one count the frame as
-    ``unjudged_after_loss`` (and in ``unjudged_as`` under the reason it was refused for),
-    whatever the loss horizon says."""
-
-    __slots__ = ()
 
 
 class _CounterState:
@@ -192,12 +163,8 @@ class Receiver:
         self.freshness = freshness
         self.check = check
         self.defer = defer
-        self._drops = drops
-        self.loss_horizon = int(loss_horizon)
-        self.ticks = 0                     # steps counted (tick)
-        self._loss_drops = 0               # the drop count last seen (a change: a loss)
-        self._loss_tick: int | None = None  # the step of the last loss
-        self.unjudged_as: dict[str, int] = dict.fromkeys(JUDGED_REASONS, 0)
+        self.loss = LossHorizon(drops, loss_horizon)
+        self.unjudged_as = self.loss.unjudged_as
         self.max_delta = max_delta
         self.logger = logger
         self.log_interval_s = float(log_interval_s)
@@ -269,7 +236,7 @@ class Receiver:
         state = self._counters[frame.name]
         bits = self._bits[frame.name]
         outcome, delta = check_counter(state.last, frame.counter, bits, self.max_delta)
-        drops = self._drops() if self._drops is not None else None
+        drops = self.loss.drops()
         if outcome in (CounterCheck.REPEAT, CounterCheck.JUMP) and drops is not None and \
                 state.last is not None and drops != state.drops:
             # frames of this ID may be among those the kernel dropped: no verdict
@@ -318,17 +285,11 @@ class Receiver:
 
     def tick(self) -> None:
         """One step of this node (for the loss horizon): call it once per step it counts."""
-        self.after_loss()
-        self.ticks += 1
+        self.loss.tick()
 
     def after_loss(self) -> bool:
-        """True within the loss horizon: the drop count changed fewer than ``loss_horizon``
-        steps ago (module docstring)."""
-        drops = self._drops() if self._drops is not None else None
-        if drops is not None and drops != self._loss_drops:
-            self._loss_drops = drops
-            self._loss_tick = self.ticks
-        return self._loss_tick is not None and self.ticks - self._loss_tick < self.loss_horizon
+        """True within the loss horizon (:meth:`protocols.loss.LossHorizon.after_loss`)."""
+        return self.loss.after_loss()
 
     def refuse(self, frame: Frame, reason: str, detail: str) -> None:
         """Count a deferred candidate as rejected (e.g. ``implausible``)."""
@@ -354,12 +315,7 @@ class Receiver:
             return "?"
 
     def _reject(self, reason: str, name: str, detail: str) -> None:
-        if reason in self.unjudged_as and (isinstance(detail, Unjudged) or self.after_loss()):
-            self.unjudged_as[reason] += 1
-            detail = f"would be {reason} ({detail})" + (
-                "" if isinstance(detail, Unjudged) else
-                f", but within {self.loss_horizon} steps of a receive-queue overflow")
-            reason = UNJUDGED
+        reason, detail = self.loss.judge(reason, detail)
         self.rejects[reason] = self.rejects.get(reason, 0) + 1
         key = name if name in self.accepted else "?"
         per = self.rejects_by_frame.setdefault(key, {})

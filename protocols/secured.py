@@ -61,7 +61,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, NamedTuple, Protocol
 
 from protocols import secoc
-from protocols.receiver import Unjudged
+from protocols.loss import Unjudged
 
 #: Candidates held per frame name at most (several steps' worth of a forger's frames).
 MAX_HELD = 32

@@ -127,6 +127,10 @@ def _human(s: dict) -> str:
         f"max {f(lat.get('max'))}; lateness p99 {f(late.get('p99'))}; "
         f"deadline misses {s.get('deadline_misses')}",
     ]
+    gate = s.get("recorder_gate")
+    if gate and gate.get("waits"):
+        lines.append(f"recorder gate     the plant waited {gate['waits']} times for the recorder, "
+                     f"{f(gate.get('wait_s'))} s (max {f(gate.get('max_wait_s'))} s)")
     bi = s.get("bus_integrity") or {}
     if bi:
         totals = ", ".join(f"{k} {(bi.get(k) or {}).get('total', 0)}" for k in

@@ -41,7 +41,7 @@ from __future__ import annotations
 from collections import OrderedDict
 
 from protocols.plausibility import MAX_STEP_GAP, StepClock
-from protocols.receiver import Unjudged
+from protocols.loss import Unjudged
 from protocols.secoc import full_step
 
 PLANT_WINDOW_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK")

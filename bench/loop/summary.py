@@ -240,6 +240,8 @@ def build(truth: dict, plant_stats: dict, fsw_stats: dict | None, recorder: dict
         "overruns": int(plant_stats.get("overruns", 0)),
         "handshake_sends": int(plant_stats.get("sync_sends", 0)),
         "lockstep_timeouts": int(plant_stats.get("lockstep_timeouts", 0)),
+        # lock-step's backpressure (bench.loop.backpressure): how long the recorder held it
+        "recorder_gate": plant_stats.get("recorder_gate"),
         "watchdog_trips": int(plant_stats.get("watchdog_trips", 0)),
         "watchdog_steps": int(np.sum(np.asarray(tr.get("watchdog", []))[:steps] == 1)),
         "counters_continuous": {"plant_rx": counters_continuous(plant_rx),
