@@ -22,8 +22,9 @@ answer that does not verify is counted and not used.
 
 **Start and restarts.** The flight software is started before the first step and, after an
 outage of the recording, again before the first answered step after it; each time the
-replayer repeats that step's frames (after 0.5, 1, 2, then every 4 s of wall time) until it is
-answered, like the plant's start-up handshake. Before an outage the flight software is
+replayer repeats that step's frames every 0.5 s of wall time until it is answered, like the
+plant's start-up handshake (which waits 0.5, 1, 2, then 4 s: a replay would lose up to 4 s
+per start to it). Before an outage the flight software is
 stopped with SIGTERM once it answered the last step before it (edt-fsw then finishes the
 cycle and its checkpoint, so the new one resumes from the same checkpoint every time); where
 the original's new one resumed from an older checkpoint, the replay's does too
@@ -50,8 +51,8 @@ from protocols.ground_cmd import CommandWindow
 from bench.replay.log import ANSWERS
 
 #: Handshake re-sends [s of wall after the first send], then every HANDSHAKE_EVERY_S.
-HANDSHAKE_AT_S = (0.5, 1.0, 2.0)
-HANDSHAKE_EVERY_S = 4.0
+HANDSHAKE_AT_S = (0.5,)
+HANDSHAKE_EVERY_S = 0.5
 SHORT_AFTER = 3
 MIN_SHORT_WAIT_S = 0.05
 #: After EDT_SWITCH_CMD, the wait for the optional frames of a flight software that does not
