@@ -152,7 +152,9 @@ class FswChild:
 
         p, self.proc = self.proc, None
         if p is not None:
-            self.exit_codes.append(stop_child(p, signal.SIGTERM, STOP_GRACE_S).returncode)
+            # its whole process group (a launcher script and its program, docs/icd.md 3)
+            self.exit_codes.append(stop_child(p, signal.SIGTERM, STOP_GRACE_S,
+                                              group=True).returncode)
 
 
 def prepare_run_dir(run_dir: Path, source: Source) -> None:
