@@ -146,7 +146,7 @@ def test_the_c_flight_software_replays_the_demo_golden_log_bit_identical(bus_cli
     build("fsw-c")
     golden = DATA / "demo_600" / "golden.log.gz"
     rep = replay(golden, "--golden", golden, "--fsw",
-                 f"{BINARY} -i {{interface}} -c {{channel}} --port {{port}} "
+                 f"{BINARY} -i {{interface}} -c {{channel}} "
                  f"--key-file {{key_file}}", bus_cli_args=bus_cli_args)
     assert rep["ok"] and rep["identical"] and rep["replay"]["answered"] == 600
 

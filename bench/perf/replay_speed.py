@@ -13,7 +13,7 @@ usage:
   python -m bench.perf.replay_speed               # makes the run, then replays it (twice)
   python -m bench.perf.replay_speed --run DIR     # replay an existing run folder
   python -m bench.perf.replay_speed --run DIR --fsw '.build/edt-fsw-c -i {interface} \
-      -c {channel} --port {port} --key-file {key_file}'       # the C flight software
+      -c {channel} --key-file {key_file}'       # the C flight software (port: EDT_BUS_PORT)
 """
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=2, help="replays (the best is reported)")
     ap.add_argument("--fsw", default="edt-fsw", help="the flight software (as edt-bench "
                     "replay --fsw), e.g. '.build/edt-fsw-c -i {interface} -c {channel} "
-                    "--port {port} --key-file {key_file}'")
+                    "--key-file {key_file}'")
     args = ap.parse_args(argv)
     run_wall = None
     if args.run is None:
