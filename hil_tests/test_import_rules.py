@@ -39,7 +39,8 @@ PLANT_ALLOWED = {"__future__", "math", "numbers", "dataclasses", "datetime", "fu
 #: The documented exceptions: module -> (extra imports, calls it may make).
 PLANT_EXCEPTIONS = {
     # builds the PyIRI grid with a progress bar and a timing, caches it as .npz
-    "ionosphere.py": ({"os", "sys", "time", "zipfile", "pathlib", "importlib", "PyIRI", "tqdm"},
+    "ionosphere_cache.py": ({"os", "sys", "time", "zipfile", "pathlib", "importlib", "PyIRI",
+                             "tqdm"},
                       {"open", "print", "np.load", "np.savez_compressed", "time.perf_counter"}),
     # reads ppigrf's bundled coefficient file once (found with importlib.util.find_spec:
     # importing ppigrf would import pandas)
@@ -242,7 +243,8 @@ def test_the_circle_finder_sees_a_circle():
 # -- bench.plant is a pure core ----------------------------------------------------------
 def _plant_files():
     files = sorted((ROOT / "bench" / "plant").glob("*.py"))
-    assert {"kernels.py", "plant.py", "sensors.py", "ionosphere.py", "igrf.py"} <= \
+    assert {"kernels.py", "plant.py", "sensors.py", "ionosphere.py", "ionosphere_cache.py",
+            "igrf.py"} <= \
         {p.name for p in files}
     return files
 

@@ -16,6 +16,7 @@ import pytest
 from bench.errors import BenchError
 from bench.plant import frames
 from bench.plant import ionosphere as ion_mod
+from bench.plant import ionosphere_cache as ion_cache
 from bench.plant.ionosphere import GridResolution, Ionosphere, ne_at_eci_m3, ne_m3
 
 PyIRI = pytest.importorskip("PyIRI", reason="the PyIRI grid tests need PyIRI")
@@ -126,7 +127,7 @@ def test_second_load_uses_the_cache(tiny, monkeypatch):
     def no_pyiri(*a, **k):
         raise AssertionError("PyIRI was called although the grid is cached")
 
-    monkeypatch.setattr(ion_mod, "_run_pyiri", no_pyiri)
+    monkeypatch.setattr(ion_cache, "_run_pyiri", no_pyiri)
     again = Ionosphere.pyiri(DAY, 150.0, resolution=TINY, cache_dir=d, progress=False)
     assert again.info["from_cache"] and again.info["path"] == ion.info["path"]
     np.testing.assert_array_equal(again.log_ne, ion.log_ne)
