@@ -40,26 +40,19 @@ class Ctx:
               "recorder": self.recorder}.get(who) or {}
         return int((rx.get("rejects_by_frame", {}).get(frame) or {}).get(reason, 0))
 
-    @property
-    def edt_fsw(self) -> bool:
-        """The flight software flown is edt-fsw (its own report, ``fsw``, is there to read)."""
-        return (self.summary.get("flight_software") or {}).get("fsw", "edt-fsw") == "edt-fsw"
-
     def judge(self, e: dict, label: str, frame: str | None = None) -> bool:
-        """Whether part ``label`` of a bound can be judged: it needs ``frame`` from the flight
-        software (None: edt-fsw's own report). When not, it is recorded under the entry's
-        ``not_applicable`` with why, neither failed nor passed (docs/icd.md 10)."""
+        """Whether part ``label`` can be judged: it needs ``frame`` (None: edt-fsw's report);
+        if not, it goes under the entry's ``not_applicable``, neither failed nor passed."""
+        frames = self.summary.get("frames")      # (a summary without frame counts: judged)
         if frame is None:
-            if self.edt_fsw:
-                return True
+            ok = (self.summary.get("flight_software") or {}).get("fsw", "edt-fsw") == "edt-fsw"
             why = "edt-fsw's own report: the flight software is not edt-fsw"
-        elif "frames" not in self.summary or \
-                ((self.summary["frames"] or {}).get(frame) or {}).get("received", 0):
-            return True             # (a summary without frame counts: judged)
         else:
+            ok = frames is None or ((frames.get(frame) or {}).get("received", 0) > 0)
             why = f"no {frame} accepted from the flight software"
-        e.setdefault("not_applicable", {})[label] = why
-        return False
+        if not ok:
+            e.setdefault("not_applicable", {})[label] = why
+        return ok
 
     def injected(self, name: str, key: str, frame: str | None = None) -> int:
         """Sum of count ``key`` over this run's injections of ``name`` (on ``frame``)."""
