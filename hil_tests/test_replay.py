@@ -10,8 +10,8 @@
   (hil_tests/replay_fsw_double.py, through ``--fsw CMD``) fails (exit 1), and the report names
   each diverging signal with its first step, which a direct comparison of the two logs
   (independent of bench.replay.diff) confirms.
-* ``--update-golden`` on a copy says "unchanged" for the same answers, and writes the double's
-  answers with what changed.
+* ``--update-golden`` on a copy says "unchanged" for the same answers (edt-fsw-c's), and
+  writes the double's answers with what changed.
 """
 from __future__ import annotations
 
@@ -95,7 +95,8 @@ def test_a_one_line_estimator_change_fails_with_signal_and_step(tmp_path, bus_cl
     shutil.copyfile(golden, copy)
     fsw = f"{sys.executable} {DOUBLE} --config {{run_dir}}/fsw.toml --key-file {{key_file}}"
     out = tmp_path / "out"
-    rep = replay(golden, "--golden", golden, "--fsw", fsw, "--out", out,
+    # 300 s: the estimates' first frames (converged at ~260 s) and every other signal
+    rep = replay(golden, "--golden", golden, "--fsw", fsw, "--out", out, "--duration", "300",
                  bus_cli_args=bus_cli_args, codes=(1,))
     assert not rep["ok"] and rep["diff"]["diverged"]
     assert "FSW_HEALTH.NIS" in rep["diff"]["diverged"]
@@ -109,14 +110,20 @@ def test_a_one_line_estimator_change_fails_with_signal_and_step(tmp_path, bus_cl
         if scale != 1:
             assert by[name]["first_step"] == _first_beyond(golden, out / "answers.log", frame,
                                                            signal, scale), name
-    # --update-golden: the same answers leave the copy unchanged ...
-    same = replay(golden, "--golden", copy, "--update-golden", bus_cli_args=bus_cli_args)
+    # --update-golden: the same answers leave the copy unchanged (the C build's: the same
+    # bits as edt-fsw's, and no start-up to wait for) ...
+    from hil_tests.fsw_c_build import BINARY, build
+
+    build("fsw-c")
+    same = replay(golden, "--golden", copy, "--update-golden", "--fsw",
+                  f"{BINARY} -i {{interface}} -c {{channel}} --key-file {{key_file}}",
+                  bus_cli_args=bus_cli_args)
     assert same["golden_updated"]["written"] and not same["golden_updated"]["changed"]
     assert copy.read_bytes() == golden.read_bytes()
     # ... the double's are written, with what changed
     r = subprocess.run([sys.executable, "-m", "bench.cli", "replay", str(golden), "--golden",
-                        str(copy), "--fsw", fsw, "--update-golden", *bus_cli_args], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)
+                        str(copy), "--fsw", fsw, "--update-golden", "--duration", "300",
+                        *bus_cli_args], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "written: changed" in r.stdout and "FSW_HEALTH.NIS diverges first at step" in r.stdout
     assert gzip.decompress(copy.read_bytes()) == (out / "answers.log").read_bytes()
@@ -180,6 +187,6 @@ def test_refused_frames_are_fed_as_they_were_and_refused_again(tmp_path, bus_cli
     shutil.copyfile(DATA / "demo_600" / "fsw.toml", tmp_path / "fsw.toml")
     edited = tmp_path / "forged.log"
     edited.write_text("".join(out))
-    rep = replay(edited, "--golden", golden, bus_cli_args=bus_cli_args)
-    assert rep["ok"] and rep["identical"]
+    rep = replay(edited, "--golden", golden, "--duration", "320", bus_cli_args=bus_cli_args)
+    assert rep["ok"] and rep["identical"] and rep["steps"] == 320
     assert rep["recorded_verdicts"]["refused_inputs_fed"] == 10
