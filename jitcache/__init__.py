@@ -13,9 +13,10 @@ compiled code can depend on, so that any change to them selects a new, empty dir
   ``__init__.py`` of every package on the way: a kernel can only call or read what its module
   imports.  Editing a module outside that closure (the bus shell, the supervisor, the CLI)
   keeps the key, so it does not cost a recompilation of every kernel.
-- **Which parent.** An explicit ``NUMBA_CACHE_DIR`` is honoured as the parent (the Makefile
-  exports one that the vcan micro-VM shares with the host: the guest sees the same sources,
-  computes the same key and loads what the host compiled).  A ``NUMBA_CACHE_DIR`` that already
+- **Which parent.** An explicit ``NUMBA_CACHE_DIR`` is honoured as the parent (the vcan
+  stage's User-Mode Linux guest sees the checkout's own ``.cache/numba`` over hostfs: the same
+  sources, the same key, and what the host compiled, since tools/vcan_vm floors the sources'
+  mtimes to the whole seconds hostfs shows).  A ``NUMBA_CACHE_DIR`` that already
   ends in ``src-<16 hex>`` was set by :func:`configure` in a parent process: its directory is
   the parent again (so a child started after an edit re-keys instead of nesting).  Without
   one: ``.cache/numba`` of the checkout when it is writable, else the user's cache directory
@@ -27,14 +28,14 @@ Called by ``firmware_sim/__init__.py`` and ``bench/__init__.py``, so every entry
 both packages (``edt-fsw``, ``edt-bench``, the tests, ``python -m bench...``) runs it first.
 
 - **Cost.** Finding the closure reads and parses every module of the packages: ~75 ms on a
-  host, but 6-14 s per process under TCG in the vcan micro-VM (three processes per run). So
+  host, but seconds per process where every file access is slow (the vcan stage's guest). So
   the key is remembered in ``PARENT/.source-keys.json`` against a *signature* of the packages'
   files (each one's path, size, mtime and ctime in ns: any write changes the ctime, which
   ``os.utime`` cannot set back) and computed again only when the signature is new. A
   signature is remembered only once every file is older than :data:`SETTLED_S` (as git's
   "racy" index entries: an edit within the file system's timestamp tick of the one before
-  could leave the signature unchanged). The host's pre-warm writes the memo the guest reads
-  (same paths and stat over 9p).
+  could leave the signature unchanged). The guest, whose ctimes are whole seconds, adds its
+  own signature to the memo once.
 """
 from __future__ import annotations
 
