@@ -152,6 +152,9 @@ boot_guest() {
         printf 'export EDT_TEST_CHANNEL=%q EDT_HOST_CALIBRATION=%q EDT_VCAN_TESTS_TIMEOUT=%q\n' \
             "$CHANNEL" "$RUN_DIR/calibration.host.json" "$((vm_timeout - 120))"
         printf 'export EDT_VCAN_TEST_PATHS=%q\n' "$2"
+        # the host's socket buffer limits, for the guest kernel (uml_init.sh)
+        printf 'export EDT_GUEST_RMEM_MAX=%q EDT_GUEST_WMEM_MAX=%q\n' \
+            "$(cat /proc/sys/net/core/rmem_max)" "$(cat /proc/sys/net/core/wmem_max)"
         printf 'exec /bin/bash %q %q %q\n' "$HERE/uml_init.sh" "$out" "$MODS"
     } > "$out/init.sh"
     chmod +x "$out/init.sh"

@@ -26,7 +26,13 @@ vcan_up() {
     for m in net/can/can.ko net/can/can-raw.ko drivers/net/can/dev/can-dev.ko drivers/net/can/vcan.ko; do
         insmod "$MODS/$m" || return 1
     done
-    ip link set up lo && ip link add dev "$EDT_TEST_CHANNEL" type vcan && ip link set up "$EDT_TEST_CHANNEL"
+    ip link set up lo && ip link add dev "$EDT_TEST_CHANNEL" type vcan && ip link set up "$EDT_TEST_CHANNEL" \
+        || return 1
+    # The host's socket buffer limits (test_vcan.sh passes them): the guest kernel's defaults
+    # (rmem_max 208 kB) would cap the recorder's 4 MiB receive buffer, and it lost 652 frames
+    # at 20x where the host loses none.
+    echo "${EDT_GUEST_RMEM_MAX:-4194304}" > /proc/sys/net/core/rmem_max \
+        && echo "${EDT_GUEST_WMEM_MAX:-212992}" > /proc/sys/net/core/wmem_max
 }
 if vcan_up > "$OUT/vcan_setup.log" 2>&1; then
     bash "$HERE/bus_run.sh" "$OUT" > "$OUT/bus_run.out" 2>&1
