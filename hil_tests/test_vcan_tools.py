@@ -24,7 +24,7 @@ def test_bus_modules_are_the_modules_with_bus_tests_but_the_browser_one():
     assert "hil_tests/test_browser_view.py" not in mods       # stage 2b
     assert "hil_tests/test_angles.py" not in mods             # no bus test
     for m in mods:
-        assert "mark.bus" in (ROOT / m).read_text()
+        assert shards._BUS.search((ROOT / m).read_text())
 
 
 def test_plan_hands_out_whole_modules_longest_first_onto_the_least_loaded_shard():

@@ -31,8 +31,8 @@ ROOT = Path(__file__).resolve().parents[2]
 SEED = Path(__file__).with_name("durations.json")
 #: Expected guest seconds of a module with no recorded duration.
 DEFAULT_S = 60.0
-_BUS = re.compile(r"mark\.bus\b")
-_BROWSER = re.compile(r"mark\.browser\b")
+_BUS = re.compile(r"pytest\.mark\.bus\b")
+_BROWSER = re.compile(r"pytest\.mark\.browser\b")
 
 
 def bus_modules(root: Path = ROOT) -> list[str]:
