@@ -38,7 +38,9 @@ ROOT = Path(__file__).resolve().parents[1]
 # from x0 = 0, are left out of the estimate errors). The flight software puts estimates on the
 # bus only once it declares convergence (128 s into this scenario), so a shorter run would
 # carry none to compare.
-DURATION_S, SPEED = 240, 20
+# In the vcan stage's guest the pace is divided by its measured round-trip slowdown
+# (wallclock.paced): a clean run at 20x there reached 1.8-3.8x with 16-18 watchdog trips.
+DURATION_S, SPEED = 240, round(wallclock.paced(20), 1)
 INJECT_S = DURATION_S / SPEED - 2.0          # inject while the loop runs, end before it does
 STARTUP_S = wallclock.budget_s(90.0, "startup")
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_S:g}")

@@ -75,6 +75,7 @@ def test_budgets_scale_with_the_calibration_file(tmp_path, monkeypatch):
     try:
         assert not wallclock.calibrated()
         assert wallclock.budget_s(90.0) == 90.0 and wallclock.scale("roundtrip") == 1.0
+        assert wallclock.paced(20) == 20.0
         cal = tmp_path / "calibration.json"
         cal.write_text(json.dumps({"scale": {"compute": 1.0, "startup": 6.5,
                                              "roundtrip": 13.0}}))
@@ -83,6 +84,7 @@ def test_budgets_scale_with_the_calibration_file(tmp_path, monkeypatch):
         assert wallclock.calibrated()
         assert wallclock.budget_s(90.0, "startup") == pytest.approx(585.0)
         assert wallclock.budget_s(5.0, "roundtrip") == pytest.approx(65.0)
+        assert wallclock.paced(20) == pytest.approx(20 / 13) and wallclock.paced(8) == 1.0
         with pytest.raises(ValueError, match="kind"):
             wallclock.scale("disk")
         cal.write_text(json.dumps({"scale": {"compute": 1.0}}))

@@ -47,3 +47,10 @@ def calibrated() -> bool:
 def budget_s(host_s: float, kind: str = "startup") -> float:
     """The host's bound ``host_s`` [s] widened by this stage's ``kind`` slowdown [s]."""
     return host_s * scale(kind)
+
+
+def paced(host_speed: float) -> float:
+    """A paced run's speed [x real time] for a test written for ``host_speed`` on the host:
+    divided by this stage's round-trip slowdown (each step is a few frames' round trips, and
+    a loop asked to run faster than its round trips allow misses every deadline), at least 1."""
+    return max(1.0, host_speed / scale("roundtrip"))
