@@ -101,6 +101,7 @@ def test_a_counter_across_a_loss_is_reanchored_not_an_anomaly():
     drops[0] = 40                                 # a repeat, or 16 frames lost: cannot tell
     assert rx.feed(codec.encode("TAM_SC", **B, COUNTER=3)) is not None
     assert rx.rejects["counter_repeat"] == 0 and rx.reanchored_after_loss["TAM_SC"] == 1
+    assert rx.lost_frames["TAM_SC"] == 15         # the fewest a repeat allows: a whole turn
     assert rx.feed(codec.encode("TAM_SC", **B, COUNTER=3)) is None   # no loss since: a repeat
     assert rx.rejects[UNJUDGED] == 1 and rx.unjudged_as["counter_repeat"] == 1
 

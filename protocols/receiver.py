@@ -33,7 +33,8 @@ Loss: with ``drops`` (the kernel's drop count stamped on the last frame received
 :func:`protocols.bus.rx_drops`), a frame that follows a receive-queue overflow since its ID's
 last accepted frame cannot be judged by its counter (any delta, a repeat too, is what a loss of
 that many frames looks like): it is accepted, the counter re-anchored on it and counted in
-``reanchored_after_loss``, never as a counter anomaly. A frame a node could not judge at all
+``reanchored_after_loss`` (and the fewest frames the counter allows in ``lost_frames``: a
+repeat, a whole turn of it), never as a counter anomaly. A frame a node could not judge at all
 (its PDU, or what its plausibility rests on, may be among the lost: :mod:`protocols.secured`)
 is counted under ``unjudged_after_loss`` (:meth:`Receiver.unjudged`), never as forged.
 
@@ -239,8 +240,11 @@ class Receiver:
         drops = self.loss.drops()
         if outcome in (CounterCheck.REPEAT, CounterCheck.JUMP) and drops is not None and \
                 state.last is not None and drops != state.drops:
-            # frames of this ID may be among those the kernel dropped: no verdict
+            # frames of this ID may be among those the kernel dropped: no verdict; as lost,
+            # the fewest the counter allows (a repeat: a whole turn of it)
             self.reanchored_after_loss[frame.name] += 1
+            self.gaps[frame.name] += 1
+            self.lost_frames[frame.name] += (delta - 1) % (1 << bits)
             outcome = CounterCheck.OK
         if outcome is CounterCheck.REPEAT:
             self._reject("counter_repeat", frame.name, f"counter {frame.counter} again")
