@@ -44,8 +44,14 @@ def test_bus_down(tmp_path, bus_config):
     why = _link_fault_possible(bus_config)
     if why:
         pytest.skip(why)
-    sc = write_scenario(tmp_path, '[control]\nmode = "active"\n[faults]\nbus_down = "20:3"\n'
-                        '[run]\nduration_s = 48\nspeed = 4\n')
+    # 4x with a 3 s (wall) outage on the host: 12 steps without the bus. Where the loop's round
+    # trips are slower (the vcan stage's guest reached 1.6x of the 4x asked) the pace is
+    # divided by the measured slowdown (wallclock.paced) and the outage lengthened to keep 12
+    # steps.
+    speed = wallclock.paced(4)
+    sc = write_scenario(tmp_path, '[control]\nmode = "active"\n[faults]\n'
+                        f'bus_down = "20:{12 / speed:g}"\n'
+                        f'[run]\nduration_s = 48\nspeed = {speed:g}\n')
     res, s, out, wall = run_loop(tmp_path, bus_config, sc, timeout_s=wallclock.budget_s(120, "roundtrip"))
     # exit 3: the first SIM_TIMEs after the outage are far ahead, refused as implausible
     assert res.returncode == 3, res.stderr[-3000:]
@@ -58,7 +64,7 @@ def test_bus_down(tmp_path, bus_config):
     tr = np.load(out / "truth.npz")
     a = int(e["at_s"])
     gap = np.flatnonzero(tr["cmd_rx_ns"][a:] < 0)
-    assert gap.size >= 6, "the outage left no gap in the commands"   # 3 s wall = 12 steps
+    assert gap.size >= 6, "the outage left no gap in the commands"   # 12 steps of outage
     k_back = int(e["end_s"])
     assert np.all(tr["cmd_rx_ns"][k_back + 5:] >= 0) and not tr["watchdog"][k_back + 5:].any()
     assert tr["watchdog"][a:k_back].any()          # fell back during the 12 s of sim time
