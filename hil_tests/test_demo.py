@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import wallclock
 from test_hil_loop import CHILD_ENV, ROOT, STARTUP_BUDGET_S, bus_flags
 
 pytestmark = pytest.mark.bus
@@ -31,10 +32,15 @@ ACQUIRING = 6
 def demo_run(tmp_path_factory, bus_config_factory):
     tmp = tmp_path_factory.mktemp("demo")
     out = tmp / "run"
-    cmd = [sys.executable, "-m", "bench.demo", "--rerun", "off", "--out", str(out),
+    # The demo's own 60x (3000 s in 50 s of wall) on the host. In the vcan stage's guest its
+    # loop reached 3.8x of it and missed the restart's bound: there the pace is divided by
+    # the measured round-trip slowdown (wallclock.paced; the restart's delay is in sim time).
+    speed = wallclock.paced(60)
+    pace = ["--speed", f"{speed:g}"] if wallclock.calibrated() else []
+    cmd = [sys.executable, "-m", "bench.demo", "--rerun", "off", "--out", str(out), *pace,
            *bus_flags(bus_config_factory())]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=CHILD_ENV,
-                         timeout=150 + 2 * STARTUP_BUDGET_S)
+                         timeout=3 * 3000 / speed + 2 * STARTUP_BUDGET_S)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     with np.load(out / "truth.npz") as z:
         truth = {k: z[k] for k in z.files}
