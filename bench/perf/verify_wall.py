@@ -3,9 +3,8 @@
 Runs the campaign (``--fsw``, ``--only`` and the bus flags are verify's) and, in the same
 invocation, the baseline: one plain ``edt-bench run`` of the lock-step session's length with
 nothing scripted, so that the campaign's cost reads as a ratio on whatever host it runs on.
-Prints one line per session (wall s, steps, steps per wall second, what share of the wall
-went to start-up), the campaign's total and its verdict counts, the baseline's, and the
-ratios.
+Prints one line per session (wall s, steps, steps per wall second, the plant's wait for the
+first answer), the campaign's total and its verdict counts, the baseline's, and the ratios.
 
 usage:
   python -m bench.perf.verify_wall [--fsw CMD] [--only IDS] [-i udp_host -c GROUP
@@ -61,7 +60,7 @@ def main(argv=None) -> int:
            "--out", str(tmp / "campaign"), *bus] + (["--only", a.only] if a.only else [])
     wall, v = _run(cmd)
     print(f"edt-bench verify --fsw {a.fsw!r}{' --only ' + a.only if a.only else ''}")
-    print(f"{'session':<10} {'wall s':>8} {'steps':>6} {'steps/s':>8} {'start-up s':>11}")
+    print(f"{'session':<10} {'wall s':>8} {'steps':>6} {'steps/s':>8} {'handshake s':>11}")
     for name, s in v["sessions"].items():
         up = _startup_s(s["run_folder"])
         rate = s["steps"] / s["wall_s"] if s["wall_s"] else 0.0
@@ -82,7 +81,7 @@ def main(argv=None) -> int:
     bwall, b = _run(base_cmd)
     brate = b.get("steps", 0) / bwall if bwall else 0.0
     print(f"baseline   {bwall:>8.1f} s wall: edt-bench run --speed lockstep --duration {steps} "
-          f"({b.get('steps')} steps, {brate:.1f} steps/s, start-up "
+          f"({b.get('steps')} steps, {brate:.1f} steps/s, handshake "
           f"{_startup_s(tmp / 'baseline') or 0:.1f} s)")
     ls = v["sessions"]["lockstep"]
     print(f"ratios     lockstep session / baseline {ls['wall_s'] / bwall:.2f}; "

@@ -33,7 +33,8 @@ class Outcome:
     def judged(cls, req: Requirement, measured: float, detail: str = "", **kw) -> "Outcome":
         """Passed or failed by the requirement's bound."""
         ok = measured is not None and req.passes(float(measured))
-        return cls(req, "passed" if ok else "failed", float(measured), detail, **kw)
+        return cls(req, "passed" if ok else "failed",
+                   None if measured is None else float(measured), detail, **kw)
 
     def to_json(self) -> dict:
         r = self.requirement
