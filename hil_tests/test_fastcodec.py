@@ -100,3 +100,35 @@ def test_codec_fast_and_reference_paths_give_the_same_frames(monkeypatch):
                 pdu = fast.decode(pa)
                 assert fast.verify_pdu(pdu, fa, 1234) and ref.verify_pdu(pdu, fa, 1234)
                 assert not fast.verify_pdu(pdu, fa, 1234 + 256)
+
+
+def _outcome(codec, msg):
+    try:
+        return codec.decode(msg)
+    except Exception as exc:  # noqa: BLE001 - compared as reason and text
+        return (type(exc).__name__, getattr(exc, "reason", None), str(exc))
+
+
+def test_codec_decode_fast_and_reference_agree_on_random_payloads(monkeypatch):
+    """Random data bytes with a valid CRC under every ID: the fast decode (layout + compiled
+    range check) and the reference one (cantools + the signal-by-signal check) give the same
+    frame or the same refusal, reason and text; many are out of range, so both paths run."""
+    import can
+
+    from protocols.e2e import frame_crc_bytewise
+    fast = Codec()
+    monkeypatch.setenv(ENV, "1")
+    ref = Codec()
+    rng = random.Random(2104)
+    refused = accepted = 0
+    for name in fast.names:
+        fid = fast.frame_id(name)
+        for _ in range(2000):
+            data = bytearray(rng.randbytes(8))
+            data[7] = frame_crc_bytewise(fid, data)
+            msg = can.Message(arbitration_id=fid, is_extended_id=False, data=data, dlc=8)
+            a, b = _outcome(fast, msg), _outcome(ref, msg)
+            assert a == b, (name, data.hex(), a, b)
+            refused += isinstance(a, tuple)
+            accepted += not isinstance(a, tuple)
+    assert refused > 1000 and accepted > 1000, (refused, accepted)

@@ -99,6 +99,7 @@ class Codec:
         self._mac_key = KeyedHmac(self._key) if fast and self._key is not None else self._key
         self._fast: dict[str, fastcodec.Layout | None] = {}
         self._crc = frame_crc if fast else frame_crc_bytewise
+        self._inside: dict[str, object] = {}
         self._by_name: dict[str, FrameSpec] = {}
         self._by_id: dict[int, FrameSpec] = {}
         for message in self.db.messages:
@@ -106,6 +107,9 @@ class Codec:
             self._by_name[spec.name] = spec
             self._by_id[spec.frame_id] = spec
             self._fast[spec.name] = fastcodec.layout(message) if fast else None
+            self._inside[spec.name] = fastcodec.range_check(
+                spec.name, [(s.name, s.lo, s.hi, s.choices) for s in spec.signals]) \
+                if fast else None
         self._tx = {name: RollingCounter(spec.counter_bits)
                     for name, spec in self._by_name.items()}
         self._signals = {name: {sig.name: sig for sig in spec.signals}
@@ -414,7 +418,10 @@ class Codec:
         counter = values.pop(COUNTER_SIGNAL)
         del values[CRC_SIGNAL]
         mac = int(values.pop(secoc.MAC_SIGNAL)) if spec.mac_field is not None else None
-        for sig in spec.signals:
+        inside = self._inside[spec.name]
+        if inside is not None and inside(values):
+            return Frame(spec.name, values, msg.timestamp, counter, frame_id, data, mac)
+        for sig in spec.signals:                       # which signal, and why (the reference)
             value = values[sig.name]
             if value < sig.lo or value > sig.hi:
                 raise FrameError("out_of_range", f"{sig.name} = {value:g} outside "

@@ -66,21 +66,36 @@ class Layout:
         self.length = length
         self.names = tuple(s[0] for s in signals)
         self.source = _source(length, signals)
-        self.encode, self.decode = _compiled(name, self.source)
+        scope = _compiled(name, self.source)
+        self.encode, self.decode = scope["encode"], scope["decode"]
 
 
-_COMPILED: dict[str, tuple] = {}
+_COMPILED: dict[str, dict] = {}
 
 
-def _compiled(name: str, source: str) -> tuple:
-    """(encode, decode) compiled from ``source``, once per process (every Codec shares them:
+def _compiled(name: str, source: str) -> dict:
+    """The functions compiled from ``source``, once per process (every Codec shares them:
     they keep no state)."""
-    funcs = _COMPILED.get(source)
-    if funcs is None:
-        scope: dict = {}
+    scope = _COMPILED.get(source)
+    if scope is None:
+        scope = {}
         exec(compile(source, f"<fastcodec {name}>", "exec"), scope)  # noqa: S102 - our source
-        funcs = _COMPILED[source] = (scope["encode"], scope["decode"])
-    return funcs
+        _COMPILED[source] = scope
+    return scope
+
+
+def range_check(name: str, checks) -> Any:
+    """``inside(values) -> bool``, compiled: True when every signal of ``checks`` ((signal,
+    lo, hi, choices or None) each) lies in ``[lo, hi]`` and, for an enum, in its choices.
+    False sends the caller to its own signal-by-signal check, which says what is wrong."""
+    terms = []
+    for sig, lo, hi, choices in checks:
+        x = f"v[{sig!r}]"
+        terms.append(f"{float(lo)!r} <= {x} <= {float(hi)!r}")
+        if choices is not None:
+            terms.append(f"{x} in {frozenset(int(c) for c in choices)!r}")
+    source = "def inside(v):\n    return " + (" and ".join(terms) or "True") + "\n"
+    return _compiled(name, source)["inside"]
 
 
 def _source(length: int, signals: tuple) -> str:
