@@ -4,8 +4,9 @@ fails the requirement that defect breaks, and verify exits non-zero.
 The doubles are edt-fsw itself with one defect (hil_tests/fsw_doubles/broken_fsw.py), so
 everything else about them is conforming. Each test selects only the requirements it needs
 (--only), which runs only the sessions they need and only as long as they need; the whole
-campaign runs once (test_edt_fsw_passes_the_whole_campaign, the slow one: ~2 min of lock-step
-and 1 min of real time on a quiet host, plus each session's start-up).
+campaign runs once, for edt-fsw (test_edt_fsw_passes_the_whole_campaign, the slow one: 6 min
+at load 17, most of it the paced and real-time sessions); the C flight software runs the
+lock-step groups (all 22 with EDT_VERIFY_FULL=1).
 """
 from __future__ import annotations
 
@@ -160,8 +161,15 @@ def test_frames_not_sent_are_not_applicable_never_passed(tmp_path, bus_config):
     assert skipped == set(st)
 
 
+#: The C flight software's requirements in the default test run: every group but the paced
+#: and real-time sessions' (those take 4 of the whole campaign's 6 minutes, and edt-fsw's
+#: whole campaign runs them); EDT_VERIFY_FULL=1 runs all 22 (measured: 22 of 22, 245-361 s).
+C_SUBSET = None if os.environ.get("EDT_VERIFY_FULL") == "1" else \
+    "TIM-01,TIM-02,TIM-05,EST-01,SEC-01,SEC-04,SEC-05"
+
+
 @pytest.mark.bus
-def test_the_c_flight_software_passes_the_whole_campaign(tmp_path, bus_config):
+def test_the_c_flight_software_passes_verify(tmp_path, bus_config):
     """docs/icd.md's worked example, .build/edt-fsw-c (make fsw-c), with edt-fsw's bounds."""
     from bench.faults.link import Link
     from hil_tests.fsw_c_build import BINARY, build
@@ -175,9 +183,11 @@ def test_the_c_flight_software_passes_the_whole_campaign(tmp_path, bus_config):
     fsw = f"{BINARY} -i {{interface}} -c {{channel}} --key-file {{key_file}}"
     if bus_config["interface"] == "udp_host":
         fsw += " --bus-kwargs port={port}"
-    res, v, root = verify(tmp_path, bus_config, fsw=fsw, timeout_s=3600)
-    st = statuses(v)
-    assert list(junit_cases(root)) == [r.id for r in REQUIREMENTS]
-    bad = {i: s for i, s in st.items() if s != "passed"}
-    assert bad == ({} if link_ok else {"FLT-03": "error"}), v["requirements"]
-    assert res.returncode == (0 if link_ok else 1)
+    extra = ("--only", C_SUBSET) if C_SUBSET else ()
+    res, v, root = verify(tmp_path, bus_config, *extra, fsw=fsw, timeout_s=3600)
+    ids = [r.id for r in select(C_SUBSET)]
+    assert list(junit_cases(root)) == ids
+    bad = {i: s for i, s in statuses(v).items() if s != "passed"}
+    expected = {} if link_ok or "FLT-03" not in ids else {"FLT-03": "error"}
+    assert bad == expected, v["requirements"]
+    assert res.returncode == (1 if expected else 0)
