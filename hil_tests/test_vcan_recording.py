@@ -48,6 +48,14 @@ EXPECTED_FAULTS: dict[str, frozenset[str]] = {
     # the other in one test, and two plants fly one after the other: each new sender counts
     # from 0 ("counter"); the frames themselves must be clean.
     "hil_tests/test_fsw_c_process.py::": frozenset({"counter"}),
+    # a flight software killed and started again (the demo's crash-restart, the restart fault
+    # of an external command): the new process's counters start from 0
+    "hil_tests/test_demo.py::": frozenset({"counter"}),
+    "hil_tests/test_fsw_any.py::test_restart_fault_restarts_the_same_command":
+        frozenset({"counter"}),
+    # edt-bench replay sends a golden log's steps again, each step's frames repeated until
+    # the flight software answers (counters repeat: "5 -> 5")
+    "hil_tests/test_replay.py::": frozenset({"counter"}),
 }
 #: Tests that attack the bus on purpose (edt-bench inject): their windows carry frames of every
 #: kind no bench node sends (unknown and extended IDs, remote frames, bad CRCs, counters out of

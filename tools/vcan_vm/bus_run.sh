@@ -60,7 +60,9 @@ stage candump
 command -v candump >/dev/null || { echo "candump not found (Debian package can-utils)" > "$OUT/candump.err"; finish 11; }
 # -D: candump keeps recording when the fault test bus_down takes vcan0 down and up (by
 # default it exits then).
-candump -L -D "$CHANNEL" > "$SCRATCH/candump.log" 2> "$OUT/candump.err" &
+# -r: an 8 MiB receive buffer (the default, ~200 kB, overflowed when a loaded guest descheduled
+# candump during a 60x run: counters with gaps of one in its log).
+candump -L -D -r 8388608 "$CHANNEL" > "$SCRATCH/candump.log" 2> "$OUT/candump.err" &
 candump_pid=$!
 sleep 0.5
 kill -0 "$candump_pid" 2>/dev/null || finish 11
