@@ -7,7 +7,8 @@ counters of a frame restart with every test; the recording check
 stream per test and then asks for continuous counters inside each window.
 
 Loaded by ``tools/vcan_vm/bus_run.sh`` with ``-p candump_windows`` (this folder on PYTHONPATH).
-The file is a JSON list of ``{"nodeid", "start_s", "end_s"}``, rewritten after every
+The file is a JSON list of ``{"nodeid", "start_s", "end_s", "outcome"}`` (passed, failed,
+skipped), rewritten after every
 test so that a crash still leaves the windows of the tests before it.
 """
 
@@ -26,6 +27,20 @@ def _path() -> str | None:
     return os.environ.get("EDT_CANDUMP_WINDOWS") or None
 
 
+_outcomes: dict[str, str] = {}
+
+
+def pytest_runtest_logreport(report):
+    """The test's outcome: failed if any phase failed, skipped if it was skipped, else passed
+    (so that a stage stopped at its time limit still says what ran: test_vcan.sh counts these)."""
+    if report.failed:
+        _outcomes[report.nodeid] = "failed"
+    elif report.skipped and _outcomes.get(report.nodeid) != "failed":
+        _outcomes[report.nodeid] = "skipped"
+    elif report.when == "call" and report.passed:
+        _outcomes.setdefault(report.nodeid, "passed")
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     """Record [start of setup, end of teardown] of one test, in time.time() seconds."""
@@ -34,7 +49,8 @@ def pytest_runtest_protocol(item, nextitem):
     path = _path()
     if path is None:
         return
-    _windows.append({"nodeid": item.nodeid, "start_s": start_s, "end_s": time.time()})
+    _windows.append({"nodeid": item.nodeid, "start_s": start_s, "end_s": time.time(),
+                     "outcome": _outcomes.get(item.nodeid, "failed")})
     tmp = f"{path}.tmp"
     with open(tmp, "w", encoding="utf-8") as fh:
         json.dump(_windows, fh, indent=1)

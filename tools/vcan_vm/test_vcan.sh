@@ -183,7 +183,7 @@ wait "${pids[@]}"
 vm_s=$(secs "$t_vm")
 
 # Every guest's logs, then one verdict for the stage.
-rc=0; totals=""
+rc=0
 for i in "${!shards[@]}"; do
     out=$RUN_DIR/guest-$i
     echo "==== guest $i (${shards[$i]})"
@@ -195,7 +195,6 @@ for i in "${!shards[@]}"; do
     report_run "$out"
     read -r started_s _ < "$out/started"
     echo "-- guest $i: boot to init $(awk -v a="$(cat "$out/booted")" -v b="$started_s" 'BEGIN {printf "%.1f", b - a}') s; host CPU used (user, system): $(cat "$out/cpu.txt" 2>/dev/null)"
-    totals+=" $(grep -E '^[0-9]+ (passed|failed|skipped|error)' "$out/bus_tests.log" 2>/dev/null | tail -1 | sed 's/ in [0-9.]*s.*//')"
     if [ "$(cat "$out/uml.rc")" = 124 ]; then
         log "error: vcan tests: guest $i was killed after $vm_timeout s in stage '$(cat "$out/stage" 2>/dev/null)'"
         rc=1; continue
@@ -203,7 +202,18 @@ for i in "${!shards[@]}"; do
     stage_failure "$out" || rc=1
 done
 "$PY" "$HERE/shards.py" record "$DURATIONS" "$RUN_DIR"/guest-*/windows.json 2>/dev/null || true
-# The counts of all guests summed ("12 passed, 1 skipped" + ...), for the closing line.
-summary=$(echo "$totals" | tr ',' '\n' | awk '{n[$2] += $1} END {for (k in n) printf "%s%d %s", (c++ ? ", " : ""), n[k], k}')
+# Every guest's tests by outcome (candump_windows.py writes each test's outcome with its
+# window, so a guest stopped at its time limit still says what ran).
+summary=$("$PY" - "$RUN_DIR"/guest-*/windows.json <<'PY'
+import collections, json, sys
+count = collections.Counter()
+for path in sys.argv[1:]:
+    try:
+        count.update(w.get("outcome", "unknown") for w in json.load(open(path)))
+    except (OSError, ValueError):
+        pass
+print(", ".join(f"{n} {k}" for k, n in sorted(count.items())) or "none")
+PY
+)
 echo "== vcan: User-Mode Linux: ${#shards[@]} guest(s), bus tests on vcan0: ${summary:-none}; guests ${vm_s} s, make test-vcan $(secs "$t0") s"
 exit $rc
