@@ -26,7 +26,9 @@ DOUBLE = ROOT / "hil_tests" / "fsw_doubles" / "icd_minimal.py"
 #: start-up slowdown (wallclock.py).
 STARTUP_BUDGET_S = wallclock.budget_s(90.0, "startup")
 CHILD_ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S=f"{STARTUP_BUDGET_S:g}")
-MINIMAL = f"{DOUBLE} -i {{interface}} -c {{channel}} --key-file {{key_file}}"
+#: Its idle exit (an orphan's net) beyond the longest wait for a compiling plant.
+MINIMAL = (f"{DOUBLE} -i {{interface}} -c {{channel}} --key-file {{key_file}} "
+           f"--exit-after-idle {3 * STARTUP_BUDGET_S:g}")
 
 
 def _bus_flags(cfg: dict) -> list[str]:
@@ -92,7 +94,8 @@ def test_external_waits_for_a_flight_software_it_did_not_start(tmp_path, bus_con
     and flown."""
     key = _key(tmp_path)
     fsw_cmd = [sys.executable, str(DOUBLE), "-i", bus_config["interface"], "-c",
-               str(bus_config["channel"]), "--key-file", str(key), "--exit-after-idle", "30"]
+               str(bus_config["channel"]), "--key-file", str(key),
+               "--exit-after-idle", f"{3 * STARTUP_BUDGET_S:g}"]    # the plant may compile long
     if "port" in bus_config:
         fsw_cmd += ["--port", str(bus_config["port"])]
     env = dict(CHILD_ENV)
@@ -102,7 +105,7 @@ def test_external_waits_for_a_flight_software_it_did_not_start(tmp_path, bus_con
     plant_log = tmp_path / "run" / "plant.stderr"
 
     def start_late():
-        deadline = time.monotonic() + STARTUP_BUDGET_S
+        deadline = time.monotonic() + 3 * STARTUP_BUDGET_S      # _run's own timeout
         while time.monotonic() < deadline and not (
                 plant_log.exists() and "ready after" in plant_log.read_text()):
             time.sleep(0.2)
