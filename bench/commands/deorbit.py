@@ -50,11 +50,17 @@ ACTIVE_FSW_STEP_S = 0.1
 HELP = "passive deorbit 650 -> 200 km with libration (paper Sec. IV, Figs. 4-5)"
 
 
-# 66 lines: one declaration per option, in the groups --help prints; splitting it would
-# only scatter the options over functions.
 def add_arguments(parser) -> None:
-    from bench.plant.constants import EPOCH_DEFAULT_ISO, F107_DEFAULT
+    """The options, in the groups --help prints: environment, tether system, run, output."""
     from firmware_sim.options import add_fsw_arguments
+
+    _environment_arguments(parser)
+    _run_arguments(parser, add_fsw_arguments)
+    _output_arguments(parser)
+
+
+def _environment_arguments(parser) -> None:
+    from bench.plant.constants import EPOCH_DEFAULT_ISO, F107_DEFAULT
 
     env = parser.add_argument_group("environment")
     env.add_argument("--f107", type=float, default=F107_DEFAULT, metavar="SFU",
@@ -71,6 +77,9 @@ def add_arguments(parser) -> None:
                      help=f"UTC start, e.g. 2027-03-21T00:00:00 (default {EPOCH_DEFAULT_ISO})")
     env.add_argument("--igrf-degree", type=int, default=10, metavar="N",
                      help="IGRF truncation degree 1..13 (default 10, the paper's)")
+
+
+def _run_arguments(parser, add_fsw_arguments) -> None:
     sysg = parser.add_argument_group("tether system (optimized: 1 km Cu + 1.4 km Kevlar)")
     sysg.add_argument("--strands", type=int, choices=(1, 2), default=2,
                       help="copper strands (default 2, the optimized configuration)")
@@ -107,6 +116,9 @@ def add_arguments(parser) -> None:
                      help="interval of the stored series (default 60 s)")
     run.add_argument("--max-days", type=float, default=400.0, metavar="D",
                      help="give up after D simulated days (default 400)")
+
+
+def _output_arguments(parser) -> None:
     out = parser.add_argument_group("output")
     out.add_argument("--json", action="store_true",
                      help="print one JSON object on stdout (progress stays on stderr)")

@@ -85,6 +85,12 @@ def run_deorbit(system=None, environment=None, initial=None, dt_s=20.0, alt_end_
     if controller is not None:
         return run_controlled(sysp, env, init, alt_end_m, decimate_s, max_days, progress,
                               controller, sensors, seed, clock)
+    return _run_passive(sysp, env, init, dt_s, alt_end_m, decimate_s, max_days, progress,
+                        clock)
+
+
+def _run_passive(sysp, env, init, dt_s, alt_end_m, decimate_s, max_days, progress, clock):
+    """:func:`run_deorbit` without a controller: compiled chunks of ~0.25 day at ``dt_s``."""
     p = sysp.vector()
     kargs = env.kernel_args()
     y = init.vector()

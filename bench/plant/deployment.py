@@ -262,6 +262,11 @@ def simulate_deployment(v0_m_s: float = 2.0, altitude_m: float = ALTITUDE_M,
                                                 float(friction_kg_s), float(free_length_m),
                                                 float(length_m), float(dt_s),
                                                 float(t_max_s), every)
+    return _result(v0_m_s, free_length_m, w, t, st, d, t_end, s_end, d_last)
+
+
+def _result(v0_m_s, free_length_m, w, t, st, d, t_end, s_end, d_last) -> DeploymentResult:
+    """:func:`simulate_deployment`'s result from its integration."""
     rho, rho_dot, alpha = _kinematics(st)
     # deployment rate d_t' = rho' while paying out, 0 while slack
     paying = (rho >= d * (1 - 1e-9)) & (rho_dot > 0)

@@ -174,18 +174,13 @@ def run_active_deorbit(system=None, environment=None, initial=None, config=None,
     env = environment if environment is not None else Environment.build()
     init = initial if initial is not None else InitialState()
     cfg, sens, rng = _checked(init, config, sensors, seed, alt_end_m, decimate_s, max_days)
-    fsw_cfg = step.make_config(cfg)
-    st = step.new_state(fsw_cfg)
-    loop = np.zeros(K.N_LOOP, dtype=np.int64)
-    loop[K.L_CLOSED] = 1                                   # the switch starts closed
+    fsw_cfg, st, loop = _fsw_start(cfg)
     dec_every = max(1, int(round(decimate_s)))
     n_max = int(math.ceil(max_days * 86400.0 - 1e-9))
     y = init.vector()
     r0 = float(np.linalg.norm(y[0:3]))
-    stats = new_stats(r0)
-    out = new_series(n_max, dec_every)
-    outputs = (stats, out, np.zeros((out.shape[0], len(K.EXTRA_COLS))),
-               np.zeros((max(0, int(trace_steps)), len(K.TRACE_COLS))))
+    outputs = _outputs(r0, n_max, dec_every, trace_steps)
+    stats = outputs[0]
     wall0 = clock()
 
     def report(t_s):
@@ -195,10 +190,33 @@ def run_active_deorbit(system=None, environment=None, initial=None, config=None,
     t, y, n_out, steps = _run_chunks(
         y, n_max, (dec_every, float(alt_end_m), bool(field_per_stage)),
         (sysp.vector(), env.kernel_args()), (st, fsw_cfg, loop), (sens, rng), outputs, report)
-    series = series_dict(out, n_out)
-    series.update(series_dict(outputs[2], n_out, K.EXTRA_COLS))
     summary = deorbit_summary(sysp, init, alt_end_m, t, y, stats, clock() - wall0, 1.0, steps)
     summary.update(_fsw_summary(cfg, loop, st))
     summary.update({"engine": "compiled", "field_per_stage": bool(field_per_stage),
                     "sensor_seed": int(seed)})
-    return ActiveDeorbitResult(summary, series, outputs[3][:min(steps, outputs[3].shape[0])])
+    return _result(summary, outputs, n_out, steps)
+
+
+def _fsw_start(cfg: FSWConfig):
+    """The compiled flight software's configuration record, its power-on state and the loop's
+    bookkeeping (the switch starts closed)."""
+    fsw_cfg = step.make_config(cfg)
+    loop = np.zeros(K.N_LOOP, dtype=np.int64)
+    loop[K.L_CLOSED] = 1
+    return fsw_cfg, step.new_state(fsw_cfg), loop
+
+
+def _outputs(r0: float, n_max: int, dec_every: int, trace_steps: int) -> tuple:
+    """(stats, the plant's series, the controller's series, the trace) to fill."""
+    out = new_series(n_max, dec_every)
+    return (new_stats(r0), out, np.zeros((out.shape[0], len(K.EXTRA_COLS))),
+            np.zeros((max(0, int(trace_steps)), len(K.TRACE_COLS))))
+
+
+def _result(summary, outputs, n_out: int, steps: int) -> ActiveDeorbitResult:
+    """The result of :func:`run_active_deorbit`: the series (the plant's and the
+    controller's columns) and the trace of the first steps."""
+    stats, out, extra, trace = outputs
+    series = series_dict(out, n_out)
+    series.update(series_dict(extra, n_out, K.EXTRA_COLS))
+    return ActiveDeorbitResult(summary, series, trace[:min(steps, trace.shape[0])])
