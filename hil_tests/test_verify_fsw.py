@@ -74,7 +74,9 @@ def junit_cases(root) -> dict[str, dict]:
 
 @pytest.mark.bus
 def test_edt_fsw_passes_a_fast_subset(tmp_path, bus_config):
-    only = "TIM-01,TIM-02,TIM-05,SEC,LAW-03"
+    # not TIM-05 (start-up within 60 s): the first bus test after a source change compiles
+    # edt-fsw's kernels (measured: 200 s at load 12); the whole campaign, later, has it
+    only = "TIM-01,TIM-02,SEC,LAW-03"
     res, v, root = verify(tmp_path, bus_config, "--only", only)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     ids = [r.id for r in select(only)]
