@@ -211,3 +211,49 @@ def test_edt_fsws_own_counts_are_not_applicable_to_another_flight_software():
     assert e["passed"] and "edt-fsw rejected them" in e["not_applicable"], e
     e = verdict(clean_truth(), inj, {"flipped": 2}, summary={"fsw": None}, recorder=rec)
     assert not e["passed"] and any(f.startswith("edt_fsw rejected 0") for f in e["failures"])
+
+
+def _restart_truth(est_back_at: int | None, n: int = N) -> dict:
+    """Killed at 40, a new flight software answering from 60 on, which sent estimates before
+    the crash and none (NaN) after it until ``est_back_at`` (None: never again)."""
+    tr = {c: a[:n] for c, a in clean_truth().items()}
+    k = np.arange(n)
+    tr["cmd_rx_ns"] = np.where((k <= 40) | (k >= 60), 1, -1)
+    tr["watchdog"] = ((k >= 43) & (k < 60)).astype(int)
+    back = n if est_back_at is None else est_back_at
+    for c in ("est_alpha_rad", "est_beta_rad"):
+        tr[c] = np.where((k > 40) & (k < back), np.nan, tr[c])
+    return tr
+
+
+@pytest.mark.parametrize("back_at, n, passed", [
+    (115, N, True),          # 55 s after the first answer: within the 60 s bound
+    (160, N, False),         # a cold restart silent for 100 s: outside the bound
+    (None, N, False),        # estimates sent before the crash, never after it
+    (115, 118, False),       # back at 55 s but the run ends 3 steps later: not shown
+])
+def test_fsw_crash_restart_missing_estimates_never_pass(back_at, n, passed):
+    """Steps without an estimate frame are not converged: a flight software that sent
+    estimates and then sends none within the bound after a restart fails the bound."""
+    inj = make("fsw_crash_restart", 40, 10)
+    rep = process_report("fsw_crash_restart", 40.0, 50.0, duration_s=10.0)
+    tr = _restart_truth(back_at, n)
+    e = evaluate([inj], [], rep, tr, {"steps": n}, {}, CFG, {})[0]
+    assert e["reaction"]["fsw_reset_at_s"] == 60.0
+    assert e["passed"] is passed, e["failures"]
+    assert "re-converged" not in e.get("not_applicable", {})
+    if not passed:
+        assert any("re-converged" in f for f in e["failures"]), e["failures"]
+
+
+def test_fsw_crash_restart_no_estimates_ever_is_not_applicable():
+    """A flight software that never sends estimate frames: re-converged is not judged."""
+    tr = _restart_truth(None)
+    for c in ("est_alpha_rad", "est_beta_rad"):
+        tr[c] = np.full(N, np.nan)
+    inj = make("fsw_crash_restart", 40, 10)
+    rep = process_report("fsw_crash_restart", 40.0, 50.0, duration_s=10.0)
+    frames = {"EDT_SWITCH_CMD": {"received": 180}, "FSW_STATE_ANG": {"received": 0}}
+    e = verdict(tr, inj, process=rep, summary={"frames": frames})
+    assert e["passed"], e["failures"]
+    assert "re-converged" in e["not_applicable"]

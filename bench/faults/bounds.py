@@ -260,7 +260,7 @@ def check_restart(ctx, e, b, fails):
     _within(fails, "the restarted flight software's commands accepted", v.time(cleared), reset,
             b["accept_s"])
     if ctx.judge(e, "re-converged", "FSW_STATE_ANG"):
-        conv = v.settled(v.est_ok, k)
+        conv = v.settled(v.est_ok, k, whole=True)   # NaN: not converged; all 10 in the run
         _within(fails, "re-converged", v.time(conv), reset, b["reconverge_s"])
     law = v.first(v.nominal, k)
     if law is None:

@@ -94,13 +94,15 @@ class RunView:
         hit = np.flatnonzero(cond[k0:self.n if k1 is None else min(k1, self.n)])
         return int(k0 + hit[0]) if hit.size else None
 
-    def settled(self, cond: np.ndarray, k0: int, n: int = SETTLE_STEPS) -> int | None:
+    def settled(self, cond: np.ndarray, k0: int, n: int = SETTLE_STEPS,
+                whole: bool = False) -> int | None:
         """First step ``k >= k0`` with ``cond`` true for ``n`` steps in a row (or to the end
-        of the run, if fewer steps are left)."""
+        of the run, if fewer steps are left; with ``whole``, all ``n`` must be in the run:
+        steps the run did not reach are not counted as good)."""
         run = 0
         for k in range(k0, self.n):
             run = run + 1 if cond[k] else 0
-            if run and run >= min(n, self.n - (k - run + 1)):
+            if run and run >= (n if whole else min(n, self.n - (k - run + 1))):
                 return k - run + 1
         return None
 
