@@ -121,7 +121,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="default", help="scenario (default: default)")
     ap.add_argument("--speed", default="lockstep", metavar="lockstep|N",
                     help="edt-bench run --speed (default lockstep; 1: the 1 Hz real-time loop, "
-                    "for its latency and lateness, e.g. --speed 1 --duration 120 --short-s 10)")
+                    "for its latency and lateness, e.g. --speed 1 --duration 120 --short-s 10; "
+                    "paced, the CPU column is the loops' wall-clock polling, not a step's cost)")
     ap.add_argument("--no-mavlink", action="store_true", help="runs without the ground link")
     ap.add_argument("--fsw", metavar="CMD", help="the flight software (edt-bench run --fsw), e.g. "
                     "'.build/edt-fsw-c -i {interface} -c {channel} --key-file {key_file}' "
