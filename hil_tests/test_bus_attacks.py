@@ -297,6 +297,7 @@ def test_flood_losses_are_accounted(tmp_path, bus_config, clean_passive):
     assert s["recorder"]["frames_seen"] + drops == babbled + bench_sent
     assert run.integrity["foreign_frames"]["unknown"] >= babbled - drops
     rec = run.integrity["by_observer"]["recorder"]
+    codec = Codec()
     for name, f in s["frames"].items():
         missing = f["sent"] - f["recorded"]
         assert missing >= 0
@@ -310,4 +311,10 @@ def test_flood_losses_are_accounted(tmp_path, bus_config, clean_passive):
                 rec["implausible"][name] + rec["bad_mac"][name] + \
                 rec["unjudged_after_loss"][name] + \
                 pen.get("after_loss", {}).get(name, 0) + pen.get("timed_out", {}).get(name, 0)
+            if codec.is_crypto_pdu(name):
+                # a PDU carries no counter of its own: dropped together with the frames it
+                # authenticates, it shows as their loss (measured: 5 steps' TAM_SC, TAM_TETHER,
+                # EDT_HK, SIM_TIME lost by counter gaps and their 20 PLANT_AUTH with them)
+                seen_as += sum(rec["lost_frames"].get(linked, 0) for linked in s["frames"]
+                               if codec.secured_by(linked) == name)
             assert 0 < seen_as, (name, f, rec["lost_frames"][name])
