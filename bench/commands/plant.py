@@ -24,6 +24,7 @@ examples:
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -79,7 +80,7 @@ def _warm_up(plant, step_s: float) -> None:
 
 def run(args) -> int:
     from bench.loop.plant_factory import build_plant
-    from bench.loop.plant_process import PlantLoop, install_signal_handlers, settings_from_config
+    from bench.loop.plant_process import PlantLoop, settings_from_config
     from protocols.codec import Codec
 
     cfg = _load_config(args)
@@ -111,7 +112,9 @@ def run(args) -> int:
             raise BenchError(f"plant: --recorder-fd {args.recorder_fd}: {exc.strerror or exc}") \
                 from None
     loop = PlantLoop(plant, bus, Codec(key=key), settings, telemetry=telemetry, gate=gate)
-    install_signal_handlers(loop)
+    # SIGINT/SIGTERM finish the current step, then the outputs are written
+    signal.signal(signal.SIGINT, loop.request_stop)
+    signal.signal(signal.SIGTERM, loop.request_stop)
     jit.mark()
     gcw.mark()
     announce_ready({"jit": jit.report()})

@@ -36,10 +36,8 @@ applied) and emission lateness; the run folder gets ``truth.npz`` and ``plant_st
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -48,6 +46,7 @@ from bench.loop.plant_bus import SENT_FRAMES, PlantBus
 from bench.loop.plant_checks import ESTIMATE_FRAMES, EstimateAuth, PlantChecks
 from bench.faults.send_hooks import Faults
 from bench.loop.plant_records import StepRecords, final_truth, jsonable, write_outputs
+from bench.loop.plant_settings import LoopSettings, settings_from_config  # noqa: F401 (re-exported)
 from bench.loop.plant_startup import StartupHearing
 from bench.loop.switch_unit import SwitchUnit
 from protocols.bus import os_drops, rx_drops
@@ -58,30 +57,7 @@ SYNC_REPEAT_MAX_S = 4.0
 # After the last step the plant collects that step's estimate frames for at most this long.
 FINAL_COLLECT_S = 0.2
 
-__all__ = ["Faults", "LoopSettings", "PlantLoop", "SENT_FRAMES", "settings_from_config",
-           "install_signal_handlers"]
-
-
-@dataclass
-class LoopSettings:
-    """How the plant process runs (from the resolved configuration)."""
-
-    duration_s: float = 600.0
-    step_s: float = 1.0
-    speed: float | None = None          # None = lock-step
-    deadline_ms: float = 100.0
-    lockstep_timeout_s: float = 2.0
-    startup_timeout_s: float = 60.0
-    watchdog_s: float = 3.0
-    default_closed: bool = True
-    faults: Faults = field(default_factory=Faults)
-    #: A file the flight software writes once its kernels are in ($EDT_PEER_READY_FILE, set
-    #: by edt-bench run for its edt-fsw): the start-up timeout counts only from then on.
-    peer_ready_file: str | None = None
-
-    @property
-    def n_steps(self) -> int:
-        return int(round(self.duration_s / self.step_s))
+__all__ = ["Faults", "LoopSettings", "PlantLoop", "SENT_FRAMES", "settings_from_config"]
 
 
 class PlantLoop:
@@ -416,21 +392,3 @@ class PlantLoop:
 
     def write(self, out_dir: Path) -> None:
         write_outputs(Path(out_dir), self.arrays(), self.stats())
-
-
-def settings_from_config(cfg: dict) -> LoopSettings:
-    """LoopSettings from a resolved scenario (bench.loop.scenario.resolve)."""
-    from bench.loop.pacing import parse_speed
-    run, sw = cfg["run"], cfg["switch"]
-    return LoopSettings(
-        duration_s=run["duration_s"], step_s=run["step_s"], speed=parse_speed(run["speed"]),
-        deadline_ms=run["deadline_ms"], lockstep_timeout_s=run["lockstep_timeout_s"],
-        startup_timeout_s=run["startup_timeout_s"], watchdog_s=sw["watchdog_s"],
-        default_closed=sw["default_closed"], faults=Faults.from_config(cfg["faults"]),
-        peer_ready_file=os.environ.get("EDT_PEER_READY_FILE") or None)
-
-
-def install_signal_handlers(loop: PlantLoop) -> None:
-    """SIGINT/SIGTERM finish the current step, then the outputs are written."""
-    signal.signal(signal.SIGINT, loop.request_stop)
-    signal.signal(signal.SIGTERM, loop.request_stop)
