@@ -5,8 +5,8 @@
 # Usage: uml_init.sh OUT_DIR UML_MODULE_DIR
 #
 # The guest's root is the host's root over hostfs (read-write), so the checkout, its venv and
-# OUT_DIR are at the same paths. Here: proc and sysfs, a tmpfs on /tmp and /dev/shm (guest
-# mounts: the host's /tmp is untouched), the CAN modules in dependency order (can-raw needs
+# OUT_DIR are at the same paths. Here: proc and sysfs, a tmpfs on /tmp (or, for a checkout
+# under /tmp, on /dev/edt-tmp as TMPDIR) and /dev/shm (guest mounts: the host's /tmp is untouched), the CAN modules in dependency order (can-raw needs
 # can, vcan needs can-dev), lo and vcan0 up, then bus_run.sh. The guest has no network device
 # besides lo and vcan0: nothing it does can leave the machine. PID 1 must never exit (the
 # kernel would panic and linux.uml die of SIGABRT): whatever happens it ends in poweroff -f,
@@ -17,7 +17,14 @@ MODS=$2/kernel
 HERE=$(cd "$(dirname "$0")" && pwd)
 mount -t proc proc /proc
 mount -t sysfs sysfs /sys
-mount -t tmpfs -o size=1g tmpfs /tmp
+case "$OUT/:$HERE/" in
+    /tmp/*|*:/tmp/*)
+        # the checkout is under the host's /tmp (a CI clone there): a tmpfs on /tmp would hide
+        # it and OUT_DIR from the guest, so the guest's temporary files go to a tmpfs of its own
+        mkdir -p /dev/edt-tmp && mount -t tmpfs -o size=1g tmpfs /dev/edt-tmp
+        export TMPDIR=/dev/edt-tmp ;;
+    *) mount -t tmpfs -o size=1g tmpfs /tmp ;;
+esac
 mkdir -p /dev/shm && mount -t tmpfs tmpfs /dev/shm
 echo "$(date +%s.%N) $(cut -d' ' -f1 /proc/uptime)" > "$OUT/started"
 echo vcan-setup > "$OUT/stage"
