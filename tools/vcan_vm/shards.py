@@ -83,6 +83,8 @@ def main(argv=None) -> int:
     p = sub.add_parser("plan", help="print N shards, one line of module paths each")
     p.add_argument("n", type=int)
     p.add_argument("--durations", type=Path, help="recorded durations (overrides the seed)")
+    p.add_argument("--only", default="", help="space-separated module paths: shard only these "
+                   "(the stage's default set, test_vcan.sh); default every bus module")
     r = sub.add_parser("record", help="merge the modules' durations of a run into FILE")
     r.add_argument("file", type=Path)
     r.add_argument("windows", type=Path, nargs="+")
@@ -92,7 +94,14 @@ def main(argv=None) -> int:
             print("error: shards: N must be in 1..16", file=sys.stderr)
             return 2
         durations = {**_load(SEED), **_load(args.durations)}
-        for shard in plan(args.n, bus_modules(), durations):
+        modules = bus_modules()
+        if args.only.split():
+            unknown = sorted(set(args.only.split()) - set(modules))
+            if unknown:
+                print(f"error: shards: not bus test modules: {' '.join(unknown)}", file=sys.stderr)
+                return 2
+            modules = [m for m in modules if m in args.only.split()]
+        for shard in plan(args.n, modules, durations):
             print(" ".join(shard))
         return 0
     seen: dict[str, float] = {}

@@ -15,8 +15,9 @@
 #   EDT_VCAN_NATIVE=0      never take the native route (force UML, e.g. to test it)
 #   EDT_TEST_CHANNEL       vcan interface name (default vcan0)
 #   EDT_VCAN_GUESTS        UML guests side by side, each a shard of the modules (default 2)
-#   EDT_VCAN_TEST_PATHS    test paths of the bus run, in one guest (default: every bus module,
-#                          in EDT_VCAN_GUESTS shards; -m "bus and not browser" selects)
+#   EDT_VCAN_TEST_PATHS    test paths of the bus run, in one guest (default: the SocketCAN set
+#                          VCAN_DEFAULT_MODULES below, in EDT_VCAN_GUESTS shards)
+#   EDT_VCAN_ALL=1         every bus module instead of the default set (-m "bus and not browser")
 #   EDT_VCAN_VM_TIMEOUT    seconds before the guest is killed (default 1800)
 #   EDT_VCAN_VM_MEMORY     guest memory (default 2G)
 set -uo pipefail
@@ -130,10 +131,17 @@ echo "-- host calibration ($(secs "$t") s): $(cat "$RUN_DIR/calibration.host.jso
 
 # The bus test modules in EDT_VCAN_GUESTS shards, one guest each (shards.py: why and how).
 DURATIONS=$ROOT/.cache/vcan-vm/durations.json
+VCAN_DEFAULT_MODULES="hil_tests/test_vcan_smoke.py hil_tests/test_fsw_process.py hil_tests/test_fsw_c_loop.py hil_tests/test_verdict_runs.py hil_tests/test_faults_frames.py"
 if [ -n "${EDT_VCAN_TEST_PATHS:-}" ]; then
     shards=("$EDT_VCAN_TEST_PATHS")
 else
-    mapfile -t shards < <("$PY" "$HERE/shards.py" plan "${EDT_VCAN_GUESTS:-2}" --durations "$DURATIONS")
+    # Default: the modules that exercise what only a real SocketCAN shows (the raw socket and
+    # its drop counter, both flight softwares' SocketCAN backends, candump as a peer, frame
+    # faults on the wire); EDT_VCAN_ALL=1: every bus module (over an hour of guest time on
+    # 2 cores: docs/ci.md).
+    only=""
+    [ "${EDT_VCAN_ALL:-0}" = 1 ] || only="$VCAN_DEFAULT_MODULES"
+    mapfile -t shards < <("$PY" "$HERE/shards.py" plan "${EDT_VCAN_GUESTS:-2}" --durations "$DURATIONS" --only "$only")
     [ ${#shards[@]} -gt 0 ] || { log "error: vcan uml: no shard of bus tests (tools/vcan_vm/shards.py plan)"; exit 1; }
 fi
 
