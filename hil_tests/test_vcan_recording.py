@@ -56,6 +56,10 @@ EXPECTED_FAULTS: dict[str, frozenset[str]] = {
     # edt-bench replay sends a golden log's steps again, each step's frames repeated until
     # the flight software answers (counters repeat: "5 -> 5")
     "hil_tests/test_replay.py::": frozenset({"counter"}),
+    # the same replay, of the golden log across a restart, into edt-fsw-c (repeats, and the
+    # log's own restart: "0 -> 0", "6 -> 9", the flight software's counters from 0 again)
+    "hil_tests/test_fsw_c_loop.py::test_replayed_across_a_restart_it_differs_from_edt_fsw_only_by_its_cold_start":
+        frozenset({"counter"}),
 }
 #: Tests that attack the bus on purpose (edt-bench inject): their windows carry frames of every
 #: kind no bench node sends (unknown and extended IDs, remote frames, bad CRCs, counters out of
