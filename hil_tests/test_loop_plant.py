@@ -58,7 +58,7 @@ class FakeFsw(threading.Thread):
     """
 
     def __init__(self, bus_kwargs, closed=lambda k: k % 2 == 0, stop_at=None, delay_s=0.0,
-                 start_delay_s=0.0, silent=()):
+                 start_delay_s=0.0, silent=(), first_delay_s=0.0):
         super().__init__(daemon=True)
         self.bus_kwargs = bus_kwargs
         self.bus = None if start_delay_s else can.Bus(**bus_kwargs)
@@ -67,6 +67,7 @@ class FakeFsw(threading.Thread):
         self.closed, self.stop_at, self.delay_s = closed, stop_at, delay_s
         self.silent = set(silent)
         self.start_delay_s = start_delay_s
+        self.first_delay_s = first_delay_s      # the answer to step 0 only (a slow first cycle)
         self.seen = {"TAM_SC": [], "TAM_TETHER": [], "SIM_TIME": []}
         self.pending = {}
         self.halt = threading.Event()
@@ -94,6 +95,8 @@ class FakeFsw(threading.Thread):
                 continue
             if self.delay_s:
                 time.sleep(self.delay_s)
+            if k == 0 and self.first_delay_s:
+                time.sleep(self.first_delay_s)
             self.bus.send(self.codec.encode("EDT_SWITCH_CMD", SWITCH_CMD=int(self.closed(k)),
                                             REASON=0, STEP=k))
             for msg in (self.codec.encode("FSW_STATE_ANG", ALPHA=1e-3 * k, BETA=-1e-3 * k,
@@ -326,6 +329,25 @@ def test_paced_stall_is_the_plants_no_burst_no_watchdog(vbus, where):
     assert np.all(a["watchdog"] == 0) and loop.switch.watchdog_trips == 0
     assert loop.deadline_misses == 0 and loop.records.stall_misses <= len(loop.timing.stalls)
     assert a["plant_stall"][stalls[0]["step"]] == 1
+
+
+def test_paced_origin_is_the_handshakes_answer(vbus):
+    """A first answer slower than a period (0.3 s at 10x: three periods): step 1 is due one
+    period after that answer, not after step 0's emission. Before, steps 1 and 2 left 200 and
+    100 ms late in a burst, unanswered, and the watchdog tripped at t = 3 s (issue 23, the
+    quiet make test of 00:00 UTC)."""
+    fsw = FakeFsw(vbus, first_delay_s=0.3)
+    fsw.start()
+    loop, plant, bus = make_loop(vbus, duration_s=6, speed=10.0, startup_timeout_s=10)
+    try:
+        loop.run()
+    finally:
+        fsw.close()
+        bus.shutdown()
+    tr = loop.arrays()
+    assert loop.steps_done == 6 and 0.25 <= loop.sync_wall_s < 2.0
+    assert tr["lateness_ns"][1:].max() < 50e6, tr["lateness_ns"]
+    assert np.all(tr["cmd_rx_ns"][1:] >= 0) and tr["watchdog"].max() == 0
 
 
 def test_handshake_waits_for_late_fsw_and_times_out_without(vbus):

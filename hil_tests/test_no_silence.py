@@ -191,11 +191,6 @@ speed = 10
 
 
 @pytest.mark.bus
-@pytest.mark.xfail(strict=False, reason=(
-    "open defect (issue 23, start-up): in a quiet clean-clone make test (2 xdist workers) this "
-    "run had an unplanned switch-watchdog trip at t = 3 s: steps 1 and 2 were emitted 203 and "
-    "104 ms late and neither was answered, i.e. both processes stalled ~0.2-0.3 s right after "
-    "the step-0 handshake; it passed 3 of 3 times on a loaded host before. Not yet root-caused"))
 def test_demo_like_run_has_no_unplanned_event(tmp_path, bus_config):
     """Ground link on, the recording saved (as make demo on a host without a display), edt-fsw
     killed and restarted: the story holds the planned silence and nothing else (no other

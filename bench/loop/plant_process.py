@@ -157,7 +157,11 @@ class PlantLoop:
         self._record_truth(0)
         if not self._sync():
             return False
-        self.timing.start(int(self.records.rows.i["emit_ns"][0]))
+        # Paced: the origin is the handshake's answer (step 1 is due one period after it), not
+        # step 0's emission: a first answer slower than a period (0.3 s measured at 10x, a
+        # 0.1 s period) would send steps 1, 2 in a burst that no answer can keep up with.
+        answered = self.records.rows.get("cmd_apply_ns", 0, -1)
+        self.timing.start(int(answered) if answered >= 0 else self.clock_ns())
         return True
 
     def _step(self, k: int) -> None:
