@@ -116,9 +116,11 @@ def test_killed_edt_fsw_restarts_warm_and_reconverges_within_60_s(bus_config, tm
     assert seen["health"][KILL_S]["CONVERGED"] == 1 and _inside(truth, seen, KILL_S)
     rep = json.loads((tmp_path / "stats1.json").read_text())["restart"]
     assert rep["kind"] == "warm" and rep["reason"] == "validated", rep
-    # the checkpoint is written after the cycle's frames: the kill right after FSW_HEALTH of
-    # KILL_S may land before that cycle's write (then the file is the cycle before's)
-    assert rep["checkpoint_t_s"] in (KILL_S - 1, KILL_S), rep
+    # the checkpoint is written by a thread after the cycle's frames (firmware_sim/nvm.py:
+    # latest wins): the file lags the kill by the cycles that passed during one write (an
+    # fsync: up to ~135 ms measured, several lock-step cycles; a quiet make test at 00:54 UTC
+    # had 97 for a kill at 100)
+    assert KILL_S - 10 <= rep["checkpoint_t_s"] <= KILL_S, rep
     assert rep["age_s"] == RESTART_S - rep["checkpoint_t_s"] and rep["validated_at_s"] >= RESTART_S
     # truth-judged re-convergence: inside the band from k_in on, to the end
     ks = list(range(RESTART_S, END_S + 1))
