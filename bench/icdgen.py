@@ -30,21 +30,26 @@ from protocols.codec import Codec
 from protocols.docgen import MAC_EXAMPLE_KEY, _frame_section, _num
 
 #: What a flight software does with each frame of the DBC (the ICD's policy; a new frame of
-#: the DBC must be given a role here: the test of the ICD fails until it is).
-ROLES = {
-    "EDT_SWITCH_CMD": ("sends", "**mandatory**: the answer to every SIM_TIME (ICD 6)"),
-    "FSW_STATE_ANG": ("sends", "optional: estimate angles (ICD 10)"),
-    "FSW_STATE_RATE": ("sends", "optional: estimate rates (ICD 10)"),
-    "FSW_HEALTH": ("sends", "optional: filter health, CONVERGED (ICD 10)"),
-    "FSW_PARAMS": ("sends", "optional: the ground parameters in use (ICD 10, 11)"),
-    "FSW_AUTH": ("sends", "mandatory after each optional frame sent (ICD 7.3)"),
-    "SIM_TIME": ("receives", "**must use**: the step clock; answer each one (ICD 6)"),
-    "PLANT_AUTH": ("receives", "**must use**: authenticates SIM_TIME and the sensors (ICD 7.3)"),
-    "TAM_SC": ("receives", "may use: spacecraft magnetometer"),
-    "TAM_TETHER": ("receives", "may use: tether-end magnetometer"),
-    "EDT_HK": ("receives", "may use: current, switch state, watchdog"),
-    "GND_CMD": ("receives", "may use: ground commands (ICD 11)"),
+#: the DBC must be given a role here: the test of the ICD fails until it is), by direction.
+SENDS = {
+    "EDT_SWITCH_CMD": "**mandatory**: the answer to every SIM_TIME (ICD 6)",
+    "FSW_STATE_ANG": "optional: estimate angles (ICD 10)",
+    "FSW_STATE_RATE": "optional: estimate rates (ICD 10)",
+    "FSW_HEALTH": "optional: filter health, CONVERGED (ICD 10)",
+    "FSW_PARAMS": "optional: the ground parameters in use (ICD 10, 11)",
+    "FSW_AUTH": "mandatory after each optional frame sent (ICD 7.3)",
 }
+RECEIVES = {
+    "SIM_TIME": "**must use**: the step clock; answer each one (ICD 6)",
+    "PLANT_AUTH": "**must use**: authenticates SIM_TIME and the sensors (ICD 7.3)",
+    "TAM_SC": "may use: spacecraft magnetometer",
+    "TAM_TETHER": "may use: tether-end magnetometer",
+    "EDT_HK": "may use: current, switch state, watchdog",
+    "GND_CMD": "may use: ground commands (ICD 11)",
+}
+#: frame name -> (direction, what the flight software does with it)
+ROLES = {**{n: ("sends", w) for n, w in SENDS.items()},
+         **{n: ("receives", w) for n, w in RECEIVES.items()}}
 #: The worked example: key 00 01 .. 1F, step 70000 (its low 16 bits 4464, low 8 bits 112).
 EXAMPLE_STEP = 70000
 EXAMPLE_SIM_TIME = {"SIM_TIME_MS": 70_000_000, "STEP": EXAMPLE_STEP, "COUNTER": 5}
@@ -90,25 +95,38 @@ def _steps(*pairs) -> list[str]:
     return [f"| {k} | {v} |" for k, v in pairs]
 
 
+def _plant_auth(ex: Codec, key: bytes, st) -> tuple[bytes, bytes, int, object]:
+    """The PLANT_AUTH of the example's SIM_TIME ``st``: (message hashed, tag, AUTHENTICATOR,
+    the frame), computed here with hmac, independently of protocols.secoc's code."""
+    st_id, st_data = st.arbitration_id, bytes(st.data)
+    msg = secoc.PDU_LABEL + bytes((st_id & 0xFF, st_id >> 8, len(st_data))) + st_data + \
+        EXAMPLE_STEP.to_bytes(8, "little")
+    tag = hmac.new(key, msg, hashlib.sha256).digest()
+    authenticator = int.from_bytes(tag[:5], "big")
+    pdu = ex.encode("PLANT_AUTH", LINK=0, STEP=EXAMPLE_STEP, AUTHENTICATOR=authenticator,
+                    COUNTER=6)
+    return msg, tag, authenticator, pdu
+
+
+def _switch_mac(ex: Codec, key: bytes, cmd_id: int) -> tuple[bytes, bytes, int]:
+    """The example EDT_SWITCH_CMD's MAC: (message hashed, tag, MAC), computed with hmac."""
+    zeroed = ex.encode("EDT_SWITCH_CMD", MAC=0, **EXAMPLE_CMD)
+    msg = secoc.LABEL + bytes((cmd_id & 0xFF, cmd_id >> 8)) + bytes(zeroed.data[:7]) + \
+        EXAMPLE_STEP.to_bytes(8, "little")
+    tag = hmac.new(key, msg, hashlib.sha256).digest()
+    return msg, tag, int.from_bytes(tag[:3], "big")
+
+
 def example_block(codec: Codec | None = None) -> list[str]:
     """Step 70000 worked in bytes: SIM_TIME and its PLANT_AUTH in, EDT_SWITCH_CMD out."""
     ex = Codec(key=MAC_EXAMPLE_KEY)
     key = MAC_EXAMPLE_KEY
     st = ex.encode("SIM_TIME", **EXAMPLE_SIM_TIME)
     st_id, st_data = st.arbitration_id, bytes(st.data)
-    auth_msg = secoc.PDU_LABEL + bytes((st_id & 0xFF, st_id >> 8, len(st_data))) + st_data + \
-        EXAMPLE_STEP.to_bytes(8, "little")
-    auth_tag = hmac.new(key, auth_msg, hashlib.sha256).digest()
-    authenticator = int.from_bytes(auth_tag[:5], "big")
-    pdu = ex.encode("PLANT_AUTH", LINK=0, STEP=EXAMPLE_STEP, AUTHENTICATOR=authenticator,
-                    COUNTER=6)
+    auth_msg, auth_tag, authenticator, pdu = _plant_auth(ex, key, st)
     cmd = ex.encode("EDT_SWITCH_CMD", **EXAMPLE_CMD)
     cmd_id, cmd_data = cmd.arbitration_id, bytes(cmd.data)
-    zeroed = ex.encode("EDT_SWITCH_CMD", MAC=0, **EXAMPLE_CMD)
-    mac_msg = secoc.LABEL + bytes((cmd_id & 0xFF, cmd_id >> 8)) + bytes(zeroed.data[:7]) + \
-        EXAMPLE_STEP.to_bytes(8, "little")
-    mac_tag = hmac.new(key, mac_msg, hashlib.sha256).digest()
-    mac = int.from_bytes(mac_tag[:3], "big")
+    mac_msg, mac_tag, mac = _switch_mac(ex, key, cmd_id)
     crc_in = bytes((cmd_id & 0xFF, cmd_id >> 8)) + cmd_data[:7]
     return [
         f"Key `{_hex(key)}` (bytes 00 to 1F; a test key, never a run's), step {EXAMPLE_STEP} "

@@ -98,19 +98,7 @@ def run(args) -> int:
     print(f"plant: {why}; {settings.n_steps} steps of {settings.step_s:g} s, speed "
           f"{cfg['run']['speed']}; ready after {time.monotonic() - t0:.1f} s",
           file=sys.stderr, flush=True)
-    telemetry = None
-    if args.rerun and args.rerun != "off":
-        from bench.loop.rerun_view import PlantTelemetry
-        telemetry = PlantTelemetry.start(args.rerun, args.rerun_recording_id, cfg)
-    gate = None
-    if args.recorder_fd is not None:
-        from bench.errors import BenchError
-        from bench.loop.backpressure import ObserverGate
-        try:
-            gate = ObserverGate(args.recorder_fd)
-        except OSError as exc:
-            raise BenchError(f"plant: --recorder-fd {args.recorder_fd}: {exc.strerror or exc}") \
-                from None
+    telemetry, gate = _telemetry(args, cfg), _recorder_gate(args)
     loop = PlantLoop(plant, bus, Codec(key=key), settings, telemetry=telemetry, gate=gate)
     # SIGINT/SIGTERM finish the current step, then the outputs are written
     signal.signal(signal.SIGINT, loop.request_stop)
@@ -139,6 +127,27 @@ def run(args) -> int:
     if loop.stop_requested and loop.steps_done < settings.n_steps:
         return 130
     return 0
+
+
+def _telemetry(args, cfg: dict):
+    """The plant's Rerun telemetry of ``--rerun`` (None when off)."""
+    if not args.rerun or args.rerun == "off":
+        return None
+    from bench.loop.rerun_view import PlantTelemetry
+    return PlantTelemetry.start(args.rerun, args.rerun_recording_id, cfg)
+
+
+def _recorder_gate(args):
+    """The lock-step backpressure of ``--recorder-fd`` (None without it)."""
+    if args.recorder_fd is None:
+        return None
+    from bench.errors import BenchError
+    from bench.loop.backpressure import ObserverGate
+    try:
+        return ObserverGate(args.recorder_fd)
+    except OSError as exc:
+        raise BenchError(f"plant: --recorder-fd {args.recorder_fd}: {exc.strerror or exc}") \
+            from None
 
 
 def load_run_key(path: str | None, who: str) -> bytes:

@@ -103,9 +103,13 @@ def add_arguments(parser) -> None:
                         help="print the summary as one JSON object on stdout (logs on stderr)")
 
 
+def _fmt(v, fmt="{:.3g}") -> str:
+    return "n/a" if v is None else fmt.format(v)
+
+
 def _human(s: dict) -> str:
-    def f(v, fmt="{:.3g}"):
-        return "n/a" if v is None else fmt.format(v)
+    """The summary as the operator reads it: the run's figures, then what went wrong."""
+    f = _fmt
     lat, late = s.get("latency_ms", {}), s.get("lateness_ms", {})
     ee = s.get("estimate_error", {})
     lines = [
@@ -131,18 +135,30 @@ def _human(s: dict) -> str:
     if gate and gate.get("waits"):
         lines.append(f"recorder gate     the plant waited {gate['waits']} times for the recorder, "
                      f"{f(gate.get('wait_s'))} s (max {f(gate.get('max_wait_s'))} s)")
+    return "\n".join(lines + _integrity_lines(s) + _problem_lines(s))
+
+
+def _integrity_lines(s: dict) -> list[str]:
+    """The bus-integrity lines of :func:`_human` (none without a bus_integrity record)."""
     bi = s.get("bus_integrity") or {}
-    if bi:
-        totals = ", ".join(f"{k} {(bi.get(k) or {}).get('total', 0)}" for k in
-                           ("foreign_frames", "implausible", "bad_mac", "counter_anomalies",
-                            "lost_frames", "unjudged_after_loss"))
-        lines.append(f"bus integrity     {'clean' if bi.get('clean') else 'NOT CLEAN'}: "
-                     f"{totals}")
-        if bi.get("recording_incomplete"):
-            drops = ", ".join(f"{k} {v}" for k, v in (bi.get("os_drops") or {}).items() if v)
-            lines.append(f"RECORDING INCOMPLETE  an observer lost frames from its full receive "
-                         f"queue (os_drops: {drops or 'none'}): not an attack; the machine "
-                         f"was too loaded for it")
+    if not bi:
+        return []
+    totals = ", ".join(f"{k} {(bi.get(k) or {}).get('total', 0)}" for k in
+                       ("foreign_frames", "implausible", "bad_mac", "counter_anomalies",
+                        "lost_frames", "unjudged_after_loss"))
+    lines = [f"bus integrity     {'clean' if bi.get('clean') else 'NOT CLEAN'}: {totals}"]
+    if bi.get("recording_incomplete"):
+        drops = ", ".join(f"{k} {v}" for k, v in (bi.get("os_drops") or {}).items() if v)
+        lines.append(f"RECORDING INCOMPLETE  an observer lost frames from its full receive "
+                     f"queue (os_drops: {drops or 'none'}): not an attack; the machine "
+                     f"was too loaded for it")
+    return lines
+
+
+def _problem_lines(s: dict) -> list[str]:
+    """What :func:`_human` adds after the figures: figures not applicable, a failed start-up,
+    the faults' outcomes, what was not recorded, a crash, and where the Rerun view is."""
+    lines = []
     if s.get("not_applicable"):
         by_why: dict = {}
         for k, why in s["not_applicable"].items():
@@ -152,7 +168,7 @@ def _human(s: dict) -> str:
     if s.get("startup_error"):
         lines.append(f"START-UP FAILED   {s['startup_error']}")
     for fl in s.get("faults") or []:
-        lines.append(f"fault {fl['name']:<17} at {f(fl.get('at_s'), '{:g}')} s: "
+        lines.append(f"fault {fl['name']:<17} at {_fmt(fl.get('at_s'), '{:g}')} s: "
                      f"{'met its bound' if fl['passed'] else 'FAILED: ' + '; '.join(fl['failures'])}")
     if s.get("not_recorded"):
         lines.append("NOT RECORDED      " + "; ".join(f"{k}: {v}"
@@ -165,7 +181,7 @@ def _human(s: dict) -> str:
         lines.append(f"Rerun             {s['rerun']['open_with']}"
                      + (f"  (web: {s['rerun']['web_view_with']})"
                         if s["rerun"].get("web_view_with") else ""))
-    return "\n".join(lines)
+    return lines
 
 
 def run(args) -> int:

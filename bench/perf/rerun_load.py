@@ -277,7 +277,7 @@ def _summary(name: str, runs: list[dict]) -> str:
             f"Chromium CPU {total} s (median by process: {cpu}); load average {loads}")
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rrd", type=Path, help="recording to measure (default: make a run)")
     ap.add_argument("--duration", type=float, default=3600.0,
@@ -301,12 +301,44 @@ def main(argv=None) -> int:
                     help="appended to the viewer URL, e.g. '&renderer=webgl' (experiments)")
     ap.add_argument("--chromium-arg", action="append", default=[],
                     help="an extra Chromium flag (experiments; repeatable)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _configs(args) -> list[tuple[str, str, str]]:
+    """(source, GL, page) of every configuration to measure: a page only matters for grpc."""
     pages = ["rerun", "bench"] if args.page == "both" else [args.page]
     sources = list(SOURCES) if args.source == "both" else [args.source]
     gls = list(GLS) if args.gl == "both" else [args.gl]
-    configs = [(src, gl, page) for src in sources for gl in gls
-               for page in (pages if src == "grpc" else ["bench"])]
+    return [(src, gl, page) for src in sources for gl in gls
+            for page in (pages if src == "grpc" else ["bench"])]
+
+
+def _measure(args, rrd: Path, base: Path | None, config, blocked) -> str | None:
+    """Print the load times of one configuration (and of the one-row baseline); the
+    verdict's entry for it (None with --any-layout)."""
+    src, gl, page = config
+    opts = dict(url_extra=args.url_extra, chromium_args=args.chromium_arg)
+    runs, b = load_times(rrd, args.repeats, not args.any_layout, page, source=src, gl=gl,
+                         **opts)
+    blocked.update(b)
+    print(f"-- source: {SOURCES[src]}; WebGL: {runs['cold'][0]['renderer']}"
+          + (f"; page: {PAGES[page]}" if src == "grpc" else ""), flush=True)
+    for visit in VISITS:
+        print(_summary(f"this recording, {visit}", runs[visit]), flush=True)
+    entry = None
+    if not args.any_layout:
+        entry = (f"{src}/{gl}" + (f"/{page}" if src == "grpc" else "") + ": "
+                 + ", ".join(f"{v} {_stat([r['data'] for r in runs[v]])}" for v in VISITS))
+    if base is not None:
+        runs, _ = load_times(base, args.repeats, False, page, source=src, gl=gl, **opts)
+        for visit in VISITS:
+            print(_summary(f"one-row recording, same dashboard, {visit}", runs[visit]),
+                  flush=True)
+    return entry
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="rerun_load_") as tmp:
         rrd = args.rrd or make_run(args.duration, Path(tmp) / "run")
         st = rrd_stats(rrd)
@@ -316,28 +348,10 @@ def main(argv=None) -> int:
               f"{st['all_stores']} chunks with the blueprint")
         print(f"{time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime())} UTC, "
               f"{os.cpu_count()} CPUs, load average {os.getloadavg()}", flush=True)
-        opts = dict(url_extra=args.url_extra, chromium_args=args.chromium_arg)
         blocked: collections.Counter = collections.Counter()
-        verdict: list[str] = []
         base = None if args.no_baseline else one_row_recording(Path(tmp) / "one_row.rrd")
-        for src, gl, page in configs:
-            runs, b = load_times(rrd, args.repeats, not args.any_layout, page, source=src,
-                                 gl=gl, **opts)
-            blocked.update(b)
-            print(f"-- source: {SOURCES[src]}; WebGL: {runs['cold'][0]['renderer']}"
-                  + (f"; page: {PAGES[page]}" if src == "grpc" else ""), flush=True)
-            for visit in VISITS:
-                print(_summary(f"this recording, {visit}", runs[visit]), flush=True)
-            if not args.any_layout:
-                verdict.append(f"{src}/{gl}" + (f"/{page}" if src == "grpc" else "") + ": "
-                               + ", ".join(f"{v} {_stat([r['data'] for r in runs[v]])}"
-                                           for v in VISITS))
-            if base is not None:
-                runs, _ = load_times(base, args.repeats, False, page, source=src, gl=gl,
-                                     **opts)
-                for visit in VISITS:
-                    print(_summary(f"one-row recording, same dashboard, {visit}",
-                                   runs[visit]), flush=True)
+        verdict = [v for config in _configs(args)
+                   if (v := _measure(args, rrd, base, config, blocked)) is not None]
         if verdict:
             print(f"the recording, every panel shows data (min / median; goal <= {GOAL_S:g} s): "
                   + "; ".join(verdict))
