@@ -14,6 +14,15 @@ const edt_frame_info_t *edt_frame_by_id(uint32_t frame_id)
     return 0;
 }
 
+int edt_signal_of_kind(const edt_frame_info_t *f, int kind)
+{
+    int j;
+    for (j = 0; j < f->nsig; j++)
+        if (f->sig[j].kind == kind)
+            return j;
+    return -1;
+}
+
 static int is_choice(const edt_signal_info_t *s, double value)
 {
     int i;

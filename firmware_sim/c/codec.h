@@ -31,6 +31,8 @@ typedef enum {
 #define EDT_MAX_SIGNALS 12
 
 const edt_frame_info_t *edt_frame_by_id(uint32_t frame_id);
+/* The index of frame f's first signal of this kind (EDT_KIND_COUNTER, _MAC, ...), -1: none. */
+int edt_signal_of_kind(const edt_frame_info_t *f, int kind);
 /* phys (f->nsig values) -> out[8]; EDT_OK or EDT_E_OUT_OF_RANGE. */
 int edt_encode(const edt_frame_info_t *f, const double *phys, uint8_t out[8]);
 /* in[8] -> phys (f->nsig values); EDT_OK, EDT_E_BAD_CRC or EDT_E_OUT_OF_RANGE. */

@@ -31,49 +31,6 @@ static void dumbbell_defaults(double *j_kg_m2, double *d_ed_m)
     *d_ed_m = 5.0 / 14.0 * l_cu - c_m;
 }
 
-void fsw_config_default(fsw_config_t *c)
-{
-    memset(c, 0, sizeof(*c));
-    c->orbit_alt_m = 650e3;
-    c->omega0_rad_s = 0.0;
-    dumbbell_defaults(&c->inertia_kg_m2, &c->d_ed_m);
-    c->conductive_length_m = 1000.0;
-    c->im_over_icathode = 0.6;
-    c->current_ref_a = 0.1;
-    c->sigma_tam_sc_nt = 50.0;
-    c->sigma_tam_tet_nt = 50.0;
-    c->q = 1e-12;
-    c->p0_inv = 1e-8;
-    c->step_s = 0.005;
-    c->phi = FSW_PHI_PAPER;
-    c->update_iterations = 1;
-    c->estimator = FSW_ESTIMATOR_ROBUST;
-    c->angle_prior_rad = 0.3;
-    c->rate_prior_over_omega0 = 1.7320508075688772;
-    c->prune_gate = 25.0;
-    c->merge_rad = 1e-3;
-    c->nis_bound = 16.27;
-    c->diverge_cycles = 5;
-    c->reset_cycles = 10;
-    c->silent_cycles = 3;
-    c->warmup_cycles = 10;
-    c->angle_sigma_max_rad = 2.618e-3;
-    c->rate_sigma_max_rad_s = 8.727e-5;
-    c->v_tilde_sigma_max = 0.03;
-    c->converged_exit_factor = 1.5;
-    c->rate_valid_max_rad_s = 0.08;
-    c->v_tilde_valid_max = 13.0;
-    c->max_gap_s = 600.0;
-    c->warm_max_age_s = 600.0;
-    c->warm_accel_sigma_rad_s2 = 1e-8;
-    c->warm_nis_updates = 5;
-    c->warm_nis_sum_bound = 0.0;
-    c->mode = FSW_MODE_ACTIVE;
-    c->v_tilde_threshold = 0.1;
-    c->power_threshold_w = 0.0;
-    c->safe_closed = 1;
-}
-
 double fsw_omega0_rad_s(const fsw_config_t *c)
 {
     if (c->omega0_rad_s > 0)
@@ -86,30 +43,55 @@ double fsw_rate_prior_rad_s(const fsw_config_t *c)
     return c->rate_prior_over_omega0 * fsw_omega0_rad_s(c);
 }
 
-/* ---- fsw_config_set ------------------------------------------------------------------ */
+/* ---- the fields: name, kind, offset and default -------------------------------------- */
 enum kind { K_POS, K_REAL, K_INT, K_BOOL, K_MODE, K_PHI, K_EST, K_NVM };
-struct field { const char *name; enum kind kind; size_t off; };
+struct field { const char *name; enum kind kind; size_t off; double dflt; };
 
-#define F(name, kind) { #name, kind, offsetof(fsw_config_t, name) }
+/* FSWConfig's fields in its order, with its defaults (an int field's default is a whole
+ * number; inertia_kg_m2 and d_ed_m are dumbbell_defaults()'s, set after the table). */
+#define F(name, kind, dflt) { #name, kind, offsetof(fsw_config_t, name), dflt }
 static const struct field FIELDS[] = {
-    F(orbit_alt_m, K_REAL), F(omega0_rad_s, K_REAL), F(inertia_kg_m2, K_POS),
-    F(d_ed_m, K_REAL), F(conductive_length_m, K_POS), F(im_over_icathode, K_REAL),
-    F(current_ref_a, K_REAL), F(sigma_tam_sc_nt, K_POS), F(sigma_tam_tet_nt, K_POS),
-    F(q, K_POS), F(p0_inv, K_POS), F(step_s, K_POS), F(phi, K_PHI),
-    F(update_iterations, K_INT), F(estimator, K_EST), F(angle_prior_rad, K_POS),
-    F(rate_prior_over_omega0, K_POS), F(prune_gate, K_POS), F(merge_rad, K_POS),
-    F(nis_bound, K_POS), F(diverge_cycles, K_INT), F(reset_cycles, K_INT),
-    F(silent_cycles, K_INT), F(warmup_cycles, K_INT), F(angle_sigma_max_rad, K_POS),
-    F(rate_sigma_max_rad_s, K_POS), F(v_tilde_sigma_max, K_POS),
-    F(converged_exit_factor, K_POS), F(rate_valid_max_rad_s, K_POS),
-    F(v_tilde_valid_max, K_POS), F(max_gap_s, K_POS), F(warm_max_age_s, K_POS),
-    F(warm_accel_sigma_rad_s2, K_POS), F(warm_nis_updates, K_INT),
-    F(warm_nis_sum_bound, K_REAL), F(mode, K_MODE), F(v_tilde_threshold, K_REAL),
-    F(power_threshold_w, K_REAL), F(safe_closed, K_BOOL),
-    { "nvm_file", K_NVM, 0 },
+    F(orbit_alt_m, K_REAL, 650e3), F(omega0_rad_s, K_REAL, 0.0),
+    F(inertia_kg_m2, K_POS, 0.0), F(d_ed_m, K_REAL, 0.0),
+    F(conductive_length_m, K_POS, 1000.0), F(im_over_icathode, K_REAL, 0.6),
+    F(current_ref_a, K_REAL, 0.1), F(sigma_tam_sc_nt, K_POS, 50.0),
+    F(sigma_tam_tet_nt, K_POS, 50.0), F(q, K_POS, 1e-12), F(p0_inv, K_POS, 1e-8),
+    F(step_s, K_POS, 0.005), F(phi, K_PHI, FSW_PHI_PAPER), F(update_iterations, K_INT, 1),
+    F(estimator, K_EST, FSW_ESTIMATOR_ROBUST), F(angle_prior_rad, K_POS, 0.3),
+    F(rate_prior_over_omega0, K_POS, 1.7320508075688772), F(prune_gate, K_POS, 25.0),
+    F(merge_rad, K_POS, 1e-3), F(nis_bound, K_POS, 16.27), F(diverge_cycles, K_INT, 5),
+    F(reset_cycles, K_INT, 10), F(silent_cycles, K_INT, 3), F(warmup_cycles, K_INT, 10),
+    F(angle_sigma_max_rad, K_POS, 2.618e-3), F(rate_sigma_max_rad_s, K_POS, 8.727e-5),
+    F(v_tilde_sigma_max, K_POS, 0.03), F(converged_exit_factor, K_POS, 1.5),
+    F(rate_valid_max_rad_s, K_POS, 0.08), F(v_tilde_valid_max, K_POS, 13.0),
+    F(max_gap_s, K_POS, 600.0), F(warm_max_age_s, K_POS, 600.0),
+    F(warm_accel_sigma_rad_s2, K_POS, 1e-8), F(warm_nis_updates, K_INT, 5),
+    F(warm_nis_sum_bound, K_REAL, 0.0), F(mode, K_MODE, FSW_MODE_ACTIVE),
+    F(v_tilde_threshold, K_REAL, 0.1), F(power_threshold_w, K_REAL, 0.0),
+    F(safe_closed, K_BOOL, 1),
+    { "nvm_file", K_NVM, 0, 0.0 },
 };
 #undef F
 #define N_FIELDS (sizeof(FIELDS) / sizeof(FIELDS[0]))
+
+static int is_real(enum kind kind)
+{
+    return kind == K_POS || kind == K_REAL;
+}
+
+void fsw_config_default(fsw_config_t *c)
+{
+    size_t i;
+    memset(c, 0, sizeof(*c));
+    for (i = 0; i < N_FIELDS; i++) {
+        char *p = (char *)c + FIELDS[i].off;
+        if (is_real(FIELDS[i].kind))
+            *(double *)p = FIELDS[i].dflt;
+        else if (FIELDS[i].kind != K_NVM)
+            *(int *)p = (int)FIELDS[i].dflt;
+    }
+    dumbbell_defaults(&c->inertia_kg_m2, &c->d_ed_m);
+}
 
 /* The value's text without surrounding blanks and one pair of TOML quotes, in buf. */
 static int unquote(const char *value, char *buf, size_t size)

@@ -249,32 +249,42 @@ void fsw_ekf_predict(double x[4], double Y[4][4], const double p[5], const doubl
     memcpy(x, y, sizeof(y));
 }
 
+/* The information-form update of ekf.update about H: Yu = Y + H^T R^-1 H (symmetrised) and
+ * the step dx = Yu^-1 H^T R^-1 v of the residual v. */
+static void info_step(const double H[4][4], const double Rinv[4][4], const double Y[4][4],
+                      const double v[4], double Yu[4][4], double dx[4])
+{
+    double HT[4][4], HtRinv[4][4], L[4][4], g[4];
+    int i, j;
+    transpose(3, 4, H, HT);
+    fsw_mm(4, 3, 3, HT, Rinv, HtRinv);
+    fsw_mm(4, 3, 4, HtRinv, H, Yu);
+    for (i = 0; i < 4; i++)
+        for (j = 0; j < 4; j++)
+            Yu[i][j] = Y[i][j] + Yu[i][j];
+    symmetrise(4, Yu);
+    mv(4, 3, HtRinv, v, g);
+    fsw_cholesky(4, Yu, L);
+    fsw_chol_solve(4, L, g, dx);
+}
+
 /* One Gauss-Newton relinearisation of the iterated EKF (ekf.update's loop): x_new from
  * x- (xm), Y-, the last iterate xi; Yu receives Y_i.  Returns max |step| of the angles. */
 static double iterate(const double xm[4], const double Y[4][4], const double xi[4],
                       const double z_t[3], const double b_sat_t[3], const double Rinv[4][4],
                       double Yu[4][4], double x_new[4])
 {
-    double Hi[4][4], HiT[4][4], HtRinv[4][4], L[4][4], hx[4], d[4], Hd[4], r[4], g[4], dx[4];
+    double Hi[4][4], hx[4], d[4], Hd[4], r[4] = {0.0}, dx[4];
     double step = 0.0;
     int i, j;
     fsw_jacobian_h(xi, b_sat_t, Hi);
-    transpose(3, 4, Hi, HiT);
-    fsw_mm(4, 3, 3, HiT, Rinv, HtRinv);
-    fsw_mm(4, 3, 4, HtRinv, Hi, Yu);
-    for (i = 0; i < 4; i++)
-        for (j = 0; j < 4; j++)
-            Yu[i][j] = Y[i][j] + Yu[i][j];
-    symmetrise(4, Yu);
     h_meas(xi, b_sat_t, hx);
     for (i = 0; i < 4; i++)
         d[i] = xm[i] - xi[i];
     mv(3, 4, Hi, d, Hd);
     for (i = 0; i < 3; i++)
         r[i] = z_t[i] - hx[i] - Hd[i];
-    mv(4, 3, HtRinv, r, g);
-    fsw_cholesky(4, Yu, L);
-    fsw_chol_solve(4, L, g, dx);
+    info_step(Hi, Rinv, Y, r, Yu, dx);
     for (i = 0; i < 4; i++)
         x_new[i] = xm[i] + dx[i];
     for (j = 0; j < 2; j++) {
@@ -292,7 +302,7 @@ double fsw_ekf_update(double x[4], double Y[4][4], const double z_t[3],
                       const double r_tet_t2[3], int n_iter, double innov_t[3])
 {
     double H[4][4], HT[4][4], Rn[4][4], Rinv[4][4], P[4][4], S[4][4], L[4][4];
-    double HtRinv[4][4], Yu[4][4], hx[4], nu[4] = {0.0}, s_nu[4], g[4], dx[4], xi[4], xn[4];
+    double Yu[4][4], hx[4], nu[4] = {0.0}, s_nu[4], dx[4], xi[4], xn[4];
     double nis;
     int i, j, it;
     fsw_jacobian_h(x, b_sat_t, H);
@@ -314,15 +324,7 @@ double fsw_ekf_update(double x[4], double Y[4][4], const double z_t[3],
     fsw_cholesky(3, S, L);
     fsw_chol_solve(3, L, nu, s_nu);
     nis = nu[0] * s_nu[0] + nu[1] * s_nu[1] + nu[2] * s_nu[2];
-    fsw_mm(4, 3, 3, HT, Rinv, HtRinv);
-    fsw_mm(4, 3, 4, HtRinv, H, Yu);
-    for (i = 0; i < 4; i++)
-        for (j = 0; j < 4; j++)
-            Yu[i][j] = Y[i][j] + Yu[i][j];
-    symmetrise(4, Yu);
-    mv(4, 3, HtRinv, nu, g);
-    fsw_cholesky(4, Yu, L);
-    fsw_chol_solve(4, L, g, dx);
+    info_step(H, Rinv, Y, nu, Yu, dx);
     for (i = 0; i < 4; i++)
         xi[i] = x[i] + dx[i];
     for (it = 1; it < n_iter; it++) {                 /* iterated EKF (option) */

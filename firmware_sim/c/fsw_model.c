@@ -144,6 +144,20 @@ static void shift(double s, double c, double d, double *s_out, double *c_out)
     *c_out = c * cd - s * sd;
 }
 
+/* One RK4 stage from the step's start (sines and cosines s[], rates ad, bd): the slopes kin
+ * (alpha', beta', alpha'', beta'') of the previous stage taken over h give this stage's
+ * slopes kout (model.rk4_propagate). */
+static void rk4_stage(const double s[4], double ad, double bd, const double *k, double h,
+                      const double kin[4], double kout[4])
+{
+    double sa, ca, sb, cb;
+    shift(s[0], s[1], h * kin[0], &sa, &ca);
+    shift(s[2], s[3], h * kin[1], &sb, &cb);
+    kout[0] = ad + h * kin[2];
+    kout[1] = bd + h * kin[3];
+    f4(sa, ca, sb, cb, kout[0], kout[1], k, &kout[2], &kout[3]);
+}
+
 /* n_steps classical RK4 steps of dt_s (paper: 0.005 s) with field and current held
  * (Eq. 32); sin/cos once per step, the stages by angle addition (model.rk4_propagate). */
 void fsw_rk4_propagate(const double x[4], const double p[5], const double b_orb_t[3],
@@ -159,30 +173,16 @@ void fsw_rk4_propagate(const double x[4], const double p[5], const double b_orb_
     k[3] = b_orb_t[1];
     k[4] = b_orb_t[2];
     for (n = 0; n < n_steps; n++) {
-        double sa = sin(a), ca = cos(a), sb = sin(b), cb = cos(b);
-        double sa2, ca2, sb2, cb2, sa3, ca3, sb3, cb3, sa4, ca4, sb4, cb4;
-        double k1a = ad, k1b = bd, k1c, k1d, k2a, k2b, k2c, k2d;
-        double k3a, k3b, k3c, k3d, k4a, k4b, k4c, k4d;
-        f4(sa, ca, sb, cb, ad, bd, k, &k1c, &k1d);
-        shift(sa, ca, hh * k1a, &sa2, &ca2);
-        shift(sb, cb, hh * k1b, &sb2, &cb2);
-        k2a = ad + hh * k1c;
-        k2b = bd + hh * k1d;
-        f4(sa2, ca2, sb2, cb2, k2a, k2b, k, &k2c, &k2d);
-        shift(sa, ca, hh * k2a, &sa3, &ca3);
-        shift(sb, cb, hh * k2b, &sb3, &cb3);
-        k3a = ad + hh * k2c;
-        k3b = bd + hh * k2d;
-        f4(sa3, ca3, sb3, cb3, k3a, k3b, k, &k3c, &k3d);
-        shift(sa, ca, h * k3a, &sa4, &ca4);
-        shift(sb, cb, h * k3b, &sb4, &cb4);
-        k4a = ad + h * k3c;
-        k4b = bd + h * k3d;
-        f4(sa4, ca4, sb4, cb4, k4a, k4b, k, &k4c, &k4d);
-        a += h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a);
-        b += h / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b);
-        ad += h / 6.0 * (k1c + 2.0 * k2c + 2.0 * k3c + k4c);
-        bd += h / 6.0 * (k1d + 2.0 * k2d + 2.0 * k3d + k4d);
+        double s[4] = {sin(a), cos(a), sin(b), cos(b)};
+        double k1[4] = {ad, bd, 0.0, 0.0}, k2[4], k3[4], k4[4];
+        f4(s[0], s[1], s[2], s[3], ad, bd, k, &k1[2], &k1[3]);
+        rk4_stage(s, ad, bd, k, hh, k1, k2);
+        rk4_stage(s, ad, bd, k, hh, k2, k3);
+        rk4_stage(s, ad, bd, k, h, k3, k4);
+        a += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]);
+        b += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]);
+        ad += h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]);
+        bd += h / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]);
     }
     out[0] = a;
     out[1] = b;

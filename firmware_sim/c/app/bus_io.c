@@ -44,23 +44,39 @@ static int read_cmsgs(bus_t *b, struct msghdr *mh)
     return ifindex;
 }
 
-/* One SocketCAN frame: 1 taken, 0 not a classical frame (skipped), -1 error. */
-static int take_socketcan(bus_t *b, bus_frame_t *f)
+/* One message of either backend into buf, its sender in *from when from is not NULL: its
+ * length (the drop count read), or -1 with errno; *ifindex its arrival interface (-1: not
+ * known). */
+static ssize_t recv_one(bus_t *b, void *buf, size_t size, struct sockaddr_in *from,
+                        int *ifindex)
 {
-    struct can_frame cf;
-    char control[64];
-    struct iovec iov = {&cf, sizeof cf};
+    char control[256];
+    struct iovec iov = {buf, size};
     struct msghdr mh;
     ssize_t got;
     memset(&mh, 0, sizeof mh);
+    if (from) {
+        mh.msg_name = from;
+        mh.msg_namelen = sizeof *from;
+    }
     mh.msg_iov = &iov;
     mh.msg_iovlen = 1;
     mh.msg_control = control;
     mh.msg_controllen = sizeof control;
     got = recvmsg(b->rx, &mh, 0);
+    if (got >= 0)
+        *ifindex = read_cmsgs(b, &mh);
+    return got;
+}
+
+/* One SocketCAN frame: 1 taken, 0 not a classical frame (skipped), -1 error. */
+static int take_socketcan(bus_t *b, bus_frame_t *f)
+{
+    struct can_frame cf;
+    int ifindex;
+    ssize_t got = recv_one(b, &cf, sizeof cf, NULL, &ifindex);
     if (got < 0)
         return errno == EAGAIN || errno == EINTR ? 0 : -1;
-    read_cmsgs(b, &mh);
     if ((size_t)got != sizeof cf)
         return 0;
     f->flags = (uint8_t)(((cf.can_id & CAN_EFF_FLAG) ? BUS_FLAG_EXT : 0) |
@@ -77,23 +93,11 @@ static int take_socketcan(bus_t *b, bus_frame_t *f)
 static int take_udp(bus_t *b, bus_frame_t *f)
 {
     uint8_t dgram[HEADER_BYTES + 64 + 1];
-    char control[256];
     struct sockaddr_in from;
-    struct iovec iov = {dgram, sizeof dgram};
-    struct msghdr mh;
-    ssize_t got;
     int ifindex;
-    memset(&mh, 0, sizeof mh);
-    mh.msg_name = &from;
-    mh.msg_namelen = sizeof from;
-    mh.msg_iov = &iov;
-    mh.msg_iovlen = 1;
-    mh.msg_control = control;
-    mh.msg_controllen = sizeof control;
-    got = recvmsg(b->rx, &mh, 0);
+    ssize_t got = recv_one(b, dgram, sizeof dgram, &from, &ifindex);
     if (got < 0)
         return errno == EAGAIN || errno == EINTR ? 0 : -1;
-    ifindex = read_cmsgs(b, &mh);
     if (ifindex != b->lo_index) {           /* not from this host: refused */
         b->foreign_datagrams++;
         return 0;

@@ -27,22 +27,13 @@ void node_init(node_t *n, const fsw_config_t *cfg, const secoc_key_t *key)
     fsw_init(&n->st, &n->cfg);
 }
 
-static int signal_of_kind(const edt_frame_info_t *f, int kind)
-{
-    int j;
-    for (j = 0; j < f->nsig; j++)
-        if (f->sig[j].kind == kind)
-            return j;
-    return -1;
-}
-
 /* Encode frame `fi` from phys (payload signals set by the caller; COUNTER, MAC, CRC here)
  * into out; 0, or -1 (a value the codec refuses: NaN). step: the full step (the MAC's
  * freshness). */
 static int encode(node_t *n, int fi, double *phys, int64_t step, uint8_t out[8])
 {
     const edt_frame_info_t *f = &edt_frames[fi];
-    int c = signal_of_kind(f, EDT_KIND_COUNTER), m = signal_of_kind(f, EDT_KIND_MAC);
+    int c = edt_signal_of_kind(f, EDT_KIND_COUNTER), m = edt_signal_of_kind(f, EDT_KIND_MAC);
     phys[c] = (double)n->tx_counter[fi];
     n->tx_counter[fi] = (n->tx_counter[fi] + 1u) % (1u << f->sig[c].bits);
     if (m >= 0)

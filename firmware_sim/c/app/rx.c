@@ -48,15 +48,6 @@ void rx_init(rx_t *rx, const secoc_key_t *key, double period_ms)
 }
 
 /* ---- decode (protocols/codec.py Codec.decode) ---------------------------------------- */
-static int signal_of_kind(const edt_frame_info_t *f, int kind)
-{
-    int j;
-    for (j = 0; j < f->nsig; j++)
-        if (f->sig[j].kind == kind)
-            return j;
-    return -1;
-}
-
 /* -1 decoded into fr, else the reject reason */
 static int decode(const bus_frame_t *in, rx_frame_t *fr)
 {
@@ -77,7 +68,7 @@ static int decode(const bus_frame_t *in, rx_frame_t *fr)
         return RX_BAD_CRC;
     if (rc != EDT_OK)
         return RX_OUT_OF_RANGE;
-    c = signal_of_kind(fr->f, EDT_KIND_COUNTER);
+    c = edt_signal_of_kind(fr->f, EDT_KIND_COUNTER);
     fr->counter = c >= 0 ? (unsigned)fr->v[c] : 0;
     return -1;
 }
@@ -85,7 +76,7 @@ static int decode(const bus_frame_t *in, rx_frame_t *fr)
 /* ---- the rolling counter (protocols/receiver.py _check_counter) ---------------------- */
 int rx_settle(rx_t *rx, const rx_frame_t *fr)
 {
-    int idx = (int)(fr->f - edt_frames), c = signal_of_kind(fr->f, EDT_KIND_COUNTER);
+    int idx = (int)(fr->f - edt_frames), c = edt_signal_of_kind(fr->f, EDT_KIND_COUNTER);
     unsigned delta = 0;
     char detail[64];
     counter_check_t out = rx_counter_check(&rx->counters[idx], fr->counter,
@@ -165,7 +156,7 @@ static int ground_mac_ok(const rx_t *rx, const rx_frame_t *fr, int64_t fresh)
     const edt_frame_info_t *f = fr->f;
     int64_t raw[EDT_MAX_SIGNALS];
     uint8_t mask[8], data7[7];
-    int j, m = signal_of_kind(f, EDT_KIND_MAC);
+    int j, m = edt_signal_of_kind(f, EDT_KIND_MAC);
     if (fresh < 0 || m < 0)
         return 0;
     /* the MAC field's bits: pack a frame whose only nonzero value is an all-ones MAC */
