@@ -15,10 +15,7 @@ FUNCTION_MAX_LINES = 60
 
 #: Offenders being split by their owners (issue 22), tolerated until then; an entry may go
 #: as soon as its file is within the limits (it is only skipped, never required to offend).
-KNOWN = {
-    # 441 lines at this test's writing; the protocol helper (rspeed) is splitting it
-    "protocols/codec.py",
-}
+KNOWN: set[str] = set()      # protocols/codec.py was here (441 lines) until its split
 
 
 def _sources():

@@ -19,7 +19,6 @@ Example
 from __future__ import annotations
 
 import hmac
-import math
 import operator
 from pathlib import Path
 from typing import Any
@@ -32,42 +31,13 @@ from protocols.dbc import (COUNTER_SIGNAL, CRC_SIGNAL, DBC_PATH, WRAPPING_SIGNAL
 from protocols.e2e import RollingCounter, frame_crc, frame_crc_bytewise
 from protocols.fastpath import reference
 from protocols.mac import KeyedHmac
+from protocols.reasons import (COUNTER_REASONS, DECODE_REASONS, REASON_TEXT, REJECT_REASONS,
+                               UNJUDGED)
+from protocols.values import physical, with_field
 
 __all__ = ["Codec", "Frame", "FrameError", "FrameSpec", "SignalSpec", "load_database",
            "DBC_PATH", "COUNTER_SIGNAL", "CRC_SIGNAL", "WRAPPING_SIGNALS", "DECODE_REASONS",
            "COUNTER_REASONS", "REJECT_REASONS", "REASON_TEXT", "UNJUDGED"]
-
-#: Why a received frame was rejected, in the order the receiver checks (protocols.receiver).
-DECODE_REASONS = ("remote_or_error_frame", "extended_id", "unknown_id", "bad_dlc", "bad_crc",
-                  "out_of_range")
-COUNTER_REASONS = ("counter_repeat", "counter_jump")
-#: ``decode_error`` counts an unexpected exception inside decoding (a bug; should stay 0).
-#: Not a verdict on the frame: this node lost frames around it (protocols.secured).
-UNJUDGED = "unjudged_after_loss"
-REJECT_REASONS = ("foreign",) + DECODE_REASONS + ("bad_mac", "implausible") + \
-    COUNTER_REASONS + ("decode_error", UNJUDGED)
-
-REASON_TEXT = {
-    "foreign": "under an ID this node produces, but not sent by it (another node sent it)",
-    "remote_or_error_frame": "a remote (RTR) or error frame; the bench bus carries data frames only",
-    "extended_id": "a 29-bit extended ID; the bench bus uses 11-bit standard IDs",
-    "unknown_id": "an ID that is not in edt.dbc",
-    "bad_dlc": "a DLC or payload length other than 8, or a CAN FD frame",
-    "bad_crc": "the CRC in byte 7 does not match ID + bytes 0..6",
-    "out_of_range": "a signal outside its DBC range or an enum value without a label",
-    "bad_mac": "an authenticated frame whose MAC does not match (forged, altered, replayed "
-               "under another step, or no key to check it); a secured frame that no "
-               "cryptographic PDU verified, or a PDU that verifies no frame held",
-    "implausible": "not what the receiver can expect now: a SIM_TIME that is not the next "
-                   "step, an answer to a step not emitted or answered already, a frame more "
-                   "often than once per cycle",
-    "counter_repeat": "the same counter as the last accepted frame of that ID (a repeat)",
-    "counter_jump": "a counter more than the tolerated gap ahead (stale or out of order)",
-    "decode_error": "an unexpected exception while decoding (a bug: please report)",
-    UNJUDGED: "not judged: this node's receive queue overflowed around it, so the PDU that "
-              "would verify it, or the frames its plausibility rests on, may be among the "
-              "lost (not used, and not counted as forged or implausible)",
-}
 
 
 class Codec:
@@ -275,7 +245,7 @@ class Codec:
             elif not (isinstance(mac, int) and 0 <= mac < 1 << spec.mac_field[1]):
                 raise FrameError("out_of_range", f"MAC = {mac!r} is not a "
                                  f"{spec.mac_field[1]}-bit integer", name)
-            data = _with_field(data, spec.mac_field, mac)
+            data = with_field(data, spec.mac_field, mac)
         data[7] = self._crc(spec.frame_id, data)
         return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, dlc=8,
                            data=data, timestamp=timestamp)
@@ -301,7 +271,7 @@ class Codec:
                     and not sig.wraps and (sig.choices is None or value in sig.choices):
                 values[sig.name] = value
             else:
-                values[sig.name] = self._physical(name, sig, value, saturate)
+                values[sig.name] = physical(name, sig, value, saturate)
         return values
 
     def _next_counter(self, spec: FrameSpec, counter: Any) -> int:
@@ -343,48 +313,12 @@ class Codec:
             return True
         if self._key is None or freshness < 0 or frame.mac is None:
             return False
-        data = _with_field(bytearray(frame.data), spec.mac_field, 0)
+        data = with_field(bytearray(frame.data), spec.mac_field, 0)
         expected = secoc.mac(self._mac_key, spec.frame_id, bytes(data[:7]), freshness,
                              spec.mac_field[1])
         width = (spec.mac_field[1] + 7) // 8
         return hmac.compare_digest(expected.to_bytes(width, "big"),
                                    int(frame.mac).to_bytes(width, "big"))
-
-    @staticmethod
-    def _physical(name: str, sig: SignalSpec, value: Any, saturate: bool) -> float | int:
-        if isinstance(value, str):
-            try:
-                return sig.labels[value]
-            except KeyError:
-                known = ", ".join(sig.labels) or "none (not an enum)"
-                raise FrameError("out_of_range", f"{sig.name} = {value!r} is not a label; "
-                                 f"labels: {known}", name) from None
-        if isinstance(value, bool):
-            value = int(value)
-        if sig.name in WRAPPING_SIGNALS:
-            try:
-                return int(value) % (1 << sig.bits)
-            except (TypeError, ValueError, OverflowError):
-                raise FrameError("out_of_range", f"{sig.name} = {value!r} is not an integer",
-                                 name) from None
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            raise FrameError("out_of_range", f"{sig.name} = {value!r} is not a number",
-                             name) from None
-        if math.isnan(number):
-            raise FrameError("out_of_range", f"{sig.name} is NaN", name)
-        if not sig.minimum <= number <= sig.maximum:
-            if saturate:
-                number = min(max(number, sig.minimum), sig.maximum)
-            else:
-                raise FrameError("out_of_range", f"{sig.name} = {value!r} outside "
-                                 f"[{sig.minimum:g}, {sig.maximum:g}] (pass saturate=True to clip)",
-                                 name)
-        if sig.choices is not None and (number != round(number) or round(number) not in sig.choices):
-            raise FrameError("out_of_range", f"{sig.name} = {value!r} has no label; labels: "
-                             f"{', '.join(f'{v} {k}' for k, v in sig.labels.items())}", name)
-        return number
 
     # -- decode --------------------------------------------------------------------------
     def decode(self, msg: can.Message) -> Frame:
@@ -431,11 +365,3 @@ class Codec:
                                  spec.name)
         return Frame(spec.name, values, msg.timestamp, counter, frame_id, data, mac)
 
-
-def _with_field(data: bytearray, field: tuple[int, int], value: int) -> bytearray:
-    """``data`` with the Intel-order bit field (start bit, length) set to ``value``."""
-    start, length = field
-    bits = int.from_bytes(data, "little")
-    mask = ((1 << length) - 1) << start
-    bits = (bits & ~mask) | ((value << start) & mask)
-    return bytearray(bits.to_bytes(len(data), "little"))
