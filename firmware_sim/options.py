@@ -124,3 +124,27 @@ def fsw_overrides(args: argparse.Namespace, fields: Iterable[str] | None = None)
             opt = BY_FIELD[name]
             out[name] = opt.to_field(value) if opt.to_field else value
     return out
+
+
+# The options every process of a run declares, edt-fsw's and the bench's nodes' alike (the
+# plant, edt-bench inject): here, because the flight software may not import ``bench``.
+
+def add_key_file_argument(parser, use: str, *, env: bool = True) -> None:
+    """``--key-file FILE``: the run's key (protocols.secoc), which the process uses for
+    ``use``; with ``env`` the default is ``$EDT_KEY_FILE`` (as edt-bench run exports it)."""
+    default = "default $EDT_KEY_FILE" if env else "default none"
+    parser.add_argument("--key-file", metavar="FILE",
+                        help=f"the run's key file (64 hex digits, mode 0600; make one with "
+                        f"python -m protocols.secoc new-key FILE): {use} ({default})")
+
+
+def add_rerun_arguments(parser, who: str) -> None:
+    """``--rerun MODE`` and ``--rerun-recording-id ID``: the Rerun telemetry of ``who``
+    (the modes of telemetry.rerun_stream.parse_mode), in the run's shared recording."""
+    from telemetry.rerun_stream import MODES_HELP
+
+    parser.add_argument("--rerun", default="off", metavar="MODE",
+                        help=f"Rerun telemetry of {who}: {MODES_HELP} (default off)")
+    parser.add_argument("--rerun-recording-id", metavar="ID",
+                        help="join the run's shared Rerun recording with this id (edt-bench "
+                        "run passes the same one to each process)")

@@ -43,7 +43,8 @@ import os  # noqa: E402
 import sys  # noqa: E402
 
 from firmware_sim.config import FSWConfig, ConfigError, load_config  # noqa: E402
-from firmware_sim.options import BY_FIELD as FSW_FIELDS, add_fsw_arguments, fsw_overrides  # noqa: E402
+from firmware_sim.options import (BY_FIELD as FSW_FIELDS, add_fsw_arguments,  # noqa: E402
+                                  add_key_file_argument, add_rerun_arguments, fsw_overrides)
 from firmware_sim.control import REASON_NAMES  # noqa: E402
 from firmware_sim.cycle import FlightSoftware  # noqa: E402
 from firmware_sim.node import FSW_FRAMES, FswNode  # noqa: E402,F401 - re-exported
@@ -74,9 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--config", metavar="FILE.toml", help="TOML file with an [fsw] table")
     add_fsw_arguments(ap, [f for f in FSW_FIELDS if f != "nvm_file"],
                       title="flight software (flags > environment > TOML [fsw] > defaults)")
-    ap.add_argument("--key-file", metavar="FILE",
-                    help="the run's key that authenticates the bench frames (mode 0600; "
-                    "default $EDT_KEY_FILE; make one with python -m protocols.secoc new-key FILE)")
+    add_key_file_argument(ap, "verifies the plant's frames and authenticates the answers")
     ap.add_argument("--sim-period-s", type=float, metavar="S",
                     help="the plant's step in simulation time, for the SIM_TIME plausibility "
                     "check (default: the DBC's SIM_TIME cycle, 1 s)")
@@ -92,11 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="exit cleanly after N cycles (default 0 = no limit)")
     ap.add_argument("--max-bus-errors", type=int, default=50, metavar="N",
                     help="give up (exit 3) after N consecutive bus receive errors (default 50)")
-    ap.add_argument("--rerun", default="off", metavar="MODE",
-                    help="Rerun telemetry of the FSW (firmware_sim.rerun_log): off (default), "
-                    "or a mode that module accepts, e.g. connect / save")
-    ap.add_argument("--rerun-recording-id", metavar="ID",
-                    help="join the run's shared Rerun recording with this id")
+    add_rerun_arguments(ap, "the flight software (firmware_sim.rerun_log)")
     ap.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     return ap
 

@@ -40,6 +40,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from bench import options as opt
 from bench.errors import BenchError
 from bench.plots import finish_figure
 
@@ -52,39 +53,32 @@ HELP = "passive deorbit 650 -> 200 km with libration (paper Sec. IV, Figs. 4-5)"
 
 def add_arguments(parser) -> None:
     """The options, in the groups --help prints: environment, tether system, run, output."""
-    from firmware_sim.options import add_fsw_arguments
-
     _environment_arguments(parser)
-    _run_arguments(parser, add_fsw_arguments)
+    _run_arguments(parser)
     _output_arguments(parser)
 
 
 def _environment_arguments(parser) -> None:
-    from bench.plant.constants import EPOCH_DEFAULT_ISO, F107_DEFAULT
-
     env = parser.add_argument_group("environment")
-    env.add_argument("--f107", type=float, default=F107_DEFAULT, metavar="SFU",
-                     help=f"solar flux F10.7 (sfu, 50..350; default {F107_DEFAULT:g}; the paper "
-                     "also uses 78 and 200)")
+    opt.add_f107_argument(env)
     env.add_argument("--ionosphere", choices=("pyiri", "constant"), default="pyiri",
                      help="n_e model: PyIRI daily grid for the epoch's day (cached; default) or "
                      "a constant (--ne-constant-m3)")
     env.add_argument("--ne-scale", type=float, default=1.0, metavar="X",
                      help="multiply n_e by X (sensitivity runs; default 1)")
-    env.add_argument("--ne-constant-m3", type=float, default=5e11, metavar="NE",
-                     help="n_e of --ionosphere constant, m^-3 (default 5e11, the paper's)")
-    env.add_argument("--epoch", default=EPOCH_DEFAULT_ISO, metavar="ISO",
-                     help=f"UTC start, e.g. 2027-03-21T00:00:00 (default {EPOCH_DEFAULT_ISO})")
+    opt.add_density_argument(env, "--ne-constant-m3", "of --ionosphere constant")
+    opt.add_epoch_argument(env)
     env.add_argument("--igrf-degree", type=int, default=10, metavar="N",
                      help="IGRF truncation degree 1..13 (default 10, the paper's)")
 
 
-def _run_arguments(parser, add_fsw_arguments) -> None:
+def _run_arguments(parser) -> None:
+    from firmware_sim.options import add_fsw_arguments
+
     sysg = parser.add_argument_group("tether system (optimized: 1 km Cu + 1.4 km Kevlar)")
     sysg.add_argument("--strands", type=int, choices=(1, 2), default=2,
                       help="copper strands (default 2, the optimized configuration)")
-    sysg.add_argument("--cathode-drop-v", type=float, default=0.0, metavar="V",
-                      help="hollow-cathode voltage drop, V (default 0: ideal cathode)")
+    opt.add_cathode_argument(sysg)
     run = parser.add_argument_group("run")
     run.add_argument("--control", choices=("passive", "active"), default="passive",
                      help="passive: current always on (Sec. IV); active: the Sec. V switch "
@@ -100,18 +94,20 @@ def _run_arguments(parser, add_fsw_arguments) -> None:
     run.add_argument("--field-per-stage", action="store_true",
                      help="with the compiled engine: re-evaluate the field at every RK4 stage "
                      "as the python engine does (~1.3x slower)")
-    run.add_argument("--seed", type=int, default=0, metavar="N",
-                     help="with --control active: sensor-noise seed, numpy default_rng(N); both "
-                     "engines draw the same stream (default 0)")
+    opt.add_seed_argument(run, "the sensor noise of --control active (numpy default_rng(N); "
+                          "both engines draw the same stream)", default=0)
+    _orbit_arguments(run)
+
+
+def _orbit_arguments(run) -> None:
     run.add_argument("--alt-start-km", type=float, default=650.0, metavar="KM",
                      help="initial circular altitude above R_E (default 650)")
     run.add_argument("--alt-end-km", type=float, default=200.0, metavar="KM",
                      help="stop when the one-orbit mean altitude reaches this (default 200)")
     run.add_argument("--inclination-deg", type=float, default=65.0, metavar="DEG",
                      help="inclination (default 65)")
-    run.add_argument("--dt-s", type=float, default=20.0, metavar="S",
-                     help="RK4 step, 0 < dt <= 60 s (default 20; converged, see "
-                     "hil_tests/test_simulator.py)")
+    opt.add_rk4_step_argument(run, default_s=20.0, max_s=60.0,
+                              why="converged, see hil_tests/test_simulator.py")
     run.add_argument("--decimate-s", type=float, default=60.0, metavar="S",
                      help="interval of the stored series (default 60 s)")
     run.add_argument("--max-days", type=float, default=400.0, metavar="D",
@@ -120,22 +116,15 @@ def _run_arguments(parser, add_fsw_arguments) -> None:
 
 def _output_arguments(parser) -> None:
     out = parser.add_argument_group("output")
-    out.add_argument("--json", action="store_true",
-                     help="print one JSON object on stdout (progress stays on stderr)")
-    out.add_argument("--out", metavar="DIR",
-                     help="write fig4_altitude.png, fig5_libration.png, series.npz, "
-                     "series.csv, config.json and summary.json to DIR")
+    opt.add_json_argument(out, "the summary")
+    opt.add_out_argument(out, "fig4_altitude.png, fig5_libration.png, series.npz, series.csv, "
+                         "config.json and summary.json", shown="nothing is written")
     out.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
 def _check(args) -> datetime:
-    try:
-        epoch = datetime.fromisoformat(args.epoch)
-    except ValueError:
-        raise BenchError(f"--epoch must be ISO 8601, e.g. 2027-03-21T00:00:00 "
-                         f"(got {args.epoch!r})") from None
-    if not (50.0 <= args.f107 <= 350.0):
-        raise BenchError(f"--f107 must be in 50..350 sfu (got {args.f107:g})")
+    epoch = opt.parse_epoch(args.epoch)
+    opt.check_f107(args.f107)
     if not (math.isfinite(args.ne_scale) and args.ne_scale > 0):
         raise BenchError(f"--ne-scale must be > 0 (got {args.ne_scale:g})")
     if not (math.isfinite(args.ne_constant_m3) and args.ne_constant_m3 > 0):
@@ -163,8 +152,7 @@ def _fsw_config(args):
 
     if not (math.isfinite(args.step_s) and 0 < args.step_s <= 1.0):
         raise BenchError(f"--fsw-step-s must be in (0, 1] s (got {args.step_s:g})")
-    if args.seed < 0:
-        raise BenchError(f"--seed must be >= 0 (got {args.seed})")
+    opt.check_seed(args.seed)
     return fsw_config(**{"orbit_alt_m": args.alt_start_km * 1e3, **fsw_overrides(args)})
 
 

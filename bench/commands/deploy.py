@@ -24,6 +24,7 @@ import json
 import math
 import sys
 
+from bench import options as opt
 from bench.errors import BenchError
 from bench.plots import finish_figure
 
@@ -52,14 +53,13 @@ def add_arguments(parser) -> None:
                         "(default 0.05)")
     parser.add_argument("--free-length-m", type=float, default=dep.FREE_LENGTH_M,
                         metavar="M", help="friction-free initial length, m (default 100)")
-    parser.add_argument("--dt-s", type=float, default=0.25, metavar="S",
-                        help="RK4 step, s (default 0.25; <= 10)")
+    opt.add_rk4_step_argument(parser, default_s=0.25, max_s=10.0,
+                              why="the spool friction acts on a ~60 s time scale")
     parser.add_argument("--t-max-h", type=float, default=6.0, metavar="H",
                         help="give up after this simulated time, h (default 6)")
-    parser.add_argument("--plot", metavar="FILE.png",
-                        help="write the paper's Fig. 2 (length vs time) and Fig. 3 (rate vs "
-                        "time) as one PNG")
-    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    opt.add_plot_argument(parser, "the paper's Fig. 2 (length vs time) and Fig. 3 (rate vs "
+                          "time)")
+    opt.add_json_argument(parser, "the deployment's figures")
 
 
 def _run_one(args, v0):

@@ -21,12 +21,13 @@ from __future__ import annotations
 import json
 import math
 
+from bench import options as opt
 from bench.errors import BenchError
 from bench.plots import finish_figure
 
 HELP = "paper Sec. II: C_M, C_ED, Kevlar length (Eq. 14'), Eq. 12, OML current and force"
 
-NE_PAPER_M3 = 5e11
+NE_PAPER_M3 = opt.NE_PAPER_M3
 NE_REALISTIC_M3 = 4e10
 EQ12_BASIC = {"mass_kg": 31.0, "length_m": 1000.0, "current_a": 0.065, "inclination_deg": 65.0,
               "alt1_km": 650.0, "alt2_km": 200.0, "r_earth_km": 6378.0}
@@ -44,16 +45,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--b-ut", type=float, default=30.0, metavar="UT",
                         help="magnetic field perpendicular to the tether for F_ED, uT "
                         "(default 30)")
-    parser.add_argument("--ne-m3", type=float, default=NE_PAPER_M3, metavar="M3",
-                        help="electron density of the 'paper' case, m^-3 (default 5e11); the "
-                        "realistic 4e10 is always shown too")
-    parser.add_argument("--cathode-drop-v", type=float, default=0.0, metavar="V",
-                        help="hollow-cathode voltage drop, V (default 0: ideal, as the paper)")
-    parser.add_argument("--plot", metavar="FILE.png",
-                        help="write the current profile I(x) (exact and Eq. 4) and the bias "
-                        "profile at both densities as one PNG")
-    parser.add_argument("--json", action="store_true",
-                        help="print one JSON object on stdout")
+    opt.add_density_argument(parser, "--ne-m3", "of the 'paper' case; the realistic 4e10 is "
+                             "always shown too")
+    opt.add_cathode_argument(parser)
+    opt.add_plot_argument(parser, "the current profile I(x) (exact and Eq. 4) and the bias "
+                          "profile at both densities")
+    opt.add_json_argument(parser, "the design's figures")
 
 
 def _electrodynamics(system, e_m_v_m, n_e_m3, b_t):

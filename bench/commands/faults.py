@@ -23,8 +23,9 @@ HELP = "the fault catalogue: what edt-bench run --fault injects, the reaction it
 
 def add_arguments(parser) -> None:
     parser.add_argument("names", nargs="*", metavar="NAME", help="only these faults")
-    parser.add_argument("--json", action="store_true",
-                        help="print the catalogue as one JSON object on stdout")
+    from bench.options import add_json_argument
+
+    add_json_argument(parser, "the catalogue")
 
 
 def _human(spec) -> str:

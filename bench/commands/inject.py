@@ -33,10 +33,12 @@ HELP = "put garbage, spoofed, replayed or babbling frames on the bench bus (prin
 
 
 def add_arguments(parser) -> None:
-    from protocols.bus import BUS_HELP, add_bus_arguments
+    from firmware_sim.options import add_key_file_argument
+    from protocols.bus import add_bus_arguments
+
+    from bench.options import add_seed_argument
 
     add_bus_arguments(parser)
-    parser.epilog = BUS_HELP
     parser.add_argument("mode", choices=("garbage", "spoof", "replay", "babble"),
                         help="what to send (see the description)")
     parser.add_argument("args", nargs="*", metavar="ARG",
@@ -59,9 +61,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--from-frame", metavar="NAME",
                         help="replay: start at the log's first frame NAME (e.g. EDT_SWITCH_CMD "
                         "skips the recorded run's start-up handshake)")
-    parser.add_argument("--key-file", metavar="FILE",
-                        help="spoof: MAC with this key (an insider); default a random MAC")
-    parser.add_argument("--seed", type=int, help="random seed (garbage, spoof)")
+    add_key_file_argument(parser, "spoof: a MAC made with it (an insider); without one, a "
+                          "random MAC", env=False)
+    add_seed_argument(parser, "the random IDs, payloads and MACs of garbage and spoof (Python's "
+                      "random.Random(N))", shown="none: fresh draws each time")
     parser.add_argument("--log", metavar="FILE.log",
                         help="also write every frame sent to this candump log")
 

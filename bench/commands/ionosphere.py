@@ -19,9 +19,8 @@ from __future__ import annotations
 import json
 import sys
 import time
-from datetime import date
 
-from bench.errors import BenchError
+from bench import options as opt
 
 HELP = "build or show the cached PyIRI n_e grid (date, F10.7) used by the deorbit and the loop"
 
@@ -29,20 +28,21 @@ REPORT_ALTS_KM = (350.0, 650.0)
 
 
 def add_arguments(parser) -> None:
-    from bench.plant.constants import EPOCH_DEFAULT_ISO, F107_DEFAULT
-
-    parser.add_argument("--date", default=EPOCH_DEFAULT_ISO[:10], metavar="YYYY-MM-DD",
-                        help=f"UTC day of the grid (default {EPOCH_DEFAULT_ISO[:10]}, the "
-                        "default run epoch)")
-    parser.add_argument("--f107", type=float, default=F107_DEFAULT, metavar="SFU",
-                        help=f"solar flux F10.7 in sfu, 50..350 (default {F107_DEFAULT:g}; "
-                        "the paper uses 78, 150, 200)")
+    opt.add_epoch_argument(parser, day_only=True)
+    opt.add_f107_argument(parser)
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--build", action="store_true",
                       help="rebuild the grid even if it is cached")
     mode.add_argument("--info", action="store_true",
                       help="only show the cached grid; never build (exit 1 if not cached)")
-    res = parser.add_argument_group("resolution (part of the cache key)")
+    _resolution_arguments(parser.add_argument_group("resolution (part of the cache key)"))
+    parser.add_argument("--cache-dir", metavar="DIR",
+                        help="cache folder (default $EDT_CACHE_DIR/ionosphere or "
+                        ".cache/ionosphere in the project)")
+    opt.add_json_argument(parser, "the grid's figures")
+
+
+def _resolution_arguments(res) -> None:
     res.add_argument("--ut-step-h", type=float, default=1.0, metavar="H",
                      help="UT step in hours, must divide 24 (default 1)")
     res.add_argument("--lat-step-deg", type=float, default=5.0, metavar="DEG",
@@ -55,18 +55,6 @@ def add_arguments(parser) -> None:
                      help="lowest altitude (default 150; below it n_e is clamped)")
     res.add_argument("--alt-max-km", type=float, default=800.0, metavar="KM",
                      help="highest altitude (default 800; above it n_e is clamped)")
-    parser.add_argument("--cache-dir", metavar="DIR",
-                        help="cache folder (default $EDT_CACHE_DIR/ionosphere or "
-                        ".cache/ionosphere in the project)")
-    parser.add_argument("--json", action="store_true",
-                        help="print one JSON object on stdout (progress stays on stderr)")
-
-
-def _parse_day(text: str) -> date:
-    try:
-        return date.fromisoformat(text[:10])
-    except ValueError:
-        raise BenchError(f"--date must be YYYY-MM-DD, e.g. 2026-01-01 (got {text!r})") from None
 
 
 def run(args) -> int:
@@ -74,7 +62,8 @@ def run(args) -> int:
 
     from bench.plant import ionosphere as io
 
-    day = _parse_day(args.date)
+    day = opt.parse_day(args.date)
+    opt.check_f107(args.f107)
     res = io.GridResolution(ut_h=args.ut_step_h, lat_deg=args.lat_step_deg,
                             lon_deg=args.lon_step_deg, alt_km=args.alt_step_km,
                             alt_min_km=args.alt_min_km, alt_max_km=args.alt_max_km)

@@ -34,11 +34,14 @@ HELP = "paper Table 1: EKF Monte Carlo (300 runs x 1000 s, TAMs at 1 Hz, 50 nT),
 def add_arguments(parser) -> None:
     from firmware_sim.options import add_fsw_arguments
 
+    from bench import options as opt
+
     parser.add_argument("--runs", type=int, default=300, metavar="N",
                         help="number of runs (default 300; 0 with --plot: figures only)")
     parser.add_argument("--duration", type=float, default=1000.0, metavar="S",
                         help="simulated time per run, s (default 1000)")
-    parser.add_argument("--seed", type=int, default=1, help="campaign seed (default 1)")
+    opt.add_seed_argument(parser, "the campaign: run i draws from SeedSequence(N).spawn(runs)[i]",
+                          default=1)
     parser.add_argument("--skip", type=float, default=100.0, metavar="S",
                         help="statistics use the samples with t >= S seconds (default 100: "
                         "after the filter's self-initialisation)")
@@ -52,12 +55,9 @@ def add_arguments(parser) -> None:
                         "libration and orbit periods are ~3000 and ~5900 s)")
     add_fsw_arguments(parser, ["step_s", "phi", "estimator", "q", "update_iterations"],
                       title="the flight software's estimator (edt-fsw's options)")
-    parser.add_argument("--ne-m3", type=float, default=5e11, metavar="M3",
-                        help="constant electron density of the truth's OML current, m^-3 "
-                        "(default 5e11, the paper's Sec. II value)")
-    parser.add_argument("--plot", metavar="DIR",
-                        help="write Figs. 7-10 (one run: alpha = 2 deg, beta = 5 deg, rates 0) "
-                        "as PNG files into DIR")
+    opt.add_density_argument(parser, "--ne-m3", "of the truth's OML current")
+    opt.add_plot_argument(parser, "Figs. 7-10 (one run: alpha = 2 deg, beta = 5 deg, rates 0)",
+                          folder=True)
     parser.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                         help="run the chunks of runs on this Dask scheduler (default: local)")
     parser.add_argument("--workers", type=int, default=0, metavar="N",
@@ -65,8 +65,7 @@ def add_arguments(parser) -> None:
                         "Dask, numba threads over the runs)")
     parser.add_argument("--chunk-runs", type=int, default=0, metavar="N",
                         help="runs per Dask task (default: runs / (4 x workers))")
-    parser.add_argument("--json", action="store_true",
-                        help="print exactly one JSON object on stdout")
+    opt.add_json_argument(parser, "the statistics")
 
 
 def _config(args):

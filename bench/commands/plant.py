@@ -33,32 +33,22 @@ HELP = "the plant as a bus process: sensors out at 1 Hz sim time, switch command
 
 
 def add_arguments(parser) -> None:
-    from protocols.bus import BUS_HELP, add_bus_arguments
+    from firmware_sim.options import add_key_file_argument, add_rerun_arguments
+    from protocols.bus import add_bus_arguments
+
+    from bench import options as opt
 
     add_bus_arguments(parser)
-    parser.epilog = BUS_HELP
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--config", metavar="CONFIG.json",
                      help="resolved configuration written by 'edt-bench run' (config.json)")
-    src.add_argument("--scenario", metavar="FILE.toml",
-                     help="scenario file or built-in name (default: bench/scenarios/default.toml)")
-    parser.add_argument("--speed", metavar="lockstep|N",
-                        help="'lockstep' (wait for each command), 1 (real time) or N (N x "
-                        "real time, paced); overrides the scenario (default lockstep)")
-    parser.add_argument("--duration", type=float, metavar="S",
-                        help="simulated duration [s] (default from the scenario: 600)")
-    parser.add_argument("--key-file", metavar="FILE",
-                        help="the run's key for the authenticated EDT_SWITCH_CMD (mode 0600; "
-                        "default: $EDT_KEY_FILE)")
-    parser.add_argument("--out", metavar="DIR", default=".",
-                        help="where truth.npz and plant_stats.json go (default: .)")
-    parser.add_argument("--rerun", default="off", metavar="MODE",
-                        help="Rerun telemetry of the plant: off (default), save:FILE.rrd, "
-                        "connect[:URL], spawn")
-    parser.add_argument("--rerun-recording-id", metavar="ID",
-                        help="shared recording id (edt-bench run passes one to both processes)")
-    parser.add_argument("--json", action="store_true",
-                        help="print plant_stats as one JSON object on stdout")
+    opt.add_loop_arguments(parser, scenario_target=src)
+    add_key_file_argument(parser, "verifies the flight software's EDT_SWITCH_CMD and "
+                          "authenticates the plant's frames")
+    opt.add_out_argument(parser, "truth.npz and plant_stats.json", default=".",
+                         shown="the current folder")
+    add_rerun_arguments(parser, "the plant")
+    opt.add_json_argument(parser, "plant_stats")
     parser.add_argument("--recorder-fd", type=int, metavar="FD",
                         help="lock-step backpressure: the read end of a pipe on which the "
                         "recorder reports each SIM_TIME it read; step k is emitted only once "

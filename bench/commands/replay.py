@@ -51,6 +51,8 @@ def add_arguments(parser) -> None:
     from bench.loop.fsw_command import add_fsw_arguments
     from protocols.bus import add_bus_arguments
 
+    from bench import options as opt
+
     parser.add_argument("source", metavar="RUN_OR_LOG",
                         help="a run folder (bus.log, fsw.toml) or a candump log (.log, .log.gz)")
     parser.add_argument("--golden", metavar="LOG",
@@ -59,9 +61,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--tolerance", metavar="FILE.toml",
                         help="per-signal tolerances in the signal's units ([FRAME] SIGNAL = "
                         "value); default one LSB, exact for discrete signals")
-    parser.add_argument("--out", metavar="DIR",
-                        help="write the replay's folder here (a new or empty folder; written "
-                        "whole or not at all); default: nothing kept")
+    opt.add_out_argument(parser, "the replay's folder (a new or empty one; written whole or "
+                         "not at all)", shown="nothing is kept")
     parser.add_argument("--update-golden", action="store_true",
                         help="rewrite --golden LOG with this replay's answers and say what "
                         "changed (exit 0)")
@@ -70,8 +71,7 @@ def add_arguments(parser) -> None:
                         "log)")
     parser.add_argument("--step-timeout", type=float, default=2.0, metavar="S",
                         help="wall time to wait for a step's answers [s] (default 2)")
-    parser.add_argument("--json", action="store_true",
-                        help="print the report as one JSON object on stdout")
+    opt.add_json_argument(parser, "the report")
     add_fsw_arguments(parser)
     add_bus_arguments(parser)
 

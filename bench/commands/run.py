@@ -62,22 +62,17 @@ HELP = ("closed loop: plant <-> CAN <-> flight software (edt-fsw or --fsw CMD), 
 
 def add_arguments(parser) -> None:
     from bench.loop.fsw_command import add_fsw_arguments
-    from protocols.bus import BUS_HELP, add_bus_arguments
+    from protocols.bus import add_bus_arguments
+
+    from bench import options as opt
 
     add_bus_arguments(parser)
-    parser.epilog = BUS_HELP
     add_fsw_arguments(parser)
-    parser.add_argument("--scenario", metavar="FILE.toml",
-                        help="scenario file, or the name of a built-in one in bench/scenarios "
-                        "(default, active, demo, watchdog, sensor_faults); default: default")
-    parser.add_argument("--speed", metavar="lockstep|N",
-                        help="lockstep (default), 1 = real time, N = N x real time (paced)")
-    parser.add_argument("--duration", type=float, metavar="S",
-                        help="simulated duration in seconds (default 600)")
+    opt.add_loop_arguments(parser)
     parser.add_argument("--control", choices=("passive", "active", "open"),
                         help="flight-software switch mode (default passive; scenario "
                         "[control] mode)")
-    parser.add_argument("--seed", type=int, help="sensor-noise seed (default 1)")
+    opt.add_seed_argument(parser, "the sensor noise", shown="the scenario's [sensors] seed, 1")
     parser.add_argument("--fault", action="append", default=[], metavar="NAME[@T_S][:DURATION_S]",
                         help="inject a fault of the catalogue (edt-bench faults lists them) at "
                         "T_S s of sim time for DURATION_S s, both optional (the catalogue's "
@@ -97,10 +92,10 @@ def add_arguments(parser) -> None:
                         help="MAVLink signing key (64 hex digits = 32 bytes, mode 0600; env "
                         "EDT_MAVLINK_KEY): telemetry signed, only commands signed with it "
                         "accepted. Without a key no command is accepted")
-    parser.add_argument("--out", metavar="DIR",
-                        help="run folder (default runs/<UTC timestamp>, or under $EDT_RUNS_DIR)")
-    parser.add_argument("--json", action="store_true",
-                        help="print the summary as one JSON object on stdout (logs on stderr)")
+    opt.add_out_argument(parser, "the run's files (config.json, bus.log, summary.json ...)",
+                         shown="runs/<UTC timestamp>, or under "
+                         "$EDT_RUNS_DIR")
+    opt.add_json_argument(parser, "the summary")
 
 
 def _fmt(v, fmt="{:.3g}") -> str:

@@ -50,13 +50,14 @@ def synthetic_field_nt(cycle: int) -> tuple[tuple[float, float, float], tuple[fl
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from protocols.bus import add_bus_arguments
 
+    from bench.options import add_json_argument
+
     parser.add_argument("--rate", type=float, default=1.0, metavar="HZ",
                         help="cycles per second; each cycle sends TAM_SC and TAM_TETHER "
                         "(default 1 Hz, the flight rate; e.g. 100 to accelerate)")
     parser.add_argument("--count", type=int, default=10, metavar="N",
                         help="number of cycles, i.e. N frames of each kind (default 10)")
-    parser.add_argument("--json", action="store_true",
-                        help="print one JSON summary object on stdout (progress on stderr)")
+    add_json_argument(parser, "the summary")
     parser.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
                         help="how long to wait for the decoder process to open the bus "
                         "[s] (default 30; the vcan micro-VM is slow)")

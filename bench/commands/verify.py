@@ -52,13 +52,13 @@ EXIT_NOT_APPLICABLE = 3
 
 
 def add_arguments(parser) -> None:
-    from protocols.bus import BUS_HELP, add_bus_arguments
+    from protocols.bus import add_bus_arguments
 
+    from bench import options as opt
     from bench.loop.fsw_command import add_fsw_arguments
 
     add_bus_arguments(parser)
     add_fsw_arguments(parser)
-    parser.epilog = BUS_HELP
     parser.add_argument("--list", action="store_true",
                         help="list the requirements (ID, title, bound, ICD section, text, how "
                         "measured) and exit")
@@ -67,11 +67,9 @@ def add_arguments(parser) -> None:
                         "FLT) to run; only the sessions they need are run, as short as they "
                         "allow")
     parser.add_argument("--junit", metavar="FILE", help="write the JUnit XML verdict here")
-    parser.add_argument("--out", metavar="DIR",
-                        help="campaign folder: one run folder per session (default "
-                        "runs/verify-<UTC timestamp>, or under $EDT_RUNS_DIR)")
-    parser.add_argument("--json", action="store_true",
-                        help="print the verdict as one JSON object on stdout")
+    opt.add_out_argument(parser, "the campaign's run folders, one per session",
+                         shown="runs/verify-<UTC timestamp>, or under $EDT_RUNS_DIR")
+    opt.add_json_argument(parser, "the verdict")
 
 
 def run(args) -> int:
