@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import wallclock
-from test_hil_loop import ROOT, run_loop, write_scenario
+from test_hil_loop import ROOT, campaign_scenario, run_loop
 
 pytestmark = pytest.mark.bus
 
@@ -43,10 +43,7 @@ DURATION_S = 360
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory, bus_config_factory):
     tmp = tmp_path_factory.mktemp("frame_campaign")
-    faults = "".join(f"{k} = {v}\n" for k, v in CAMPAIGN.items())
-    sc = write_scenario(tmp, '[control]\nmode = "active"\n[libration]\nalpha_deg = 3.0\n'
-                        f'beta_deg = 6.0\n[run]\nduration_s = {DURATION_S}\n'
-                        f'speed = "lockstep"\n[faults]\n{faults}')
+    sc = campaign_scenario(tmp, CAMPAIGN, DURATION_S)
     res, s, out, wall = run_loop(tmp, bus_config_factory(), sc,
                                  timeout_s=wallclock.budget_s(300, "roundtrip"))
     return res, s, np.load(out / "truth.npz"), refused_by_step(out)

@@ -12,8 +12,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import can
@@ -22,7 +20,7 @@ import numpy as np
 import pytest
 
 import wallclock
-from test_hil_loop import CHILD_ENV, ROOT, STARTUP_BUDGET_S, bus_flags, run_loop, \
+from test_hil_loop import ROOT, STARTUP_BUDGET_S, interrupted_summary, run_loop, start_run, \
     write_scenario
 
 pytestmark = pytest.mark.bus
@@ -231,10 +229,7 @@ def test_sigint_during_startup_leaves_fsw_stats(tmp_path, bus_config):
     stop, the summary is written, and so is edt-fsw's report (fsw_stats.json, 0 cycles)."""
     sc = write_scenario(tmp_path, '[run]\nduration_s = 600\n')
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(sc), "--out", str(out),
-           "--json", "--rerun", "off", *bus_flags(bus_config)]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         cwd=ROOT, env=CHILD_ENV)
+    p = start_run(sc, out, bus_config)
     # Deterministic, however fast the children start (the plant is ready ~0.6 s after its
     # start on an idle host and a 600-step lock-step run takes ~1.5 s: a fixed sleep raced
     # it): the plant is held (SIGSTOP) as soon as it is spawned, so no handshake can happen;
@@ -261,9 +256,7 @@ def test_sigint_during_startup_leaves_fsw_stats(tmp_path, bus_config):
         wait_for(f"the supervisor's {sig.name} to {pid}",
                  lambda: (_signals(pid, "SigPnd") | _signals(pid, "ShdPnd")) & _bit(sig))
         os.kill(pid, signal.SIGCONT)
-    stdout, stderr = p.communicate(timeout=60)
-    assert p.returncode == 130, stderr[-2000:]
-    s = json.loads(stdout)
+    s = interrupted_summary(p)
     assert s["interrupted"] and s["steps"] == 0
     stats = json.loads((out / "fsw_stats.json").read_text())
     assert stats["cycles"] == 0 and stats["final"] is True

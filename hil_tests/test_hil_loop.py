@@ -49,10 +49,38 @@ def write_scenario(tmp_path: Path, body: str, name: str = "s.toml") -> Path:
     return p
 
 
+def campaign_scenario(tmp_path: Path, faults: dict[str, str], duration_s: float) -> Path:
+    """A fault campaign's scenario: lock-step, the active law from alpha 3, beta 6 deg (below
+    the law's Vtilde threshold: the circuit stays closed), ``duration_s``, these [faults]
+    (name -> TOML value)."""
+    table = "".join(f"{k} = {v}\n" for k, v in faults.items())
+    return write_scenario(tmp_path, '[control]\nmode = "active"\n[libration]\n'
+                          f'alpha_deg = 3.0\nbeta_deg = 6.0\n[run]\nduration_s = {duration_s}\n'
+                          f'speed = "lockstep"\n[faults]\n{table}')
+
+
+def run_command(scenario: Path, out: Path, bus_config: dict, *extra: str) -> list[str]:
+    """``edt-bench run`` of ``scenario`` into ``out`` on the fixture's bus: --json, no Rerun."""
+    return [sys.executable, "-m", "bench.commands.run", "--scenario", str(scenario),
+            "--out", str(out), "--json", "--rerun", "off", *extra, *bus_flags(bus_config)]
+
+
+def start_run(scenario: Path, out: Path, bus_config: dict) -> subprocess.Popen:
+    """run_command started in the background (pipes for stdout and stderr)."""
+    return subprocess.Popen(run_command(scenario, out, bus_config), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT, env=CHILD_ENV)
+
+
+def interrupted_summary(p: subprocess.Popen) -> dict:
+    """The summary a run stopped by a signal prints (exit code 130: interrupted)."""
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr[-2000:]
+    return json.loads(stdout)
+
+
 def run_loop(tmp_path, bus_config, scenario: Path, *extra, timeout_s: float):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(scenario),
-           "--out", str(out), "--json", "--rerun", "off", *extra, *bus_flags(bus_config)]
+    cmd = run_command(scenario, out, bus_config, *extra)
     if "--rerun" in extra:
         cmd.remove("off")
         cmd.remove("--rerun")
@@ -271,8 +299,7 @@ def test_fsw_crash_is_reported_not_hung(tmp_path, bus_config):
     sc = write_scenario(tmp_path, '[run]\nduration_s = 600\n')
     env_bad = dict(CHILD_ENV, EDT_FSW_MODE="bogus")
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(sc), "--out", str(out),
-           "--json", "--rerun", "off", *bus_flags(bus_config)]
+    cmd = run_command(sc, out, bus_config)
     t0 = time.monotonic()
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env_bad,
                          timeout=STARTUP_BUDGET_S)
@@ -290,10 +317,7 @@ def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config, sig):
     behind, and the summary is still written."""
     sc = write_scenario(tmp_path, '[run]\nduration_s = 3600\nspeed = 1\n')
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(sc), "--out", str(out),
-           "--json", "--rerun", "off", *bus_flags(bus_config)]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         cwd=ROOT, env=CHILD_ENV)
+    p = start_run(sc, out, bus_config)
     deadline = time.monotonic() + STARTUP_BUDGET_S
     stderr_path = out / "plant.stderr"
     while time.monotonic() < deadline:  # wait until the loop runs (the handshake is done)
@@ -305,9 +329,7 @@ def test_ctrl_c_stops_both_and_writes_summary(tmp_path, bus_config, sig):
             break
         time.sleep(0.2)
     p.send_signal(sig)
-    stdout, stderr = p.communicate(timeout=60)
-    assert p.returncode == 130, stderr[-2000:]
-    s = json.loads(stdout)
+    s = interrupted_summary(p)
     assert s["interrupted"] is True and (out / "summary.json").exists()
     assert s["exit_codes"]["plant"] in (0, 130) and s["exit_codes"]["fsw"] == 0
     assert s["steps"] >= 1 and (out / "truth.npz").exists()

@@ -1,6 +1,6 @@
 """docs/icd.md: its generated blocks are what bench.icdgen makes from the DBC now, and its worked
-example in bytes holds when recomputed here by hand (hashlib, a CRC written for this test),
-not through protocols/."""
+example in bytes holds when recomputed here by hand (hashlib, the CRC of the flight software
+written from the ICD alone), not through protocols/."""
 from __future__ import annotations
 
 import hashlib
@@ -14,6 +14,7 @@ import cantools
 import pytest
 
 from bench import icdgen
+from fsw_doubles.icd_minimal import crc8_j1850
 from protocols.codec import DBC_PATH, Codec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,15 +56,6 @@ def test_a_frame_without_a_role_is_refused():
         icdgen.frames_block(Fake())
 
 
-def _crc8(data: bytes) -> int:
-    crc = 0xFF
-    for b in data:
-        crc ^= b
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
-
-
 def _row(section: str, label: str) -> bytes:
     m = re.search(rf"^\| {re.escape(label)} \| `([0-9A-F ]+)` \|$", section, re.M)
     assert m, label
@@ -78,7 +70,7 @@ def test_the_worked_example_recomputes_by_hand():
     step = (70000).to_bytes(8, "little")
     # 1-2: SIM_TIME and its PLANT_AUTH
     sim = bytes.fromhex(re.search(r"\| data \| `([0-9A-F ]+)` \|", ex).group(1))
-    assert _crc8(b"\x80\x00" + sim[:7]) == sim[7]
+    assert crc8_j1850(b"\x80\x00" + sim[:7]) == sim[7]
     word = int.from_bytes(sim, "little")
     assert word & (1 << 36) - 1 == 70_000_000 and (word >> 36) & 0xFFFF == 70000 % 65536
     msg = b"EDT-SecOC-PDU-1" + b"\x80\x00\x08" + sim + step
@@ -90,7 +82,7 @@ def test_the_worked_example_recomputes_by_hand():
     w = int.from_bytes(pdu, "little")
     assert w & 0xF == 0 and (w >> 4) & 0xFF == 70000 % 256
     assert (w >> 12) & (1 << 40) - 1 == int.from_bytes(tag[:5], "big")
-    assert _crc8(b"\x18\x01" + pdu[:7]) == pdu[7]
+    assert crc8_j1850(b"\x18\x01" + pdu[:7]) == pdu[7]
     # 3: the answer
     cmd = bytes.fromhex(re.search(r"the frame sent is ID 0x040, data `([0-9A-F ]+)`",
                                   ex).group(1))
@@ -100,7 +92,7 @@ def test_the_worked_example_recomputes_by_hand():
     assert _row(ex, "data bytes 0..6, MAC field 0") == zeroed
     tag = hmac.new(key, b"EDT-SecOC-1" + b"\x40\x00" + zeroed + step, hashlib.sha256).digest()
     assert (w >> 24) & 0xFFFFFF == int.from_bytes(tag[:3], "big")
-    assert _crc8(b"\x40\x00" + cmd[:7]) == cmd[7]
+    assert crc8_j1850(b"\x40\x00" + cmd[:7]) == cmd[7]
     # and the bench's own codec takes the answer as authentic
     c = Codec(key=key)
     import can

@@ -52,6 +52,17 @@ def rates(t_s, u, w, ed):
     return lb.attitude_rates(r, u, w, J_KG_M2, m)
 
 
+def rk4_step(t, u, w, dt_s, ed):
+    """One classical RK4 step of (u, w) over dt_s from t, projected back on the constraints."""
+    k1 = rates(t, u, w, ed)
+    k2 = rates(t + dt_s / 2, u + dt_s / 2 * k1[0], w + dt_s / 2 * k1[1], ed)
+    k3 = rates(t + dt_s / 2, u + dt_s / 2 * k2[0], w + dt_s / 2 * k2[1], ed)
+    k4 = rates(t + dt_s, u + dt_s * k3[0], w + dt_s * k3[1], ed)
+    u = u + dt_s / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+    w = w + dt_s / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    return lb.project(u, w)
+
+
 def integrate_inertial(x0, t_end_s, dt_s, ed=False):
     """Fixed-step RK4 of (u, w) with projection; returns rows (t, α, β, α̇, β̇)."""
     r, v = kepler(0.0)
@@ -60,13 +71,7 @@ def integrate_inertial(x0, t_end_s, dt_s, ed=False):
     t = 0.0
     n_steps = int(round(t_end_s / dt_s))
     for _ in range(n_steps):
-        k1 = rates(t, u, w, ed)
-        k2 = rates(t + dt_s / 2, u + dt_s / 2 * k1[0], w + dt_s / 2 * k1[1], ed)
-        k3 = rates(t + dt_s / 2, u + dt_s / 2 * k2[0], w + dt_s / 2 * k2[1], ed)
-        k4 = rates(t + dt_s, u + dt_s * k3[0], w + dt_s * k3[1], ed)
-        u = u + dt_s / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        w = w + dt_s / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        u, w = lb.project(u, w)
+        u, w = rk4_step(t, u, w, dt_s, ed)
         t += dt_s
         r, v = kepler(t)
         out.append((t,) + lb.angles_from_state(r, v, u, w))
@@ -204,13 +209,7 @@ def test_v_tilde_rate_equals_normalised_ed_power():
             b_eci = orbital_frame(r, vv).T @ B_ORB_T
             m = lb.ed_torque_n_m(D_ED_M, u, lb.ed_force_n(I_A, L_M, u, b_eci))
             powers.append(lb.ed_power_normalised(r, vv, w, m, J_KG_M2))
-        k1 = rates(t, u, w, True)
-        k2 = rates(t + dt / 2, u + dt / 2 * k1[0], w + dt / 2 * k1[1], True)
-        k3 = rates(t + dt / 2, u + dt / 2 * k2[0], w + dt / 2 * k2[1], True)
-        k4 = rates(t + dt, u + dt * k3[0], w + dt * k3[1], True)
-        u = u + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        w = w + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        u, w = lb.project(u, w)
+        u, w = rk4_step(t, u, w, dt, True)
         t += dt
     powers = np.array(powers)
     assert np.abs(powers).max() > 1e-4          # the torque does work (max 1.4e-4 1/s)

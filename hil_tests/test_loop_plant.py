@@ -129,16 +129,30 @@ def make_loop(vbus, **kw):
     return loop, plant, bus
 
 
-def test_lockstep_every_step_answered_and_applied(vbus):
-    fsw = FakeFsw(vbus)
-    fsw.start()
-    loop, plant, bus = make_loop(vbus, duration_s=40, speed=None, lockstep_timeout_s=2.0,
-                                 startup_timeout_s=10)
+def run_to_end(loop, bus, fsw=None):
+    """Run ``loop`` to its end; then close the fake flight software ``fsw`` and the bus."""
     try:
         loop.run()
     finally:
-        fsw.close()
+        if fsw is not None:
+            fsw.close()
         bus.shutdown()
+
+
+def run_loop(vbus, fsw=None, **kw):
+    """Start ``fsw`` (a FakeFsw, or None: nobody answers), then run make_loop(vbus, **kw) to
+    its end (run_to_end); returns (loop, plant)."""
+    if fsw is not None:
+        fsw.start()
+    loop, plant, bus = make_loop(vbus, **kw)
+    run_to_end(loop, bus, fsw)
+    return loop, plant
+
+
+def test_lockstep_every_step_answered_and_applied(vbus):
+    fsw = FakeFsw(vbus)
+    loop, plant = run_loop(vbus, fsw, duration_s=40, speed=None, lockstep_timeout_s=2.0,
+                           startup_timeout_s=10)
     a = loop.arrays()
     assert loop.steps_done == 40 and loop.lockstep_timeouts == 0
     assert np.all(a["cmd_rx_ns"] > 0) and np.all(a["cmd_apply_ns"] >= a["cmd_rx_ns"])
@@ -165,11 +179,7 @@ def test_lockstep_watchdog_when_fsw_goes_silent(vbus):
     loop, plant, bus = make_loop(vbus, duration_s=25, speed=None, lockstep_timeout_s=0.3,
                                  startup_timeout_s=10, watchdog_s=3.0, default_closed=True)
     t0 = time.monotonic()
-    try:
-        loop.run()
-    finally:
-        fsw.close()
-        bus.shutdown()
+    run_to_end(loop, bus, fsw)
     wall = time.monotonic() - t0
     a = loop.arrays()
     assert loop.steps_done == 25
@@ -192,14 +202,8 @@ def test_lockstep_slow_fsw_answered_again_after_three_silent_steps(vbus):
     long enough again, the rest of the run without a command)."""
     silent = range(10, 13)
     fsw = FakeFsw(vbus, delay_s=0.15, silent=silent)
-    fsw.start()
-    loop, plant, bus = make_loop(vbus, duration_s=25, speed=None, lockstep_timeout_s=1.0,
-                                 startup_timeout_s=10, watchdog_s=3.0)
-    try:
-        loop.run()
-    finally:
-        fsw.close()
-        bus.shutdown()
+    loop, plant = run_loop(vbus, fsw, duration_s=25, speed=None, lockstep_timeout_s=1.0,
+                           startup_timeout_s=10, watchdog_s=3.0)
     a = loop.arrays()
     assert loop.steps_done == 25
     missed = np.flatnonzero(a["cmd_rx_ns"] < 0).tolist()
@@ -212,13 +216,7 @@ def test_paced_command_applied_at_its_arrival_sim_time(vbus):
     # 10 x real time: a step is 100 ms wall; the FSW answers 20 ms after SIM_TIME, which is
     # 0.2 s of simulation time: the plant integrates to that instant, then switches.
     fsw = FakeFsw(vbus, closed=lambda k: k % 2 == 1, delay_s=0.02)
-    fsw.start()
-    loop, plant, bus = make_loop(vbus, duration_s=12, speed=10.0, startup_timeout_s=10)
-    try:
-        loop.run()
-    finally:
-        fsw.close()
-        bus.shutdown()
+    loop, plant = run_loop(vbus, fsw, duration_s=12, speed=10.0, startup_timeout_s=10)
     a = loop.arrays()
     assert loop.steps_done == 12
     lat_ms = a["latency_ns"][1:] / 1e6
@@ -251,14 +249,8 @@ def test_faults_silent_and_bit_flip(vbus):
     faults = Faults([make("tam_tether_silent", 5.0, 3.0),
                      make("bit_flip", 10.0, None, {"count": 2})])
     fsw = FakeFsw(vbus)
-    fsw.start()
-    loop, plant, bus = make_loop(vbus, duration_s=15, speed=None, startup_timeout_s=10,
-                                 faults=faults)
-    try:
-        loop.run()
-    finally:
-        fsw.close()
-        bus.shutdown()
+    loop, plant = run_loop(vbus, fsw, duration_s=15, speed=None, startup_timeout_s=10,
+                           faults=faults)
     reports = {r["name"]: r for r in faults.reports()}
     assert reports["tam_tether_silent"]["counts"] == {"silent": 3}
     assert reports["tam_tether_silent"]["first_s"] == 5.0
@@ -311,11 +303,7 @@ def test_paced_stall_is_the_plants_no_burst_no_watchdog(vbus, where):
         offset[1] = True
     if where == "while waiting":
         threading.Thread(target=stall, daemon=True).start()
-    try:
-        loop.run()
-    finally:
-        fsw.close()
-        bus.shutdown()
+    run_to_end(loop, bus, fsw)
     assert offset[1] and loop.steps_done == 30
     # A loaded host can starve the loop's thread (GIL, other jobs) for a few 100 ms: those are
     # stalls too, and recorded; the injected one is the only one of more than 1 s.
@@ -337,13 +325,7 @@ def test_paced_origin_is_the_handshakes_answer(vbus):
     100 ms late in a burst, unanswered, and the watchdog tripped at t = 3 s (issue 23, the
     quiet make test of 00:00 UTC)."""
     fsw = FakeFsw(vbus, first_delay_s=0.3)
-    fsw.start()
-    loop, plant, bus = make_loop(vbus, duration_s=6, speed=10.0, startup_timeout_s=10)
-    try:
-        loop.run()
-    finally:
-        fsw.close()
-        bus.shutdown()
+    loop, plant = run_loop(vbus, fsw, duration_s=6, speed=10.0, startup_timeout_s=10)
     tr = loop.arrays()
     assert loop.steps_done == 6 and 0.25 <= loop.sync_wall_s < 2.0
     assert tr["lateness_ns"][1:].max() < 50e6, tr["lateness_ns"]
@@ -352,21 +334,11 @@ def test_paced_origin_is_the_handshakes_answer(vbus):
 
 def test_handshake_waits_for_late_fsw_and_times_out_without(vbus):
     fsw = FakeFsw(vbus, start_delay_s=1.2)
-    fsw.start()
-    loop, plant, bus = make_loop(vbus, duration_s=3, speed=None, startup_timeout_s=10)
-    try:
-        loop.run()
-    finally:
-        fsw.close()
-        bus.shutdown()
+    loop, plant = run_loop(vbus, fsw, duration_s=3, speed=None, startup_timeout_s=10)
     # FSW listening from 1.2 s: step 0 sent at 0, 0.5, 1.5 (back-off 0.5, 1 s), answered at 1.5
     assert loop.steps_done == 3 and loop.sent["SIM_TIME"] == 3 + 2
     assert 1.4 <= loop.sync_wall_s < 3.0
-    loop, plant, bus = make_loop(vbus, duration_s=3, speed=None, startup_timeout_s=1.0)
-    try:
-        loop.run()
-    finally:
-        bus.shutdown()
+    loop, plant = run_loop(vbus, None, duration_s=3, speed=None, startup_timeout_s=1.0)
     assert loop.steps_done == 0 and "did not answer step 0 within 1 s" in loop.startup_error
     assert "nothing heard from it at all" in loop.startup_error and "check the key" in \
         loop.startup_error
@@ -394,11 +366,7 @@ def test_a_failed_handshake_says_what_it_heard(vbus, fault):
                                 TAM_SC_MISSING=0, TAM_TET_MISSING=0, CONVERGED=0, STEP=0))
             b.shutdown()
         threading.Thread(target=health_only, daemon=True).start()
-    try:
-        loop.run()
-    finally:
-        fsw.close()
-        bus.shutdown()
+    run_to_end(loop, bus, fsw)
     err = loop.startup_error
     assert loop.steps_done == 0 and err.startswith(
         "the flight software did not answer step 0 within 1.2 s: "), err

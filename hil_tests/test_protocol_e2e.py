@@ -6,6 +6,9 @@ import random
 import pytest
 from hypothesis import given, strategies as st
 
+# The independent reference: the textbook MSB-first shift register, one bit at a time, of the
+# flight software written from docs/icd.md alone (ICD 5.1), not protocols.e2e.
+from fsw_doubles.icd_minimal import crc8_j1850 as crc8_bitwise
 from protocols.e2e import (CounterCheck, RollingCounter, check_counter, crc8_sae_j1850,
                            data_id_bytes, default_max_delta, frame_crc, frame_crc_bytewise)
 
@@ -19,16 +22,6 @@ AUTOSAR_VECTORS = [
     ("92 6B 55", 0x8C),
     ("FF FF FF FF", 0x74),
 ]
-
-
-def crc8_bitwise(data: bytes) -> int:
-    """Independent reference: the textbook MSB-first shift register, one bit at a time."""
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
 @pytest.mark.parametrize("hex_in, expected", AUTOSAR_VECTORS)

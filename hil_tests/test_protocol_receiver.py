@@ -9,22 +9,15 @@ import can
 import cantools
 import pytest
 
+# Independent CRC-8 SAE-J1850 reference (ICD 5.1, bit by bit; not protocols.e2e), checked
+# against the AUTOSAR vectors in test_protocol_e2e.
+from fsw_doubles.icd_minimal import crc8_j1850 as crc8_bitwise
 from protocols.codec import DBC_PATH, REJECT_REASONS, Codec
 from protocols.receiver import Receiver
 
 DB = cantools.database.load_file(str(DBC_PATH))
 KNOWN_IDS = {m.frame_id for m in DB.messages}
 FUZZ_KEY = bytes(range(100, 132))
-
-
-def crc8_bitwise(data: bytes) -> int:
-    """Independent CRC-8 SAE-J1850 reference (poly 0x1D, init 0xFF, xor-out 0xFF)."""
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
 def _register(byte: int) -> int:
