@@ -21,6 +21,11 @@ A command may:
 Without a command default an option's argparse default is None: "not given", so the
 configuration order can tell a flag from a default.
 
+The machinery is not the flight software's alone: :func:`add_field_arguments` and
+:func:`given_fields` declare and read back the options of any configuration dataclass from a
+table of :class:`FieldOption` (``edt-bench montecarlo``: MonteCarloConfig's; ``edt-bench
+ionosphere``: GridResolution's), each shown with the dataclass's own default.
+
 This module is in ``firmware_sim`` (the flight software may not import ``bench``) and imports
 nothing of the flight algorithms, so a command's ``--help`` stays quick.
 """
@@ -34,14 +39,19 @@ from firmware_sim.config import FSWConfig
 
 
 @dataclass(frozen=True)
-class FswOption:
-    """One flight-software option: the FSWConfig field it sets and how it is spelled."""
+class FieldOption:
+    """One option that sets a field of a configuration dataclass (FSWConfig here; a bench
+    command's own, e.g. MonteCarloConfig) and how it is spelled."""
     field: str
     flag: str
     help: str                               # "{default}" is replaced by the default shown
     kwargs: Mapping[str, Any] = field(default_factory=dict)   # type, choices, metavar
     to_field: Callable[[Any], Any] | None = None   # the flag's value -> the field's
     show_default: Callable[[Any], str] = str       # the field's default -> --help's text
+
+
+#: The flight software's options are field options of FSWConfig.
+FswOption = FieldOption
 
 
 def _safe_state(closed: bool) -> str:
@@ -87,6 +97,50 @@ BY_FIELD = {o.field: o for o in OPTIONS}
 _DEFAULTS = FSWConfig()
 
 
+def add_field_arguments(parser, options: Mapping[str, FieldOption], source: Any,
+                        fields: Iterable[str] | None = None, *,
+                        defaults: Mapping[str, Any] | None = None,
+                        flags: Mapping[str, str] | None = None, title: str | None = None,
+                        help_prefix: str = "", shown: Mapping[str, str] | None = None,
+                        keep_defaults: bool = False, what: str = "option") -> None:
+    """Declare the options ``fields`` (names of ``options``, field -> :class:`FieldOption`;
+    default: all) on ``parser``, in a group ``title`` if given, each shown with its default
+    taken from ``source`` (a configuration instance), so no help text restates a default.
+
+    ``defaults``, ``flags``, ``help_prefix`` and ``shown`` as in the module docstring. Each
+    option's ``dest`` is its field. Its argparse default is None ("not given", so a lower
+    configuration layer can apply), or with ``keep_defaults`` the default shown."""
+    defaults = dict(defaults or {})
+    flags = dict(flags or {})
+    shown = dict(shown or {})
+    names = list(options) if fields is None else list(fields)
+    unknown = sorted(set(names) - set(options)) + sorted(set(defaults) - set(names)) \
+        + sorted(set(flags) - set(names)) + sorted(set(shown) - set(names))
+    if unknown:
+        raise ValueError(f"no {what} for {unknown} (known: {sorted(options)})")
+    target = parser.add_argument_group(title) if title else parser
+    for name in names:
+        opt = options[name]
+        value = defaults.get(name, getattr(source, name))
+        text = help_prefix + opt.help.format(default=shown.get(name) or opt.show_default(value))
+        target.add_argument(flags.get(name, opt.flag), dest=name, help=text,
+                            default=value if keep_defaults else defaults.get(name),
+                            **opt.kwargs)
+
+
+def given_fields(args: argparse.Namespace, options: Mapping[str, FieldOption],
+                 fields: Iterable[str] | None = None) -> dict:
+    """Field -> value of each option of ``options`` given on ``args`` (declared by
+    :func:`add_field_arguments`, not None), converted by its ``to_field``."""
+    out = {}
+    for name in (options if fields is None else fields):
+        value = getattr(args, name, None)
+        if value is not None:
+            opt = options[name]
+            out[name] = opt.to_field(value) if opt.to_field else value
+    return out
+
+
 def add_fsw_arguments(parser: argparse.ArgumentParser, fields: Iterable[str] | None = None, *,
                       defaults: Mapping[str, Any] | None = None,
                       flags: Mapping[str, str] | None = None, title: str | None = None,
@@ -95,21 +149,9 @@ def add_fsw_arguments(parser: argparse.ArgumentParser, fields: Iterable[str] | N
     :data:`OPTIONS`) on ``parser``, in a group ``title`` if given. See the module docstring
     for ``defaults``, ``flags`` and ``help_prefix``; ``shown`` names a default that comes
     from elsewhere (e.g. ``{"mode": "the scenario's"}``). Each option's ``dest`` is its field."""
-    defaults = dict(defaults or {})
-    flags = dict(flags or {})
-    shown = dict(shown or {})
-    names = list(BY_FIELD) if fields is None else list(fields)
-    unknown = sorted(set(names) - set(BY_FIELD)) + sorted(set(defaults) - set(names)) \
-        + sorted(set(flags) - set(names)) + sorted(set(shown) - set(names))
-    if unknown:
-        raise ValueError(f"no flight-software option for {unknown} (known: {sorted(BY_FIELD)})")
-    target = parser.add_argument_group(title) if title else parser
-    for name in names:
-        opt = BY_FIELD[name]
-        value = defaults.get(name, getattr(_DEFAULTS, name))
-        text = help_prefix + opt.help.format(default=shown.get(name) or opt.show_default(value))
-        target.add_argument(flags.get(name, opt.flag), dest=name, default=defaults.get(name),
-                            help=text, **opt.kwargs)
+    add_field_arguments(parser, BY_FIELD, _DEFAULTS, fields, defaults=defaults, flags=flags,
+                        title=title, help_prefix=help_prefix, shown=shown,
+                        what="flight-software option")
 
 
 def fsw_overrides(args: argparse.Namespace, fields: Iterable[str] | None = None) -> dict:
@@ -117,13 +159,7 @@ def fsw_overrides(args: argparse.Namespace, fields: Iterable[str] | None = None)
     by :func:`add_fsw_arguments` and not None), ready for ``FSWConfig(**...)`` or
     ``load_config(overrides=...)``; an option not given is absent, so FSWConfig's default or
     a lower configuration layer applies."""
-    out = {}
-    for name in (BY_FIELD if fields is None else fields):
-        value = getattr(args, name, None)
-        if value is not None:
-            opt = BY_FIELD[name]
-            out[name] = opt.to_field(value) if opt.to_field else value
-    return out
+    return given_fields(args, BY_FIELD, fields)
 
 
 # The options every process of a run declares, edt-fsw's and the bench's nodes' alike (the

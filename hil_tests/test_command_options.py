@@ -120,3 +120,27 @@ def test_the_shared_checks_name_the_flag(check, value, msg):
 
     with pytest.raises(BenchError, match=re.escape(msg)):
         check(value)
+
+
+def test_a_commands_own_options_show_its_configurations_defaults():
+    """montecarlo's and ionosphere's options are fields of MonteCarloConfig and
+    GridResolution: parsed without flags they give those dataclasses' defaults."""
+    import dataclasses
+
+    from bench.commands import ionosphere, montecarlo
+    from bench.plant.ionosphere_cache import GridResolution
+    from bench.studies.montecarlo import MonteCarloConfig
+    from firmware_sim.options import given_fields
+
+    parsers = _parsers()
+    res = given_fields(parsers["ionosphere"].parse_args([]), ionosphere.RESOLUTION)
+    assert GridResolution(**res) == GridResolution()
+    assert set(res) == {f.name for f in dataclasses.fields(GridResolution)}
+    mc = montecarlo._config(parsers["montecarlo"].parse_args([]))
+    d = MonteCarloConfig()
+    for name in ("runs", "duration_s", "skip_s", "amp_max_deg", "sigma_tam_nt", "truth_step_s",
+                 "seed", "ne_m3"):
+        assert getattr(mc, name) == getattr(d, name), name
+    text = " ".join(parsers["ionosphere"].format_help().split())
+    assert f"--alt-max-km KM highest altitude; above it n_e is clamped (default " \
+           f"{GridResolution().alt_max_km:g})" in text

@@ -21,13 +21,33 @@ import sys
 import time
 
 from bench import options as opt
+from firmware_sim.options import FieldOption, add_field_arguments, given_fields
 
 HELP = "build or show the cached PyIRI n_e grid (date, F10.7) used by the deorbit and the loop"
 
 REPORT_ALTS_KM = (350.0, 650.0)
 
 
+def _step(field: str, flag: str, unit: str, text: str) -> FieldOption:
+    return FieldOption(field, flag, f"{text} (default {{default}})",
+                       {"type": float, "metavar": unit}, show_default="{:g}".format)
+
+
+#: The grid's resolution, part of the cache key: GridResolution field -> its option (the
+#: defaults shown are GridResolution's own).
+RESOLUTION = {o.field: o for o in (
+    _step("ut_h", "--ut-step-h", "H", "UT step in hours, must divide 24"),
+    _step("lat_deg", "--lat-step-deg", "DEG", "latitude step, must divide 180"),
+    _step("lon_deg", "--lon-step-deg", "DEG", "longitude step, must divide 360"),
+    _step("alt_km", "--alt-step-km", "KM", "altitude step"),
+    _step("alt_min_km", "--alt-min-km", "KM", "lowest altitude; below it n_e is clamped"),
+    _step("alt_max_km", "--alt-max-km", "KM", "highest altitude; above it n_e is clamped"),
+)}
+
+
 def add_arguments(parser) -> None:
+    from bench.plant.ionosphere_cache import GridResolution
+
     opt.add_epoch_argument(parser, day_only=True)
     opt.add_f107_argument(parser)
     mode = parser.add_mutually_exclusive_group()
@@ -35,26 +55,12 @@ def add_arguments(parser) -> None:
                       help="rebuild the grid even if it is cached")
     mode.add_argument("--info", action="store_true",
                       help="only show the cached grid; never build (exit 1 if not cached)")
-    _resolution_arguments(parser.add_argument_group("resolution (part of the cache key)"))
+    add_field_arguments(parser, RESOLUTION, GridResolution(), keep_defaults=True,
+                        title="resolution (part of the cache key)", what="resolution option")
     parser.add_argument("--cache-dir", metavar="DIR",
                         help="cache folder (default $EDT_CACHE_DIR/ionosphere or "
                         ".cache/ionosphere in the project)")
     opt.add_json_argument(parser, "the grid's figures")
-
-
-def _resolution_arguments(res) -> None:
-    res.add_argument("--ut-step-h", type=float, default=1.0, metavar="H",
-                     help="UT step in hours, must divide 24 (default 1)")
-    res.add_argument("--lat-step-deg", type=float, default=5.0, metavar="DEG",
-                     help="latitude step, must divide 180 (default 5)")
-    res.add_argument("--lon-step-deg", type=float, default=10.0, metavar="DEG",
-                     help="longitude step, must divide 360 (default 10)")
-    res.add_argument("--alt-step-km", type=float, default=10.0, metavar="KM",
-                     help="altitude step (default 10)")
-    res.add_argument("--alt-min-km", type=float, default=150.0, metavar="KM",
-                     help="lowest altitude (default 150; below it n_e is clamped)")
-    res.add_argument("--alt-max-km", type=float, default=800.0, metavar="KM",
-                     help="highest altitude (default 800; above it n_e is clamped)")
 
 
 def run(args) -> int:
@@ -64,9 +70,7 @@ def run(args) -> int:
 
     day = opt.parse_day(args.date)
     opt.check_f107(args.f107)
-    res = io.GridResolution(ut_h=args.ut_step_h, lat_deg=args.lat_step_deg,
-                            lon_deg=args.lon_step_deg, alt_km=args.alt_step_km,
-                            alt_min_km=args.alt_min_km, alt_max_km=args.alt_max_km)
+    res = io.GridResolution(**given_fields(args, RESOLUTION))
     res.axes()  # validates before anything is built
     path = io.cache_path(day, args.f107, res, args.cache_dir)
     if args.info and not path.exists():

@@ -28,31 +28,45 @@ from pathlib import Path
 
 from bench.errors import BenchError
 
+
+def _campaign_options() -> dict:
+    """MonteCarloConfig field -> its option (the defaults shown are MonteCarloConfig's)."""
+    from firmware_sim.options import FieldOption
+
+    def num(field, flag, kind, unit, text):
+        return FieldOption(field, flag, text, {"type": kind, "metavar": unit},
+                           show_default="{:g}".format)
+    return {o.field: o for o in (
+        num("runs", "--runs", int, "N", "number of runs (default {default}; 0 with --plot: "
+            "figures only)"),
+        num("duration_s", "--duration", float, "S", "simulated time per run, s (default "
+            "{default})"),
+        num("skip_s", "--skip", float, "S", "statistics use the samples with t >= S seconds "
+            "(default {default}: after the filter's self-initialisation)"),
+        num("amp_max_deg", "--amp-max-deg", float, "DEG", "libration amplitude bound of the "
+            "initial states, deg (default {default})"),
+        num("sigma_tam_nt", "--sigma-nt", float, "NT", "TAM white noise, 1 sigma per axis, nT, "
+            "of the truth and of the FSW's noise model (default {default})"),
+        num("truth_step_s", "--truth-step-s", float, "S", "RK4 step of the plant truth, s "
+            "(default {default}; must divide 1 s; libration and orbit periods are ~3000 and "
+            "~5900 s)"),
+    )}
+
+
 HELP = "paper Table 1: EKF Monte Carlo (300 runs x 1000 s, TAMs at 1 Hz, 50 nT), Figs. 7-10"
 
 
 def add_arguments(parser) -> None:
-    from firmware_sim.options import add_fsw_arguments
+    from firmware_sim.options import add_field_arguments, add_fsw_arguments
 
     from bench import options as opt
+    from bench.studies.montecarlo import MonteCarloConfig
 
-    parser.add_argument("--runs", type=int, default=300, metavar="N",
-                        help="number of runs (default 300; 0 with --plot: figures only)")
-    parser.add_argument("--duration", type=float, default=1000.0, metavar="S",
-                        help="simulated time per run, s (default 1000)")
+    defaults = MonteCarloConfig()
+    add_field_arguments(parser, _campaign_options(), defaults, keep_defaults=True,
+                        what="campaign option")
     opt.add_seed_argument(parser, "the campaign: run i draws from SeedSequence(N).spawn(runs)[i]",
-                          default=1)
-    parser.add_argument("--skip", type=float, default=100.0, metavar="S",
-                        help="statistics use the samples with t >= S seconds (default 100: "
-                        "after the filter's self-initialisation)")
-    parser.add_argument("--amp-max-deg", type=float, default=30.0, metavar="DEG",
-                        help="libration amplitude bound of the initial states, deg (default 30)")
-    parser.add_argument("--sigma-nt", type=float, default=50.0, metavar="NT",
-                        help="TAM white noise, 1 sigma per axis, nT, of the truth and of the "
-                        "FSW's noise model (default 50)")
-    parser.add_argument("--truth-step-s", type=float, default=1.0, metavar="S",
-                        help="RK4 step of the plant truth, s (default 1.0; must divide 1 s; "
-                        "libration and orbit periods are ~3000 and ~5900 s)")
+                          default=defaults.seed)
     add_fsw_arguments(parser, ["step_s", "phi", "estimator", "q", "update_iterations"],
                       title="the flight software's estimator (edt-fsw's options)")
     opt.add_density_argument(parser, "--ne-m3", "of the truth's OML current")
@@ -71,16 +85,15 @@ def add_arguments(parser) -> None:
 def _config(args):
     from bench.studies.montecarlo import MonteCarloConfig
     from firmware_sim.config import ConfigError, FSWConfig
-    from firmware_sim.options import fsw_overrides
+    from firmware_sim.options import fsw_overrides, given_fields
 
     try:
-        fsw = FSWConfig(**fsw_overrides(args), sigma_tam_sc_nt=args.sigma_nt,
-                        sigma_tam_tet_nt=args.sigma_nt).validate("montecarlo")
+        fsw = FSWConfig(**fsw_overrides(args), sigma_tam_sc_nt=args.sigma_tam_nt,
+                        sigma_tam_tet_nt=args.sigma_tam_nt).validate("montecarlo")
     except ConfigError as exc:
         raise BenchError(str(exc)) from None
-    return MonteCarloConfig(runs=max(args.runs, 1), duration_s=args.duration, seed=args.seed,
-                            amp_max_deg=args.amp_max_deg, sigma_tam_nt=args.sigma_nt,
-                            skip_s=args.skip, truth_step_s=args.truth_step_s,
+    campaign = given_fields(args, _campaign_options())
+    return MonteCarloConfig(**{**campaign, "runs": max(args.runs, 1)}, seed=args.seed,
                             ne_m3=args.ne_m3, fsw=fsw).validate()
 
 
