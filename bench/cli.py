@@ -59,6 +59,12 @@ Run 'edt-bench COMMAND --help' for the options of one command.
 """
 
 
+def add_debug_argument(parser: argparse.ArgumentParser) -> None:
+    """``--debug``: the traceback instead of the one-line ``error: ...`` (edt-fsw has its own:
+    the flight software may not import bench)."""
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+
+
 def _load(name: str):
     return importlib.import_module(COMMANDS[name][0])
 
@@ -87,7 +93,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    add_debug_argument(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_module, help_text) in COMMANDS.items():
         load = argv is None or name == chosen
@@ -98,7 +104,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
             description=(getattr(mod, "__doc__", None) or help_text),
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
-        p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+        add_debug_argument(p)
         if mod is not None:
             mod.add_arguments(p)
             p.set_defaults(_module=mod)
@@ -156,7 +162,7 @@ def run_standalone(module, prog: str, argv: list[str] | None = None) -> int:
     :func:`run_module`'s."""
     parser = argparse.ArgumentParser(prog=prog, description=module.__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    add_debug_argument(parser)
     module.add_arguments(parser)
     return run_module(module, parser.parse_args(argv))
 
