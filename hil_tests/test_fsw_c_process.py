@@ -320,6 +320,30 @@ def test_garbage_and_forgeries_change_nothing_it_answers(binary, bus_config_fact
         assert reports["garbage"]["bus"]["malformed_datagrams"] >= 3 * n
 
 
+def _first_difference(key: str, same: np.ndarray, tmp_path: Path) -> str:
+    """Where the two runs' ``key`` first differ, and whether their inputs did: the truth
+    columns that differ by then (the plant's determinism), the steps either flight software
+    flew without a TAM, and both flight software's receive counts."""
+    k = int(np.argmin(same))
+    runs = {}
+    for who in ("edt-fsw", "edt-fsw-c"):
+        with np.load(tmp_path / who / "truth.npz") as z:
+            runs[who] = {name: z[name] for name in z.files}
+    a, b = runs["edt-fsw"], runs["edt-fsw-c"]
+    truth = [name for name in a if not name.startswith(("est_", "fsw_")) and name in b
+             and a[name].dtype.kind == "f"
+             and not np.array_equal(a[name][:k + 1], b[name][:k + 1], equal_nan=True)]
+    missing = {who: [int(s) for col in ("fsw_tam_sc_missing", "fsw_tam_tet_missing")
+                     for s in np.flatnonzero(r.get(col, np.zeros(1)) == 1)]
+               for who, r in runs.items()}
+    rx = {who: json.loads((tmp_path / f"{who}.json").read_text()).get("receiver", {})
+          for who in runs}
+    return (f"{key} differs first at step {k} ({a.get(key)[k]!r} vs {b.get(key)[k]!r}); "
+            f"truth columns differing by then: {truth}; steps flown without a TAM: {missing}; "
+            f"accepted: {[(w, r.get('accepted')) for w, r in rx.items()]}; rejects: "
+            f"{[(w, {n: c for n, c in r.get('rejects', {}).items() if c}) for w, r in rx.items()]}")
+
+
 @pytest.mark.bus
 def test_it_flies_the_plant_like_edt_fsw(binary, bus_config_factory, tmp_path, key_file):
     """edt-bench plant in lock-step with each flight software: every command applied, and
@@ -353,6 +377,7 @@ def test_it_flies_the_plant_like_edt_fsw(binary, bus_config_factory, tmp_path, k
     a, b = est["edt-fsw"], est["edt-fsw-c"]
     assert a.keys() == b.keys()
     for key in a:
-        assert np.allclose(a[key], b[key], atol=1e-6, equal_nan=True), key
+        same = np.isclose(a[key], b[key], atol=1e-6, equal_nan=True)
+        assert same.all(), _first_difference(key, same, tmp_path)
     # the cold start converges after ~230 s: the estimate frames are flown and stored
     assert np.isfinite(b["est_alpha_rad"]).sum() > 30
