@@ -15,9 +15,9 @@ edt-fsw as two processes on the bench bus (vcan0 if present, else the host-only 
    checkpoint (the NVM warm restart; from scratch without one), and the law is back in
    command.
 
-While it runs, one line per event (:mod:`bench.loop.narrator`, from the frames on the bus);
+While it runs, one line per event (:mod:`bench.loop.results.narrator`, from the frames on the bus);
 at the end the run's summary and the story again, from the plant's record of the bus
-(:mod:`bench.loop.story`): converged at, law opened/closed at, edt-fsw killed/restarted at,
+(:mod:`bench.loop.results.story`): converged at, law opened/closed at, edt-fsw killed/restarted at,
 re-converged and recovered at, bus integrity, ok.
 
 The Rerun view is spawned on a desktop; with no display the recording is saved into the run
@@ -69,8 +69,8 @@ def plan(cfg: dict) -> str:
 def run(args) -> int:
     from bench.commands import run as run_cmd
     from bench.loop import scenario as sc
-    from bench.loop import story
-    from bench.loop.narrator import Narrator
+    from bench.loop.results import story
+    from bench.loop.results.narrator import Narrator
     from bench.loop.supervisor import Supervisor, runs_dir
 
     cfg = sc.resolve(args.scenario, cli={"run.speed": args.speed,

@@ -176,7 +176,7 @@ def example_block(codec: Codec | None = None) -> list[str]:
 
 def timing_block(codec: Codec | None = None) -> list[str]:
     """The bench's timing settings a flight software meets (their defaults and keys)."""
-    from bench.loop import plant_process as pp
+    from bench.loop.plant_node import process as pp
     from bench.loop.scenario import SCHEMA
 
     run, sw = SCHEMA["run"], SCHEMA["switch"]

@@ -5,7 +5,7 @@ code"), so a module or name it lists that the code does not have is a broken con
 - every folder and file of the tree block exists where the block's indentation puts it;
 - every ``- `name.py` `` bullet of a section titled with a package, e.g.
   "## Plant core (bench.plant)", is a file of that package;
-- every backticked path (``bench/loop/recorder.py``, ``docs/operator.md``) exists;
+- every backticked path (``bench/loop/recorder/node.py``, ``docs/operator.md``) exists;
 - every backticked dotted name of a room (``protocols.codec.Codec``, ``bench.plant.kernels``)
   resolves: its longest module prefix is a file or package, and the next part, if any, is
   defined at the top level of that module (def, class, assignment or import);

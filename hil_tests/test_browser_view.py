@@ -80,7 +80,7 @@ def _record(tmp: Path, bus_config: dict) -> tuple[Path, dict]:
 def _every_panel(url: str, tmp_path: Path, gl: str) -> tuple:
     """Open ``url`` and wait until every panel shows data and the screen is stable; returns
     (screenshot, data pixels per panel, blocked requests by host)."""
-    from bench.loop import dashboard as db
+    from bench.loop.view import dashboard as db
     from bench.perf import web_viewer as wv
 
     with wv.Browser(gl=gl) as browser:
@@ -148,7 +148,7 @@ def _keep(where: Path, shot: Path, img) -> None:
     """The screenshot and one crop per upper column (full resolution) for docs/operator.md."""
     from PIL import Image
 
-    from bench.loop.dashboard import UPPER_SHARE
+    from bench.loop.view.dashboard import UPPER_SHARE
     from bench.perf.web_viewer import viewport_rows
 
     where.mkdir(parents=True, exist_ok=True)

@@ -8,10 +8,10 @@ import stat
 import can
 import pytest
 
-from bench.loop import integrity
-from bench.loop.bus_monitor import BusMonitor
-from bench.loop.plant_checks import PlantChecks
-from bench.loop.plant_records import StepRecords
+from bench.loop.recorder import integrity
+from bench.loop.recorder.bus_monitor import BusMonitor
+from bench.loop.plant_node.checks import PlantChecks
+from bench.loop.plant_node.records import StepRecords
 from firmware_sim.shell import FswGuard
 from protocols.codec import Codec
 from protocols.plausibility import StepClock
@@ -246,7 +246,7 @@ def test_plant_holds_an_authentic_command_for_the_next_step_until_it_emits_it():
     """edt-fsw fooled by a replayed SIM_TIME(k+1) answers before the plant emitted k+1: its
     command (MAC valid for k+1) is held, applied once k+1 is out, and counted as implausible
     in the verdict; a second one, or one without the key, is refused."""
-    from bench.loop.summary import bus_integrity
+    from bench.loop.results.summary import bus_integrity
     checks, records, rx = plant_rx()
     fsw, forger = Codec(key=KEY), Codec(key=bytes(32))
     for k in range(3):
@@ -297,7 +297,7 @@ def test_plant_withdraws_an_estimate_the_health_frame_disowns():
 # ------------------------------------------------------------------------------ recorder
 @pytest.fixture
 def recorder(tmp_path):
-    from bench.loop.recorder import Recorder
+    from bench.loop.recorder.node import Recorder
 
     bus = can.Bus(interface="virtual", channel=f"rec-{tmp_path.name}")
     rec = Recorder(bus, tmp_path / "bus.log", channel="udp0", key=KEY)
@@ -408,7 +408,7 @@ def test_estimates_belong_between_their_command_and_their_health():
 def test_the_gnd_node_counts_foreign_ground_commands_in_the_verdict():
     """A GND_CMD the GND node did not send (it never hears its own) makes the run not clean;
     the node's zero count adds nothing."""
-    from bench.loop.summary import bus_integrity
+    from bench.loop.results.summary import bus_integrity
     bi = bus_integrity({}, None, {}, {"foreign_frames": 3, "frames_sent": 1})
     assert bi["foreign_frames"]["GND_CMD"] == 3 and not bi["clean"]
     assert bi["by_observer"]["gnd"]["foreign_frames"]["total"] == 3

@@ -10,7 +10,7 @@ import pytest
 
 from bench.faults.send_hooks import BEYOND_RANGE, CathodeDown, Window, hooks_for, wrap_plant
 from bench.faults.spec import make
-from bench.loop.plant_bus import PlantBus
+from bench.loop.plant_node.bus import PlantBus
 from bench.faults.hooks import SendChain
 from protocols.codec import Codec
 from protocols.receiver import Receiver

@@ -105,7 +105,7 @@ def test_recorder_listens_past_a_receive_error(tmp_path):
 
     import can
 
-    from bench.loop.recorder import Recorder
+    from bench.loop.recorder.node import Recorder
     from protocols.codec import Codec
 
     from protocols.secoc import new_key

@@ -170,7 +170,7 @@ def test_restart_fault_restarts_the_same_command(tmp_path, bus_config):
     commands are applied again; re-convergence is not judged (no estimate frames), not passed.
 
     While no flight software answers, a lock-step plant shortens its wait to 50 ms a step
-    (bench.loop.plant_process): the run is long enough in sim time (186 steps after the
+    (bench.loop.plant_node.process): the run is long enough in sim time (186 steps after the
     restart, >= 9 s wall) for the new process to start on a loaded host."""
     DURATION_S = 200
     port = f" --port {{port}}" if bus_config["interface"] == "udp_host" else ""

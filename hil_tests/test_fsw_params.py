@@ -8,8 +8,8 @@ from __future__ import annotations
 import can
 import pytest
 
-from bench.loop.plant_checks import EstimateAuth, PlantChecks
-from bench.loop.plant_records import StepRecords
+from bench.loop.plant_node.checks import EstimateAuth, PlantChecks
+from bench.loop.plant_node.records import StepRecords
 from firmware_sim.cycle import FlightSoftware
 from firmware_sim.ground import GroundCommands
 from firmware_sim.process import FSW_FRAMES
@@ -62,7 +62,7 @@ def test_fsw_params_is_secured_by_fsw_auth_and_edt_fsws_own():
 
 
 def plant():
-    """The plant's receive path for edt-fsw's frames (as bench.loop.plant_process does)."""
+    """The plant's receive path for edt-fsw's frames (as bench.loop.plant_node.process does)."""
     codec = Codec(key=KEY)
     checks = PlantChecks(codec, StepRecords(10, 100.0))
     auth = EstimateAuth(codec, checks)
@@ -134,7 +134,7 @@ def test_the_plant_resolves_a_restarted_fsws_report_without_its_command():
 
 
 def test_the_recorder_records_a_report_only_with_its_fsw_auth(tmp_path):
-    from bench.loop.recorder import Recorder
+    from bench.loop.recorder.node import Recorder
 
     bus = can.Bus(interface="virtual", channel=f"rec-{tmp_path.name}")
     rec = Recorder(bus, tmp_path / "bus.log", channel="udp0", key=KEY)

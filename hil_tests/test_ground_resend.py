@@ -9,7 +9,7 @@ received; a new codec and the configuration's table after the restart)."""
 import can
 import pytest
 
-from bench.loop.ground_node import ANSWER_STEPS, SILENT_STEPS, GroundNode, initial_parameters
+from bench.loop.ground.node import ANSWER_STEPS, SILENT_STEPS, GroundNode, initial_parameters
 from protocols.codec import Codec
 from protocols.ground_cmd import BY_CODE
 from protocols.secoc import new_key

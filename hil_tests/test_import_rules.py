@@ -235,6 +235,57 @@ def test_no_arrow_runs_back_up(room):
     assert not offenders, "\n".join(offenders)
 
 
+#: bench.loop's rooms -> the other rooms of the loop each may import. The rooms are the run's
+#: parts; the loop's top level (the supervisor, run_*, scenario, backpressure, ...) composes
+#: them, so no room imports it: the plant node, the recorder and the ground link stand alone,
+#: the results read the recorder's integrity counts, the view shows the results' story.
+LOOP_ROOMS = {"plant_node": set(), "recorder": set(), "ground": set(),
+              "results": {"recorder"}, "view": {"results"}}
+
+
+def _loop_room(module: str) -> str | None:
+    """``plant_node`` for bench.loop.plant_node.x, ``""`` for the loop's top level, else None."""
+    parts = module.split(".")
+    if parts[:2] != ["bench", "loop"] or len(parts) < 3:
+        return None
+    return parts[2] if parts[2] in LOOP_ROOMS else ""
+
+
+def test_the_loop_rooms_are_its_subpackages():
+    found = {p.name for p in (ROOT / "bench" / "loop").iterdir()
+             if p.is_dir() and (p / "__init__.py").exists()}
+    assert found == set(LOOP_ROOMS), "docs/architecture.md and LOOP_ROOMS name bench/loop's rooms"
+
+
+def _loop_room_offenders(graph: dict[str, set[str]]) -> list[str]:
+    out = []
+    for mod, targets in graph.items():
+        room = _loop_room(mod)
+        if not room:
+            continue
+        for t in targets:
+            other = _loop_room(t)
+            if other is not None and other != room and other not in LOOP_ROOMS[room]:
+                out.append(f"{mod} imports {t}" + (" (the loop's top level)" if other == ""
+                                                   else ""))
+    return out
+
+
+def test_loop_rooms_import_only_the_rooms_they_name():
+    offenders = _loop_room_offenders(_import_graph())
+    assert not offenders, "bench.loop's room rules (docs/architecture.md):\n" + "\n".join(
+        offenders)
+
+
+def test_the_loop_room_checker_sees_a_violation():
+    g = {"bench.loop.view.rerun_view": {"bench.loop.plant_node.records"},
+         "bench.loop.results.summary": {"bench.loop.recorder.integrity", "bench.loop.supervisor"},
+         "bench.loop.supervisor": {"bench.loop.view.rerun_view"}}
+    assert sorted(_loop_room_offenders(g)) == [
+        "bench.loop.results.summary imports bench.loop.supervisor (the loop's top level)",
+        "bench.loop.view.rerun_view imports bench.loop.plant_node.records"]
+
+
 def test_the_circle_finder_sees_a_circle():
     g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
     assert _circles(g) == [["a", "b", "c"]]

@@ -1,5 +1,5 @@
 """The MAVLink 2 ground link without processes: a pymavlink ground station on 127.0.0.1 talks
-to :class:`bench.loop.mavlink_link.MavlinkLink`, whose GND node sends on a python-can virtual
+to :class:`bench.loop.ground.mavlink_link.MavlinkLink`, whose GND node sends on a python-can virtual
 bus that the test reads; the test plays edt-fsw's side of it (FSW_PARAMS, secured by its
 FSW_AUTH, with the table it chooses). Signed telemetry, the heartbeat's wall-time rate, the
 PARAM protocol answered with what the flight software reports, DO_SET_RELAY acknowledged once
@@ -16,9 +16,9 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
-from bench.loop.ground_node import (ANSWER_STEPS, CONFIRM_CYCLES, GroundNode,  # noqa: E402
+from bench.loop.ground.node import (ANSWER_STEPS, CONFIRM_CYCLES, GroundNode,  # noqa: E402
                                     initial_parameters)
-from bench.loop.mavlink_link import MavlinkLink, parse_target, resolve  # noqa: E402
+from bench.loop.ground.mavlink_link import MavlinkLink, parse_target, resolve  # noqa: E402
 from protocols.codec import Codec  # noqa: E402
 from protocols.secoc import new_key, write_key_file  # noqa: E402
 
@@ -418,7 +418,7 @@ def test_a_non_loopback_target_binds_all_interfaces_only_then():
 
 
 def test_a_non_loopback_target_prints_a_warning(monkeypatch):
-    from bench.loop import ground_node
+    from bench.loop.ground import node as ground_node
     lines = []
     monkeypatch.setattr(MavlinkLink, "start", lambda self: self)   # never sends to TEST-NET
     link = ground_node.open_ground_link(

@@ -1,11 +1,11 @@
-"""Pacer (bench.loop.pacing) and switch unit (bench.loop.switch_unit) with simulated time."""
+"""Pacer (bench.loop.plant_node.pacing) and switch unit (bench.loop.plant_node.switch_unit) with simulated time."""
 import time
 
 import pytest
 
 from bench.errors import BenchError
-from bench.loop.pacing import DEGRADED_WAIT_S, Pacer, StepTiming, parse_speed, speed_label
-from bench.loop.switch_unit import SwitchUnit
+from bench.loop.plant_node.pacing import DEGRADED_WAIT_S, Pacer, StepTiming, parse_speed, speed_label
+from bench.loop.plant_node.switch_unit import SwitchUnit
 
 
 class FakeClock:

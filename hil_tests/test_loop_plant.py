@@ -1,4 +1,4 @@
-"""PlantLoop (bench.loop.plant_process) in one process: python-can's virtual bus, a fake plant
+"""PlantLoop (bench.loop.plant_node.process) in one process: python-can's virtual bus, a fake plant
 and a scripted fake flight software in a thread. Checks the machinery (lock-step, paced
 application of commands at their arrival time, watchdog by sim time, faults, handshake)
 independently of the real plant and FSW."""
@@ -12,7 +12,7 @@ import can
 import numpy as np
 import pytest
 
-from bench.loop.plant_process import Faults, LoopSettings, PlantLoop
+from bench.loop.plant_node.process import Faults, LoopSettings, PlantLoop
 from protocols.codec import Codec
 from protocols.receiver import Receiver
 from protocols.secoc import new_key

@@ -1,11 +1,11 @@
-"""The run summary (bench.loop.summary): statistics against numpy, the energy semi-major axis
+"""The run summary (bench.loop.results.summary): statistics against numpy, the energy semi-major axis
 against the plant's own potential and the vis-viva closed form, frame accounting."""
 import math
 
 import numpy as np
 import pytest
 
-from bench.loop import summary as sm
+from bench.loop.results import summary as sm
 from bench.plant.constants import MU_EARTH_M3_S2
 
 

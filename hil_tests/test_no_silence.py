@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.loop.unplanned import of_run, unplanned
+from bench.loop.results.unplanned import of_run, unplanned
 from test_hil_loop import CHILD_ENV, ROOT, STARTUP_BUDGET_S, bus_flags, write_scenario
 
 pytest.importorskip("numba")

@@ -1,8 +1,8 @@
-"""The plant loop's per-step columns: a declared schema (bench/loop/plant_records.COLUMNS)."""
+"""The plant loop's per-step columns: a declared schema (bench/loop/plant_node/records.COLUMNS)."""
 import numpy as np
 import pytest
 
-from bench.loop.plant_records import (COLUMNS, ESTIMATE_COLUMNS, TRUTH_SCALARS, TRUTH_VECTORS,
+from bench.loop.plant_node.records import (COLUMNS, ESTIMATE_COLUMNS, TRUTH_SCALARS, TRUTH_VECTORS,
                                       Column, Columns, StepRecords)
 
 

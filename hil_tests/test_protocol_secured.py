@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import can
 
-from bench.loop.bus_monitor import BusMonitor, FrameAuth
-from bench.loop.plant_checks import EstimateAuth, PlantChecks
+from bench.loop.recorder.bus_monitor import BusMonitor, FrameAuth
+from bench.loop.plant_node.checks import EstimateAuth, PlantChecks
 from firmware_sim.rx_guard import FswGuard
 from protocols.codec import Codec
 from protocols.receiver import Receiver
@@ -188,7 +188,7 @@ def test_a_delayed_measurement_is_authentic_but_of_an_old_step():
 
 # ------------------------------------------------------------------------------ the plant
 def test_plant_stores_only_estimates_their_fsw_auth_verifies():
-    from bench.loop.plant_records import StepRecords
+    from bench.loop.plant_node.records import StepRecords
 
     key = new_key()
     fsw, forger, plant = Codec(key=key), Codec(), Codec(key=key)

@@ -120,7 +120,7 @@ def test_server_dies_with_its_parent_even_on_sigkill():
 def test_serve_on_a_named_address_warns(monkeypatch, tmp_path):
     """serve:ADDR listens where the operator says, and says what that exposes. (Nothing is
     started: a test must not open a listener beyond loopback.)"""
-    from bench.loop.rerun_session import SupervisorView
+    from bench.loop.view.rerun_session import SupervisorView
 
     def fake_start(self):
         self.grpc_port, self.web_port = 9876, 9090

@@ -9,8 +9,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bench.loop import dashboard, rerun_view
-from bench.loop.rerun_session import bus_counters, default_mode
+from bench.loop.view import dashboard, rerun_view
+from bench.loop.view.rerun_session import bus_counters, default_mode
 from firmware_sim import rerun_log
 from telemetry import rerun_stream
 
@@ -244,7 +244,7 @@ def test_dashboard_panels_point_at_logged_entities():
     scene = {p for p, _, _ in rerun_view.SCENE_STYLE} | {"scene/tip", "scene/axes"}
     fsw = set(rerun_log.STYLES) | {f"fsw/{n}" for n in rerun_log.SCALARS}
     assert {f"fsw/health/{n}" for n in rerun_log.HEALTH} <= fsw
-    from bench.loop.narrator import FAULT_PATH
+    from bench.loop.results.narrator import FAULT_PATH
 
     known = plant | scene | fsw | {"bus/integrity/**", "bus/lost/**", FAULT_PATH}
     panels = dashboard.all_panels()

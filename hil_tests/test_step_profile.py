@@ -10,13 +10,13 @@ SUP = 'process 9:"python -m bench.commands.run --json"'
 
 def _raw() -> list[str]:
     return [
-        f"{SUP};{PLANT};main (bench/cli.py:1);PlantLoop.run (bench/loop/plant_process.py:151);"
+        f"{SUP};{PLANT};main (bench/cli.py:1);PlantLoop.run (bench/loop/plant_node/process.py:151);"
         "select (udp.py:253) 30",
-        f"{SUP};{PLANT};main (bench/cli.py:1);PlantLoop.run (bench/loop/plant_process.py:151);"
+        f"{SUP};{PLANT};main (bench/cli.py:1);PlantLoop.run (bench/loop/plant_node/process.py:151);"
         "encode (codec.py:9) 10",
         f"{SUP};{PLANT};main (bench/cli.py:1);build_plant (bench/plant.py:5) 500",  # start-up
         f"{SUP};{FSW};serve (firmware_sim/shell.py:75);save (firmware_sim/nvm.py:95) 40",
-        f"{SUP};Thread.run (threading.py:1);Recorder._run (bench/loop/recorder.py:99);"
+        f"{SUP};Thread.run (threading.py:1);Recorder._run (bench/loop/recorder/node.py:99);"
         "recv (udp.py:253) 7",
         "garbage line without a count",
     ]
@@ -26,7 +26,7 @@ def test_roles_loop_only_and_shares():
     prof = parse_raw(_raw())
     assert prof["plant"]["samples"] == 40                  # start-up's 500 left out
     assert prof["plant"]["self"]["select udp.py:253"] == 30
-    assert prof["plant"]["incl"]["PlantLoop.run bench/loop/plant_process.py"] == 40
+    assert prof["plant"]["incl"]["PlantLoop.run bench/loop/plant_node/process.py"] == 40
     assert prof["edt-fsw"]["samples"] == 40 and prof["recorder"]["samples"] == 7
     lines = report(prof, rate=100, steps=10, top=5)
     # 30 samples at 100/s over 10 steps: 30 ms = 30000 us per step

@@ -1,9 +1,9 @@
-"""The story of a run (bench.loop.story) on hand-made step records whose events are known."""
+"""The story of a run (bench.loop.results.story) on hand-made step records whose events are known."""
 from __future__ import annotations
 
 import numpy as np
 
-from bench.loop import story
+from bench.loop.results import story
 
 ACQ, LOW, NEG, POS = 6, 1, 2, 3
 

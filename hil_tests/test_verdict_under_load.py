@@ -26,7 +26,7 @@ import time
 import pytest
 
 from bench.commands.run import EXIT_BUS_NOT_CLEAN, EXIT_RECORDING_INCOMPLETE, exit_code
-from bench.loop import integrity
+from bench.loop.recorder import integrity
 from bench.loop.backpressure import ObserverGate, StepReporter
 from protocols.codec import UNJUDGED, Codec
 from protocols.receiver import LOSS_HORIZON_STEPS, Receiver, Unjudged
@@ -124,7 +124,7 @@ def test_an_answer_to_a_step_whose_sim_time_was_lost_is_unjudged_long_after_the_
     """The recorder lost SIM_TIME 4..8 (its clock jumped 3 -> 9 across the loss): edt-fsw's
     late answers to those steps are unjudged however many steps later they come (a backlog);
     an answer to a step far ahead, with nothing lost since, is implausible as before."""
-    from bench.loop.bus_monitor import BusMonitor
+    from bench.loop.recorder.bus_monitor import BusMonitor
 
     drops = [0]
     key = new_key()
@@ -162,7 +162,7 @@ def test_an_answer_to_a_step_whose_sim_time_was_lost_is_unjudged_long_after_the_
 
 
 def test_a_sim_time_far_ahead_across_a_loss_is_unjudged_and_without_a_loss_implausible():
-    from bench.loop.bus_monitor import BusMonitor
+    from bench.loop.recorder.bus_monitor import BusMonitor
 
     drops = [0]
     codec = Codec()

@@ -5,7 +5,7 @@ shares, and calls a panel empty when its own colours are missing, whatever else 
 import numpy as np
 import pytest
 
-from bench.loop import dashboard as db
+from bench.loop.view import dashboard as db
 from bench.perf import web_viewer as wv
 
 H, W = 1000, 1600

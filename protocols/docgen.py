@@ -336,7 +336,7 @@ def _plausibility_section() -> list[str]:
         "`FSW_AUTH` verifies it, at the step its 16-bit `STEP` names (resolved at or before "
         "one past the node's step), and not older than the last one taken (a replay); the "
         "forged, unverified and replayed ones are counted in `gnd_node.fsw_params` "
-        "(`bench/loop/ground_node.py`) |",
+        "(`bench/loop/ground/node.py`) |",
         "| recorder | all of the above for the whole bus, plus frames faster than their cycle "
         "(`too_fast`), unknown IDs; only frames that passed are recorded (`bus.log`, a secured "
         "frame with its PDU after it), the others go to `bus_rejected.log` |",

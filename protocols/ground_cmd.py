@@ -1,7 +1,7 @@
 """Ground commands on the bus: the ``GND_CMD`` frame's parameters and their plausibility.
 
 A ground station sets a flight-software parameter, or the ground override of the tether switch,
-through the bench's MAVLink ground link (``bench.loop.mavlink_link``). The bench's radio node
+through the bench's MAVLink ground link (``bench.loop.ground.mavlink_link``). The bench's radio node
 ``GND`` (the DBC's producer of ``GND_CMD``) relays each accepted command onto the bus as one
 ``GND_CMD`` frame: ``PARAM`` (which one), ``VALUE``, ``STEP`` (the low 8 bits of the last
 ``SIM_TIME`` step the node saw) and a MAC (:mod:`protocols.secoc`, the run's key, the full step

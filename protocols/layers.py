@@ -3,7 +3,7 @@
 Every configurable part resolves its values the same way (docs/operator.md, "Configuration"):
 the scenario (:func:`bench.loop.scenario.resolve`), the bus (:func:`protocols.bus.resolve_bus_config`),
 the flight software's ``[fsw]`` table (:func:`firmware_sim.config.load_config`) and the ground
-link (:func:`bench.loop.mavlink_link.resolve`). Each builds its :class:`Layer` list, highest
+link (:func:`bench.loop.ground.mavlink_link.resolve`). Each builds its :class:`Layer` list, highest
 first, and :func:`resolve` picks, per key, the first layer that sets it and says which one did.
 What a layer means (how a flag or an environment variable is spelled and parsed, which keys a
 part knows) stays with the part; the order and the bookkeeping are here, once.

@@ -27,8 +27,8 @@ an older step fails it too (the freshness is the step), so neither is ever verif
 its CRC and counter.
 
 :class:`HoldingPen` is the receiver side built on it, the one place where edt-fsw
-(:class:`firmware_sim.rx_guard.FswGuard`), the plant (``bench.loop.plant_checks.EstimateAuth``)
-and the recorder (``bench.loop.bus_monitor.FrameAuth``) hold, pair, expire and account: each
+(:class:`firmware_sim.rx_guard.FswGuard`), the plant (``bench.loop.plant_node.checks.EstimateAuth``)
+and the recorder (``bench.loop.recorder.bus_monitor.FrameAuth``) hold, pair, expire and account: each
 caller keeps only what is its own (the reference step of a PDU, what a verified frame is
 then checked against, what it does with it). Its accounting, with a
 :class:`protocols.receiver.Receiver`:

@@ -69,8 +69,8 @@ def _warm_up(plant, step_s: float) -> None:
 
 
 def run(args) -> int:
-    from bench.loop.plant_factory import build_plant
-    from bench.loop.plant_process import PlantLoop, settings_from_config
+    from bench.loop.plant_node.factory import build_plant
+    from bench.loop.plant_node.process import PlantLoop, settings_from_config
     from protocols.codec import Codec
 
     cfg = _load_config(args)
@@ -123,7 +123,7 @@ def _telemetry(args, cfg: dict):
     """The plant's Rerun telemetry of ``--rerun`` (None when off)."""
     if not args.rerun or args.rerun == "off":
         return None
-    from bench.loop.rerun_view import PlantTelemetry
+    from bench.loop.view.rerun_view import PlantTelemetry
     return PlantTelemetry.start(args.rerun, args.rerun_recording_id, cfg)
 
 
@@ -200,7 +200,7 @@ def _close(bus, telemetry) -> None:
 def _write(loop, stats: dict, out: Path, loop_wall_s: float, telemetry) -> dict:
     """``truth.npz`` and ``plant_stats.json`` (``stats`` with the loop's wall time added);
     returns the stats as JSON-able values."""
-    from bench.loop.plant_records import jsonable, write_outputs
+    from bench.loop.plant_node.records import jsonable, write_outputs
 
     stats["loop_wall_s"] = loop_wall_s
     stats["telemetry_drops"] = getattr(telemetry, "dropped", 0)

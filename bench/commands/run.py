@@ -53,7 +53,7 @@ import json
 import sys
 
 from bench.errors import BenchError
-from bench.loop.verdict import (EXIT_BUS_NOT_CLEAN, EXIT_FAULT_BOUND,  # noqa: F401 (re-exported)
+from bench.loop.results.verdict import (EXIT_BUS_NOT_CLEAN, EXIT_FAULT_BOUND,  # noqa: F401 (re-exported)
                                 EXIT_RECORDING_INCOMPLETE, VERDICT_EXIT, exit_code, verdict)
 
 HELP = ("closed loop: plant <-> CAN <-> flight software (edt-fsw or --fsw CMD), recorded, with "
@@ -207,9 +207,9 @@ def run(args) -> int:
 
 def ground_link(args):
     """``--mavlink``/``--mavlink-key`` (else their environment) resolved for the supervisor:
-    ``(host, port, key)`` or None when off (:func:`bench.loop.mavlink_link.resolve`); bad
+    ``(host, port, key)`` or None when off (:func:`bench.loop.ground.mavlink_link.resolve`); bad
     input is a BenchError. ``make demo`` resolves them here too."""
-    from bench.loop.mavlink_link import resolve as resolve_mavlink
+    from bench.loop.ground.mavlink_link import resolve as resolve_mavlink
     try:
         return resolve_mavlink(args.mavlink, args.mavlink_key)
     except ValueError as exc:

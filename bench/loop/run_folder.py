@@ -26,7 +26,7 @@ import os
 from datetime import datetime, timezone
 from pathlib import Path
 
-from bench.loop.pacing import parse_speed
+from bench.loop.plant_node.pacing import parse_speed
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 

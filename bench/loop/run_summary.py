@@ -3,8 +3,8 @@
 It reads what the children left (``plant_stats.json``, ``truth.npz``; ``fsw_stats.json`` only
 when ``edt-fsw`` is the one flown: another flight software's file of that name is not read as
 edt-fsw's schema), adds what the supervisor saw (:class:`RunOutcome`), builds the summary
-(:func:`bench.loop.summary.build`) and gives it ``completed``, ``ok`` and ``verdict``
-(:mod:`bench.loop.verdict`).
+(:func:`bench.loop.results.summary.build`) and gives it ``completed``, ``ok`` and ``verdict``
+(:mod:`bench.loop.results.verdict`).
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.loop import summary as summary_mod
+from bench.loop.results import summary as summary_mod
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class RunOutcome:
     wall_s: float                 # from the children's start to their stop
     rcs: dict                     # exit codes of the children
     crash: dict | None            # what ended the run abnormally
-    rrd: dict | None              # the Rerun recording (bench.loop.rerun_session)
+    rrd: dict | None              # the Rerun recording (bench.loop.view.rerun_session)
     interrupted: bool             # Ctrl-C / SIGTERM
     events: list                  # the run's event lines
     log_errors: dict              # "<child>.stderr" -> why its log is incomplete (or None)
@@ -100,7 +100,7 @@ def summarise(out: Path, cfg: dict, prepared, fsw, seen: RunOutcome) -> dict:
 
 def _judged(summary: dict, cfg: dict, plant_stats: dict, seen: RunOutcome) -> dict:
     """``completed``, ``ok`` and ``verdict`` of a built summary."""
-    from bench.loop.verdict import verdict
+    from bench.loop.results.verdict import verdict
 
     planned = int(round(cfg["run"]["duration_s"] / cfg["run"]["step_s"]))
     # Without plant_stats.json (a full disk) the recorder says whether the last step ran.

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import BenchError
-from bench.loop.pacing import parse_speed, speed_label
+from bench.loop.plant_node.pacing import parse_speed, speed_label
 from protocols import layers
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"

@@ -13,7 +13,7 @@ Trust: each run gets a fresh key for the authenticated ``EDT_SWITCH_CMD`` (32 ra
 a 0600 file in a private temporary folder, handed to both children as ``--key-file`` and to the
 recorder, removed at the end; never written to the run folder or a log), unless ``--key-file``
 names one (required with ``--fsw external``; the user's file is left where it is). The summary's
-``bus_integrity`` (:mod:`bench.loop.integrity`) says whether the bus carried anything the
+``bus_integrity`` (:mod:`bench.loop.recorder.integrity`) says whether the bus carried anything the
 bench's own nodes did not send; if it did, ``ok`` is false (``edt-bench run`` exits 3).
 
 Supervision: both processes are polled every 50 ms. A crash of either is reported with its
@@ -63,11 +63,11 @@ class Supervisor:
     out_dir : Path
         The run folder.
     rerun_mode : str
-        ``off``, ``save[:FILE.rrd]``, ``spawn`` or ``serve[:ADDR]`` (bench.loop.rerun_session).
+        ``off``, ``save[:FILE.rrd]``, ``spawn`` or ``serve[:ADDR]`` (bench.loop.view.rerun_session).
     log : callable
         Progress sink (stderr).
     observers : sequence
-        Watchers of the run (e.g. :class:`bench.loop.narrator.Narrator`): ``start(self,
+        Watchers of the run (e.g. :class:`bench.loop.results.narrator.Narrator`): ``start(self,
         recorder)`` once the recorder listens, ``stop()`` when it has stopped.
     fsw : bench.loop.fsw_command.FswCommand
         The flight software to fly (default ``edt-fsw``).
@@ -221,7 +221,7 @@ class Supervisor:
                 shutil.rmtree(self.prepared.key_dir, ignore_errors=True)
 
     def _run(self) -> dict:
-        from bench.loop.rerun_session import SupervisorView
+        from bench.loop.view.rerun_session import SupervisorView
 
         self.log(f"edt-bench run: {self.bus_why}")
         self.log(f"edt-bench run: run folder {self.out}")
@@ -273,16 +273,16 @@ class Supervisor:
         return summary
 
     def _open_mavlink(self):
-        """The ground link (bench.loop.ground_node): ``mavlink`` is off/None or a
-        bench.loop.mavlink_link.resolve() tuple (host, port, key)."""
+        """The ground link (bench.loop.ground.node): ``mavlink`` is off/None or a
+        bench.loop.ground.mavlink_link.resolve() tuple (host, port, key)."""
         if not self.mavlink_url or self.mavlink_url == "off":
             return None
-        from bench.loop.ground_node import open_ground_link
+        from bench.loop.ground.node import open_ground_link
         return open_ground_link(self.mavlink_url, self.bus_cfg, self.key, self.cfg, self.log)
 
     def _start_recorder(self, mav):
         """The passive recorder on a bus connection of its own, started before the children."""
-        from bench.loop.recorder import Recorder
+        from bench.loop.recorder.node import Recorder
         from protocols.bus import open_bus
 
         try:
@@ -292,7 +292,7 @@ class Supervisor:
         chan = str(self.bus_cfg.get("channel")) if self.bus_cfg["interface"] == "socketcan" \
             else "udp0"
         reporter = None
-        from bench.loop.pacing import parse_speed
+        from bench.loop.plant_node.pacing import parse_speed
         if parse_speed(self.cfg["run"]["speed"]) is None:
             # lock-step loses nothing: the plant waits for the recorder (bench.loop.backpressure)
             from bench.loop.backpressure import StepReporter

@@ -5,7 +5,7 @@ of simulated time at 60x, edt-fsw killed at 2200 s and a new one 30 s later), on
 bus of its own (others' runs would cross-talk on the default group), with the ground link on
 (a MAVLink port of its own) and the recording saved (``--rerun save``, what ``make demo``
 does on a host without a display). Per run it prints the unplanned events
-(:func:`bench.loop.unplanned.unplanned`: silences and switch-watchdog trips that no injected
+(:func:`bench.loop.results.unplanned.unplanned`: silences and switch-watchdog trips that no injected
 fault explains) and the deadline misses outside planned silences, beside the run's totals and
 the machine's load; at the end the counts over the runs (min / median / max).
 
@@ -77,7 +77,7 @@ def demo_command(out: Path, args, scenario: Path | None = None) -> list[str]:
 
 def one_run(i: int, base: Path, args) -> dict:
     """Run the demo once; its figures (or why it failed)."""
-    from bench.loop.unplanned import of_run
+    from bench.loop.results.unplanned import of_run
 
     out = base / f"run{i:02d}"
     load = os.getloadavg()[0]

@@ -35,7 +35,7 @@ def run_demo(out: Path, extra: list[str]) -> dict:
 
 def shoot(rrd: Path, png: Path, log_dir: Path) -> dict:
     """Open ``rrd`` in the web viewer, wait for every panel's data, save the screenshot."""
-    from bench.loop import dashboard as db
+    from bench.loop.view import dashboard as db
     from bench.perf import web_viewer as wv
     from telemetry.rerun_server import RerunServer
 

@@ -82,7 +82,7 @@ def one_row_recording(path: Path) -> Path:
     """The dashboard's blueprint with one sample: the viewer's own cost here."""
     import rerun as rr
 
-    from bench.loop.dashboard import blueprint
+    from bench.loop.view.dashboard import blueprint
     from telemetry.rerun_stream import APP_ID
 
     rec = rr.RecordingStream(APP_ID)
@@ -126,7 +126,7 @@ def open_viewer(browser, url: str, panels: tuple | None, shared: bool) -> dict:
     ``stable``. ``ttfb``/``wasm`` from the page's performance timeline, ``cpu`` the Chromium
     CPU seconds spent meanwhile by process type.
     """
-    from bench.loop import dashboard as db
+    from bench.loop.view import dashboard as db
     from bench.perf import web_viewer as wv
 
     page = browser.page(shared=shared)
@@ -205,7 +205,7 @@ def load_times(rrd: Path, repeats: int, check_panels: bool, page: str = "bench",
     ``http`` source is always the bench's page), ``gl`` which rasterizer draws WebGL
     (web_viewer.GL). Returns the timings by visit and the requests to other hosts blocked (by
     host); each timing has the WebGL ``renderer`` the browser reported."""
-    from bench.loop import dashboard as db
+    from bench.loop.view import dashboard as db
     from bench.perf import web_viewer as wv
 
     panels = None

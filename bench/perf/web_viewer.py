@@ -13,9 +13,9 @@ this host. Either way every frame is slow: the timings are this host's, not a de
 
 Panels are found from the screen, not assumed: Rerun draws a 1-pixel separator line of one
 grey between the top bar and the viewport and between the viewport and the time panel;
-between those the dashboard's layout (:func:`bench.loop.dashboard.layout`) fixes where each
+between those the dashboard's layout (:func:`bench.loop.view.dashboard.layout`) fixes where each
 panel is, by its shares. A panel *shows data* when enough pixels of its own series' colours
-(those its writers log, :func:`bench.loop.dashboard.colors`) lie inside its data area (the
+(those its writers log, :func:`bench.loop.view.dashboard.colors`) lie inside its data area (the
 plot, right of its legend); a panel whose series are coloured at run time (the bus
 counters) must show enough saturated pixels there instead.
 """

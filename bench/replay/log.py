@@ -1,7 +1,7 @@
 """A recorded bus log, read and cut into the steps a replay feeds.
 
 The log is the recorder's ``bus.log`` (candump ``-L`` text, ``(t) channel ID#DATA [R|T]``,
-:mod:`bench.loop.recorder`), or a golden log that ``edt-bench replay`` wrote (the same
+:mod:`bench.loop.recorder.node`), or a golden log that ``edt-bench replay`` wrote (the same
 format). ``bus.log`` holds only frames that passed the recorder's checks, in their order of
 arrival. The cryptographic PDUs (``PLANT_AUTH``, ``FSW_AUTH``) of those carry MACs of the
 original run's key, which is gone: they are skipped here and made again under the replay's

@@ -51,7 +51,7 @@ import numpy as np
 
 from bench.errors import BenchError
 from bench.loop import scenario as scenario_mod
-from bench.loop.plant_factory import build_plant
+from bench.loop.plant_node.factory import build_plant
 from bench.loop.supervisor import fsw_table
 from bench.studies import mc_kernels as MK
 from bench.studies import mc_stats as S

@@ -2,7 +2,7 @@
 
 A supervisor observer (:class:`bench.loop.supervisor.Supervisor`'s ``observers``): once the
 recorder listens it opens two bus connections of its own, one for a
-:class:`bench.loop.ground_node.GroundNode` (the bench's GND node: genuine ``GND_CMD``
+:class:`bench.loop.ground.node.GroundNode` (the bench's GND node: genuine ``GND_CMD``
 frames with the run's key, stamped with the step it heard, one per step) and one for the
 attacker, and runs the session's :class:`Event` list in a thread, each at the first
 ``SIM_TIME`` of its step or later:
@@ -69,7 +69,7 @@ class ScriptNode:
         from protocols.codec import Codec
         from protocols.secoc import new_key
 
-        from bench.loop.ground_node import GroundNode, initial_parameters
+        from bench.loop.ground.node import GroundNode, initial_parameters
 
         self.out = sup.out
         self.recorder = recorder

@@ -1,10 +1,10 @@
 """Passive recorder and monitor of the bench bus: the recording, and the bus's integrity.
 
 It opens its own bus connection and never sends. Every frame goes through a
-:class:`protocols.receiver.Receiver` judged by :class:`bench.loop.bus_monitor.BusMonitor`
+:class:`protocols.receiver.Receiver` judged by :class:`bench.loop.recorder.bus_monitor.BusMonitor`
 (MAC with the run's key, plausibility, counter); a frame that a cryptographic PDU authenticates
 (``SIM_TIME``, the measurements, the estimates: :mod:`protocols.secured`) is judged only once
-its PDU verified it (:class:`bench.loop.bus_monitor.FrameAuth`), and is recorded with that PDU
+its PDU verified it (:class:`bench.loop.recorder.bus_monitor.FrameAuth`), and is recorded with that PDU
 right after it -- a frame no PDU verified is never recorded, whatever its CRC and counter. Frames that passed go to ``bus.log``, the
 recording, in the ``candump -L`` text format (``(t) channel ID#DATA``, read by python-can's
 ``can.LogReader`` and can-utils' ``canplayer``/``log2asc``); frames that did not go to
@@ -16,7 +16,7 @@ sends them right before their ``SIM_TIME``); a flight-software frame whose slot 
 frame contested (nothing tells which of the two is forged) goes to ``bus_rejected.log`` with
 its rival. The run summary gets a third, independent count of every frame next
 to the producer's and the consumer's, and :meth:`Recorder.integrity` the live integrity
-counters (:mod:`bench.loop.integrity`). The last ``SIM_TIME`` accepted tells the supervisor
+counters (:mod:`bench.loop.recorder.integrity`). The last ``SIM_TIME`` accepted tells the supervisor
 how far the run is (progress, fault injection at a simulation time).
 """
 from __future__ import annotations
@@ -63,7 +63,7 @@ class Recorder:
     def __init__(self, bus, log_path: Path, channel: str = "can0", mavlink=None,
                  key: bytes | None = None, step_s: float = 1.0, reporter=None,
                  rcvbuf_bytes: int = RCVBUF_BYTES):
-        from bench.loop.bus_monitor import BusMonitor, FrameAuth
+        from bench.loop.recorder.bus_monitor import BusMonitor, FrameAuth
         from protocols.codec import Codec
         from protocols.receiver import Receiver
 
@@ -252,8 +252,8 @@ class Recorder:
 
     def integrity(self) -> dict:
         """The recorder's live integrity counters: the keys of ``summary.json``'s
-        ``bus_integrity`` (:mod:`bench.loop.integrity`), as this one observer sees them."""
-        from bench.loop import integrity
+        ``bus_integrity`` (:mod:`bench.loop.recorder.integrity`), as this one observer sees them."""
+        from bench.loop.recorder import integrity
 
         with self._lock:
             stats, too_fast = self.receiver.stats(), dict(self.monitor.too_fast)

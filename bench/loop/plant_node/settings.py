@@ -1,5 +1,5 @@
 """How the plant process runs: :class:`LoopSettings`, from a resolved scenario by
-:func:`settings_from_config` (re-exported by :mod:`bench.loop.plant_process`)."""
+:func:`settings_from_config` (re-exported by :mod:`bench.loop.plant_node.process`)."""
 from __future__ import annotations
 
 import os
@@ -32,7 +32,7 @@ class LoopSettings:
 
 def settings_from_config(cfg: dict) -> LoopSettings:
     """LoopSettings from a resolved scenario (bench.loop.scenario.resolve)."""
-    from bench.loop.pacing import parse_speed
+    from bench.loop.plant_node.pacing import parse_speed
     run, sw = cfg["run"], cfg["switch"]
     return LoopSettings(
         duration_s=run["duration_s"], step_s=run["step_s"], speed=parse_speed(run["speed"]),

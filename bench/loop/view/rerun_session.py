@@ -186,7 +186,7 @@ class SupervisorView:
             self._start_server()
         import rerun as rr
 
-        from bench.loop.dashboard import blueprint
+        from bench.loop.view.dashboard import blueprint
 
         preload()     # the SDK's lazy imports before the run (telemetry.rerun_stream.preload)
         self.rec = recording_stream(APP_ID, self.recording_id,

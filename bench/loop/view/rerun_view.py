@@ -1,12 +1,12 @@
 """The plant's Rerun telemetry: what the bench sees of the loop, step by step.
 
 The plant process calls ``PlantTelemetry.log_step(row)`` once per step with the per-step
-record of the loop (``bench.loop.plant_process``; only its keys are used here: truth, the
+record of the loop (``bench.loop.plant_node.process``; only its keys are used here: truth, the
 flight software's frames as received, switch, timing). ``log_step`` never waits: the row goes
 on the bounded queue of a :class:`telemetry.rerun_stream.TelemetryWorker`, whose thread sends
 each batch as columns (one chunk per entity and batch).
 
-Entities (what the dashboard of :mod:`bench.loop.dashboard` plots), each with its names and
+Entities (what the dashboard of :mod:`bench.loop.view.dashboard` plots), each with its names and
 colours logged once as static ``SeriesLines`` (:func:`plant_styles`); an entity with several
 series holds them as the instances of one ``Scalars`` (one chunk per batch for all):
 
@@ -21,7 +21,7 @@ series holds them as the instances of one ``Scalars`` (one chunk per batch for a
 - ``plant/story/{estimate,fsw_answering,watchdog}``: the run's story as lanes of one timeline
   (:data:`STORY_LANES`: height while it holds, a gap otherwise): the estimate valid, a command
   of edt-fsw received for the step, the switch watchdog tripped; with ``plant/switch`` (0/1)
-  and the supervisor's fault lane (``story/fault``, :mod:`bench.loop.narrator`) they are the
+  and the supervisor's fault lane (``story/fault``, :mod:`bench.loop.results.narrator`) they are the
   dashboard's "whole run: the story".
 - ``plant/orbit/alt_km``, ``plant/env/{n_e_1e11_m3,b_abs_ut}``, ``plant/timing`` [latency,
   lateness] in ms.

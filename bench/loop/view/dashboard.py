@@ -20,7 +20,7 @@ altitude, estimation error [deg]
 
 Every plot has one unit; states (switch, watchdog, reason, filter health) are step-line
 timelines with a fixed axis; estimates appear only while valid (gaps otherwise, see
-:mod:`bench.loop.rerun_view` and :mod:`firmware_sim.rerun_log`). The upper plots show the
+:mod:`bench.loop.view.rerun_view` and :mod:`firmware_sim.rerun_log`). The upper plots show the
 last ``RECENT_S`` of simulated time before the time cursor (which follows the data live and
 sits at the end of a loaded recording); the bottom row shows the whole run.
 
@@ -54,7 +54,7 @@ class Panel:
     """One view: key, title, entities, y-axis range (None = automatic), time window, kind.
 
     The series' names and colours are not here: each writer logs them with its data
-    (:func:`bench.loop.rerun_view.plant_styles`, :data:`firmware_sim.rerun_log.STYLES`), which
+    (:func:`bench.loop.view.rerun_view.plant_styles`, :data:`firmware_sim.rerun_log.STYLES`), which
     costs the viewer far less to load than blueprint overrides; :func:`colors` looks them up.
     """
 
@@ -114,8 +114,8 @@ def _bus_column() -> tuple:
 
 
 def _whole_run_row() -> tuple:
-    from bench.loop.narrator import FAULT_PATH
-    from bench.loop.rerun_view import STORY_LANES
+    from bench.loop.results.narrator import FAULT_PATH
+    from bench.loop.view.rerun_view import STORY_LANES
 
     return (
         Panel("run_story", "whole run: the story (switch 1 closed, 0 open)",
@@ -137,7 +137,7 @@ def layout(reason_labels: dict[int, str] | None = None) -> dict:
     as high as the bottom row.
     """
     if reason_labels is None:
-        from bench.loop.rerun_view import reason_labels as labels_from_dbc
+        from bench.loop.view.rerun_view import reason_labels as labels_from_dbc
         reason_labels = labels_from_dbc()
     return {"columns": [_estimate_column(), _law_column(reason_labels), _bus_column()],
             "bottom": _whole_run_row()}
@@ -154,12 +154,12 @@ def panel_share(panel: Panel) -> float:
 
 def styles(reason_labels: dict[int, str] | None = None) -> dict:
     """Entity path -> Style of every styled series (plant and FSW; the bus's are dynamic)."""
-    from bench.loop.rerun_view import SCENE_STYLE, plant_styles, reason_labels as labels_of
+    from bench.loop.view.rerun_view import SCENE_STYLE, plant_styles, reason_labels as labels_of
     from firmware_sim.rerun_log import STYLES
     from telemetry.rerun_stream import style
 
     out = dict(plant_styles(reason_labels if reason_labels is not None else labels_of()))
-    from bench.loop.narrator import FAULT_PATH, fault_style
+    from bench.loop.results.narrator import FAULT_PATH, fault_style
 
     out.update(STYLES)
     out[FAULT_PATH] = fault_style()

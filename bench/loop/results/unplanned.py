@@ -3,9 +3,9 @@
 An operator who watches ``make demo`` expects to see exactly what the scenario injected: the
 story's silence of a killed ``edt-fsw`` and the switch-watchdog trip inside it are planned,
 a silence or a trip anywhere else is not. :func:`unplanned` sorts a run's story
-(:func:`bench.loop.story.build`) and its per-step record (``truth.npz``) into the two:
+(:func:`bench.loop.results.story.build`) and its per-step record (``truth.npz``) into the two:
 
-- a **silence** (the story's spans of at least :data:`bench.loop.story.SILENCE_MIN_S` without a
+- a **silence** (the story's spans of at least :data:`bench.loop.results.story.SILENCE_MIN_S` without a
   command) is *planned* when an injected fault was acting when it began: the fault's
   ``at_s`` at most :data:`SLACK_S` after the silence's first step, and its end (``end_s``;
   none: to the end of the run) at most :data:`SLACK_S` before it -- a kill shows on the bus
@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from bench.loop.story import SILENCE_MIN_S
+from bench.loop.results.story import SILENCE_MIN_S
 
 #: How far an injected fault's start may follow a silence's first step, and its end precede
 #: it, for the silence to be the fault's [s of simulation time].

@@ -13,7 +13,7 @@ touch the other frame). A send that fails (a full socket buffer) is counted, nev
 Receiving happens in the loop's own thread (a blocking ``bus.recv`` with a timeout: no hand-off
 between threads, so a command is applied the moment the kernel hands it over; see
 ``bench/perf/loop_latency.py``), through the receiver the loop configured
-(:mod:`bench.loop.plant_checks`): a frame under one of the plant's own IDs is foreign (a bus
+(:mod:`bench.loop.plant_node.checks`): a frame under one of the plant's own IDs is foreign (a bus
 object never hears its own frames, on udp_host as on SocketCAN, so another node sent it).
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Callable
 import can
 import numpy as np
 
-from bench.loop.pacing import STALL_MIN_NS
+from bench.loop.plant_node.pacing import STALL_MIN_NS
 from bench.faults.hooks import SendChain
 
 SENT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME", "PLANT_AUTH")
@@ -150,7 +150,7 @@ class PlantBus:
         Once the deadline has passed, what is already queued is still taken, up to
         :data:`DRAIN_MAX` frames (a frame that arrived while this process was not running is
         late, not lost). More than
-        :data:`bench.loop.pacing.STALL_MIN_NS` between two looks at the clock beyond what a
+        :data:`bench.loop.plant_node.pacing.STALL_MIN_NS` between two looks at the clock beyond what a
         receive was allowed to block (from ``since_ns`` on: when the caller's step began) means
         this process was not running (stopped, starved): ``stalled(gap_ns)`` is told, and the
         deadline moves by the shift [ns] it returns.

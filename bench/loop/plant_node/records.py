@@ -84,7 +84,7 @@ class Columns:
         col = self.schema.get(name)
         if col is None:
             raise KeyError(f"{name!r} is not a declared per-step column "
-                           f"(bench.loop.plant_records.COLUMNS)")
+                           f"(bench.loop.plant_node.records.COLUMNS)")
         store = self.f if col.kind is float else self.i
         arr = store.get(name)
         if arr is None:

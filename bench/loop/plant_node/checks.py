@@ -62,7 +62,7 @@ class PlantChecks:
     ----------
     codec : protocols.codec.Codec
         For the widths of the STEP signals.
-    records : bench.loop.plant_records.StepRecords
+    records : bench.loop.plant_node.records.StepRecords
         Where estimates are stored (a duplicate clears its row).
     """
 

@@ -2,32 +2,32 @@
 
 One cycle ``k`` (simulation time ``t_k = k * step_s``):
 
-1. the switch unit's watchdog is advanced to ``t_k`` (:mod:`bench.loop.switch_unit`);
+1. the switch unit's watchdog is advanced to ``t_k`` (:mod:`bench.loop.plant_node.switch_unit`);
 2. the truth and the sensors are sampled and ``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``,
-   ``SIM_TIME`` (``STEP = k``) leave on the bus, in that order (:mod:`bench.loop.plant_bus`;
+   ``SIM_TIME`` (``STEP = k``) leave on the bus, in that order (:mod:`bench.loop.plant_node.bus`;
    the fault hooks of :mod:`bench.faults.hooks` may drop or corrupt some);
 3. frames are received and checked (MACs -- the command's own, the estimates' FSW_AUTH --
-   and plausibility: :mod:`bench.loop.plant_checks`):
+   and plausibility: :mod:`bench.loop.plant_node.checks`):
    ``EDT_SWITCH_CMD`` answering step ``k`` goes to the switch unit at once, the first time;
    ``FSW_STATE_ANG``/``FSW_STATE_RATE``/``FSW_HEALTH`` are stored beside the truth of their step
-   (:mod:`bench.loop.plant_records`);
+   (:mod:`bench.loop.plant_node.records`);
 4. the plant is integrated to ``t_{k+1}``.
 
-Time modes (:class:`bench.loop.pacing.StepTiming`): **lock-step** (``speed=None``) waits in
-step 3 until the command of step ``k`` has arrived (its FSW_STATE/FSW_HEALTH frames are picked
-up during the next step's wait), at most ``lockstep_timeout_s`` of wall time; after three
-timeouts in a row the wait shrinks (to 3x the FSW's slowest recent answer, at least 50 ms) until
-the flight software answers again (any command, a late one too), so a dead FSW costs little wall
-time while the switch watchdog counts simulation steps. **Paced**
-(``speed=N``): step 2 starts at absolute deadlines (:class:`bench.loop.pacing.Pacer`); a
-command is applied at the simulation time that corresponds to its arrival (the plant is
-integrated up to that instant first), so "the moment it arrives" holds in simulation time too.
+Time modes (:class:`bench.loop.plant_node.pacing.StepTiming`): **lock-step** (``speed=None``)
+waits in step 3 until the command of step ``k`` has arrived (its FSW_STATE/FSW_HEALTH frames
+are picked up during the next step's wait), at most ``lockstep_timeout_s`` of wall time; after
+three timeouts in a row the wait shrinks (to 3x the FSW's slowest recent answer, at least
+50 ms) until the flight software answers again (any command, a late one too), so a dead FSW
+costs little wall time while the switch watchdog counts simulation steps. **Paced**
+(``speed=N``): step 2 starts at absolute deadlines (:class:`~.pacing.Pacer`); a command is
+applied at the simulation time of its arrival (the plant is integrated up to that instant
+first), so "the moment it arrives" holds in simulation time too.
 
-Before step 0 the plant repeats the step-0 frames (after 0.5, 1, 2, then every 4 s) until
-the flight software answers (start-up handshake, bounded by ``startup_timeout_s``); the pacer's
-origin is that answer. A handshake that times out says what it heard instead
-(:mod:`bench.loop.plant_startup`: answers refused for a bad MAC, for the wrong step, or
-nothing).
+Before step 0 the plant repeats the step-0 frames (after 0.5, 1,
+2, then every 4 s) until the flight software answers (start-up handshake, bounded by
+``startup_timeout_s``); the pacer's origin is that answer. A handshake that times out says
+what it heard instead (:mod:`bench.loop.plant_node.startup`: answers refused for a bad MAC,
+for the wrong step, or nothing).
 
 Per cycle it records emit time, command receive and apply times (``time.monotonic_ns``, the
 same clock in every process of the host), end-to-end latency (``TAM_SC`` emitted -> command
@@ -41,21 +41,19 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from bench.loop.pacing import StepTiming
-from bench.loop.plant_bus import SENT_FRAMES, PlantBus
-from bench.loop.plant_checks import ESTIMATE_FRAMES, EstimateAuth, PlantChecks
 from bench.faults.send_hooks import Faults
-from bench.loop.plant_records import StepRecords, final_truth, jsonable, write_outputs
-from bench.loop.plant_settings import LoopSettings, settings_from_config  # noqa: F401 (re-exported)
-from bench.loop.plant_startup import StartupHearing
-from bench.loop.switch_unit import SwitchUnit
+from bench.loop.plant_node.bus import SENT_FRAMES, PlantBus
+from bench.loop.plant_node.checks import ESTIMATE_FRAMES, EstimateAuth, PlantChecks
+from bench.loop.plant_node.pacing import StepTiming
+from bench.loop.plant_node.records import StepRecords, final_truth, jsonable, write_outputs
+from bench.loop.plant_node.settings import LoopSettings, settings_from_config
+from bench.loop.plant_node.startup import StartupHearing
+from bench.loop.plant_node.switch_unit import SwitchUnit
 from protocols.bus import os_drops, rx_drops
 from protocols.receiver import Receiver
 
-SYNC_REPEAT_S = 0.5
-SYNC_REPEAT_MAX_S = 4.0
-# After the last step the plant collects that step's estimate frames for at most this long.
-FINAL_COLLECT_S = 0.2
+SYNC_REPEAT_S, SYNC_REPEAT_MAX_S = 0.5, 4.0
+FINAL_COLLECT_S = 0.2       # after the last step: its estimate frames, collected this long
 
 __all__ = ["Faults", "LoopSettings", "PlantLoop", "SENT_FRAMES", "settings_from_config"]
 

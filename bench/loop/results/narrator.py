@@ -6,7 +6,7 @@ when something the operator cares about changes:
 
 - ``FSW_HEALTH.CONVERGED`` 0 -> 1 (estimate converged; re-converged after a silence);
 - ``EDT_HK.SWITCH_STATE`` changed on a command of the Sec. V law, and held for
-  :data:`bench.loop.story.SETTLE_S` of simulation time (the law opened / closed the circuit);
+  :data:`bench.loop.results.story.SETTLE_S` of simulation time (the law opened / closed the circuit);
 - ``EDT_HK.WATCHDOG`` tripped or cleared;
 - no ``EDT_SWITCH_CMD`` for the last :data:`SILENT_STEPS` steps (edt-fsw silent), and its
   first command again;
@@ -16,8 +16,8 @@ when something the operator cares about changes:
 The same events go into the run's Rerun recording, when there is one, as text entries at
 their simulation time (``story/events``: add a text-log view to read them), and each injected
 fault as a lane, :data:`FAULT_LANE` high from its start to its end (``story/fault``: the
-dashboard's "whole run: the story" with the plant's lanes, :data:`bench.loop.rerun_view.
-STORY_LANES`). The end-of-run story (:mod:`bench.loop.story`) is computed again from the
+dashboard's "whole run: the story" with the plant's lanes, :data:`bench.loop.view.rerun_view.
+STORY_LANES`). The end-of-run story (:mod:`bench.loop.results.story`) is computed again from the
 plant's record, not from these lines.
 """
 from __future__ import annotations
@@ -26,14 +26,14 @@ import math
 import threading
 import time
 
-from bench.loop.story import LAW_REASONS, SETTLE_S, SILENCE_MIN_S, fault_text
+from bench.loop.results.story import LAW_REASONS, SETTLE_S, SILENCE_MIN_S, fault_text
 
 POLL_S = 0.1
 #: Height of the fault lane in the story panel, above the plant's lanes (0..4).
 FAULT_LANE = 5.0
 FAULT_PATH = "story/fault"
 #: Steps without an EDT_SWITCH_CMD before edt-fsw is called silent (a loaded host makes it
-#: miss a few in a row): :data:`bench.loop.story.SILENCE_MIN_S` at the default 1 s step.
+#: miss a few in a row): :data:`bench.loop.results.story.SILENCE_MIN_S` at the default 1 s step.
 SILENT_STEPS = int(SILENCE_MIN_S)
 
 

@@ -348,7 +348,7 @@ def open_ground_link(link: tuple, bus_cfg: dict, run_key: bytes, cfg: dict, log)
     """Start the MAVLink ground link with its GND node (:func:`mavlink_link.resolve`'s
     ``(host, port, key)``, the run's bus configuration and CAN key)."""
     from bench.errors import BenchError
-    from bench.loop.mavlink_link import MavlinkLink, is_loopback
+    from bench.loop.ground.mavlink_link import MavlinkLink, is_loopback
     from protocols.bus import open_bus
     from protocols.codec import Codec
 

@@ -11,7 +11,7 @@ frame (after its MAC, before its counter):
 * the plant's other frames (``TAM_SC``, ``TAM_TETHER``, ``EDT_HK``) once per step: they precede
   their ``SIM_TIME`` (their *slot* is its step), so they are candidates (:meth:`defer`) until
   it arrives, and of several of one kind the recorder keeps the last that passes the counter
-  (:meth:`bench.loop.recorder.Recorder` chooses; the others count as ``too_fast`` and
+  (:meth:`bench.loop.recorder.node.Recorder` chooses; the others count as ``too_fast`` and
   implausible);
 * the flight software's frames answer a step the plant emitted (``STEP`` resolved against
   the last ``SIM_TIME``), at most as often as that step's ``SIM_TIME`` was sent (the start-up

@@ -6,7 +6,7 @@ its own ``fsw_stats.json`` (its schema; an extra, copied under ``fsw``). Every f
 from what the bus carried, so it holds for any flight software; one that needs frames the
 flight software did not send (estimate frames, edt-fsw's report) is ``"not_applicable"``,
 with the reason in ``not_applicable`` (:func:`not_applicable`), never a pass. ``bus_integrity`` merges the three observers' counts of foreign,
-implausible, bad-MAC frames, counter anomalies and losses (:mod:`bench.loop.integrity`). Latency and lateness distributions go through an HDR histogram
+implausible, bad-MAC frames, counter anomalies and losses (:mod:`bench.loop.recorder.integrity`). Latency and lateness distributions go through an HDR histogram
 (hdrhistogram, 1 µs .. 1 h, 3 significant digits), so p50/p99/max are the same figures a
 long run would report.
 """
@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 from hdrh.histogram import HdrHistogram
 
-from bench.loop import integrity, story
+from bench.loop.recorder import integrity
+from bench.loop.results import story
 from firmware_sim.angles import wrap_pi
 
 FSW_FRAMES = ("EDT_SWITCH_CMD", "FSW_STATE_ANG", "FSW_STATE_RATE", "FSW_PARAMS", "FSW_HEALTH",
@@ -162,7 +163,7 @@ def _plant_implausible_after_accept(plant_stats: dict) -> dict[str, int]:
 
 def bus_integrity(plant_stats: dict, fsw_stats: dict | None, recorder: dict,
                   gnd_node: dict | None = None) -> dict:
-    """The observers' integrity counts merged (:func:`bench.loop.integrity.merge`): the
+    """The observers' integrity counts merged (:func:`bench.loop.recorder.integrity.merge`): the
     recorder, the plant, edt-fsw and -- with the ground link on -- the GND node, which counts
     the frames under GND_CMD's ID that it did not send."""
     from protocols.codec import Codec

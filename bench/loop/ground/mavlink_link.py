@@ -7,7 +7,7 @@ MAVProxy listen there) and reading the replies on the same socket. pymavlink, di
 ``common``, MAVLink 2, system id 1, component 1 (autopilot).
 
 * **Heartbeat** at 1 Hz of wall time (a thread of its own, whatever the simulation speed).
-* **Telemetry** (:mod:`bench.loop.mavlink_telemetry`): the frames the passive recorder accepted,
+* **Telemetry** (:mod:`bench.loop.ground.mavlink_telemetry`): the frames the passive recorder accepted,
   as standard messages, at most every :data:`TELEMETRY_PERIOD_S` of wall time.
 * **Parameters** (PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE):
   ``EDT_GND_OVR``, ``EDT_MODE``, ``EDT_VT_TH``, ``EDT_P_TH`` (:mod:`protocols.ground_cmd`;
@@ -16,7 +16,7 @@ MAVProxy listen there) and reading the replies on the same socket. pymavlink, di
   (param2 0 open, 1 closed) sets the ground override. Other commands: ACK UNSUPPORTED.
 
 A parameter set or a command travels to ``edt-fsw`` as a ``GND_CMD`` CAN frame
-(:class:`bench.loop.ground_node.GroundNode`); ``edt-fsw`` then answers with reason ``GROUND``.
+(:class:`bench.loop.ground.node.GroundNode`); ``edt-fsw`` then answers with reason ``GROUND``.
 The answers mean *applied by the flight software*, not *relayed*: the parameter table is the
 one ``edt-fsw`` reports in its authenticated ``FSW_PARAMS`` frames (the resolved
 configuration's until its first report), and
@@ -144,7 +144,7 @@ class MavlinkLink:
         Where the ground station listens.
     key : bytes, optional
         32-byte MAVLink signing key; None: unsigned telemetry and no command accepted.
-    ground : bench.loop.ground_node.GroundNode, optional
+    ground : bench.loop.ground.node.GroundNode, optional
         The CAN side; None: parameters read-only, commands refused (``unsupported``).
     step_s : float
         The plant's step [s] (the step number of a SIM_TIME from its time).
@@ -235,7 +235,7 @@ class MavlinkLink:
             mode, m.MAV_STATE_ACTIVE))
 
     def _telemetry(self) -> None:
-        from bench.loop import mavlink_telemetry as tm
+        from bench.loop.ground import mavlink_telemetry as tm
 
         with self._snap_lock:
             snap, self._snapshot = self._snapshot, None

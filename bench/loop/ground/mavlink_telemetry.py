@@ -1,7 +1,7 @@
 """The flight frames as standard MAVLink messages (common dialect), for the ground link.
 
 The ground sees what a ground station of the real mission would: the frames that passed the
-recorder's checks (``bench.loop.recorder``), not the plant's truth. ``time_boot_ms`` is the
+recorder's checks (``bench.loop.recorder.node``), not the plant's truth. ``time_boot_ms`` is the
 simulation time [ms] of the step (``SIM_TIME``).
 
 ==================  ================================  =========================================

@@ -2,7 +2,7 @@
 
 Three observers count what they refused: the plant and ``edt-fsw`` (each detects frames under
 the IDs it produces that it did not send, checks MACs and plausibility) and the supervisor's
-passive recorder (:mod:`bench.loop.bus_monitor`: the whole bus, unknown IDs, counter anomalies,
+passive recorder (:mod:`bench.loop.recorder.bus_monitor`: the whole bus, unknown IDs, counter anomalies,
 frames faster than their cycle). :func:`from_receiver` turns one observer's
 ``protocols.receiver.Receiver.stats()`` into its counts; :func:`merge` combines observers.
 
