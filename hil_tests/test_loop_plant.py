@@ -344,6 +344,42 @@ def test_handshake_waits_for_late_fsw_and_times_out_without(vbus):
         loop.startup_error
 
 
+class NoisyPlant(FakePlant):
+    """A fake plant whose readings carry seeded noise, as the real plant's sensors do."""
+
+    def __init__(self):
+        super().__init__()
+        self.rng = np.random.default_rng(7)
+
+    def measure(self):
+        m = super().measure()
+        m["tam_sc_nt"] = [v + 100.0 * self.rng.standard_normal() for v in m["tam_sc_nt"]]
+        return m
+
+
+def test_the_readings_do_not_depend_on_how_long_the_handshake_took(vbus):
+    """The step-0 repeats carry step 0's readings again: a fresh draw per repeat made every
+    later reading of the run depend on how long the flight software took to answer (CI's
+    make test: edt-fsw and edt-fsw-c, flown on one scenario, got different estimates)."""
+    heard = {}
+    for delay_s in (0.0, 1.2):
+        fsw = FakeFsw(vbus, start_delay_s=delay_s)
+        fsw.start()
+        bus = can.Bus(**vbus)
+        loop = PlantLoop(NoisyPlant(), bus, Codec(key=KEY),
+                         LoopSettings(duration_s=5, speed=None, startup_timeout_s=10),
+                         log=lambda m: None)
+        try:
+            loop.run()
+        finally:
+            fsw.close()
+            bus.shutdown()
+        assert loop.steps_done == 5
+        heard[delay_s] = dict(fsw.seen["TAM_SC"])      # step -> the readings it heard last
+    assert loop.sent["SIM_TIME"] > 5                    # the late one needed repeats of step 0
+    assert heard[0.0] == heard[1.2] and sorted(heard[0.0]) == [0, 1, 2, 3, 4]
+
+
 @pytest.mark.parametrize("fault", ["wrong key", "wrong step", "no command"])
 def test_a_failed_handshake_says_what_it_heard(vbus, fault):
     """The start-up error names why the answers were refused (docs/icd.md, Start-up)."""

@@ -23,7 +23,7 @@ costs little wall time while the switch watchdog counts simulation steps. **Pace
 applied at the simulation time of its arrival (the plant is integrated up to that instant
 first), so "the moment it arrives" holds in simulation time too.
 
-Before step 0 the plant repeats the step-0 frames (after 0.5, 1,
+Before step 0 the plant repeats the step-0 frames, the same readings each time (after 0.5, 1,
 2, then every 4 s) until the flight software answers (start-up handshake, bounded by
 ``startup_timeout_s``); the pacer's origin is that answer. A handshake that times out says
 what it heard instead (:mod:`bench.loop.plant_node.startup`: answers refused for a bad MAC,
@@ -249,13 +249,15 @@ class PlantLoop:
         tries = 0
         repeat_s = SYNC_REPEAT_S
         parent = os.getppid()
+        # measured once: a fresh draw per repeat made the run's noise depend on the answer's delay
+        step0 = self.plant.measure()
         while not self.stop_requested:
             tries += 1
             if limit is None and os.getppid() != parent:
                 self.startup_error = "edt-bench run is gone (waiting for the flight software)"
                 self.log(f"plant: {self.startup_error}")
                 return False
-            self.records.rows.set("emit_ns", 0, self._emit(0))
+            self.records.rows.set("emit_ns", 0, self._emit(0, step0))
             # Back off (0.5, 1, 2, 4 s): an FSW that is up but still compiling its first cycle
             # would otherwise run one cycle per repeat of step 0.
             nxt = self.clock_ns() + int(repeat_s * 1e9)
@@ -286,11 +288,12 @@ class PlantLoop:
     def _record_truth(self, k: int) -> None:
         self.records.truth(k, self.plant.truth(), self.switch.closed)
 
-    def _emit(self, k: int) -> int:
+    def _emit(self, k: int, measured: dict | None = None) -> int:
         st = self.switch.state()
         self.checks.emitted_step(k)
         self.auth.new_step(self.io.receiver)
-        return self.io.emit_step(k, self.t_s, self.plant.measure(), st.closed, st.watchdog)
+        return self.io.emit_step(k, self.t_s, self.plant.measure() if measured is None
+                                 else measured, st.closed, st.watchdog)
 
     def request_stop(self, *_):
         self.stop_requested = True
