@@ -53,6 +53,8 @@ from bench.replay.log import ANSWERS
 #: Handshake re-sends [s of wall after the first send], then every HANDSHAKE_EVERY_S.
 HANDSHAKE_AT_S = (0.5,)
 HANDSHAKE_EVERY_S = 0.5
+#: How often the handshake looks for the flight software's ready file [s wall].
+READY_POLL_S = 0.01
 SHORT_AFTER = 3
 MIN_SHORT_WAIT_S = 0.05
 #: After EDT_SWITCH_CMD, the wait for the optional frames of a flight software that does not
@@ -130,80 +132,127 @@ class Feeder:
         self._misses = 0
         self._sends_health: bool | None = None    # does it send FSW_HEALTH (ICD 10)?
         self._tail_s = 0.0        # the latest optional frame after its EDT_SWITCH_CMD [s]
+        self._unlogged: list = []     # frames sent and received, not yet given to the writer
 
     def run(self, log) -> Replayed:
         """Feed every step; return what was answered."""
         t0 = self.clock()
         running = False
         feed_s = 0.0
-        for step in log.steps:
-            if step.restart and running:
+        steps = log.steps
+        ahead = None                 # (k, messages) of the next step, made while waiting
+        try:
+            for i, step in enumerate(steps):
+                if step.restart and running:
+                    self.fsw.stop()
+                    running = False
+                if not running:
+                    if self.out.starts and not step.restart:
+                        continue             # stopped before an outage: until the restart
+                    if self.out.starts:
+                        self.fsw.restore_checkpoint()
+                    self.fsw.start()
+                    running = True
+                    self.out.starts.append(step.k)
+                    self._handshake(step)
+                else:
+                    t = self.clock()
+                    msgs = ahead[1] if ahead is not None and ahead[0] == step.k else \
+                        self._prepare(step)
+                    self._send_all(msgs)
+                    ahead = self._ahead(steps, i)
+                    self._collect(step.k, self._wait_s())
+                    feed_s += self.clock() - t
+                if step.keep_checkpoint:
+                    self.fsw.keep_checkpoint(step.k)
+                if step.stop_after:
+                    self.fsw.stop()
+                    running = False
+            if running:
                 self.fsw.stop()
-                running = False
-            if not running:
-                if self.out.starts and not step.restart:
-                    continue                 # stopped before an outage: until the restart
-                if self.out.starts:
-                    self.fsw.restore_checkpoint()
-                self.fsw.start()
-                running = True
-                self.out.starts.append(step.k)
-                self._handshake(step)
-            else:
-                t = self.clock()
-                self._feed(step)
-                self._collect(step.k, self._wait_s())
-                feed_s += self.clock() - t
-            if step.keep_checkpoint:
-                self.fsw.keep_checkpoint(step.k)
-            if step.stop_after:
-                self.fsw.stop()
-                running = False
-        if running:
-            self.fsw.stop()
+        finally:
+            self._flush_log()
         self.out.wall_s = self.clock() - t0
         self.out.feed_wall_s = feed_s
         return self.out
 
+    def _ahead(self, steps: list, i: int):
+        """(k, messages) of the step after ``steps[i]`` when it is the next one sent (no stop
+        or restart between), made now, while the flight software computes step i's answers;
+        else None. Made in the order they are sent, so every counter is as without it."""
+        if steps[i].stop_after or i + 1 >= len(steps) or steps[i + 1].restart:
+            return None
+        return steps[i + 1].k, self._prepare(steps[i + 1])
+
     # ---- sending --------------------------------------------------------------------------
-    def _feed(self, step) -> None:
-        """Send the step's inputs, each secured one followed by its new PLANT_AUTH."""
+    def _prepare(self, step) -> list:
+        """The step's inputs as messages, in the order sent: each secured one followed by its
+        new PLANT_AUTH, a GND_CMD with its MAC made again, a refused frame as recorded."""
         codec = self.codec
+        out = []
         for rec in step.inputs:
             msg = rec.message()
+            out.append(msg)
             if rec.refused:                  # as it was on the bus: refused again
-                self._send(msg)
                 continue
             name = rec.frame.name
             if codec.authenticated(name):                # GND_CMD: its own MAC
                 ref = self._last_k if self._last_k is not None else step.k
                 with_mac(codec, msg, self.ground.full_step(rec.frame.signals["STEP"], ref))
-                self._send(msg)
-                continue
-            self._send(msg)
-            if codec.secured_by(name) is not None:
-                self._send(codec.crypto_pdu(msg, step.k))
+            elif codec.secured_by(name) is not None:
+                out.append(codec.crypto_pdu(msg, step.k))
         self._last_k = step.k
+        return out
 
-    def _send(self, msg) -> None:
-        msg.timestamp = time.time()
-        self.bus.send(msg)
-        self.out.frames_sent += 1
+    def _feed(self, step) -> None:
+        """Send the step's inputs (:meth:`_prepare`)."""
+        self._send_all(self._prepare(step))
+
+    def _send_all(self, msgs: list) -> None:
+        """Send ``msgs`` back to back; then log them, after what was received before them."""
+        send = self.bus.send
+        for msg in msgs:
+            msg.timestamp = time.time()
+            send(msg)
+        self.out.frames_sent += len(msgs)
         if self.writer is not None:
-            self.writer.on_message_received(msg)
+            self._unlogged += msgs
+            self._flush_log()
+
+    def _flush_log(self) -> None:
+        """Hand the frames sent and received so far to the writer, in that order."""
+        if self.writer is not None and self._unlogged:
+            write = self.writer.on_message_received
+            for msg in self._unlogged:
+                write(msg)
+            self._unlogged.clear()
 
     def _handshake(self, step) -> None:
-        """Repeat the step's frames until it is answered (module docstring)."""
+        """Repeat the step's frames until it is answered (module docstring), and once more at
+        once when the flight software says it listens (``fsw.ready()``, edt-fsw's ready file:
+        the frames sent before it opened the bus were lost)."""
         t0 = self.clock()
         marks = list(HANDSHAKE_AT_S)
+        ready = getattr(self.fsw, "ready", None)
+        waiting_ready = ready is not None and ready() is False
         while True:
             self._feed(step)
             self.out.handshake_sends += 1
             elapsed = self.clock() - t0
             nxt = marks.pop(0) if marks else elapsed + HANDSHAKE_EVERY_S
             nxt = min(nxt, self.startup_timeout_s)
-            if self._collect(step.k, max(nxt - elapsed, 0.0), quiet=True):
-                return
+            until = t0 + nxt
+            while True:
+                left = until - self.clock()
+                if waiting_ready:
+                    left = min(left, READY_POLL_S)
+                if self._collect(step.k, max(left, 0.0), quiet=True):
+                    return
+                if waiting_ready and ready():
+                    waiting_ready = False
+                    break                            # it listens now: send again at once
+                if self.clock() >= until:
+                    break
             if self.clock() - t0 >= self.startup_timeout_s or not self.fsw.alive():
                 self.out.unanswered.append(step.k)
                 raise FswStartError(f"the flight software did not answer step {step.k} "
@@ -240,7 +289,7 @@ class Feeder:
             if msg is None:
                 continue
             if self.writer is not None:
-                self.writer.on_message_received(msg)
+                self._unlogged.append(msg)   # written after the next sends (_send_all)
             frame = self._decode(msg)
             if frame is None:
                 continue

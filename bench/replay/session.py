@@ -33,6 +33,8 @@ from bench.replay.checkpoint import Keeper
 from bench.replay.log import REJECTED_LOG
 
 STOP_GRACE_S = 10.0
+#: edt-fsw's ready file in the replay's folder (the name a run folder gives it).
+READY_FILE = "fsw.ready"
 NO_FSW_TOML = "# the replayed log came without fsw.toml: edt-fsw's defaults\n[fsw]\n"
 
 
@@ -92,6 +94,7 @@ class FswChild:
     def __init__(self, fsw_cmd, bus_cfg: dict, key_file: Path, run_dir: Path,
                  period_s: float, python: str = sys.executable):
         from bench.loop.fsw_command import edt_fsw_argv
+        from jitcache.watch import READY_ENV
         from protocols.bus import config_to_json
 
         self.cmd = fsw_cmd
@@ -108,6 +111,10 @@ class FswChild:
         env["CAN_CONFIG"] = config_to_json(
             {k: v for k, v in bus_cfg.items() if k not in ("interface", "channel")})
         env.update(fsw_cmd.environment(values))
+        # edt-fsw says when its kernels are in and it listens (jitcache.watch.announce_ready)
+        self.ready_file = Path(run_dir) / READY_FILE if fsw_cmd.is_default else None
+        if self.ready_file is not None:
+            env[READY_ENV] = str(self.ready_file)
         self.env = env
         self.stderr_path = Path(run_dir) / "fsw.stderr"
         self.proc: subprocess.Popen | None = None
@@ -132,9 +139,16 @@ class FswChild:
         state = "running" if rc is None else f"exited with {rc}"
         return f"{self.cmd.describe()} {state}{tail}"
 
+    def ready(self) -> bool | None:
+        """True once the flight software started last announced that it listens; None: this
+        one does not announce it (the handshake's re-sends find it)."""
+        return None if self.ready_file is None else self.ready_file.exists()
+
     def start(self) -> None:
         if self.argv is None:
             return
+        if self.ready_file is not None:
+            self.ready_file.unlink(missing_ok=True)      # the previous start's
         with open(self.stderr_path, "ab") as err:
             try:
                 self.proc = subprocess.Popen(self.argv, stdout=err, stderr=subprocess.STDOUT,
