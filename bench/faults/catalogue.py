@@ -31,6 +31,18 @@ _SAME = "same"          # vcan_test: the entry's own test also runs in the micro
 #: the flight-software issue's re-convergence bound is 60 s.
 _SILENT = {"detect_s": 3.0, "recover_s": 5.0}
 _UPSET = {"detect_s": 8.0, "recover_s": 60.0}
+#: The frames a frame fault may hit: every plant frame, or its measurement frames only.
+_DATA_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK")
+
+
+def _frame_fault(name, injected, reaction, *timing, frames=_PLANT_FRAMES, params=None, **kw):
+    """A fault of one frame on the bus: layer "frame", a ``frame`` parameter (default TAM_SC,
+    one of ``frames``) besides ``params``, tested by test_faults_frames.py::test_NAME, which
+    runs on vcan0 in the micro-VM too."""
+    params = {"frame": Param("TAM_SC", "which frame", choices=frames), **(params or {})}
+    return FaultSpec(name, "frame", injected, reaction, f"{_T_FRAMES}::test_{name}", *timing,
+                     params=params, bus_related=True, vcan_test=_SAME, **kw)
+
 
 _ENTRIES = [
     FaultSpec(
@@ -84,30 +96,24 @@ _ENTRIES = [
                                                 lo=1.0, hi=60000.0),
                 "seed": Param(7, "noise seed", lo=0, hi=2**32 - 1)},
         bound=dict(_UPSET)),
-    FaultSpec(
-        "bit_flip", "frame",
+    _frame_fault(
+        "bit_flip",
         "One data bit (bits 0..55, not the CRC byte) flipped in each of count frames of frame, "
         "one a step from the start.",
         "CRC-8 SAE-J1850 catches every single-bit error: edt-fsw and the recorder reject "
         "exactly count frames as bad_crc; no flipped value is used; a command every step.",
-        f"{_T_FRAMES}::test_bit_flip",
-        params={"frame": Param("TAM_SC", "which frame", choices=_PLANT_FRAMES),
-                "count": Param(5, "frames to corrupt", lo=1, hi=10**6),
-                "seed": Param(3, "which bits (seeded)", lo=0, hi=2**32 - 1)},
-        bus_related=True, vcan_test=_SAME),
-    FaultSpec(
-        "counter_fault", "frame",
+        params={"count": Param(5, "frames to corrupt", lo=1, hi=10**6),
+                "seed": Param(3, "which bits (seeded)", lo=0, hi=2**32 - 1)}),
+    _frame_fault(
+        "counter_fault",
         "The rolling counter of frame repeats once at the start, and jumps ahead by half its "
         "circle duration_s later (the frames are otherwise valid, CRC recomputed).",
         "The repeat is rejected as counter_repeat and the jump as counter_jump by edt-fsw and "
         "the recorder (exactly one frame each); edt-fsw re-synchronises on the frame after the "
         "jump; a command every step. Counter anomalies are not an integrity failure.",
-        f"{_T_FRAMES}::test_counter_fault", 60.0, 5.0, "jump after the repeat, s (sim)",
-        (1.0, 3600.0),
-        params={"frame": Param("TAM_SC", "which frame", choices=_PLANT_FRAMES)},
-        bus_related=True, vcan_test=_SAME),
-    FaultSpec(
-        "frame_delay", "frame",
+        60.0, 5.0, "jump after the repeat, s (sim)", (1.0, 3600.0)),
+    _frame_fault(
+        "frame_delay",
         "One frame held back on the plant's transmit path for duration_s (>= 2 steps: past its "
         "step's deadline), then sent.",
         "edt-fsw runs that step without it (predict only); when it arrives (its PLANT_AUTH "
@@ -115,33 +121,23 @@ _ENTRIES = [
         "the recorder in the step it arrives in, never used for a step it does not belong to, "
         "while that step's own frame is used; a command every step. The bus carried an "
         "implausible frame: the run is not ok (exit 3).",
-        f"{_T_FRAMES}::test_frame_delay", 60.0, 2.0, "held back for, s (sim)", (2.0, 60.0),
-        params={"frame": Param("TAM_SC", "which frame",
-                               choices=("TAM_SC", "TAM_TETHER", "EDT_HK"))},
-        bus_related=True, vcan_test=_SAME),
-    FaultSpec(
-        "frame_reorder", "frame",
+        60.0, 2.0, "held back for, s (sim)", (2.0, 60.0), frames=_DATA_FRAMES),
+    _frame_fault(
+        "frame_reorder",
         "In each step of the window, frame is sent after that step's SIM_TIME instead of "
         "before it.",
         "edt-fsw runs each reordered step without the late frame (predict only); the late frame "
         "(authentic, of the step before) is refused as implausible by edt-fsw and the recorder "
         "in the next step, so it is never used for it; a command every step; the run is not "
         "ok (exit 3).",
-        f"{_T_FRAMES}::test_frame_reorder", 60.0, 1.0, "steps reordered, s (sim)",
-        (1.0, 600.0),
-        params={"frame": Param("TAM_SC", "which frame",
-                               choices=("TAM_SC", "TAM_TETHER", "EDT_HK"))},
-        bus_related=True, vcan_test=_SAME),
-    FaultSpec(
-        "frame_duplicate", "frame",
+        60.0, 1.0, "steps reordered, s (sim)", (1.0, 600.0), frames=_DATA_FRAMES),
+    _frame_fault(
+        "frame_duplicate",
         "Each frame of the window is sent twice (the same bytes, the same counter).",
         "Each copy comes with a PLANT_AUTH of its own and claims a step its original already "
         "has: one is used, the other refused as implausible by edt-fsw and the recorder, so no "
         "reading is used twice; a command every step; the run is not ok (exit 3).",
-        f"{_T_FRAMES}::test_frame_duplicate", 60.0, 5.0, "duplicated for, s (sim)",
-        (1.0, 3600.0),
-        params={"frame": Param("TAM_SC", "which frame", choices=_PLANT_FRAMES)},
-        bus_related=True, vcan_test=_SAME),
+        60.0, 5.0, "duplicated for, s (sim)", (1.0, 3600.0)),
     FaultSpec(
         "hk_lost", "frame",
         "EDT_HK (current, switch state, watchdog, cathode) is not produced.",

@@ -22,29 +22,12 @@ MAX_ROOT_ITER = 100
 
 
 @numba.njit(cache=True)
-def panel_sums(a, eps, phi_a, lo, hi):
-    """Gauss-Legendre sums of g dphi and phi g dphi over t in [lo, hi] (phi = phi_A t^4)."""
+def panel_sums(a, eps, phi_a, lo, hi, slope):
+    """Gauss-Legendre sums over t in [lo, hi] (phi = phi_A t^4) of g dphi and, ``slope``
+    False, of phi g dphi; ``slope`` True, of dphi / S^3 (the two operand orders kept as the
+    value and the slope were first written, so both stay bit for bit what they were)."""
     g_sum = 0.0
-    m_sum = 0.0
-    h = hi - lo
-    for k in range(GL_N):
-        t = lo + h * GL_T[k]
-        t3 = t * t * t
-        t6 = t3 * t3
-        s = math.sqrt(eps + a * t6)
-        # g = 1/S - 1 = (1 - S^2) / (S (1 + S)), free of cancellation when S -> 1.
-        g = a * (1.0 - t6) / (s * (1.0 + s))
-        w = h * GL_WT[k] * 4.0 * phi_a * t3 * g
-        g_sum += w
-        m_sum += w * phi_a * t3 * t
-    return g_sum, m_sum
-
-
-@numba.njit(cache=True)
-def panel_slope_sums(a, eps, phi_a, lo, hi):
-    """Gauss-Legendre sums of g dphi and dphi / S^3 over t in [lo, hi] (phi = phi_A t^4)."""
-    g_sum = 0.0
-    d_sum = 0.0
+    o_sum = 0.0
     h = hi - lo
     for k in range(GL_N):
         t = lo + h * GL_T[k]
@@ -53,9 +36,36 @@ def panel_slope_sums(a, eps, phi_a, lo, hi):
         s2 = eps + a * t6
         s = math.sqrt(s2)
         w = h * GL_WT[k] * 4.0 * phi_a * t3
-        g_sum += w * a * (1.0 - t6) / (s * (1.0 + s))
-        d_sum += w / (s2 * s)
-    return g_sum, d_sum
+        if slope:
+            g_sum += w * a * (1.0 - t6) / (s * (1.0 + s))
+            o_sum += w / (s2 * s)
+        else:
+            # g = 1/S - 1 = (1 - S^2) / (S (1 + S)), free of cancellation when S -> 1.
+            w = w * (a * (1.0 - t6) / (s * (1.0 + s)))
+            g_sum += w
+            o_sum += w * phi_a * t3 * t
+    return g_sum, o_sum
+
+
+@numba.njit(cache=True)
+def graded_sums(a, eps, phi_a, t_s, t_end, slope):
+    """panel_sums over [0, t_end]: one panel up to the branch points' t_s, then panels that
+    double in width towards t_end (a sliver at the end joins the last one)."""
+    if t_s >= 1.0 or t_end <= t_s:
+        return panel_sums(a, eps, phi_a, 0.0, t_end, slope)
+    g_sum, o_sum = panel_sums(a, eps, phi_a, 0.0, t_s, slope)
+    lo = t_s
+    for _ in range(MAX_PANELS):
+        hi = min(2.0 * lo, t_end)
+        if t_end - hi < 0.25 * (hi - lo):  # avoid a sliver panel at the end
+            hi = t_end
+        g, o = panel_sums(a, eps, phi_a, lo, hi, slope)
+        g_sum += g
+        o_sum += o
+        lo = hi
+        if lo >= t_end:
+            break
+    return g_sum, o_sum
 
 
 @numba.njit(cache=True)
@@ -73,21 +83,7 @@ def length_and_slope(sn, co, c):
     eps = co * co
     phi_a = sn ** (4.0 / 3.0)
     t_s = (co / sn) ** (1.0 / 3.0)
-    if t_s >= 1.0:
-        g_pos, d_int = panel_slope_sums(a, eps, phi_a, 0.0, 1.0)
-    else:
-        g_pos, d_int = panel_slope_sums(a, eps, phi_a, 0.0, t_s)
-        lo = t_s
-        for _ in range(MAX_PANELS):
-            hi = min(2.0 * lo, 1.0)
-            if 1.0 - hi < 0.25 * (hi - lo):
-                hi = 1.0
-            g, d = panel_slope_sums(a, eps, phi_a, lo, hi)
-            g_pos += g
-            d_int += d
-            lo = hi
-            if lo >= 1.0:
-                break
+    g_pos, d_int = graded_sums(a, eps, phi_a, t_s, 1.0, True)
     length = phi_a + c / co + g_pos
     slope = (4.0 / 3.0) * phi_a / sn * co + c * sn / eps + sn * co * d_int
     return length, slope
@@ -144,18 +140,4 @@ def positive_part(sin_t, cos_t, t_end):
     eps = cos_t * cos_t
     phi_a = sin_t ** (4.0 / 3.0)
     t_s = (cos_t / sin_t) ** (1.0 / 3.0)
-    if t_s >= 1.0 or t_end <= t_s:
-        return panel_sums(a, eps, phi_a, 0.0, t_end)
-    g_sum, m_sum = panel_sums(a, eps, phi_a, 0.0, t_s)
-    lo = t_s
-    for _ in range(MAX_PANELS):
-        hi = min(2.0 * lo, t_end)
-        if t_end - hi < 0.25 * (hi - lo):  # avoid a sliver panel at the end
-            hi = t_end
-        g, m = panel_sums(a, eps, phi_a, lo, hi)
-        g_sum += g
-        m_sum += m
-        lo = hi
-        if lo >= t_end:
-            break
-    return g_sum, m_sum
+    return graded_sums(a, eps, phi_a, t_s, t_end, False)

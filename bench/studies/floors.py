@@ -29,10 +29,8 @@ FSW input.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 
 import numpy as np
 
@@ -42,6 +40,7 @@ from bench.plant.libration import v_tilde as v_tilde_truth
 from bench.studies import mc_kernels as K
 from bench.studies import mc_stats as S
 from bench.studies import montecarlo as mc
+from bench.studies.study_cli import progress, study_parser
 
 #: Central-difference steps of alpha0, beta0 (rad) and their rates (rad/s).
 DELTA = np.array([1e-6, 1e-6, 1e-9, 1e-9])
@@ -265,14 +264,9 @@ def _text(s: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=300)
-    ap.add_argument("--duration", type=float, default=1000.0)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
+    args = study_parser(__doc__).parse_args(argv)
     cfg = mc.MonteCarloConfig(runs=args.runs, duration_s=args.duration, seed=args.seed)
-    res = compare(cfg, range(args.runs), lambda m: print(m, file=sys.stderr, flush=True))
+    res = compare(cfg, range(args.runs), progress)
     s = summary(res)
     print(json.dumps(s) if args.json else _text(s))
     return 0

@@ -27,15 +27,14 @@ duration minus the gap are an error (exit 2).
 """
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 
 import numpy as np
 
 from bench.studies import mc_kernels as K
 from bench.studies import mc_stats as S
 from bench.studies import montecarlo as mc
+from bench.studies.study_cli import progress, study_parser
 from firmware_sim import restart, step
 
 KILL_TIMES_S = (30, 120, 300, 600)
@@ -157,13 +156,9 @@ def table(sm: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=300)
-    ap.add_argument("--duration", type=float, default=1000.0)
-    ap.add_argument("--seed", type=int, default=1)
+    ap = study_parser(__doc__)
     ap.add_argument("--gap", type=int, default=10, help="s from the kill to the new FSW's "
                     "first sample (default 10)")
-    ap.add_argument("--json", action="store_true")
     ap.add_argument("--kill-times", default=",".join(map(str, KILL_TIMES_S)), metavar="S,S",
                     help="sample times of the kills, s (default %(default)s)")
     args = ap.parse_args(argv)
@@ -174,7 +169,7 @@ def main(argv=None) -> int:
     if args.runs < 1 or args.gap < 1 or not all(0 <= t < args.duration - args.gap for t in kills):
         ap.error("need --runs >= 1, --gap >= 1 and kill times in [0, duration - gap)")
     s = study(args.runs, args.duration, args.seed, args.gap, kills,
-              log=lambda m: print(m, file=sys.stderr, flush=True))
+              log=progress)
     sm = summary(s)
     print(json.dumps(sm) if args.json else table(sm))
     return 0

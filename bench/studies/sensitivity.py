@@ -22,7 +22,6 @@ starts converge (compiled closed loop, 400 s from the scenarios' libration at th
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import time
@@ -32,6 +31,7 @@ import numpy as np
 
 from bench.studies import mc_stats as S
 from bench.studies import montecarlo as mc
+from bench.studies.study_cli import progress, study_parser
 from firmware_sim.config import FSWConfig
 
 # (angle 1-sigma deg, rate 1-sigma rad/s, Vtilde 1-sigma, exit factor): the first design, the
@@ -206,23 +206,15 @@ def table(rows) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=300)
-    ap.add_argument("--duration", type=float, default=1000.0)
-    ap.add_argument("--seed", type=int, default=1)
+    ap = study_parser(__doc__)
     ap.add_argument("--convergence", action="store_true",
                     help="the converged bounds' trade-off instead of the rate-sigma table")
-    ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    import sys
-
-    def log(m):
-        print(m, file=sys.stderr, flush=True)
     if args.convergence:
-        rows = convergence_bounds(args.runs, args.duration, args.seed, log)
+        rows = convergence_bounds(args.runs, args.duration, args.seed, progress)
         print(json.dumps(rows) if args.json else bounds_table(rows))
     else:
-        rows = study(args.runs, args.duration, args.seed, log)
+        rows = study(args.runs, args.duration, args.seed, progress)
         print(json.dumps(rows) if args.json else table(rows))
     return 0
 
