@@ -274,29 +274,29 @@ def _merge(base: dict, layer: dict) -> dict:
     return out
 
 
+def _from_env(var: str, raw: str, section: str, name: str, spec: Key) -> Any:
+    """An environment variable's text as its key's type (a number, an integer; any other
+    key keeps the text, :func:`_coerce` checks it)."""
+    if spec.type not in (float, int):
+        return raw
+    try:
+        return spec.type(raw)
+    except ValueError:
+        raise BenchError(f"environment {var}={raw!r}: {section}.{name} must be "
+                         f"{_KIND[spec.type]}") from None
+
+
 def env_layer(environ: dict | None = None) -> dict:
-    """The environment-variable layer (:data:`ENV_VARS`), validated."""
+    """The environment-variable layer (:data:`ENV_VARS`, read by protocols.layers, the one
+    configuration order's), validated."""
     environ = os.environ if environ is None else environ
+    variables = {key: var for var, key in ENV_VARS.items()}
     layer: dict[str, dict[str, Any]] = {}
-    for var, (section, name) in ENV_VARS.items():
-        if var in environ and environ[var] != "":
-            spec = SCHEMA[section][name]
-            raw = environ[var]
-            value: Any = raw
-            if spec.type is float:
-                try:
-                    value = float(raw)
-                except ValueError:
-                    raise BenchError(f"environment {var}={raw!r}: {section}.{name} must be a "
-                                     f"number") from None
-            elif spec.type is int:
-                try:
-                    value = int(raw)
-                except ValueError:
-                    raise BenchError(f"environment {var}={raw!r}: {section}.{name} must be an "
-                                     f"integer") from None
-            layer.setdefault(section, {})[name] = _coerce(section, name, spec, value,
-                                                          f"environment {var}")
+    for (section, name), raw in layers.env_layer(environ, variables).values.items():
+        spec, var = SCHEMA[section][name], variables[section, name]
+        value = _from_env(var, raw, section, name, spec)
+        layer.setdefault(section, {})[name] = _coerce(section, name, spec, value,
+                                                      f"environment {var}")
     return layer
 
 
