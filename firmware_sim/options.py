@@ -168,10 +168,12 @@ def fsw_overrides(args: argparse.Namespace, fields: Iterable[str] | None = None)
 def add_key_file_argument(parser, use: str, *, env: bool = True) -> None:
     """``--key-file FILE``: the run's key (protocols.secoc), which the process uses for
     ``use``; with ``env`` the default is ``$EDT_KEY_FILE`` (as edt-bench run exports it)."""
+    from protocols.secoc import KEY_BYTES
+
     default = "default $EDT_KEY_FILE" if env else "default none"
     parser.add_argument("--key-file", metavar="FILE",
-                        help=f"the run's key file (64 hex digits, mode 0600; make one with "
-                        f"python -m protocols.secoc new-key FILE): {use} ({default})")
+                        help=f"the run's key file ({2 * KEY_BYTES} hex digits, mode 0600; make "
+                        f"one with python -m protocols.secoc new-key FILE): {use} ({default})")
 
 
 def add_rerun_arguments(parser, who: str) -> None:

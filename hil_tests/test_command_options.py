@@ -20,7 +20,8 @@ SHARED = {
     "--out": r"write .+ into DIR \(default: .+\)",
     "--plot": r"write .+ as (one PNG file|PNG files into DIR)",
     "--seed": r"seed of .+; the same seed, the same draws \(default .+\)",
-    "--f107": r"solar flux F10\.7 in sfu, 50\.\.350 \(default 150; the paper uses 78, 150 and 200\)",
+    "--f107": r"solar flux F10\.7 in sfu, 50\.\.350 \(default 150; the paper uses 78, 150 "
+              r"and 200\)",
     "--epoch": r"UTC start, e\.g\. .+; the ionosphere grid is its day's \(default .+\)",
     "--date": r"UTC day of the ionosphere grid \(default .+, the day of the default run epoch\)",
     "--cathode-drop-v": r"hollow-cathode voltage drop, V \(default 0: an ideal cathode, as the "
