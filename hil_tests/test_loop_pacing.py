@@ -75,11 +75,14 @@ def test_overrun_counted_and_no_catchup_sleep():
 def test_real_clock_lateness_small():
     p = Pacer(period_s=1.0, speed=100.0)  # 10 ms period
     p.start()
-    for k in range(1, 21):
+    for k in range(1, 41):
         p.wait(k)
-    # Generous CI bound: 20 ms ± 0 (a loaded 2-core host can be descheduled for a few ms);
+    # Generous CI bound: most cycles within 2 ms. A loaded 2-core host deschedules the process
+    # for up to ~100 ms now and then (measured: 95 ms during a make test beside three other
+    # jobs), and the absolute deadlines then leave the next ~10 cycles late by less and less;
     # bench/perf/loop_latency.py holds the real figure.
-    assert max(p.lateness_ns) < 20_000_000
+    on_time = sum(late < 2_000_000 for late in p.lateness_ns)
+    assert on_time >= len(p.lateness_ns) // 2, [round(late / 1e6, 1) for late in p.lateness_ns]
 
 
 def test_switch_watchdog_falls_back_after_3_s_sim():
@@ -160,3 +163,28 @@ def test_paced_waits_are_not_counted_as_lockstep():
     timing.start(clk.now)
     timing.command_wait_ended(False, heard=True)
     assert timing.lockstep_counts()["timeouts"] == 0 and timing.lockstep_timeouts == 0
+
+
+@pytest.mark.parametrize("speed, late_ms, stall", [(10.0, 40, False), (10.0, 60, True),
+                                                    (1.0, 200, False), (1.0, 300, True)])
+def test_a_step_later_than_half_its_period_is_the_plants_stall(speed, late_ms, stall):
+    """At 10x (100 ms a step) a step 60 ms late leaves its command too little of its period:
+    it is a stall of the plant's, re-anchored, so the next step is a whole period later (no
+    burst); at 1 Hz the bound stays STALL_MIN_NS (250 ms)."""
+    clk = FakeClock()
+    timing = StepTiming(1.0, speed, 2.0, clock_ns=clk.clock)
+    timing.pacer = Pacer(period_s=1.0, speed=speed, spin_ns=0, clock_ns=clk.clock,
+                         sleep_s=clk.sleep)
+    timing.pacer.start(clk.now)
+    assert timing.wait_step(1) < 1_000_000
+    clk.now += late_ms * 1_000_000 + timing.pacer.period_ns      # step 2 starts late_ms late
+    late = timing.wait_step(2)
+    assert abs(late - late_ms * 1_000_000) < 1_000_000
+    assert (len(timing.stalls) == 1) is stall
+    before = clk.now
+    timing.wait_step(3)
+    gap_ms = (clk.now - before) / 1e6
+    period_ms = 1000.0 / speed
+    # re-anchored: a whole period to step 3; not: what is left of the period after the lateness
+    expect_ms = period_ms if stall else period_ms - late_ms
+    assert abs(gap_ms - expect_ms) < 2.0, (gap_ms, expect_ms)

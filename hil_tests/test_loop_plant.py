@@ -313,7 +313,13 @@ def test_paced_stall_is_the_plants_no_burst_no_watchdog(vbus, where):
     # plus a receive that returns late on a busy host (50 ms)
     assert 1.5 - 0.2 <= stalls[0]["wall_s"] <= 1.5 + 0.05, stalls
     a = loop.arrays()
-    assert np.all(a["cmd_rx_ns"][1:] > 0)             # every step got its command: no burst
+    # no burst: no step left less than half a period (100 ms at 10x) after the one before
+    gaps_ms = np.diff(a["emit_ns"][1:]) / 1e6
+    assert gaps_ms.min() > 40.0, np.round(gaps_ms, 1)
+    # so every step got its command, but for one the fake flight software (a thread of this
+    # process, starved on a loaded host) sent after the next step left: counted late, not lost
+    unanswered = np.flatnonzero(a["cmd_rx_ns"][1:] <= 0) + 1
+    assert len(unanswered) <= loop.checks.late["EDT_SWITCH_CMD"], (unanswered, loop.checks.late)
     assert np.all(a["watchdog"] == 0) and loop.switch.watchdog_trips == 0
     assert loop.deadline_misses == 0 and loop.records.stall_misses <= len(loop.timing.stalls)
     assert a["plant_stall"][stalls[0]["step"]] == 1

@@ -200,16 +200,26 @@ class StepTiming:
     def wait_step(self, k: int) -> int:
         """Block until step ``k`` is due (paced); its lateness [ns], 0 in lock-step.
 
-        A step later than :data:`STALL_MIN_NS` means the plant was not running: the stall is
-        recorded and the deadlines re-anchored (:meth:`stalled`), so the steps after it are
-        paced from now on instead of sent in a burst without waiting for their commands.
+        A step later than :data:`STALL_MIN_NS`, or than half its period (:meth:`stall_ns`),
+        means the plant was not running: the stall is recorded and the deadlines re-anchored
+        (:meth:`stalled`), so the steps after it are paced from now on instead of sent in a
+        burst without waiting for their commands.
         """
         if self.pacer is None:
             return 0
         late = self.pacer.wait(k)
-        if late > STALL_MIN_NS:
+        if late > self.stall_ns():
             self.stalled(k, late)
         return late
+
+    def stall_ns(self) -> int:
+        """How late a paced step may be before it is the plant's stall [ns]: at most
+        :data:`STALL_MIN_NS`, and at most half a period, the part the step's command keeps to
+        arrive in (measured: at 10x on a loaded host a step left 107 ms late, the next one 0.5
+        ms after it, before the flight software's answer to the first, which came late and
+        unrecorded: no burst is left to the catch-up)."""
+        return STALL_MIN_NS if self.pacer is None else min(STALL_MIN_NS,
+                                                           self.pacer.period_ns // 2)
 
     def stalled(self, k: int, over_ns: int) -> int:
         """The plant was not running for ``over_ns`` [ns] during step ``k``: record it and
