@@ -28,9 +28,7 @@ SECONDS = 400          # the cold start converges after ~230 s of the active sce
 C_CMD = (f"{BINARY} -i {{interface}} -c {{channel}} --key-file {{key_file}} "
          f"--stats-file {{run_dir}}/edt-fsw-c.json")
 
-pytestmark = [pytest.mark.bus,
-              pytest.mark.not_in_vm(reason="a plant start-up: minutes under TCG; the vcan VM "
-                                    "runs verify")]
+pytestmark = pytest.mark.bus
 
 
 @pytest.fixture(scope="module")
