@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from bench.errors import BenchError
+from bench.perf.figures import per_call_s
 from bench.plant import constants as C
 from bench.plant import simulator as S
 from bench.plant.libration import r_ts
@@ -154,10 +155,7 @@ def test_truth_has_the_contract_keys(env):
 def test_step_cost_well_under_a_millisecond(env):
     plant = S.Plant(environment=env)
     plant.step(1.0)
-    t0 = time.perf_counter()
-    for _ in range(500):
-        plant.step(1.0)
-    per_step_s = (time.perf_counter() - t0) / 500
+    per_step_s = per_call_s(lambda: plant.step(1.0), 500)
     # measured ~40 µs (bench/perf/deorbit_speed.py prints it); 1 ms ± nothing is the
     # requirement of the 1 Hz loop at 1000x real time, a 25x margin for a loaded machine
     assert per_step_s < 1e-3

@@ -14,10 +14,10 @@ what the machine's load does not change) and the projection to the ~1.05e7 steps
 """
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import time
+
+from bench.perf import figures
 
 FULL_RUN_STEPS = 1.05e7            # ~121 days of one-second cycles (the passive 650 -> 200 km)
 
@@ -28,13 +28,9 @@ def _timed(fn):
     return out, time.perf_counter() - w0, time.process_time() - c0
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--days", type=float, default=0.5)
-    ap.add_argument("--python-steps", type=int, default=1800)
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
-
+def _measure(args) -> dict:
+    """The figures: warm-up, the compiled engine (field held, field per stage) over
+    ``args.days`` and the Python-hook engine over ``args.python_steps`` steps."""
     from bench.errors import BenchError
     from bench.plant import simulator as S
     from bench.studies.active_deorbit import fsw_config, run_active_deorbit
@@ -69,11 +65,12 @@ def main(argv=None) -> int:
                           "full_run_cpu_h": FULL_RUN_STEPS / (m / cpu) / 3600}
     out["cpu_speedup_held_vs_python"] = (out["compiled_field_held"]["steps_per_cpu_s"]
                                          / out["python_hook"]["steps_per_cpu_s"])
-    if args.json:
-        print(json.dumps(out))
-        return 0
-    print(f"active deorbit speed (ionosphere {ion}, load {out['load_avg_1min']:.1f}, warm-up "
-          f"{warm_s:.1f} s)")
+    return out
+
+
+def _print(out: dict) -> None:
+    print(f"active deorbit speed (ionosphere {out['ionosphere']}, load "
+          f"{out['load_avg_1min']:.1f}, warm-up {out['warmup_s']:.1f} s)")
     for name in ("compiled_field_held", "compiled_field_per_stage"):
         r = out[name]
         print(f"  {name:26s} {r['steps']} steps: {r['steps_per_wall_s']:8.0f} steps/wall-s, "
@@ -85,7 +82,17 @@ def main(argv=None) -> int:
           "an idle core")
     print(f"  compiled (field held) / python hook, per CPU second: "
           f"{out['cpu_speedup_held_vs_python']:.0f}x")
-    return 0
+
+
+def main(argv=None) -> int:
+    ap = figures.parser("bench.perf.active_deorbit_speed", __doc__)
+    ap.add_argument("--days", type=float, default=0.5, help="simulated days of each compiled "
+                    "run (default 0.5)")
+    ap.add_argument("--python-steps", type=int, default=1800,
+                    help="one-second steps of the Python-hook run (default 1800)")
+    args = ap.parse_args(argv)
+    out = _measure(args)
+    return figures.show(out, args.json, lambda: _print(out))
 
 
 if __name__ == "__main__":

@@ -14,12 +14,11 @@ The bench needs 8 frames/s per direction at 1 Hz: the figures say how much room 
 """
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import sys
 import time
 
+from bench.perf import figures
 from protocols.codec import Codec
 from protocols.receiver import Receiver
 
@@ -81,20 +80,7 @@ def measure(n: int, repeats: int) -> dict:
     return results
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.perf.codec_rate", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", type=int, default=20000, help="frames per repeat (default 20000)")
-    ap.add_argument("--repeats", type=int, default=5, help="repeats (default 5)")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    args = ap.parse_args(argv)
-    if args.n < 1 or args.repeats < 1:
-        print("error: --n and --repeats must be at least 1", file=sys.stderr)
-        return 2
-    res = measure(args.n, args.repeats)
-    if args.json:
-        print(json.dumps({"n": args.n, "repeats": args.repeats, "frames_per_s": res}))
-        return 0
+def _print(res: dict, args) -> None:
     print(f"frames/s over {args.n} frames x {args.repeats} repeats (min / median); "
           f"ratio = codec median / cantools median")
     hdr = (f"{'frame':<15} {'encode':>17} {'decode':>17} {'Receiver.feed':>17} "
@@ -106,7 +92,16 @@ def main(argv: list[str] | None = None) -> int:
                  for k in ("encode", "decode", "feed", "cantools_encode", "cantools_decode")]
         print(f"{name:<15} " + " ".join(f"{c:>17}" for c in cells) +
               f" {r['encode_vs_cantools']:>9.2f} {r['decode_vs_cantools']:>9.2f}")
-    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = figures.count_and_repeats("bench.perf.codec_rate", __doc__, argv, "n", 20000,
+                                     "frames per repeat", 5, "repeats")
+    if args is None:
+        return 2
+    res = measure(args.n, args.repeats)
+    return figures.show({"n": args.n, "repeats": args.repeats, "frames_per_s": res}, args.json,
+                        lambda: _print(res, args))
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ builds it silently. The machine's load is printed because the figures scale with
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -28,6 +27,7 @@ import time
 import numba
 import numpy as np
 
+from bench.perf import figures
 from bench.plant import simulator as S
 from bench.plant.kernels import electron_density_m3, rk4_field_held
 from bench.plant.igrf import b_eci_nt
@@ -131,15 +131,8 @@ def _plant_costs_us(env):
     """The closed loop's costs: Plant.step(1 s), and truth() + measure(), in us per call."""
     plant = S.Plant(environment=env)
     plant.step(1.0)
-    t0 = time.perf_counter()
-    for _ in range(2000):
-        plant.step(1.0)
-    step_us = (time.perf_counter() - t0) / 2000 * 1e6
-    t0 = time.perf_counter()
-    for _ in range(500):
-        plant.truth()
-        plant.measure()
-    return step_us, (time.perf_counter() - t0) / 500 * 1e6
+    step_s = figures.per_call_s(lambda: plant.step(1.0), 2000)
+    return step_s * 1e6, figures.per_call_s(lambda: (plant.truth(), plant.measure()), 500) * 1e6
 
 
 def _print_report(out, f107, dt_s):
@@ -199,11 +192,7 @@ def main(argv=None) -> int:
     }
     out["share_of_wall"]["other (loop, calls, allocation)"] = max(
         0.0, 1.0 - sum(out["share_of_wall"].values()))
-    if args.json:
-        print(json.dumps(out))
-    else:
-        _print_report(out, args.f107, args.dt_s)
-    return 0
+    return figures.show(out, args.json, lambda: _print_report(out, args.f107, args.dt_s))
 
 
 if __name__ == "__main__":

@@ -22,13 +22,12 @@ usage:
 """
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import statistics
 import sys
 import time
 
+from bench.perf import figures
 from protocols.codec import Codec
 from protocols.fastpath import ENV
 
@@ -114,27 +113,22 @@ def measure(steps: int, repeats: int) -> dict:
     return out
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.perf.frame_path", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=2000, help="steps per repeat (default 2000)")
-    ap.add_argument("--repeats", type=int, default=7, help="repeats per mode (default 7)")
-    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
-    args = ap.parse_args(argv)
-    if args.steps < 1 or args.repeats < 1:
-        print("error: --steps and --repeats must be at least 1", file=sys.stderr)
-        return 2
-    res = measure(args.steps, args.repeats)
-    if args.json:
-        print(json.dumps(res))
-        return 0
+def _print(res: dict, args) -> None:
     print(f"frame work of one lock-step step (encode 18 messages, decode + verify 36), "
           f"{args.steps} steps x {args.repeats} repeats; load {os.getloadavg()[0]:.2f}")
     for mode in ("reference", "fast"):
         print(f"  {mode:<10} CPU min {res[mode]['min_us']:8.1f} us/step   median "
               f"{res[mode]['median_us']:8.1f} us/step")
     print(f"  fast / reference (min): x{res['ratio_fast_to_reference_min']:.2f}")
-    return 0
+
+
+def main(argv=None) -> int:
+    args = figures.count_and_repeats("bench.perf.frame_path", __doc__, argv, "steps", 2000,
+                                     "steps per repeat", 7, "repeats per mode")
+    if args is None:
+        return 2
+    res = measure(args.steps, args.repeats)
+    return figures.show(res, args.json, lambda: _print(res, args))
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.perf import figures
 from bench.perf.fsw_cycle import synthetic_inputs
 from bench.commands.run import EXIT_BUS_NOT_CLEAN
 from bench.perf.loop_latency import unique_bus
@@ -211,11 +212,7 @@ def main(argv=None) -> int:
             "edt-fsw": lockstep(args.scenario, sec, "edt-fsw", tmp, "edt-fsw", "1"),
             "edt-fsw-c": lockstep(args.scenario, sec, c_command(), tmp, "edt-fsw-c", "1")}
     fig["load_avg_1min"] = os.getloadavg()[0]
-    if args.json:
-        print(json.dumps(fig))
-    else:
-        _print(fig)
-    return 0
+    return figures.show(fig, args.json, lambda: _print(fig))
 
 
 if __name__ == "__main__":

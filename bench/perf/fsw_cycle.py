@@ -8,12 +8,12 @@ functions are warmed up first, so compile/cache-load time is excluded and printe
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 
 import numpy as np
 
+from bench.perf import figures
 from firmware_sim import ekf, model
 from firmware_sim.config import FSWConfig
 from firmware_sim.options import add_fsw_arguments, fsw_overrides
@@ -62,13 +62,10 @@ def main(argv=None) -> int:
     out = {"cycles": args.cycles, "step_s": cfg.step_s, "substeps": round(1 / cfg.step_s),
            "p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99)),
            "max_us": float(us.max()), "warmup_s": load_s}
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(f"fsw cycle ({out['substeps']} RK4 substeps + update + law), {args.cycles} cycles: "
-              f"p50 {out['p50_us']:.1f} us, p99 {out['p99_us']:.1f} us, max {out['max_us']:.1f} us "
-              f"(first-call compile/cache load {load_s:.2f} s)")
-    return 0
+    return figures.show(out, args.json, lambda: print(
+        f"fsw cycle ({out['substeps']} RK4 substeps + update + law), {args.cycles} cycles: "
+        f"p50 {out['p50_us']:.1f} us, p99 {out['p99_us']:.1f} us, max {out['max_us']:.1f} us "
+        f"(first-call compile/cache load {load_s:.2f} s)"))
 
 
 if __name__ == "__main__":

@@ -14,10 +14,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
+
+from bench.perf import figures
 
 
 def straightforward_loop(cfg, n_runs: int, duration_s: float) -> float:
@@ -47,6 +48,17 @@ def straightforward_loop(cfg, n_runs: int, duration_s: float) -> float:
     return time.perf_counter() - t0
 
 
+def _print(out: dict) -> None:
+    wall, loop_full = out["wall_s"], out["loop_extrapolated_s"]
+    print(f"Monte Carlo {out['runs']} runs x {out['duration_s']:g} s, EKF RK4 at "
+          f"{out['ekf_step_s']} s: {wall:.1f} s wall ({out['executed']}; warm-up/compile "
+          f"{out['warmup_s']:.1f} s not included)")
+    print(f"straightforward per-run Python loop (Plant.step + FlightSoftware.cycle): "
+          f"{out['loop_measured_s']:.1f} s measured for {out['loop_measured_runs']} runs x "
+          f"{out['loop_measured_duration_s']:g} s, EXTRAPOLATED to the full campaign: "
+          f"{loop_full:.0f} s ({loop_full / 60:.1f} min) -> ratio {loop_full / wall:.1f}x")
+
+
 def main(argv=None) -> int:
     from bench.studies import montecarlo as mc
 
@@ -72,17 +84,7 @@ def main(argv=None) -> int:
            "loop_measured_s": loop_s, "loop_measured_runs": args.loop_runs,
            "loop_measured_duration_s": args.loop_duration,
            "loop_extrapolated_s": loop_full, "speedup": loop_full / wall}
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(f"Monte Carlo {args.runs} runs x {args.duration:g} s, EKF RK4 at "
-              f"{cfg.fsw.step_s} s: {wall:.1f} s wall ({res['executed']}; warm-up/compile "
-              f"{warm_s:.1f} s not included)")
-        print(f"straightforward per-run Python loop (Plant.step + FlightSoftware.cycle): "
-              f"{loop_s:.1f} s measured for {args.loop_runs} runs x {args.loop_duration:g} s, "
-              f"EXTRAPOLATED to the full campaign: {loop_full:.0f} s "
-              f"({loop_full / 60:.1f} min) -> ratio {loop_full / wall:.1f}x")
-    return 0
+    return figures.show(out, args.json, lambda: _print(out))
 
 
 if __name__ == "__main__":

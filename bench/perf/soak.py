@@ -38,6 +38,7 @@ import threading
 import time
 from pathlib import Path
 
+from bench.perf import figures
 from bench.perf.loop_latency import unique_bus
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -213,11 +214,7 @@ def main(argv=None) -> int:
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="edt-soak-")) / "run"
     base.parent.mkdir(parents=True, exist_ok=True)
     fig = soak(args.minutes, base, args.sample_s, bus)
-    if args.json:
-        print(json.dumps(fig))
-    else:
-        _print(fig)
-    return 0
+    return figures.show(fig, args.json, lambda: _print(fig))
 
 
 if __name__ == "__main__":
