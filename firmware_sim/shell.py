@@ -12,6 +12,7 @@ Exit codes: 0 clean exit, 3 the bus died (``--max-bus-errors`` consecutive recei
 """
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -89,6 +90,10 @@ def serve(node, receiver, guard: FswGuard, bus, args, cfg, telemetry=None) -> in
     """
     from protocols.bus import os_drops
 
+    # What the start-up made (imports, numba's kernels and types, the DBC) goes to the cyclic
+    # collector's permanent generation: neither its runs in the loop nor the interpreter's
+    # exit walk it again (that walk made an exit take ~0.9 s, and a replay waits for two).
+    gc.freeze()
     flags = Flags().install()
 
     def report(final: bool) -> None:

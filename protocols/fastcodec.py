@@ -92,8 +92,8 @@ def range_check(name: str, checks) -> Any:
     for sig, lo, hi, choices in checks:
         x = f"v[{sig!r}]"
         terms.append(f"{float(lo)!r} <= {x} <= {float(hi)!r}")
-        if choices is not None:
-            terms.append(f"{x} in {frozenset(int(c) for c in choices)!r}")
+        if choices is not None:     # a set display of constants: one frozenset, made once
+            terms.append(f"{x} in {{{', '.join(str(c) for c in sorted(int(c) for c in choices))}}}")
     source = "def inside(v):\n    return " + (" and ".join(terms) or "True") + "\n"
     return _compiled(name, source)["inside"]
 

@@ -24,7 +24,8 @@ answer that does not verify is counted and not used.
 outage of the recording, again before the first answered step after it; each time the
 replayer repeats that step's frames every 0.5 s of wall time until it is answered, like the
 plant's start-up handshake (which waits 0.5, 1, 2, then 4 s: a replay would lose up to 4 s
-per start to it). Before an outage the flight software is
+per start to it), and once more at once when the flight software says it listens
+(``fsw.ready()``: edt-fsw's ready file). Before an outage the flight software is
 stopped with SIGTERM once it answered the last step before it (edt-fsw then finishes the
 cycle and its checkpoint, so the new one resumes from the same checkpoint every time); where
 the original's new one resumed from an older checkpoint, the replay's does too
@@ -107,7 +108,8 @@ class Feeder:
         With the replay's fresh key.
     fsw : object
         ``start()`` and ``stop()`` the flight software; ``alive()``, ``describe()``,
-        ``keep_checkpoint(k)`` and ``restore_checkpoint()``.
+        ``keep_checkpoint(k)`` and ``restore_checkpoint()``; optionally ``ready()`` (True
+        once it listens, None when it does not say).
     writer : can.Listener, optional
         Gets every frame sent and received (the replay's own log).
     step_timeout_s, startup_timeout_s : float
