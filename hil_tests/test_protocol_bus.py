@@ -127,3 +127,42 @@ def test_listen_reports_an_unopenable_bus_and_exits_2():
                           "vcan-missing"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and out.stdout == ""
     assert out.stderr.startswith("error: socketcan interface 'vcan-missing' does not exist")
+
+
+def _own(parser, argv, net, env=None):
+    return resolve_bus_config(parser.parse_args(argv), environ=env or {}, file_config={},
+                              sys_class_net=net, own="run")
+
+
+def test_a_run_of_its_own_gets_a_fresh_udp_host_group_and_port(parser, no_vcan):
+    """Nothing names the bus: each run (or replay) gets a host-only group and port of its own,
+    so that two runs on one host never hear each other's frames (each counted the other's as
+    forged: bad_mac 1496 and 1560 for two default 120 s runs side by side before)."""
+    from protocols.udp_host import DEFAULT_PORT
+    (a, why), (b, _) = _own(parser, [], no_vcan), _own(parser, [], no_vcan)
+    assert a["interface"] == "udp_host" and a["receive_own_messages"] is False
+    assert a["channel"] != DEFAULT_GROUP and a["channel"].startswith("239.255.")
+    assert 40000 <= a["port"] <= 59999 and a["port"] != DEFAULT_PORT
+    assert (a["channel"], a["port"]) != (b["channel"], b["port"])
+    assert "of this run's own" in why and f"port {a['port']}" in why and "host-only" in why
+
+
+@pytest.mark.parametrize("argv, env, expect", [
+    (["-i", "udp_host", "-c", "239.255.1.2"], None, ("239.255.1.2", None)),
+    (["-i", "udp_host", "--bus-kwargs", "port=45001"], None, (DEFAULT_GROUP, 45001)),
+    ([], {"CAN_INTERFACE": "udp_host", "CAN_CHANNEL": "239.255.3.4"}, ("239.255.3.4", None)),
+    ([], {"CAN_CONFIG": '{"interface": "udp_host", "port": 45002}'}, (DEFAULT_GROUP, 45002)),
+])
+def test_a_named_group_or_port_is_kept(parser, no_vcan, argv, env, expect):
+    cfg, why = _own(parser, argv, no_vcan, env)
+    assert (cfg["channel"], cfg.get("port")) == expect and "own" not in why
+
+
+def test_socketcan_keeps_its_channel(parser, with_vcan):
+    cfg, _ = _own(parser, [], with_vcan)
+    assert (cfg["interface"], cfg["channel"]) == ("socketcan", "vcan0")
+
+
+def test_without_own_the_shared_default_stays(parser, no_vcan):
+    cfg, _ = resolve(parser.parse_args([]), net=no_vcan)        # own=None: --fsw external
+    assert cfg["channel"] == DEFAULT_GROUP and "port" not in cfg

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import socket
 from pathlib import Path
 from typing import Any, Mapping
@@ -103,6 +104,18 @@ def default_channel(interface: str) -> str | None:
     return None
 
 
+def own_udp_host(rng: random.Random | None = None) -> dict[str, Any]:
+    """A fresh udp_host group and port: 239.255.X.Y (X, Y random, never the default group)
+    and a port in 40000..59999 (not the default); two of them collide once in ~10^9."""
+    from protocols.udp_host import DEFAULT_GROUP, DEFAULT_PORT
+    rng = rng or random.SystemRandom()
+    while True:
+        group = f"239.255.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
+        port = rng.randint(40000, 59999)
+        if group != DEFAULT_GROUP and port != DEFAULT_PORT:
+            return {"channel": group, "port": port}
+
+
 def _from_namespace(args: argparse.Namespace | Mapping[str, Any] | None) -> dict[str, Any]:
     if args is None:
         return {}
@@ -123,7 +136,8 @@ def _from_namespace(args: argparse.Namespace | Mapping[str, Any] | None) -> dict
 def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = None, *,
                        environ: Mapping[str, str] | None = None,
                        file_config: Mapping[str, Any] | None = None,
-                       sys_class_net: Path = SYS_CLASS_NET) -> tuple[dict[str, Any], str]:
+                       sys_class_net: Path = SYS_CLASS_NET,
+                       own: str | None = None) -> tuple[dict[str, Any], str]:
     """Resolve the bus configuration by the documented precedence, without opening it.
 
     Parameters
@@ -133,6 +147,12 @@ def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = Non
     environ, file_config, sys_class_net
         Injected for tests; default the process environment, python-can's ``can.rc`` plus
         its config files, and ``/sys/class/net``.
+    own : str, optional
+        Who wants a bus of its own (``"run"``, ``"replay"``): when it comes out as ``udp_host``
+        with neither a channel nor a port named at any level, a fresh group and port
+        (:func:`own_udp_host`) instead of the shared default, so that two runs on one host
+        never hear each other (each would count the other's frames as forged: bad_mac). A
+        process that must find the bus by itself (``--fsw external``) passes None.
 
     Returns
     -------
@@ -155,10 +175,14 @@ def resolve_bus_config(args: argparse.Namespace | Mapping[str, Any] | None = Non
     if interface not in can.VALID_INTERFACES:
         raise BusOpenError(f"unknown CAN interface {interface!r} (from {source}); python-can "
                            f"knows: {', '.join(sorted(can.VALID_INTERFACES))}")
+    named = bool(config.get("channel")) or "port" in config
     if not config.get("channel"):
         chan = default_channel(interface)
         if chan is not None:
             config["channel"] = chan
+    if own and interface == "udp_host" and not named:
+        config.update(own_udp_host())
+        source = f"a group and port of this {own}'s own: nothing named one"
     if interface == "udp_multicast":
         _check_udp_multicast_opt_in(config, source)
     if interface in ("udp_multicast", "udp_host"):

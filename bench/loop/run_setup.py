@@ -78,7 +78,8 @@ def prepare(cfg: dict, bus_args, out: Path, fsw, rerun_mode: str, children_of:
     except OSError as exc:
         raise BenchError(f"cannot create the run folder {out}: {exc}") from None
     try:
-        bus_cfg, why = resolve_bus_config(bus_args)
+        # a flight software the bench starts is told the bus: the run gets one of its own
+        bus_cfg, why = resolve_bus_config(bus_args, own=None if fsw.is_external else "run")
     except Exception as exc:  # noqa: BLE001 - BusOpenError and friends
         raise BenchError(str(exc)) from None
     injections = from_json(cfg["faults"])

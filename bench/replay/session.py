@@ -11,14 +11,13 @@ the report keeps) or a log file (a ``fsw.toml`` beside it is used the same way; 
 edt-fsw flies its defaults).
 
 **The bus.** Unless ``-i/-c`` (or ``CAN_INTERFACE``/``CAN_CHANNEL``) say otherwise, the replay
-runs on a host-only ``udp_host`` group of its own (239.255.x.y, random per replay), so that it
-can neither disturb nor hear a live run on the bench's default bus.
+runs on a host-only ``udp_host`` group and port of its own (``protocols.bus.own_udp_host``), so
+that it can neither disturb nor hear a live run or another replay.
 """
 from __future__ import annotations
 
 import json
 import os
-import random
 import shutil
 import signal
 import subprocess
@@ -78,14 +77,9 @@ def replay_bus(bus_args, own_group: bool = True) -> tuple[dict, str]:
     from protocols.bus import resolve_bus_config
 
     try:
-        cfg, why = resolve_bus_config(bus_args)
+        return resolve_bus_config(bus_args, own="replay" if own_group else None)
     except Exception as exc:  # noqa: BLE001 - BusOpenError and friends
         raise BenchError(str(exc)) from None
-    if own_group and "(default" in why and cfg["interface"] == "udp_host":
-        group = f"239.255.{random.randint(100, 250)}.{random.randint(1, 254)}"
-        cfg = dict(cfg, channel=group)
-        why = f"bus: udp_host on {group}, host (a group of the replay's own)"
-    return cfg, why
 
 
 class FswChild:
