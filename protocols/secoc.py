@@ -68,6 +68,15 @@ class KeyFileError(ValueError):
     """A key file that cannot be used; the message says what to do."""
 
 
+def _tag(key, label: bytes, header: bytes, body: bytes, freshness: int, bits: int) -> int:
+    """The leading ``bits`` bits of HMAC-SHA-256(key, label | header | body | freshness as 8
+    bytes little-endian): the MAC of a frame and of a cryptographic PDU alike."""
+    if freshness < 0:
+        raise ValueError(f"freshness must be >= 0 (got {freshness})")
+    tag = hmac_sha256(key, label + header + body + int(freshness).to_bytes(8, "little"))
+    return int.from_bytes(tag, "big") >> (256 - bits)
+
+
 def mac(key: bytes, frame_id: int, data7: bytes, freshness: int, bits: int) -> int:
     """The truncated MAC of one frame (see the module docstring).
 
@@ -84,37 +93,20 @@ def mac(key: bytes, frame_id: int, data7: bytes, freshness: int, bits: int) -> i
     bits : int
         MAC length (<= 256).
     """
-    if freshness < 0:
-        raise ValueError(f"freshness must be >= 0 (got {freshness})")
-    msg = LABEL + bytes((frame_id & 0xFF, frame_id >> 8)) + bytes(data7[:7]) + \
-        int(freshness).to_bytes(8, "little")
-    tag = hmac_sha256(key, msg)
-    return int.from_bytes(tag, "big") >> (256 - bits)
+    return _tag(key, LABEL, bytes((frame_id & 0xFF, frame_id >> 8)), bytes(data7[:7]),
+                freshness, bits)
 
 
 def pdu_mac(key: bytes, frame_id: int, data: bytes, freshness: int, bits: int) -> int:
     """The authenticator of a cryptographic PDU for one authentic frame (module docstring).
 
-    Parameters
-    ----------
-    key : bytes or protocols.mac.KeyedHmac
-        The run's key (or its keyed HMAC: the same tag, faster).
-    frame_id : int
-        11-bit CAN ID of the authentic frame.
-    data : bytes
-        Its data bytes as sent (all of them; the DLC is their number).
-    freshness : int
-        Full step number (>= 0).
-    bits : int
-        Authenticator length (<= 256).
+    The parameters are :func:`mac`'s, but for ``frame_id`` and ``data``: the authentic
+    frame's ID and all its data bytes as sent (the DLC is their number), and ``bits`` the
+    authenticator's length.
     """
-    if freshness < 0:
-        raise ValueError(f"freshness must be >= 0 (got {freshness})")
     data = bytes(data)
-    msg = PDU_LABEL + bytes((frame_id & 0xFF, frame_id >> 8, len(data))) + data + \
-        int(freshness).to_bytes(8, "little")
-    tag = hmac_sha256(key, msg)
-    return int.from_bytes(tag, "big") >> (256 - bits)
+    return _tag(key, PDU_LABEL, bytes((frame_id & 0xFF, frame_id >> 8, len(data))), data,
+                freshness, bits)
 
 
 def full_step(step_lo: int, reference: int, bits: int) -> int:

@@ -99,24 +99,26 @@ def _declared(req, runs):
     return len(e), int(np.sum(np.any(ratio > 1.0, axis=1))), float(ratio.max()), used
 
 
-def declared_outside_fraction(req, runs):
-    n, outside, _, used = _declared(req, runs)
+def _declared_judged(req, runs, judge):
+    """The Outcome of a measure of the declared samples (_declared): not applicable without
+    them, else ``judge(n, outside, worst)`` -> (value, detail)."""
+    n, outside, worst, used = _declared(req, runs)
     if not used:
         return _na(req, "no FSW_HEALTH or no estimate frames on the bus", req.sessions)
     if n == 0:
         return _na(req, "CONVERGED never raised with an estimate on the bus (EST-01)", used)
-    return Outcome.judged(req, outside / n, f"{outside} of {n} declared samples outside "
-                          f"the band", sessions=tuple(used))
+    value, detail = judge(n, outside, worst)
+    return Outcome.judged(req, value, detail, sessions=tuple(used))
+
+
+def declared_outside_fraction(req, runs):
+    return _declared_judged(req, runs, lambda n, outside, _worst: (
+        outside / n, f"{outside} of {n} declared samples outside the band"))
 
 
 def declared_max_band_ratio(req, runs):
-    n, _, worst, used = _declared(req, runs)
-    if not used:
-        return _na(req, "no FSW_HEALTH or no estimate frames on the bus", req.sessions)
-    if n == 0:
-        return _na(req, "CONVERGED never raised with an estimate on the bus (EST-01)", used)
-    return Outcome.judged(req, worst, f"largest error {worst:.3g} bands over {n} declared "
-                          f"samples", sessions=tuple(used))
+    return _declared_judged(req, runs, lambda n, _outside, worst: (
+        worst, f"largest error {worst:.3g} bands over {n} declared samples"))
 
 
 def _table1(req, runs):

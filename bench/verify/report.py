@@ -44,23 +44,27 @@ def table(outcomes: list[Outcome]) -> str:
 
 
 
-def markdown(reqs: list[Requirement]) -> str:
-    """The requirement table of docs/verify.md (test_verify_registry keeps it current)."""
-    lines = ["| ID | requirement | ICD | how it is measured | bound |", "|---|---|---|---|---|"]
-    for r in reqs:
-        needs = f" Needs {', '.join(r.needs)}." if r.needs else ""
-        lines.append(f"| {r.id} | **{r.title}**: {r.text} | {r.icd_section} | {r.method}."
-                     f"{needs} | {r.bound} |")
+def _md_table(columns: list[str], rows) -> str:
+    """A Markdown table: the header of ``columns``, then one line per row of cells."""
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in rows]
     return "\n".join(lines)
 
+
+def markdown(reqs: list[Requirement]) -> str:
+    """The requirement table of docs/verify.md (test_verify_registry keeps it current)."""
+    def needs(r):
+        return f" Needs {', '.join(r.needs)}." if r.needs else ""
+    return _md_table(["ID", "requirement", "ICD", "how it is measured", "bound"],
+                     ([r.id, f"**{r.title}**: {r.text}", r.icd_section, f"{r.method}.{needs(r)}",
+                       r.bound] for r in reqs))
 
 
 def icd_table(reqs: list[Requirement]) -> str:
     """The short table of docs/icd.md section 15: ID, requirement, bound."""
-    lines = ["| ID | the flight software ... | bound | ICD |", "|---|---|---|---|"]
-    for r in reqs:
-        lines.append(f"| {r.id} | {r.text} | {r.bound} | {r.icd_section.split()[0].rstrip('.')} |")
-    return "\n".join(lines)
+    return _md_table(["ID", "the flight software ...", "bound", "ICD"],
+                     ([r.id, r.text, r.bound, r.icd_section.split()[0].rstrip(".")]
+                      for r in reqs))
 
 
 #: The generated blocks: file -> (block name, renderer). Between

@@ -27,12 +27,13 @@ at the start of its stage, and ``EDT_WALL_CALIBRATION`` hands the file to the te
 """
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import subprocess
 import sys
 import time
+
+from tool_cli import tool_parser
 
 ROUNDTRIPS = 100
 ECHO = r"""
@@ -115,10 +116,7 @@ def _bus_kwargs(args) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog=__doc__.split("\n\n", 1)[1])
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    ap, sub = tool_parser(__doc__)
     p = sub.add_parser("probe", help="print this machine's figures as JSON")
     p.add_argument("-i", "--interface", required=True, help="python-can interface")
     p.add_argument("-c", "--channel", required=True, help="python-can channel")

@@ -21,11 +21,12 @@ figure makes the stage slower, never a test pass or fail.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import sys
 from pathlib import Path
+
+from tool_cli import tool_parser
 
 ROOT = Path(__file__).resolve().parents[2]
 SEED = Path(__file__).with_name("durations.json")
@@ -76,10 +77,7 @@ def module_seconds(windows: list[dict]) -> dict[str, float]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog=__doc__.split("\n\n", 1)[1])
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    ap, sub = tool_parser(__doc__)
     p = sub.add_parser("plan", help="print N shards, one line of module paths each")
     p.add_argument("n", type=int)
     p.add_argument("--durations", type=Path, help="recorded durations (overrides the seed)")
