@@ -8,8 +8,6 @@ from __future__ import annotations
 import can
 import pytest
 
-from bench.loop.plant_node.checks import EstimateAuth, PlantChecks
-from bench.loop.plant_node.records import StepRecords
 from firmware_sim.cycle import FlightSoftware
 from firmware_sim.ground import GroundCommands
 from firmware_sim.process import FSW_FRAMES
@@ -17,6 +15,8 @@ from protocols.codec import Codec
 from protocols.ground_cmd import BY_ID, PARAMETERS
 from protocols.receiver import Receiver
 from protocols.secoc import new_key
+
+from plant_receive import plant_receive_path
 
 KEY = bytes(range(32))
 DEFAULTS = {"VT_TH": 0.1, "P_TH": 0.0, "MODE": 1, "GND_OVR": -1}   # FSWConfig's (active)
@@ -62,21 +62,8 @@ def test_fsw_params_is_secured_by_fsw_auth_and_edt_fsws_own():
 
 
 def plant():
-    """The plant's receive path for edt-fsw's frames (as bench.loop.plant_node.process does)."""
-    codec = Codec(key=KEY)
-    checks = PlantChecks(codec, StepRecords(10, 100.0))
-    auth = EstimateAuth(codec, checks)
-    rx = Receiver(codec, check=auth.check, defer=auth.defer, freshness=checks.freshness)
-    taken = []
-
-    def feed(msg):
-        frame = auth.receive(msg, rx)
-        if frame is not None:
-            step = checks.accepted(frame)
-            if frame.name == "EDT_SWITCH_CMD":
-                checks.command(step)
-            taken.append((frame.name, step, frame.signals))
-    return checks, auth, rx, feed, taken
+    """The plant's receive path for edt-fsw's frames (plant_receive_path with the run's key)."""
+    return plant_receive_path(KEY)
 
 
 @pytest.mark.parametrize("forgery", ["no_pdu", "other_key", "replayed"])

@@ -9,12 +9,13 @@ from __future__ import annotations
 import can
 
 from bench.loop.recorder.bus_monitor import BusMonitor, FrameAuth
-from bench.loop.plant_node.checks import EstimateAuth, PlantChecks
 from firmware_sim.rx_guard import FswGuard
 from protocols.codec import Codec
 from protocols.receiver import Receiver
 from protocols.secoc import new_key
 from protocols.secured import Pairing
+
+from plant_receive import plant_receive_path
 
 B = dict(BX=20000.0, BY=1000.0, BZ=-20000.0, STATUS=0)
 
@@ -188,22 +189,9 @@ def test_a_delayed_measurement_is_authentic_but_of_an_old_step():
 
 # ------------------------------------------------------------------------------ the plant
 def test_plant_stores_only_estimates_their_fsw_auth_verifies():
-    from bench.loop.plant_node.records import StepRecords
-
     key = new_key()
-    fsw, forger, plant = Codec(key=key), Codec(), Codec(key=key)
-    checks = PlantChecks(plant, StepRecords(10, 100.0))
-    auth = EstimateAuth(plant, checks)
-    rx = Receiver(plant, check=auth.check, defer=auth.defer, freshness=checks.freshness)
-    kept = []
-
-    def feed(msg):
-        frame = auth.receive(msg, rx)
-        if frame is not None:
-            checks.accepted(frame)
-            if frame.name == "EDT_SWITCH_CMD":
-                checks.command(checks.step_of(frame))
-            kept.append((frame.name, frame.signals))
+    fsw, forger = Codec(key=key), Codec()
+    checks, auth, rx, feed, kept = plant_receive_path(key)
 
     checks.emitted_step(0)
     auth.new_step(rx)
@@ -212,15 +200,15 @@ def test_plant_stores_only_estimates_their_fsw_auth_verifies():
     for msg in secured(fsw, fsw.encode("FSW_STATE_ANG", ALPHA=0.1, BETA=0.2, STEP=0), 0):
         feed(msg)
     feed(forger.encode("FSW_STATE_ANG", ALPHA=-2.9, BETA=0.5, STEP=0, COUNTER=1))
-    assert [n for n, _s in kept] == ["EDT_SWITCH_CMD", "FSW_STATE_ANG"]
-    assert abs(kept[1][1]["ALPHA"] - 0.1) < 1e-6           # the LSB is 1e-6 rad
+    assert [n for n, _k, _s in kept] == ["EDT_SWITCH_CMD", "FSW_STATE_ANG"]
+    assert abs(kept[1][2]["ALPHA"] - 0.1) < 1e-6           # the LSB is 1e-6 rad
     assert rx.rejects["bad_mac"] == 1               # the forged one before the genuine
     checks.emitted_step(1)
     auth.new_step(rx)                               # the one after: held a step, unverified,
     auth.new_step(rx)                               # dropped as lost (edt-fsw may have died
     assert auth.timed_out["FSW_STATE_ANG"] == 1     # between a frame and its PDU), never used
     assert rx.rejects["bad_mac"] == 1 and rx.rejects["implausible"] == 0
-    assert [n for n, _s in kept] == ["EDT_SWITCH_CMD", "FSW_STATE_ANG"]
+    assert [n for n, _k, _s in kept] == ["EDT_SWITCH_CMD", "FSW_STATE_ANG"]
 
 
 # ------------------------------------------------------------------------------ the recorder

@@ -112,6 +112,19 @@ def starve(proc: subprocess.Popen, seconds: float) -> None:
         os.kill(proc.pid, signal.SIGCONT)
 
 
+def run_with_recorder_stopped(tmp_path: Path, bus: dict, body: str, name: str,
+                              budget_s: float) -> tuple[int, dict, str, Path]:
+    """start_run, the recorder stopped for STOP_S at step STOP_AT_STEP (starve), finish: the
+    exit code, summary, stderr and run folder."""
+    proc, out = start_run(tmp_path, bus, body, name)
+    try:
+        wait_for_step(bus, STOP_AT_STEP, proc)
+        starve(proc, STOP_S)
+    finally:
+        rc, s, err = finish(proc, budget_s)
+    return rc, s, err, out
+
+
 def totals(bi: dict, keys=ALL_KEYS) -> dict:
     return {k: bi[k]["total"] for k in keys}
 
@@ -134,13 +147,9 @@ def test_lockstep_loses_nothing_while_the_recorder_is_stopped(tmp_path, bus_conf
     # the same small buffer as the paced run's below (~250 datagrams with the kernel's
     # overhead): it holds the gate's lag (3 steps, ~60 frames), not 3 s of lock-step traffic
     # (~80 steps/s here): without the gate the stop overflows it
-    proc, out = start_run(tmp_path, bus_config, '[run]\nduration_s = 400\nspeed = '
-                          '"lockstep"\nrecorder_rcvbuf_bytes = 131072\n', "stopped")
-    try:
-        wait_for_step(bus_config, STOP_AT_STEP, proc)
-        starve(proc, STOP_S)
-    finally:
-        rc, s, err = finish(proc, 300.0)
+    rc, s, err, out = run_with_recorder_stopped(
+        tmp_path, bus_config, '[run]\nduration_s = 400\nspeed = "lockstep"\n'
+        'recorder_rcvbuf_bytes = 131072\n', "stopped", 300.0)
     bi = s["bus_integrity"]
     assert rc == 0 and s["verdict"] == "ok", (s["verdict"], bi, err[-2000:])
     assert bi["os_drops"]["recorder"] == 0 and totals(bi) == dict.fromkeys(ALL_KEYS, 0), bi
@@ -156,13 +165,9 @@ def test_a_starved_recorder_in_a_paced_run_is_recording_incomplete_not_an_attack
         tmp_path, bus_config):
     # the kernel's smallest buffer (a few frames): the 3 s stop overflows it at any pace the
     # machine keeps (a slow guest runs "10x" nearer 1x); it may lose frames without the stop too
-    proc, out = start_run(tmp_path, bus_config, '[run]\nduration_s = 150\nspeed = 10\n'
-                          'recorder_rcvbuf_bytes = 1024\n', "starved")
-    try:
-        wait_for_step(bus_config, STOP_AT_STEP, proc)
-        starve(proc, STOP_S)
-    finally:
-        rc, s, err = finish(proc, 150 / 10 + 60.0)
+    rc, s, err, out = run_with_recorder_stopped(
+        tmp_path, bus_config, '[run]\nduration_s = 150\nspeed = 10\n'
+        'recorder_rcvbuf_bytes = 1024\n', "starved", 150 / 10 + 60.0)
     bi = s["bus_integrity"]
     assert s["completed"] and not s["ok"], (s["verdict"], bi, err[-2000:])
     assert bi["os_drops"]["recorder"] > 0, bi["os_drops"]

@@ -22,6 +22,7 @@ import socket
 import struct
 import threading
 import time
+from contextlib import contextmanager
 
 import pytest
 
@@ -245,9 +246,20 @@ def _gate(**kw):
     return ObserverGate(r, **kw), StepReporter(w), r
 
 
-def test_the_gate_waits_for_the_recorder_and_not_longer():
-    gate, rep, r = _gate()
+@contextmanager
+def gate_and_reporter(**kw):
+    """(gate, reporter) on the two ends of a fresh pipe (ObserverGate options ``kw``), both
+    ends closed after."""
+    gate, rep, r = _gate(**kw)
     try:
+        yield gate, rep
+    finally:
+        rep.close()
+        os.close(r)
+
+
+def test_the_gate_waits_for_the_recorder_and_not_longer():
+    with gate_and_reporter() as (gate, rep):
         rep.report(4)
         t0 = time.monotonic()
         gate.wait_for(3)
@@ -258,23 +270,16 @@ def test_the_gate_waits_for_the_recorder_and_not_longer():
         waited = time.monotonic() - t0
         assert gate.waits == 1 and 0.25 <= waited < 5.0 and gate.timeouts == 0
         assert gate.has_seen(-1)                  # before the first SIM_TIME: nothing to wait
-    finally:
-        rep.close()
-        os.close(r)
 
 
 def test_the_gate_reads_the_16_bit_step_across_its_wrap():
-    gate, rep, r = _gate()
-    try:
+    with gate_and_reporter() as (gate, rep):
         rep.report(65535)
         gate.wait_for(65535)
         assert gate.has_seen(65534) and not gate.has_seen(65536)
         rep.report(65536)                          # STEP 0 again: step 65536
         gate.wait_for(65536)
         assert gate.has_seen(65536) and gate.waits == 0
-    finally:
-        rep.close()
-        os.close(r)
 
 
 def test_a_recorder_that_ends_or_stalls_never_hangs_the_plant():
@@ -287,29 +292,21 @@ def test_a_recorder_that_ends_or_stalls_never_hangs_the_plant():
     assert gate.waits == 1
     os.close(r)
 
-    gate, rep, r = _gate(wait_max_s=0.3)
-    try:
+    with gate_and_reporter(wait_max_s=0.3) as (gate, rep):
         t0 = time.monotonic()
         gate.wait_for(10)                          # alive, but never gets there
         assert gate.timeouts == 1 and gate.open and 0.25 <= time.monotonic() - t0 < 5.0
         gate.wait_for(11)                          # no second wait
         assert gate.waits == 1
-    finally:
-        rep.close()
-        os.close(r)
 
 
 def test_a_reporter_never_blocks_on_a_full_pipe():
-    gate, rep, r = _gate()
-    try:
+    with gate_and_reporter() as (gate, rep):
         t0 = time.monotonic()
         for k in range(40000):                     # 160 kB: more than a pipe holds
             rep.report(k)
         assert rep.full > 0 and time.monotonic() - t0 < 10.0
         gate.wait_for(0)
-    finally:
-        rep.close()
-        os.close(r)
 
 
 def test_socketcan_ancillary_data_gives_the_drop_count_per_frame():
