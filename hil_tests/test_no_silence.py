@@ -23,7 +23,8 @@ from pathlib import Path
 import pytest
 
 from bench.loop.results.unplanned import of_run, unplanned
-from test_hil_loop import CHILD_ENV, ROOT, STARTUP_BUDGET_S, bus_flags, write_scenario
+from demo_story import short_demo
+from test_hil_loop import CHILD_ENV, ROOT, STARTUP_BUDGET_S, bus_flags
 
 pytest.importorskip("numba")
 
@@ -171,23 +172,7 @@ def _free_udp_port() -> int:
 #: for the first edt-fsw and for the restarted one. 10x, not the demo's 60x: the switch
 #: watchdog (3 s of sim) is then 300 ms of wall, above this shared host's scheduling noise
 #: (~140 ms), below the stall the lazy import made (0.5-0.7 s on a quiet host).
-SHORT_DEMO = """
-[libration]
-alpha_deg = 15.0
-beta_deg = 20.0
-
-[control]
-mode = "active"
-v_tilde_threshold = 0.1
-power_threshold_w = 0.0
-
-[faults]
-fsw_crash_restart = "60:10"
-
-[run]
-duration_s = 240.0
-speed = 10
-"""
+SHORT_DEMO = short_demo("60:10", 240.0, 10)
 
 
 @pytest.mark.bus
@@ -197,7 +182,8 @@ def test_demo_like_run_has_no_unplanned_event(tmp_path, bus_config):
     silence, no other switch-watchdog trip). Fails on the main before issue 23 (the first
     telemetry batch's stall after each start)."""
     out = tmp_path / "run"
-    scenario = write_scenario(tmp_path, SHORT_DEMO)
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(SHORT_DEMO)
     cmd = [sys.executable, "-m", "bench.commands.run", "--scenario", str(scenario), "--json",
            "--rerun", "save", "--mavlink", f"127.0.0.1:{_free_udp_port()}", "--out", str(out),
            *bus_flags(bus_config)]

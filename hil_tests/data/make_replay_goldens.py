@@ -36,21 +36,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "hil_tests" / "data" / "replay"
 ENV = dict(os.environ, EDT_STARTUP_TIMEOUT_S="300")
-GROUND_SCENARIO = """[environment]
-ionosphere = "constant"
-ne_constant_m3 = 5e11
-[libration]
-alpha_deg = 15.0
-beta_deg = 20.0
-[control]
-mode = "active"
-v_tilde_threshold = 0.1
-[faults]
-fsw_crash_restart = "150:20"
-[run]
-duration_s = 400.0
-speed = 10
-"""
+sys.path.insert(0, str(ROOT / "hil_tests"))
+from demo_story import short_demo  # noqa: E402  (hil_tests/demo_story.py)
+
+#: The demo's story in 400 s at 10x, edt-fsw killed at 150 s and a new one 20 s later.
+GROUND_SCENARIO = short_demo("150:20", 400.0, 10)
 #: A bus of the script's own (never the bench's default group: another run there is foreign
 #: frames in this one's log).
 BUS = ["-i", "udp_host", "-c", f"239.255.{random.randint(100, 250)}.{random.randint(1, 254)}",
