@@ -165,12 +165,15 @@ def fsw_overrides(args: argparse.Namespace, fields: Iterable[str] | None = None)
 # The options every process of a run declares, edt-fsw's and the bench's nodes' alike (the
 # plant, edt-bench inject): here, because the flight software may not import ``bench``.
 
-def add_key_file_argument(parser, use: str, *, env: bool = True) -> None:
+def add_key_file_argument(parser, use: str, *, env: bool = True,
+                          default: str | None = None) -> None:
     """``--key-file FILE``: the run's key (protocols.secoc), which the process uses for
-    ``use``; with ``env`` the default is ``$EDT_KEY_FILE`` (as edt-bench run exports it)."""
+    ``use``; with ``env`` the default is ``$EDT_KEY_FILE`` (as edt-bench run exports it);
+    ``default`` says what it is otherwise (e.g. a fresh key per run)."""
     from protocols.secoc import KEY_BYTES
 
-    default = "default $EDT_KEY_FILE" if env else "default none"
+    default = f"default {default}" if default else \
+        "default $EDT_KEY_FILE" if env else "default none"
     parser.add_argument("--key-file", metavar="FILE",
                         help=f"the run's key file ({2 * KEY_BYTES} hex digits, mode 0600; make "
                         f"one with python -m protocols.secoc new-key FILE): {use} ({default})")

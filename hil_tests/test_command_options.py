@@ -28,7 +28,8 @@ SHARED = {
                         r"paper's\)",
     "--dt-s": r"RK4 step, s, 0 < S <= \d+ \(default [0-9.]+; .+\)",
     "--key-file": r"the run's key file \(64 hex digits, mode 0600; make one with python -m "
-                  r"protocols\.secoc new-key FILE\): .+ \(default (\$EDT_KEY_FILE|none)\)",
+                  r"protocols\.secoc new-key FILE\): .+ \(default (\$EDT_KEY_FILE|none|a fresh key per "
+                  r"run)\)",
     "--rerun-recording-id": r"join the run's shared Rerun recording with this id \(edt-bench "
                             r"run passes the same one to each process\)",
     "--scenario": r"scenario file, or the name of a built-in one in bench/scenarios \(.+\); "
@@ -43,10 +44,6 @@ OWN_MEANING = {
     ("inject", "--speed"): "replay's time factor",
     ("montecarlo", "--duration"): "simulated time per run",
     ("replay", "--duration"): "how much of the log is replayed",
-    # run, replay and verify take the run's key from bench.loop.fsw_command (the flight
-    # software under test: a fresh key per run unless given), the loop's declaration
-    ("run", "--key-file"): "fsw_command", ("replay", "--key-file"): "fsw_command",
-    ("verify", "--key-file"): "fsw_command",
 }
 
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bench.errors import BenchError
+from firmware_sim.options import add_key_file_argument
 
 DEFAULT = "edt-fsw"
 EXTERNAL = "external"
@@ -58,10 +59,8 @@ FSW_HELP = (
 WAIT_HELP = (
     "how long the bench waits at start-up for the flight software's first authenticated "
     "answer [s wall] (default: the scenario's run.startup_timeout_s, 60 s)")
-KEY_HELP = (
-    "the run's key file (64 hex digits, mode 0600) instead of a fresh one per run; required "
-    "with --fsw external (provision the same key to your flight software out of band; make "
-    "one with: python -m protocols.secoc new-key FILE)")
+KEY_USE = ("the bench and the flight software under test sign with it; required with --fsw "
+           "external (provision the same key to your flight software out of band)")
 
 
 @dataclass(frozen=True)
@@ -230,7 +229,7 @@ def add_fsw_arguments(parser, *, default: str = DEFAULT) -> None:
     g = parser.add_argument_group("flight software under test (docs/icd.md)")
     g.add_argument("--fsw", default=default, metavar="edt-fsw|CMD|external", help=FSW_HELP)
     g.add_argument("--fsw-wait", type=float, metavar="S", help=WAIT_HELP)
-    g.add_argument("--key-file", metavar="FILE", help=KEY_HELP)
+    add_key_file_argument(g, KEY_USE, env=False, default="a fresh key per run")
 
 
 def from_args(args) -> FswCommand:
