@@ -3,7 +3,7 @@
 The logs are synthetic bench logs (hil_tests/replay_logs.py: what a lock-step run's recorder
 writes, under a key the replay never has). Checked: the cut into steps (the start-up
 handshake's repeated bursts, an outage and its restart, the answers' 4- and 16-bit STEPs), each
-bad log named with ``error:`` and exit 2 before anything starts (truncated line, not a candump
+bad log named with ``error:`` and exit 2 before a frame is fed (truncated line, not a candump
 log, no SIM_TIME, steps that jump, a foreign ID), the diff (a one-LSB change within the default
 tolerance, a two-LSB one beyond it with its signal and first step, a discrete signal exact,
 missing and extra frames, TOML overrides and their errors), and the golden log (the same

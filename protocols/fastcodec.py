@@ -93,7 +93,8 @@ def range_check(name: str, checks) -> Any:
         x = f"v[{sig!r}]"
         terms.append(f"{float(lo)!r} <= {x} <= {float(hi)!r}")
         if choices is not None:     # a set display of constants: one frozenset, made once
-            terms.append(f"{x} in {{{', '.join(str(c) for c in sorted(int(c) for c in choices))}}}")
+            values = ", ".join(str(c) for c in sorted(int(c) for c in choices))
+            terms.append(f"{x} in {{{values}}}")
     source = "def inside(v):\n    return " + (" and ".join(terms) or "True") + "\n"
     return _compiled(name, source)["inside"]
 

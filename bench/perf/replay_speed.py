@@ -37,6 +37,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench.perf.figures import at_least_one
+
 ROOT = Path(__file__).resolve().parents[2]
 TARGET_S = 10.0
 
@@ -113,6 +115,8 @@ def main(argv=None) -> int:
                     "replay --fsw), e.g. '.build/edt-fsw-c -i {interface} -c {channel} "
                     "--key-file {key_file}'")
     args = ap.parse_args(argv)
+    if not at_least_one(args, "repeats"):
+        return 2
     run_wall = None
     if args.run is None:
         args.run = Path(tempfile.mkdtemp(prefix="replay-speed-")) / "demo"
@@ -120,7 +124,7 @@ def main(argv=None) -> int:
         print(f"closed loop (edt-bench run --speed lockstep, 3000 s, {args.run}): "
               f"{run_wall:.1f} s wall")
     fast, ref = [], []
-    for i in range(max(1, args.repeats)):
+    for i in range(args.repeats):
         fast.append(replay_once(args.run, args.fsw, reference=False))
         print(line(f"replay {i + 1}", fast[-1]), flush=True)
         if args.reference:

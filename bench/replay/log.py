@@ -71,6 +71,8 @@ OUTAGE_STEPS = 2
 #: The refused frames' channel in a golden log (and the rejected log's, when merged).
 REFUSED_CHANNEL = "refused"
 REJECTED_LOG = "bus_rejected.log"
+#: Lines :func:`peek_period_ms` reads for its guess (a few steps, the handshake's bursts too).
+PEEK_LINES = 400
 _LINE = re.compile(r"\((\d+(?:\.\d*)?)\)\s+(\S+)\s+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
                    r"([0-9A-Fa-f]*)(?:\s+[RT])?")
 
@@ -241,6 +243,32 @@ def infer_period_ms(records: list[Record], default_ms: float) -> float:
     if first is not None and int(first["STEP"]) > 0:
         return float(first["SIM_TIME_MS"]) / int(first["STEP"])
     return default_ms
+
+
+def peek_period_ms(path: str | Path, codec, default_period_ms: float = 1000.0,
+                   lines: int = PEEK_LINES) -> float | None:
+    """The plant's step from the log's first ``lines`` lines (:func:`infer_period_ms`), or
+    None when they do not tell (not a log, a truncated last line, no SIM_TIME yet): a guess,
+    to start the flight software while the whole log is read; :func:`read_log` has the
+    word."""
+    path = Path(path)
+    records = []
+    try:
+        if path.suffix != ".gz":
+            with open(path, "rb") as raw:     # a truncated last line: read_log refuses it
+                raw.seek(-1, 2)
+                if raw.read(1) != b"\n":
+                    return None
+        with _open_text(path) as fh:
+            for no, line in zip(range(1, lines + 1), fh):
+                m = _LINE.fullmatch(line.strip())
+                if m is not None and m.group(2) != REFUSED_CHANNEL:
+                    r = _record(path, no, m, codec)
+                    if r.name == "SIM_TIME":
+                        records.append(r)
+    except (OSError, EOFError, gzip.BadGzipFile, LogError, ValueError):
+        return None
+    return infer_period_ms(records, default_period_ms) if len(records) >= 2 else None
 
 
 def read_log(path: str | Path, codec, default_period_ms: float = 1000.0,

@@ -3,7 +3,8 @@
 :func:`replay` is the one call of the command (:mod:`bench.commands.replay`); it returns the
 report (a JSON-able dict) with its exit code: 0 every output within tolerance, 1 not (or an
 answer that did not authenticate). A log that cannot be replayed raises
-:class:`bench.replay.log.LogError` (exit 2) before anything is started.
+:class:`bench.replay.log.LogError` (exit 2) before its first frame is fed; the flight
+software, started while the logs are read (its start-up takes seconds), is stopped first.
 
 ``--out DIR`` gets the replay's folder: ``report.json``, ``answers.log`` (the golden-log form
 of this replay: :mod:`bench.replay.golden`), ``replay.log`` (every frame the replay sent and
@@ -80,32 +81,32 @@ def _check_out(out: str | None) -> Path | None:
 def replay(opts: Options) -> dict:
     """Run one replay (module docstring); the report, with ``exit_code``."""
     from bench.replay import diff as diff_mod
-    from bench.replay.log import read_log
-    from bench.replay.session import feed, find_source
+    from bench.replay.log import peek_period_ms
+    from bench.replay.session import Session, find_source
     from protocols.codec import Codec
 
     codec = Codec()
     out = _check_out(opts.out)
     source = find_source(opts.source)
-    log = read_log(source.log, codec, rejected=source.rejected)
-    if opts.duration_s is not None:
-        cut(log, opts.duration_s)
-    checkpoints = mark_checkpoints(log, source)
     tolerances = (diff_mod.load_tolerances(opts.tolerance, codec) if opts.tolerance
                   else diff_mod.default_tolerances(codec))
     golden = Path(opts.golden) if opts.golden else None
     if opts.update_golden and golden is None:
         raise BenchError("--update-golden needs --golden LOG: the golden log to rewrite")
-    reference = None
-    if golden is not None and (golden.exists() or not opts.update_golden):
-        reference = read_log(golden, codec)
     parent = out.parent if out is not None else None
     if parent is not None:
         parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=".replay-", dir=parent))
     try:
-        replayed, facts = feed(log, source, opts.fsw, opts.bus_args, work,
-                               opts.step_timeout_s, opts.startup_timeout_s)
+        # the flight software starts up while the logs are read (bench.replay.session)
+        period_ms = peek_period_ms(source.log, codec)
+        session = Session(source, opts.fsw, opts.bus_args, work,
+                          None if period_ms is None else period_ms / 1000.0)
+        try:
+            log, reference, checkpoints = _read(opts, source, golden, codec)
+            replayed, facts = session.feed(log, opts.step_timeout_s, opts.startup_timeout_s)
+        finally:
+            session.close()
         report = _report(opts, source, log, reference, replayed, facts, codec, tolerances)
         report["restart_checkpoints"] = {
             "original": {str(k): v for k, v in checkpoints.items()},
@@ -121,6 +122,20 @@ def replay(opts: Options) -> dict:
         if work.exists():
             shutil.rmtree(work, ignore_errors=True)
     return report
+
+
+def _read(opts: Options, source, golden: Path | None, codec):
+    """(the log cut to ``--duration``, the golden log or None, the restart checkpoints)."""
+    from bench.replay.log import read_log
+
+    log = read_log(source.log, codec, rejected=source.rejected)
+    if opts.duration_s is not None:
+        cut(log, opts.duration_s)
+    checkpoints = mark_checkpoints(log, source)
+    reference = None
+    if golden is not None and (golden.exists() or not opts.update_golden):
+        reference = read_log(golden, codec)
+    return log, reference, checkpoints
 
 
 def _reference_answers(log, reference) -> tuple[dict, str, str]:

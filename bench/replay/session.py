@@ -1,9 +1,11 @@
 """One replay session: the source, the replay's bus and key, the flight software, the feeding.
 
-:func:`replay` reads the log (:mod:`bench.replay.log`), makes a working folder (the flight
-software's ``{run_dir}``: its ``fsw.toml``, stats, checkpoint and stderr; the replay's own log
-``replay.log``), a fresh key and the bus, starts the flight software as ``edt-bench run``
-does (:mod:`bench.loop.fsw_command`) and feeds it (:class:`bench.replay.feed.Feeder`).
+:class:`Session` gets a working folder (the flight software's ``{run_dir}``: its
+``fsw.toml``, stats, checkpoint and stderr; the replay's own log ``replay.log``), makes a
+fresh key and opens the bus, starts the flight software as ``edt-bench run`` does
+(:mod:`bench.loop.fsw_command`) -- before the log is read, when its first lines tell the step
+(:func:`bench.replay.log.peek_period_ms`), so that the flight software's start-up (seconds)
+overlaps the reading -- and feeds it (:class:`bench.replay.feed.Feeder`).
 
 **The source.** ``RUN_OR_LOG`` is a run folder (its ``bus.log``; its ``fsw.toml``, the
 ``[fsw]`` table the original edt-fsw flew, and its ``summary.json``, whose recorder verdicts
@@ -92,6 +94,8 @@ class FswChild:
         from protocols.bus import config_to_json
 
         self.cmd = fsw_cmd
+        self.period_s = period_s
+        self._early = False        # started by start_early(), not yet taken by start()
         values = fsw_cmd.values(bus_cfg, key_file, run_dir, period_s)
         if fsw_cmd.is_default:
             self.argv = edt_fsw_argv(python, run_dir, key_file, period_s)
@@ -138,7 +142,15 @@ class FswChild:
         one does not announce it (the handshake's re-sends find it)."""
         return None if self.ready_file is None else self.ready_file.exists()
 
+    def start_early(self) -> None:
+        """Start it now, before the feeding; the feeder's first :meth:`start` takes it."""
+        self.start()
+        self._early = self.proc is not None
+
     def start(self) -> None:
+        if self._early:
+            self._early = False
+            return
         if self.argv is None:
             return
         if self.ready_file is not None:
@@ -158,6 +170,7 @@ class FswChild:
         """SIGTERM (edt-fsw finishes its cycle and checkpoint), SIGKILL after the grace."""
         from telemetry.child import stop_child
 
+        self._early = False
         p, self.proc = self.proc, None
         if p is not None:
             # its whole process group (a launcher script and its program, docs/icd.md 3)
@@ -174,39 +187,67 @@ def prepare_run_dir(run_dir: Path, source: Source) -> None:
         (run_dir / "fsw.toml").write_text(NO_FSW_TOML)
 
 
-def feed(log, source: Source, fsw_cmd, bus_args, work: Path, step_timeout_s: float,
-         startup_timeout_s: float):
-    """Feed ``log`` to a flight software in ``work``; returns (Replayed, facts dict)."""
-    import can
+class Session:
+    """The replay's key, bus and flight software, opened before the log is read: the flight
+    software's start-up (imports, its kernels from the cache: seconds) then overlaps the
+    reading. :meth:`feed` feeds it; :meth:`close` stops it and removes the key, whatever
+    happened (a log that cannot be replayed stops it before its first frame).
 
-    from bench.replay.feed import Feeder, FswStartError
-    from protocols.bus import enlarge_rcvbuf, open_bus
-    from protocols.codec import Codec
-    from protocols.secoc import load_key_file, write_key_file
+    ``period_s``: the step the flight software is started for
+    (:func:`bench.replay.log.peek_period_ms`; None: started only by :meth:`feed`, for the
+    log's own step).
+    """
 
-    if log.restarts() and fsw_cmd.is_external:
-        fsw_cmd.refuse_process_faults(["fsw_crash_restart"])
-    prepare_run_dir(work, source)
-    key_dir = Path(tempfile.mkdtemp(prefix="edt-replay-key-"))
-    try:
-        if fsw_cmd.key_file is not None:
-            key_file, key = fsw_cmd.key_file, load_key_file(fsw_cmd.key_file)
-        else:
-            key_file = key_dir / "replay.key"
-            key = write_key_file(key_file)
-        bus_cfg, why = replay_bus(bus_args, own_group=not fsw_cmd.is_external)
+    def __init__(self, source: Source, fsw_cmd, bus_args, work: Path, period_s: float | None):
+        from protocols.bus import enlarge_rcvbuf, open_bus
+        from protocols.secoc import load_key_file, write_key_file
+
+        self.source, self.fsw_cmd, self.work = source, fsw_cmd, work
+        self.bus = self.child = None
+        self.key_dir = Path(tempfile.mkdtemp(prefix="edt-replay-key-"))
+        try:
+            prepare_run_dir(work, source)
+            if fsw_cmd.key_file is not None:
+                self.key_file, self.key = fsw_cmd.key_file, load_key_file(fsw_cmd.key_file)
+            else:
+                self.key_file = self.key_dir / "replay.key"
+                self.key = write_key_file(self.key_file)
+            self.bus_cfg, self.why = replay_bus(bus_args, own_group=not fsw_cmd.is_external)
+            try:
+                self.bus, _ = open_bus(self.bus_cfg)
+            except Exception as exc:  # noqa: BLE001
+                raise BenchError(f"cannot open the replay's bus: {exc}") from None
+            enlarge_rcvbuf(self.bus)
+            if period_s is not None and not fsw_cmd.is_external:
+                self.child = FswChild(fsw_cmd, self.bus_cfg, self.key_file, work, period_s)
+                self.child.start_early()
+        except BaseException:
+            self.close()
+            raise
+
+    def feed(self, log, step_timeout_s: float, startup_timeout_s: float):
+        """Feed ``log`` to the flight software; returns (Replayed, facts dict)."""
+        import can
+
+        from bench.replay.feed import Feeder, FswStartError
+        from protocols.codec import Codec
+
+        fsw_cmd = self.fsw_cmd
+        if log.restarts() and fsw_cmd.is_external:
+            fsw_cmd.refuse_process_faults(["fsw_crash_restart"])
+        period_s = log.period_ms / 1000.0
+        if self.child is not None and self.child.period_s != period_s:
+            self.child.stop()               # started for another step than the log's
+            self.child = None
+        if self.child is None:
+            self.child = FswChild(fsw_cmd, self.bus_cfg, self.key_file, self.work, period_s)
         if fsw_cmd.is_external:
             print(f"edt-bench replay: --fsw external: starting no flight software; waiting "
-                  f"{startup_timeout_s:g} s for its first authenticated answer ({why}; key "
-                  f"{key_file})", file=sys.stderr, flush=True)
-        try:
-            bus, _ = open_bus(bus_cfg)
-        except Exception as exc:  # noqa: BLE001
-            raise BenchError(f"cannot open the replay's bus: {exc}") from None
-        enlarge_rcvbuf(bus)
-        child = FswChild(fsw_cmd, bus_cfg, key_file, work, log.period_ms / 1000.0)
-        writer = can.CanutilsLogWriter(work / "replay.log", channel="replay")
-        feeder = Feeder(bus, Codec(key=key), child, writer, step_timeout_s,
+                  f"{startup_timeout_s:g} s for its first authenticated answer ({self.why}; "
+                  f"key {self.key_file})", file=sys.stderr, flush=True)
+        child = self.child
+        writer = can.CanutilsLogWriter(self.work / "replay.log", channel="replay")
+        feeder = Feeder(self.bus, Codec(key=self.key), child, writer, step_timeout_s,
                         startup_timeout_s)
         try:
             out = feeder.run(log)
@@ -215,9 +256,15 @@ def feed(log, source: Source, fsw_cmd, bus_args, work: Path, step_timeout_s: flo
         finally:
             child.stop()
             writer.stop()
-            bus.shutdown()
-    finally:
-        shutil.rmtree(key_dir, ignore_errors=True)
-    kept = child.keeper.kept if child.keeper is not None else {}
-    return out, {"bus": why, "fsw": fsw_cmd.describe(), "fsw_exit_codes": child.exit_codes,
-                 "checkpoints_kept": kept}
+        kept = child.keeper.kept if child.keeper is not None else {}
+        return out, {"bus": self.why, "fsw": fsw_cmd.describe(),
+                     "fsw_exit_codes": child.exit_codes, "checkpoints_kept": kept}
+
+    def close(self) -> None:
+        """Stop the flight software, close the bus, remove the key (idempotent)."""
+        if self.child is not None:
+            self.child.stop()
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+        shutil.rmtree(self.key_dir, ignore_errors=True)
