@@ -1,9 +1,10 @@
 """edt-bench replay's feeder without a bus or a process (issue 20): a queue-backed fake bus and
 a fake clock stand in for them.
 
-Checked: the next step's frames, made while the flight software computes (ahead of its
-answers), are byte for byte those made on demand, in the same order, across a restart; the
-replay's own log gets every frame in the order sent and received; the handshake sends again
+Checked: the frames sent are byte for byte each step's own (its recorded frames and new
+PLANT_AUTHs, one counter sequence), in order, across a restart; the replay's own log gets
+every frame in the order sent and received (each step's burst logged before it goes out,
+after the answers to the step before); the handshake sends again
 at once when the flight software says it listens (its ready file), not at the next 0.5 s
 re-send, and keeps its re-sends for one that does not say.
 """
@@ -108,7 +109,7 @@ def _feeder(tmp_path, listen_at=0.0, says=True, steps=20, silent=(8, 9)):
     return feeder, log, bus, writer, key
 
 
-def test_frames_made_ahead_are_those_made_on_demand_and_logged_in_order(tmp_path):
+def test_the_frames_sent_are_each_steps_own_and_logged_in_order(tmp_path):
     feeder, log, bus, writer, key = _feeder(tmp_path)
     out = feeder.run(log)
     fed = [s for s in log.steps if s.k not in (8, 9)]

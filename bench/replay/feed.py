@@ -141,10 +141,8 @@ class Feeder:
         t0 = self.clock()
         running = False
         feed_s = 0.0
-        steps = log.steps
-        ahead = None                 # (k, messages) of the next step, made while waiting
         try:
-            for i, step in enumerate(steps):
+            for step in log.steps:
                 if step.restart and running:
                     self.fsw.stop()
                     running = False
@@ -159,10 +157,7 @@ class Feeder:
                     self._handshake(step)
                 else:
                     t = self.clock()
-                    msgs = ahead[1] if ahead is not None and ahead[0] == step.k else \
-                        self._prepare(step)
-                    self._send_all(msgs)
-                    ahead = self._ahead(steps, i)
+                    self._feed(step)
                     self._collect(step.k, self._wait_s())
                     feed_s += self.clock() - t
                 if step.keep_checkpoint:
@@ -177,14 +172,6 @@ class Feeder:
         self.out.wall_s = self.clock() - t0
         self.out.feed_wall_s = feed_s
         return self.out
-
-    def _ahead(self, steps: list, i: int):
-        """(k, messages) of the step after ``steps[i]`` when it is the next one sent (no stop
-        or restart between), made now, while the flight software computes step i's answers;
-        else None. Made in the order they are sent, so every counter is as without it."""
-        if steps[i].stop_after or i + 1 >= len(steps) or steps[i + 1].restart:
-            return None
-        return steps[i + 1].k, self._prepare(steps[i + 1])
 
     # ---- sending --------------------------------------------------------------------------
     def _prepare(self, step) -> list:
@@ -207,19 +194,21 @@ class Feeder:
         return out
 
     def _feed(self, step) -> None:
-        """Send the step's inputs (:meth:`_prepare`)."""
-        self._send_all(self._prepare(step))
-
-    def _send_all(self, msgs: list) -> None:
-        """Send ``msgs`` back to back; then log them, after what was received before them."""
-        send = self.bus.send
+        """Send the step's inputs (:meth:`_prepare`); the flight software is idle, waiting for
+        them, while they are made and logged (with what it answered before): then they go
+        out back to back and it has the machine to itself (on a loaded machine, work done
+        while the other process waits costs nothing; work beside it, its time)."""
+        msgs = self._prepare(step)
+        now = time.time()
         for msg in msgs:
-            msg.timestamp = time.time()
-            send(msg)
-        self.out.frames_sent += len(msgs)
+            msg.timestamp = now
         if self.writer is not None:
             self._unlogged += msgs
             self._flush_log()
+        send = self.bus.send
+        for msg in msgs:
+            send(msg)
+        self.out.frames_sent += len(msgs)
 
     def _flush_log(self) -> None:
         """Hand the frames sent and received so far to the writer, in that order."""
@@ -291,7 +280,7 @@ class Feeder:
             if msg is None:
                 continue
             if self.writer is not None:
-                self._unlogged.append(msg)   # written after the next sends (_send_all)
+                self._unlogged.append(msg)   # written before the next sends (_feed)
             frame = self._decode(msg)
             if frame is None:
                 continue
