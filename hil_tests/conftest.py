@@ -80,7 +80,8 @@ def _shares_a_fixture(item) -> bool:
 # Tests that measure time or throughput against a bound, and ran short of it with a second
 # test beside them on this 2-core host, or that change what every test shares: under
 # pytest-xdist each runs alone (an exclusive lock; every other test holds it shared), and they
-# are handed out last. Their bounds are unchanged.
+# are handed out after the long tests, before the short ones (an exclusive test waits for the
+# other worker's test in hand: a short one then). Their bounds are unchanged.
 EXCLUSIVE = {
     # not a timing test: bus_down takes the loopback down (ip link set lo down) in the network
     # namespace every worker shares; the soak beside it lost 5 steps ("Network is unreachable")
@@ -102,14 +103,59 @@ def _is_exclusive(item) -> bool:
     return item.nodeid.split("/")[-1] in EXCLUSIVE
 
 
+# The bus stage's long tests and shared runs: wall time [s] of set-up + call + tear-down, from
+# `make test-bus-udp PYTEST_ARGS=--durations=40` (2026-12-25, load 10-12 on 2 cores; the
+# sensor, frame and restart runs compiled the numba kernels: a cold cache). Only the order of
+# the work units uses it, longest first, so that no long test starts last and holds up the end
+# (the whole campaign, 283 s, was handed out after 70 of 87 tests and ran on alone); a figure
+# out of date costs minutes, never a result. A key is a test (file::name[id]) or a shared-run
+# module (file).
+EXPECTED_S = {
+    "test_verify_fsw.py::test_edt_fsw_passes_the_whole_campaign": 283,
+    "test_faults_sensors.py": 245,
+    "test_faults_frames.py": 240,
+    "test_fsw_restart.py::test_killed_edt_fsw_restarts_warm_and_reconverges_within_60_s": 145,
+    "test_verify_fsw.py::test_a_broken_flight_software_fails_the_named_requirement[never_open]":
+        121,
+    "test_demo.py": 70,
+    "test_verify_fsw.py::test_a_broken_flight_software_fails_the_named_requirement[wrong_key]":
+        52,
+    "test_verify_fsw.py::test_frames_not_sent_are_not_applicable_never_passed": 51,
+    "test_fsw_c_process.py": 50,
+    "test_verify_fsw.py::test_edt_fsw_passes_a_fast_subset": 49,
+    "test_faults_bus.py": 40,
+    "test_no_silence.py::test_demo_like_run_has_no_unplanned_event": 37,
+    "test_ground_station.py::test_a_dead_and_a_restarted_fsw_are_what_the_station_is_told": 35,
+    "test_fsw_c_loop.py": 35,
+    "test_verify_fsw.py::test_a_broken_flight_software_fails_the_named_requirement[late]": 28,
+    "test_ground_station.py::test_a_pymavlink_ground_station_commands_the_bench": 27,
+    "test_hil_loop.py::test_lockstep_active_with_rerun": 25,
+}
+
+
+#: Tests that must not be among the first work units (one per worker: what runs first fills
+#: numba's cache after a source change) for what they measure: the whole campaign's TIM-05 is a
+#: start-up within 60 s, and a cold cache makes edt-fsw's first start-up compile for ~200 s.
+AFTER_THE_FIRST = ("test_verify_fsw.py::test_edt_fsw_passes_the_whole_campaign",)
+
+
+def _expected_s(key: str, members) -> float:
+    """A work unit's expected wall time [s]: its module's and its tests' EXPECTED_S (0 when
+    none is listed)."""
+    module = EXPECTED_S.get(key.split("/")[-1], 0) if "::" not in key else 0
+    return module + sum(EXPECTED_S.get(m.nodeid.split("/")[-1], 0) for m in members)
+
+
 def _xdist_schedule(items) -> None:
     """Under pytest-xdist (``-n N --dist loadgroup --no-loadscope-reorder``, as the Makefile
     runs it): a module whose tests share a module/class fixture is one work unit
     (``xdist_group``), so its expensive run is made once; and the work units are handed out
-    longest first (tests marked ``slow``, then shared-run modules with the most tests, then the
-    rest in their usual order), so that no long test starts last and holds up the end; the
-    EXCLUSIVE ones (and their module's unit) go last. Only the order and the worker change;
-    every test runs as it would alone."""
+    longest first: those in EXPECTED_S, longest first; then the EXCLUSIVE ones (and their
+    module's unit), so that each waits for a short test only; then tests marked ``slow``,
+    shared-run modules with the most tests, the rest in their usual order. So no long test
+    starts last and holds up the end. A test in AFTER_THE_FIRST is moved out of the first
+    unit of each worker. Only the order and the worker change; every test runs as it would
+    alone."""
     units: dict[str, list] = {}
     for item in items:
         key = item.nodeid
@@ -120,16 +166,23 @@ def _xdist_schedule(items) -> None:
 
     def rank(entry):
         index, (key, members) = entry
+        expected = _expected_s(key, members)
         if any(_is_exclusive(m) for m in members):
-            return (3, -len(members), index)
+            return (1, -expected, -len(members), index)
+        if expected:
+            return (0, -expected, 0, index)
         if any(m.get_closest_marker("slow") is not None for m in members):
-            return (0, 0, index)
+            return (2, 0, 0, index)
         if len(members) > 1 or members[0].get_closest_marker("xdist_group") is not None:
-            return (1, -len(members), index)
-        return (2, 0, index)
+            return (3, 0, -len(members), index)
+        return (4, 0, 0, index)
 
-    ordered = sorted(enumerate(units.items()), key=rank)
-    items[:] = [m for _, (_, members) in ordered for m in members]
+    ordered = [unit for _, unit in sorted(enumerate(units.items()), key=rank)]
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "2"))
+    for i, (key, members) in list(enumerate(ordered[:workers])):
+        if any(m.nodeid.split("/")[-1] in AFTER_THE_FIRST for m in members):
+            ordered.insert(workers, ordered.pop(i))
+    items[:] = [m for _, members in ordered for m in members]
 
 
 @pytest.hookimpl(hookwrapper=True)
