@@ -3,8 +3,7 @@ a fake clock stand in for them.
 
 Checked: the frames sent are byte for byte each step's own (its recorded frames and new
 PLANT_AUTHs, one counter sequence), in order, across a restart; the replay's own log gets
-every frame in the order sent and received (each step's burst logged before it goes out,
-after the answers to the step before); the handshake sends again
+every frame in the order sent and received; the handshake sends again
 at once when the flight software says it listens (its ready file), not at the next 0.5 s
 re-send, and keeps its re-sends for one that does not say.
 """
@@ -117,7 +116,7 @@ def test_the_frames_sent_are_each_steps_own_and_logged_in_order(tmp_path):
     assert not out.unanswered and not out.unauthenticated and not out.incomplete
     # the reference: the same steps' frames made one at a time, by a feeder of the same key
     ref = Feeder(None, Codec(key=key), None)
-    per_step = [[(m.arbitration_id, bytes(m.data)) for m in ref._prepare(s)] for s in fed]
+    per_step = [[(m.arbitration_id, bytes(m.data)) for m in ref._frames(s)] for s in fed]
     expected = [f for sent in per_step for f in sent]
     assert [(i, d) for _, i, d in bus.sent] == expected
     assert out.frames_sent == len(expected)

@@ -8,7 +8,8 @@ Prints, for one 3000 s log of the ``demo`` scenario (lock-step; a ``fsw_crash_re
 2. per replay into the flight software, against its own recorded answers: the wall time in
    all (process start to exit: imports, reading the log, the flight software's starts and
    restart, the diff), the lock-step feeding alone (``feed_wall_s``), what is not feeding,
-   and simulated seconds per wall second (in all, and feeding);
+   simulated seconds per wall second (in all, and feeding), and the CPU time of the replay
+   and its flight software (user + system: steadier than the wall time on a shared machine);
 3. over the ``--repeats`` replays (the machine is shared: read the min and the median), the
    same figures' min / median, the ratio to the 10 s target, and with ``--reference`` the
    ratio against replays with ``EDT_PERF_REFERENCE=1`` (the reference paths: cantools, re-keyed
@@ -30,6 +31,7 @@ import argparse
 import json
 import os
 import random
+import resource
 import statistics
 import subprocess
 import sys
@@ -66,13 +68,17 @@ def replay_once(run: Path, fsw: str, reference: bool) -> dict:
     env.pop("EDT_PERF_REFERENCE", None)
     if reference:
         env["EDT_PERF_REFERENCE"] = "1"
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall, r = bench("replay", run, "--json", "--fsw", fsw, env=env)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # the replayer and its flight software (a waited-for grandchild), user + system
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if r.returncode not in (0, 1):      # 1: answers differ (timing is what this measures)
         sys.exit(f"edt-bench replay: exit {r.returncode}\n{r.stderr[-2000:]}")
     rep = json.loads(r.stdout)
     sim_s = rep["steps"] * rep["period_s"]
     feed = rep["replay"]["feed_wall_s"]
-    return {"wall_s": wall, "feed_s": feed, "other_s": wall - feed, "sim_s": sim_s,
+    return {"wall_s": wall, "feed_s": feed, "other_s": wall - feed, "sim_s": sim_s, "cpu_s": cpu,
             "steps": rep["steps"], "starts": len(rep["starts"]), "fsw": rep["fsw"],
             "identical": rep["identical"], "ok": rep["ok"],
             "diverged": rep["diff"].get("diverged", [])[:4],
@@ -83,7 +89,7 @@ def line(tag: str, f: dict) -> str:
     return (f"{tag}: {f['wall_s']:6.2f} s wall in all ({f['sim_s'] / f['wall_s']:4.0f}x), "
             f"{f['feed_s']:6.2f} s feeding ({f['sim_s'] / f['feed_s']:4.0f}x, "
             f"{1e3 * f['feed_s'] / f['steps']:.2f} ms/step), {f['other_s']:5.2f} s not "
-            f"feeding; identical {f['identical']}; load {f['load']:.1f}"
+            f"feeding, {f['cpu_s']:5.2f} s CPU; identical {f['identical']}; load {f['load']:.1f}"
             + ("" if f["ok"] else f" (diverged: {', '.join(f['diverged'])})"))
 
 
@@ -91,14 +97,15 @@ def summary(tag: str, runs: list[dict]) -> dict:
     """min / median of the figures of ``runs``; printed."""
     sim_s = runs[0]["sim_s"]
     out = {}
-    for key in ("wall_s", "feed_s", "other_s"):
+    for key in ("wall_s", "feed_s", "other_s", "cpu_s"):
         values = [r[key] for r in runs]
         out[key] = (min(values), statistics.median(values))
     w, f = out["wall_s"], out["feed_s"]
     print(f"{tag} ({len(runs)} replays) min / median: {w[0]:.2f} / {w[1]:.2f} s wall in all "
           f"({sim_s / w[0]:.0f}x / {sim_s / w[1]:.0f}x sim per wall), {f[0]:.2f} / {f[1]:.2f} s "
           f"feeding ({sim_s / f[0]:.0f}x / {sim_s / f[1]:.0f}x), not feeding "
-          f"{out['other_s'][0]:.2f} / {out['other_s'][1]:.2f} s")
+          f"{out['other_s'][0]:.2f} / {out['other_s'][1]:.2f} s, CPU {out['cpu_s'][0]:.2f} / "
+          f"{out['cpu_s'][1]:.2f} s")
     return out
 
 
@@ -137,7 +144,8 @@ def main(argv=None) -> int:
     if ref:
         r = summary("reference paths (EDT_PERF_REFERENCE=1)", ref)
         print(f"ratio reference / replay (median): {r['wall_s'][1] / s['wall_s'][1]:.2f} "
-              f"(in all), {r['feed_s'][1] / s['feed_s'][1]:.2f} (feeding)")
+              f"(in all), {r['feed_s'][1] / s['feed_s'][1]:.2f} (feeding), "
+              f"{r['cpu_s'][1] / s['cpu_s'][1]:.2f} (CPU)")
     if run_wall is not None:
         print(f"ratio replay / closed loop (median): {s['wall_s'][1] / run_wall:.2f} "
               f"(in all), {s['feed_s'][1] / run_wall:.2f} (feeding)")

@@ -134,89 +134,73 @@ class Feeder:
         self._misses = 0
         self._sends_health: bool | None = None    # does it send FSW_HEALTH (ICD 10)?
         self._tail_s = 0.0        # the latest optional frame after its EDT_SWITCH_CMD [s]
-        self._unlogged: list = []     # frames sent and received, not yet given to the writer
 
     def run(self, log) -> Replayed:
         """Feed every step; return what was answered."""
         t0 = self.clock()
         running = False
         feed_s = 0.0
-        try:
-            for step in log.steps:
-                if step.restart and running:
-                    self.fsw.stop()
-                    running = False
-                if not running:
-                    if self.out.starts and not step.restart:
-                        continue             # stopped before an outage: until the restart
-                    if self.out.starts:
-                        self.fsw.restore_checkpoint()
-                    self.fsw.start()
-                    running = True
-                    self.out.starts.append(step.k)
-                    self._handshake(step)
-                else:
-                    t = self.clock()
-                    self._feed(step)
-                    self._collect(step.k, self._wait_s())
-                    feed_s += self.clock() - t
-                if step.keep_checkpoint:
-                    self.fsw.keep_checkpoint(step.k)
-                if step.stop_after:
-                    self.fsw.stop()
-                    running = False
-            if running:
+        for step in log.steps:
+            if step.restart and running:
                 self.fsw.stop()
-        finally:
-            self._flush_log()
+                running = False
+            if not running:
+                if self.out.starts and not step.restart:
+                    continue                 # stopped before an outage: until the restart
+                if self.out.starts:
+                    self.fsw.restore_checkpoint()
+                self.fsw.start()
+                running = True
+                self.out.starts.append(step.k)
+                self._handshake(step)
+            else:
+                t = self.clock()
+                self._feed(step)
+                self._collect(step.k, self._wait_s())
+                feed_s += self.clock() - t
+            if step.keep_checkpoint:
+                self.fsw.keep_checkpoint(step.k)
+            if step.stop_after:
+                self.fsw.stop()
+                running = False
+        if running:
+            self.fsw.stop()
         self.out.wall_s = self.clock() - t0
         self.out.feed_wall_s = feed_s
         return self.out
 
     # ---- sending --------------------------------------------------------------------------
-    def _prepare(self, step) -> list:
-        """The step's inputs as messages, in the order sent: each secured one followed by its
-        new PLANT_AUTH, a GND_CMD with its MAC made again, a refused frame as recorded."""
+    def _frames(self, step):
+        """The step's inputs as messages, in the order sent, each made as it is wanted (a
+        generator): each secured one followed by its new PLANT_AUTH, a GND_CMD with its MAC
+        made again, a refused frame as recorded."""
         codec = self.codec
-        out = []
         for rec in step.inputs:
             msg = rec.message()
-            out.append(msg)
             if rec.refused:                  # as it was on the bus: refused again
+                yield msg
                 continue
             name = rec.frame.name
             if codec.authenticated(name):                # GND_CMD: its own MAC
                 ref = self._last_k if self._last_k is not None else step.k
                 with_mac(codec, msg, self.ground.full_step(rec.frame.signals["STEP"], ref))
-            elif codec.secured_by(name) is not None:
-                out.append(codec.crypto_pdu(msg, step.k))
+                yield msg
+                continue
+            yield msg
+            if codec.secured_by(name) is not None:
+                yield codec.crypto_pdu(msg, step.k)
         self._last_k = step.k
-        return out
 
     def _feed(self, step) -> None:
-        """Send the step's inputs (:meth:`_prepare`); the flight software is idle, waiting for
-        them, while they are made and logged (with what it answered before): then they go
-        out back to back and it has the machine to itself (on a loaded machine, work done
-        while the other process waits costs nothing; work beside it, its time)."""
-        msgs = self._prepare(step)
-        now = time.time()
-        for msg in msgs:
-            msg.timestamp = now
-        if self.writer is not None:
-            self._unlogged += msgs
-            self._flush_log()
-        send = self.bus.send
-        for msg in msgs:
-            send(msg)
-        self.out.frames_sent += len(msgs)
-
-    def _flush_log(self) -> None:
-        """Hand the frames sent and received so far to the writer, in that order."""
-        if self.writer is not None and self._unlogged:
-            write = self.writer.on_message_received
-            for msg in self._unlogged:
-                write(msg)
-            self._unlogged.clear()
+        """Send the step's inputs, each as soon as it is made: the flight software works on
+        the first while the next are made (measured: faster than making them all first, or
+        ahead, while it computes the step before; docs/replay.md, Speed)."""
+        for msg in self._frames(step):
+            msg.timestamp = time.time()
+            self.bus.send(msg)
+            self.out.frames_sent += 1
+            if self.writer is not None:
+                self.writer.on_message_received(msg)
 
     def _handshake(self, step) -> None:
         """Repeat the step's frames until it is answered (module docstring), and once more at
@@ -280,7 +264,7 @@ class Feeder:
             if msg is None:
                 continue
             if self.writer is not None:
-                self._unlogged.append(msg)   # written before the next sends (_feed)
+                self.writer.on_message_received(msg)
             frame = self._decode(msg)
             if frame is None:
                 continue

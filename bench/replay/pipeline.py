@@ -9,7 +9,8 @@ software, started while the logs are read (its start-up takes seconds), is stopp
 ``--out DIR`` gets the replay's folder: ``report.json``, ``answers.log`` (the golden-log form
 of this replay: :mod:`bench.replay.golden`), ``replay.log`` (every frame the replay sent and
 received, with its PDUs, candump format), and the flight software's ``fsw.toml``,
-``fsw_stats.json``, ``fsw_nvm.bin`` and ``fsw.stderr``. It is built in a temporary folder beside
+``fsw_stats.json``, ``fsw_nvm.bin``, ``fsw.stderr`` and (edt-fsw) ``fsw.ready``, its kernels'
+report at start (:mod:`jitcache.watch`). It is built in a temporary folder beside
 DIR and renamed to DIR at the end, so DIR holds a whole replay or nothing.
 """
 from __future__ import annotations
