@@ -179,9 +179,11 @@ def _xdist_schedule(items) -> None:
 
     ordered = [unit for _, unit in sorted(enumerate(units.items()), key=rank)]
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "2"))
-    for i, (key, members) in list(enumerate(ordered[:workers])):
-        if any(m.nodeid.split("/")[-1] in AFTER_THE_FIRST for m in members):
-            ordered.insert(workers, ordered.pop(i))
+    late = [u for u in ordered[:workers]
+            if any(m.nodeid.split("/")[-1] in AFTER_THE_FIRST for m in u[1])]
+    first = [u for u in ordered[:workers] if u not in late]
+    n = workers - len(first)
+    ordered = first + ordered[workers:workers + n] + late + ordered[workers + n:]
     items[:] = [m for _, members in ordered for m in members]
 
 

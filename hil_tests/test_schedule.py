@@ -1,0 +1,67 @@
+"""The order conftest hands the bus tests to pytest-xdist's workers (``_xdist_schedule``): the
+shared runs stay one unit, long units go first (EXPECTED_S), the EXCLUSIVE ones after them and
+before the short ones, and the whole verify campaign never in a worker's first unit."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import pytest
+
+from hil_tests import conftest
+
+CAMPAIGN = "test_verify_fsw.py::test_edt_fsw_passes_the_whole_campaign"
+NEVER_OPEN = ("test_verify_fsw.py::test_a_broken_flight_software_fails_the_named_requirement"
+              "[never_open]")
+
+
+class FakeItem:
+    """What _xdist_schedule reads of a pytest item: its node ID, fixtures and markers."""
+
+    def __init__(self, tail: str, scope: str | None = None):
+        self.nodeid = f"hil_tests/{tail}"
+        defs = {"run": [SimpleNamespace(scope=scope)]} if scope else {}
+        self._fixtureinfo = SimpleNamespace(names_closure=list(defs), name2fixturedefs=defs)
+        self.markers: list = []
+
+    def get_closest_marker(self, name):
+        return next((m for m in self.markers if m.name == name), None)
+
+    def add_marker(self, mark):
+        self.markers.append(mark.mark)
+
+
+def tails(items) -> list[str]:
+    return [i.nodeid.split("/", 1)[1] for i in items]
+
+
+def test_long_units_first_then_the_exclusive_ones_then_the_rest(monkeypatch):
+    monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "2")
+    short = ["test_a.py::test_short", "test_b.py::test_short"]
+    exclusive = "test_hil_loop.py::test_realtime_30s_timing"
+    shared = [f"test_faults_sensors.py::test_{n}" for n in ("run_is_ok", "tam_stuck")]
+    items = [FakeItem(t) for t in short] + [FakeItem(exclusive), FakeItem(NEVER_OPEN)] + \
+        [FakeItem(t, "module") for t in shared] + [FakeItem(CAMPAIGN)]
+    conftest._xdist_schedule(items)
+    # the campaign (the longest) moves behind the first unit of each of the two workers
+    assert tails(items) == [*shared, NEVER_OPEN, CAMPAIGN, exclusive, *short]
+    assert all(i.get_closest_marker("xdist_group").args == ("hil_tests/test_faults_sensors.py",)
+               for i in items[:2])
+    assert all(i.get_closest_marker("xdist_group") is None for i in items[2:])
+
+
+@pytest.mark.parametrize("workers", [1, 3])
+def test_the_campaign_is_never_a_workers_first_unit(monkeypatch, workers):
+    monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", str(workers))
+    items = [FakeItem(t) for t in ("test_a.py::test_x", "test_b.py::test_y", NEVER_OPEN,
+                                   CAMPAIGN)]
+    conftest._xdist_schedule(items)
+    assert tails(items).index(CAMPAIGN) == workers
+
+
+def test_every_long_figure_names_a_test_or_module_that_exists():
+    """An EXPECTED_S key that no longer matches anything would silently stop ordering."""
+    root = conftest.Path(conftest.__file__).parent
+    for key in list(conftest.EXPECTED_S) + list(conftest.AFTER_THE_FIRST):
+        module, _, name = key.partition("::")
+        source = (root / module).read_text()
+        assert not name or f"def {name.split('[')[0]}(" in source, key
