@@ -104,32 +104,33 @@ def _is_exclusive(item) -> bool:
 
 
 # The bus stage's long tests and shared runs: wall time [s] of set-up + call + tear-down, from
-# `make test-bus-udp PYTEST_ARGS=--durations=40` (2026-12-25, load 10-12 on 2 cores; the
-# sensor, frame and restart runs compiled the numba kernels: a cold cache). Only the order of
-# the work units uses it, longest first, so that no long test starts last and holds up the end
-# (the whole campaign, 283 s, was handed out after 70 of 87 tests and ran on alone); a figure
+# `make test-bus-udp PYTEST_ARGS=--durations=60` (2026-12-25 02:27 UTC, load 1.5-3 on 2 cores,
+# numba's cache warm as make test leaves it after the unit stage). Only the order of the work
+# units uses it, longest first, so that no long test starts last and holds up the end (in file
+# order the whole campaign was handed out after 70 of 88 tests and ran on alone); a figure
 # out of date costs minutes, never a result. A key is a test (file::name[id]) or a shared-run
 # module (file).
+_BROKEN = "test_verify_fsw.py::test_a_broken_flight_software_fails_the_named_requirement"
 EXPECTED_S = {
-    "test_verify_fsw.py::test_edt_fsw_passes_the_whole_campaign": 283,
-    "test_faults_sensors.py": 245,
-    "test_faults_frames.py": 240,
-    "test_fsw_restart.py::test_killed_edt_fsw_restarts_warm_and_reconverges_within_60_s": 145,
-    "test_verify_fsw.py::test_a_broken_flight_software_fails_the_named_requirement[never_open]":
-        121,
-    "test_demo.py": 70,
-    "test_verify_fsw.py::test_a_broken_flight_software_fails_the_named_requirement[wrong_key]":
-        52,
-    "test_verify_fsw.py::test_frames_not_sent_are_not_applicable_never_passed": 51,
-    "test_fsw_c_process.py": 50,
-    "test_verify_fsw.py::test_edt_fsw_passes_a_fast_subset": 49,
-    "test_faults_bus.py": 40,
-    "test_no_silence.py::test_demo_like_run_has_no_unplanned_event": 37,
-    "test_ground_station.py::test_a_dead_and_a_restarted_fsw_are_what_the_station_is_told": 35,
-    "test_fsw_c_loop.py": 35,
-    "test_verify_fsw.py::test_a_broken_flight_software_fails_the_named_requirement[late]": 28,
-    "test_ground_station.py::test_a_pymavlink_ground_station_commands_the_bench": 27,
-    "test_hil_loop.py::test_lockstep_active_with_rerun": 25,
+    "test_verify_fsw.py::test_edt_fsw_passes_the_whole_campaign": 253,
+    f"{_BROKEN}[never_open]": 115,
+    "test_bus_attacks.py": 98,
+    "test_demo.py": 55,
+    f"{_BROKEN}[wrong_key]": 48,
+    "test_verify_fsw.py::test_edt_fsw_passes_a_fast_subset": 41,
+    "test_verify_fsw.py::test_frames_not_sent_are_not_applicable_never_passed": 40,
+    "test_faults_frames.py": 32,
+    "test_fsw_restart.py": 32,
+    "test_no_silence.py::test_demo_like_run_has_no_unplanned_event": 30,
+    "test_ground_station.py::test_a_dead_and_a_restarted_fsw_are_what_the_station_is_told": 28,
+    "test_faults_sensors.py": 28,
+    "test_soak.py::test_soak_smoke_15s": 23,
+    f"{_BROKEN}[late]": 22,
+    "test_verdict_runs.py::"
+    "test_a_starved_recorder_in_a_paced_run_is_recording_incomplete_not_an_attack": 19,
+    "test_ground_mavproxy.py::test_mavproxy_reads_parameters_and_overrides_the_switch": 18,
+    "test_faults_bus.py": 17,
+    "test_ground_station.py::test_a_pymavlink_ground_station_commands_the_bench": 16,
 }
 
 

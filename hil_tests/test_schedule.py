@@ -34,8 +34,12 @@ def tails(items) -> list[str]:
     return [i.nodeid.split("/", 1)[1] for i in items]
 
 
+FIGURES = {CAMPAIGN: 250, "test_faults_sensors.py": 200, NEVER_OPEN: 100}
+
+
 def test_long_units_first_then_the_exclusive_ones_then_the_rest(monkeypatch):
     monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "2")
+    monkeypatch.setattr(conftest, "EXPECTED_S", FIGURES)
     short = ["test_a.py::test_short", "test_b.py::test_short"]
     exclusive = "test_hil_loop.py::test_realtime_30s_timing"
     shared = [f"test_faults_sensors.py::test_{n}" for n in ("run_is_ok", "tam_stuck")]
@@ -52,6 +56,7 @@ def test_long_units_first_then_the_exclusive_ones_then_the_rest(monkeypatch):
 @pytest.mark.parametrize("workers", [1, 3])
 def test_the_campaign_is_never_a_workers_first_unit(monkeypatch, workers):
     monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", str(workers))
+    monkeypatch.setattr(conftest, "EXPECTED_S", FIGURES)
     items = [FakeItem(t) for t in ("test_a.py::test_x", "test_b.py::test_y", NEVER_OPEN,
                                    CAMPAIGN)]
     conftest._xdist_schedule(items)
