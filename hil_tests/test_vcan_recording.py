@@ -60,6 +60,13 @@ EXPECTED_FAULTS: dict[str, frozenset[str]] = {
     # log's own restart: "0 -> 0", "6 -> 9", the flight software's counters from 0 again)
     "hil_tests/test_fsw_c_loop.py::test_replayed_across_a_restart_it_differs_from_edt_fsw_only_by_its_cold_start":
         frozenset({"counter"}),
+    # edt-bench verify's scripted node: step 5's SIM_TIME and PLANT_AUTH again at steps 40-44
+    # and the genuine GND_CMD of step 60 again (old counters: "7 -> 0", "5 -> 4"), a SIM_TIME
+    # and a GND_CMD under another key's MAC; the broken doubles (wrong_key signs with another
+    # key) and the restart (FLT-04: the new process's counters from 0). Measured: the C
+    # flight software's lock-step groups on vcan0 in the UML guest passed, and the recording
+    # check then failed on 26 such counter breaks only.
+    "hil_tests/test_verify_fsw.py::": frozenset({"counter", "bad_mac"}),
 }
 #: Tests that attack the bus on purpose (edt-bench inject): their windows carry frames of every
 #: kind no bench node sends (unknown and extended IDs, remote frames, bad CRCs, counters out of
