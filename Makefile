@@ -12,9 +12,15 @@ PYTEST_TMP := $(CURDIR)/.pytest-tmp
 # Workers per pytest run (pytest-xdist). hil_tests/conftest.py keeps the tests that share a
 # module's run on one worker and hands out the long ones first. PYTEST_WORKERS=0: one process.
 PYTEST_WORKERS ?= 2
+# Workers of the bus stage (make test-bus-udp): its tests mostly wait (paced and real-time
+# sessions, start-up waits): with 3 workers it used 63 % of one core of the two (docs/ci.md,
+# "Stage 2's time"). The EXCLUSIVE tests still run alone.
+PYTEST_BUS_WORKERS ?= 3
 # PYTEST_ARGS: more pytest options for the unit, bus-udp and browser runs (e.g. --durations=0).
 PYTEST_ARGS ?=
-XDIST := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder)
+xdist = $(if $(filter 0,$(1)),,-n $(1) --dist loadgroup --no-loadscope-reorder)
+XDIST := $(call xdist,$(PYTEST_WORKERS))
+XDIST_BUS := $(call xdist,$(PYTEST_BUS_WORKERS))
 
 .PHONY: demo test venv fsw-c test-install test-unit test-bus-udp test-browser test-vcan clean help
 
@@ -84,7 +90,7 @@ test-unit: $(STAMP) fsw-c
 test-bus-udp: $(STAMP) fsw-c
 	@echo "== bus tests over udp_host (host-only multicast on loopback)"
 	@mkdir -p $(PYTEST_TMP)
-	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q $(XDIST) --durations=10 --basetemp=$(PYTEST_TMP)/bus-udp $(PYTEST_ARGS) -m "bus and not browser" hil_tests
+	EDT_TEST_BUS=udp_host bash tools/netns_run.sh $(BIN)/python -m pytest -q $(XDIST_BUS) --durations=10 --basetemp=$(PYTEST_TMP)/bus-udp $(PYTEST_ARGS) -m "bus and not browser" hil_tests
 
 # The dashboard in a real browser: Debian's chromium (installed here if missing) driven by
 # Playwright (a test extra) on the web viewer of a short run's recording, on 127.0.0.1.
