@@ -176,7 +176,9 @@ def test_default_run_sends_nothing_to_the_neighbour_and_the_opt_in_does(two_host
     assert seen["udp"] == 0 and seen["igmp"] == 0, seen
 
     seen_lan = sniff_during(two_hosts, lambda: runs.update(
-        lan=bench_run(two_hosts, tmp_path, "lan", "--bus-kwargs", "scope=lan")))
+        # the port named: a run that names neither takes a fresh one of its own (ICD 2.2)
+        lan=bench_run(two_hosts, tmp_path, "lan", "--bus-kwargs", "scope=lan",
+                      f"port={DEFAULT_PORT}")))
     s = runs["lan"]
     assert s["ok"] and "SPANS HOSTS" in s["bus"]["why"]
     # Every frame the plant and edt-fsw sent crossed the wire (the recorder's count).
