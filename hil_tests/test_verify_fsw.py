@@ -4,9 +4,9 @@ fails the requirement that defect breaks, and verify exits non-zero.
 The doubles are edt-fsw itself with one defect (hil_tests/fsw_doubles/broken_fsw.py), so
 everything else about them is conforming. Each test selects only the requirements it needs
 (--only), which runs only the sessions they need and only as long as they need; the whole
-campaign runs once, for edt-fsw (test_edt_fsw_passes_the_whole_campaign, the slow one: 6 min
-at load 17, most of it the paced and real-time sessions); the C flight software runs the
-lock-step groups (all 22 with EDT_VERIFY_FULL=1).
+campaign runs for edt-fsw (test_edt_fsw_passes_the_whole_campaign, the slow one: 6 min at
+load 17, most of it the paced and real-time sessions) and for the C flight software (all 22:
+issue 18 asks every requirement of both; EDT_VERIFY_FAST=1 runs only its lock-step groups).
 """
 from __future__ import annotations
 
@@ -184,11 +184,11 @@ def test_frames_not_sent_are_not_applicable_never_passed(tmp_path, bus_config):
     assert skipped == set(st)
 
 
-#: The C flight software's requirements in the default test run: every group but the paced
-#: and real-time sessions' (those take 4 of the whole campaign's 6 minutes, and edt-fsw's
-#: whole campaign runs them); EDT_VERIFY_FULL=1 runs all 22 (measured: 22 of 22, 245-361 s).
-C_SUBSET = None if os.environ.get("EDT_VERIFY_FULL") == "1" else \
-    "TIM-01,TIM-02,TIM-05,EST-01,SEC-01,SEC-04,SEC-05"
+#: The C flight software's requirements: all 22 (measured: 22 of 22, 245-361 s on the host
+#: over udp_host; 363 s on vcan0 in one UML guest at host load 2.5). EDT_VERIFY_FAST=1: only
+#: the lock-step groups (49 s in the guest), e.g. while editing the C code.
+C_SUBSET = "TIM-01,TIM-02,TIM-05,EST-01,SEC-01,SEC-04,SEC-05" \
+    if os.environ.get("EDT_VERIFY_FAST") == "1" else None
 
 
 @pytest.mark.bus
