@@ -90,7 +90,9 @@ class FswGuard:
         if self.pen.codec.link_of(frame) != "SIM_TIME":
             self._pdus.append(frame)          # paired at the step's SIM_TIME
             return None
-        match = self.pen.pair(frame, self._sim_time_reference, receiver)
+        # the SIM_TIMEs held before the verified one are judged once it is admitted: a
+        # replayed pair between a genuine SIM_TIME and its PLANT_AUTH must not condemn it
+        match = self.pen.pair(frame, self._sim_time_reference, receiver, settle_earlier=False)
         if match.frame is None:
             return None
         sim = match.frame
@@ -102,6 +104,7 @@ class FswGuard:
             # authentic but implausible (a replay of this run's, an old step's)
             self.pen.refuse_pair(sim, frame, receiver, why)
             return None
+        self.pen.settle_earlier(match, receiver)
         receiver.admit(frame)
         return receiver.settle(sim)
 

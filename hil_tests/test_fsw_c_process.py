@@ -345,6 +345,41 @@ def _first_difference(key: str, same: np.ndarray, tmp_path: Path) -> str:
 
 
 @pytest.mark.bus
+def test_a_replayed_clock_between_a_sim_time_and_its_pdu_costs_no_step(
+        binary, bus_config_factory, tmp_path, key_file, run_key):
+    """verify's SEC-05 attack as it can land: step 2's SIM_TIME and PDU sent again between
+    step k's SIM_TIME and step k's PDU (k = 5..7). The replay is refused (an old step), and
+    step k is still answered: its SIM_TIME, held before the replay, is not condemned by the
+    replay's verified PDU (before: 1 run of the whole campaign in 4 lost those steps)."""
+    cfg = bus_config_factory()
+    proc = CProc(binary, cfg, key_file, tmp_path / "c.json")
+    try:
+        assert proc.ready, proc.lines
+        feeder = Feeder(cfg, run_key)
+        time.sleep(0.3)
+        replay = None
+        for k in range(10):
+            for name, signals in (("TAM_SC", dict(BX=2e4, BY=1e3, BZ=-2e4, STATUS=0)),
+                                  ("TAM_TETHER", dict(BX=2e4, BY=1e3, BZ=-2e4, STATUS=0))):
+                feeder.secured(name, k, **signals)
+            sim = feeder.codec.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k)
+            pdu = feeder.codec.crypto_pdu(sim, k)
+            feeder.bus.send(sim)
+            if 5 <= k <= 7:
+                for msg in replay:
+                    feeder.bus.send(msg)
+            feeder.bus.send(pdu)
+            if k == 2:
+                replay = (sim, pdu)
+            assert "EDT_SWITCH_CMD" in feeder.collect(k), k
+    finally:
+        assert proc.stop() == 0, proc.lines[-5:]
+    report = json.loads((tmp_path / "c.json").read_text())
+    rej = report["receiver"]["rejects"]
+    assert report["cycles"] == 10 and rej["implausible"] >= 6 and rej["bad_mac"] == 0, rej
+
+
+@pytest.mark.bus
 def test_it_flies_the_plant_like_edt_fsw(binary, bus_config_factory, tmp_path, key_file):
     """edt-bench plant in lock-step with each flight software: every command applied, and
     -- the plant being deterministic in lock-step -- the same estimates stored."""

@@ -174,6 +174,40 @@ def test_a_frame_of_this_run_replayed_at_a_later_step_is_refused():
     assert fsw.guard.clock.step == 3
 
 
+def test_a_replayed_pair_between_a_sim_time_and_its_pdu_does_not_cost_the_step():
+    """verify's SEC-05 attack as it can land: step 0's SIM_TIME and its PDU sent again between
+    step 3's SIM_TIME and step 3's PDU. The replayed pair verifies (this run's key, step 0's
+    freshness) and is refused as an old step; step 3's SIM_TIME, held before it, must stay
+    held for its own PDU. Before, the verified replay condemned it as "not followed by its
+    PLANT_AUTH" (bad_mac) and edt-fsw skipped step 3 (the whole campaign failed TIM-01 and
+    SEC-05, 5 true steps unanswered, in 1 of 4 runs)."""
+    key = new_key()
+    fsw, plant = Fsw(key), Codec(key=key)
+    old = plant_step(plant, 0)
+    fsw.feed(old)
+    for k in (1, 2):
+        fsw.feed(plant_step(plant, k))
+    step3 = plant_step(plant, 3)
+    fsw.feed(step3[:7] + old[6:8] + step3[7:])     # ... SIM_TIME(3), SIM_TIME(0), PDU(0), PDU(3)
+    fsw.feed(plant_step(plant, 4))
+    assert [k for k, _m in fsw.cycles] == [0, 1, 2, 3, 4]
+    assert fsw.rx.rejects_by_frame == {"SIM_TIME": {"implausible": 1},
+                                       "PLANT_AUTH": {"implausible": 1}}
+    assert fsw.guard.clock.step == 4
+
+
+def test_a_forged_sim_time_before_the_genuine_one_is_still_refused():
+    """The other order: a forged SIM_TIME held before the genuine one is condemned once the
+    genuine one is admitted (bad_mac), as before."""
+    key = new_key()
+    fsw, plant, forger = Fsw(key), Codec(key=key), Codec(key=new_key())
+    for k in (0, 1):
+        fsw.feed(plant_step(plant, k))
+    fsw.feed([forger.encode("SIM_TIME", SIM_TIME_MS=2000, STEP=2)] + plant_step(plant, 2))
+    assert [k for k, _m in fsw.cycles] == [0, 1, 2]
+    assert fsw.rx.rejects_by_frame == {"SIM_TIME": {"bad_mac": 1}}
+
+
 def test_a_delayed_measurement_is_authentic_but_of_an_old_step():
     key = new_key()
     fsw, plant = Fsw(key), Codec(key=key)

@@ -14,7 +14,9 @@ pen around it that edt-fsw, the plant and the recorder share. The pairing rules:
 * the candidates of that link held *before* the verified one were not followed by their PDU
   (the producer sends it right after each frame), so they are not the producer's (forged,
   replayed under another key or step, or altered) -- unless the receiver lost frames (a full
-  receive queue), when the PDU may have been the one lost;
+  receive queue), when the PDU may have been the one lost. edt-fsw judges them only once it
+  has accepted the verified SIM_TIME (``settle_earlier``): an old authentic pair replayed
+  between the current SIM_TIME and its PDU verifies, is refused, and leaves it held;
 * a PDU that verifies none of the held candidates of its link is forged (``bad_mac``); one
   that finds no candidate of its link at all is *unlinked*: its frame was lost or corrupted
   on the way (a CRC error, a fault injected), which is loss, not forgery, so it is counted
@@ -160,11 +162,14 @@ class Pairing:
         held = self._held.get(name)
         return held[0].tag if held else default
 
-    def pair(self, pdu, reference: Callable[[Any], int | None]) -> Match:
+    def pair(self, pdu, reference: Callable[[Any], int | None],
+             keep_earlier: bool = False) -> Match:
         """Verify the held candidates of ``pdu``'s link with it (see the module docstring).
 
         ``reference(candidate)``: the step the PDU's 8-bit STEP is resolved against for that
         candidate (its full step is the nearest at or before it); None: cannot tell yet.
+        ``keep_earlier``: the candidates before the verified one stay held (``earlier`` lists
+        them) until the caller settles them (:meth:`drop_first`).
         """
         name = self.codec.link_of(pdu)
         held = self._held.get(name, [])
@@ -177,12 +182,19 @@ class Pairing:
             step = secoc.full_step(lo, ref, bits)
             if step >= 0 and self.codec.verify_pdu(pdu, frame, step):
                 earlier = held[:i]
-                del held[:i + 1]
+                del held[i if keep_earlier else 0:i + 1]
                 self.verified[name] = self.verified.get(name, 0) + 1
                 return Match(frame, tag, step, earlier)
         if not held:
             self.unlinked[name] = self.unlinked.get(name, 0) + 1
         return Match()
+
+    def drop_first(self, name: str, n: int) -> list[Held]:
+        """Remove and return the first ``n`` held candidates of ``name``."""
+        held = self._held.get(name, [])
+        out = held[:n]
+        del held[:n]
+        return out
 
     def expire_by(self, old: Callable[[Any], bool], names=None) -> list[Held]:
         """Remove and return the held candidates (of ``names``, in that order; None: all)
@@ -255,12 +267,20 @@ class HoldingPen:
         for old in self.pairing.hold(frame, PenTag(tag, self.steps, arrival)):
             self._unverified(old, receiver)
 
-    def pair(self, pdu, reference: Callable[[Any], int | None], receiver: Verdicts) -> Match:
+    def pair(self, pdu, reference: Callable[[Any], int | None], receiver: Verdicts,
+             settle_earlier: bool = True) -> Match:
         """Verify the held candidates of ``pdu``'s link with it (:meth:`Pairing.pair`) and
         settle what that leaves: the candidates before the verified one, or the PDU itself when
         it verified none. Returns the match, with the caller's tags; a verified PDU and its
-        frame are the caller's to admit or refuse (:meth:`refuse_pair`)."""
-        match = self.pairing.pair(pdu, reference)
+        frame are the caller's to admit or refuse (:meth:`refuse_pair`).
+
+        ``settle_earlier`` False: the candidates before the verified one stay held until the
+        caller has judged the verified frame: :meth:`settle_earlier` when it is admitted, and
+        nothing when it is refused as implausible. An authentic but old pair (a replay of this
+        run's) sent between a genuine frame and its PDU then does not condemn the genuine
+        frame (measured before: verify's SEC-05 replays at steps 40-44 cost edt-fsw those 5
+        steps, their SIM_TIMEs refused as "not followed by their PLANT_AUTH", 1 run in 4)."""
+        match = self.pairing.pair(pdu, reference, keep_earlier=not settle_earlier)
         if match.frame is None:
             name = self.codec.link_of(pdu)
             if not self.pairing.holding(name):
@@ -272,12 +292,21 @@ class HoldingPen:
                 receiver.refuse(pdu, "bad_mac", f"verifies no held {name}")
             return match
         self._verified_at[pdu.name] = self._drops()
-        if match.earlier:
+        if match.earlier and settle_earlier:
             for old in match.earlier:
                 self._unverified(old, receiver)
             match.earlier = [Held(h.frame, h.tag.tag) for h in match.earlier]
         match.tag = match.tag.tag           # the caller's own tag, out of the PenTag
         return match
+
+    def settle_earlier(self, match: Match, receiver: Verdicts) -> None:
+        """The verified frame of a ``pair(..., settle_earlier=False)`` was admitted: the
+        candidates held before it were not followed by their PDU (still the first held)."""
+        if not match.earlier:
+            return
+        for old in self.pairing.drop_first(match.frame.name, len(match.earlier)):
+            self._unverified(old, receiver)
+        match.earlier = [Held(h.frame, h.tag.tag) for h in match.earlier]
 
     @staticmethod
     def refuse_pair(frame, pdu, receiver, why: str, pdu_label: str | None = None) -> None:

@@ -93,10 +93,20 @@ static int64_t sim_reference(const rx_t *rx, const rx_frame_t *sim)
     return secoc_full_step((uint64_t)lo, (rx->has_step ? rx->step : 0) + STEP_CIRCLE_HALF, 16);
 }
 
+/* remove the candidate at index i of a slot (those before and after it stay held) */
+static void remove_at(rx_t *rx, int slot, int i)
+{
+    memmove(&rx->held[slot][i], &rx->held[slot][i + 1],
+            (size_t)(rx->nheld[slot] - i - 1) * sizeof rx->held[slot][0]);
+    rx->nheld[slot]--;
+}
+
 /* Pair a PDU with the held candidates of its slot; the verified one goes to *out (its step
- * to *step) and 1 comes back, else 0. reference < 0: the SIM_TIME rule. */
+ * to *step) and 1 comes back, else 0. reference < 0: the SIM_TIME rule. kept != NULL: the
+ * candidates before the verified one stay held, their number in *kept, for the caller to
+ * settle once it has judged the verified one (secured.HoldingPen.settle_earlier). */
 static int pair(rx_t *rx, const rx_frame_t *pdu, int slot, int64_t reference,
-                rx_frame_t *out, int64_t *step)
+                rx_frame_t *out, int64_t *step, int *kept)
 {
     uint64_t lo = (uint64_t)pdu->v[EDT_SIG_PLANT_AUTH_STEP];
     int i;
@@ -110,8 +120,13 @@ static int pair(rx_t *rx, const rx_frame_t *pdu, int slot, int64_t reference,
         if (pdu_verifies(rx, pdu, c, s)) {
             *out = *c;
             *step = s;
-            drop_first(rx, slot, i);           /* the ones before it: unverified */
-            remove_first(rx, slot, 1);
+            if (kept != NULL) {
+                *kept = i;
+                remove_at(rx, slot, i);
+            } else {
+                drop_first(rx, slot, i);       /* the ones before it: unverified */
+                remove_first(rx, slot, 1);
+            }
             return 1;
         }
     }
@@ -185,7 +200,7 @@ static rx_event_kind_t adopt(rx_t *rx, const rx_frame_t *sim, rx_event_t *ev)
     was_lossy = lossy(rx);
     for (i = 0; i < rx->npdus; i++) {
         slot = (int)rx->pdus[i].v[EDT_SIG_PLANT_AUTH_LINK];
-        if (pair(rx, &rx->pdus[i], slot, k, &ver[nver].frame, &ver[nver].step))
+        if (pair(rx, &rx->pdus[i], slot, k, &ver[nver].frame, &ver[nver].step, NULL))
             vslot[nver++] = slot;
     }
     rx->npdus = 0;
@@ -206,7 +221,7 @@ rx_event_kind_t rx_take_pdu(rx_t *rx, const rx_frame_t *pdu, rx_event_t *ev)
 {
     rx_frame_t sim;
     int64_t step, k;
-    int ok;
+    int ok, kept = 0;
     if ((int)pdu->v[EDT_SIG_PLANT_AUTH_LINK] != RX_SIM_TIME) {
         if (rx->npdus == RX_MAX_PDUS) {        /* a flood: the oldest is given up */
             memmove(&rx->pdus[0], &rx->pdus[1], (RX_MAX_PDUS - 1) * sizeof rx->pdus[0]);
@@ -216,7 +231,9 @@ rx_event_kind_t rx_take_pdu(rx_t *rx, const rx_frame_t *pdu, rx_event_t *ev)
         rx->pdus[rx->npdus++] = *pdu;
         return RX_EV_NONE;
     }
-    if (!pair(rx, pdu, RX_SIM_TIME, -1, &sim, &step))
+    /* the SIM_TIMEs held before the verified one are judged once it is admitted: a replayed
+     * pair between a genuine SIM_TIME and its PLANT_AUTH must not condemn it */
+    if (!pair(rx, pdu, RX_SIM_TIME, -1, &sim, &step, &kept))
         return RX_EV_NONE;
     ok = rx_clock_check(rx, sim.v[EDT_SIG_SIM_TIME_SIM_TIME_MS], sim.v[EDT_SIG_SIM_TIME_STEP],
                         lossy(rx), &k);
@@ -225,6 +242,7 @@ rx_event_kind_t rx_take_pdu(rx_t *rx, const rx_frame_t *pdu, rx_event_t *ev)
                                        : "not the plant's next step");
         return RX_EV_NONE;
     }
+    drop_first(rx, RX_SIM_TIME, kept);         /* not followed by their PDU: unverified */
     rx_admit(rx, pdu);
     if (!rx_settle(rx, &sim))
         return RX_EV_NONE;
