@@ -26,6 +26,7 @@ import pytest
 from protocols.codec import Codec
 from protocols.receiver import Receiver
 
+import wallclock
 from hil_tests.fsw_proc import FswProc, send_secured
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,6 +93,7 @@ def test_killed_edt_fsw_restarts_warm_and_reconverges_within_60_s(bus_config, tm
     bus = can.Bus(**bus_config)
     procs = []
     seen = {"ang": {}, "rate": {}, "health": {}, "last": -1}
+    answered_at, killed_at = {}, None       # wall time each step was sent, and of the kill
     try:
         for n, (k0, k1) in enumerate(((0, KILL_S + 1), (RESTART_S, END_S + 1))):
             fsw = FswProc(bus_config, key_file, tmp_path / f"stats{n}.json", "--nvm", str(nvm_file))
@@ -100,9 +102,11 @@ def test_killed_edt_fsw_restarts_warm_and_reconverges_within_60_s(bus_config, tm
             assert fsw.ready.wait(STARTUP_S), "edt-fsw did not start:\n" + "".join(fsw.lines)
             time.sleep(0.3)                      # udp_host: let the group joins settle
             for k in range(k0, k1):
+                answered_at[k] = time.monotonic()
                 ok = _step(bus, rx, codec, k, meas[k], seen, STARTUP_S if k == k0 else STEP_S)
                 assert ok, f"no FSW_HEALTH for step {k}:\n" + "".join(fsw.lines)
             if n == 0:
+                killed_at = time.monotonic()
                 fsw.p.send_signal(signal.SIGKILL)
                 assert fsw.p.wait(10) == -signal.SIGKILL
         procs[1].p.send_signal(signal.SIGTERM)
@@ -117,10 +121,14 @@ def test_killed_edt_fsw_restarts_warm_and_reconverges_within_60_s(bus_config, tm
     rep = json.loads((tmp_path / "stats1.json").read_text())["restart"]
     assert rep["kind"] == "warm" and rep["reason"] == "validated", rep
     # the checkpoint is written by a thread after the cycle's frames (firmware_sim/nvm.py:
-    # latest wins): the file lags the kill by the cycles that passed during one write (an
-    # fsync: up to ~135 ms measured, several lock-step cycles; a quiet make test at 00:54 UTC
-    # had 97 for a kill at 100)
-    assert KILL_S - 10 <= rep["checkpoint_t_s"] <= KILL_S, rep
+    # latest wins): the file lags the kill by the cycles that passed during the write in
+    # progress and the one queued behind it (an fsync each: up to ~135 ms measured). The steps
+    # go as fast as edt-fsw answers, so that is a wall-time bound, not a step count (a quiet
+    # make test at 00:54 UTC had 97 for a kill at 100, the one at 03:36 UTC 73: 27 cycles in
+    # one slow fsync beside the other worker's runs)
+    ck = int(rep["checkpoint_t_s"])
+    assert ck <= KILL_S and killed_at - answered_at[ck] <= wallclock.budget_s(2.0, "compute"), \
+        (rep, round(killed_at - answered_at[ck], 3))
     assert rep["age_s"] == RESTART_S - rep["checkpoint_t_s"] and rep["validated_at_s"] >= RESTART_S
     # truth-judged re-convergence: inside the band from k_in on, to the end
     ks = list(range(RESTART_S, END_S + 1))
