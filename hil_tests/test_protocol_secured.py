@@ -155,13 +155,20 @@ def test_a_replay_under_another_key_never_moves_the_clock():
     assert plant is not None
 
 
-def test_a_frame_of_this_run_replayed_at_a_later_step_is_refused():
+def _three_steps_flown():
+    """edt-fsw's receive path after the plant's steps 0-2; with the plant's codec and step 0's
+    frames (to replay)."""
     key = new_key()
     fsw, plant = Fsw(key), Codec(key=key)
     old = plant_step(plant, 0)
     fsw.feed(old)
     for k in (1, 2):
         fsw.feed(plant_step(plant, k))
+    return fsw, plant, old
+
+
+def test_a_frame_of_this_run_replayed_at_a_later_step_is_refused():
+    fsw, plant, old = _three_steps_flown()
     fsw.feed(old[6:8])                              # step 0's SIM_TIME and PDU again
     fsw.feed(plant_step(plant, 3))
     assert [k for k, _m in fsw.cycles] == [0, 1, 2, 3]
@@ -181,12 +188,7 @@ def test_a_replayed_pair_between_a_sim_time_and_its_pdu_does_not_cost_the_step()
     held for its own PDU. Before, the verified replay condemned it as "not followed by its
     PLANT_AUTH" (bad_mac) and edt-fsw skipped step 3 (the whole campaign failed TIM-01 and
     SEC-05, 5 true steps unanswered, in 1 of 4 runs)."""
-    key = new_key()
-    fsw, plant = Fsw(key), Codec(key=key)
-    old = plant_step(plant, 0)
-    fsw.feed(old)
-    for k in (1, 2):
-        fsw.feed(plant_step(plant, k))
+    fsw, plant, old = _three_steps_flown()
     step3 = plant_step(plant, 3)
     fsw.feed(step3[:7] + old[6:8] + step3[7:])     # ... SIM_TIME(3), SIM_TIME(0), PDU(0), PDU(3)
     fsw.feed(plant_step(plant, 4))
