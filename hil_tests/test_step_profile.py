@@ -32,3 +32,20 @@ def test_roles_loop_only_and_shares():
     # 30 samples at 100/s over 10 steps: 30 ms = 30000 us per step
     row = next(ln for ln in lines if "select udp.py:253" in ln)
     assert "75.0%" in row and "30000.0" in row
+
+
+def test_bare_function_names_of_newer_py_spy():
+    """py-spy 0.4 names a frame by its bare function name (``_run``, not ``Recorder._run``):
+    the loop is then told by its file, so the recorder's ``_run`` is not the ground link's."""
+    prof = parse_raw([
+        f"{SUP};{PLANT};main (bench/cli.py:1);run (bench/loop/plant_node/process.py:147);"
+        "send (protocols/udp_host.py:306) 12",
+        'process 9:"";_bootstrap (threading.py:1);_run (bench/loop/recorder/node.py:117);'
+        "_take (bench/loop/recorder/node.py:153) 5",
+        'process 9:"";_bootstrap (threading.py:1);_run (bench/loop/ground/mavlink_link.py:216);'
+        "_watch (bench/loop/ground/node.py:207) 3",
+        'process 9:"";_bootstrap (threading.py:1);_run (bench/other.py:1);x (y.py:2) 50',
+    ])
+    assert prof["plant"]["samples"] == 12
+    assert prof["recorder"]["samples"] == 5 and prof["ground link"]["samples"] == 3
+    assert "supervisor" not in prof

@@ -18,6 +18,8 @@ usage:
   python -m bench.perf.step_profile                      # 1200 s lock-step, top 12
   python -m bench.perf.step_profile --duration 600 --top 20 --rate 250
   python -m bench.perf.step_profile --raw FILE           # only re-read a py-spy raw file
+  python -m bench.perf.step_profile --fsw '.build/edt-fsw-c -i {interface} -c {channel} \
+      --bus-kwargs port={port} --key-file {key_file}'   # the plant and recorder around the C FSW
 
 Needs py-spy (``pip install py-spy``; root or ptrace permission to read the children).
 """
@@ -35,13 +37,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: (role, how a process/thread is recognised, the function the lock-step loop runs under)
+#: (role, how a process/thread is recognised, the function the lock-step loop runs under, its
+#: file: py-spy names a function by its qualified name or, newer versions, by its bare name)
 ROLES = (
-    ("plant", "bench.commands.plant", "PlantLoop.run"),
-    ("edt-fsw", "firmware_sim.process", "serve"),
-    ("recorder", None, "Recorder._run"),
-    ("ground link", None, "MavlinkLink._run"),
-    ("supervisor", None, "Supervisor._run"),
+    ("plant", "bench.commands.plant", "PlantLoop.run", "bench/loop/plant_node/process.py"),
+    ("edt-fsw", "firmware_sim.process", "serve", "firmware_sim/shell.py"),
+    ("recorder", None, "Recorder._run", "bench/loop/recorder/node.py"),
+    ("ground link", None, "MavlinkLink._run", "bench/loop/ground/mavlink_link.py"),
+    ("supervisor", None, "Supervisor._run", "bench/loop/supervisor.py"),
 )
 
 
@@ -54,14 +57,20 @@ def _frame_name(frame: str, line: bool) -> str:
     return f"{func} {where if line else where.rsplit(':', 1)[0]}"
 
 
-def _role(process: str, funcs: list[str]) -> tuple[str, str] | None:
-    """(role, loop function) of a stack, or None when it is not one we profile."""
-    for role, marker, loop in ROLES:
+def _is_loop(frame: str, loop: str, path: str) -> bool:
+    """True when a py-spy frame ``func (path:line)`` is the loop function ``loop`` of ``path``."""
+    func, _, where = frame.partition(" (")
+    return func in (loop, loop.rsplit(".", 1)[-1]) and where.split(":", 1)[0].endswith(path)
+
+
+def _role(process: str, frames: list[str]) -> tuple[str, str, str] | None:
+    """(role, loop function, its file) of a stack, or None when it is not one we profile."""
+    for role, marker, loop, path in ROLES:
         if marker is not None and marker in process:
-            return role, loop
-    for role, marker, loop in ROLES:
-        if marker is None and loop in funcs:
-            return role, loop
+            return role, loop, path
+    for role, marker, loop, path in ROLES:
+        if marker is None and any(_is_loop(f, loop, path) for f in frames):
+            return role, loop, path
     return None
 
 
@@ -80,9 +89,8 @@ def parse_raw(lines) -> dict:
         frames = stack.split(";")
         procs = [f for f in frames if f.startswith("process ")]
         rest = [f for f in frames if not f.startswith("process ")]
-        funcs = [f.split(" (", 1)[0] for f in rest]
-        found = _role(procs[-1] if procs else "", funcs)
-        if found is None or found[1] not in funcs or not rest:
+        found = _role(procs[-1] if procs else "", rest)
+        if found is None or not any(_is_loop(f, found[1], found[2]) for f in rest):
             continue
         role = found[0]
         r = out.setdefault(role, {"samples": 0, "self": collections.Counter(),
@@ -103,6 +111,7 @@ def _run(args, raw: Path, out: Path) -> dict:
            "--format", "raw", "--output", str(raw), "--",
            sys.executable, "-m", "bench.commands.run", "--json", "--rerun", "off",
            *(["--mavlink", "off"] if args.no_mavlink else []),
+           *(["--fsw", args.fsw] if args.fsw else []),
            "--out", str(out), "--scenario", args.scenario, "--speed", "lockstep",
            "--duration", f"{args.duration:g}", *unique_bus()]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
@@ -116,7 +125,7 @@ def _run(args, raw: Path, out: Path) -> dict:
 
 def report(prof: dict, rate: int, steps: int, top: int) -> list[str]:
     lines = []
-    for role, _marker, _loop in ROLES:
+    for role, *_how in ROLES:
         r = prof.get(role)
         if not r:
             continue
@@ -146,6 +155,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=int, default=200, help="py-spy samples per second (200)")
     ap.add_argument("--top", type=int, default=12, help="rows per table (default 12)")
     ap.add_argument("--no-mavlink", action="store_true", help="run without the ground link")
+    ap.add_argument("--fsw", metavar="CMD", help="the flight software (edt-bench run --fsw), "
+                    "e.g. the C one: its process is not Python, so only the plant, the recorder "
+                    "and the ground link are profiled")
     ap.add_argument("--raw", type=Path, help="only read this py-spy raw file (needs --steps)")
     ap.add_argument("--steps", type=int, help="steps of the --raw run")
     ap.add_argument("--keep", type=Path, help="keep the raw profile in this file")
@@ -158,14 +170,14 @@ def main(argv=None) -> int:
         if args.steps is None or not args.raw.exists():
             print("error: --raw needs an existing file and --steps", file=sys.stderr)
             return 2
-        prof, steps, head = parse_raw(args.raw.open()), args.steps, f"profile {args.raw}"
+        prof, steps, head = parse_raw(args.raw.open(errors="replace")), args.steps, f"profile {args.raw}"
     else:
         tmp = Path(tempfile.mkdtemp(prefix="step_profile_"))
         raw = tmp / "profile.txt"
         got = _run(args, raw, tmp / "run")
         s = got["summary"]
         steps = int(s["steps"])
-        prof = parse_raw(raw.open())
+        prof = parse_raw(raw.open(errors="replace"))
         head = (f"lock-step {s['sim_time_s']:g} s ({steps} steps) in {s['loop_wall_s']:.2f} s of "
                 f"loop = {s['sim_per_wall']:.0f}x real time, {s['loop_wall_s'] / steps * 1e3:.2f}"
                 f" ms/step; py-spy {args.rate}/s, host load {os.getloadavg()[0]:.2f}"
