@@ -53,7 +53,17 @@ def pytest_report_header(config):
     return f"bench bus: {kind}{where} (EDT_TEST_BUS; tests marked 'bus' need udp_host or socketcan)"
 
 
+#: Why this pytest-xdist worker has no network namespace of its own (None: it has one, or it
+#: is not a udp_host worker): set by pytest_configure (hil_tests/worker_netns.py).
+WORKER_NETNS_MISSING: str | None = None
+
+
 def pytest_configure(config):
+    global WORKER_NETNS_MISSING
+    if os.environ.get("PYTEST_XDIST_WORKER") and bench_bus_kind() == "udp_host":
+        # a link fault (bus_down: lo down) of one worker's test must not reach the others'
+        from worker_netns import enter_own_netns
+        WORKER_NETNS_MISSING = enter_own_netns()
     config.addinivalue_line(
         "markers", "udp_host_only(reason): a bus test that exists only for the udp_host bus "
         "(its containment, its own options); skipped on socketcan with the reason. Every "
@@ -83,9 +93,6 @@ def _shares_a_fixture(item) -> bool:
 # are handed out after the long tests, before the short ones (an exclusive test waits for the
 # other worker's test in hand: a short one then). Their bounds are unchanged.
 EXCLUSIVE = {
-    # not a timing test: bus_down takes the loopback down (ip link set lo down) in the network
-    # namespace every worker shares; the soak beside it lost 5 steps ("Network is unreachable")
-    "test_faults_bus.py::test_bus_down": "takes the shared namespace's lo down for 3 s",
     "test_bus_attacks.py::test_flood_losses_are_accounted":
         "the injector must reach half of 30 000 frames/s (62 564 in 10 s beside other tests)",
     "test_hil_loop.py::test_realtime_30s_timing": "latency p50 <= 10 ms, lateness p50 <= 1 ms",
@@ -99,8 +106,17 @@ EXCLUSIVE = {
 }
 
 
+#: Exclusive only in a worker without a network namespace of its own (WORKER_NETNS_MISSING):
+#: bus_down takes lo down, and the soak beside it lost 5 steps ("Network is unreachable").
+EXCLUSIVE_IN_A_SHARED_NETNS = {
+    "test_faults_bus.py::test_bus_down": "takes the shared namespace's lo down for 3 s",
+}
+
+
 def _is_exclusive(item) -> bool:
-    return item.nodeid.split("/")[-1] in EXCLUSIVE
+    name = item.nodeid.split("/")[-1]
+    return name in EXCLUSIVE or (WORKER_NETNS_MISSING is not None
+                                 and name in EXCLUSIVE_IN_A_SHARED_NETNS)
 
 
 # The bus stage's long tests and shared runs: wall time [s] of set-up + call + tear-down, from
