@@ -171,6 +171,28 @@ def test_stats_are_json():
     assert set(stats["rejects"]) == set(REJECT_REASONS)
 
 
+def test_the_first_rejects_of_each_reason_are_kept_through_a_flood():
+    """What a verdict rests on stays readable (stats' first_rejects): a flood of one reason
+    neither pushes out its own first lines nor another reason's, and a deferred frame
+    refused by a holding pen names its STEP."""
+    rx = Receiver(Codec())
+    rx.feed(tam(0))
+    rx.feed(tam(0))                                     # one counter repeat first
+    for _ in range(40):                                 # then a flood of unknown IDs
+        rx.feed(can.Message(arbitration_id=0x7AB, is_extended_id=False, data=bytes(8)))
+    health = Codec().decode(Codec().encode("FSW_HEALTH", V_TILDE=0.1, NIS=1.0, DIVERGED=0,
+                                           RESETS=0, TAM_SC_MISSING=0, TAM_TET_MISSING=0,
+                                           CONVERGED=1, STEP=2500))
+    rx.refuse(health, "bad_mac", "not followed by its FSW_AUTH")
+    first = rx.stats()["first_rejects"]
+    assert len(first["unknown_id"]) == 5
+    assert len(first["counter_repeat"]) == 1
+    assert first["counter_repeat"][0].startswith("rejected TAM_SC: counter_repeat")
+    assert first["bad_mac"] == ["rejected FSW_HEALTH: bad_mac (not followed by its FSW_AUTH; "
+                                "STEP 2500)"]
+    assert not any("counter_repeat" in line for line in rx.recent)   # the flood's alone
+
+
 # ---------------------------------------------------------------- fuzz
 N_FUZZ = 100_000
 

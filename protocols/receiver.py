@@ -57,6 +57,8 @@ from protocols.loss import JUDGED_REASONS, LOSS_HORIZON_STEPS, LossHorizon, Unju
 
 #: Distinct unknown IDs remembered in ``stats()["unknown_ids"]`` (the rest go under "other").
 MAX_UNKNOWN_IDS = 32
+#: Reject lines kept per reason, the first ones (``stats()["first_rejects"]``).
+FIRST_PER_REASON = 5
 
 
 class Freshness(Protocol):
@@ -148,6 +150,9 @@ class Receiver:
         (None of them counts as that reason).
     recent : collections.deque
         The last 20 reject lines (for summaries), independent of the log rate limit.
+    first : dict[str, list[str]]
+        The first :data:`FIRST_PER_REASON` reject lines of each reason (``stats()``
+        ``first_rejects``): what a verdict rests on, kept when a flood fills ``recent``.
     """
 
     def __init__(self, codec: Codec | None = None, *, max_delta: int | None = None,
@@ -179,6 +184,7 @@ class Receiver:
         self.reanchored_after_loss: dict[str, int] = dict.fromkeys(self.codec.names, 0)
         self.unknown_ids: dict[str, int] = {}
         self.recent: deque[str] = deque(maxlen=20)
+        self.first: dict[str, list[str]] = {}
         self._counters = {name: _CounterState() for name in self.codec.names}
         self._bits = {name: self.codec.spec(name).counter_bits for name in self.codec.names}
         self._last_log: dict[str, float] = {}
@@ -296,7 +302,11 @@ class Receiver:
         return self.loss.after_loss()
 
     def refuse(self, frame: Frame, reason: str, detail: str) -> None:
-        """Count a deferred candidate as rejected (e.g. ``implausible``)."""
+        """Count a deferred candidate as rejected (e.g. ``implausible``); the detail names
+        the frame's STEP when it has one (``first_rejects`` then says which step)."""
+        step = frame.signals.get("STEP")
+        if step is not None and not isinstance(detail, Unjudged):
+            detail = f"{detail}; STEP {step}"
         self._reject(reason, frame.name, detail)
 
     def forget(self, name: str | None = None) -> None:
@@ -331,6 +341,9 @@ class Receiver:
                 self.unknown_ids["other"] = self.unknown_ids.get("other", 0) + 1
         line = f"rejected {name}: {reason} ({detail})" if detail else f"rejected {name}: {reason}"
         self.recent.append(line)
+        first = self.first.setdefault(reason, [])
+        if len(first) < FIRST_PER_REASON:
+            first.append(line)
         if self.logger is not None:
             self.log_reject(reason, line)
 
@@ -373,6 +386,7 @@ class Receiver:
             },
             "unknown_ids": dict(self.unknown_ids),
             "unjudged_as": dict(self.unjudged_as),
+            "first_rejects": {k: list(v) for k, v in self.first.items()},
         }
 
 
