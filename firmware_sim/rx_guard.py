@@ -92,7 +92,7 @@ class FswGuard:
             return None
         # the SIM_TIMEs held before the verified one are judged once it is admitted: a
         # replayed pair between a genuine SIM_TIME and its PLANT_AUTH must not condemn it
-        match = self.pen.pair(frame, self._sim_time_reference, receiver, settle_earlier=False)
+        match = self.pen.pair(frame, self._sim_time_reference, receiver)
         if match.frame is None:
             return None
         sim = match.frame
@@ -126,6 +126,9 @@ class FswGuard:
         self.clock.commit(k)
         lossy = self.pen.lossy()
         verified: dict[str, list] = {}
+        # a measurement held before a verified one stays held for its own PDU (a replayed
+        # pair between a genuine frame and its PDU must not condemn it); what no PDU
+        # verified is judged by the expiry below
         for pdu in self._pdus:
             match = self.pen.pair(pdu, lambda _f: k, receiver)
             if match.frame is not None:

@@ -380,6 +380,42 @@ def test_a_replayed_clock_between_a_sim_time_and_its_pdu_costs_no_step(
 
 
 @pytest.mark.bus
+def test_a_replayed_measurement_between_a_tam_and_its_pdu_costs_no_tam(
+        binary, bus_config_factory, tmp_path, key_file, run_key):
+    """The same attack on a measurement (ICD 7.3): step 2's TAM_SC and its PDU sent again
+    between step k's TAM_SC and its PDU (k = 5..7). The replay is refused (another step), and
+    step k still has its TAM_SC (FSW_HEALTH TAM_SC_MISSING 0): the genuine one, held before
+    the replay, waits for its own PDU (before: condemned as bad_mac, the step flown without
+    it)."""
+    cfg = bus_config_factory()
+    proc = CProc(binary, cfg, key_file, tmp_path / "c.json")
+    tam = dict(BX=2e4, BY=1e3, BZ=-2e4, STATUS=0)
+    try:
+        assert proc.ready, proc.lines
+        feeder = Feeder(cfg, run_key)
+        time.sleep(0.3)
+        replay, missing = None, {}
+        for k in range(10):
+            msg = feeder.codec.encode("TAM_SC", **tam)
+            pdu = feeder.codec.crypto_pdu(msg, k)
+            feeder.bus.send(msg)
+            if 5 <= k <= 7:
+                for old in replay:
+                    feeder.bus.send(old)
+            feeder.bus.send(pdu)
+            if k == 2:
+                replay = (msg, pdu)
+            feeder.secured("TAM_TETHER", k, **tam)
+            feeder.secured("SIM_TIME", k, SIM_TIME_MS=1000 * k, STEP=k)
+            missing[k] = feeder.collect(k)["FSW_HEALTH"]["TAM_SC_MISSING"]
+    finally:
+        assert proc.stop() == 0, proc.lines[-5:]
+    assert missing == dict.fromkeys(range(10), 0), missing
+    rej = json.loads((tmp_path / "c.json").read_text())["receiver"]["rejects"]
+    assert rej["implausible"] == 6 and rej["bad_mac"] == 0, rej
+
+
+@pytest.mark.bus
 def test_it_flies_the_plant_like_edt_fsw(binary, bus_config_factory, tmp_path, key_file):
     """edt-bench plant in lock-step with each flight software: every command applied, and
     -- the plant being deterministic in lock-step -- the same estimates stored."""

@@ -43,10 +43,15 @@ class Node:
     def hold(self, msg, tag=None) -> None:
         self.pen.hold(self.codec.decode(msg), self.rx, tag)
 
-    def pair(self, msg, step: int, reference: int | None = None, codec=None):
+    def pair(self, msg, step: int, reference: int | None = None, codec=None, admit=True):
+        """Pair ``msg``'s PDU; a verified frame is admitted (``admit``: as the nodes do when
+        it is plausible, which settles the candidates held before it) or left to the test."""
         pdu = (codec or self.plant).crypto_pdu(msg, step)
         ref = step if reference is None else reference
-        return self.pen.pair(self.codec.decode(pdu), lambda _f: ref, self.rx)
+        match = self.pen.pair(self.codec.decode(pdu), lambda _f: ref, self.rx)
+        if admit and match.frame is not None:
+            self.pen.settle_earlier(match, self.rx)
+        return match
 
     def verdicts(self) -> dict:
         """Rejects per frame and reason, and the frames counted lost (zeros left out)."""
@@ -230,13 +235,13 @@ def test_an_implausible_pair_is_refused_together():
     node = Node()
     msg = node.tam()
     node.hold(msg)
-    match = node.pair(msg, 4)
+    match = node.pair(msg, 4, admit=False)
     pdu = node.codec.decode(node.plant.crypto_pdu(msg, 4))
     node.pen.refuse_pair(match.frame, pdu, node.rx, "a TAM_SC of step 4 at step 6")
     assert node.rx.rejects_by_frame == {"TAM_SC": {"implausible": 1},
                                         "PLANT_AUTH": {"implausible": 1}}
     assert node.rx.recent[-1] == \
-        "rejected PLANT_AUTH: implausible (the PLANT_AUTH of a refused TAM_SC)"
+        "rejected PLANT_AUTH: implausible (the PLANT_AUTH of a refused TAM_SC; STEP 4)"
 
 
 def test_the_receive_paths_injected_parts_are_declared_protocols():

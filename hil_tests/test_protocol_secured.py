@@ -198,6 +198,35 @@ def test_a_replayed_pair_between_a_sim_time_and_its_pdu_does_not_cost_the_step()
     assert fsw.guard.clock.step == 4
 
 
+def test_a_replayed_measurement_pair_between_a_tam_and_its_pdu_does_not_cost_the_tam():
+    """The same attack on a measurement: step 0's TAM_SC and its PDU sent again between step
+    3's TAM_SC and its PDU. The replay verifies at step 0 and is refused (another step);
+    step 3's TAM_SC, held before it, stays held for its own PDU and is used (ICD 7.3).
+    Before, the verified replay condemned it (bad_mac) and step 3 flew without a TAM_SC."""
+    fsw, plant, old = _three_steps_flown()
+    step3 = plant_step(plant, 3, bx=23000.0)
+    fsw.feed(step3[:1] + old[0:2] + step3[1:])     # TAM_SC(3), TAM_SC(0), PDU(0), PDU(3) ...
+    assert [k for k, _m in fsw.cycles] == [0, 1, 2, 3]
+    assert fsw.cycles[3][1]["TAM_SC"] == 23000.0
+    assert fsw.rx.rejects_by_frame == {"TAM_SC": {"implausible": 1},
+                                       "PLANT_AUTH": {"implausible": 1}}
+
+
+def test_the_recorder_keeps_a_genuine_frame_past_a_replayed_pair():
+    """The recorder (an observer) follows the same rule: step 1's SIM_TIME pair replayed
+    between step 3's SIM_TIME and its PDU is refused as implausible, and step 3's SIM_TIME is
+    still verified and recorded (before: condemned as bad_mac, a genuine step missing from
+    bus.log and blamed on the plant). (Not step 0: a repeat of step 0 is the handshake's.)"""
+    key = new_key()
+    plant = Codec(key=key)
+    steps = [plant_step(plant, k) for k in range(4)]
+    verified, rx, auth = recorder_verifies(Codec(key=key), steps[0] + steps[1] + steps[2]
+                                           + steps[3][:7] + steps[1][6:8] + steps[3][7:])
+    assert verified == ["TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME"] * 4
+    assert rx.rejects["bad_mac"] == 0 and rx.rejects["implausible"] == 2
+    assert len(auth.rejected()) == 2                 # the replayed pair, in bus_rejected.log
+
+
 def test_a_forged_sim_time_before_the_genuine_one_is_still_refused():
     """The other order: a forged SIM_TIME held before the genuine one is condemned once the
     genuine one is admitted (bad_mac), as before."""

@@ -14,9 +14,10 @@ pen around it that edt-fsw, the plant and the recorder share. The pairing rules:
 * the candidates of that link held *before* the verified one were not followed by their PDU
   (the producer sends it right after each frame), so they are not the producer's (forged,
   replayed under another key or step, or altered) -- unless the receiver lost frames (a full
-  receive queue), when the PDU may have been the one lost. edt-fsw judges them only once it
-  has accepted the verified SIM_TIME (``settle_earlier``): an old authentic pair replayed
-  between the current SIM_TIME and its PDU verifies, is refused, and leaves it held;
+  receive queue), when the PDU may have been the one lost. They are judged only once the
+  receiver has accepted the verified frame (:meth:`HoldingPen.settle_earlier`, every caller):
+  an old authentic pair replayed between a genuine frame and its PDU verifies, is refused
+  as implausible, and leaves the genuine frame held for its own PDU;
 * a PDU that verifies none of the held candidates of its link is forged (``bad_mac``); one
   that finds no candidate of its link at all is *unlinked*: its frame was lost or corrupted
   on the way (a CRC error, a fault injected), which is loss, not forgery, so it is counted
@@ -114,7 +115,9 @@ class Match:
     step : int or None
         The full step the MAC verified (the candidate's freshness).
     earlier : list of Held
-        Candidates of the same link held before ``frame``, now dropped unverified.
+        Candidates of the same link held before ``frame``: dropped unverified by
+        :meth:`Pairing.pair` without ``keep_earlier``, else still held (the caller settles
+        them).
     """
 
     frame: Any = None
@@ -267,20 +270,19 @@ class HoldingPen:
         for old in self.pairing.hold(frame, PenTag(tag, self.steps, arrival)):
             self._unverified(old, receiver)
 
-    def pair(self, pdu, reference: Callable[[Any], int | None], receiver: Verdicts,
-             settle_earlier: bool = True) -> Match:
-        """Verify the held candidates of ``pdu``'s link with it (:meth:`Pairing.pair`) and
-        settle what that leaves: the candidates before the verified one, or the PDU itself when
-        it verified none. Returns the match, with the caller's tags; a verified PDU and its
-        frame are the caller's to admit or refuse (:meth:`refuse_pair`).
+    def pair(self, pdu, reference: Callable[[Any], int | None], receiver: Verdicts) -> Match:
+        """Verify the held candidates of ``pdu``'s link with it (:meth:`Pairing.pair`); a PDU
+        that verified none is settled here. Returns the match, with the caller's tags; a
+        verified PDU and its frame are the caller's to admit or refuse (:meth:`refuse_pair`).
 
-        ``settle_earlier`` False: the candidates before the verified one stay held until the
-        caller has judged the verified frame: :meth:`settle_earlier` when it is admitted, and
-        nothing when it is refused as implausible. An authentic but old pair (a replay of this
-        run's) sent between a genuine frame and its PDU then does not condemn the genuine
-        frame (measured before: verify's SEC-05 replays at steps 40-44 cost edt-fsw those 5
-        steps, their SIM_TIMEs refused as "not followed by their PLANT_AUTH", 1 run in 4)."""
-        match = self.pairing.pair(pdu, reference, keep_earlier=not settle_earlier)
+        The candidates held before the verified one stay held until the caller has judged the
+        verified frame: it calls :meth:`settle_earlier` when it admits it (before its next
+        ``pair``), and nothing when it refuses it as implausible; what is left is judged by
+        its own PDU or by :meth:`expire`. So an authentic but old pair (a replay of this
+        run's) sent between a genuine frame and its PDU does not condemn the genuine frame
+        (measured before: verify's SEC-05 replays at steps 40-44 cost edt-fsw those 5 steps,
+        their SIM_TIMEs refused as "not followed by their PLANT_AUTH", 1 run in 4)."""
+        match = self.pairing.pair(pdu, reference, keep_earlier=True)
         if match.frame is None:
             name = self.codec.link_of(pdu)
             if not self.pairing.holding(name):
@@ -292,16 +294,12 @@ class HoldingPen:
                 receiver.refuse(pdu, "bad_mac", f"verifies no held {name}")
             return match
         self._verified_at[pdu.name] = self._drops()
-        if match.earlier and settle_earlier:
-            for old in match.earlier:
-                self._unverified(old, receiver)
-            match.earlier = [Held(h.frame, h.tag.tag) for h in match.earlier]
         match.tag = match.tag.tag           # the caller's own tag, out of the PenTag
         return match
 
     def settle_earlier(self, match: Match, receiver: Verdicts) -> None:
-        """The verified frame of a ``pair(..., settle_earlier=False)`` was admitted: the
-        candidates held before it were not followed by their PDU (still the first held)."""
+        """The verified frame of :meth:`pair` was admitted: the candidates held before it
+        were not followed by their PDU (still the first held: call it before the next pair)."""
         if not match.earlier:
             return
         for old in self.pairing.drop_first(match.frame.name, len(match.earlier)):

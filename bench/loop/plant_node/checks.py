@@ -241,6 +241,7 @@ class EstimateAuth:
             # authentic but implausible (a replay of this run's): neither counts as received
             self.pen.refuse_pair(match.frame, frame, receiver, why)
             return None
+        self.pen.settle_earlier(match, receiver)
         receiver.admit(frame)           # its MAC's freshness, not a counter, rules out a repeat
         return receiver.settle(match.frame)
 

@@ -281,6 +281,7 @@ class FrameAuth:
             self.pen.refuse_pair(cand, frame, receiver, why, pdu_label="PDU")
             self._rejected += [cand_msg, msg]
             return None
+        self.pen.settle_earlier(match, receiver)
         receiver.admit(frame)           # its MAC's freshness, not a counter, rules out a repeat
         return cand_msg, cand, msg
 

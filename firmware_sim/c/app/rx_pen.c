@@ -3,8 +3,10 @@
  *
  * - A PDU verifies the first held candidate of its link whose authenticator matches at the
  *   PDU's step (its 8-bit STEP resolved at or before a reference step); the candidates held
- *   before that one were not followed by their PDU: bad_mac (or, after a receive-queue
- *   overflow, lost);
+ *   before that one stay held until the verified one is accepted (a replayed old pair between
+ *   a genuine frame and its PDU must not condemn it): a SIM_TIME's are then not followed by
+ *   their PDU, bad_mac (or, after a receive-queue overflow, lost); a measurement's are judged
+ *   with the rest of the step's, by their own PDU or as never verified;
  * - a PDU that verifies none of the held candidates of its link is bad_mac; one with none
  *   held is lost (its frame was lost on the way);
  * - a SIM_TIME PDU is resolved against the step the candidate claims; the verified SIM_TIME
@@ -102,9 +104,9 @@ static void remove_at(rx_t *rx, int slot, int i)
 }
 
 /* Pair a PDU with the held candidates of its slot; the verified one goes to *out (its step
- * to *step) and 1 comes back, else 0. reference < 0: the SIM_TIME rule. kept != NULL: the
- * candidates before the verified one stay held, their number in *kept, for the caller to
- * settle once it has judged the verified one (secured.HoldingPen.settle_earlier). */
+ * to *step) and 1 comes back, else 0. reference < 0: the SIM_TIME rule. The candidates
+ * before the verified one stay held, their number in *kept, for the caller to settle once it
+ * has judged the verified one (secured.HoldingPen.settle_earlier). */
 static int pair(rx_t *rx, const rx_frame_t *pdu, int slot, int64_t reference,
                 rx_frame_t *out, int64_t *step, int *kept)
 {
@@ -120,13 +122,8 @@ static int pair(rx_t *rx, const rx_frame_t *pdu, int slot, int64_t reference,
         if (pdu_verifies(rx, pdu, c, s)) {
             *out = *c;
             *step = s;
-            if (kept != NULL) {
-                *kept = i;
-                remove_at(rx, slot, i);
-            } else {
-                drop_first(rx, slot, i);       /* the ones before it: unverified */
-                remove_first(rx, slot, 1);
-            }
+            *kept = i;
+            remove_at(rx, slot, i);
             return 1;
         }
     }
@@ -193,14 +190,15 @@ static void choose(rx_t *rx, int slot, const rx_held_t *ver, const int *vslot, i
 static rx_event_kind_t adopt(rx_t *rx, const rx_frame_t *sim, rx_event_t *ev)
 {
     rx_held_t ver[RX_MAX_PDUS];
-    int vslot[RX_MAX_PDUS], nver = 0, i, slot, was_lossy;
+    int vslot[RX_MAX_PDUS], nver = 0, i, slot, was_lossy, kept;
     int64_t k = rx_clock_full_step(rx, sim->v[EDT_SIG_SIM_TIME_SIM_TIME_MS],
                                    sim->v[EDT_SIG_SIM_TIME_STEP]);
     rx_clock_commit(rx, k);
     was_lossy = lossy(rx);
     for (i = 0; i < rx->npdus; i++) {
         slot = (int)rx->pdus[i].v[EDT_SIG_PLANT_AUTH_LINK];
-        if (pair(rx, &rx->pdus[i], slot, k, &ver[nver].frame, &ver[nver].step, NULL))
+        /* the ones held before a verified one stay held for their own PDU */
+        if (pair(rx, &rx->pdus[i], slot, k, &ver[nver].frame, &ver[nver].step, &kept))
             vslot[nver++] = slot;
     }
     rx->npdus = 0;
