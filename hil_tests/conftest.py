@@ -154,7 +154,9 @@ EXPECTED_S = {
 
 #: Tests that must not be among the first work units (one per worker: what runs first fills
 #: numba's cache after a source change) for what they measure: the whole campaign's TIM-05 is a
-#: start-up within 60 s, and a cold cache makes edt-fsw's first start-up compile for ~200 s.
+#: start-up within 60 s, and a cold cache makes edt-fsw's first start-up compile for ~200 s
+#: (its ``compiled_kernels`` fixture fills the cache first when it does run first or alone:
+#: this keeps that compile from holding up its worker at the start).
 AFTER_THE_FIRST = ("test_verify_fsw.py::test_edt_fsw_passes_the_whole_campaign",)
 
 

@@ -312,8 +312,9 @@ def test_flood_losses_are_accounted(tmp_path, bus_config, clean_passive):
                 rec["unjudged_after_loss"][name] + \
                 pen.get("after_loss", {}).get(name, 0) + pen.get("timed_out", {}).get(name, 0)
             if codec.is_crypto_pdu(name):
-                # a PDU carries no counter of its own: dropped together with the frames it
-                # authenticates, it shows as their loss (measured: 5 steps' TAM_SC, TAM_TETHER,
+                # a PDU's own COUNTER is not checked by the receivers (its MAC's freshness, not a
+                # counter, rules out a repeat), so a PDU dropped together with the frames it
+                # authenticates shows as their loss (measured: 5 steps' TAM_SC, TAM_TETHER,
                 # EDT_HK, SIM_TIME lost by counter gaps and their 20 PLANT_AUTH with them)
                 seen_as += sum(rec["lost_frames"].get(linked, 0) for linked in s["frames"]
                                if codec.secured_by(linked) == name)

@@ -82,7 +82,11 @@ def test_real_clock_lateness_small():
     # jobs), and the absolute deadlines then leave the next ~10 cycles late by less and less;
     # bench/perf/loop_latency.py holds the real figure.
     on_time = sum(late < 2_000_000 for late in p.lateness_ns)
-    assert on_time >= len(p.lateness_ns) // 2, [round(late / 1e6, 1) for late in p.lateness_ns]
+    shown = [round(late / 1e6, 1) for late in p.lateness_ns]
+    assert on_time >= len(p.lateness_ns) // 2, shown
+    # and none late by more than a descheduling: a pacer that lost its deadlines (a drift, a
+    # sleep of the wrong unit) is late by more and more, beyond this by the 40th cycle
+    assert max(p.lateness_ns) < 300_000_000, shown
 
 
 def test_switch_watchdog_falls_back_after_3_s_sim():

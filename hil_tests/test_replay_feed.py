@@ -108,6 +108,34 @@ def _feeder(tmp_path, listen_at=0.0, says=True, steps=20, silent=(8, 9)):
     return feeder, log, bus, writer, key
 
 
+def _check_against_the_log(codec, steps, per_step) -> None:
+    """What was sent, judged without the feeder's generator: each input as recorded (a
+    GND_CMD with the log's signals and a MAC that verifies under the new key), each secured one
+    followed by a PLANT_AUTH that verifies it at its step (ICD 7.3), nothing else."""
+    for s, sent in zip(steps, per_step):
+        msgs = iter(sent)
+        for rec in s.inputs:
+            frame_id, data = next(msgs)
+            assert frame_id == rec.message().arbitration_id, s.k
+            if rec.refused:
+                assert data == bytes(rec.message().data), s.k
+                continue
+            frame = codec.decode(can.Message(arbitration_id=frame_id, is_extended_id=False,
+                                             data=data))
+            if codec.authenticated(frame.name):          # GND_CMD: its MAC made again
+                assert frame.signals == rec.frame.signals, s.k
+                assert any(codec.verify(frame, fresh) for fresh in range(s.k - 40, s.k + 2))
+                continue
+            assert data == bytes(rec.frame.data), (s.k, frame.name)
+            if codec.secured_by(frame.name) is not None:
+                pdu_id, pdu_data = next(msgs)
+                pdu = codec.decode(can.Message(arbitration_id=pdu_id, is_extended_id=False,
+                                               data=pdu_data))
+                assert pdu.name == "PLANT_AUTH" and codec.link_of(pdu) == frame.name
+                assert codec.verify_pdu(pdu, frame, s.k), (s.k, frame.name)
+        assert next(msgs, None) is None, s.k
+
+
 def test_the_frames_sent_are_each_steps_own_and_logged_in_order(tmp_path):
     feeder, log, bus, writer, key = _feeder(tmp_path)
     out = feeder.run(log)
@@ -120,6 +148,7 @@ def test_the_frames_sent_are_each_steps_own_and_logged_in_order(tmp_path):
     expected = [f for sent in per_step for f in sent]
     assert [(i, d) for _, i, d in bus.sent] == expected
     assert out.frames_sent == len(expected)
+    _check_against_the_log(Codec(key=key), fed, per_step)
     # the log: each step's frames sent, then its answers, then the next step's frames
     fsw_codec = Codec(key=key)
     logged, at = writer.frames, 0

@@ -142,8 +142,19 @@ def test_a_broken_flight_software_fails_the_named_requirement(tmp_path, bus_conf
         assert sec["measured"] == 0.0 and "refused for their MAC" in sec["detail"]
 
 
+@pytest.fixture(scope="module")
+def compiled_kernels():
+    """edt-fsw's numba kernels in numba's cache before the whole campaign: its TIM-05 is a
+    start-up within 60 s, and on a cold cache (a fresh clone, this test run alone) edt-fsw's
+    first start-up compiles for ~200 s instead, which is not what TIM-05 measures. Where an
+    earlier test filled the cache (make test's unit stage), this only loads it."""
+    code = ("from firmware_sim.config import FSWConfig; "
+            "from firmware_sim.process import warm_up; warm_up(FSWConfig())")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=1200)
+
+
 @pytest.mark.bus
-def test_edt_fsw_passes_the_whole_campaign(tmp_path, bus_config):
+def test_edt_fsw_passes_the_whole_campaign(tmp_path, bus_config, compiled_kernels):
     from bench.faults.link import Link
 
     try:
