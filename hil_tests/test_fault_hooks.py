@@ -237,3 +237,33 @@ def test_window_edges():
     assert not one.active(9.0) and one.active(10.5)
     one.fired = True
     assert not one.active(11.0) and math.isfinite(one.at_s)
+
+
+def test_a_drain_past_the_deadline_handles_every_frame_it_reads():
+    """A receive past its deadline drains what is queued, up to DRAIN_MAX frames, and hands
+    each frame it read to the plant; the rest stays queued for the next step. Before, the
+    frame read beyond DRAIN_MAX was dropped unhandled: in an unattacked demo run (04:44 UTC,
+    load 8; a restarted edt-fsw answering its backlog, ~1500 frames in 0.1 s) the plant alone
+    lost one FSW_AUTH that way, counted its FSW_HEALTH bad_mac, and the run ended
+    bus_not_clean."""
+    from collections import deque
+    import time
+
+    import can
+
+    from bench.loop.plant_node.bus import DRAIN_MAX
+
+    queue = deque(can.Message(arbitration_id=0x202, data=bytes([i % 256] * 8))
+                  for i in range(DRAIN_MAX + 50))
+
+    class Queued:
+        def recv(self, timeout=None):
+            return queue.popleft() if queue else None
+
+    io = PlantBus(Queued(), Codec(key=KEY), None, SendChain([]), time.monotonic_ns,
+                  lambda m: None)
+    handled = []
+    assert io.recv_until(0, lambda: False, lambda msg, _ns: handled.append(msg),
+                         lambda: False) is False
+    assert len(handled) == DRAIN_MAX and len(queue) == 50
+    assert [m.data[0] for m in handled] == [i % 256 for i in range(DRAIN_MAX)]

@@ -170,12 +170,12 @@ class PlantBus:
             over_ns = after - before - int(timeout_s * 1e9)
             if stalled is not None and over_ns > STALL_MIN_NS:
                 deadline_ns += stalled(over_ns)
+            if msg is not None:
+                handle(msg, after)          # every frame read is handled, the last one too
             if remaining_ns <= 0:
                 drained += 1
-                if msg is None or drained > DRAIN_MAX:   # a flood must not hold the step
+                if msg is None or drained >= DRAIN_MAX:  # a flood must not hold the step
                     return False
-            if msg is not None:
-                handle(msg, after)
             last_ns = self.clock_ns()
         return True
 
