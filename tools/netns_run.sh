@@ -16,10 +16,10 @@ if [ "$(id -u)" != 0 ]; then
     sudo -n true 2>/dev/null && as_root=(sudo -n --preserve-env)
 fi
 if [ "${EDT_NO_NETNS:-0}" = 1 ]; then
-    echo "-- network namespace: not used (EDT_NO_NETNS=1)"
+    echo "-- network namespace: not used (EDT_NO_NETNS=1)" >&2
 elif { [ "$(id -u)" = 0 ] || [ ${#as_root[@]} -gt 0 ]; } \
         && "${as_root[@]}" unshare --net true 2>/dev/null; then
-    echo "-- network namespace: a new one (unshare --net), loopback only"
+    echo "-- network namespace: a new one (unshare --net), loopback only" >&2
     # The command runs as the calling user again when sudo was needed (setpriv keeps the
     # environment; the namespace is entered as root, then the ids are dropped).
     if [ ${#as_root[@]} -gt 0 ]; then
@@ -29,6 +29,6 @@ elif { [ "$(id -u)" = 0 ] || [ ${#as_root[@]} -gt 0 ]; } \
     exec unshare --net -- bash -c 'ip link set lo up && exec "$@"' bash "$@"
 else
     echo "-- network namespace: not available (needs root or passwordless sudo); the bus is" \
-         "still host-only (udp_host: loopback, hop limit 0)"
+         "still host-only (udp_host: loopback, hop limit 0)" >&2
 fi
 exec "$@"
