@@ -345,48 +345,15 @@ def _first_difference(key: str, same: np.ndarray, tmp_path: Path) -> str:
 
 
 @pytest.mark.bus
-def test_a_replayed_clock_between_a_sim_time_and_its_pdu_costs_no_step(
-        binary, bus_config_factory, tmp_path, key_file, run_key):
-    """verify's SEC-05 attack as it can land: step 2's SIM_TIME and PDU sent again between
-    step k's SIM_TIME and step k's PDU (k = 5..7). The replay is refused (an old step), and
-    step k is still answered: its SIM_TIME, held before the replay, is not condemned by the
-    replay's verified PDU (before: 1 run of the whole campaign in 4 lost those steps)."""
-    cfg = bus_config_factory()
-    proc = CProc(binary, cfg, key_file, tmp_path / "c.json")
-    try:
-        assert proc.ready, proc.lines
-        feeder = Feeder(cfg, run_key)
-        time.sleep(0.3)
-        replay = None
-        for k in range(10):
-            for name, signals in (("TAM_SC", dict(BX=2e4, BY=1e3, BZ=-2e4, STATUS=0)),
-                                  ("TAM_TETHER", dict(BX=2e4, BY=1e3, BZ=-2e4, STATUS=0))):
-                feeder.secured(name, k, **signals)
-            sim = feeder.codec.encode("SIM_TIME", SIM_TIME_MS=1000 * k, STEP=k)
-            pdu = feeder.codec.crypto_pdu(sim, k)
-            feeder.bus.send(sim)
-            if 5 <= k <= 7:
-                for msg in replay:
-                    feeder.bus.send(msg)
-            feeder.bus.send(pdu)
-            if k == 2:
-                replay = (sim, pdu)
-            assert "EDT_SWITCH_CMD" in feeder.collect(k), k
-    finally:
-        assert proc.stop() == 0, proc.lines[-5:]
-    report = json.loads((tmp_path / "c.json").read_text())
-    rej = report["receiver"]["rejects"]
-    assert report["cycles"] == 10 and rej["implausible"] >= 6 and rej["bad_mac"] == 0, rej
-
-
-@pytest.mark.bus
-def test_a_replayed_measurement_between_a_tam_and_its_pdu_costs_no_tam(
-        binary, bus_config_factory, tmp_path, key_file, run_key):
-    """The same attack on a measurement (ICD 7.3): step 2's TAM_SC and its PDU sent again
-    between step k's TAM_SC and its PDU (k = 5..7). The replay is refused (another step), and
-    step k still has its TAM_SC (FSW_HEALTH TAM_SC_MISSING 0): the genuine one, held before
-    the replay, waits for its own PDU (before: condemned as bad_mac, the step flown without
-    it)."""
+@pytest.mark.parametrize("replayed", ["SIM_TIME", "TAM_SC"])
+def test_a_replayed_pair_between_a_frame_and_its_pdu_costs_nothing(
+        binary, bus_config_factory, tmp_path, key_file, run_key, replayed):
+    """verify's SEC-05 attack as it can land (ICD 7.3): step 2's SIM_TIME (or TAM_SC) and its
+    PDU sent again between step k's and step k's PDU (k = 5..7). The replay is refused (an
+    old step), and step k is still answered with its TAM_SC (FSW_HEALTH TAM_SC_MISSING 0):
+    the genuine frame, held before the replay, waits for its own PDU. Before, the replay's
+    verified PDU condemned it as bad_mac: a SIM_TIME's step went unanswered (1 run of the
+    whole campaign in 4), a TAM_SC's step flew without it."""
     cfg = bus_config_factory()
     proc = CProc(binary, cfg, key_file, tmp_path / "c.json")
     tam = dict(BX=2e4, BY=1e3, BZ=-2e4, STATUS=0)
@@ -396,23 +363,26 @@ def test_a_replayed_measurement_between_a_tam_and_its_pdu_costs_no_tam(
         time.sleep(0.3)
         replay, missing = None, {}
         for k in range(10):
-            msg = feeder.codec.encode("TAM_SC", **tam)
-            pdu = feeder.codec.crypto_pdu(msg, k)
-            feeder.bus.send(msg)
-            if 5 <= k <= 7:
-                for old in replay:
-                    feeder.bus.send(old)
-            feeder.bus.send(pdu)
-            if k == 2:
-                replay = (msg, pdu)
-            feeder.secured("TAM_TETHER", k, **tam)
-            feeder.secured("SIM_TIME", k, SIM_TIME_MS=1000 * k, STEP=k)
-            missing[k] = feeder.collect(k)["FSW_HEALTH"]["TAM_SC_MISSING"]
+            for name, signals in (("TAM_SC", tam), ("TAM_TETHER", tam),
+                                  ("SIM_TIME", dict(SIM_TIME_MS=1000 * k, STEP=k))):
+                msg = feeder.codec.encode(name, **signals)
+                pdu = feeder.codec.crypto_pdu(msg, k)
+                feeder.bus.send(msg)
+                if name == replayed and 5 <= k <= 7:
+                    for old in replay:
+                        feeder.bus.send(old)
+                feeder.bus.send(pdu)
+                if name == replayed and k == 2:
+                    replay = (msg, pdu)
+            answer = feeder.collect(k)
+            assert "EDT_SWITCH_CMD" in answer, k
+            missing[k] = answer["FSW_HEALTH"]["TAM_SC_MISSING"]
     finally:
         assert proc.stop() == 0, proc.lines[-5:]
     assert missing == dict.fromkeys(range(10), 0), missing
-    rej = json.loads((tmp_path / "c.json").read_text())["receiver"]["rejects"]
-    assert rej["implausible"] == 6 and rej["bad_mac"] == 0, rej
+    report = json.loads((tmp_path / "c.json").read_text())
+    rej = report["receiver"]["rejects"]
+    assert report["cycles"] == 10 and rej["implausible"] == 6 and rej["bad_mac"] == 0, rej
 
 
 @pytest.mark.bus

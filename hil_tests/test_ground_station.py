@@ -360,8 +360,11 @@ def test_spoofed_fsw_params_change_nothing_the_station_reads(tmp_path, bus_confi
     node = summary["mavlink"]["gnd_node"]
     assert node["parameters"] == real
     # each forgery is left behind by the next genuine report (edt-fsw's, verified), at most
-    # the last few still held at the end of the run; none verified, none taken
-    assert sent - 3 <= node["fsw_params"]["unverified"] <= sent, (sent, node["fsw_params"])
+    # the last few still held at the end of the run, or dropped by the kernel from the node's
+    # full receive queue (its os_drops: a loaded host, 45 of 60 seen once); none verified
+    drops = node["os_drops"] or 0
+    assert sent - 3 - drops <= node["fsw_params"]["unverified"] <= sent, \
+        (sent, node["fsw_params"], drops)
     assert node["fsw_params"]["stale"] == node["fsw_params"]["bad_pdu"] == 0
     bi = summary["bus_integrity"]
     for observer in ("recorder", "plant"):

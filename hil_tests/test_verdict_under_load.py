@@ -230,6 +230,21 @@ def test_an_observer_that_lost_frames_is_recording_incomplete_not_an_attack():
     assert exit_code(s) == EXIT_RECORDING_INCOMPLETE
 
 
+def test_the_ground_nodes_kernel_drops_make_the_recording_incomplete():
+    """The GND node observes the bus too (GND_CMD's ID, the FSW_PARAMS reports): frames the
+    kernel dropped from its queue are counted nowhere else, so they are reported
+    (os_drops.gnd) and the recording is incomplete, not clean-and-ok."""
+    from bench.loop.results.summary import bus_integrity
+
+    recorder = {"receiver": {}, "os_drops": 0}
+    quiet = bus_integrity({"receiver": {}, "os_drops": 0}, None, recorder,
+                          {"foreign_frames": 0, "os_drops": 0})
+    assert quiet["clean"] and not quiet["recording_incomplete"]
+    lossy = bus_integrity({"receiver": {}, "os_drops": 0}, None, recorder,
+                          {"foreign_frames": 0, "os_drops": 17})
+    assert lossy["os_drops"]["gnd"] == 17 and lossy["recording_incomplete"] and lossy["clean"]
+
+
 def test_a_forgery_seen_while_an_observer_was_overloaded_is_still_exit_3():
     names = Codec().names
     forged = {"rejects_by_frame": {"EDT_SWITCH_CMD": {"bad_mac": 1}}}

@@ -326,7 +326,9 @@ class GroundNode:
         """Nobody waits for a value sent again (counted in applied / not_applied)."""
 
     def stats(self) -> dict:
+        from protocols.bus import os_drops
         return {"frames_sent": self.frames_sent, "send_errors": self.send_errors,
+                "os_drops": os_drops(self.bus),
                 "foreign_frames": self.foreign_frames, "queued": self.pending(),
                 "parameters": dict(self.parameters), "fsw_returns": self.fsw_returns,
                 "resent": self.resent, "applied": self.applied,
@@ -349,7 +351,7 @@ def open_ground_link(link: tuple, bus_cfg: dict, run_key: bytes, cfg: dict, log)
     ``(host, port, key)``, the run's bus configuration and CAN key)."""
     from bench.errors import BenchError
     from bench.loop.ground.mavlink_link import MavlinkLink, is_loopback
-    from protocols.bus import open_bus
+    from protocols.bus import enlarge_rcvbuf, open_bus
     from protocols.codec import Codec
 
     host, port, mav_key = link
@@ -361,6 +363,7 @@ def open_ground_link(link: tuple, bus_cfg: dict, run_key: bytes, cfg: dict, log)
         bus, _ = open_bus(dict(bus_cfg))
     except Exception as exc:  # noqa: BLE001
         raise BenchError(f"ground node: {exc}") from None
+    enlarge_rcvbuf(bus)    # a thread of the supervisor: descheduled, it must not lose frames
     node = GroundNode(bus, Codec(key=run_key), initial_parameters(cfg), log,
                       step_s=cfg["run"]["step_s"])
     try:

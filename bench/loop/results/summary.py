@@ -182,7 +182,8 @@ def bus_integrity(plant_stats: dict, fsw_stats: dict | None, recorder: dict,
     if gnd_node is not None:
         foreign = int(gnd_node.get("foreign_frames", 0))
         observers["gnd"] = integrity.from_receiver(
-            names, {"rejects_by_frame": {"GND_CMD": {"foreign": foreign}} if foreign else {}})
+            names, {"rejects_by_frame": {"GND_CMD": {"foreign": foreign}} if foreign else {}},
+            os_drops=gnd_node.get("os_drops"))
     return integrity.merge(names, observers, fsw_stats)
 
 
