@@ -257,3 +257,24 @@ def test_fsw_crash_restart_no_estimates_ever_is_not_applicable():
     e = verdict(tr, inj, process=rep, summary={"frames": frames})
     assert e["passed"], e["failures"]
     assert "re-converged" in e["not_applicable"]
+
+
+def test_an_attack_check_counts_a_late_answer_as_an_answer_and_a_missing_one_not():
+    """The spoof/replay checks' steady loop (bounds._steady with late_ok): step 60 answered
+    after step 61 was emitted (ICD 6.3's late: edt-fsw descheduled past its step) is answered;
+    step 62, never answered, is what an attack that denies steps shows. The other checks keep
+    the strict rule."""
+    from types import SimpleNamespace
+
+    from bench.faults.bounds import _steady
+
+    tr = clean_truth()
+    tr["cmd_rx_ns"] = tr["cmd_rx_ns"].copy()
+    tr["cmd_rx_ns"][[60, 62]] = -1
+    tr["cmd_late_rx_ns"] = np.full(N, -1)
+    tr["cmd_late_rx_ns"][60] = 12345
+    ctx = SimpleNamespace(view=RunView(tr, 1.0, N))
+    for late_ok, missing in ((True, "[62]"), (False, "[60, 62]")):
+        fails = []
+        _steady(ctx, {}, 50, 70, fails, "during the attack", late_ok)
+        assert fails == [f"steps without a command during the attack: {missing}"]

@@ -57,3 +57,15 @@ def test_latency_and_deadline_misses_from_the_columns():
         rec.latency(k)
     assert rec.rows.get("latency_ns", 1) == 2_000_000
     assert rec.deadline_misses == 1 and rec.stall_misses == 1
+
+
+def test_a_late_command_is_kept_in_its_own_row_once():
+    """A command of step 3 received in step 5 (after step 4 was emitted) is late: kept in row
+    3's cmd_late_rx_ns (the first one); one received in its own step is not late."""
+    rec = StepRecords(10, 100.0)
+    rec.late_command(4, 4, 100)                  # in its own step: not late
+    rec.late_command(3, 5, 200)
+    rec.late_command(3, 6, 300)                  # a second one: the first is kept
+    rec.late_command(9, 12, 400)
+    col = rec.rows.arrays(10)["cmd_late_rx_ns"]
+    assert col.tolist() == [-1, -1, -1, 200, -1, -1, -1, -1, -1, 400]

@@ -26,16 +26,13 @@ class Ctx:
     def __init__(self, view: RunView, summary: dict, plant_stats: dict, cfg: dict,
                  recorder: dict, injections: list):
         self.view, self.summary, self.plant_stats, self.cfg = view, summary, plant_stats, cfg
-        self.recorder = recorder
-        self.injections = injections
-        self.entries: list[dict] = []
+        self.recorder, self.injections, self.entries = recorder, injections, []
         self.refusals: dict | None = None       # recorder_refusals(), read when first needed
 
     def rejects(self, who: str, reason: str, frame: str | None = None) -> int:
         """Frames rejected for ``reason`` by observer ``who`` (edt_fsw, recorder, plant)."""
         if frame is None:
-            return int((self.summary.get("rejected_by_reason", {}).get(who) or {})
-                       .get(reason, 0))
+            return int((self.summary.get("rejected_by_reason", {}).get(who) or {}).get(reason, 0))
         rx = {"edt_fsw": (self.summary.get("fsw") or {}).get("receiver"),
               "recorder": self.recorder}.get(who) or {}
         return int((rx.get("rejects_by_frame", {}).get(frame) or {}).get(reason, 0))
@@ -60,13 +57,14 @@ class Ctx:
                    if e["name"] == name and (frame is None or e["params"].get("frame") == frame))
 
 
-def _steady(ctx, e, k0, k1, fails, what="during and after it") -> None:
-    """A command applied at every step of [k0, k1) and no switch watchdog there."""
+def _steady(ctx, e, k0, k1, fails, what="during and after it", late_ok=False) -> None:
+    """A command applied at every step of [k0, k1) and no switch watchdog there (``late_ok``:
+    one answered after the next step, ICD 6.3's late, counts as answered)."""
     v = ctx.view
-    missing = [int(k) for k in range(k0, min(k1, v.n)) if not v.cmd_ok[k]]
+    ok = v.cmd_ok | v.cmd_late if late_ok else v.cmd_ok
+    missing = [int(k) for k in range(k0, min(k1, v.n)) if not ok[k]]
     if missing:
-        fails.append(f"steps without a command {what}: {missing[:5]}"
-                     f"{'...' if len(missing) > 5 else ''}")
+        fails.append(f"steps without a command {what}: {missing[:5]}{'...' * (len(missing) > 5)}")
     if v.first(v.watchdog, k0, k1) is not None:
         fails.append(f"switch watchdog tripped at {v.time(v.first(v.watchdog, k0, k1))} s")
 
@@ -368,8 +366,10 @@ def check_forged(ctx, e, b, fails):
         if refused < b["refused_fraction"] * sent.get(frame, 0):
             fails.append(f"{refused} of {sent.get(frame, 0)} spoofed {frame} refused")
     _no_extra_commands(ctx, fails)
+    # an attack denies steps their answer; edt-fsw descheduled past one step (the host's
+    # ~100 ms steal at 8x, docs/ci.md) answers it late, which the summary counts apart
     v = ctx.view
-    _steady(ctx, e, v.step(e["at_s"]), v.step(e["end_s"]), fails, "during the attack")
+    _steady(ctx, e, v.step(e["at_s"]), v.step(e["end_s"]), fails, "during the attack", True)
 
 
 @_check("babble")

@@ -62,6 +62,7 @@ class RunView:
 
         self.t_s = np.arange(n) * step_s
         self.cmd_ok = col("cmd_rx_ns", -1) >= 0
+        self.cmd_late = col("cmd_late_rx_ns", -1) >= 0    # answered, after the next step
         self.watchdog = col("watchdog", 0).astype(int) == 1
         self.closed = col("switch_closed", 1).astype(int) == 1
         self.reason = col("cmd_reason", -1).astype(int)

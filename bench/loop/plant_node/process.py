@@ -321,6 +321,7 @@ class PlantLoop:
             if self.checks.hold(frame, step):      # early: applied when its step is emitted
                 return
             self.cmd_seen_step = max(self.cmd_seen_step, step)
+            self.records.late_command(step, k, rx_ns)     # an answer after its step, if so
             if self.checks.command(step):
                 self._apply_command(frame, step, rx_ns, k)
         elif frame.name in ESTIMATE_FRAMES:

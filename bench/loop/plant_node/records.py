@@ -65,6 +65,8 @@ COLUMNS: dict[str, Column] = {
     "cmd_closed": Column(int, (), "... its SWITCH_CMD (1 = closed)"),
     "cmd_reason": Column(int, (), "... its REASON code"),
     "latency_ns": Column(int, (), "end to end: TAM_SC emitted -> command applied, ns"),
+    "cmd_late_rx_ns": Column(int, (), "EDT_SWITCH_CMD answering the step received after the "
+                             "next step was emitted (late: ICD 6.3), ns"),
     "plant_stall": Column(int, (), "1: the plant itself was stopped during the step"),
     **_estimate_columns(),
 }
@@ -159,6 +161,12 @@ class StepRecords:
         """Clear the columns of one estimate frame in row ``step`` (its value is not trusted)."""
         for column, _signal, _dtype in ESTIMATE_COLUMNS[name]:
             self.rows.clear(column, step)
+
+    def late_command(self, step: int, k: int, rx_ns: int) -> None:
+        """A command of ``step`` received in step ``k``: late when ``step < k`` (after the next
+        step was emitted); the first late one of a step is kept."""
+        if 0 <= step < min(k, self.n) and self.rows.get("cmd_late_rx_ns", step, -1) < 0:
+            self.rows.set("cmd_late_rx_ns", step, rx_ns)
 
     def stalled(self, k: int) -> None:
         """The plant was not running during step ``k`` (``plant_stall`` = 1): a late command
