@@ -103,6 +103,9 @@ EXCLUSIVE = {
     "test_faults_process.py::test_fsw_crash": "lock-step steps within lockstep_timeout_s 0.5 s",
     "test_faults_process.py::test_fsw_hang": "lock-step steps within lockstep_timeout_s 0.5 s",
     "test_faults_process.py::test_plant_stall": "a 3 s stall measured to +0.05 s of wall time",
+    # a unit test (stage 1): 40 cycles of 10 ms on the real clock, most within 2 ms (beside
+    # another worker at load 10 only 5 of 40 were, 05:25 UTC)
+    "test_loop_pacing.py::test_real_clock_lateness_small": "most 10 ms cycles within 2 ms",
 }
 
 
