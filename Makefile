@@ -12,12 +12,12 @@ PYTEST_TMP := $(CURDIR)/.pytest-tmp
 # Workers per pytest run (pytest-xdist). hil_tests/conftest.py keeps the tests that share a
 # module's run on one worker and hands out the long ones first. PYTEST_WORKERS=0: one process.
 PYTEST_WORKERS ?= 2
-# Workers of the bus stage (make test-bus-udp): 2. With 3 it was 612-634 s instead of 695 s on
-# a quiet host, but the clean-clone make test of 03:10 UTC (3 workers, quiet) had three
-# failures none of the 2-worker runs had (the soak smoke's steps, a starved recorder's run
-# with implausible frames at edt-fsw, the whole campaign's SEC-05): back to 2 until that is
-# understood (docs/ci.md, "Stage 2's time"). PYTEST_BUS_WORKERS=3 make test-bus-udp to try.
-PYTEST_BUS_WORKERS ?= 2
+# Workers of the bus stage (make test-bus-udp): 3 (its tests mostly wait on paced runs; 2 cannot
+# take it under ~700 s). The 3-worker failures of the clean-clone make test of 03:10 UTC (the soak
+# smoke's steps, a starved recorder's run with implausible frames at edt-fsw) were another
+# worker's bus_down taking the shared namespace's lo down: each worker has a namespace of its own
+# now (hil_tests/worker_netns.py; docs/ci.md, "Stage 2's time"). PYTEST_BUS_WORKERS=2 to compare.
+PYTEST_BUS_WORKERS ?= 3
 # PYTEST_ARGS: more pytest options for the unit, bus-udp and browser runs (e.g. --durations=0).
 PYTEST_ARGS ?=
 xdist = $(if $(filter 0,$(1)),,-n $(1) --dist loadgroup --no-loadscope-reorder)

@@ -203,11 +203,15 @@ def _xdist_schedule(items) -> None:
 
     ordered = [unit for _, unit in sorted(enumerate(units.items()), key=rank)]
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "2"))
-    late = [u for u in ordered[:workers]
+    late = [u for u in ordered[:2 * workers]
             if any(m.nodeid.split("/")[-1] in AFTER_THE_FIRST for m in u[1])]
-    first = [u for u in ordered[:workers] if u not in late]
-    n = workers - len(first)
-    ordered = first + ordered[workers:workers + n] + late + ordered[workers + n:]
+    rest = [u for u in ordered if u not in late]
+    # xdist hands unit i of the first 2 x workers to worker i mod workers (each keeps two in
+    # hand): index 2 x workers - 1 is the second unit of the worker with the shortest first one
+    # (measured at index workers, with 3: behind the C campaign on one worker, 26-569 s, and the
+    # exclusive tests waiting behind it left the other two idle ~190 s each)
+    at = min(2 * workers - 1, len(rest))
+    ordered = rest[:at] + late + rest[at:]
     items[:] = [m for _, members in ordered for m in members]
 
 

@@ -46,8 +46,9 @@ def test_long_units_first_then_the_exclusive_ones_then_the_rest(monkeypatch):
     items = [FakeItem(t) for t in short] + [FakeItem(exclusive), FakeItem(NEVER_OPEN)] + \
         [FakeItem(t, "module") for t in shared] + [FakeItem(CAMPAIGN)]
     conftest._xdist_schedule(items)
-    # the campaign (the longest) moves behind the first unit of each of the two workers
-    assert tails(items) == [*shared, NEVER_OPEN, CAMPAIGN, exclusive, *short]
+    # the campaign (the longest) moves to the second unit of the worker whose first unit is the
+    # shortest (xdist: unit i of the first 2 x 2 to worker i mod 2): behind NEVER_OPEN
+    assert tails(items) == [*shared, NEVER_OPEN, exclusive, CAMPAIGN, *short]
     assert all(i.get_closest_marker("xdist_group").args == ("hil_tests/test_faults_sensors.py",)
                for i in items[:2])
     assert all(i.get_closest_marker("xdist_group") is None for i in items[2:])
@@ -60,7 +61,11 @@ def test_the_campaign_is_never_a_workers_first_unit(monkeypatch, workers):
     items = [FakeItem(t) for t in ("test_a.py::test_x", "test_b.py::test_y", NEVER_OPEN,
                                    CAMPAIGN)]
     conftest._xdist_schedule(items)
-    assert tails(items).index(CAMPAIGN) == workers
+    at = tails(items).index(CAMPAIGN)
+    assert at >= workers and (at == 2 * workers - 1 or at == len(items) - 1), tails(items)
+    # the worker it goes to (unit i of the first 2 x workers: worker i mod workers) has the
+    # shortest first unit of the long ones
+    assert at % workers == workers - 1 or at == len(items) - 1
 
 
 def test_every_long_figure_names_a_test_or_module_that_exists():
