@@ -22,6 +22,7 @@ from firmware_sim.angles import wrap_pi
 from firmware_sim.cycle import FlightSoftware
 from firmware_sim.ground import GroundCommands
 from firmware_sim.latency import LatencyStats
+from protocols.bus import send_many
 
 STATUS_VALID = 0
 #: The frames this process produces (the DBC's transmitter FSW); others sending them are foreign.
@@ -52,6 +53,10 @@ class FswNode:
         self.status_rejects = 0
         self.duplicates = 0
         self._pending: dict[str, object] = {}
+        self._out: list[tuple[str, object]] = []      # (name, message) put, not yet sent
+        # udp_host's batch=1 (lock-step runs, docs/icd.md 2.2): the frames after the command
+        # in one datagram; otherwise each frame leaves as it is made
+        self._batch = bool(getattr(bus, "batch", False))
         self._cycle_step = 0
         self._last: tuple | None = None      # (t_s, step, CycleResult) of the last cycle
         self.ground = GroundCommands(fsw)
@@ -89,12 +94,21 @@ class FswNode:
             self._put(self.codec.secured_by(name), self.codec.crypto_pdu(msg, self._cycle_step))
 
     def _put(self, name: str, msg) -> None:
-        import can
-        try:
-            self.bus.send(msg)
-            self.sent[name] = self.sent.get(name, 0) + 1
-        except (can.CanError, OSError):
-            self.send_errors += 1
+        self._out.append((name, msg))
+        if not self._batch:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Send the frames put since the last flush, in order, in as few datagrams as the bus
+        allows (udp_host with ``batch``: one batch, docs/icd.md 2.2; the plant and the
+        recorder read them in order)."""
+        out, self._out = self._out, []
+        failed = {id(msg) for msg, _exc in send_many(self.bus, [msg for _name, msg in out])}
+        for name, msg in out:
+            if id(msg) in failed:
+                self.send_errors += 1
+            else:
+                self.sent[name] = self.sent.get(name, 0) + 1
 
     def _run_cycle(self, t_s: float, step: int, t_recv_ns: int) -> None:
         p = self._pending
@@ -114,6 +128,7 @@ class FswNode:
         t_done = self.clock_ns()
         self._send("EDT_SWITCH_CMD", SWITCH_CMD=int(r.switch_closed), REASON=int(r.reason),
                    STEP=step)
+        self._flush()             # the command alone first: the plant waits for it
         t_cmd = self.clock_ns()
         x = r.x_hat
         if r.converged:           # the step's domain check keeps these inside the DBC ranges
@@ -125,6 +140,7 @@ class FswNode:
                    NIS=_finite(r.nis), DIVERGED=int(r.diverged), RESETS=min(r.resets, 7),
                    TAM_SC_MISSING=int(r.tam_sc_missing), TAM_TET_MISSING=int(r.tam_tet_missing),
                    CONVERGED=int(r.converged), STEP=step)
+        self._flush()             # the rest of the cycle's frames in one datagram
         t_sent = self.clock_ns()
         if self.nvm is not None:                         # after the frames: off the deadline
             self.nvm.after_cycle(t_s, step)

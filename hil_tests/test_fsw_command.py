@@ -47,9 +47,10 @@ def test_values_and_environment(tmp_path, key):
     v = cmd.values(UDP, key, tmp_path)
     assert cmd.environment(v) == {"EDT_BUS_INTERFACE": "udp_host",
                                   "EDT_BUS_CHANNEL": "239.255.10.20", "EDT_BUS_PORT": "45000",
+                                  "EDT_BUS_BATCH": "0",
                                   "EDT_KEY_FILE": str(key), "EDT_RUN_DIR": str(tmp_path)}
     sc = cmd.values({"interface": "socketcan"}, key, tmp_path)
-    assert sc["channel"] == "vcan0" and "port" not in sc
+    assert sc["channel"] == "vcan0" and "port" not in sc and "batch" not in sc
     with pytest.raises(BenchError, match=r"\{port\} has no value on this bus \(socketcan\)"):
         fc.parse(f"{sys.executable} {{port}}").argv(sc)
 

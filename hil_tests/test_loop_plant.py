@@ -450,3 +450,64 @@ def test_handshake_timeout_counts_from_the_flight_softwares_ready_file(vbus, tmp
     finally:
         bus.shutdown()
     assert loop.steps_done == 0 and "did not answer step 0 within 1 s" in loop.startup_error
+
+
+class BatchingBus:
+    """A virtual bus that asks for batches (as udp_host's ``batch=1``) and records each
+    ``send_batch``; ``fail``: the batches it refuses (every frame of them fails)."""
+
+    def __init__(self, inner, fail=lambda n: False):
+        self.inner, self.fail = inner, fail
+        self.batch = True
+        self.batches: list[list[int]] = []
+
+    def send_batch(self, msgs):
+        msgs = list(msgs)
+        self.batches.append([m.arbitration_id for m in msgs])
+        if self.fail(len(self.batches)):
+            return [(m, can.CanOperationError("full")) for m in msgs]
+        for m in msgs:
+            self.inner.send(m)
+        return []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_batched_steps_leave_in_one_datagram_each_in_order(vbus):
+    """With a bus that batches, each step's four frames and their PLANT_AUTHs leave in one
+    send_batch, in the order they leave one by one, and the loop flies as before."""
+    fsw = FakeFsw(vbus)
+    fsw.start()
+    bus = BatchingBus(can.Bus(**vbus))
+    codec = Codec(key=KEY)
+    loop = PlantLoop(FakePlant(), bus, codec, LoopSettings(duration_s=20, speed=None,
+                                                           startup_timeout_s=10),
+                     log=lambda m: None)
+    run_to_end(loop, bus, fsw)
+    ids = [codec.frame_id(n) for n in ("TAM_SC", "PLANT_AUTH", "TAM_TETHER", "PLANT_AUTH",
+                                       "EDT_HK", "PLANT_AUTH", "SIM_TIME", "PLANT_AUTH")]
+    assert loop.steps_done == 20 and loop.lockstep_timeouts == 0
+    assert bus.batches and all(b == ids for b in bus.batches)
+    assert len(bus.batches) == loop.sent["SIM_TIME"] and loop.sent["PLANT_AUTH"] == \
+        4 * loop.sent["SIM_TIME"]
+    assert fsw.seen["SIM_TIME"][-20:] == list(range(20))
+    assert np.all(loop.arrays()["latency_ns"][1:] > 0)
+
+
+def test_a_failed_batch_counts_each_of_its_frames():
+    from bench.faults.hooks import SendChain
+    from bench.loop.plant_node.bus import PlantBus
+
+    bus = BatchingBus(can.Bus(interface="virtual", channel=f"b-{uuid.uuid4()}"),
+                      fail=lambda n: n == 2)
+    codec = Codec(key=KEY)
+    io = PlantBus(bus, codec, Receiver(codec), SendChain([]), time.monotonic_ns, lambda m: None)
+    m = {"tam_sc_nt": [1.0, 2.0, 3.0], "tam_tet_nt": [1.0, 2.0, 3.0]}
+    assert io.emit_step(0, 0.0, m, True, False) > 0
+    before = dict(io.sent)
+    io.emit_step(1, 1.0, m, True, False)          # refused: none of its 8 frames left
+    assert io.sent == before and io.send_errors == 8
+    io.emit_step(2, 2.0, m, True, False)
+    assert io.sent["SIM_TIME"] == 2 and io.sent["PLANT_AUTH"] == 8 and io.send_errors == 8
+    bus.inner.shutdown()

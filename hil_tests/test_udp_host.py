@@ -173,3 +173,48 @@ def test_reading_the_drop_count_leaks_no_descriptor(pair):
     for _ in range(2000):
         a.os_drops()
     assert len(os.listdir("/proc/self/fd")) == before
+
+
+def test_a_batch_arrives_as_its_frames_in_order(pair):
+    """send_batch: runs of classical 8-byte frames go in batches of up to BATCH_MAX per
+    datagram, any other frame alone, and the receiver hands them back one by one, in order."""
+    a, b = pair
+    msgs = [frame(0x100 + i, bytes([i]) * 8) for i in range(udp_host.BATCH_MAX + 9)]
+    msgs.insert(4, can.Message(arbitration_id=0x1ABCDEF, data=b"\x01\x02", is_extended_id=True))
+    msgs.insert(7, frame(0x222, b"\x09\x08\x07"))
+    sent = []
+    real = a._sendto
+    a._sendto = lambda datagram, timeout: (sent.append(len(datagram)), real(datagram, timeout))
+    assert a.send_batch(msgs) == []
+    got = recv_all(b)
+    assert [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in got] == \
+        [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in msgs]
+    # 4 frames, the extended one alone, 2, the 3-byte one alone, 16, then the last 3
+    rec = udp_host.RECORD_BYTES
+    assert sent == [4 * rec, 12, 2 * rec, 13, 16 * rec, 3 * rec]
+    assert b.datagrams == {"foreign": 0, "malformed": 0, "own": 0}
+
+
+def test_batch_layout_and_malformed_batches():
+    msgs = [frame(0x101 + i, bytes(range(i, i + 8))) for i in range(3)]
+    datagram = udp_host.pack_batch(msgs)
+    assert datagram == b"".join(pack_message(m) for m in msgs)     # the single datagrams
+    back = udp_host.unpack_batch(datagram, 3.0)
+    assert [m.equals(can.Message(arbitration_id=o.arbitration_id, is_extended_id=False,
+                                 data=o.data, timestamp=3.0), timestamp_delta=None)
+            for m, o in zip(back, msgs)] == [True] * 3
+    rec = udp_host.RECORD_BYTES
+    bad_magic = datagram[:rec] + b"NOPE" + datagram[rec + 4:]
+    bad_dlc = datagram[:rec + 5] + b"\x07" + datagram[rec + 6:]
+    too_many = udp_host.pack_batch([msgs[0]] * (udp_host.BATCH_MAX + 1))
+    for junk in (bad_magic, bad_dlc, too_many, datagram[:-1], datagram[:rec]):
+        assert udp_host.unpack_batch(junk, 0.0) is None
+
+
+def test_a_malformed_batch_is_one_malformed_datagram(pair):
+    a, b = pair
+    good = udp_host.pack_batch([frame(0x101), frame(0x102)])
+    a._sendto(good[:udp_host.RECORD_BYTES] + b"NOPE" + good[udp_host.RECORD_BYTES + 4:], None)
+    a.send(frame(0x103))
+    assert [m.arbitration_id for m in recv_all(b)] == [0x103]
+    assert b.datagrams["malformed"] == 1

@@ -371,3 +371,19 @@ def config_to_json(config: Mapping[str, Any]) -> str:
     except TypeError as exc:
         raise BusOpenError(f"this bus configuration cannot be passed to a second process "
                            f"({exc}); use plain -i/-c/--bus-kwargs options") from exc
+
+
+def send_many(bus, msgs) -> list[tuple[can.Message, Exception]]:
+    """Send ``msgs`` in order, in as few datagrams as the bus allows (udp_host: batches,
+    :meth:`protocols.udp_host.HostUdpBus.send_batch`; any other bus: one ``send`` each);
+    returns the messages that failed, with the error (a send error is never raised)."""
+    batch = getattr(bus, "send_batch", None)
+    if callable(batch):
+        return batch(msgs)
+    failed = []
+    for msg in msgs:
+        try:
+            bus.send(msg)
+        except (can.CanError, OSError) as exc:
+            failed.append((msg, exc))
+    return failed

@@ -33,6 +33,14 @@ Datagram (all integers little-endian)::
     b"EDT1" | flags u8 (1 extended, 2 remote, 4 error, 8 FD, 16 BRS, 32 ESI) | dlc u8 |
     arbitration_id u32 | data (0..64 bytes)
 
+A *batch* carries 2..:data:`BATCH_MAX` classical data frames of 8 bytes (flags 0, DLC 8) in one
+datagram: their 18-byte datagrams back to back (36, 54, ... bytes; no valid frame's datagram
+has such a length), read in order (:meth:`HostUdpBus.send_batch`; docs/icd.md 2.2). One
+``sendto`` per step instead of one per frame: on loopback a datagram costs its sender ~10 us
+plus ~4 us per receiving socket, and every receiver a wake-up and a ``recvmsg``. A batch lost
+to a full receive queue is one drop (``SO_RXQ_OVFL`` counts datagrams); the receivers judge
+loss by a change of that count, not by its size.
+
 The receive timestamp is the kernel's (``SO_TIMESTAMPNS``, ``time.time`` clock).
 """
 from __future__ import annotations
@@ -57,6 +65,11 @@ MAGIC = b"EDT1"
 _HEADER = struct.Struct("<4sBBI")
 _FLAG_EXT, _FLAG_RTR, _FLAG_ERR, _FLAG_FD, _FLAG_BRS, _FLAG_ESI = 1, 2, 4, 8, 16, 32
 MAX_DATAGRAM = _HEADER.size + 64
+#: Bytes of one classical 8-byte data frame's datagram: the record of a batch.
+RECORD_BYTES = _HEADER.size + 8
+#: Frames in one batch at most (docs/icd.md 2.2).
+BATCH_MAX = 16
+_RECEIVE_BYTES = max(MAX_DATAGRAM, RECORD_BYTES * BATCH_MAX)
 
 # Linux socket options the socket module does not name.
 IP_PKTINFO = 8
@@ -118,6 +131,45 @@ def unpack_message(datagram: bytes, timestamp: float, channel: str | None = None
         return None
 
 
+def batchable(msg: Message) -> bool:
+    """True for a frame a batch may carry: a classical data frame of 8 bytes, standard ID."""
+    return (msg.dlc == 8 and msg.arbitration_id <= 0x7FF and len(msg.data) == 8 and not msg.is_extended_id
+            and not msg.is_remote_frame and not msg.is_error_frame and not msg.is_fd)
+
+
+def pack_batch(msgs) -> bytes:
+    """The datagram of a batch: each frame's 18-byte datagram, back to back (all batchable)."""
+    return b"".join([_HEADER.pack(MAGIC, 0, 8, m.arbitration_id) + bytes(m.data)
+                     for m in msgs])
+
+
+def unpack_batch(datagram: bytes, timestamp: float) -> list[Message] | None:
+    """The frames of a batch datagram, in order, or None when it is not a well-formed batch
+    (2..BATCH_MAX records, each ``EDT1``, flags 0, DLC 8)."""
+    n, rest = divmod(len(datagram), RECORD_BYTES)
+    if rest or not 2 <= n <= BATCH_MAX:
+        return None
+    out = []
+    for off in range(0, len(datagram), RECORD_BYTES):
+        magic, flags, dlc, arb_id = _HEADER.unpack_from(datagram, off)
+        if magic != MAGIC or flags or dlc != 8 or arb_id > 0x7FF:
+            return None
+        out.append(Message(timestamp=timestamp, arbitration_id=arb_id, is_extended_id=False,
+                           dlc=8, data=datagram[off + _HEADER.size:off + RECORD_BYTES],
+                           channel=None, check=False))
+    return out
+
+
+def yes_no(name: str, value) -> bool:
+    """A yes/no bus option as ``--bus-kwargs`` gives it (1/0, true/false) or as a bool."""
+    text = str(value).strip().lower()
+    if text in ("1", "true", "yes", "on"):
+        return True
+    if text in ("0", "false", "no", "off", ""):
+        return False
+    raise can.CanInitializationError(f"udp_host: {name} must be 0 or 1 (got {value!r})")
+
+
 def _mreqn(group: str, ifindex: int) -> bytes:
     """``struct ip_mreqn`` (group, any local address, interface index)."""
     return socket.inet_aton(group) + socket.inet_aton("0.0.0.0") + struct.pack("@i", ifindex)
@@ -150,12 +202,19 @@ class HostUdpBus(BusABC):
         Receive this bus object's own frames too (default False, as on SocketCAN).
     fd : bool
         Allow CAN FD frames (default False: the bench bus is classical CAN).
+    batch : bool
+        Tell the bench's plant to send each step's frames as one batch (``batch=1``; the
+        :attr:`batch` attribute, which only the plant reads: every receiver takes batches, and
+        :meth:`send_batch` batches whatever this is). For a flight software that reads
+        batches (docs/icd.md 2.2): ``edt-bench run`` sets it for its own edt-fsw.
     """
 
     def __init__(self, channel: str = DEFAULT_GROUP, port: int = DEFAULT_PORT,
                  scope: str = "host", hop_limit: int | None = None,
-                 receive_own_messages: bool = False, fd: bool = False, **kwargs: Any) -> None:
+                 receive_own_messages: bool = False, fd: bool = False,
+                 batch: bool | int | str = False, **kwargs: Any) -> None:
         self.group, self.port, self.scope = self._check(channel, port, scope)
+        self.batch = yes_no("batch", batch)
         if hop_limit is None:
             hop_limit = 0 if self.scope == "host" else 1
         self.hop_limit = int(hop_limit)
@@ -173,6 +232,7 @@ class HostUdpBus(BusABC):
         #: in this bus's format (``malformed``), this bus object's own (``own``).
         self.datagrams = {"foreign": 0, "malformed": 0, "own": 0}
         self._rxq_ovfl = 0
+        self._batched: list[Message] = []     # the rest of the last batch received, reversed
         self._lo_index = socket.if_nametoindex("lo")
         self._rx = self._tx = None
         self._tx_timeout: object = ()          # not yet set (None is a timeout: blocking)
@@ -240,19 +300,23 @@ class HostUdpBus(BusABC):
         """One line: where frames go and where they are accepted from."""
         if self.scope == "host":
             return (f"host-only: group {self.group} port {self.port} on loopback, hop limit 0, "
-                    f"datagrams from other hosts refused")
+                    f"datagrams from other hosts refused"
+                    + ("; the plant batches each step's frames" if self.batch else ""))
         return (f"SPANS HOSTS (scope=lan): group {self.group} port {self.port} leaves this host "
                 f"with hop limit {self.hop_limit}, from {self._own[0]}; any host of the network "
                 f"can send frames to this bench")
 
     # -- python-can BusABC ---------------------------------------------------------------
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
-        # A queued datagram is read at once (one syscall); select only when the queue is empty.
+        # The rest of a batch first; a queued datagram is read at once (one syscall); select
+        # only when the queue is empty.
+        if self._batched:
+            return self._batched.pop(), False
         end = None if timeout is None else time.monotonic() + timeout
         while True:
             try:
                 datagram, ancillary, _flags, sender = self._rx.recvmsg(
-                    MAX_DATAGRAM + 1, _ANCILLARY_BYTES, socket.MSG_DONTWAIT)
+                    _RECEIVE_BYTES + 1, _ANCILLARY_BYTES, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 wait = None if end is None else end - time.monotonic()
                 if wait is not None and wait <= 0:
@@ -290,7 +354,17 @@ class HostUdpBus(BusABC):
             return None
         # channel None, as python-can's udp_multicast leaves it: log writers then use their own
         # channel name (the recorder's "udp0") instead of a string with spaces.
-        msg = unpack_message(datagram, timestamp if timestamp is not None else time.time(), None)
+        stamp = timestamp if timestamp is not None else time.time()
+        if len(datagram) >= 2 * RECORD_BYTES and len(datagram) % RECORD_BYTES == 0:
+            batch = unpack_batch(datagram, stamp)
+            if batch is None:
+                self.datagrams["malformed"] += 1
+                return None
+            batch.reverse()
+            msg = batch.pop()
+            self._batched = batch
+            return msg
+        msg = unpack_message(datagram, stamp, None)
         if msg is None or (msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD):
             self.datagrams["malformed"] += 1
             return None
@@ -299,17 +373,48 @@ class HostUdpBus(BusABC):
     def send(self, msg: Message, timeout: float | None = None) -> None:
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
             raise can.CanOperationError("udp_host: CAN FD frame on a bus opened without fd=True")
+        self._sendto(pack_message(msg), timeout)
+
+    def _sendto(self, datagram: bytes, timeout: float | None) -> None:
         if timeout != self._tx_timeout:    # settimeout is a syscall: only on a change
             self._tx.settimeout(timeout)
             self._tx_timeout = timeout
         try:
-            self._tx.sendto(pack_message(msg), (self.group, self.port))
+            self._tx.sendto(datagram, (self.group, self.port))
         except TimeoutError:
             raise can.CanTimeoutError("udp_host: send timed out") from None
         except OSError as exc:
             if exc.errno in (errno.ENOBUFS, errno.EAGAIN):
                 raise can.CanOperationError(f"udp_host: send buffer full: {exc}") from exc
             raise can.CanOperationError(f"udp_host: send failed: {exc}") from exc
+
+    def send_batch(self, msgs, timeout: float | None = None) -> list[tuple[Message, Exception]]:
+        """Send ``msgs`` in order, the runs of batchable frames in batches of up to
+        :data:`BATCH_MAX` (one datagram each), any other frame alone; returns the messages
+        whose datagram failed, with the error (a send error is never raised)."""
+        failed: list[tuple[Message, Exception]] = []
+        run: list[Message] = []
+        for msg in list(msgs) + [None]:
+            if msg is not None and batchable(msg) and len(run) < BATCH_MAX:
+                run.append(msg)
+                continue
+            if run:
+                self._send_datagram(run[0] if len(run) == 1 else None, run, timeout, failed)
+                run = []
+            if msg is not None and batchable(msg):
+                run = [msg]
+            elif msg is not None:
+                self._send_datagram(msg, [msg], timeout, failed)
+        return failed
+
+    def _send_datagram(self, single, msgs, timeout, failed) -> None:
+        try:
+            if single is not None:
+                self.send(single, timeout)
+            else:
+                self._sendto(pack_batch(msgs), timeout)
+        except can.CanError as exc:
+            failed.extend((m, exc) for m in msgs)
 
     def fileno(self) -> int:
         """The receive socket's file descriptor."""
@@ -352,5 +457,6 @@ class HostUdpBus(BusABC):
         return [{"interface": INTERFACE, "channel": DEFAULT_GROUP}]
 
 
-__all__ = ["HostUdpBus", "INTERFACE", "DEFAULT_GROUP", "DEFAULT_PORT", "socket_drops",
-           "pack_message", "unpack_message"]
+__all__ = ["HostUdpBus", "INTERFACE", "DEFAULT_GROUP", "DEFAULT_PORT", "BATCH_MAX",
+           "socket_drops", "pack_message", "unpack_message", "pack_batch", "unpack_batch",
+           "batchable"]

@@ -14,11 +14,12 @@ software", is the user's side of it.
     caller builds that command line (:func:`edt_fsw_argv`).
 ``CMD``
     Any program. CMD is split with :func:`shlex.split` (never run through a shell), and in each
-    word the placeholders ``{interface}``, ``{channel}``, ``{port}`` (udp_host only),
+    word the placeholders ``{interface}``, ``{channel}``, ``{port}`` and ``{batch}`` (udp_host
+    only: 1 when the run's bus batches, docs/icd.md 2.2),
     ``{key_file}``, ``{run_dir}`` and ``{step_s}`` are replaced (``{{``/``}}`` are literal
     braces; any other ``{name}`` is refused, so that a typo cannot reach the program). The same values are in its
     environment as ``EDT_BUS_INTERFACE``, ``EDT_BUS_CHANNEL``, ``EDT_BUS_PORT``,
-    ``EDT_KEY_FILE``, ``EDT_RUN_DIR`` and ``EDT_STEP_S``.
+    ``EDT_BUS_BATCH``, ``EDT_KEY_FILE``, ``EDT_RUN_DIR`` and ``EDT_STEP_S``.
 ``external``
     Nothing is spawned: a flight software the user runs (a board on ``-i socketcan -c can0``, a
     process in another terminal) is waited for, up to ``--fsw-wait`` s, and must hold the key
@@ -42,7 +43,7 @@ EXTERNAL = "external"
 #: Placeholder -> environment variable (both carry the same value).
 ENV_NAMES = {"interface": "EDT_BUS_INTERFACE", "channel": "EDT_BUS_CHANNEL",
              "port": "EDT_BUS_PORT", "key_file": "EDT_KEY_FILE", "run_dir": "EDT_RUN_DIR",
-             "step_s": "EDT_STEP_S"}
+             "step_s": "EDT_STEP_S", "batch": "EDT_BUS_BATCH"}
 PLACEHOLDERS = tuple(ENV_NAMES)
 #: Faults that act on the flight-software process (bench.faults.process).
 PROCESS_FAULTS = ("fsw_crash", "fsw_crash_restart", "fsw_hang")
@@ -114,8 +115,9 @@ class FswCommand:
         out = {"interface": interface, "channel": str(channel),
                "key_file": str(key_file), "run_dir": str(run_dir)}
         if interface == "udp_host":
-            from protocols.udp_host import DEFAULT_PORT
+            from protocols.udp_host import DEFAULT_PORT, yes_no
             out["port"] = str(int(bus_cfg.get("port", DEFAULT_PORT)))
+            out["batch"] = str(int(yes_no("batch", bus_cfg.get("batch", 0))))
         if step_s is not None:
             out["step_s"] = f"{float(step_s):g}"
         return out

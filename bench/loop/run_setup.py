@@ -62,6 +62,31 @@ def _key(fsw) -> tuple[Path, bytes, Path | None]:
     return key_file, write_key_file(key_file), key_dir
 
 
+def _batch(bus_cfg: dict, fsw, speed) -> None:
+    """Lock-step runs of edt-fsw on udp_host batch each step's frames (docs/icd.md 2.2;
+    another flight software only with ``--bus-kwargs batch=1``, one that reads batches).
+    BenchError for ``batch=1`` in a paced run: there a batch lost to a full receive queue would
+    be one drop for several frames, and the frame accounting of a flood rests on one each."""
+    from bench.loop.plant_node.pacing import parse_speed
+    from protocols.udp_host import yes_no
+
+    if bus_cfg.get("interface") != "udp_host":
+        return
+    lockstep = parse_speed(speed) is None
+    if "batch" not in bus_cfg:
+        if fsw.is_default and lockstep:
+            bus_cfg["batch"] = 1
+        return
+    try:
+        asked = yes_no("batch", bus_cfg["batch"])
+    except Exception as exc:  # noqa: BLE001 - CanInitializationError
+        raise BenchError(str(exc)) from None
+    if asked and not lockstep:
+        raise BenchError("--bus-kwargs batch=1 is for lock-step runs (--speed lockstep): in a "
+                         "paced run a batch lost to a full receive queue is one drop for "
+                         "several frames")
+
+
 def prepare(cfg: dict, bus_args, out: Path, fsw, rerun_mode: str, children_of:
             Callable[[dict, dict], Any]) -> PreparedRun:
     """Settle the run (module docstring). ``children_of(child_env, bus_cfg)`` gives the
@@ -82,6 +107,7 @@ def prepare(cfg: dict, bus_args, out: Path, fsw, rerun_mode: str, children_of:
         bus_cfg, why = resolve_bus_config(bus_args, own=None if fsw.is_external else "run")
     except Exception as exc:  # noqa: BLE001 - BusOpenError and friends
         raise BenchError(str(exc)) from None
+    _batch(bus_cfg, fsw, cfg["run"]["speed"])
     injections = from_json(cfg["faults"])
     fsw.refuse_process_faults(i.name for i in injections)
     child_env = _child_env(bus_cfg)

@@ -23,8 +23,8 @@ usage:
   python -m bench.perf.lockstep_speed                      # 3600 s, 3 repeats per mode
   python -m bench.perf.lockstep_speed --duration 600 --repeats 2 --json
   python -m bench.perf.lockstep_speed --speed 1 --duration 120 --short-s 10   # 1 Hz latency
-  python -m bench.perf.lockstep_speed --fsw '.build/edt-fsw-c -i {interface} -c {channel} \
-      --key-file {key_file}'
+  python -m bench.perf.lockstep_speed --batch --fsw '.build/edt-fsw-c -i {interface} \
+      -c {channel} --bus-kwargs port={port} --key-file {key_file}'
 """
 from __future__ import annotations
 
@@ -63,7 +63,7 @@ def _run(mode: str, args, out: Path, duration: float) -> tuple[dict, float]:
         if args.fsw:
             extra += ["--fsw", args.fsw]
         cpu0 = _children_cpu_s()
-        s = run_bench(extra, out, unique_bus())
+        s = run_bench(extra, out, unique_bus(args.batch))
         cpu = _children_cpu_s() - cpu0
     finally:
         if old is None:
@@ -127,6 +127,9 @@ def main(argv=None) -> int:
     ap.add_argument("--fsw", metavar="CMD", help="the flight software (edt-bench run --fsw), e.g. "
                     "'.build/edt-fsw-c -i {interface} -c {channel} --key-file {key_file}' "
                     "(its own code paths are its own: the mode switches the Python processes')")
+    ap.add_argument("--batch", action="store_true", help="--bus-kwargs batch=1: the plant sends "
+                    "each step's frames in one datagram (docs/icd.md 2.2; edt-bench run does so "
+                    "for its own edt-fsw anyway): for a --fsw that reads batches, e.g. edt-fsw-c")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args(argv)
     if args.repeats < 1 or not 0 < args.short_s < args.duration:

@@ -66,13 +66,13 @@ def pct_ms(values_ns) -> dict:
             "max": float(v.max()), "n": int(v.size)}
 
 
-def unique_bus() -> list[str]:
+def unique_bus(batch: bool = False) -> list[str]:
     """A host-only udp_host group and port of this run alone (others' runs would cross-talk on
-    the default group)."""
+    the default group); ``batch``: the plant batches each step's frames (docs/icd.md 2.2)."""
     rng = np.random.default_rng()
     g = rng.integers(0, 1 << 16)
     return ["-i", "udp_host", "-c", f"239.255.{g >> 8}.{g & 0xFF}", "--bus-kwargs",
-            f"port={int(rng.integers(40000, 60000))}"]
+            f"port={int(rng.integers(40000, 60000))}", *(["batch=1"] if batch else [])]
 
 
 def run_bench(args_extra: list[str], out: Path, bus: list[str]) -> dict:

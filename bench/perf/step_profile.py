@@ -18,8 +18,8 @@ usage:
   python -m bench.perf.step_profile                      # 1200 s lock-step, top 12
   python -m bench.perf.step_profile --duration 600 --top 20 --rate 250
   python -m bench.perf.step_profile --raw FILE           # only re-read a py-spy raw file
-  python -m bench.perf.step_profile --fsw '.build/edt-fsw-c -i {interface} -c {channel} \
-      --bus-kwargs port={port} --key-file {key_file}'   # the plant and recorder around the C FSW
+  python -m bench.perf.step_profile --batch --fsw '.build/edt-fsw-c -i {interface} \
+      -c {channel} --bus-kwargs port={port} --key-file {key_file}'   # around the C FSW
 
 Needs py-spy (``pip install py-spy``; root or ptrace permission to read the children).
 """
@@ -113,7 +113,7 @@ def _run(args, raw: Path, out: Path) -> dict:
            *(["--mavlink", "off"] if args.no_mavlink else []),
            *(["--fsw", args.fsw] if args.fsw else []),
            "--out", str(out), "--scenario", args.scenario, "--speed", "lockstep",
-           "--duration", f"{args.duration:g}", *unique_bus()]
+           "--duration", f"{args.duration:g}", *unique_bus(args.batch)]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if res.returncode != 0 or not (out / "summary.json").exists():
         print(res.stderr[-3000:], file=sys.stderr)
@@ -158,6 +158,9 @@ def main(argv=None) -> int:
     ap.add_argument("--fsw", metavar="CMD", help="the flight software (edt-bench run --fsw), "
                     "e.g. the C one: its process is not Python, so only the plant, the recorder "
                     "and the ground link are profiled")
+    ap.add_argument("--batch", action="store_true", help="--bus-kwargs batch=1 (docs/icd.md "
+                    "2.2; edt-bench run does so for its own edt-fsw anyway): for a --fsw that "
+                    "reads batches, e.g. edt-fsw-c")
     ap.add_argument("--raw", type=Path, help="only read this py-spy raw file (needs --steps)")
     ap.add_argument("--steps", type=int, help="steps of the --raw run")
     ap.add_argument("--keep", type=Path, help="keep the raw profile in this file")

@@ -9,6 +9,10 @@ the wire): its cryptographic PDU ``PLANT_AUTH`` (:mod:`protocols.secured`, fresh
 follows it onto the bus wherever the ``transmit`` hooks send it -- at once, twice (duplicate),
 later (delay, reorder) -- and follows a corrupted copy too (a bit flip on the wire does not
 touch the other frame). A send that fails (a full socket buffer) is counted, never fatal.
+On a udp_host bus opened with ``batch`` (``--bus-kwargs batch=1``; ``edt-bench run`` sets it
+for its own edt-fsw) the step's frames, as the hooks let them go, leave together in one
+datagram after the last of them (:func:`protocols.bus.send_many`; docs/icd.md 2.2), in the
+same order; their emit time is the batch's.
 
 Receiving happens in the loop's own thread (a blocking ``bus.recv`` with a timeout: no hand-off
 between threads, so a command is applied the moment the kernel hands it over; see
@@ -28,6 +32,7 @@ import numpy as np
 
 from bench.loop.plant_node.pacing import STALL_MIN_NS
 from bench.faults.hooks import SendChain
+from protocols.bus import send_many
 
 SENT_FRAMES = ("TAM_SC", "TAM_TETHER", "EDT_HK", "SIM_TIME", "PLANT_AUTH")
 #: Frames whose cryptographic PDU is remembered until they leave (a delayed frame may be held
@@ -71,6 +76,9 @@ class PlantBus:
         self.sent = {name: 0 for name in SENT_FRAMES}
         self.send_errors = 0
         self.recv_errors = 0
+        #: one datagram per step (udp_host ``batch``): frames wait in ``_outbox`` until then
+        self.batch = bool(getattr(bus, "batch", False))
+        self._outbox: list[tuple[str, object]] | None = None
         # id(message) -> (message, step) of the secured frames lately sent
         self._pdus: OrderedDict[int, tuple] = OrderedDict()
 
@@ -110,19 +118,42 @@ class PlantBus:
 
     def _send(self, name: str, msg) -> int | None:
         t_ns = self.clock_ns()
+        if self._outbox is not None:          # batched: it leaves with the step's others
+            self._outbox.append((name, msg))
+            return t_ns
         try:
             self.bus.send(msg)
         except Exception as exc:  # noqa: BLE001 - a full socket buffer must not stop the plant
-            self.send_errors += 1
-            if self.send_errors <= 3:
-                self.log(f"plant: send {name} failed: {exc}")
+            self._failed(name, exc)
             return None
         self.sent[name] = self.sent.get(name, 0) + 1
         return t_ns
 
+    def _failed(self, name: str, exc) -> None:
+        self.send_errors += 1
+        if self.send_errors <= 3:
+            self.log(f"plant: send {name} failed: {exc}")
+
+    def _flush(self) -> tuple[int, set[str]]:
+        """Send the batched frames (in order, in as few datagrams as the bus allows): the
+        time they left [ns] and the names of which no copy left."""
+        out, self._outbox = self._outbox or [], None
+        t_ns = self.clock_ns()
+        failed = {id(msg): exc for msg, exc in send_many(self.bus, [m for _n, m in out])}
+        gone: set[str] = set()
+        for name, msg in out:
+            if id(msg) in failed:
+                self._failed(name, failed[id(msg)])
+            else:
+                self.sent[name] = self.sent.get(name, 0) + 1
+                gone.add(name)
+        return t_ns, {name for name, _m in out} - gone
+
     def emit_step(self, k: int, t_s: float, m: dict, closed: bool, watchdog: bool) -> int:
         """Send the four frames of step ``k`` from measurement ``m`` (``Plant.measure()``);
         returns the TAM_SC emit time [ns] (the clock after it, if it was not sent)."""
+        if self.batch:
+            self._outbox = []
         for name, msg in self.hooks.release(t_s):
             self._put(name, msg)
         sc = np.asarray(m["tam_sc_nt"], float)
@@ -137,6 +168,10 @@ class PlantBus:
                   CATHODE=int(m.get("cathode_status", 1)),
                   DEPLOYED_LEN=float(m.get("deployed_length_m", 0.0)))
         self.send("SIM_TIME", t_s, k, SIM_TIME_MS=int(round(t_s * 1000.0)), STEP=k)  # s -> ms
+        if self._outbox is not None:
+            t_sent, failed = self._flush()
+            t_emit = t_sent if t_emit is not None and "TAM_SC" not in failed else None
+            t_emit_fallback = self.clock_ns()
         return t_emit if t_emit is not None else t_emit_fallback
 
     # ---- receiving -------------------------------------------------------------------------

@@ -89,10 +89,42 @@ static int take_socketcan(bus_t *b, bus_frame_t *f)
     return 1;
 }
 
+/* The next frame of the batch being read into f; 1, or 0 when none is left. */
+static int next_batched(bus_t *b, bus_frame_t *f)
+{
+    const uint8_t *r;
+    if (b->in_next >= b->in_n)
+        return 0;
+    r = b->in + BUS_RECORD_BYTES * b->in_next++;
+    f->flags = 0;
+    f->dlc = f->len = 8;
+    f->id = (uint32_t)r[6] | (uint32_t)r[7] << 8 | (uint32_t)r[8] << 16 | (uint32_t)r[9] << 24;
+    memcpy(f->data, r + HEADER_BYTES, 8);
+    return 1;
+}
+
+/* A batch datagram (2..BUS_BATCH_MAX records of b"EDT1", flags 0, DLC 8, a standard ID,
+ * back to back) kept for next_batched: 1, or 0 when it is not a well-formed batch. */
+static int keep_batch(bus_t *b, const uint8_t *dgram, size_t got)
+{
+    size_t n = got / BUS_RECORD_BYTES, i;
+    if (got % BUS_RECORD_BYTES || n < 2 || n > BUS_BATCH_MAX)
+        return 0;
+    for (i = 0; i < n; i++) {
+        const uint8_t *r = dgram + BUS_RECORD_BYTES * i;
+        if (memcmp(r, "EDT1", 4) != 0 || r[4] != 0 || r[5] != 8 || r[8] || r[9] || r[7] > 7)
+            return 0;
+    }
+    memcpy(b->in, dgram, got);
+    b->in_n = (unsigned)n;
+    b->in_next = 0;
+    return 1;
+}
+
 /* One udp_host datagram: 1 a frame, 0 skipped (own, foreign, malformed), -1 error. */
 static int take_udp(bus_t *b, bus_frame_t *f)
 {
-    uint8_t dgram[HEADER_BYTES + 64 + 1];
+    uint8_t dgram[BUS_RECORD_BYTES * BUS_BATCH_MAX + 1];
     struct sockaddr_in from;
     int ifindex;
     ssize_t got = recv_one(b, dgram, sizeof dgram, &from, &ifindex);
@@ -104,6 +136,12 @@ static int take_udp(bus_t *b, bus_frame_t *f)
     }
     if (from.sin_addr.s_addr == b->own_addr && from.sin_port == b->own_port)
         return 0;                           /* this bus's own frame */
+    if ((size_t)got >= 2 * BUS_RECORD_BYTES && (size_t)got % BUS_RECORD_BYTES == 0) {
+        if (keep_batch(b, dgram, (size_t)got))
+            return next_batched(b, f);
+        b->malformed_datagrams++;
+        return 0;
+    }
     if ((size_t)got < HEADER_BYTES || (size_t)got > HEADER_BYTES + 64 ||
         memcmp(dgram, "EDT1", 4) != 0) {
         b->malformed_datagrams++;           /* not in the bus's format (the receive rules
@@ -122,6 +160,8 @@ static int take_udp(bus_t *b, bus_frame_t *f)
 int bus_recv(bus_t *b, bus_frame_t *f, int timeout_ms)
 {
     long end = now_ms() + timeout_ms;
+    if (next_batched(b, f))                 /* the rest of a batch first */
+        return 1;
     for (;;) {
         struct pollfd p = {b->rx, POLLIN, 0};
         long left = end - now_ms();
@@ -151,6 +191,17 @@ int bus_recv(bus_t *b, bus_frame_t *f, int timeout_ms)
     }
 }
 
+static int send_datagram(bus_t *b, const uint8_t *dgram, size_t len)
+{
+    struct sockaddr_in to;
+    memset(&to, 0, sizeof to);
+    to.sin_family = AF_INET;
+    to.sin_addr.s_addr = b->group;
+    to.sin_port = b->port;
+    return sendto(b->tx, dgram, len, 0, (struct sockaddr *)&to, sizeof to) == (ssize_t)len
+        ? 0 : -1;
+}
+
 int bus_send(bus_t *b, const bus_frame_t *f)
 {
     if (b->kind == BUS_SOCKETCAN) {
@@ -162,7 +213,6 @@ int bus_send(bus_t *b, const bus_frame_t *f)
         return write(b->tx, &cf, sizeof cf) == (ssize_t)sizeof cf ? 0 : -1;
     } else {
         uint8_t dgram[HEADER_BYTES + 64];
-        struct sockaddr_in to;
         size_t len = f->len > 64 ? 64 : f->len;
         memcpy(dgram, "EDT1", 4);
         dgram[4] = f->flags;
@@ -172,13 +222,39 @@ int bus_send(bus_t *b, const bus_frame_t *f)
         dgram[8] = (uint8_t)(f->id >> 16);
         dgram[9] = (uint8_t)(f->id >> 24);
         memcpy(dgram + HEADER_BYTES, f->data, len);
-        memset(&to, 0, sizeof to);
-        to.sin_family = AF_INET;
-        to.sin_addr.s_addr = b->group;
-        to.sin_port = b->port;
-        return sendto(b->tx, dgram, HEADER_BYTES + len, 0, (struct sockaddr *)&to,
-                      sizeof to) == (ssize_t)(HEADER_BYTES + len) ? 0 : -1;
+        return send_datagram(b, dgram, HEADER_BYTES + len);
     }
+}
+
+unsigned bus_flush(bus_t *b)
+{
+    unsigned n = b->out_n;
+    b->out_n = 0;
+    if (n == 0)
+        return 0;
+    return send_datagram(b, b->out, BUS_RECORD_BYTES * n) == 0 ? 0 : n;
+}
+
+unsigned bus_put(bus_t *b, const bus_frame_t *f)
+{
+    unsigned failed = 0;
+    uint8_t *r;
+    if (b->kind != BUS_UDP_HOST || f->flags != 0 || f->dlc != 8 || f->len != 8 ||
+        f->id > 0x7FFu) {
+        failed = bus_flush(b);
+        return failed + (bus_send(b, f) == 0 ? 0u : 1u);
+    }
+    if (b->out_n == BUS_BATCH_MAX)
+        failed = bus_flush(b);
+    r = b->out + BUS_RECORD_BYTES * b->out_n++;
+    memcpy(r, "EDT1", 4);
+    r[4] = 0;
+    r[5] = 8;
+    r[6] = (uint8_t)f->id;
+    r[7] = (uint8_t)(f->id >> 8);
+    r[8] = r[9] = 0;
+    memcpy(r + HEADER_BYTES, f->data, 8);
+    return failed;
 }
 
 void bus_close(bus_t *b)

@@ -37,7 +37,9 @@ void cli_usage(FILE *out)
 "                       else udp_host\n"
 "  -c, --channel CH     socketcan: the interface (default vcan0); udp_host: the IPv4 group\n"
 "                       (default " DEFAULT_GROUP "). Env EDT_BUS_CHANNEL, CAN_CHANNEL\n"
-"  --bus-kwargs K=V...  udp_host: port=N (default 43190; env EDT_BUS_PORT); scope=host\n"
+"  --bus-kwargs K=V...  udp_host: port=N (default 43190; env EDT_BUS_PORT); scope=host;\n"
+"                       batch=1: each cycle's frames after the command in one datagram\n"
+"                       (env EDT_BUS_BATCH; lock-step runs, docs/icd.md 2.2)\n"
 "  --port N             the same as --bus-kwargs port=N\n"
 "\n"
 "security:\n"
@@ -189,13 +191,18 @@ static int bus_kwarg(cli_t *cli, const char *kv)
         cli->port = (int)port;
         return 0;
     }
+    if (strcmp(kv, "batch=0") == 0 || strcmp(kv, "batch=1") == 0) {
+        cli->batch = kv[6] == '1';
+        return 0;
+    }
     if (strcmp(kv, "scope=host") == 0)
         return 0;
     if (strncmp(kv, "scope=", 6) == 0)
         return fail("--bus-kwargs: edt-fsw-c is host-only on udp_host (scope=host); got ", kv);
     if (strncmp(kv, "receive_own_messages=", 21) == 0 || strncmp(kv, "bitrate=", 8) == 0)
         return 0;                      /* python-can's; meaningless here */
-    return fail("--bus-kwargs: unknown option (edt-fsw-c knows port=N, scope=host): ", kv);
+    return fail("--bus-kwargs: unknown option (edt-fsw-c knows port=N, batch=0|1, scope=host): ",
+                kv);
 }
 
 /* a flag that takes a value: --name VALUE or --name=VALUE; 1 matched (value in *val) */
@@ -325,6 +332,12 @@ static int resolve_bus(cli_t *cli)
     }
     if (cli->port == 0)
         cli->port = DEFAULT_PORT;
+    if (cli->batch < 0) {
+        env = getenv("EDT_BUS_BATCH");
+        if (env != NULL && *env && strcmp(env, "0") != 0 && strcmp(env, "1") != 0)
+            return fail("EDT_BUS_BATCH must be 0 or 1, not ", env);
+        cli->batch = env != NULL && strcmp(env, "1") == 0;
+    }
     if (cli->key_file == NULL && (env = getenv("EDT_KEY_FILE")) != NULL && *env)
         cli->key_file = env;
     if (cli->sim_period_s == 0.0 && (env = getenv("EDT_STEP_S")) != NULL && *env &&
@@ -358,6 +371,7 @@ int cli_parse(cli_t *cli, int argc, char **argv)
     const char *bad_key = NULL;
     memset(cli, 0, sizeof *cli);
     cli->max_bus_errors = 50;
+    cli->batch = -1;
     fsw_config_default(&cli->cfg);
     for (i = 1; i < argc; i++) {
         if (option(cli, argc, argv, &i, sets, &nsets) != 0)

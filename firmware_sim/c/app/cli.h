@@ -14,6 +14,7 @@ typedef struct {
     const char *interface;        /* socketcan | udp_host */
     const char *channel;
     int port;                     /* udp_host */
+    int batch;                    /* udp_host: 1 the cycle's frames batched, 0 not, -1 unset */
     const char *key_file;
     const char *config_file;      /* TOML with an [fsw] table; NULL: none */
     char run_config[512];         /* $EDT_RUN_DIR/fsw.toml when --config is not given */

@@ -144,6 +144,7 @@ int main(int argc, char **argv)
         fprintf(stderr, "error: cannot open the CAN bus: %s\n", err);
         return EXIT_USAGE;
     }
+    bus.batch = cli.batch > 0 && bus.kind == BUS_UDP_HOST;   /* docs/icd.md 2.2 */
     rx_init(&rx, &key, cli.sim_period_s * 1000.0);
     node_init(&node, &cli.cfg, &key);
     install_signals();

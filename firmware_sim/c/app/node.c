@@ -48,6 +48,19 @@ static int encode(node_t *n, int fi, double *phys, int64_t step, uint8_t out[8])
     return 0;
 }
 
+/* Send the frames put since the last flush (udp_host: one datagram, docs/icd.md 2.2). */
+static void flush_out(node_t *n, bus_t *bus)
+{
+    unsigned i, failed = bus_flush(bus);
+    for (i = 0; i < n->nqueued; i++) {
+        if (failed)
+            n->send_errors++;
+        else
+            n->sent[n->queued[i]]++;
+    }
+    n->nqueued = 0;
+}
+
 static void put(node_t *n, bus_t *bus, int fi, const uint8_t data[8])
 {
     bus_frame_t fr;
@@ -55,10 +68,17 @@ static void put(node_t *n, bus_t *bus, int fi, const uint8_t data[8])
     fr.id = edt_frames[fi].frame_id;
     fr.dlc = fr.len = 8;
     memcpy(fr.data, data, 8);
-    if (bus_send(bus, &fr) == 0)
-        n->sent[fi]++;
-    else
-        n->send_errors++;
+    if (bus->kind != BUS_UDP_HOST || !bus->batch) {   /* one frame per write, at once */
+        if (bus_send(bus, &fr) == 0)
+            n->sent[fi]++;
+        else
+            n->send_errors++;
+        return;
+    }
+    if (n->nqueued == BUS_BATCH_MAX)
+        flush_out(n, bus);
+    bus_put(bus, &fr);                        /* queued (a classical 8-byte frame) */
+    n->queued[n->nqueued++] = fi;
 }
 
 /* One frame of the cycle; link >= 0: followed by its FSW_AUTH with that LINK code. */
@@ -173,10 +193,12 @@ void node_step(node_t *n, bus_t *bus, const rx_event_t *ev, int64_t t_recv_ns)
     cmd[EDT_SIG_EDT_SWITCH_CMD_REASON] = n->out.reason;
     cmd[EDT_SIG_EDT_SWITCH_CMD_STEP] = (double)ev->step;
     send(n, bus, EDT_FRAME_EDT_SWITCH_CMD, cmd, ev->step, -1);
+    flush_out(n, bus);            /* the command alone first: the plant waits for it */
     t[2] = node_now_ns();
     if (n->out.converged)
         send_estimate(n, bus, &n->out, ev->step);
     send_params_health(n, bus, &n->out, ev->step);   /* FSW_HEALTH stays the last frame */
+    flush_out(n, bus);            /* the rest of the cycle in one datagram */
     t[3] = node_now_ns();
     n->cycles++;
     record(n, t);

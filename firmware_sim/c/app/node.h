@@ -35,6 +35,8 @@ typedef struct {
     /* counts */
     unsigned long cycles, duplicates, send_errors, encode_errors, ground_applied[4];
     unsigned long sent[EDT_NFRAMES];
+    int queued[BUS_BATCH_MAX];    /* udp_host: the frames put in the bus's batch, not sent */
+    unsigned nqueued;
     /* timings [ns], a ring of the last NODE_LAT_SAMPLES cycles per stage */
     uint32_t lat_ns[NODE_NSTAGES][NODE_LAT_SAMPLES];
     unsigned long nlat;
