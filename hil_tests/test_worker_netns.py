@@ -27,6 +27,8 @@ def _udp(bus_config) -> None:
         pytest.skip("the namespaces are udp_host's (vcan0 lives in the guest's one)")
     if os.geteuid() != 0:
         pytest.skip("a network namespace needs root (and bus_down cannot run without it)")
+    if os.environ.get("EDT_NO_NETNS") == "1":
+        pytest.skip("EDT_NO_NETNS=1: no namespace of the tests' own (bus_down is refused)")
 
 
 def test_each_worker_has_a_network_namespace_of_its_own(bus_config):

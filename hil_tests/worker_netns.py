@@ -52,6 +52,8 @@ def enter_own_netns() -> str | None:
         If the namespace was made but its ``lo`` cannot be brought up (every bus test in it
         would fail).
     """
+    if os.environ.get("EDT_NO_NETNS") == "1":
+        return "EDT_NO_NETNS=1 (no namespace of the tests' own)"
     if os.geteuid() != 0:
         return "not root (a network namespace needs CAP_SYS_ADMIN)"
     if threading.current_thread() is not threading.main_thread():
