@@ -29,6 +29,11 @@ def test_soak_smoke_15s(tmp_path, bus_config):
                          timeout=SECONDS + 2 * STARTUP_BUDGET_S)
     assert res.returncode == 0, res.stderr[-3000:]
     fig = json.loads(res.stdout)
+    # every step on the wire: with the link down (another test's bus_down in this namespace:
+    # 13 of 15 SIM_TIMEs sent, 03:10 UTC) the run is rightly not ok
+    plant = json.loads((tmp_path / "run" / "plant_stats.json").read_text())
+    assert plant["send_errors"] == 0, ("the plant's sends failed: the bus itself was down",
+                                       plant["send_errors"])
     assert fig["run"]["exit_code"] == 0 and fig["run"]["ok"], fig["run"]
     assert fig["run"]["steps"] == SECONDS
     assert fig["minutes"] == SECONDS / 60

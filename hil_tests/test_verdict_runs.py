@@ -170,6 +170,12 @@ def test_a_starved_recorder_in_a_paced_run_is_recording_incomplete_not_an_attack
         'recorder_rcvbuf_bytes = 1024\n', "starved", 150 / 10 + 60.0)
     bi = s["bus_integrity"]
     assert s["completed"] and not s["ok"], (s["verdict"], bi, err[-2000:])
+    # zero implausible frames holds for a bus that carried every frame the plant sent: with the
+    # link down (another test's bus_down in this namespace, the 3-worker run of 03:10 UTC) whole
+    # steps never reach the wire, and edt-fsw rightly refuses the SIM_TIMEs after the gap
+    plant = json.loads((out / "plant_stats.json").read_text())
+    assert plant["send_errors"] == 0, ("the plant's sends failed: the bus itself was down",
+                                       plant["send_errors"], err[-2000:])
     assert bi["os_drops"]["recorder"] > 0, bi["os_drops"]
     assert totals(bi, VERDICT_KEYS) == dict.fromkeys(VERDICT_KEYS, 0), bi
     assert bi["clean"] and bi["recording_incomplete"] and bi["time_faults"] == 0
