@@ -53,17 +53,21 @@ def pytest_report_header(config):
     return f"bench bus: {kind}{where} (EDT_TEST_BUS; tests marked 'bus' need udp_host or socketcan)"
 
 
-#: Why this pytest-xdist worker has no network namespace of its own (None: it has one, or it
-#: is not a udp_host worker): set by pytest_configure (hil_tests/worker_netns.py).
+#: Why this pytest-xdist worker's bus interface may be another worker's too (None: it has a
+#: network namespace of its own, or it is not a worker): set by pytest_configure.
 WORKER_NETNS_MISSING: str | None = None
 
 
 def pytest_configure(config):
     global WORKER_NETNS_MISSING
-    if os.environ.get("PYTEST_XDIST_WORKER") and bench_bus_kind() == "udp_host":
-        # a link fault (bus_down: lo down) of one worker's test must not reach the others'
-        from worker_netns import enter_own_netns
-        WORKER_NETNS_MISSING = enter_own_netns()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        kind = bench_bus_kind()
+        if kind == "udp_host":
+            # a link fault (bus_down: lo down) of one worker's test must not reach the others'
+            from worker_netns import enter_own_netns
+            WORKER_NETNS_MISSING = enter_own_netns()
+        else:                   # vcan0 is the machine's (or the guest's): every worker's
+            WORKER_NETNS_MISSING = f"EDT_TEST_BUS={kind}: its interface is every worker's"
     config.addinivalue_line(
         "markers", "udp_host_only(reason): a bus test that exists only for the udp_host bus "
         "(its containment, its own options); skipped on socketcan with the reason. Every "
@@ -109,8 +113,9 @@ EXCLUSIVE = {
 }
 
 
-#: Exclusive only in a worker without a network namespace of its own (WORKER_NETNS_MISSING):
-#: bus_down takes lo down, and the soak beside it lost 5 steps ("Network is unreachable").
+#: Exclusive only in a worker whose bus interface may be another worker's too
+#: (WORKER_NETNS_MISSING: no namespace of its own, or SocketCAN's vcan0): bus_down takes it
+#: down, and the soak beside it lost 5 steps ("Network is unreachable").
 EXCLUSIVE_IN_A_SHARED_NETNS = {
     "test_faults_bus.py::test_bus_down": "takes the shared namespace's lo down for 3 s",
 }
