@@ -381,6 +381,9 @@ def _bus_section() -> list[str]:
         "prints the scope in its bus line. python-can's own `udp_multicast` (wildcard bind, "
         "groups routed onto the LAN) is refused unless `scope=lan` is given with it.",
         "",
+        "A `udp_host` datagram carries one frame, or a batch of 2 to 16 classical 8-byte frames "
+        "back to back (docs/icd.md 2.2: lock-step runs with `--bus-kwargs batch=1`), each "
+        "decoded and checked on its own, in order; a batch lost is one drop of `SO_RXQ_OVFL`. "
         "`udp_host` gives no delivery or ordering guarantee; like SocketCAN, a bus object never "
         "hears its own frames (it recognises its own datagrams by their source address), so a "
         "node that receives a frame under one of its own IDs knows another node sent it.",
