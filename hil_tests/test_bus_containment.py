@@ -176,9 +176,10 @@ def test_default_run_sends_nothing_to_the_neighbour_and_the_opt_in_does(two_host
     assert seen["udp"] == 0 and seen["igmp"] == 0, seen
 
     seen_lan = sniff_during(two_hosts, lambda: runs.update(
-        # the port named: a run that names neither takes a fresh one of its own (ICD 2.2)
+        # the port named: a run that names neither takes a fresh one of its own (ICD 2.2);
+        # one frame per datagram (batch=0), so that the datagrams sniffed count the frames
         lan=bench_run(two_hosts, tmp_path, "lan", "--bus-kwargs", "scope=lan",
-                      f"port={DEFAULT_PORT}")))
+                      f"port={DEFAULT_PORT}", "batch=0")))
     s = runs["lan"]
     assert s["ok"] and "SPANS HOSTS" in s["bus"]["why"]
     # Every frame the plant and edt-fsw sent crossed the wire (the recorder's count).

@@ -44,7 +44,12 @@ DURATION_S = 360
 def campaign(tmp_path_factory, bus_config_factory):
     tmp = tmp_path_factory.mktemp("frame_campaign")
     sc = campaign_scenario(tmp, CAMPAIGN, DURATION_S)
-    res, s, out, wall = run_loop(tmp, bus_config_factory(), sc,
+    bus = bus_config_factory()
+    if bus.get("interface") == "udp_host":
+        # one frame per datagram: a lock-step batch gives a step's frames one receive time,
+        # and refused_by_step tells a refused frame's step by its time against the SIM_TIMEs
+        bus["batch"] = 0
+    res, s, out, wall = run_loop(tmp, bus, sc,
                                  timeout_s=wallclock.budget_s(300, "roundtrip"))
     return res, s, np.load(out / "truth.npz"), refused_by_step(out)
 
