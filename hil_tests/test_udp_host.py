@@ -201,8 +201,10 @@ def test_batch_layout_and_malformed_batches():
     assert datagram == b"".join(pack_message(m) for m in msgs)     # the single datagrams
     back = udp_host.unpack_batch(datagram, 3.0)
     assert [m.equals(can.Message(arbitration_id=o.arbitration_id, is_extended_id=False,
-                                 data=o.data, timestamp=3.0), timestamp_delta=None)
+                                 data=o.data), timestamp_delta=None)
             for m, o in zip(back, msgs)] == [True] * 3
+    # stamped a microsecond apart, in order (a log keeps the order, as on a CAN bus)
+    assert [m.timestamp for m in back] == [3.0, 3.0 + 1e-6, 3.0 + 2e-6]
     rec = udp_host.RECORD_BYTES
     bad_magic = datagram[:rec] + b"NOPE" + datagram[rec + 4:]
     bad_dlc = datagram[:rec + 5] + b"\x07" + datagram[rec + 6:]

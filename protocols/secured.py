@@ -259,10 +259,13 @@ class HoldingPen:
         self.timed_out = dict.fromkeys(names, 0)
         self._start = drops()
         self._verified_at: dict[str, int | None] = {}   # PDU name -> drops at its last pair
+        # the frames it takes, once (every receiver asks for every frame, several times)
+        self._holds = frozenset(n for n in codec.names
+                                if codec.secured_by(n) is not None or codec.is_crypto_pdu(n))
 
     def holds(self, name: str) -> bool:
         """True for a frame this pen takes: a secured frame or a cryptographic PDU."""
-        return self.codec.secured_by(name) is not None or self.codec.is_crypto_pdu(name)
+        return name in self._holds
 
     def hold(self, frame, receiver: Verdicts, tag=None) -> None:
         """Hold a candidate (those pushed out beyond ``max_held`` are settled as unverified)."""

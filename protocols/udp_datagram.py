@@ -27,6 +27,8 @@ MAX_DATAGRAM = _HEADER.size + 64
 RECORD_BYTES = _HEADER.size + 8
 #: Frames in one batch at most (docs/icd.md 2.2).
 BATCH_MAX = 16
+#: The receive timestamps of a batch's frames step by this [s] (the candump log's resolution).
+BATCH_STAMP_S = 1e-6
 
 
 def pack_message(msg: Message) -> bytes:
@@ -74,7 +76,11 @@ def pack_batch(msgs) -> bytes:
 
 def unpack_batch(datagram: bytes, timestamp: float) -> list[Message] | None:
     """The frames of a batch datagram, in order, or None when it is not a well-formed batch
-    (2..BATCH_MAX records, each ``EDT1``, flags 0, DLC 8)."""
+    (2..BATCH_MAX records, each ``EDT1``, flags 0, DLC 8). Frame ``i`` is stamped
+    ``timestamp + i * BATCH_STAMP_S``: as on a CAN bus, where no two frames share an instant,
+    a log (1 us resolution) keeps their order, and what places a frame by its time (a refused
+    frame on the timeline of the SIM_TIMEs: bench.faults.observe) places it as if it had come
+    alone."""
     n, rest = divmod(len(datagram), RECORD_BYTES)
     if rest or not 2 <= n <= BATCH_MAX:
         return None
@@ -83,11 +89,12 @@ def unpack_batch(datagram: bytes, timestamp: float) -> list[Message] | None:
         magic, flags, dlc, arb_id = _HEADER.unpack_from(datagram, off)
         if magic != MAGIC or flags or dlc != 8 or arb_id > 0x7FF:
             return None
-        out.append(Message(timestamp=timestamp, arbitration_id=arb_id, is_extended_id=False,
+        out.append(Message(timestamp=timestamp + len(out) * BATCH_STAMP_S,
+                           arbitration_id=arb_id, is_extended_id=False,
                            dlc=8, data=datagram[off + _HEADER.size:off + RECORD_BYTES],
                            channel=None, check=False))
     return out
 
 
-__all__ = ["MAGIC", "MAX_DATAGRAM", "RECORD_BYTES", "BATCH_MAX", "pack_message",
+__all__ = ["MAGIC", "MAX_DATAGRAM", "RECORD_BYTES", "BATCH_MAX", "BATCH_STAMP_S", "pack_message",
            "unpack_message", "batchable", "pack_batch", "unpack_batch"]

@@ -37,7 +37,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench.perf.loop_latency import run_bench, unique_bus
+from bench.perf.loop_latency import add_run_arguments, run_bench, unique_bus
 from protocols.fastpath import ENV
 
 MODES = ("reference", "fast")
@@ -118,18 +118,11 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="runs per mode (default 3)")
     ap.add_argument("--short-s", type=float, default=60.0,
                     help="simulated seconds of the start-up run of each repeat (default 60)")
-    ap.add_argument("--scenario", default="default", help="scenario (default: default)")
     ap.add_argument("--speed", default="lockstep", metavar="lockstep|N",
                     help="edt-bench run --speed (default lockstep; 1: the 1 Hz real-time loop, "
                     "for its latency and lateness, e.g. --speed 1 --duration 120 --short-s 10; "
                     "paced, the CPU column is the loops' wall-clock polling, not a step's cost)")
-    ap.add_argument("--no-mavlink", action="store_true", help="runs without the ground link")
-    ap.add_argument("--fsw", metavar="CMD", help="the flight software (edt-bench run --fsw), e.g. "
-                    "'.build/edt-fsw-c -i {interface} -c {channel} --key-file {key_file}' "
-                    "(its own code paths are its own: the mode switches the Python processes')")
-    ap.add_argument("--batch", action="store_true", help="--bus-kwargs batch=1: the plant sends "
-                    "each step's frames in one datagram (docs/icd.md 2.2; edt-bench run does so "
-                    "for its own edt-fsw anyway): for a --fsw that reads batches, e.g. edt-fsw-c")
+    add_run_arguments(ap)
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args(argv)
     if args.repeats < 1 or not 0 < args.short_s < args.duration:

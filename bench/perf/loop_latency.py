@@ -66,6 +66,20 @@ def pct_ms(values_ns) -> dict:
             "max": float(v.max()), "n": int(v.size)}
 
 
+def add_run_arguments(ap, runs: str = "runs") -> None:
+    """The options of the lock-step benchmarks that choose what ``edt-bench run`` flies:
+    ``--scenario``, ``--no-mavlink``, ``--fsw CMD``, ``--batch``."""
+    ap.add_argument("--scenario", default="default", help="scenario (default: default)")
+    ap.add_argument("--no-mavlink", action="store_true", help=f"{runs} without the ground link")
+    ap.add_argument("--fsw", metavar="CMD", help="the flight software (edt-bench run --fsw), e.g. "
+                    "'.build/edt-fsw-c -i {interface} -c {channel} --bus-kwargs port={port} "
+                    "--key-file {key_file}' (its own code paths are its own: the benchmarks' "
+                    "switches act on the Python processes)")
+    ap.add_argument("--batch", action="store_true", help="--bus-kwargs batch=1: the plant sends "
+                    "each step's frames in one datagram (docs/icd.md 2.2; edt-bench run does so "
+                    "for its own edt-fsw anyway): for a --fsw that reads batches, e.g. edt-fsw-c")
+
+
 def unique_bus(batch: bool = False) -> list[str]:
     """A host-only udp_host group and port of this run alone (others' runs would cross-talk on
     the default group); ``batch``: the plant batches each step's frames (docs/icd.md 2.2)."""

@@ -35,6 +35,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from bench.perf.loop_latency import add_run_arguments, unique_bus
+
 ROOT = Path(__file__).resolve().parents[2]
 
 #: (role, how a process/thread is recognised, the function the lock-step loop runs under, its
@@ -106,7 +108,6 @@ def _run(args, raw: Path, out: Path) -> dict:
     pyspy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     if not Path(pyspy).exists():
         raise SystemExit("error: py-spy is not installed (pip install py-spy)")
-    from bench.perf.loop_latency import unique_bus
     cmd = [pyspy, "record", "--subprocesses", "--nonblocking", "--rate", str(args.rate),
            "--format", "raw", "--output", str(raw), "--",
            sys.executable, "-m", "bench.commands.run", "--json", "--rerun", "off",
@@ -151,16 +152,9 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=1200.0,
                     help="simulated seconds of the lock-step run (default 1200)")
-    ap.add_argument("--scenario", default="default", help="scenario (default: default)")
     ap.add_argument("--rate", type=int, default=200, help="py-spy samples per second (200)")
     ap.add_argument("--top", type=int, default=12, help="rows per table (default 12)")
-    ap.add_argument("--no-mavlink", action="store_true", help="run without the ground link")
-    ap.add_argument("--fsw", metavar="CMD", help="the flight software (edt-bench run --fsw), "
-                    "e.g. the C one: its process is not Python, so only the plant, the recorder "
-                    "and the ground link are profiled")
-    ap.add_argument("--batch", action="store_true", help="--bus-kwargs batch=1 (docs/icd.md "
-                    "2.2; edt-bench run does so for its own edt-fsw anyway): for a --fsw that "
-                    "reads batches, e.g. edt-fsw-c")
+    add_run_arguments(ap, "run")       # with --fsw CMD only the Python processes are profiled
     ap.add_argument("--raw", type=Path, help="only read this py-spy raw file (needs --steps)")
     ap.add_argument("--steps", type=int, help="steps of the --raw run")
     ap.add_argument("--keep", type=Path, help="keep the raw profile in this file")

@@ -81,8 +81,13 @@ class Columns:
         self.schema = COLUMNS if schema is None else schema
         self.f: dict[str, np.ndarray] = {}
         self.i: dict[str, np.ndarray] = {}
+        self._arrays: dict[str, np.ndarray] = {}    # f and i in one, for set
 
     def set(self, name: str, k: int, value) -> None:
+        arr = self._arrays.get(name)
+        if arr is not None:              # allocated already (every column after step 0)
+            arr[k] = value
+            return
         col = self.schema.get(name)
         if col is None:
             raise KeyError(f"{name!r} is not a declared per-step column "
@@ -93,6 +98,7 @@ class Columns:
             shape = (self.n,) + col.shape
             arr = np.full(shape, np.nan) if col.kind is float else np.full(shape, -1, np.int64)
             store[name] = arr
+            self._arrays[name] = arr
         arr[k] = value
 
     def get(self, name: str, k: int, default=None):
