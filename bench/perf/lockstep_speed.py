@@ -28,7 +28,6 @@ usage:
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import resource
@@ -37,7 +36,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench.perf.loop_latency import add_run_arguments, run_bench, unique_bus
+from bench.perf.loop_latency import add_run_arguments, lockstep_parser, run_bench, unique_bus
 from protocols.fastpath import ENV
 
 MODES = ("reference", "fast")
@@ -111,10 +110,7 @@ def measure(args) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.perf.lockstep_speed", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--duration", type=float, default=3600.0,
-                    help="simulated seconds per run (default 3600)")
+    ap = lockstep_parser("lockstep_speed", __doc__, 3600.0, "per run")
     ap.add_argument("--repeats", type=int, default=3, help="runs per mode (default 3)")
     ap.add_argument("--short-s", type=float, default=60.0,
                     help="simulated seconds of the start-up run of each repeat (default 60)")

@@ -66,6 +66,18 @@ def pct_ms(values_ns) -> dict:
             "max": float(v.max()), "n": int(v.size)}
 
 
+def lockstep_parser(module: str, doc: str, duration_s: float, what: str):
+    """The argument parser of a lock-step benchmark ``python -m bench.perf.MODULE`` with its
+    ``--duration`` (``what``: the help's words for the runs it sets)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog=f"python -m bench.perf.{module}", description=doc,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=duration_s,
+                    help=f"simulated seconds {what} (default {duration_s:g})")
+    return ap
+
+
 def add_run_arguments(ap, runs: str = "runs") -> None:
     """The options of the lock-step benchmarks that choose what ``edt-bench run`` flies:
     ``--scenario``, ``--no-mavlink``, ``--fsw CMD``, ``--batch``."""

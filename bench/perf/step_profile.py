@@ -25,7 +25,6 @@ Needs py-spy (``pip install py-spy``; root or ptrace permission to read the chil
 """
 from __future__ import annotations
 
-import argparse
 import collections
 import json
 import os
@@ -35,7 +34,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench.perf.loop_latency import add_run_arguments, unique_bus
+from bench.perf.loop_latency import add_run_arguments, lockstep_parser, unique_bus
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -148,10 +147,7 @@ def _inclusive(incl: collections.Counter, total: int, top: int) -> list[tuple[st
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.perf.step_profile", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--duration", type=float, default=1200.0,
-                    help="simulated seconds of the lock-step run (default 1200)")
+    ap = lockstep_parser("step_profile", __doc__, 1200.0, "of the lock-step run")
     ap.add_argument("--rate", type=int, default=200, help="py-spy samples per second (200)")
     ap.add_argument("--top", type=int, default=12, help="rows per table (default 12)")
     add_run_arguments(ap, "run")       # with --fsw CMD only the Python processes are profiled
