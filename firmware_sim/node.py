@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 import time
 
+import can
+
 from firmware_sim.angles import wrap_pi
 from firmware_sim.cycle import FlightSoftware
 from firmware_sim.ground import GroundCommands
@@ -94,14 +96,21 @@ class FswNode:
             self._put(self.codec.secured_by(name), self.codec.crypto_pdu(msg, self._cycle_step))
 
     def _put(self, name: str, msg) -> None:
-        self._out.append((name, msg))
-        if not self._batch:
-            self._flush()
+        if self._batch:
+            self._out.append((name, msg))      # leaves with the others at the next flush
+            return
+        try:                                   # each frame as it is made (the 1 Hz path)
+            self.bus.send(msg)
+            self.sent[name] = self.sent.get(name, 0) + 1
+        except (can.CanError, OSError):
+            self.send_errors += 1
 
     def _flush(self) -> None:
-        """Send the frames put since the last flush, in order, in as few datagrams as the bus
-        allows (udp_host with ``batch``: one batch, docs/icd.md 2.2; the plant and the
+        """Send the frames put since the last flush (udp_host with ``batch``), in order, in
+        as few datagrams as the bus allows (one batch, docs/icd.md 2.2; the plant and the
         recorder read them in order)."""
+        if not self._out:
+            return
         out, self._out = self._out, []
         failed = {id(msg) for msg, _exc in send_many(self.bus, [msg for _name, msg in out])}
         for name, msg in out:
