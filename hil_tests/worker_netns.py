@@ -24,45 +24,4 @@ take ``lo`` down either, so nothing can reach another worker).
 """
 from __future__ import annotations
 
-import ctypes
-import os
-import subprocess
-import threading
-
-#: ``unshare(2)``'s flag for a new network namespace (<sched.h>; Python 3.11 has no os.unshare).
-CLONE_NEWNET = 0x40000000
-
-
-def netns_of(pid: int | str = "self") -> str | None:
-    """The network namespace of a process (``net:[inode]``), or None when unreadable."""
-    try:
-        return os.readlink(f"/proc/{pid}/ns/net")
-    except OSError:
-        return None
-
-
-def enter_own_netns() -> str | None:
-    """Move this process into a new network namespace with ``lo`` up; None when done, else
-    why not (nothing changed). Call it from the main thread, before any socket is opened:
-    unshare moves only the calling thread, and a socket stays in the namespace it was made in.
-
-    Raises
-    ------
-    RuntimeError
-        If the namespace was made but its ``lo`` cannot be brought up (every bus test in it
-        would fail).
-    """
-    if os.environ.get("EDT_NO_NETNS") == "1":
-        return "EDT_NO_NETNS=1 (no namespace of the tests' own)"
-    if os.geteuid() != 0:
-        return "not root (a network namespace needs CAP_SYS_ADMIN)"
-    if threading.current_thread() is not threading.main_thread():
-        return "not called from the main thread (/proc/self would name another namespace)"
-    libc = ctypes.CDLL(None, use_errno=True)
-    if libc.unshare(CLONE_NEWNET) != 0:
-        return f"unshare(CLONE_NEWNET) failed: {os.strerror(ctypes.get_errno())}"
-    res = subprocess.run(["ip", "link", "set", "lo", "up"], capture_output=True, text=True)
-    if res.returncode != 0:
-        raise RuntimeError(f"a new network namespace, but 'ip link set lo up' failed: "
-                           f"{res.stderr.strip() or res.returncode}")
-    return None
+from bench.netns import enter_own_netns, netns_of  # noqa: F401 (what the workers use)

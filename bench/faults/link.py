@@ -14,41 +14,9 @@ from __future__ import annotations
 import os
 import socket
 import subprocess
-from pathlib import Path
 
 from bench.errors import BenchError
-
-
-def _ns(pid: int | str) -> str | None:
-    try:
-        return os.readlink(f"/proc/{pid}/ns/net")
-    except OSError:
-        return None
-
-
-def _parent(pid: int | str) -> int:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("PPid:"):
-                return int(line.split()[1])
-    except (OSError, ValueError):
-        pass
-    return 0
-
-
-def own_netns() -> bool:
-    """True in a network namespace of the bench's own: it holds no interface but ``lo``, and
-    it was made below one of this process's ancestors (``unshare --net``), so taking ``lo``
-    down there cuts nothing of the machine's."""
-    if [name for _i, name in socket.if_nameindex()] != ["lo"]:
-        return False
-    mine, pid = _ns("self"), _parent("self")
-    while pid > 1:
-        theirs = _ns(pid)
-        if theirs is not None and theirs != mine:
-            return True
-        pid = _parent(pid)
-    return False
+from bench.netns import own_netns
 
 
 class Link:
