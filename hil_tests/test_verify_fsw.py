@@ -4,9 +4,10 @@ fails the requirement that defect breaks, and verify exits non-zero.
 The doubles are edt-fsw itself with one defect (hil_tests/fsw_doubles/broken_fsw.py), so
 everything else about them is conforming. Each test selects only the requirements it needs
 (--only), which runs only the sessions they need and only as long as they need; the whole
-campaign runs for edt-fsw (test_edt_fsw_passes_the_whole_campaign, the slow one: 6 min at
-load 17, most of it the paced and real-time sessions) and for the C flight software (all 22:
-issue 18 asks every requirement of both; EDT_VERIFY_FAST=1 runs only its lock-step groups).
+campaign runs for edt-fsw (test_edt_fsw_passes_the_whole_campaign: ~150 s on udp_host with
+--jobs 2, ~250 s one session at a time as on SocketCAN, most of it the paced and real-time
+sessions) and for the C flight software (all 22: issue 18 asks every requirement of both;
+EDT_VERIFY_FAST=1 runs only its lock-step groups).
 """
 from __future__ import annotations
 
@@ -75,6 +76,46 @@ def verify(tmp_path, bus_config, *extra, fsw=None, wait_s=WAIT_S, timeout_s=1800
     verdict = json.loads(lines[-1]) if lines else None
     root = ET.parse(junit).getroot() if junit.exists() else None
     return res, verdict, root
+
+
+def jobs(bus_config) -> tuple[str, ...]:
+    """The whole campaigns' ``--jobs``: 2 sessions at a time on udp_host (~150 s instead of
+    ~250 s), one at a time on SocketCAN (which refuses more: one channel for all)."""
+    return ("--jobs", "2") if bus_config["interface"] == "udp_host" else ()
+
+
+def flt03_measured(bus_config) -> bool:
+    """Whether the whole campaign can take the bus down (FLT-03): root on SocketCAN; on
+    udp_host a namespace of the bench's own, which is this test's (tools/netns_run.sh, a
+    worker's) or, with --jobs, each session's when root."""
+    from bench.faults.link import Link
+    from bench.verify.pool import can_isolate
+
+    if jobs(bus_config) and can_isolate():
+        return True
+    try:
+        Link.for_bus(bus_config)
+        return True
+    except Exception:  # noqa: BLE001 - no root / no namespace of our own: FLT-03 not measured
+        return False
+
+
+def check_side_by_side(v, bus_config) -> None:
+    """With --jobs 2 the longest session ran beside the others; as root, each worker's in a
+    network namespace of its own (not this test's), so that the active session's bus_down
+    reached nobody else."""
+    if not jobs(bus_config):
+        return
+    ses = v["sessions"]
+    act = ses["active"]
+    beside = [n for n, d in ses.items() if n != "active"
+              and d["started_unix_s"] < act["started_unix_s"] + act["wall_s"]]
+    assert beside, ses
+    from bench.netns import netns_of
+    from bench.verify.pool import can_isolate
+    if can_isolate():
+        assert netns_of("self") not in {d["netns"] for d in ses.values()}, ses
+        assert all(ses[n]["netns"] != act["netns"] for n in beside), ses
 
 
 def statuses(verdict) -> dict[str, str]:
@@ -155,14 +196,8 @@ def compiled_kernels():
 
 @pytest.mark.bus
 def test_edt_fsw_passes_the_whole_campaign(tmp_path, bus_config, compiled_kernels):
-    from bench.faults.link import Link
-
-    try:
-        Link.for_bus(bus_config)
-        link_ok = True
-    except Exception:  # noqa: BLE001 - no root / no namespace of our own: FLT-03 not measured
-        link_ok = False
-    res, v, root = verify(tmp_path, bus_config, timeout_s=3600)
+    link_ok = flt03_measured(bus_config)
+    res, v, root = verify(tmp_path, bus_config, *jobs(bus_config), timeout_s=3600)
     st = statuses(v)
     assert list(st) == [r.id for r in REQUIREMENTS]
     assert list(junit_cases(root)) == [r.id for r in REQUIREMENTS]
@@ -174,6 +209,7 @@ def test_edt_fsw_passes_the_whole_campaign(tmp_path, bus_config, compiled_kernel
         assert bad == {"FLT-03": "error"} and res.returncode == 1, v["requirements"]
     assert v["wall_s"] > 0 and list(v["sessions"]) == ["lockstep", "ground", "realtime",
                                                        "table1", "active"]
+    check_side_by_side(v, bus_config)
 
 
 @pytest.mark.bus
@@ -205,20 +241,16 @@ C_SUBSET = "TIM-01,TIM-02,TIM-05,EST-01,SEC-01,SEC-04,SEC-05" \
 @pytest.mark.bus
 def test_the_c_flight_software_passes_verify(tmp_path, bus_config):
     """docs/icd.md's worked example, .build/edt-fsw-c (make fsw-c), with edt-fsw's bounds."""
-    from bench.faults.link import Link
     from hil_tests.fsw_c_build import BINARY, build
 
     build("fsw-c")
-    try:
-        Link.for_bus(bus_config)
-        link_ok = True
-    except Exception:  # noqa: BLE001 - no root / no namespace of our own: FLT-03 not measured
-        link_ok = False
+    link_ok = flt03_measured(bus_config)
     fsw = f"{BINARY} -i {{interface}} -c {{channel}} --key-file {{key_file}}"
     if bus_config["interface"] == "udp_host":
         fsw += " --bus-kwargs port={port}"
     extra = ("--only", C_SUBSET) if C_SUBSET else ()
-    res, v, root = verify(tmp_path, bus_config, *extra, fsw=fsw, timeout_s=3600)
+    res, v, root = verify(tmp_path, bus_config, *extra, *jobs(bus_config), fsw=fsw,
+                          timeout_s=3600)
     ids = [r.id for r in select(C_SUBSET)]
     assert list(junit_cases(root)) == ids
     bad = not_passed(v)
@@ -226,6 +258,8 @@ def test_the_c_flight_software_passes_verify(tmp_path, bus_config):
     assert bad == expected, v["requirements"]
     jitter_failed = statuses(v).get("TIM-04") == "failed"
     assert res.returncode == (1 if expected or jitter_failed else 0)
+    if not C_SUBSET:
+        check_side_by_side(v, bus_config)
 
 
 @pytest.mark.parametrize("status, measured, left", [

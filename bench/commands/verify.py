@@ -19,7 +19,9 @@ fault and ground clocks). bus_down needs root or a network namespace of the benc
 (tools/netns_run.sh edt-bench verify ...): elsewhere FLT-03 is not measured. With --fsw
 external, (re)start your flight software when each session says so (each plant starts at
 step 0 again, which a flight software that answered later steps must refuse as a replay);
-FLT-04 (a restart) is not measured.
+FLT-04 (a restart) is not measured. With --jobs N (udp_host) up to N sessions run at once,
+each on a group and port of its own and, as root, in a network namespace of its own (so
+bus_down reaches only its session, and FLT-03 is measured without tools/netns_run.sh).
 
 A requirement that needs a frame the flight software does not send (the estimates and
 FSW_HEALTH are optional) is not applicable: reported as skipped, never as passed.
@@ -31,6 +33,7 @@ value and the bound as properties), and every session's run folder under --out.
 examples:
   edt-bench verify --list
   edt-bench verify --junit verify.xml            (edt-fsw, the bench's own)
+  edt-bench verify --jobs 2 --junit verify.xml   (2 sessions at a time: ~150 s, not ~250 s)
   edt-bench verify --fsw '.build/edt-fsw-c -i {interface} -c {channel} --key-file {key_file}'
                    -i udp_host --junit c.xml
   edt-bench verify --fsw 'python3 my_fsw.py' --only TIM,SEC-01 --json
@@ -67,6 +70,12 @@ def add_arguments(parser) -> None:
                         "FLT) to run; only the sessions they need are run, as short as they "
                         "allow")
     parser.add_argument("--junit", metavar="FILE", help="write the JUnit XML verdict here")
+    parser.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
+                        help="run up to N sessions side by side, longest first (default 1, "
+                        "one after the other): a whole campaign takes about as long as its "
+                        "longest session, 'active' (~140 s) instead of ~250 s. udp_host only; "
+                        "as root each session in a network namespace of its own; not with "
+                        "--fsw external")
     opt.add_out_argument(parser, "the campaign's run folders, one per session",
                          shown="runs/verify-<UTC timestamp>, or under $EDT_RUNS_DIR")
     opt.add_json_argument(parser, "the verdict")

@@ -15,8 +15,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from bench.errors import BenchError
+from bench.netns import netns_of
 from bench.verify import junit, measures
 from bench.verify.outcome import Outcome
+from bench.verify.pool import check_jobs, run_parallel
 from bench.verify.records import SessionData
 from bench.verify.script import ScriptNode
 from bench.verify.sessions import Session, plan
@@ -40,6 +42,7 @@ class CampaignResult:
                 "campaign_folder": str(self.out), "wall_s": round(self.wall_s, 3),
                 "junit": str(self.junit) if self.junit else None,
                 "sessions": {n: {"run_folder": str(d.out), "wall_s": round(d.wall_s, 3),
+                                 "started_unix_s": d.started_unix_s, "netns": d.netns,
                                  "steps": d.steps, "error": d.error}
                              for n, d in self.sessions.items()},
                 "requirements": [o.to_json() for o in self.outcomes]}
@@ -54,8 +57,8 @@ def campaign_dir(out: str | None) -> Path:
     return runs_dir(None).parent / f"verify-{stamp}"
 
 
-def _log(msg: str) -> None:
-    print(f"edt-bench verify: {msg}", file=sys.stderr, flush=True)
+def _log(msg: str, prefix: str = "") -> None:
+    print(f"{prefix}edt-bench verify: {msg}", file=sys.stderr, flush=True)
 
 
 def _left_out(session: Session, args, fsw) -> dict[str, str]:
@@ -80,47 +83,54 @@ def _left_out(session: Session, args, fsw) -> dict[str, str]:
     return out
 
 
-def run_session(session: Session, args, fsw, out: Path, index: int, total: int
-                ) -> SessionData:
-    """One session through the supervisor; its records (or why it could not run)."""
+def run_session(session: Session, args, fsw, out: Path, index: int, total: int,
+                prefix: str = "") -> SessionData:
+    """One session through the supervisor; its records (or why it could not run). ``prefix``
+    starts each of its progress lines (the session's name when sessions run side by side)."""
+    def log(msg: str) -> None:
+        _log(msg, prefix)
+
     from bench.loop import scenario as sc
     from bench.loop.supervisor import Supervisor
 
     problems = _left_out(session, args, fsw)
     for name, why in problems.items():
-        _log(f"session {session.name}: {name} left out: {why}")
+        log(f"session {session.name}: {name} left out: {why}")
     session.faults = [f for f in session.faults if f.split("@")[0] not in problems]
     cli = dict(session.config_cli(), **{"run.startup_timeout_s": fsw.wait_s})
     cfg = sc.resolve(None, cli=cli, environ={}, faults=session.faults)
     folder = out / session.name
     speed = cfg["run"]["speed"]
-    _log(f"session {index} of {total}: {session.name}, {session.duration_s:g} s "
-         f"{'lock-step' if speed == 'lockstep' else 'at ' + str(speed) + ' x real time'}, "
-         f"for {', '.join(r.id for r in session.requirements)}; run folder {folder}")
+    log(f"session {index} of {total}: {session.name}, {session.duration_s:g} s "
+        f"{'lock-step' if speed == 'lockstep' else 'at ' + str(speed) + ' x real time'}, "
+        f"for {', '.join(r.id for r in session.requirements)}; run folder {folder}")
     if fsw.is_external:
         # each session's plant starts again at step 0, which a flight software that answered
         # later steps must refuse as a replay (docs/icd.md 6.1): it needs a fresh start
-        _log(f"--fsw external: start (or restart) your flight software for session "
-             f"{session.name} now; the plant waits {cfg['run']['startup_timeout_s']:g} s for "
-             f"its first authenticated answer")
-    script = ScriptNode(session.events, log=_log)
+        log(f"--fsw external: start (or restart) your flight software for session "
+            f"{session.name} now; the plant waits {cfg['run']['startup_timeout_s']:g} s for "
+            f"its first authenticated answer")
+    script = ScriptNode(session.events, log=log)
+    started = time.time()
     t0 = time.monotonic()
     error = None
     try:
         sup = Supervisor(cfg, args, folder, rerun_mode="off", mavlink="off",
-                         observers=(script,) if session.events else (), fsw=fsw)
+                         observers=(script,) if session.events else (), fsw=fsw,
+                         log=lambda m: print(f"{prefix}{m}", file=sys.stderr, flush=True))
         summary = sup.run()
     except BenchError as exc:
         summary, error = {}, str(exc)
-        _log(f"session {session.name} could not run: {exc}")
+        log(f"session {session.name} could not run: {exc}")
     wall = time.monotonic() - t0
     if summary.get("interrupted"):
         raise KeyboardInterrupt
-    _log(f"session {session.name} done in {wall:.0f} s: {summary.get('steps', 0)} steps"
-         + ("" if summary.get("completed") else
-            f" (not completed: {(summary.get('crash') or {}).get('stderr_tail', error or '')}"
-            f"{summary.get('startup_error') or ''})"))
-    return SessionData(session.name, folder, summary, wall, error, cfg, problems)
+    log(f"session {session.name} done in {wall:.0f} s: {summary.get('steps', 0)} steps"
+        + ("" if summary.get("completed") else
+           f" (not completed: {(summary.get('crash') or {}).get('stderr_tail', error or '')}"
+           f"{summary.get('startup_error') or ''})"))
+    return SessionData(session.name, folder, summary, wall, error, cfg, problems, started,
+                       netns_of())
 
 
 def measure(req, runs: dict[str, SessionData]) -> Outcome:
@@ -160,10 +170,14 @@ def run_campaign(reqs, args) -> CampaignResult:
     sessions = plan(reqs)
     _log(f"{fsw}: {len(reqs)} requirements, {len(sessions)} sessions "
          f"({', '.join(s.name for s in sessions)}); campaign folder {out}")
+    jobs = getattr(args, "jobs", 1) or 1
+    check_jobs(jobs, args, command)
     t0 = time.monotonic()
-    runs = {}
-    for i, s in enumerate(sessions, 1):
-        runs[s.name] = run_session(s, args, command, out, i, len(sessions))
+    if jobs > 1 and len(sessions) > 1:
+        runs = run_parallel(run_session, sessions, args, command, out, jobs, _log)
+    else:
+        runs = {s.name: run_session(s, args, command, out, i, len(sessions))
+                for i, s in enumerate(sessions, 1)}
     outcomes = [measure(r, runs) for r in reqs]
     wall = time.monotonic() - t0
     path = junit.write(args.junit, outcomes, fsw, wall) if getattr(args, "junit", None) \

@@ -60,6 +60,8 @@ class SessionData:
     error: str | None = None
     cfg: dict = field(default_factory=dict)
     left_out: dict = field(default_factory=dict)    # fault -> why it was not injected
+    started_unix_s: float | None = None             # wall clock at the session's start [s]
+    netns: str | None = None                        # its network namespace (net:[inode])
 
     @cached_property
     def truth(self) -> dict:
