@@ -5,10 +5,13 @@ invocation, the baseline: one plain ``edt-bench run`` of the lock-step session's
 nothing scripted, so that the campaign's cost reads as a ratio on whatever host it runs on.
 Prints one line per session (wall s, steps, steps per wall second, the plant's wait for the
 first answer), the campaign's total and its verdict counts, the baseline's, and the ratios.
+``--jobs N``: the campaign once more with ``edt-bench verify --jobs N`` (sessions side by
+side), its sessions and verdict counts, and its wall as a ratio to the one-at-a-time
+campaign's of the same invocation.
 
 usage:
   python -m bench.perf.verify_wall [--fsw CMD] [--only IDS] [-i udp_host -c GROUP
-                                   --bus-kwargs port=P] [--no-baseline]
+                                   --bus-kwargs port=P] [--no-baseline] [--jobs N]
 (run it under tools/netns_run.sh for FLT-03's bus_down)
 """
 from __future__ import annotations
@@ -42,6 +45,25 @@ def _startup_s(folder: str) -> float | None:
         return None
 
 
+def _campaign(cmd: list[str], title: str) -> tuple[float, dict]:
+    """Run one campaign and print its sessions and verdict counts; (wall s, verdict)."""
+    wall, v = _run(cmd)
+    print(title)
+    print(f"{'session':<10} {'wall s':>8} {'steps':>6} {'steps/s':>8} {'handshake s':>11}")
+    for name, s in v["sessions"].items():
+        up = _startup_s(s["run_folder"])
+        rate = s["steps"] / s["wall_s"] if s["wall_s"] else 0.0
+        print(f"{name:<10} {s['wall_s']:>8.1f} {s['steps']:>6} {rate:>8.1f} "
+              f"{'-' if up is None else f'{up:.1f}':>11}")
+    n: dict[str, int] = {}
+    for r in v["requirements"]:
+        n[r["status"]] = n.get(r["status"], 0) + 1
+    print(f"campaign   {wall:>8.1f} s wall ({v['wall_s']:.1f} s in sessions); "
+          f"{len(v['requirements'])} requirements: "
+          + ", ".join(f"{k} {c}" for k, c in sorted(n.items())))
+    return wall, v
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -51,27 +73,23 @@ def main(argv=None) -> int:
     ap.add_argument("-c", "--channel")
     ap.add_argument("--bus-kwargs", nargs="*", default=[])
     ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument("--jobs", type=int, default=1, metavar="N",
+                    help="also run the campaign with verify --jobs N and print the ratio")
     a = ap.parse_args(argv)
     bus = (["-i", a.interface] if a.interface else []) + \
         (["-c", a.channel] if a.channel else []) + \
         (["--bus-kwargs", *a.bus_kwargs] if a.bus_kwargs else [])
     tmp = Path(tempfile.mkdtemp(prefix="verify-wall-"))
-    cmd = [sys.executable, "-m", "bench.commands.verify", "--json", "--fsw", a.fsw,
-           "--out", str(tmp / "campaign"), *bus] + (["--only", a.only] if a.only else [])
-    wall, v = _run(cmd)
-    print(f"edt-bench verify --fsw {a.fsw!r}{' --only ' + a.only if a.only else ''}")
-    print(f"{'session':<10} {'wall s':>8} {'steps':>6} {'steps/s':>8} {'handshake s':>11}")
-    for name, s in v["sessions"].items():
-        up = _startup_s(s["run_folder"])
-        rate = s["steps"] / s["wall_s"] if s["wall_s"] else 0.0
-        print(f"{name:<10} {s['wall_s']:>8.1f} {s['steps']:>6} {rate:>8.1f} "
-              f"{'-' if up is None else f'{up:.1f}':>11}")
-    n = {}
-    for r in v["requirements"]:
-        n[r["status"]] = n.get(r["status"], 0) + 1
-    print(f"campaign   {wall:>8.1f} s wall ({v['wall_s']:.1f} s in sessions); "
-          f"{len(v['requirements'])} requirements: "
-          + ", ".join(f"{k} {c}" for k, c in sorted(n.items())))
+    def verify(out: str, *extra: str) -> list[str]:
+        return [sys.executable, "-m", "bench.commands.verify", "--json", "--fsw", a.fsw,
+                "--out", str(tmp / out), *bus, *extra] + (["--only", a.only] if a.only else [])
+
+    wall, v = _campaign(verify("campaign"), f"edt-bench verify --fsw {a.fsw!r}"
+                        f"{' --only ' + a.only if a.only else ''}")
+    if a.jobs > 1:
+        pwall, _pv = _campaign(verify("campaign_jobs", "--jobs", str(a.jobs)),
+                               f"the same with --jobs {a.jobs}")
+        print(f"ratio      --jobs {a.jobs} / one at a time: {pwall / wall:.2f} of the wall")
     if a.no_baseline or "lockstep" not in v["sessions"]:
         return 0
     steps = v["sessions"]["lockstep"]["steps"] or 400
