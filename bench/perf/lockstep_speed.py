@@ -11,10 +11,12 @@ Runs ``edt-bench run --speed lockstep`` ``--repeats`` times in each of two modes
 Both modes authenticate and verify every frame the same way (the fast paths are tested byte
 for byte against the reference ones). Printed per mode: min and median over the repeats of
 ``sim_per_wall`` (simulated seconds per wall second of the loop), ms per step, the loop's
-latency p50/p99 (TAM emitted -> command applied), and the CPU time a step costs all the
+latency p50/p99 and its maximum over every run (TAM emitted -> command applied), the
+emission lateness p99 and maximum (paced runs), and the CPU time a step costs all the
 processes together (supervisor with its recorder and ground link, plant, edt-fsw: user +
 system, from ``getrusage(RUSAGE_CHILDREN)``; each repeat also runs ``--short-s`` to subtract
-the start-up: ``(cpu(long) - cpu(short)) / (steps(long) - steps(short))``); then the ratio
+the start-up: ``(cpu(long) - cpu(short)) / (steps(long) - steps(short))``, after one untimed
+short run per mode has filled the caches); then the ratio
 fast / reference of the medians. On a machine shared with other work the wall figures follow
 its load; the CPU per step much less so. Compare the two modes of one invocation, not figures
 of different invocations.
@@ -80,13 +82,20 @@ def _one(mode: str, args, out: Path) -> dict:
     return {"sim_per_wall": s["sim_per_wall"], "ms_per_step": 1e3 * s["loop_wall_s"] / s["steps"],
             "cpu_ms_per_step": 1e3 * (cpu - cpu_short) / max(s["steps"] - short["steps"], 1),
             "latency_p50_ms": s["latency_ms"]["p50"], "latency_p99_ms": s["latency_ms"]["p99"],
+            "latency_max_ms": s["latency_ms"]["max"],
             "lateness_p99_ms": (s.get("lateness_ms") or {}).get("p99") or 0.0,
+            "lateness_max_ms": (s.get("lateness_ms") or {}).get("max") or 0.0,
             "deadline_misses": s["deadline_misses"], "lockstep_timeouts": s["lockstep_timeouts"]}
 
 
 def measure(args) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="lockstep_speed_"))
     runs: dict[str, list[dict]] = {m: [] for m in MODES}
+    # one untimed short run per mode first: what a mode's first run loads or compiles into a
+    # cache (numba's, the kernels' own) must not fall into its first timed short run, whose
+    # CPU is subtracted (it made the reference mode's CPU per step come out negative)
+    for mode in MODES:
+        _run(mode, args, tmp / f"{mode}_warmup", args.short_s)
     for k in range(args.repeats):
         for mode in MODES:
             r = _one(mode, args, tmp / f"{mode}{k}")
@@ -98,7 +107,8 @@ def measure(args) -> dict:
            "load_avg_1min": os.getloadavg()[0], "cores": os.cpu_count()}
     for mode, rs in runs.items():
         out["modes"][mode] = {k: {"min": min(r[k] for r in rs),
-                                  "median": statistics.median(r[k] for r in rs)}
+                                  "median": statistics.median(r[k] for r in rs),
+                                  "max": max(r[k] for r in rs)}
                               for k in rs[0]}
     f, r = out["modes"]["fast"], out["modes"]["reference"]
     out["ratio_fast_to_reference"] = {
@@ -133,13 +143,14 @@ def main(argv=None) -> int:
           f"(shared)")
     print(f"  {'mode':<10} {'sim_per_wall min/med':>22} {'ms/step min/med':>18} "
           f"{'CPU ms/step min/med':>20} {'latency p50 min/med ms':>24} {'p99 med':>8} "
-          f"{'lateness p99 med':>17}")
+          f"{'max max':>8} {'lateness p99 med':>17} {'max max':>8}")
     for mode, m in res["modes"].items():
         print(f"  {mode:<10} {m['sim_per_wall']['min']:10.0f} /{m['sim_per_wall']['median']:8.0f}x "
               f"{m['ms_per_step']['min']:8.3f} /{m['ms_per_step']['median']:7.3f} "
               f"{m['cpu_ms_per_step']['min']:10.3f} /{m['cpu_ms_per_step']['median']:7.3f} "
               f"{m['latency_p50_ms']['min']:11.3f} /{m['latency_p50_ms']['median']:9.3f} "
-              f"{m['latency_p99_ms']['median']:8.3f} {m['lateness_p99_ms']['median']:17.3f}")
+              f"{m['latency_p99_ms']['median']:8.3f} {m['latency_max_ms']['max']:8.3f} "
+              f"{m['lateness_p99_ms']['median']:17.3f} {m['lateness_max_ms']['max']:8.3f}")
     q = res["ratio_fast_to_reference"]
     print(f"  fast / reference (medians): sim_per_wall x{q['sim_per_wall']:.2f}, ms/step "
           f"x{q['ms_per_step']:.2f}, CPU/step x{q['cpu_ms_per_step']:.2f}, latency p50 "
