@@ -314,8 +314,11 @@ def test_a_dead_and_a_restarted_fsw_are_what_the_station_is_told(tmp_path, bus_c
 
 
 #: The spoof run: a forged FSW_PARAMS (no FSW_AUTH: the forger has no key) at 20 Hz for 3 s of
-#: wall time (30 steps at 10x) while the station reads the table.
-SPOOF_S, SPOOF_HZ = 3.0, 20
+#: wall time (30 steps at 10x) while the station reads the table. The run is long enough (15 s
+#: of wall time) for an injector that takes seconds to start on a loaded host to spoof inside
+#: it: with 6 s, one started 5.3 s after sim t = 2 s (09:49 UTC, 3 bus workers) and sent 50 of
+#: its 59 forgeries after the last genuine report, which no report could leave behind.
+SPOOF_S, SPOOF_HZ, SPOOF_RUN_S = 3.0, 20, 150
 
 
 @pytest.mark.bus
@@ -329,7 +332,7 @@ def test_spoofed_fsw_params_change_nothing_the_station_reads(tmp_path, bus_confi
     write_key_file(key_file, key)
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, dialect="common")
     proc, out = start_run(tmp_path, bus_config, gcs.port.getsockname()[1], key_file, "spoof",
-                          duration_s=60)
+                          duration_s=SPOOF_RUN_S)
     inject = None
     try:
         assert wait_for(gcs, "HEARTBEAT", STARTUP_S) is not None, "no heartbeat"
@@ -347,7 +350,7 @@ def test_spoofed_fsw_params_change_nothing_the_station_reads(tmp_path, bus_confi
             reads.append(read_params(gcs))
         inj_out, inj_err = inject.communicate(timeout=60 + SPOOF_S)
         assert inject.returncode == 0, inj_err[-2000:]
-        summary = finish(proc, 60, codes=(3,))          # not clean: the forgeries are counted
+        summary = finish(proc, SPOOF_RUN_S, codes=(3,))  # not clean: the forgeries are counted
     finally:
         stop_run(proc)
         if inject is not None and inject.poll() is None:
@@ -359,12 +362,17 @@ def test_spoofed_fsw_params_change_nothing_the_station_reads(tmp_path, bus_confi
     assert len(reads) >= 3 and all(r == real for r in reads), reads
     node = summary["mavlink"]["gnd_node"]
     assert node["parameters"] == real
-    # each forgery is left behind by the next genuine report (edt-fsw's, verified), at most
-    # the last few still held at the end of the run, or dropped by the kernel from the node's
-    # full receive queue (its os_drops: a loaded host, 45 of 60 seen once); none verified
+    # each forgery sent before edt-fsw's last report is left behind by the next genuine report
+    # (verified), at most the last few still held, or dropped by the kernel from the node's
+    # full receive queue (its os_drops); none verified. One sent after the last report stays
+    # held: the node has no later report to settle it by (wall clock of the same host)
+    last_report = max(m.timestamp for m in can.LogReader(str(out / "bus.log"))
+                      if m.arbitration_id == Codec().frame_id("FSW_PARAMS"))
+    live = sum(m.timestamp < last_report for m in can.LogReader(str(tmp_path / "spoof.log")))
+    assert live >= SPOOF_HZ * SPOOF_S * 0.5, (live, sent)
     drops = node["os_drops"] or 0
-    assert sent - 3 - drops <= node["fsw_params"]["unverified"] <= sent, \
-        (sent, node["fsw_params"], drops)
+    assert live - 3 - drops <= node["fsw_params"]["unverified"] <= sent, \
+        (live, sent, node["fsw_params"], drops)
     assert node["fsw_params"]["stale"] == node["fsw_params"]["bad_pdu"] == 0
     bi = summary["bus_integrity"]
     for observer in ("recorder", "plant"):
