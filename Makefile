@@ -12,12 +12,13 @@ PYTEST_TMP := $(CURDIR)/.pytest-tmp
 # Workers per pytest run (pytest-xdist). hil_tests/conftest.py keeps the tests that share a
 # module's run on one worker and hands out the long ones first. PYTEST_WORKERS=0: one process.
 PYTEST_WORKERS ?= 2
-# Workers of the bus stage (make test-bus-udp): 3 (its tests mostly wait on paced runs; 2 cannot
-# take it under ~700 s). The 3-worker failures of the clean-clone make test of 03:10 UTC (the soak
-# smoke's steps, a starved recorder's run with implausible frames at edt-fsw) were another
-# worker's bus_down taking the shared namespace's lo down: each worker has a namespace of its own
-# now (hil_tests/worker_netns.py; docs/ci.md, "Stage 2's time"). PYTEST_BUS_WORKERS=2 to compare.
-PYTEST_BUS_WORKERS ?= 3
+# Workers of the bus stage (make test-bus-udp): 4 (its tests mostly wait on paced runs: the CPU
+# was 40-48 % idle through the stage with 3, 4 and 5). Measured on one host within the hour
+# (2026-12-25, 07:40-08:14 UTC, load 2-4): 3 workers 630 s (main, one verify session at a
+# time), 4 workers 475 s and 5 workers 476 s (verify --jobs 2): beyond 4 the stage waits on the
+# exclusive tests (conftest EXCLUSIVE) and its longest tests, not on workers. Each worker has a
+# network namespace of its own (hil_tests/worker_netns.py; docs/ci.md, "Stage 2's time").
+PYTEST_BUS_WORKERS ?= 4
 # PYTEST_ARGS: more pytest options for the unit, bus-udp and browser runs (e.g. --durations=0).
 PYTEST_ARGS ?=
 xdist = $(if $(filter 0,$(1)),,-n $(1) --dist loadgroup --no-loadscope-reorder)

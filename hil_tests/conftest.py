@@ -136,9 +136,10 @@ def _is_exclusive(item) -> bool:
 # module (file).
 _BROKEN = "test_verify_fsw.py::test_a_broken_flight_software_fails_the_named_requirement"
 EXPECTED_S = {
-    "test_verify_fsw.py::test_edt_fsw_passes_the_whole_campaign": 253,
-    # the C flight software's whole campaign (all 22 since 03:05 UTC): 245-361 s measured
-    "test_verify_fsw.py::test_the_c_flight_software_passes_verify": 250,
+    # the whole campaigns, 2 sessions at a time (--jobs 2, 2026-12-25 07:58 UTC: 147-150 s in
+    # a 4-worker bus stage; 253 s one at a time). The C one's all 22 since 03:05 UTC
+    "test_verify_fsw.py::test_edt_fsw_passes_the_whole_campaign": 150,
+    "test_verify_fsw.py::test_the_c_flight_software_passes_verify": 150,
     f"{_BROKEN}[never_open]": 115,
     "test_bus_attacks.py": 98,
     "test_demo.py": 55,
