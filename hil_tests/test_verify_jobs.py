@@ -85,3 +85,23 @@ def test_the_command_line_says_why_and_exits_2(argv, words, tmp_path):
     assert res.returncode == 2, res.stderr
     assert words in res.stderr
     assert not (tmp_path / "c" / "lockstep").exists()       # no session was started
+
+
+def test_a_worker_without_a_namespace_of_its_own_runs_no_named_bus(monkeypatch, tmp_path):
+    """Root, but the namespace could not be made (no ``ip``, say): a session on a named group
+    and port would share it with the others, so it is not run, and says why."""
+    from bench.verify import pool
+
+    monkeypatch.setattr(pool, "_WORKER_NETNS", "unshare(CLONE_NEWNET) failed: EPERM")
+    session = plan(select("TIM-01"))[0]
+    args, fsw = _args("-i", "udp_host", "--bus-kwargs", "port=45123")
+
+    def never(*_a, **_k):
+        raise AssertionError("the session must not run")
+
+    data = pool._run_one(never, session, args, fsw, tmp_path, 1, 1, True)
+    assert data.error.startswith("not run: the bus is named") and "EPERM" in data.error
+    ran = []
+    pool._run_one(lambda *a, **k: ran.append(a[0].name), session, args, fsw, tmp_path, 1, 1,
+                  False)
+    assert ran == ["lockstep"]

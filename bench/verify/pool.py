@@ -62,18 +62,25 @@ def check_jobs(jobs: int, args, fsw) -> None:
         raise BenchError("--jobs above 1 needs a flight software the bench starts: with --fsw "
                          "external you start one for each session in turn; use --jobs 1")
     from protocols.bus import resolve_bus_config
-    from protocols.udp_host import DEFAULT_GROUP
 
     cfg, why = resolve_bus_config(args)
     if cfg.get("interface") != "udp_host":
         raise BenchError(f"--jobs above 1 runs sessions side by side, each on a bus of its own, "
                          f"which only udp_host gives ({why}): on one SocketCAN channel every "
                          f"session would hear the others' frames as forged; use --jobs 1")
-    named = "port" in cfg or cfg.get("channel") != DEFAULT_GROUP
-    if named and not can_isolate():
+    if named_bus(args) and not can_isolate():
         raise BenchError(f"--jobs above 1 with a udp_host group or port named ({why}) needs a "
                          f"network namespace per session, which needs root: name none (each "
                          f"session then takes one of its own) or use --jobs 1")
+
+
+def named_bus(args) -> bool:
+    """Whether the options name a udp_host group or port (then every session takes that one)."""
+    from protocols.bus import resolve_bus_config
+    from protocols.udp_host import DEFAULT_GROUP
+
+    cfg, _why = resolve_bus_config(args)
+    return "port" in cfg or cfg.get("channel") != DEFAULT_GROUP
 
 
 def can_isolate() -> bool:
@@ -91,12 +98,18 @@ def _worker_init() -> None:
         _WORKER_NETNS = str(exc)
 
 
-def _run_one(run_session, session: Session, args, fsw, out, index: int, total: int):
+def _run_one(run_session, session: Session, args, fsw, out, index: int, total: int,
+             named: bool):
     """In a worker: one session (``run_session``: the campaign's), its lines prefixed with its
-    name."""
+    name. ``named``: the options name the bus, which a session may then use only in a
+    namespace of its own."""
     if _WORKER_NETNS is not None:
         print(f"[{session.name}] edt-bench verify: this session shares the bench's network "
               f"namespace ({_WORKER_NETNS})", file=sys.stderr, flush=True)
+        if named:
+            return SessionData(session.name, out / session.name, {}, 0.0,
+                               f"not run: the bus is named, and its worker could not have a "
+                               f"network namespace of its own ({_WORKER_NETNS}); use --jobs 1")
     try:
         return run_session(session, args, fsw, out, index, total, prefix=f"[{session.name}] ")
     except KeyboardInterrupt:
@@ -137,8 +150,9 @@ def run_parallel(run_session, sessions: list[Session], args, fsw, out, jobs: int
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=min(jobs, total), mp_context=ctx,
                              initializer=_worker_init) as pool:
+        named = named_bus(args)
         futures = {pool.submit(_run_one, run_session, s, args, fsw, out, index[s.name],
-                               total): s
+                               total, named): s
                    for s in order}
         try:
             for fut in as_completed(futures):
