@@ -77,6 +77,7 @@ def test_one_job_takes_any_bus(key_file):
 @pytest.mark.parametrize("argv, words", [
     (["--jobs", "2", "-i", "socketcan", "-c", "vcan0"], "error: --jobs above 1"),
     (["--jobs", "two"], "invalid int value"),
+    (["--jobs", "0"], "error: --jobs must be 1 or more"),
 ])
 def test_the_command_line_says_why_and_exits_2(argv, words, tmp_path):
     res = subprocess.run([sys.executable, "-m", "bench.commands.verify", "--out",
@@ -84,7 +85,7 @@ def test_the_command_line_says_why_and_exits_2(argv, words, tmp_path):
                          cwd=ROOT, timeout=120)
     assert res.returncode == 2, res.stderr
     assert words in res.stderr
-    assert not (tmp_path / "c" / "lockstep").exists()       # no session was started
+    assert not (tmp_path / "c").exists()                    # nothing was started or made
 
 
 def test_a_worker_without_a_namespace_of_its_own_runs_no_named_bus(monkeypatch, tmp_path):

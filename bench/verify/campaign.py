@@ -162,6 +162,8 @@ def run_campaign(reqs, args) -> CampaignResult:
 
     command = from_args(args)
     fsw = command.describe()
+    jobs = getattr(args, "jobs", 1)
+    check_jobs(jobs, args, command)         # before anything is made: a refusal leaves nothing
     out = campaign_dir(getattr(args, "out", None))
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -170,8 +172,6 @@ def run_campaign(reqs, args) -> CampaignResult:
     sessions = plan(reqs)
     _log(f"{fsw}: {len(reqs)} requirements, {len(sessions)} sessions "
          f"({', '.join(s.name for s in sessions)}); campaign folder {out}")
-    jobs = getattr(args, "jobs", 1) or 1
-    check_jobs(jobs, args, command)
     t0 = time.monotonic()
     if jobs > 1 and len(sessions) > 1:
         runs = run_parallel(run_session, sessions, args, command, out, jobs, _log)
