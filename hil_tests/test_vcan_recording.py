@@ -53,6 +53,7 @@ EXPECTED_FAULTS: dict[str, frozenset[str]] = {
     "hil_tests/test_demo.py::": frozenset({"counter"}),
     "hil_tests/test_fsw_any.py::test_restart_fault_restarts_the_same_command":
         frozenset({"counter"}),
+    "hil_tests/test_fsw_restart.py::": frozenset({"counter"}),
     # edt-bench replay sends a golden log's steps again, each step's frames repeated until
     # the flight software answers (counters repeat: "5 -> 5")
     "hil_tests/test_replay.py::": frozenset({"counter"}),

@@ -131,7 +131,7 @@ echo "-- host calibration ($(secs "$t") s): $(cat "$RUN_DIR/calibration.host.jso
 
 # The bus test modules in EDT_VCAN_GUESTS shards, one guest each (shards.py: why and how).
 DURATIONS=$ROOT/.cache/vcan-vm/durations.json
-VCAN_DEFAULT_MODULES="hil_tests/test_vcan_smoke.py hil_tests/test_fsw_process.py hil_tests/test_fsw_c_loop.py hil_tests/test_verdict_runs.py hil_tests/test_faults_frames.py"
+VCAN_DEFAULT_MODULES="hil_tests/test_vcan_smoke.py hil_tests/test_fsw_process.py hil_tests/test_fsw_c_loop.py hil_tests/test_verdict_runs.py hil_tests/test_faults_frames.py hil_tests/test_fsw_restart.py hil_tests/test_stream_two_process.py"
 if [ -n "${EDT_VCAN_TEST_PATHS:-}" ]; then
     shards=("$EDT_VCAN_TEST_PATHS")
 else
