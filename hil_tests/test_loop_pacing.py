@@ -192,3 +192,18 @@ def test_a_step_later_than_half_its_period_is_the_plants_stall(speed, late_ms, s
     # re-anchored: a whole period to step 3; not: what is left of the period after the lateness
     expect_ms = period_ms if stall else period_ms - late_ms
     assert abs(gap_ms - expect_ms) < 2.0, (gap_ms, expect_ms)
+
+
+def test_the_plants_spin_is_1_ms_at_slow_paces_and_300_us_at_fast_ones():
+    """spin_ns_for: a hundredth of the period, between 300 us and 1 ms (pacing.py: measured)."""
+    from bench.loop.plant_node.pacing import SPIN_NS_DEFAULT, SPIN_NS_MAX, spin_ns_for
+
+    assert spin_ns_for(1_000_000_000) == SPIN_NS_MAX == 1_000_000       # 1 Hz: 0.1 % of a core
+    assert spin_ns_for(100_000_000) == 1_000_000                         # 10x: 1 %
+    assert spin_ns_for(50_000_000) == 500_000                            # 20x
+    assert spin_ns_for(16_666_667) == SPIN_NS_DEFAULT == 300_000         # the demo's 60x
+    assert spin_ns_for(1_000_000) == 300_000                             # 1000x
+    for speed, spin in ((1.0, 1_000_000), (60.0, 300_000)):
+        timing = StepTiming(1.0, speed, 2.0, clock_ns=time.monotonic_ns)
+        timing.start(time.monotonic_ns())
+        assert timing.pacer.spin_ns == spin

@@ -6,8 +6,9 @@ Prints, for one run:
    (TAM_SC emitted -> EDT_SWITCH_CMD applied, plant clock), emission lateness, deadline misses,
    edt-fsw's per-stage latency;
 2. in the same minutes, a plain Python absolute-deadline loop in another process (1 Hz,
-   ``time.sleep`` to the deadline), without and with the pacer's 300 µs spin: the machine's
-   scheduling noise, the floor under figure 1's lateness;
+   ``time.sleep`` to the deadline), its cycles in turn without a spin and with 300 µs and
+   1 ms ones (the plant's pacer: ``pacing.spin_ns_for``): the machine's scheduling noise, the
+   floor under figure 1's lateness;
 3. lock-step throughput (simulated seconds per wall second of the loop) as a ratio to real time;
 4. ``--recv``: the receive design choice: a frame ping-pong between two processes, received in
    the main thread (blocking ``bus.recv``, what the plant does) vs a receive thread handing
@@ -38,22 +39,25 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def noise_loop(seconds: float, period_s: float = 1.0, spin_ns: int = 300_000) -> dict:
-    """Lateness of a plain absolute-deadline loop; even cycles sleep only, odd ones spin."""
+def noise_loop(seconds: float, period_s: float = 1.0,
+               spins_ns: tuple[int, ...] = (0, 300_000, 1_000_000)) -> dict:
+    """Lateness of a plain absolute-deadline loop, its cycles taking the spin windows in turn
+    (0: sleep only; the plant's pacer spins 300 us at fast paces, up to 1 ms at slow ones)."""
     t0 = time.monotonic_ns()
     period = int(period_s * 1e9)
-    late = {"sleep": [], "sleep+spin": []}
+    names = {s: "sleep" if s == 0 else f"sleep+spin {s / 1e6:g} ms" for s in spins_ns}
+    late: dict[str, list[int]] = {n: [] for n in names.values()}
     k = 1
     while (k * period) < seconds * 1e9:
         deadline = t0 + k * period
-        spin = spin_ns if k % 2 else 0
+        spin = spins_ns[k % len(spins_ns)]
         now = time.monotonic_ns()
         if deadline - spin - now > 0:
             time.sleep((deadline - spin - now) / 1e9)
         now = time.monotonic_ns()
         while now < deadline:
             now = time.monotonic_ns()
-        late["sleep+spin" if spin else "sleep"].append(now - deadline)
+        late[names[spin]].append(now - deadline)
         k += 1
     return {name: pct_ms(v) for name, v in late.items()}
 

@@ -3,8 +3,9 @@
 The loop never calls ``sleep(period)``: cycle ``k`` is due at ``t0 + k * period / speed`` on
 ``time.monotonic_ns``, so a late cycle does not push later ones back. The pacer sleeps to
 ``spin_ns`` before the deadline and then spins on the clock; ``bench/perf/loop_latency.py``
-measures what the spin buys on this machine (Linux ``nanosleep`` wakes ~50-100 µs late; a
-300 µs spin removes most of that at the cost of ~0.03 % of one core at 1 Hz).
+measures what the spin buys on this machine (Linux ``nanosleep`` wakes ~50-100 µs late, and
+on these VMs now and then more; a 300 µs spin removes most of that, 1 ms nearly all, at the
+cost of 0.03 % and 0.1 % of one core at 1 Hz: :func:`spin_ns_for`).
 
 Time modes (one flag, ``--speed``): ``1`` real time, ``N`` N-times faster and paced,
 ``lockstep`` no pacing at all (the plant waits for the command of step k before step k+1).
@@ -24,6 +25,19 @@ LOCKSTEP = "lockstep"
 # Default spin window before each deadline [ns] (see module docstring; measured by
 # bench/perf/loop_latency.py --spin-us).
 SPIN_NS_DEFAULT = 300_000
+# The plant's spin in a slow paced run: up to 1 ms, a hundredth of the period at most (0.1 % of
+# one core at 1 Hz, 1 % at 10x), never under SPIN_NS_DEFAULT. Measured on this 2-core VM
+# (2026-12-25 08:58 UTC, load 0.2-1, 400 cycles each at 10 Hz of an absolute-deadline loop
+# like bench/perf/loop_latency's noise loop): a 300 us spin left lateness p99 0.054 ms and
+# max 0.092 ms, 1 ms p99 0.0002 ms and max 0.002 ms; issue 21's 10-minute 1 Hz run had
+# lateness p99 0.37 ms with 300 us (its goal: 0.2 ms): wakes more than 300 us late, which a
+# 1 ms spin absorbs.
+SPIN_NS_MAX = 1_000_000
+
+
+def spin_ns_for(period_ns: int) -> int:
+    """The spin window [ns] of a pacer with this wall-clock period (:data:`SPIN_NS_MAX`)."""
+    return max(SPIN_NS_DEFAULT, min(SPIN_NS_MAX, period_ns // 100))
 # Paced speeds the loop can keep [sim s per wall s]: below 0.01 a 1 s step takes over 100 s of
 # wall time (a run that seems to stand still); above 1000 a step has 1 ms, less than the plant
 # needs to integrate it (lock-step is then the faster mode).
@@ -194,7 +208,9 @@ class StepTiming:
     def start(self, origin_ns: int) -> None:
         """Paced: step 0 was emitted at ``origin_ns`` (the handshake's answer)."""
         if self.speed is not None:
-            self.pacer = Pacer(period_s=self.step_s, speed=self.speed, clock_ns=self.clock_ns)
+            period_ns = int(round(self.step_s / self.speed * 1e9))
+            self.pacer = Pacer(period_s=self.step_s, speed=self.speed, clock_ns=self.clock_ns,
+                               spin_ns=spin_ns_for(period_ns))
             self.pacer.start(origin_ns)
 
     def wait_step(self, k: int) -> int:
