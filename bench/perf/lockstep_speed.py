@@ -25,6 +25,8 @@ usage:
   python -m bench.perf.lockstep_speed                      # 3600 s, 3 repeats per mode
   python -m bench.perf.lockstep_speed --duration 600 --repeats 2 --json
   python -m bench.perf.lockstep_speed --speed 1 --duration 120 --short-s 10   # 1 Hz latency
+  python -m bench.perf.lockstep_speed --speed 1 --duration 600 --short-s 10 --repeats 1 \
+      --modes fast                      # issue 21's 10-minute 1 Hz run, the default paths only
   python -m bench.perf.lockstep_speed --batch --fsw '.build/edt-fsw-c -i {interface} \
       -c {channel} --bus-kwargs port={port} --key-file {key_file}'
 """
@@ -90,14 +92,15 @@ def _one(mode: str, args, out: Path) -> dict:
 
 def measure(args) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="lockstep_speed_"))
-    runs: dict[str, list[dict]] = {m: [] for m in MODES}
+    modes = MODES if args.modes == "both" else (args.modes,)
+    runs: dict[str, list[dict]] = {m: [] for m in modes}
     # one untimed short run per mode first: what a mode's first run loads or compiles into a
     # cache (numba's, the kernels' own) must not fall into its first timed short run, whose
     # CPU is subtracted (it made the reference mode's CPU per step come out negative)
-    for mode in MODES:
+    for mode in modes:
         _run(mode, args, tmp / f"{mode}_warmup", args.short_s)
     for k in range(args.repeats):
-        for mode in MODES:
+        for mode in modes:
             r = _one(mode, args, tmp / f"{mode}{k}")
             runs[mode].append(r)
             print(f"  {mode:<9} run {k + 1}: {r['sim_per_wall']:7.0f}x  {r['ms_per_step']:6.3f} "
@@ -110,18 +113,20 @@ def measure(args) -> dict:
                                   "median": statistics.median(r[k] for r in rs),
                                   "max": max(r[k] for r in rs)}
                               for k in rs[0]}
-    f, r = out["modes"]["fast"], out["modes"]["reference"]
-    out["ratio_fast_to_reference"] = {
-        "sim_per_wall": f["sim_per_wall"]["median"] / r["sim_per_wall"]["median"],
-        "ms_per_step": f["ms_per_step"]["median"] / r["ms_per_step"]["median"],
-        "cpu_ms_per_step": f["cpu_ms_per_step"]["median"] / r["cpu_ms_per_step"]["median"],
-        "latency_p50_ms": f["latency_p50_ms"]["median"] / r["latency_p50_ms"]["median"]}
+    if len(modes) == 2:
+        f, r = out["modes"]["fast"], out["modes"]["reference"]
+        out["ratio_fast_to_reference"] = {
+            k: f[k]["median"] / r[k]["median"]
+            for k in ("sim_per_wall", "ms_per_step", "cpu_ms_per_step", "latency_p50_ms")}
     return out
 
 
 def main(argv=None) -> int:
     ap = lockstep_parser("lockstep_speed", __doc__, 3600.0, "per run")
     ap.add_argument("--repeats", type=int, default=3, help="runs per mode (default 3)")
+    ap.add_argument("--modes", choices=("both", "fast", "reference"), default="both",
+                    help="both (default: the ratio fast / reference of one invocation), or one "
+                    "mode alone (e.g. a 10-minute 1 Hz latency run of the default paths)")
     ap.add_argument("--short-s", type=float, default=60.0,
                     help="simulated seconds of the start-up run of each repeat (default 60)")
     ap.add_argument("--speed", default="lockstep", metavar="lockstep|N",
@@ -151,7 +156,9 @@ def main(argv=None) -> int:
               f"{m['latency_p50_ms']['min']:11.3f} /{m['latency_p50_ms']['median']:9.3f} "
               f"{m['latency_p99_ms']['median']:8.3f} {m['latency_max_ms']['max']:8.3f} "
               f"{m['lateness_p99_ms']['median']:17.3f} {m['lateness_max_ms']['max']:8.3f}")
-    q = res["ratio_fast_to_reference"]
+    q = res.get("ratio_fast_to_reference")
+    if q is None:
+        return 0
     print(f"  fast / reference (medians): sim_per_wall x{q['sim_per_wall']:.2f}, ms/step "
           f"x{q['ms_per_step']:.2f}, CPU/step x{q['cpu_ms_per_step']:.2f}, latency p50 "
           f"x{q['latency_p50_ms']:.2f}")
