@@ -25,9 +25,9 @@ usage:
   python -m bench.perf.lockstep_speed                      # 3600 s, 3 repeats per mode
   python -m bench.perf.lockstep_speed --duration 600 --repeats 2 --json
   python -m bench.perf.lockstep_speed --speed 1 --duration 120 --short-s 10   # 1 Hz latency
-  python -m bench.perf.lockstep_speed --speed 1 --duration 600 --short-s 10 --repeats 1 \
+  python -m bench.perf.lockstep_speed --speed 1 --duration 600 --short-s 10 --repeats 1 \\
       --modes fast                      # issue 21's 10-minute 1 Hz run, the default paths only
-  python -m bench.perf.lockstep_speed --batch --fsw '.build/edt-fsw-c -i {interface} \
+  python -m bench.perf.lockstep_speed --batch --fsw '.build/edt-fsw-c -i {interface} \\
       -c {channel} --bus-kwargs port={port} --key-file {key_file}'
 """
 from __future__ import annotations
