@@ -14,8 +14,9 @@ PYTEST_TMP := $(CURDIR)/.pytest-tmp
 PYTEST_WORKERS ?= 2
 # Workers of the bus stage (make test-bus-udp): 4 (its tests mostly wait on paced runs: the CPU
 # was 40-48 % idle through the stage with 3, 4 and 5). Measured on one host within the hour
-# (2026-12-25, 07:40-08:14 UTC, load 2-4): 3 workers 630 s (main, one verify session at a
-# time), 4 workers 475 s and 5 workers 476 s (verify --jobs 2): beyond 4 the stage waits on the
+# (2026-12-25, 07:40-08:14 UTC, load 2-4): 3 workers 630 s with verify one session at a time
+# (main then); 4 workers and verify --jobs 2 475 s (the two changes together: not measured
+# apart), 5 workers 476 s: beyond 4 the stage waits on the
 # exclusive tests (conftest EXCLUSIVE) and its longest tests, not on workers. Each worker has a
 # network namespace of its own (hil_tests/worker_netns.py; docs/ci.md, "Stage 2's time").
 PYTEST_BUS_WORKERS ?= 4

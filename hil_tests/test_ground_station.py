@@ -316,7 +316,7 @@ def test_a_dead_and_a_restarted_fsw_are_what_the_station_is_told(tmp_path, bus_c
 #: The spoof run: a forged FSW_PARAMS (no FSW_AUTH: the forger has no key) at 20 Hz for 3 s of
 #: wall time (30 steps at 10x) while the station reads the table. The run is long enough (15 s
 #: of wall time) for an injector that takes seconds to start on a loaded host to spoof inside
-#: it: with 6 s, one started 5.3 s after sim t = 2 s (09:49 UTC, 3 bus workers) and sent 50 of
+#: it: with 6 s, one started 5.3 s after sim t = 2 s (07:49 UTC, 3 bus workers) and sent 50 of
 #: its 59 forgeries after the last genuine report, which no report could leave behind.
 SPOOF_S, SPOOF_HZ, SPOOF_RUN_S = 3.0, 20, 150
 

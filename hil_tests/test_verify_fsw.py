@@ -79,9 +79,13 @@ def verify(tmp_path, bus_config, *extra, fsw=None, wait_s=WAIT_S, timeout_s=1800
 
 
 def jobs(bus_config) -> tuple[str, ...]:
-    """The whole campaigns' ``--jobs``: 2 sessions at a time on udp_host (~150 s instead of
-    ~250 s), one at a time on SocketCAN (which refuses more: one channel for all)."""
-    return ("--jobs", "2") if bus_config["interface"] == "udp_host" else ()
+    """The whole campaigns' ``--jobs``: 2 sessions at a time on udp_host where each can have a
+    network namespace of its own (~150 s instead of ~250 s: these tests name the group and
+    port, which sessions may share only apart); one at a time elsewhere (SocketCAN refuses
+    more: one channel for all)."""
+    from bench.verify.pool import can_isolate
+
+    return ("--jobs", "2") if bus_config["interface"] == "udp_host" and can_isolate() else ()
 
 
 def flt03_measured(bus_config) -> bool:
@@ -89,9 +93,8 @@ def flt03_measured(bus_config) -> bool:
     udp_host a namespace of the bench's own, which is this test's (tools/netns_run.sh, a
     worker's) or, with --jobs, each session's when root."""
     from bench.faults.link import Link
-    from bench.verify.pool import can_isolate
 
-    if jobs(bus_config) and can_isolate():
+    if jobs(bus_config):
         return True
     try:
         Link.for_bus(bus_config)
@@ -101,9 +104,9 @@ def flt03_measured(bus_config) -> bool:
 
 
 def check_side_by_side(v, bus_config) -> None:
-    """With --jobs 2 the longest session ran beside the others; as root, each worker's in a
-    network namespace of its own (not this test's), so that the active session's bus_down
-    reached nobody else."""
+    """With --jobs 2 the longest session ran beside the others, each in a network namespace
+    of its own (not this test's), so that the active session's bus_down reached nobody
+    else."""
     if not jobs(bus_config):
         return
     ses = v["sessions"]
@@ -112,10 +115,10 @@ def check_side_by_side(v, bus_config) -> None:
               and d["started_unix_s"] < act["started_unix_s"] + act["wall_s"]]
     assert beside, ses
     from bench.netns import netns_of
-    from bench.verify.pool import can_isolate
-    if can_isolate():
-        assert netns_of("self") not in {d["netns"] for d in ses.values()}, ses
-        assert all(ses[n]["netns"] != act["netns"] for n in beside), ses
+    assert v["jobs"] == 2
+    assert netns_of("self") not in {d["netns"] for d in ses.values()}, ses
+    # (namespaces alive at once differ; a later one may reuse an ended one's number)
+    assert all(ses[n]["netns"] != act["netns"] for n in beside), ses
 
 
 def statuses(verdict) -> dict[str, str]:

@@ -88,21 +88,48 @@ def test_the_command_line_says_why_and_exits_2(argv, words, tmp_path):
     assert not (tmp_path / "c").exists()                    # nothing was started or made
 
 
-def test_a_worker_without_a_namespace_of_its_own_runs_no_named_bus(monkeypatch, tmp_path):
-    """Root, but the namespace could not be made (no ``ip``, say): a session on a named group
-    and port would share it with the others, so it is not run, and says why."""
+def test_a_session_without_a_namespace_of_its_own_is_not_run(monkeypatch, tmp_path):
+    """A session's process that was to have a namespace of its own and could not (here
+    EDT_NO_NETNS=1 in its environment; on a host: no ``ip``, no CAP_SYS_ADMIN) runs nothing
+    and says why: it would share the bus and the bus_down of the others."""
+    import multiprocessing
+
     from bench.verify import pool
 
-    monkeypatch.setattr(pool, "_WORKER_NETNS", "unshare(CLONE_NEWNET) failed: EPERM")
+    monkeypatch.setenv("EDT_NO_NETNS", "1")
     session = plan(select("TIM-01"))[0]
-    args, fsw = _args("-i", "udp_host", "--bus-kwargs", "port=45123")
+    args, fsw = _args("-i", "udp_host")
+    ctx = multiprocessing.get_context("spawn")
+    here, there = ctx.Pipe(duplex=False)
+    # run_session: print, which would not take these arguments: it must not be called
+    proc = ctx.Process(target=pool._session_process,
+                       args=(there, print, session, args, fsw, tmp_path, 1, 1, True))
+    proc.start()
+    there.close()
+    assert here.poll(60), "the session's process sent nothing"
+    data = here.recv()
+    proc.join(timeout=30)
+    assert proc.exitcode == 0
+    assert data.error.startswith("not run: no network namespace of its own (EDT_NO_NETNS=1")
 
-    def never(*_a, **_k):
-        raise AssertionError("the session must not run")
 
-    data = pool._run_one(never, session, args, fsw, tmp_path, 1, 1, True)
-    assert data.error.startswith("not run: the bus is named") and "EPERM" in data.error
-    ran = []
-    pool._run_one(lambda *a, **k: ran.append(a[0].name), session, args, fsw, tmp_path, 1, 1,
-                  False)
-    assert ran == ["lockstep"]
+def test_the_shared_namespace_leaves_bus_down_out():
+    """--jobs without a namespace per session: the active session's bus_down would cut every
+    session's bus, so it is left out (FLT-03 then error, with the reason)."""
+    from bench.verify.campaign import _left_out
+
+    active = next(s for s in plan(select("FLT-03")) if s.name == "active")
+    args, fsw = _args("-i", "udp_host")
+    why = _left_out(active, args, fsw, shared_netns=True)["bus_down"]
+    assert "share one network namespace" in why
+
+
+def test_a_bus_named_as_the_default_is_named():
+    """-c 239.255.69.84 (the default group) names the bus as edt-bench run sees it: every
+    session would take it."""
+    from bench.verify.pool import named_bus
+    from protocols.udp_host import DEFAULT_GROUP
+
+    assert named_bus(_args("-i", "udp_host", "-c", DEFAULT_GROUP)[0])
+    assert named_bus(_args("-i", "udp_host", "--bus-kwargs", "port=45123")[0])
+    assert not named_bus(_args("-i", "udp_host")[0])

@@ -7,7 +7,8 @@ Prints one line per session (wall s, steps, steps per wall second, the plant's w
 first answer), the campaign's total and its verdict counts, the baseline's, and the ratios.
 ``--jobs N``: the campaign once more with ``edt-bench verify --jobs N`` (sessions side by
 side), its sessions and verdict counts, and its wall as a ratio to the one-at-a-time
-campaign's of the same invocation.
+campaign's of the same invocation (which runs first: the second finds the caches warm, so
+the ratio leans a little its way).
 
 usage:
   python -m bench.perf.verify_wall [--fsw CMD] [--only IDS] [-i udp_host -c GROUP

@@ -36,10 +36,12 @@ class CampaignResult:
     fsw: str
     junit: Path | None
     sessions: dict
+    jobs: int = 1
 
     def to_json(self) -> dict:
         return {"fsw": self.fsw, "ok": all(o.status == "passed" for o in self.outcomes),
                 "campaign_folder": str(self.out), "wall_s": round(self.wall_s, 3),
+                "jobs": self.jobs,
                 "junit": str(self.junit) if self.junit else None,
                 "sessions": {n: {"run_folder": str(d.out), "wall_s": round(d.wall_s, 3),
                                  "started_unix_s": d.started_unix_s, "netns": d.netns,
@@ -61,13 +63,18 @@ def _log(msg: str, prefix: str = "") -> None:
     print(f"{prefix}edt-bench verify: {msg}", file=sys.stderr, flush=True)
 
 
-def _left_out(session: Session, args, fsw) -> dict[str, str]:
+def _left_out(session: Session, args, fsw, shared_netns: bool = False) -> dict[str, str]:
     """The session's faults this host or this flight software cannot take, and why:
-    bus_down needs root or a network namespace of the bench's own; a restart needs a flight
-    software the bench started (not --fsw external)."""
+    bus_down needs root or a network namespace of the bench's own, and one no other session
+    shares (``shared_netns``: --jobs without a namespace per session); a restart needs a
+    flight software the bench started (not --fsw external)."""
     out = {}
     for f in session.faults:
         name = f.split("@")[0]
+        if name == "bus_down" and shared_netns:
+            out[name] = ("with --jobs the sessions share one network namespace here (not root, "
+                         "or EDT_NO_NETNS=1): taking the bus down would cut the others' too")
+            continue
         if name == "fsw_crash_restart" and fsw.is_external:
             out[name] = "with --fsw external the bench did not start the flight software and " \
                         "cannot restart it"
@@ -84,16 +91,17 @@ def _left_out(session: Session, args, fsw) -> dict[str, str]:
 
 
 def run_session(session: Session, args, fsw, out: Path, index: int, total: int,
-                prefix: str = "") -> SessionData:
+                prefix: str = "", shared_netns: bool = False) -> SessionData:
     """One session through the supervisor; its records (or why it could not run). ``prefix``
-    starts each of its progress lines (the session's name when sessions run side by side)."""
+    starts each of its progress lines (the session's name when sessions run side by side);
+    ``shared_netns``: other sessions run beside it in its network namespace."""
     def log(msg: str) -> None:
         _log(msg, prefix)
 
     from bench.loop import scenario as sc
     from bench.loop.supervisor import Supervisor
 
-    problems = _left_out(session, args, fsw)
+    problems = _left_out(session, args, fsw, shared_netns)
     for name, why in problems.items():
         log(f"session {session.name}: {name} left out: {why}")
     session.faults = [f for f in session.faults if f.split("@")[0] not in problems]
@@ -173,7 +181,7 @@ def run_campaign(reqs, args) -> CampaignResult:
     _log(f"{fsw}: {len(reqs)} requirements, {len(sessions)} sessions "
          f"({', '.join(s.name for s in sessions)}); campaign folder {out}")
     t0 = time.monotonic()
-    if jobs > 1 and len(sessions) > 1:
+    if jobs > 1:
         runs = run_parallel(run_session, sessions, args, command, out, jobs, _log)
     else:
         runs = {s.name: run_session(s, args, command, out, i, len(sessions))
@@ -182,6 +190,6 @@ def run_campaign(reqs, args) -> CampaignResult:
     wall = time.monotonic() - t0
     path = junit.write(args.junit, outcomes, fsw, wall) if getattr(args, "junit", None) \
         else None
-    result = CampaignResult(outcomes, out, wall, fsw, path, runs)
+    result = CampaignResult(outcomes, out, wall, fsw, path, runs, jobs)
     (out / "verdict.json").write_text(json.dumps(result.to_json(), indent=2) + "\n")
     return result

@@ -30,8 +30,8 @@ SPIN_NS_DEFAULT = 300_000
 # (2026-12-25 08:58 UTC, load 0.2-1, 400 cycles each at 10 Hz of an absolute-deadline loop
 # like bench/perf/loop_latency's noise loop): a 300 us spin left lateness p99 0.054 ms and
 # max 0.092 ms, 1 ms p99 0.0002 ms and max 0.002 ms; issue 21's 10-minute 1 Hz run had
-# lateness p99 0.37 ms with 300 us (its goal: 0.2 ms): wakes more than 300 us late, which a
-# 1 ms spin absorbs.
+# lateness p99 0.37 ms with 300 us (its goal: 0.2 ms); the same 10-minute run of the C flight
+# software with the 1 ms spin (09:00 UTC, load 0.1): p99 0.001 ms, max 0.036 ms.
 SPIN_NS_MAX = 1_000_000
 
 
