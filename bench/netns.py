@@ -54,6 +54,28 @@ def own_netns() -> bool:
     return False
 
 
+def _refused() -> str | None:
+    """Why this process may not make a network namespace of its own (None: it may try)."""
+    if os.environ.get("EDT_NO_NETNS") == "1":
+        return "EDT_NO_NETNS=1 (no namespace of the bench's own)"
+    if os.geteuid() != 0:
+        return "not root (a network namespace needs CAP_SYS_ADMIN)"
+    return None
+
+
+def can_enter_own_netns() -> bool:
+    """Whether a process here could make a network namespace of its own: not refused (root,
+    ``EDT_NO_NETNS`` unset) and ``unshare --net`` works (not a container without
+    CAP_SYS_ADMIN)."""
+    if _refused() is not None:
+        return False
+    try:
+        return subprocess.run(["unshare", "--net", "true"], capture_output=True,
+                              timeout=10).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
 def enter_own_netns() -> str | None:
     """Move this process into a new network namespace with ``lo`` up; None when done, else
     why not (nothing changed). Call it from the main thread, before any socket is opened:
@@ -65,10 +87,9 @@ def enter_own_netns() -> str | None:
         If the namespace was made but its ``lo`` cannot be brought up (every bus in it would
         fail).
     """
-    if os.environ.get("EDT_NO_NETNS") == "1":
-        return "EDT_NO_NETNS=1 (no namespace of the bench's own)"
-    if os.geteuid() != 0:
-        return "not root (a network namespace needs CAP_SYS_ADMIN)"
+    why = _refused()
+    if why is not None:
+        return why
     if threading.current_thread() is not threading.main_thread():
         return "not called from the main thread (/proc/self would name another namespace)"
     libc = ctypes.CDLL(None, use_errno=True)

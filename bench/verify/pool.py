@@ -95,17 +95,10 @@ def named_bus(args) -> bool:
 
 
 def can_isolate() -> bool:
-    """Whether each session can have a network namespace of its own (root, EDT_NO_NETNS unset,
-    and ``unshare --net`` works here: not in a container without CAP_SYS_ADMIN)."""
-    import subprocess
+    """Whether each session can have a network namespace of its own."""
+    from bench.netns import can_enter_own_netns
 
-    if os.geteuid() != 0 or os.environ.get("EDT_NO_NETNS") == "1":
-        return False
-    try:
-        return subprocess.run(["unshare", "--net", "true"], capture_output=True,
-                              timeout=10).returncode == 0
-    except (OSError, subprocess.TimeoutExpired):
-        return False
+    return can_enter_own_netns()
 
 
 def _not_run(session: Session, out, why: str) -> SessionData:
