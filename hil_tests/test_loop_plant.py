@@ -246,6 +246,81 @@ def test_paced_command_applied_at_its_arrival_sim_time(vbus):
     assert np.all(a["lateness_ns"] >= 0)
 
 
+class SlowPlant(FakePlant):
+    """A plant whose every integration takes ``SLOW_STEP_S`` of wall time."""
+    SLOW_STEP_S = 0.03
+
+    def step(self, dt_s):
+        time.sleep(self.SLOW_STEP_S)
+        super().step(dt_s)
+
+
+def test_paced_command_is_taken_before_the_plant_integrates_to_its_arrival(vbus):
+    """A paced command applies at the simulation time of its arrival (the plant integrated to
+    that instant with the old switch, then switched), but the switch unit takes it at once:
+    the 30 ms the plant needs to integrate to the arrival are not in its apply stamp."""
+    fsw = FakeFsw(vbus, closed=lambda k: k % 2 == 1, delay_s=0.02)
+    fsw.start()
+    bus = can.Bus(**vbus)
+    plant = SlowPlant()
+    loop = PlantLoop(plant, bus, Codec(key=KEY),
+                     LoopSettings(duration_s=8, speed=2.0, startup_timeout_s=10),
+                     log=lambda m: None)
+    run_to_end(loop, bus, fsw)
+    a = loop.arrays()
+    answered = [k for k in range(1, 8) if a["cmd_rx_ns"][k] >= 0]
+    assert len(answered) >= 4, a["cmd_rx_ns"]
+    taken_ms = (a["cmd_apply_ns"][answered] - a["cmd_rx_ns"][answered]) / 1e6
+    # an integration is 30 ms: the stamp came before it (a loaded host: 20 ms to decode)
+    assert np.all(taken_ms < 20.0), taken_ms
+    # each command changes the switch (the fake answers open and closed in turn): inside its
+    # step, after an integration that ends exactly at it
+    calls = plant.calls
+    inside = [i for i, c in enumerate(calls) if c[0] == "switch" and int(c[1]) in answered
+              and c[1] > int(c[1])]
+    assert len(inside) >= 3, calls
+    for i in inside:
+        prev, k = calls[i - 1], int(calls[i][1])
+        assert prev[0] == "step" and prev[1] + prev[2] == pytest.approx(calls[i][1]), calls[i - 1:i + 1]
+        assert calls[i][2] == bool(a["cmd_closed"][k])
+    total = sum(c[2] for c in calls if c[0] == "step")
+    assert total == pytest.approx(8.0)
+
+
+class MeasureClockPlant(FakePlant):
+    """Notes the monotonic clock of every measure() (one per emission of a step)."""
+
+    def __init__(self):
+        super().__init__()
+        self.measured_ns = []
+
+    def measure(self):
+        self.measured_ns.append(time.monotonic_ns())
+        return super().measure()
+
+
+def test_paced_frames_are_made_before_the_deadline_and_leave_at_it(vbus):
+    """Paced: a step's frames are made (measured, encoded, MACs) before its deadline and sent
+    at it, so TAM_SC leaves at the deadline plus the pacer's lateness, not after the encoding
+    of the frames before it."""
+    fsw = FakeFsw(vbus)
+    fsw.start()
+    bus = can.Bus(**vbus)
+    plant = MeasureClockPlant()
+    loop = PlantLoop(plant, bus, Codec(key=KEY),
+                     LoopSettings(duration_s=8, speed=5.0, startup_timeout_s=10),
+                     log=lambda m: None)
+    run_to_end(loop, bus, fsw)
+    a = loop.arrays()
+    assert loop.steps_done == 8
+    measured = plant.measured_ns[-7:]         # steps 1..7 (the handshake measured step 0)
+    for k, m_ns in zip(range(1, 8), measured):
+        due = loop.pacer.deadline_ns(k)
+        assert m_ns < due <= a["emit_ns"][k], (k, m_ns - due, a["emit_ns"][k] - due)
+        # TAM_SC leaves at the deadline: its lateness plus one send (loaded host: 5 ms)
+        assert a["emit_ns"][k] - due - a["lateness_ns"][k] < 5e6, (k, a["emit_ns"][k] - due)
+
+
 def test_faults_silent_and_bit_flip(vbus):
     """Two catalogue faults through the send-hook chain: TAM_TETHER silent for 3 steps (never
     produced), 2 TAM_SC frames with one bit flipped (the receiver rejects them: bad_crc)."""

@@ -9,10 +9,11 @@ the wire): its cryptographic PDU ``PLANT_AUTH`` (:mod:`protocols.secured`, fresh
 follows it onto the bus wherever the ``transmit`` hooks send it -- at once, twice (duplicate),
 later (delay, reorder) -- and follows a corrupted copy too (a bit flip on the wire does not
 touch the other frame). A send that fails (a full socket buffer) is counted, never fatal.
-On a udp_host bus opened with ``batch`` (``--bus-kwargs batch=1``; ``edt-bench run`` sets it
-for its own edt-fsw) the step's frames, as the hooks let them go, leave together in one
-datagram after the last of them (:func:`protocols.bus.send_many`; docs/icd.md 2.2), in the
-same order; their emit time is the batch's.
+The step's frames are all made first (:meth:`PlantBus.prepare_step`, before the step's
+deadline) and then sent back to back in their order (:meth:`PlantBus.release_step`, at the
+deadline): one datagram each, or on a udp_host bus opened with ``batch`` (``--bus-kwargs
+batch=1``; ``edt-bench run`` sets it for its own edt-fsw in lock-step) together in one datagram
+(:func:`protocols.bus.send_many`; docs/icd.md 2.2), whose emit time is then the batch's.
 
 Receiving happens in the loop's own thread (a blocking ``bus.recv`` with a timeout: no hand-off
 between threads, so a command is applied the moment the kernel hands it over; see
@@ -76,8 +77,9 @@ class PlantBus:
         self.sent = {name: 0 for name in SENT_FRAMES}
         self.send_errors = 0
         self.recv_errors = 0
-        #: one datagram per step (udp_host ``batch``): frames wait in ``_outbox`` until then
+        #: one datagram per step (udp_host ``batch``), else one per frame
         self.batch = bool(getattr(bus, "batch", False))
+        #: a step's frames between prepare_step and release_step
         self._outbox: list[tuple[str, object]] | None = None
         # id(message) -> (message, step) of the secured frames lately sent
         self._pdus: OrderedDict[int, tuple] = OrderedDict()
@@ -118,7 +120,7 @@ class PlantBus:
 
     def _send(self, name: str, msg) -> int | None:
         t_ns = self.clock_ns()
-        if self._outbox is not None:          # batched: it leaves with the step's others
+        if self._outbox is not None:          # prepared: it leaves with the step's others
             self._outbox.append((name, msg))
             return t_ns
         try:
@@ -134,10 +136,14 @@ class PlantBus:
         if self.send_errors <= 3:
             self.log(f"plant: send {name} failed: {exc}")
 
-    def _flush(self) -> tuple[int, set[str]]:
-        """Send the batched frames (in order, in as few datagrams as the bus allows): the
-        time they left [ns] and the names of which no copy left."""
+    def _flush(self) -> int | None:
+        """Send the queued frames in order: one ``send`` each, back to back, or on a batching
+        bus in as few datagrams as it allows. The time the first ``TAM_SC`` left [ns] (a
+        batch's: the batch's), None when no copy of it left."""
         out, self._outbox = self._outbox or [], None
+        if not self.batch:
+            sent = [(name, self._send(name, msg)) for name, msg in out]
+            return next((t for name, t in sent if name == "TAM_SC" and t is not None), None)
         t_ns = self.clock_ns()
         failed = {id(msg): exc for msg, exc in send_many(self.bus, [m for _n, m in out])}
         gone: set[str] = set()
@@ -147,20 +153,21 @@ class PlantBus:
             else:
                 self.sent[name] = self.sent.get(name, 0) + 1
                 gone.add(name)
-        return t_ns, {name for name, _m in out} - gone
+        return t_ns if "TAM_SC" in gone else None
 
-    def emit_step(self, k: int, t_s: float, m: dict, closed: bool, watchdog: bool) -> int:
-        """Send the four frames of step ``k`` from measurement ``m`` (``Plant.measure()``);
-        returns the TAM_SC emit time [ns] (the clock after it, if it was not sent)."""
-        if self.batch:
-            self._outbox = []
+    def prepare_step(self, k: int, t_s: float, m: dict, closed: bool, watchdog: bool) -> None:
+        """Make the frames of step ``k`` from measurement ``m`` (``Plant.measure()``): encoded,
+        through the hooks, each secured one with its PDU, queued in order until
+        :meth:`release_step` sends them. So the plant makes them before the step's deadline
+        and they leave at it, back to back (the flight software can start on the step one
+        encode-and-MAC per frame sooner; docs/architecture.md, "The 1 Hz loop's latency")."""
+        self._outbox = []
         for name, msg in self.hooks.release(t_s):
             self._put(name, msg)
         sc = np.asarray(m["tam_sc_nt"], float)
         tet = np.asarray(m["tam_tet_nt"], float)
-        t_emit = self.send("TAM_SC", t_s, k, BX=sc[0], BY=sc[1], BZ=sc[2],
-                           STATUS=int(m.get("tam_sc_status", 0)))
-        t_emit_fallback = self.clock_ns()
+        self.send("TAM_SC", t_s, k, BX=sc[0], BY=sc[1], BZ=sc[2],
+                  STATUS=int(m.get("tam_sc_status", 0)))
         self.send("TAM_TETHER", t_s, k, BX=tet[0], BY=tet[1], BZ=tet[2],
                   STATUS=int(m.get("tam_tet_status", 0)))
         self.send("EDT_HK", t_s, k, CURRENT=float(m.get("current_a", 0.0)) * 1e3,  # A -> mA
@@ -168,11 +175,17 @@ class PlantBus:
                   CATHODE=int(m.get("cathode_status", 1)),
                   DEPLOYED_LEN=float(m.get("deployed_length_m", 0.0)))
         self.send("SIM_TIME", t_s, k, SIM_TIME_MS=int(round(t_s * 1000.0)), STEP=k)  # s -> ms
-        if self._outbox is not None:
-            t_sent, failed = self._flush()
-            t_emit = t_sent if t_emit is not None and "TAM_SC" not in failed else None
-            t_emit_fallback = self.clock_ns()
-        return t_emit if t_emit is not None else t_emit_fallback
+
+    def release_step(self) -> int:
+        """Send what :meth:`prepare_step` queued; the time TAM_SC left [ns] (the clock after
+        the sends, if it did not leave: dropped by a hook, or the send failed)."""
+        t_sent = self._flush()
+        return t_sent if t_sent is not None else self.clock_ns()
+
+    def emit_step(self, k: int, t_s: float, m: dict, closed: bool, watchdog: bool) -> int:
+        """:meth:`prepare_step` and :meth:`release_step` at once."""
+        self.prepare_step(k, t_s, m, closed, watchdog)
+        return self.release_step()
 
     # ---- receiving -------------------------------------------------------------------------
     def recv_until(self, deadline_ns: int, done: Callable[[], bool],

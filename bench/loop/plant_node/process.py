@@ -108,6 +108,7 @@ class PlantLoop:
         self.t_s = 0.0
         self.k = 0
         self._integrated_to = 0.0      # simulation time the plant has been integrated to [s]
+        self._switches: list[tuple[float, bool]] = []  # (sim time, closed) not integrated to yet
         self._emit_started_ns: int | None = None   # when the current step's frames began
         self.cmd_seen_step = -1       # the highest step an accepted command answered
         self.health_seen_step = -1
@@ -167,16 +168,20 @@ class PlantLoop:
         self.k = k
         self.t_s = k * self.s.step_s
         if k > 0:
-            rows.set("lateness_ns", k, self.timing.wait_step(k))
-            if self.timing.stalls and self.timing.stalls[-1]["step"] == k:
-                self.records.stalled(k)
+            # Step k's frames are made before its deadline and leave at it: nothing is
+            # received in between (the pacer only waits), so the switch and the truth at t_k
+            # are what they would be after the wait.
             st = self.switch.tick(self.t_s)
             self.plant.set_switch(st.closed)
             self._record_truth(k)
+            self._prepare(k)
             if self.gate is not None:
                 self.gate.before_emit(k)
+            rows.set("lateness_ns", k, self.timing.wait_step(k))
+            if self.timing.stalls and self.timing.stalls[-1]["step"] == k:
+                self.records.stalled(k)
             self._emit_started_ns = self.clock_ns()
-            rows.set("emit_ns", k, self._emit(k))
+            rows.set("emit_ns", k, self._release(k))
             self._apply_held(k)
         else:
             rows.set("lateness_ns", 0, 0)
@@ -204,6 +209,7 @@ class PlantLoop:
                              lambda: self.health_seen_step >= last, last)
             if self.telemetry is not None:
                 self.telemetry.log_step(self.records.row(last))
+        self._catch_up()
         self.t_s = self.steps_done * self.s.step_s
         self.final_truth = final_truth(self.plant.truth())
 
@@ -224,6 +230,7 @@ class PlantLoop:
 
     def _integrate_rest(self, k: int) -> None:
         t_int = self.clock_ns()
+        self._catch_up()
         end = (k + 1) * self.s.step_s
         if end - self._integrated_to > 1e-12:
             self.plant.step(end - self._integrated_to)
@@ -288,12 +295,21 @@ class PlantLoop:
     def _record_truth(self, k: int) -> None:
         self.records.truth(k, self.plant.truth(), self.switch.closed)
 
-    def _emit(self, k: int, measured: dict | None = None) -> int:
+    def _prepare(self, k: int, measured: dict | None = None) -> None:
+        """Make step ``k``'s frames (sent by :meth:`_release`)."""
         st = self.switch.state()
+        self.io.prepare_step(k, self.t_s, self.plant.measure() if measured is None
+                             else measured, st.closed, st.watchdog)
+
+    def _release(self, k: int) -> int:
+        """Send step ``k``'s frames; the time TAM_SC left [ns]."""
         self.checks.emitted_step(k)
         self.auth.new_step(self.io.receiver)
-        return self.io.emit_step(k, self.t_s, self.plant.measure() if measured is None
-                                 else measured, st.closed, st.watchdog)
+        return self.io.release_step()
+
+    def _emit(self, k: int, measured: dict | None = None) -> int:
+        self._prepare(k, measured)
+        return self._release(k)
 
     def request_stop(self, *_):
         self.stop_requested = True
@@ -341,21 +357,46 @@ class PlantLoop:
                 self._apply_command(held[0], k, self.clock_ns(), k)
 
     def _apply_command(self, frame, step: int, rx_ns: int, k: int) -> None:
-        """Switch as the command of ``step`` says, at once (its row: when it is step k's)."""
+        """Switch as the command of ``step`` says, at once (its row: when it is step k's).
+
+        Paced, during its step: at the simulation time of its arrival. The switch unit takes
+        it now; the plant is integrated to that instant with the switch as it was, and
+        switched there, when the step's integration runs (:meth:`_catch_up`): the same
+        physics as integrating first, without the integration between the command's arrival
+        and the switch unit taking it (``cmd_apply_ns``)."""
         sig = frame.signals
         closed = bool(int(sig["SWITCH_CMD"]))
+        t_cmd = max(self._switched_to(), self.t_s)
         if self.pacer is not None and self.records.n and self.steps_done == k \
                 and self._integrated_to < (k + 1) * self.s.step_s - 1e-12:
-            # Paced: integrate to the arrival instant, then switch (apply "at once").
-            t_arr = self.timing.sim_time_of(rx_ns, k)
-            if t_arr > self._integrated_to:
-                self.plant.step(t_arr - self._integrated_to)
-                self._integrated_to = t_arr
-        self.switch.command(closed, max(self._integrated_to, self.t_s))
-        self.plant.set_switch(self.switch.closed)
+            t_cmd = max(t_cmd, self.timing.sim_time_of(rx_ns, k))
+        self.switch.command(closed, t_cmd)
+        self._switch_at(t_cmd, self.switch.closed)
         apply_ns = self.clock_ns()
         if 0 <= step < self.records.n and step == k:
             self.records.command(step, rx_ns, apply_ns, closed, int(sig.get("REASON", -1)))
+
+    def _switched_to(self) -> float:
+        """The simulation time the loop has reached: the plant's, or a later switch's [s]."""
+        return max(self._integrated_to, self._switches[-1][0]) if self._switches \
+            else self._integrated_to
+
+    def _switch_at(self, t_s: float, closed: bool) -> None:
+        """The plant's switch goes to ``closed`` at simulation time ``t_s`` (now, if the
+        plant is there; else when :meth:`_catch_up` integrates to it)."""
+        if not self._switches and t_s <= self._integrated_to + 1e-12:
+            self.plant.set_switch(closed)
+        else:
+            self._switches.append((t_s, closed))
+
+    def _catch_up(self) -> None:
+        """Integrate through the switches taken since the plant was last integrated."""
+        for t_s, closed in self._switches:
+            if t_s - self._integrated_to > 1e-12:
+                self.plant.step(t_s - self._integrated_to)
+                self._integrated_to = t_s
+            self.plant.set_switch(closed)
+        self._switches.clear()
 
     # ---- outputs ---------------------------------------------------------------------------
     def arrays(self):
