@@ -196,6 +196,10 @@ def timing_block(codec: Codec | None = None) -> list[str]:
             "the plant waits for the answer before it moves on without it [s wall]"),
         key("run", "startup_timeout_s", run["startup_timeout_s"], "how long the plant repeats "
             "step 0 for the first authenticated answer (`--fsw-wait`) [s wall]"),
+        key("run", "rt_priority", run["rt_priority"], "0: your process runs under the normal "
+            "scheduler; N: under `SCHED_FIFO` N, as the plant's loop thread (`--rt-priority N`). "
+            "Block while you wait for frames, never spin: a spinning FIFO process keeps a core "
+            "from everything below it"),
         key("switch", "watchdog_s", sw["watchdog_s"], "no applied command for this long → the "
             "switch falls back to its default (closed) and `EDT_HK.WATCHDOG` = 1 [s sim]"),
         "",

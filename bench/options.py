@@ -149,3 +149,9 @@ def add_loop_arguments(parser, scenario_target=None) -> None:
     parser.add_argument("--duration", type=float, metavar="S",
                         help=f"simulated duration, s (default: the scenario's [run] "
                         f"duration_s, {run['duration_s'].default:g})")
+    parser.add_argument("--rt-priority", type=int, metavar="N",
+                        help="run the plant's loop thread and the flight software under "
+                        "SCHED_FIFO priority N (1-98; needs root or CAP_SYS_NICE): a waking "
+                        "loop runs at once, not after another task's slice, which cuts the 1 Hz "
+                        "latency's tail (default: the scenario's [run] rt_priority, 0 = the "
+                        "normal scheduler; env EDT_RT_PRIORITY)")

@@ -78,6 +78,7 @@ def test_one_job_takes_any_bus(key_file):
     (["--jobs", "2", "-i", "socketcan", "-c", "vcan0"], "error: --jobs above 1"),
     (["--jobs", "two"], "invalid int value"),
     (["--jobs", "0"], "error: --jobs must be 1 or more"),
+    (["--rt-priority", "99"], "error: --rt-priority must be in 0..98"),
 ])
 def test_the_command_line_says_why_and_exits_2(argv, words, tmp_path):
     res = subprocess.run([sys.executable, "-m", "bench.commands.verify", "--out",

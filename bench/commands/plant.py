@@ -95,6 +95,7 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, loop.request_stop)
     jit.mark()
     gcw.mark()
+    rt = _realtime(settings.rt_priority)
     announce_ready({"jit": jit.report()})
     t_loop = time.monotonic()
     try:
@@ -105,6 +106,7 @@ def run(args) -> int:
         loop_wall = time.monotonic() - t_loop - sync
         stats = loop.stats()   # before the bus closes: it reads the socket's drop count
         stats["jit"], stats["gc"] = jit.report(), gcw.report()
+        stats["loop_scheduler"] = rt
         _close(bus, telemetry)
         stats = _write(loop, stats, out, loop_wall, telemetry)
     print(f"plant: {loop.steps_done} steps in {loop_wall:.1f} s wall, "
@@ -117,6 +119,21 @@ def run(args) -> int:
     if loop.stop_requested and loop.steps_done < settings.n_steps:
         return 130
     return 0
+
+
+def _realtime(priority: int) -> str:
+    """The loop's thread (this one) under SCHED_FIFO ``priority`` when it is above 0 (its
+    telemetry thread, started before, keeps the normal scheduler); the policy it runs under."""
+    from bench.errors import BenchError
+    from bench.loop import realtime
+
+    if priority > 0:
+        try:
+            realtime.enter(priority)
+        except OSError as exc:
+            raise BenchError(f"run.rt_priority {priority}: SCHED_FIFO refused "
+                             f"({exc.strerror or exc}); it needs root or CAP_SYS_NICE") from None
+    return realtime.describe()
 
 
 def _telemetry(args, cfg: dict):
@@ -163,11 +180,12 @@ def _load_config(args) -> dict:
     flags applied, or ``--scenario`` resolved here."""
     from bench.loop import scenario as sc
 
+    flags = {"run.speed": args.speed, "run.duration_s": args.duration,
+             "run.rt_priority": args.rt_priority}
     if not args.config:
-        return sc.resolve(args.scenario, cli={"run.speed": args.speed,
-                                              "run.duration_s": args.duration})
+        return sc.resolve(args.scenario, cli=flags)
     cfg = sc.load_resolved(args.config)
-    for dotted, v in {"run.speed": args.speed, "run.duration_s": args.duration}.items():
+    for dotted, v in flags.items():
         if v is not None:
             s, k = dotted.split(".")
             cfg[s][k] = sc._coerce(s, k, sc.SCHEMA[s][k], v, "command line")

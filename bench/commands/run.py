@@ -189,7 +189,8 @@ def run(args) -> int:
                                          "run.duration_s": args.duration,
                                          "control.mode": args.control,
                                          "sensors.seed": args.seed,
-                                         "run.startup_timeout_s": fsw.wait_s},
+                                         "run.startup_timeout_s": fsw.wait_s,
+                                         "run.rt_priority": args.rt_priority},
                      faults=args.fault)
     out = runs_dir(args.out)
     import os

@@ -76,6 +76,10 @@ def add_arguments(parser) -> None:
                         "longest session, 'active' (~140 s) instead of ~250 s. udp_host only; "
                         "as root each session in a network namespace of its own; not with "
                         "--fsw external")
+    parser.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                        help="every session's plant loop and flight software under SCHED_FIFO "
+                        "priority N (1-98; edt-bench run --rt-priority; needs root or "
+                        "CAP_SYS_NICE; default 0, the normal scheduler)")
     opt.add_out_argument(parser, "the campaign's run folders, one per session",
                          shown="runs/verify-<UTC timestamp>, or under $EDT_RUNS_DIR")
     opt.add_json_argument(parser, "the verdict")

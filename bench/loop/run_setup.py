@@ -98,6 +98,9 @@ def prepare(cfg: dict, bus_args, out: Path, fsw, rerun_mode: str, children_of:
     from bench.faults.process import ProcessFaults
     from bench.faults.spec import from_json
 
+    from bench.loop import realtime
+
+    realtime.check(cfg["run"].get("rt_priority", 0))     # before anything is made
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -30,6 +30,7 @@ class RunOutcome:
     events: list                  # the run's event lines
     log_errors: dict              # "<child>.stderr" -> why its log is incomplete (or None)
     gnd_stats: dict | None        # the GND node's counts
+    fsw_scheduler: str | None = None   # the policy the flight software was started under
 
 
 def _load_json(path: Path):
@@ -93,6 +94,11 @@ def summarise(out: Path, cfg: dict, prepared, fsw, seen: RunOutcome) -> dict:
         "injections": cfg["faults"], "config": cfg,
         "process_faults": prepared.process_faults.reports(),
         "gnd_node": seen.gnd_stats,
+        # run.rt_priority (bench.loop.realtime): what the plant's loop thread and the flight
+        # software ran under
+        "scheduler": {"rt_priority": cfg["run"].get("rt_priority", 0),
+                      "plant_loop": plant_stats.get("loop_scheduler"),
+                      "fsw": seen.fsw_scheduler},
     }
     summary = summary_mod.build(_truth(out), plant_stats, fsw_stats, rec, meta)
     return _judged(summary, cfg, plant_stats, seen)

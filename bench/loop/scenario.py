@@ -102,6 +102,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "startup_timeout_s": Key(float, 60.0, 1.0, 3600.0,
                                  help="wall wait for the flight software's first "
                                  "authenticated answer to step 0 [s] (--fsw-wait)"),
+        "rt_priority": Key(int, 0, 0, 98,
+                           help="SCHED_FIFO priority of the plant's loop thread and the flight "
+                           "software's process (0: the normal scheduler; needs root or "
+                           "CAP_SYS_NICE; bench.loop.realtime)"),
         "recorder_rcvbuf_bytes": Key(int, 4 * 1024 * 1024, 1024, 1 << 30,
                                      help="receive buffer the recorder asks the kernel for "
                                      "[bytes] (capped by net.core.rmem_max; smaller: it loses "
@@ -116,6 +120,7 @@ ENV_VARS: dict[str, tuple[str, str]] = {
     "EDT_CONTROL_MODE": ("control", "mode"),
     "EDT_SEED": ("sensors", "seed"),
     "EDT_STARTUP_TIMEOUT_S": ("run", "startup_timeout_s"),
+    "EDT_RT_PRIORITY": ("run", "rt_priority"),
 }
 
 

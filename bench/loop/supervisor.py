@@ -99,6 +99,7 @@ class Supervisor:
         self.prepared: PreparedRun | None = None   # by run(): _prepare()'s
         self.view = None                            # by _run(): the Rerun side
         self.gnd_stats: dict | None = None          # the GND node's counts, after the run
+        self.fsw_scheduler: str | None = None       # what the flight software was started under
 
     # ---- set-up -----------------------------------------------------------------------------
     def _prepare(self) -> "PreparedRun":
@@ -187,6 +188,10 @@ class Supervisor:
         finally:
             pump.started()
         self.pumps[name] = pump
+        if name == "fsw":
+            from bench.loop import realtime
+            self.fsw_scheduler = realtime.child_under(
+                self.procs[name].pid, self.cfg["run"].get("rt_priority", 0), self.events)
 
     def _ready_files(self) -> dict:
         """The children that announce their kernels loaded (jitcache.watch.announce_ready):
@@ -388,4 +393,4 @@ class Supervisor:
         return summarise(self.out, self.cfg, self.prepared, self.fsw, RunOutcome(
             rec_stats=rec_stats, wall_s=wall_s, rcs=rcs, crash=crash, rrd=rrd,
             interrupted=self.interrupted, events=self.events, log_errors=logs,
-            gnd_stats=self.gnd_stats))
+            gnd_stats=self.gnd_stats, fsw_scheduler=self.fsw_scheduler))

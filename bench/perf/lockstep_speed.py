@@ -29,6 +29,8 @@ usage:
       --modes fast                      # issue 21's 10-minute 1 Hz run, the default paths only
   python -m bench.perf.lockstep_speed --batch --fsw '.build/edt-fsw-c -i {interface} \\
       -c {channel} --bus-kwargs port={port} --key-file {key_file}'
+  python -m bench.perf.lockstep_speed --speed 1 --duration 600 --short-s 10 --repeats 1 \
+      --modes fast --rt-priority 10     # the same under SCHED_FIFO 10 (root)
 """
 from __future__ import annotations
 
@@ -40,7 +42,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench.perf.loop_latency import add_run_arguments, lockstep_parser, run_bench, unique_bus
+from bench.perf.latency_breakdown import breakdown, percentiles
+from bench.perf.loop_latency import (add_run_arguments, lockstep_parser, run_bench, run_flags,
+                                     unique_bus)
 from protocols.fastpath import ENV
 
 MODES = ("reference", "fast")
@@ -60,11 +64,7 @@ def _run(mode: str, args, out: Path, duration: float) -> tuple[dict, float]:
         else:
             os.environ.pop(ENV, None)
         extra = ["--scenario", args.scenario, "--speed", args.speed,
-                 "--duration", f"{duration:g}"]
-        if args.no_mavlink:
-            extra += ["--mavlink", "off"]
-        if args.fsw:
-            extra += ["--fsw", args.fsw]
+                 "--duration", f"{duration:g}", *run_flags(args)]
         cpu0 = _children_cpu_s()
         s = run_bench(extra, out, unique_bus(args.batch))
         cpu = _children_cpu_s() - cpu0
@@ -78,22 +78,26 @@ def _run(mode: str, args, out: Path, duration: float) -> tuple[dict, float]:
     return s, cpu
 
 
-def _one(mode: str, args, out: Path) -> dict:
+def _one(mode: str, args, out: Path) -> tuple[dict, dict | None]:
+    """One repeat's figures, and a paced run's latency segments per step (else None)."""
     short, cpu_short = _run(mode, args, out.with_name(out.name + "_short"), args.short_s)
     s, cpu = _run(mode, args, out, args.duration)
+    segments = breakdown(out)["segments"] if args.speed != "lockstep" else None
     return {"sim_per_wall": s["sim_per_wall"], "ms_per_step": 1e3 * s["loop_wall_s"] / s["steps"],
             "cpu_ms_per_step": 1e3 * (cpu - cpu_short) / max(s["steps"] - short["steps"], 1),
             "latency_p50_ms": s["latency_ms"]["p50"], "latency_p99_ms": s["latency_ms"]["p99"],
             "latency_max_ms": s["latency_ms"]["max"],
             "lateness_p99_ms": (s.get("lateness_ms") or {}).get("p99") or 0.0,
             "lateness_max_ms": (s.get("lateness_ms") or {}).get("max") or 0.0,
-            "deadline_misses": s["deadline_misses"], "lockstep_timeouts": s["lockstep_timeouts"]}
+            "deadline_misses": s["deadline_misses"], "lockstep_timeouts": s["lockstep_timeouts"]}, \
+        segments
 
 
 def measure(args) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="lockstep_speed_"))
     modes = MODES if args.modes == "both" else (args.modes,)
     runs: dict[str, list[dict]] = {m: [] for m in modes}
+    pooled: dict[str, dict[str, list]] = {m: {} for m in modes}   # paced: segments per step
     # one untimed short run per mode first: what a mode's first run loads or compiles into a
     # cache (numba's, the kernels' own) must not fall into its first timed short run, whose
     # CPU is subtracted (it made the reference mode's CPU per step come out negative)
@@ -101,8 +105,10 @@ def measure(args) -> dict:
         _run(mode, args, tmp / f"{mode}_warmup", args.short_s)
     for k in range(args.repeats):
         for mode in modes:
-            r = _one(mode, args, tmp / f"{mode}{k}")
+            r, segments = _one(mode, args, tmp / f"{mode}{k}")
             runs[mode].append(r)
+            for name, v in (segments or {}).items():
+                pooled[mode].setdefault(name, []).extend(v)
             print(f"  {mode:<9} run {k + 1}: {r['sim_per_wall']:7.0f}x  {r['ms_per_step']:6.3f} "
                   f"ms/step  CPU {r['cpu_ms_per_step']:6.3f} ms/step  latency p50 "
                   f"{r['latency_p50_ms']:.3f} ms", file=sys.stderr)
@@ -113,6 +119,9 @@ def measure(args) -> dict:
                                   "median": statistics.median(r[k] for r in rs),
                                   "max": max(r[k] for r in rs)}
                               for k in rs[0]}
+        if pooled[mode]:       # every repeat's steps pooled (bench.perf.latency_breakdown)
+            out["modes"][mode]["segments_ms"] = {name: percentiles(v)
+                                                 for name, v in pooled[mode].items()}
     if len(modes) == 2:
         f, r = out["modes"]["fast"], out["modes"]["reference"]
         out["ratio_fast_to_reference"] = {
@@ -143,7 +152,8 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(res))
         return 0
-    print(f"--speed {args.speed}, {args.duration:g} s '{args.scenario}', {args.repeats} runs "
+    rt = f", --rt-priority {args.rt_priority}" if args.rt_priority else ""
+    print(f"--speed {args.speed}{rt}, {args.duration:g} s '{args.scenario}', {args.repeats} runs "
           f"per mode alternated; host {res['cores']} cores, load {res['load_avg_1min']:.2f} "
           f"(shared)")
     print(f"  {'mode':<10} {'sim_per_wall min/med':>22} {'ms/step min/med':>18} "
@@ -156,6 +166,12 @@ def main(argv=None) -> int:
               f"{m['latency_p50_ms']['min']:11.3f} /{m['latency_p50_ms']['median']:9.3f} "
               f"{m['latency_p99_ms']['median']:8.3f} {m['latency_max_ms']['max']:8.3f} "
               f"{m['lateness_p99_ms']['median']:17.3f} {m['lateness_max_ms']['max']:8.3f}")
+    for mode, m in res["modes"].items():
+        if "segments_ms" in m:
+            print(f"  {mode}: where the latency goes, every run's steps pooled "
+                  f"(python -m bench.perf.latency_breakdown): " + "; ".join(
+                      f"{name} p50 {p['p50']:.3f} p99 {p['p99']:.3f} max {p['max']:.3f}"
+                      for name, p in m["segments_ms"].items() if p["n"]) + " ms")
     q = res.get("ratio_fast_to_reference")
     if q is None:
         return 0

@@ -94,6 +94,16 @@ def add_run_arguments(ap, runs: str = "runs") -> None:
     ap.add_argument("--batch", action="store_true", help="--bus-kwargs batch=1: the plant sends "
                     "each step's frames in one datagram (docs/icd.md 2.2; edt-bench run does so "
                     "for its own edt-fsw anyway): for a --fsw that reads batches, e.g. edt-fsw-c")
+    ap.add_argument("--rt-priority", type=int, metavar="N", help="edt-bench run --rt-priority N: "
+                    "the plant's loop and the flight software under SCHED_FIFO N (root)")
+
+
+def run_flags(args) -> list[str]:
+    """``edt-bench run``'s flags for what :func:`add_run_arguments` chose (the scenario and the
+    bus aside)."""
+    return [*(["--mavlink", "off"] if args.no_mavlink else []),
+            *(["--fsw", args.fsw] if args.fsw else []),
+            *(["--rt-priority", str(args.rt_priority)] if args.rt_priority else [])]
 
 
 def unique_bus(batch: bool = False) -> list[str]:

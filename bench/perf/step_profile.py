@@ -34,7 +34,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from bench.perf.loop_latency import add_run_arguments, lockstep_parser, unique_bus
+from bench.perf.loop_latency import add_run_arguments, lockstep_parser, run_flags, unique_bus
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -110,9 +110,7 @@ def _run(args, raw: Path, out: Path) -> dict:
     cmd = [pyspy, "record", "--subprocesses", "--nonblocking", "--rate", str(args.rate),
            "--format", "raw", "--output", str(raw), "--",
            sys.executable, "-m", "bench.commands.run", "--json", "--rerun", "off",
-           *(["--mavlink", "off"] if args.no_mavlink else []),
-           *(["--fsw", args.fsw] if args.fsw else []),
-           "--out", str(out), "--scenario", args.scenario, "--speed", "lockstep",
+           *run_flags(args), "--out", str(out), "--scenario", args.scenario, "--speed", "lockstep",
            "--duration", f"{args.duration:g}", *unique_bus(args.batch)]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     if res.returncode != 0 or not (out / "summary.json").exists():

@@ -37,11 +37,12 @@ class CampaignResult:
     junit: Path | None
     sessions: dict
     jobs: int = 1
+    rt_priority: int = 0
 
     def to_json(self) -> dict:
         return {"fsw": self.fsw, "ok": all(o.status == "passed" for o in self.outcomes),
                 "campaign_folder": str(self.out), "wall_s": round(self.wall_s, 3),
-                "jobs": self.jobs,
+                "jobs": self.jobs, "rt_priority": self.rt_priority,
                 "junit": str(self.junit) if self.junit else None,
                 "sessions": {n: {"run_folder": str(d.out), "wall_s": round(d.wall_s, 3),
                                  "started_unix_s": d.started_unix_s, "netns": d.netns,
@@ -105,7 +106,8 @@ def run_session(session: Session, args, fsw, out: Path, index: int, total: int,
     for name, why in problems.items():
         log(f"session {session.name}: {name} left out: {why}")
     session.faults = [f for f in session.faults if f.split("@")[0] not in problems]
-    cli = dict(session.config_cli(), **{"run.startup_timeout_s": fsw.wait_s})
+    cli = dict(session.config_cli(), **{"run.startup_timeout_s": fsw.wait_s,
+                                         "run.rt_priority": rt_priority_of(args)})
     cfg = sc.resolve(None, cli=cli, environ={}, faults=session.faults)
     folder = out / session.name
     speed = cfg["run"]["speed"]
@@ -164,6 +166,20 @@ def measure(req, runs: dict[str, SessionData]) -> Outcome:
     return o
 
 
+def rt_priority_of(args) -> int:
+    """``--rt-priority`` (bench.loop.realtime), checked: BenchError when out of range or not
+    permitted here."""
+    from bench.loop import realtime
+    from bench.loop.scenario import SCHEMA
+
+    priority = int(getattr(args, "rt_priority", 0) or 0)
+    spec = SCHEMA["run"]["rt_priority"]
+    if not spec.lo <= priority <= spec.hi:
+        raise BenchError(f"--rt-priority must be in {spec.lo}..{spec.hi} (got {priority})")
+    realtime.check(priority)
+    return priority
+
+
 def run_campaign(reqs, args) -> CampaignResult:
     """Run the sessions ``reqs`` need, measure them, write the JUnit file."""
     from bench.loop.fsw_command import from_args
@@ -172,6 +188,7 @@ def run_campaign(reqs, args) -> CampaignResult:
     fsw = command.describe()
     jobs = getattr(args, "jobs", 1)
     check_jobs(jobs, args, command)         # before anything is made: a refusal leaves nothing
+    rt_priority = rt_priority_of(args)
     out = campaign_dir(getattr(args, "out", None))
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -190,6 +207,6 @@ def run_campaign(reqs, args) -> CampaignResult:
     wall = time.monotonic() - t0
     path = junit.write(args.junit, outcomes, fsw, wall) if getattr(args, "junit", None) \
         else None
-    result = CampaignResult(outcomes, out, wall, fsw, path, runs, jobs)
+    result = CampaignResult(outcomes, out, wall, fsw, path, runs, jobs, rt_priority)
     (out / "verdict.json").write_text(json.dumps(result.to_json(), indent=2) + "\n")
     return result

@@ -44,12 +44,13 @@ from typing import Any, Callable
 from bench.faults.send_hooks import Faults
 from bench.loop.plant_node.bus import SENT_FRAMES, PlantBus
 from bench.loop.plant_node.checks import ESTIMATE_FRAMES, EstimateAuth, PlantChecks
+from bench.loop.plant_node.integration import Integration
 from bench.loop.plant_node.pacing import StepTiming
-from bench.loop.plant_node.records import StepRecords, final_truth, jsonable, write_outputs
+from bench.loop.plant_node.records import StepRecords, final_truth, plant_stats, write_outputs
 from bench.loop.plant_node.settings import LoopSettings, settings_from_config
 from bench.loop.plant_node.startup import StartupHearing
 from bench.loop.plant_node.switch_unit import SwitchUnit
-from protocols.bus import os_drops, rx_drops
+from protocols.bus import rx_drops
 from protocols.receiver import Receiver
 
 SYNC_REPEAT_S, SYNC_REPEAT_MAX_S = 0.5, 4.0
@@ -107,8 +108,7 @@ class PlantLoop:
         self.steps_done = 0
         self.t_s = 0.0
         self.k = 0
-        self._integrated_to = 0.0      # simulation time the plant has been integrated to [s]
-        self._switches: list[tuple[float, bool]] = []  # (sim time, closed) not integrated to yet
+        self.integ = Integration(self.plant)   # the plant integrated to (sim time), switches
         self._emit_started_ns: int | None = None   # when the current step's frames began
         self.cmd_seen_step = -1       # the highest step an accepted command answered
         self.health_seen_step = -1
@@ -187,7 +187,7 @@ class PlantLoop:
             rows.set("lateness_ns", 0, 0)
         rows.set("watchdog", k, int(self.switch.watchdog))
         rows.set("applied_closed_at_emit", k, int(self.switch.closed))
-        self._integrated_to = self.t_s
+        self.integ.to = self.t_s
         self._wait_for_command(k)
         self._integrate_rest(k)
         until = self.timing.receive_until_ns(k)
@@ -209,7 +209,7 @@ class PlantLoop:
                              lambda: self.health_seen_step >= last, last)
             if self.telemetry is not None:
                 self.telemetry.log_step(self.records.row(last))
-        self._catch_up()
+        self.integ.catch_up()
         self.t_s = self.steps_done * self.s.step_s
         self.final_truth = final_truth(self.plant.truth())
 
@@ -230,11 +230,7 @@ class PlantLoop:
 
     def _integrate_rest(self, k: int) -> None:
         t_int = self.clock_ns()
-        self._catch_up()
-        end = (k + 1) * self.s.step_s
-        if end - self._integrated_to > 1e-12:
-            self.plant.step(end - self._integrated_to)
-        self._integrated_to = end
+        self.integ.run_to((k + 1) * self.s.step_s)
         dt_int = self.clock_ns() - t_int
         self.timing.integrated(k, dt_int)
         self.records.rows.set("integrate_ns", k, dt_int)
@@ -359,83 +355,28 @@ class PlantLoop:
     def _apply_command(self, frame, step: int, rx_ns: int, k: int) -> None:
         """Switch as the command of ``step`` says, at once (its row: when it is step k's).
 
-        Paced, during its step: at the simulation time of its arrival. The switch unit takes
-        it now; the plant is integrated to that instant with the switch as it was, and
-        switched there, when the step's integration runs (:meth:`_catch_up`): the same
-        physics as integrating first, without the integration between the command's arrival
-        and the switch unit taking it (``cmd_apply_ns``)."""
+        Paced, during its step: at the simulation time of its arrival; the switch unit takes it
+        now (``cmd_apply_ns``), the plant's switch changes when its integration reaches that
+        instant (:mod:`bench.loop.plant_node.integration`)."""
         sig = frame.signals
         closed = bool(int(sig["SWITCH_CMD"]))
-        t_cmd = max(self._switched_to(), self.t_s)
+        t_cmd = max(self.integ.reached(), self.t_s)
         if self.pacer is not None and self.records.n and self.steps_done == k \
-                and self._integrated_to < (k + 1) * self.s.step_s - 1e-12:
+                and self.integ.to < (k + 1) * self.s.step_s - 1e-12:
             t_cmd = max(t_cmd, self.timing.sim_time_of(rx_ns, k))
         self.switch.command(closed, t_cmd)
-        self._switch_at(t_cmd, self.switch.closed)
+        self.integ.switch_at(t_cmd, self.switch.closed)
         apply_ns = self.clock_ns()
         if 0 <= step < self.records.n and step == k:
             self.records.command(step, rx_ns, apply_ns, closed, int(sig.get("REASON", -1)))
-
-    def _switched_to(self) -> float:
-        """The simulation time the loop has reached: the plant's, or a later switch's [s]."""
-        return max(self._integrated_to, self._switches[-1][0]) if self._switches \
-            else self._integrated_to
-
-    def _switch_at(self, t_s: float, closed: bool) -> None:
-        """The plant's switch goes to ``closed`` at simulation time ``t_s`` (now, if the
-        plant is there; else when :meth:`_catch_up` integrates to it)."""
-        if not self._switches and t_s <= self._integrated_to + 1e-12:
-            self.plant.set_switch(closed)
-        else:
-            self._switches.append((t_s, closed))
-
-    def _catch_up(self) -> None:
-        """Integrate through the switches taken since the plant was last integrated."""
-        for t_s, closed in self._switches:
-            if t_s - self._integrated_to > 1e-12:
-                self.plant.step(t_s - self._integrated_to)
-                self._integrated_to = t_s
-            self.plant.set_switch(closed)
-        self._switches.clear()
 
     # ---- outputs ---------------------------------------------------------------------------
     def arrays(self):
         return self.records.arrays(self.steps_done)
 
     def stats(self) -> dict:
-        """The figures of ``plant_stats.json`` (the receiver's rejects include the foreign,
-        bad-MAC and implausible frames; ``answers`` the late and unanchored ones)."""
-        rx = self.io.receiver
-        return {
-            "steps_done": self.steps_done,
-            "steps_planned": self.s.n_steps,
-            "sim_time_s": self.steps_done * self.s.step_s,
-            "speed": "lockstep" if self.s.speed is None else self.s.speed,
-            "sent": dict(self.io.sent),
-            "send_errors": self.io.send_errors,
-            "recv_errors": self.io.recv_errors,
-            "receiver": jsonable(rx.stats()),
-            "os_drops": os_drops(self.io.bus),
-            "answers": self.checks.counts(),
-            "crypto_pdus": self.auth.counts(),
-            "deadline_misses": self.records.deadline_misses,
-            "stall_misses": self.records.stall_misses,
-            "stalls": self.timing.stalls,
-            "overruns": self.timing.overruns,
-            "lockstep_timeouts": self.timing.lockstep_timeouts,
-            "lockstep": self.timing.lockstep_counts(),
-            "watchdog_trips": self.switch.watchdog_trips,
-            "switch_commands": self.switch.commands,
-            "faults": self.s.faults.reports(),
-            "sync_wall_s": self.sync_wall_s,
-            "sync_sends": self.sync_sends,
-            "startup_error": self.startup_error,
-            "startup_heard": self.startup_heard,
-            "stopped_early": self.stop_requested and self.steps_done < self.s.n_steps,
-            "final_truth": self.final_truth,
-            "telemetry_drops": getattr(self.telemetry, "dropped", 0),
-            "recorder_gate": self.gate.counts() if self.gate is not None else None,
-        }
+        """The figures of ``plant_stats.json`` (:func:`~.records.plant_stats`)."""
+        return plant_stats(self)
 
     def write(self, out_dir: Path) -> None:
         write_outputs(Path(out_dir), self.arrays(), self.stats())

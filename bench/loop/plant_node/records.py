@@ -16,6 +16,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from protocols.bus import os_drops
+
 # Truth scalars stored per step (bench.plant.simulator.Plant.truth() keys).
 TRUTH_SCALARS = ("t_s", "alt_m", "alpha_rad", "beta_rad", "alpha_rate_rad_s",
                  "beta_rate_rad_s", "v_tilde", "current_a", "i_mean_a", "e_m_v_m", "n_e_m3",
@@ -250,3 +252,40 @@ def jsonable(obj):
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
+
+
+def plant_stats(loop) -> dict:
+    """The figures of ``plant_stats.json`` of a :class:`~.process.PlantLoop` (the receiver's
+    rejects include the foreign, bad-MAC and implausible frames; ``answers`` the late and
+    unanchored ones)."""
+    rx = loop.io.receiver
+    return {
+        "steps_done": loop.steps_done,
+        "steps_planned": loop.s.n_steps,
+        "sim_time_s": loop.steps_done * loop.s.step_s,
+        "speed": "lockstep" if loop.s.speed is None else loop.s.speed,
+        "sent": dict(loop.io.sent),
+        "send_errors": loop.io.send_errors,
+        "recv_errors": loop.io.recv_errors,
+        "receiver": jsonable(rx.stats()),
+        "os_drops": os_drops(loop.io.bus),
+        "answers": loop.checks.counts(),
+        "crypto_pdus": loop.auth.counts(),
+        "deadline_misses": loop.records.deadline_misses,
+        "stall_misses": loop.records.stall_misses,
+        "stalls": loop.timing.stalls,
+        "overruns": loop.timing.overruns,
+        "lockstep_timeouts": loop.timing.lockstep_timeouts,
+        "lockstep": loop.timing.lockstep_counts(),
+        "watchdog_trips": loop.switch.watchdog_trips,
+        "switch_commands": loop.switch.commands,
+        "faults": loop.s.faults.reports(),
+        "sync_wall_s": loop.sync_wall_s,
+        "sync_sends": loop.sync_sends,
+        "startup_error": loop.startup_error,
+        "startup_heard": loop.startup_heard,
+        "stopped_early": loop.stop_requested and loop.steps_done < loop.s.n_steps,
+        "final_truth": loop.final_truth,
+        "telemetry_drops": getattr(loop.telemetry, "dropped", 0),
+        "recorder_gate": loop.gate.counts() if loop.gate is not None else None,
+    }

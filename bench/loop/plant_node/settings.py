@@ -24,6 +24,8 @@ class LoopSettings:
     #: A file the flight software writes once its kernels are in ($EDT_PEER_READY_FILE, set
     #: by edt-bench run for its edt-fsw): the start-up timeout counts only from then on.
     peer_ready_file: str | None = None
+    #: SCHED_FIFO priority of the loop's thread (0: the normal scheduler; bench.loop.realtime)
+    rt_priority: int = 0
 
     @property
     def n_steps(self) -> int:
@@ -39,4 +41,5 @@ def settings_from_config(cfg: dict) -> LoopSettings:
         deadline_ms=run["deadline_ms"], lockstep_timeout_s=run["lockstep_timeout_s"],
         startup_timeout_s=run["startup_timeout_s"], watchdog_s=sw["watchdog_s"],
         default_closed=sw["default_closed"], faults=Faults.from_config(cfg["faults"]),
-        peer_ready_file=os.environ.get("EDT_PEER_READY_FILE") or None)
+        peer_ready_file=os.environ.get("EDT_PEER_READY_FILE") or None,
+        rt_priority=run.get("rt_priority", 0))
