@@ -122,9 +122,9 @@ def vbus():
             "receive_own_messages": False}
 
 
-def make_loop(vbus, **kw):
+def make_loop(vbus, plant=None, **kw):
     bus = can.Bus(**vbus)
-    plant = FakePlant()
+    plant = plant if plant is not None else FakePlant()
     loop = PlantLoop(plant, bus, Codec(key=KEY), LoopSettings(**kw), log=lambda m: None)
     return loop, plant, bus
 
@@ -260,13 +260,8 @@ def test_paced_command_is_taken_before_the_plant_integrates_to_its_arrival(vbus)
     that instant with the old switch, then switched), but the switch unit takes it at once:
     the 30 ms the plant needs to integrate to the arrival are not in its apply stamp."""
     fsw = FakeFsw(vbus, closed=lambda k: k % 2 == 1, delay_s=0.02)
-    fsw.start()
-    bus = can.Bus(**vbus)
-    plant = SlowPlant()
-    loop = PlantLoop(plant, bus, Codec(key=KEY),
-                     LoopSettings(duration_s=8, speed=2.0, startup_timeout_s=10),
-                     log=lambda m: None)
-    run_to_end(loop, bus, fsw)
+    loop, plant = run_loop(vbus, fsw, plant=SlowPlant(), duration_s=8, speed=2.0,
+                           startup_timeout_s=10)
     a = loop.arrays()
     answered = [k for k in range(1, 8) if a["cmd_rx_ns"][k] >= 0]
     assert len(answered) >= 4, a["cmd_rx_ns"]
@@ -303,14 +298,8 @@ def test_paced_frames_are_made_before_the_deadline_and_leave_at_it(vbus):
     """Paced: a step's frames are made (measured, encoded, MACs) before its deadline and sent
     at it, so TAM_SC leaves at the deadline plus the pacer's lateness, not after the encoding
     of the frames before it."""
-    fsw = FakeFsw(vbus)
-    fsw.start()
-    bus = can.Bus(**vbus)
-    plant = MeasureClockPlant()
-    loop = PlantLoop(plant, bus, Codec(key=KEY),
-                     LoopSettings(duration_s=8, speed=5.0, startup_timeout_s=10),
-                     log=lambda m: None)
-    run_to_end(loop, bus, fsw)
+    loop, plant = run_loop(vbus, FakeFsw(vbus), plant=MeasureClockPlant(), duration_s=8,
+                           speed=5.0, startup_timeout_s=10)
     a = loop.arrays()
     assert loop.steps_done == 8
     measured = plant.measured_ns[-7:]         # steps 1..7 (the handshake measured step 0)
