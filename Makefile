@@ -62,21 +62,29 @@ test-install: $(STAMP) fsw-c
 	@bash tools/vcan_vm/test_vcan.sh --install
 	@bash tools/ensure_chromium.sh
 
-# The vcan stage (test_vcan.sh) runs beside the host stages when EDT_VCAN_PARALLEL=1 (its
-# output then goes to .pytest-tmp/vcan.log and is printed when it ends); by default after them.
-EDT_VCAN_PARALLEL ?= 0
+# The vcan stage (test_vcan.sh) runs beside the bus stage when EDT_VCAN_PARALLEL=1 (the
+# default): it starts once the unit stage has passed (numba's cache is then warm: the guests
+# load what the host compiled) and holds the bus stage's exclusive lock shared while it runs
+# (EDT_TEST_LOCK_DIR: no EXCLUSIVE test runs beside the guests either); its output goes to
+# .pytest-tmp/vcan.log and is printed when it ends. EDT_VCAN_PARALLEL=0: after the browser
+# stage, as before (docs/ci.md, "Stage 3 beside stage 2").
+EDT_VCAN_PARALLEL ?= 1
+export EDT_TEST_LOCK_DIR := $(PYTEST_TMP)
 test: $(STAMP)
 	@t0=$$(date +%s); $(MAKE) --no-print-directory test-install || exit 1; \
 	start=$$(date +%s); echo "== install (venv, fsw-c, Debian packages) took $$((start - t0)) s"; \
 	stage() { local t=$$(date +%s); $(MAKE) --no-print-directory $$1; local rc=$$?; \
 	          echo "== $$1 took $$(( $$(date +%s) - t )) s (exit $$rc)"; return $$rc; }; \
-	if [ "$(EDT_VCAN_PARALLEL)" = 1 ]; then \
-	    mkdir -p $(PYTEST_TMP); \
-	    { stage test-vcan > $(PYTEST_TMP)/vcan.log 2>&1; echo $$? > $(PYTEST_TMP)/vcan.rc; } & \
-	    vcan_pid=$$!; \
+	mkdir -p $(PYTEST_TMP); \
+	stage test-unit; host_rc=$$?; vcan_pid=; \
+	if [ $$host_rc = 0 ] && [ "$(EDT_VCAN_PARALLEL)" = 1 ]; then \
+	    { t=$$(date +%s); flock -s $(PYTEST_TMP)/exclusive.lock $(MAKE) --no-print-directory \
+	          test-vcan > $(PYTEST_TMP)/vcan.log 2>&1; rc=$$?; echo $$rc > $(PYTEST_TMP)/vcan.rc; \
+	      echo "== test-vcan took $$(( $$(date +%s) - t )) s (exit $$rc)" >> $(PYTEST_TMP)/vcan.log; } & \
+	    vcan_pid=$$!; echo "== test-vcan runs beside the bus stage (its log: $(PYTEST_TMP)/vcan.log)"; \
 	fi; \
-	stage test-unit && stage test-bus-udp && stage test-browser; host_rc=$$?; \
-	if [ "$(EDT_VCAN_PARALLEL)" = 1 ]; then \
+	[ $$host_rc = 0 ] && stage test-bus-udp && stage test-browser; host_rc=$$?; \
+	if [ -n "$$vcan_pid" ]; then \
 	    wait $$vcan_pid; cat $(PYTEST_TMP)/vcan.log; vcan_rc=$$(cat $(PYTEST_TMP)/vcan.rc); \
 	elif [ $$host_rc = 0 ]; then \
 	    stage test-vcan; vcan_rc=$$?; \
