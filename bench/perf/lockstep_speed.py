@@ -29,7 +29,7 @@ usage:
       --modes fast                      # issue 21's 10-minute 1 Hz run, the default paths only
   python -m bench.perf.lockstep_speed --batch --fsw '.build/edt-fsw-c -i {interface} \\
       -c {channel} --bus-kwargs port={port} --key-file {key_file}'
-  python -m bench.perf.lockstep_speed --speed 1 --duration 600 --short-s 10 --repeats 1 \
+  python -m bench.perf.lockstep_speed --speed 1 --duration 600 --short-s 10 --repeats 1 \\
       --modes fast --rt-priority 10     # the same under SCHED_FIFO 10 (root)
 """
 from __future__ import annotations
