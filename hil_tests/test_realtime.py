@@ -35,6 +35,8 @@ def test_a_priority_out_of_range_is_refused(tmp_path):
 def test_a_process_without_the_right_is_refused_before_anything_is_made(tmp_path):
     """Without root's CAP_SYS_NICE (dropped from the bounding set by util-linux's setpriv) and
     with RLIMIT_RTPRIO 0, SCHED_FIFO is refused: exit 2, the reason and the way out named."""
+    if shutil.which("prlimit") is None:
+        pytest.skip("no prlimit (util-linux) to set RLIMIT_RTPRIO 0 with")
     prefix = []
     if os.geteuid() == 0:
         if shutil.which("setpriv") is None:
