@@ -516,6 +516,26 @@ def test_handshake_timeout_counts_from_the_flight_softwares_ready_file(vbus, tmp
     assert loop.steps_done == 0 and "did not answer step 0 within 1 s" in loop.startup_error
 
 
+def test_nothing_is_sent_before_the_flight_softwares_ready_file(vbus, tmp_path):
+    """A flight software that listens before its ready file exists hears no step 0 until then:
+    one it joined halfway would be frames lost to it in an undisturbed run (a clean run's
+    lost_frames 1, 2026-12-25 12:35 UTC: a TAM_SC missed, its PLANT_AUTH heard)."""
+    import threading
+
+    ready = tmp_path / "fsw.ready"
+    fsw = FakeFsw(vbus)                              # listens and answers from the start
+    timer = threading.Timer(1.0, ready.write_text, args=("{}",))
+    timer.start()
+    try:
+        loop, plant = run_loop(vbus, fsw, duration_s=3, speed=None, startup_timeout_s=5.0,
+                               peer_ready_file=str(ready))
+    finally:
+        timer.cancel()
+    assert loop.startup_error is None and loop.steps_done == 3
+    assert loop.sync_wall_s >= 0.9 and loop.sync_sends == 1, (loop.sync_wall_s, loop.sync_sends)
+    assert fsw.seen["SIM_TIME"].count(0) == 1, fsw.seen["SIM_TIME"]
+
+
 class BatchingBus:
     """A virtual bus that asks for batches (as udp_host's ``batch=1``) and records each
     ``send_batch``; ``fail``: the batches it refuses (every frame of them fails)."""

@@ -25,7 +25,8 @@ first), so "the moment it arrives" holds in simulation time too.
 
 Before step 0 the plant repeats the step-0 frames, the same readings each time (after 0.5, 1,
 2, then every 4 s) until the flight software answers (start-up handshake, bounded by
-``startup_timeout_s``); the pacer's origin is that answer. A handshake that times out says
+``startup_timeout_s``; with a ready file, :class:`LoopSettings` ``peer_ready_file``, from the
+moment it exists, and nothing is sent before); the pacer's origin is that answer. A handshake that times out says
 what it heard instead (:mod:`bench.loop.plant_node.startup`: answers refused for a bad MAC,
 for the wrong step, or nothing).
 
@@ -54,6 +55,7 @@ from protocols.bus import rx_drops
 from protocols.receiver import Receiver
 
 SYNC_REPEAT_S, SYNC_REPEAT_MAX_S = 0.5, 4.0
+PEER_POLL_S = 0.05          # how often the handshake looks for the flight software's ready file
 FINAL_COLLECT_S = 0.2       # after the last step: its estimate frames, collected this long
 
 __all__ = ["Faults", "LoopSettings", "PlantLoop", "SENT_FRAMES", "settings_from_config"]
@@ -255,30 +257,32 @@ class PlantLoop:
         # measured once: a fresh draw per repeat made the run's noise depend on the answer's delay
         step0 = self.plant.measure()
         while not self.stop_requested:
-            tries += 1
             if limit is None and os.getppid() != parent:
                 self.startup_error = "edt-bench run is gone (waiting for the flight software)"
                 self.log(f"plant: {self.startup_error}")
                 return False
+            if limit is None and not self._peer_ready():
+                # Nothing goes out before the flight software's ready file: its bus is open
+                # by then, and a step 0 it joined halfway would be frames lost to it in a run
+                # nobody disturbed (a TAM_SC missed, its PLANT_AUTH heard: lost_frames 1).
+                self._recv_until(self.clock_ns() + int(PEER_POLL_S * 1e9), lambda: False, 0)
+                continue
+            if limit is None:
+                limit = self.clock_ns() + timeout_ns
+            tries += 1
             self.records.rows.set("emit_ns", 0, self._emit(0, step0))
             # Back off (0.5, 1, 2, 4 s): an FSW that is up but still compiling its first cycle
             # would otherwise run one cycle per repeat of step 0.
             nxt = self.clock_ns() + int(repeat_s * 1e9)
             repeat_s = min(2 * repeat_s, SYNC_REPEAT_MAX_S)
-            if limit is None:       # look for the ready file every SYNC_REPEAT_S meanwhile
-                nxt = min(nxt, self.clock_ns() + int(SYNC_REPEAT_S * 1e9))
-            if self._recv_until(nxt if limit is None else min(nxt, limit),
-                                lambda: self.cmd_seen_step >= 0, 0):
+            if self._recv_until(min(nxt, limit), lambda: self.cmd_seen_step >= 0, 0):
                 self.sync_wall_s = (self.clock_ns() - t_start) / 1e9
                 self.sync_sends = tries
                 if tries > 1:
                     self.log(f"plant: the flight software answered after "
                              f"{self.sync_wall_s:.1f} s ({tries} step-0 sends)")
                 return True
-            if limit is None and self._peer_ready():
-                limit = self.clock_ns() + timeout_ns
-                repeat_s = SYNC_REPEAT_S        # it listens now: step 0 again at once
-            if limit is not None and self.clock_ns() >= limit:
+            if self.clock_ns() >= limit:
                 self.startup_error = self.hearing.failure(self.s.startup_timeout_s)
                 self.log(f"plant: {self.startup_error}")
                 return False
