@@ -47,15 +47,15 @@ def check(priority: int) -> None:
             f"RLIMIT_RTPRIO of at least {priority} (ulimit -r), or leave it 0")
 
 
-def enter(priority: int) -> None:
-    """The calling thread to ``SCHED_FIFO priority`` (Linux: pid 0 is the calling thread)."""
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-
-
 def apply_to(pid: int, priority: int) -> None:
     """Process ``pid``'s main thread to ``SCHED_FIFO priority`` (threads it starts afterwards
-    inherit it)."""
+    inherit it); pid 0: the calling thread (Linux)."""
     os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(priority))
+
+
+def enter(priority: int) -> None:
+    """The calling thread to ``SCHED_FIFO priority``."""
+    apply_to(0, priority)
 
 
 def child_under(pid: int, priority: int, events: list) -> str:
