@@ -144,12 +144,12 @@ def test_lockstep_under_a_cpu_hog_is_clean(tmp_path, bus_config):
 
 
 def test_lockstep_loses_nothing_while_the_recorder_is_stopped(tmp_path, bus_config):
-    # the same small buffer as the paced run's below (~250 datagrams with the kernel's
-    # overhead): it holds the gate's lag (3 steps, ~60 frames), not 3 s of lock-step traffic
-    # (~80 steps/s here): without the gate the stop overflows it
+    # a small buffer (the kernel doubles it: ~500 frames or datagrams with their overhead):
+    # it holds the gate's lag (LAG_STEPS + 2 = 10 steps, ~200 frames), not 3 s of lock-step
+    # traffic (~80 steps/s here, ~4000 frames): without the gate the stop overflows it
     rc, s, err, out = run_with_recorder_stopped(
         tmp_path, bus_config, '[run]\nduration_s = 400\nspeed = "lockstep"\n'
-        'recorder_rcvbuf_bytes = 131072\n', "stopped", 300.0)
+        'recorder_rcvbuf_bytes = 262144\n', "stopped", 300.0)
     bi = s["bus_integrity"]
     assert rc == 0 and s["verdict"] == "ok", (s["verdict"], bi, err[-2000:])
     assert bi["os_drops"]["recorder"] == 0 and totals(bi) == dict.fromkeys(ALL_KEYS, 0), bi

@@ -11,9 +11,15 @@ complete, deterministic record, so here the recorder holds the plant back (*back
   read (:class:`StepReporter`; before any judgement, one 4-byte write per step);
 * before it emits step ``k``, the plant waits until the recorder has read ``SIM_TIME`` of step
   ``k - 1 - LAG_STEPS`` (:class:`ObserverGate`). The recorder's queue then holds at most the
-  frames of ``LAG_STEPS + 2`` steps (~20 frames each), far below any receive buffer, so
-  however late it is descheduled (a CPU hog, SIGSTOP) it cannot overflow: the loop waits.
-  With ``LAG_STEPS`` 1 the recorder works one step behind the plant without slowing it;
+  frames of ``LAG_STEPS + 2`` steps (~20 frames each: 200 with ``LAG_STEPS`` 8, about 200 kB
+  of kernel memory as SocketCAN frames, 30 datagrams on a batching udp_host; the recorder's
+  buffer, :func:`protocols.bus.enlarge_rcvbuf`, is at least twice the kernel's default
+  ``net.core.rmem_max`` of 212992 bytes), so however late it is descheduled (a CPU hog,
+  SIGSTOP) it cannot overflow: the loop waits. The lag is a slack, not a delay: the recorder
+  shares the supervisor's GIL with the ground link and is descheduled for a millisecond now
+  and then; with ``LAG_STEPS`` 1 each such pause stopped the plant, with 8 it catches up
+  (issue 21: lock-step with edt-fsw-c went from about 1600x to 2000x, with edt-fsw from 920x
+  to 1080x, on the same machine in one invocation of ``bench.perf.lockstep_speed``);
 * edt-fsw needs no gate: the plant waits for its command of step ``k-1``, which it sends only
   after it read everything up to ``SIM_TIME`` ``k-1``; the plant reads its own queue.
 
@@ -36,7 +42,7 @@ import struct
 import time
 
 #: Steps the recorder may lag behind the plant's last emitted step before the plant waits.
-LAG_STEPS = 1
+LAG_STEPS = 8
 #: The longest the plant waits for the recorder in one step before the gate opens for good [s].
 WAIT_MAX_S = 30.0
 _REPORT = struct.Struct("<I")
