@@ -62,12 +62,13 @@ test-install: $(STAMP) fsw-c
 	@bash tools/vcan_vm/test_vcan.sh --install
 	@bash tools/ensure_chromium.sh
 
-# The vcan stage (test_vcan.sh) runs beside the bus stage when EDT_VCAN_PARALLEL=1 (the
-# default): it starts once the unit stage has passed (numba's cache is then warm: the guests
-# load what the host compiled) and holds the bus stage's exclusive lock shared while it runs
-# (EDT_TEST_LOCK_DIR: no EXCLUSIVE test runs beside the guests either); its output goes to
-# .pytest-tmp/vcan.log and is printed when it ends. EDT_VCAN_PARALLEL=0: after the browser
-# stage, as before (docs/ci.md, "Stage 3 beside stage 2").
+# The vcan and browser stages run beside the bus stage when EDT_VCAN_PARALLEL=1 (the default),
+# one after the other in the background: they start once the unit stage has passed (numba's
+# cache is then warm: the guests load what the host compiled) and hold the bus stage's
+# exclusive lock shared while they run (EDT_TEST_LOCK_DIR: no EXCLUSIVE test runs beside the
+# guests or Chromium; those come last in the bus stage); their output goes to
+# .pytest-tmp/beside.log and is printed when they end. EDT_VCAN_PARALLEL=0: bus, browser, vcan
+# one after the other (docs/ci.md, "Stages 2b and 3 beside stage 2").
 EDT_VCAN_PARALLEL ?= 1
 export EDT_TEST_LOCK_DIR := $(PYTEST_TMP)
 test: $(STAMP)
@@ -76,21 +77,22 @@ test: $(STAMP)
 	stage() { local t=$$(date +%s); $(MAKE) --no-print-directory $$1; local rc=$$?; \
 	          echo "== $$1 took $$(( $$(date +%s) - t )) s (exit $$rc)"; return $$rc; }; \
 	mkdir -p $(PYTEST_TMP); \
-	stage test-unit; host_rc=$$?; vcan_pid=; \
+	stage test-unit; host_rc=$$?; beside_pid=; \
 	if [ $$host_rc = 0 ] && [ "$(EDT_VCAN_PARALLEL)" = 1 ]; then \
-	    { t=$$(date +%s); flock -s $(PYTEST_TMP)/exclusive.lock $(MAKE) --no-print-directory \
-	          test-vcan > $(PYTEST_TMP)/vcan.log 2>&1; rc=$$?; echo $$rc > $(PYTEST_TMP)/vcan.rc; \
-	      echo "== test-vcan took $$(( $$(date +%s) - t )) s (exit $$rc)" >> $(PYTEST_TMP)/vcan.log; } & \
-	    vcan_pid=$$!; echo "== test-vcan runs beside the bus stage (its log: $(PYTEST_TMP)/vcan.log)"; \
-	fi; \
-	[ $$host_rc = 0 ] && stage test-bus-udp && stage test-browser; host_rc=$$?; \
-	if [ -n "$$vcan_pid" ]; then \
-	    wait $$vcan_pid; cat $(PYTEST_TMP)/vcan.log; vcan_rc=$$(cat $(PYTEST_TMP)/vcan.rc); \
+	    rm -f $(PYTEST_TMP)/beside.rc; \
+	    { exec 9>>$(PYTEST_TMP)/exclusive.lock; flock -s 9; rc=0; \
+	      stage test-vcan || rc=1; stage test-browser || rc=1; echo $$rc > $(PYTEST_TMP)/beside.rc; \
+	    } > $(PYTEST_TMP)/beside.log 2>&1 & \
+	    beside_pid=$$!; \
+	    echo "== test-vcan and test-browser run beside the bus stage (their log: $(PYTEST_TMP)/beside.log)"; \
+	    [ $$host_rc = 0 ] && stage test-bus-udp; host_rc=$$?; \
+	    wait $$beside_pid; cat $(PYTEST_TMP)/beside.log; beside_rc=$$(cat $(PYTEST_TMP)/beside.rc 2>/dev/null || echo 1); \
 	elif [ $$host_rc = 0 ]; then \
-	    stage test-vcan; vcan_rc=$$?; \
-	else vcan_rc=1; fi; \
+	    stage test-bus-udp && stage test-browser; host_rc=$$?; \
+	    stage test-vcan; beside_rc=$$?; \
+	else beside_rc=1; fi; \
 	echo "== make test: the tests took $$(( $$(date +%s) - start )) s (the install aside)"; \
-	[ $$host_rc = 0 ] && [ $$vcan_rc = 0 ]
+	[ $$host_rc = 0 ] && [ $$beside_rc = 0 ]
 
 test-unit: $(STAMP) fsw-c
 	@echo "== unit and physics tests (host)"

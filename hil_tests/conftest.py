@@ -180,10 +180,13 @@ def _xdist_schedule(items) -> None:
     """Under pytest-xdist (``-n N --dist loadgroup --no-loadscope-reorder``, as the Makefile
     runs it): a module whose tests share a module/class fixture is one work unit
     (``xdist_group``), so its expensive run is made once; and the work units are handed out
-    longest first: those in EXPECTED_S, longest first; then the EXCLUSIVE ones (and their
-    module's unit), so that each waits for a short test only; then tests marked ``slow``,
-    shared-run modules with the most tests, the rest in their usual order. So no long test
-    starts last and holds up the end. A test in AFTER_THE_FIRST is moved out of the first
+    longest first: those in EXPECTED_S, longest first; then tests marked ``slow``, shared-run
+    modules with the most tests, the rest in their usual order; the EXCLUSIVE ones (and their
+    module's unit) last, so that each waits for a short test only. So no long test starts last
+    and holds up the end. (Until 2026-12-25 the EXCLUSIVE ones came right after EXPECTED_S's:
+    the first of them to start waited, holding the turnstile, for the whole campaigns and for
+    make test's vcan and browser stages beside this one, which hold the lock shared for
+    ~200 s, and every other worker waited with it.) A test in AFTER_THE_FIRST is moved out of the first
     unit of each worker. Only the order and the worker change; every test runs as it would
     alone."""
     units: dict[str, list] = {}
@@ -198,7 +201,7 @@ def _xdist_schedule(items) -> None:
         index, (key, members) = entry
         expected = _expected_s(key, members)
         if any(_is_exclusive(m) for m in members):
-            return (1, -expected, -len(members), index)
+            return (5, -expected, -len(members), index)
         if expected:
             return (0, -expected, 0, index)
         if any(m.get_closest_marker("slow") is not None for m in members):
