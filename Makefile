@@ -67,7 +67,8 @@ test-install: $(STAMP) fsw-c
 # cache is then warm: the guests load what the host compiled) and hold the bus stage's
 # exclusive lock shared while they run (EDT_TEST_LOCK_DIR: no EXCLUSIVE test runs beside the
 # guests or Chromium; those come last in the bus stage); their output goes to
-# .pytest-tmp/beside.log and is printed when they end. EDT_VCAN_PARALLEL=0: bus, browser, vcan
+# .pytest-tmp/beside.log and is printed when they end. The lock is the background shell's own
+# (9>&-: no process the stages leave behind can keep it). EDT_VCAN_PARALLEL=0: bus, browser, vcan
 # one after the other (docs/ci.md, "Stages 2b and 3 beside stage 2").
 EDT_VCAN_PARALLEL ?= 1
 export EDT_TEST_LOCK_DIR := $(PYTEST_TMP)
@@ -81,7 +82,7 @@ test: $(STAMP)
 	if [ $$host_rc = 0 ] && [ "$(EDT_VCAN_PARALLEL)" = 1 ]; then \
 	    rm -f $(PYTEST_TMP)/beside.rc; \
 	    { exec 9>>$(PYTEST_TMP)/exclusive.lock; flock -s 9; rc=0; \
-	      stage test-vcan || rc=1; stage test-browser || rc=1; echo $$rc > $(PYTEST_TMP)/beside.rc; \
+	      stage test-vcan 9>&- || rc=1; stage test-browser 9>&- || rc=1; echo $$rc > $(PYTEST_TMP)/beside.rc; \
 	    } > $(PYTEST_TMP)/beside.log 2>&1 & \
 	    beside_pid=$$!; \
 	    echo "== test-vcan and test-browser run beside the bus stage (their log: $(PYTEST_TMP)/beside.log)"; \

@@ -1,6 +1,7 @@
 """The order conftest hands the bus tests to pytest-xdist's workers (``_xdist_schedule``): the
-shared runs stay one unit, long units go first (EXPECTED_S), the EXCLUSIVE ones after them and
-before the short ones, and the whole verify campaign never in a worker's first unit."""
+shared runs stay one unit, long units go first (EXPECTED_S), the short ones after them, the
+EXCLUSIVE ones last (none waits for a long one), and the whole verify campaign never in a
+worker's first unit."""
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -37,7 +38,7 @@ def tails(items) -> list[str]:
 FIGURES = {CAMPAIGN: 250, "test_faults_sensors.py": 200, NEVER_OPEN: 100}
 
 
-def test_long_units_first_then_the_exclusive_ones_then_the_rest(monkeypatch):
+def test_long_units_first_then_the_rest_then_the_exclusive_ones(monkeypatch):
     monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "2")
     monkeypatch.setattr(conftest, "EXPECTED_S", FIGURES)
     short = ["test_a.py::test_short", "test_b.py::test_short"]
@@ -47,8 +48,9 @@ def test_long_units_first_then_the_exclusive_ones_then_the_rest(monkeypatch):
         [FakeItem(t, "module") for t in shared] + [FakeItem(CAMPAIGN)]
     conftest._xdist_schedule(items)
     # the campaign (the longest) moves to the second unit of the worker whose first unit is the
-    # shortest (xdist: unit i of the first 2 x 2 to worker i mod 2): behind NEVER_OPEN
-    assert tails(items) == [*shared, NEVER_OPEN, exclusive, CAMPAIGN, *short]
+    # shortest (xdist: unit i of the first 2 x 2 to worker i mod 2): behind NEVER_OPEN; the
+    # exclusive test last, where it waits for a short test only
+    assert tails(items) == [*shared, NEVER_OPEN, short[0], CAMPAIGN, short[1], exclusive]
     assert all(i.get_closest_marker("xdist_group").args == ("hil_tests/test_faults_sensors.py",)
                for i in items[:2])
     assert all(i.get_closest_marker("xdist_group") is None for i in items[2:])
