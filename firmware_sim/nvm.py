@@ -22,14 +22,18 @@ the checkpoint and lets :func:`firmware_sim.restart.decide` choose warm or cold;
 cycle it writes the new state.  Write failures (a full disk) are counted, never fatal.
 
 **Off the cycle.** ``edt-fsw`` runs the checkpoint's file work in a writer thread of its own
-(``background=True``): the cycle encodes its state (a copy, ~0.1 ms) and hands the bytes over;
-the thread writes, ``fsync``s and renames. An ``fsync`` waits for the file system's journal,
+(``background=True``): the cycle hands over a copy of its state; the thread encodes it,
+writes, ``fsync``s and renames. An ``fsync`` waits for the file system's journal,
 and on ext4 (``data=ordered``) for the dirty data of every other file in the transaction too
 (the run's recordings): measured 15 ms p50 / 110 ms p99 on a loaded host (issue 23), against a
 16.7 ms cycle at 60x, so in the cycle it made edt-fsw miss deadlines and, on a spike, fall
 silent. A checkpoint handed over while the previous one is still being written replaces the
 one waiting (``superseded``): the file is at most one write behind the last cycle, and a
-restart coasts over that cycle or two like over the rest of the outage.
+restart coasts over that cycle or two like over the rest of the outage. The thread writes at
+most once per :data:`MIN_INTERVAL_S` of wall time (every cycle up to 100x real time; in
+lock-step, where a cycle takes about a millisecond, about every tenth, so that the disk
+writes and their ``fsync``s do not take a core from the loop; a restart then coasts over
+those few more steps).
 """
 from __future__ import annotations
 
@@ -50,6 +54,8 @@ MAGIC = b"EDTNVM\r\n"
 VERSION = 1
 _LENGTHS = struct.Struct("<II")
 _DIGEST = 32
+#: The background writer's shortest interval between two writes [s wall] (module docstring).
+MIN_INTERVAL_S = 0.01
 
 
 class CheckpointError(ValueError):
@@ -153,7 +159,7 @@ class Checkpointer:
         self.info: restart.Restart | None = None
         self.superseded = 0
         self.write_ms: list[float] = []       # duration of each write (file, fsync, rename)
-        self._pending: bytes | None = None
+        self._pending: tuple | None = None    # (state copy, t_s, step, seq) to write
         self._cv = threading.Condition()
         self._closing = False
         self._thread = None
@@ -189,14 +195,14 @@ class Checkpointer:
         if self.info is not None:
             self.info.follow(self.fsw.state)
         self.seq += 1
-        blob = encode(self.fsw.state, self.fp, t_s, step, self.seq)
         if self._thread is None:
-            self._write(blob)
+            self._write(encode(self.fsw.state, self.fp, t_s, step, self.seq))
             return
+        handed = (self.fsw.state.copy(), t_s, step, self.seq)   # encoded by the writer
         with self._cv:
             if self._pending is not None:
                 self.superseded += 1
-            self._pending = blob
+            self._pending = handed
             self._cv.notify()
 
     def _write(self, blob: bytes) -> None:
@@ -210,14 +216,21 @@ class Checkpointer:
         self.write_ms.append(1e3 * (time.perf_counter() - t0))
 
     def _writer(self) -> None:
+        last = -float("inf")
         while True:
             with self._cv:
                 while self._pending is None and not self._closing:
                     self._cv.wait()
-                blob, self._pending = self._pending, None
-                if blob is None:
+                # at most one write per MIN_INTERVAL_S: a newer cycle handed over meanwhile
+                # supersedes this one (closing: at once)
+                rest = last + MIN_INTERVAL_S - time.monotonic()
+                if rest > 0 and not self._closing:
+                    self._cv.wait_for(lambda: self._closing, timeout=rest)
+                handed, self._pending = self._pending, None
+                if handed is None:
                     return                         # closing, nothing left
-            self._write(blob)
+            self._write(encode(handed[0], self.fp, *handed[1:]))
+            last = time.monotonic()
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Write the last checkpoint handed over and stop the writer (background only)."""

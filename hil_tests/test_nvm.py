@@ -274,3 +274,32 @@ def test_background_checkpointer_writes_the_last_cycle_off_the_cycle(tmp_path, c
     assert rep["background"] and rep["writes"] + rep["superseded"] == n, rep
     assert rep["write_errors"] == 0 and rep["write_ms"]["max"] >= rep["write_ms"]["p50"] > 0
     assert not ck._thread.is_alive()
+
+
+def test_background_checkpointer_writes_at_most_once_per_min_interval(tmp_path, case):
+    """In lock-step a cycle takes about a millisecond: the writer thread writes at most once per
+    MIN_INTERVAL_S of wall time, the newest cycle handed over each time, and close() the last
+    (issue 21: its fsyncs took a core's sixth from the loop)."""
+    import time
+
+    path = tmp_path / "nvm.bin"
+    fsw = FlightSoftware(CFG)
+    ck = nvm.Checkpointer(str(path), fsw, fsync=False, background=True)
+    n = 100
+    t0 = time.monotonic()
+    for k in range(n):
+        ck.before_cycle(float(k))
+        fsw.cycle(float(k), case[1][k % len(case[1])], case[2][k % len(case[2])], 0.0)
+        ck.after_cycle(float(k), k)
+        time.sleep(0.001)                      # edt-fsw waits for the next step's frames
+    elapsed = time.monotonic() - t0
+    ck.close()
+    rep = ck.report()
+    assert rep["writes"] + rep["superseded"] == n and rep["write_errors"] == 0, rep
+    # one write per interval elapsed, the first at once and the last at close() (without the
+    # interval: about one per cycle, 100 in ~0.12 s)
+    assert nvm.MIN_INTERVAL_S >= 0.005
+    assert rep["writes"] <= elapsed / nvm.MIN_INTERVAL_S + 2, (rep, elapsed)
+    state, header = nvm.decode(path.read_bytes(), ck.fp)
+    assert header["seq"] == n and header["step"] == n - 1 and _same(state, fsw.state)
+

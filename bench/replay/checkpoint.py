@@ -1,8 +1,9 @@
 """The checkpoint a restarted edt-fsw resumes from, made the same in the replay.
 
 edt-fsw writes its checkpoint (``--nvm``, :mod:`firmware_sim.nvm`) after each cycle's frames,
-in a writer thread: a flight software killed right after its answers of step L may have left
-the checkpoint of step L-1 (the write of L not yet done). Which one the new edt-fsw resumed
+in a writer thread (at most one write per 10 ms of wall time): a flight software killed right
+after its answers of step L may have left the checkpoint of step L-1 (the write of L not yet
+done), or in lock-step of a few steps before. Which one the new edt-fsw resumed
 from is wall-clock timing, not in the bus log; the run folder's ``fsw_stats.json`` (the last
 edt-fsw's report) says it: ``restart.checkpoint_t_s``. The replay stops its flight software
 cleanly after step L (SIGTERM: it finishes the cycle and its checkpoint), so without that fact
