@@ -18,10 +18,10 @@ usage:
   python -m bench.perf.step_profile                      # 1200 s lock-step, top 12
   python -m bench.perf.step_profile --duration 600 --top 20 --rate 250
   python -m bench.perf.step_profile --raw FILE           # only re-read a py-spy raw file
-  python -m bench.perf.step_profile --batch --fsw '.build/edt-fsw-c -i {interface} \
+  python -m bench.perf.step_profile --batch --fsw '.build/edt-fsw-c -i {interface} \\
       -c {channel} --bus-kwargs port={port} --key-file {key_file}'   # around the C FSW
 
-Needs py-spy (``pip install py-spy``; root or ptrace permission to read the children).
+Needs py-spy (the ``perf`` extra: ``pip install -e '.[perf]'``; root or ptrace permission to read the children).
 """
 from __future__ import annotations
 
@@ -106,7 +106,8 @@ def parse_raw(lines) -> dict:
 def _run(args, raw: Path, out: Path) -> dict:
     pyspy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     if not Path(pyspy).exists():
-        raise SystemExit("error: py-spy is not installed (pip install py-spy)")
+        raise SystemExit("error: py-spy is not installed (.venv/bin/python -m pip install -e "
+                         "'.[perf]', or pip install py-spy)")
     cmd = [pyspy, "record", "--subprocesses", "--nonblocking", "--rate", str(args.rate),
            "--format", "raw", "--output", str(raw), "--",
            sys.executable, "-m", "bench.commands.run", "--json", "--rerun", "off",
