@@ -21,7 +21,8 @@ usage:
   python -m bench.perf.step_profile --batch --fsw '.build/edt-fsw-c -i {interface} \\
       -c {channel} --bus-kwargs port={port} --key-file {key_file}'   # around the C FSW
 
-Needs py-spy (the ``perf`` extra: ``pip install -e '.[perf]'``; root or ptrace permission to read the children).
+Needs py-spy (the ``perf`` extra: ``pip install -e '.[perf]'``; root or ptrace permission to
+read the children).
 """
 from __future__ import annotations
 
