@@ -80,11 +80,12 @@ test: $(STAMP)
 	mkdir -p $(PYTEST_TMP); \
 	stage test-unit; host_rc=$$?; beside_pid=; \
 	if [ $$host_rc = 0 ] && [ "$(EDT_VCAN_PARALLEL)" = 1 ]; then \
-	    rm -f $(PYTEST_TMP)/beside.rc; \
-	    { exec 9>>$(PYTEST_TMP)/exclusive.lock; flock -s 9; rc=0; \
+	    rm -f $(PYTEST_TMP)/beside.rc $(PYTEST_TMP)/beside.locked; \
+	    { exec 9>>$(PYTEST_TMP)/exclusive.lock; flock -s 9; touch $(PYTEST_TMP)/beside.locked; rc=0; \
 	      stage test-vcan 9>&- || rc=1; stage test-browser 9>&- || rc=1; echo $$rc > $(PYTEST_TMP)/beside.rc; \
 	    } > $(PYTEST_TMP)/beside.log 2>&1 & \
 	    beside_pid=$$!; \
+	    for i in $$(seq 100); do [ -e $(PYTEST_TMP)/beside.locked ] && break; sleep 0.1; done; \
 	    echo "== test-vcan and test-browser run beside the bus stage (their log: $(PYTEST_TMP)/beside.log)"; \
 	    [ $$host_rc = 0 ] && stage test-bus-udp; host_rc=$$?; \
 	    wait $$beside_pid; cat $(PYTEST_TMP)/beside.log; beside_rc=$$(cat $(PYTEST_TMP)/beside.rc 2>/dev/null || echo 1); \
