@@ -186,8 +186,8 @@ def _xdist_schedule(items) -> None:
     and holds up the end. (Until 2026-12-25 the EXCLUSIVE ones came right after EXPECTED_S's:
     the first of them to start waited, holding the turnstile, for the whole campaigns and for
     make test's vcan and browser stages beside this one, which hold the lock shared for
-    ~200 s, and every other worker waited with it.) A test in AFTER_THE_FIRST is moved out of the first
-    unit of each worker. Only the order and the worker change; every test runs as it would
+    ~200 s, and every other worker waited with it.) A test in AFTER_THE_FIRST is moved out of
+    the first unit of each worker. Only the order and the worker change; every test runs as it would
     alone."""
     units: dict[str, list] = {}
     for item in items:

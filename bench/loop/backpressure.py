@@ -17,9 +17,12 @@ complete, deterministic record, so here the recorder holds the plant back (*back
   ``net.core.rmem_max`` of 212992 bytes), so however late it is descheduled (a CPU hog,
   SIGSTOP) it cannot overflow: the loop waits. The lag is a slack, not a delay: the recorder
   shares the supervisor's GIL with the ground link and is descheduled for a millisecond now
-  and then; with ``LAG_STEPS`` 1 each such pause stopped the plant, with 8 it catches up
-  (issue 21: lock-step with edt-fsw-c went from about 1600x to 2000x, with edt-fsw from 920x
-  to 1080x, on the same machine in one invocation of ``bench.perf.lockstep_speed``);
+  and then; with ``LAG_STEPS`` 1 each such pause stopped the plant, with 8 it can catch up.
+  Measured (issue 21, ``bench.perf.lockstep_speed``, the lags alternated run by run): at
+  13:50 UTC lag 1 against 16 with edt-fsw-c 1650/1607x against 2025/2194x, and lag 1 against
+  8 with edt-fsw 928/905x against 1077/1085x; at 14:45 UTC, the machine slower as a whole,
+  1 against 8 gave no difference beyond the spread (edt-fsw-c medians 1200 and 1224x,
+  edt-fsw 694 and 610x, each of three runs spread by 20-35 %);
 * edt-fsw needs no gate: the plant waits for its command of step ``k-1``, which it sends only
   after it read everything up to ``SIM_TIME`` ``k-1``; the plant reads its own queue.
 
