@@ -302,4 +302,3 @@ def test_background_checkpointer_writes_at_most_once_per_min_interval(tmp_path, 
     assert rep["writes"] <= elapsed / nvm.MIN_INTERVAL_S + 2, (rep, elapsed)
     state, header = nvm.decode(path.read_bytes(), ck.fp)
     assert header["seq"] == n and header["step"] == n - 1 and _same(state, fsw.state)
-

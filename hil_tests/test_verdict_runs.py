@@ -144,7 +144,8 @@ def test_lockstep_under_a_cpu_hog_is_clean(tmp_path, bus_config):
 
 
 def test_lockstep_loses_nothing_while_the_recorder_is_stopped(tmp_path, bus_config):
-    # a small buffer (the kernel doubles it: ~500 frames or datagrams with their overhead):
+    # a small buffer (the kernel doubles it, to at most twice net.core.rmem_max: 400-500 frames
+    # or datagrams with their overhead):
     # it holds the gate's lag (LAG_STEPS + 2 = 10 steps, ~200 frames), not 3 s of lock-step
     # traffic (~80 steps/s here, ~4000 frames): without the gate the stop overflows it
     rc, s, err, out = run_with_recorder_stopped(
