@@ -237,8 +237,8 @@ def pytest_runtest_protocol(item, nextitem):
     import fcntl
 
     # The workers' basetemps (popen-gwN) share the run's basetemp as their parent; or
-    # EDT_TEST_LOCK_DIR, where make test's vcan stage, run beside this one, holds the lock
-    # shared (so that no exclusive test runs beside the guests either; docs/ci.md).
+    # EDT_TEST_LOCK_DIR, where make test's vcan and browser stages, run beside this one, hold
+    # the lock shared (so that no exclusive test runs beside the guests or Chromium; docs/ci.md).
     root = Path(os.environ.get("EDT_TEST_LOCK_DIR")
                 or item.config._tmp_path_factory.getbasetemp().parent)
     mode = fcntl.LOCK_EX if _is_exclusive(item) else fcntl.LOCK_SH
